@@ -1,0 +1,31 @@
+//! Command-line verbs. Each verb is one file with an `Args` struct and a `run` function
+//! returning the process exit code; this module only lists and dispatches them.
+
+use clap::{Parser, Subcommand};
+
+pub mod ingest;
+pub mod query;
+
+/// roadctx: rule and context knowledge engine for roadside units.
+#[derive(Parser)]
+#[command(name = "roadctx", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Ingest context records (JSONL) into a store.
+    Ingest(ingest::Args),
+    /// Query the context history of a store.
+    Query(query::Args),
+}
+
+/// Runs the chosen verb and returns its exit code.
+pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
+    match cli.command {
+        Command::Ingest(a) => ingest::run(a),
+        Command::Query(a) => query::run(a),
+    }
+}

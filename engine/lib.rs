@@ -1,0 +1,10 @@
+//! roadctx: a rule and context knowledge engine with an embedded store, for
+//! autonomous-vehicle perception and traffic-monitoring roadside units (RSUs).
+//!
+//! The engine library owns the context record model ([`record`]), the embedded store
+//! ([`store`], the only module that talks to sled) and the ingest path ([`ingest`]).
+//! The rule language lives in `roadctx-grammar`, sensors and fusion in `roadctx-fusion`.
+
+pub mod ingest;
+pub mod record;
+pub mod store;

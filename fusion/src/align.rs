@@ -1,0 +1,1 @@
+//! `align`: work in progress (see the module's issue).

@@ -1,0 +1,1 @@
+//! `audio`: work in progress (see the module's issue).

@@ -1,0 +1,1 @@
+//! `boxes`: work in progress (see the module's issue).

@@ -1,0 +1,1 @@
+//! `detect`: work in progress (see the module's issue).

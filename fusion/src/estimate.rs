@@ -1,0 +1,1 @@
+//! `estimate`: work in progress (see the module's issue).

@@ -1,0 +1,1 @@
+//! `image_fusion`: work in progress (see the module's issue).

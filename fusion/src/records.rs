@@ -1,0 +1,1 @@
+//! `records`: work in progress (see the module's issue).

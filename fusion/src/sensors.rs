@@ -1,0 +1,1 @@
+//! `sensors`: work in progress (see the module's issue).

@@ -1,0 +1,1 @@
+//! roadctx-grammar: the rule language.
