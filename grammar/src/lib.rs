@@ -1,1 +1,9 @@
-//! roadctx-grammar: the rule language.
+//! roadctx-grammar: the rule language of roadctx.
+//!
+//! Text goes through `parse` (pest, the only module that imports it) into the typed tree of
+//! [`ast`]; `check` resolves names, types, units, parameter ranges and horizons and reports
+//! [`diag`]nostics; `fmt` prints a tree back in the one canonical layout. The crate knows
+//! nothing of the engine or of fusion.
+
+pub mod ast;
+pub mod schema;

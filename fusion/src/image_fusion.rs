@@ -1,1 +1,0 @@
-//! `image_fusion`: work in progress (see the module's issue).

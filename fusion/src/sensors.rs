@@ -1,1 +1,0 @@
-//! `sensors`: work in progress (see the module's issue).
