@@ -92,6 +92,7 @@ pub struct Comment {
 /// A top-level item.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[non_exhaustive]
+#[allow(clippy::large_enum_variant)] // few items per file; boxing would only add noise
 pub enum Item {
     /// `include "other.rules"`.
     Include(Include),

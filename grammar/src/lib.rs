@@ -6,4 +6,9 @@
 //! nothing of the engine or of fusion.
 
 pub mod ast;
+pub mod diag;
+pub mod parse;
 pub mod schema;
+
+pub use diag::{Code, Diagnostic, Diagnostics, Level};
+pub use parse::parse_str;

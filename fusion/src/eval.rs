@@ -1,1 +1,0 @@
-//! `eval`: work in progress (see the module's issue).
