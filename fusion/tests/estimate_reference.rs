@@ -1,6 +1,8 @@
 //! fusion::estimate against numpy / scipy / filterpy values in
 //! `fixtures/estimate/estimate.json` (made by `fixtures/make_estimate.py`).
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test helpers
+
 use nalgebra::{DMatrix, DVector};
 use roadctx_fusion::estimate::{
     covariance_intersection, wls, wls_batch, CiCriterion, Estimate, KalmanFilter, Measurement,

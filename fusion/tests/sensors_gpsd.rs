@@ -1,6 +1,8 @@
 //! The NMEA reader on real receiver logs from Debian's gpsd test suite, against values that
 //! pynmea2 extracted independently (`fixtures/make_gpsd_expected.py` → `gpsd/expected.json`).
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test helpers
+
 use std::path::PathBuf;
 
 use chrono::{NaiveDate, NaiveTime};

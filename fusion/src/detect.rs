@@ -1,1 +1,0 @@
-//! `detect`: work in progress (see the module's issue).
