@@ -95,6 +95,7 @@ codes! {
     IncludeOutside = "E0131", Error, "an include that leaves the rules directory";
     IncludeCycle = "E0132", Error, "files that include each other";
     UnknownRule = "E0134", Error, "an expectation naming a rule that does not exist";
+    TestTime = "E0135", Error, "a time in a test that is not a duration";
     UnknownRecordField = "E0136", Error, "an unknown field in a test record or context";
     Shadowing = "E0138", Error, "a binding that hides a parameter or another binding";
     BadIn = "E0139", Error, "`in` whose right side is not a list of the left side's type";

@@ -6,9 +6,11 @@
 //! nothing of the engine or of fusion.
 
 pub mod ast;
+pub mod check;
 pub mod diag;
 pub mod parse;
 pub mod schema;
 
+pub use check::{check_file, check_str, CheckedFile};
 pub use diag::{Code, Diagnostic, Diagnostics, Level};
 pub use parse::parse_str;
