@@ -1,1 +1,0 @@
-//! `audio`: work in progress (see the module's issue).
