@@ -1,0 +1,105 @@
+//! `roadctx ingest`: fill a store from JSONL files, `.gz` files or stdin.
+
+use std::io::IsTerminal;
+
+use roadctx::ingest::{ingest_source, open_source, IngestOptions, IngestSummary, Progress};
+use roadctx::store::{Store, StoreConfig};
+
+/// Ingest context records (one JSON object per line) into a store.
+///
+/// Valid lines of a file with some bad lines are kept and every bad line is reported as
+/// `file:line: reason`; with `--strict` a file with any bad line writes nothing.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Store directory (created if missing).
+    #[arg(long, default_value = "roadctx-data")]
+    db: String,
+    /// Input files (JSONL, optionally `.gz`); `-` reads stdin.
+    #[arg(required = true)]
+    files: Vec<String>,
+    /// Reject a whole file if any of its lines is bad.
+    #[arg(long)]
+    strict: bool,
+    /// Records per flushed batch.
+    #[arg(long, default_value_t = 1000)]
+    batch: usize,
+    /// Print `accepted N` on stdout after every flush (for supervisors and crash tests).
+    #[arg(long)]
+    acks: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs the verb.
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    let store = Store::open(&a.db, &StoreConfig::default())?;
+    let opts = IngestOptions {
+        batch: a.batch,
+        strict: a.strict,
+    };
+    let mut summary = IngestSummary::default();
+    let show_bar = std::io::stderr().is_terminal() && !a.acks;
+    for file in &a.files {
+        let len = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
+        let bar = (show_bar && len > 8 << 20).then(|| {
+            let b = indicatif::ProgressBar::new(len);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{msg} [{bar:40}] {bytes}/{total_bytes} {eta}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            b.set_message(file.clone());
+            b
+        });
+        let reader = open_source(file)?;
+        let acks = a.acks;
+        ingest_source(
+            &store,
+            file,
+            reader,
+            &opts,
+            &mut summary,
+            &mut |p| match p {
+                Progress::Rejected(r) => {
+                    if let Some(b) = &bar {
+                        b.suspend(|| eprintln!("{r}"));
+                    } else {
+                        eprintln!("{r}");
+                    }
+                }
+                Progress::Flushed {
+                    accepted,
+                    bytes_read,
+                } => {
+                    if acks {
+                        println!("accepted {accepted}");
+                    }
+                    if let Some(b) = &bar {
+                        b.set_position(bytes_read);
+                    }
+                }
+                Progress::StrictRefused { source, bad_lines } => {
+                    eprintln!("{source}: refused (--strict): {bad_lines} bad line(s), nothing written from this file");
+                }
+            },
+        )?;
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({"accepted": summary.accepted, "duplicates": summary.duplicates,
+                "rejected": summary.rejected, "lines": summary.lines, "db": a.db})
+        );
+    } else {
+        eprintln!(
+            "{} accepted ({} already stored), {} rejected, into `{}`",
+            summary.accepted, summary.duplicates, summary.rejected, a.db
+        );
+    }
+    Ok(if summary.rejected > 0 { 1 } else { 0 })
+}

@@ -1,0 +1,321 @@
+//! Ingest: context records from JSONL sources (files, `.gz` files, stdin) into the store.
+//!
+//! Every line is validated on its own ([`crate::record::KeyFields::parse`]); a bad line is
+//! reported with its source and line number and skipped, so the valid lines of a file with
+//! a few bad ones are kept. In strict mode a file with any bad line writes nothing. Records
+//! are written in batches; a batch counts as accepted only once the store has flushed it.
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
+
+use crate::record::{RecordError, MAX_RECORD_BYTES};
+use crate::store::{NewRecord, Store, WriteError};
+
+/// How records are ingested.
+#[derive(Debug, Clone, Copy)]
+pub struct IngestOptions {
+    /// Records per flushed batch.
+    pub batch: usize,
+    /// Reject a whole source if any of its lines is bad.
+    pub strict: bool,
+}
+
+impl Default for IngestOptions {
+    fn default() -> Self {
+        IngestOptions {
+            batch: 1000,
+            strict: false,
+        }
+    }
+}
+
+/// Why a line was not read as a record.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum LineError {
+    /// The record itself is invalid.
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    /// The bytes are not UTF-8.
+    #[error("line is not valid UTF-8 (byte {0})")]
+    Utf8(usize),
+    /// The line is longer than the record size limit.
+    #[error("line is longer than the limit of {MAX_RECORD_BYTES} bytes")]
+    TooLong,
+}
+
+/// One rejected line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rejection {
+    /// The source name (file path or `-`).
+    pub source: String,
+    /// 1-based line number.
+    pub line: u64,
+    /// Why it was rejected.
+    pub reason: LineError,
+}
+
+impl std::fmt::Display for Rejection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}: {}", self.source, self.line, self.reason)
+    }
+}
+
+/// What happened while ingesting, reported as it happens.
+#[derive(Debug)]
+pub enum Progress<'a> {
+    /// A line was rejected.
+    Rejected(&'a Rejection),
+    /// A batch was flushed; `accepted` records of this run are durable so far.
+    Flushed {
+        /// Records accepted so far in this run (new or already stored).
+        accepted: u64,
+        /// Bytes of input read so far from the current source.
+        bytes_read: u64,
+    },
+    /// A strict source was refused because of bad lines; nothing of it was written.
+    StrictRefused {
+        /// The source name.
+        source: &'a str,
+        /// How many of its lines were bad.
+        bad_lines: u64,
+    },
+}
+
+/// Totals of one ingest run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct IngestSummary {
+    /// Records written and flushed (including ones that were already stored).
+    pub accepted: u64,
+    /// Of those, records that were already in the store.
+    pub duplicates: u64,
+    /// Lines rejected (bad lines, and in strict mode every line of a refused source).
+    pub rejected: u64,
+    /// Lines read (blank lines excluded).
+    pub lines: u64,
+}
+
+/// Ingest failed in a way that stops the run (records flushed before it stay accepted).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum IngestError {
+    /// A source could not be opened or read.
+    #[error("cannot read `{source_name}`: {reason}")]
+    Io {
+        /// The source name.
+        source_name: String,
+        /// The I/O error.
+        reason: String,
+    },
+    /// The store refused a batch.
+    #[error(transparent)]
+    Write(#[from] WriteError),
+}
+
+/// Opens a source: `-` is stdin, a `.gz` name (or gzip magic bytes) is decompressed.
+pub fn open_source(name: &str) -> Result<Box<dyn BufRead>, IngestError> {
+    let io = |e: std::io::Error| IngestError::Io {
+        source_name: name.to_string(),
+        reason: e.to_string(),
+    };
+    let raw: Box<dyn Read> = if name == "-" {
+        Box::new(std::io::stdin())
+    } else {
+        Box::new(std::fs::File::open(Path::new(name)).map_err(io)?)
+    };
+    let mut buf = BufReader::with_capacity(1 << 16, raw);
+    let gz = name.ends_with(".gz") || buf.fill_buf().map_err(io)?.starts_with(&[0x1f, 0x8b]);
+    if gz {
+        Ok(Box::new(BufReader::with_capacity(
+            1 << 16,
+            flate2::bufread::MultiGzDecoder::new(buf),
+        )))
+    } else {
+        Ok(Box::new(buf))
+    }
+}
+
+/// Reads lines of at most [`MAX_RECORD_BYTES`]; longer lines are consumed and reported
+/// without holding them in memory.
+pub struct Lines<R> {
+    inner: R,
+    buf: Vec<u8>,
+    /// 1-based number of the line last returned.
+    pub line_no: u64,
+    /// Bytes consumed so far.
+    pub bytes_read: u64,
+}
+
+impl<R: BufRead> Lines<R> {
+    /// Wraps a reader.
+    pub fn new(inner: R) -> Self {
+        Lines {
+            inner,
+            buf: Vec::new(),
+            line_no: 0,
+            bytes_read: 0,
+        }
+    }
+
+    /// The next line (without its terminator), or `None` at the end.
+    pub fn next_line(&mut self) -> std::io::Result<Option<Result<&str, LineError>>> {
+        self.buf.clear();
+        let mut too_long = false;
+        let mut any = false;
+        loop {
+            let chunk = self.inner.fill_buf()?;
+            if chunk.is_empty() {
+                break;
+            }
+            any = true;
+            let (take, done) = match memchr_nl(chunk) {
+                Some(i) => (i + 1, true),
+                None => (chunk.len(), false),
+            };
+            if !too_long {
+                if self.buf.len() + take > MAX_RECORD_BYTES + 2 {
+                    too_long = true;
+                    self.buf.clear();
+                } else {
+                    self.buf.extend_from_slice(&chunk[..take]);
+                }
+            }
+            self.inner.consume(take);
+            self.bytes_read += take as u64;
+            if done {
+                break;
+            }
+        }
+        if !any {
+            return Ok(None);
+        }
+        self.line_no += 1;
+        if too_long {
+            return Ok(Some(Err(LineError::TooLong)));
+        }
+        while matches!(self.buf.last(), Some(b'\n' | b'\r')) {
+            self.buf.pop();
+        }
+        match std::str::from_utf8(&self.buf) {
+            Ok(s) => Ok(Some(Ok(s))),
+            Err(e) => Ok(Some(Err(LineError::Utf8(e.valid_up_to())))),
+        }
+    }
+}
+
+fn memchr_nl(b: &[u8]) -> Option<usize> {
+    b.iter().position(|&c| c == b'\n')
+}
+
+/// Ingests one source into the store, reporting rejections and flushes through `progress`.
+pub fn ingest_source(
+    store: &Store,
+    source: &str,
+    reader: impl BufRead,
+    opts: &IngestOptions,
+    summary: &mut IngestSummary,
+    progress: &mut dyn FnMut(Progress<'_>),
+) -> Result<(), IngestError> {
+    let io = |e: std::io::Error| IngestError::Io {
+        source_name: source.to_string(),
+        reason: e.to_string(),
+    };
+    let mut lines = Lines::new(reader);
+    let batch_size = opts.batch.max(1);
+    let mut batch: Vec<NewRecord> = Vec::with_capacity(batch_size);
+    let mut held: Vec<NewRecord> = Vec::new();
+    let mut bad = 0u64;
+    let mut read = 0u64;
+    while let Some(item) = lines.next_line().map_err(io)? {
+        let parsed = match item {
+            Ok(l) if l.trim().is_empty() => continue,
+            Ok(l) => NewRecord::from_line(l).map_err(LineError::from),
+            Err(e) => Err(e),
+        };
+        read += 1;
+        summary.lines += 1;
+        match parsed {
+            Ok(r) if opts.strict => held.push(r),
+            Ok(r) => {
+                batch.push(r);
+                if batch.len() >= batch_size {
+                    write(store, &mut batch, summary)?;
+                    progress(Progress::Flushed {
+                        accepted: summary.accepted,
+                        bytes_read: lines.bytes_read,
+                    });
+                }
+            }
+            Err(reason) => {
+                bad += 1;
+                let r = Rejection {
+                    source: source.to_string(),
+                    line: lines.line_no,
+                    reason,
+                };
+                if !opts.strict {
+                    summary.rejected += 1;
+                }
+                progress(Progress::Rejected(&r));
+            }
+        }
+    }
+    if opts.strict {
+        if bad > 0 {
+            summary.rejected += read;
+            progress(Progress::StrictRefused {
+                source,
+                bad_lines: bad,
+            });
+            return Ok(());
+        }
+        for chunk in held.chunks(batch_size) {
+            batch.extend_from_slice(chunk);
+            write(store, &mut batch, summary)?;
+            progress(Progress::Flushed {
+                accepted: summary.accepted,
+                bytes_read: lines.bytes_read,
+            });
+        }
+    }
+    if !batch.is_empty() {
+        write(store, &mut batch, summary)?;
+        progress(Progress::Flushed {
+            accepted: summary.accepted,
+            bytes_read: lines.bytes_read,
+        });
+    }
+    Ok(())
+}
+
+fn write(
+    store: &Store,
+    batch: &mut Vec<NewRecord>,
+    summary: &mut IngestSummary,
+) -> Result<(), IngestError> {
+    let stats = store.put_batch(batch)?;
+    summary.accepted += batch.len() as u64;
+    summary.duplicates += stats.duplicates;
+    batch.clear();
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overlong_and_non_utf8_lines_are_reported_and_skipped() {
+        let mut input = Vec::new();
+        input.extend_from_slice(b"first\n");
+        input.extend(std::iter::repeat_n(b'x', MAX_RECORD_BYTES + 10));
+        input.extend_from_slice(b"\n\xff\xfe\nlast");
+        let mut l = Lines::new(&input[..]);
+        assert_eq!(l.next_line().unwrap().unwrap(), Ok("first"));
+        assert_eq!(l.next_line().unwrap().unwrap(), Err(LineError::TooLong));
+        assert_eq!(l.next_line().unwrap().unwrap(), Err(LineError::Utf8(0)));
+        assert_eq!(l.next_line().unwrap().unwrap(), Ok("last"));
+        assert_eq!(l.line_no, 4);
+        assert!(l.next_line().unwrap().is_none());
+    }
+}

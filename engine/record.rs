@@ -1,0 +1,364 @@
+//! The context record: one fused observation of one object at one instant, the paper's
+//! FinalFusion = T ∪ G ∪ Obj ∪ C written as one JSON line.
+//!
+//! This module owns the schema (required and optional fields, their types and ranges) and
+//! the validation of one line of outside input. It does not know about files or the store.
+
+use chrono::{DateTime, FixedOffset, Utc};
+use serde::{Deserialize, Serialize};
+
+/// Longest accepted record line in bytes; longer lines are rejected, not truncated.
+pub const MAX_RECORD_BYTES: usize = 64 * 1024;
+
+/// One context record with every known field typed; unknown fields are kept in `extra`
+/// and written back unchanged.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Record {
+    /// Observation time (RFC 3339; kept with its original offset).
+    pub ts: DateTime<FixedOffset>,
+    /// Object (track) id, unique within a unit.
+    pub object: String,
+    /// Object class (car, truck, bus, motorbike, bicycle, pedestrian, ...).
+    pub class: String,
+    /// WGS84 latitude in degrees.
+    pub lat: f64,
+    /// WGS84 longitude in degrees.
+    pub lon: f64,
+    /// Frame number of the sensor tick this observation belongs to.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<i64>,
+    /// Detection score in 0..1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score: Option<f64>,
+    /// Ground speed in metres per second.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_mps: Option<f64>,
+    /// Heading in degrees clockwise from north.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heading_deg: Option<f64>,
+    /// Lane id (as in the site file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lane: Option<String>,
+    /// Lane index counted from the road's left edge.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lane_index: Option<i64>,
+    /// Signed lateral offset from the lane centre in metres (+ right).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lateral_offset_m: Option<f64>,
+    /// Object temperature from the thermal sensor in °C.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temp_c: Option<f64>,
+    /// Per-modality confidences u_i (e.g. thermal, GPS, camera, LiDAR).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub u: Option<Vec<f64>>,
+    /// Bounding box `[u1, v1, u2, v2]` in pixels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bbox: Option<[f64; 4]>,
+    /// Sensor or unit id the record came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
+    /// Every other field, kept and returned unchanged.
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+impl Record {
+    /// Observation time in UTC.
+    pub fn ts_utc(&self) -> DateTime<Utc> {
+        self.ts.with_timezone(&Utc)
+    }
+
+    /// Position as a `geo` point (x = longitude, y = latitude).
+    pub fn point(&self) -> geo::Point<f64> {
+        geo::Point::new(self.lon, self.lat)
+    }
+
+    /// Parses and validates one JSON line into a full record.
+    pub fn from_line(line: &str) -> Result<Record, RecordError> {
+        let key = KeyFields::parse(line)?;
+        let mut rec: Record = serde_json::from_str(line).map_err(RecordError::from_json)?;
+        // `KeyFields` already checked every constraint; keep the typed view consistent.
+        rec.ts = key.ts;
+        Ok(rec)
+    }
+}
+
+/// Why one record line was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum RecordError {
+    /// The line is not valid JSON or a field has the wrong JSON type.
+    #[error("{0}")]
+    Json(String),
+    /// A required field is absent.
+    #[error("missing required field `{0}`")]
+    Missing(&'static str),
+    /// A field holds a value outside its allowed range.
+    #[error("field `{field}` is {value}, expected {expected}")]
+    Range {
+        /// The field name.
+        field: &'static str,
+        /// The offending value, as text.
+        value: String,
+        /// What was expected.
+        expected: &'static str,
+    },
+    /// `ts` is not an RFC 3339 time.
+    #[error("field `ts` is `{0}`, expected an RFC 3339 time such as `2026-01-15T08:00:00.100Z`")]
+    Time(String),
+    /// The line is longer than [`MAX_RECORD_BYTES`].
+    #[error("record is {0} bytes, longer than the limit of {MAX_RECORD_BYTES} bytes")]
+    TooLong(usize),
+    /// A string field holds something that cannot be used as an id.
+    #[error("field `{0}` must be a non-empty string without control characters")]
+    BadId(&'static str),
+}
+
+impl RecordError {
+    fn from_json(e: serde_json::Error) -> RecordError {
+        let msg = e.to_string();
+        // serde_json appends " at line 1 column N"; the caller reports the file line.
+        let msg = match msg.rfind(" at line ") {
+            Some(i) => format!("{} (column {})", &msg[..i], e.column()),
+            None => msg,
+        };
+        if let Some(field) = msg.strip_prefix("missing field `") {
+            let name = field.split('`').next().unwrap_or("");
+            for known in REQUIRED {
+                if *known == name {
+                    return RecordError::Missing(known);
+                }
+            }
+        }
+        RecordError::Json(msg)
+    }
+}
+
+/// The required fields of a context record.
+pub const REQUIRED: &[&str] = &["ts", "object", "class", "lat", "lon"];
+
+/// The fields the store indexes, extracted and validated from one line without building
+/// the full [`Record`]. Every optional field is type-checked too, so a line accepted here
+/// always parses as a [`Record`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeyFields {
+    /// Observation time with its original offset.
+    pub ts: DateTime<FixedOffset>,
+    /// Microseconds since the Unix epoch (UTC).
+    pub ts_us: i64,
+    /// Object id.
+    pub object: String,
+    /// Object class.
+    pub class: String,
+    /// WGS84 latitude in degrees.
+    pub lat: f64,
+    /// WGS84 longitude in degrees.
+    pub lon: f64,
+}
+
+/// Borrowed view used to validate a line quickly.
+#[derive(Deserialize)]
+struct Check<'a> {
+    #[serde(borrow)]
+    ts: std::borrow::Cow<'a, str>,
+    #[serde(borrow)]
+    object: std::borrow::Cow<'a, str>,
+    #[serde(borrow)]
+    class: std::borrow::Cow<'a, str>,
+    lat: f64,
+    lon: f64,
+    #[serde(default)]
+    #[allow(dead_code)]
+    frame: Option<i64>,
+    #[serde(default)]
+    score: Option<f64>,
+    #[serde(default)]
+    speed_mps: Option<f64>,
+    #[serde(default)]
+    heading_deg: Option<f64>,
+    #[serde(default, borrow)]
+    #[allow(dead_code)]
+    lane: Option<std::borrow::Cow<'a, str>>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    lane_index: Option<i64>,
+    #[serde(default)]
+    lateral_offset_m: Option<f64>,
+    #[serde(default)]
+    temp_c: Option<f64>,
+    #[serde(default)]
+    u: Option<Vec<f64>>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    bbox: Option<[f64; 4]>,
+    #[serde(default, borrow)]
+    #[allow(dead_code)]
+    source: Option<std::borrow::Cow<'a, str>>,
+}
+
+fn range(
+    field: &'static str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    expected: &'static str,
+) -> Result<(), RecordError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(RecordError::Range {
+            field,
+            value: v.to_string(),
+            expected,
+        })
+    }
+}
+
+fn check_id(field: &'static str, s: &str) -> Result<(), RecordError> {
+    if s.is_empty() || s.len() > 256 || s.chars().any(char::is_control) {
+        Err(RecordError::BadId(field))
+    } else {
+        Ok(())
+    }
+}
+
+impl KeyFields {
+    /// Validates one JSON line and returns the fields the store indexes.
+    pub fn parse(line: &str) -> Result<KeyFields, RecordError> {
+        if line.len() > MAX_RECORD_BYTES {
+            return Err(RecordError::TooLong(line.len()));
+        }
+        let c: Check<'_> = serde_json::from_str(line).map_err(RecordError::from_json)?;
+        let ts =
+            DateTime::parse_from_rfc3339(&c.ts).map_err(|_| RecordError::Time(c.ts.to_string()))?;
+        check_id("object", &c.object)?;
+        check_id("class", &c.class)?;
+        range("lat", c.lat, -90.0, 90.0, "a latitude in -90..90 degrees")?;
+        range(
+            "lon",
+            c.lon,
+            -180.0,
+            180.0,
+            "a longitude in -180..180 degrees",
+        )?;
+        if let Some(s) = c.score {
+            range("score", s, 0.0, 1.0, "a score in 0..1")?;
+        }
+        if let Some(s) = c.speed_mps {
+            range("speed_mps", s, 0.0, 1000.0, "a speed in 0..1000 m/s")?;
+        }
+        if let Some(h) = c.heading_deg {
+            range(
+                "heading_deg",
+                h,
+                -360.0,
+                360.0,
+                "a heading in -360..360 degrees",
+            )?;
+        }
+        if let Some(o) = c.lateral_offset_m {
+            range(
+                "lateral_offset_m",
+                o,
+                -1000.0,
+                1000.0,
+                "an offset in -1000..1000 m",
+            )?;
+        }
+        if let Some(t) = c.temp_c {
+            range(
+                "temp_c",
+                t,
+                -273.15,
+                2000.0,
+                "a temperature in -273.15..2000 °C",
+            )?;
+        }
+        if let Some(u) = &c.u {
+            for &v in u {
+                range("u", v, 0.0, 1.0, "confidences in 0..1")?;
+            }
+        }
+        let ts_us = ts.timestamp_micros();
+        Ok(KeyFields {
+            ts,
+            ts_us,
+            object: c.object.into_owned(),
+            class: c.class.into_owned(),
+            lat: c.lat,
+            lon: c.lon,
+        })
+    }
+}
+
+/// Parses an RFC 3339 time given on the command line or in a query.
+pub fn parse_time(s: &str) -> Result<DateTime<Utc>, RecordError> {
+    DateTime::parse_from_rfc3339(s)
+        .map(|t| t.with_timezone(&Utc))
+        .map_err(|_| RecordError::Time(s.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LINE: &str = r#"{"ts":"2026-01-15T08:00:00.100Z","frame":1,"object":"obj-00007","class":"car","score":0.91,"lat":40.7501234,"lon":-73.9833456,"speed_mps":12.3,"heading_deg":29.4,"lane":"L1","lane_index":1,"lateral_offset_m":-0.31,"temp_c":21.4,"u":[0.71,0.66,0.93,0.58],"vendor":{"x":1}}"#;
+
+    #[test]
+    fn parses_the_workload_schema_and_keeps_extra_fields() {
+        let r = Record::from_line(LINE).unwrap();
+        assert_eq!(r.object, "obj-00007");
+        assert_eq!(r.u.as_deref(), Some(&[0.71, 0.66, 0.93, 0.58][..]));
+        assert_eq!(r.extra["vendor"]["x"], 1);
+        let k = KeyFields::parse(LINE).unwrap();
+        assert_eq!(k.ts_us, 1_768_464_000_100_000);
+    }
+
+    #[test]
+    fn offsets_are_normalised_to_utc() {
+        let a = KeyFields::parse(
+            r#"{"ts":"2026-01-15T09:00:00+01:00","object":"a","class":"car","lat":1,"lon":2}"#,
+        )
+        .unwrap();
+        let b = KeyFields::parse(
+            r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2}"#,
+        )
+        .unwrap();
+        assert_eq!(a.ts_us, b.ts_us);
+    }
+
+    #[test]
+    fn bad_records_get_clear_reasons() {
+        let cases = [
+            (
+                r#"{"object":"a","class":"car","lat":1,"lon":2}"#,
+                "missing required field `ts`",
+            ),
+            (
+                r#"{"ts":"yesterday","object":"a","class":"car","lat":1,"lon":2}"#,
+                "field `ts` is `yesterday`",
+            ),
+            (
+                r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":91,"lon":2}"#,
+                "field `lat` is 91",
+            ),
+            (
+                r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2,"speed_mps":"fast"}"#,
+                "invalid type",
+            ),
+            (
+                r#"{"ts":"2026-01-15T08:00:00Z","object":"","class":"car","lat":1,"lon":2}"#,
+                "field `object` must be",
+            ),
+            (
+                r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2,"u":[1.5]}"#,
+                "field `u` is 1.5",
+            ),
+            ("{\"ts\":", "EOF"),
+        ];
+        for (line, want) in cases {
+            let err = KeyFields::parse(line).unwrap_err().to_string();
+            assert!(err.contains(want), "{line}: got `{err}`, want `{want}`");
+        }
+    }
+}
