@@ -1,0 +1,171 @@
+//! The ONNX path: tiny generated models (`scripts/make_tiny_onnx.py`) test the YOLOv5, YOLOv8
+//! and Faster R-CNN decoders against detections decoded independently in numpy; the shipped
+//! CenterNet model must find the bus and the pedestrians on `bus.jpg`; a corrupt model, a
+//! wrong input shape and classes that do not fit give clear errors. Without ONNX Runtime (or
+//! without `bus.jpg`) each test prints a loud `skipped:` line naming the command that fixes it.
+#![cfg(feature = "onnx")]
+
+use image::{Rgb, RgbImage};
+use roadctx_fusion::detect::onnx::{find_runtime, OnnxDetector};
+use roadctx_fusion::detect::{Detector, ObjectClass};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+fn fixtures() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx")
+}
+
+/// Writes straight to the process's stderr, past the test harness's capture, so a skip is seen.
+fn loud(msg: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "\n{msg}\n");
+}
+
+fn runtime_or_skip(test: &str) -> bool {
+    match find_runtime() {
+        Ok(_) => true,
+        Err(e) if std::env::var_os("ROADCTX_REQUIRE_ONNX").is_some() => {
+            panic!("{test}: ROADCTX_REQUIRE_ONNX is set but {e}")
+        }
+        Err(e) => {
+            loud(&format!(
+                "*** skipped: {test}: {e}\n*** fix: export ORT_DYLIB_PATH=\"$(scripts/install_onnxruntime.sh)\""
+            ));
+            false
+        }
+    }
+}
+
+fn check_against_expected(model: &str, key: &str) {
+    let exp: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixtures().join("expected.json")).unwrap())
+            .unwrap();
+    let e = &exp[key];
+    let (fw, fh) = (
+        e["frame"][0].as_u64().unwrap() as u32,
+        e["frame"][1].as_u64().unwrap() as u32,
+    );
+    let mut det = OnnxDetector::from_config_file(&fixtures().join(model)).unwrap();
+    let img = RgbImage::from_pixel(fw, fh, Rgb([90, 120, 150]));
+    let got = det.detect(&img).unwrap();
+    let want = e["detections"].as_array().unwrap();
+    assert_eq!(got.len(), want.len(), "{key}: {got:?}");
+    for (g, w) in got.iter().zip(want) {
+        let b: Vec<f64> = w["bbox"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let gb = [g.bbox.x1, g.bbox.y1, g.bbox.x2, g.bbox.y2];
+        for k in 0..4 {
+            assert!(
+                (gb[k] - b[k]).abs() < 1e-4,
+                "{key}: coord {k}: {} vs {}",
+                gb[k],
+                b[k]
+            );
+        }
+        assert!(
+            (g.score - w["score"].as_f64().unwrap()).abs() < 1e-6,
+            "{key}: score {}",
+            g.score
+        );
+        assert_eq!(g.source_class, w["class_index"].as_i64().unwrap(), "{key}");
+    }
+}
+
+#[test]
+fn yolov5_head_decodes_like_numpy() {
+    if !runtime_or_skip("yolov5_head_decodes_like_numpy") {
+        return;
+    }
+    check_against_expected("yolov5_tiny.json", "yolov5");
+}
+
+#[test]
+fn yolov8_head_decodes_like_numpy() {
+    if !runtime_or_skip("yolov8_head_decodes_like_numpy") {
+        return;
+    }
+    check_against_expected("yolov8_tiny.json", "yolov8");
+}
+
+#[test]
+fn faster_rcnn_outputs_decode_like_numpy_and_map_classes() {
+    if !runtime_or_skip("faster_rcnn_outputs_decode_like_numpy_and_map_classes") {
+        return;
+    }
+    check_against_expected("frcnn_tiny.json", "frcnn");
+    let mut det = OnnxDetector::from_config_file(&fixtures().join("frcnn_tiny.json")).unwrap();
+    let got = det.detect(&RgbImage::new(80, 60)).unwrap();
+    assert_eq!(got[0].class, Some(ObjectClass::Pedestrian));
+    assert_eq!(got[1].class, Some(ObjectClass::Car));
+}
+
+#[test]
+fn bad_models_and_configs_give_clear_errors() {
+    if !runtime_or_skip("bad_models_and_configs_give_clear_errors") {
+        return;
+    }
+    let e = OnnxDetector::from_config_file(&fixtures().join("corrupt.json"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("corrupt.onnx") && e.contains("cannot load the model"),
+        "{e}"
+    );
+    let e = OnnxDetector::from_config_file(&fixtures().join("wrong_shape.json"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("has shape [1, 3, 32, 64]") && e.contains("[1, 32, 64, 3]"),
+        "{e}"
+    );
+    let mut d = OnnxDetector::from_config_file(&fixtures().join("wrong_classes.json")).unwrap();
+    let e = d.detect(&RgbImage::new(100, 100)).unwrap_err().to_string();
+    assert!(e.contains("does not fit") && e.contains("2 classes"), "{e}");
+    let e = OnnxDetector::from_config_file(Path::new("no/such/config.json"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no/such/config.json"), "{e}");
+}
+
+#[test]
+fn centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg() {
+    if !runtime_or_skip("centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg") {
+        return;
+    }
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let img_path = root.join("fusion/tests/downloads/bus.jpg");
+    if !img_path.is_file() {
+        loud(&format!(
+            "*** skipped: centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg: `{}` is missing\n*** fix: scripts/fetch_test_image.sh",
+            img_path.display()
+        ));
+        return;
+    }
+    let img = roadctx_fusion::detect::load_rgb(&img_path).unwrap();
+    let mut det =
+        OnnxDetector::from_config_file(&root.join("models/centernet-mobilenetv3-coco.json"))
+            .unwrap();
+    let got = det.detect(&img).unwrap();
+    // the model's known output on this photo (models/…PROVENANCE.md): 3 people and the bus
+    let want = [
+        (ObjectClass::Pedestrian, [45.0, 395.0, 223.0, 905.0]),
+        (ObjectClass::Pedestrian, [684.0, 375.0, 810.0, 878.0]),
+        (ObjectClass::Pedestrian, [223.0, 406.0, 342.0, 864.0]),
+        (ObjectClass::Bus, [20.0, 226.0, 791.0, 758.0]),
+    ];
+    for (cls, b) in want {
+        let gt = roadctx_fusion::boxes::BoxXyxy::new(b[0], b[1], b[2], b[3]);
+        let best = got
+            .iter()
+            .filter(|d| d.class == Some(cls))
+            .map(|d| {
+                roadctx_fusion::boxes::iou(&d.bbox, &gt, roadctx_fusion::boxes::IouConvention::Coco)
+            })
+            .fold(0.0, f64::max);
+        assert!(best > 0.9, "{cls} at {b:?}: best IoU {best}; got {got:#?}");
+    }
+}
