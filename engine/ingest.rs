@@ -113,12 +113,12 @@ pub enum IngestError {
 }
 
 /// Opens a source: `-` is stdin, a `.gz` name (or gzip magic bytes) is decompressed.
-pub fn open_source(name: &str) -> Result<Box<dyn BufRead>, IngestError> {
+pub fn open_source(name: &str) -> Result<Box<dyn BufRead + Send>, IngestError> {
     let io = |e: std::io::Error| IngestError::Io {
         source_name: name.to_string(),
         reason: e.to_string(),
     };
-    let raw: Box<dyn Read> = if name == "-" {
+    let raw: Box<dyn Read + Send> = if name == "-" {
         Box::new(std::io::stdin())
     } else {
         Box::new(std::fs::File::open(Path::new(name)).map_err(io)?)
@@ -207,85 +207,147 @@ fn memchr_nl(b: &[u8]) -> Option<usize> {
     b.iter().position(|&c| c == b'\n')
 }
 
+/// One batch of parsed lines, handed from the parsing thread to the writer.
+struct Chunk {
+    records: Vec<NewRecord>,
+    rejections: Vec<Rejection>,
+    lines: u64,
+    bytes_read: u64,
+}
+
 /// Ingests one source into the store, reporting rejections and flushes through `progress`.
+///
+/// Lines are read and validated on a second thread while the previous batch is written,
+/// so parsing and the store's work overlap; reports still come in input order.
 pub fn ingest_source(
     store: &Store,
     source: &str,
-    reader: impl BufRead,
+    reader: impl BufRead + Send,
     opts: &IngestOptions,
     summary: &mut IngestSummary,
     progress: &mut dyn FnMut(Progress<'_>),
 ) -> Result<(), IngestError> {
-    let io = |e: std::io::Error| IngestError::Io {
-        source_name: source.to_string(),
-        reason: e.to_string(),
-    };
-    let mut lines = Lines::new(reader);
     let batch_size = opts.batch.max(1);
-    let mut batch: Vec<NewRecord> = Vec::with_capacity(batch_size);
-    let mut held: Vec<NewRecord> = Vec::new();
-    let mut bad = 0u64;
-    let mut read = 0u64;
-    while let Some(item) = lines.next_line().map_err(io)? {
+    let (tx, rx) = std::sync::mpsc::sync_channel::<std::io::Result<Chunk>>(2);
+    std::thread::scope(|scope| {
+        scope.spawn(move || parse_chunks(reader, source, batch_size, tx));
+        let mut held: Vec<NewRecord> = Vec::new();
+        let mut bad = 0u64;
+        let mut read = 0u64;
+        let mut bytes_read = 0u64;
+        // Keep draining the channel after an error so the parsing thread can end.
+        let mut failure: Option<IngestError> = None;
+        for chunk in rx {
+            if failure.is_some() {
+                continue;
+            }
+            let mut chunk = match chunk {
+                Ok(c) => c,
+                Err(e) => {
+                    failure = Some(IngestError::Io {
+                        source_name: source.to_string(),
+                        reason: e.to_string(),
+                    });
+                    continue;
+                }
+            };
+            read += chunk.lines;
+            summary.lines += chunk.lines;
+            bytes_read = chunk.bytes_read;
+            bad += chunk.rejections.len() as u64;
+            for r in &chunk.rejections {
+                if !opts.strict {
+                    summary.rejected += 1;
+                }
+                progress(Progress::Rejected(r));
+            }
+            if opts.strict {
+                held.append(&mut chunk.records);
+                continue;
+            }
+            if !chunk.records.is_empty() {
+                if let Err(e) = write(store, &mut chunk.records, summary) {
+                    failure = Some(e);
+                    continue;
+                }
+                progress(Progress::Flushed {
+                    accepted: summary.accepted,
+                    bytes_read,
+                });
+            }
+        }
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        if opts.strict {
+            if bad > 0 {
+                summary.rejected += read;
+                progress(Progress::StrictRefused {
+                    source,
+                    bad_lines: bad,
+                });
+                return Ok(());
+            }
+            for chunk in held.chunks(batch_size) {
+                let mut batch = chunk.to_vec();
+                write(store, &mut batch, summary)?;
+                progress(Progress::Flushed {
+                    accepted: summary.accepted,
+                    bytes_read,
+                });
+            }
+        }
+        Ok(())
+    })
+}
+
+/// The parsing side of [`ingest_source`]: reads lines, validates them, sends batches.
+fn parse_chunks(
+    reader: impl BufRead,
+    source: &str,
+    batch_size: usize,
+    tx: std::sync::mpsc::SyncSender<std::io::Result<Chunk>>,
+) {
+    let mut lines = Lines::new(reader);
+    let fresh = || Chunk {
+        records: Vec::with_capacity(batch_size),
+        rejections: Vec::new(),
+        lines: 0,
+        bytes_read: 0,
+    };
+    let mut chunk = fresh();
+    loop {
+        let item = match lines.next_line() {
+            Ok(Some(item)) => item,
+            Ok(None) => break,
+            Err(e) => {
+                let _ = tx.send(Err(e));
+                return;
+            }
+        };
         let parsed = match item {
             Ok(l) if l.trim().is_empty() => continue,
             Ok(l) => NewRecord::from_line(l).map_err(LineError::from),
             Err(e) => Err(e),
         };
-        read += 1;
-        summary.lines += 1;
+        chunk.lines += 1;
         match parsed {
-            Ok(r) if opts.strict => held.push(r),
-            Ok(r) => {
-                batch.push(r);
-                if batch.len() >= batch_size {
-                    write(store, &mut batch, summary)?;
-                    progress(Progress::Flushed {
-                        accepted: summary.accepted,
-                        bytes_read: lines.bytes_read,
-                    });
-                }
-            }
-            Err(reason) => {
-                bad += 1;
-                let r = Rejection {
-                    source: source.to_string(),
-                    line: lines.line_no,
-                    reason,
-                };
-                if !opts.strict {
-                    summary.rejected += 1;
-                }
-                progress(Progress::Rejected(&r));
+            Ok(r) => chunk.records.push(r),
+            Err(reason) => chunk.rejections.push(Rejection {
+                source: source.to_string(),
+                line: lines.line_no,
+                reason,
+            }),
+        }
+        if chunk.records.len() >= batch_size {
+            chunk.bytes_read = lines.bytes_read;
+            if tx.send(Ok(std::mem::replace(&mut chunk, fresh()))).is_err() {
+                return;
             }
         }
     }
-    if opts.strict {
-        if bad > 0 {
-            summary.rejected += read;
-            progress(Progress::StrictRefused {
-                source,
-                bad_lines: bad,
-            });
-            return Ok(());
-        }
-        for chunk in held.chunks(batch_size) {
-            batch.extend_from_slice(chunk);
-            write(store, &mut batch, summary)?;
-            progress(Progress::Flushed {
-                accepted: summary.accepted,
-                bytes_read: lines.bytes_read,
-            });
-        }
-    }
-    if !batch.is_empty() {
-        write(store, &mut batch, summary)?;
-        progress(Progress::Flushed {
-            accepted: summary.accepted,
-            bytes_read: lines.bytes_read,
-        });
-    }
-    Ok(())
+    chunk.bytes_read = lines.bytes_read;
+    let _ = tx.send(Ok(chunk));
 }
 
 fn write(

@@ -1,28 +1,39 @@
 //! The embedded context store: fused records, their indexes and fired events on disk.
 //!
 //! This is the only module that talks to sled. Layout, decided by measurement (see
-//! BENCHMARKS.md): records are grouped into *blocks*, one per object per time bucket
-//! (default 1 s), in one compact binary value that keeps the original JSON line of every
-//! record. One tree `data` holds, under one-byte prefixes,
+//! BENCHMARKS.md): the records of one flushed batch that fall into one time bucket
+//! (default 1 s) form one *block*, a compact binary value ([`block`]) that keeps the
+//! original JSON line of every record. One tree `data` holds, under one-byte prefixes,
 //!
 //! | prefix | key | value |
 //! |---|---|---|
-//! | `r` | bucket start (µs, big-endian, sign-flipped) · object · `0` | the block |
-//! | `o` | object · `0` · bucket | empty (object index) |
-//! | `c` | class · `0` · bucket · object · `0` | empty (class index) |
-//! | `g` | spatial cell (lat, lon in 0.001° steps) · bucket · object · `0` | empty |
+//! | `r` | bucket · seq | the block |
+//! | `o` | object · `0` · bucket · seq | positions of the object's records in the block |
+//! | `c` | class · `0` · bucket · seq | positions of the class's records |
+//! | `g` | spatial cell (0.001° lat, lon) · bucket · seq | positions of the records in the cell |
 //!
-//! so a time range is one ordered scan of `r` keys, and a block and its index entries are
-//! written in one atomic batch. Counters (records, bytes) live in the same tree under
-//! `\0`-prefixed keys, updated in the same batch. `events` holds fired events by time and
-//! by id; `meta` holds the schema version, checked at open.
+//! (bucket = bucket start in µs, big-endian with the sign flipped; seq = a store-wide
+//! sequence number), so a time range is one ordered scan of `r` keys, indexes are at block
+//! granularity with record positions, and a block and its index entries are written in one
+//! atomic batch. Counters (records, bytes) live under `\0`-prefixed keys in the same batch.
+//! `events` holds fired events by time and by id; `meta` the schema version, checked at open.
 //!
-//! Durability: [`Store::put_batch`] returns only after sled has flushed the batch to disk;
-//! a record counts as accepted from then on. Re-ingesting an identical record (same time,
-//! object and line) is a no-op; records arriving out of order land in their block in order.
+//! Durability: [`Store::put_batch`] returns only after sled has flushed the batch; a record
+//! counts as accepted from then on. Re-ingesting an identical record (same time, object and
+//! line) is a no-op: each batch is checked against the records already stored in its
+//! buckets (a fingerprint cache of recent buckets, verified byte for byte on a hit).
+//! Records arriving out of order land in their own bucket and query in order.
 
-use std::collections::{BTreeMap, BTreeSet, VecDeque};
+pub mod block;
+
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
+use std::hash::BuildHasherDefault;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use block::{
+    cell_of, cell_prefix, dec_i64, enc_i64, named_prefix, with_id, Block, BlockId, EntryRef,
+};
 
 use crate::record::KeyFields;
 
@@ -30,11 +41,10 @@ use crate::record::KeyFields;
 pub const SCHEMA_VERSION: u32 = 1;
 /// Default time bucket of a block, in microseconds.
 pub const DEFAULT_BUCKET_US: i64 = 1_000_000;
-/// Spatial cell size of the geo index, in degrees of latitude and longitude.
-pub const CELL_DEG: f64 = 0.001;
 /// A near query that would scan more cells than this falls back to a time scan.
 const MAX_CELLS: usize = 1024;
-const BLOCK_VERSION: u8 = 1;
+/// Buckets whose fingerprints are kept in memory for duplicate checks.
+const CACHED_BUCKETS: usize = 64;
 const K_RECORDS: &[u8] = b"\0records";
 const K_BYTES: &[u8] = b"\0bytes";
 const K_SCHEMA: &[u8] = b"schema_version";
@@ -244,6 +254,8 @@ pub struct Store {
     events: sled::Tree,
     path: PathBuf,
     bucket_us: i64,
+    /// Fingerprints of the records of recently written buckets; also the writer lock.
+    recent: Arc<Mutex<Recent>>,
 }
 
 impl std::fmt::Debug for Store {
@@ -338,6 +350,7 @@ impl Store {
             events,
             path: path.to_path_buf(),
             bucket_us,
+            recent: Arc::default(),
         })
     }
 
@@ -353,64 +366,98 @@ impl Store {
     /// Writes a batch of records and their index entries atomically, then flushes:
     /// when this returns `Ok`, every record of the batch is durable.
     pub fn put_batch(&self, records: &[NewRecord]) -> Result<BatchStats, WriteError> {
-        let mut groups: BTreeMap<(i64, &str), Vec<BlockEntry>> = BTreeMap::new();
+        let mut recent = self
+            .recent
+            .lock()
+            .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
+        let mut by_bucket: BTreeMap<i64, Vec<&NewRecord>> = BTreeMap::new();
         for r in records {
-            groups
-                .entry((self.bucket_of(r.key.ts_us), r.key.object.as_str()))
+            by_bucket
+                .entry(self.bucket_of(r.key.ts_us))
                 .or_default()
-                .push(BlockEntry {
-                    ts_us: r.key.ts_us,
-                    lat: r.key.lat,
-                    lon: r.key.lon,
-                    class: r.key.class.clone(),
-                    line: r.line.clone(),
-                });
+                .push(r);
         }
         let mut batch = sled::Batch::default();
         let mut stats = BatchStats::default();
-        let mut delta_bytes: i64 = 0;
-        for ((bucket, object), mut fresh) in groups {
-            let rkey = record_key(bucket, object);
-            let (mut entries, old_len) = match self.data.get(&rkey).map_err(w)? {
-                Some(v) => (
-                    decode_block(&v).map_err(WriteError::Corrupt)?,
-                    v.len() as i64,
-                ),
-                None => (Vec::new(), 0),
-            };
-            let before = entries.len();
-            let offered = fresh.len();
-            entries.append(&mut fresh);
-            entries.sort_by(|a, b| a.ts_us.cmp(&b.ts_us).then_with(|| a.line.cmp(&b.line)));
-            entries.dedup_by(|a, b| a.ts_us == b.ts_us && a.line == b.line);
-            let added = entries.len() - before;
-            stats.inserted += added as u64;
-            stats.duplicates += (offered - added) as u64;
-            if added == 0 {
+        let mut bytes = 0u64;
+        let mut fresh_prints: Vec<(i64, u64, BlockId, u32)> = Vec::new();
+        for (bucket, recs) in by_bucket {
+            recent.load(self, bucket)?;
+            let mut kept: Vec<EntryRef<'_>> = Vec::with_capacity(recs.len());
+            let mut seen_here: FpMap<Vec<usize>> = FpMap::default();
+            for r in recs {
+                let e = EntryRef {
+                    ts_us: r.key.ts_us,
+                    lat: r.key.lat,
+                    lon: r.key.lon,
+                    object: &r.key.object,
+                    class: &r.key.class,
+                    line: &r.line,
+                };
+                let fp = fingerprint(&e);
+                let dup_here = seen_here
+                    .get(&fp)
+                    .is_some_and(|v| v.iter().any(|&i| same(&kept[i], &e)));
+                if dup_here || recent.contains(self, bucket, fp, &e)? {
+                    stats.duplicates += 1;
+                    continue;
+                }
+                seen_here.entry(fp).or_default().push(kept.len());
+                kept.push(e);
+            }
+            if kept.is_empty() {
                 continue;
             }
-            let value = encode_block(&entries);
-            delta_bytes += value.len() as i64 - old_len;
-            let classes: BTreeSet<&str> = entries.iter().map(|e| e.class.as_str()).collect();
-            let cells: BTreeSet<(u32, u32)> =
-                entries.iter().map(|e| cell_of(e.lat, e.lon)).collect();
-            batch.insert(rkey, value);
-            batch.insert(object_key(object, bucket), &[] as &[u8]);
-            for c in classes {
-                batch.insert(class_key(c, bucket, object), &[] as &[u8]);
+            kept.sort_by(|a, b| {
+                (a.ts_us, a.object, a.line)
+                    .partial_cmp(&(b.ts_us, b.object, b.line))
+                    .unwrap_or(std::cmp::Ordering::Equal)
+            });
+            let id = BlockId {
+                bucket,
+                seq: self.db.generate_id().map_err(w)?,
+            };
+            let mut objects: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
+            let mut classes: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
+            let mut cells: BTreeMap<(u32, u32), Vec<u32>> = BTreeMap::new();
+            for (i, e) in kept.iter().enumerate() {
+                let i = i as u32;
+                objects.entry(e.object).or_default().push(i);
+                classes.entry(e.class).or_default().push(i);
+                cells.entry(cell_of(e.lat, e.lon)).or_default().push(i);
+                fresh_prints.push((bucket, fingerprint(e), id, i));
             }
-            for c in cells {
-                batch.insert(cell_key(c, bucket, object), &[] as &[u8]);
+            let value = block::encode(&kept);
+            bytes += value.len() as u64;
+            stats.inserted += kept.len() as u64;
+            batch.insert(with_id(vec![b'r'], id), value);
+            for (o, p) in objects {
+                batch.insert(
+                    with_id(named_prefix(b'o', o), id),
+                    block::encode_positions(&p),
+                );
+            }
+            for (c, p) in classes {
+                batch.insert(
+                    with_id(named_prefix(b'c', c), id),
+                    block::encode_positions(&p),
+                );
+            }
+            for (c, p) in cells {
+                batch.insert(with_id(cell_prefix(c), id), block::encode_positions(&p));
             }
         }
         if stats.inserted > 0 {
             let recs = self.counter(K_RECORDS).map_err(w)? + stats.inserted;
-            let bytes = (self.counter(K_BYTES).map_err(w)? as i64 + delta_bytes).max(0) as u64;
+            let b = self.counter(K_BYTES).map_err(w)? + bytes;
             batch.insert(K_RECORDS, &recs.to_be_bytes());
-            batch.insert(K_BYTES, &bytes.to_be_bytes());
+            batch.insert(K_BYTES, &b.to_be_bytes());
             self.data.apply_batch(batch).map_err(w)?;
         }
         self.db.flush().map_err(w)?;
+        for (bucket, fp, id, pos) in fresh_prints {
+            recent.add(bucket, fp, id, pos);
+        }
         Ok(stats)
     }
 
@@ -428,7 +475,7 @@ impl Store {
         Ok(StoreStats {
             records: self.counter(K_RECORDS).map_err(q)?,
             record_bytes: self.counter(K_BYTES).map_err(q)?,
-            events: (self.events.scan_prefix(b"i").count()) as u64,
+            events: self.events.scan_prefix(b"i").count() as u64,
             disk_bytes: self.db.size_on_disk().map_err(q)?,
         })
     }
@@ -441,10 +488,11 @@ impl Store {
             }
         }
         if let Some(n) = &query.near {
-            if !(n.radius_m.is_finite() && n.radius_m >= 0.0)
-                || !(-90.0..=90.0).contains(&n.lat)
-                || !(-180.0..=180.0).contains(&n.lon)
-            {
+            let ok = n.radius_m.is_finite()
+                && n.radius_m >= 0.0
+                && (-90.0..=90.0).contains(&n.lat)
+                && (-180.0..=180.0).contains(&n.lon);
+            if !ok {
                 return Err(QueryError::Invalid(
                     "`near` needs a latitude in -90..90, a longitude in -180..180 and a radius ≥ 0 m".into(),
                 ));
@@ -455,44 +503,43 @@ impl Store {
             .to_us
             .map(|t| self.bucket_of(t.saturating_sub(1)))
             .unwrap_or(i64::MAX);
-        let source = if let Some(obj) = &query.object {
-            let mut lo = b"o".to_vec();
-            lo.extend_from_slice(obj.as_bytes());
-            lo.push(0);
-            let prefix_len = lo.len();
-            let mut hi = lo.clone();
-            lo.extend_from_slice(&enc_i64(from_b));
-            hi.extend_from_slice(&enc_i64(to_b));
-            let mut keys = Vec::new();
-            for k in self.data.range(lo..=hi) {
-                let (k, _) = k.map_err(q)?;
-                let b = k
-                    .get(prefix_len..prefix_len + 8)
-                    .and_then(dec_i64)
-                    .ok_or_else(|| corrupt("object index"))?;
-                keys.push((b, obj.clone()));
-            }
-            Source::Keys(keys.into())
+        let mut picked: Option<BTreeMap<BlockId, BTreeSet<u32>>> = None;
+        if let Some(obj) = &query.object {
+            picked = Some(self.index(&named_prefix(b'o', obj), from_b, to_b)?);
         } else if let Some(cells) = query.near.as_ref().and_then(cells_covering) {
-            let mut set = BTreeSet::new();
+            let mut all = BTreeMap::new();
             for c in cells {
-                self.collect_index(&cell_prefix(c), from_b, to_b, &mut set)?;
+                for (id, p) in self.index(&cell_prefix(c), from_b, to_b)? {
+                    all.entry(id).or_insert_with(BTreeSet::new).extend(p);
+                }
             }
-            Source::Keys(set.into_iter().collect())
+            picked = Some(all);
         } else if let Some(class) = &query.class {
-            let mut p = b"c".to_vec();
-            p.extend_from_slice(class.as_bytes());
-            p.push(0);
-            let mut set = BTreeSet::new();
-            self.collect_index(&p, from_b, to_b, &mut set)?;
-            Source::Keys(set.into_iter().collect())
-        } else {
-            let mut lo = b"r".to_vec();
-            lo.extend_from_slice(&enc_i64(from_b));
-            let mut hi = b"r".to_vec();
-            hi.extend_from_slice(&enc_i64(to_b));
-            hi.push(0xff);
-            Source::Scan(Box::new(self.data.range(lo..=hi)))
+            picked = Some(self.index(&named_prefix(b'c', class), from_b, to_b)?);
+        }
+        let source = match picked {
+            Some(m) => Source::Keys(
+                m.into_iter()
+                    .map(|(id, p)| (id, Some(p.into_iter().collect())))
+                    .collect(),
+            ),
+            None => {
+                let lo = with_id(
+                    vec![b'r'],
+                    BlockId {
+                        bucket: from_b,
+                        seq: 0,
+                    },
+                );
+                let hi = with_id(
+                    vec![b'r'],
+                    BlockId {
+                        bucket: to_b,
+                        seq: u64::MAX,
+                    },
+                );
+                Source::Scan(Box::new(self.data.range(lo..=hi)))
+            }
         };
         Ok(QueryIter {
             store: self.clone(),
@@ -505,49 +552,62 @@ impl Store {
         })
     }
 
-    /// Collects (bucket, object) pairs from an index whose keys are `prefix · bucket · object · 0`.
-    fn collect_index(
+    /// Reads an index whose keys are `prefix · bucket · seq` for buckets in `from_b..=to_b`.
+    fn index(
         &self,
         prefix: &[u8],
         from_b: i64,
         to_b: i64,
-        set: &mut BTreeSet<(i64, String)>,
-    ) -> Result<(), QueryError> {
-        let mut lo = prefix.to_vec();
-        lo.extend_from_slice(&enc_i64(from_b));
-        let mut hi = prefix.to_vec();
-        hi.extend_from_slice(&enc_i64(to_b));
-        hi.push(0xff);
-        for k in self.data.range(lo..=hi) {
-            let (k, _) = k.map_err(q)?;
-            let rest = k.get(prefix.len()..).ok_or_else(|| corrupt("index key"))?;
-            let b = rest
-                .get(..8)
-                .and_then(dec_i64)
+    ) -> Result<BTreeMap<BlockId, BTreeSet<u32>>, QueryError> {
+        let lo = with_id(
+            prefix.to_vec(),
+            BlockId {
+                bucket: from_b,
+                seq: 0,
+            },
+        );
+        let hi = with_id(
+            prefix.to_vec(),
+            BlockId {
+                bucket: to_b,
+                seq: u64::MAX,
+            },
+        );
+        let mut out = BTreeMap::new();
+        for item in self.data.range(lo..=hi) {
+            let (k, v) = item.map_err(q)?;
+            let id = k
+                .get(prefix.len()..)
+                .and_then(BlockId::from_bytes)
                 .ok_or_else(|| corrupt("index key"))?;
-            let obj = rest
-                .get(8..rest.len().saturating_sub(1))
-                .ok_or_else(|| corrupt("index key"))?;
-            set.insert((b, String::from_utf8_lossy(obj).into_owned()));
+            let pos = block::decode_positions(&v).map_err(QueryError::Corrupt)?;
+            out.entry(id).or_insert_with(BTreeSet::new).extend(pos);
         }
-        Ok(())
+        Ok(out)
     }
 
-    fn block(&self, bucket: i64, object: &str) -> Result<Vec<BlockEntry>, QueryError> {
-        match self.data.get(record_key(bucket, object)).map_err(q)? {
-            Some(v) => decode_block(&v).map_err(QueryError::Corrupt),
-            None => Ok(Vec::new()),
+    /// Ids and bytes of the blocks of one bucket.
+    fn blocks_of_bucket(&self, bucket: i64) -> Result<Vec<(BlockId, sled::IVec)>, sled::Error> {
+        let mut p = vec![b'r'];
+        p.extend_from_slice(&enc_i64(bucket));
+        let mut out = Vec::new();
+        for item in self.data.scan_prefix(p) {
+            let (k, v) = item?;
+            if let Some(id) = k.get(1..).and_then(BlockId::from_bytes) {
+                out.push((id, v));
+            }
         }
+        Ok(out)
     }
 
     /// Removes whole blocks by age (relative to `now_us`) and then by size, oldest first,
-    /// with their index entries; each removal is one atomic range delete, flushed.
+    /// with their index entries; each step is one atomic batch, flushed.
     pub fn retain(&self, policy: &Retention, now_us: i64) -> Result<RetentionStats, WriteError> {
         let mut stats = RetentionStats::default();
         if let Some(age) = policy.max_age_us {
             let cutoff = self.bucket_of(now_us.saturating_sub(age));
             loop {
-                let removed = self.remove_oldest(|bucket, _| bucket < cutoff, 256)?;
+                let removed = self.remove_oldest(|id, _| id.bucket < cutoff, 256)?;
                 stats.blocks += removed.blocks;
                 stats.records += removed.records;
                 if removed.blocks == 0 {
@@ -556,8 +616,12 @@ impl Store {
             }
         }
         if let Some(cap) = policy.max_bytes {
-            while self.counter(K_BYTES).map_err(w)? > cap {
-                let excess = self.counter(K_BYTES).map_err(w)? - cap;
+            loop {
+                let held = self.counter(K_BYTES).map_err(w)?;
+                if held <= cap {
+                    break;
+                }
+                let excess = held - cap;
                 let mut freed = 0u64;
                 let removed = self.remove_oldest(
                     |_, len| {
@@ -577,47 +641,47 @@ impl Store {
         Ok(stats)
     }
 
-    /// Removes up to `max` of the oldest blocks while `keep_going(bucket, value_len)` says so.
+    /// Removes up to `max` of the oldest blocks while `keep_going(id, value_len)` says so.
     fn remove_oldest(
         &self,
-        mut keep_going: impl FnMut(i64, usize) -> bool,
+        mut keep_going: impl FnMut(BlockId, usize) -> bool,
         max: usize,
     ) -> Result<RetentionStats, WriteError> {
+        let mut recent = self
+            .recent
+            .lock()
+            .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
         let mut batch = sled::Batch::default();
         let mut stats = RetentionStats::default();
         let mut bytes = 0u64;
         for item in self.data.scan_prefix(b"r").take(max) {
             let (k, v) = item.map_err(w)?;
-            let bucket = k
-                .get(1..9)
-                .and_then(dec_i64)
+            let id = k
+                .get(1..)
+                .and_then(BlockId::from_bytes)
                 .ok_or_else(|| WriteError::Corrupt("record key".into()))?;
-            if !keep_going(bucket, v.len()) {
+            if !keep_going(id, v.len()) {
                 break;
             }
-            let object = k
-                .get(9..k.len().saturating_sub(1))
-                .ok_or_else(|| WriteError::Corrupt("record key".into()))?;
-            let object = String::from_utf8_lossy(object).into_owned();
-            let entries = decode_block(&v).map_err(WriteError::Corrupt)?;
-            for c in entries
-                .iter()
-                .map(|e| e.class.as_str())
-                .collect::<BTreeSet<_>>()
-            {
-                batch.remove(class_key(c, bucket, &object));
+            let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
+            let mut names = BTreeSet::new();
+            let mut cells = BTreeSet::new();
+            for e in blk.entries() {
+                let e = e.map_err(WriteError::Corrupt)?;
+                names.insert((b'o', e.object));
+                names.insert((b'c', e.class));
+                cells.insert(cell_of(e.lat, e.lon));
             }
-            for c in entries
-                .iter()
-                .map(|e| cell_of(e.lat, e.lon))
-                .collect::<BTreeSet<_>>()
-            {
-                batch.remove(cell_key(c, bucket, &object));
+            for (p, n) in names {
+                batch.remove(with_id(named_prefix(p, n), id));
             }
-            batch.remove(object_key(&object, bucket));
+            for c in cells {
+                batch.remove(with_id(cell_prefix(c), id));
+            }
             batch.remove(k);
+            recent.forget(id.bucket);
             stats.blocks += 1;
-            stats.records += entries.len() as u64;
+            stats.records += blk.len() as u64;
             bytes += v.len() as u64;
         }
         if stats.blocks > 0 {
@@ -697,8 +761,122 @@ fn corrupt(what: &str) -> QueryError {
     QueryError::Corrupt(format!("malformed {what}"))
 }
 
+/// Map keyed by fingerprints, which are already well mixed: no second hash.
+type FpMap<V> = HashMap<u64, V, BuildHasherDefault<IdentityHasher>>;
+
+/// Passes a `u64` key through unchanged.
+#[derive(Default)]
+struct IdentityHasher(u64);
+
+impl std::hash::Hasher for IdentityHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 << 8) | u64::from(b);
+        }
+    }
+    fn write_u64(&mut self, n: u64) {
+        self.0 = n;
+    }
+}
+
+/// Fingerprints of the records in recently written buckets, for duplicate checks.
+#[derive(Default)]
+struct Recent {
+    buckets: HashMap<i64, FpMap<Vec<(BlockId, u32)>>>,
+    order: VecDeque<i64>,
+}
+
+impl Recent {
+    /// Makes sure the fingerprints of `bucket` are loaded (from disk when not cached).
+    fn load(&mut self, store: &Store, bucket: i64) -> Result<(), WriteError> {
+        if self.buckets.contains_key(&bucket) {
+            return Ok(());
+        }
+        let mut prints: FpMap<Vec<(BlockId, u32)>> = FpMap::default();
+        for (id, v) in store.blocks_of_bucket(bucket).map_err(w)? {
+            let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
+            for (i, e) in blk.entries().enumerate() {
+                let e = e.map_err(WriteError::Corrupt)?;
+                prints
+                    .entry(fingerprint(&e))
+                    .or_default()
+                    .push((id, i as u32));
+            }
+        }
+        self.buckets.insert(bucket, prints);
+        self.order.push_back(bucket);
+        while self.order.len() > CACHED_BUCKETS {
+            if let Some(old) = self.order.pop_front() {
+                self.buckets.remove(&old);
+            }
+        }
+        Ok(())
+    }
+
+    /// True when an identical record is already stored in `bucket`.
+    fn contains(
+        &self,
+        store: &Store,
+        bucket: i64,
+        fp: u64,
+        e: &EntryRef<'_>,
+    ) -> Result<bool, WriteError> {
+        let Some(cands) = self.buckets.get(&bucket).and_then(|b| b.get(&fp)) else {
+            return Ok(false);
+        };
+        for (id, pos) in cands {
+            let Some(v) = store.data.get(with_id(vec![b'r'], *id)).map_err(w)? else {
+                continue;
+            };
+            let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
+            if same(&blk.get(*pos as usize).map_err(WriteError::Corrupt)?, e) {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    fn add(&mut self, bucket: i64, fp: u64, id: BlockId, pos: u32) {
+        if let Some(b) = self.buckets.get_mut(&bucket) {
+            b.entry(fp).or_default().push((id, pos));
+        }
+    }
+
+    fn forget(&mut self, bucket: i64) {
+        self.buckets.remove(&bucket);
+        self.order.retain(|b| *b != bucket);
+    }
+}
+
+fn same(a: &EntryRef<'_>, b: &EntryRef<'_>) -> bool {
+    a.ts_us == b.ts_us && a.object == b.object && a.line == b.line
+}
+
+/// A fast, non-cryptographic 64-bit fingerprint of (time, object, line); hits are verified.
+fn fingerprint(e: &EntryRef<'_>) -> u64 {
+    const K: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut h = (e.ts_us as u64) ^ K;
+    let mix = |h: u64, x: u64| (h ^ x).wrapping_mul(K).rotate_left(29);
+    for part in [e.object.as_bytes(), e.line.as_bytes()] {
+        let mut chunks = part.chunks_exact(8);
+        for c in &mut chunks {
+            h = mix(
+                h,
+                u64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]),
+            );
+        }
+        let mut last = [0u8; 8];
+        last[..chunks.remainder().len()].copy_from_slice(chunks.remainder());
+        h = mix(h, u64::from_le_bytes(last) ^ (part.len() as u64) << 56);
+    }
+    h ^ (h >> 31)
+}
+
 enum Source {
-    Keys(VecDeque<(i64, String)>),
+    Keys(VecDeque<(BlockId, Option<Vec<u32>>)>),
     Scan(Box<sled::Iter>),
 }
 
@@ -708,7 +886,7 @@ pub struct QueryIter {
     query: Query,
     source: Source,
     /// A block read from the scan that belongs to the next bucket.
-    pending: Option<(i64, String, Vec<BlockEntry>)>,
+    pending: Option<(BlockId, sled::IVec)>,
     out: VecDeque<StoredRecord>,
     emitted: usize,
     done: bool,
@@ -718,43 +896,41 @@ impl QueryIter {
     /// Loads the next bucket's matching records into `out`.
     fn fill(&mut self) -> Result<(), QueryError> {
         while self.out.is_empty() && !self.done {
-            let mut blocks: Vec<(String, Vec<BlockEntry>)> = Vec::new();
+            let mut blocks: Vec<(sled::IVec, Option<Vec<u32>>)> = Vec::new();
             let mut bucket = None;
             match &mut self.source {
                 Source::Keys(keys) => {
-                    while let Some((b, _)) = keys.front() {
-                        if bucket.is_some_and(|cur| cur != *b) {
+                    while let Some((id, _)) = keys.front() {
+                        if bucket.is_some_and(|cur| cur != id.bucket) {
                             break;
                         }
-                        bucket = Some(*b);
-                        if let Some((b, obj)) = keys.pop_front() {
-                            let entries = self.store.block(b, &obj)?;
-                            blocks.push((obj, entries));
+                        bucket = Some(id.bucket);
+                        if let Some((id, pos)) = keys.pop_front() {
+                            if let Some(v) =
+                                self.store.data.get(with_id(vec![b'r'], id)).map_err(q)?
+                            {
+                                blocks.push((v, pos));
+                            }
                         }
                     }
                 }
                 Source::Scan(iter) => {
-                    if let Some((b, obj, entries)) = self.pending.take() {
-                        bucket = Some(b);
-                        blocks.push((obj, entries));
+                    if let Some((id, v)) = self.pending.take() {
+                        bucket = Some(id.bucket);
+                        blocks.push((v, None));
                     }
                     for item in iter.by_ref() {
                         let (k, v) = item.map_err(q)?;
-                        let b = k
-                            .get(1..9)
-                            .and_then(dec_i64)
+                        let id = k
+                            .get(1..)
+                            .and_then(BlockId::from_bytes)
                             .ok_or_else(|| corrupt("record key"))?;
-                        let obj = String::from_utf8_lossy(
-                            k.get(9..k.len().saturating_sub(1)).unwrap_or_default(),
-                        )
-                        .into_owned();
-                        let entries = decode_block(&v).map_err(QueryError::Corrupt)?;
-                        if bucket.is_some_and(|cur| cur != b) {
-                            self.pending = Some((b, obj, entries));
+                        if bucket.is_some_and(|cur| cur != id.bucket) {
+                            self.pending = Some((id, v));
                             break;
                         }
-                        bucket = Some(b);
-                        blocks.push((obj, entries));
+                        bucket = Some(id.bucket);
+                        blocks.push((v, None));
                     }
                 }
             }
@@ -763,37 +939,54 @@ impl QueryIter {
                 break;
             }
             let mut recs: Vec<StoredRecord> = Vec::new();
-            for (obj, entries) in blocks {
-                for e in entries {
+            for (v, pos) in &blocks {
+                let blk = Block::new(v).map_err(QueryError::Corrupt)?;
+                let mut take = |e: EntryRef<'_>| {
                     if self.matches(&e) {
                         recs.push(StoredRecord {
                             ts_us: e.ts_us,
-                            object: obj.clone(),
-                            class: e.class,
+                            object: e.object.to_string(),
+                            class: e.class.to_string(),
                             lat: e.lat,
                             lon: e.lon,
-                            line: e.line,
+                            line: e.line.to_string(),
                         });
+                    }
+                };
+                match pos {
+                    Some(p) => {
+                        for &i in p {
+                            take(blk.get(i as usize).map_err(QueryError::Corrupt)?);
+                        }
+                    }
+                    None => {
+                        for e in blk.entries() {
+                            take(e.map_err(QueryError::Corrupt)?);
+                        }
                     }
                 }
             }
-            recs.sort_by(|a, b| {
-                a.ts_us
-                    .cmp(&b.ts_us)
-                    .then_with(|| a.object.cmp(&b.object))
-                    .then_with(|| a.line.cmp(&b.line))
-            });
+            if blocks.len() > 1 {
+                recs.sort_by(|a, b| {
+                    a.ts_us
+                        .cmp(&b.ts_us)
+                        .then_with(|| a.object.cmp(&b.object))
+                        .then_with(|| a.line.cmp(&b.line))
+                });
+            }
             self.out.extend(recs);
         }
         Ok(())
     }
 
-    fn matches(&self, e: &BlockEntry) -> bool {
+    fn matches(&self, e: &EntryRef<'_>) -> bool {
         let q = &self.query;
         if q.from_us.is_some_and(|f| e.ts_us < f) || q.to_us.is_some_and(|t| e.ts_us >= t) {
             return false;
         }
-        if q.class.as_ref().is_some_and(|c| *c != e.class) {
+        if q.object.as_ref().is_some_and(|o| o != e.object)
+            || q.class.as_ref().is_some_and(|c| c != e.class)
+        {
             return false;
         }
         if let Some(n) = &q.near {
@@ -829,99 +1022,7 @@ pub fn haversine_m(lat1: f64, lon1: f64, lat2: f64, lon2: f64) -> f64 {
     geo::Haversine.distance(geo::Point::new(lon1, lat1), geo::Point::new(lon2, lat2))
 }
 
-// ---- block encoding -------------------------------------------------------------------
-
-#[derive(Debug, Clone, PartialEq)]
-struct BlockEntry {
-    ts_us: i64,
-    lat: f64,
-    lon: f64,
-    class: String,
-    line: String,
-}
-
-fn encode_block(entries: &[BlockEntry]) -> Vec<u8> {
-    let size: usize = entries
-        .iter()
-        .map(|e| 8 + 8 + 8 + 2 + e.class.len() + 4 + e.line.len())
-        .sum();
-    let mut out = Vec::with_capacity(5 + size);
-    out.push(BLOCK_VERSION);
-    out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
-    for e in entries {
-        out.extend_from_slice(&e.ts_us.to_le_bytes());
-        out.extend_from_slice(&e.lat.to_le_bytes());
-        out.extend_from_slice(&e.lon.to_le_bytes());
-        out.extend_from_slice(&(e.class.len() as u16).to_le_bytes());
-        out.extend_from_slice(e.class.as_bytes());
-        out.extend_from_slice(&(e.line.len() as u32).to_le_bytes());
-        out.extend_from_slice(e.line.as_bytes());
-    }
-    out
-}
-
-struct Reader<'a> {
-    buf: &'a [u8],
-    pos: usize,
-}
-
-impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
-        let s = self
-            .buf
-            .get(self.pos..self.pos + n)
-            .ok_or_else(|| format!("block truncated at byte {}", self.pos))?;
-        self.pos += n;
-        Ok(s)
-    }
-    fn array<const N: usize>(&mut self) -> Result<[u8; N], String> {
-        let mut a = [0u8; N];
-        a.copy_from_slice(self.take(N)?);
-        Ok(a)
-    }
-    fn string(&mut self, n: usize) -> Result<String, String> {
-        let at = self.pos;
-        String::from_utf8(self.take(n)?.to_vec()).map_err(|_| format!("invalid UTF-8 at byte {at}"))
-    }
-}
-
-fn decode_block(buf: &[u8]) -> Result<Vec<BlockEntry>, String> {
-    let mut r = Reader { buf, pos: 0 };
-    let [version] = r.array::<1>()?;
-    if version != BLOCK_VERSION {
-        return Err(format!("unknown block version {version}"));
-    }
-    let n = u32::from_le_bytes(r.array()?) as usize;
-    let mut out = Vec::with_capacity(n.min(1 << 16));
-    for _ in 0..n {
-        let ts_us = i64::from_le_bytes(r.array()?);
-        let lat = f64::from_le_bytes(r.array()?);
-        let lon = f64::from_le_bytes(r.array()?);
-        let cl = u16::from_le_bytes(r.array()?) as usize;
-        let class = r.string(cl)?;
-        let ll = u32::from_le_bytes(r.array()?) as usize;
-        let line = r.string(ll)?;
-        out.push(BlockEntry {
-            ts_us,
-            lat,
-            lon,
-            class,
-            line,
-        });
-    }
-    Ok(out)
-}
-
-// ---- key encoding ---------------------------------------------------------------------
-
-fn enc_i64(v: i64) -> [u8; 8] {
-    ((v as u64) ^ (1 << 63)).to_be_bytes()
-}
-
-fn dec_i64(b: &[u8]) -> Option<i64> {
-    let a: [u8; 8] = b.try_into().ok()?;
-    Some((u64::from_be_bytes(a) ^ (1 << 63)) as i64)
-}
+// ---- helpers --------------------------------------------------------------------------
 
 fn read_u32(b: &[u8]) -> Option<u32> {
     Some(u32::from_be_bytes(b.try_into().ok()?))
@@ -933,61 +1034,6 @@ fn read_u64(b: &[u8]) -> Option<u64> {
 
 fn read_i64(b: &[u8]) -> Option<i64> {
     Some(i64::from_be_bytes(b.try_into().ok()?))
-}
-
-fn record_key(bucket: i64, object: &str) -> Vec<u8> {
-    let mut k = Vec::with_capacity(10 + object.len());
-    k.push(b'r');
-    k.extend_from_slice(&enc_i64(bucket));
-    k.extend_from_slice(object.as_bytes());
-    k.push(0);
-    k
-}
-
-fn object_key(object: &str, bucket: i64) -> Vec<u8> {
-    let mut k = Vec::with_capacity(10 + object.len());
-    k.push(b'o');
-    k.extend_from_slice(object.as_bytes());
-    k.push(0);
-    k.extend_from_slice(&enc_i64(bucket));
-    k
-}
-
-fn class_key(class: &str, bucket: i64, object: &str) -> Vec<u8> {
-    let mut k = Vec::with_capacity(11 + class.len() + object.len());
-    k.push(b'c');
-    k.extend_from_slice(class.as_bytes());
-    k.push(0);
-    k.extend_from_slice(&enc_i64(bucket));
-    k.extend_from_slice(object.as_bytes());
-    k.push(0);
-    k
-}
-
-fn cell_of(lat: f64, lon: f64) -> (u32, u32) {
-    let la = ((lat + 90.0) / CELL_DEG)
-        .floor()
-        .clamp(0.0, 180.0 / CELL_DEG) as u32;
-    let lo = ((lon + 180.0) / CELL_DEG)
-        .floor()
-        .clamp(0.0, 360.0 / CELL_DEG) as u32;
-    (la, lo)
-}
-
-fn cell_prefix(c: (u32, u32)) -> Vec<u8> {
-    let mut k = Vec::with_capacity(9);
-    k.push(b'g');
-    k.extend_from_slice(&c.0.to_be_bytes());
-    k.extend_from_slice(&c.1.to_be_bytes());
-    k
-}
-
-fn cell_key(c: (u32, u32), bucket: i64, object: &str) -> Vec<u8> {
-    let mut k = cell_prefix(c);
-    k.extend_from_slice(&enc_i64(bucket));
-    k.extend_from_slice(object.as_bytes());
-    k.push(0);
-    k
 }
 
 /// The cells whose area may hold points within the circle, or `None` when there are too many.
@@ -1030,31 +1076,6 @@ fn event_key(ts_us: i64, id: &str) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn signed_keys_sort_like_numbers() {
-        let vals = [i64::MIN, -5, -1, 0, 1, 7, i64::MAX];
-        for pair in vals.windows(2) {
-            assert!(enc_i64(pair[0]) < enc_i64(pair[1]));
-            assert_eq!(dec_i64(&enc_i64(pair[0])), Some(pair[0]));
-        }
-    }
-
-    #[test]
-    fn truncated_blocks_are_errors_not_panics() {
-        let e = BlockEntry {
-            ts_us: 1,
-            lat: 2.0,
-            lon: 3.0,
-            class: "car".into(),
-            line: "{}".into(),
-        };
-        let buf = encode_block(&[e.clone(), e]);
-        for n in 0..buf.len() {
-            assert!(decode_block(&buf[..n]).is_err(), "prefix {n} decoded");
-        }
-        assert_eq!(decode_block(&buf).unwrap().len(), 2);
-    }
 
     #[test]
     fn cell_cover_contains_the_circle() {

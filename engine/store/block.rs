@@ -1,0 +1,304 @@
+//! Binary encoding of record blocks and store keys (no database here).
+//!
+//! A block is the records of one flushed batch that fall into one time bucket, sorted by
+//! (time, object, line). Layout (little-endian numbers):
+//!
+//! ```text
+//! u8 version · u32 count · u32 offset[count] · entry[count]
+//! entry = i64 ts_us · f64 lat · f64 lon · u16 len · object · u16 len · class · u32 len · line
+//! ```
+//!
+//! The offset table lets an index entry name records by position, so a query for one
+//! object reads only that object's entries. Keys are big-endian with the sign bit of
+//! times flipped, so byte order is numeric order.
+
+/// Block format version.
+pub const BLOCK_VERSION: u8 = 1;
+/// Spatial cell size of the geo index, in degrees of latitude and longitude.
+pub const CELL_DEG: f64 = 0.001;
+
+/// One record as held in a block, borrowing from the block bytes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EntryRef<'a> {
+    /// Microseconds since the epoch (UTC).
+    pub ts_us: i64,
+    /// Latitude in degrees.
+    pub lat: f64,
+    /// Longitude in degrees.
+    pub lon: f64,
+    /// Object id.
+    pub object: &'a str,
+    /// Class.
+    pub class: &'a str,
+    /// The original JSON line.
+    pub line: &'a str,
+}
+
+/// Encodes entries (already sorted) into a block.
+pub fn encode(entries: &[EntryRef<'_>]) -> Vec<u8> {
+    let body: usize = entries
+        .iter()
+        .map(|e| 24 + 2 + e.object.len() + 2 + e.class.len() + 4 + e.line.len())
+        .sum();
+    let mut out = Vec::with_capacity(5 + 4 * entries.len() + body);
+    out.push(BLOCK_VERSION);
+    out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
+    let table = out.len();
+    out.resize(table + 4 * entries.len(), 0);
+    for (i, e) in entries.iter().enumerate() {
+        let at = (out.len() as u32).to_le_bytes();
+        out[table + 4 * i..table + 4 * i + 4].copy_from_slice(&at);
+        out.extend_from_slice(&e.ts_us.to_le_bytes());
+        out.extend_from_slice(&e.lat.to_le_bytes());
+        out.extend_from_slice(&e.lon.to_le_bytes());
+        out.extend_from_slice(&(e.object.len() as u16).to_le_bytes());
+        out.extend_from_slice(e.object.as_bytes());
+        out.extend_from_slice(&(e.class.len() as u16).to_le_bytes());
+        out.extend_from_slice(e.class.as_bytes());
+        out.extend_from_slice(&(e.line.len() as u32).to_le_bytes());
+        out.extend_from_slice(e.line.as_bytes());
+    }
+    out
+}
+
+/// A decoded view of a block.
+pub struct Block<'a> {
+    buf: &'a [u8],
+    count: usize,
+}
+
+impl<'a> Block<'a> {
+    /// Checks the header of a block.
+    pub fn new(buf: &'a [u8]) -> Result<Block<'a>, String> {
+        match buf.first() {
+            Some(&BLOCK_VERSION) => {}
+            Some(v) => return Err(format!("unknown block version {v}")),
+            None => return Err("empty block".into()),
+        }
+        let count = buf
+            .get(1..5)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
+        let count = count.ok_or("block header truncated")?;
+        if buf.len() < 5 + 4 * count {
+            return Err("block offset table truncated".into());
+        }
+        Ok(Block { buf, count })
+    }
+
+    /// Number of records.
+    pub fn len(&self) -> usize {
+        self.count
+    }
+
+    /// True when the block holds no record.
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    /// The record at position `i`.
+    pub fn get(&self, i: usize) -> Result<EntryRef<'a>, String> {
+        if i >= self.count {
+            return Err(format!("record {i} out of range ({} in block)", self.count));
+        }
+        let at = u32::from_le_bytes(self.array(5 + 4 * i)?) as usize;
+        let mut r = Cursor {
+            buf: self.buf,
+            pos: at,
+        };
+        let ts_us = i64::from_le_bytes(r.array()?);
+        let lat = f64::from_le_bytes(r.array()?);
+        let lon = f64::from_le_bytes(r.array()?);
+        let ol = u16::from_le_bytes(r.array()?) as usize;
+        let object = r.str(ol)?;
+        let cl = u16::from_le_bytes(r.array()?) as usize;
+        let class = r.str(cl)?;
+        let ll = u32::from_le_bytes(r.array()?) as usize;
+        let line = r.str(ll)?;
+        Ok(EntryRef {
+            ts_us,
+            lat,
+            lon,
+            object,
+            class,
+            line,
+        })
+    }
+
+    fn array<const N: usize>(&self, at: usize) -> Result<[u8; N], String> {
+        Cursor {
+            buf: self.buf,
+            pos: at,
+        }
+        .array()
+    }
+
+    /// Every record, in block order.
+    pub fn entries(&self) -> impl Iterator<Item = Result<EntryRef<'a>, String>> + '_ {
+        (0..self.count).map(|i| self.get(i))
+    }
+}
+
+struct Cursor<'a> {
+    buf: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Cursor<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
+        let s = self
+            .buf
+            .get(self.pos..self.pos.saturating_add(n))
+            .ok_or_else(|| format!("block truncated at byte {}", self.pos))?;
+        self.pos += n;
+        Ok(s)
+    }
+    fn array<const N: usize>(&mut self) -> Result<[u8; N], String> {
+        let mut a = [0u8; N];
+        a.copy_from_slice(self.take(N)?);
+        Ok(a)
+    }
+    fn str(&mut self, n: usize) -> Result<&'a str, String> {
+        let at = self.pos;
+        std::str::from_utf8(self.take(n)?).map_err(|_| format!("invalid UTF-8 at byte {at}"))
+    }
+}
+
+/// Encodes a list of record positions (an index entry's value).
+pub fn encode_positions(p: &[u32]) -> Vec<u8> {
+    p.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// Decodes a list of record positions.
+pub fn decode_positions(b: &[u8]) -> Result<Vec<u32>, String> {
+    if !b.len().is_multiple_of(4) {
+        return Err("malformed index entry".into());
+    }
+    Ok(b.chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect())
+}
+
+// ---- keys ------------------------------------------------------------------------------
+
+/// Order-preserving encoding of a signed integer.
+pub fn enc_i64(v: i64) -> [u8; 8] {
+    ((v as u64) ^ (1 << 63)).to_be_bytes()
+}
+
+/// Inverse of [`enc_i64`].
+pub fn dec_i64(b: &[u8]) -> Option<i64> {
+    let a: [u8; 8] = b.try_into().ok()?;
+    Some((u64::from_be_bytes(a) ^ (1 << 63)) as i64)
+}
+
+/// Identity of a block: its bucket start and a store-wide sequence number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct BlockId {
+    /// Bucket start, µs since the epoch.
+    pub bucket: i64,
+    /// Sequence number, unique in the store.
+    pub seq: u64,
+}
+
+impl BlockId {
+    /// The 16 key bytes `bucket · seq`.
+    pub fn bytes(&self) -> [u8; 16] {
+        let mut k = [0u8; 16];
+        k[..8].copy_from_slice(&enc_i64(self.bucket));
+        k[8..].copy_from_slice(&self.seq.to_be_bytes());
+        k
+    }
+
+    /// Reads `bucket · seq` from 16 bytes.
+    pub fn from_bytes(b: &[u8]) -> Option<BlockId> {
+        let bucket = dec_i64(b.get(..8)?)?;
+        let seq = u64::from_be_bytes(b.get(8..16)?.try_into().ok()?);
+        Some(BlockId { bucket, seq })
+    }
+}
+
+/// `prefix · name · 0`, the head of a per-name index key.
+pub fn named_prefix(prefix: u8, name: &str) -> Vec<u8> {
+    let mut k = Vec::with_capacity(2 + name.len() + 16);
+    k.push(prefix);
+    k.extend_from_slice(name.as_bytes());
+    k.push(0);
+    k
+}
+
+/// The geo cell of a position.
+pub fn cell_of(lat: f64, lon: f64) -> (u32, u32) {
+    let la = ((lat + 90.0) / CELL_DEG)
+        .floor()
+        .clamp(0.0, 180.0 / CELL_DEG) as u32;
+    let lo = ((lon + 180.0) / CELL_DEG)
+        .floor()
+        .clamp(0.0, 360.0 / CELL_DEG) as u32;
+    (la, lo)
+}
+
+/// `g · cell`, the head of a geo index key.
+pub fn cell_prefix(c: (u32, u32)) -> Vec<u8> {
+    let mut k = Vec::with_capacity(9 + 16);
+    k.push(b'g');
+    k.extend_from_slice(&c.0.to_be_bytes());
+    k.extend_from_slice(&c.1.to_be_bytes());
+    k
+}
+
+/// Appends a block id to a key head.
+pub fn with_id(mut head: Vec<u8>, id: BlockId) -> Vec<u8> {
+    head.extend_from_slice(&id.bytes());
+    head
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn e<'a>(ts: i64, object: &'a str, line: &'a str) -> EntryRef<'a> {
+        EntryRef {
+            ts_us: ts,
+            lat: 1.5,
+            lon: -2.5,
+            object,
+            class: "car",
+            line,
+        }
+    }
+
+    #[test]
+    fn blocks_round_trip_and_index_by_position() {
+        let entries = [
+            e(1, "a", "{\"x\":1}"),
+            e(2, "bb", "{}"),
+            e(2, "c", "{\"é\":true}"),
+        ];
+        let buf = encode(&entries);
+        let b = Block::new(&buf).unwrap();
+        assert_eq!(b.len(), 3);
+        assert_eq!(b.get(2).unwrap(), entries[2]);
+        assert_eq!(b.entries().collect::<Result<Vec<_>, _>>().unwrap(), entries);
+        assert!(b.get(3).is_err());
+    }
+
+    #[test]
+    fn truncated_blocks_are_errors_not_panics() {
+        let buf = encode(&[e(1, "a", "{}"), e(2, "b", "{}")]);
+        for n in 0..buf.len() {
+            let ok = Block::new(&buf[..n]).and_then(|b| b.entries().collect::<Result<Vec<_>, _>>());
+            assert!(ok.is_err(), "prefix {n} decoded");
+        }
+    }
+
+    #[test]
+    fn signed_keys_sort_like_numbers() {
+        let vals = [i64::MIN, -5, -1, 0, 1, 7, i64::MAX];
+        for pair in vals.windows(2) {
+            assert!(enc_i64(pair[0]) < enc_i64(pair[1]));
+            assert_eq!(dec_i64(&enc_i64(pair[0])), Some(pair[0]));
+        }
+        let a = BlockId { bucket: -1, seq: 9 };
+        assert_eq!(BlockId::from_bytes(&a.bytes()), Some(a));
+    }
+}
