@@ -267,12 +267,15 @@ impl std::fmt::Debug for Store {
     }
 }
 
+fn is_lock_error(e: &sled::Error) -> bool {
+    e.to_string().contains("could not acquire lock")
+}
+
 fn db_err(path: &Path, e: sled::Error) -> OpenError {
-    let reason = match &e {
-        sled::Error::Io(io) if io.kind() == std::io::ErrorKind::WouldBlock => {
-            "it is locked by another roadctx process".to_string()
-        }
-        other => other.to_string(),
+    let reason = if is_lock_error(&e) {
+        "it is in use by another roadctx process (the store is locked)".to_string()
+    } else {
+        e.to_string()
     };
     OpenError::Db {
         path: path.to_path_buf(),
@@ -304,12 +307,23 @@ impl Store {
                 return Err(OpenError::NotAStore(path.to_path_buf()));
             }
         }
-        let db = sled::Config::new()
+        let config_sled = sled::Config::new()
             .path(path)
             .cache_capacity(config.cache_bytes)
-            .mode(sled::Mode::HighThroughput)
-            .open()
-            .map_err(|e| db_err(path, e))?;
+            .mode(sled::Mode::HighThroughput);
+        // A store closed a moment ago in this process may still hold its lock while sled's
+        // background flusher winds down: retry briefly before reporting it as in use.
+        let mut tries = 0;
+        let db = loop {
+            match config_sled.open() {
+                Ok(db) => break db,
+                Err(e) if is_lock_error(&e) && tries < 100 => {
+                    tries += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+                Err(e) => return Err(db_err(path, e)),
+            }
+        };
         let meta = db.open_tree("meta").map_err(|e| db_err(path, e))?;
         let data = db.open_tree("data").map_err(|e| db_err(path, e))?;
         let events = db.open_tree("events").map_err(|e| db_err(path, e))?;
@@ -1076,6 +1090,23 @@ fn event_key(ts_us: i64, id: &str) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_store_from_a_newer_schema_is_refused() {
+        let dir = std::env::temp_dir().join(format!("roadctx-schema-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let meta = store.db.open_tree("meta").unwrap();
+        meta.insert(K_SCHEMA, &(SCHEMA_VERSION + 1).to_be_bytes())
+            .unwrap();
+        store.flush().unwrap();
+        drop((meta, store));
+        let err = Store::open(&dir, &StoreConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("newer than this roadctx"), "{err}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn cell_cover_contains_the_circle() {
