@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Runs every roadctx test on a fresh machine: installs what the tests need (Debian packages,
+# the ONNX Runtime library from PyPI, the street photo of the detection test), then the
+# whole workspace's tests and the rule files' own tests.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
+
+# Debian packages some tests drive for real (listed in scripts/apt-packages.txt).
+pkgs=$(grep -v '^#' scripts/apt-packages.txt | xargs || true)
+missing=""
+for p in $pkgs; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
+if [ -n "$missing" ]; then
+  if [ "$(id -u)" = 0 ]; then
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing >/dev/null
+  else
+    echo "warning: missing Debian packages:$missing (tests that need them will say skipped)" >&2
+  fi
+fi
+
+# ONNX Runtime for the ONNX detector tests (ort loads it at run time).
+if ORT_DYLIB_PATH="$(scripts/install_onnxruntime.sh)"; then
+  export ORT_DYLIB_PATH
+else
+  echo "warning: could not install ONNX Runtime; ONNX tests will say skipped" >&2
+fi
+# The street photo of the detection test (AGPL, fetched, never committed).
+scripts/fetch_test_image.sh >/dev/null || echo "warning: could not fetch bus.jpg; that test will say skipped" >&2
+
+cargo test --workspace --locked
