@@ -3,6 +3,8 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod check;
+pub mod fmt;
 pub mod ingest;
 pub mod query;
 
@@ -20,6 +22,10 @@ enum Command {
     Ingest(ingest::Args),
     /// Query the context history of a store.
     Query(query::Args),
+    /// Check rule files: names, types, units, parameter ranges, horizons.
+    Check(check::Args),
+    /// Format rule files in the canonical layout (`--check` to only report).
+    Fmt(fmt::Args),
 }
 
 /// Runs the chosen verb and returns its exit code.
@@ -27,5 +33,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     match cli.command {
         Command::Ingest(a) => ingest::run(a),
         Command::Query(a) => query::run(a),
+        Command::Check(a) => check::run(a),
+        Command::Fmt(a) => fmt::run(a),
     }
 }

@@ -85,6 +85,8 @@ pub struct Comment {
     pub text: String,
     /// Whether code precedes the comment on its line (a trailing comment).
     pub trailing: bool,
+    /// Whether a blank line follows the comment (kept by `fmt` for own-line comments).
+    pub blank_after: bool,
     /// The comment, `//` included.
     pub span: Span,
 }

@@ -122,6 +122,37 @@ pub struct CheckOptions {
     pub rules_root: Option<PathBuf>,
 }
 
+/// The `*.rules` files named by `paths`: files as given, directories searched recursively
+/// (sorted, so output order is stable). Each comes with the rules directory its includes may
+/// not leave: the directory given, or a file's own directory.
+pub fn collect_rule_files(paths: &[PathBuf]) -> std::io::Result<Vec<(PathBuf, PathBuf)>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut found = Vec::new();
+            walk(p, &mut found)?;
+            found.sort();
+            out.extend(found.into_iter().map(|f| (f, p.clone())));
+        } else {
+            let root = p.parent().map(Path::to_path_buf).unwrap_or_default();
+            out.push((p.clone(), root));
+        }
+    }
+    Ok(out)
+}
+
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        if path.is_dir() {
+            walk(&path, out)?;
+        } else if path.extension().is_some_and(|e| e == "rules") {
+            out.push(path);
+        }
+    }
+    Ok(())
+}
+
 /// Checks the rule file at `path` and everything it includes.
 pub fn check_file(path: &Path) -> Result<CheckedFile, Diagnostics> {
     check_file_with(path, &CheckOptions::default())
@@ -174,6 +205,7 @@ fn check_source(
     if let Some((path, root)) = loc {
         let mut loader = Loader {
             root: absolute(root),
+            root_display: root.display().to_string(),
             loaded: BTreeSet::new(),
             diags: &mut diags,
         };
@@ -231,6 +263,7 @@ fn normalize(p: &Path) -> PathBuf {
 
 struct Loader<'a> {
     root: PathBuf,
+    root_display: String,
     loaded: BTreeSet<PathBuf>,
     diags: &'a mut Diagnostics,
 }
@@ -255,7 +288,7 @@ impl Loader<'_> {
                         Code::IncludeOutside,
                         &file.name,
                         inc.path.span,
-                        format!("include `{rel}` leaves the rules directory `{}`", self.root.display()),
+                        format!("include `{rel}` leaves the rules directory `{}`", self.root_display),
                     )
                     .label("outside the rules directory")
                     .help("move the shared file into the rules directory, or check from a directory above both"),
@@ -2098,6 +2131,10 @@ impl Checker<'_> {
             for i in items {
                 self.const_value(i, el, &format!("an element of `{name}`"));
             }
+            return;
+        }
+        // a bare number is read in the field's own unit (`speed_mps: 3` is 3 m/s)
+        if is_numeric(want) && self.is_const(e) && self.const_type(e) == Some(Type::Number) {
             return;
         }
         self.const_value(e, want, &format!("field `{name}`"));

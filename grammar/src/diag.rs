@@ -284,12 +284,11 @@ impl Diagnostics {
                 .get(&d.file)
                 .cloned()
                 .unwrap_or_else(|| Arc::from(""));
-            let (line, col) = line_col(&src, d.span.start);
+            // the `╭─[file:line:col]` header names the place
             let r = Rendered {
                 d,
-                src: src.clone(),
+                src: miette::NamedSource::new(&d.file, src.clone()),
             };
-            out.push_str(&format!("{}:{}:{}\n", d.file, line, col));
             if handler.render_report(&mut out, &r).is_err() {
                 out.push_str(&format!(
                     "{}[{}]: {}\n",
@@ -367,7 +366,7 @@ struct JsonDiag<'a> {
 /// A diagnostic joined with its source, in the shape miette renders.
 struct Rendered<'a> {
     d: &'a Diagnostic,
-    src: Arc<str>,
+    src: miette::NamedSource<Arc<str>>,
 }
 
 impl fmt::Debug for Rendered<'_> {
@@ -404,7 +403,7 @@ impl miette::Diagnostic for Rendered<'_> {
         Some(&self.src as &dyn miette::SourceCode)
     }
     fn labels(&self) -> Option<Box<dyn Iterator<Item = miette::LabeledSpan> + '_>> {
-        let len = self.src.len();
+        let len = self.src.inner().len();
         let start = self.d.span.start.min(len);
         let end = self.d.span.end.clamp(start, len);
         Some(Box::new(std::iter::once(miette::LabeledSpan::new(
@@ -420,7 +419,8 @@ pub fn did_you_mean<'a, I: IntoIterator<Item = &'a str>>(
     name: &str,
     candidates: I,
 ) -> Option<&'a str> {
-    let limit = (name.chars().count() / 3).max(1);
+    let n = name.chars().count();
+    let limit = if n >= 4 { (n / 3).max(2) } else { 1 };
     let mut best: Option<(usize, &str)> = None;
     for c in candidates {
         let d = levenshtein(name, c);

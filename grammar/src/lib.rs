@@ -8,9 +8,11 @@
 pub mod ast;
 pub mod check;
 pub mod diag;
+pub mod fmt;
 pub mod parse;
 pub mod schema;
 
 pub use check::{check_file, check_str, CheckedFile};
 pub use diag::{Code, Diagnostic, Diagnostics, Level};
+pub use fmt::{format_file, format_str};
 pub use parse::parse_str;

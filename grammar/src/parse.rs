@@ -152,9 +152,17 @@ pub fn comments(src: &str) -> Vec<Comment> {
                     i += 1;
                 }
                 let text = src[start + 2..i].trim_end_matches('\r').to_string();
+                let rest = &src[i..];
+                let next_line = rest.strip_prefix('\n').unwrap_or(rest);
+                let blank_after = next_line
+                    .split('\n')
+                    .next()
+                    .is_some_and(|l| l.trim().is_empty())
+                    && next_line.contains('\n');
                 out.push(Comment {
                     text,
                     trailing: line_has_code,
+                    blank_after,
                     span: Span::new(start, i),
                 });
                 continue;
@@ -270,9 +278,7 @@ fn syntax_error(name: &str, src: &str, e: pest::error::Error<Rule>) -> Diagnosti
         } => (positives.clone(), negatives.clone()),
         pest::error::ErrorVariant::CustomError { .. } => (vec![], vec![]),
     };
-    let mut expected: Vec<String> = positives.iter().map(friendly).collect();
-    expected.sort();
-    expected.dedup();
+    let expected = summarize(positives.iter().map(friendly).collect());
     let found = found_at(src, pos);
     let mut msg = if expected.is_empty() {
         format!("unexpected {found}")
@@ -290,12 +296,82 @@ fn syntax_error(name: &str, src: &str, e: pest::error::Error<Rule>) -> Diagnosti
         .unwrap_or(pos);
     let mut d = Diagnostic::new(Code::Syntax, name, Span::new(pos, end), msg).label("here");
     let word = word_at(src, pos);
-    if !word.is_empty() && is_reserved(word) {
+    let next = src[pos..].trim_start();
+    let cmp = ["<", ">", "==", "!="].iter().any(|c| next.starts_with(c));
+    if pos >= src.len() {
+        d = d.help("the file ends inside a block; is a closing `}` missing?");
+    } else if cmp {
+        d = d.help("comparisons do not chain; write `lo < x and x < hi`");
+    } else if !word.is_empty() && is_reserved(word) {
         d = d.help(format!("`{word}` is a reserved word; choose another name"));
     } else if let Some(h) = syntax_help(&expected, word) {
         d = d.help(h);
     }
     d
+}
+
+/// Folds the raw "expected" list: rule clauses and test statements into one entry each (with
+/// the closing brace pest does not report), operator continuations dropped when anything else
+/// could follow.
+fn summarize(mut raw: Vec<String>) -> Vec<String> {
+    raw.sort();
+    raw.dedup();
+    const CLAUSES: &[&str] = &[
+        "`denm`",
+        "`emit`",
+        "`match`",
+        "`priority`",
+        "`severity`",
+        "`suppress`",
+        "`tags`",
+        "`title`",
+        "`until`",
+        "`when`",
+    ];
+    const STMTS: &[&str] = &[
+        "`params`", "`clock`", "`frames`", "`at`", "`every`", "`expect`",
+    ];
+    const OPS: &[&str] = &[
+        "`*` or `/`",
+        "`+` or `-`",
+        "`.field`",
+        "`[index]`",
+        "`and`",
+        "`or`",
+        "a comparison (`<`, `<=`, `==`, `!=`, `>=`, `>`)",
+        "`above`",
+        "`below`",
+        "`in`",
+    ];
+    let mut out = Vec::new();
+    let clause = raw.iter().any(|r| CLAUSES.contains(&r.as_str()));
+    let stmt = raw.iter().filter(|r| STMTS.contains(&r.as_str())).count() >= 3;
+    let ops: Vec<&String> = raw.iter().filter(|r| OPS.contains(&r.as_str())).collect();
+    let others: Vec<&String> = raw
+        .iter()
+        .filter(|r| {
+            let r = r.as_str();
+            let folded = OPS.contains(&r)
+                || (clause && CLAUSES.contains(&r))
+                || (stmt && STMTS.contains(&r));
+            !folded
+        })
+        .collect();
+    if clause {
+        out.push("a rule clause (`when`, `emit`, `until`, `match`, `title`, ...)".to_string());
+        out.push("`}`".to_string());
+    }
+    if stmt {
+        out.push("a test statement (`at`, `every`, `expect`, ...)".to_string());
+        if !clause {
+            out.push("`}`".to_string());
+        }
+    }
+    out.extend(others.into_iter().cloned());
+    if out.is_empty() && !ops.is_empty() {
+        out.push("an operator".to_string());
+    }
+    out
 }
 
 fn syntax_help(expected: &[String], word: &str) -> Option<String> {

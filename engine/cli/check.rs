@@ -1,0 +1,76 @@
+//! `roadctx check [PATHS...]`: parse and check rule files (names, types, units, parameter
+//! ranges, horizons, unused parameters). Directories are searched for `*.rules`. Exit 0 when
+//! no file has an error, 1 otherwise.
+
+use roadctx_grammar::check::{check_file_with, collect_rule_files, CheckOptions};
+use roadctx_grammar::diag::{Diagnostics, Format};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+/// Arguments of `roadctx check`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Rule files, or directories searched for `*.rules` (default: `rules`).
+    paths: Vec<PathBuf>,
+    /// How diagnostics are printed: `human` (stderr) or `json` (one object per line, stdout).
+    #[arg(long, value_enum, default_value_t = ErrorFormat::Human)]
+    error_format: ErrorFormat,
+    /// Treat warnings as errors.
+    #[arg(long)]
+    deny_warnings: bool,
+}
+
+/// Diagnostic output formats.
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum ErrorFormat {
+    /// For people: the source line underlined, with `help:`.
+    Human,
+    /// One JSON object per diagnostic.
+    Json,
+}
+
+/// Runs `roadctx check`.
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    let paths = if a.paths.is_empty() {
+        vec![PathBuf::from("rules")]
+    } else {
+        a.paths
+    };
+    let files = collect_rule_files(&paths)?;
+    let (mut errors, mut warnings) = (0, 0);
+    let mut all = Diagnostics::new();
+    for (file, root) in &files {
+        let opts = CheckOptions {
+            rules_root: Some(root.clone()),
+        };
+        let d = match check_file_with(file, &opts) {
+            Ok(c) => c.warnings,
+            Err(d) => d,
+        };
+        errors += d.error_count();
+        warnings += d.warning_count();
+        all.extend(d);
+    }
+    match a.error_format {
+        ErrorFormat::Human => {
+            eprint!("{}", all.render_human(std::io::stderr().is_terminal()));
+            eprintln!(
+                "checked {} file{}: {errors} error{}, {warnings} warning{}",
+                files.len(),
+                plural(files.len()),
+                plural(errors),
+                plural(warnings)
+            );
+        }
+        ErrorFormat::Json => print!("{}", all.render(Format::Json)),
+    }
+    Ok(i32::from(errors > 0 || (a.deny_warnings && warnings > 0)))
+}
+
+fn plural(n: usize) -> &'static str {
+    if n == 1 {
+        ""
+    } else {
+        "s"
+    }
+}
