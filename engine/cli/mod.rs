@@ -3,9 +3,10 @@
 
 use clap::{Parser, Subcommand};
 
-pub mod check;
-pub mod fmt;
+pub mod fuse;
+pub mod fuse_records;
 pub mod ingest;
+pub mod inspect;
 pub mod query;
 
 /// roadctx: rule and context knowledge engine for roadside units.
@@ -22,10 +23,10 @@ enum Command {
     Ingest(ingest::Args),
     /// Query the context history of a store.
     Query(query::Args),
-    /// Check rule files: names, types, units, parameter ranges, horizons.
-    Check(check::Args),
-    /// Format rule files in the canonical layout (`--check` to only report).
-    Fmt(fmt::Args),
+    /// Print what sensor files hold (NMEA, thermal, images, LiDAR, KITTI, WAV).
+    Inspect(inspect::Args),
+    /// Fuse sensor data from files (records, …).
+    Fuse(fuse::Args),
 }
 
 /// Runs the chosen verb and returns its exit code.
@@ -33,7 +34,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     match cli.command {
         Command::Ingest(a) => ingest::run(a),
         Command::Query(a) => query::run(a),
-        Command::Check(a) => check::run(a),
-        Command::Fmt(a) => fmt::run(a),
+        Command::Inspect(a) => inspect::run(a),
+        Command::Fuse(a) => fuse::run(a),
     }
 }

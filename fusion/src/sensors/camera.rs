@@ -16,3 +16,8 @@ pub fn read_image(path: &Path) -> Result<image::DynamicImage, SensorError> {
         message: e.to_string(),
     })
 }
+
+/// Whether an image is 16-bit single-channel (a radiometric thermal frame, not a photo).
+pub fn is_grey16(img: &image::DynamicImage) -> bool {
+    matches!(img, image::DynamicImage::ImageLuma16(_))
+}

@@ -41,7 +41,7 @@ impl fmt::Display for Place {
 #[non_exhaustive]
 pub enum SensorError {
     /// The file could not be read.
-    #[error("cannot read `{}`: {source}", path.display())]
+    #[error("cannot read `{}`", path.display())]
     Io {
         /// The file.
         path: PathBuf,

@@ -1,0 +1,26 @@
+//! `roadctx fuse`: one data-level fusion capability on files; one subcommand per kind.
+
+use clap::Subcommand;
+
+use super::fuse_records;
+
+/// Fuse sensor data from files.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    command: FuseCommand,
+}
+
+/// The kinds of fusion.
+#[derive(Subcommand)]
+pub enum FuseCommand {
+    /// Fuse two record tables (CSV) by Algorithm 1: align, normalise, match, union.
+    Records(fuse_records::Args),
+}
+
+/// Runs the chosen fusion.
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    match a.command {
+        FuseCommand::Records(r) => fuse_records::run(r),
+    }
+}
