@@ -3,6 +3,8 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod check;
+pub mod fmt;
 pub mod fuse;
 pub mod fuse_records;
 pub mod ingest;
@@ -27,6 +29,10 @@ enum Command {
     Inspect(inspect::Args),
     /// Fuse sensor data from files (records, …).
     Fuse(fuse::Args),
+    /// Check rule files: names, types, units, parameter ranges, horizons.
+    Check(check::Args),
+    /// Format rule files in the canonical layout (`--check` to only report).
+    Fmt(fmt::Args),
 }
 
 /// Runs the chosen verb and returns its exit code.
@@ -36,5 +42,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Command::Query(a) => query::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Fuse(a) => fuse::run(a),
+        Command::Check(a) => check::run(a),
+        Command::Fmt(a) => fmt::run(a),
     }
 }
