@@ -5,16 +5,10 @@ use clap::{Parser, Subcommand};
 
 pub mod check;
 pub mod fmt;
-pub mod audio;
 pub mod fuse;
-pub mod fuse_audio;
-pub mod fuse_image;
 pub mod fuse_records;
-pub mod detect;
-pub mod eval;
 pub mod ingest;
 pub mod inspect;
-pub mod metrics;
 pub mod query;
 
 /// roadctx: rule and context knowledge engine for roadside units.
@@ -31,18 +25,10 @@ enum Command {
     Ingest(ingest::Args),
     /// Query the context history of a store.
     Query(query::Args),
-    /// Detect objects in images (ONNX model or edge detector); JSON and annotated PNGs.
-    Detect(detect::Args),
-    /// Evaluate detections against ground truth (COCO, VOC, KITTI).
-    Eval(eval::Args),
     /// Print what sensor files hold (NMEA, thermal, images, LiDAR, KITTI, WAV).
     Inspect(inspect::Args),
     /// Fuse sensor data from files (records, …).
     Fuse(fuse::Args),
-    /// Image-fusion quality metrics (SD, AG, SF, PSNR, CC, EN, MI, SSIM); `--compare-all`.
-    Metrics(metrics::Args),
-    /// Audio features: energy, dominant frequency, MFCC, siren signal, scalogram.
-    Audio(audio::Args),
     /// Check rule files: names, types, units, parameter ranges, horizons.
     Check(check::Args),
     /// Format rule files in the canonical layout (`--check` to only report).
@@ -54,12 +40,8 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     match cli.command {
         Command::Ingest(a) => ingest::run(a),
         Command::Query(a) => query::run(a),
-        Command::Detect(a) => detect::run(a),
-        Command::Eval(a) => eval::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Fuse(a) => fuse::run(a),
-        Command::Metrics(a) => metrics::run(a),
-        Command::Audio(a) => audio::run(a),
         Command::Check(a) => check::run(a),
         Command::Fmt(a) => fmt::run(a),
     }
