@@ -25,6 +25,8 @@
 //! Records arriving out of order land in their own bucket and query in order.
 
 pub mod block;
+#[doc(hidden)]
+pub mod naive;
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 use std::hash::BuildHasherDefault;
