@@ -928,6 +928,41 @@ impl Lower<'_> {
     /// Lowers any expression-level pair.
     fn expr_any(&mut self, p: Pair<'_, Rule>) -> Option<Expr> {
         let span = span_of(&p);
+        // levels of the grammar that only pass one child through make no tree node
+        let pass = matches!(
+            p.as_rule(),
+            Rule::expr
+                | Rule::and_expr
+                | Rule::not_expr
+                | Rule::cmp_expr
+                | Rule::sum
+                | Rule::product
+                | Rule::unary
+                | Rule::postfix
+                | Rule::window
+        ) && p.clone().into_inner().nth(1).is_none();
+        if pass {
+            // descend without recursing: one stack frame for a whole pass-through run
+            let mut q = p;
+            loop {
+                let pass_q = matches!(
+                    q.as_rule(),
+                    Rule::expr
+                        | Rule::and_expr
+                        | Rule::not_expr
+                        | Rule::cmp_expr
+                        | Rule::sum
+                        | Rule::product
+                        | Rule::unary
+                        | Rule::postfix
+                        | Rule::window
+                ) && q.clone().into_inner().nth(1).is_none();
+                if !pass_q {
+                    return self.expr_any(q);
+                }
+                q = q.into_inner().next()?;
+            }
+        }
         if !self.enter(span) {
             self.leave();
             return None;
@@ -979,265 +1014,346 @@ impl Lower<'_> {
 
     fn expr_inner(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
         match p.as_rule() {
-            Rule::expr => {
-                let parts: Vec<_> = p.into_inner().collect();
-                self.fold_binary(parts, |q| {
-                    (q.as_rule() == Rule::k_or).then_some(BinaryOp::Or)
-                })
-            }
-            Rule::and_expr => {
-                let parts: Vec<_> = p.into_inner().collect();
-                self.fold_binary(parts, |q| {
-                    (q.as_rule() == Rule::k_and).then_some(BinaryOp::And)
-                })
-            }
-            Rule::not_expr => {
-                let parts: Vec<_> = p.into_inner().collect();
-                let nots: Vec<Span> = parts
-                    .iter()
-                    .filter(|q| q.as_rule() == Rule::k_not)
-                    .map(span_of)
-                    .collect();
-                let last = parts.into_iter().last()?;
-                let mut e = self.expr_any(last)?;
-                if nots.len() + self.depth > MAX_DEPTH {
-                    let d = self.err(
-                        Code::TooDeep,
-                        span,
-                        format!("more than {MAX_DEPTH} nested operators"),
-                    );
-                    d.help = Some("remove the repeated `not`".into());
-                    return None;
-                }
-                for ns in nots.into_iter().rev() {
-                    let sp = ns.to(e.span);
-                    e = Expr {
-                        kind: ExprKind::Unary {
-                            op: UnaryOp::Not,
-                            operand: Box::new(e),
-                        },
-                        span: sp,
-                    };
-                }
-                Some(e)
-            }
-            Rule::cmp_expr => {
-                let mut it = p.into_inner();
-                let lhs = self.expr_any(it.next()?)?;
-                let Some(op) = it.next() else {
-                    return Some(lhs);
-                };
-                match op.as_rule() {
-                    Rule::cmp_op => {
-                        let bop = match op.as_str() {
-                            "==" => BinaryOp::Eq,
-                            "!=" => BinaryOp::Ne,
-                            "<" => BinaryOp::Lt,
-                            "<=" => BinaryOp::Le,
-                            ">" => BinaryOp::Gt,
-                            _ => BinaryOp::Ge,
-                        };
-                        let rhs = self.expr_any(it.next()?)?;
-                        Some(Expr {
-                            kind: ExprKind::Binary {
-                                op: bop,
-                                lhs: Box::new(lhs),
-                                rhs: Box::new(rhs),
-                            },
-                            span,
-                        })
-                    }
-                    Rule::k_in => {
-                        let rhs = self.expr_any(it.next()?)?;
-                        Some(Expr {
-                            kind: ExprKind::Binary {
-                                op: BinaryOp::In,
-                                lhs: Box::new(lhs),
-                                rhs: Box::new(rhs),
-                            },
-                            span,
-                        })
-                    }
-                    Rule::hysteresis => {
-                        let mut hi = op.into_inner();
-                        let dir = match hi.next()?.as_rule() {
-                            Rule::k_above => HysteresisDir::Above,
-                            _ => HysteresisDir::Below,
-                        };
-                        let rest: Vec<_> = hi.filter(|q| !is_kw(q.as_rule())).collect();
-                        let mut ri = rest.into_iter();
-                        let threshold = self.expr_any(ri.next()?)?;
-                        let release = self.expr_any(ri.next()?)?;
-                        Some(Expr {
-                            kind: ExprKind::Hysteresis {
-                                value: Box::new(lhs),
-                                direction: dir,
-                                threshold: Box::new(threshold),
-                                release: Box::new(release),
-                            },
-                            span,
-                        })
-                    }
-                    _ => Some(lhs),
-                }
-            }
-            Rule::sum | Rule::product => {
-                let parts: Vec<_> = p.into_inner().collect();
-                self.fold_binary(parts, |q| match q.as_str() {
-                    "+" => Some(BinaryOp::Add),
-                    "-" => Some(BinaryOp::Sub),
-                    "*" => Some(BinaryOp::Mul),
-                    "/" => Some(BinaryOp::Div),
-                    _ => None,
-                })
-            }
-            Rule::unary => {
-                let parts: Vec<_> = p.into_inner().collect();
-                let negs: Vec<Span> = parts
-                    .iter()
-                    .filter(|q| q.as_rule() == Rule::neg)
-                    .map(span_of)
-                    .collect();
-                let last = parts.into_iter().last()?;
-                let mut e = self.expr_any(last)?;
-                if negs.len() + self.depth > MAX_DEPTH {
-                    let d = self.err(
-                        Code::TooDeep,
-                        span,
-                        format!("more than {MAX_DEPTH} nested operators"),
-                    );
-                    d.help = Some("remove the repeated `-`".into());
-                    return None;
-                }
-                for ns in negs.into_iter().rev() {
-                    let sp = ns.to(e.span);
-                    e = Expr {
-                        kind: ExprKind::Unary {
-                            op: UnaryOp::Neg,
-                            operand: Box::new(e),
-                        },
-                        span: sp,
-                    };
-                }
-                Some(e)
-            }
-            Rule::postfix => {
-                let mut it = p.into_inner();
-                let mut e = self.expr_any(it.next()?)?;
-                for post in it {
-                    let psp = span_of(&post);
-                    let sp = e.span.to(psp);
-                    match post.as_rule() {
-                        Rule::field_access => {
-                            let f = post.into_inner().next()?;
-                            let field = self.ident(f);
-                            e = Expr {
-                                kind: ExprKind::Field {
-                                    base: Box::new(e),
-                                    field,
-                                },
-                                span: sp,
-                            };
-                        }
-                        Rule::index => {
-                            let ix = post.into_inner().next()?;
-                            let index = self.expr_any(ix)?;
-                            e = Expr {
-                                kind: ExprKind::Index {
-                                    base: Box::new(e),
-                                    index: Box::new(index),
-                                },
-                                span: sp,
-                            };
-                        }
-                        _ => {}
-                    }
-                }
-                Some(e)
-            }
+            Rule::expr => self.lower_or(p, span),
+            Rule::and_expr => self.lower_and(p, span),
+            Rule::not_expr => self.lower_not(p, span),
+            Rule::cmp_expr => self.lower_cmp(p, span),
+            Rule::sum | Rule::product => self.lower_arith(p, span),
+            Rule::unary => self.lower_neg(p, span),
+            Rule::postfix => self.lower_postfix(p, span),
             Rule::window => self.expr_any(p.into_inner().next()?),
-            Rule::paren => {
-                let e = self.expr_any(p.into_inner().next()?)?;
-                // keep the inner span: parentheses are layout, not meaning
-                Some(e)
-            }
-            Rule::quantity => {
-                let mut it = p.into_inner();
-                let n = it.next()?;
-                let u = it.next()?;
-                let value = self.number(n.as_str(), span_of(&n))?;
-                let unit = unit_of(u.as_str())?;
-                Some(Expr {
-                    kind: ExprKind::Literal(Literal::Quantity(Quantity {
-                        value,
-                        unit,
-                        si: unit.to_si(value),
-                    })),
-                    span,
-                })
-            }
-            Rule::number => {
-                let v = self.number(p.as_str(), span)?;
-                Some(Expr {
-                    kind: ExprKind::Literal(Literal::Number(v)),
-                    span,
-                })
-            }
+            Rule::paren => self.lower_paren(p, span),
+            Rule::quantity => self.lower_quantity(p, span),
+            Rule::number => self.lower_number(p, span),
             Rule::boolean => Some(Expr {
                 kind: ExprKind::Literal(Literal::Bool(p.as_str() == "true")),
                 span,
             }),
-            Rule::string => {
-                let s = self.string(p);
-                Some(Expr {
-                    kind: ExprKind::Literal(Literal::String(s.value)),
-                    span,
-                })
-            }
-            Rule::list => {
-                let mut items = Vec::new();
-                for q in p.into_inner() {
-                    items.push(self.expr_any(q)?);
-                }
-                Some(Expr {
-                    kind: ExprKind::List(items),
-                    span,
-                })
-            }
-            Rule::name => {
-                let id = self.ident(p.into_inner().next()?);
-                Some(Expr {
-                    kind: ExprKind::Name(id),
-                    span,
-                })
-            }
+            Rule::string => self.lower_string(p, span),
+            Rule::list => self.lower_list(p, span),
+            Rule::name => self.lower_name(p, span),
             Rule::temporal => self.temporal(p, span),
-            Rule::combinator => {
-                let mut it = p.into_inner();
-                let head = it.next()?;
-                let kind = match head.as_rule() {
-                    Rule::k_all_of => CombinatorKind::AllOf,
-                    Rule::k_any_of => CombinatorKind::AnyOf,
-                    _ => {
-                        let k = self.expr_any(it.next()?)?;
-                        CombinatorKind::KOf(Box::new(k))
-                    }
-                };
-                let mut items = Vec::new();
-                for q in it {
-                    items.push(self.expr_any(q)?);
-                }
-                Some(Expr {
-                    kind: ExprKind::Combinator { kind, items },
-                    span,
-                })
-            }
+            Rule::combinator => self.lower_combinator(p, span),
             Rule::call => self.call(p, span),
             _ => {
                 self.err(Code::Syntax, span, "unexpected expression form");
                 None
             }
         }
+    }
+
+    /// Lowers `Rule::expr` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_or(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let parts: Vec<_> = p.into_inner().collect();
+        self.fold_binary(parts, |q| {
+            (q.as_rule() == Rule::k_or).then_some(BinaryOp::Or)
+        })
+    }
+
+    /// Lowers `Rule::and_expr` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_and(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let parts: Vec<_> = p.into_inner().collect();
+        self.fold_binary(parts, |q| {
+            (q.as_rule() == Rule::k_and).then_some(BinaryOp::And)
+        })
+    }
+
+    /// Lowers `Rule::not_expr` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_not(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let parts: Vec<_> = p.into_inner().collect();
+        let nots: Vec<Span> = parts
+            .iter()
+            .filter(|q| q.as_rule() == Rule::k_not)
+            .map(span_of)
+            .collect();
+        let last = parts.into_iter().last()?;
+        let mut e = self.expr_any(last)?;
+        if nots.len() + self.depth > MAX_DEPTH {
+            let d = self.err(
+                Code::TooDeep,
+                span,
+                format!("more than {MAX_DEPTH} nested operators"),
+            );
+            d.help = Some("remove the repeated `not`".into());
+            return None;
+        }
+        for ns in nots.into_iter().rev() {
+            let sp = ns.to(e.span);
+            e = Expr {
+                kind: ExprKind::Unary {
+                    op: UnaryOp::Not,
+                    operand: Box::new(e),
+                },
+                span: sp,
+            };
+        }
+        Some(e)
+    }
+
+    /// Lowers `Rule::cmp_expr` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_cmp(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let mut it = p.into_inner();
+        let lhs = self.expr_any(it.next()?)?;
+        let Some(op) = it.next() else {
+            return Some(lhs);
+        };
+        match op.as_rule() {
+            Rule::cmp_op => {
+                let bop = match op.as_str() {
+                    "==" => BinaryOp::Eq,
+                    "!=" => BinaryOp::Ne,
+                    "<" => BinaryOp::Lt,
+                    "<=" => BinaryOp::Le,
+                    ">" => BinaryOp::Gt,
+                    _ => BinaryOp::Ge,
+                };
+                let rhs = self.expr_any(it.next()?)?;
+                Some(Expr {
+                    kind: ExprKind::Binary {
+                        op: bop,
+                        lhs: Box::new(lhs),
+                        rhs: Box::new(rhs),
+                    },
+                    span,
+                })
+            }
+            Rule::k_in => {
+                let rhs = self.expr_any(it.next()?)?;
+                Some(Expr {
+                    kind: ExprKind::Binary {
+                        op: BinaryOp::In,
+                        lhs: Box::new(lhs),
+                        rhs: Box::new(rhs),
+                    },
+                    span,
+                })
+            }
+            Rule::hysteresis => {
+                let mut hi = op.into_inner();
+                let dir = match hi.next()?.as_rule() {
+                    Rule::k_above => HysteresisDir::Above,
+                    _ => HysteresisDir::Below,
+                };
+                let rest: Vec<_> = hi.filter(|q| !is_kw(q.as_rule())).collect();
+                let mut ri = rest.into_iter();
+                let threshold = self.expr_any(ri.next()?)?;
+                let release = self.expr_any(ri.next()?)?;
+                Some(Expr {
+                    kind: ExprKind::Hysteresis {
+                        value: Box::new(lhs),
+                        direction: dir,
+                        threshold: Box::new(threshold),
+                        release: Box::new(release),
+                    },
+                    span,
+                })
+            }
+            _ => Some(lhs),
+        }
+    }
+
+    /// Lowers `Rule::sum | Rule::product` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_arith(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let parts: Vec<_> = p.into_inner().collect();
+        self.fold_binary(parts, |q| match q.as_str() {
+            "+" => Some(BinaryOp::Add),
+            "-" => Some(BinaryOp::Sub),
+            "*" => Some(BinaryOp::Mul),
+            "/" => Some(BinaryOp::Div),
+            _ => None,
+        })
+    }
+
+    /// Lowers `Rule::unary` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_neg(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let parts: Vec<_> = p.into_inner().collect();
+        let negs: Vec<Span> = parts
+            .iter()
+            .filter(|q| q.as_rule() == Rule::neg)
+            .map(span_of)
+            .collect();
+        let last = parts.into_iter().last()?;
+        let mut e = self.expr_any(last)?;
+        if negs.len() + self.depth > MAX_DEPTH {
+            let d = self.err(
+                Code::TooDeep,
+                span,
+                format!("more than {MAX_DEPTH} nested operators"),
+            );
+            d.help = Some("remove the repeated `-`".into());
+            return None;
+        }
+        for ns in negs.into_iter().rev() {
+            let sp = ns.to(e.span);
+            e = Expr {
+                kind: ExprKind::Unary {
+                    op: UnaryOp::Neg,
+                    operand: Box::new(e),
+                },
+                span: sp,
+            };
+        }
+        Some(e)
+    }
+
+    /// Lowers `Rule::postfix` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_postfix(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let mut it = p.into_inner();
+        let mut e = self.expr_any(it.next()?)?;
+        let mut chain = 0usize;
+        for post in it {
+            let psp = span_of(&post);
+            chain += 1;
+            if chain + self.depth > MAX_DEPTH {
+                let d = self.err(
+                    Code::TooDeep,
+                    e.span.to(psp),
+                    format!("a chain of more than {MAX_DEPTH} `.field` or `[index]`"),
+                );
+                d.help = Some("records have flat fields: `o.speed_mps`, `o.u[0]`".into());
+                return None;
+            }
+            let sp = e.span.to(psp);
+            match post.as_rule() {
+                Rule::field_access => {
+                    let f = post.into_inner().next()?;
+                    let field = self.ident(f);
+                    e = Expr {
+                        kind: ExprKind::Field {
+                            base: Box::new(e),
+                            field,
+                        },
+                        span: sp,
+                    };
+                }
+                Rule::index => {
+                    let ix = post.into_inner().next()?;
+                    let index = self.expr_any(ix)?;
+                    e = Expr {
+                        kind: ExprKind::Index {
+                            base: Box::new(e),
+                            index: Box::new(index),
+                        },
+                        span: sp,
+                    };
+                }
+                _ => {}
+            }
+        }
+        Some(e)
+    }
+
+    /// Lowers `Rule::paren` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_paren(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let e = self.expr_any(p.into_inner().next()?)?;
+        // keep the inner span: parentheses are layout, not meaning
+        Some(e)
+    }
+
+    /// Lowers `Rule::quantity` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_quantity(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let mut it = p.into_inner();
+        let n = it.next()?;
+        let u = it.next()?;
+        let value = self.number(n.as_str(), span_of(&n))?;
+        let unit = unit_of(u.as_str())?;
+        Some(Expr {
+            kind: ExprKind::Literal(Literal::Quantity(Quantity {
+                value,
+                unit,
+                si: unit.to_si(value),
+            })),
+            span,
+        })
+    }
+
+    /// Lowers `Rule::number` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_number(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let v = self.number(p.as_str(), span)?;
+        Some(Expr {
+            kind: ExprKind::Literal(Literal::Number(v)),
+            span,
+        })
+    }
+
+    /// Lowers `Rule::string` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_string(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let s = self.string(p);
+        Some(Expr {
+            kind: ExprKind::Literal(Literal::String(s.value)),
+            span,
+        })
+    }
+
+    /// Lowers `Rule::list` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_list(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let mut items = Vec::new();
+        for q in p.into_inner() {
+            items.push(self.expr_any(q)?);
+        }
+        Some(Expr {
+            kind: ExprKind::List(items),
+            span,
+        })
+    }
+
+    /// Lowers `Rule::name` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_name(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let id = self.ident(p.into_inner().next()?);
+        Some(Expr {
+            kind: ExprKind::Name(id),
+            span,
+        })
+    }
+
+    /// Lowers `Rule::combinator` (its own function: small stack frames in deep nesting).
+    #[inline(never)]
+    fn lower_combinator(&mut self, p: Pair<'_, Rule>, span: Span) -> Option<Expr> {
+        let _ = span;
+        let mut it = p.into_inner();
+        let head = it.next()?;
+        let kind = match head.as_rule() {
+            Rule::k_all_of => CombinatorKind::AllOf,
+            Rule::k_any_of => CombinatorKind::AnyOf,
+            _ => {
+                let k = self.expr_any(it.next()?)?;
+                CombinatorKind::KOf(Box::new(k))
+            }
+        };
+        let mut items = Vec::new();
+        for q in it {
+            items.push(self.expr_any(q)?);
+        }
+        Some(Expr {
+            kind: ExprKind::Combinator { kind, items },
+            span,
+        })
     }
 
     fn number(&mut self, s: &str, span: Span) -> Option<f64> {
@@ -1792,6 +1908,35 @@ mod tests {
         let src = format!("rule r {{ when {}x }}", "-".repeat(10_000));
         let e = parse_str("t.rules", &src).unwrap_err();
         assert_eq!(e.items[0].code, Code::TooDeep);
+        let src = format!("rule r {{ when o{} }}", ".speed_mps".repeat(10_000));
+        let e = parse_str("t.rules", &src).unwrap_err();
+        assert_eq!(e.items[0].code, Code::TooDeep);
+        // brackets within the limit, each holding a long chain: the tree stays bounded
+        let inner = format!("x{}", " + x".repeat(60));
+        let src = format!(
+            "rule r {{ when {}{inner}{} }}",
+            "(".repeat(60),
+            ")".repeat(60)
+        );
+        let e = parse_str("t.rules", &src).unwrap_err();
+        assert_eq!(e.items[0].code, Code::TooDeep);
+    }
+
+    #[test]
+    fn realistic_nesting_is_accepted() {
+        // 20 levels of parentheses around a condition is well within the limits
+        let src = format!(
+            "rule r {{ when {}a < b{} }}",
+            "(".repeat(20),
+            ")".repeat(20)
+        );
+        ok(&src);
+        let src = format!(
+            "rule r {{ when {}true{} }}",
+            "for 1 s { ".repeat(20),
+            " }".repeat(20)
+        );
+        ok(&src);
     }
 
     #[test]
