@@ -63,6 +63,9 @@ pub struct Projector {
     pub width: u32,
     /// Image height in pixels.
     pub height: u32,
+    rows: [[f64; 4]; 3],
+    width_f: f64,
+    height_f: f64,
 }
 
 fn hom(m: &Matrix3x4<f64>) -> Matrix4<f64> {
@@ -78,11 +81,15 @@ impl Projector {
         r0.fixed_view_mut::<3, 3>(0, 0).copy_from(&calib.r0_rect);
         let rect = r0 * hom(&calib.tr_velo_to_cam);
         let m = calib.p2() * rect;
+        let row = |r: usize| [m[(r, 0)], m[(r, 1)], m[(r, 2)], m[(r, 3)]];
         Self {
             velo_to_pixel: m,
             depth_row: [rect[(2, 0)], rect[(2, 1)], rect[(2, 2)], rect[(2, 3)]],
             width,
             height,
+            rows: [row(0), row(1), row(2)],
+            width_f: f64::from(width),
+            height_f: f64::from(height),
         }
     }
 
@@ -95,14 +102,15 @@ impl Projector {
         if depth.is_nan() || depth < MIN_DEPTH_M {
             return None;
         }
-        let m = &self.velo_to_pixel;
-        let w = m[(2, 0)] * x + m[(2, 1)] * y + m[(2, 2)] * z + m[(2, 3)];
+        let [r0, r1, r2] = &self.rows;
+        let w = r2[0] * x + r2[1] * y + r2[2] * z + r2[3];
         if w.is_nan() || w <= 0.0 {
             return None;
         }
-        let u = (m[(0, 0)] * x + m[(0, 1)] * y + m[(0, 2)] * z + m[(0, 3)]) / w;
-        let v = (m[(1, 0)] * x + m[(1, 1)] * y + m[(1, 2)] * z + m[(1, 3)]) / w;
-        if u >= 0.0 && v >= 0.0 && u < f64::from(self.width) && v < f64::from(self.height) {
+        let inv = 1.0 / w;
+        let u = (r0[0] * x + r0[1] * y + r0[2] * z + r0[3]) * inv;
+        let v = (r1[0] * x + r1[1] * y + r1[2] * z + r1[3]) * inv;
+        if u >= 0.0 && v >= 0.0 && u < self.width_f && v < self.height_f {
             Some((u as f32, v as f32, depth as f32))
         } else {
             None

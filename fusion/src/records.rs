@@ -440,16 +440,15 @@ pub enum Value {
 
 fn strip_unit<'a>(s: &'a str, units: &[&str]) -> (&'a str, Option<usize>) {
     let t = s.trim();
-    let lower = t.to_lowercase();
     for (i, u) in units.iter().enumerate() {
-        if lower.ends_with(u) {
-            let cut = t.len() - u.len();
-            if t.is_char_boundary(cut) {
-                return (
-                    t[..cut].trim_end().trim_end_matches('°').trim_end(),
-                    Some(i),
-                );
-            }
+        let Some(cut) = t.len().checked_sub(u.len()) else {
+            continue;
+        };
+        if t.is_char_boundary(cut) && t[cut..].to_lowercase() == *u {
+            return (
+                t[..cut].trim_end().trim_end_matches('°').trim_end(),
+                Some(i),
+            );
         }
     }
     (t.trim_end_matches('°').trim_end(), None)
@@ -835,15 +834,16 @@ fn keys(v: &Value, j: usize, q: Quantity, spread: bool) -> Vec<(usize, String)> 
         Value::Text(t, _) => t.iter().map(|s| (j, s.clone())).collect(),
         Value::Num(x) => {
             let b = (x / q.tolerance()).floor();
-            if !b.is_finite() {
-                return vec![];
+            // beyond i64 buckets: index the exact value (equal values still meet)
+            if !b.is_finite() || b.abs() >= 9.0e18 {
+                return vec![(j, format!("={x}"))];
             }
             let b = b as i64;
             if spread {
                 vec![
-                    (j, format!("#{}", b - 1)),
+                    (j, format!("#{}", b.saturating_sub(1))),
                     (j, format!("#{b}")),
-                    (j, format!("#{}", b + 1)),
+                    (j, format!("#{}", b.saturating_add(1))),
                 ]
             } else {
                 vec![(j, format!("#{b}"))]

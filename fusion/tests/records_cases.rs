@@ -201,3 +201,11 @@ fn output_round_trips_through_csv() {
     assert_eq!(back.rows[0][1], "hello, world");
     assert_eq!(back.rows[0][2], "say \"x\"");
 }
+
+#[test]
+fn extreme_numbers_do_not_overflow_the_index() {
+    let a = t("a.csv", "v\n1e308\n-1e308\n");
+    let b = t("b.csv", "v\n1e308\n");
+    let f = fuse_records(&a, &b, FuseOptions::default()).unwrap();
+    assert_eq!(f.report.matches.len(), 1);
+}

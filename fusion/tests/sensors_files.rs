@@ -118,3 +118,86 @@ fn kinds_are_detected() {
     );
     assert_eq!(detect_kind(Path::new("x.xyz"), b"hello"), FileKind::Unknown);
 }
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("roadctx-sensors-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+#[test]
+fn wav_samples_are_scaled_to_unit_range() {
+    let p = tmp("a.wav");
+    let spec = hound::WavSpec {
+        channels: 2,
+        sample_rate: 8000,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let mut w = hound::WavWriter::create(&p, spec).unwrap();
+    for s in [i16::MAX, i16::MIN, 0, 16384] {
+        w.write_sample(s).unwrap();
+    }
+    w.finalize().unwrap();
+    let a = roadctx_fusion::sensors::wav::read_wav(&p).unwrap();
+    assert_eq!((a.sample_rate_hz, a.channels), (8000, 2));
+    assert_eq!(a.samples, vec![32767.0 / 32768.0, -1.0, 0.0, 0.5]);
+    assert!((a.duration_s() - 2.0 / 8000.0).abs() < 1e-15);
+    std::fs::write(&p, b"RIFF\x10\x00\x00\x00WAVEjunk").unwrap();
+    let e = roadctx_fusion::sensors::wav::read_wav(&p).unwrap_err();
+    assert!(e.to_string().starts_with("wav `"), "{e}");
+}
+
+#[test]
+fn polar_radar_png_reads_and_converts() {
+    let p = tmp("radar.png");
+    // 8 azimuths × 4 range cells; azimuth 0 (forward) bright
+    let img = image::GrayImage::from_fn(4, 8, |_, y| image::Luma([if y == 0 { 255 } else { 0 }]));
+    img.save(&p).unwrap();
+    let scan = roadctx_fusion::sensors::radar::read_polar(&p, 1.0).unwrap();
+    assert_eq!((scan.azimuths, scan.range_cells), (8, 4));
+    assert_eq!(scan.power[0], 1.0);
+    let bev = roadctx_fusion::geometry::radar_polar_to_bev(&scan, 8, 1.0).unwrap();
+    // straight ahead (row 1, just right of centre column 4) is bright, straight behind is dark
+    let at = |i: usize, j: usize| bev.power[i * 8 + j];
+    assert!(at(1, 4) > 0.5, "{}", at(1, 4));
+    assert!(at(6, 4) < 0.01, "{}", at(6, 4));
+    assert!(roadctx_fusion::sensors::radar::read_polar(&p, 0.0).is_err());
+}
+
+#[test]
+fn gps_track_interpolates_between_real_fixes() {
+    use roadctx_fusion::align::{interpolate_gps, GpsPoint, Timed};
+    let log = roadctx_fusion::sensors::nmea::read_nmea(&fx("gpsd/bu353s4.log")).unwrap();
+    let fixes: Vec<Timed<GpsPoint>> = log
+        .fixes()
+        .into_iter()
+        .filter_map(|f| {
+            let t = f.datetime?.and_utc();
+            Some(Timed {
+                t_s: t.timestamp() as f64 + f64::from(t.timestamp_subsec_millis()) / 1e3,
+                value: GpsPoint {
+                    lat_deg: f.lat_deg?,
+                    lon_deg: f.lon_deg?,
+                    altitude_m: f.altitude_m.unwrap_or(f64::NAN),
+                    speed_mps: f.speed_mps.unwrap_or(f64::NAN),
+                },
+            })
+        })
+        .collect();
+    assert_eq!(fixes.len(), 25);
+    let mid = 0.5 * (fixes[3].t_s + fixes[4].t_s);
+    let g = interpolate_gps(&fixes, mid, 1.5).unwrap();
+    let want = 0.5 * (fixes[3].value.lat_deg + fixes[4].value.lat_deg);
+    assert!((g.lat_deg - want).abs() < 1e-12);
+    assert_eq!(interpolate_gps(&fixes, fixes[24].t_s + 0.5, 1.5), None);
+}
+
+#[test]
+fn hostile_pcd_headers_are_refused() {
+    // a huge COUNT or POINTS must be an error, not an allocation failure or overflow
+    let huge = "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 9223372036854775807\nPOINTS 1\nDATA ascii\n0 0 0\n";
+    assert!(parse_pcd(huge.as_bytes(), Path::new("h.pcd")).is_err());
+    let many = "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 18446744073709551615\nDATA binary\n";
+    assert!(parse_pcd(many.as_bytes(), Path::new("h.pcd")).is_err());
+}

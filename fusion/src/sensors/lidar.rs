@@ -10,6 +10,9 @@ use std::path::Path;
 
 use super::{read_bytes, Place, SensorError};
 
+/// Largest accepted `COUNT` of one PCD field (bounds the record size of hostile headers).
+const MAX_COUNT: usize = 4096;
+
 /// A point cloud in the sensor frame, metres.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PointCloud {
@@ -215,10 +218,10 @@ pub fn parse_pcd(bytes: &[u8], path: &Path) -> Result<(PcdHeader, PointCloud), S
             Ty::F => matches!(sizes[i], 4 | 8),
             Ty::I | Ty::U => matches!(sizes[i], 1 | 2 | 4 | 8),
         };
-        if !ok || counts[i] == 0 {
+        if !ok || counts[i] == 0 || counts[i] > MAX_COUNT {
             return Err(err(
                 Place::File,
-                "a valid size for each field type (F 4/8, I/U 1/2/4/8)",
+                "a valid size for each field type (F 4/8, I/U 1/2/4/8) and COUNT 1 to 4096",
                 &names[i],
             ));
         }
@@ -292,7 +295,7 @@ pub fn parse_pcd(bytes: &[u8], path: &Path) -> Result<(PcdHeader, PointCloud), S
                 e += f.count;
             }
             let per_row = e;
-            let mut vals = Vec::with_capacity(per_row);
+            let mut vals = Vec::with_capacity(per_row.min(1024));
             for (k, line) in text.lines().enumerate() {
                 let ln = header_line + k + 1;
                 if line.trim().is_empty() {

@@ -15,6 +15,9 @@ use chrono::{NaiveDate, NaiveDateTime, NaiveTime};
 
 use super::{read_bytes, shorten, Place, SensorError};
 
+/// Most fields accepted in one GGA/RMC/VTG sentence (the standard has at most 15).
+const MAX_FIELDS: usize = 24;
+
 /// Knots to metres per second.
 pub const KNOT_MPS: f64 = 1852.0 / 3600.0;
 
@@ -309,11 +312,24 @@ fn parse_sentence(line: &[u8]) -> Result<Option<Sentence>, String> {
         return Err(format!("a sentence address like `GPGGA`, found `{head}`"));
     }
     let kind = &head[head.len() - 3..];
-    let f: Vec<&str> = fields.collect();
+    if !matches!(kind, "GGA" | "RMC" | "VTG") {
+        return Ok(None);
+    }
+    // fields on the stack: no allocation per sentence
+    let mut buf = [""; MAX_FIELDS];
+    let mut n = 0;
+    for x in fields {
+        if n == MAX_FIELDS {
+            return Err(format!("at most {MAX_FIELDS} fields in {kind}"));
+        }
+        buf[n] = x;
+        n += 1;
+    }
+    let f = &buf[..n];
     let s = match kind {
-        "GGA" => Sentence::Gga(gga(&f)?),
-        "RMC" => Sentence::Rmc(rmc(&f)?),
-        "VTG" => Sentence::Vtg(vtg(&f)?),
+        "GGA" => Sentence::Gga(gga(f)?),
+        "RMC" => Sentence::Rmc(rmc(f)?),
+        "VTG" => Sentence::Vtg(vtg(f)?),
         _ => return Ok(None),
     };
     Ok(Some(s))
