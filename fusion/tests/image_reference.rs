@@ -250,3 +250,52 @@ fn register_resamples_the_smaller_input_and_fuse_runs_every_method() {
     assert!(ihs(&ms, &[0.0; 3]).is_err());
     assert!(Raster::new(0, 3, vec![vec![]], "x").is_err());
 }
+
+#[test]
+fn compare_all_scores_every_method_without_nan() {
+    use roadctx_fusion::image_fusion::compare::{bar_chart, compare_all, table};
+    let (ms, pan) = ms_pan("odd");
+    let b = Raster::new(ms.width(), ms.height(), vec![pan], "b").unwrap();
+    let rows = compare_all(&ms, &b).unwrap();
+    assert_eq!(rows.len(), Method::ALL.len());
+    let t = table(&rows);
+    assert!(
+        t.lines().count() == 8 && t.contains("hybrid") && t.contains("PSNR_vifb_dB"),
+        "{t}"
+    );
+    for r in &rows {
+        assert!(
+            r.metrics.sd.is_some() && r.metrics.cc.is_some(),
+            "{:?}",
+            r.method
+        );
+    }
+    let js = serde_json::to_string(&rows).unwrap();
+    assert!(!js.contains("NaN"));
+    // the IHS row's metrics equal the metric report of the IHS output computed directly
+    let direct = ihs(&ms, &b.to_grey()).unwrap();
+    let sd_direct = roadctx_fusion::metrics::sd(&io::metric_plane(&direct)).unwrap();
+    let ihs_row = rows.iter().find(|r| r.method == Method::Ihs).unwrap();
+    assert!((ihs_row.metrics.sd.unwrap() - sd_direct).abs() < 1e-12);
+    let img = bar_chart(&rows, 300, 100);
+    assert_eq!((img.width(), img.height()), (300, 100));
+}
+
+#[test]
+fn png_round_trip_keeps_8bit_values() {
+    let dir = std::env::temp_dir().join(format!("roadctx-fusion-b-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (ms, _) = ms_pan("golden");
+    let p = dir.join("ms.png");
+    io::save(&ms, &p).unwrap();
+    let back = io::load(&p).unwrap();
+    assert_eq!(back.band_count(), 3);
+    for k in 0..3 {
+        for (x, y) in back.band(k).iter().zip(ms.band(k)) {
+            assert!((x - y).abs() < 0.5 / 255.0 + 1e-12);
+        }
+    }
+    let err = io::load(&dir.join("missing.png")).unwrap_err();
+    assert!(err.to_string().contains("missing.png"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -1,5 +1,5 @@
-//! Scalogram and spectrogram images (PNG through `image`), and a small bar chart used by the
-//! image-metric comparison. Colours come from a 5-stop dark-to-bright map; no plotting crate.
+//! Scalogram and spectrogram images (PNG through `image`). Colours come from a 5-stop
+//! dark-to-bright map; no plotting crate.
 
 use image::{Rgb, RgbImage};
 
@@ -79,40 +79,4 @@ pub fn spectrogram(power: &[Vec<f64>], width: u32, height: u32) -> RgbImage {
         .flatten()
         .for_each(|v| *v = v.max(max - 80.0));
     heatmap(&rows, width, height)
-}
-
-/// A grouped bar chart: `groups[g][s]` is series `s` of group `g`, each group normalised to
-/// its largest value so metrics of different units share one axis.
-pub fn bar_chart(groups: &[Vec<f64>], width: u32, height: u32) -> RgbImage {
-    let mut img = RgbImage::from_pixel(width.max(1), height.max(1), Rgb([255, 255, 255]));
-    let ng = groups.len();
-    if ng == 0 {
-        return img;
-    }
-    let gw = width as f64 / ng as f64;
-    for (g, vals) in groups.iter().enumerate() {
-        let max = vals
-            .iter()
-            .filter(|v| v.is_finite())
-            .fold(0.0f64, |m, &v| m.max(v.abs()));
-        let ns = vals.len().max(1);
-        let bw = gw * 0.8 / ns as f64;
-        for (s, &v) in vals.iter().enumerate() {
-            let frac = if max > 0.0 && v.is_finite() {
-                (v.abs() / max).min(1.0)
-            } else {
-                0.0
-            };
-            let x0 = (g as f64 * gw + gw * 0.1 + s as f64 * bw) as u32;
-            let x1 = ((x0 as f64 + bw * 0.9) as u32).min(width.saturating_sub(1));
-            let y0 = ((1.0 - frac) * (height as f64 - 1.0)) as u32;
-            let c = colour(0.15 + 0.8 * s as f64 / ns as f64);
-            for x in x0..=x1 {
-                for y in y0..height {
-                    img.put_pixel(x.min(width - 1), y, c);
-                }
-            }
-        }
-    }
-    img
 }

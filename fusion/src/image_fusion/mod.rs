@@ -9,6 +9,7 @@
 //! belongs to `geometry`). File reading and writing lives in [`io`]; no other module of this
 //! crate touches the `image` crate for fusion.
 
+pub mod compare;
 mod filter;
 mod hybrid;
 pub mod io;
