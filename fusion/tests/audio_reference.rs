@@ -123,7 +123,7 @@ fn mfcc_librosa_and_psf_match_shared_golden() {
     let out = lib.compute(&y).unwrap();
     assert_eq!(out.len(), 26);
     let d = max_abs_diff(&out[10], &vec_f64(&m["librosa_frame10"]));
-    assert!(d < 1e-4, "librosa frame 10: {d:e}");
+    assert!(d < 1e-9, "librosa frame 10: {d:e}");
     let htk = LibrosaMfcc {
         htk: true,
         lifter: 22.0,
@@ -133,7 +133,7 @@ fn mfcc_librosa_and_psf_match_shared_golden() {
         &htk.compute(&y).unwrap()[10],
         &vec_f64(&m["librosa_htk_lifter22_frame10"]),
     );
-    assert!(d < 1e-4, "librosa htk frame 10: {d:e}");
+    assert!(d < 1e-9, "librosa htk frame 10: {d:e}");
     let psf = PsfMfcc {
         sample_rate_hz: 8000.0,
         ..PsfMfcc::default()
@@ -146,6 +146,8 @@ fn mfcc_librosa_and_psf_match_shared_golden() {
     assert_eq!(dominant_frequency_hz(&y, 8000.0).unwrap(), 440.0);
 }
 
+/// librosa rounds its mel filter bank to float32 and so does our librosa mode, so the two agree
+/// to about 1e-12 (measured), far inside the 1e-4 the reference notes allow; 1e-9 is the bound.
 fn check_frames(name: &str, got: &[Vec<f64>], want: &Value, tol: f64) {
     let shape = vec_f64(&want["shape"]);
     assert_eq!(
@@ -156,6 +158,7 @@ fn check_frames(name: &str, got: &[Vec<f64>], want: &Value, tol: f64) {
     for (k, v) in want["frames"].as_object().unwrap() {
         let i: usize = k.parse().unwrap();
         let d = max_abs_diff(&got[i], &vec_f64(v));
+        eprintln!("{name} frame {i}: max abs diff {d:e} (tolerance {tol:e})");
         assert!(d < tol, "{name} frame {i}: max diff {d:e}");
     }
 }
@@ -173,7 +176,7 @@ fn mfcc_matches_librosa_and_psf_on_siren() {
         "librosa default",
         &lib.compute(&x).unwrap(),
         &m["librosa_default"],
-        1e-4,
+        1e-9,
     );
     let htk = LibrosaMfcc {
         sample_rate_hz: 16000.0,
@@ -191,7 +194,7 @@ fn mfcc_matches_librosa_and_psf_on_siren() {
         "librosa htk",
         &htk.compute(&x).unwrap(),
         &m["librosa_htk"],
-        1e-4,
+        1e-9,
     );
     check_frames(
         "psf default",
