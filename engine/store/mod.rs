@@ -714,6 +714,21 @@ impl Store {
         Ok(stats)
     }
 
+    /// Time of the newest stored record (µs since the epoch), if any.
+    pub fn newest_us(&self) -> Result<Option<i64>, QueryError> {
+        let Some(item) = self.data.scan_prefix(b"r").next_back() else {
+            return Ok(None);
+        };
+        let (_, v) = item.map_err(q)?;
+        let blk = Block::new(&v).map_err(QueryError::Corrupt)?;
+        let mut newest = None;
+        for e in blk.entries() {
+            let t = e.map_err(QueryError::Corrupt)?.ts_us;
+            newest = Some(newest.map_or(t, |n: i64| n.max(t)));
+        }
+        Ok(newest)
+    }
+
     /// Stores fired events (id, time, JSON body), then flushes. Writing an id again replaces it.
     pub fn put_events(&self, events: &[(String, i64, Vec<u8>)]) -> Result<(), WriteError> {
         let mut batch = sled::Batch::default();
