@@ -109,6 +109,10 @@ pub enum IouConvention {
 }
 
 impl IouConvention {
+    /// The continuous-coordinate convention by its geometric name (same as [`IouConvention::Coco`]).
+    #[allow(non_upper_case_globals)]
+    pub const Continuous: IouConvention = IouConvention::Coco;
+
     fn pixel_offset(self) -> f64 {
         match self {
             IouConvention::Voc => 1.0,
