@@ -7,6 +7,8 @@ pub mod check;
 pub mod fmt;
 pub mod fuse;
 pub mod fuse_records;
+pub mod detect;
+pub mod eval;
 pub mod ingest;
 pub mod inspect;
 pub mod query;
@@ -25,6 +27,10 @@ enum Command {
     Ingest(ingest::Args),
     /// Query the context history of a store.
     Query(query::Args),
+    /// Detect objects in images (ONNX model or edge detector); JSON and annotated PNGs.
+    Detect(detect::Args),
+    /// Evaluate detections against ground truth (COCO, VOC, KITTI).
+    Eval(eval::Args),
     /// Print what sensor files hold (NMEA, thermal, images, LiDAR, KITTI, WAV).
     Inspect(inspect::Args),
     /// Fuse sensor data from files (records, …).
@@ -40,6 +46,8 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     match cli.command {
         Command::Ingest(a) => ingest::run(a),
         Command::Query(a) => query::run(a),
+        Command::Detect(a) => detect::run(a),
+        Command::Eval(a) => eval::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Fuse(a) => fuse::run(a),
         Command::Check(a) => check::run(a),
