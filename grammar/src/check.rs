@@ -211,8 +211,16 @@ fn check_source(
         };
         loader.loaded.insert(absolute(path));
         let mut stack = vec![absolute(path)];
-        let first = files[0].clone();
-        loader.includes(&first, path, &mut stack, &mut files);
+        let includes: Vec<Include> = files[0]
+            .items
+            .iter()
+            .filter_map(|i| match i {
+                Item::Include(inc) => Some(inc.clone()),
+                _ => None,
+            })
+            .collect();
+        let root_name = files[0].name.clone();
+        loader.includes(&root_name, &includes, path, &mut stack, &mut files);
     }
     if diags.has_errors() {
         return Err(diags);
@@ -271,14 +279,14 @@ struct Loader<'a> {
 impl Loader<'_> {
     fn includes(
         &mut self,
-        file: &File,
+        file_name: &str,
+        incs: &[Include],
         path: &Path,
         stack: &mut Vec<PathBuf>,
         out: &mut Vec<File>,
     ) {
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        for item in &file.items {
-            let Item::Include(inc) = item else { continue };
+        for inc in incs {
             let rel = &inc.path.value;
             let display = normalize(&dir.join(rel));
             let abs = absolute(&display);
@@ -286,7 +294,7 @@ impl Loader<'_> {
                 self.diags.push(
                     Diagnostic::new(
                         Code::IncludeOutside,
-                        &file.name,
+                        file_name,
                         inc.path.span,
                         format!("include `{rel}` leaves the rules directory `{}`", self.root_display),
                     )
@@ -299,7 +307,7 @@ impl Loader<'_> {
                 self.diags.push(
                     Diagnostic::new(
                         Code::IncludeCycle,
-                        &file.name,
+                        file_name,
                         inc.path.span,
                         format!("include `{rel}` forms a cycle"),
                     )
@@ -318,7 +326,7 @@ impl Loader<'_> {
                     self.diags.push(
                         Diagnostic::new(
                             Code::IncludeNotFound,
-                            &file.name,
+                            file_name,
                             inc.path.span,
                             format!("cannot read included file `{rel}`: {e}"),
                         )
@@ -333,8 +341,17 @@ impl Loader<'_> {
             match parse_str(&name, &src) {
                 Ok(f) => {
                     stack.push(abs);
-                    out.push(f.clone());
-                    self.includes(&f, &display, stack, out);
+                    let sub: Vec<Include> = f
+                        .items
+                        .iter()
+                        .filter_map(|i| match i {
+                            Item::Include(x) => Some(x.clone()),
+                            _ => None,
+                        })
+                        .collect();
+                    let fname = f.name.clone();
+                    out.push(f);
+                    self.includes(&fname, &sub, &display, stack, out);
                     stack.pop();
                 }
                 Err(d) => self.diags.extend(d),

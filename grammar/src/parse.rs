@@ -463,7 +463,62 @@ fn span_of(p: &Pair<'_, Rule>) -> Span {
 }
 
 fn is_kw(r: Rule) -> bool {
-    format!("{r:?}").starts_with("k_")
+    matches!(
+        r,
+        Rule::k_above
+            | Rule::k_after
+            | Rule::k_all_of
+            | Rule::k_and
+            | Rule::k_any_of
+            | Rule::k_at
+            | Rule::k_before
+            | Rule::k_below
+            | Rule::k_between
+            | Rule::k_cause
+            | Rule::k_clock
+            | Rule::k_context
+            | Rule::k_denm
+            | Rule::k_emit
+            | Rule::k_every
+            | Rule::k_expect
+            | Rule::k_fired
+            | Rule::k_for
+            | Rule::k_frames
+            | Rule::k_from
+            | Rule::k_in
+            | Rule::k_include
+            | Rule::k_k_of
+            | Rule::k_lane
+            | Rule::k_least
+            | Rule::k_match
+            | Rule::k_not
+            | Rule::k_object
+            | Rule::k_of
+            | Rule::k_or
+            | Rule::k_over
+            | Rule::k_param
+            | Rule::k_params
+            | Rule::k_period
+            | Rule::k_priority
+            | Rule::k_release
+            | Rule::k_rule
+            | Rule::k_severity
+            | Rule::k_site
+            | Rule::k_start
+            | Rule::k_sub_cause
+            | Rule::k_suppress
+            | Rule::k_tags
+            | Rule::k_test
+            | Rule::k_times
+            | Rule::k_title
+            | Rule::k_to
+            | Rule::k_until
+            | Rule::k_when
+            | Rule::k_where
+            | Rule::k_with
+            | Rule::k_within
+            | Rule::k_zone
+    )
 }
 
 /// Inner pairs that are not bare keywords.
