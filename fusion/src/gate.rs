@@ -1,0 +1,757 @@
+//! ρ (the paper's Eq. 13–14): which detection branches run for a context, and the branches
+//! themselves. Branches are single sensors (left camera, LiDAR, radar) and early fusions on
+//! aligned data (left + right camera matched per pixel, camera + LiDAR painted into the image,
+//! radar + LiDAR on the bird's-eye grid). Two gates pick the top-k: a knowledge table after
+//! the paper's Table 1, and a learned table (each branch's mAP per estimated context on a
+//! training scene). Only the selected branches run; their outputs meet in late fusion
+//! (WBF weighted by the gate, or NMS) in [`crate::pipeline`].
+
+use crate::boxes::BoxXyxy;
+use crate::detect::edge::{EdgeDetector, EdgeParams};
+use crate::detect::{DetectError, Detection, Detector, ObjectClass};
+use crate::sensors::lidar::PointCloud;
+use crate::sensors::radar::PolarScan;
+use crate::synth::Context;
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::fmt;
+use std::str::FromStr;
+
+/// A detection branch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Branch {
+    /// Edge detector on the left camera.
+    Camera,
+    /// LiDAR clusters on the bird's-eye grid, projected into the left camera.
+    Lidar,
+    /// Radar targets (polar CFAR-like threshold), projected with a nominal car size.
+    Radar,
+    /// Early fusion of the stereo pair: each left pixel averaged with its best right match.
+    Stereo,
+    /// Early fusion of camera and LiDAR: above-ground returns painted into the image.
+    CameraLidar,
+    /// Early fusion of radar and LiDAR: LiDAR clusters kept where radar confirms them.
+    RadarLidar,
+}
+
+impl Branch {
+    /// All branches in a fixed order.
+    pub const ALL: [Branch; 6] = [
+        Branch::Camera,
+        Branch::Lidar,
+        Branch::Radar,
+        Branch::Stereo,
+        Branch::CameraLidar,
+        Branch::RadarLidar,
+    ];
+
+    /// Snake-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Branch::Camera => "camera",
+            Branch::Lidar => "lidar",
+            Branch::Radar => "radar",
+            Branch::Stereo => "stereo",
+            Branch::CameraLidar => "camera_lidar",
+            Branch::RadarLidar => "radar_lidar",
+        }
+    }
+
+    /// Position in [`Branch::ALL`].
+    pub fn index(self) -> usize {
+        Branch::ALL.iter().position(|b| *b == self).unwrap_or(0)
+    }
+
+    /// Whether its output carries camera evidence.
+    pub fn uses_camera(self) -> bool {
+        matches!(self, Branch::Camera | Branch::Stereo | Branch::CameraLidar)
+    }
+}
+
+impl fmt::Display for Branch {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Branch {
+    type Err = GateError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Branch::ALL
+            .iter()
+            .copied()
+            .find(|b| b.name() == s.trim())
+            .ok_or_else(|| GateError::Unknown {
+                what: format!(
+                    "unknown branch `{s}`; expected one of camera, lidar, radar, stereo, camera_lidar, radar_lidar"
+                ),
+            })
+    }
+}
+
+/// Errors of the gate and its branches.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum GateError {
+    /// A name or value is not known.
+    #[error("{what}")]
+    Unknown {
+        /// What and what was expected.
+        what: String,
+    },
+    /// A branch needs an input the frame does not have.
+    #[error("branch `{branch}` needs the {input}, which this frame lacks")]
+    MissingInput {
+        /// The branch.
+        branch: Branch,
+        /// The missing input.
+        input: &'static str,
+    },
+    /// The detector failed.
+    #[error(transparent)]
+    Detect(#[from] DetectError),
+}
+
+/// The pinhole model of the left camera in the velodyne frame (KITTI: `Tr_velo_to_cam` then
+/// `P2`), kept as a 3×4 matrix from velodyne to pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    /// Velodyne → pixel (homogeneous) projection, row-major.
+    pub p: [[f64; 4]; 3],
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+}
+
+impl Camera {
+    /// From a KITTI calibration: `P2 · R0_rect · Tr_velo_to_cam`.
+    pub fn from_kitti(c: &crate::sensors::kitti::KittiCalib, width: u32, height: u32) -> Self {
+        let mut tr = nalgebra::Matrix4::<f64>::identity();
+        for r in 0..3 {
+            for k in 0..4 {
+                tr[(r, k)] = c.tr_velo_to_cam[(r, k)];
+            }
+        }
+        let mut r0 = nalgebra::Matrix4::<f64>::identity();
+        for r in 0..3 {
+            for k in 0..3 {
+                r0[(r, k)] = c.r0_rect[(r, k)];
+            }
+        }
+        let m = c.p2() * r0 * tr;
+        let mut p = [[0.0; 4]; 3];
+        for (r, row) in p.iter_mut().enumerate() {
+            for (k, v) in row.iter_mut().enumerate() {
+                *v = m[(r, k)];
+            }
+        }
+        Camera { p, width, height }
+    }
+
+    /// Pixel and depth of a velodyne point, `None` when less than 0.5 m in front.
+    pub fn project(&self, x: [f64; 3]) -> Option<(f64, f64, f64)> {
+        let h = |r: usize| {
+            self.p[r][0] * x[0] + self.p[r][1] * x[1] + self.p[r][2] * x[2] + self.p[r][3]
+        };
+        let z = h(2);
+        (z > 0.5).then(|| (h(0) / z, h(1) / z, z))
+    }
+
+    /// The clipped 2D box of a 3D axis-aligned box `[xmin, ymin, zmin, xmax, ymax, zmax]`.
+    pub fn project_box(&self, b: [f64; 6]) -> Option<BoxXyxy> {
+        let mut out = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        for &x in &[b[0], b[3]] {
+            for &y in &[b[1], b[4]] {
+                for &z in &[b[2], b[5]] {
+                    let (u, v, _) = self.project([x, y, z])?;
+                    out = [out[0].min(u), out[1].min(v), out[2].max(u), out[3].max(v)];
+                }
+            }
+        }
+        let (w, h) = (f64::from(self.width) - 1.0, f64::from(self.height) - 1.0);
+        let c = [
+            out[0].max(0.0),
+            out[1].max(0.0),
+            out[2].min(w),
+            out[3].min(h),
+        ];
+        (c[2] - c[0] >= 2.0 && c[3] - c[1] >= 2.0).then(|| BoxXyxy::new(c[0], c[1], c[2], c[3]))
+    }
+}
+
+/// One frame's inputs to the branches.
+#[derive(Debug, Clone, Copy)]
+pub struct BranchInputs<'a> {
+    /// Left camera.
+    pub left: &'a RgbImage,
+    /// Right camera (needed by [`Branch::Stereo`]).
+    pub right: Option<&'a RgbImage>,
+    /// LiDAR cloud in the velodyne frame.
+    pub cloud: Option<&'a PointCloud>,
+    /// Radar scan, forward = azimuth row 0, clockwise.
+    pub radar: Option<&'a PolarScan>,
+    /// Left camera model.
+    pub camera: &'a Camera,
+    /// Road height in the velodyne frame, metres (KITTI: −1.73).
+    pub ground_z: f64,
+    /// Stereo baseline × focal length, pixel·metres (disparity = this / depth).
+    pub stereo_bf: f64,
+}
+
+/// A LiDAR cluster: its 3D extent and point count.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cluster {
+    /// `[xmin, ymin, zmin, xmax, ymax, zmax]`, metres.
+    pub extent: [f64; 6],
+    /// Number of returns.
+    pub points: usize,
+}
+
+const CELL_M: f64 = 0.5;
+
+/// Above-ground returns grouped on a 0.5 m grid (8-connected); clusters larger than 12 m or
+/// taller than 4.5 m (buildings) and those under `min_points` are dropped.
+pub fn lidar_clusters(cloud: &PointCloud, ground_z: f64, min_points: usize) -> Vec<Cluster> {
+    let mut cells: HashMap<(i32, i32), [f64; 7]> = HashMap::new();
+    for p in &cloud.xyz {
+        let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        if z < ground_z + 0.3 || z > ground_z + 4.5 || x < 1.0 || x > 80.0 || y.abs() > 30.0 {
+            continue;
+        }
+        let k = ((x / CELL_M).floor() as i32, (y / CELL_M).floor() as i32);
+        let e = cells.entry(k).or_insert([
+            f64::MAX,
+            f64::MAX,
+            f64::MAX,
+            f64::MIN,
+            f64::MIN,
+            f64::MIN,
+            0.0,
+        ]);
+        e[0] = e[0].min(x);
+        e[1] = e[1].min(y);
+        e[2] = e[2].min(z);
+        e[3] = e[3].max(x);
+        e[4] = e[4].max(y);
+        e[5] = e[5].max(z);
+        e[6] += 1.0;
+    }
+    let mut keys: Vec<(i32, i32)> = cells.keys().copied().collect();
+    keys.sort_unstable();
+    let mut seen: HashMap<(i32, i32), bool> = HashMap::new();
+    let mut out = Vec::new();
+    for k in keys {
+        if seen.contains_key(&k) {
+            continue;
+        }
+        seen.insert(k, true);
+        let mut q = VecDeque::from([k]);
+        let mut ext = [f64::MAX, f64::MAX, f64::MAX, f64::MIN, f64::MIN, f64::MIN];
+        let mut n = 0.0;
+        while let Some(c) = q.pop_front() {
+            let Some(e) = cells.get(&c) else { continue };
+            for i in 0..3 {
+                ext[i] = ext[i].min(e[i]);
+                ext[i + 3] = ext[i + 3].max(e[i + 3]);
+            }
+            n += e[6];
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    let nb = (c.0 + dx, c.1 + dy);
+                    if cells.contains_key(&nb) && !seen.contains_key(&nb) {
+                        seen.insert(nb, true);
+                        q.push_back(nb);
+                    }
+                }
+            }
+        }
+        let (dx, dy, dz) = (ext[3] - ext[0], ext[4] - ext[1], ext[5] - ext[2]);
+        if (n as usize) < min_points || dx.max(dy) > 12.0 || dz > 4.0 || dz < 0.5 {
+            continue;
+        }
+        out.push(Cluster {
+            extent: ext,
+            points: n as usize,
+        });
+    }
+    out
+}
+
+/// Class of a cluster by its size (the LiDAR sees the near faces; vehicles are completed to
+/// their nominal length away from the sensor).
+pub fn cluster_class(c: &Cluster) -> (ObjectClass, [f64; 6]) {
+    let e = c.extent;
+    let (dx, dy, dz) = (e[3] - e[0], e[4] - e[1], e[5] - e[2]);
+    let long = dx.max(dy);
+    let class = if long < 1.1 && dz > 1.2 {
+        ObjectClass::Pedestrian
+    } else if long < 2.3 && dx.min(dy) < 1.0 && dz > 1.2 {
+        ObjectClass::Bicycle
+    } else if dz > 2.7 {
+        ObjectClass::Truck
+    } else if dz > 1.85 {
+        ObjectClass::Van
+    } else {
+        ObjectClass::Car
+    };
+    let mut b = e;
+    let (l, w) = match class {
+        ObjectClass::Truck => (8.0, 2.5),
+        ObjectClass::Van => (5.0, 2.0),
+        ObjectClass::Car => (4.2, 1.8),
+        _ => (0.0, 0.0),
+    };
+    if dx < l {
+        b[3] = b[0] + l;
+    }
+    if dy < w {
+        let c = (b[1] + b[4]) / 2.0;
+        b[1] = c - w / 2.0;
+        b[4] = c + w / 2.0;
+    }
+    (class, b)
+}
+
+fn det(bbox: BoxXyxy, score: f64, class: ObjectClass, branch: Branch) -> Detection {
+    Detection {
+        bbox,
+        score: score.clamp(0.0, 1.0),
+        class: Some(class),
+        source_class: class.id(),
+        source_name: Some(class.name().into()),
+        branch: branch.name().into(),
+    }
+}
+
+fn min_points(camera: &Camera) -> usize {
+    // scaled scenes have fewer azimuth steps: fewer returns per object
+    ((f64::from(camera.width) / 1242.0) * 12.0).round().max(3.0) as usize
+}
+
+fn lidar_branch(inp: &BranchInputs, branch: Branch) -> Result<Vec<Detection>, GateError> {
+    let cloud = inp.cloud.ok_or(GateError::MissingInput {
+        branch,
+        input: "LiDAR cloud",
+    })?;
+    let mp = min_points(inp.camera);
+    let mut out = Vec::new();
+    for c in lidar_clusters(cloud, inp.ground_z, mp) {
+        let (class, b) = cluster_class(&c);
+        if let Some(bb) = inp.camera.project_box(b) {
+            let score = 0.05 + 0.9 * (1.0 - (-(c.points as f64) / (4.0 * mp as f64)).exp());
+            out.push(det(bb, score, class, branch));
+        }
+    }
+    Ok(out)
+}
+
+/// Radar targets `(x, y, peak power)` in the velodyne frame (y left): connected cells above
+/// `threshold` (at least two) within ±60° of forward.
+pub fn radar_targets(scan: &PolarScan, threshold: f32) -> Vec<(f64, f64, f64)> {
+    let (na, nr) = (scan.azimuths, scan.range_cells);
+    let mut seen = vec![false; na * nr];
+    let mut out = Vec::new();
+    let front = (na as f64 / 6.0).ceil() as usize;
+    let rows: Vec<usize> = (0..=front).chain((na.saturating_sub(front))..na).collect();
+    for &a in &rows {
+        for r in 2..nr {
+            let i = a * nr + r;
+            if seen[i] || scan.power[i] <= threshold {
+                continue;
+            }
+            seen[i] = true;
+            let mut q = VecDeque::from([(a, r)]);
+            let (mut n, mut best, mut best_cell) = (0usize, 0.0f32, (a, r));
+            while let Some((ca, cr)) = q.pop_front() {
+                n += 1;
+                let p = scan.power[ca * nr + cr];
+                if p > best {
+                    best = p;
+                    best_cell = (ca, cr);
+                }
+                for da in [na - 1, 0, 1] {
+                    for dr in [-1i64, 0, 1] {
+                        let na2 = (ca + da) % na;
+                        let nr2 = cr as i64 + dr;
+                        if nr2 < 0 || nr2 >= nr as i64 {
+                            continue;
+                        }
+                        let j = na2 * nr + nr2 as usize;
+                        if !seen[j] && scan.power[j] > threshold {
+                            seen[j] = true;
+                            q.push_back((na2, nr2 as usize));
+                        }
+                    }
+                }
+            }
+            if n >= 2 {
+                let az = best_cell.0 as f64 / na as f64 * std::f64::consts::TAU;
+                let range = (best_cell.1 as f64 + 0.5) * scan.range_resolution_m;
+                out.push((range * az.cos(), -range * az.sin(), f64::from(best)));
+            }
+        }
+    }
+    out
+}
+
+fn radar_branch(inp: &BranchInputs) -> Result<Vec<Detection>, GateError> {
+    let scan = inp.radar.ok_or(GateError::MissingInput {
+        branch: Branch::Radar,
+        input: "radar scan",
+    })?;
+    let g = inp.ground_z;
+    let mut out = Vec::new();
+    for (x, y, p) in radar_targets(scan, 0.35) {
+        let (class, b) = if p < 0.55 {
+            (
+                ObjectClass::Pedestrian,
+                [x, y - 0.3, g, x + 0.6, y + 0.3, g + 1.75],
+            )
+        } else {
+            (ObjectClass::Car, [x, y - 0.9, g, x + 4.2, y + 0.9, g + 1.5])
+        };
+        if let Some(bb) = inp.camera.project_box(b) {
+            out.push(det(bb, 0.2 + 0.7 * p, class, Branch::Radar));
+        }
+    }
+    Ok(out)
+}
+
+/// Radar power at a velodyne position (nearest cell), 0 outside the scan.
+pub fn radar_power_at(scan: &PolarScan, x: f64, y: f64) -> f64 {
+    let mut az = (-y).atan2(x);
+    if az < 0.0 {
+        az += std::f64::consts::TAU;
+    }
+    let a = ((az / std::f64::consts::TAU * scan.azimuths as f64).round() as usize)
+        % scan.azimuths.max(1);
+    let r = (x.hypot(y) / scan.range_resolution_m) as usize;
+    if r >= scan.range_cells {
+        return 0.0;
+    }
+    let mut best = 0.0f32;
+    for da in [scan.azimuths - 1, 0, 1] {
+        let row = (a + da) % scan.azimuths;
+        for rr in r.saturating_sub(4)..(r + 4).min(scan.range_cells) {
+            best = best.max(scan.power[row * scan.range_cells + rr]);
+        }
+    }
+    f64::from(best)
+}
+
+fn radar_lidar_branch(inp: &BranchInputs) -> Result<Vec<Detection>, GateError> {
+    let b = Branch::RadarLidar;
+    let cloud = inp.cloud.ok_or(GateError::MissingInput {
+        branch: b,
+        input: "LiDAR cloud",
+    })?;
+    let scan = inp.radar.ok_or(GateError::MissingInput {
+        branch: b,
+        input: "radar scan",
+    })?;
+    let mp = min_points(inp.camera);
+    let mut out = Vec::new();
+    for c in lidar_clusters(cloud, inp.ground_z, mp) {
+        let e = c.extent;
+        // radar support: the strongest cell over the cluster's footprint
+        let mut support = 0.0f64;
+        let steps = 3;
+        for i in 0..=steps {
+            for j in 0..=steps {
+                let x = e[0] + (e[3] - e[0]) * f64::from(i) / f64::from(steps);
+                let y = e[1] + (e[4] - e[1]) * f64::from(j) / f64::from(steps);
+                support = support.max(radar_power_at(scan, x, y));
+            }
+        }
+        let lidar = 1.0 - (-(c.points as f64) / (4.0 * mp as f64)).exp();
+        let score = if support > 0.25 {
+            0.1 + 0.45 * lidar + 0.45 * support
+        } else if c.points > 6 * mp {
+            0.3 * lidar
+        } else {
+            continue;
+        };
+        let (class, bb3) = cluster_class(&c);
+        if let Some(bb) = inp.camera.project_box(bb3) {
+            out.push(det(bb, score, class, b));
+        }
+    }
+    Ok(out)
+}
+
+/// Early stereo fusion: each left pixel averaged with the right pixel, on the same row and up
+/// to the disparity of a 4 m depth to its left, whose grey level is closest (a per-pixel
+/// winner-take-all match in steps of 2 px). Bright specks seen by one camera only are halved.
+pub fn fuse_stereo(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImage {
+    let (w, h) = left.dimensions();
+    if right.dimensions() != (w, h) {
+        return left.clone();
+    }
+    let dmax = (stereo_bf / 4.0).round().max(2.0) as u32;
+    let (l, r) = (left.as_raw(), right.as_raw());
+    let g = |raw: &[u8], i: usize| {
+        i32::from(raw[i]) * 3 + i32::from(raw[i + 1]) * 4 + i32::from(raw[i + 2])
+    };
+    let mut out = RgbImage::new(w, h);
+    let o = &mut *out;
+    for y in 0..h {
+        for x in 0..w {
+            let i = 3 * (y * w + x) as usize;
+            let gl = g(l, i);
+            let mut best = (i32::MAX, i);
+            let mut d = 0;
+            while d <= dmax.min(x) {
+                let j = 3 * (y * w + x - d) as usize;
+                let diff = (g(r, j) - gl).abs();
+                if diff < best.0 {
+                    best = (diff, j);
+                }
+                d += 2;
+            }
+            let j = best.1;
+            for k in 0..3 {
+                o[i + k] = ((u16::from(l[i + k]) + u16::from(r[j + k])) / 2) as u8;
+            }
+        }
+    }
+    out
+}
+
+/// Early camera–LiDAR fusion: the camera image at half brightness with every above-ground
+/// return painted as a bright disc (nearer = brighter, radius shrinking with depth).
+pub fn fuse_camera_lidar(
+    left: &RgbImage,
+    cloud: &PointCloud,
+    camera: &Camera,
+    ground_z: f64,
+) -> RgbImage {
+    let mut out = left.clone();
+    for p in out.pixels_mut() {
+        for c in p.0.iter_mut() {
+            *c /= 2;
+        }
+    }
+    let (w, h) = (i64::from(out.width()), i64::from(out.height()));
+    let scale = f64::from(camera.width) / 1242.0;
+    for p in &cloud.xyz {
+        let x = [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])];
+        if x[2] < ground_z + 0.3 || x[0] < 1.0 {
+            continue;
+        }
+        let Some((u, v, z)) = camera.project(x) else {
+            continue;
+        };
+        let r = ((60.0 * scale / z).round() as i64).clamp(1, 6);
+        let val = (255.0 - 2.5 * z).clamp(80.0, 255.0) as u8;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (px, py) = (u as i64 + dx, v as i64 + dy);
+                if px >= 0 && py >= 0 && px < w && py < h {
+                    out.put_pixel(px as u32, py as u32, image::Rgb([val, val, val]));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Edge-detector parameters for an image width (the defaults are tuned at 1242 px).
+pub fn edge_params(width: u32) -> EdgeParams {
+    let s = f64::from(width) / 1242.0;
+    EdgeParams {
+        min_side: (8.0 * s).max(3.0),
+        min_edge_pixels: ((30.0 * s).round() as usize).max(8),
+        ..EdgeParams::default()
+    }
+}
+
+/// Runs one branch on a frame with the edge detector as the image detector.
+pub fn run_branch(branch: Branch, inp: &BranchInputs) -> Result<Vec<Detection>, GateError> {
+    let mut edge = EdgeDetector::new(edge_params(inp.left.width()));
+    let tag = |mut v: Vec<Detection>| {
+        for d in &mut v {
+            d.branch = branch.name().into();
+        }
+        v
+    };
+    match branch {
+        Branch::Camera => Ok(tag(edge.detect(inp.left)?)),
+        Branch::Stereo => {
+            let r = inp.right.ok_or(GateError::MissingInput {
+                branch,
+                input: "right camera",
+            })?;
+            Ok(tag(edge.detect(&fuse_stereo(
+                inp.left,
+                r,
+                inp.stereo_bf,
+            ))?))
+        }
+        Branch::CameraLidar => {
+            let c = inp.cloud.ok_or(GateError::MissingInput {
+                branch,
+                input: "LiDAR cloud",
+            })?;
+            Ok(tag(edge.detect(&fuse_camera_lidar(
+                inp.left,
+                c,
+                inp.camera,
+                inp.ground_z,
+            ))?))
+        }
+        Branch::Lidar => lidar_branch(inp, branch),
+        Branch::Radar => radar_branch(inp),
+        Branch::RadarLidar => radar_lidar_branch(inp),
+    }
+}
+
+/// A gate table: per context, one weight per branch (in [`Branch::ALL`] order).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GateTable {
+    /// Where the weights come from (`knowledge` or `learned`).
+    pub kind: String,
+    /// Weights per context.
+    pub weights: BTreeMap<Context, [f64; 6]>,
+    /// Training frames per context (learned tables).
+    #[serde(default)]
+    pub frames: BTreeMap<Context, usize>,
+}
+
+impl GateTable {
+    /// The knowledge table after the paper's Table 1: cameras weak in rain, fog, snow and at
+    /// night; radar strong in weather and weak in urban clutter; LiDAR weak in snow, at night
+    /// and in dense scenes; fusions combine the survivors.
+    pub fn knowledge() -> Self {
+        //            camera lidar radar stereo cam+lidar radar+lidar
+        let rows = [
+            (Context::Clear, [0.80, 0.85, 0.50, 0.90, 1.00, 0.75]),
+            (Context::Rain, [0.20, 0.80, 0.85, 0.30, 0.55, 1.00]),
+            (Context::Fog, [0.15, 0.90, 0.85, 0.20, 0.60, 1.00]),
+            (Context::Snow, [0.10, 0.30, 0.90, 0.15, 0.25, 0.95]),
+            (Context::Night, [0.10, 0.50, 0.85, 0.15, 0.70, 0.95]),
+            (Context::Urban, [0.55, 0.50, 0.15, 0.60, 0.95, 0.80]),
+        ];
+        GateTable {
+            kind: "knowledge".into(),
+            weights: rows.into_iter().collect(),
+            frames: BTreeMap::new(),
+        }
+    }
+
+    /// Learns the table from per-context branch scores (e.g. each branch's mAP on a training
+    /// scene's frames that γ labelled with that context). Contexts without training frames get
+    /// the mean over all contexts.
+    pub fn learned(scores: &BTreeMap<Context, ([f64; 6], usize)>) -> Self {
+        let mut mean = [0.0; 6];
+        let n = scores.len().max(1) as f64;
+        for (s, _) in scores.values() {
+            for k in 0..6 {
+                mean[k] += s[k] / n;
+            }
+        }
+        let mut weights = BTreeMap::new();
+        let mut frames = BTreeMap::new();
+        for c in Context::ALL {
+            match scores.get(&c) {
+                Some((s, f)) => {
+                    weights.insert(c, *s);
+                    frames.insert(c, *f);
+                }
+                None => {
+                    weights.insert(c, mean);
+                }
+            }
+        }
+        GateTable {
+            kind: "learned".into(),
+            weights,
+            frames,
+        }
+    }
+
+    /// The top-`k` branches for a context with their weights, best first (ties in branch
+    /// order).
+    pub fn select(&self, ctx: Context, k: usize) -> Vec<(Branch, f64)> {
+        let w = self.weights.get(&ctx).copied().unwrap_or([1.0; 6]);
+        let mut v: Vec<(Branch, f64)> = Branch::ALL.iter().map(|b| (*b, w[b.index()])).collect();
+        v.sort_by(|a, b| b.1.total_cmp(&a.1));
+        v.truncate(k.clamp(1, 6));
+        v
+    }
+}
+
+/// What decides the branches of a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Gate {
+    /// Always the same branches (the static configurations), equal weights.
+    Static(Vec<Branch>),
+    /// The top-k of a table for the estimated context.
+    Table {
+        /// The table.
+        table: GateTable,
+        /// How many branches.
+        k: usize,
+    },
+}
+
+impl Gate {
+    /// ρ: the branches (and their late-fusion weights) for an estimated context.
+    pub fn select(&self, ctx: Context) -> Vec<(Branch, f64)> {
+        match self {
+            Gate::Static(b) => b.iter().map(|b| (*b, 1.0)).collect(),
+            Gate::Table { table, k } => table.select(ctx, *k),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn knowledge_gate_follows_table_1() {
+        let g = GateTable::knowledge();
+        let rain = g.select(Context::Rain, 2);
+        assert_eq!(rain[0].0, Branch::RadarLidar);
+        assert!(!rain.iter().any(|(b, _)| *b == Branch::Camera));
+        let snow = g.select(Context::Snow, 1);
+        assert_eq!(snow[0].0, Branch::RadarLidar);
+        let urban = g.select(Context::Urban, 3);
+        assert!(!urban.iter().any(|(b, _)| *b == Branch::Radar));
+        assert_eq!(g.select(Context::Clear, 9).len(), 6);
+    }
+
+    #[test]
+    fn learned_table_falls_back_to_mean() {
+        let mut s = BTreeMap::new();
+        s.insert(Context::Clear, ([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], 4));
+        s.insert(Context::Rain, ([0.0, 1.0, 0.0, 0.0, 0.0, 0.0], 4));
+        let t = GateTable::learned(&s);
+        assert_eq!(t.select(Context::Clear, 1)[0].0, Branch::Camera);
+        assert_eq!(t.select(Context::Rain, 1)[0].0, Branch::Lidar);
+        assert_eq!(t.weights[&Context::Fog], [0.5, 0.5, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn clusters_split_two_objects_and_drop_ground() {
+        let mut c = PointCloud::default();
+        for i in 0..20 {
+            for j in 0..5 {
+                c.xyz.push([10.0 + 0.05 * i as f32, 0.1 * j as f32, -1.0]);
+                c.xyz.push([
+                    20.0 + 0.05 * i as f32,
+                    3.0 + 0.1 * j as f32,
+                    -0.5 + 0.1 * i as f32,
+                ]);
+                c.xyz.push([15.0, 1.0 + 0.2 * j as f32, -1.7]);
+            }
+        }
+        c.intensity = vec![0.5; c.xyz.len()];
+        let cl = lidar_clusters(&c, -1.73, 5);
+        assert_eq!(cl.len(), 1, "{cl:?}");
+        assert!((cl[0].extent[0] - 20.0).abs() < 1e-6);
+    }
+}

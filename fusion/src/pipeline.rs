@@ -1,0 +1,678 @@
+//! One scene folder (`docs/scene-layout.md`) frame by frame: read → context γ → gate ρ → the
+//! selected branches' detection → late box fusion (WBF or NMS) → decision (Eq. 24–27) →
+//! [`FusedContext`] (Eq. 28), with the time each stage took. This is what `roadctx run` and
+//! `roadctx bench configs` call. Also the bench's evaluation: ground truth from the scene's
+//! KITTI labels and VOC all-point mAP at IoU 0.5 over two classes (vehicle, person).
+
+use crate::boxes::{self, BoxXyxy, FusionInput, IouConvention, ScoredBox, Suppression, WbfParams};
+use crate::context::{self, ContextEstimate, Features, KnowledgeBase, RoadMap, Thresholds};
+use crate::decision::{self, DecisionConfig, FusedContext, FusedObject, Gps, Thermal};
+use crate::detect::{Detection, ObjectClass};
+use crate::eval::{self, DetBox, GroundTruth, GtBox};
+use crate::gate::{self, Branch, BranchInputs, Camera, Gate, GateError};
+use crate::sensors::{
+    self, lidar::PointCloud, radar::PolarScan, thermal::ThermalFrame, SensorError,
+};
+use crate::synth::{self, Context, Manifest, SynthError};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Errors of the pipeline.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PipelineError {
+    /// The manifest is missing or malformed.
+    #[error(transparent)]
+    Scene(#[from] SynthError),
+    /// A sensor file is missing or malformed.
+    #[error(transparent)]
+    Sensor(#[from] SensorError),
+    /// A branch failed.
+    #[error(transparent)]
+    Gate(#[from] GateError),
+    /// Box fusion failed.
+    #[error("box fusion: {0}")]
+    Boxes(#[from] boxes::BoxError),
+    /// A frame index is not in the scene.
+    #[error("frame {index} is not in the scene `{dir}` ({frames} frames)")]
+    NoFrame {
+        /// The index asked for.
+        index: usize,
+        /// The scene.
+        dir: PathBuf,
+        /// Frames in the scene.
+        frames: usize,
+    },
+}
+
+/// How the selected branches' boxes are fused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LateFusion {
+    /// Weighted boxes fusion, weights from the gate.
+    Wbf,
+    /// Hard NMS at IoU 0.5 over all boxes.
+    Nms,
+}
+
+/// Pipeline settings.
+#[derive(Debug, Clone)]
+pub struct PipelineConfig {
+    /// ρ.
+    pub gate: Gate,
+    /// Late fusion.
+    pub late: LateFusion,
+    /// The fusion manager.
+    pub decision: DecisionConfig,
+    /// γ's thresholds.
+    pub thresholds: Thresholds,
+    /// Road map for γ.
+    pub road_map: RoadMap,
+    /// Predefined contexts.
+    pub knowledge: KnowledgeBase,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            gate: Gate::Table {
+                table: gate::GateTable::knowledge(),
+                k: 2,
+            },
+            late: LateFusion::Wbf,
+            decision: DecisionConfig::default(),
+            thresholds: Thresholds::default(),
+            road_map: RoadMap::builtin(),
+            knowledge: KnowledgeBase::builtin(),
+        }
+    }
+}
+
+/// Milliseconds spent in each stage of one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct StageTimes {
+    /// Reading the sensor files.
+    pub read_ms: f64,
+    /// γ.
+    pub context_ms: f64,
+    /// ρ.
+    pub gate_ms: f64,
+    /// The selected branches.
+    pub detect_ms: f64,
+    /// Late box fusion.
+    pub fusion_ms: f64,
+    /// u_i, hypotheses, FusedContext.
+    pub decision_ms: f64,
+    /// The whole frame.
+    pub total_ms: f64,
+}
+
+/// An opened scene.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Its manifest.
+    pub manifest: Manifest,
+    /// Left camera model (from `calib/000000.txt`).
+    pub camera: Camera,
+    /// P2 focal length, principal point (pixels).
+    pub intrinsics: [f64; 3],
+    /// Stereo baseline × focal length (pixel·m).
+    pub stereo_bf: f64,
+    /// GPS fixes: (t_s since start, lat, lon).
+    pub fixes: Vec<(f64, f64, f64)>,
+}
+
+impl Scene {
+    /// Opens a scene folder: manifest, calibration, GPS log.
+    pub fn open(dir: &Path) -> Result<Scene, PipelineError> {
+        let manifest = Manifest::read(dir)?;
+        let calib = sensors::kitti::read_calib(&dir.join("calib").join("000000.txt"))?;
+        let [w, h] = manifest.image_size;
+        let camera = Camera::from_kitti(&calib, w, h);
+        let p2 = calib.p2();
+        let f = p2[(0, 0)];
+        let bf = calib.p[3].map_or(0.54 * f, |p3| (p2[(0, 3)] - p3[(0, 3)]).abs());
+        let start = chrono::DateTime::parse_from_rfc3339(&manifest.start)
+            .map(|d| d.naive_utc())
+            .ok();
+        let mut fixes = Vec::new();
+        let gps = dir.join("gps.nmea");
+        if gps.exists() {
+            for fx in sensors::nmea::read_nmea(&gps)?.fixes() {
+                if let (Some(dt), Some(s), Some(la), Some(lo)) =
+                    (fx.datetime, start, fx.lat_deg, fx.lon_deg)
+                {
+                    let t = (dt - s).num_milliseconds() as f64 / 1000.0;
+                    fixes.push((t, la, lo));
+                }
+            }
+        }
+        Ok(Scene {
+            dir: dir.to_path_buf(),
+            manifest,
+            camera,
+            intrinsics: [f, p2[(0, 2)], p2[(1, 2)]],
+            stereo_bf: bf,
+            fixes,
+        })
+    }
+
+    fn path(&self, sub: &str, i: usize, ext: &str) -> PathBuf {
+        self.dir.join(sub).join(format!("{i:06}.{ext}"))
+    }
+
+    /// Ground truth of every frame (VOC convention): classes vehicle (1) and person (2);
+    /// boxes lower than 25 px at full scale, occluded ≥ 2 or truncated > 0.5 are difficult.
+    pub fn ground_truth(&self, frames: &[usize]) -> Result<GroundTruth, PipelineError> {
+        let min_h = 25.0 * f64::from(self.manifest.image_size[0]) / 1242.0;
+        let mut gt = GroundTruth {
+            images: frames.iter().map(|&i| i as i64).collect(),
+            categories: vec![(1, "vehicle".into()), (2, "person".into())],
+            boxes: Vec::new(),
+        };
+        for &i in frames {
+            for o in sensors::kitti::read_labels(&self.path("label_2", i, "txt"))? {
+                let cat = match o.kind.as_str() {
+                    "Car" | "Van" | "Truck" | "Tram" => 1,
+                    "Pedestrian" | "Person_sitting" | "Cyclist" => 2,
+                    _ => continue,
+                };
+                let b = BoxXyxy::new(o.bbox_px[0], o.bbox_px[1], o.bbox_px[2], o.bbox_px[3]);
+                let difficult = b.y2 - b.y1 < min_h || o.occluded >= 2 || o.truncated > 0.5;
+                gt.boxes.push(GtBox {
+                    id: gt.boxes.len() as i64 + 1,
+                    image_id: i as i64,
+                    category_id: cat,
+                    bbox: b,
+                    area: (b.x2 - b.x1) * (b.y2 - b.y1),
+                    iscrowd: false,
+                    difficult,
+                });
+            }
+        }
+        Ok(gt)
+    }
+}
+
+/// Coarse class id used by the bench's evaluation: 1 vehicle, 2 person.
+pub fn coarse_class(c: Option<ObjectClass>) -> i64 {
+    match c {
+        Some(ObjectClass::Pedestrian | ObjectClass::Bicycle | ObjectClass::Motorbike) => 2,
+        _ => 1,
+    }
+}
+
+/// VOC all-point mAP at IoU 0.5 of detections `(frame, detections)` against `gt`.
+pub fn mean_ap(gt: &GroundTruth, dets: &[(usize, Vec<Detection>)]) -> Option<f64> {
+    let d: Vec<DetBox> = dets
+        .iter()
+        .flat_map(|(i, v)| {
+            v.iter().map(move |d| DetBox {
+                image_id: *i as i64,
+                category_id: coarse_class(d.class),
+                bbox: d.bbox,
+                score: d.score,
+            })
+        })
+        .collect();
+    let res = eval::voc::evaluate(gt, &d, 0.5, eval::voc::VocMetric::AllPoint);
+    eval::mean_ap(&res.iter().map(|c| c.ap).collect::<Vec<_>>())
+}
+
+/// One frame through the pipeline.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameResult {
+    /// Frame index.
+    pub index: usize,
+    /// The context the frame was rendered under (from the manifest).
+    pub truth: Context,
+    /// γ's inputs.
+    pub features: Features,
+    /// γ.
+    pub estimate: ContextEstimate,
+    /// ρ: branches with weights.
+    pub selected: Vec<(Branch, f64)>,
+    /// Late-fused boxes before the decision (what the configuration study scores).
+    pub detections: Vec<Detection>,
+    /// The fused context after the decision.
+    pub fused: FusedContext,
+    /// Stage times.
+    pub times: StageTimes,
+    /// RMS level of the frame's audio.
+    pub audio_rms: Option<f64>,
+    /// Each selected branch's own detections (before late fusion).
+    pub branch_outputs: Vec<(Branch, Vec<Detection>)>,
+}
+
+struct Track {
+    id: u64,
+    class: i64,
+    xy: [f64; 2],
+    frame: usize,
+}
+
+/// The pipeline over one scene, keeping the object tracks between frames.
+pub struct Pipeline {
+    /// The scene.
+    pub scene: Scene,
+    /// Settings.
+    pub config: PipelineConfig,
+    tracks: Vec<Track>,
+    next_id: u64,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1000.0
+}
+
+impl Pipeline {
+    /// A pipeline over an opened scene.
+    pub fn new(scene: Scene, config: PipelineConfig) -> Self {
+        Pipeline {
+            scene,
+            config,
+            tracks: Vec::new(),
+            next_id: 1,
+        }
+    }
+
+    /// Runs frame `i`.
+    pub fn frame(&mut self, i: usize) -> Result<FrameResult, PipelineError> {
+        let sc = &self.scene;
+        let Some(entry) = sc.manifest.frames.get(i).cloned() else {
+            return Err(PipelineError::NoFrame {
+                index: i,
+                dir: sc.dir.clone(),
+                frames: sc.manifest.frames.len(),
+            });
+        };
+        let t_all = Instant::now();
+        let mut times = StageTimes::default();
+        // read (the right camera only when a selected branch needs it: below)
+        let t = Instant::now();
+        let left = sensors::camera::read_image(&sc.path("image_2", i, "png"))?.to_rgb8();
+        let cloud = sensors::lidar::read_kitti_bin(&sc.path("velodyne", i, "bin"))?;
+        let radar =
+            sensors::radar::read_polar(&sc.path("radar", i, "png"), sc.manifest.radar_res_m)?;
+        let thermal = sensors::thermal::read_frame_image(
+            &sc.path("thermal", i, "png"),
+            sensors::thermal::RadiometricScale::CENTIKELVIN,
+        )?;
+        let audio_path = sc.path("audio", i, "wav");
+        let audio_rms = if audio_path.exists() {
+            let a = sensors::wav::read_wav(&audio_path)?;
+            let n = a.samples.len().max(1) as f64;
+            Some((a.samples.iter().map(|s| f64::from(*s).powi(2)).sum::<f64>() / n).sqrt())
+        } else {
+            None
+        };
+        let gps = sc
+            .fixes
+            .iter()
+            .min_by(|a, b| (a.0 - entry.t_s).abs().total_cmp(&(b.0 - entry.t_s).abs()))
+            .filter(|f| (f.0 - entry.t_s).abs() <= 0.5)
+            .map(|f| Gps {
+                lat: f.1,
+                lon: f.2,
+                heading_deg: site_heading(f.1, f.2, &sc.manifest),
+            });
+        times.read_ms = ms(t);
+        // γ
+        let t = Instant::now();
+        let ground_z = -synth::SENSOR_HEIGHT_M;
+        let mut feat = Features::default();
+        context::camera_features(&left, &mut feat);
+        feat.ground_c = context::thermal_ground_c(&thermal);
+        feat.lidar_isolated = context::lidar_isolated(&cloud, ground_z);
+        feat.lidar_points = cloud.len();
+        feat.radar_clutter = context::radar_clutter(&radar);
+        feat.map_road = gps.and_then(|g| self.config.road_map.lookup(g.lat, g.lon));
+        let est = context::classify(&feat, &self.config.thresholds);
+        times.context_ms = ms(t);
+        // ρ
+        let t = Instant::now();
+        let selected = self.config.gate.select(est.label());
+        times.gate_ms = ms(t);
+        let t = Instant::now();
+        let right = if selected.iter().any(|(b, _)| *b == Branch::Stereo) {
+            Some(sensors::camera::read_image(&sc.path("image_3", i, "png"))?.to_rgb8())
+        } else {
+            None
+        };
+        times.read_ms += ms(t);
+        // selected branches only
+        let t = Instant::now();
+        let inputs = BranchInputs {
+            left: &left,
+            right: right.as_ref(),
+            cloud: Some(&cloud),
+            radar: Some(&radar),
+            camera: &sc.camera,
+            ground_z,
+            stereo_bf: sc.stereo_bf,
+        };
+        let mut outs = Vec::with_capacity(selected.len());
+        for (b, _) in &selected {
+            outs.push(gate::run_branch(*b, &inputs)?);
+        }
+        times.detect_ms = ms(t);
+        // late fusion
+        let t = Instant::now();
+        let weights: Vec<f64> = selected.iter().map(|s| s.1.max(1e-3)).collect();
+        let fused = late_fuse(&outs, &weights, self.config.late, &selected)?;
+        times.fusion_ms = ms(t);
+        // decision
+        let t = Instant::now();
+        let fc = self.decide(
+            i, &entry, &fused, &outs, &selected, &cloud, &radar, &thermal, gps, est,
+        );
+        times.decision_ms = ms(t);
+        times.total_ms = ms(t_all);
+        Ok(FrameResult {
+            index: i,
+            truth: entry.context,
+            features: feat,
+            estimate: est,
+            selected: selected.clone(),
+            detections: fused,
+            fused: fc,
+            times,
+            audio_rms,
+            branch_outputs: selected.iter().map(|s| s.0).zip(outs).collect(),
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn decide(
+        &mut self,
+        i: usize,
+        entry: &synth::FrameEntry,
+        fused: &[Detection],
+        outs: &[Vec<Detection>],
+        selected: &[(Branch, f64)],
+        cloud: &PointCloud,
+        radar: &PolarScan,
+        thermal: &ThermalFrame,
+        gps: Option<Gps>,
+        est: ContextEstimate,
+    ) -> FusedContext {
+        let sc = &self.scene;
+        let cam = &sc.camera;
+        let ground_z = -synth::SENSOR_HEIGHT_M;
+        // above-ground LiDAR returns in the image, once per frame
+        let pts: Vec<(f64, f64, f64, f64)> = cloud
+            .xyz
+            .iter()
+            .filter(|p| f64::from(p[2]) > ground_z + 0.3 && p[0] > 1.0)
+            .filter_map(|p| {
+                let x = [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])];
+                cam.project(x).map(|(u, v, _)| (u, v, x[0], x[1]))
+            })
+            .collect();
+        let ground_c = context::thermal_ground_c(thermal);
+        let kx = thermal.width as f64 / f64::from(cam.width.max(1));
+        let ky = thermal.height as f64 / f64::from(cam.height.max(1));
+        let cam_ran = selected.iter().any(|(b, _)| b.uses_camera());
+        let mp = (f64::from(cam.width) / 1242.0 * 12.0).max(3.0);
+        let [f, cx, cy] = sc.intrinsics;
+        let mut objects = Vec::new();
+        let mut rejected = 0;
+        let mut used: Vec<u64> = Vec::new();
+        for d in fused {
+            let b = d.bbox;
+            let inside: Vec<&(f64, f64, f64, f64)> = pts
+                .iter()
+                .filter(|p| p.0 >= b.x1 && p.0 <= b.x2 && p.1 >= b.y1 && p.1 <= b.y2)
+                .collect();
+            let u_lidar = 1.0 - (-(inside.len() as f64) / mp).exp();
+            let position = if inside.len() >= 3 {
+                let mut xs: Vec<f64> = inside.iter().map(|p| p.2).collect();
+                let mut ys: Vec<f64> = inside.iter().map(|p| p.3).collect();
+                xs.sort_by(f64::total_cmp);
+                ys.sort_by(f64::total_cmp);
+                [xs[xs.len() / 2], ys[ys.len() / 2]]
+            } else {
+                let dv = (b.y2 - cy).max(1.0);
+                let z = f * (synth::SENSOR_HEIGHT_M - 0.08) / dv;
+                [z + 0.27, -((b.x1 + b.x2) / 2.0 - cx) * z / f]
+            };
+            let u_radar = gate::radar_power_at(radar, position[0], position[1]);
+            let (u_thermal, temp_c) = thermal_evidence(thermal, &b, kx, ky, ground_c);
+            let u_cam = cam_ran.then(|| {
+                outs.iter()
+                    .flatten()
+                    .filter(|o| {
+                        o.branch == "camera" || o.branch == "stereo" || o.branch == "camera_lidar"
+                    })
+                    .map(|o| {
+                        o.score
+                            * f64::from(u8::from(
+                                boxes::iou(&o.bbox, &b, IouConvention::Coco) >= 0.5,
+                            ))
+                    })
+                    .fold(0.0, f64::max)
+            });
+            let u = [u_cam, Some(u_lidar), Some(u_radar), u_thermal];
+            if !decision::accept(&u, &self.config.decision) {
+                rejected += 1;
+                continue;
+            }
+            let class = d.class.unwrap_or(ObjectClass::Car);
+            let cc = coarse_class(Some(class));
+            // nearest track of the same coarse class within 3 m, seen in the previous frames
+            let dt = self.scene.manifest.frame_dt_s;
+            let best = self
+                .tracks
+                .iter_mut()
+                .filter(|t| {
+                    t.class == cc && i > t.frame && i - t.frame <= 3 && !used.contains(&t.id)
+                })
+                .map(|t| {
+                    let dd = (t.xy[0] - position[0]).hypot(t.xy[1] - position[1]);
+                    (dd, t)
+                })
+                .filter(|(dd, _)| *dd < 3.0)
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let (id, speed, heading) = match best {
+                Some((dd, t)) => {
+                    let steps = (i - t.frame) as f64;
+                    let (dx, dy) = (position[0] - t.xy[0], position[1] - t.xy[1]);
+                    let h = gps.map(|g| {
+                        let hr = g.heading_deg.to_radians();
+                        let north = dx * hr.cos() + dy * hr.sin();
+                        let east = dx * hr.sin() - dy * hr.cos();
+                        east.atan2(north).to_degrees().rem_euclid(360.0)
+                    });
+                    t.xy = position;
+                    t.frame = i;
+                    (
+                        t.id,
+                        Some(dd / (steps * dt)),
+                        if dd > 0.05 { h } else { None },
+                    )
+                }
+                None => {
+                    let id = self.next_id;
+                    self.next_id += 1;
+                    self.tracks.push(Track {
+                        id,
+                        class: cc,
+                        xy: position,
+                        frame: i,
+                    });
+                    (id, None, None)
+                }
+            };
+            used.push(id);
+            let lane = decision::lane_of(position[1]);
+            objects.push(FusedObject {
+                id: format!("obj-{id:05}"),
+                class,
+                bbox: b,
+                score: d.score,
+                u,
+                position_m: position,
+                lat_lon: gps.map(|g| decision::to_lat_lon(&g, position[0], position[1])),
+                speed_mps: speed,
+                heading_deg: heading,
+                lane: lane.as_ref().map(|l| l.0.clone()),
+                lateral_offset_m: lane.map(|l| l.1),
+                temp_c,
+                source: d.branch.clone(),
+            });
+        }
+        self.tracks.retain(|t| i.saturating_sub(t.frame) <= 3);
+        let start = chrono::DateTime::parse_from_rfc3339(&self.scene.manifest.start).ok();
+        let ts = start
+            .map(|s| {
+                (s + chrono::Duration::milliseconds((entry.t_s * 1000.0).round() as i64))
+                    .to_utc()
+                    .format("%Y-%m-%dT%H:%M:%S%.3fZ")
+                    .to_string()
+            })
+            .unwrap_or_default();
+        let similar = self.config.knowledge.top_k(&est, objects.len(), 3);
+        FusedContext {
+            ts,
+            frame: i,
+            thermal: ground_c.map(|g| Thermal { ground_c: g }),
+            gps,
+            objects,
+            rejected,
+            context: est,
+            similar,
+        }
+    }
+}
+
+fn site_heading(lat: f64, lon: f64, m: &Manifest) -> f64 {
+    for s in [synth::HIGHWAY_SITE, synth::URBAN_SITE, m.site] {
+        if (lat - s[0]).abs() < 0.01 && (lon - s[1]).abs() < 0.01 {
+            return s[2];
+        }
+    }
+    m.site[2]
+}
+
+fn thermal_evidence(
+    t: &ThermalFrame,
+    b: &BoxXyxy,
+    kx: f64,
+    ky: f64,
+    ground: Option<f64>,
+) -> (Option<f64>, Option<f64>) {
+    let Some(g) = ground else { return (None, None) };
+    if t.width == 0 || t.height == 0 {
+        return (None, None);
+    }
+    let x0 = ((b.x1 * kx).floor().max(0.0) as usize).min(t.width - 1);
+    let x1 = ((b.x2 * kx).ceil().max(0.0) as usize).min(t.width - 1);
+    let y0 = ((b.y1 * ky).floor().max(0.0) as usize).min(t.height - 1);
+    let y1 = ((b.y2 * ky).ceil().max(0.0) as usize).min(t.height - 1);
+    let mut v = Vec::new();
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            v.push(t.temp_c[y * t.width + x]);
+        }
+    }
+    if v.is_empty() {
+        return (None, None);
+    }
+    let warm = v.iter().filter(|&&c| c > g + 4.0).count() as f64 / v.len() as f64;
+    v.sort_by(f64::total_cmp);
+    let p90 = v[(v.len() * 9 / 10).min(v.len() - 1)];
+    (Some((2.0 * warm).min(1.0)), Some(p90))
+}
+
+/// Late fusion of the branches' outputs (`weights` per branch). Labels are the coarse
+/// classes; each fused box takes the fine class and branch of its best-overlapping input.
+pub fn late_fuse(
+    outs: &[Vec<Detection>],
+    weights: &[f64],
+    how: LateFusion,
+    selected: &[(Branch, f64)],
+) -> Result<Vec<Detection>, PipelineError> {
+    let input = FusionInput {
+        models: outs
+            .iter()
+            .map(|v| {
+                v.iter()
+                    .map(|d| ScoredBox {
+                        bbox: d.bbox,
+                        score: d.score,
+                        label: coarse_class(d.class),
+                    })
+                    .collect()
+            })
+            .collect(),
+        weights: Some(weights.to_vec()),
+        clip_unit: false,
+    };
+    let fused = match how {
+        LateFusion::Wbf => boxes::weighted_boxes_fusion(&input, &WbfParams::default())?,
+        LateFusion::Nms => boxes::suppress(
+            &FusionInput {
+                weights: None,
+                ..input
+            },
+            Suppression::Nms { iou_thr: 0.5 },
+        )?,
+    };
+    let names: Vec<&str> = selected.iter().map(|s| s.0.name()).collect();
+    Ok(fused
+        .into_iter()
+        .map(|sb| {
+            let mut best: Option<(&Detection, f64)> = None;
+            let mut srcs: Vec<&str> = Vec::new();
+            for (k, v) in outs.iter().enumerate() {
+                for d in v {
+                    let iou = boxes::iou(&d.bbox, &sb.bbox, IouConvention::Coco);
+                    if coarse_class(d.class) == sb.label && iou > 0.55 {
+                        if let Some(n) = names.get(k) {
+                            if !srcs.contains(n) {
+                                srcs.push(n);
+                            }
+                        }
+                    }
+                    if coarse_class(d.class) == sb.label && best.is_none_or(|b| iou > b.1) {
+                        best = Some((d, iou));
+                    }
+                }
+            }
+            let class = best.and_then(|b| b.0.class);
+            Detection {
+                bbox: sb.bbox,
+                score: sb.score,
+                class,
+                source_class: class.map_or(-1, ObjectClass::id),
+                source_name: class.map(|c| c.name().to_string()),
+                branch: if srcs.is_empty() {
+                    "fused".into()
+                } else {
+                    srcs.join("+")
+                },
+            }
+        })
+        .collect())
+}
+
+/// Runs every frame of a scene, calling `on_frame` after each.
+pub fn run_scene(
+    dir: &Path,
+    config: PipelineConfig,
+    mut on_frame: impl FnMut(&FrameResult),
+) -> Result<Vec<FrameResult>, PipelineError> {
+    let scene = Scene::open(dir)?;
+    let n = scene.manifest.frames.len();
+    let mut p = Pipeline::new(scene, config);
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let r = p.frame(i)?;
+        on_frame(&r);
+        out.push(r);
+    }
+    Ok(out)
+}
