@@ -6,13 +6,18 @@
 //! Fusion ends here: this crate knows nothing of stores, rules or the command line.
 
 pub mod align;
+pub mod context;
+pub mod decision;
 pub mod audio;
 pub mod boxes;
 pub mod detect;
 pub mod estimate;
 pub mod eval;
+pub mod gate;
 pub mod geometry;
 pub mod image_fusion;
 pub mod metrics;
+pub mod pipeline;
 pub mod records;
 pub mod sensors;
+pub mod synth;
