@@ -156,3 +156,44 @@ fn to_jsonl(f: &Fused, class: &str, prefix: &str) -> anyhow::Result<String> {
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use roadctx_fusion::records::parse_csv;
+    use std::path::Path;
+
+    #[test]
+    fn jsonl_output_is_valid_context_records() {
+        let a = parse_csv(
+            "timestamp,latitude,longitude,temperature\n2023-05-01T14:00:00+02:00,40°44'54.4\"N,73°59'8.5\"W,24 °C\n",
+            Path::new("a.csv"),
+        )
+        .unwrap();
+        let b = parse_csv(
+            "time,lat,lon,temp_k\n2023-05-01T12:00:00Z,40.74844444,-73.98569444,297.15\n2023-05-01T12:05:00Z,40.7,-73.9,290\n",
+            Path::new("b.csv"),
+        )
+        .unwrap();
+        let f = fuse_records(&a, &b, FuseOptions::default()).unwrap();
+        let text = to_jsonl(&f, "pedestrian", "p-").unwrap();
+        let recs: Vec<roadctx::record::Record> = text
+            .lines()
+            .map(|l| roadctx::record::Record::from_line(l).unwrap())
+            .collect();
+        assert_eq!(recs.len(), 2);
+        assert_eq!(recs[0].object, "p-1");
+        assert_eq!(recs[0].class, "pedestrian");
+        assert!((recs[0].lat - 40.748444444).abs() < 1e-9);
+        assert_eq!(recs[0].temp_c, Some(24.0));
+        assert!((recs[1].temp_c.unwrap() - 16.85).abs() < 1e-9);
+        // no time column: refused with a reason instead of records the store would reject
+        let c = parse_csv("lat\n1.0\n", Path::new("c.csv")).unwrap();
+        let d = parse_csv("lat\n2.0\n", Path::new("d.csv")).unwrap();
+        let g = fuse_records(&c, &d, FuseOptions::default()).unwrap();
+        assert!(to_jsonl(&g, "x", "y")
+            .unwrap_err()
+            .to_string()
+            .contains("`ts`"));
+    }
+}

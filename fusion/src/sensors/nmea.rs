@@ -401,7 +401,7 @@ fn date(s: &str) -> Result<Option<NaiveDate>, String> {
     }
     let d = |i: usize| u32::from(b[i] - b'0');
     let (day, month, yy) = (d(0) * 10 + d(1), d(2) * 10 + d(3), d(4) * 10 + d(5));
-    // NMEA two-digit years: 80..99 → 1980s/90s, 00..79 → 2000..2079 (gpsd's pivot)
+    // NMEA two-digit years: 80..99 → 1980s/90s, 00..79 → 2000..2079 (GPS began in 1980)
     let year = if yy >= 80 { 1900 + yy } else { 2000 + yy } as i32;
     NaiveDate::from_ymd_opt(year, month, day)
         .map(Some)
