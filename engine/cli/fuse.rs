@@ -3,6 +3,7 @@
 use clap::Subcommand;
 
 use super::fuse_records;
+use super::{fuse_audio, fuse_image};
 
 /// Fuse sensor data from files.
 #[derive(clap::Args)]
@@ -16,11 +17,17 @@ pub struct Args {
 pub enum FuseCommand {
     /// Fuse two record tables (CSV) by Algorithm 1: align, normalise, match, union.
     Records(fuse_records::Args),
+    /// Fuse a camera image with a second modality (hybrid, ihs, brovey, gs, pca, subtractive, hpf).
+    Image(fuse_image::Args),
+    /// Fuse microphones: reject distorted channels, SNR-weighted mean.
+    Audio(fuse_audio::Args),
 }
 
 /// Runs the chosen fusion.
 pub fn run(a: Args) -> anyhow::Result<i32> {
     match a.command {
         FuseCommand::Records(r) => fuse_records::run(r),
+        FuseCommand::Image(r) => fuse_image::run(r),
+        FuseCommand::Audio(r) => fuse_audio::run(r),
     }
 }

@@ -5,12 +5,16 @@ use clap::{Parser, Subcommand};
 
 pub mod check;
 pub mod fmt;
+pub mod audio;
 pub mod fuse;
+pub mod fuse_audio;
+pub mod fuse_image;
 pub mod fuse_records;
 pub mod detect;
 pub mod eval;
 pub mod ingest;
 pub mod inspect;
+pub mod metrics;
 pub mod query;
 
 /// roadctx: rule and context knowledge engine for roadside units.
@@ -35,6 +39,10 @@ enum Command {
     Inspect(inspect::Args),
     /// Fuse sensor data from files (records, …).
     Fuse(fuse::Args),
+    /// Image-fusion quality metrics (SD, AG, SF, PSNR, CC, EN, MI, SSIM); `--compare-all`.
+    Metrics(metrics::Args),
+    /// Audio features: energy, dominant frequency, MFCC, siren signal, scalogram.
+    Audio(audio::Args),
     /// Check rule files: names, types, units, parameter ranges, horizons.
     Check(check::Args),
     /// Format rule files in the canonical layout (`--check` to only report).
@@ -50,6 +58,8 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Command::Eval(a) => eval::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Fuse(a) => fuse::run(a),
+        Command::Metrics(a) => metrics::run(a),
+        Command::Audio(a) => audio::run(a),
         Command::Check(a) => check::run(a),
         Command::Fmt(a) => fmt::run(a),
     }

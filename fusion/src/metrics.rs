@@ -317,14 +317,16 @@ pub fn en(f: &Plane, binning: EnBinning) -> Result<f64, MetricsError> {
         hist[b.clamp(0.0, 255.0) as usize] += 1;
     }
     let n = f.len() as f64;
-    Ok(-hist
-        .iter()
-        .filter(|&&c| c > 0)
-        .map(|&c| {
-            let p = c as f64 / n;
-            p * p.log2()
-        })
-        .sum::<f64>())
+    // `0.0 +` turns the −0.0 of a one-bin histogram into 0.0
+    Ok(0.0
+        - hist
+            .iter()
+            .filter(|&&c| c > 0)
+            .map(|&c| {
+                let p = c as f64 / n;
+                p * p.log2()
+            })
+            .sum::<f64>())
 }
 
 /// VIFB `metricsMutinf.m` quantisation: min–max normalise to [0,1], then `round(x·255)`
