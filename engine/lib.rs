@@ -8,3 +8,7 @@
 pub mod ingest;
 pub mod record;
 pub mod store;
+#[cfg(feature = "serve")]
+pub mod serve;
+#[cfg(feature = "parquet")]
+pub mod export;

@@ -12,10 +12,14 @@ pub mod fuse_image;
 pub mod fuse_records;
 pub mod detect;
 pub mod eval;
+#[cfg(feature = "parquet")]
+pub mod export;
 pub mod ingest;
 pub mod inspect;
 pub mod metrics;
 pub mod query;
+#[cfg(feature = "serve")]
+pub mod serve;
 
 /// roadctx: rule and context knowledge engine for roadside units.
 #[derive(Parser)]
@@ -47,6 +51,12 @@ enum Command {
     Check(check::Args),
     /// Format rule files in the canonical layout (`--check` to only report).
     Fmt(fmt::Args),
+    /// The roadside-unit daemon: live feeds, rules, events over MQTT, HTTP metrics.
+    #[cfg(feature = "serve")]
+    Serve(serve::Args),
+    /// Export records as Parquet partitioned by day and unit (DuckDB, Spark, DataFusion).
+    #[cfg(feature = "parquet")]
+    Export(export::Args),
 }
 
 /// Runs the chosen verb and returns its exit code.
@@ -62,5 +72,9 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Command::Audio(a) => audio::run(a),
         Command::Check(a) => check::run(a),
         Command::Fmt(a) => fmt::run(a),
+        #[cfg(feature = "serve")]
+        Command::Serve(a) => serve::run(a),
+        #[cfg(feature = "parquet")]
+        Command::Export(a) => export::run(a),
     }
 }

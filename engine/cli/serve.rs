@@ -1,0 +1,36 @@
+//! `roadctx serve --config roadctx.toml`: the roadside-unit daemon (see `roadctx::serve`).
+//! Runs until SIGTERM or SIGINT, then drains the feeds, flushes the store and exits 0.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::Context as _;
+use roadctx::serve::{self, config::Config};
+
+/// Arguments of `roadctx serve`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The configuration file (see `deploy/roadctx.toml`).
+    #[arg(long, default_value = "roadctx.toml")]
+    config: PathBuf,
+    /// Check the configuration and exit.
+    #[arg(long)]
+    check_config: bool,
+}
+
+/// Runs `roadctx serve`.
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    let cfg = Config::load(&a.config)?;
+    if a.check_config {
+        eprintln!("configuration `{}` is valid", a.config.display());
+        return Ok(0);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, stop.clone())
+            .with_context(|| format!("cannot install the handler for signal {sig}"))?;
+    }
+    serve::run(cfg, None, stop, |_| {})?;
+    Ok(0)
+}

@@ -1,0 +1,440 @@
+//! The daemon's configuration file (`roadctx.toml`): where the store lives, which feeds to
+//! listen on, the MQTT broker and its credentials, the HTTP endpoint and the limits.
+//!
+//! Every section and field has a default, so an empty file is a valid configuration that
+//! listens on loopback only. Addresses that are not loopback are refused unless the file
+//! says `allow_remote = true` in that section.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::Deserialize;
+
+/// Why a configuration file was refused.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config `{path}`: {reason}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        reason: String,
+    },
+    /// The file is not valid TOML or a field has the wrong type.
+    #[error("{path}: {reason}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// What the TOML parser said (with line and column).
+        reason: String,
+    },
+    /// A field holds a value the daemon cannot use.
+    #[error("{path}: `{field}` is `{value}`, expected {expected}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The dotted field name.
+        field: &'static str,
+        /// The offending value.
+        value: String,
+        /// What was expected.
+        expected: &'static str,
+    },
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// The embedded store.
+    pub store: StoreSection,
+    /// Record feeds and their limits.
+    pub ingest: IngestSection,
+    /// The MQTT broker (absent: no MQTT).
+    pub mqtt: Option<MqttSection>,
+    /// The HTTP endpoint.
+    pub http: HttpSection,
+    /// Rule files (absent: records are stored, no rules run).
+    pub rules: Option<RulesSection>,
+}
+
+/// `[store]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StoreSection {
+    /// Store folder (created when missing).
+    pub path: PathBuf,
+    /// Page cache in MiB.
+    pub cache_mib: u64,
+    /// Records per flushed batch at most.
+    pub batch_max: usize,
+    /// Longest a record waits before its batch is flushed, in milliseconds.
+    pub batch_wait_ms: u64,
+}
+
+impl Default for StoreSection {
+    fn default() -> Self {
+        StoreSection {
+            path: PathBuf::from("roadctx-store"),
+            cache_mib: 64,
+            batch_max: 1000,
+            batch_wait_ms: 50,
+        }
+    }
+}
+
+/// `[ingest]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IngestSection {
+    /// Address of the JSONL-over-TCP listener (absent: no TCP feed).
+    pub tcp_bind: Option<String>,
+    /// Allow a listener address that is not loopback.
+    pub allow_remote: bool,
+    /// Longest accepted record in bytes (at most 65536).
+    pub max_record_bytes: usize,
+    /// Most records in one frame (one MQTT message; on TCP, consecutive records with the
+    /// same `ts` and `source`); the rest of a larger frame is rejected.
+    pub max_objects_per_frame: usize,
+    /// Most simultaneous TCP connections.
+    pub max_connections: usize,
+}
+
+impl Default for IngestSection {
+    fn default() -> Self {
+        IngestSection {
+            tcp_bind: Some("127.0.0.1:7800".to_string()),
+            allow_remote: false,
+            max_record_bytes: crate::record::MAX_RECORD_BYTES,
+            max_objects_per_frame: 1000,
+            max_connections: 64,
+        }
+    }
+}
+
+/// `[mqtt]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MqttSection {
+    /// Broker host name or address.
+    pub host: String,
+    /// Broker port.
+    pub port: u16,
+    /// Client id (unique per unit).
+    pub client_id: String,
+    /// User name (MQTT 3.1.1 credentials).
+    pub username: Option<String>,
+    /// Password, inline.
+    pub password: Option<String>,
+    /// Password read from this file (first line), preferred over `password`.
+    pub password_file: Option<PathBuf>,
+    /// Topic filter to subscribe to for records (absent: no MQTT feed).
+    pub records_topic: Option<String>,
+    /// Events are published under `<events_topic>/<rule>` with QoS 1.
+    pub events_topic: String,
+    /// Retained status topic: `online` while running, `offline` (also the last will).
+    pub status_topic: String,
+    /// Keep-alive in seconds.
+    pub keep_alive_s: u64,
+    /// Allow a broker that is not on loopback.
+    pub allow_remote: bool,
+    /// TLS to the broker (needs a build with the `tls` feature).
+    pub tls: Option<TlsSection>,
+}
+
+impl Default for MqttSection {
+    fn default() -> Self {
+        MqttSection {
+            host: "127.0.0.1".to_string(),
+            port: 1883,
+            client_id: "roadctx".to_string(),
+            username: None,
+            password: None,
+            password_file: None,
+            records_topic: None,
+            events_topic: "roadctx/events".to_string(),
+            status_topic: "roadctx/status".to_string(),
+            keep_alive_s: 30,
+            allow_remote: false,
+            tls: None,
+        }
+    }
+}
+
+/// `[mqtt.tls]`: PEM files.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsSection {
+    /// CA certificate(s) that sign the broker's certificate.
+    pub ca_file: PathBuf,
+    /// Client certificate for mutual TLS.
+    pub client_cert_file: Option<PathBuf>,
+    /// Client private key for mutual TLS.
+    pub client_key_file: Option<PathBuf>,
+}
+
+/// `[http]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HttpSection {
+    /// Address of `/health`, `/metrics`, `/events` (absent: no HTTP).
+    pub bind: Option<String>,
+    /// Allow an address that is not loopback.
+    pub allow_remote: bool,
+    /// How many recent events `/events` keeps.
+    pub recent_events: usize,
+}
+
+impl Default for HttpSection {
+    fn default() -> Self {
+        HttpSection {
+            bind: Some("127.0.0.1:9108".to_string()),
+            allow_remote: false,
+            recent_events: 100,
+        }
+    }
+}
+
+/// `[rules]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RulesSection {
+    /// Folder searched for `*.rules`.
+    pub dir: PathBuf,
+    /// How often file modification times are polled, in milliseconds.
+    pub reload_poll_ms: u64,
+}
+
+impl Default for RulesSection {
+    fn default() -> Self {
+        RulesSection {
+            dir: PathBuf::from("rules"),
+            reload_poll_ms: 2000,
+        }
+    }
+}
+
+impl Config {
+    /// Reads and validates a configuration file. Relative paths in it are taken relative
+    /// to the file's folder.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+        let mut cfg = Config::parse(&text, path)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        cfg.store.path = rebase(base, &cfg.store.path);
+        if let Some(r) = cfg.rules.as_mut() {
+            r.dir = rebase(base, &r.dir);
+        }
+        if let Some(m) = cfg.mqtt.as_mut() {
+            if let Some(p) = m.password_file.as_mut() {
+                *p = rebase(base, p);
+            }
+            if let Some(t) = m.tls.as_mut() {
+                t.ca_file = rebase(base, &t.ca_file);
+                for p in [&mut t.client_cert_file, &mut t.client_key_file]
+                    .into_iter()
+                    .flatten()
+                {
+                    *p = rebase(base, p);
+                }
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// Parses and validates configuration text; `path` is only used in messages.
+    pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            reason: toml_reason(text, &e),
+        })?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    fn validate(&self, path: &Path) -> Result<(), ConfigError> {
+        let invalid = |field, value: String, expected| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            field,
+            value,
+            expected,
+        };
+        if let Some(b) = &self.ingest.tcp_bind {
+            check_bind(b, self.ingest.allow_remote)
+                .map_err(|exp| invalid("ingest.tcp_bind", b.clone(), exp))?;
+        }
+        if let Some(b) = &self.http.bind {
+            check_bind(b, self.http.allow_remote)
+                .map_err(|exp| invalid("http.bind", b.clone(), exp))?;
+        }
+        let max = self.ingest.max_record_bytes;
+        if max == 0 || max > crate::record::MAX_RECORD_BYTES {
+            return Err(invalid(
+                "ingest.max_record_bytes",
+                max.to_string(),
+                "a size from 1 to 65536 bytes",
+            ));
+        }
+        if self.ingest.max_objects_per_frame == 0 {
+            return Err(invalid(
+                "ingest.max_objects_per_frame",
+                "0".into(),
+                "at least 1",
+            ));
+        }
+        if self.store.batch_max == 0 {
+            return Err(invalid("store.batch_max", "0".into(), "at least 1"));
+        }
+        if let Some(m) = &self.mqtt {
+            if !m.allow_remote && !is_loopback_host(&m.host) {
+                return Err(invalid(
+                    "mqtt.host",
+                    m.host.clone(),
+                    "a loopback broker (`127.0.0.1`, `localhost`, `::1`), or `allow_remote = true` in `[mqtt]`",
+                ));
+            }
+            if m.client_id.is_empty() || m.client_id.len() > 23 {
+                return Err(invalid(
+                    "mqtt.client_id",
+                    m.client_id.clone(),
+                    "1 to 23 characters (MQTT 3.1.1)",
+                ));
+            }
+            for (field, t) in [
+                ("mqtt.events_topic", &m.events_topic),
+                ("mqtt.status_topic", &m.status_topic),
+            ] {
+                if t.is_empty() || t.contains(['+', '#']) {
+                    return Err(invalid(field, t.clone(), "a topic name without wildcards"));
+                }
+            }
+            if let Some(t) = &m.tls {
+                if t.client_cert_file.is_some() != t.client_key_file.is_some() {
+                    return Err(invalid(
+                        "mqtt.tls.client_key_file",
+                        format!("{:?}", t.client_key_file),
+                        "both `client_cert_file` and `client_key_file`, or neither",
+                    ));
+                }
+            }
+            if m.password.is_some() && m.password_file.is_some() {
+                return Err(invalid(
+                    "mqtt.password",
+                    "(hidden)".into(),
+                    "either `password` or `password_file`, not both",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Wall-clock wait for a batch.
+    pub fn batch_wait(&self) -> Duration {
+        Duration::from_millis(self.store.batch_wait_ms)
+    }
+}
+
+fn rebase(base: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    }
+}
+
+fn toml_reason(text: &str, e: &toml::de::Error) -> String {
+    let msg = e.message().to_string();
+    match e.span() {
+        Some(span) => {
+            let line = text
+                .get(..span.start)
+                .map(|s| s.matches('\n').count() + 1)
+                .unwrap_or(1);
+            format!("line {line}: {msg}")
+        }
+        None => msg,
+    }
+}
+
+fn check_bind(addr: &str, allow_remote: bool) -> Result<(), &'static str> {
+    let sa: SocketAddr = addr
+        .parse()
+        .map_err(|_| "an address and port such as `127.0.0.1:7800`")?;
+    if !allow_remote && !sa.ip().is_loopback() {
+        return Err("a loopback address, or `allow_remote = true` in its section");
+    }
+    Ok(())
+}
+
+fn is_loopback_host(host: &str) -> bool {
+    host == "localhost"
+        || host
+            .parse::<std::net::IpAddr>()
+            .map(|ip| ip.is_loopback())
+            .unwrap_or(false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_loopback_only() {
+        let c = Config::parse("", Path::new("x.toml")).unwrap();
+        assert_eq!(c.ingest.tcp_bind.as_deref(), Some("127.0.0.1:7800"));
+        assert_eq!(c.http.bind.as_deref(), Some("127.0.0.1:9108"));
+        assert!(c.mqtt.is_none());
+    }
+
+    #[test]
+    fn remote_bind_needs_allow_remote() {
+        let e = Config::parse("[http]\nbind = \"0.0.0.0:9108\"\n", Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`http.bind` is `0.0.0.0:9108`"), "{e}");
+        let ok = Config::parse(
+            "[http]\nbind = \"0.0.0.0:9108\"\nallow_remote = true\n",
+            Path::new("x.toml"),
+        );
+        assert!(ok.is_ok());
+        let e = Config::parse("[mqtt]\nhost = \"broker.city\"\n", Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`mqtt.host`"), "{e}");
+    }
+
+    #[test]
+    fn unknown_field_names_the_line() {
+        let e = Config::parse("[store]\npath = \"a\"\nbatch = 3\n", Path::new("c.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("c.toml: line 3:"), "{e}");
+        assert!(e.contains("batch"), "{e}");
+    }
+
+    #[test]
+    fn record_limit_is_bounded() {
+        let e = Config::parse("[ingest]\nmax_record_bytes = 100000\n", Path::new("c.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("max_record_bytes"), "{e}");
+    }
+
+    #[test]
+    fn relative_paths_follow_the_file() {
+        let dir = std::env::temp_dir().join(format!("roadctx-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("roadctx.toml");
+        std::fs::write(&f, "[store]\npath = \"db\"\n[rules]\ndir = \"r\"\n").unwrap();
+        let c = Config::load(&f).unwrap();
+        assert_eq!(c.store.path, dir.join("db"));
+        assert_eq!(c.rules.unwrap().dir, dir.join("r"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

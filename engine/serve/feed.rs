@@ -1,0 +1,448 @@
+//! Record feeds: JSONL over TCP, and the validation shared with the MQTT feed (record size
+//! and objects-per-frame limits).
+//!
+//! Each TCP connection has its own thread; bytes are split into lines by [`LineSplitter`],
+//! which keeps a partial line across read timeouts and discards an over-long line up to its
+//! newline (counted as one rejected record). Valid records go to the worker in chunks;
+//! rejections are logged with the peer and line number and counted.
+
+use std::io::Read;
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::SyncSender;
+use std::sync::Arc;
+use std::time::Duration;
+
+use super::metrics::Metrics;
+use super::Msg;
+use crate::store::NewRecord;
+
+/// Rejections logged per connection before the log goes quiet (they are still counted).
+const LOG_REJECTS: u64 = 100;
+
+/// The limits a feed enforces.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    /// Longest record in bytes.
+    pub max_record_bytes: usize,
+    /// Most records per frame.
+    pub max_objects_per_frame: usize,
+}
+
+/// One piece of a byte stream split at newlines.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Piece<'a> {
+    /// A complete line (terminator removed).
+    Line(&'a [u8]),
+    /// A line longer than the limit was skipped.
+    TooLong,
+}
+
+/// Splits a byte stream into lines, keeping partial lines between reads.
+#[derive(Debug)]
+pub struct LineSplitter {
+    buf: Vec<u8>,
+    max: usize,
+    skipping: bool,
+}
+
+impl LineSplitter {
+    /// A splitter for lines of at most `max` bytes.
+    pub fn new(max: usize) -> Self {
+        LineSplitter {
+            buf: Vec::new(),
+            max,
+            skipping: false,
+        }
+    }
+
+    /// Feeds bytes; calls `f` for every piece completed by them.
+    pub fn feed(&mut self, mut data: &[u8], f: &mut dyn FnMut(Piece<'_>)) {
+        while !data.is_empty() {
+            match data.iter().position(|&b| b == b'\n') {
+                Some(i) => {
+                    let (head, rest) = data.split_at(i);
+                    data = rest.get(1..).unwrap_or_default();
+                    if self.skipping {
+                        self.skipping = false;
+                        f(Piece::TooLong);
+                        continue;
+                    }
+                    if self.buf.len() + head.len() > self.max + 1 {
+                        self.buf.clear();
+                        f(Piece::TooLong);
+                        continue;
+                    }
+                    self.buf.extend_from_slice(head);
+                    if self.buf.last() == Some(&b'\r') {
+                        self.buf.pop();
+                    }
+                    if self.buf.len() > self.max {
+                        f(Piece::TooLong);
+                    } else {
+                        f(Piece::Line(&self.buf));
+                    }
+                    self.buf.clear();
+                }
+                None => {
+                    if !self.skipping {
+                        if self.buf.len() + data.len() > self.max + 1 {
+                            self.buf.clear();
+                            self.skipping = true;
+                        } else {
+                            self.buf.extend_from_slice(data);
+                        }
+                    }
+                    data = &[];
+                }
+            }
+        }
+    }
+
+    /// Ends the stream: a last line without newline is completed.
+    pub fn finish(&mut self, f: &mut dyn FnMut(Piece<'_>)) {
+        if self.skipping {
+            f(Piece::TooLong);
+        } else if !self.buf.is_empty() {
+            if self.buf.last() == Some(&b'\r') {
+                self.buf.pop();
+            }
+            f(Piece::Line(&self.buf));
+        }
+        self.buf.clear();
+        self.skipping = false;
+    }
+}
+
+/// Why one record of a feed was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum FeedError {
+    /// The record is invalid.
+    #[error(transparent)]
+    Record(#[from] crate::record::RecordError),
+    /// Longer than the configured limit.
+    #[error("record is longer than the limit of {0} bytes")]
+    TooLong(usize),
+    /// Not UTF-8.
+    #[error("record is not valid UTF-8 (byte {0})")]
+    Utf8(usize),
+    /// The frame already holds the configured number of objects.
+    #[error("frame `{frame}` has more than {limit} objects; the rest of it is rejected")]
+    FrameFull {
+        /// The frame's time (and source).
+        frame: String,
+        /// The configured limit.
+        limit: usize,
+    },
+    /// An MQTT message with more records than one frame may hold.
+    #[error("message holds {count} records, more than the limit of {limit} objects per frame")]
+    MessageTooBig {
+        /// Records in the message.
+        count: usize,
+        /// The configured limit.
+        limit: usize,
+    },
+}
+
+/// Validates one line: size, UTF-8, record schema.
+pub fn parse_line(line: &[u8], limits: &Limits) -> Result<NewRecord, FeedError> {
+    if line.len() > limits.max_record_bytes {
+        return Err(FeedError::TooLong(limits.max_record_bytes));
+    }
+    let s = std::str::from_utf8(line).map_err(|e| FeedError::Utf8(e.valid_up_to()))?;
+    Ok(NewRecord::from_line(s)?)
+}
+
+/// Counts consecutive records of one frame (same `ts` and `source`) on a stream.
+#[derive(Debug, Default)]
+pub struct FrameCounter {
+    key: Option<(i64, Option<String>)>,
+    count: usize,
+}
+
+impl FrameCounter {
+    /// Admits a record, or says its frame is full.
+    pub fn admit(&mut self, rec: &NewRecord, limit: usize) -> Result<(), FeedError> {
+        let source = source_of(&rec.line);
+        let key = (rec.key.ts_us, source);
+        if self.key.as_ref() != Some(&key) {
+            self.key = Some(key);
+            self.count = 0;
+        }
+        self.count += 1;
+        if self.count > limit {
+            return Err(FeedError::FrameFull {
+                frame: rec.key.ts.to_rfc3339(),
+                limit,
+            });
+        }
+        Ok(())
+    }
+}
+
+fn source_of(line: &str) -> Option<String> {
+    if !line.contains("\"source\"") {
+        return None;
+    }
+    let v: serde_json::Value = serde_json::from_str(line).ok()?;
+    v.get("source")?.as_str().map(str::to_string)
+}
+
+/// Validates an MQTT message: one or more JSONL records forming one frame. Returns the
+/// valid records and the rejected ones with their 1-based line numbers.
+pub fn parse_message(payload: &[u8], limits: &Limits) -> (Vec<NewRecord>, Vec<(usize, FeedError)>) {
+    let mut lines: Vec<&[u8]> = payload
+        .split(|&b| b == b'\n')
+        .map(|l| l.strip_suffix(b"\r").unwrap_or(l))
+        .collect();
+    while lines.last().is_some_and(|l| l.is_empty()) {
+        lines.pop();
+    }
+    let count = lines.iter().filter(|l| !l.is_empty()).count();
+    if count > limits.max_objects_per_frame {
+        return (
+            Vec::new(),
+            vec![(
+                1,
+                FeedError::MessageTooBig {
+                    count,
+                    limit: limits.max_objects_per_frame,
+                },
+            )],
+        );
+    }
+    let mut ok = Vec::new();
+    let mut bad = Vec::new();
+    for (i, l) in lines.iter().enumerate() {
+        if l.is_empty() {
+            continue;
+        }
+        match parse_line(l, limits) {
+            Ok(r) => ok.push(r),
+            Err(e) => bad.push((i + 1, e)),
+        }
+    }
+    (ok, bad)
+}
+
+/// Accepts TCP connections until `stop` is set; each connection runs on its own thread.
+pub fn accept_loop(
+    listener: TcpListener,
+    tx: SyncSender<Msg>,
+    metrics: Arc<Metrics>,
+    limits: Limits,
+    max_connections: usize,
+    stop: Arc<AtomicBool>,
+) {
+    if let Err(e) = listener.set_nonblocking(true) {
+        eprintln!("roadctx serve: tcp: cannot make the listener non-blocking: {e}");
+        return;
+    }
+    let open = Arc::new(AtomicUsize::new(0));
+    let mut threads: Vec<std::thread::JoinHandle<()>> = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        match listener.accept() {
+            Ok((stream, peer)) => {
+                if open.load(Ordering::Relaxed) >= max_connections {
+                    eprintln!(
+                        "roadctx serve: tcp: refusing {peer}: {max_connections} connections already open"
+                    );
+                    drop(stream);
+                    continue;
+                }
+                open.fetch_add(1, Ordering::Relaxed);
+                let (tx, metrics, stop, open) =
+                    (tx.clone(), metrics.clone(), stop.clone(), open.clone());
+                let t = std::thread::Builder::new()
+                    .name(format!("tcp {peer}"))
+                    .spawn(move || {
+                        connection(stream, peer, &tx, &metrics, &limits, &stop);
+                        open.fetch_sub(1, Ordering::Relaxed);
+                    });
+                match t {
+                    Ok(t) => threads.push(t),
+                    Err(e) => eprintln!("roadctx serve: tcp: cannot start a thread: {e}"),
+                }
+                threads.retain(|t| !t.is_finished());
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => {
+                eprintln!("roadctx serve: tcp: accept failed: {e}");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+    for t in threads {
+        let _ = t.join();
+    }
+}
+
+fn connection(
+    mut stream: TcpStream,
+    peer: SocketAddr,
+    tx: &SyncSender<Msg>,
+    metrics: &Metrics,
+    limits: &Limits,
+    stop: &AtomicBool,
+) {
+    let _ = stream.set_nonblocking(false);
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(200)));
+    let mut split = LineSplitter::new(limits.max_record_bytes);
+    let mut frames = FrameCounter::default();
+    let mut line_no: u64 = 0;
+    let mut rejected: u64 = 0;
+    let mut buf = vec![0u8; 64 * 1024];
+    let mut out: Vec<NewRecord> = Vec::new();
+    let mut on_piece = |p: Piece<'_>, out: &mut Vec<NewRecord>| {
+        line_no += 1;
+        let res = match p {
+            Piece::TooLong => Err(FeedError::TooLong(limits.max_record_bytes)),
+            Piece::Line(l) if l.iter().all(u8::is_ascii_whitespace) => return,
+            Piece::Line(l) => parse_line(l, limits)
+                .and_then(|r| frames.admit(&r, limits.max_objects_per_frame).map(|_| r)),
+        };
+        metrics.received_tcp.fetch_add(1, Ordering::Relaxed);
+        match res {
+            Ok(r) => out.push(r),
+            Err(e) => {
+                metrics.rejected.fetch_add(1, Ordering::Relaxed);
+                rejected += 1;
+                if rejected <= LOG_REJECTS {
+                    eprintln!("roadctx serve: tcp {peer}:{line_no}: {e}");
+                } else if rejected == LOG_REJECTS + 1 {
+                    eprintln!(
+                        "roadctx serve: tcp {peer}: more rejections not logged (see /metrics)"
+                    );
+                }
+            }
+        }
+    };
+    loop {
+        match stream.read(&mut buf) {
+            Ok(0) => {
+                split.finish(&mut |p| on_piece(p, &mut out));
+                break;
+            }
+            Ok(n) => {
+                let data = buf.get(..n).unwrap_or_default();
+                split.feed(data, &mut |p| on_piece(p, &mut out));
+            }
+            Err(e)
+                if e.kind() == std::io::ErrorKind::WouldBlock
+                    || e.kind() == std::io::ErrorKind::TimedOut
+                    || e.kind() == std::io::ErrorKind::Interrupted =>
+            {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+            }
+            Err(e) => {
+                eprintln!("roadctx serve: tcp {peer}: read failed: {e}");
+                break;
+            }
+        }
+        if !out.is_empty() {
+            let chunk = std::mem::take(&mut out);
+            if tx
+                .send(Msg::Records {
+                    records: chunk,
+                    ack: None,
+                })
+                .is_err()
+            {
+                return;
+            }
+        }
+    }
+    if !out.is_empty() {
+        let _ = tx.send(Msg::Records {
+            records: out,
+            ack: None,
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pieces(max: usize, chunks: &[&[u8]]) -> Vec<String> {
+        let mut s = LineSplitter::new(max);
+        let mut out = Vec::new();
+        let mut f = |p: Piece<'_>| match p {
+            Piece::Line(l) => out.push(String::from_utf8_lossy(l).into_owned()),
+            Piece::TooLong => out.push("<too long>".into()),
+        };
+        for c in chunks {
+            s.feed(c, &mut f);
+        }
+        s.finish(&mut f);
+        out
+    }
+
+    #[test]
+    fn lines_survive_chunk_boundaries() {
+        assert_eq!(
+            pieces(100, &[b"ab", b"c\nde", b"f\r\n", b"g"]),
+            vec!["abc", "def", "g"]
+        );
+    }
+
+    #[test]
+    fn long_lines_are_skipped_to_their_newline() {
+        assert_eq!(
+            pieces(4, &[b"12345", b"678\nok\n", b"1234\n"]),
+            vec!["<too long>", "ok", "1234"]
+        );
+        assert_eq!(pieces(4, &[b"123456789"]), vec!["<too long>"]);
+        assert_eq!(pieces(4, &[b"12345\n"]), vec!["<too long>"]);
+    }
+
+    const R: &str =
+        r#"{"ts":"2026-01-15T08:00:00Z","object":"v1","class":"car","lat":48.1,"lon":11.5}"#;
+
+    #[test]
+    fn frame_limit_counts_consecutive_records_of_one_instant() {
+        let limits = Limits {
+            max_record_bytes: 1000,
+            max_objects_per_frame: 2,
+        };
+        let r = parse_line(R.as_bytes(), &limits).unwrap();
+        let mut fc = FrameCounter::default();
+        assert!(fc.admit(&r, 2).is_ok());
+        assert!(fc.admit(&r, 2).is_ok());
+        let e = fc.admit(&r, 2).unwrap_err().to_string();
+        assert!(e.contains("more than 2 objects"), "{e}");
+        let other = parse_line(R.replace("08:00:00", "08:00:01").as_bytes(), &limits).unwrap();
+        assert!(fc.admit(&other, 2).is_ok());
+    }
+
+    #[test]
+    fn messages_are_frames() {
+        let limits = Limits {
+            max_record_bytes: 1000,
+            max_objects_per_frame: 2,
+        };
+        let msg = format!("{R}\nnot json\n");
+        let (ok, bad) = parse_message(msg.as_bytes(), &limits);
+        assert_eq!(ok.len(), 1);
+        assert_eq!(bad.len(), 1);
+        assert_eq!(bad[0].0, 2);
+        let msg = format!("{R}\n{R}\n{R}\n");
+        let (ok, bad) = parse_message(msg.as_bytes(), &limits);
+        assert!(ok.is_empty());
+        assert!(matches!(
+            bad[0].1,
+            FeedError::MessageTooBig { count: 3, .. }
+        ));
+        let tight = Limits {
+            max_record_bytes: 10,
+            max_objects_per_frame: 2,
+        };
+        let (_, bad) = parse_message(R.as_bytes(), &tight);
+        assert_eq!(bad[0].1, FeedError::TooLong(10));
+    }
+}

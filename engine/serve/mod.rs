@@ -1,0 +1,620 @@
+//! The roadside-unit daemon (`roadctx serve`): live record feeds → store → rules → events.
+//!
+//! Threads and what they own:
+//! - `tcp` (one per connection, [`feed`]) and `mqtt` ([`mqtt`]) validate records and send
+//!   them to the worker over one bounded channel (backpressure, not unbounded memory);
+//! - the worker batches records (up to `store.batch_max`, at most `store.batch_wait_ms`),
+//!   writes each batch to the store (flushed = accepted), acknowledges the MQTT messages it
+//!   held, feeds the records to the current [`rules::Evaluator`] in event-time order, and
+//!   stores and publishes every transition once;
+//! - `reload` polls the rules folder, checks a changed set and hands a good one to the
+//!   worker, which swaps it between batches ([`rules`]);
+//! - `http` answers `/health`, `/metrics`, `/events` ([`http`]).
+//!
+//! Shutdown (SIGTERM or SIGINT in the CLI, or the `stop` flag of [`run`]): the feeds stop
+//! taking records, the worker drains and flushes what it has, the store is flushed, the
+//! retained status becomes `offline` and the broker connection is closed.
+//! Wall-clock time is used here and in [`metrics`] only; rules see event time.
+
+pub mod config;
+pub mod feed;
+pub mod http;
+pub mod metrics;
+pub mod mqtt;
+pub mod rules;
+
+use std::collections::VecDeque;
+use std::net::TcpListener;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use config::Config;
+use feed::Limits;
+use metrics::Metrics;
+use rules::{EvaluatorFactory, LoadError};
+
+use crate::record::Record;
+use crate::store::{NewRecord, Store, StoreConfig};
+
+/// Why the daemon could not start (or stopped).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ServeError {
+    /// The store could not be opened.
+    #[error(transparent)]
+    Open(#[from] crate::store::OpenError),
+    /// A listener could not bind.
+    #[error("cannot listen on `{addr}` for {what}: {reason}")]
+    Bind {
+        /// The address.
+        addr: String,
+        /// Which listener.
+        what: &'static str,
+        /// The I/O error.
+        reason: String,
+    },
+    /// MQTT set-up failed.
+    #[error("mqtt: {reason}")]
+    Mqtt {
+        /// What went wrong.
+        reason: String,
+    },
+    /// A thread could not be started.
+    #[error("cannot start the {0} thread")]
+    Thread(&'static str),
+    /// The final flush failed.
+    #[error(transparent)]
+    Write(#[from] crate::store::WriteError),
+}
+
+/// What travels from the feeds to the worker.
+#[derive(Debug)]
+pub enum Msg {
+    /// Validated records; `ack` is the MQTT message to acknowledge once they are stored.
+    Records {
+        /// The records.
+        records: Vec<NewRecord>,
+        /// The message they came in, if over MQTT.
+        ack: Option<mqtt::Ack>,
+    },
+    /// Flush everything received so far, then answer.
+    Drain(mpsc::Sender<()>),
+}
+
+/// Totals of one daemon run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ServeSummary {
+    /// Records flushed to the store.
+    pub accepted: u64,
+    /// Records rejected.
+    pub rejected: u64,
+    /// Event transitions published and stored.
+    pub events: u64,
+}
+
+/// Where the daemon listens once it runs (ports resolved when the config said `:0`).
+#[derive(Debug, Clone, Default)]
+pub struct Bound {
+    /// The TCP feed's address.
+    pub tcp: Option<std::net::SocketAddr>,
+    /// The HTTP endpoint's address.
+    pub http: Option<std::net::SocketAddr>,
+}
+
+/// State the worker, the reloader and the HTTP thread share.
+struct Shared {
+    metrics: Arc<Metrics>,
+    recent: Mutex<VecDeque<serde_json::Value>>,
+    recent_cap: usize,
+    rules_loaded: AtomicUsize,
+    rules_dir: Option<String>,
+    mqtt_on: bool,
+    last_store_error: Mutex<Option<String>>,
+    store_path: String,
+}
+
+impl http::Handler for Shared {
+    fn get(&self, target: &str) -> http::Response {
+        let (path, limit) = http::query_param(target, "limit");
+        match path {
+            "/health" => {
+                let err = self.last_store_error.lock().ok().and_then(|g| g.clone());
+                let mqtt = match (
+                    self.mqtt_on,
+                    self.metrics.mqtt_connected.load(Ordering::Relaxed),
+                ) {
+                    (false, _) => "off",
+                    (true, 1) => "connected",
+                    (true, _) => "disconnected",
+                };
+                let body = serde_json::json!({
+                    "status": if err.is_some() { "degraded" } else { "ok" },
+                    "uptime_s": self.metrics.uptime_s(),
+                    "store": self.store_path,
+                    "store_error": err,
+                    "mqtt": mqtt,
+                    "rules_dir": self.rules_dir,
+                    "rules_loaded": self.rules_loaded.load(Ordering::Relaxed),
+                    "records_accepted": self.metrics.accepted.load(Ordering::Relaxed),
+                    "records_rejected": self.metrics.rejected.load(Ordering::Relaxed),
+                });
+                let status = if err.is_some() { 503 } else { 200 };
+                http::Response::new(status, "application/json", format!("{body}\n"))
+            }
+            "/metrics" => {
+                http::Response::new(200, "text/plain; version=0.0.4", self.metrics.render())
+            }
+            "/events" => {
+                let n = match limit.map(str::parse::<usize>) {
+                    None => usize::MAX,
+                    Some(Ok(n)) => n,
+                    Some(Err(_)) => {
+                        return http::Response::new(
+                            400,
+                            "text/plain",
+                            format!("`limit` is `{}`, expected a number\n", limit.unwrap_or("")),
+                        )
+                    }
+                };
+                let list: Vec<serde_json::Value> = match self.recent.lock() {
+                    Ok(g) => {
+                        let skip = g.len().saturating_sub(n);
+                        g.iter().skip(skip).cloned().collect()
+                    }
+                    Err(_) => Vec::new(),
+                };
+                http::Response::new(
+                    200,
+                    "application/json",
+                    format!("{}\n", serde_json::Value::Array(list)),
+                )
+            }
+            _ => http::Response::new(
+                404,
+                "text/plain",
+                format!("no page `{path}`; try /health, /metrics or /events\n"),
+            ),
+        }
+    }
+}
+
+fn bind(addr: &str, what: &'static str) -> Result<TcpListener, ServeError> {
+    TcpListener::bind(addr).map_err(|e| ServeError::Bind {
+        addr: addr.to_string(),
+        what,
+        reason: e.to_string(),
+    })
+}
+
+fn spawn<F: FnOnce() + Send + 'static>(
+    name: &'static str,
+    f: F,
+) -> Result<std::thread::JoinHandle<()>, ServeError> {
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(f)
+        .map_err(|_| ServeError::Thread(name))
+}
+
+/// Runs the daemon until `stop` is set. `factory` turns checked rule sets into evaluators
+/// (the rule runtime); without one, records are stored and rule files only checked.
+/// `on_bound` is called once the listeners are bound.
+pub fn run(
+    cfg: Config,
+    factory: Option<Arc<dyn EvaluatorFactory>>,
+    stop: Arc<AtomicBool>,
+    on_bound: impl FnOnce(&Bound),
+) -> Result<ServeSummary, ServeError> {
+    let store = Store::open(
+        &cfg.store.path,
+        &StoreConfig {
+            cache_bytes: cfg.store.cache_mib.saturating_mul(1024 * 1024),
+            ..StoreConfig::default()
+        },
+    )?;
+    let metrics = Arc::new(Metrics::default());
+    let limits = Limits {
+        max_record_bytes: cfg.ingest.max_record_bytes,
+        max_objects_per_frame: cfg.ingest.max_objects_per_frame,
+    };
+    let shared = Arc::new(Shared {
+        metrics: metrics.clone(),
+        recent: Mutex::new(VecDeque::new()),
+        recent_cap: cfg.http.recent_events.max(1),
+        rules_loaded: AtomicUsize::new(0),
+        rules_dir: cfg.rules.as_ref().map(|r| r.dir.display().to_string()),
+        mqtt_on: cfg.mqtt.is_some(),
+        last_store_error: Mutex::new(None),
+        store_path: cfg.store.path.display().to_string(),
+    });
+    let (tx, rx) = mpsc::sync_channel::<Msg>(1024);
+    let mut bound = Bound::default();
+    let tcp_listener = match &cfg.ingest.tcp_bind {
+        Some(a) => {
+            let l = bind(a, "the tcp feed")?;
+            bound.tcp = l.local_addr().ok();
+            Some(l)
+        }
+        None => None,
+    };
+    let http_listener = match &cfg.http.bind {
+        Some(a) => {
+            let l = bind(a, "http")?;
+            bound.http = l.local_addr().ok();
+            Some(l)
+        }
+        None => None,
+    };
+    // The first rule set is loaded before any record is taken.
+    let (swap_tx, swap_rx) = mpsc::channel::<Box<dyn rules::Evaluator>>();
+    let mut fingerprint = rules::Fingerprint::default();
+    if let Some(r) = &cfg.rules {
+        fingerprint = rules::fingerprint(&r.dir);
+        load_set(&r.dir, factory.as_deref(), &shared, &swap_tx);
+    }
+    let mqtt = match &cfg.mqtt {
+        Some(m) => Some(mqtt::start(
+            m,
+            tx.clone(),
+            metrics.clone(),
+            limits,
+            stop.clone(),
+        )?),
+        None => None,
+    };
+    let publisher = mqtt.as_ref().map(|m| m.publisher.clone());
+    let worker = {
+        let (store, shared) = (store.clone(), shared.clone());
+        let batch_max = cfg.store.batch_max;
+        let wait = cfg.batch_wait();
+        spawn("worker", move || {
+            worker(rx, swap_rx, store, shared, publisher, batch_max, wait)
+        })?
+    };
+    let feed_stop = Arc::new(AtomicBool::new(false));
+    let tcp_thread = match tcp_listener {
+        Some(l) => {
+            let (tx, m, s) = (tx.clone(), metrics.clone(), feed_stop.clone());
+            let maxc = cfg.ingest.max_connections;
+            Some(spawn("tcp", move || {
+                feed::accept_loop(l, tx, m, limits, maxc, s)
+            })?)
+        }
+        None => None,
+    };
+    let http_stop = Arc::new(AtomicBool::new(false));
+    let http_thread = match http_listener {
+        Some(l) => {
+            let (h, s) = (shared.clone(), http_stop.clone());
+            Some(spawn("http", move || {
+                http::serve(l, h as Arc<dyn http::Handler>, s)
+            })?)
+        }
+        None => None,
+    };
+    let reload_thread = match &cfg.rules {
+        Some(r) => {
+            let (dir, poll) = (
+                r.dir.clone(),
+                Duration::from_millis(r.reload_poll_ms.max(50)),
+            );
+            let (shared, stop) = (shared.clone(), stop.clone());
+            Some(spawn("reload", move || {
+                let mut fp = fingerprint;
+                while !stop.load(Ordering::Relaxed) {
+                    let t0 = Instant::now();
+                    while t0.elapsed() < poll && !stop.load(Ordering::Relaxed) {
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                    let now = rules::fingerprint(&dir);
+                    if now != fp {
+                        fp = now;
+                        eprintln!(
+                            "roadctx serve: rules changed in `{}`; reloading",
+                            dir.display()
+                        );
+                        load_set(&dir, factory.as_deref(), &shared, &swap_tx);
+                    }
+                }
+            })?)
+        }
+        None => None,
+    };
+    eprintln!(
+        "roadctx serve: store `{}`; tcp {}; http {}; mqtt {}",
+        cfg.store.path.display(),
+        bound.tcp.map_or("off".to_string(), |a| a.to_string()),
+        bound.http.map_or("off".to_string(), |a| a.to_string()),
+        cfg.mqtt
+            .as_ref()
+            .map_or("off".to_string(), |m| format!("{}:{}", m.host, m.port)),
+    );
+    on_bound(&bound);
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+        if worker.is_finished() {
+            eprintln!("roadctx serve: the worker stopped; shutting down");
+            break;
+        }
+    }
+    eprintln!("roadctx serve: shutting down: draining feeds and flushing the store");
+    stop.store(true, Ordering::Relaxed);
+    feed_stop.store(true, Ordering::Relaxed);
+    if let Some(t) = tcp_thread {
+        let _ = t.join();
+    }
+    if let Some(m) = &mqtt {
+        m.wait_forwarding_stopped(Duration::from_secs(2));
+    }
+    // Everything the feeds sent is ahead of this in the channel: once the worker answers,
+    // every record received is flushed and every MQTT message acknowledged.
+    let (done_tx, done_rx) = mpsc::channel();
+    if tx.send(Msg::Drain(done_tx)).is_ok() {
+        let _ = done_rx.recv_timeout(Duration::from_secs(30));
+    }
+    if let Some(m) = mqtt {
+        m.shutdown();
+    }
+    drop(tx);
+    let _ = worker.join();
+    http_stop.store(true, Ordering::Relaxed);
+    if let Some(t) = http_thread {
+        let _ = t.join();
+    }
+    if let Some(t) = reload_thread {
+        let _ = t.join();
+    }
+    store.flush()?;
+    let summary = ServeSummary {
+        accepted: metrics.accepted.load(Ordering::Relaxed),
+        rejected: metrics.rejected.load(Ordering::Relaxed),
+        events: metrics.events.load(Ordering::Relaxed),
+    };
+    eprintln!(
+        "roadctx serve: stopped: {} records accepted, {} rejected, {} event transitions",
+        summary.accepted, summary.rejected, summary.events
+    );
+    Ok(summary)
+}
+
+fn load_set(
+    dir: &std::path::Path,
+    factory: Option<&dyn EvaluatorFactory>,
+    shared: &Shared,
+    swap: &mpsc::Sender<Box<dyn rules::Evaluator>>,
+) {
+    let m = &shared.metrics;
+    let set = match rules::check_dir(dir) {
+        Ok(s) => s,
+        Err(e) => {
+            m.reloads_refused.fetch_add(1, Ordering::Relaxed);
+            let keep = if shared.rules_loaded.load(Ordering::Relaxed) > 0 {
+                "; the running rule set is kept"
+            } else {
+                ""
+            };
+            eprintln!("roadctx serve: {e}{keep}");
+            return;
+        }
+    };
+    if !set.warnings.is_empty() {
+        eprint!("{}", set.warnings);
+    }
+    let Some(factory) = factory else {
+        m.reloads_ok.fetch_add(1, Ordering::Relaxed);
+        eprintln!(
+            "roadctx serve: rule set in `{}` checked: {} rule(s) in {} file(s); this build has no rule runtime, so no rule is evaluated",
+            dir.display(),
+            set.rule_count(),
+            set.files.len()
+        );
+        return;
+    };
+    match factory.build(&set) {
+        Ok(ev) => {
+            let n = ev.rule_count();
+            if swap.send(ev).is_ok() {
+                m.reloads_ok.fetch_add(1, Ordering::Relaxed);
+                shared.rules_loaded.store(n, Ordering::Relaxed);
+                eprintln!(
+                    "roadctx serve: rule set in `{}` loaded: {n} rule(s)",
+                    dir.display()
+                );
+            }
+        }
+        Err(reason) => {
+            m.reloads_refused.fetch_add(1, Ordering::Relaxed);
+            let e = LoadError::Build {
+                dir: dir.to_path_buf(),
+                reason,
+            };
+            eprintln!("roadctx serve: {e}; the running rule set is kept");
+        }
+    }
+}
+
+struct Pending {
+    records: Vec<NewRecord>,
+    acks: Vec<mqtt::Ack>,
+    first_at: Option<Instant>,
+}
+
+fn worker(
+    rx: Receiver<Msg>,
+    swap: Receiver<Box<dyn rules::Evaluator>>,
+    store: Store,
+    shared: Arc<Shared>,
+    publisher: Option<mqtt::Publisher>,
+    batch_max: usize,
+    wait: Duration,
+) {
+    let mut eval: Option<Box<dyn rules::Evaluator>> = None;
+    let mut pending = Pending {
+        records: Vec::new(),
+        acks: Vec::new(),
+        first_at: None,
+    };
+    let mut last_stats = Instant::now() - Duration::from_secs(10);
+    loop {
+        // Swap in a new rule set between batches only.
+        while let Ok(ev) = swap.try_recv() {
+            eval = Some(ev);
+        }
+        let timeout = match pending.first_at {
+            Some(t) => wait.saturating_sub(t.elapsed()),
+            None => Duration::from_millis(100),
+        };
+        let (got, closed) = match rx.recv_timeout(timeout) {
+            Ok(m) => (Some(m), false),
+            Err(RecvTimeoutError::Timeout) => (None, false),
+            Err(RecvTimeoutError::Disconnected) => (None, true),
+        };
+        let mut drained = None;
+        let got_any = got.is_some();
+        match got {
+            Some(Msg::Records { records, ack }) => {
+                if pending.first_at.is_none() {
+                    pending.first_at = Some(Instant::now());
+                }
+                pending.records.extend(records);
+                pending.acks.extend(ack);
+            }
+            Some(Msg::Drain(reply)) => drained = Some(reply),
+            None => {}
+        }
+        let due = pending.first_at.is_some_and(|t| t.elapsed() >= wait)
+            || pending.records.len() >= batch_max
+            || closed
+            || drained.is_some()
+            || !got_any;
+        if due && pending.first_at.is_some() {
+            flush(
+                &mut pending,
+                &store,
+                &shared,
+                eval.as_mut(),
+                publisher.as_ref(),
+            );
+        }
+        if let Some(reply) = drained {
+            let _ = store.flush();
+            let _ = reply.send(());
+        }
+        if last_stats.elapsed() > Duration::from_secs(2) {
+            last_stats = Instant::now();
+            if let Ok(s) = store.stats() {
+                let m = &shared.metrics;
+                m.store_records.store(s.records, Ordering::Relaxed);
+                m.store_disk_bytes.store(s.disk_bytes, Ordering::Relaxed);
+            }
+        }
+        if closed {
+            break;
+        }
+    }
+}
+
+fn flush(
+    p: &mut Pending,
+    store: &Store,
+    shared: &Shared,
+    eval: Option<&mut Box<dyn rules::Evaluator>>,
+    publisher: Option<&mqtt::Publisher>,
+) {
+    let m = &shared.metrics;
+    let records = std::mem::take(&mut p.records);
+    let acks = std::mem::take(&mut p.acks);
+    let first_at = p.first_at.take();
+    if !records.is_empty() {
+        match store.put_batch(&records) {
+            Ok(stats) => {
+                m.accepted
+                    .fetch_add(records.len() as u64, Ordering::Relaxed);
+                m.duplicates.fetch_add(stats.duplicates, Ordering::Relaxed);
+                m.batches.fetch_add(1, Ordering::Relaxed);
+                if let Some(t) = first_at {
+                    m.flush_latency.observe(t.elapsed());
+                }
+                let newest = records.iter().map(|r| r.key.ts_us).max().unwrap_or(0);
+                let now_us = chrono::Utc::now().timestamp_micros();
+                m.lag_us.store(now_us - newest, Ordering::Relaxed);
+                if let Ok(mut g) = shared.last_store_error.lock() {
+                    *g = None;
+                }
+            }
+            Err(e) => {
+                // Not accepted: MQTT messages stay unacknowledged and come again.
+                m.rejected
+                    .fetch_add(records.len() as u64, Ordering::Relaxed);
+                eprintln!(
+                    "roadctx serve: store write failed, {} record(s) not accepted: {e}",
+                    records.len()
+                );
+                if let Ok(mut g) = shared.last_store_error.lock() {
+                    *g = Some(e.to_string());
+                }
+                return;
+            }
+        }
+    }
+    if let Some(pubr) = publisher {
+        for a in &acks {
+            pubr.ack(a);
+        }
+    }
+    let Some(eval) = eval else { return };
+    if records.is_empty() {
+        return;
+    }
+    let mut typed: Vec<Record> = records
+        .iter()
+        .filter_map(|r| Record::from_line(&r.line).ok())
+        .collect();
+    typed.sort_by_key(|r| r.ts_utc());
+    let t0 = Instant::now();
+    let transitions = eval.eval(&typed);
+    m.rule_latency.observe(t0.elapsed());
+    if transitions.is_empty() {
+        return;
+    }
+    let mut to_store = Vec::with_capacity(transitions.len());
+    let mut bodies = Vec::with_capacity(transitions.len());
+    for t in transitions {
+        let mut obj = t.body;
+        obj.insert("id".into(), t.id.clone().into());
+        obj.insert("rule".into(), t.rule.clone().into());
+        obj.insert("status".into(), t.phase.as_str().into());
+        let ts = chrono::DateTime::from_timestamp_micros(t.ts_us)
+            .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Micros, true))
+            .unwrap_or_default();
+        obj.insert("ts".into(), ts.into());
+        let v = serde_json::Value::Object(obj);
+        let bytes = v.to_string().into_bytes();
+        to_store.push((t.id, t.ts_us, bytes.clone()));
+        bodies.push((t.rule, bytes, v));
+    }
+    if let Err(e) = store.put_events(&to_store) {
+        eprintln!(
+            "roadctx serve: cannot store {} event(s): {e}",
+            to_store.len()
+        );
+    }
+    for (rule, bytes, v) in bodies {
+        if let Some(pubr) = publisher {
+            if !pubr.event(&rule, bytes) {
+                eprintln!(
+                    "roadctx serve: mqtt queue full; event of `{rule}` kept in the store only"
+                );
+            }
+        }
+        m.events.fetch_add(1, Ordering::Relaxed);
+        if let Ok(mut g) = shared.recent.lock() {
+            if g.len() >= shared.recent_cap {
+                g.pop_front();
+            }
+            g.push_back(v);
+        }
+    }
+}

@@ -1,0 +1,257 @@
+//! The MQTT side of the daemon, the one module of the project that talks MQTT (rumqttc's
+//! synchronous client, MQTT 3.1.1).
+//!
+//! - Records: the `records_topic` filter is subscribed with QoS 1 on a persistent session and
+//!   manual acknowledgement: a message is acknowledged to the broker only after its records
+//!   are flushed to the store, so a message acknowledged is a message stored, and one that
+//!   was not (the daemon stopped or crashed first) is delivered again by the broker.
+//! - Events: published with QoS 1 under `<events_topic>/<rule>`.
+//! - Status: `<status_topic>` holds `online` (retained) while connected; the broker publishes
+//!   the retained last will `offline` if the daemon dies, and the daemon publishes it itself
+//!   on a clean shutdown.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::SyncSender;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use rumqttc::{
+    Client, Event, LastWill, MqttOptions, Outgoing, Packet, Publish, QoS, RecvTimeoutError,
+};
+
+use super::config::MqttSection;
+use super::feed::{parse_message, Limits};
+use super::metrics::Metrics;
+use super::{Msg, ServeError};
+
+/// Largest MQTT packet accepted or sent.
+const MAX_PACKET: usize = 8 * 1024 * 1024;
+
+/// A received message, to be acknowledged once its records are stored.
+#[derive(Debug)]
+pub struct Ack(Publish);
+
+/// Publishes events and acknowledges messages; cheap to clone.
+#[derive(Clone)]
+pub struct Publisher {
+    client: Client,
+    events_topic: String,
+}
+
+impl Publisher {
+    /// Queues an event with QoS 1; false when the client's queue is full (the event is
+    /// still in the store).
+    pub fn event(&self, rule: &str, payload: Vec<u8>) -> bool {
+        let topic = format!("{}/{}", self.events_topic, topic_safe(rule));
+        self.client
+            .try_publish(topic, QoS::AtLeastOnce, false, payload)
+            .is_ok()
+    }
+
+    /// Acknowledges a stored message to the broker.
+    pub fn ack(&self, ack: &Ack) {
+        if let Err(e) = self.client.ack(&ack.0) {
+            eprintln!("roadctx serve: mqtt: cannot acknowledge a message: {e}");
+        }
+    }
+}
+
+fn topic_safe(s: &str) -> String {
+    s.chars()
+        .map(|c| if matches!(c, '+' | '#' | '/') { '_' } else { c })
+        .collect()
+}
+
+/// The running MQTT connection.
+pub struct Mqtt {
+    client: Client,
+    status_topic: String,
+    thread: std::thread::JoinHandle<()>,
+    closing: Arc<AtomicBool>,
+    forwarding_stopped: Arc<AtomicBool>,
+    /// What the worker uses.
+    pub publisher: Publisher,
+}
+
+fn read_password(cfg: &MqttSection) -> Result<Option<String>, ServeError> {
+    if let Some(f) = &cfg.password_file {
+        let s = std::fs::read_to_string(f).map_err(|e| ServeError::Mqtt {
+            reason: format!("cannot read `mqtt.password_file` `{}`: {e}", f.display()),
+        })?;
+        return Ok(Some(s.lines().next().unwrap_or("").to_string()));
+    }
+    Ok(cfg.password.clone())
+}
+
+#[cfg(feature = "tls")]
+fn set_tls(opts: &mut MqttOptions, cfg: &MqttSection) -> Result<(), ServeError> {
+    let Some(t) = &cfg.tls else { return Ok(()) };
+    let read = |p: &std::path::Path| {
+        std::fs::read(p).map_err(|e| ServeError::Mqtt {
+            reason: format!("cannot read TLS file `{}`: {e}", p.display()),
+        })
+    };
+    let ca = read(&t.ca_file)?;
+    let client_auth = match (&t.client_cert_file, &t.client_key_file) {
+        (Some(c), Some(k)) => Some((read(c)?, read(k)?)),
+        _ => None,
+    };
+    opts.set_transport(rumqttc::Transport::tls(ca, client_auth, None));
+    Ok(())
+}
+
+#[cfg(not(feature = "tls"))]
+fn set_tls(_opts: &mut MqttOptions, cfg: &MqttSection) -> Result<(), ServeError> {
+    if cfg.tls.is_some() {
+        return Err(ServeError::Mqtt {
+            reason: "`[mqtt.tls]` is set but this build has no TLS; rebuild with `--features tls`"
+                .into(),
+        });
+    }
+    Ok(())
+}
+
+/// Connects (in the background: the client reconnects by itself) and starts the thread
+/// that drives the connection and forwards records to the worker.
+pub fn start(
+    cfg: &MqttSection,
+    tx: SyncSender<Msg>,
+    metrics: Arc<Metrics>,
+    limits: Limits,
+    stop: Arc<AtomicBool>,
+) -> Result<Mqtt, ServeError> {
+    let mut opts = MqttOptions::new(cfg.client_id.clone(), cfg.host.clone(), cfg.port);
+    opts.set_keep_alive(Duration::from_secs(cfg.keep_alive_s.max(5)));
+    opts.set_clean_session(false);
+    opts.set_manual_acks(true);
+    let incoming = (limits.max_record_bytes + 1)
+        .saturating_mul(limits.max_objects_per_frame)
+        .clamp(64 * 1024, MAX_PACKET);
+    opts.set_max_packet_size(incoming, MAX_PACKET);
+    opts.set_last_will(LastWill::new(
+        cfg.status_topic.clone(),
+        "offline",
+        QoS::AtLeastOnce,
+        true,
+    ));
+    if let Some(user) = &cfg.username {
+        opts.set_credentials(user.clone(), read_password(cfg)?.unwrap_or_default());
+    }
+    set_tls(&mut opts, cfg)?;
+    let (client, mut conn) = Client::new(opts, 1024);
+    let closing = Arc::new(AtomicBool::new(false));
+    let forwarding_stopped = Arc::new(AtomicBool::new(false));
+    let (c2, cl2, fs2) = (client.clone(), closing.clone(), forwarding_stopped.clone());
+    let records_topic = cfg.records_topic.clone();
+    let status_topic = cfg.status_topic.clone();
+    let broker = format!("{}:{}", cfg.host, cfg.port);
+    let thread = std::thread::Builder::new()
+        .name("mqtt".into())
+        .spawn(move || {
+            let mut was_up = false;
+            let mut closing_since: Option<Instant> = None;
+            loop {
+                if stop.load(Ordering::Relaxed) {
+                    fs2.store(true, Ordering::Relaxed);
+                }
+                if cl2.load(Ordering::Relaxed) && closing_since.is_none() {
+                    closing_since = Some(Instant::now());
+                }
+                if closing_since.is_some_and(|t| t.elapsed() > Duration::from_secs(3)) {
+                    break;
+                }
+                match conn.recv_timeout(Duration::from_millis(100)) {
+                    Ok(Ok(Event::Incoming(Packet::ConnAck(_)))) => {
+                        was_up = true;
+                        metrics.mqtt_connected.store(1, Ordering::Relaxed);
+                        eprintln!("roadctx serve: mqtt: connected to {broker}");
+                        if let Some(t) = &records_topic {
+                            if let Err(e) = c2.try_subscribe(t.clone(), QoS::AtLeastOnce) {
+                                eprintln!("roadctx serve: mqtt: cannot subscribe to `{t}`: {e}");
+                            }
+                        }
+                        let _ = c2.try_publish(
+                            status_topic.clone(),
+                            QoS::AtLeastOnce,
+                            true,
+                            "online",
+                        );
+                    }
+                    Ok(Ok(Event::Incoming(Packet::Publish(p)))) => {
+                        if fs2.load(Ordering::Relaxed) {
+                            // Not acknowledged: the broker delivers it again next time.
+                            continue;
+                        }
+                        let (records, bad) = parse_message(&p.payload, &limits);
+                        let n = (records.len() + bad.len()) as u64;
+                        metrics.received_mqtt.fetch_add(n, Ordering::Relaxed);
+                        for (line, e) in &bad {
+                            metrics.rejected.fetch_add(1, Ordering::Relaxed);
+                            eprintln!("roadctx serve: mqtt `{}`:{line}: {e}", p.topic);
+                        }
+                        let msg = Msg::Records {
+                            records,
+                            ack: Some(Ack(p)),
+                        };
+                        if tx.send(msg).is_err() {
+                            break;
+                        }
+                    }
+                    Ok(Ok(Event::Outgoing(Outgoing::Disconnect))) => {
+                        // Let the disconnect packet leave before the connection drops.
+                        let _ = conn.recv_timeout(Duration::from_millis(100));
+                        break;
+                    }
+                    Ok(Ok(_)) => {}
+                    Ok(Err(e)) => {
+                        metrics.mqtt_connected.store(0, Ordering::Relaxed);
+                        if closing_since.is_some() {
+                            break;
+                        }
+                        if was_up {
+                            eprintln!("roadctx serve: mqtt: connection to {broker} lost: {e}; reconnecting");
+                            was_up = false;
+                        }
+                        std::thread::sleep(Duration::from_millis(500));
+                    }
+                    Err(RecvTimeoutError::Timeout) => {}
+                    Err(RecvTimeoutError::Disconnected) => break,
+                }
+            }
+            metrics.mqtt_connected.store(0, Ordering::Relaxed);
+        })
+        .map_err(|e| ServeError::Mqtt {
+            reason: format!("cannot start the mqtt thread: {e}"),
+        })?;
+    Ok(Mqtt {
+        publisher: Publisher {
+            client: client.clone(),
+            events_topic: cfg.events_topic.clone(),
+        },
+        client,
+        status_topic: cfg.status_topic.clone(),
+        thread,
+        closing,
+        forwarding_stopped,
+    })
+}
+
+impl Mqtt {
+    /// Waits (at most `timeout`) until no more records are forwarded to the worker.
+    pub fn wait_forwarding_stopped(&self, timeout: Duration) {
+        let t0 = Instant::now();
+        while !self.forwarding_stopped.load(Ordering::Relaxed) && t0.elapsed() < timeout {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Publishes the retained `offline` status, disconnects and joins the thread.
+    pub fn shutdown(self) {
+        let _ =
+            self.client
+                .try_publish(self.status_topic.clone(), QoS::AtLeastOnce, true, "offline");
+        let _ = self.client.try_disconnect();
+        self.closing.store(true, Ordering::Relaxed);
+        let _ = self.thread.join();
+    }
+}
