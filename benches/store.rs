@@ -10,6 +10,8 @@
 //! `cargo bench --bench store` (add `-- --quick` for a 10× smaller run). Needs python3 for
 //! `scripts/gen_workload.py`. Prints a markdown table for BENCHMARKS.md.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 

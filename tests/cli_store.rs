@@ -1,6 +1,8 @@
 //! The store from the outside: `roadctx ingest` and `roadctx query` as a user runs them,
 //! including bad input, strict mode, gzip, and a SIGKILL in the middle of an ingest.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

@@ -1,6 +1,8 @@
 //! Model test of the store: random batches (with duplicates and out-of-order times),
 //! random queries and restarts, checked against a `BTreeMap` model after every step.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::collections::BTreeMap;
 
 use roadctx::store::{Near, NewRecord, Query, Retention, Store, StoreConfig};
