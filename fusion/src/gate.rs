@@ -218,7 +218,10 @@ pub fn lidar_clusters(cloud: &PointCloud, ground_z: f64, min_points: usize) -> V
     let mut cells: HashMap<(i32, i32), [f64; 7]> = HashMap::new();
     for p in &cloud.xyz {
         let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-        if z < ground_z + 0.3 || z > ground_z + 4.5 || x < 1.0 || x > 80.0 || y.abs() > 30.0 {
+        if !(ground_z + 0.3..=ground_z + 4.5).contains(&z)
+            || !(1.0..=80.0).contains(&x)
+            || y.abs() > 30.0
+        {
             continue;
         }
         let k = ((x / CELL_M).floor() as i32, (y / CELL_M).floor() as i32);
@@ -269,7 +272,7 @@ pub fn lidar_clusters(cloud: &PointCloud, ground_z: f64, min_points: usize) -> V
             }
         }
         let (dx, dy, dz) = (ext[3] - ext[0], ext[4] - ext[1], ext[5] - ext[2]);
-        if (n as usize) < min_points || dx.max(dy) > 12.0 || dz > 4.0 || dz < 0.5 {
+        if (n as usize) < min_points || dx.max(dy) > 12.0 || !(0.5..=4.0).contains(&dz) {
             continue;
         }
         out.push(Cluster {

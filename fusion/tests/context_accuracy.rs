@@ -1,6 +1,8 @@
 //! γ on the bench: every context recognised on most of its frames (the accuracy the
 //! configuration study reports, on another seed).
 
+#![allow(clippy::unwrap_used)] // helpers outside #[test] fns unwrap fixture I/O too
+
 use roadctx_fusion::context::accuracy_by_context;
 use roadctx_fusion::gate::{Branch, Gate};
 use roadctx_fusion::pipeline::{run_scene, PipelineConfig};

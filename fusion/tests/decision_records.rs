@@ -2,6 +2,8 @@
 //! modalities, FusedContext yields records in the store's JSONL schema with stable object
 //! ids across frames, positions near the labelled ones, and the three most similar contexts.
 
+#![allow(clippy::unwrap_used)] // helpers outside #[test] fns unwrap fixture I/O too
+
 use roadctx_fusion::decision::{DecisionConfig, Logic};
 use roadctx_fusion::pipeline::{run_scene, PipelineConfig};
 use roadctx_fusion::synth::{write_scene, Context, SceneSpec, HIGHWAY_SITE};

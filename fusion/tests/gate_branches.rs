@@ -3,6 +3,8 @@
 //! finds the labelled vehicles near the sensor, and radar + LiDAR early fusion rejects the
 //! flake clusters that LiDAR alone reports in snow.
 
+#![allow(clippy::unwrap_used)] // helpers outside #[test] fns unwrap fixture I/O too
+
 use roadctx_fusion::boxes::{iou, IouConvention};
 use roadctx_fusion::gate::{run_branch, Branch, BranchInputs, Gate, GateTable};
 use roadctx_fusion::pipeline::{Pipeline, PipelineConfig, Scene};
@@ -62,7 +64,7 @@ fn only_selected_branches_run() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
-fn inputs_of(d: &PathBuf) -> (Scene, image::RgbImage, lidar::PointCloud, radar::PolarScan) {
+fn inputs_of(d: &std::path::Path) -> (Scene, image::RgbImage, lidar::PointCloud, radar::PolarScan) {
     let s = Scene::open(d).unwrap();
     let l = camera::read_image(&d.join("image_2/000000.png"))
         .unwrap()

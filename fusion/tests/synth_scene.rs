@@ -2,6 +2,8 @@
 //! with the calibration, the output is deterministic from the seed, and each context degrades
 //! the sensors the way the paper's Table 1 says.
 
+#![allow(clippy::unwrap_used)] // helpers outside #[test] fns unwrap fixture I/O too
+
 use roadctx_fusion::context::{self, Features};
 use roadctx_fusion::sensors::{camera, kitti, lidar, nmea, radar, thermal, wav};
 use roadctx_fusion::synth::{write_scene, Context, SceneSpec};

@@ -150,6 +150,9 @@ fn background(cv: &mut Canvas, cam: &Pinhole, ctx: Context) {
     }
 }
 
+/// Something to draw, with its sort key (distance ahead): an object or a building.
+type Item<'a> = (f64, Option<&'a ObjectState>, Option<[f64; 5]>);
+
 /// Renders one camera frame of the world.
 pub fn render_camera(world: &FrameWorld, cam: &Pinhole, side: CameraSide) -> RgbImage {
     let (w, h) = (cam.width as usize, cam.height as usize);
@@ -162,7 +165,7 @@ pub fn render_camera(world: &FrameWorld, cam: &Pinhole, side: CameraSide) -> Rgb
     let ctx = world.context;
     background(&mut cv, cam, ctx);
     // buildings and objects, far to near
-    let mut items: Vec<(f64, Option<&ObjectState>, Option<[f64; 5]>)> = Vec::new();
+    let mut items: Vec<Item> = Vec::new();
     for b in &world.buildings {
         items.push((b[0], None, Some(*b)));
     }

@@ -43,6 +43,9 @@ fn ray_box(
     (t0 > 0.0).then_some(t0)
 }
 
+/// A box to ray-cast: centre (x, y), yaw, half extents, z range, reflectance.
+type Solid = ([f64; 2], f64, [f64; 2], [f64; 2], f32);
+
 /// Casts `beams × az_steps` rays from the sensor; returns the KITTI-style cloud.
 pub fn cast_lidar(world: &FrameWorld, beams: usize, az_steps: usize) -> PointCloud {
     let ctx = world.context;
@@ -57,7 +60,7 @@ pub fn cast_lidar(world: &FrameWorld, beams: usize, az_steps: usize) -> PointClo
     };
     // dark bodies return less at night (the paper's Table 1 marks LiDAR weak at night)
     let object_drop = if ctx == Context::Night { 0.35 } else { 0.0 };
-    let objs: Vec<([f64; 2], f64, [f64; 2], [f64; 2], f32)> = world
+    let objs: Vec<Solid> = world
         .objects
         .iter()
         .map(|o| {
