@@ -6,6 +6,7 @@
 //! The rule language lives in `roadctx-grammar`, sensors and fusion in `roadctx-fusion`.
 
 pub mod ingest;
+pub mod pipeline;
 pub mod record;
 pub mod store;
 #[cfg(feature = "serve")]
