@@ -109,6 +109,9 @@ pub enum RecordError {
     /// The line is longer than [`MAX_RECORD_BYTES`].
     #[error("record is {0} bytes, longer than the limit of {MAX_RECORD_BYTES} bytes")]
     TooLong(usize),
+    /// The JSON nests arrays and objects deeper than [`MAX_NESTING`].
+    #[error("record nests deeper than {MAX_NESTING} levels of arrays and objects")]
+    TooDeep,
     /// A string field holds something that cannot be used as an id.
     #[error("field `{0}` must be a non-empty string without control characters")]
     BadId(&'static str),
@@ -132,6 +135,37 @@ impl RecordError {
         }
         RecordError::Json(msg)
     }
+}
+
+/// Deepest nesting of arrays and objects accepted in a record (extra fields included).
+pub const MAX_NESTING: usize = 64;
+
+/// True when the JSON text nests arrays/objects deeper than [`MAX_NESTING`] (strings skipped).
+fn too_deep(line: &str) -> bool {
+    let (mut depth, mut in_str, mut escaped) = (0usize, false, false);
+    for &b in line.as_bytes() {
+        if in_str {
+            match b {
+                _ if escaped => escaped = false,
+                b'\\' => escaped = true,
+                b'"' => in_str = false,
+                _ => {}
+            }
+            continue;
+        }
+        match b {
+            b'"' => in_str = true,
+            b'[' | b'{' => {
+                depth += 1;
+                if depth > MAX_NESTING {
+                    return true;
+                }
+            }
+            b']' | b'}' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+    }
+    false
 }
 
 /// The required fields of a context record.
@@ -227,6 +261,9 @@ impl KeyFields {
     pub fn parse(line: &str) -> Result<KeyFields, RecordError> {
         if line.len() > MAX_RECORD_BYTES {
             return Err(RecordError::TooLong(line.len()));
+        }
+        if too_deep(line) {
+            return Err(RecordError::TooDeep);
         }
         let c: Check<'_> = serde_json::from_str(line).map_err(RecordError::from_json)?;
         let ts =
@@ -355,8 +392,20 @@ mod tests {
                 "field `u` is 1.5",
             ),
             ("{\"ts\":", "EOF"),
+            (
+                r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2,"x":[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[1]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]]}"#,
+                "nests deeper",
+            ),
+            (
+                r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2,"x":"[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[[\\\""}"#,
+                "__ok__",
+            ),
         ];
         for (line, want) in cases {
+            if want == "__ok__" {
+                assert!(KeyFields::parse(line).is_ok(), "{line}");
+                continue;
+            }
             let err = KeyFields::parse(line).unwrap_err().to_string();
             assert!(err.contains(want), "{line}: got `{err}`, want `{want}`");
         }
