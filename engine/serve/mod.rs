@@ -499,6 +499,10 @@ fn worker(
             );
         }
         if let Some(reply) = drained {
+            if let Some(ev) = eval.as_mut() {
+                let last = ev.finish();
+                publish(last, &store, &shared, publisher.as_ref());
+            }
             let _ = store.flush();
             let _ = reply.send(());
         }
@@ -576,6 +580,17 @@ fn flush(
     let t0 = Instant::now();
     let transitions = eval.eval(&typed);
     m.rule_latency.observe(t0.elapsed());
+    publish(transitions, store, shared, publisher);
+}
+
+/// Stores, publishes and lists transitions, each once.
+fn publish(
+    transitions: Vec<rules::Transition>,
+    store: &Store,
+    shared: &Shared,
+    publisher: Option<&mqtt::Publisher>,
+) {
+    let m = &shared.metrics;
     if transitions.is_empty() {
         return;
     }

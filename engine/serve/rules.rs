@@ -63,6 +63,10 @@ pub trait Evaluator: Send {
     fn eval(&mut self, records: &[Record]) -> Vec<Transition>;
     /// Rules this evaluator runs (for `/health` and the log).
     fn rule_count(&self) -> usize;
+    /// Called once at shutdown, after the last batch: evaluates whatever is held back.
+    fn finish(&mut self) -> Vec<Transition> {
+        Vec::new()
+    }
 }
 
 /// A rule set that passed the checker: every root file with its checked form.
