@@ -6,6 +6,8 @@ use clap::{Parser, Subcommand};
 pub mod check;
 pub mod fmt;
 pub mod audio;
+pub mod bench;
+pub mod bench_configs;
 pub mod fuse;
 pub mod fuse_audio;
 pub mod fuse_image;
@@ -18,6 +20,7 @@ pub mod ingest;
 pub mod inspect;
 pub mod metrics;
 pub mod query;
+pub mod synth;
 #[cfg(feature = "serve")]
 pub mod serve;
 
@@ -31,6 +34,10 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Render a labelled synthetic multi-sensor scene (the scene bench).
+    Synth(synth::Args),
+    /// Benchmarks and studies (`configs`: the configuration study).
+    Bench(bench::Args),
     /// Ingest context records (JSONL) into a store.
     Ingest(ingest::Args),
     /// Query the context history of a store.
@@ -62,6 +69,8 @@ enum Command {
 /// Runs the chosen verb and returns its exit code.
 pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     match cli.command {
+        Command::Synth(a) => synth::run(a),
+        Command::Bench(a) => bench::run(a),
         Command::Ingest(a) => ingest::run(a),
         Command::Query(a) => query::run(a),
         Command::Detect(a) => detect::run(a),

@@ -676,3 +676,42 @@ pub fn run_scene(
     }
     Ok(out)
 }
+
+/// A horizontal bar chart (one labelled bar per row, value printed at its end); rows whose
+/// name starts with `highlight` are blue, the others grey.
+pub fn bar_chart(rows: &[(String, f64)], title: &str, highlight: &str) -> image::RgbImage {
+    use crate::detect::draw;
+    let (w, row_h, left) = (900u32, 22u32, 260i64);
+    let h = 40 + row_h * rows.len() as u32;
+    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    let black = image::Rgb([0, 0, 0]);
+    draw::draw_text(&mut img, 10, 10, title, 2, black);
+    let max = rows.iter().map(|r| r.1).fold(0.0f64, f64::max).max(1e-9);
+    for (k, (name, v)) in rows.iter().enumerate() {
+        let y = 40 + i64::from(k as u32 * row_h);
+        draw::draw_text(&mut img, 6, y + 4, name, 1, black);
+        let len = ((f64::from(w) - left as f64 - 80.0) * v.max(0.0) / max) as i64;
+        let colour = if name.starts_with(highlight) {
+            image::Rgb([40, 120, 200])
+        } else {
+            image::Rgb([150, 150, 150])
+        };
+        draw::fill_rect(
+            &mut img,
+            left,
+            y + 2,
+            left + len,
+            y + i64::from(row_h) - 4,
+            colour,
+        );
+        draw::draw_text(
+            &mut img,
+            left + len + 6,
+            y + 4,
+            &format!("{v:.2}"),
+            1,
+            black,
+        );
+    }
+    img
+}

@@ -1,0 +1,26 @@
+//! `roadctx bench …`: measurement verbs. `configs` is the configuration study.
+
+use clap::Subcommand;
+
+use super::bench_configs;
+
+/// Benchmarks and studies.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    command: BenchCommand,
+}
+
+/// Which study.
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// The configuration study (paper Tables 3–4): mAP per context, latency, memory, energy.
+    Configs(bench_configs::Args),
+}
+
+/// Runs the chosen study.
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    match a.command {
+        BenchCommand::Configs(c) => bench_configs::run(c),
+    }
+}
