@@ -8,6 +8,7 @@
 pub mod ingest;
 pub mod pipeline;
 pub mod record;
+pub mod runtime;
 pub mod store;
 #[cfg(feature = "serve")]
 pub mod serve;

@@ -20,6 +20,9 @@ pub mod ingest;
 pub mod inspect;
 pub mod metrics;
 pub mod query;
+pub mod replay;
+pub mod test;
+pub mod explain;
 pub mod synth;
 #[cfg(feature = "serve")]
 pub mod serve;
@@ -40,6 +43,12 @@ enum Command {
     Bench(bench::Args),
     /// Ingest context records (JSONL) into a store.
     Ingest(ingest::Args),
+    /// Evaluate rules over records or the store's history; events into the store.
+    Replay(replay::Args),
+    /// Run the test blocks of rule files.
+    Test(test::Args),
+    /// Explain an event, or why a rule did not fire.
+    Explain(explain::Args),
     /// Query the context history of a store.
     Query(query::Args),
     /// Detect objects in images (ONNX model or edge detector); JSON and annotated PNGs.
@@ -72,6 +81,9 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Command::Synth(a) => synth::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Ingest(a) => ingest::run(a),
+        Command::Replay(a) => replay::run(a),
+        Command::Test(a) => test::run(a),
+        Command::Explain(a) => explain::run(a),
         Command::Query(a) => query::run(a),
         Command::Detect(a) => detect::run(a),
         Command::Eval(a) => eval::run(a),

@@ -1,0 +1,856 @@
+//! The engine: frames in, events out. Owns the per-rule, per-key state (monitors and open
+//! events), the pair joins, the event lifecycle (start, update when fields change, end when
+//! the condition stops holding, when `until` holds, or when the key's objects have not been
+//! seen for the object timeout) and suppression of repeats. Keys are freed when their objects
+//! leave, so state is bounded by the objects present and the rules' horizons.
+
+use std::collections::HashMap;
+
+use super::compile::MAX_SLOTS;
+use super::eval::{Ctx, Env, FrameView, Mon, EARTH_R_M};
+use super::event::{event_id, link, Denm, Event, FieldValue, Fields, Status};
+use super::lanes::LaneModel;
+use super::obj::{format_ts, FrameContext, Interner, Obj, Sym};
+use super::plan::*;
+use super::site::Site;
+
+/// How the engine runs.
+#[derive(Debug, Clone, Copy)]
+pub struct EngineOptions {
+    /// Produce events (start / update / end); without, only matches are counted.
+    pub events: bool,
+    /// An object not seen for this long has left: its open events end, its state is freed.
+    pub object_timeout_us: i64,
+    /// DENM validity duration for rules that declare a cause, seconds.
+    pub denm_validity_s: f64,
+    /// DENM relevance radius, metres.
+    pub denm_relevance_m: f64,
+}
+
+impl Default for EngineOptions {
+    fn default() -> Self {
+        EngineOptions {
+            events: true,
+            object_timeout_us: 1_000_000,
+            denm_validity_s: 60.0,
+            denm_relevance_m: 200.0,
+        }
+    }
+}
+
+/// One frame of input: the records sharing a frame number (or, without one, a timestamp).
+#[derive(Debug, Clone, Default)]
+pub struct Frame {
+    /// The records.
+    pub objs: Vec<Obj>,
+    /// Frame context.
+    pub ctx: FrameContext,
+}
+
+#[derive(Debug, Clone)]
+struct Open {
+    id: String,
+    start_us: i64,
+    fields: Fields,
+}
+
+#[derive(Debug, Clone)]
+struct KeyState {
+    mon: Vec<Mon>,
+    last_seen: i64,
+    last_match: i64,
+    suppress_until: i64,
+    rearm: bool,
+    open: Option<Open>,
+    pos: (f64, f64),
+}
+
+impl KeyState {
+    fn new(kinds: &[SlotKind]) -> KeyState {
+        KeyState {
+            mon: kinds.iter().map(|k| Mon::new(*k)).collect(),
+            last_seen: i64::MIN,
+            last_match: i64::MIN,
+            suppress_until: i64::MIN,
+            rearm: false,
+            open: None,
+            pos: (f64::NAN, f64::NAN),
+        }
+    }
+    fn heap_bytes(&self) -> usize {
+        self.mon
+            .iter()
+            .map(|m| m.heap_bytes() + std::mem::size_of::<Mon>())
+            .sum::<usize>()
+            + self
+                .open
+                .as_ref()
+                .map_or(0, |o| o.id.len() + o.fields.0.len() * 48)
+    }
+}
+
+type PairMap = HashMap<(Sym, Sym), KeyState, fxhash::FxBuildHasher>;
+
+#[derive(Debug, Default)]
+struct RuleState {
+    frame: Option<KeyState>,
+    single: Vec<Option<Box<KeyState>>>,
+    live: Vec<Sym>,
+    pairs: PairMap,
+}
+
+/// Per-condition trace of one key at one frame (for explain, why-not and test failures).
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeyTrace {
+    /// Object ids of the key.
+    pub objects: Vec<String>,
+    /// Each top-level conjunct: text, value, and for comparisons the two sides' values.
+    pub conjuncts: Vec<ConjTrace>,
+    /// Whether the whole condition held.
+    pub holds: bool,
+}
+
+/// One conjunct's value.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConjTrace {
+    /// Source text.
+    pub text: String,
+    /// Its value at the frame.
+    pub value: bool,
+    /// For a comparison: (lhs text, lhs value, operator, rhs text, rhs value, unit type).
+    pub sides: Option<(String, f64, CmpOp, String, f64, roadctx_grammar::ast::Type)>,
+}
+
+/// The rule runtime over a stream of frames.
+pub struct Engine {
+    /// The compiled rules.
+    pub plan: Plan,
+    /// Interned strings (object ids, lanes, classes, rule constants).
+    pub syms: Interner,
+    /// Options.
+    pub opts: EngineOptions,
+    /// Matches per rule so far (a key at a frame where the condition held).
+    pub matches: Vec<u64>,
+    site: Option<Site>,
+    lanes: LaneModel,
+    states: Vec<RuleState>,
+    view: FrameView,
+    pos_stamp: Vec<(i64, u32)>,
+    out: Vec<Event>,
+    frames: u64,
+    cand: Vec<(Sym, f64, u32, bool, bool)>,
+}
+
+impl Engine {
+    /// An engine for `plan` (compiled against `syms`), with an optional site.
+    pub fn new(plan: Plan, syms: Interner, site: Option<Site>, opts: EngineOptions) -> Engine {
+        let n = plan.rules.len();
+        Engine {
+            matches: vec![0; n],
+            states: (0..n).map(|_| RuleState::default()).collect(),
+            lanes: LaneModel::new(site.is_some()),
+            plan,
+            syms,
+            opts,
+            site,
+            view: FrameView::default(),
+            pos_stamp: Vec::new(),
+            out: Vec::new(),
+            frames: 0,
+            cand: Vec::new(),
+        }
+    }
+
+    /// Frames evaluated so far.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    /// The lane model (site lanes, or lanes estimated from trajectories).
+    pub fn lanes(&self) -> &LaneModel {
+        &self.lanes
+    }
+
+    /// Approximate bytes of per-key state held (monitors and open events).
+    pub fn state_bytes(&self) -> usize {
+        let mut total = 0;
+        for s in &self.states {
+            total += s.single.capacity() * 8
+                + s.pairs.capacity() * (16 + std::mem::size_of::<KeyState>());
+            for k in s.single.iter().flatten() {
+                total += std::mem::size_of::<KeyState>() + k.heap_bytes();
+            }
+            for k in s.pairs.values() {
+                total += k.heap_bytes();
+            }
+        }
+        total
+    }
+
+    /// Number of live keys (objects or pairs with state) over all rules.
+    pub fn live_keys(&self) -> usize {
+        self.states
+            .iter()
+            .map(|s| s.live.len() + s.pairs.len() + s.frame.is_some() as usize)
+            .sum()
+    }
+
+    /// Prepares a frame: derived lane fields, the frame time, the indexes.
+    fn prepare(&mut self, frame: &mut Frame) {
+        let now = frame.objs.iter().map(|o| o.ts_us).min().unwrap_or(0);
+        if self.plan.needs_lanes {
+            self.lanes
+                .enrich(&mut frame.objs, self.site.as_ref(), &mut self.syms);
+        }
+        let v = &mut self.view;
+        v.now = now;
+        v.objs.clear();
+        v.objs.extend_from_slice(&frame.objs);
+        v.ctx = frame.ctx;
+        v.half_width.clear();
+        if self.plan.needs_lanes && self.lanes.active() {
+            v.half_width.extend(
+                frame
+                    .objs
+                    .iter()
+                    .map(|o| self.lanes.half_width(o, self.site.as_ref(), &self.syms)),
+            );
+        }
+        v.index(&self.plan);
+        if self.opts.events {
+            let need = self.syms.len();
+            if self.pos_stamp.len() < need {
+                self.pos_stamp.resize(need, (i64::MIN, 0));
+            }
+            for (i, o) in v.objs.iter().enumerate() {
+                self.pos_stamp[o.object.0 as usize] = (now, i as u32);
+            }
+        }
+    }
+
+    /// Evaluates one frame and returns the events it produced (in rule, then key order).
+    pub fn eval_frame(&mut self, frame: &mut Frame) -> Vec<Event> {
+        self.prepare(frame);
+        self.frames += 1;
+        for r in 0..self.plan.rules.len() {
+            self.eval_rule(r);
+        }
+        std::mem::take(&mut self.out)
+    }
+
+    fn eval_rule(&mut self, r: usize) {
+        let rule = &self.plan.rules[r];
+        let stateful = self.opts.events || rule.slots > 0;
+        let cx = Ctx {
+            f: &self.view,
+            site: self.site.as_ref(),
+        };
+        let mut env: Env = [0; MAX_SLOTS];
+        let now = self.view.now;
+        match rule.kind {
+            MatchKind::Frame => {
+                let st = &mut self.states[r];
+                let ks = st
+                    .frame
+                    .get_or_insert_with(|| KeyState::new(&rule.slot_kinds));
+                ks.last_seen = now;
+                let m = cx.cond(&rule.when, &mut env, &mut ks.mon);
+                self.matches[r] += m as u64;
+                if self.opts.events {
+                    self.lifecycle(r, &[], m);
+                }
+            }
+            MatchKind::Single => {
+                if !stateful {
+                    let mut n = 0u64;
+                    for (i, o) in self.view.objs.iter().enumerate() {
+                        if rule.classes[0].admits(o.class) {
+                            env[0] = i as u32;
+                            n += cx.cond(&rule.when, &mut env, &mut []) as u64;
+                        }
+                    }
+                    self.matches[r] += n;
+                    return;
+                }
+                let mut matched: Vec<(u32, bool)> = Vec::new();
+                let st = &mut self.states[r];
+                for (i, o) in self.view.objs.iter().enumerate() {
+                    if !rule.classes[0].admits(o.class) {
+                        continue;
+                    }
+                    env[0] = i as u32;
+                    let k = o.object.0 as usize;
+                    if rule.slots == 0 {
+                        let m = cx.cond(&rule.when, &mut env, &mut []);
+                        if m || st.single.get(k).is_some_and(|s| s.is_some()) {
+                            matched.push((i as u32, m));
+                        }
+                        continue;
+                    }
+                    if st.single.len() <= k {
+                        st.single.resize_with(k + 1, || None);
+                    }
+                    let ks = st.single[k].get_or_insert_with(|| {
+                        st.live.push(o.object);
+                        Box::new(KeyState::new(&rule.slot_kinds))
+                    });
+                    ks.last_seen = now;
+                    let m = cx.cond(&rule.when, &mut env, &mut ks.mon);
+                    matched.push((i as u32, m));
+                }
+                let n = matched.iter().filter(|(_, m)| *m).count() as u64;
+                self.matches[r] += n;
+                if self.opts.events {
+                    for (i, m) in matched {
+                        self.lifecycle(r, &[i], m);
+                    }
+                }
+                self.sweep(r);
+            }
+            MatchKind::Pair { unordered } => {
+                self.eval_pairs(r, unordered, stateful);
+                if stateful {
+                    self.sweep(r);
+                }
+            }
+        }
+    }
+
+    fn eval_pairs(&mut self, r: usize, unordered: bool, stateful: bool) {
+        let rule = &self.plan.rules[r];
+        let Some(join) = &rule.join else { return };
+        let cx = Ctx {
+            f: &self.view,
+            site: self.site.as_ref(),
+        };
+        let mut env: Env = [0; MAX_SLOTS];
+        let cand = &mut self.cand;
+        cand.clear();
+        for (i, o) in self.view.objs.iter().enumerate() {
+            if join.lane_key && o.lane.is_none() {
+                continue;
+            }
+            env[0] = i as u32;
+            env[1] = i as u32;
+            let pa = rule.classes[0].admits(o.class)
+                && join.alpha_a.iter().all(|c| cx.cond(c, &mut env, &mut []));
+            let pb = rule.classes[1].admits(o.class)
+                && join.alpha_b.iter().all(|c| cx.cond(c, &mut env, &mut []));
+            if pa || pb {
+                cand.push((o.lane, o.lat, i as u32, pa, pb));
+            }
+        }
+        let radius = join.radius.as_ref().map(|n| cx.num(n, &mut env, &mut []));
+        let max_dlat = radius
+            .filter(|r| r.is_finite())
+            .map(|r| ((r + 0.001) / EARTH_R_M).to_degrees());
+        if join.lane_key {
+            cand.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        } else if max_dlat.is_some() {
+            cand.sort_unstable_by(|a, b| a.1.total_cmp(&b.1));
+        }
+        let mut found: Vec<(u32, u32, bool)> = Vec::new();
+        let mut n = 0u64;
+        let st = &mut self.states[r];
+        let now = self.view.now;
+        for x in 0..cand.len() {
+            let (lane, lat, i, pai, pbi) = cand[x];
+            for &(lane2, lat2, j, paj, pbj) in &cand[x + 1..] {
+                if join.lane_key && lane2 != lane {
+                    break;
+                }
+                if let Some(d) = max_dlat {
+                    if lat2 - lat > d {
+                        break;
+                    }
+                }
+                let (lo, hi, pal, pbl, pah, pbh) = if i < j {
+                    (i, j, pai, pbi, paj, pbj)
+                } else {
+                    (j, i, paj, pbj, pai, pbi)
+                };
+                let mut tries = [(lo, hi, pal && pbh), (hi, lo, !unordered && pah && pbl)];
+                if unordered {
+                    tries[1].2 = false;
+                }
+                for (a, b, ok) in tries {
+                    if !ok {
+                        continue;
+                    }
+                    env[0] = a;
+                    env[1] = b;
+                    if rule.slots == 0 {
+                        let m = join.rest.iter().all(|(c, _)| cx.cond(c, &mut env, &mut []));
+                        n += m as u64;
+                        if m && stateful {
+                            found.push((a, b, true));
+                        }
+                    } else {
+                        let key = (
+                            self.view.objs[a as usize].object,
+                            self.view.objs[b as usize].object,
+                        );
+                        let ks = st
+                            .pairs
+                            .entry(key)
+                            .or_insert_with(|| KeyState::new(&rule.slot_kinds));
+                        ks.last_seen = now;
+                        let mut m = true;
+                        for (c, s) in &join.rest {
+                            if m || *s {
+                                m &= cx.cond(c, &mut env, &mut ks.mon);
+                            }
+                        }
+                        n += m as u64;
+                        found.push((a, b, m));
+                    }
+                }
+            }
+        }
+        self.matches[r] += n;
+        if self.opts.events {
+            for (a, b, m) in found {
+                self.lifecycle(r, &[a, b], m);
+            }
+        }
+    }
+
+    /// Start / update / end for the key made of the frame objects `idx` whose condition value
+    /// this frame is `m`.
+    fn lifecycle(&mut self, r: usize, idx: &[u32], m: bool) {
+        let now = self.view.now;
+        let rule = &self.plan.rules[r];
+        let syms: Vec<Sym> = idx
+            .iter()
+            .map(|&i| self.view.objs[i as usize].object)
+            .collect();
+        let pos = idx
+            .first()
+            .map(|&i| {
+                (
+                    self.view.objs[i as usize].lat,
+                    self.view.objs[i as usize].lon,
+                )
+            })
+            .unwrap_or((f64::NAN, f64::NAN));
+        let mut env: Env = [0; MAX_SLOTS];
+        for (k, &i) in idx.iter().enumerate() {
+            env[k] = i;
+        }
+        let cx = Ctx {
+            f: &self.view,
+            site: self.site.as_ref(),
+        };
+        let st = &mut self.states[r];
+        let ks: &mut KeyState = match syms.len() {
+            0 => match st.frame.as_mut() {
+                Some(k) => k,
+                None => return,
+            },
+            1 => {
+                let k = syms[0].0 as usize;
+                if st.single.len() <= k {
+                    st.single.resize_with(k + 1, || None);
+                }
+                st.single[k].get_or_insert_with(|| {
+                    st.live.push(syms[0]);
+                    Box::new(KeyState::new(&rule.slot_kinds))
+                })
+            }
+            _ => st
+                .pairs
+                .entry((syms[0], syms[1]))
+                .or_insert_with(|| KeyState::new(&rule.slot_kinds)),
+        };
+        ks.last_seen = now;
+        ks.pos = pos;
+        if m {
+            ks.last_match = now;
+        } else {
+            ks.rearm = false;
+        }
+        let fields = |cx: &Ctx, env: &mut Env, syms_tab: &Interner| -> Fields {
+            let mut out = Vec::with_capacity(rule.emit.len());
+            for (name, e) in &rule.emit {
+                let v = match e {
+                    AnyExpr::Num(n, _) => {
+                        let x = cx.num(n, env, &mut []);
+                        if x.is_finite() {
+                            FieldValue::Num(x)
+                        } else {
+                            FieldValue::Null
+                        }
+                    }
+                    AnyExpr::Bool(c) => FieldValue::Bool(cx.cond(c, env, &mut [])),
+                    AnyExpr::Str(s) => {
+                        let s = cx.str(s, env);
+                        if s.is_none() {
+                            FieldValue::Null
+                        } else {
+                            FieldValue::Str(syms_tab.name(s).to_string())
+                        }
+                    }
+                    AnyExpr::Obj(s) => FieldValue::Str(
+                        syms_tab
+                            .name(cx.f.objs[env[*s as usize] as usize].object)
+                            .to_string(),
+                    ),
+                };
+                out.push((name.clone(), v));
+            }
+            Fields(out)
+        };
+        let mut emit: Option<(Status, Option<&'static str>)> = None;
+        if let Some(open) = &mut ks.open {
+            let until = rule.until.as_ref().map(|u| cx.cond(u, &mut env, &mut []));
+            match until {
+                Some(true) => {
+                    emit = Some((Status::End, Some("until")));
+                    ks.rearm = m;
+                }
+                Some(false) => {
+                    if m {
+                        let f = fields(&cx, &mut env, &self.syms);
+                        if f != open.fields {
+                            open.fields = f;
+                            emit = Some((Status::Update, None));
+                        }
+                    }
+                }
+                None => {
+                    if m {
+                        let f = fields(&cx, &mut env, &self.syms);
+                        if f != open.fields {
+                            open.fields = f;
+                            emit = Some((Status::Update, None));
+                        }
+                    } else {
+                        emit = Some((Status::End, Some("condition")));
+                    }
+                }
+            }
+        } else if m && !ks.rearm && now >= ks.suppress_until {
+            let names: Vec<&str> = syms.iter().map(|s| self.syms.name(*s)).collect();
+            ks.open = Some(Open {
+                id: event_id(&rule.name, &names, now),
+                start_us: now,
+                fields: fields(&cx, &mut env, &self.syms),
+            });
+            emit = Some((Status::Start, None));
+        }
+        if let Some((status, reason)) = emit {
+            let ev = make_event(rule, ks, status, reason, now, &syms, &self.syms, &self.opts);
+            if status == Status::End {
+                ks.open = None;
+                ks.suppress_until = now.saturating_add(rule.suppress_us);
+            }
+            self.out.push(ev);
+        }
+    }
+
+    /// Ends events of keys that stopped matching or whose objects left; frees left keys.
+    fn sweep(&mut self, r: usize) {
+        let now = self.view.now;
+        let timeout = self.opts.object_timeout_us;
+        let rule = &self.plan.rules[r];
+        let pos_stamp = &self.pos_stamp;
+        let present = |s: Sym| matches!(pos_stamp.get(s.0 as usize), Some(&(t, _)) if t == now);
+        let events = self.opts.events;
+        let st = &mut self.states[r];
+        let out = &mut self.out;
+        let syms = &self.syms;
+        let opts = &self.opts;
+        let mut i = 0;
+        while i < st.live.len() {
+            let s = st.live[i];
+            let Some(Some(ks)) = st.single.get_mut(s.0 as usize) else {
+                st.live.swap_remove(i);
+                continue;
+            };
+            let seen = ks.last_seen == now || (events && present(s));
+            if events && ks.last_match != now && seen && ks.open.is_some() && rule.until.is_none() {
+                // Seen without being evaluated (e.g. class changed): the condition does not hold.
+                out.push(make_event(
+                    rule,
+                    ks,
+                    Status::End,
+                    Some("condition"),
+                    now,
+                    &[s],
+                    syms,
+                    opts,
+                ));
+                ks.open = None;
+                ks.suppress_until = now.saturating_add(rule.suppress_us);
+            }
+            if now - ks.last_seen > timeout && !present(s) {
+                if ks.open.is_some() {
+                    out.push(make_event(
+                        rule,
+                        ks,
+                        Status::End,
+                        Some("lost"),
+                        now,
+                        &[s],
+                        syms,
+                        opts,
+                    ));
+                }
+                if now >= ks.suppress_until {
+                    st.single[s.0 as usize] = None;
+                    st.live.swap_remove(i);
+                    continue;
+                }
+                ks.open = None;
+                ks.mon = rule.slot_kinds.iter().map(|k| Mon::new(*k)).collect();
+            }
+            i += 1;
+        }
+        if !st.pairs.is_empty() {
+            let mut gone = Vec::new();
+            for (key, ks) in st.pairs.iter_mut() {
+                let both = present(key.0) && present(key.1);
+                if events
+                    && ks.open.is_some()
+                    && ks.last_match != now
+                    && rule.until.is_none()
+                    && (both || now - ks.last_seen > timeout)
+                {
+                    {
+                        let reason = if both { "condition" } else { "lost" };
+                        out.push(make_event(
+                            rule,
+                            ks,
+                            Status::End,
+                            Some(reason),
+                            now,
+                            &[key.0, key.1],
+                            syms,
+                            opts,
+                        ));
+                        ks.open = None;
+                        ks.suppress_until = now.saturating_add(rule.suppress_us);
+                    }
+                }
+                if now - ks.last_seen > timeout && !both {
+                    if ks.open.is_some() {
+                        out.push(make_event(
+                            rule,
+                            ks,
+                            Status::End,
+                            Some("lost"),
+                            now,
+                            &[key.0, key.1],
+                            syms,
+                            opts,
+                        ));
+                        ks.open = None;
+                    }
+                    if now >= ks.suppress_until {
+                        gone.push(*key);
+                    }
+                }
+            }
+            for k in gone {
+                st.pairs.remove(&k);
+            }
+        }
+    }
+
+    /// Traces every key of rule `r` at `frame` (optionally only keys containing `object`)
+    /// without changing the engine's state, then evaluates the frame normally.
+    pub fn eval_frame_traced(
+        &mut self,
+        frame: &mut Frame,
+        r: usize,
+        object: Option<&str>,
+    ) -> (Vec<Event>, Vec<KeyTrace>) {
+        self.prepare(frame);
+        let traces = self.trace(r, object);
+        self.frames += 1;
+        for i in 0..self.plan.rules.len() {
+            self.eval_rule(i);
+        }
+        (std::mem::take(&mut self.out), traces)
+    }
+
+    /// Traces every key of every rule at `frame`, then evaluates it normally (tests, coverage).
+    pub fn eval_frame_traced_all(&mut self, frame: &mut Frame) -> (Vec<Event>, Vec<Vec<KeyTrace>>) {
+        self.prepare(frame);
+        let traces = (0..self.plan.rules.len())
+            .map(|r| self.trace(r, None))
+            .collect();
+        self.frames += 1;
+        for i in 0..self.plan.rules.len() {
+            self.eval_rule(i);
+        }
+        (std::mem::take(&mut self.out), traces)
+    }
+
+    /// The current frame's time (microseconds) after the last evaluation.
+    pub fn now_us(&self) -> i64 {
+        self.view.now
+    }
+
+    fn trace(&self, r: usize, object: Option<&str>) -> Vec<KeyTrace> {
+        let Some(rule) = self.plan.rules.get(r) else {
+            return Vec::new();
+        };
+        let want = object.and_then(|o| self.syms.get(o));
+        if object.is_some() && want.is_none() {
+            return Vec::new();
+        }
+        let cx = Ctx {
+            f: &self.view,
+            site: self.site.as_ref(),
+        };
+        let objs = &self.view.objs;
+        let mut keys: Vec<Vec<u32>> = Vec::new();
+        match rule.kind {
+            MatchKind::Frame => keys.push(Vec::new()),
+            MatchKind::Single => {
+                for (i, o) in objs.iter().enumerate() {
+                    if rule.classes[0].admits(o.class) && want.is_none_or(|w| w == o.object) {
+                        keys.push(vec![i as u32]);
+                    }
+                }
+            }
+            MatchKind::Pair { unordered } => {
+                for i in 0..objs.len() {
+                    for j in 0..objs.len() {
+                        if i == j || (unordered && j < i) {
+                            continue;
+                        }
+                        let (a, b) = (&objs[i], &objs[j]);
+                        if rule.classes[0].admits(a.class)
+                            && rule.classes[1].admits(b.class)
+                            && want.is_none_or(|w| w == a.object || w == b.object)
+                        {
+                            keys.push(vec![i as u32, j as u32]);
+                        }
+                    }
+                }
+            }
+        }
+        let st = &self.states[r];
+        let mut out = Vec::new();
+        for k in keys {
+            let syms: Vec<Sym> = k.iter().map(|&i| objs[i as usize].object).collect();
+            let state = match syms.len() {
+                0 => st.frame.as_ref(),
+                1 => st.single.get(syms[0].0 as usize).and_then(|s| s.as_deref()),
+                _ => st.pairs.get(&(syms[0], syms[1])),
+            };
+            let fresh = KeyState::new(&rule.slot_kinds);
+            let mut mon = state.unwrap_or(&fresh).mon.clone();
+            let mut env: Env = [0; MAX_SLOTS];
+            for (x, &i) in k.iter().enumerate() {
+                env[x] = i;
+            }
+            let mut conj = Vec::new();
+            let mut holds = true;
+            for c in &rule.conjuncts {
+                let mut side_mon = mon.clone();
+                let value = cx.cond(&c.cond, &mut env, &mut mon);
+                holds &= value;
+                let inner = match &c.cond {
+                    Cond::For { body, .. }
+                    | Cond::Within { body, .. }
+                    | Cond::ForAtLeast { body, .. } => &**body,
+                    other => other,
+                };
+                let sides = match (inner, &c.sides) {
+                    (Cond::Cmp(op, a, b), Some((t, ta, tb))) => {
+                        let x = cx.num(a, &mut env, &mut side_mon);
+                        let y = cx.num(b, &mut env, &mut side_mon);
+                        Some((ta.clone(), x, *op, tb.clone(), y, t.clone()))
+                    }
+                    _ => None,
+                };
+                conj.push(ConjTrace {
+                    text: c.text.clone(),
+                    value,
+                    sides,
+                });
+            }
+            out.push(KeyTrace {
+                objects: syms
+                    .iter()
+                    .map(|s| self.syms.name(*s).to_string())
+                    .collect(),
+                conjuncts: conj,
+                holds,
+            });
+        }
+        out
+    }
+
+    /// The open events, in rule and key order (for a final report).
+    pub fn open_events(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for st in &self.states {
+            if let Some(o) = st.frame.as_ref().and_then(|k| k.open.as_ref()) {
+                out.push(o.id.clone());
+            }
+            for k in st.single.iter().flatten() {
+                if let Some(o) = &k.open {
+                    out.push(o.id.clone());
+                }
+            }
+            let mut p: Vec<&String> = st
+                .pairs
+                .values()
+                .filter_map(|k| k.open.as_ref().map(|o| &o.id))
+                .collect();
+            p.sort();
+            out.extend(p.into_iter().cloned());
+        }
+        out
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn make_event(
+    rule: &RulePlan,
+    ks: &KeyState,
+    status: Status,
+    reason: Option<&'static str>,
+    now: i64,
+    keys: &[Sym],
+    syms: &Interner,
+    opts: &EngineOptions,
+) -> Event {
+    let (id, start_us, fields) = match &ks.open {
+        Some(o) => (o.id.clone(), o.start_us, o.fields.clone()),
+        None => (String::new(), now, Fields::default()),
+    };
+    let objects: Vec<String> = keys.iter().map(|s| syms.name(*s).to_string()).collect();
+    let seen = ks.last_seen;
+    Event {
+        id,
+        rule: rule.name.clone(),
+        event: rule.emit_name.clone(),
+        status,
+        ts: format_ts(now),
+        ts_us: now,
+        start_us,
+        records: objects.iter().map(|o| link(seen, o)).collect(),
+        objects,
+        fields,
+        lat: ks.pos.0,
+        lon: ks.pos.1,
+        severity: rule.severity,
+        reason,
+        denm: rule.denm.map(|(cause, sub)| Denm {
+            cause,
+            sub_cause: sub.unwrap_or(0),
+            detection_time: format_ts(start_us),
+            reference_time: format_ts(now),
+            validity_s: opts.denm_validity_s,
+            relevance_m: opts.denm_relevance_m,
+            termination: status == Status::End,
+        }),
+        rules_file: rule.file.clone(),
+        horizon_s: rule.horizon_us as f64 / 1e6,
+    }
+}

@@ -1,0 +1,299 @@
+//! Lanes for rules: fills in an observation's `lane` and `lateral_offset_m` when the record
+//! lacks them and gives each object its lane's half width, from the site file when there is
+//! one, else from lane boundaries estimated from the trajectories of moving objects (the
+//! paper's method: "the actual boundaries of the lane are estimated from the actual positions
+//! of the moving objects").
+//!
+//! The estimate: the road axis is the circular mean heading of moving objects (speed above
+//! 1 m/s); each position is projected on the axis' right normal; a histogram of these lateral
+//! coordinates (0.25 m bins, smoothed over 1 m) has one peak per lane; the lane width is the
+//! median gap between neighbouring peaks (3.5 m with a single peak) and the boundaries lie
+//! half a width either side of each centre. It is computed once [`WARMUP`] moving
+//! observations have been seen and refreshed every [`WARMUP`] more. An object keeps its lane
+//! until it is within a quarter width of another lane's centre, so a lane change shows as an
+//! offset that grows past the boundary.
+
+use super::obj::{Interner, Obj, Sym};
+use super::site::Site;
+
+/// Moving observations collected before lanes are estimated.
+pub const WARMUP: usize = 600;
+
+/// Lane state: the site's lanes, or the estimate.
+#[derive(Debug, Clone, Default)]
+pub struct LaneModel {
+    site: bool,
+    origin: Option<(f64, f64)>,
+    samples: Vec<(f64, f64, f64)>,
+    heading_sum: (f64, f64),
+    /// Estimated road axis heading (degrees) and lane centres (m, lateral coordinate).
+    estimate: Option<Estimate>,
+    home: Vec<(u32, i64)>,
+    lane_syms: Vec<Sym>,
+    seen_moving: usize,
+}
+
+/// Lanes estimated from trajectories.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// Road axis, degrees clockwise from north.
+    pub heading_deg: f64,
+    /// Lane centres on the right normal of the axis, metres, ascending.
+    pub centres: Vec<f64>,
+    /// Lane width, metres.
+    pub width_m: f64,
+}
+
+const M_PER_DEG: f64 = 6_371_000.0 * std::f64::consts::PI / 180.0;
+
+impl LaneModel {
+    /// A model; `site` says whether a site file gives the lanes.
+    pub fn new(site: bool) -> LaneModel {
+        LaneModel {
+            site,
+            ..LaneModel::default()
+        }
+    }
+
+    /// Whether half widths are available (a site, or an estimate so far).
+    pub fn active(&self) -> bool {
+        self.site || self.estimate.is_some() || self.seen_moving > 0
+    }
+
+    /// The current estimate, if any.
+    pub fn estimate(&self) -> Option<&Estimate> {
+        self.estimate.as_ref()
+    }
+
+    fn local(&mut self, lat: f64, lon: f64) -> (f64, f64) {
+        let o = *self.origin.get_or_insert((lat, lon));
+        (
+            (lon - o.1) * M_PER_DEG * o.0.to_radians().cos(),
+            (lat - o.0) * M_PER_DEG,
+        )
+    }
+
+    fn lateral(&self, est: &Estimate, x: f64, y: f64) -> f64 {
+        let h = est.heading_deg.to_radians();
+        // Right normal of the direction (sin h, cos h) in (east, north).
+        x * h.cos() - y * h.sin()
+    }
+
+    /// Fills missing `lane` / `lateral_offset_m` of this frame's observations.
+    pub fn enrich(&mut self, objs: &mut [Obj], site: Option<&Site>, syms: &mut Interner) {
+        if let Some(site) = site {
+            for o in objs.iter_mut() {
+                if !o.lateral_offset_m.is_nan() && !o.lane.is_none() {
+                    continue;
+                }
+                let lane = if o.lane.is_none() {
+                    let Some((i, _)) = self.sticky_site(o, site) else {
+                        continue;
+                    };
+                    o.lane = syms.intern(&site.lanes[i].id);
+                    Some(i)
+                } else {
+                    site.lane_index(syms.name(o.lane))
+                };
+                if o.lateral_offset_m.is_nan() {
+                    if let Some(i) = lane {
+                        o.lateral_offset_m = site.offset_from(i, o.lat, o.lon).unwrap_or(f64::NAN);
+                    }
+                }
+            }
+            return;
+        }
+        for o in objs.iter() {
+            if o.speed_mps > 1.0 && o.heading_deg.is_finite() {
+                let (x, y) = self.local(o.lat, o.lon);
+                let h = o.heading_deg.to_radians();
+                self.heading_sum.0 += h.sin();
+                self.heading_sum.1 += h.cos();
+                self.samples.push((x, y, o.heading_deg));
+                self.seen_moving += 1;
+            }
+        }
+        if self.samples.len() >= WARMUP {
+            self.estimate = estimate(&self.samples, self.heading_sum).or(self.estimate.take());
+            self.samples.clear();
+            self.heading_sum = (0.0, 0.0);
+        }
+        let Some(est) = self.estimate.clone() else {
+            return;
+        };
+        if self.lane_syms.len() != est.centres.len() {
+            self.lane_syms = (0..est.centres.len())
+                .map(|k| syms.intern(&format!("est-{k}")))
+                .collect();
+        }
+        for o in objs.iter_mut() {
+            if !o.lateral_offset_m.is_nan() && !o.lane.is_none() {
+                continue;
+            }
+            let (x, y) = self.local(o.lat, o.lon);
+            let l = self.lateral(&est, x, y);
+            let k = self.sticky(o.object, o.ts_us, l, &est.centres, est.width_m);
+            if o.lateral_offset_m.is_nan() {
+                o.lateral_offset_m = l - est.centres[k];
+            }
+            if o.lane.is_none() {
+                o.lane = self.lane_syms[k];
+            }
+        }
+    }
+
+    fn sticky_site(&mut self, o: &Obj, site: &Site) -> Option<(usize, f64)> {
+        let (near, off) = site.nearest_lane(o.lat, o.lon)?;
+        let idx = o.object.0 as usize;
+        if self.home.len() <= idx {
+            self.home.resize(idx + 1, (u32::MAX, i64::MIN));
+        }
+        let (h, t) = self.home[idx];
+        let keep = h != u32::MAX && o.ts_us - t < 5_000_000 && (h as usize) < site.lanes.len() && {
+            let w = site.lanes[near].width_m;
+            near == h as usize || off.abs() > 0.25 * w
+        };
+        let lane = if keep { h as usize } else { near };
+        self.home[idx] = (lane as u32, o.ts_us);
+        Some((lane, off))
+    }
+
+    fn sticky(&mut self, obj: Sym, ts: i64, l: f64, centres: &[f64], width: f64) -> usize {
+        let near = nearest(centres, l);
+        let idx = obj.0 as usize;
+        if self.home.len() <= idx {
+            self.home.resize(idx + 1, (u32::MAX, i64::MIN));
+        }
+        let (h, t) = self.home[idx];
+        let keep = h != u32::MAX
+            && ts - t < 5_000_000
+            && (h as usize) < centres.len()
+            && (near == h as usize || (centres[near] - l).abs() > 0.25 * width);
+        let lane = if keep { h as usize } else { near };
+        self.home[idx] = (lane as u32, ts);
+        lane
+    }
+
+    /// Half the width of the object's lane: the site's, else the estimate's, else `NaN`.
+    pub fn half_width(&self, o: &Obj, site: Option<&Site>, syms: &Interner) -> f64 {
+        if let Some(site) = site {
+            return site
+                .lane_index(syms.name(o.lane))
+                .map(|i| site.lanes[i].width_m / 2.0)
+                .unwrap_or(f64::NAN);
+        }
+        self.estimate.as_ref().map_or(f64::NAN, |e| e.width_m / 2.0)
+    }
+}
+
+/// Estimates lanes from positions `(x, y, heading)` of moving objects.
+pub fn estimate(samples: &[(f64, f64, f64)], heading_sum: (f64, f64)) -> Option<Estimate> {
+    if samples.len() < 20 {
+        return None;
+    }
+    let heading = heading_sum.0.atan2(heading_sum.1);
+    let (c, s) = (heading.cos(), heading.sin());
+    let lat: Vec<f64> = samples.iter().map(|&(x, y, _)| x * c - y * s).collect();
+    let lo = lat.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = lat.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let bin = 0.25;
+    let n = (((hi - lo) / bin).ceil() as usize + 1).min(4000);
+    let mut hist = vec![0f64; n];
+    for &l in &lat {
+        let i = (((l - lo) / bin) as usize).min(n - 1);
+        hist[i] += 1.0;
+    }
+    // Smooth over +-2 bins (1 m in all).
+    let sm: Vec<f64> = (0..n)
+        .map(|i| {
+            let a = i.saturating_sub(2);
+            let b = (i + 2).min(n - 1);
+            hist[a..=b].iter().sum::<f64>() / (b - a + 1) as f64
+        })
+        .collect();
+    let max = sm.iter().copied().fold(0.0, f64::max);
+    let mut peaks: Vec<(f64, f64)> = Vec::new();
+    for i in 0..n {
+        let left = if i == 0 { -1.0 } else { sm[i - 1] };
+        let right = if i + 1 == n { -1.0 } else { sm[i + 1] };
+        if sm[i] >= 0.1 * max && sm[i] > left && sm[i] >= right {
+            let pos = lo + (i as f64 + 0.5) * bin;
+            match peaks.last_mut() {
+                Some(p) if pos - p.0 < 2.0 => {
+                    if sm[i] > p.1 {
+                        *p = (pos, sm[i]);
+                    }
+                }
+                _ => peaks.push((pos, sm[i])),
+            }
+        }
+    }
+    let mut centres: Vec<f64> = peaks.iter().map(|p| p.0).collect();
+    if centres.is_empty() {
+        return None;
+    }
+    // Refine the histogram peaks with a few 1-D k-means steps over the samples.
+    for _ in 0..8 {
+        let mut sum = vec![(0.0f64, 0usize); centres.len()];
+        for &l in &lat {
+            let k = nearest(&centres, l);
+            sum[k].0 += l;
+            sum[k].1 += 1;
+        }
+        for (c, (s, n)) in centres.iter_mut().zip(sum) {
+            if n > 0 {
+                *c = s / n as f64;
+            }
+        }
+    }
+    let mut gaps: Vec<f64> = centres.windows(2).map(|w| w[1] - w[0]).collect();
+    gaps.sort_by(f64::total_cmp);
+    let width_m = if gaps.is_empty() {
+        3.5
+    } else {
+        gaps[gaps.len() / 2]
+    };
+    Some(Estimate {
+        heading_deg: heading.to_degrees().rem_euclid(360.0),
+        centres,
+        width_m,
+    })
+}
+
+fn nearest(centres: &[f64], l: f64) -> usize {
+    centres
+        .iter()
+        .enumerate()
+        .min_by(|a, b| (a.1 - l).abs().total_cmp(&(b.1 - l).abs()))
+        .map(|(i, _)| i)
+        .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn three_lanes_are_found_from_positions() {
+        // A road heading 29 deg; three lanes 3.5 m apart; objects spread along the road.
+        let h = 29f64.to_radians();
+        let (dx, dy) = (h.sin(), h.cos());
+        let (nx, ny) = (h.cos(), -h.sin());
+        let mut samples = Vec::new();
+        let mut hs = (0.0, 0.0);
+        for k in 0..3 {
+            for i in 0..300 {
+                let along = i as f64 * 1.3;
+                let jitter = ((i * 7919 % 13) as f64 / 13.0 - 0.5) * 0.6;
+                let lat = k as f64 * 3.5 + jitter;
+                samples.push((dx * along + nx * lat, dy * along + ny * lat, 29.0));
+                hs.0 += h.sin();
+                hs.1 += h.cos();
+            }
+        }
+        let e = estimate(&samples, hs).unwrap();
+        assert_eq!(e.centres.len(), 3, "{e:?}");
+        assert!((e.width_m - 3.5).abs() < 0.3, "{e:?}");
+        assert!((e.heading_deg - 29.0).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,281 @@
+//! The rule runtime: checked rule files compiled into an evaluation plan and run frame by
+//! frame in event time over context records, producing events with a start / update / end
+//! lifecycle.
+//!
+//! Data flow: [`load_rules`] (grammar's checker, then [`compile`]) → [`Engine`]; records come
+//! in as JSON lines, grouped into [`Frame`]s by [`FrameReader`] (consecutive records sharing a
+//! `frame` number, or a `ts` when they have none); [`Engine::eval_frame`] returns the events of
+//! that frame. Everything is deterministic: the same records give byte-identical events. The
+//! store, the CLI and the test runner sit on top; this module never touches sled.
+
+pub mod compile;
+pub mod engine;
+pub mod eval;
+pub mod event;
+pub mod lanes;
+pub mod obj;
+pub mod plan;
+pub mod site;
+pub mod testing;
+
+use std::collections::BTreeMap;
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+
+pub use compile::CompileError;
+pub use engine::{Engine, EngineOptions, Frame, KeyTrace};
+pub use event::{Event, Status};
+pub use obj::{FrameContext, Interner, Obj, ObjError, Sym};
+pub use plan::Plan;
+pub use site::{Site, SiteError};
+
+use roadctx_grammar::check::{CheckOptions, CheckedFile, Value};
+use roadctx_grammar::Diagnostics;
+
+use crate::ingest::{LineError, Lines};
+use crate::store::NewRecord;
+
+/// Why rules could not be loaded.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum LoadError {
+    /// The checker found errors (rendered diagnostics inside).
+    #[error("{rendered}")]
+    Check {
+        /// The diagnostics.
+        diagnostics: Box<Diagnostics>,
+        /// Their human rendering.
+        rendered: String,
+    },
+    /// The runtime cannot run a checked rule.
+    #[error(transparent)]
+    Compile(#[from] CompileError),
+    /// The site file is bad.
+    #[error(transparent)]
+    Site(#[from] SiteError),
+    /// No rule file was found.
+    #[error("no `.rules` files in `{0}`")]
+    NoRules(String),
+    /// A path could not be read.
+    #[error("cannot read `{0}`: {1}")]
+    Io(String, String),
+}
+
+/// Rules loaded and compiled, ready for an [`Engine`].
+#[derive(Debug)]
+pub struct Loaded {
+    /// The checked files.
+    pub checked: Vec<CheckedFile>,
+    /// The plan.
+    pub plan: Plan,
+    /// The interner the plan was compiled against.
+    pub syms: Interner,
+    /// The site (from `--site` or the rule files' `site` item).
+    pub site: Option<Site>,
+}
+
+impl Loaded {
+    /// An engine over these rules.
+    pub fn engine(self, opts: EngineOptions) -> Engine {
+        Engine::new(self.plan, self.syms, self.site, opts)
+    }
+}
+
+/// Checks and compiles the rule files at `path` (a file, or a directory searched for
+/// `*.rules`), with a site file and parameter overrides.
+pub fn load_rules(
+    path: &Path,
+    site: Option<&Path>,
+    overrides: &BTreeMap<String, Value>,
+) -> Result<Loaded, LoadError> {
+    let files = roadctx_grammar::check::collect_rule_files(&[path.to_path_buf()])
+        .map_err(|e| LoadError::Io(path.display().to_string(), e.to_string()))?;
+    if files.is_empty() {
+        return Err(LoadError::NoRules(path.display().to_string()));
+    }
+    let mut checked = Vec::new();
+    for (f, root) in &files {
+        let opts = CheckOptions {
+            rules_root: Some(root.clone()),
+        };
+        match roadctx_grammar::check::check_file_with(f, &opts) {
+            Ok(c) => checked.push(c),
+            Err(d) => {
+                let rendered = d.render_human(false);
+                return Err(LoadError::Check {
+                    diagnostics: Box::new(d),
+                    rendered,
+                });
+            }
+        }
+    }
+    let site_path: Option<PathBuf> = site.map(Path::to_path_buf).or_else(|| {
+        checked
+            .iter()
+            .flat_map(|c| c.sites.iter())
+            .map(|s| s.resolved.clone())
+            .next()
+    });
+    let site = match &site_path {
+        Some(p) => Some(Site::load(p)?),
+        None => None,
+    };
+    let mut syms = Interner::default();
+    let mut plan = Plan::default();
+    for c in &checked {
+        let p = compile::compile(c, overrides, site.as_ref(), &mut syms)?;
+        plan.needs_lane_index |= p.needs_lane_index;
+        plan.needs_lat_index |= p.needs_lat_index;
+        plan.needs_lanes |= p.needs_lanes;
+        plan.rules.extend(p.rules);
+    }
+    Ok(Loaded {
+        checked,
+        plan,
+        syms,
+        site,
+    })
+}
+
+/// A line that could not be read as a record: where and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BadLine {
+    /// 1-based line number.
+    pub line: u64,
+    /// Why.
+    pub reason: String,
+}
+
+/// Groups JSON lines into frames: consecutive records with the same `frame` number (or the
+/// same `ts` when they have none). A malformed line is reported and skipped; the other
+/// records of its frame are kept.
+pub struct FrameReader<R> {
+    lines: Lines<R>,
+    pending: Option<(i64, Obj)>,
+    pending_ctx: FrameContext,
+    /// Lines rejected so far.
+    pub bad: Vec<BadLine>,
+    /// Records read so far.
+    pub records: u64,
+    /// The store records of the frame last returned (when `keep_records` is set), each
+    /// validated by the store's own record check.
+    pub records_of_frame: Vec<NewRecord>,
+    keep_records: bool,
+    pending_record: Option<NewRecord>,
+}
+
+fn frame_key(o: &Obj) -> i64 {
+    if o.frame != i64::MIN {
+        o.frame
+    } else {
+        o.ts_us
+    }
+}
+
+impl<R: BufRead> FrameReader<R> {
+    /// Reads frames from `r`.
+    pub fn new(r: R) -> Self {
+        FrameReader {
+            lines: Lines::new(r),
+            pending: None,
+            pending_ctx: FrameContext::default(),
+            bad: Vec::new(),
+            records: 0,
+            records_of_frame: Vec::new(),
+            keep_records: false,
+            pending_record: None,
+        }
+    }
+
+    /// Also validate each line as the store does (lines the store would refuse are rejected
+    /// here too) and keep the frame's records in [`FrameReader::records_of_frame`].
+    pub fn keep_records(mut self) -> Self {
+        self.keep_records = true;
+        self
+    }
+
+    /// The next frame into `frame` (cleared first); false at the end of input.
+    pub fn next_frame(&mut self, syms: &mut Interner, frame: &mut Frame) -> std::io::Result<bool> {
+        frame.objs.clear();
+        frame.ctx = FrameContext::default();
+        self.records_of_frame.clear();
+        let mut key = None;
+        if let Some((k, o)) = self.pending.take() {
+            frame.objs.push(o);
+            frame.ctx = self.pending_ctx;
+            if let Some(r) = self.pending_record.take() {
+                self.records_of_frame.push(r);
+            }
+            key = Some(k);
+        }
+        loop {
+            // next_line numbers every line it returns, so this is the number of the line read
+            let line_no = self.lines.line_no + 1;
+            let item = match self.lines.next_line()? {
+                None => break,
+                Some(item) => item,
+            };
+            let line = match item {
+                Ok(l) if l.trim().is_empty() => continue,
+                Ok(l) => l,
+                Err(e) => {
+                    self.bad.push(BadLine {
+                        line: line_no,
+                        reason: e.to_string(),
+                    });
+                    continue;
+                }
+            };
+            let stored = if self.keep_records {
+                match NewRecord::from_line(line) {
+                    Ok(r) => Some(r),
+                    Err(e) => {
+                        self.bad.push(BadLine {
+                            line: line_no,
+                            reason: e.to_string(),
+                        });
+                        continue;
+                    }
+                }
+            } else {
+                None
+            };
+            let mut ctx = frame.ctx;
+            let o = match obj::parse_obj(line, syms, &mut ctx) {
+                Ok(o) => o,
+                Err(e) => {
+                    self.bad.push(BadLine {
+                        line: line_no,
+                        reason: e.to_string(),
+                    });
+                    continue;
+                }
+            };
+            self.records += 1;
+            let k = frame_key(&o);
+            match key {
+                Some(cur) if cur != k => {
+                    // Context fields of the next frame's first record belong to it.
+                    let mut next_ctx = FrameContext::default();
+                    let _ = obj::parse_obj(line, syms, &mut next_ctx);
+                    self.pending = Some((k, o));
+                    self.pending_ctx = next_ctx;
+                    self.pending_record = stored;
+                    return Ok(true);
+                }
+                _ => {
+                    key = Some(k);
+                    frame.ctx = ctx;
+                    frame.objs.push(o);
+                    if let Some(r) = stored {
+                        self.records_of_frame.push(r);
+                    }
+                }
+            }
+        }
+        Ok(key.is_some())
+    }
+}
+
+/// Re-export for callers that build line errors.
+pub type ReadLineError = LineError;

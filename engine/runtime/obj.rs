@@ -1,0 +1,501 @@
+//! The runtime's view of a context record: [`Obj`], a flat, `Copy` struct whose strings are
+//! interned [`Sym`]s, read from one JSON line without building a full
+//! [`crate::record::Record`]. This is the hot path of replay and of the peer benchmark, so the
+//! parse borrows from the line and allocates nothing for well-formed input.
+
+use std::borrow::Cow;
+use std::collections::HashMap;
+
+use serde::Deserialize;
+
+/// An interned string (object id, class, lane, source, string constant of a rule).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Sym(pub u32);
+
+impl Sym {
+    /// The missing string (a field the record does not have).
+    pub const NONE: Sym = Sym(u32::MAX);
+    /// Whether this is [`Sym::NONE`].
+    pub fn is_none(self) -> bool {
+        self == Sym::NONE
+    }
+}
+
+/// String interner: every distinct string gets a dense [`Sym`], so per-object state can live in
+/// a `Vec` indexed by the object's symbol.
+#[derive(Debug, Default, Clone)]
+pub struct Interner {
+    map: HashMap<Box<str>, Sym, fxhash::FxBuildHasher>,
+    names: Vec<Box<str>>,
+}
+
+impl Interner {
+    /// The symbol of `s`, adding it when new.
+    pub fn intern(&mut self, s: &str) -> Sym {
+        if let Some(&sym) = self.map.get(s) {
+            return sym;
+        }
+        let sym = Sym(self.names.len() as u32);
+        self.names.push(s.into());
+        self.map.insert(s.into(), sym);
+        sym
+    }
+    /// The symbol of `s` if it was interned.
+    pub fn get(&self, s: &str) -> Option<Sym> {
+        self.map.get(s).copied()
+    }
+    /// The text of `sym` (`""` for [`Sym::NONE`]).
+    pub fn name(&self, sym: Sym) -> &str {
+        self.names.get(sym.0 as usize).map(|b| &**b).unwrap_or("")
+    }
+    /// Number of symbols.
+    pub fn len(&self) -> usize {
+        self.names.len()
+    }
+    /// Whether nothing was interned yet.
+    pub fn is_empty(&self) -> bool {
+        self.names.is_empty()
+    }
+}
+
+/// Most per-modality confidences (`u`) a rule can see; longer lists keep their first values.
+pub const MAX_U: usize = 8;
+
+/// One object observation as the runtime evaluates it. Missing numeric fields are `NaN`
+/// (every comparison with them is false), missing strings [`Sym::NONE`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Obj {
+    /// Event time, microseconds since the Unix epoch (UTC).
+    pub ts_us: i64,
+    /// Frame number, `i64::MIN` when absent.
+    pub frame: i64,
+    /// Object id.
+    pub object: Sym,
+    /// Class.
+    pub class: Sym,
+    /// Latitude, degrees.
+    pub lat: f64,
+    /// Longitude, degrees.
+    pub lon: f64,
+    /// Detection score.
+    pub score: f64,
+    /// Speed, m/s.
+    pub speed_mps: f64,
+    /// Heading, degrees clockwise from north.
+    pub heading_deg: f64,
+    /// Lane id.
+    pub lane: Sym,
+    /// Lane index.
+    pub lane_index: f64,
+    /// Lateral offset from the lane centre, metres (+ right).
+    pub lateral_offset_m: f64,
+    /// Object temperature, °C.
+    pub temp_c: f64,
+    /// Per-modality confidences (first `u_len` valid).
+    pub u: [f64; MAX_U],
+    /// Number of valid entries of `u`.
+    pub u_len: u8,
+    /// Bounding box, `NaN` when absent.
+    pub bbox: [f64; 4],
+    /// Source sensor or unit.
+    pub source: Sym,
+}
+
+impl Obj {
+    /// An observation with only the required fields set.
+    pub fn new(ts_us: i64, object: Sym, class: Sym, lat: f64, lon: f64) -> Obj {
+        Obj {
+            ts_us,
+            frame: i64::MIN,
+            object,
+            class,
+            lat,
+            lon,
+            score: f64::NAN,
+            speed_mps: f64::NAN,
+            heading_deg: f64::NAN,
+            lane: Sym::NONE,
+            lane_index: f64::NAN,
+            lateral_offset_m: f64::NAN,
+            temp_c: f64::NAN,
+            u: [f64::NAN; MAX_U],
+            u_len: 0,
+            bbox: [f64::NAN; 4],
+            source: Sym::NONE,
+        }
+    }
+}
+
+/// The frame context (weather, light, road, ambient temperature) carried by a frame's records
+/// as extra fields, or given by a test frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameContext {
+    /// Weather label.
+    pub weather: Sym,
+    /// Its confidence.
+    pub weather_confidence: f64,
+    /// Light label.
+    pub light: Sym,
+    /// Its confidence.
+    pub light_confidence: f64,
+    /// Road type label.
+    pub road: Sym,
+    /// Its confidence.
+    pub road_confidence: f64,
+    /// Ambient temperature from the thermal sensor, °C.
+    pub thermal_ambient_c: f64,
+}
+
+impl Default for FrameContext {
+    fn default() -> Self {
+        FrameContext {
+            weather: Sym::NONE,
+            weather_confidence: f64::NAN,
+            light: Sym::NONE,
+            light_confidence: f64::NAN,
+            road: Sym::NONE,
+            road_confidence: f64::NAN,
+            thermal_ambient_c: f64::NAN,
+        }
+    }
+}
+
+/// Why a line could not be read as an observation.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ObjError {
+    /// Not JSON, or a field of the wrong JSON type.
+    #[error("{0}")]
+    Json(String),
+    /// `ts` is not RFC 3339.
+    #[error("field `ts` is `{0}`, expected an RFC 3339 time such as `2026-01-15T08:00:00.100Z`")]
+    Time(String),
+    /// A value outside its range.
+    #[error("field `{0}` is {1}, expected {2}")]
+    Range(&'static str, String, &'static str),
+    /// An empty id.
+    #[error("field `{0}` must be a non-empty string")]
+    Empty(&'static str),
+}
+
+#[derive(Deserialize)]
+struct Raw<'a> {
+    #[serde(borrow)]
+    ts: Cow<'a, str>,
+    #[serde(default)]
+    frame: Option<i64>,
+    #[serde(borrow)]
+    object: Cow<'a, str>,
+    #[serde(borrow)]
+    class: Cow<'a, str>,
+    lat: f64,
+    lon: f64,
+    #[serde(default)]
+    score: Option<f64>,
+    #[serde(default)]
+    speed_mps: Option<f64>,
+    #[serde(default)]
+    heading_deg: Option<f64>,
+    #[serde(default, borrow)]
+    lane: Option<Cow<'a, str>>,
+    #[serde(default)]
+    lane_index: Option<f64>,
+    #[serde(default)]
+    lateral_offset_m: Option<f64>,
+    #[serde(default)]
+    temp_c: Option<f64>,
+    #[serde(default)]
+    u: Option<USlots>,
+    #[serde(default)]
+    bbox: Option<[f64; 4]>,
+    #[serde(default, borrow)]
+    source: Option<Cow<'a, str>>,
+    #[serde(default, borrow)]
+    weather: Option<Cow<'a, str>>,
+    #[serde(default)]
+    weather_confidence: Option<f64>,
+    #[serde(default, borrow)]
+    light: Option<Cow<'a, str>>,
+    #[serde(default)]
+    light_confidence: Option<f64>,
+    #[serde(default, borrow)]
+    road: Option<Cow<'a, str>>,
+    #[serde(default)]
+    road_confidence: Option<f64>,
+    #[serde(default)]
+    thermal_ambient_c: Option<f64>,
+}
+
+/// `u` without a heap allocation: up to [`MAX_U`] values kept, the rest read and dropped.
+struct USlots([f64; MAX_U], u8);
+
+impl<'de> Deserialize<'de> for USlots {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = USlots;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a list of numbers")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<USlots, A::Error> {
+                let mut out = USlots([f64::NAN; MAX_U], 0);
+                while let Some(v) = seq.next_element::<f64>()? {
+                    if (out.1 as usize) < MAX_U {
+                        out.0[out.1 as usize] = v;
+                        out.1 += 1;
+                    }
+                }
+                Ok(out)
+            }
+        }
+        d.deserialize_seq(V)
+    }
+}
+
+fn json_err(e: serde_json::Error) -> ObjError {
+    let msg = e.to_string();
+    let msg = match msg.rfind(" at line ") {
+        Some(i) => format!("{} (column {})", &msg[..i], e.column()),
+        None => msg,
+    };
+    ObjError::Json(msg)
+}
+
+/// Parses one JSON line into an observation, interning its strings; the frame context fields
+/// it carries (if any) are written into `ctx`.
+pub fn parse_obj(line: &str, syms: &mut Interner, ctx: &mut FrameContext) -> Result<Obj, ObjError> {
+    let r: Raw<'_> = serde_json::from_str(line).map_err(json_err)?;
+    let ts_us = parse_ts_us(&r.ts).ok_or_else(|| ObjError::Time(r.ts.to_string()))?;
+    if !(r.lat.is_finite() && (-90.0..=90.0).contains(&r.lat)) {
+        return Err(ObjError::Range(
+            "lat",
+            r.lat.to_string(),
+            "a latitude in -90..90 degrees",
+        ));
+    }
+    if !(r.lon.is_finite() && (-180.0..=180.0).contains(&r.lon)) {
+        return Err(ObjError::Range(
+            "lon",
+            r.lon.to_string(),
+            "a longitude in -180..180 degrees",
+        ));
+    }
+    if r.object.is_empty() {
+        return Err(ObjError::Empty("object"));
+    }
+    if r.class.is_empty() {
+        return Err(ObjError::Empty("class"));
+    }
+    let mut o = Obj::new(
+        ts_us,
+        syms.intern(&r.object),
+        syms.intern(&r.class),
+        r.lat,
+        r.lon,
+    );
+    o.frame = r.frame.unwrap_or(i64::MIN);
+    o.score = r.score.unwrap_or(f64::NAN);
+    o.speed_mps = r.speed_mps.unwrap_or(f64::NAN);
+    o.heading_deg = r.heading_deg.unwrap_or(f64::NAN);
+    if let Some(l) = &r.lane {
+        o.lane = syms.intern(l);
+    }
+    o.lane_index = r.lane_index.unwrap_or(f64::NAN);
+    o.lateral_offset_m = r.lateral_offset_m.unwrap_or(f64::NAN);
+    o.temp_c = r.temp_c.unwrap_or(f64::NAN);
+    if let Some(u) = r.u {
+        o.u = u.0;
+        o.u_len = u.1;
+    }
+    if let Some(b) = r.bbox {
+        o.bbox = b;
+    }
+    if let Some(s) = &r.source {
+        o.source = syms.intern(s);
+    }
+    if let Some(w) = &r.weather {
+        ctx.weather = syms.intern(w);
+    }
+    if let Some(v) = r.weather_confidence {
+        ctx.weather_confidence = v;
+    }
+    if let Some(w) = &r.light {
+        ctx.light = syms.intern(w);
+    }
+    if let Some(v) = r.light_confidence {
+        ctx.light_confidence = v;
+    }
+    if let Some(w) = &r.road {
+        ctx.road = syms.intern(w);
+    }
+    if let Some(v) = r.road_confidence {
+        ctx.road_confidence = v;
+    }
+    if let Some(v) = r.thermal_ambient_c {
+        ctx.thermal_ambient_c = v;
+    }
+    Ok(o)
+}
+
+/// Microseconds since the Unix epoch of an RFC 3339 time. A fast path reads the common
+/// `YYYY-MM-DDTHH:MM:SS[.f...](Z|±HH:MM)` form; anything else goes through chrono.
+pub fn parse_ts_us(s: &str) -> Option<i64> {
+    fast_ts(s.as_bytes()).or_else(|| {
+        chrono::DateTime::parse_from_rfc3339(s)
+            .ok()
+            .map(|t| t.timestamp_micros())
+    })
+}
+
+fn fast_ts(b: &[u8]) -> Option<i64> {
+    if b.len() < 20
+        || b[4] != b'-'
+        || b[7] != b'-'
+        || b[10] != b'T'
+        || b[13] != b':'
+        || b[16] != b':'
+    {
+        return None;
+    }
+    let d = |i: usize| -> Option<i64> {
+        let c = *b.get(i)?;
+        c.is_ascii_digit().then(|| (c - b'0') as i64)
+    };
+    let n2 = |i: usize| Some(d(i)? * 10 + d(i + 1)?);
+    let year = n2(0)? * 100 + n2(2)?;
+    let (month, day, hour, min, sec) = (n2(5)?, n2(8)?, n2(11)?, n2(14)?, n2(17)?);
+    if !(1..=12).contains(&month) || !(1..=31).contains(&day) || hour > 23 || min > 59 || sec > 59 {
+        return None;
+    }
+    let mut i = 19;
+    let mut micros = 0i64;
+    if b.get(i) == Some(&b'.') {
+        i += 1;
+        let start = i;
+        let mut scale = 100_000i64;
+        while let Some(c) = b.get(i).filter(|c| c.is_ascii_digit()) {
+            micros += (*c - b'0') as i64 * scale;
+            scale /= 10;
+            i += 1;
+        }
+        if i == start {
+            return None;
+        }
+    }
+    let offset_s = match b.get(i)? {
+        b'Z' if i + 1 == b.len() => 0,
+        s @ (b'+' | b'-') if i + 6 == b.len() && b[i + 3] == b':' => {
+            let (oh, om) = (n2(i + 1)?, n2(i + 4)?);
+            if oh > 23 || om > 59 {
+                return None;
+            }
+            let v = oh * 3600 + om * 60;
+            if *s == b'+' {
+                v
+            } else {
+                -v
+            }
+        }
+        _ => return None,
+    };
+    if day > days_in_month(year, month) {
+        return None;
+    }
+    let days = days_from_civil(year, month, day);
+    let secs = days * 86_400 + hour * 3600 + min * 60 + sec - offset_s;
+    Some(secs * 1_000_000 + micros)
+}
+
+fn days_in_month(y: i64, m: i64) -> i64 {
+    match m {
+        2 if (y % 4 == 0 && y % 100 != 0) || y % 400 == 0 => 29,
+        2 => 28,
+        4 | 6 | 9 | 11 => 30,
+        _ => 31,
+    }
+}
+
+/// Days since 1970-01-01 of a proleptic Gregorian date (H. Hinnant's algorithm).
+fn days_from_civil(y: i64, m: i64, d: i64) -> i64 {
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let mp = (m + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    era * 146_097 + doe - 719_468
+}
+
+/// RFC 3339 text (UTC, `Z`, microseconds only when needed) of a time in microseconds.
+pub fn format_ts(ts_us: i64) -> String {
+    match chrono::DateTime::from_timestamp_micros(ts_us) {
+        Some(t) => t.to_rfc3339_opts(chrono::SecondsFormat::AutoSi, true),
+        None => ts_us.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_time_parse_agrees_with_chrono() {
+        let cases = [
+            "2026-01-15T08:00:00.100Z",
+            "2026-01-15T08:00:00Z",
+            "2024-02-29T23:59:59.999999Z",
+            "1969-12-31T23:59:59.5Z",
+            "2026-01-15T09:00:00+01:00",
+            "2026-01-15T03:30:00.25-04:30",
+            "2000-03-01T00:00:00.123456789Z",
+        ];
+        for c in cases {
+            let want = chrono::DateTime::parse_from_rfc3339(c)
+                .unwrap()
+                .timestamp_micros();
+            assert_eq!(fast_ts(c.as_bytes()), Some(want), "{c}");
+        }
+        assert_eq!(fast_ts(b"2026-02-30T00:00:00Z"), None);
+        assert_eq!(parse_ts_us("2026-02-30T00:00:00Z"), None);
+        assert_eq!(parse_ts_us("yesterday"), None);
+        // Lowercase `t` / `z` are valid RFC 3339: the chrono fallback reads them.
+        assert_eq!(
+            parse_ts_us("2026-01-15t08:00:00z"),
+            parse_ts_us("2026-01-15T08:00:00Z")
+        );
+    }
+
+    #[test]
+    fn parses_the_workload_line_and_interns() {
+        let line = r#"{"ts":"2026-01-15T08:00:00.100Z","frame":1,"object":"obj-00007","class":"car","score":0.91,"lat":40.7501234,"lon":-73.9833456,"speed_mps":12.3,"heading_deg":29.4,"lane":"L1","lane_index":1,"lateral_offset_m":-0.31,"temp_c":21.4,"u":[0.71,0.66,0.93,0.58],"vendor":{"x":1}}"#;
+        let mut syms = Interner::default();
+        let mut ctx = FrameContext::default();
+        let o = parse_obj(line, &mut syms, &mut ctx).unwrap();
+        assert_eq!(o.ts_us, 1_768_464_000_100_000);
+        assert_eq!(syms.name(o.object), "obj-00007");
+        assert_eq!(syms.name(o.lane), "L1");
+        assert_eq!(o.u_len, 4);
+        assert_eq!(o.u[2], 0.93);
+        assert!(o.bbox[0].is_nan());
+        let e = parse_obj(
+            r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":91,"lon":0}"#,
+            &mut syms,
+            &mut ctx,
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "field `lat` is 91, expected a latitude in -90..90 degrees"
+        );
+        let e = parse_obj(
+            r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1}"#,
+            &mut syms,
+            &mut ctx,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("missing field `lon`"), "{e}");
+    }
+}

@@ -1,0 +1,80 @@
+//! `roadctx explain`: an event's conditions and records, and `--why-not` with the first
+//! failing condition and its margin.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::process::Command;
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn run(args: &[&str]) -> (i32, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.code().unwrap_or(-1), text)
+}
+
+#[test]
+fn explain_an_event_and_why_not() {
+    let dir = std::env::temp_dir().join(format!("roadctx-explain-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let db = dir.join("db");
+    let ev = dir.join("ev.jsonl");
+    let rules = format!("{ROOT}/rules/lane_crossing.rules");
+    let (code, text) = run(&[
+        "replay",
+        "--rules",
+        &rules,
+        "--db",
+        db.to_str().unwrap(),
+        "--events",
+        ev.to_str().unwrap(),
+        &format!("{ROOT}/rules/fixtures/lane_change.jsonl"),
+    ]);
+    assert_eq!(code, 0, "{text}");
+    let first: serde_json::Value = serde_json::from_str(
+        std::fs::read_to_string(&ev)
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap(),
+    )
+    .unwrap();
+    let id = first["id"].as_str().unwrap();
+    let (code, text) = run(&["explain", "--db", db.to_str().unwrap(), "--event", id]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("key [lc-1]: holds"), "{text}");
+    assert!(text.contains("1. true"), "{text}");
+    assert!(text.contains("records behind it:"), "{text}");
+    assert!(text.contains("lc-1: {\"ts\""), "{text}");
+    // At 21 s lc-1 has only begun to move over: the condition fails with a margin.
+    let (code, text) = run(&[
+        "explain",
+        "--db",
+        db.to_str().unwrap(),
+        "--rules",
+        &rules,
+        "--why-not",
+        "lane_crossing",
+        "--at",
+        "2026-01-15T08:00:21Z",
+        "--object",
+        "lc-1",
+    ]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("key [lc-1]: does not hold"), "{text}");
+    assert!(text.contains("why not: condition 1"), "{text}");
+    assert!(text.contains("is not above"), "{text}");
+    assert!(text.contains("(margin "), "{text}");
+    let (code, text) = run(&["explain", "--db", db.to_str().unwrap(), "--event", "nope"]);
+    assert_eq!(code, 1);
+    assert!(text.contains("no event `nope`"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
