@@ -31,6 +31,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         signal_hook::flag::register(sig, stop.clone())
             .with_context(|| format!("cannot install the handler for signal {sig}"))?;
     }
-    serve::run(cfg, None, stop, |_| {})?;
+    let runtime: Arc<dyn serve::rules::EvaluatorFactory> = Arc::new(serve::runtime::RuntimeFactory);
+    serve::run(cfg, Some(runtime), stop, |_| {})?;
     Ok(0)
 }

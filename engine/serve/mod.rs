@@ -22,6 +22,7 @@ pub mod http;
 pub mod metrics;
 pub mod mqtt;
 pub mod rules;
+pub mod runtime;
 
 use std::collections::VecDeque;
 use std::net::TcpListener;
