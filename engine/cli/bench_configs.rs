@@ -199,6 +199,9 @@ fn run_config(dir: &Path, name: &str, gate: Gate) -> anyhow::Result<ConfigResult
     })
 }
 
+/// Each branch's detections of one frame.
+type BranchOutputs = Vec<(Branch, Vec<roadctx_fusion::detect::Detection>)>;
+
 /// Trains the learned gate: every branch on the training frames, each branch's mAP per
 /// context as γ labelled the frames.
 pub fn train_gate(dir: &Path) -> anyhow::Result<GateTable> {
@@ -209,10 +212,7 @@ pub fn train_gate(dir: &Path) -> anyhow::Result<GateTable> {
         ..PipelineConfig::default()
     };
     let mut p = Pipeline::new(scene.clone(), cfg);
-    let mut per: BTreeMap<
-        Context,
-        Vec<(usize, Vec<(Branch, Vec<roadctx_fusion::detect::Detection>)>)>,
-    > = BTreeMap::new();
+    let mut per: BTreeMap<Context, Vec<(usize, BranchOutputs)>> = BTreeMap::new();
     for &i in &train {
         let r = p.frame(i)?;
         per.entry(r.estimate.label())
