@@ -50,6 +50,7 @@ fn main() -> ExitCode {
         events,
         ..EngineOptions::default()
     };
+    let proj = loaded.plan.projection(events);
     let mut engine = loaded.engine(opts);
     let file = match std::fs::File::open(&workload) {
         Ok(f) => f,
@@ -58,7 +59,7 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let mut reader = FrameReader::new(BufReader::with_capacity(1 << 16, file));
+    let mut reader = FrameReader::new(BufReader::with_capacity(1 << 16, file)).projection(proj);
     let mut frame = Frame::default();
     let (mut engine_s, mut n_events) = (0f64, 0u64);
     loop {

@@ -79,11 +79,16 @@ pub fn compile(
             needs_lane: false,
             needs_lat: false,
             needs_lanes: false,
+            fields: Vec::new(),
+            keep_cmp: false,
         };
         let rp = cx.rule(&cr.rule)?;
         plan.needs_lane_index |= cx.needs_lane;
         plan.needs_lat_index |= cx.needs_lat;
         plan.needs_lanes |= cx.needs_lanes;
+        plan.fields.extend(cx.fields.drain(..));
+        plan.fields.sort();
+        plan.fields.dedup();
         plan.rules.push(rp);
     }
     Ok(plan)
@@ -103,6 +108,9 @@ struct Cx<'a> {
     needs_lane: bool,
     needs_lat: bool,
     needs_lanes: bool,
+    fields: Vec<String>,
+    /// Keep comparisons in their general form (for conjuncts that explain shows sides of).
+    keep_cmp: bool,
 }
 
 /// A compiled expression of any type.
@@ -308,6 +316,11 @@ impl Cx<'_> {
                 {
                     j.lane_key = true
                 }
+                Cond::CmpK(CmpOp::Lt | CmpOp::Le, Num::Distance(x, y), k)
+                    if x != y && *x < 2 && *y < 2 && j.radius.is_none() =>
+                {
+                    j.radius = Some(Num::Const(*k))
+                }
                 Cond::Cmp(CmpOp::Lt | CmpOp::Le, Num::Distance(x, y), r)
                 | Cond::Cmp(CmpOp::Gt | CmpOp::Ge, r, Num::Distance(x, y))
                     if x != y && *x < 2 && *y < 2 && !num_uses_slots(r) && j.radius.is_none() =>
@@ -395,7 +408,7 @@ impl Cx<'_> {
             ExprKind::Field { base, field } => {
                 let f = field.name.as_str();
                 match self.expr(base)? {
-                    C::O(s) => match f {
+                    C::O(s) => match (self.fields.push(f.to_string()), f).1 {
                         "ts" => C::N(Num::Field(s, NumField::Ts), Type::Time),
                         "lat" => C::N(Num::Field(s, NumField::Lat), Type::Angle),
                         "lon" => C::N(Num::Field(s, NumField::Lon), Type::Angle),
@@ -416,7 +429,7 @@ impl Cx<'_> {
                         "bbox" => C::ListField(s, true),
                         _ => return Err(self.err(field.span, format!("unknown field `{f}`"))),
                     },
-                    C::Context => match f {
+                    C::Context => match (self.fields.push("context".into()), f).1 {
                         "weather" => C::S(Str::Ctx(CtxStr::Weather)),
                         "light" => C::S(Str::Ctx(CtxStr::Light)),
                         "road" => C::S(Str::Ctx(CtxStr::Road)),
@@ -740,6 +753,9 @@ impl Cx<'_> {
                 let a = self.expr(lhs)?;
                 let b = self.expr(rhs)?;
                 match (a, b) {
+                    (C::N(x, _), C::N(Num::Const(k), _)) if !self.keep_cmp => {
+                        C::B(Cond::CmpK(c, x, k))
+                    }
                     (C::N(x, _), C::N(y, _)) => C::B(Cond::Cmp(c, x, y)),
                     (C::S(x), C::S(y)) if matches!(c, CmpOp::Eq | CmpOp::Ne) => {
                         C::B(Cond::StrEq(c == CmpOp::Eq, x, y))
@@ -804,6 +820,16 @@ impl Cx<'_> {
             "lateral_offset" | "lane_half_width" | "lane_of" => {
                 arity(1).map_err(|e| self.err(span, e.message))?;
                 self.needs_lanes = true;
+                for f in [
+                    "lat",
+                    "lon",
+                    "speed_mps",
+                    "heading_deg",
+                    "lane",
+                    "lateral_offset_m",
+                ] {
+                    self.fields.push(f.into());
+                }
                 let a = self.obj(&args[0])?;
                 match n {
                     "lateral_offset" => C::N(Num::LateralOffset(a), Type::Length),
@@ -961,6 +987,7 @@ pub(crate) fn cond_slots(c: &Cond, used: &mut [bool; MAX_SLOTS]) {
             num_slots(a, used);
             num_slots(b, used);
         }
+        Cond::CmpK(_, a, _) => num_slots(a, used),
         Cond::StrEq(_, a, b) => {
             str_slots(a, used);
             str_slots(b, used);

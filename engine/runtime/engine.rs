@@ -204,17 +204,14 @@ impl Engine {
         }
         let v = &mut self.view;
         v.now = now;
-        v.objs.clear();
-        v.objs.extend_from_slice(&frame.objs);
+        // Borrow the frame's objects for the evaluation (given back in `finish_frame`).
+        std::mem::swap(&mut v.objs, &mut frame.objs);
         v.ctx = frame.ctx;
         v.half_width.clear();
         if self.plan.needs_lanes && self.lanes.active() {
-            v.half_width.extend(
-                frame
-                    .objs
-                    .iter()
-                    .map(|o| self.lanes.half_width(o, self.site.as_ref(), &self.syms)),
-            );
+            let (lanes, site, syms) = (&self.lanes, self.site.as_ref(), &self.syms);
+            v.half_width
+                .extend(v.objs.iter().map(|o| lanes.half_width(o, site, syms)));
         }
         v.index(&self.plan);
         if self.opts.events {
@@ -235,7 +232,12 @@ impl Engine {
         for r in 0..self.plan.rules.len() {
             self.eval_rule(r);
         }
+        self.finish_frame(frame);
         std::mem::take(&mut self.out)
+    }
+
+    fn finish_frame(&mut self, frame: &mut Frame) {
+        std::mem::swap(&mut self.view.objs, &mut frame.objs);
     }
 
     fn eval_rule(&mut self, r: usize) {
@@ -671,6 +673,7 @@ impl Engine {
         for i in 0..self.plan.rules.len() {
             self.eval_rule(i);
         }
+        self.finish_frame(frame);
         (std::mem::take(&mut self.out), traces)
     }
 
@@ -684,6 +687,7 @@ impl Engine {
         for i in 0..self.plan.rules.len() {
             self.eval_rule(i);
         }
+        self.finish_frame(frame);
         (std::mem::take(&mut self.out), traces)
     }
 
@@ -760,6 +764,10 @@ impl Engine {
                     other => other,
                 };
                 let sides = match (inner, &c.sides) {
+                    (Cond::CmpK(op, a, k), Some((t, ta, tb))) => {
+                        let x = cx.num(a, &mut env, &mut side_mon);
+                        Some((ta.clone(), x, *op, tb.clone(), *k, t.clone()))
+                    }
                     (Cond::Cmp(op, a, b), Some((t, ta, tb))) => {
                         let x = cx.num(a, &mut env, &mut side_mon);
                         let y = cx.num(b, &mut env, &mut side_mon);

@@ -433,6 +433,21 @@ impl Ctx<'_> {
                 let x = self.num(a, env, mon);
                 op.apply(x, self.num(b, env, mon))
             }
+            Cond::CmpK(op, a, k) => {
+                let x = match a {
+                    Num::U(s, i) => {
+                        let o = self.o(env, *s);
+                        if *i < o.u_len as usize {
+                            o.u[*i]
+                        } else {
+                            f64::NAN
+                        }
+                    }
+                    Num::Field(s, NumField::Speed) => self.o(env, *s).speed_mps,
+                    _ => self.num(a, env, mon),
+                };
+                op.apply(x, *k)
+            }
             Cond::StrEq(eq, a, b) => {
                 let (x, y) = (self.str(a, env), self.str(b, env));
                 let same = x == y && !x.is_none();

@@ -32,7 +32,8 @@ pub use site::{Site, SiteError};
 use roadctx_grammar::check::{CheckOptions, CheckedFile, Value};
 use roadctx_grammar::Diagnostics;
 
-use crate::ingest::{LineError, Lines};
+use crate::ingest::LineError;
+use crate::record::MAX_RECORD_BYTES;
 use crate::store::NewRecord;
 
 /// Why rules could not be loaded.
@@ -127,8 +128,11 @@ pub fn load_rules(
         plan.needs_lane_index |= p.needs_lane_index;
         plan.needs_lat_index |= p.needs_lat_index;
         plan.needs_lanes |= p.needs_lanes;
+        plan.fields.extend(p.fields);
         plan.rules.extend(p.rules);
     }
+    plan.fields.sort();
+    plan.fields.dedup();
     Ok(Loaded {
         checked,
         plan,
@@ -150,7 +154,7 @@ pub struct BadLine {
 /// same `ts` when they have none). A malformed line is reported and skipped; the other
 /// records of its frame are kept.
 pub struct FrameReader<R> {
-    lines: Lines<R>,
+    lines: FastLines<R>,
     pending: Option<(i64, Obj)>,
     pending_ctx: FrameContext,
     /// Lines rejected so far.
@@ -162,6 +166,7 @@ pub struct FrameReader<R> {
     pub records_of_frame: Vec<NewRecord>,
     keep_records: bool,
     pending_record: Option<NewRecord>,
+    proj: obj::Projection,
 }
 
 fn frame_key(o: &Obj) -> i64 {
@@ -176,7 +181,11 @@ impl<R: BufRead> FrameReader<R> {
     /// Reads frames from `r`.
     pub fn new(r: R) -> Self {
         FrameReader {
-            lines: Lines::new(r),
+            lines: FastLines {
+                inner: r,
+                buf: Vec::new(),
+                line_no: 0,
+            },
             pending: None,
             pending_ctx: FrameContext::default(),
             bad: Vec::new(),
@@ -184,7 +193,14 @@ impl<R: BufRead> FrameReader<R> {
             records_of_frame: Vec::new(),
             keep_records: false,
             pending_record: None,
+            proj: obj::Projection::ALL,
         }
+    }
+
+    /// Convert only the fields of `proj` (see [`Plan::projection`]).
+    pub fn projection(mut self, proj: obj::Projection) -> Self {
+        self.proj = proj;
+        self
     }
 
     /// Also validate each line as the store does (lines the store would refuse are rejected
@@ -241,7 +257,7 @@ impl<R: BufRead> FrameReader<R> {
                 None
             };
             let mut ctx = frame.ctx;
-            let o = match obj::parse_obj(line, syms, &mut ctx) {
+            let o = match obj::parse_obj_with(line, syms, &mut ctx, &self.proj) {
                 Ok(o) => o,
                 Err(e) => {
                     self.bad.push(BadLine {
@@ -257,7 +273,7 @@ impl<R: BufRead> FrameReader<R> {
                 Some(cur) if cur != k => {
                     // Context fields of the next frame's first record belong to it.
                     let mut next_ctx = FrameContext::default();
-                    let _ = obj::parse_obj(line, syms, &mut next_ctx);
+                    let _ = obj::parse_obj_with(line, syms, &mut next_ctx, &self.proj);
                     self.pending = Some((k, o));
                     self.pending_ctx = next_ctx;
                     self.pending_record = stored;
@@ -277,5 +293,41 @@ impl<R: BufRead> FrameReader<R> {
     }
 }
 
-/// Re-export for callers that build line errors.
-pub type ReadLineError = LineError;
+/// Lines of at most [`MAX_RECORD_BYTES`] (longer ones are skipped and reported without
+/// being held in memory), found with the standard library's `read_until`.
+struct FastLines<R> {
+    inner: R,
+    buf: Vec<u8>,
+    line_no: u64,
+}
+
+impl<R: BufRead> FastLines<R> {
+    fn next_line(&mut self) -> std::io::Result<Option<Result<&str, LineError>>> {
+        self.buf.clear();
+        let limit = MAX_RECORD_BYTES as u64 + 2;
+        let n = std::io::Read::take(&mut self.inner, limit).read_until(b'\n', &mut self.buf)?;
+        if n == 0 {
+            return Ok(None);
+        }
+        self.line_no += 1;
+        if !self.buf.ends_with(b"\n") && self.buf.len() as u64 >= limit {
+            loop {
+                self.buf.clear();
+                let n = std::io::Read::take(&mut self.inner, 1 << 16)
+                    .read_until(b'\n', &mut self.buf)?;
+                if n == 0 || self.buf.ends_with(b"\n") {
+                    break;
+                }
+            }
+            self.buf.clear();
+            return Ok(Some(Err(LineError::TooLong)));
+        }
+        while matches!(self.buf.last(), Some(b'\n' | b'\r')) {
+            self.buf.pop();
+        }
+        match std::str::from_utf8(&self.buf) {
+            Ok(s) => Ok(Some(Ok(s))),
+            Err(e) => Ok(Some(Err(LineError::Utf8(e.valid_up_to())))),
+        }
+    }
+}

@@ -23,16 +23,40 @@ impl Sym {
 
 /// String interner: every distinct string gets a dense [`Sym`], so per-object state can live in
 /// a `Vec` indexed by the object's symbol.
-#[derive(Debug, Default, Clone)]
+#[derive(Debug, Clone)]
 pub struct Interner {
     map: HashMap<Box<str>, Sym, fxhash::FxBuildHasher>,
     names: Vec<Box<str>>,
+    recent: [(Sym, u8); 4],
+    next_recent: usize,
+}
+
+impl Default for Interner {
+    fn default() -> Self {
+        Interner {
+            map: HashMap::default(),
+            names: Vec::new(),
+            recent: [(Sym::NONE, u8::MAX); 4],
+            next_recent: 0,
+        }
+    }
 }
 
 impl Interner {
     /// The symbol of `s`, adding it when new.
     pub fn intern(&mut self, s: &str) -> Sym {
+        // Lanes and classes repeat record after record: a few recent strings first.
+        for &(sym, len) in &self.recent {
+            if len as usize == s.len() && self.names.get(sym.0 as usize).is_some_and(|n| &**n == s)
+            {
+                return sym;
+            }
+        }
         if let Some(&sym) = self.map.get(s) {
+            if s.len() <= 16 {
+                self.recent[self.next_recent] = (sym, s.len() as u8);
+                self.next_recent = (self.next_recent + 1) % self.recent.len();
+            }
             return sym;
         }
         let sym = Sym(self.names.len() as u32);
@@ -178,54 +202,6 @@ pub enum ObjError {
     Empty(&'static str),
 }
 
-#[derive(Deserialize)]
-struct Raw<'a> {
-    #[serde(borrow)]
-    ts: Cow<'a, str>,
-    #[serde(default)]
-    frame: Option<i64>,
-    #[serde(borrow)]
-    object: Cow<'a, str>,
-    #[serde(borrow)]
-    class: Cow<'a, str>,
-    lat: f64,
-    lon: f64,
-    #[serde(default)]
-    score: Option<f64>,
-    #[serde(default)]
-    speed_mps: Option<f64>,
-    #[serde(default)]
-    heading_deg: Option<f64>,
-    #[serde(default, borrow)]
-    lane: Option<Cow<'a, str>>,
-    #[serde(default)]
-    lane_index: Option<f64>,
-    #[serde(default)]
-    lateral_offset_m: Option<f64>,
-    #[serde(default)]
-    temp_c: Option<f64>,
-    #[serde(default)]
-    u: Option<USlots>,
-    #[serde(default)]
-    bbox: Option<[f64; 4]>,
-    #[serde(default, borrow)]
-    source: Option<Cow<'a, str>>,
-    #[serde(default, borrow)]
-    weather: Option<Cow<'a, str>>,
-    #[serde(default)]
-    weather_confidence: Option<f64>,
-    #[serde(default, borrow)]
-    light: Option<Cow<'a, str>>,
-    #[serde(default)]
-    light_confidence: Option<f64>,
-    #[serde(default, borrow)]
-    road: Option<Cow<'a, str>>,
-    #[serde(default)]
-    road_confidence: Option<f64>,
-    #[serde(default)]
-    thermal_ambient_c: Option<f64>,
-}
-
 /// `u` without a heap allocation: up to [`MAX_U`] values kept, the rest read and dropped.
 struct USlots([f64; MAX_U], u8);
 
@@ -267,75 +243,317 @@ fn json_err(e: serde_json::Error) -> ObjError {
 /// Parses one JSON line into an observation, interning its strings; the frame context fields
 /// it carries (if any) are written into `ctx`.
 pub fn parse_obj(line: &str, syms: &mut Interner, ctx: &mut FrameContext) -> Result<Obj, ObjError> {
-    let r: Raw<'_> = serde_json::from_str(line).map_err(json_err)?;
-    let ts_us = parse_ts_us(&r.ts).ok_or_else(|| ObjError::Time(r.ts.to_string()))?;
-    if !(r.lat.is_finite() && (-90.0..=90.0).contains(&r.lat)) {
+    parse_obj_with(line, syms, ctx, &Projection::ALL)
+}
+
+/// Which optional fields a parse converts; the others are skipped without converting them
+/// (they are still checked to be well-formed JSON). Required fields are always read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Projection {
+    /// `score`.
+    pub score: bool,
+    /// `speed_mps`.
+    pub speed: bool,
+    /// `heading_deg`.
+    pub heading: bool,
+    /// `lane`.
+    pub lane: bool,
+    /// `lane_index`.
+    pub lane_index: bool,
+    /// `lateral_offset_m`.
+    pub lateral: bool,
+    /// `temp_c`.
+    pub temp: bool,
+    /// `u`.
+    pub u: bool,
+    /// `bbox`.
+    pub bbox: bool,
+    /// `source`.
+    pub source: bool,
+    /// The context fields.
+    pub ctx: bool,
+    /// Intern `object` and `class` (otherwise only checked to be non-empty strings).
+    pub ids: bool,
+}
+
+impl Projection {
+    /// Every field.
+    pub const ALL: Projection = Projection {
+        score: true,
+        speed: true,
+        heading: true,
+        lane: true,
+        lane_index: true,
+        lateral: true,
+        temp: true,
+        u: true,
+        bbox: true,
+        source: true,
+        ctx: true,
+        ids: true,
+    };
+}
+
+impl Default for Projection {
+    fn default() -> Self {
+        Projection::ALL
+    }
+}
+
+/// A string borrowed from the line when it has no escapes.
+struct BStr<'a>(Cow<'a, str>);
+
+impl<'de> Deserialize<'de> for BStr<'de> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = BStr<'de>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a string")
+            }
+            fn visit_borrowed_str<E>(self, v: &'de str) -> Result<BStr<'de>, E> {
+                Ok(BStr(Cow::Borrowed(v)))
+            }
+            fn visit_str<E>(self, v: &str) -> Result<BStr<'de>, E> {
+                Ok(BStr(Cow::Owned(v.to_string())))
+            }
+        }
+        d.deserialize_str(V)
+    }
+}
+
+#[derive(Clone, Copy)]
+enum F {
+    Ts,
+    Frame,
+    Object,
+    Class,
+    Lat,
+    Lon,
+    Score,
+    Speed,
+    Heading,
+    Lane,
+    LaneIndex,
+    Lateral,
+    Temp,
+    U,
+    Bbox,
+    Source,
+    Weather,
+    WeatherC,
+    Light,
+    LightC,
+    Road,
+    RoadC,
+    Thermal,
+    Other,
+}
+
+impl<'de> Deserialize<'de> for F {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = F;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a field name")
+            }
+            fn visit_str<E>(self, v: &str) -> Result<F, E> {
+                Ok(match v {
+                    "ts" => F::Ts,
+                    "frame" => F::Frame,
+                    "object" => F::Object,
+                    "class" => F::Class,
+                    "lat" => F::Lat,
+                    "lon" => F::Lon,
+                    "score" => F::Score,
+                    "speed_mps" => F::Speed,
+                    "heading_deg" => F::Heading,
+                    "lane" => F::Lane,
+                    "lane_index" => F::LaneIndex,
+                    "lateral_offset_m" => F::Lateral,
+                    "temp_c" => F::Temp,
+                    "u" => F::U,
+                    "bbox" => F::Bbox,
+                    "source" => F::Source,
+                    "weather" => F::Weather,
+                    "weather_confidence" => F::WeatherC,
+                    "light" => F::Light,
+                    "light_confidence" => F::LightC,
+                    "road" => F::Road,
+                    "road_confidence" => F::RoadC,
+                    "thermal_ambient_c" => F::Thermal,
+                    _ => F::Other,
+                })
+            }
+        }
+        d.deserialize_identifier(V)
+    }
+}
+
+struct Seed<'p, 's, 'c> {
+    proj: &'p Projection,
+    syms: &'s mut Interner,
+    ctx: &'c mut FrameContext,
+}
+
+impl<'de> serde::de::DeserializeSeed<'de> for Seed<'_, '_, '_> {
+    type Value = Obj;
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Obj, D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for Seed<'_, '_, '_> {
+    type Value = Obj;
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a context record (a JSON object)")
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut m: A) -> Result<Obj, A::Error> {
+        use serde::de::{Error, IgnoredAny};
+        let p = *self.proj;
+        let mut o = Obj::new(0, Sym::NONE, Sym::NONE, f64::NAN, f64::NAN);
+        let (mut ts, mut obj, mut class, mut lat, mut lon) = (None, false, false, false, false);
+        let opt = |v: Option<f64>| v.unwrap_or(f64::NAN);
+        let ctx = self.ctx;
+        let syms = self.syms;
+        while let Some(k) = m.next_key::<F>()? {
+            match k {
+                F::Ts => {
+                    let s: BStr<'de> = m.next_value()?;
+                    ts = Some(
+                        parse_ts_us(&s.0)
+                            .ok_or_else(|| A::Error::custom(ObjError::Time(s.0.to_string())))?,
+                    );
+                }
+                F::Frame => o.frame = m.next_value::<Option<i64>>()?.unwrap_or(i64::MIN),
+                F::Object | F::Class => {
+                    let s: BStr<'de> = m.next_value()?;
+                    let which = if matches!(k, F::Object) {
+                        "object"
+                    } else {
+                        "class"
+                    };
+                    if s.0.is_empty() {
+                        return Err(A::Error::custom(ObjError::Empty(which)));
+                    }
+                    let sym = if p.ids { syms.intern(&s.0) } else { Sym(0) };
+                    if matches!(k, F::Object) {
+                        o.object = sym;
+                        obj = true;
+                    } else {
+                        o.class = sym;
+                        class = true;
+                    }
+                }
+                F::Lat => {
+                    o.lat = m.next_value()?;
+                    lat = true;
+                }
+                F::Lon => {
+                    o.lon = m.next_value()?;
+                    lon = true;
+                }
+                F::Score if p.score => o.score = opt(m.next_value()?),
+                F::Speed if p.speed => o.speed_mps = opt(m.next_value()?),
+                F::Heading if p.heading => o.heading_deg = opt(m.next_value()?),
+                F::LaneIndex if p.lane_index => o.lane_index = opt(m.next_value()?),
+                F::Lateral if p.lateral => o.lateral_offset_m = opt(m.next_value()?),
+                F::Temp if p.temp => o.temp_c = opt(m.next_value()?),
+                F::Lane | F::Source
+                    if (matches!(k, F::Lane) && p.lane) || (matches!(k, F::Source) && p.source) =>
+                {
+                    if let Some(s) = m.next_value::<Option<BStr<'de>>>()? {
+                        let sym = syms.intern(&s.0);
+                        if matches!(k, F::Lane) {
+                            o.lane = sym
+                        } else {
+                            o.source = sym
+                        }
+                    }
+                }
+                F::U if p.u => {
+                    if let Some(u) = m.next_value::<Option<USlots>>()? {
+                        o.u = u.0;
+                        o.u_len = u.1;
+                    }
+                }
+                F::Bbox if p.bbox => {
+                    if let Some(b) = m.next_value::<Option<[f64; 4]>>()? {
+                        o.bbox = b;
+                    }
+                }
+                F::Weather | F::Light | F::Road if p.ctx => {
+                    if let Some(s) = m.next_value::<Option<BStr<'de>>>()? {
+                        let sym = syms.intern(&s.0);
+                        match k {
+                            F::Weather => ctx.weather = sym,
+                            F::Light => ctx.light = sym,
+                            _ => ctx.road = sym,
+                        }
+                    }
+                }
+                F::WeatherC | F::LightC | F::RoadC | F::Thermal if p.ctx => {
+                    if let Some(v) = m.next_value::<Option<f64>>()? {
+                        match k {
+                            F::WeatherC => ctx.weather_confidence = v,
+                            F::LightC => ctx.light_confidence = v,
+                            F::RoadC => ctx.road_confidence = v,
+                            _ => ctx.thermal_ambient_c = v,
+                        }
+                    }
+                }
+                _ => {
+                    m.next_value::<IgnoredAny>()?;
+                }
+            }
+        }
+        let Some(ts) = ts else {
+            return Err(A::Error::missing_field("ts"));
+        };
+        if !obj {
+            return Err(A::Error::missing_field("object"));
+        }
+        if !class {
+            return Err(A::Error::missing_field("class"));
+        }
+        if !lat {
+            return Err(A::Error::missing_field("lat"));
+        }
+        if !lon {
+            return Err(A::Error::missing_field("lon"));
+        }
+        o.ts_us = ts;
+        Ok(o)
+    }
+}
+
+/// [`parse_obj`] converting only the fields of `proj`.
+pub fn parse_obj_with(
+    line: &str,
+    syms: &mut Interner,
+    ctx: &mut FrameContext,
+    proj: &Projection,
+) -> Result<Obj, ObjError> {
+    use serde::de::DeserializeSeed;
+    let mut de = serde_json::Deserializer::from_str(line);
+    let o = Seed { proj, syms, ctx }
+        .deserialize(&mut de)
+        .map_err(json_err)?;
+    de.end().map_err(json_err)?;
+    if !(o.lat.is_finite() && (-90.0..=90.0).contains(&o.lat)) {
         return Err(ObjError::Range(
             "lat",
-            r.lat.to_string(),
+            o.lat.to_string(),
             "a latitude in -90..90 degrees",
         ));
     }
-    if !(r.lon.is_finite() && (-180.0..=180.0).contains(&r.lon)) {
+    if !(o.lon.is_finite() && (-180.0..=180.0).contains(&o.lon)) {
         return Err(ObjError::Range(
             "lon",
-            r.lon.to_string(),
+            o.lon.to_string(),
             "a longitude in -180..180 degrees",
         ));
-    }
-    if r.object.is_empty() {
-        return Err(ObjError::Empty("object"));
-    }
-    if r.class.is_empty() {
-        return Err(ObjError::Empty("class"));
-    }
-    let mut o = Obj::new(
-        ts_us,
-        syms.intern(&r.object),
-        syms.intern(&r.class),
-        r.lat,
-        r.lon,
-    );
-    o.frame = r.frame.unwrap_or(i64::MIN);
-    o.score = r.score.unwrap_or(f64::NAN);
-    o.speed_mps = r.speed_mps.unwrap_or(f64::NAN);
-    o.heading_deg = r.heading_deg.unwrap_or(f64::NAN);
-    if let Some(l) = &r.lane {
-        o.lane = syms.intern(l);
-    }
-    o.lane_index = r.lane_index.unwrap_or(f64::NAN);
-    o.lateral_offset_m = r.lateral_offset_m.unwrap_or(f64::NAN);
-    o.temp_c = r.temp_c.unwrap_or(f64::NAN);
-    if let Some(u) = r.u {
-        o.u = u.0;
-        o.u_len = u.1;
-    }
-    if let Some(b) = r.bbox {
-        o.bbox = b;
-    }
-    if let Some(s) = &r.source {
-        o.source = syms.intern(s);
-    }
-    if let Some(w) = &r.weather {
-        ctx.weather = syms.intern(w);
-    }
-    if let Some(v) = r.weather_confidence {
-        ctx.weather_confidence = v;
-    }
-    if let Some(w) = &r.light {
-        ctx.light = syms.intern(w);
-    }
-    if let Some(v) = r.light_confidence {
-        ctx.light_confidence = v;
-    }
-    if let Some(w) = &r.road {
-        ctx.road = syms.intern(w);
-    }
-    if let Some(v) = r.road_confidence {
-        ctx.road_confidence = v;
-    }
-    if let Some(v) = r.thermal_ambient_c {
-        ctx.thermal_ambient_c = v;
     }
     Ok(o)
 }

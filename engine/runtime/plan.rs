@@ -211,6 +211,8 @@ pub enum Cond {
     Const(bool),
     /// A numeric comparison.
     Cmp(CmpOp, Num, Num),
+    /// A numeric comparison with a constant right side (a peephole form of `Cmp`).
+    CmpK(CmpOp, Num, f64),
     /// String equality (`true`) or inequality.
     StrEq(bool, Str, Str),
     /// Object identity (`x == o` / `x != o`).
@@ -302,6 +304,7 @@ impl Cond {
             | Cond::Edge { .. }
             | Cond::Hyst { .. } => true,
             Cond::Cmp(_, a, b) => a.stateful() || b.stateful(),
+            Cond::CmpK(_, a, _) => a.stateful(),
             Cond::BoolEq(_, a, b) => a.stateful() || b.stateful(),
             Cond::InNum(a, l) => a.stateful() || l.iter().any(Num::stateful),
             Cond::And(v) | Cond::Or(v) => v.iter().any(|(_, s)| *s),
@@ -487,4 +490,41 @@ pub struct Plan {
     pub needs_lat_index: bool,
     /// Whether any rule uses lane geometry (`lateral_offset`, `lane_half_width`, `lane_of`).
     pub needs_lanes: bool,
+    /// Record fields (and `context`) the rules read, sorted.
+    pub fields: Vec<String>,
+}
+
+impl Plan {
+    /// The fields a record parse must convert for this plan. With `events` (or any stateful
+    /// rule or class filter) object ids and classes are interned too.
+    pub fn projection(&self, events: bool) -> super::obj::Projection {
+        let has = |f: &str| self.fields.iter().any(|x| x == f);
+        let ids = events
+            || has("object")
+            || has("class")
+            || self.rules.iter().any(|r| {
+                r.slots > 0
+                    || !r.classes[0].0.is_empty()
+                    || !r.classes[1].0.is_empty()
+                    || r.until.is_some()
+            });
+        super::obj::Projection {
+            score: has("score"),
+            speed: has("speed_mps"),
+            heading: has("heading_deg"),
+            lane: has("lane")
+                || self
+                    .rules
+                    .iter()
+                    .any(|r| r.join.as_ref().is_some_and(|j| j.lane_key)),
+            lane_index: has("lane_index"),
+            lateral: has("lateral_offset_m"),
+            temp: has("temp_c"),
+            u: has("u"),
+            bbox: has("bbox"),
+            source: has("source"),
+            ctx: has("context"),
+            ids: ids || self.needs_lanes,
+        }
+    }
 }
