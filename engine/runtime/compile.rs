@@ -86,7 +86,7 @@ pub fn compile(
         plan.needs_lane_index |= cx.needs_lane;
         plan.needs_lat_index |= cx.needs_lat;
         plan.needs_lanes |= cx.needs_lanes;
-        plan.fields.extend(cx.fields.drain(..));
+        plan.fields.append(&mut cx.fields);
         plan.fields.sort();
         plan.fields.dedup();
         plan.rules.push(rp);
