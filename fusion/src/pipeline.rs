@@ -262,6 +262,7 @@ pub struct Pipeline {
     pub config: PipelineConfig,
     tracks: Vec<Track>,
     next_id: u64,
+    last_frame: Option<usize>,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -276,6 +277,7 @@ impl Pipeline {
             config,
             tracks: Vec::new(),
             next_id: 1,
+            last_frame: None,
         }
     }
 
@@ -291,6 +293,11 @@ impl Pipeline {
         };
         let t_all = Instant::now();
         let mut times = StageTimes::default();
+        // going back (a replay, a benchmark loop) starts the tracks afresh
+        if self.last_frame.is_some_and(|l| i <= l) {
+            self.tracks.clear();
+        }
+        self.last_frame = Some(i);
         // read (the right camera only when a selected branch needs it: below)
         let t = Instant::now();
         let left = sensors::camera::read_image(&sc.path("image_2", i, "png"))?.to_rgb8();
