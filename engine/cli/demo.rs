@@ -1,0 +1,161 @@
+//! `roadctx demo`: builds the bundled demo scene — rain, then clear; two lane changes; a
+//! truck stopping in its lane with a queue forming behind it — and runs it end to end
+//! (`roadctx run`) on an embedded store in a folder it creates, then prints the events and
+//! where the annotated frames, the scene and the store are.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use roadctx_fusion::synth::{write_scene, Context, SceneSpec};
+
+/// Build and run the bundled demo scene.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Folder for the scene, the store and the annotated frames (created; reused if present).
+    #[arg(long, default_value = "roadctx-demo")]
+    dir: PathBuf,
+    /// Rules folder.
+    #[arg(long, default_value = "rules")]
+    rules: PathBuf,
+    /// Frames at 10 Hz (the first half in rain, the second clear).
+    #[arg(long, default_value_t = 80)]
+    frames: usize,
+    /// Image scale against KITTI's 1242×375.
+    #[arg(long, default_value_t = 0.5)]
+    scale: f64,
+}
+
+/// Lateral position of lane `k` in the sensor frame (lanes 0 and 1 drive away).
+fn lane_y(k: f64) -> f64 {
+    roadctx_fusion::synth::FIRST_LANE_Y_M + k * roadctx_fusion::synth::LANE_WIDTH_M
+}
+
+/// Smooth step from 0 to 1 between `t0` and `t1`.
+fn ramp(t: f64, t0: f64, t1: f64) -> f64 {
+    let x = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
+    x * x * (3.0 - 2.0 * x)
+}
+
+/// Position along the road of a vehicle braking from `v0` at `t_brake` to a stop at `x_stop`.
+fn braking(t: f64, x0: f64, v0: f64, x_stop: f64) -> f64 {
+    // constant speed until it must brake, then constant deceleration to x_stop
+    let brake_len = 12.0;
+    let t_brake = ((x_stop - brake_len - x0) / v0).max(0.0);
+    if t < t_brake {
+        return x0 + v0 * t;
+    }
+    let a = v0 * v0 / (2.0 * brake_len);
+    let dt = (t - t_brake).min(v0 / a);
+    x0 + v0 * t_brake + v0 * dt - 0.5 * a * dt * dt
+}
+
+/// The demo traffic as a track file (`docs/scene-layout.md`, "Track files").
+fn demo_tracks(duration_s: f64) -> String {
+    let mut out = String::new();
+    let mut t = 0.0;
+    while t <= duration_s + 1e-9 {
+        let mut put = |id: &str, class: &str, x: f64, y: f64| {
+            let _ = writeln!(
+                out,
+                r#"{{"t_s":{t:.2},"id":"{id}","class":"{class}","x_m":{x:.3},"y_m":{y:.3}}}"#
+            );
+        };
+        // the blocker: a truck braking to a standstill in lane 1, and the queue behind it
+        put("truck-1", "truck", braking(t, 24.0, 8.0, 42.0), lane_y(1.0));
+        put("car-2", "car", braking(t, 12.0, 8.0, 33.0), lane_y(1.0));
+        put("van-3", "van", braking(t, 4.0, 8.0, 25.0), lane_y(1.0));
+        // lane changes: a car overtaking in lane 0 cuts back into lane 1 past the truck,
+        // an oncoming car moves from lane 2 to lane 3
+        put(
+            "car-4",
+            "car",
+            6.0 + 9.0 * t,
+            lane_y(0.0) + 3.5 * ramp(t, 5.2, 6.8),
+        );
+        put(
+            "car-5",
+            "car",
+            70.0 - 8.0 * t,
+            lane_y(2.0) + 3.5 * ramp(t, 1.5, 3.0),
+        );
+        // a pedestrian on the kerb
+        put("ped-6", "pedestrian", 14.0 + 1.3 * t, lane_y(0.0) - 3.0);
+        t += 0.5;
+    }
+    out
+}
+
+/// Runs the verb.
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    let scene = a.dir.join("scene");
+    let db = a.dir.join("store");
+    if !scene.join("scene.json").exists() {
+        std::fs::create_dir_all(&a.dir)
+            .with_context(|| format!("creating `{}`", a.dir.display()))?;
+        let tracks = a.dir.join("tracks.jsonl");
+        std::fs::write(&tracks, demo_tracks(a.frames as f64 / 10.0))?;
+        eprintln!(
+            "rendering the demo scene ({} frames, rain then clear) into `{}`",
+            a.frames,
+            scene.display()
+        );
+        let spec = SceneSpec {
+            contexts: vec![Context::Rain, Context::Clear],
+            frames: a.frames,
+            seed: 2026,
+            scale: a.scale,
+            siren_from_frame: None,
+            tracks: Some(tracks),
+        };
+        write_scene(&spec, &scene)?;
+    }
+    if db.exists() {
+        std::fs::remove_dir_all(&db).with_context(|| format!("clearing `{}`", db.display()))?;
+    }
+    let run = super::run::Args {
+        scene: scene.clone(),
+        rules: a.rules.clone(),
+        db: db.clone(),
+        unit: "rsu-demo".into(),
+        frames_out: Some(a.dir.join("annotated")),
+    };
+    let s = super::run::run_scene(&run)?;
+    println!(
+        "\nroadctx demo: {} frames (rain, then clear) through the whole pipeline",
+        s.frames
+    );
+    let mut per_rule: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+    for t in s
+        .transitions
+        .iter()
+        .filter(|t| t.phase == roadctx::serve::rules::Phase::Start)
+    {
+        *per_rule.entry(t.rule.as_str()).or_default() += 1;
+    }
+    println!(
+        "events started, per rule: {per_rule:?} ({} transitions in all, in the store)",
+        s.transitions.len()
+    );
+    println!("traffic events (lane crossings, congestion):");
+    for t in s
+        .transitions
+        .iter()
+        .filter(|t| !t.rule.starts_with("hypothesis"))
+    {
+        println!("  {}", super::run::describe(t));
+    }
+    println!("scene:            {}", shown(&scene));
+    println!("annotated frames: {}", shown(&s.frames_dir));
+    println!(
+        "store:            {} ({} records; try `roadctx query --db {} --limit 5`)",
+        shown(&db),
+        s.records,
+        db.display()
+    );
+    Ok(0)
+}
+
+fn shown(p: &Path) -> String {
+    p.display().to_string()
+}

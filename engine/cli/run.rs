@@ -1,0 +1,262 @@
+//! `roadctx run`: a scene folder of raw sensor files through the whole pipeline — readers,
+//! context γ, gate ρ, the selected detection branches, box fusion, decision fusion — into the
+//! store, then the rules, with per-stage timings, annotated frames and an event summary.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use roadctx::record::Record;
+use roadctx::serve::rules::{check_dir, CheckedSet, EvaluatorFactory, Phase, Transition};
+use roadctx::serve::runtime::RuntimeFactory;
+use roadctx::store::{Store, StoreConfig};
+use roadctx_fusion::detect::draw;
+use roadctx_fusion::pipeline::{Pipeline, PipelineConfig, Scene, StageTimes};
+
+/// Run a scene folder (the layout of `docs/scene-layout.md`) end to end.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Scene folder (made by `roadctx synth` or laid out the same way).
+    pub scene: PathBuf,
+    /// Rules folder (every `*.rules` file in it, except `bench/`).
+    #[arg(long, default_value = "rules")]
+    pub rules: PathBuf,
+    /// Store directory (created if missing).
+    #[arg(long, default_value = "roadctx-data")]
+    pub db: PathBuf,
+    /// Unit id written as the records' `source`.
+    #[arg(long, default_value = "rsu-demo")]
+    pub unit: String,
+    /// Folder for annotated frames (PNG); default `SCENE/annotated`.
+    #[arg(long)]
+    pub frames_out: Option<PathBuf>,
+}
+
+/// What a run produced, for the demo's closing lines.
+pub struct RunSummary {
+    /// Frames processed.
+    pub frames: usize,
+    /// Records stored.
+    pub records: u64,
+    /// Every transition, in order.
+    pub transitions: Vec<Transition>,
+    /// Where the annotated frames are.
+    pub frames_dir: PathBuf,
+}
+
+/// Loads the rules folder, leaving out `bench/` (the peer-benchmark contract rules).
+pub fn load_rules(dir: &Path) -> anyhow::Result<CheckedSet> {
+    let mut set = check_dir(dir).with_context(|| format!("rules in `{}`", dir.display()))?;
+    set.files
+        .retain(|(p, _)| !p.strip_prefix(dir).is_ok_and(|r| r.starts_with("bench")));
+    if !set.warnings.trim().is_empty() {
+        eprintln!("{}", set.warnings.trim_end());
+    }
+    Ok(set)
+}
+
+/// Runs the whole pipeline over a scene; prints progress and per-stage timings on stderr.
+pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
+    let set = load_rules(&a.rules)?;
+    let mut rules = RuntimeFactory
+        .build(&set)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let store = Store::open(&a.db, &StoreConfig::default())?;
+    let scene = Scene::open(&a.scene)?;
+    let n = scene.manifest.frames.len();
+    let frames_dir = a
+        .frames_out
+        .clone()
+        .unwrap_or_else(|| a.scene.join("annotated"));
+    std::fs::create_dir_all(&frames_dir).with_context(|| format!("`{}`", frames_dir.display()))?;
+    let mut pipeline = Pipeline::new(scene, PipelineConfig::default());
+    let bar = std::io::stderr()
+        .is_terminal()
+        .then(|| indicatif::ProgressBar::new(n as u64));
+    let mut sum = StageTimes::default();
+    let mut store_ms = 0.0;
+    let mut rules_ms = 0.0;
+    let mut records = 0u64;
+    let mut transitions = Vec::new();
+    for i in 0..n {
+        let r = pipeline.frame(i)?;
+        let t = std::time::Instant::now();
+        let recs = roadctx::pipeline::context_records(&r.fused, Some(&a.unit))?;
+        store.put_batch(&recs)?;
+        records += recs.len() as u64;
+        store_ms += t.elapsed().as_secs_f64() * 1e3;
+        let t = std::time::Instant::now();
+        let typed: Vec<Record> = recs
+            .iter()
+            .map(|r| Record::from_line(&r.line))
+            .collect::<Result<_, _>>()?;
+        let fired = rules.eval(&typed);
+        rules_ms += t.elapsed().as_secs_f64() * 1e3;
+        let events: Vec<(String, i64, Vec<u8>)> = fired
+            .iter()
+            .map(|t| {
+                (
+                    t.id.clone(),
+                    t.ts_us,
+                    serde_json::Value::Object(t.body.clone())
+                        .to_string()
+                        .into_bytes(),
+                )
+            })
+            .collect();
+        store.put_events(&events)?;
+        annotate(&pipeline.scene, i, &r, &fired, &frames_dir)?;
+        for t in &fired {
+            let line = describe(t);
+            match &bar {
+                Some(b) => b.suspend(|| eprintln!("{line}")),
+                None => eprintln!("{line}"),
+            }
+        }
+        transitions.extend(fired);
+        add(&mut sum, &r.times);
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    }
+    for t in rules.finish() {
+        eprintln!("{}", describe(&t));
+        store.put_events(&[(
+            t.id.clone(),
+            t.ts_us,
+            serde_json::Value::Object(t.body.clone())
+                .to_string()
+                .into_bytes(),
+        )])?;
+        transitions.push(t);
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let per = |x: f64| x / n.max(1) as f64;
+    eprintln!(
+        "{n} frames; mean per frame: read {:.1} ms, context {:.1} ms, gate {:.2} ms, detect {:.1} ms, box fusion {:.2} ms, decision {:.2} ms, store {:.2} ms, rules {:.3} ms (pipeline total {:.1} ms)",
+        per(sum.read_ms),
+        per(sum.context_ms),
+        per(sum.gate_ms),
+        per(sum.detect_ms),
+        per(sum.fusion_ms),
+        per(sum.decision_ms),
+        per(store_ms),
+        per(rules_ms),
+        per(sum.total_ms)
+    );
+    Ok(RunSummary {
+        frames: n,
+        records,
+        transitions,
+        frames_dir,
+    })
+}
+
+fn add(sum: &mut StageTimes, t: &StageTimes) {
+    sum.read_ms += t.read_ms;
+    sum.context_ms += t.context_ms;
+    sum.gate_ms += t.gate_ms;
+    sum.detect_ms += t.detect_ms;
+    sum.fusion_ms += t.fusion_ms;
+    sum.decision_ms += t.decision_ms;
+    sum.total_ms += t.total_ms;
+}
+
+/// One line per event transition.
+pub fn describe(t: &Transition) -> String {
+    let phase = match t.phase {
+        Phase::Start => "start",
+        Phase::Update => "update",
+        Phase::End => "end",
+    };
+    let when = chrono::DateTime::from_timestamp_micros(t.ts_us)
+        .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Millis, true))
+        .unwrap_or_default();
+    let objects = t
+        .body
+        .get("objects")
+        .map(|o| o.to_string())
+        .unwrap_or_default();
+    let fields = t
+        .body
+        .get("fields")
+        .map(|o| o.to_string())
+        .unwrap_or_default();
+    format!(
+        "{when} {phase:<6} {} [{}] objects {objects} {fields}",
+        t.rule, t.id
+    )
+}
+
+/// Writes the left camera frame with the fused boxes, the context and fired events.
+fn annotate(
+    scene: &Scene,
+    i: usize,
+    r: &roadctx_fusion::pipeline::FrameResult,
+    fired: &[Transition],
+    dir: &Path,
+) -> anyhow::Result<()> {
+    let src = scene.dir.join("image_2").join(format!("{i:06}.png"));
+    let mut img = roadctx_fusion::sensors::camera::read_image(&src)?.to_rgb8();
+    let green = image::Rgb([40, 220, 60]);
+    for d in &r.detections {
+        let b = &d.bbox;
+        draw::draw_rect(
+            &mut img,
+            b.x1 as i64,
+            b.y1 as i64,
+            b.x2 as i64,
+            b.y2 as i64,
+            2,
+            green,
+        );
+    }
+    let ctx = format!(
+        "{:?} / {:?} / {:?}",
+        r.estimate.weather, r.estimate.light, r.estimate.road
+    );
+    draw::draw_text(
+        &mut img,
+        4,
+        4,
+        &format!("frame {i}  {ctx}"),
+        2,
+        image::Rgb([255, 255, 0]),
+    );
+    for (k, t) in fired.iter().enumerate() {
+        let msg = format!("{:?} {}", t.phase, t.rule);
+        draw::draw_text(
+            &mut img,
+            4,
+            24 + 16 * k as i64,
+            &msg,
+            2,
+            image::Rgb([255, 60, 60]),
+        );
+    }
+    let out = dir.join(format!("{i:06}.png"));
+    img.save(&out)
+        .with_context(|| format!("writing `{}`", out.display()))?;
+    Ok(())
+}
+
+/// Runs the verb.
+pub fn run(a: Args) -> anyhow::Result<i32> {
+    let s = run_scene(&a)?;
+    let starts = s
+        .transitions
+        .iter()
+        .filter(|t| t.phase == Phase::Start)
+        .count();
+    println!(
+        "{} frames, {} records into `{}`, {} events started; annotated frames in `{}`",
+        s.frames,
+        s.records,
+        a.db.display(),
+        starts,
+        s.frames_dir.display()
+    );
+    Ok(0)
+}
