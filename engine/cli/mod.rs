@@ -3,29 +3,34 @@
 
 use clap::{Parser, Subcommand};
 
-pub mod check;
-pub mod fmt;
 pub mod audio;
 pub mod bench;
 pub mod bench_configs;
+pub mod check;
+pub mod detect;
+pub mod eval;
+pub mod explain;
+#[cfg(feature = "parquet")]
+pub mod export;
+pub mod fmt;
 pub mod fuse;
 pub mod fuse_audio;
 pub mod fuse_image;
 pub mod fuse_records;
-pub mod detect;
-pub mod eval;
-#[cfg(feature = "parquet")]
-pub mod export;
 pub mod ingest;
 pub mod inspect;
 pub mod metrics;
 pub mod query;
 pub mod replay;
-pub mod test;
-pub mod explain;
-pub mod synth;
+pub mod retain;
+#[cfg(feature = "serve")]
+pub mod run;
+#[cfg(feature = "serve")]
+pub mod demo;
 #[cfg(feature = "serve")]
 pub mod serve;
+pub mod synth;
+pub mod test;
 
 /// roadctx: rule and context knowledge engine for roadside units.
 #[derive(Parser)]
@@ -39,6 +44,12 @@ pub struct Cli {
 enum Command {
     /// Render a labelled synthetic multi-sensor scene (the scene bench).
     Synth(synth::Args),
+    /// Build and run the bundled demo scene end to end (rain then clear, lane changes, a queue).
+    #[cfg(feature = "serve")]
+    Demo(demo::Args),
+    /// Run a scene folder through the whole pipeline: fusion, store, rules, events.
+    #[cfg(feature = "serve")]
+    Run(run::Args),
     /// Benchmarks and studies (`configs`: the configuration study).
     Bench(bench::Args),
     /// Ingest context records (JSONL) into a store.
@@ -51,6 +62,8 @@ enum Command {
     Explain(explain::Args),
     /// Query the context history of a store.
     Query(query::Args),
+    /// Remove old history from a store (by age and by size).
+    Retain(retain::Args),
     /// Detect objects in images (ONNX model or edge detector); JSON and annotated PNGs.
     Detect(detect::Args),
     /// Evaluate detections against ground truth (COCO, VOC, KITTI).
@@ -79,12 +92,17 @@ enum Command {
 pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     match cli.command {
         Command::Synth(a) => synth::run(a),
+        #[cfg(feature = "serve")]
+        Command::Demo(a) => demo::run(a),
+        #[cfg(feature = "serve")]
+        Command::Run(a) => run::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Ingest(a) => ingest::run(a),
         Command::Replay(a) => replay::run(a),
         Command::Test(a) => test::run(a),
         Command::Explain(a) => explain::run(a),
         Command::Query(a) => query::run(a),
+        Command::Retain(a) => retain::run(a),
         Command::Detect(a) => detect::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Inspect(a) => inspect::run(a),
