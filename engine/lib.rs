@@ -5,12 +5,12 @@
 //! ([`store`], the only module that talks to sled) and the ingest path ([`ingest`]).
 //! The rule language lives in `roadctx-grammar`, sensors and fusion in `roadctx-fusion`.
 
+#[cfg(feature = "parquet")]
+pub mod export;
 pub mod ingest;
 pub mod pipeline;
 pub mod record;
 pub mod runtime;
-pub mod store;
 #[cfg(feature = "serve")]
 pub mod serve;
-#[cfg(feature = "parquet")]
-pub mod export;
+pub mod store;

@@ -7,6 +7,8 @@ pub mod audio;
 pub mod bench;
 pub mod bench_configs;
 pub mod check;
+#[cfg(feature = "serve")]
+pub mod demo;
 pub mod detect;
 pub mod eval;
 pub mod explain;
@@ -25,8 +27,6 @@ pub mod replay;
 pub mod retain;
 #[cfg(feature = "serve")]
 pub mod run;
-#[cfg(feature = "serve")]
-pub mod demo;
 #[cfg(feature = "serve")]
 pub mod serve;
 pub mod synth;

@@ -3,7 +3,8 @@
 //! power STFT the MFCC is built on.
 //! Run: `cargo bench -p roadctx-fusion --bench audio_features`.
 
-#![allow(missing_docs, clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use roadctx_fusion::audio::cwt::{cwt_morl, cwt_morl_naive};

@@ -3,6 +3,8 @@
 //! Baseline in the same run: converting the frame to luma once (the least work any edge
 //! detector must do). Run: `cargo bench -p roadctx-fusion --bench detect_edge`
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use criterion::{criterion_group, criterion_main, Criterion};
 use image::{Rgb, RgbImage};
 use roadctx_fusion::detect::edge::{EdgeDetector, EdgeParams};

@@ -5,6 +5,8 @@
 //! the bench prints `skipped:` and measures nothing. Run from the repository root:
 //! `cargo bench -p roadctx-fusion --bench detect_onnx`
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use criterion::{criterion_group, criterion_main, Criterion};
 use image::{Rgb, RgbImage};
 use roadctx_fusion::detect::onnx::{find_runtime, preprocess, OnnxDetector};

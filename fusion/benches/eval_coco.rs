@@ -6,6 +6,8 @@
 //! `python3 scripts/bench_coco_eval.py /tmp/cocobench && ROADCTX_COCO_BENCH=/tmp/cocobench cargo bench -p roadctx-fusion --bench eval_coco`
 //! Without `ROADCTX_COCO_BENCH` it prints `skipped:` and measures nothing.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use criterion::{criterion_group, criterion_main, Criterion};
 use roadctx_fusion::eval::{coco, load_coco_dets, load_coco_gt};
 use std::hint::black_box;

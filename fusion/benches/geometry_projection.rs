@@ -4,6 +4,8 @@
 //! nalgebra (three matrix products per point, no precomputation). Run:
 //! `cargo bench -p roadctx-fusion --bench geometry_projection`
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use nalgebra::{Matrix4, Vector4};
 use std::hint::black_box;

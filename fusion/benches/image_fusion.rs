@@ -3,7 +3,8 @@
 //! naive non-separable 11×11 SSIM for the metrics.
 //! Run: `cargo bench -p roadctx-fusion --bench image_fusion`.
 
-#![allow(missing_docs, clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+#![allow(missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use roadctx_fusion::image_fusion::{hybrid, ihs, HybridParams, Raster};

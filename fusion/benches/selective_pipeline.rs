@@ -4,6 +4,8 @@
 //! (the all-sensor configuration) and reading the frame's files only.
 //! Run: `cargo bench -p roadctx-fusion --bench selective_pipeline`
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use criterion::{criterion_group, criterion_main, Criterion};
 use roadctx_fusion::gate::{Branch, Gate};
 use roadctx_fusion::pipeline::{Pipeline, PipelineConfig, Scene};

@@ -4,6 +4,8 @@
 //! least work any verifying reader must do). Run:
 //! `cargo bench -p roadctx-fusion --bench sensors_nmea`
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use std::hint::black_box;
 

@@ -6,10 +6,10 @@
 //! Fusion ends here: this crate knows nothing of stores, rules or the command line.
 
 pub mod align;
-pub mod context;
-pub mod decision;
 pub mod audio;
 pub mod boxes;
+pub mod context;
+pub mod decision;
 pub mod detect;
 pub mod estimate;
 pub mod eval;

@@ -1,6 +1,8 @@
 //! Box fusion against `ensemble-boxes` 1.0.9 on fixed inputs
 //! (`fixtures/boxes/make_boxes.py` made `boxes_reference.json`).
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use roadctx_fusion::boxes::{
     suppress, weighted_boxes_fusion, BoxXyxy, FusionInput, ScoredBox, Suppression, WbfConf,
     WbfParams,

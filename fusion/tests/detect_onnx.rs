@@ -3,6 +3,8 @@
 //! CenterNet model must find the bus and the pedestrians on `bus.jpg`; a corrupt model, a
 //! wrong input shape and classes that do not fit give clear errors. Without ONNX Runtime (or
 //! without `bus.jpg`) each test prints a loud `skipped:` line naming the command that fixes it.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 #![cfg(feature = "onnx")]
 
 use image::{Rgb, RgbImage};

@@ -3,6 +3,8 @@
 //! R40 = points 1..40 / 40, both ×100), plus the ignore rules: neighbouring classes, the
 //! difficulty limits, detection height and `DontCare` regions.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use roadctx_fusion::eval::kitti::{evaluate_class, load_folder, parse_label, KittiFrame};
 use std::path::Path;
 

@@ -2,6 +2,8 @@
 //! (`scripts/eval_reference.py` wrote the `*_expected.json` fixtures), to 1e-9, on data with
 //! score ties, crowd boxes, `area` fields unlike `w·h` and a category without ground truth.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use roadctx_fusion::eval::{coco, load_coco_dets, load_coco_gt, voc};
 use serde_json::Value;
 use std::path::PathBuf;
