@@ -216,12 +216,15 @@ impl Cx<'_> {
             conjuncts2.push(Conjunct { cond, ..c });
         }
         let conjuncts = conjuncts2;
-        let when = Cond::And(
-            conjuncts
-                .iter()
-                .map(|c| (c.cond.clone(), c.cond.stateful()))
-                .collect(),
-        );
+        let when = match conjuncts.as_slice() {
+            [one] => one.cond.clone(),
+            _ => Cond::And(
+                conjuncts
+                    .iter()
+                    .map(|c| (c.cond.clone(), c.cond.stateful()))
+                    .collect(),
+            ),
+        };
         let join = match kind {
             MatchKind::Pair { .. } => Some(self.join(&conjuncts)),
             _ => None,
