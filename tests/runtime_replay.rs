@@ -194,3 +194,57 @@ fn history_in_the_store_is_replayed_with_new_rules() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_site_file_gives_lanes_and_offsets_to_records_without_them() {
+    let dir = tmp("site");
+    let site = format!("{ROOT}/rules/sites/fixture_road.geojson");
+    let mut starts = Vec::new();
+    for f in ["lane_change", "free_flow"] {
+        let ev = dir.join(format!("{f}.jsonl"));
+        let out = bin()
+            .args([
+                "replay",
+                "--rules",
+                &format!("{ROOT}/rules/lane_crossing.rules"),
+                "--site",
+                &site,
+                "--db",
+            ])
+            .arg(dir.join(format!("db-{f}")))
+            .arg("--events")
+            .arg(&ev)
+            .arg(format!("{ROOT}/rules/fixtures/{f}.jsonl"))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = std::fs::read_to_string(ev).unwrap();
+        let s: Vec<serde_json::Value> = text
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .filter(|e| e["status"] == "start")
+            .collect();
+        starts.push(s);
+    }
+    assert_eq!(starts[0].len(), 1, "{:?}", starts[0]);
+    let e = &starts[0][0];
+    assert_eq!(e["objects"][0], "lc-1");
+    assert_eq!(e["fields"]["lane"], "L1", "the lane it left, from the site");
+    let off = e["fields"]["offset"].as_f64().unwrap();
+    assert!(
+        off > 1.9 && off < 3.5,
+        "offset {off} m from L1's centre line"
+    );
+    let t = e["ts_us"].as_i64().unwrap() - 1_768_464_000_000_000;
+    assert!((22_200_000..=23_000_000).contains(&t), "fired at {t} µs");
+    assert!(
+        starts[1].is_empty(),
+        "free flow fires nothing: {:?}",
+        starts[1]
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
