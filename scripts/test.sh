@@ -28,3 +28,7 @@ fi
 scripts/fetch_test_image.sh >/dev/null || echo "warning: could not fetch bus.jpg; that test will say skipped" >&2
 
 cargo test --workspace --locked
+
+# The rule files' own unit tests (test blocks), through the CLI a rule author uses.
+cargo run --quiet --locked --bin roadctx -- check rules/
+cargo run --quiet --locked --bin roadctx -- test rules/
