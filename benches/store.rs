@@ -17,7 +17,7 @@ use std::time::Instant;
 
 use roadctx::ingest::{ingest_source, open_source, IngestOptions, IngestSummary};
 use roadctx::store::naive::NaiveStore;
-use roadctx::store::{haversine_m, Near, NewRecord, Query, Store, StoreConfig};
+use roadctx::store::{haversine_m, Near, NewRecord, Query, Store, StoreConfig, StoredRecord};
 
 fn gen(frames: u32, objects: u32, seed: u32, out: &Path) {
     if out.exists() {
@@ -105,6 +105,28 @@ fn ingest_naive(path: &Path, db: &Path) -> (f64, u64) {
     (n as f64 / s, dir_bytes(db))
 }
 
+/// Times `q` through the store's indexes and the same answer from an unindexed scan of its
+/// time range filtered by `keep`; checks both count the same. Returns both in ms.
+fn against_scan(store: &Store, q: &Query, keep: impl Fn(&StoredRecord) -> bool) -> (f64, f64) {
+    let t = Instant::now();
+    let n = store.query(q).unwrap().count();
+    let indexed = t.elapsed().as_secs_f64() * 1e3;
+    let t = Instant::now();
+    let scan = Query {
+        from_us: q.from_us,
+        to_us: q.to_us,
+        ..Query::default()
+    };
+    let base = store
+        .query(&scan)
+        .unwrap()
+        .filter(|r| r.as_ref().map(&keep).unwrap_or(false))
+        .count();
+    let scanned = t.elapsed().as_secs_f64() * 1e3;
+    assert_eq!(n, base, "index and scan disagree for {q:?}");
+    (indexed, scanned)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -166,21 +188,9 @@ fn main() {
             object: Some(obj.clone()),
             ..Query::default()
         };
-        let t = Instant::now();
-        let n = store.query(&q).unwrap().count();
-        obj_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        let base = store
-            .query(&Query {
-                from_us: q.from_us,
-                to_us: q.to_us,
-                ..Query::default()
-            })
-            .unwrap()
-            .filter(|r| r.as_ref().map(|r| r.object == obj).unwrap_or(false))
-            .count();
-        obj_base_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        assert_eq!(n, base);
+        let (a, b) = against_scan(&store, &q, |r| r.object == obj);
+        obj_ms.push(a);
+        obj_base_ms.push(b);
 
         let from = t0 + rnd((span - win10) as u64) as i64;
         let probe = store
@@ -204,25 +214,11 @@ fn main() {
             near: Some(near),
             ..Query::default()
         };
-        let t = Instant::now();
-        let n = store.query(&q).unwrap().count();
-        near_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        let t = Instant::now();
-        let base = store
-            .query(&Query {
-                from_us: q.from_us,
-                to_us: q.to_us,
-                ..Query::default()
-            })
-            .unwrap()
-            .filter(|r| {
-                r.as_ref()
-                    .map(|r| haversine_m(near.lat, near.lon, r.lat, r.lon) <= 50.0)
-                    .unwrap_or(false)
-            })
-            .count();
-        near_base_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        assert_eq!(n, base);
+        let (a, b) = against_scan(&store, &q, |r| {
+            haversine_m(near.lat, near.lon, r.lat, r.lon) <= 50.0
+        });
+        near_ms.push(a);
+        near_base_ms.push(b);
     }
     let records = store.stats().unwrap().records;
     let (a, b) = (median(obj_ms), median(obj_base_ms));

@@ -75,11 +75,9 @@ impl Record {
 
     /// Parses and validates one JSON line into a full record.
     pub fn from_line(line: &str) -> Result<Record, RecordError> {
-        let key = KeyFields::parse(line)?;
-        let mut rec: Record = serde_json::from_str(line).map_err(RecordError::from_json)?;
-        // `KeyFields` already checked every constraint; keep the typed view consistent.
-        rec.ts = key.ts;
-        Ok(rec)
+        // `KeyFields` checks every constraint the typed view cannot express (ranges, ids).
+        KeyFields::parse(line)?;
+        serde_json::from_str(line).map_err(RecordError::from_json)
     }
 }
 

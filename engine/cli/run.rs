@@ -92,18 +92,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
             .collect::<Result<_, _>>()?;
         let fired = rules.eval(&typed);
         rules_ms += t.elapsed().as_secs_f64() * 1e3;
-        let events: Vec<(String, i64, Vec<u8>)> = fired
-            .iter()
-            .map(|t| {
-                (
-                    t.id.clone(),
-                    t.ts_us,
-                    serde_json::Value::Object(t.body.clone())
-                        .to_string()
-                        .into_bytes(),
-                )
-            })
-            .collect();
+        let events: Vec<_> = fired.iter().map(Transition::store_row).collect();
         store.put_events(&events)?;
         annotate(&pipeline.scene, i, &r, &fired, &frames_dir)?;
         for t in &fired {
@@ -121,13 +110,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     }
     for t in rules.finish() {
         eprintln!("{}", describe(&t));
-        store.put_events(&[(
-            t.id.clone(),
-            t.ts_us,
-            serde_json::Value::Object(t.body.clone())
-                .to_string()
-                .into_bytes(),
-        )])?;
+        store.put_events(&[t.store_row()])?;
         transitions.push(t);
     }
     if let Some(b) = bar {
@@ -166,11 +149,7 @@ fn add(sum: &mut StageTimes, t: &StageTimes) {
 
 /// One line per event transition.
 pub fn describe(t: &Transition) -> String {
-    let phase = match t.phase {
-        Phase::Start => "start",
-        Phase::Update => "update",
-        Phase::End => "end",
-    };
+    let phase = t.phase.as_str();
     let when = chrono::DateTime::from_timestamp_micros(t.ts_us)
         .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Millis, true))
         .unwrap_or_default();

@@ -598,15 +598,7 @@ fn publish(
     let mut to_store = Vec::with_capacity(transitions.len());
     let mut bodies = Vec::with_capacity(transitions.len());
     for t in transitions {
-        let mut obj = t.body;
-        obj.insert("id".into(), t.id.clone().into());
-        obj.insert("rule".into(), t.rule.clone().into());
-        obj.insert("status".into(), t.phase.as_str().into());
-        let ts = chrono::DateTime::from_timestamp_micros(t.ts_us)
-            .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Micros, true))
-            .unwrap_or_default();
-        obj.insert("ts".into(), ts.into());
-        let v = serde_json::Value::Object(obj);
+        let v = t.message();
         let bytes = v.to_string().into_bytes();
         to_store.push((t.id, t.ts_us, bytes.clone()));
         bodies.push((t.rule, bytes, v));

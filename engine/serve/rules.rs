@@ -53,6 +53,31 @@ pub struct Transition {
     pub body: serde_json::Map<String, serde_json::Value>,
 }
 
+impl Transition {
+    /// The event message as stored and published: the body plus `id`, `rule`, `status`
+    /// and `ts` (RFC 3339, µs).
+    pub fn message(&self) -> serde_json::Value {
+        let mut obj = self.body.clone();
+        obj.insert("id".into(), self.id.clone().into());
+        obj.insert("rule".into(), self.rule.clone().into());
+        obj.insert("status".into(), self.phase.as_str().into());
+        let ts = chrono::DateTime::from_timestamp_micros(self.ts_us)
+            .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Micros, true))
+            .unwrap_or_default();
+        obj.insert("ts".into(), ts.into());
+        serde_json::Value::Object(obj)
+    }
+
+    /// The `(id, time, JSON bytes)` row the store's events tree takes.
+    pub fn store_row(&self) -> (String, i64, Vec<u8>) {
+        (
+            self.id.clone(),
+            self.ts_us,
+            self.message().to_string().into_bytes(),
+        )
+    }
+}
+
 /// Online rule evaluation: what the rule runtime implements for the daemon.
 ///
 /// The daemon calls [`Evaluator::eval`] once per flushed batch with the batch's records in

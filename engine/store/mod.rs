@@ -399,7 +399,8 @@ impl Store {
         let mut fresh_prints: Vec<(i64, u64, BlockId, u32)> = Vec::new();
         for (bucket, recs) in by_bucket {
             recent.load(self, bucket)?;
-            let mut kept: Vec<EntryRef<'_>> = Vec::with_capacity(recs.len());
+            // each kept entry with its fingerprint, computed once
+            let mut kept: Vec<(EntryRef<'_>, u64)> = Vec::with_capacity(recs.len());
             let mut seen_here: FpMap<Vec<usize>> = FpMap::default();
             for r in recs {
                 let e = EntryRef {
@@ -413,21 +414,19 @@ impl Store {
                 let fp = fingerprint(&e);
                 let dup_here = seen_here
                     .get(&fp)
-                    .is_some_and(|v| v.iter().any(|&i| same(&kept[i], &e)));
+                    .is_some_and(|v| v.iter().any(|&i| same(&kept[i].0, &e)));
                 if dup_here || recent.contains(self, bucket, fp, &e)? {
                     stats.duplicates += 1;
                     continue;
                 }
                 seen_here.entry(fp).or_default().push(kept.len());
-                kept.push(e);
+                kept.push((e, fp));
             }
             if kept.is_empty() {
                 continue;
             }
-            kept.sort_by(|a, b| {
-                (a.ts_us, a.object, a.line)
-                    .partial_cmp(&(b.ts_us, b.object, b.line))
-                    .unwrap_or(std::cmp::Ordering::Equal)
+            kept.sort_by(|(a, _), (b, _)| {
+                (a.ts_us, a.object, a.line).cmp(&(b.ts_us, b.object, b.line))
             });
             let id = BlockId {
                 bucket,
@@ -436,16 +435,17 @@ impl Store {
             let mut objects: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
             let mut classes: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
             let mut cells: BTreeMap<(u32, u32), Vec<u32>> = BTreeMap::new();
-            for (i, e) in kept.iter().enumerate() {
+            for (i, (e, fp)) in kept.iter().enumerate() {
                 let i = i as u32;
                 objects.entry(e.object).or_default().push(i);
                 classes.entry(e.class).or_default().push(i);
                 cells.entry(cell_of(e.lat, e.lon)).or_default().push(i);
-                fresh_prints.push((bucket, fingerprint(e), id, i));
+                fresh_prints.push((bucket, *fp, id, i));
             }
-            let value = block::encode(&kept);
+            let entries: Vec<EntryRef<'_>> = kept.iter().map(|(e, _)| *e).collect();
+            let value = block::encode(&entries);
             bytes += value.len() as u64;
-            stats.inserted += kept.len() as u64;
+            stats.inserted += entries.len() as u64;
             batch.insert(with_id(vec![b'r'], id), value);
             for (o, p) in objects {
                 batch.insert(
