@@ -1,0 +1,322 @@
+//! Crash safety of `roadctx serve`: a test client publishes frames of records with QoS 1 to a
+//! real mosquitto while the daemon is SIGKILLed at random points and restarted
+//! (`ROADCTX_CRASH_KILLS`, default 5; seed `ROADCTX_CRASH_SEED`). After every kill the store
+//! must open and hold no fewer records than before; at the end (SIGTERM) every published
+//! record is in the store exactly once (MQTT at-least-once + persistent session + acks only
+//! after the flush), and the one-rule folder's events are stored once per object.
+#![cfg(feature = "serve")]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod serve_support;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use roadctx::store::{Store, StoreConfig};
+use rumqttc::{Client, Event, MqttOptions, Packet, QoS};
+use serve_support::{free_port, metric, tempdir, wait_until, MOSQUITTO};
+
+/// Objects per frame (one MQTT message is one frame).
+const PER_FRAME: usize = 4;
+
+/// A small deterministic generator (xorshift64*), so a failing run can be repeated.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+    fn range(&mut self, lo: u64, hi: u64) -> u64 {
+        lo + self.next() % (hi - lo)
+    }
+}
+
+/// mosquitto with an unlimited queue for offline persistent sessions (the default of 1000
+/// queued messages would drop records while the daemon is down: the broker's limit, not ours).
+struct Broker {
+    child: Child,
+    port: u16,
+}
+
+impl Drop for Broker {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn broker(dir: &Path) -> Option<Broker> {
+    if !Path::new(MOSQUITTO).exists() {
+        eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
+        return None;
+    }
+    let port = free_port();
+    let conf = dir.join("mosquitto.conf");
+    std::fs::write(
+        &conf,
+        format!(
+            "listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\nmax_queued_bytes 0\n"
+        ),
+    )
+    .unwrap();
+    let child = Command::new(MOSQUITTO)
+        .arg("-c")
+        .arg(&conf)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "mosquitto did not start"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Some(Broker { child, port })
+}
+
+/// Record `j` of frame `i`; objects are unique, one in three is slow (below the rule's 1 m/s).
+fn record(i: usize, j: usize) -> (String, bool) {
+    let slow = (i * PER_FRAME + j) % 3 == 0;
+    let t = i as u64 * 100; // 10 Hz frames
+    let line = format!(
+        r#"{{"ts":"2026-01-15T{:02}:{:02}:{:02}.{:03}Z","object":"o{i}-{j}","class":"car","lat":48.1375,"lon":11.5755,"speed_mps":{},"source":"rsu-c"}}"#,
+        8 + t / 3_600_000,
+        t / 60_000 % 60,
+        t / 1000 % 60,
+        t % 1000,
+        if slow { 0.5 } else { 8.0 }
+    );
+    (line, slow)
+}
+
+fn frame(i: usize) -> String {
+    (0..PER_FRAME)
+        .map(|j| record(i, j).0)
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// A QoS 1 publisher counting the broker's PUBACKs.
+fn publisher(port: u16) -> (Client, Arc<AtomicU64>) {
+    let mut o = MqttOptions::new("t-crash-pub", "127.0.0.1", port);
+    o.set_keep_alive(Duration::from_secs(5));
+    let (c, mut conn) = Client::new(o, 1000);
+    let acked = Arc::new(AtomicU64::new(0));
+    let a2 = acked.clone();
+    std::thread::spawn(move || {
+        for ev in conn.iter() {
+            match ev {
+                Ok(Event::Incoming(Packet::PubAck(_))) => {
+                    a2.fetch_add(1, Ordering::SeqCst);
+                }
+                Ok(_) => {}
+                Err(_) => return,
+            }
+        }
+    });
+    (c, acked)
+}
+
+fn start(cfg: &Path, log: &Path) -> Child {
+    let err = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .unwrap();
+    Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["serve", "--config"])
+        .arg(cfg)
+        .stdout(Stdio::null())
+        .stderr(err)
+        .spawn()
+        .unwrap()
+}
+
+/// Every record line in the store (read back by `roadctx query`), with how often it is there.
+fn store_lines(db: &Path) -> BTreeMap<String, usize> {
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["query", "--format", "json", "--db"])
+        .arg(db)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "store does not open after a kill: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut lines = BTreeMap::new();
+    for l in String::from_utf8(out.stdout).unwrap().lines() {
+        *lines.entry(l.to_string()).or_insert(0) += 1;
+    }
+    lines
+}
+
+/// (event id, object) of every stored event.
+fn store_events(db: &Path) -> Vec<(String, String)> {
+    let store = Store::open(db, &StoreConfig::default()).unwrap();
+    store
+        .events_between(i64::MIN, i64::MAX)
+        .unwrap()
+        .into_iter()
+        .map(|(id, _, body)| {
+            let v: serde_json::Value = serde_json::from_slice(&body).unwrap();
+            let obj = v["fields"]["object"]
+                .as_str()
+                .or_else(|| v["object"].as_str())
+                .or_else(|| v["objects"][0].as_str())
+                .unwrap_or_else(|| panic!("event without its object: {v}"))
+                .to_string();
+            (id, obj)
+        })
+        .collect()
+}
+
+fn kills() -> u64 {
+    std::env::var("ROADCTX_CRASH_KILLS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5)
+}
+
+#[test]
+fn mqtt_records_survive_sigkill_of_the_daemon() {
+    let dir = tempdir("crash-serve");
+    let Some(broker) = broker(&dir) else { return };
+    let rules = dir.join("rules");
+    std::fs::create_dir_all(&rules).unwrap();
+    std::fs::write(
+        rules.join("slow.rules"),
+        "rule slow {\n  match o: object\n  when o.speed_mps < 1 m/s\n  emit slow { object: o.object }\n}\n",
+    )
+    .unwrap();
+    let http = free_port();
+    let db: PathBuf = dir.join("db");
+    let cfg = format!(
+        "[store]\npath = \"{}\"\nbatch_max = 24\nbatch_wait_ms = 30\n[ingest]\ntcp_bind = \"127.0.0.1:{}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {}\nclient_id = \"rsu-crash\"\nrecords_topic = \"rsu/c/records\"\nevents_topic = \"rsu/c/events\"\nstatus_topic = \"rsu/c/status\"\n[rules]\ndir = \"{}\"\n",
+        db.display(),
+        free_port(),
+        broker.port,
+        rules.display()
+    );
+    let cfg_path = dir.join("roadctx.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    let log = dir.join("serve.log");
+    let kills = kills();
+    let seed = std::env::var("ROADCTX_CRASH_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0x5eed_c0de_u64);
+    let mut rng = Rng(seed | 1);
+    // Enough frames to keep the publisher busy through every kill: ~40 frames per kill.
+    let frames = (40 * kills as usize).max(200);
+
+    // The first start registers the persistent session, so the broker keeps what comes later.
+    let mut child = start(&cfg_path, &log);
+    assert!(
+        wait_until(30, || metric(http, "roadctx_mqtt_connected") == Some(1.0)),
+        "daemon did not connect; log: {}",
+        std::fs::read_to_string(&log).unwrap_or_default()
+    );
+
+    let (pubc, puback) = publisher(broker.port);
+    let publishing = std::thread::spawn(move || {
+        for i in 0..frames {
+            pubc.publish("rsu/c/records", QoS::AtLeastOnce, false, frame(i))
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(8));
+        }
+        pubc
+    });
+
+    let mut present_before = 0usize;
+    for k in 0..kills {
+        // a random point: early in start-up, in the middle of batches, or later
+        std::thread::sleep(Duration::from_millis(rng.range(20, 600)));
+        child.kill().unwrap(); // SIGKILL: no drain, no flush, no acks
+        child.wait().unwrap();
+        let lines = store_lines(&db);
+        let dups: Vec<_> = lines.iter().filter(|(_, n)| **n > 1).collect();
+        assert!(dups.is_empty(), "kill {k}: duplicated records {dups:?}");
+        let present: usize = lines.len();
+        assert!(
+            present >= present_before,
+            "kill {k}: {present} records in the store, {present_before} before"
+        );
+        present_before = present;
+        eprintln!("kill {k}: {present} records stored");
+        child = start(&cfg_path, &log);
+    }
+    let _pubc = publishing.join().unwrap();
+    assert!(
+        wait_until(60, || puback.load(Ordering::SeqCst) == frames as u64),
+        "broker acknowledged {} of {frames} messages",
+        puback.load(Ordering::SeqCst)
+    );
+    // The last run gets whatever the broker still holds; wait for the store to have it all.
+    let total = frames * PER_FRAME;
+    let done = wait_until(90, || {
+        metric(http, "roadctx_store_records").is_some_and(|n| n as usize >= total)
+    });
+    Command::new("kill")
+        .arg("-TERM")
+        .arg(child.id().to_string())
+        .status()
+        .unwrap();
+    assert!(child.wait().unwrap().success(), "SIGTERM did not exit 0");
+    let lines = store_lines(&db);
+    let all: BTreeSet<String> = (0..frames)
+        .flat_map(|i| (0..PER_FRAME).map(move |j| record(i, j).0))
+        .collect();
+    let missing: Vec<_> = all.iter().filter(|l| !lines.contains_key(*l)).collect();
+    assert!(
+        missing.is_empty(),
+        "{} of {total} published records missing (store counter reached total: {done}); first: {:?}",
+        missing.len(),
+        missing.first()
+    );
+    let extra: Vec<_> = lines.keys().filter(|l| !all.contains(*l)).collect();
+    assert!(extra.is_empty(), "records never published: {extra:?}");
+    let dups: Vec<_> = lines.iter().filter(|(_, n)| **n > 1).collect();
+    assert!(dups.is_empty(), "duplicated records {dups:?}");
+    assert_eq!(lines.len(), total);
+
+    // Events: one per slow object at most (its only record starts it; a redelivered record
+    // yields the same event id), only for slow objects.
+    let slow: BTreeSet<String> = (0..frames)
+        .flat_map(|i| {
+            (0..PER_FRAME)
+                .filter(move |&j| record(i, j).1)
+                .map(move |j| format!("o{i}-{j}"))
+        })
+        .collect();
+    let events = store_events(&db);
+    let mut per_object: BTreeMap<&str, usize> = BTreeMap::new();
+    for (_, o) in &events {
+        assert!(
+            slow.contains(o),
+            "event for an object that was never slow: {o}"
+        );
+        *per_object.entry(o.as_str()).or_insert(0) += 1;
+    }
+    let doubled: Vec<_> = per_object.iter().filter(|(_, n)| **n > 1).collect();
+    assert!(doubled.is_empty(), "events stored twice for {doubled:?}");
+    let ids: BTreeSet<&str> = events.iter().map(|(id, _)| id.as_str()).collect();
+    assert_eq!(ids.len(), events.len(), "an event id stored twice");
+    eprintln!(
+        "{kills} kills (seed {seed:#x}): {total} records published and stored exactly once; {} of {} slow objects have their event",
+        events.len(),
+        slow.len()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
