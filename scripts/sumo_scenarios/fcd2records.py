@@ -1,0 +1,64 @@
+#!/usr/bin/python3
+"""Converts SUMO floating-car data (written with `--fcd-output.geo`) into roadctx records.
+
+Usage: fcd2records.py FCD.xml OUT.jsonl [--start 2026-01-15T08:00:00Z]
+
+One JSON line per vehicle and time step, in the schema of engine/record.rs: `ts` (RFC 3339,
+the simulation time added to a fixed start so the output is reproducible), `frame` (the step
+number), `object` (the SUMO vehicle id), `class` (from the vehicle type's name: car, truck,
+bus, motorbike), `lat`, `lon` (WGS84 degrees), `speed_mps`, `heading_deg` (SUMO's angle,
+degrees clockwise from north). Deliberately no `lane` and no `lateral_offset_m`: the rules
+must find them from lat/lon against the site file's lanes.
+"""
+
+import argparse
+import json
+import xml.etree.ElementTree as ET
+from datetime import datetime, timedelta, timezone
+
+CLASSES = ("car", "truck", "bus", "motorbike", "bicycle", "pedestrian", "van")
+
+
+def class_of(vtype):
+    for c in CLASSES:
+        if vtype.startswith(c):
+            return c
+    return "car"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("fcd")
+    ap.add_argument("out")
+    ap.add_argument("--start", default="2026-01-15T08:00:00Z")
+    a = ap.parse_args()
+    start = datetime.fromisoformat(a.start.replace("Z", "+00:00")).astimezone(timezone.utc)
+    n = 0
+    step = 0
+    with open(a.out, "w") as out:
+        for _, el in ET.iterparse(a.fcd, events=("end",)):
+            if el.tag != "timestep":
+                continue
+            t = float(el.get("time"))
+            ts = start + timedelta(milliseconds=round(t * 1000))
+            stamp = ts.strftime("%Y-%m-%dT%H:%M:%S.") + f"{ts.microsecond // 1000:03d}Z"
+            for v in el.iter("vehicle"):
+                rec = {
+                    "ts": stamp,
+                    "frame": step,
+                    "object": v.get("id"),
+                    "class": class_of(v.get("type", "car")),
+                    "lat": float(v.get("y")),
+                    "lon": float(v.get("x")),
+                    "speed_mps": float(v.get("speed")),
+                    "heading_deg": float(v.get("angle")),
+                }
+                out.write(json.dumps(rec, separators=(",", ":")) + "\n")
+                n += 1
+            step += 1
+            el.clear()
+    print(f"{a.out}: {n} records in {step} frames")
+
+
+if __name__ == "__main__":
+    main()

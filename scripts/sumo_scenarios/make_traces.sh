@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# Issue 4's acceptance on SUMO traffic: builds three geo-referenced SUMO scenarios, runs them,
+# turns the floating-car data into roadctx records and the network's lanes into a site file,
+# replays the standard rules over them and scores the events against SUMO's own lane-change
+# and stop outputs.
+#
+#   scripts/sumo_scenarios/make_traces.sh [OUT_DIR]
+#
+# OUT_DIR (default /tmp/roadctx-sumo) gets one folder per scenario with the network, the
+# SUMO outputs, records.jsonl, site.geojson, events.jsonl, and OUT_DIR/score.json (what
+# tests/sumo_acceptance.rs asserts on). The table is printed on stdout.
+#
+# Environment: ROADCTX (the roadctx binary; default target/debug/roadctx, built if missing),
+# HZ (frames per second, default 10), LC_DURATION (seconds a lane change takes, default 4),
+# SEED (SUMO's random seed, default 1), PARAMS (extra `--param name=value` for replay).
+# Needs the Debian packages `sumo` and `sumo-tools` (netconvert, sumo, and libsumo for
+# /usr/bin/python3). Nothing is fetched; the same inputs give the same traces.
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+out="${1:-/tmp/roadctx-sumo}"
+hz="${HZ:-10}"
+lc_duration="${LC_DURATION:-4}"
+seed="${SEED:-1}"
+py=/usr/bin/python3   # Debian's python: libsumo is installed for it
+export SUMO_HOME="${SUMO_HOME:-/usr/share/sumo}"
+for tool in netconvert sumo; do
+  command -v "$tool" >/dev/null || { echo "error: \`$tool\` not found (apt-get install sumo sumo-tools)" >&2; exit 2; }
+done
+roadctx="${ROADCTX:-$root/target/debug/roadctx}"
+if [ ! -x "$roadctx" ]; then
+  (cd "$root" && cargo build --quiet --bin roadctx)
+fi
+step=$("$py" -c "print(1 / $hz)")
+# UTM zone 32 (Munich) with the network's own offset: FCD's geo output is real WGS84.
+proj="+proj=utm +zone=32 +ellps=WGS84 +datum=WGS84 +units=m +no_defs"
+
+# The standard rules only (rules/bench/ holds the contract rules R1-R3, not standard ones).
+rm -rf "$out" && mkdir -p "$out/rules"
+for f in lane_crossing congestion hypothesis; do cp "$root/rules/$f.rules" "$out/rules/"; done
+ln -s "$root/rules/fixtures" "$out/rules/fixtures"
+
+run_scenario() {  # name edges-file routes-file end-time
+  local name=$1 edges=$2 routes=$3 end=$4 d="$out/$1"
+  mkdir -p "$d"
+  netconvert --node-files "$here/road.nod.xml" --edge-files "$here/$edges" --proj "$proj" \
+    --output-file "$d/net.net.xml" --no-warnings >/dev/null
+  sumo --net-file "$d/net.net.xml" --route-files "$here/$routes" --begin 0 --end "$end" \
+    --step-length "$step" --lanechange.duration "$lc_duration" --seed "$seed" \
+    --fcd-output "$d/fcd.xml" --fcd-output.geo --precision.geo 8 \
+    --lanechange-output "$d/lanechanges.xml" --stop-output "$d/stops.xml" \
+    --no-step-log --no-warnings --duration-log.disable >/dev/null
+  "$py" "$here/net2site.py" "$d/net.net.xml" "$d/site.geojson"
+  "$py" "$here/fcd2records.py" "$d/fcd.xml" "$d/records.jsonl" >/dev/null
+  # shellcheck disable=SC2086
+  "$roadctx" replay --rules "$out/rules" --site "$d/site.geojson" --db "$d/db" \
+    --events "$d/events.jsonl" ${PARAMS:-} "$d/records.jsonl" 2>"$d/replay.log"
+}
+
+run_scenario a_lane_changes road3.edg.xml a_lane_changes.rou.xml 200
+run_scenario b_stop road2.edg.xml b_stop.rou.xml 180
+run_scenario c_free_flow road3.edg.xml c_free_flow.rou.xml 200
+"$py" "$here/score.py" "$out" --json "$out/score.json"

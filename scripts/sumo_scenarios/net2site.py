@@ -1,0 +1,45 @@
+#!/usr/bin/python3
+"""Writes the lanes of a SUMO network as a roadctx site file (GeoJSON).
+
+Usage: net2site.py NET.net.xml OUT.geojson
+
+Each lane becomes a `LineString` feature with `properties.id` (the SUMO lane id, e.g.
+`e0_1`) and `properties.width_m`, drawn in the direction of travel, with its points turned
+into WGS84 by SUMO itself (libsumo's `simulation.convertGeo`, the same PROJ definition that
+made the network and that `--fcd-output.geo` uses). Internal (junction) lanes are left out.
+Needs the Debian `sumo` package (libsumo for /usr/bin/python3).
+"""
+
+import json
+import sys
+
+import libsumo  # from the Debian sumo package, for /usr/bin/python3
+
+
+def main(net, out):
+    libsumo.start(["sumo", "-n", net, "--no-step-log", "--no-warnings"])
+    try:
+        feats = []
+        for lane in sorted(libsumo.lane.getIDList()):
+            if lane.startswith(":"):
+                continue
+            coords = []
+            for x, y in libsumo.lane.getShape(lane):
+                lon, lat = libsumo.simulation.convertGeo(x, y)
+                coords.append([round(lon, 9), round(lat, 9)])
+            feats.append({
+                "type": "Feature",
+                "properties": {"id": lane, "width_m": round(libsumo.lane.getWidth(lane), 3)},
+                "geometry": {"type": "LineString", "coordinates": coords},
+            })
+    finally:
+        libsumo.close()
+    with open(out, "w") as f:
+        json.dump({"type": "FeatureCollection", "features": feats}, f, indent=1)
+        f.write("\n")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3:
+        sys.exit("usage: net2site.py NET.net.xml OUT.geojson")
+    main(sys.argv[1], sys.argv[2])

@@ -1,0 +1,227 @@
+#!/usr/bin/python3
+"""Scores roadctx events against SUMO's ground truth for the three scenarios of make_traces.sh.
+
+Usage: score.py OUT_DIR [--json SCORE.json] [--tolerance 2.0]
+
+Ground truth is SUMO's own output, never the rules' inputs:
+* lane changes: `--lanechange-output` (`<change id time from to>`; with `--lanechange.duration`
+  SUMO logs the change at the middle of the manoeuvre, when the vehicle's lane switches).
+  A `lane_crossing` event (its start) matches a change of the same vehicle within
+  +-tolerance seconds; each change and each event is matched at most once (greedy, in time
+  order). Precision = matched events / events, recall = matched changes / changes.
+* the blocking stop: `--stop-output` (`<stopinfo id lane pos started ended>`). A
+  `stationary_blocker` event is a true blocker when it names the stopped vehicle and starts
+  during the stop. Events naming another vehicle are split into `queued` (that vehicle was
+  itself standing in the stopped vehicle's lane, upstream of it, during the stop: the rule's
+  documented "b blocks c" case) and false. The queue behind the blocker (vehicles held up,
+  slower than 5 m/s, in its lane within 20 m of the one ahead, chained back from the
+  blocker, by SUMO's lane and position) is listed from the FCD at the event's start; the event's `queued` count is
+  compared with SUMO's count of vehicles behind the blocker in its lane within
+  `queue_gap` = 15 m (moving or not, as the rule counts them).
+  A `queue` event is true when its head stands in the stop's lane upstream of the stop
+  during it.
+* free flow: every event of every standard rule is a false event.
+"""
+
+import argparse
+import json
+import os
+import sys
+import xml.etree.ElementTree as ET
+from datetime import datetime, timezone
+
+START = datetime(2026, 1, 15, 8, 0, 0, tzinfo=timezone.utc).timestamp()
+SCENARIOS = ("a_lane_changes", "b_stop", "c_free_flow")
+STANDSTILL_MPS = 0.5
+QUEUE_GAP_M = 15.0
+# the queue SUMO shows behind a blocker: held up (slower than HELD_MPS) and each vehicle
+# within CHAIN_GAP_M (front to front) of the one ahead of it
+HELD_MPS = 5.0
+CHAIN_GAP_M = 20.0
+
+
+def load_events(path):
+    starts = []
+    with open(path) as f:
+        for line in f:
+            e = json.loads(line)
+            if e["status"] == "start":
+                e["t"] = e["ts_us"] / 1e6 - START
+                starts.append(e)
+    return starts
+
+
+def load_fcd(path):
+    """vehicle -> {time: (lane, pos, speed)}"""
+    tracks = {}
+    for _, el in ET.iterparse(path, events=("end",)):
+        if el.tag != "timestep":
+            continue
+        t = round(float(el.get("time")), 3)
+        for v in el.iter("vehicle"):
+            tracks.setdefault(v.get("id"), {})[t] = (
+                v.get("lane"), float(v.get("pos")), float(v.get("speed")))
+        el.clear()
+    return tracks
+
+
+def at(tracks, veh, t):
+    tr = tracks.get(veh, {})
+    return tr.get(round(t, 3))
+
+
+def score_lane_changes(events, changes, tol):
+    evs = sorted((e for e in events if e["rule"] == "lane_crossing"), key=lambda e: e["t"])
+    used = set()
+    matched_truth, misses = 0, []
+    for veh, t, frm, to in sorted(changes, key=lambda c: c[1]):
+        best = None
+        for i, e in enumerate(evs):
+            if i in used or e["objects"][0] != veh or abs(e["t"] - t) > tol:
+                continue
+            if best is None or abs(e["t"] - t) < abs(evs[best]["t"] - t):
+                best = i
+        if best is None:
+            misses.append({"vehicle": veh, "t": t, "from": frm, "to": to})
+        else:
+            used.add(best)
+            matched_truth += 1
+    false = [{"vehicle": e["objects"][0], "t": round(e["t"], 2),
+              "offset": e["fields"].get("offset")} for i, e in enumerate(evs) if i not in used]
+    delays = sorted(round(evs[i]["t"], 2) for i in used)
+    return {
+        "truth": len(changes), "events": len(evs), "matched": matched_truth,
+        "precision": len(used) / len(evs) if evs else 1.0,
+        "recall": matched_truth / len(changes) if changes else 1.0,
+        "misses": misses, "false": false, "matched_events": len(delays),
+    }
+
+
+def queue_behind(tracks, stop, t):
+    """Vehicles held up behind the stopped vehicle in its lane, chained by <= CHAIN_GAP_M."""
+    here = []
+    for veh, tr in tracks.items():
+        s = tr.get(round(t, 3))
+        if veh != stop["id"] and s and s[0] == stop["lane"] and s[1] < stop["pos"]:
+            here.append((s[1], s[2], veh))
+    chain, front = [], stop["pos"]
+    for pos, speed, veh in sorted(here, reverse=True):
+        if front - pos > CHAIN_GAP_M or speed >= HELD_MPS:
+            break
+        chain.append(veh)
+        front = pos
+    # what the rule's `queued` counts: any vehicle behind in the lane within the gap
+    near = sum(1 for pos, _, _ in here if stop["pos"] - pos < QUEUE_GAP_M)
+    return chain, near
+
+
+def in_queue(tracks, stop, veh, t):
+    s = at(tracks, veh, t)
+    return bool(s and s[0] == stop["lane"] and s[1] <= stop["pos"] and s[2] < STANDSTILL_MPS
+                and stop["started"] <= t <= stop["ended"])
+
+
+def score_stops(events, stops, tracks):
+    out = {"stops": len(stops), "found": 0, "blocker_events": 0, "queued_events": 0,
+           "false_blocker_events": 0, "queue_events": 0, "queue_true": 0, "found_list": []}
+    found = set()
+    for e in (e for e in events if e["rule"] == "stationary_blocker"):
+        b = e["fields"].get("blocker")
+        hit = [s for s in stops if s["id"] == b and s["started"] <= e["t"] <= s["ended"]]
+        if hit:
+            s = hit[0]
+            out["blocker_events"] += 1
+            chain, near = queue_behind(tracks, s, e["t"])
+            found.add(s["id"])
+            out["found_list"].append({
+                "blocker": b, "lane": e["fields"].get("lane"), "t": round(e["t"], 2),
+                "stop_started": s["started"], "stop_ended": s["ended"],
+                "queued_field": e["fields"].get("queued"), "queued_truth_within_gap": near,
+                "queue_truth": chain})
+        elif any(in_queue(tracks, s, b, e["t"]) for s in stops):
+            out["queued_events"] += 1
+        else:
+            out["false_blocker_events"] += 1
+    for e in (e for e in events if e["rule"] == "queue"):
+        out["queue_events"] += 1
+        if any(in_queue(tracks, s, e["fields"].get("head"), e["t"]) for s in stops):
+            out["queue_true"] += 1
+    out["found"] = len(found)
+    n = out["blocker_events"] + out["queued_events"] + out["false_blocker_events"]
+    out["blocker_precision_strict"] = out["blocker_events"] / n if n else 1.0
+    out["blocker_precision_stationary"] = (out["blocker_events"] + out["queued_events"]) / n \
+        if n else 1.0
+    out["recall"] = out["found"] / len(stops) if stops else 1.0
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("--json")
+    ap.add_argument("--tolerance", type=float, default=2.0)
+    a = ap.parse_args()
+    result = {"tolerance_s": a.tolerance}
+    for name in SCENARIOS:
+        d = os.path.join(a.out, name)
+        events = load_events(os.path.join(d, "events.jsonl"))
+        changes = [(c.get("id"), float(c.get("time")), c.get("from"), c.get("to"))
+                   for c in ET.parse(os.path.join(d, "lanechanges.xml")).getroot().iter("change")]
+        stops = [{"id": s.get("id"), "lane": s.get("lane"), "pos": float(s.get("pos")),
+                  "started": float(s.get("started")), "ended": float(s.get("ended"))}
+                 for s in ET.parse(os.path.join(d, "stops.xml")).getroot().iter("stopinfo")]
+        tracks = load_fcd(os.path.join(d, "fcd.xml"))
+        by_rule = {}
+        for e in events:
+            by_rule[e["rule"]] = by_rule.get(e["rule"], 0) + 1
+        result[name] = {
+            "vehicles": len(tracks),
+            "records": sum(len(t) for t in tracks.values()),
+            "events_by_rule": by_rule,
+            "events": len(events),
+            "sumo_lane_changes": len(changes),
+            "sumo_stops": len(stops),
+            "min_speed_mps": min((s[2] for t in tracks.values() for s in t.values()),
+                                 default=None),
+            "lane_crossing": score_lane_changes(events, changes, a.tolerance),
+            "congestion": score_stops(events, stops, tracks),
+        }
+    print_table(result)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(result, f, indent=1, sort_keys=True)
+            f.write("\n")
+
+
+def print_table(r):
+    print(f"| scenario | vehicles | SUMO lane changes | lane_crossing events | precision | "
+          f"recall (+-{r['tolerance_s']} s) | SUMO stops | blocker found | blocker events "
+          f"(true / queued / false) | queue events (true) | events, all rules |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---|---|---:|")
+    for name in SCENARIOS:
+        s = r[name]
+        lc, cg = s["lane_crossing"], s["congestion"]
+        print(f"| {name} | {s['vehicles']} | {s['sumo_lane_changes']} | {lc['events']} | "
+              f"{lc['precision']:.3f} | {lc['recall']:.3f} | {s['sumo_stops']} | "
+              f"{cg['found']}/{cg['stops']} | {cg['blocker_events']} / {cg['queued_events']} / "
+              f"{cg['false_blocker_events']} | {cg['queue_events']} ({cg['queue_true']}) | "
+              f"{s['events']} |")
+    for name in SCENARIOS:
+        for f in r[name]["congestion"]["found_list"]:
+            print(f"{name}: `{f['blocker']}` stopped {f['stop_started']}-{f['stop_ended']} s, "
+                  f"event at {f['t']} s in lane {f['lane']}, queued {f['queued_field']} "
+                  f"(SUMO: {f['queued_truth_within_gap']} within 15 m); "
+                  f"queue behind it (SUMO): {', '.join(f['queue_truth']) or 'none'}")
+        lc = r[name]["lane_crossing"]
+        for m in lc["misses"]:
+            print(f"{name}: missed lane change of `{m['vehicle']}` at {m['t']} s "
+                  f"({m['from']} -> {m['to']})")
+        for m in lc["false"]:
+            print(f"{name}: lane_crossing of `{m['vehicle']}` at {m['t']} s matches no change "
+                  f"(offset {m['offset']})")
+        other = {k: v for k, v in r[name]["events_by_rule"].items()}
+        print(f"{name}: event starts by rule: {json.dumps(other, sort_keys=True)}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
