@@ -10,14 +10,70 @@
 //! median gap between neighbouring peaks (3.5 m with a single peak) and the boundaries lie
 //! half a width either side of each centre. It is computed once [`WARMUP`] moving
 //! observations have been seen and refreshed every [`WARMUP`] more. An object keeps its lane
-//! until it is within a quarter width of another lane's centre, so a lane change shows as an
-//! offset that grows past the boundary.
+//! until it has stayed within a quarter width of another lane's centre for [`SWITCH_DWELL_US`],
+//! so a lane change shows as an offset that grows past the boundary and stays there while the
+//! object settles in the new lane (position noise cannot cut it short).
 
 use super::obj::{Interner, Obj, Sym};
 use super::site::Site;
 
 /// Moving observations collected before lanes are estimated.
 pub const WARMUP: usize = 600;
+
+/// How long an object must stay within a quarter width of another lane's centre before that
+/// lane becomes its own. Switching at the first such observation made a lane change's offset
+/// beyond the boundary last only while the object moved across 0.7 m (under a second), which
+/// position noise of 0.3 m cut below the rules' debounce in a third of SUMO's lane changes.
+pub const SWITCH_DWELL_US: i64 = 1_000_000;
+
+/// An object's lane so far, and the lane it may be moving to.
+#[derive(Debug, Clone, Copy)]
+struct Home {
+    lane: u32,
+    seen_us: i64,
+    cand: u32,
+    cand_since_us: i64,
+}
+
+const NO_LANE: u32 = u32::MAX;
+
+impl Default for Home {
+    fn default() -> Self {
+        Home {
+            lane: NO_LANE,
+            seen_us: i64::MIN,
+            cand: NO_LANE,
+            cand_since_us: i64::MIN,
+        }
+    }
+}
+
+impl Home {
+    /// The lane at `ts`: `near` is the nearest lane; `inside` says whether the position is
+    /// within a quarter width of its centre; `n` is the number of lanes.
+    fn update(&mut self, ts: i64, near: usize, inside: bool, n: usize) -> usize {
+        let fresh = self.lane != NO_LANE
+            && ts.saturating_sub(self.seen_us) < 5_000_000
+            && (self.lane as usize) < n;
+        self.seen_us = ts;
+        if !fresh {
+            self.lane = near as u32;
+            self.cand = NO_LANE;
+            return near;
+        }
+        if near == self.lane as usize || !inside {
+            self.cand = NO_LANE;
+        } else if self.cand != near as u32 {
+            self.cand = near as u32;
+            self.cand_since_us = ts;
+        }
+        if self.cand != NO_LANE && ts - self.cand_since_us >= SWITCH_DWELL_US {
+            self.lane = self.cand;
+            self.cand = NO_LANE;
+        }
+        self.lane as usize
+    }
+}
 
 /// Lane state: the site's lanes, or the estimate.
 #[derive(Debug, Clone, Default)]
@@ -28,7 +84,7 @@ pub struct LaneModel {
     heading_sum: (f64, f64),
     /// Estimated road axis heading (degrees) and lane centres (m, lateral coordinate).
     estimate: Option<Estimate>,
-    home: Vec<(u32, i64)>,
+    home: Vec<Home>,
     lane_syms: Vec<Sym>,
     seen_moving: usize,
 }
@@ -146,15 +202,10 @@ impl LaneModel {
         let (near, off) = site.nearest_lane(o.lat, o.lon)?;
         let idx = o.object.0 as usize;
         if self.home.len() <= idx {
-            self.home.resize(idx + 1, (u32::MAX, i64::MIN));
+            self.home.resize(idx + 1, Home::default());
         }
-        let (h, t) = self.home[idx];
-        let keep = h != u32::MAX && o.ts_us - t < 5_000_000 && (h as usize) < site.lanes.len() && {
-            let w = site.lanes[near].width_m;
-            near == h as usize || off.abs() > 0.25 * w
-        };
-        let lane = if keep { h as usize } else { near };
-        self.home[idx] = (lane as u32, o.ts_us);
+        let inside = off.abs() <= 0.25 * site.lanes[near].width_m;
+        let lane = self.home[idx].update(o.ts_us, near, inside, site.lanes.len());
         Some((lane, off))
     }
 
@@ -162,16 +213,10 @@ impl LaneModel {
         let near = nearest(centres, l);
         let idx = obj.0 as usize;
         if self.home.len() <= idx {
-            self.home.resize(idx + 1, (u32::MAX, i64::MIN));
+            self.home.resize(idx + 1, Home::default());
         }
-        let (h, t) = self.home[idx];
-        let keep = h != u32::MAX
-            && ts - t < 5_000_000
-            && (h as usize) < centres.len()
-            && (near == h as usize || (centres[near] - l).abs() > 0.25 * width);
-        let lane = if keep { h as usize } else { near };
-        self.home[idx] = (lane as u32, ts);
-        lane
+        let inside = (centres[near] - l).abs() <= 0.25 * width;
+        self.home[idx].update(ts, near, inside, centres.len())
     }
 
     /// Half the width of the object's lane: the site's, else the estimate's, else `NaN`.
@@ -272,6 +317,32 @@ fn nearest(centres: &[f64], l: f64) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_lane_switches_after_the_object_has_settled_in_the_new_one() {
+        let mut h = Home::default();
+        // Lane 0 from the start; at 1 s the object is inside lane 1, and stays there.
+        assert_eq!(h.update(0, 0, true, 3), 0);
+        assert_eq!(
+            h.update(500_000, 1, false, 3),
+            0,
+            "nearer lane 1, not inside it"
+        );
+        assert_eq!(
+            h.update(1_000_000, 1, true, 3),
+            0,
+            "inside lane 1: the dwell starts"
+        );
+        assert_eq!(h.update(1_900_000, 1, true, 3), 0);
+        // A noisy observation outside the quarter width restarts the dwell.
+        assert_eq!(h.update(2_000_000, 1, false, 3), 0);
+        assert_eq!(h.update(2_100_000, 1, true, 3), 0);
+        assert_eq!(h.update(3_000_000, 1, true, 3), 0);
+        assert_eq!(h.update(3_100_000, 1, true, 3), 1, "1 s inside lane 1");
+        assert_eq!(h.update(3_200_000, 1, true, 3), 1);
+        // Unseen for 5 s: the nearest lane at once.
+        assert_eq!(h.update(8_200_000, 2, false, 3), 2);
+    }
 
     #[test]
     fn three_lanes_are_found_from_positions() {

@@ -1,7 +1,7 @@
 #!/usr/bin/python3
 """Converts SUMO floating-car data (written with `--fcd-output.geo`) into roadctx records.
 
-Usage: fcd2records.py FCD.xml OUT.jsonl [--start 2026-01-15T08:00:00Z]
+Usage: fcd2records.py FCD.xml OUT.jsonl [--start 2026-01-15T08:00:00Z] [--noise-m SIGMA]
 
 One JSON line per vehicle and time step, in the schema of engine/record.rs: `ts` (RFC 3339,
 the simulation time added to a fixed start so the output is reproducible), `frame` (the step
@@ -9,10 +9,16 @@ number), `object` (the SUMO vehicle id), `class` (from the vehicle type's name: 
 bus, motorbike), `lat`, `lon` (WGS84 degrees), `speed_mps`, `heading_deg` (SUMO's angle,
 degrees clockwise from north). Deliberately no `lane` and no `lateral_offset_m`: the rules
 must find them from lat/lon against the site file's lanes.
+
+SUMO's positions are exact; `--noise-m SIGMA` adds independent Gaussian noise of SIGMA
+metres east and north to every position (seeded by `--seed`, so reproducible), the way a
+tracker's positions scatter.
 """
 
 import argparse
 import json
+import math
+import random
 import xml.etree.ElementTree as ET
 from datetime import datetime, timedelta, timezone
 
@@ -31,7 +37,11 @@ def main():
     ap.add_argument("fcd")
     ap.add_argument("out")
     ap.add_argument("--start", default="2026-01-15T08:00:00Z")
+    ap.add_argument("--noise-m", type=float, default=0.0)
+    ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args()
+    rng = random.Random(a.seed)
+    m_per_deg = 6_371_000.0 * math.pi / 180.0
     start = datetime.fromisoformat(a.start.replace("Z", "+00:00")).astimezone(timezone.utc)
     n = 0
     step = 0
@@ -43,13 +53,17 @@ def main():
             ts = start + timedelta(milliseconds=round(t * 1000))
             stamp = ts.strftime("%Y-%m-%dT%H:%M:%S.") + f"{ts.microsecond // 1000:03d}Z"
             for v in el.iter("vehicle"):
+                lat, lon = float(v.get("y")), float(v.get("x"))
+                if a.noise_m > 0:
+                    lat += rng.gauss(0.0, a.noise_m) / m_per_deg
+                    lon += rng.gauss(0.0, a.noise_m) / (m_per_deg * math.cos(math.radians(lat)))
                 rec = {
                     "ts": stamp,
                     "frame": step,
                     "object": v.get("id"),
                     "class": class_of(v.get("type", "car")),
-                    "lat": float(v.get("y")),
-                    "lon": float(v.get("x")),
+                    "lat": round(lat, 8),
+                    "lon": round(lon, 8),
                     "speed_mps": float(v.get("speed")),
                     "heading_deg": float(v.get("angle")),
                 }

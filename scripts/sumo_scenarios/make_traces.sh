@@ -12,7 +12,8 @@
 #
 # Environment: ROADCTX (the roadctx binary; default target/debug/roadctx, built if missing),
 # HZ (frames per second, default 10), LC_DURATION (seconds a lane change takes, default 4),
-# SEED (SUMO's random seed, default 1), PARAMS (extra `--param name=value` for replay).
+# SEED (SUMO's random seed, default 1), NOISE_M (Gaussian position noise in metres added to
+# the records, default 0: SUMO's positions are exact), PARAMS (extra `--param name=value` for replay).
 # Needs the Debian packages `sumo` and `sumo-tools` (netconvert, sumo, and libsumo for
 # /usr/bin/python3). Nothing is fetched; the same inputs give the same traces.
 set -euo pipefail
@@ -51,7 +52,8 @@ run_scenario() {  # name edges-file routes-file end-time
     --lanechange-output "$d/lanechanges.xml" --stop-output "$d/stops.xml" \
     --no-step-log --no-warnings --duration-log.disable >/dev/null
   "$py" "$here/net2site.py" "$d/net.net.xml" "$d/site.geojson"
-  "$py" "$here/fcd2records.py" "$d/fcd.xml" "$d/records.jsonl" >/dev/null
+  "$py" "$here/fcd2records.py" "$d/fcd.xml" "$d/records.jsonl" \
+    --noise-m "${NOISE_M:-0}" --seed "$seed" >/dev/null
   # shellcheck disable=SC2086
   "$roadctx" replay --rules "$out/rules" --site "$d/site.geojson" --db "$d/db" \
     --events "$d/events.jsonl" ${PARAMS:-} "$d/records.jsonl" 2>"$d/replay.log"

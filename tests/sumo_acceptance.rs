@@ -1,0 +1,144 @@
+//! Issue 4's acceptance on traffic from a real traffic simulator: SUMO runs three
+//! geo-referenced scenarios (lane changes in moderate traffic, a vehicle stopped in its lane
+//! with a queue behind it, free flow), `scripts/sumo_scenarios/make_traces.sh` turns the
+//! floating-car data into records without `lane` or `lateral_offset_m` (the rules find both
+//! from lat/lon against the site lanes made from the SUMO network), replays the standard
+//! rules and scores the events against SUMO's lane-change and stop outputs (`score.py`).
+//! This test asserts on that score, on exact positions and with 0.3 m of position noise.
+//! Without `sumo` on PATH it says so loudly and passes.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn sumo_available() -> bool {
+    let ok = |cmd: &mut Command| cmd.output().map(|o| o.status.success()).unwrap_or(false);
+    ok(Command::new("sumo").arg("--version"))
+        && ok(Command::new("netconvert").arg("--version"))
+        && ok(Command::new("/usr/bin/python3").args(["-c", "import libsumo"]))
+}
+
+/// Runs the scenarios with `env` into a fresh folder and returns the score.
+fn score(tag: &str, env: &[(&str, &str)]) -> (PathBuf, Value) {
+    let out = std::env::temp_dir().join(format!("roadctx-sumo-{}-{tag}", std::process::id()));
+    let mut cmd = Command::new("bash");
+    cmd.arg(format!("{ROOT}/scripts/sumo_scenarios/make_traces.sh"))
+        .arg(&out)
+        .env("ROADCTX", env!("CARGO_BIN_EXE_roadctx"));
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let run = cmd.output().unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    eprintln!("{stdout}");
+    assert!(
+        run.status.success(),
+        "make_traces.sh failed: {}\n{stdout}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let text = std::fs::read_to_string(out.join("score.json")).unwrap();
+    (out, serde_json::from_str(&text).unwrap())
+}
+
+fn num(v: &Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for p in path {
+        x = &x[*p];
+    }
+    x.as_f64()
+        .unwrap_or_else(|| panic!("score.json has no number at {path:?}: {x}"))
+}
+
+fn rule_events(v: &Value, scenario: &str, rule: &str) -> f64 {
+    v[scenario]["events_by_rule"][rule].as_f64().unwrap_or(0.0)
+}
+
+/// The assertions shared by the clean and the noisy runs; `min_pr` is the floor for the
+/// lane-change precision and recall.
+fn check(v: &Value, min_pr: f64) {
+    // The scenarios are what they claim: lane changes in (a), one stop with traffic held up
+    // behind it in (b), nothing in (c).
+    assert!(num(v, &["a_lane_changes", "sumo_lane_changes"]) >= 20.0);
+    assert!(num(v, &["b_stop", "sumo_lane_changes"]) >= 10.0);
+    assert_eq!(num(v, &["b_stop", "sumo_stops"]), 1.0);
+    assert_eq!(num(v, &["c_free_flow", "sumo_lane_changes"]), 0.0);
+    assert_eq!(num(v, &["c_free_flow", "sumo_stops"]), 0.0);
+    assert!(
+        num(v, &["c_free_flow", "min_speed_mps"]) > 20.0,
+        "free flow is not free"
+    );
+
+    for s in ["a_lane_changes", "b_stop"] {
+        let p = num(v, &[s, "lane_crossing", "precision"]);
+        let r = num(v, &[s, "lane_crossing", "recall"]);
+        assert!(p >= min_pr, "{s}: lane_crossing precision {p} < {min_pr}");
+        assert!(r >= min_pr, "{s}: lane_crossing recall {r} < {min_pr}");
+    }
+
+    // The blocking stop: found, naming the stopped vehicle and its lane, while it stood.
+    let c = &v["b_stop"]["congestion"];
+    assert_eq!(
+        num(c, &["found"]),
+        1.0,
+        "the stopped vehicle was not reported: {c}"
+    );
+    assert_eq!(num(c, &["false_blocker_events"]), 0.0, "{c}");
+    let found = &c["found_list"][0];
+    assert_eq!(found["blocker"], "blocker");
+    assert_eq!(found["lane"], "e0_0");
+    let t = num(found, &["t"]);
+    let (t0, t1) = (num(found, &["stop_started"]), num(found, &["stop_ended"]));
+    // `hold` is 10 s at least 90 %: 9 s of standstill (SUMO's `started` is when the stop
+    // begins; the speed falls below 0.5 m/s a few tenths earlier) and at most a few more.
+    assert!(
+        t >= t0 + 8.0 && t <= t0 + 12.0 && t < t1,
+        "blocker event at {t} s, stop {t0}..{t1} s"
+    );
+    // SUMO holds traffic up behind it, and the event counts the vehicles behind within
+    // `queue_gap` as SUMO places them (lanes from the site may differ by one mid-change).
+    assert!(
+        !found["queue_truth"].as_array().unwrap().is_empty(),
+        "{found}"
+    );
+    let queued = num(found, &["queued_field"]);
+    let truth = num(found, &["queued_truth_within_gap"]);
+    assert!(queued >= 1.0 && (queued - truth).abs() <= 1.0, "{found}");
+
+    // Nothing congests in (a) and (c), and free flow fires nothing at all.
+    for s in ["a_lane_changes", "c_free_flow"] {
+        for r in ["stationary_blocker", "queue"] {
+            assert_eq!(rule_events(v, s, r), 0.0, "{s}: {r} fired");
+        }
+    }
+    assert_eq!(
+        num(v, &["c_free_flow", "events"]),
+        0.0,
+        "events on free flow: {}",
+        v["c_free_flow"]["events_by_rule"]
+    );
+}
+
+#[test]
+fn standard_rules_on_sumo_traces() {
+    if !sumo_available() {
+        eprintln!(
+            "*** skipped: sumo not installed (apt-get install sumo sumo-tools) ***\n\
+             *** tests/sumo_acceptance.rs checked nothing ***"
+        );
+        return;
+    }
+    // SUMO's positions are exact: precision and recall of the lane changes measure 1.0.
+    let (out, v) = score("clean", &[]);
+    check(&v, 0.95);
+    let _ = std::fs::remove_dir_all(Path::new(&out));
+    // With 0.3 m of Gaussian position noise (a tracker's scatter) they still measure 1.0;
+    // before the lane switch waited for the object to settle, recall here was 0.66.
+    let (out, v) = score("noisy", &[("NOISE_M", "0.3")]);
+    check(&v, 0.9);
+    let _ = std::fs::remove_dir_all(Path::new(&out));
+}
