@@ -90,10 +90,10 @@ fn demo_tracks(duration_s: f64) -> String {
 pub fn run(a: Args) -> anyhow::Result<i32> {
     let scene = a.dir.join("scene");
     let db = a.dir.join("store");
+    let tracks = a.dir.join("tracks.jsonl");
     if !scene.join("scene.json").exists() {
         std::fs::create_dir_all(&a.dir)
             .with_context(|| format!("creating `{}`", a.dir.display()))?;
-        let tracks = a.dir.join("tracks.jsonl");
         std::fs::write(&tracks, demo_tracks(a.frames as f64 / 10.0))?;
         eprintln!(
             "rendering the demo scene ({} frames, rain then clear) into `{}`",
@@ -106,7 +106,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             seed: 2026,
             scale: a.scale,
             siren_from_frame: None,
-            tracks: Some(tracks),
+            tracks: Some(tracks.clone()),
         };
         write_scene(&spec, &scene)?;
     }
@@ -119,6 +119,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         db: db.clone(),
         unit: "rsu-demo".into(),
         frames_out: Some(a.dir.join("annotated")),
+        truth_tracks: tracks.exists().then(|| tracks.clone()),
     };
     let s = super::run::run_scene(&run)?;
     println!(
@@ -143,7 +144,29 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         .iter()
         .filter(|t| !t.rule.starts_with("hypothesis"))
     {
-        println!("  {}", super::run::describe(t));
+        // which scripted road user each object id was, from the scene's track file
+        let truth = s.mot.as_ref().map(|m| {
+            let names: Vec<String> = t
+                .body
+                .get("objects")
+                .and_then(|o| o.as_array())
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|o| o.as_str())
+                        .map(|o| {
+                            m.identity
+                                .get(o)
+                                .map_or_else(|| format!("{o}=?"), |(g, _)| format!("{o}={g}"))
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            format!(" (truth: {})", names.join(", "))
+        });
+        println!("  {}{}", super::run::describe(t), truth.unwrap_or_default());
+    }
+    if let Some(m) = &s.mot {
+        println!("{}", super::run::describe_mot(&m.summary));
     }
     println!("scene:            {}", shown(&scene));
     println!("annotated frames: {}", shown(&s.frames_dir));

@@ -12,6 +12,9 @@ use roadctx::serve::runtime::RuntimeFactory;
 use roadctx::store::{Store, StoreConfig};
 use roadctx_fusion::detect::draw;
 use roadctx_fusion::pipeline::{Pipeline, PipelineConfig, Scene, StageTimes};
+use roadctx_fusion::track::{
+    clear_mot, scene_ground_truth, Labelled, MatchBy, MotReport, MotSummary,
+};
 
 /// Run a scene folder (the layout of `docs/scene-layout.md`) end to end.
 #[derive(clap::Args)]
@@ -30,6 +33,10 @@ pub struct Args {
     /// Folder for annotated frames (PNG); default `SCENE/annotated`.
     #[arg(long)]
     pub frames_out: Option<PathBuf>,
+    /// The scene's track file (`roadctx synth --tracks`): score the object ids against it
+    /// (CLEAR-MOT: id switches, fragmentations, MOTA, tracks covered by one id).
+    #[arg(long, value_name = "TRACKS.jsonl")]
+    pub truth_tracks: Option<PathBuf>,
 }
 
 /// What a run produced, for the demo's closing lines.
@@ -42,6 +49,8 @@ pub struct RunSummary {
     pub transitions: Vec<Transition>,
     /// Where the annotated frames are.
     pub frames_dir: PathBuf,
+    /// Object ids scored against `--truth-tracks` (IoU ≥ 0.5 in the left image).
+    pub mot: Option<MotReport>,
 }
 
 /// Loads the rules folder, leaving out `bench/` (the peer-benchmark contract rules).
@@ -78,8 +87,20 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let mut rules_ms = 0.0;
     let mut records = 0u64;
     let mut transitions = Vec::new();
+    let mut hyp: Vec<Vec<Labelled>> = Vec::with_capacity(n);
     for i in 0..n {
         let r = pipeline.frame(i)?;
+        hyp.push(
+            r.fused
+                .objects
+                .iter()
+                .map(|o| Labelled {
+                    id: o.id.clone(),
+                    bbox: o.bbox,
+                    xy_m: Some(o.position_m),
+                })
+                .collect(),
+        );
         let t = std::time::Instant::now();
         let recs = roadctx::pipeline::context_records(&r.fused, Some(&a.unit))?;
         store.put_batch(&recs)?;
@@ -129,12 +150,75 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         per(rules_ms),
         per(sum.total_ms)
     );
+    let mot = match &a.truth_tracks {
+        Some(t) => {
+            let m = score_ids(&pipeline.scene, t, hyp, MatchBy::Iou(0.5))?;
+            eprintln!("{}", describe_mot(&m.summary));
+            Some(m)
+        }
+        None => None,
+    };
     Ok(RunSummary {
         frames: n,
         records,
         transitions,
         frames_dir,
+        mot,
     })
+}
+
+/// CLEAR-MOT of the run's object ids against the scene's track file (`by`: IoU in the left
+/// image, or ground-plane distance). Labels lower than 25 px at KITTI scale or fully occluded (level 2) are "don't
+/// care": missing them is no miss, and a hypothesis on them is no false positive.
+pub fn score_ids(
+    scene: &Scene,
+    tracks: &Path,
+    hyp: Vec<Vec<Labelled>>,
+    by: MatchBy,
+) -> anyhow::Result<MotReport> {
+    let t_s: Vec<f64> = scene.manifest.frames.iter().map(|f| f.t_s).collect();
+    let gt = scene_ground_truth(&scene.dir, tracks, &t_s)?;
+    let min_h = 25.0 * f64::from(scene.manifest.image_size[0]) / 1242.0;
+    let ignore: Vec<Vec<String>> = gt
+        .iter()
+        .map(|f| {
+            f.iter()
+                .filter(|g| g.occluded >= 2 || g.bbox.y2 - g.bbox.y1 < min_h)
+                .map(|g| g.id.clone())
+                .collect()
+        })
+        .collect();
+    let frames: Vec<(Vec<Labelled>, Vec<Labelled>)> = gt
+        .into_iter()
+        .map(|f| {
+            f.into_iter()
+                .map(|g| Labelled {
+                    id: g.id,
+                    bbox: g.bbox,
+                    xy_m: Some(g.xy_m),
+                })
+                .collect()
+        })
+        .zip(hyp)
+        .collect();
+    Ok(clear_mot(&frames, &ignore, by))
+}
+
+/// One line of CLEAR-MOT numbers.
+pub fn describe_mot(m: &MotSummary) -> String {
+    format!(
+        "object ids vs the track file: {} id switches, {} fragmentations, MOTA {:.3}, {}/{} tracks covered by one id for >= 90 % of their frames, {} ids matched ({} matches, {} misses, {} false positives of {} ground-truth objects)",
+        m.id_switches,
+        m.fragmentations,
+        m.mota,
+        m.covered_90,
+        m.gt_tracks,
+        m.hypothesis_ids,
+        m.matches,
+        m.misses,
+        m.false_positives,
+        m.gt
+    )
 }
 
 fn add(sum: &mut StageTimes, t: &StageTimes) {

@@ -21,3 +21,4 @@ pub mod pipeline;
 pub mod records;
 pub mod sensors;
 pub mod synth;
+pub mod track;

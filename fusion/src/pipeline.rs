@@ -7,6 +7,8 @@
 use crate::boxes::{self, BoxXyxy, FusionInput, IouConvention, ScoredBox, Suppression, WbfParams};
 use crate::context::{self, ContextEstimate, Features, KnowledgeBase, RoadMap, Thresholds};
 use crate::decision::{self, DecisionConfig, FusedContext, FusedObject, Gps, Thermal};
+use crate::detect::background::{BackgroundModel, BackgroundParams};
+use crate::detect::edge::ShapeClassifier;
 use crate::detect::{Detection, ObjectClass};
 use crate::eval::{self, DetBox, GroundTruth, GtBox};
 use crate::gate::{self, Branch, BranchInputs, Camera, Gate, GateError};
@@ -14,6 +16,7 @@ use crate::sensors::{
     self, lidar::PointCloud, radar::PolarScan, thermal::ThermalFrame, SensorError,
 };
 use crate::synth::{self, Context, Manifest, SynthError};
+use crate::track::{Measurement, Tracker, TrackerConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -71,6 +74,23 @@ pub struct PipelineConfig {
     pub road_map: RoadMap,
     /// Predefined contexts.
     pub knowledge: KnowledgeBase,
+    /// The object tracker.
+    pub tracker: TrackerConfig,
+    /// The image detector of the camera and camera+LiDAR branches.
+    pub camera_detector: CameraDetector,
+}
+
+/// The image detector of the camera branches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraDetector {
+    /// Algorithm 2's edge detector on each frame alone (every camera branch).
+    Edge,
+    /// The fixed camera's background model ([`crate::detect::background`]) for the camera
+    /// branch, and its foreground united with the projected LiDAR returns for the
+    /// camera+LiDAR branch; the stereo branch keeps the edge detector.
+    #[default]
+    Background,
 }
 
 impl Default for PipelineConfig {
@@ -85,6 +105,8 @@ impl Default for PipelineConfig {
             thresholds: Thresholds::default(),
             road_map: RoadMap::builtin(),
             knowledge: KnowledgeBase::builtin(),
+            tracker: TrackerConfig::default(),
+            camera_detector: CameraDetector::default(),
         }
     }
 }
@@ -245,13 +267,19 @@ pub struct FrameResult {
     pub audio_rms: Option<f64>,
     /// Each selected branch's own detections (before late fusion).
     pub branch_outputs: Vec<(Branch, Vec<Detection>)>,
+    /// Accepted objects held back because their track is not yet born (seen too few times).
+    pub unborn: usize,
 }
 
-struct Track {
-    id: u64,
-    class: i64,
-    xy: [f64; 2],
-    frame: usize,
+/// An accepted object before the tracker gives it an id.
+struct Candidate {
+    class: ObjectClass,
+    bbox: BoxXyxy,
+    score: f64,
+    u: [Option<f64>; 4],
+    position: [f64; 2],
+    temp_c: Option<f64>,
+    source: String,
 }
 
 /// The pipeline over one scene, keeping the object tracks between frames.
@@ -260,9 +288,8 @@ pub struct Pipeline {
     pub scene: Scene,
     /// Settings.
     pub config: PipelineConfig,
-    tracks: Vec<Track>,
-    next_id: u64,
-    last_frame: Option<usize>,
+    tracker: Tracker,
+    background: BackgroundModel,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -272,12 +299,12 @@ fn ms(t: Instant) -> f64 {
 impl Pipeline {
     /// A pipeline over an opened scene.
     pub fn new(scene: Scene, config: PipelineConfig) -> Self {
+        let width = scene.camera.width;
         Pipeline {
             scene,
+            tracker: Tracker::new(config.tracker),
+            background: BackgroundModel::new(BackgroundParams::for_width(width)),
             config,
-            tracks: Vec::new(),
-            next_id: 1,
-            last_frame: None,
         }
     }
 
@@ -293,11 +320,6 @@ impl Pipeline {
         };
         let t_all = Instant::now();
         let mut times = StageTimes::default();
-        // going back (a replay, a benchmark loop) starts the tracks afresh
-        if self.last_frame.is_some_and(|l| i <= l) {
-            self.tracks.clear();
-        }
-        self.last_frame = Some(i);
         // read (the right camera only when a selected branch needs it: below)
         let t = Instant::now();
         let left = sensors::camera::read_image(&sc.path("image_2", i, "png"))?.to_rgb8();
@@ -362,8 +384,31 @@ impl Pipeline {
             stereo_bf: sc.stereo_bf,
         };
         let mut outs = Vec::with_capacity(selected.len());
+        let mut updated = false;
         for (b, _) in &selected {
-            outs.push(gate::run_branch(*b, &inputs)?);
+            let bg = self.config.camera_detector == CameraDetector::Background
+                && matches!(b, Branch::Camera | Branch::CameraLidar);
+            if !bg {
+                outs.push(gate::run_branch(*b, &inputs)?);
+                continue;
+            }
+            if !updated {
+                seed_background(&mut self.background, sc, i, &left)?;
+            }
+            let extra = if *b == Branch::CameraLidar {
+                lidar_marks(&cloud, &sc.camera, ground_z)
+            } else {
+                Vec::new()
+            };
+            let mut v = self
+                .background
+                .detect_with(&left, &ShapeClassifier, &extra, !updated)
+                .map_err(GateError::from)?;
+            updated = true;
+            for d in &mut v {
+                d.branch = b.name().into();
+            }
+            outs.push(v);
         }
         times.detect_ms = ms(t);
         // late fusion
@@ -373,7 +418,7 @@ impl Pipeline {
         times.fusion_ms = ms(t);
         // decision
         let t = Instant::now();
-        let fc = self.decide(
+        let (fc, unborn) = self.decide(
             i, &entry, &fused, &outs, &selected, &cloud, &radar, &thermal, gps, est,
         );
         times.decision_ms = ms(t);
@@ -389,6 +434,7 @@ impl Pipeline {
             times,
             audio_rms,
             branch_outputs: selected.iter().map(|s| s.0).zip(outs).collect(),
+            unborn,
         })
     }
 
@@ -405,7 +451,7 @@ impl Pipeline {
         thermal: &ThermalFrame,
         gps: Option<Gps>,
         est: ContextEstimate,
-    ) -> FusedContext {
+    ) -> (FusedContext, usize) {
         let sc = &self.scene;
         let cam = &sc.camera;
         let ground_z = -synth::SENSOR_HEIGHT_M;
@@ -427,7 +473,8 @@ impl Pipeline {
         let [f, cx, cy] = sc.intrinsics;
         let mut objects = Vec::new();
         let mut rejected = 0;
-        let mut used: Vec<u64> = Vec::new();
+        let mut unborn = 0usize;
+        let mut candidates: Vec<Candidate> = Vec::new();
         for d in fused {
             let b = d.bbox;
             let inside: Vec<&(f64, f64, f64, f64)> = pts
@@ -468,70 +515,62 @@ impl Pipeline {
                 continue;
             }
             let class = d.class.unwrap_or(ObjectClass::Car);
-            let cc = coarse_class(Some(class));
-            // nearest track of the same coarse class within 3 m, seen in the previous frames
-            let dt = self.scene.manifest.frame_dt_s;
-            let best = self
-                .tracks
-                .iter_mut()
-                .filter(|t| {
-                    t.class == cc && i > t.frame && i - t.frame <= 3 && !used.contains(&t.id)
-                })
-                .map(|t| {
-                    let dd = (t.xy[0] - position[0]).hypot(t.xy[1] - position[1]);
-                    (dd, t)
-                })
-                .filter(|(dd, _)| *dd < 3.0)
-                .min_by(|a, b| a.0.total_cmp(&b.0));
-            let (id, speed, heading) = match best {
-                Some((dd, t)) => {
-                    let steps = (i - t.frame) as f64;
-                    let (dx, dy) = (position[0] - t.xy[0], position[1] - t.xy[1]);
-                    let h = gps.map(|g| {
-                        let hr = g.heading_deg.to_radians();
-                        let north = dx * hr.cos() + dy * hr.sin();
-                        let east = dx * hr.sin() - dy * hr.cos();
-                        east.atan2(north).to_degrees().rem_euclid(360.0)
-                    });
-                    t.xy = position;
-                    t.frame = i;
-                    (
-                        t.id,
-                        Some(dd / (steps * dt)),
-                        if dd > 0.05 { h } else { None },
-                    )
-                }
-                None => {
-                    let id = self.next_id;
-                    self.next_id += 1;
-                    self.tracks.push(Track {
-                        id,
-                        class: cc,
-                        xy: position,
-                        frame: i,
-                    });
-                    (id, None, None)
-                }
-            };
-            used.push(id);
-            let lane = decision::lane_of(position[1]);
-            objects.push(FusedObject {
-                id: format!("obj-{id:05}"),
+            candidates.push(Candidate {
                 class,
                 bbox: b,
                 score: d.score,
                 u,
+                position,
+                temp_c,
+                source: d.branch.clone(),
+            });
+        }
+        // tracks: ids that survive missed frames; objects of tracks not yet born are held back
+        let measurements: Vec<Measurement> = candidates
+            .iter()
+            .map(|c| Measurement {
+                xy_m: c.position,
+                class: coarse_class(Some(c.class)),
+            })
+            .collect();
+        let tracked = self
+            .tracker
+            .update(i, self.scene.manifest.frame_dt_s, &measurements);
+        for (c, t) in candidates.into_iter().zip(tracked) {
+            let Some(id) = t.id else {
+                unborn += 1;
+                continue;
+            };
+            let position = t.xy_m;
+            let speed = t.velocity_mps.map(|v| v[0].hypot(v[1]));
+            let heading = t
+                .velocity_mps
+                .filter(|v| v[0].hypot(v[1]) > 0.5)
+                .and_then(|v| {
+                    gps.map(|g| {
+                        let hr = g.heading_deg.to_radians();
+                        let north = v[0] * hr.cos() + v[1] * hr.sin();
+                        let east = v[0] * hr.sin() - v[1] * hr.cos();
+                        east.atan2(north).to_degrees().rem_euclid(360.0)
+                    })
+                });
+            let lane = decision::lane_of(position[1]);
+            objects.push(FusedObject {
+                id: format!("obj-{id:05}"),
+                class: c.class,
+                bbox: c.bbox,
+                score: c.score,
+                u: c.u,
                 position_m: position,
                 lat_lon: gps.map(|g| decision::to_lat_lon(&g, position[0], position[1])),
                 speed_mps: speed,
                 heading_deg: heading,
                 lane: lane.as_ref().map(|l| l.0.clone()),
                 lateral_offset_m: lane.map(|l| l.1),
-                temp_c,
-                source: d.branch.clone(),
+                temp_c: c.temp_c,
+                source: c.source,
             });
         }
-        self.tracks.retain(|t| i.saturating_sub(t.frame) <= 3);
         let start = chrono::DateTime::parse_from_rfc3339(&self.scene.manifest.start).ok();
         let ts = start
             .map(|s| {
@@ -542,7 +581,7 @@ impl Pipeline {
             })
             .unwrap_or_default();
         let similar = self.config.knowledge.top_k(&est, objects.len(), 3);
-        FusedContext {
+        let fc = FusedContext {
             ts,
             frame: i,
             thermal: ground_c.map(|g| Thermal { ground_c: g }),
@@ -551,8 +590,54 @@ impl Pipeline {
             rejected,
             context: est,
             similar,
-        }
+        };
+        (fc, unborn)
     }
+}
+
+/// Seeds the background model when it is empty or `left` is a scene cut: frame `i` and the
+/// following frames of the same view, up to the window (the warm-up a live unit spends
+/// learning its view; on a recorded scene the frames are read ahead).
+fn seed_background(
+    model: &mut BackgroundModel,
+    sc: &Scene,
+    i: usize,
+    left: &image::RgbImage,
+) -> Result<(), PipelineError> {
+    if !model.is_cut(left) {
+        return Ok(());
+    }
+    model
+        .seed(std::slice::from_ref(left))
+        .map_err(GateError::from)?;
+    let end = (i + model.params.window).min(sc.manifest.frames.len());
+    for j in i + 1..end {
+        let img = sensors::camera::read_image(&sc.path("image_2", j, "png"))?.to_rgb8();
+        if model.is_cut(&img) {
+            break;
+        }
+        model.add(&img).map_err(GateError::from)?;
+    }
+    Ok(())
+}
+
+/// Above-ground LiDAR returns inside the road corridor (|y| < 12 m, up to 4.5 m high) as
+/// image squares `(u, v, radius)`, the radius shrinking with depth.
+fn lidar_marks(cloud: &PointCloud, camera: &Camera, ground_z: f64) -> Vec<(i64, i64, i64)> {
+    let scale = f64::from(camera.width) / 1242.0;
+    cloud
+        .xyz
+        .iter()
+        .filter_map(|p| {
+            let x = [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])];
+            if x[2] < ground_z + 0.3 || x[2] > ground_z + 4.5 || x[0] < 1.0 || x[1].abs() > 12.0 {
+                return None;
+            }
+            let (u, v, z) = camera.project(x)?;
+            let r = ((60.0 * scale / z).round() as i64).clamp(1, 6);
+            Some((u as i64, v as i64, r))
+        })
+        .collect()
 }
 
 fn site_heading(lat: f64, lon: f64, m: &Manifest) -> f64 {

@@ -4,6 +4,7 @@
 //! box fusion of several detectors lives in [`crate::boxes`]. Annotated images are drawn with
 //! [`draw`].
 
+pub mod background;
 pub mod draw;
 pub mod edge;
 #[cfg(feature = "onnx")]
