@@ -1,6 +1,7 @@
-//! Issue 4's acceptance on traffic from a real traffic simulator: SUMO runs three
+//! Issue 4's acceptance on traffic from a real traffic simulator: SUMO runs four
 //! geo-referenced scenarios (lane changes in moderate traffic, a vehicle stopped in its lane
-//! with a queue behind it, free flow), `scripts/sumo_scenarios/make_traces.sh` turns the
+//! with traffic held up behind it on two lanes, free flow, the same stop on one lane where a
+//! standing queue builds), `scripts/sumo_scenarios/make_traces.sh` turns the
 //! floating-car data into records without `lane` or `lateral_offset_m` (the rules find both
 //! from lat/lon against the site lanes made from the SUMO network), replays the standard
 //! rules and scores the events against SUMO's lane-change and stop outputs (`score.py`).
@@ -108,6 +109,19 @@ fn check(v: &Value, min_pr: f64) {
     let queued = num(found, &["queued_field"]);
     let truth = num(found, &["queued_truth_within_gap"]);
     assert!(queued >= 1.0 && (queued - truth).abs() <= 1.0, "{found}");
+
+    // On one lane nobody gets round: a standing queue. The blocker is found, every other
+    // vehicle reported as standing with vehicles behind it does stand in that queue (the
+    // rule's "b blocks c"), and every `queue` event's head stands in it.
+    let d = &v["d_stop_one_lane"]["congestion"];
+    assert_eq!(num(d, &["found"]), 1.0, "{d}");
+    assert_eq!(d["found_list"][0]["blocker"], "blocker");
+    assert_eq!(num(d, &["false_blocker_events"]), 0.0, "{d}");
+    assert!(num(d, &["queued_events"]) >= 3.0, "{d}");
+    assert!(num(d, &["queue_events"]) >= 3.0, "{d}");
+    assert_eq!(num(d, &["queue_true"]), num(d, &["queue_events"]), "{d}");
+    assert_eq!(num(v, &["d_stop_one_lane", "sumo_lane_changes"]), 0.0);
+    assert_eq!(rule_events(v, "d_stop_one_lane", "lane_crossing"), 0.0);
 
     // Nothing congests in (a) and (c), and free flow fires nothing at all.
     for s in ["a_lane_changes", "c_free_flow"] {

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 4's acceptance on SUMO traffic: builds three geo-referenced SUMO scenarios, runs them,
+# Issue 4's acceptance on SUMO traffic: builds four geo-referenced SUMO scenarios, runs them,
 # turns the floating-car data into roadctx records and the network's lanes into a site file,
 # replays the standard rules over them and scores the events against SUMO's own lane-change
 # and stop outputs.
@@ -62,4 +62,5 @@ run_scenario() {  # name edges-file routes-file end-time
 run_scenario a_lane_changes road3.edg.xml a_lane_changes.rou.xml 200
 run_scenario b_stop road2.edg.xml b_stop.rou.xml 180
 run_scenario c_free_flow road3.edg.xml c_free_flow.rou.xml 200
+run_scenario d_stop_one_lane road1.edg.xml d_stop_one_lane.rou.xml 180
 "$py" "$here/score.py" "$out" --json "$out/score.json"

@@ -1,5 +1,5 @@
 #!/usr/bin/python3
-"""Scores roadctx events against SUMO's ground truth for the three scenarios of make_traces.sh.
+"""Scores roadctx events against SUMO's ground truth for the scenarios of make_traces.sh.
 
 Usage: score.py OUT_DIR [--json SCORE.json] [--tolerance 2.0]
 
@@ -12,14 +12,15 @@ Ground truth is SUMO's own output, never the rules' inputs:
 * the blocking stop: `--stop-output` (`<stopinfo id lane pos started ended>`). A
   `stationary_blocker` event is a true blocker when it names the stopped vehicle and starts
   during the stop. Events naming another vehicle are split into `queued` (that vehicle was
-  itself standing in the stopped vehicle's lane, upstream of it, during the stop: the rule's
-  documented "b blocks c" case) and false. The queue behind the blocker (vehicles held up,
+  itself standing in the stopped vehicle's lane, upstream of it, during the stop or while
+  its queue discharges, up to 60 s after: the rule's documented "b blocks c" case) and
+  false. The queue behind the blocker (vehicles held up,
   slower than 5 m/s, in its lane within 20 m of the one ahead, chained back from the
   blocker, by SUMO's lane and position) is listed from the FCD at the event's start; the event's `queued` count is
   compared with SUMO's count of vehicles behind the blocker in its lane within
   `queue_gap` = 15 m (moving or not, as the rule counts them).
   A `queue` event is true when its head stands in the stop's lane upstream of the stop
-  during it.
+  during it or its discharge.
 * free flow: every event of every standard rule is a false event.
 """
 
@@ -31,13 +32,15 @@ import xml.etree.ElementTree as ET
 from datetime import datetime, timezone
 
 START = datetime(2026, 1, 15, 8, 0, 0, tzinfo=timezone.utc).timestamp()
-SCENARIOS = ("a_lane_changes", "b_stop", "c_free_flow")
+SCENARIOS = ("a_lane_changes", "b_stop", "c_free_flow", "d_stop_one_lane")
 STANDSTILL_MPS = 0.5
 QUEUE_GAP_M = 15.0
 # the queue SUMO shows behind a blocker: held up (slower than HELD_MPS) and each vehicle
 # within CHAIN_GAP_M (front to front) of the one ahead of it
 HELD_MPS = 5.0
 CHAIN_GAP_M = 20.0
+# how long after a stop its queue may still stand
+DISCHARGE_S = 60.0
 
 
 def load_events(path):
@@ -116,9 +119,12 @@ def queue_behind(tracks, stop, t):
 
 
 def in_queue(tracks, stop, veh, t):
+    """Whether `veh` stands (SUMO speed below the standstill) in the stop's lane upstream of
+    it at `t`, during the stop or the discharge of the queue it left (the back of a queue
+    stands on after the blocker leaves, until the start-up wave reaches it)."""
     s = at(tracks, veh, t)
     return bool(s and s[0] == stop["lane"] and s[1] <= stop["pos"] and s[2] < STANDSTILL_MPS
-                and stop["started"] <= t <= stop["ended"])
+                and stop["started"] <= t <= stop["ended"] + DISCHARGE_S)
 
 
 def score_stops(events, stops, tracks):
