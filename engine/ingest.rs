@@ -107,9 +107,14 @@ pub enum IngestError {
         /// The I/O error.
         reason: String,
     },
-    /// The store refused a batch.
-    #[error(transparent)]
-    Write(#[from] WriteError),
+    /// The store refused a batch (disk full, I/O error); what was flushed before stays.
+    #[error("cannot write to store `{}`: {reason}", path.display())]
+    Write {
+        /// The store folder.
+        path: std::path::PathBuf,
+        /// What the store said.
+        reason: WriteError,
+    },
 }
 
 /// Opens a source: `-` is stdin, a `.gz` name (or gzip magic bytes) is decompressed.
@@ -355,7 +360,12 @@ fn write(
     batch: &mut Vec<NewRecord>,
     summary: &mut IngestSummary,
 ) -> Result<(), IngestError> {
-    let stats = store.put_batch(batch)?;
+    let stats = store
+        .put_batch(batch)
+        .map_err(|reason| IngestError::Write {
+            path: store.path().to_path_buf(),
+            reason,
+        })?;
     summary.accepted += batch.len() as u64;
     summary.duplicates += stats.duplicates;
     batch.clear();

@@ -87,7 +87,7 @@ fn broker(dir: &Path) -> Option<Broker> {
 
 /// Record `j` of frame `i`; objects are unique, one in three is slow (below the rule's 1 m/s).
 fn record(i: usize, j: usize) -> (String, bool) {
-    let slow = (i * PER_FRAME + j) % 3 == 0;
+    let slow = (i * PER_FRAME + j).is_multiple_of(3);
     let t = i as u64 * 100; // 10 Hz frames
     let line = format!(
         r#"{{"ts":"2026-01-15T{:02}:{:02}:{:02}.{:03}Z","object":"o{i}-{j}","class":"car","lat":48.1375,"lon":11.5755,"speed_mps":{},"source":"rsu-c"}}"#,

@@ -554,7 +554,8 @@ fn flush(
                 m.rejected
                     .fetch_add(records.len() as u64, Ordering::Relaxed);
                 eprintln!(
-                    "roadctx serve: store write failed, {} record(s) not accepted: {e}",
+                    "roadctx serve: cannot write to store `{}`, {} record(s) not accepted: {e}",
+                    store.path().display(),
                     records.len()
                 );
                 if let Ok(mut g) = shared.last_store_error.lock() {

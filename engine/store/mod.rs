@@ -31,6 +31,7 @@ pub mod naive;
 use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 use std::hash::BuildHasherDefault;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use block::{
@@ -174,6 +175,21 @@ pub struct StoredRecord {
 }
 
 impl StoredRecord {
+    /// The object id (accessor kept for the callers of the block-sharing version).
+    pub fn object(&self) -> &str {
+        &self.object
+    }
+
+    /// The object class.
+    pub fn class(&self) -> &str {
+        &self.class
+    }
+
+    /// The JSON line exactly as ingested.
+    pub fn line(&self) -> &str {
+        &self.line
+    }
+
     /// Parses the stored line into a full typed record.
     pub fn record(&self) -> Result<crate::record::Record, crate::record::RecordError> {
         crate::record::Record::from_line(&self.line)
@@ -258,6 +274,8 @@ pub struct Store {
     bucket_us: i64,
     /// Fingerprints of the records of recently written buckets; also the writer lock.
     recent: Arc<Mutex<Recent>>,
+    /// Set once a write failed and a handle was leaked (see [`Store::failed`]).
+    leaked: Arc<AtomicBool>,
 }
 
 impl std::fmt::Debug for Store {
@@ -277,7 +295,7 @@ fn db_err(path: &Path, e: sled::Error) -> OpenError {
     let reason = if is_lock_error(&e) {
         "it is in use by another roadctx process (the store is locked)".to_string()
     } else {
-        e.to_string()
+        sled_reason(&e)
     };
     OpenError::Db {
         path: path.to_path_buf(),
@@ -285,15 +303,51 @@ fn db_err(path: &Path, e: sled::Error) -> OpenError {
     }
 }
 
+/// The text of a sled error; an I/O error as the OS words it, e.g.
+/// `no space left on device (os error 28)`, never a debug dump.
+fn sled_reason(e: &sled::Error) -> String {
+    let s = match e {
+        // sled rewraps OS errors as text of their debug form (`Os { code: 28, .. }`)
+        sled::Error::Io(io) => match io.raw_os_error().or_else(|| os_code(&io.to_string())) {
+            Some(code) => std::io::Error::from_raw_os_error(code).to_string(),
+            None => io.to_string(),
+        },
+        other => other.to_string(),
+    };
+    let mut c = s.chars();
+    match c.next() {
+        Some(f) => f.to_lowercase().chain(c).collect(),
+        None => s,
+    }
+}
+
+/// The OS error number inside the debug text of an `std::io::Error`, if any.
+fn os_code(text: &str) -> Option<i32> {
+    let rest = &text[text.find("code: ")? + 6..];
+    let end = rest.find(|c: char| !c.is_ascii_digit()).unwrap_or(rest.len());
+    rest[..end].parse().ok()
+}
+
 fn w(e: sled::Error) -> WriteError {
-    WriteError::Db(e.to_string())
+    WriteError::Db(sled_reason(&e))
 }
 
 fn q(e: sled::Error) -> QueryError {
-    QueryError::Db(e.to_string())
+    QueryError::Db(sled_reason(&e))
 }
 
 impl Store {
+    /// A write or flush failed (disk full, I/O error). sled 0.34 then never completes the
+    /// flush it runs when its last handle is dropped (it waits forever on the failed write),
+    /// so one handle is leaked on purpose, once: the store is never dropped and the process
+    /// can still report the error and exit. Everything acknowledged was flushed before.
+    fn failed(&self, e: sled::Error) -> WriteError {
+        if !self.leaked.swap(true, Ordering::SeqCst) {
+            std::mem::forget(self.clone());
+        }
+        w(e)
+    }
+
     /// Opens (or creates) the store at `path`.
     pub fn open(path: impl AsRef<Path>, config: &StoreConfig) -> Result<Store, OpenError> {
         let path = path.as_ref();
@@ -367,6 +421,7 @@ impl Store {
             path: path.to_path_buf(),
             bucket_us,
             recent: Arc::default(),
+            leaked: Arc::default(),
         })
     }
 
@@ -468,9 +523,9 @@ impl Store {
             let b = self.counter(K_BYTES).map_err(w)? + bytes;
             batch.insert(K_RECORDS, &recs.to_be_bytes());
             batch.insert(K_BYTES, &b.to_be_bytes());
-            self.data.apply_batch(batch).map_err(w)?;
+            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
         }
-        self.db.flush().map_err(w)?;
+        self.db.flush().map_err(|e| self.failed(e))?;
         for (bucket, fp, id, pos) in fresh_prints {
             recent.add(bucket, fp, id, pos);
         }
@@ -708,8 +763,8 @@ impl Store {
             let b = self.counter(K_BYTES).map_err(w)?.saturating_sub(bytes);
             batch.insert(K_RECORDS, &recs.to_be_bytes());
             batch.insert(K_BYTES, &b.to_be_bytes());
-            self.data.apply_batch(batch).map_err(w)?;
-            self.db.flush().map_err(w)?;
+            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+            self.db.flush().map_err(|e| self.failed(e))?;
         }
         Ok(stats)
     }
@@ -741,8 +796,8 @@ impl Store {
             batch.insert(event_key(*ts_us, id), body.as_slice());
             batch.insert(id_key(id), &ts_us.to_be_bytes());
         }
-        self.events.apply_batch(batch).map_err(w)?;
-        self.db.flush().map_err(w)?;
+        self.events.apply_batch(batch).map_err(|e| self.failed(e))?;
+        self.db.flush().map_err(|e| self.failed(e))?;
         Ok(())
     }
 
@@ -784,7 +839,7 @@ impl Store {
 
     /// Flushes everything written so far (used on shutdown).
     pub fn flush(&self) -> Result<(), WriteError> {
-        self.db.flush().map(|_| ()).map_err(w)
+        self.db.flush().map(|_| ()).map_err(|e| self.failed(e))
     }
 }
 

@@ -1,9 +1,8 @@
-//! Fuzz the KITTI label parser: errors, never panics.
+//! libFuzzer target `kitti_label`: the body is `checks::kitti_label` (shared with `tests/fuzz_regressions.rs`).
+//! Run: `scripts/fuzz_all.sh` or `cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run kitti_label`.
 #![no_main]
-use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| {
-    if let Ok(text) = std::str::from_utf8(data) {
-        let _ = roadctx_fusion::sensors::kitti::parse_labels(text, std::path::Path::new("fuzz"));
-    }
-});
+#[path = "../checks.rs"]
+mod checks;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| checks::kitti_label(data));

@@ -1,10 +1,8 @@
-//! Fuzz the NMEA reader: any bytes parse to a log (bad lines counted), never a panic.
+//! libFuzzer target `nmea`: the body is `checks::nmea` (shared with `tests/fuzz_regressions.rs`).
+//! Run: `scripts/fuzz_all.sh` or `cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run nmea`.
 #![no_main]
-use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| {
-    let log = roadctx_fusion::sensors::nmea::parse_nmea(data);
-    let (g, r, v) = log.counts();
-    assert_eq!(g + r + v, log.sentences.len());
-    let _ = log.fixes();
-});
+#[path = "../checks.rs"]
+mod checks;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| checks::nmea(data));

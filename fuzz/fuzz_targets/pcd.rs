@@ -1,7 +1,8 @@
-//! Fuzz the PCD parser (ascii and binary): errors, never panics, never a huge allocation.
+//! libFuzzer target `pcd`: the body is `checks::pcd` (shared with `tests/fuzz_regressions.rs`).
+//! Run: `scripts/fuzz_all.sh` or `cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run pcd`.
 #![no_main]
-use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| {
-    let _ = roadctx_fusion::sensors::lidar::parse_pcd(data, std::path::Path::new("fuzz"));
-});
+#[path = "../checks.rs"]
+mod checks;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| checks::pcd(data));

@@ -1,0 +1,218 @@
+//! The fuzz targets' bodies, one function per parser of outside input, shared by the libFuzzer
+//! binaries in `fuzz/fuzz_targets/` and by `tests/fuzz_regressions.rs`, which replays the kept
+//! corpora (`tests/fixtures/fuzz/<target>/`) through the very same functions on stable Rust.
+//!
+//! Each function takes any bytes; it panics only when an invariant breaks (a parser panicking,
+//! two readers of one format disagreeing, an error without a message). Nothing here needs
+//! libFuzzer.
+#![allow(dead_code, clippy::panic)]
+
+use std::io::Cursor;
+use std::path::Path;
+
+/// A target's body.
+pub type Body = fn(&[u8]);
+
+/// Every target: its name (the folder of its corpus) and its body.
+pub const TARGETS: &[(&str, Body)] = &[
+    ("record_line", record_line),
+    ("model_config", model_config),
+    ("site_geojson", site_geojson),
+    ("rule_parser", rule_parser),
+    ("nmea", nmea),
+    ("kitti_calib", kitti_calib),
+    ("kitti_label", kitti_label),
+    ("pcd", pcd),
+];
+
+fn no_empty_message(what: &str, e: &dyn std::fmt::Display) {
+    let m = e.to_string();
+    if m.trim().is_empty() {
+        panic!("{what}: an error with an empty message");
+    }
+}
+
+/// The record JSONL path as `roadctx ingest` and `roadctx serve` read it: the bounded line
+/// reader over the bytes, then per line the store's key-field check, the full record parse and
+/// the rule runtime's projected parse. They must agree: a full record implies valid key fields
+/// with the same time, and the runtime reads the same time and position from any line the
+/// store accepts.
+pub fn record_line(data: &[u8]) {
+    use roadctx::record::{KeyFields, Record, MAX_RECORD_BYTES};
+    use roadctx::runtime::{FrameContext, Interner};
+    let mut lines = roadctx::ingest::Lines::new(Cursor::new(data));
+    let mut seen = 0u64;
+    loop {
+        let line = match lines.next_line() {
+            Ok(Some(l)) => l,
+            Ok(None) => break,
+            Err(e) => panic!("an in-memory reader failed: {e}"),
+        };
+        seen += 1;
+        let text = match line {
+            Ok(t) => t,
+            Err(e) => {
+                no_empty_message("line reader", &e);
+                continue;
+            }
+        };
+        if text.len() > MAX_RECORD_BYTES + 2 {
+            panic!("a line of {} bytes passed the size limit", text.len());
+        }
+        let key = KeyFields::parse(text);
+        let full = Record::from_line(text);
+        let mut syms = Interner::default();
+        let mut ctx = FrameContext::default();
+        let obj = roadctx::runtime::obj::parse_obj(text, &mut syms, &mut ctx);
+        if let Err(e) = &key {
+            no_empty_message("key fields", e);
+        }
+        if let Err(e) = &full {
+            no_empty_message("record", e);
+        }
+        if let Err(e) = &obj {
+            no_empty_message("runtime parse", e);
+        }
+        if let Ok(r) = &full {
+            let Ok(k) = &key else {
+                panic!("a full record without valid key fields: {text}");
+            };
+            if k.ts != r.ts || k.object != r.object || k.class != r.class {
+                panic!("key fields and record differ: {text}");
+            }
+            // A record that the store accepts serialises and parses back to itself.
+            let back = match serde_json::to_string(r) {
+                Ok(s) => s,
+                Err(e) => panic!("an accepted record does not serialise: {e}: {text}"),
+            };
+            if let Err(e) = Record::from_line(&back) {
+                panic!("an accepted record, written out, is refused: {e}: {back}");
+            }
+        }
+        if let (Ok(k), Ok(o)) = (&key, &obj) {
+            if k.ts_us != o.ts_us {
+                panic!(
+                    "store and runtime read different times ({} vs {} µs): {text}",
+                    k.ts_us, o.ts_us
+                );
+            }
+            if k.lat.to_bits() != o.lat.to_bits() || k.lon.to_bits() != o.lon.to_bits() {
+                panic!("store and runtime read different positions: {text}");
+            }
+        }
+    }
+    if seen != lines.line_no {
+        panic!("line count {} but {seen} lines returned", lines.line_no);
+    }
+    if lines.bytes_read != data.len() as u64 {
+        panic!(
+            "read {} bytes of {} (a line was lost)",
+            lines.bytes_read,
+            data.len()
+        );
+    }
+}
+
+/// A detector's model configuration (the JSON beside an `.onnx` file): an error naming the
+/// file, or a config whose checked invariants hold.
+pub fn model_config(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    match roadctx_fusion::detect::onnx::ModelConfig::parse(text, Path::new("fuzz.json")) {
+        Ok(c) => {
+            if c.classes.is_empty() {
+                panic!("a config with no classes was accepted: {text}");
+            }
+        }
+        Err(e) => {
+            let m = e.to_string();
+            if !m.contains("fuzz.json") {
+                panic!("a config error does not name the file: {m}");
+            }
+        }
+    }
+}
+
+/// The site file (GeoJSON lanes and zones); every query on a parsed site stays finite-safe.
+pub fn site_geojson(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    match roadctx::runtime::Site::parse("fuzz.geojson", text) {
+        Ok(site) => {
+            for (lat, lon) in [
+                (48.1375, 11.5755),
+                (0.0, 0.0),
+                (-89.9, 179.9),
+                (90.0, -180.0),
+            ] {
+                let _ = site.project(lat, lon);
+                if let Some((lane, _)) = site.nearest_lane(lat, lon) {
+                    let _ = site.offset_from(lane, lat, lon);
+                }
+                for z in 0..4 {
+                    if site.zone_index(&format!("z{z}")).is_some() {
+                        let _ = site.inside(z, lat, lon);
+                    }
+                }
+            }
+        }
+        Err(e) => {
+            let m = e.to_string();
+            if !m.contains("fuzz.geojson") {
+                panic!("a site error does not name the file: {m}");
+            }
+        }
+    }
+}
+
+/// Rule-file text: parse never panics; when it parses, `fmt` output parses to the same tree,
+/// and the checker does not panic.
+pub fn rule_parser(data: &[u8]) {
+    let Ok(src) = std::str::from_utf8(data) else {
+        return;
+    };
+    let Ok(file) = roadctx_grammar::parse_str("fuzz.rules", src) else {
+        return;
+    };
+    let text = roadctx_grammar::format_file(&file);
+    match roadctx_grammar::parse_str("fuzz.rules", &text) {
+        Ok(again) => {
+            if again.items != file.items {
+                panic!("fmt changed the tree:\n{text}");
+            }
+        }
+        Err(d) => panic!("fmt output does not parse:\n{d}\n{text}"),
+    }
+    let _ = roadctx_grammar::check_str("fuzz.rules", src);
+}
+
+/// NMEA: any bytes parse to a log (bad lines counted), never a panic.
+pub fn nmea(data: &[u8]) {
+    let log = roadctx_fusion::sensors::nmea::parse_nmea(data);
+    let (g, r, v) = log.counts();
+    if g + r + v != log.sentences.len() {
+        panic!("sentence counts do not add up");
+    }
+    let _ = log.fixes();
+}
+
+/// KITTI calibration text.
+pub fn kitti_calib(data: &[u8]) {
+    if let Ok(text) = std::str::from_utf8(data) {
+        let _ = roadctx_fusion::sensors::kitti::parse_calib(text, Path::new("fuzz"));
+    }
+}
+
+/// KITTI label text.
+pub fn kitti_label(data: &[u8]) {
+    if let Ok(text) = std::str::from_utf8(data) {
+        let _ = roadctx_fusion::sensors::kitti::parse_labels(text, Path::new("fuzz"));
+    }
+}
+
+/// PCD point clouds (ascii and binary).
+pub fn pcd(data: &[u8]) {
+    let _ = roadctx_fusion::sensors::lidar::parse_pcd(data, Path::new("fuzz"));
+}
