@@ -407,6 +407,47 @@ impl KnowledgeBase {
             + 0.2 * (1.0 - (a.objects as f64 - objects as f64).abs() / m)
     }
 
+    /// Similarity in [0, 1] to a partial description: [`KnowledgeBase::similarity`]'s terms
+    /// for the attributes `q` names, divided by their weights' sum (0 when it names none).
+    pub fn similarity_to(a: &KbContext, q: &ContextQuery) -> f64 {
+        let eq = |b: bool| if b { 1.0 } else { 0.0 };
+        let (mut s, mut w) = (0.0, 0.0);
+        if let Some(r) = q.road {
+            s += 0.3 * eq(a.road == r);
+            w += 0.3;
+        }
+        if let Some(x) = q.weather {
+            s += 0.3 * eq(a.weather == x);
+            w += 0.3;
+        }
+        if let Some(l) = q.light {
+            s += 0.2 * eq(a.light == l);
+            w += 0.2;
+        }
+        if let Some(n) = q.objects {
+            let m = a.objects.max(n).max(1) as f64;
+            s += 0.2 * (1.0 - (a.objects as f64 - n as f64).abs() / m);
+            w += 0.2;
+        }
+        if w > 0.0 {
+            s / w
+        } else {
+            0.0
+        }
+    }
+
+    /// The `k` predefined contexts most similar to `q`, best first (ties in base order).
+    pub fn top_k_query(&self, q: &ContextQuery, k: usize) -> Vec<(String, f64)> {
+        let mut v: Vec<(String, f64)> = self
+            .contexts
+            .iter()
+            .map(|c| (c.name.clone(), Self::similarity_to(c, q)))
+            .collect();
+        v.sort_by(|a, b| b.1.total_cmp(&a.1));
+        v.truncate(k);
+        v
+    }
+
     /// The `k` most similar predefined contexts with their similarity, best first (ties in
     /// base order).
     pub fn top_k(&self, est: &ContextEstimate, objects: usize, k: usize) -> Vec<(String, f64)> {
@@ -418,6 +459,136 @@ impl KnowledgeBase {
         v.sort_by(|a, b| b.1.total_cmp(&a.1));
         v.truncate(k);
         v
+    }
+}
+
+/// A context to compare with the knowledge base; an attribute left `None` takes no part.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct ContextQuery {
+    /// Location type.
+    pub road: Option<Road>,
+    /// Weather.
+    pub weather: Option<Weather>,
+    /// Light.
+    pub light: Option<Light>,
+    /// Road users in view.
+    pub objects: Option<usize>,
+}
+
+/// A context description that does not parse.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ContextQueryError {
+    /// A `key=value` pair has an unknown key.
+    #[error("unknown key `{key}` at offset {offset}; expected weather, light, location (or road) or objects")]
+    Key {
+        /// The key.
+        key: String,
+        /// Byte offset of the pair in the description.
+        offset: usize,
+    },
+    /// A value is not one the key takes.
+    #[error("`{key}={value}` at offset {offset}: expected {expected}")]
+    Value {
+        /// The key.
+        key: String,
+        /// The value.
+        value: String,
+        /// Byte offset of the pair in the description.
+        offset: usize,
+        /// What the key takes.
+        expected: &'static str,
+    },
+    /// A part is not `key=value`, or nothing is given.
+    #[error("`{part}` at offset {offset}: expected key=value, e.g. `weather=rain,light=night,location=urban`")]
+    Syntax {
+        /// The part.
+        part: String,
+        /// Byte offset of the part.
+        offset: usize,
+    },
+}
+
+impl ContextQuery {
+    /// The estimate's three attributes and an object count.
+    pub fn from_estimate(est: &ContextEstimate, objects: usize) -> Self {
+        ContextQuery {
+            road: Some(est.road),
+            weather: Some(est.weather),
+            light: Some(est.light),
+            objects: Some(objects),
+        }
+    }
+
+    /// Parses `weather=rain,light=night,location=urban[,objects=5]` (any subset, any order,
+    /// case-insensitive values; `road` is a synonym of `location`, `city` of `urban`).
+    pub fn parse(s: &str) -> Result<Self, ContextQueryError> {
+        let mut q = ContextQuery::default();
+        let mut offset = 0;
+        let mut any = false;
+        for part in s.split(',') {
+            let here = offset;
+            offset += part.len() + 1;
+            let t = part.trim();
+            if t.is_empty() {
+                continue;
+            }
+            let Some((k, v)) = t.split_once('=') else {
+                return Err(ContextQueryError::Syntax {
+                    part: t.to_string(),
+                    offset: here,
+                });
+            };
+            let (k, v) = (k.trim().to_ascii_lowercase(), v.trim().to_ascii_lowercase());
+            let bad = |expected: &'static str| ContextQueryError::Value {
+                key: k.clone(),
+                value: v.clone(),
+                offset: here,
+                expected,
+            };
+            match k.as_str() {
+                "weather" => {
+                    q.weather = Some(match v.as_str() {
+                        "clear" | "dry" => Weather::Clear,
+                        "rain" => Weather::Rain,
+                        "fog" => Weather::Fog,
+                        "snow" => Weather::Snow,
+                        _ => return Err(bad("clear, rain, fog or snow")),
+                    })
+                }
+                "light" => {
+                    q.light = Some(match v.as_str() {
+                        "day" => Light::Day,
+                        "night" => Light::Night,
+                        _ => return Err(bad("day or night")),
+                    })
+                }
+                "location" | "road" => {
+                    q.road = Some(match v.as_str() {
+                        "highway" | "rural" => Road::Highway,
+                        "urban" | "city" => Road::Urban,
+                        _ => return Err(bad("highway or urban")),
+                    })
+                }
+                "objects" => {
+                    q.objects = Some(v.parse().map_err(|_| bad("a whole number of road users"))?)
+                }
+                _ => {
+                    return Err(ContextQueryError::Key {
+                        key: k.clone(),
+                        offset: here,
+                    })
+                }
+            }
+            any = true;
+        }
+        if !any {
+            return Err(ContextQueryError::Syntax {
+                part: s.to_string(),
+                offset: 0,
+            });
+        }
+        Ok(q)
     }
 }
 
@@ -453,6 +624,40 @@ mod tests {
             ..e2
         };
         assert_eq!(e3.label(), Context::Urban);
+    }
+
+    #[test]
+    fn a_partial_query_ranks_by_the_attributes_it_names() {
+        let kb = KnowledgeBase::builtin();
+        let q = ContextQuery::parse("weather=Rain, light=night,location=urban").unwrap();
+        let top = kb.top_k_query(&q, 3);
+        assert_eq!(top.len(), 3);
+        // both object densities match the three named attributes exactly
+        assert!(top[0].0.starts_with("urban-rain-night-"), "{top:?}");
+        assert!(top[1].0.starts_with("urban-rain-night-"), "{top:?}");
+        assert!((top[0].1 - 1.0).abs() < 1e-12);
+        // the third differs in light only: (0.3 + 0.3) / 0.8
+        assert!((top[2].1 - 0.75).abs() < 1e-12, "{top:?}");
+        // with every attribute named it is the estimate's similarity
+        let e = ContextEstimate {
+            weather: Weather::Snow,
+            weather_conf: 0.7,
+            light: Light::Day,
+            light_conf: 0.9,
+            road: Road::Highway,
+            road_conf: 0.8,
+        };
+        let full = ContextQuery::from_estimate(&e, 5);
+        for c in &kb.contexts {
+            let a = KnowledgeBase::similarity(c, &e, 5);
+            assert!((KnowledgeBase::similarity_to(c, &full) - a).abs() < 1e-12);
+        }
+        let err = ContextQuery::parse("weather=rain,ligth=night").unwrap_err();
+        assert!(err.to_string().contains("`ligth` at offset 13"), "{err}");
+        let err = ContextQuery::parse("weather=hail").unwrap_err();
+        assert!(err.to_string().contains("`weather=hail`"), "{err}");
+        assert!(ContextQuery::parse(" , ").is_err());
+        assert!(ContextQuery::parse("rain").is_err());
     }
 
     #[test]

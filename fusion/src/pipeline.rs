@@ -16,7 +16,7 @@ use crate::sensors::{
     self, lidar::PointCloud, radar::PolarScan, thermal::ThermalFrame, SensorError,
 };
 use crate::synth::{self, Context, Manifest, SynthError};
-use crate::track::{Measurement, Tracker, TrackerConfig};
+use crate::track::{merge_nearby, LaneKeeper, Measurement, Tracker, TrackerConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -86,9 +86,10 @@ pub struct PipelineConfig {
 pub enum CameraDetector {
     /// Algorithm 2's edge detector on each frame alone (every camera branch).
     Edge,
-    /// The fixed camera's background model ([`crate::detect::background`]) for the camera
-    /// branch, and its foreground united with the projected LiDAR returns for the
-    /// camera+LiDAR branch; the stereo branch keeps the edge detector.
+    /// The fixed camera's background model ([`crate::detect::background`]): on the left
+    /// image for the camera branch, its foreground united with the projected LiDAR returns
+    /// for the camera+LiDAR branch, and a second model on the fused stereo images for the
+    /// stereo branch.
     #[default]
     Background,
 }
@@ -289,7 +290,9 @@ pub struct Pipeline {
     /// Settings.
     pub config: PipelineConfig,
     tracker: Tracker,
+    lanes: LaneKeeper,
     background: BackgroundModel,
+    background_stereo: BackgroundModel,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -303,7 +306,9 @@ impl Pipeline {
         Pipeline {
             scene,
             tracker: Tracker::new(config.tracker),
+            lanes: LaneKeeper::new(),
             background: BackgroundModel::new(BackgroundParams::for_width(width)),
+            background_stereo: BackgroundModel::new(BackgroundParams::for_width(width)),
             config,
         }
     }
@@ -386,9 +391,28 @@ impl Pipeline {
         let mut outs = Vec::with_capacity(selected.len());
         let mut updated = false;
         for (b, _) in &selected {
-            let bg = self.config.camera_detector == CameraDetector::Background
-                && matches!(b, Branch::Camera | Branch::CameraLidar);
-            if !bg {
+            let bg = self.config.camera_detector == CameraDetector::Background;
+            if bg && *b == Branch::Stereo {
+                let Some(r) = right.as_ref() else {
+                    return Err(GateError::MissingInput {
+                        branch: *b,
+                        input: "right camera",
+                    }
+                    .into());
+                };
+                let fused = gate::fuse_stereo(&left, r, sc.stereo_bf);
+                seed_stereo_background(&mut self.background_stereo, sc, i, &fused)?;
+                let mut v = self
+                    .background_stereo
+                    .detect_with(&fused, &ShapeClassifier, &[], true)
+                    .map_err(GateError::from)?;
+                for d in &mut v {
+                    d.branch = b.name().into();
+                }
+                outs.push(v);
+                continue;
+            }
+            if !(bg && matches!(b, Branch::Camera | Branch::CameraLidar)) {
                 outs.push(gate::run_branch(*b, &inputs)?);
                 continue;
             }
@@ -525,6 +549,25 @@ impl Pipeline {
                 source: d.branch.clone(),
             });
         }
+        // one candidate per road user on one spot: the best-supported by LiDAR, then score
+        let all: Vec<Measurement> = candidates
+            .iter()
+            .map(|c| Measurement {
+                xy_m: c.position,
+                class: coarse_class(Some(c.class)),
+            })
+            .collect();
+        let scores: Vec<f64> = candidates
+            .iter()
+            .map(|c| c.u[1].unwrap_or(0.0) + c.score)
+            .collect();
+        let keep = merge_nearby(&all, &scores, self.config.tracker.merge_m);
+        let candidates: Vec<Candidate> = candidates
+            .into_iter()
+            .enumerate()
+            .filter(|(k, _)| keep.binary_search(k).is_ok())
+            .map(|(_, c)| c)
+            .collect();
         // tracks: ids that survive missed frames; objects of tracks not yet born are held back
         let measurements: Vec<Measurement> = candidates
             .iter()
@@ -533,6 +576,9 @@ impl Pipeline {
                 class: coarse_class(Some(c.class)),
             })
             .collect();
+        if self.tracker.last_frame().is_some_and(|l| i <= l) {
+            self.lanes.reset();
+        }
         let tracked = self
             .tracker
             .update(i, self.scene.manifest.frame_dt_s, &measurements);
@@ -554,7 +600,9 @@ impl Pipeline {
                         east.atan2(north).to_degrees().rem_euclid(360.0)
                     })
                 });
-            let lane = decision::lane_of(position[1]);
+            let lane = self
+                .lanes
+                .assign(id, position[1], entry.t_s, self.config.tracker.lane_settle_s);
             objects.push(FusedObject {
                 id: format!("obj-{id:05}"),
                 class: c.class,
@@ -617,6 +665,32 @@ fn seed_background(
             break;
         }
         model.add(&img).map_err(GateError::from)?;
+    }
+    Ok(())
+}
+
+/// As [`seed_background`] for the stereo branch's model, on the fused stereo images.
+fn seed_stereo_background(
+    model: &mut BackgroundModel,
+    sc: &Scene,
+    i: usize,
+    fused: &image::RgbImage,
+) -> Result<(), PipelineError> {
+    if !model.is_cut(fused) {
+        return Ok(());
+    }
+    model
+        .seed(std::slice::from_ref(fused))
+        .map_err(GateError::from)?;
+    let end = (i + model.params.window).min(sc.manifest.frames.len());
+    for j in i + 1..end {
+        let l = sensors::camera::read_image(&sc.path("image_2", j, "png"))?.to_rgb8();
+        let r = sensors::camera::read_image(&sc.path("image_3", j, "png"))?.to_rgb8();
+        let f = gate::fuse_stereo(&l, &r, sc.stereo_bf);
+        if model.is_cut(&f) {
+            break;
+        }
+        model.add(&f).map_err(GateError::from)?;
     }
     Ok(())
 }

@@ -28,6 +28,10 @@ pub struct TrackerConfig {
     pub alpha: f64,
     /// Velocity gain of the alpha–beta filter, in [0, 1].
     pub beta: f64,
+    /// Measurements of one class closer than this are one road user ([`merge_nearby`]).
+    pub merge_m: f64,
+    /// Seconds in a new lane before a track's lane switches ([`LaneKeeper`]).
+    pub lane_settle_s: f64,
 }
 
 impl Default for TrackerConfig {
@@ -39,6 +43,8 @@ impl Default for TrackerConfig {
             min_hits: 1,
             alpha: 0.6,
             beta: 0.25,
+            merge_m: 2.0,
+            lane_settle_s: 1.0,
         }
     }
 }
@@ -51,6 +57,28 @@ pub struct Measurement {
     pub xy_m: [f64; 2],
     /// Class key (e.g. 1 vehicle, 2 person).
     pub class: i64,
+}
+
+/// Ground-plane non-maximum suppression: the indices of the measurements to keep, best score
+/// first, dropping any within `radius_m` of a kept one of the same class (two branches' boxes
+/// on one road user give one position, and must give one track).
+pub fn merge_nearby(ms: &[Measurement], scores: &[f64], radius_m: f64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..ms.len()).collect();
+    let score = |i: usize| scores.get(i).copied().unwrap_or(0.0);
+    order.sort_by(|a, b| score(*b).total_cmp(&score(*a)).then(a.cmp(b)));
+    let mut kept: Vec<usize> = Vec::new();
+    for i in order {
+        let m = ms[i];
+        let near = kept.iter().any(|&k| {
+            ms[k].class == m.class
+                && (ms[k].xy_m[0] - m.xy_m[0]).hypot(ms[k].xy_m[1] - m.xy_m[1]) < radius_m
+        });
+        if !near {
+            kept.push(i);
+        }
+    }
+    kept.sort_unstable();
+    kept
 }
 
 /// What the tracker says of one measurement.
@@ -99,6 +127,11 @@ impl Tracker {
     pub fn reset(&mut self) {
         self.tracks.clear();
         self.last_frame = None;
+    }
+
+    /// The last frame given to [`Tracker::update`].
+    pub fn last_frame(&self) -> Option<usize> {
+        self.last_frame
     }
 
     /// Tracks alive now (born or not).
@@ -207,6 +240,55 @@ impl Tracker {
             }
         });
         out
+    }
+}
+
+/// Sticky lanes per track: a track keeps its lane until its nearest lane has been another one
+/// for `settle_s`, so during a lane change the offset from the old lane's centre grows past
+/// half the lane width (what a lane-crossing rule looks for) instead of jumping to the new
+/// lane's centre at the line. Lanes are `FIRST_LANE_Y_M + k · LANE_WIDTH_M`, k < `LANES`
+/// ([`crate::synth`]'s road), named `L1`…
+#[derive(Debug, Clone, Default)]
+pub struct LaneKeeper {
+    lanes: HashMap<u64, (usize, Option<(usize, f64)>)>,
+}
+
+impl LaneKeeper {
+    /// An empty keeper.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Forgets every track.
+    pub fn reset(&mut self) {
+        self.lanes.clear();
+    }
+
+    /// The lane name and the offset `centre − y` (metres) of track `id` at lateral position
+    /// `y_m` and time `t_s`; `None` off the road.
+    pub fn assign(&mut self, id: u64, y_m: f64, t_s: f64, settle_s: f64) -> Option<(String, f64)> {
+        use crate::synth::{FIRST_LANE_Y_M, LANES, LANE_WIDTH_M};
+        let k = ((y_m - FIRST_LANE_Y_M) / LANE_WIDTH_M + 0.5).floor();
+        if k < 0.0 || k >= LANES as f64 {
+            self.lanes.remove(&id);
+            return None;
+        }
+        let nearest = k as usize;
+        let e = self.lanes.entry(id).or_insert((nearest, None));
+        if nearest == e.0 {
+            e.1 = None;
+        } else {
+            match e.1 {
+                Some((cand, since)) if cand == nearest => {
+                    if t_s - since >= settle_s - 1e-9 {
+                        *e = (nearest, None);
+                    }
+                }
+                _ => e.1 = Some((nearest, t_s)),
+            }
+        }
+        let centre = FIRST_LANE_Y_M + e.0 as f64 * LANE_WIDTH_M;
+        Some((format!("L{}", e.0 + 1), centre - y_m))
     }
 }
 
@@ -561,7 +643,10 @@ mod tests {
 
     #[test]
     fn two_crossing_lanes_keep_their_ids_through_a_gap() {
-        let mut t = Tracker::new(TrackerConfig::default());
+        let mut t = Tracker::new(TrackerConfig {
+            min_hits: 2,
+            ..TrackerConfig::default()
+        });
         let mut ids_a = Vec::new();
         let mut ids_b = Vec::new();
         for f in 0..30 {
@@ -594,7 +679,10 @@ mod tests {
 
     #[test]
     fn a_one_frame_blip_never_gets_an_id_and_ids_are_not_reused() {
-        let mut t = Tracker::new(TrackerConfig::default());
+        let mut t = Tracker::new(TrackerConfig {
+            min_hits: 2,
+            ..TrackerConfig::default()
+        });
         assert_eq!(t.update(0, 0.1, &[m(5.0, 0.0)])[0].id, None);
         assert_eq!(t.update(1, 0.1, &[m(30.0, 5.0)])[0].id, None);
         assert_eq!(t.update(2, 0.1, &[m(30.0, 5.0)])[0].id, Some(1));
@@ -611,6 +699,43 @@ mod tests {
             }],
         );
         assert_eq!(o[0].id, None);
+    }
+
+    #[test]
+    fn nearby_measurements_of_one_class_merge_into_the_best() {
+        let p = |x: f64, c: i64| Measurement {
+            xy_m: [x, 0.0],
+            class: c,
+        };
+        let ms = [p(10.0, 1), p(11.0, 1), p(11.5, 2), p(20.0, 1)];
+        assert_eq!(merge_nearby(&ms, &[0.3, 0.9, 0.5, 0.1], 2.0), vec![1, 2, 3]);
+        assert_eq!(
+            merge_nearby(&ms, &[0.3, 0.9, 0.5, 0.1], 0.5),
+            vec![0, 1, 2, 3]
+        );
+    }
+
+    #[test]
+    fn a_lane_change_keeps_the_old_lane_until_it_settles() {
+        use crate::synth::{FIRST_LANE_Y_M, LANE_WIDTH_M};
+        let mut k = LaneKeeper::new();
+        let y0 = FIRST_LANE_Y_M;
+        let mut max_off: f64 = 0.0;
+        let mut lanes = Vec::new();
+        for f in 0..40 {
+            let t = f as f64 * 0.1;
+            // a smooth move of one lane width between 1 s and 2 s
+            let y = y0 + LANE_WIDTH_M * ((t - 1.0).clamp(0.0, 1.0));
+            let (l, off) = k.assign(7, y, t, 1.0).unwrap_or_default();
+            max_off = max_off.max(off.abs());
+            lanes.push(l);
+        }
+        assert_eq!(lanes[0], "L1");
+        assert_eq!(lanes[19], "L1");
+        assert_eq!(lanes[39], "L2");
+        // the offset from the old centre passes half a lane (1.75 m) before the switch
+        assert!(max_off > 2.5, "{max_off}");
+        assert_eq!(k.assign(7, 40.0, 5.0, 1.0), None);
     }
 
     #[test]
