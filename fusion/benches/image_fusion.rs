@@ -61,8 +61,47 @@ fn ssim_naive(x: &Plane, y: &Plane) -> f64 {
     sum / n as f64
 }
 
+/// CPU time of this thread in nanoseconds (`/proc/thread-self/schedstat`, first field), so a
+/// reader can judge absolute targets on a shared machine; `None` off Linux.
+fn thread_cpu_ns() -> Option<u64> {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// With `ROADCTX_CPU_TIME=1`: runs `f` `iters` times and prints wall and CPU milliseconds per
+/// iteration with the load average, before criterion starts.
+fn cpu_report<R>(name: &str, iters: u32, mut f: impl FnMut() -> R) {
+    if std::env::var_os("ROADCTX_CPU_TIME").is_none() {
+        return;
+    }
+    black_box(f());
+    let (c0, t0) = (thread_cpu_ns(), std::time::Instant::now());
+    for _ in 0..iters {
+        black_box(f());
+    }
+    let wall = t0.elapsed().as_secs_f64() * 1e3 / f64::from(iters);
+    let cpu = match (c0, thread_cpu_ns()) {
+        (Some(a), Some(b)) => format!("{:.3}", (b - a) as f64 / 1e6 / f64::from(iters)),
+        _ => "?".to_string(),
+    };
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let load: Vec<&str> = load.split_whitespace().take(3).collect();
+    println!(
+        "cpu-time {name}: {cpu} ms cpu/iter, {wall:.3} ms wall/iter over {iters} iters, load {}",
+        load.join(" ")
+    );
+}
+
 fn bench(c: &mut Criterion) {
     let (ms, pan) = inputs();
+    cpu_report("hybrid", 20, || {
+        hybrid(&ms, &pan, &HybridParams::default()).unwrap()
+    });
+    cpu_report("ihs_baseline", 20, || ihs(&ms, &pan).unwrap());
     let mut g = c.benchmark_group("fusion_1242x375");
     g.sample_size(20);
     g.bench_function("hybrid", |b| {
@@ -77,6 +116,21 @@ fn bench(c: &mut Criterion) {
     let pb = Plane::from_fn(W, H, |r, c| pan[r * W + c] * 255.0);
     let pf = Plane::from_fn(W, H, |r, c| {
         (ms.band(0)[r * W + c] + pan[r * W + c]) * 127.5
+    });
+    cpu_report("paper_five", 20, || {
+        (
+            metrics::sd(&pf).unwrap(),
+            metrics::ag(&pf, metrics::AgConvention::Vifb).unwrap(),
+            metrics::sf(&pf, metrics::SfConvention::Vifb).unwrap(),
+            metrics::psnr(&pa, &pb, &pf, metrics::PsnrConvention::Vifb).unwrap(),
+            metrics::cc(&pa, &pb, &pf).unwrap(),
+        )
+    });
+    cpu_report("all_metric_report", 10, || {
+        MetricReport::compute(&pa, &pb, &pf).unwrap()
+    });
+    cpu_report("ssim_pair", 10, || {
+        metrics::ssim_pair(&pa, &pf, SsimWindow::Gaussian, 255.0).unwrap()
     });
     let mut g = c.benchmark_group("metrics_1242x375");
     g.sample_size(20);
