@@ -10,9 +10,10 @@
 //! median gap between neighbouring peaks (3.5 m with a single peak) and the boundaries lie
 //! half a width either side of each centre. It is computed once [`WARMUP`] moving
 //! observations have been seen and refreshed every [`WARMUP`] more. An object keeps its lane
-//! until it has stayed within a quarter width of another lane's centre for [`SWITCH_DWELL_US`],
-//! so a lane change shows as an offset that grows past the boundary and stays there while the
-//! object settles in the new lane (position noise cannot cut it short).
+//! until [`SWITCH_DWELL_US`] after it came within a quarter width of another lane's centre,
+//! provided that lane stayed the nearest, so a lane change shows as an offset that grows past
+//! the boundary and stays there while the object settles in the new lane (position noise
+//! cannot cut it short).
 
 use super::obj::{Interner, Obj, Sym};
 use super::site::Site;
@@ -20,8 +21,8 @@ use super::site::Site;
 /// Moving observations collected before lanes are estimated.
 pub const WARMUP: usize = 600;
 
-/// How long an object must stay within a quarter width of another lane's centre before that
-/// lane becomes its own. Switching at the first such observation made a lane change's offset
+/// How long after an object came within a quarter width of another lane's centre that lane
+/// becomes its own, if it stayed the nearest lane meanwhile. Switching at the first such observation made a lane change's offset
 /// beyond the boundary last only while the object moved across 0.7 m (under a second), which
 /// position noise of 0.3 m cut below the rules' debounce in a third of SUMO's lane changes.
 pub const SWITCH_DWELL_US: i64 = 1_000_000;
@@ -61,11 +62,16 @@ impl Home {
             self.cand = NO_LANE;
             return near;
         }
-        if near == self.lane as usize || !inside {
+        if near == self.lane as usize {
             self.cand = NO_LANE;
-        } else if self.cand != near as u32 {
+        } else if self.cand == near as u32 {
+            // Still nearest the candidate: the dwell goes on (noise may scatter a position out
+            // of the quarter width without the object leaving the lane).
+        } else if inside {
             self.cand = near as u32;
             self.cand_since_us = ts;
+        } else {
+            self.cand = NO_LANE;
         }
         if self.cand != NO_LANE && ts - self.cand_since_us >= SWITCH_DWELL_US {
             self.lane = self.cand;
@@ -321,7 +327,7 @@ mod tests {
     #[test]
     fn the_lane_switches_after_the_object_has_settled_in_the_new_one() {
         let mut h = Home::default();
-        // Lane 0 from the start; at 1 s the object is inside lane 1, and stays there.
+        // Lane 0 from the start; at 1 s the object comes within a quarter width of lane 1.
         assert_eq!(h.update(0, 0, true, 3), 0);
         assert_eq!(
             h.update(500_000, 1, false, 3),
@@ -334,11 +340,18 @@ mod tests {
             "inside lane 1: the dwell starts"
         );
         assert_eq!(h.update(1_900_000, 1, true, 3), 0);
-        // A noisy observation outside the quarter width restarts the dwell.
-        assert_eq!(h.update(2_000_000, 1, false, 3), 0);
-        assert_eq!(h.update(2_100_000, 1, true, 3), 0);
+        // Nearer lane 0 again: the dwell restarts (at the next position inside lane 1).
+        assert_eq!(h.update(1_950_000, 0, false, 3), 0);
+        assert_eq!(h.update(2_000_000, 1, false, 3), 0, "outside: no dwell yet");
+        assert_eq!(h.update(2_100_000, 1, true, 3), 0, "the dwell starts again");
+        // Scattered out of the quarter width but still nearest lane 1: the dwell goes on.
+        assert_eq!(h.update(2_600_000, 1, false, 3), 0);
         assert_eq!(h.update(3_000_000, 1, true, 3), 0);
-        assert_eq!(h.update(3_100_000, 1, true, 3), 1, "1 s inside lane 1");
+        assert_eq!(
+            h.update(3_100_000, 1, false, 3),
+            1,
+            "1 s after entering lane 1"
+        );
         assert_eq!(h.update(3_200_000, 1, true, 3), 1);
         // Unseen for 5 s: the nearest lane at once.
         assert_eq!(h.update(8_200_000, 2, false, 3), 2);
