@@ -17,7 +17,8 @@
 //! new id, so an hour sees thousands of distinct objects. Records carry no `lane` or
 //! `lateral_offset_m` (the runtime computes both against the site) but carry `u`.
 //!
-//! `cargo bench --bench runtime` (add `-- --quick` for 6 simulated minutes). Prints a
+//! `cargo bench --bench runtime` (add `-- --quick` for 6 simulated minutes, `-- --no-store`
+//! to leave the store writes out and see the engine alone). Prints a
 //! markdown table for BENCHMARKS.md. Timing is wall clock on whatever machine runs it; the
 //! CPU time and load average are printed with it.
 
@@ -268,6 +269,8 @@ fn pct(sorted: &[f64], p: f64) -> f64 {
 
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
+    // `--no-store`: rules only, to tell the engine's memory and time from the store's.
+    let no_store = std::env::args().any(|a| a == "--no-store");
     let frames: u64 = if quick { 3_600 } else { 36_000 };
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let scratch = std::env::var_os("ROADCTX_BENCH_DIR")
@@ -312,9 +315,11 @@ fn main() {
         let t1 = Instant::now();
         let events = engine.eval_frame(&mut frame);
         let t2 = Instant::now();
-        store.put_batch(&rd.records_of_frame).unwrap();
+        if !no_store {
+            store.put_batch(&rd.records_of_frame).unwrap();
+        }
         let t25 = Instant::now();
-        if !events.is_empty() {
+        if !events.is_empty() && !no_store {
             // The latest message of each event, as `roadctx replay` stores them.
             let mut last: BTreeMap<&str, (i64, String)> = BTreeMap::new();
             for e in &events {
@@ -395,13 +400,19 @@ fn main() {
     let wr = stats(&mut write);
     let fs = stats(&mut fsync);
     println!(
-        "{frames} frames × {OBJECTS} objects at 10 Hz ({:.0} simulated minutes, {records} records, {objects_seen} distinct objects); rules: {}",
+        "{frames} frames × {OBJECTS} objects at 10 Hz ({:.0} simulated minutes, {records} records, {objects_seen} distinct objects{}); rules: {}",
         frames as f64 / HZ / 60.0,
+        if no_store { ", store writes off" } else { "" },
         rule_names.join(", ")
     );
     println!("event starts: {starts:?}");
     println!();
-    println!("| per frame (ms) | p50 | p99 | max | p99 / store-write p99 |");
+    let (base, base_name) = if no_store {
+        (ev, "rules p99")
+    } else {
+        (wr, "store-write p99")
+    };
+    println!("| per frame (ms) | p50 | p99 | max | p99 / {base_name} |");
     println!("|---|---:|---:|---:|---:|");
     for (name, s) in [
         ("whole frame: read + rules + store", tot),
@@ -418,7 +429,7 @@ fn main() {
             s.0,
             s.1,
             s.2,
-            s.1 / wr.1
+            s.1 / base.1
         );
     }
     println!();
