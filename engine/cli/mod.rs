@@ -23,6 +23,7 @@ pub mod ingest;
 pub mod inspect;
 pub mod metrics;
 pub mod query;
+pub mod query_similar;
 pub mod replay;
 pub mod retain;
 #[cfg(feature = "serve")]

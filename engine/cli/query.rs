@@ -36,6 +36,10 @@ pub struct Args {
     /// Print the number of matching records only.
     #[arg(long)]
     count: bool,
+    /// Compare a context with the knowledge base instead (no store): the 3 most similar
+    /// predefined contexts; `weather=rain,light=night,location=urban` or a scene frame.
+    #[arg(long, value_name = "CONTEXT")]
+    similar_to: Option<String>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -70,6 +74,9 @@ fn opt(v: Option<f64>) -> String {
 
 /// Runs the verb.
 pub fn run(a: Args) -> anyhow::Result<i32> {
+    if let Some(spec) = &a.similar_to {
+        return super::query_similar::run(spec, matches!(a.format, Format::Json));
+    }
     if !std::path::Path::new(&a.db).exists() {
         anyhow::bail!(
             "no store at `{}` (create one with `roadctx ingest --db {} FILE`)",
@@ -118,9 +125,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             continue;
         }
         match a.format {
-            Format::Json => writeln!(out, "{}", r.line())?,
+            Format::Json => writeln!(out, "{}", r.line)?,
             Format::Table | Format::Csv => {
-                let rec = Record::from_line(r.line())?;
+                let rec = Record::from_line(&r.line)?;
                 let ts = rec
                     .ts_utc()
                     .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
