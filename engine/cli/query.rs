@@ -125,9 +125,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             continue;
         }
         match a.format {
-            Format::Json => writeln!(out, "{}", r.line)?,
+            Format::Json => writeln!(out, "{}", r.line())?,
             Format::Table | Format::Csv => {
-                let rec = Record::from_line(&r.line)?;
+                let rec = Record::from_line(r.line())?;
                 let ts = rec
                     .ts_utc()
                     .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
