@@ -109,7 +109,12 @@ fn ingest_naive(path: &Path, db: &Path) -> (f64, u64) {
 /// time range filtered by `keep`; checks both count the same. Returns both in ms.
 fn against_scan(store: &Store, q: &Query, keep: impl Fn(&StoredRecord) -> bool) -> (f64, f64) {
     let t = Instant::now();
-    let n = store.query(q).unwrap().count();
+    // every returned line is read, so a lazy result cannot look fast
+    let n: (usize, usize) = store
+        .query(q)
+        .unwrap()
+        .map(|r| r.unwrap().line().len())
+        .fold((0, 0), |(n, b), l| (n + 1, b + l));
     let indexed = t.elapsed().as_secs_f64() * 1e3;
     let t = Instant::now();
     let scan = Query {
@@ -120,8 +125,9 @@ fn against_scan(store: &Store, q: &Query, keep: impl Fn(&StoredRecord) -> bool) 
     let base = store
         .query(&scan)
         .unwrap()
-        .filter(|r| r.as_ref().map(&keep).unwrap_or(false))
-        .count();
+        .map(|r| r.unwrap())
+        .filter(|r| keep(r))
+        .fold((0, 0), |(n, b), r| (n + 1, b + r.line().len()));
     let scanned = t.elapsed().as_secs_f64() * 1e3;
     assert_eq!(n, base, "index and scan disagree for {q:?}");
     (indexed, scanned)
@@ -161,7 +167,7 @@ fn main() {
     // One hour of 50 objects at 10 Hz.
     let h = scratch.join(format!("w{hour}x50.jsonl"));
     gen(hour, 50, 3, &h);
-    let db = scratch.join(format!("db-hour-{hour}"));
+    let db = scratch.join(format!("db-hour-{hour}-cells"));
     if !db.exists() {
         ingest_ours(&h, &db);
     }
@@ -188,7 +194,7 @@ fn main() {
             object: Some(obj.clone()),
             ..Query::default()
         };
-        let (a, b) = against_scan(&store, &q, |r| r.object == obj);
+        let (a, b) = against_scan(&store, &q, |r| r.object() == obj);
         obj_ms.push(a);
         obj_base_ms.push(b);
 

@@ -388,7 +388,7 @@ pub fn export_parquet(
     for item in store.query(&q)? {
         let sr = item?;
         let rec = sr.record().map_err(|e| ExportError::Record {
-            object: sr.object.clone(),
+            object: sr.object().to_string(),
             ts_us: sr.ts_us,
             reason: e.to_string(),
         })?;
@@ -429,7 +429,7 @@ pub fn export_parquet(
             );
         }
         if let Some(part) = open.get_mut(&key) {
-            part.cols.push(sr.ts_us, &rec, &sr.line);
+            part.cols.push(sr.ts_us, &rec, sr.line());
             part.file.rows += 1;
             summary.records += 1;
             if part.cols.len() >= rows_per_group {

@@ -98,13 +98,13 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     for rec in store.query(&q)? {
         let rec = rec?;
         let mut ctx = FrameContext::default();
-        if let Ok(o) = parse_obj(&rec.line, &mut engine.syms, &mut ctx) {
+        if let Ok(o) = parse_obj(rec.line(), &mut engine.syms, &mut ctx) {
             let f = frames.entry(o.ts_us).or_default();
             f.objs.push(o);
             lines
                 .entry(o.ts_us)
                 .or_default()
-                .push((rec.object.clone(), rec.line.clone()));
+                .push((rec.object().to_string(), rec.line().to_string()));
         }
     }
     let Some((&last, _)) = frames.iter().next_back() else {

@@ -188,12 +188,14 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         for rec in store.query(&q)? {
             let rec = rec?;
             let mut ctx = FrameContext::default();
-            let o = match parse_obj(&rec.line, &mut engine.syms, &mut ctx) {
+            let o = match parse_obj(rec.line(), &mut engine.syms, &mut ctx) {
                 Ok(o) => o,
                 Err(e) => {
                     eprintln!(
                         "{}: stored record of `{}` at {}: {e}",
-                        a.db, rec.object, rec.ts_us
+                        a.db,
+                        rec.object(),
+                        rec.ts_us
                     );
                     rejected += 1;
                     continue;

@@ -1,7 +1,7 @@
 //! Binary encoding of record blocks and store keys (no database here).
 //!
-//! A block is the records of one flushed batch that fall into one time bucket, sorted by
-//! (time, object, line). Layout (little-endian numbers):
+//! A block is records of one flushed batch that fall into one time bucket and a few
+//! neighbouring spatial cells, sorted by (time, object, line). Layout (little-endian numbers):
 //!
 //! ```text
 //! u8 version · u32 count · u32 offset[count] · entry[count]
@@ -34,12 +34,48 @@ pub struct EntryRef<'a> {
     pub line: &'a str,
 }
 
+/// One record of a block with its strings as bytes, not yet checked to be UTF-8.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RawEntry<'a> {
+    /// Microseconds since the epoch (UTC).
+    pub ts_us: i64,
+    /// Latitude in degrees.
+    pub lat: f64,
+    /// Longitude in degrees.
+    pub lon: f64,
+    /// Object id bytes.
+    pub object: &'a [u8],
+    /// Class bytes.
+    pub class: &'a [u8],
+    /// The original JSON line's bytes.
+    pub line: &'a [u8],
+}
+
+impl<'a> RawEntry<'a> {
+    /// Checks the strings and returns the record.
+    pub fn checked(self) -> Result<EntryRef<'a>, String> {
+        let s = |b: &'a [u8], what: &str| {
+            std::str::from_utf8(b).map_err(|e| format!("invalid UTF-8 in a stored {what}: {e}"))
+        };
+        Ok(EntryRef {
+            ts_us: self.ts_us,
+            lat: self.lat,
+            lon: self.lon,
+            object: s(self.object, "object id")?,
+            class: s(self.class, "class")?,
+            line: s(self.line, "line")?,
+        })
+    }
+}
+
+/// Bytes one entry takes in a block, its offset-table slot included.
+pub fn entry_bytes(e: &EntryRef<'_>) -> usize {
+    4 + 24 + 2 + e.object.len() + 2 + e.class.len() + 4 + e.line.len()
+}
+
 /// Encodes entries (already sorted) into a block.
 pub fn encode(entries: &[EntryRef<'_>]) -> Vec<u8> {
-    let body: usize = entries
-        .iter()
-        .map(|e| 24 + 2 + e.object.len() + 2 + e.class.len() + 4 + e.line.len())
-        .sum();
+    let body: usize = entries.iter().map(entry_bytes).sum();
     let mut out = Vec::with_capacity(5 + 4 * entries.len() + body);
     out.push(BLOCK_VERSION);
     out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
@@ -97,6 +133,12 @@ impl<'a> Block<'a> {
 
     /// The record at position `i`.
     pub fn get(&self, i: usize) -> Result<EntryRef<'a>, String> {
+        self.raw(i)?.checked()
+    }
+
+    /// The record at position `i`, its strings not yet checked to be UTF-8 (cheap, for
+    /// filtering before a record is taken).
+    pub fn raw(&self, i: usize) -> Result<RawEntry<'a>, String> {
         if i >= self.count {
             return Err(format!("record {i} out of range ({} in block)", self.count));
         }
@@ -109,12 +151,12 @@ impl<'a> Block<'a> {
         let lat = f64::from_le_bytes(r.array()?);
         let lon = f64::from_le_bytes(r.array()?);
         let ol = u16::from_le_bytes(r.array()?) as usize;
-        let object = r.str(ol)?;
+        let object = r.take(ol)?;
         let cl = u16::from_le_bytes(r.array()?) as usize;
-        let class = r.str(cl)?;
+        let class = r.take(cl)?;
         let ll = u32::from_le_bytes(r.array()?) as usize;
-        let line = r.str(ll)?;
-        Ok(EntryRef {
+        let line = r.take(ll)?;
+        Ok(RawEntry {
             ts_us,
             lat,
             lon,
@@ -156,10 +198,6 @@ impl<'a> Cursor<'a> {
         let mut a = [0u8; N];
         a.copy_from_slice(self.take(N)?);
         Ok(a)
-    }
-    fn str(&mut self, n: usize) -> Result<&'a str, String> {
-        let at = self.pos;
-        std::str::from_utf8(self.take(n)?).map_err(|_| format!("invalid UTF-8 at byte {at}"))
     }
 }
 
