@@ -37,7 +37,12 @@ step=$("$py" -c "print(1 / $hz)")
 proj="+proj=utm +zone=32 +ellps=WGS84 +datum=WGS84 +units=m +no_defs"
 
 # The standard rules only (rules/bench/ holds the contract rules R1-R3, not standard ones).
-rm -rf "$out" && mkdir -p "$out/rules"
+# OUT_DIR is emptied first, so it must be new, empty, or one this script made.
+if [ -e "$out" ] && [ -n "$(ls -A "$out" 2>/dev/null)" ] && [ ! -e "$out/.roadctx-sumo" ]; then
+  echo "error: \`$out\` is not empty and was not made by make_traces.sh; give a new folder" >&2
+  exit 2
+fi
+rm -rf "$out" && mkdir -p "$out/rules" && touch "$out/.roadctx-sumo"
 for f in lane_crossing congestion hypothesis; do cp "$root/rules/$f.rules" "$out/rules/"; done
 ln -s "$root/rules/fixtures" "$out/rules/fixtures"
 
