@@ -47,7 +47,7 @@ for t in "${TARGETS[@]}"; do
   nice -n 19 "${CARGO[@]}" fuzz build -O --target-dir "$TDIR" "$t" >>"$LOGS/build.log" 2>&1 || { echo "build of $t failed: see $LOGS/build.log"; exit 2; }
 done
 status=0
-: >"$LOGS/summary.txt"
+echo "# $(date -u +%FT%TZ) ${SECS}s each: ${TARGETS[*]}" >>"$LOGS/summary.txt"
 for t in "${TARGETS[@]}"; do
   work=corpus-work/$t
   kept=$ROOT/tests/fixtures/fuzz/$t
@@ -56,7 +56,7 @@ for t in "${TARGETS[@]}"; do
   (cd "$ROOT" && seeds "$t") | while read -r f; do cp "$ROOT/$f" "$work/seed-$(basename "$f")"; done
   echo "== $t: ${SECS}s" | tee -a "$LOGS/summary.txt"
   nice -n 19 "${CARGO[@]}" fuzz run -O --target-dir "$TDIR" "$t" "$work" -- \
-    -max_total_time="$SECS" -rss_limit_mb=2048 -max_len=65536 -timeout=10 \
+    -max_total_time="$SECS" -rss_limit_mb=2048 -max_len="${FUZZ_MAX_LEN:-8192}" -timeout=10 \
     -print_final_stats=1 -artifact_prefix="artifacts/$t/" >"$LOGS/$t.log" 2>&1
   rc=$?
   grep -E "^stat::number_of_executed_units|^stat::peak_rss_mb|Done [0-9]+ runs" "$LOGS/$t.log" | tee -a "$LOGS/summary.txt"

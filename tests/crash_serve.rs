@@ -128,7 +128,17 @@ fn publisher(port: u16) -> (Client, Arc<AtomicU64>) {
     (c, acked)
 }
 
-fn start(cfg: &Path, log: &Path) -> Child {
+/// The daemon, killed when dropped (so a failing assertion leaves no process behind).
+struct Guard(Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn start(cfg: &Path, log: &Path) -> Guard {
     let err = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -140,6 +150,7 @@ fn start(cfg: &Path, log: &Path) -> Child {
         .stdout(Stdio::null())
         .stderr(err)
         .spawn()
+        .map(Guard)
         .unwrap()
 }
 
@@ -243,8 +254,8 @@ fn mqtt_records_survive_sigkill_of_the_daemon() {
     for k in 0..kills {
         // a random point: early in start-up, in the middle of batches, or later
         std::thread::sleep(Duration::from_millis(rng.range(20, 600)));
-        child.kill().unwrap(); // SIGKILL: no drain, no flush, no acks
-        child.wait().unwrap();
+        child.0.kill().unwrap(); // SIGKILL: no drain, no flush, no acks
+        child.0.wait().unwrap();
         let lines = store_lines(&db);
         let dups: Vec<_> = lines.iter().filter(|(_, n)| **n > 1).collect();
         assert!(dups.is_empty(), "kill {k}: duplicated records {dups:?}");
@@ -270,10 +281,10 @@ fn mqtt_records_survive_sigkill_of_the_daemon() {
     });
     Command::new("kill")
         .arg("-TERM")
-        .arg(child.id().to_string())
+        .arg(child.0.id().to_string())
         .status()
         .unwrap();
-    assert!(child.wait().unwrap().success(), "SIGTERM did not exit 0");
+    assert!(child.0.wait().unwrap().success(), "SIGTERM did not exit 0");
     let lines = store_lines(&db);
     let all: BTreeSet<String> = (0..frames)
         .flat_map(|i| (0..PER_FRAME).map(move |j| record(i, j).0))

@@ -54,6 +54,18 @@ fn ingest(prefix: &str, db: &Path, file: &Path) -> (Option<i32>, u64, String) {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    // a watchdog: a hang on a full disk (sled waiting forever on its drop-time flush) fails
+    // the test instead of blocking it
+    let pid = child.id().to_string();
+    let (done, watch) = std::sync::mpsc::channel::<()>();
+    let dog = std::thread::spawn(move || {
+        if watch
+            .recv_timeout(std::time::Duration::from_secs(120))
+            .is_err()
+        {
+            let _ = Command::new("kill").args(["-KILL", &pid]).status();
+        }
+    });
     let mut acked = 0;
     for line in BufReader::new(child.stdout.take().unwrap()).lines() {
         if let Some(n) = line.unwrap().strip_prefix("accepted ") {
@@ -61,6 +73,12 @@ fn ingest(prefix: &str, db: &Path, file: &Path) -> (Option<i32>, u64, String) {
         }
     }
     let out = child.wait_with_output().unwrap();
+    let _ = done.send(());
+    dog.join().unwrap();
+    assert!(
+        out.status.code().is_some(),
+        "ingest hung on a full disk and was killed after 120 s"
+    );
     (
         out.status.code(),
         acked,
@@ -203,5 +221,115 @@ fn full_tmpfs_gives_a_clean_error_and_keeps_acknowledged_records() {
         assert!(grown.success(), "tmpfs remount failed");
     });
     drop(guard);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The daemon on a full disk (file-size limit): the batch that does not fit is not
+/// acknowledged, `/health` turns 503 with the OS error, SIGTERM still ends the process, and
+/// on restart with room the broker delivers every unacknowledged message again: every
+/// published record is stored exactly once.
+#[cfg(feature = "serve")]
+#[test]
+fn serve_on_a_full_disk_keeps_unstored_messages_at_the_broker() {
+    #[path = "serve_support/mod.rs"]
+    mod serve_support;
+    use rumqttc::QoS;
+    use serve_support::{broker, free_port, get, metric, publisher, wait_until};
+
+    let dir = scratch("serve");
+    let Some(broker) = broker(&dir) else { return };
+    let http = free_port();
+    let db = dir.join("db");
+    let cfg = format!(
+        "[store]\npath = \"{}\"\nbatch_max = 200\nbatch_wait_ms = 20\n[ingest]\ntcp_bind = \"127.0.0.1:{}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {}\nclient_id = \"rsu-fulldisk\"\nrecords_topic = \"rsu/fd/records\"\nevents_topic = \"rsu/fd/events\"\nstatus_topic = \"rsu/fd/status\"\n",
+        db.display(),
+        free_port(),
+        broker.port
+    );
+    let cfg_path = dir.join("roadctx.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    let log = dir.join("serve.log");
+    /// Kills the daemon if the test fails before it stops it.
+    struct Guard(std::process::Child);
+    impl Drop for Guard {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let serve = |prefix: &str| {
+        Command::new("sh")
+            .arg("-c")
+            .arg(format!(
+                "{prefix} exec \"$0\" serve --config \"$1\" 2>>\"$2\""
+            ))
+            .arg(BIN)
+            .arg(&cfg_path)
+            .arg(&log)
+            .spawn()
+            .map(Guard)
+            .unwrap()
+    };
+    let mut child = serve("trap '' XFSZ; ulimit -f 2048 &&");
+    assert!(wait_until(30, || metric(http, "roadctx_mqtt_connected") == Some(1.0)));
+    let input = workload();
+    let all: Vec<&str> = input.lines().collect();
+    let pubc = publisher(broker.port, "t-fd-pub");
+    let per_msg = 20;
+    for chunk in all.chunks(per_msg) {
+        pubc.publish("rsu/fd/records", QoS::AtLeastOnce, false, chunk.join("\n"))
+            .unwrap();
+    }
+    assert!(
+        wait_until(60, || get(http, "/health")
+            .is_some_and(|(s, b)| s == 503 && b.contains("file too large"))),
+        "no degraded /health after the disk filled: {:?}; log: {}",
+        get(http, "/health"),
+        std::fs::read_to_string(&log).unwrap_or_default()
+    );
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        text.contains(&format!("cannot write to store `{}`", db.display())),
+        "log does not name the store: {text}"
+    );
+    assert!(!text.contains("panicked"), "a panic: {text}");
+    let before = metric(http, "roadctx_records_accepted_total").unwrap();
+    assert!(
+        before > 0.0 && (before as usize) < all.len(),
+        "accepted {before}"
+    );
+    Command::new("kill")
+        .arg("-TERM")
+        .arg(child.0.id().to_string())
+        .status()
+        .unwrap();
+    // the process ends (a failed sled write used to hang the exit forever)
+    let exited = wait_until(30, || child.0.try_wait().unwrap().is_some());
+    assert!(
+        exited,
+        "the daemon did not exit after SIGTERM on a full disk"
+    );
+
+    // room again: the broker delivers what was never acknowledged
+    let mut child = serve("");
+    let done = wait_until(90, || {
+        metric(http, "roadctx_store_records").is_some_and(|n| n as usize >= all.len())
+    });
+    Command::new("kill")
+        .arg("-TERM")
+        .arg(child.0.id().to_string())
+        .status()
+        .unwrap();
+    assert!(child.0.wait().unwrap().success());
+    let got = stored(&db);
+    let set: BTreeSet<&str> = got.iter().map(String::as_str).collect();
+    let everything: BTreeSet<&str> = all.iter().copied().collect();
+    assert_eq!(got.len(), set.len(), "duplicated records");
+    assert_eq!(
+        set.len(),
+        everything.len(),
+        "records stored after the restart (store counter reached the total: {done})"
+    );
+    assert_eq!(set, everything);
     let _ = std::fs::remove_dir_all(&dir);
 }
