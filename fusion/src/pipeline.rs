@@ -600,9 +600,12 @@ impl Pipeline {
                         east.atan2(north).to_degrees().rem_euclid(360.0)
                     })
                 });
-            let lane = self
-                .lanes
-                .assign(id, position[1], entry.t_s, self.config.tracker.lane_settle_s);
+            let lane = self.lanes.assign(
+                id,
+                position[1],
+                entry.t_s,
+                self.config.tracker.lane_settle_s,
+            );
             objects.push(FusedObject {
                 id: format!("obj-{id:05}"),
                 class: c.class,
@@ -655,17 +658,20 @@ fn seed_background(
     if !model.is_cut(left) {
         return Ok(());
     }
+    // the frames that look like frame i (tested against frame i alone), then one seed
     model
         .seed(std::slice::from_ref(left))
         .map_err(GateError::from)?;
+    let mut frames = vec![left.clone()];
     let end = (i + model.params.window).min(sc.manifest.frames.len());
     for j in i + 1..end {
         let img = sensors::camera::read_image(&sc.path("image_2", j, "png"))?.to_rgb8();
         if model.is_cut(&img) {
             break;
         }
-        model.add(&img).map_err(GateError::from)?;
+        frames.push(img);
     }
+    model.seed(&frames).map_err(GateError::from)?;
     Ok(())
 }
 
@@ -682,6 +688,7 @@ fn seed_stereo_background(
     model
         .seed(std::slice::from_ref(fused))
         .map_err(GateError::from)?;
+    let mut frames = vec![fused.clone()];
     let end = (i + model.params.window).min(sc.manifest.frames.len());
     for j in i + 1..end {
         let l = sensors::camera::read_image(&sc.path("image_2", j, "png"))?.to_rgb8();
@@ -690,8 +697,9 @@ fn seed_stereo_background(
         if model.is_cut(&f) {
             break;
         }
-        model.add(&f).map_err(GateError::from)?;
+        frames.push(f);
     }
+    model.seed(&frames).map_err(GateError::from)?;
     Ok(())
 }
 

@@ -165,6 +165,11 @@ impl BackgroundModel {
     }
 
     fn push(&mut self, luma: Vec<u8>, edges: Vec<bool>) {
+        self.push_only(luma, edges);
+        self.recompute();
+    }
+
+    fn push_only(&mut self, luma: Vec<u8>, edges: Vec<bool>) {
         let win = self.params.window.max(1);
         while self.luma.len() >= win {
             self.luma.pop_front();
@@ -179,7 +184,6 @@ impl BackgroundModel {
         }
         self.luma.push_back(luma);
         self.edges.push_back(edges);
-        self.recompute();
     }
 
     fn recompute(&mut self) {
@@ -210,8 +214,10 @@ impl BackgroundModel {
         self.edge_votes = vec![0; self.width * self.height];
         for f in frames {
             self.check_size(f)?;
-            self.push(luma_of(f), edge_map(f, None).edges);
+            self.push_only(luma_of(f), edge_map(f, None).edges);
         }
+        // one median over the whole seed, not one per frame
+        self.recompute();
         Ok(())
     }
 
