@@ -309,6 +309,15 @@ fn serve_on_a_full_disk_keeps_unstored_messages_at_the_broker() {
         exited,
         "the daemon did not exit after SIGTERM on a full disk"
     );
+    let status = child.0.try_wait().unwrap().unwrap();
+    eprintln!(
+        "full disk: {before} of {} records accepted before the failure; exit after SIGTERM: {status}",
+        all.len()
+    );
+    assert!(
+        !status.success(),
+        "exit 0 after a failed store; log: {text}"
+    );
 
     // room again: the broker delivers what was never acknowledged
     let mut child = serve("");
