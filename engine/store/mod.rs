@@ -498,7 +498,7 @@ impl Store {
             });
             let id = BlockId {
                 bucket,
-                seq: self.db.generate_id().map_err(w)?,
+                seq: self.db.generate_id().map_err(|e| self.failed(e))?,
             };
             let mut objects: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
             let mut classes: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
@@ -532,8 +532,8 @@ impl Store {
             }
         }
         if stats.inserted > 0 {
-            let recs = self.counter(K_RECORDS).map_err(w)? + stats.inserted;
-            let b = self.counter(K_BYTES).map_err(w)? + bytes;
+            let recs = self.counter(K_RECORDS).map_err(|e| self.failed(e))? + stats.inserted;
+            let b = self.counter(K_BYTES).map_err(|e| self.failed(e))? + bytes;
             batch.insert(K_RECORDS, &recs.to_be_bytes());
             batch.insert(K_BYTES, &b.to_be_bytes());
             self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
@@ -701,7 +701,7 @@ impl Store {
         }
         if let Some(cap) = policy.max_bytes {
             loop {
-                let held = self.counter(K_BYTES).map_err(w)?;
+                let held = self.counter(K_BYTES).map_err(|e| self.failed(e))?;
                 if held <= cap {
                     break;
                 }
@@ -739,7 +739,7 @@ impl Store {
         let mut stats = RetentionStats::default();
         let mut bytes = 0u64;
         for item in self.data.scan_prefix(b"r").take(max) {
-            let (k, v) = item.map_err(w)?;
+            let (k, v) = item.map_err(|e| self.failed(e))?;
             let id = k
                 .get(1..)
                 .and_then(BlockId::from_bytes)
@@ -771,9 +771,12 @@ impl Store {
         if stats.blocks > 0 {
             let recs = self
                 .counter(K_RECORDS)
-                .map_err(w)?
+                .map_err(|e| self.failed(e))?
                 .saturating_sub(stats.records);
-            let b = self.counter(K_BYTES).map_err(w)?.saturating_sub(bytes);
+            let b = self
+                .counter(K_BYTES)
+                .map_err(|e| self.failed(e))?
+                .saturating_sub(bytes);
             batch.insert(K_RECORDS, &recs.to_be_bytes());
             batch.insert(K_BYTES, &b.to_be_bytes());
             self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
@@ -801,7 +804,7 @@ impl Store {
     pub fn put_events(&self, events: &[(String, i64, Vec<u8>)]) -> Result<(), WriteError> {
         let mut batch = sled::Batch::default();
         for (id, ts_us, body) in events {
-            if let Some(old) = self.events.get(id_key(id)).map_err(w)? {
+            if let Some(old) = self.events.get(id_key(id)).map_err(|e| self.failed(e))? {
                 if let Some(old_ts) = read_i64(&old) {
                     batch.remove(event_key(old_ts, id));
                 }
@@ -895,7 +898,10 @@ impl Recent {
             return Ok(());
         }
         let mut prints: FpMap<Vec<(BlockId, u32)>> = FpMap::default();
-        for (id, v) in store.blocks_of_bucket(bucket).map_err(w)? {
+        for (id, v) in store
+            .blocks_of_bucket(bucket)
+            .map_err(|e| store.failed(e))?
+        {
             let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
             for (i, e) in blk.entries().enumerate() {
                 let e = e.map_err(WriteError::Corrupt)?;
@@ -927,7 +933,11 @@ impl Recent {
             return Ok(false);
         };
         for (id, pos) in cands {
-            let Some(v) = store.data.get(with_id(vec![b'r'], *id)).map_err(w)? else {
+            let Some(v) = store
+                .data
+                .get(with_id(vec![b'r'], *id))
+                .map_err(|e| store.failed(e))?
+            else {
                 continue;
             };
             let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
