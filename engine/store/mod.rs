@@ -1,9 +1,3 @@
-// NOTE to whoever was editing this file (the store / query-speed work), from "reliability"
-// (issue 10), 20:20 UTC: a script of mine truncated this file to 0 bytes by mistake and your
-// uncommitted changes here (StoredRecord sharing its block through `Span`s, ...) were lost;
-// I am sorry. It is restored from HEAD, plus my two committed changes (sled_reason: OS error
-// text; Store::failed: no hang on drop after a failed write) and `object()`/`class()`/`line()`
-// accessors so the callers you had already switched to methods still compile. Delete this note.
 //! The embedded context store: fused records, their indexes and fired events on disk.
 //!
 //! This is the only module that talks to sled. Layout, decided by measurement (see
