@@ -166,6 +166,10 @@ impl Plane {
     fn len(&self) -> usize {
         self.data.len()
     }
+    /// Row `y` (callers keep `y` in range).
+    fn row(&self, y: usize) -> &[f64] {
+        &self.data[y * self.width..(y + 1) * self.width]
+    }
 }
 
 fn same_size(a: &Plane, b: &Plane) -> Result<(), MetricsError> {
@@ -201,30 +205,52 @@ fn non_empty(
     Ok(())
 }
 
-fn mean(x: &[f64]) -> f64 {
-    x.iter().sum::<f64>() / x.len() as f64
+/// `Σ x` with four interleaved accumulators (vectorisable; at least as accurate as one).
+#[inline]
+fn sum4(x: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let chunks = x.chunks_exact(4);
+    let tail: f64 = chunks.remainder().iter().sum();
+    for c in chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
 }
 
 /// Standard deviation, VIFB `metricsVariance.m`: `sqrt(Σ(F−μ)²/(M·N))` (population SD,
 /// `numpy.std(F)`). A constant image gives 0.
 pub fn sd(f: &Plane) -> Result<f64, MetricsError> {
     non_empty(f, 1, 1, "sd")?;
-    let mu = mean(&f.data);
-    let ss: f64 = f.data.iter().map(|v| (v - mu) * (v - mu)).sum();
+    let mu = sum4(&f.data) / f.len() as f64;
+    let ss = sum_sq_diff_const(&f.data, mu);
     Ok((ss / f.len() as f64).sqrt())
 }
 
-/// MATLAB/numpy `gradient` along one row or column: central differences inside,
-/// one-sided at the two ends. `get(i)` reads element `i` of a line of length `n ≥ 2`.
-#[inline]
-fn grad_at(get: impl Fn(usize) -> f64, i: usize, n: usize) -> f64 {
-    if i == 0 {
-        get(1) - get(0)
-    } else if i == n - 1 {
-        get(n - 1) - get(n - 2)
+/// `Σ_c √((gx² + gy²)/2)` over row `r` of `f` (at least 2×2) with numpy `gradient`:
+/// central differences inside, one-sided at the borders; `line` (width `w`) is scratch.
+fn ag_row(f: &Plane, r: usize, line: &mut [f64]) -> f64 {
+    let (w, h) = (f.width, f.height);
+    let fr = f.row(r);
+    let (up, dn, div) = if r == 0 {
+        (fr, f.row(1), 1.0)
+    } else if r == h - 1 {
+        (f.row(r - 1), fr, 1.0)
     } else {
-        (get(i + 1) - get(i - 1)) / 2.0
+        (f.row(r - 1), f.row(r + 1), 2.0)
+    };
+    let g = |gx: f64, gy: f64| ((gx * gx + gy * gy) / 2.0).sqrt();
+    line[0] = g(fr[1] - fr[0], (dn[0] - up[0]) / div);
+    line[w - 1] = g(fr[w - 1] - fr[w - 2], (dn[w - 1] - up[w - 1]) / div);
+    let inner = line[1..w - 1]
+        .iter_mut()
+        .zip(fr[2..].iter().zip(&fr[..w - 2]))
+        .zip(up[1..w - 1].iter().zip(&dn[1..w - 1]));
+    for ((o, (&xp, &xm)), (&u, &d)) in inner {
+        *o = g((xp - xm) / 2.0, (d - u) / div);
     }
+    sum4(&line[..w])
 }
 
 /// Which divisor the average gradient uses.
@@ -242,15 +268,8 @@ pub enum AgConvention {
 pub fn ag(f: &Plane, conv: AgConvention) -> Result<f64, MetricsError> {
     non_empty(f, 2, 2, "ag")?;
     let (w, h) = (f.width, f.height);
-    let mut sum = 0.0;
-    for r in 0..h {
-        let row = &f.data[r * w..(r + 1) * w];
-        for c in 0..w {
-            let gx = grad_at(|k| row[k], c, w);
-            let gy = grad_at(|k| f.data[k * w + c], r, h);
-            sum += ((gx * gx + gy * gy) / 2.0).sqrt();
-        }
-    }
+    let mut line = vec![0.0; w];
+    let sum: f64 = (0..h).map(|r| ag_row(f, r, &mut line)).sum();
     Ok(match conv {
         AgConvention::Vifb => sum / ((w - 1) * (h - 1)) as f64,
         AgConvention::CddFuse => sum / (w * h) as f64,
@@ -274,17 +293,10 @@ pub fn sf(f: &Plane, conv: SfConvention) -> Result<f64, MetricsError> {
     let (w, h) = (f.width, f.height);
     let (mut rf, mut cf) = (0.0, 0.0);
     for r in 0..h {
-        let row = &f.data[r * w..(r + 1) * w];
-        for c in 1..w {
-            let d = row[c] - row[c - 1];
-            rf += d * d;
-        }
+        let row = f.row(r);
+        rf += sum_sq_diff(&row[1..], &row[..w - 1]);
         if r > 0 {
-            let prev = &f.data[(r - 1) * w..r * w];
-            for c in 0..w {
-                let d = row[c] - prev[c];
-                cf += d * d;
-            }
+            cf += sum_sq_diff(row, f.row(r - 1));
         }
     }
     let (rf, cf) = match conv {
@@ -304,6 +316,32 @@ pub enum EnBinning {
     Round,
 }
 
+/// The EN bin of `v` with VIFB's `floor`: `floor(v)` clamped to 0..=255, by truncation
+/// (no libm call per pixel; equal to `floor` after the clamp for every finite `v`).
+#[inline]
+fn en_bin_floor(v: f64) -> usize {
+    if v <= 0.0 {
+        0
+    } else if v >= 255.0 {
+        255
+    } else {
+        v as usize
+    }
+}
+
+/// Shannon entropy in bits of a histogram of `n` values.
+fn entropy_bits(hist: &[u64], n: f64) -> f64 {
+    // `0.0 +` turns the −0.0 of a one-bin histogram into 0.0
+    0.0 - hist
+        .iter()
+        .filter(|&&c| c > 0)
+        .map(|&c| {
+            let p = c as f64 / n;
+            p * p.log2()
+        })
+        .sum::<f64>()
+}
+
 /// Shannon entropy in bits of the 256-bin histogram of `F`; values outside 0..255 are
 /// clamped into the first or last bin.
 pub fn en(f: &Plane, binning: EnBinning) -> Result<f64, MetricsError> {
@@ -311,40 +349,60 @@ pub fn en(f: &Plane, binning: EnBinning) -> Result<f64, MetricsError> {
     let mut hist = [0u64; 256];
     for &v in &f.data {
         let b = match binning {
-            EnBinning::Floor => v.floor(),
-            EnBinning::Round => v.round_ties_even(),
+            EnBinning::Floor => en_bin_floor(v),
+            EnBinning::Round => v.round_ties_even().clamp(0.0, 255.0) as usize,
         };
-        hist[b.clamp(0.0, 255.0) as usize] += 1;
+        hist[b] += 1;
     }
-    let n = f.len() as f64;
-    // `0.0 +` turns the −0.0 of a one-bin histogram into 0.0
-    Ok(0.0
-        - hist
-            .iter()
-            .filter(|&&c| c > 0)
-            .map(|&c| {
-                let p = c as f64 / n;
-                p * p.log2()
-            })
-            .sum::<f64>())
+    Ok(entropy_bits(&hist, f.len() as f64))
 }
 
-/// VIFB `metricsMutinf.m` quantisation: min–max normalise to [0,1], then `round(x·255)`
-/// half away from zero (MATLAB `int16`); a constant image maps to bin 0.
-fn mi_bins(x: &Plane) -> Vec<usize> {
-    let (lo, hi) = x
-        .data
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
-            (l.min(v), h.max(v))
-        });
-    if hi == lo {
-        return vec![0; x.len()];
+/// Smallest and largest value (`lo > hi` for an empty slice); planes are finite.
+fn min_max(x: &[f64]) -> (f64, f64) {
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    let chunks = x.chunks_exact(2);
+    for &v in chunks.remainder() {
+        lo[0] = if v < lo[0] { v } else { lo[0] };
+        hi[0] = if v > hi[0] { v } else { hi[0] };
     }
-    x.data
-        .iter()
-        .map(|&v| ((v - lo) / (hi - lo) * 255.0).round().clamp(0.0, 255.0) as usize)
-        .collect()
+    for c in chunks {
+        for i in 0..2 {
+            lo[i] = if c[i] < lo[i] { c[i] } else { lo[i] };
+            hi[i] = if c[i] > hi[i] { c[i] } else { hi[i] };
+        }
+    }
+    (lo[0].min(lo[1]), hi[0].max(hi[1]))
+}
+
+/// VIFB `metricsMutinf.m` quantisation of one plane: min–max normalise to [0,1], then
+/// `round(x·255)` half away from zero (MATLAB `int16`); a constant image maps to bin 0.
+#[derive(Clone, Copy)]
+struct MiQuant {
+    lo: f64,
+    span: f64,
+}
+
+impl MiQuant {
+    fn of(x: &Plane) -> Self {
+        let (lo, hi) = min_max(&x.data);
+        Self { lo, span: hi - lo }
+    }
+
+    /// The bins of a row, into `out` (same length). Rounding is done by truncation and a
+    /// comparison of the fraction: exactly `round` for the non-negative values here,
+    /// branch-free, without a libm call per pixel.
+    #[inline]
+    fn bins(self, x: &[f64], out: &mut [u32]) {
+        if self.span <= 0.0 {
+            out.fill(0);
+            return;
+        }
+        for (o, &v) in out.iter_mut().zip(x) {
+            let y = ((v - self.lo) / self.span * 255.0).clamp(0.0, 255.0);
+            let t = y as u32;
+            *o = t + u32::from(y - f64::from(t) >= 0.5);
+        }
+    }
 }
 
 fn entropy_nat(counts: impl Iterator<Item = u64>, n: f64) -> f64 {
@@ -357,23 +415,44 @@ fn entropy_nat(counts: impl Iterator<Item = u64>, n: f64) -> f64 {
         .sum::<f64>()
 }
 
+/// Adds the pixel pairs of binned rows `x`, `f` to a 256×256 joint histogram
+/// (`joint[i·256 + j]`).
+#[inline]
+fn add_joint(joint: &mut [u64], x: &[u32], f: &[u32]) {
+    for (&i, &j) in x.iter().zip(f) {
+        if let Some(c) = joint.get_mut(((i << 8) | j) as usize) {
+            *c += 1;
+        }
+    }
+}
+
+/// MI in nats from a 256×256 joint histogram of `n` pixels: `H(X) + H(F) − H(X,F)` with the
+/// marginals summed out of the joint.
+fn mi_from_joint(joint: &[u64], n: f64) -> f64 {
+    let (mut hx, mut hf) = ([0u64; 256], [0u64; 256]);
+    for (i, row) in joint.chunks_exact(256).enumerate() {
+        for (j, &c) in row.iter().enumerate() {
+            hx[i] += c;
+            hf[j] += c;
+        }
+    }
+    entropy_nat(hx.into_iter(), n) + entropy_nat(hf.into_iter(), n)
+        - entropy_nat(joint.iter().copied(), n)
+}
+
 /// Mutual information of one pair in nats, VIFB binning (256×256 joint histogram).
 pub fn mi_pair(a: &Plane, f: &Plane) -> Result<f64, MetricsError> {
     non_empty(f, 1, 1, "mi")?;
     same_size(a, f)?;
-    let (qa, qf) = (mi_bins(a), mi_bins(f));
     let mut joint = vec![0u64; 256 * 256];
-    let (mut ha, mut hf) = ([0u64; 256], [0u64; 256]);
-    for (&i, &j) in qa.iter().zip(&qf) {
-        joint[i * 256 + j] += 1;
-        ha[i] += 1;
-        hf[j] += 1;
+    let (mut qa, mut qf) = (vec![0u32; f.width], vec![0u32; f.width]);
+    let (ma, mf) = (MiQuant::of(a), MiQuant::of(f));
+    for y in 0..f.height {
+        ma.bins(a.row(y), &mut qa);
+        mf.bins(f.row(y), &mut qf);
+        add_joint(&mut joint, &qa, &qf);
     }
-    let n = f.len() as f64;
-    Ok(
-        entropy_nat(ha.into_iter(), n) + entropy_nat(hf.into_iter(), n)
-            - entropy_nat(joint.into_iter(), n),
-    )
+    Ok(mi_from_joint(&joint, f.len() as f64))
 }
 
 /// VIFB fusion MI: `MI(A,F) + MI(B,F)` in nats.
@@ -385,14 +464,30 @@ pub fn mi(a: &Plane, b: &Plane, f: &Plane) -> Result<f64, MetricsError> {
 pub fn pearson(x: &Plane, y: &Plane) -> Result<f64, MetricsError> {
     non_empty(x, 1, 1, "cc")?;
     same_size(x, y)?;
-    let (mx, my) = (mean(&x.data), mean(&y.data));
-    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
-    for (&a, &b) in x.data.iter().zip(&y.data) {
+    let n = x.len() as f64;
+    let (mx, my) = (sum4(&x.data) / n, sum4(&y.data) / n);
+    let mut acc = [[0.0f64; 2]; 3];
+    let (cx, cy) = (x.data.chunks_exact(2), y.data.chunks_exact(2));
+    for (&a, &b) in cx.remainder().iter().zip(cy.remainder()) {
         let (da, db) = (a - mx, b - my);
-        sxy += da * db;
-        sxx += da * da;
-        syy += db * db;
+        acc[0][0] += da * db;
+        acc[1][0] += da * da;
+        acc[2][0] += db * db;
     }
+    for (a, b) in cx.zip(cy) {
+        for i in 0..2 {
+            let (da, db) = (a[i] - mx, b[i] - my);
+            acc[0][i] += da * db;
+            acc[1][i] += da * da;
+            acc[2][i] += db * db;
+        }
+    }
+    let [sxy, sxx, syy] = acc.map(|t| t[0] + t[1]);
+    pearson_from(sxy, sxx, syy)
+}
+
+/// Pearson `r` from the central sums `Σ dx·dy`, `Σ dx²`, `Σ dy²`.
+fn pearson_from(sxy: f64, sxx: f64, syy: f64) -> Result<f64, MetricsError> {
     if sxx == 0.0 || syy == 0.0 {
         return Err(MetricsError::Undefined {
             metric: "cc",
@@ -410,11 +505,7 @@ pub fn cc(a: &Plane, b: &Plane, f: &Plane) -> Result<f64, MetricsError> {
 fn sse(a: &Plane, f: &Plane) -> Result<f64, MetricsError> {
     non_empty(f, 1, 1, "psnr")?;
     same_size(a, f)?;
-    Ok(a.data
-        .iter()
-        .zip(&f.data)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum())
+    Ok(sum_sq_diff(&a.data, &f.data))
 }
 
 /// The PSNR convention a number was computed with.
@@ -436,6 +527,11 @@ pub enum PsnrConvention {
 /// PSNR in dB of `F` against both sources; identical images (zero error) are undefined.
 pub fn psnr(a: &Plane, b: &Plane, f: &Plane, conv: PsnrConvention) -> Result<f64, MetricsError> {
     let (sa, sb) = (sse(a, f)?, sse(b, f)?);
+    psnr_from_sse(sa, sb, f, conv)
+}
+
+/// PSNR from the two sums of squared errors `sa = SSE(A,F)`, `sb = SSE(B,F)`.
+fn psnr_from_sse(sa: f64, sb: f64, f: &Plane, conv: PsnrConvention) -> Result<f64, MetricsError> {
     let n = f.len() as f64;
     let zero = MetricsError::Undefined {
         metric: "psnr",
@@ -500,81 +596,127 @@ fn ssim_weights(win: SsimWindow) -> Vec<f64> {
     }
 }
 
-/// Separable correlation keeping only the 'valid' area (no padding): output is
-/// `(w−k+1) × (h−k+1)`. Equivalent to skimage's filter-then-crop, whose cropped area
-/// never reads the padded border.
-fn filter_valid(src: &[f64], w: usize, h: usize, k: &[f64]) -> Vec<f64> {
-    let n = k.len();
-    let (ow, oh) = (w + 1 - n, h + 1 - n);
-    // vertical pass first: tmp is ow... no, full width × oh
-    let mut tmp = vec![0.0; w * oh];
-    for r in 0..oh {
-        let out = &mut tmp[r * w..(r + 1) * w];
-        for (t, &kt) in k.iter().enumerate() {
-            let row = &src[(r + t) * w..(r + t + 1) * w];
-            for (o, &v) in out.iter_mut().zip(row) {
-                *o += kt * v;
+/// `out = k[r]·src(r) + Σ_{t<r} k[t]·(src(t) + src(L−1−t))` for a symmetric kernel `k` of odd
+/// length `L = 2r+1`: the mirrored taps are folded (one multiply per pair) and two pairs
+/// are taken per pass over `out` (contiguous slices, auto-vectorised).
+#[inline]
+fn folded_sum<'a>(out: &mut [f64], k: &[f64], src: impl Fn(usize) -> &'a [f64]) {
+    let n = out.len();
+    let l = k.len();
+    let r = l / 2;
+    let kr = k[r];
+    for (o, &c) in out.iter_mut().zip(&src(r)[..n]) {
+        *o = kr * c;
+    }
+    let mut t = 0;
+    while t < r {
+        if t + 1 < r {
+            let (ka, kb) = (k[t], k[t + 1]);
+            let (a0, a1) = (&src(t)[..n], &src(l - 1 - t)[..n]);
+            let (b0, b1) = (&src(t + 1)[..n], &src(l - 2 - t)[..n]);
+            for ((((o, &u0), &u1), &v0), &v1) in out.iter_mut().zip(a0).zip(a1).zip(b0).zip(b1) {
+                *o += ka * (u0 + u1) + kb * (v0 + v1);
             }
+            t += 2;
+        } else {
+            let ka = k[t];
+            let (a0, a1) = (&src(t)[..n], &src(l - 1 - t)[..n]);
+            for ((o, &u0), &u1) in out.iter_mut().zip(a0).zip(a1) {
+                *o += ka * (u0 + u1);
+            }
+            t += 1;
         }
     }
-    let mut dst = vec![0.0; ow * oh];
-    for r in 0..oh {
-        let row = &tmp[r * w..(r + 1) * w];
-        let out = &mut dst[r * ow..(r + 1) * ow];
-        for (t, &kt) in k.iter().enumerate() {
-            for (o, &v) in out.iter_mut().zip(&row[t..t + ow]) {
-                *o += kt * v;
-            }
-        }
+}
+
+/// Mean SSIM of `f` against each plane of `others` over the valid area, in one streaming
+/// sweep: the window statistics of `f` (μ, E[f²]) are shared by every pair, and the
+/// `2 + 3·others.len()` local sums (f, f², x, x², x·f per other) are filtered row by row
+/// through a ring of `L` product rows (each product formed once per pixel) and one column-sum
+/// line per quantity, so no full-size intermediate image is made. The kernel is symmetric
+/// (Gaussian or uniform) and its mirrored taps are folded. Planes must share `f`'s size, at
+/// least `L × L`.
+fn ssim_shared(f: &Plane, others: &[&Plane], win: SsimWindow, data_range: f64) -> Vec<f64> {
+    let k = ssim_weights(win);
+    let l = k.len();
+    let (w, h) = (f.width, f.height);
+    if w < l || h < l || others.iter().any(|o| o.width != w || o.height != h) {
+        return vec![f64::NAN; others.len()];
     }
-    dst
-}
-
-/// Local statistics of one image reused across pairs: μ and E[x²] over the window.
-struct SsimStats {
-    x: Vec<f64>,
-    mu: Vec<f64>,
-    mu_xx: Vec<f64>,
-}
-
-fn ssim_stats(p: &Plane, k: &[f64]) -> SsimStats {
-    let sq: Vec<f64> = p.data.iter().map(|v| v * v).collect();
-    SsimStats {
-        x: p.data.clone(),
-        mu: filter_valid(&p.data, p.width, p.height, k),
-        mu_xx: filter_valid(&sq, p.width, p.height, k),
-    }
-}
-
-fn ssim_from_stats(
-    a: &SsimStats,
-    f: &SsimStats,
-    w: usize,
-    h: usize,
-    k: &[f64],
-    win: SsimWindow,
-    data_range: f64,
-) -> f64 {
-    let prod: Vec<f64> = a.x.iter().zip(&f.x).map(|(x, y)| x * y).collect();
-    let mu_xy = filter_valid(&prod, w, h, k);
-    let np = (k.len() * k.len()) as f64;
+    let (ow, oh) = (w + 1 - l, h + 1 - l);
+    let nq = 2 + 3 * others.len();
+    let mut ring = vec![0.0; nq * l * w];
+    let mut vline = vec![0.0; nq * w];
+    let mut hline = vec![0.0; nq * ow];
+    let np = (l * l) as f64;
     let cov_norm = match win {
         SsimWindow::Gaussian => 1.0,
         SsimWindow::Uniform7 => np / (np - 1.0),
     };
     let c1 = (0.01 * data_range).powi(2);
     let c2 = (0.03 * data_range).powi(2);
-    let mut sum = 0.0;
-    for (i, &m_xy) in mu_xy.iter().enumerate() {
-        let (ux, uy) = (a.mu[i], f.mu[i]);
-        let vx = cov_norm * (a.mu_xx[i] - ux * ux);
-        let vy = cov_norm * (f.mu_xx[i] - uy * uy);
-        let vxy = cov_norm * (m_xy - ux * uy);
-        let num = (2.0 * ux * uy + c1) * (2.0 * vxy + c2);
-        let den = (ux * ux + uy * uy + c1) * (vx + vy + c2);
-        sum += num / den;
+    let mut sums = vec![0.0f64; others.len()];
+    let mut smap = vec![0.0; ow];
+    // the products of source row y go to ring slot y % l
+    let fill = |ring: &mut [f64], y: usize| {
+        let slot = y % l;
+        let at = |q: usize| (q * l + slot) * w;
+        let fr = &f.data[y * w..(y + 1) * w];
+        ring[at(0)..at(0) + w].copy_from_slice(fr);
+        for (o, &v) in ring[at(1)..at(1) + w].iter_mut().zip(fr) {
+            *o = v * v;
+        }
+        for (j, x) in others.iter().enumerate() {
+            let xr = &x.data[y * w..(y + 1) * w];
+            let q = 2 + 3 * j;
+            ring[at(q)..at(q) + w].copy_from_slice(xr);
+            for (o, &v) in ring[at(q + 1)..at(q + 1) + w].iter_mut().zip(xr) {
+                *o = v * v;
+            }
+            for ((o, &v), &u) in ring[at(q + 2)..at(q + 2) + w].iter_mut().zip(xr).zip(fr) {
+                *o = v * u;
+            }
+        }
+    };
+    for y in 0..l - 1 {
+        fill(&mut ring, y);
     }
-    sum / mu_xy.len() as f64
+    for y0 in 0..oh {
+        fill(&mut ring, y0 + l - 1);
+        for q in 0..nq {
+            let ring = &ring;
+            folded_sum(&mut vline[q * w..(q + 1) * w], &k, |t| {
+                let slot = (y0 + t) % l;
+                &ring[(q * l + slot) * w..(q * l + slot + 1) * w]
+            });
+            let v = &vline[q * w..(q + 1) * w];
+            folded_sum(&mut hline[q * ow..(q + 1) * ow], &k, |t| &v[t..t + ow]);
+        }
+        let line = |q: usize| &hline[q * ow..(q + 1) * ow];
+        let (mu_f, mu_ff) = (line(0), line(1));
+        for (j, acc) in sums.iter_mut().enumerate() {
+            let q = 2 + 3 * j;
+            let (mu_x, mu_xx, mu_xf) = (line(q), line(q + 1), line(q + 2));
+            let it = smap
+                .iter_mut()
+                .zip(mu_x)
+                .zip(mu_xx)
+                .zip(mu_xf)
+                .zip(mu_f)
+                .zip(mu_ff);
+            for (((((o, &ux), &xx), &xf), &uy), &yy) in it {
+                let vx = cov_norm * (xx - ux * ux);
+                let vy = cov_norm * (yy - uy * uy);
+                let vxy = cov_norm * (xf - ux * uy);
+                let num = (2.0 * ux * uy + c1) * (2.0 * vxy + c2);
+                let den = (ux * ux + uy * uy + c1) * (vx + vy + c2);
+                *o = num / den;
+            }
+            *acc += sum4(&smap);
+        }
+    }
+    let count = (ow * oh) as f64;
+    sums.iter().map(|a| a / count).collect()
 }
 
 /// Mean SSIM of one pair over the valid area (skimage `structural_similarity` with
@@ -588,10 +730,7 @@ pub fn ssim_pair(
     same_size(x, y)?;
     let k = ssim_weights(win);
     non_empty(x, k.len(), k.len(), "ssim")?;
-    let (sx, sy) = (ssim_stats(x, &k), ssim_stats(y, &k));
-    Ok(ssim_from_stats(
-        &sx, &sy, x.width, x.height, &k, win, data_range,
-    ))
+    Ok(ssim_shared(y, &[x], win, data_range)[0])
 }
 
 /// VIFB fusion SSIM: `ssim(A,F) + ssim(B,F)`.
@@ -606,11 +745,8 @@ pub fn ssim(
     same_size(b, f)?;
     let k = ssim_weights(win);
     non_empty(f, k.len(), k.len(), "ssim")?;
-    let sf_ = ssim_stats(f, &k);
-    let (sa, sb) = (ssim_stats(a, &k), ssim_stats(b, &k));
-    let (w, h) = (f.width, f.height);
-    Ok(ssim_from_stats(&sa, &sf_, w, h, &k, win, data_range)
-        + ssim_from_stats(&sb, &sf_, w, h, &k, win, data_range))
+    let s = ssim_shared(f, &[a, b], win, data_range);
+    Ok(s[0] + s[1])
 }
 
 /// Every metric of one fused image against its two sources, each named by its convention.
@@ -641,6 +777,12 @@ pub struct MetricReport {
 
 impl MetricReport {
     /// Computes every metric on 0..255 planes; sizes must match.
+    ///
+    /// The values are those of the single-metric functions ([`sd`], [`ag`], [`sf`], [`psnr`],
+    /// [`cc`], [`en`], [`mi`], [`ssim`]) up to summation order, but computed in three sweeps
+    /// over the images instead of about twenty: one for the means and ranges, one row by row
+    /// for every moment, gradient, difference, histogram and joint histogram, and the shared
+    /// SSIM sweep ([`ssim`]'s, with F's window statistics used by both pairs).
     pub fn compute(a: &Plane, b: &Plane, f: &Plane) -> Result<Self, MetricsError> {
         same_size(a, f)?;
         same_size(b, f)?;
@@ -657,21 +799,190 @@ impl MetricReport {
                 None
             }
         };
+        let s = ReportSums::of(a, b, f);
+        let (w, h) = (f.width, f.height);
+        let n = f.len() as f64;
+        let grad = non_empty(f, 2, 2, "ag");
+        let diff = non_empty(f, 2, 2, "sf");
+        let win = ssim_weights(SsimWindow::Gaussian).len();
+        let ssim_v = non_empty(f, win, win, "ssim").map(|()| {
+            let v = ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0);
+            v[0] + v[1]
+        });
         Ok(Self {
-            sd: keep("sd", sd(f)),
-            ag_vifb: keep("ag_vifb", ag(f, AgConvention::Vifb)),
-            sf_vifb: keep("sf_vifb", sf(f, SfConvention::Vifb)),
+            sd: keep("sd", Ok((s.ss_f / n).sqrt())),
+            ag_vifb: keep("ag_vifb", grad.map(|()| s.ag / ((w - 1) * (h - 1)) as f64)),
+            sf_vifb: keep(
+                "sf_vifb",
+                diff.map(|()| (s.rf / (w * h) as f64 + s.cf / (w * h) as f64).sqrt()),
+            ),
             psnr_standard_db: keep(
                 "psnr_standard_db",
-                psnr(a, b, f, PsnrConvention::Standard { peak: 255.0 }),
+                psnr_from_sse(
+                    s.sse_a,
+                    s.sse_b,
+                    f,
+                    PsnrConvention::Standard { peak: 255.0 },
+                ),
             ),
-            psnr_vifb_db: keep("psnr_vifb_db", psnr(a, b, f, PsnrConvention::Vifb)),
-            cc: keep("cc", cc(a, b, f)),
-            en_bits: keep("en_bits", en(f, EnBinning::Floor)),
-            mi_nats: keep("mi_nats", mi(a, b, f)),
-            ssim_gaussian: keep("ssim_gaussian", ssim(a, b, f, SsimWindow::Gaussian, 255.0)),
+            psnr_vifb_db: keep(
+                "psnr_vifb_db",
+                psnr_from_sse(s.sse_a, s.sse_b, f, PsnrConvention::Vifb),
+            ),
+            cc: keep(
+                "cc",
+                pearson_from(s.s_af, s.ss_a, s.ss_f)
+                    .and_then(|ra| Ok((ra + pearson_from(s.s_bf, s.ss_b, s.ss_f)?) / 2.0)),
+            ),
+            en_bits: keep("en_bits", Ok(entropy_bits(&s.en_hist, n))),
+            mi_nats: keep(
+                "mi_nats",
+                Ok(mi_from_joint(&s.joint_af, n) + mi_from_joint(&s.joint_bf, n)),
+            ),
+            ssim_gaussian: keep("ssim_gaussian", ssim_v),
             notes,
         })
+    }
+}
+
+/// Everything [`MetricReport::compute`] reads apart from SSIM, gathered in two sweeps over
+/// (A, B, F): means and ranges first, then per row the central moments, squared errors,
+/// gradients, differences and histograms.
+struct ReportSums {
+    ss_f: f64,
+    ss_a: f64,
+    ss_b: f64,
+    s_af: f64,
+    s_bf: f64,
+    sse_a: f64,
+    sse_b: f64,
+    /// Σ √((gx² + gy²)/2), numpy `gradient` (0 for planes under 2×2).
+    ag: f64,
+    /// Σ horizontal and vertical squared first differences.
+    rf: f64,
+    cf: f64,
+    en_hist: [u64; 256],
+    joint_af: Vec<u64>,
+    joint_bf: Vec<u64>,
+}
+
+/// `Σ (x − c)²` with four interleaved accumulators.
+#[inline]
+fn sum_sq_diff_const(x: &[f64], c: f64) -> f64 {
+    let chunks = x.chunks_exact(4);
+    let tail: f64 = chunks.remainder().iter().map(|&v| (v - c) * (v - c)).sum();
+    let mut acc = [0.0; 4];
+    for q in chunks {
+        for i in 0..4 {
+            acc[i] += (q[i] - c) * (q[i] - c);
+        }
+    }
+    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
+}
+
+/// `Σ (x − y)²` with four interleaved accumulators.
+#[inline]
+fn sum_sq_diff(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len().min(y.len());
+    let body = n - n % 4;
+    let mut acc = [0.0; 4];
+    for (a, b) in x[..body].chunks_exact(4).zip(y[..body].chunks_exact(4)) {
+        for i in 0..4 {
+            let d = a[i] - b[i];
+            acc[i] += d * d;
+        }
+    }
+    let tail: f64 = (body..n).map(|i| (x[i] - y[i]) * (x[i] - y[i])).sum();
+    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
+}
+
+impl ReportSums {
+    fn of(a: &Plane, b: &Plane, f: &Plane) -> Self {
+        let (w, h) = (f.width, f.height);
+        let n = f.len() as f64;
+        let (ma, mb, mf) = (sum4(&a.data) / n, sum4(&b.data) / n, sum4(&f.data) / n);
+        let (qa, qb, qf) = (MiQuant::of(a), MiQuant::of(b), MiQuant::of(f));
+        let mut s = ReportSums {
+            ss_f: 0.0,
+            ss_a: 0.0,
+            ss_b: 0.0,
+            s_af: 0.0,
+            s_bf: 0.0,
+            sse_a: 0.0,
+            sse_b: 0.0,
+            ag: 0.0,
+            rf: 0.0,
+            cf: 0.0,
+            en_hist: [0; 256],
+            joint_af: vec![0; 256 * 256],
+            joint_bf: vec![0; 256 * 256],
+        };
+        let mut line = vec![0.0; w];
+        let mut bins = [vec![0u32; w], vec![0u32; w], vec![0u32; w]];
+        for r in 0..h {
+            let (ar, br, fr) = (a.row(r), b.row(r), f.row(r));
+            // moments and squared errors, two lanes per sum
+            let mut acc = [[0.0f64; 2]; 7];
+            let body = w - w % 2;
+            for ((a2, b2), f2) in ar[..body]
+                .chunks_exact(2)
+                .zip(br[..body].chunks_exact(2))
+                .zip(fr[..body].chunks_exact(2))
+            {
+                for i in 0..2 {
+                    let (da, db, df) = (a2[i] - ma, b2[i] - mb, f2[i] - mf);
+                    let (ea, eb) = (a2[i] - f2[i], b2[i] - f2[i]);
+                    acc[0][i] += df * df;
+                    acc[1][i] += da * da;
+                    acc[2][i] += db * db;
+                    acc[3][i] += da * df;
+                    acc[4][i] += db * df;
+                    acc[5][i] += ea * ea;
+                    acc[6][i] += eb * eb;
+                }
+            }
+            for c in body..w {
+                let (da, db, df) = (ar[c] - ma, br[c] - mb, fr[c] - mf);
+                let (ea, eb) = (ar[c] - fr[c], br[c] - fr[c]);
+                let v = [
+                    df * df,
+                    da * da,
+                    db * db,
+                    da * df,
+                    db * df,
+                    ea * ea,
+                    eb * eb,
+                ];
+                for (t, x) in acc.iter_mut().zip(v) {
+                    t[0] += x;
+                }
+            }
+            let [f0, a0, b0, af, bf, ea, eb] = acc.map(|t| t[0] + t[1]);
+            s.ss_f += f0;
+            s.ss_a += a0;
+            s.ss_b += b0;
+            s.s_af += af;
+            s.s_bf += bf;
+            s.sse_a += ea;
+            s.sse_b += eb;
+            if w >= 2 && h >= 2 {
+                s.ag += ag_row(f, r, &mut line);
+                // SF
+                s.rf += sum_sq_diff(&fr[1..], &fr[..w - 1]);
+                if r > 0 {
+                    s.cf += sum_sq_diff(fr, f.row(r - 1));
+                }
+            }
+            for &v in fr {
+                s.en_hist[en_bin_floor(v)] += 1;
+            }
+            qa.bins(ar, &mut bins[0]);
+            qb.bins(br, &mut bins[1]);
+            qf.bins(fr, &mut bins[2]);
+            add_joint(&mut s.joint_af, &bins[0], &bins[2]);
+            add_joint(&mut s.joint_bf, &bins[1], &bins[2]);
+        }
+        s
     }
 }
 
@@ -713,6 +1024,77 @@ mod tests {
             Plane::new(1, 1, vec![f64::NAN]),
             Err(MetricsError::NonFinite { .. })
         ));
+    }
+
+    /// The fused report against the single-metric functions (each checked against numpy /
+    /// scikit-image in `tests/metrics_reference.rs`), on planes with odd sizes so every
+    /// remainder path runs.
+    #[test]
+    fn report_equals_single_metrics() {
+        for (w, h) in [(53, 37), (12, 11), (31, 64)] {
+            let a = Plane::from_fn(w, h, |i, j| {
+                ((i * 7919 + j * 104729 + ((i * j) % 13) * 31) % 256) as f64
+            });
+            let b = Plane::from_fn(w, h, |i, j| {
+                (127.5 + 127.5 * (i as f64 / 4.0 + j as f64 / 7.0).sin()).floor()
+            });
+            let f = Plane::from_fn(w, h, |i, j| 0.3 * a.at(i, j) + 0.7 * b.at(i, j) + 0.25);
+            let r = MetricReport::compute(&a, &b, &f).unwrap();
+            let close = |name: &str, got: Option<f64>, want: f64| {
+                let got = got.unwrap();
+                let err = (got - want).abs() / want.abs().max(1e-300);
+                assert!(err < 1e-13, "{w}x{h} {name}: {got} vs {want} ({err:e})");
+            };
+            close("sd", r.sd, sd(&f).unwrap());
+            close("ag", r.ag_vifb, ag(&f, AgConvention::Vifb).unwrap());
+            close("sf", r.sf_vifb, sf(&f, SfConvention::Vifb).unwrap());
+            let p = |c| psnr(&a, &b, &f, c).unwrap();
+            close(
+                "psnr std",
+                r.psnr_standard_db,
+                p(PsnrConvention::Standard { peak: 255.0 }),
+            );
+            close("psnr vifb", r.psnr_vifb_db, p(PsnrConvention::Vifb));
+            close("cc", r.cc, cc(&a, &b, &f).unwrap());
+            close("en", r.en_bits, en(&f, EnBinning::Floor).unwrap());
+            close("mi", r.mi_nats, mi(&a, &b, &f).unwrap());
+            close(
+                "ssim",
+                r.ssim_gaussian,
+                ssim(&a, &b, &f, SsimWindow::Gaussian, 255.0).unwrap(),
+            );
+            assert!(r.notes.is_empty(), "{:?}", r.notes);
+        }
+    }
+
+    /// The exact-rounding shortcuts against `round` and `floor` on values around the halves.
+    #[test]
+    fn bins_match_round_and_floor() {
+        // values around every half and integer of 0..255, and a span that is not 255
+        for (lo, span) in [(0.0, 255.0), (-3.5, 17.25)] {
+            let q = MiQuant { lo, span };
+            let mut xs = Vec::new();
+            for i in 0..=5100 {
+                for d in [-1e-12, 0.0, 1e-12] {
+                    let x = (i as f64 / 20.0 + d).clamp(0.0, 255.0);
+                    xs.push(lo + x / 255.0 * span);
+                }
+            }
+            let mut got = vec![0; xs.len()];
+            q.bins(&xs, &mut got);
+            for (&v, &g) in xs.iter().zip(&got) {
+                let want = ((v - lo) / span * 255.0).round().clamp(0.0, 255.0) as u32;
+                assert_eq!(g, want, "{v}");
+            }
+        }
+        for i in -300..=3000 {
+            for d in [-1e-12, 0.0, 1e-12] {
+                let u = i as f64 / 10.0 + d;
+                assert_eq!(en_bin_floor(u), u.floor().clamp(0.0, 255.0) as usize, "{u}");
+            }
+        }
+        assert_eq!(en_bin_floor(300.0), 255);
+        assert_eq!(en_bin_floor(-0.5), 0);
     }
 
     #[test]
