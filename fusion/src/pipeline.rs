@@ -272,8 +272,10 @@ pub struct FrameResult {
     pub unborn: usize,
 }
 
-/// An accepted object before the tracker gives it an id.
+/// A fused box before the decision and the tracker.
 struct Candidate {
+    /// The decision's verdict (Eq. 24).
+    accepted: bool,
     class: ObjectClass,
     bbox: BoxXyxy,
     score: f64,
@@ -534,12 +536,10 @@ impl Pipeline {
                     .fold(0.0, f64::max)
             });
             let u = [u_cam, Some(u_lidar), Some(u_radar), u_thermal];
-            if !decision::accept(&u, &self.config.decision) {
-                rejected += 1;
-                continue;
-            }
+            let accepted = decision::accept(&u, &self.config.decision);
             let class = d.class.unwrap_or(ObjectClass::Car);
             candidates.push(Candidate {
+                accepted,
                 class,
                 bbox: b,
                 score: d.score,
@@ -549,7 +549,7 @@ impl Pipeline {
                 source: d.branch.clone(),
             });
         }
-        // one candidate per road user on one spot: the best-supported by LiDAR, then score
+        // one candidate per road user on one spot: the best-supported by LiDAR, then score;
         let all: Vec<Measurement> = candidates
             .iter()
             .map(|c| Measurement {
@@ -562,11 +562,18 @@ impl Pipeline {
             .map(|c| c.u[1].unwrap_or(0.0) + c.score)
             .collect();
         let keep = merge_nearby(&all, &scores, self.config.tracker.merge_m);
+        // then the decision on the survivors (so accepted + rejected does not depend on it)
         let candidates: Vec<Candidate> = candidates
             .into_iter()
             .enumerate()
             .filter(|(k, _)| keep.binary_search(k).is_ok())
             .map(|(_, c)| c)
+            .filter(|c| {
+                if !c.accepted {
+                    rejected += 1;
+                }
+                c.accepted
+            })
             .collect();
         // tracks: ids that survive missed frames; objects of tracks not yet born are held back
         let measurements: Vec<Measurement> = candidates
