@@ -76,7 +76,7 @@ def at(tracks, veh, t):
 def score_lane_changes(events, changes, tol):
     evs = sorted((e for e in events if e["rule"] == "lane_crossing"), key=lambda e: e["t"])
     used = set()
-    matched_truth, misses = 0, []
+    matched_truth, misses, delays = 0, [], []
     for veh, t, frm, to in sorted(changes, key=lambda c: c[1]):
         best = None
         for i, e in enumerate(evs):
@@ -89,14 +89,18 @@ def score_lane_changes(events, changes, tol):
         else:
             used.add(best)
             matched_truth += 1
+            delays.append(round(evs[best]["t"] - t, 2))
     false = [{"vehicle": e["objects"][0], "t": round(e["t"], 2),
               "offset": e["fields"].get("offset")} for i, e in enumerate(evs) if i not in used]
-    delays = sorted(round(evs[i]["t"], 2) for i in used)
+    delays.sort()
     return {
         "truth": len(changes), "events": len(evs), "matched": matched_truth,
         "precision": len(used) / len(evs) if evs else 1.0,
         "recall": matched_truth / len(changes) if changes else 1.0,
-        "misses": misses, "false": false, "matched_events": len(delays),
+        "misses": misses, "false": false,
+        # event start minus SUMO's change time (the middle of the manoeuvre), seconds
+        "delay_s": {"min": delays[0], "median": delays[len(delays) // 2],
+                    "max": delays[-1]} if delays else None,
     }
 
 
@@ -219,6 +223,10 @@ def print_table(r):
                   f"(SUMO: {f['queued_truth_within_gap']} within 15 m); "
                   f"queue behind it (SUMO): {', '.join(f['queue_truth']) or 'none'}")
         lc = r[name]["lane_crossing"]
+        if lc["delay_s"]:
+            d = lc["delay_s"]
+            print(f"{name}: lane_crossing events start {d['min']} / {d['median']} / "
+                  f"{d['max']} s (min / median / max) after SUMO's lane change")
         for m in lc["misses"]:
             print(f"{name}: missed lane change of `{m['vehicle']}` at {m['t']} s "
                   f"({m['from']} -> {m['to']})")
