@@ -12,6 +12,41 @@ use roadctx_fusion::audio::mfcc::{LibrosaMfcc, PsfMfcc};
 use roadctx_fusion::audio::spectrum::power_spectrogram;
 use std::hint::black_box;
 
+/// CPU time of this thread in nanoseconds (`/proc/thread-self/schedstat`, first field), so a
+/// reader can judge absolute targets on a shared machine; `None` off Linux.
+fn thread_cpu_ns() -> Option<u64> {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// With `ROADCTX_CPU_TIME=1`: runs `f` `iters` times and prints wall and CPU milliseconds per
+/// iteration with the load average, before criterion starts.
+fn cpu_report<R>(name: &str, iters: u32, mut f: impl FnMut() -> R) {
+    if std::env::var_os("ROADCTX_CPU_TIME").is_none() {
+        return;
+    }
+    black_box(f());
+    let (c0, t0) = (thread_cpu_ns(), std::time::Instant::now());
+    for _ in 0..iters {
+        black_box(f());
+    }
+    let wall = t0.elapsed().as_secs_f64() * 1e3 / f64::from(iters);
+    let cpu = match (c0, thread_cpu_ns()) {
+        (Some(a), Some(b)) => format!("{:.3}", (b - a) as f64 / 1e6 / f64::from(iters)),
+        _ => "?".to_string(),
+    };
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let load: Vec<&str> = load.split_whitespace().take(3).collect();
+    println!(
+        "cpu-time {name}: {cpu} ms cpu/iter, {wall:.3} ms wall/iter over {iters} iters, load {}",
+        load.join(" ")
+    );
+}
+
 fn bench(c: &mut Criterion) {
     let sr = 16000.0;
     let pi = std::f64::consts::PI;
@@ -32,6 +67,11 @@ fn bench(c: &mut Criterion) {
         b.iter(|| lib.compute(black_box(&y)).unwrap())
     });
     let psf = PsfMfcc::default();
+    cpu_report("mfcc_librosa", 200, || lib.compute(&y).unwrap());
+    cpu_report("mfcc_psf", 200, || psf.compute(&y).unwrap());
+    cpu_report("stft_only_baseline", 200, || {
+        power_spectrogram(&y, 2048, 512).unwrap()
+    });
     g.bench_function("psf_mode", |b| {
         b.iter(|| psf.compute(black_box(&y)).unwrap())
     });
@@ -41,6 +81,7 @@ fn bench(c: &mut Criterion) {
     g.finish();
 
     let scales: Vec<f64> = (1..=32).map(|k| k as f64).collect();
+    cpu_report("cwt_morl", 20, || cwt_morl(&y, &scales, 1.0 / sr).unwrap());
     let mut g = c.benchmark_group("cwt_32_scales_1s_16k");
     g.sample_size(10);
     g.bench_function("cwt_morl", |b| {
