@@ -96,6 +96,11 @@ fn set_tls(opts: &mut MqttOptions, cfg: &MqttSection) -> Result<(), ServeError> 
         (Some(c), Some(k)) => Some((read(c)?, read(k)?)),
         _ => None,
     };
+    // rustls with ring as its only crypto provider (not aws-lc-rs: a long C build with cmake);
+    // rustls 0.23.48 deprecates ring's provider only for lacking post-quantum key exchange.
+    // Already installed is fine.
+    #[allow(deprecated)]
+    let _ = rustls::crypto::ring::default_provider().install_default();
     opts.set_transport(rumqttc::Transport::tls(ca, client_auth, None));
     Ok(())
 }
@@ -149,6 +154,9 @@ pub fn start(
         .name("mqtt".into())
         .spawn(move || {
             let mut was_up = false;
+            // the last connection error logged: a broker that refuses us is logged once per
+            // distinct reason, not every retry
+            let mut last_err: Option<String> = None;
             let mut closing_since: Option<Instant> = None;
             loop {
                 if stop.load(Ordering::Relaxed) {
@@ -163,6 +171,7 @@ pub fn start(
                 match conn.recv_timeout(Duration::from_millis(100)) {
                     Ok(Ok(Event::Incoming(Packet::ConnAck(_)))) => {
                         was_up = true;
+                        last_err = None;
                         metrics.mqtt_connected.store(1, Ordering::Relaxed);
                         eprintln!("roadctx serve: mqtt: connected to {broker}");
                         if let Some(t) = &records_topic {
@@ -208,10 +217,14 @@ pub fn start(
                         if closing_since.is_some() {
                             break;
                         }
+                        let msg = e.to_string();
                         if was_up {
-                            eprintln!("roadctx serve: mqtt: connection to {broker} lost: {e}; reconnecting");
+                            eprintln!("roadctx serve: mqtt: connection to {broker} lost: {msg}; reconnecting");
                             was_up = false;
+                        } else if last_err.as_deref() != Some(msg.as_str()) {
+                            eprintln!("roadctx serve: mqtt: cannot connect to {broker}: {msg}; retrying");
                         }
+                        last_err = Some(msg);
                         std::thread::sleep(Duration::from_millis(500));
                     }
                     Err(RecvTimeoutError::Timeout) => {}
