@@ -103,17 +103,40 @@ pub fn librosa_mel_basis(
     htk: bool,
 ) -> Vec<Vec<f64>> {
     let n_bins = 1 + n_fft / 2;
-    let fftfreqs: Vec<f64> = {
-        let val = 1.0 / (n_fft as f64 * (1.0 / sr));
-        (0..n_bins).map(|k| k as f64 * val).collect()
-    };
+    mel_bands(sr, n_fft, n_mels, fmin, fmax, htk)
+        .into_iter()
+        .map(|(lo, w)| {
+            let mut row = vec![0.0; n_bins];
+            row[lo..lo + w.len()].copy_from_slice(&w);
+            row
+        })
+        .collect()
+}
+
+/// The same filter bank as [`librosa_mel_basis`], sparse: per filter the first bin it
+/// touches and its weights from there. Only bins strictly inside a filter's edges
+/// `(f_m, f_{m+2})` are evaluated (outside them one of the two slopes is ≤ 0, so librosa's
+/// `max(0, min(lower, upper))` is 0 there); the values are the dense ones, bit for bit.
+fn mel_bands(
+    sr: f64,
+    n_fft: usize,
+    n_mels: usize,
+    fmin: f64,
+    fmax: f64,
+    htk: bool,
+) -> Vec<(usize, Vec<f64>)> {
+    let n_bins = 1 + n_fft / 2;
+    let val = 1.0 / (n_fft as f64 * (1.0 / sr));
+    let fftfreqs: Vec<f64> = (0..n_bins).map(|k| k as f64 * val).collect();
     let mels = linspace(hz_to_mel(fmin, htk), hz_to_mel(fmax, htk), n_mels + 2);
     let mel_f: Vec<f64> = mels.iter().map(|&m| mel_to_hz(m, htk)).collect();
     let fdiff: Vec<f64> = mel_f.windows(2).map(|w| w[1] - w[0]).collect();
     (0..n_mels)
         .map(|i| {
             let enorm = 2.0 / (mel_f[i + 2] - mel_f[i]);
-            fftfreqs
+            let lo = fftfreqs.partition_point(|&f| f <= mel_f[i]);
+            let hi = fftfreqs.partition_point(|&f| f < mel_f[i + 2]).max(lo);
+            let w = fftfreqs[lo..hi]
                 .iter()
                 .map(|&f| {
                     let lower = -(mel_f[i] - f) / fdiff[i];
@@ -121,7 +144,8 @@ pub fn librosa_mel_basis(
                     let w = 0f64.max(lower.min(upper)) as f32 as f64;
                     (w * enorm) as f32 as f64
                 })
-                .collect()
+                .collect();
+            (lo, w)
         })
         .collect()
 }
@@ -148,7 +172,7 @@ impl LibrosaMfcc {
             });
         }
         let fmax = self.fmax_hz.unwrap_or(self.sample_rate_hz / 2.0);
-        let basis = librosa_mel_basis(
+        let bands = mel_bands(
             self.sample_rate_hz,
             self.n_fft,
             self.n_mels,
@@ -156,28 +180,15 @@ impl LibrosaMfcc {
             fmax,
             self.htk,
         );
-        // sparse rows: each filter touches a contiguous band of bins
-        let spans: Vec<(usize, usize)> = basis
-            .iter()
-            .map(|row| {
-                let lo = row.iter().position(|&w| w != 0.0).unwrap_or(0);
-                let hi = row.iter().rposition(|&w| w != 0.0).map_or(0, |h| h + 1);
-                (lo, hi.max(lo))
-            })
-            .collect();
         let spec = power_spectrogram(y, self.n_fft, self.hop)?;
         let mut db: Vec<Vec<f64>> = spec
             .iter()
             .map(|frame| {
-                basis
+                bands
                     .iter()
-                    .zip(&spans)
-                    .map(|(row, &(lo, hi))| {
-                        let s: f64 = row[lo..hi]
-                            .iter()
-                            .zip(&frame[lo..hi])
-                            .map(|(w, p)| w * p)
-                            .sum();
+                    .map(|(lo, w)| {
+                        let p = frame.get(*lo..*lo + w.len()).unwrap_or(&[]);
+                        let s: f64 = w.iter().zip(p).map(|(w, p)| w * p).sum();
                         10.0 * s.max(1e-10).log10()
                     })
                     .collect()
@@ -368,5 +379,38 @@ impl PsfMfcc {
             out.push(c);
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The sparse bank expanded to dense equals librosa's formula evaluated over every bin
+    /// (as the code did before it went sparse), value for value.
+    #[test]
+    fn sparse_bank_equals_dense_formula() {
+        for (sr, n_fft, n_mels, htk) in [(16000.0, 2048, 128, false), (22050.0, 512, 40, true)] {
+            let fmax = sr / 2.0;
+            let dense = librosa_mel_basis(sr, n_fft, n_mels, 30.0, fmax, htk);
+            let val = 1.0 / (n_fft as f64 * (1.0 / sr));
+            let mels = linspace(hz_to_mel(30.0, htk), hz_to_mel(fmax, htk), n_mels + 2);
+            let mel_f: Vec<f64> = mels.iter().map(|&m| mel_to_hz(m, htk)).collect();
+            let mut nonzero = 0;
+            for (i, row) in dense.iter().enumerate() {
+                assert_eq!(row.len(), 1 + n_fft / 2);
+                let enorm = 2.0 / (mel_f[i + 2] - mel_f[i]);
+                for (k, &got) in row.iter().enumerate() {
+                    let f = k as f64 * val;
+                    let lower = -(mel_f[i] - f) / (mel_f[i + 1] - mel_f[i]);
+                    let upper = (mel_f[i + 2] - f) / (mel_f[i + 2] - mel_f[i + 1]);
+                    let w = 0f64.max(lower.min(upper)) as f32 as f64;
+                    let want = (w * enorm) as f32 as f64;
+                    assert_eq!(got, want, "filter {i} bin {k}");
+                    nonzero += usize::from(got != 0.0);
+                }
+            }
+            assert!(nonzero > n_mels, "{nonzero}");
+        }
     }
 }
