@@ -150,7 +150,11 @@ fn run_seed(seed: u64) {
             }
             _ => {
                 let q = random_query(&mut rng);
-                let got: Vec<String> = store.query(&q).unwrap().map(|r| r.unwrap().line).collect();
+                let got: Vec<String> = store
+                    .query(&q)
+                    .unwrap()
+                    .map(|r| r.unwrap().line().to_string())
+                    .collect();
                 assert_eq!(
                     got,
                     model_answer(&model, &q),
@@ -167,7 +171,7 @@ fn run_seed(seed: u64) {
     let all: Vec<String> = store
         .query(&Query::default())
         .unwrap()
-        .map(|r| r.unwrap().line)
+        .map(|r| r.unwrap().line().to_string())
         .collect();
     assert_eq!(all, model_answer(&model, &Query::default()));
     drop(store);
@@ -214,7 +218,7 @@ fn size_cap_removes_oldest_blocks_first() {
         .query(&Query::default())
         .unwrap()
         .map(|r| r.unwrap())
-        .map(|r| (r.ts_us, r.line))
+        .map(|r| (r.ts_us, r.line().to_string()))
         .collect();
     let left_lines: std::collections::BTreeSet<&str> =
         left.iter().map(|(_, l)| l.as_str()).collect();

@@ -41,6 +41,7 @@ use std::sync::{Arc, Mutex};
 
 use block::{
     cell_of, cell_prefix, dec_i64, enc_i64, named_prefix, with_id, Block, BlockId, EntryRef,
+    RawEntry,
 };
 
 use crate::record::KeyFields;
@@ -53,6 +54,8 @@ pub const DEFAULT_BUCKET_US: i64 = 1_000_000;
 const MAX_CELLS: usize = 1024;
 /// Buckets whose fingerprints are kept in memory for duplicate checks.
 const CACHED_BUCKETS: usize = 64;
+/// Records of one bucket are packed into blocks of about this many bytes, by spatial cell.
+const BLOCK_TARGET_BYTES: usize = 8 << 10;
 const K_RECORDS: &[u8] = b"\0records";
 const K_BYTES: &[u8] = b"\0bytes";
 const K_SCHEMA: &[u8] = b"schema_version";
@@ -163,41 +166,102 @@ impl NewRecord {
 }
 
 /// A record read back from the store.
-#[derive(Debug, Clone, PartialEq)]
+///
+/// It shares the bytes of the block it was read from (reference counted, no copy): the
+/// strings are borrowed from there through [`StoredRecord::object`], [`StoredRecord::class`]
+/// and [`StoredRecord::line`], so a query returning thousands of records allocates nothing
+/// per record.
+#[derive(Clone)]
 pub struct StoredRecord {
     /// Microseconds since the Unix epoch (UTC).
     pub ts_us: i64,
-    /// Object id.
-    pub object: String,
-    /// Object class.
-    pub class: String,
     /// WGS84 latitude in degrees.
     pub lat: f64,
     /// WGS84 longitude in degrees.
     pub lon: f64,
-    /// The JSON line exactly as ingested.
-    pub line: String,
+    block: sled::IVec,
+    object: Span,
+    class: Span,
+    line: Span,
 }
 
+/// Byte range of a string inside a block (checked to be UTF-8 when the record was read).
+#[derive(Clone, Copy)]
+struct Span(u32, u32);
+
 impl StoredRecord {
-    /// The object id (accessor kept for the callers of the block-sharing version).
-    pub fn object(&self) -> &str {
-        &self.object
+    fn new(block: &sled::IVec, e: &EntryRef<'_>) -> StoredRecord {
+        let base = block.as_ptr() as usize;
+        let span = |s: &str| {
+            Span(
+                (s.as_ptr() as usize).saturating_sub(base) as u32,
+                s.len() as u32,
+            )
+        };
+        StoredRecord {
+            ts_us: e.ts_us,
+            lat: e.lat,
+            lon: e.lon,
+            block: block.clone(),
+            object: span(e.object),
+            class: span(e.class),
+            line: span(e.line),
+        }
     }
 
-    /// The object class.
+    fn bytes(&self, s: Span) -> &[u8] {
+        self.block
+            .get(s.0 as usize..(s.0 as usize + s.1 as usize))
+            .unwrap_or_default()
+    }
+
+    fn str(&self, s: Span) -> &str {
+        // checked when the record was read from its block
+        std::str::from_utf8(self.bytes(s)).unwrap_or_default()
+    }
+
+    /// Object id.
+    pub fn object(&self) -> &str {
+        self.str(self.object)
+    }
+
+    /// Object class.
     pub fn class(&self) -> &str {
-        &self.class
+        self.str(self.class)
     }
 
     /// The JSON line exactly as ingested.
     pub fn line(&self) -> &str {
-        &self.line
+        self.str(self.line)
     }
 
     /// Parses the stored line into a full typed record.
     pub fn record(&self) -> Result<crate::record::Record, crate::record::RecordError> {
-        crate::record::Record::from_line(&self.line)
+        crate::record::Record::from_line(self.line())
+    }
+}
+
+impl std::fmt::Debug for StoredRecord {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StoredRecord")
+            .field("ts_us", &self.ts_us)
+            .field("object", &self.object())
+            .field("class", &self.class())
+            .field("lat", &self.lat)
+            .field("lon", &self.lon)
+            .field("line", &self.line())
+            .finish()
+    }
+}
+
+impl PartialEq for StoredRecord {
+    fn eq(&self, o: &StoredRecord) -> bool {
+        self.ts_us == o.ts_us
+            && self.lat.to_bits() == o.lat.to_bits()
+            && self.lon.to_bits() == o.lon.to_bits()
+            && self.object() == o.object()
+            && self.class() == o.class()
+            && self.line() == o.line()
     }
 }
 
@@ -487,42 +551,70 @@ impl Store {
             if kept.is_empty() {
                 continue;
             }
-            kept.sort_by(|(a, _), (b, _)| {
-                (a.ts_us, a.object, a.line).cmp(&(b.ts_us, b.object, b.line))
+            // Cluster the bucket's records by spatial cell, then pack neighbouring cells
+            // into blocks of about BLOCK_TARGET_BYTES: an object's second of history and
+            // the records near a point then sit in one or a few small blocks.
+            let mut clustered: Vec<((u32, u32), EntryRef<'_>, u64)> = kept
+                .into_iter()
+                .map(|(e, fp)| (cell_of(e.lat, e.lon), e, fp))
+                .collect();
+            clustered.sort_by(|(ca, a, _), (cb, b, _)| {
+                (ca, a.ts_us, a.object, a.line).cmp(&(cb, b.ts_us, b.object, b.line))
             });
-            let id = BlockId {
-                bucket,
-                seq: self.db.generate_id().map_err(|e| self.failed(e))?,
-            };
-            let mut objects: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
-            let mut classes: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
-            let mut cells: BTreeMap<(u32, u32), Vec<u32>> = BTreeMap::new();
-            for (i, (e, fp)) in kept.iter().enumerate() {
-                let i = i as u32;
-                objects.entry(e.object).or_default().push(i);
-                classes.entry(e.class).or_default().push(i);
-                cells.entry(cell_of(e.lat, e.lon)).or_default().push(i);
-                fresh_prints.push((bucket, *fp, id, i));
-            }
-            let entries: Vec<EntryRef<'_>> = kept.iter().map(|(e, _)| *e).collect();
-            let value = block::encode(&entries);
-            bytes += value.len() as u64;
-            stats.inserted += entries.len() as u64;
-            batch.insert(with_id(vec![b'r'], id), value);
-            for (o, p) in objects {
-                batch.insert(
-                    with_id(named_prefix(b'o', o), id),
-                    block::encode_positions(&p),
-                );
-            }
-            for (c, p) in classes {
-                batch.insert(
-                    with_id(named_prefix(b'c', c), id),
-                    block::encode_positions(&p),
-                );
-            }
-            for (c, p) in cells {
-                batch.insert(with_id(cell_prefix(c), id), block::encode_positions(&p));
+            let mut from = 0;
+            while from < clustered.len() {
+                let mut to = from;
+                let mut size = 0usize;
+                while to < clustered.len() {
+                    let cell = clustered[to].0;
+                    // a cell is never split across blocks
+                    while to < clustered.len() && clustered[to].0 == cell {
+                        size += block::entry_bytes(&clustered[to].1);
+                        to += 1;
+                    }
+                    if size >= BLOCK_TARGET_BYTES {
+                        break;
+                    }
+                }
+                let group = &mut clustered[from..to];
+                from = to;
+                group.sort_by(|(_, a, _), (_, b, _)| {
+                    (a.ts_us, a.object, a.line).cmp(&(b.ts_us, b.object, b.line))
+                });
+                let id = BlockId {
+                    bucket,
+                    seq: self.db.generate_id().map_err(|e| self.failed(e))?,
+                };
+                let mut objects: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
+                let mut classes: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
+                let mut cells: BTreeMap<(u32, u32), Vec<u32>> = BTreeMap::new();
+                for (i, (cell, e, fp)) in group.iter().enumerate() {
+                    let i = i as u32;
+                    objects.entry(e.object).or_default().push(i);
+                    classes.entry(e.class).or_default().push(i);
+                    cells.entry(*cell).or_default().push(i);
+                    fresh_prints.push((bucket, *fp, id, i));
+                }
+                let entries: Vec<EntryRef<'_>> = group.iter().map(|(_, e, _)| *e).collect();
+                let value = block::encode(&entries);
+                bytes += value.len() as u64;
+                stats.inserted += entries.len() as u64;
+                batch.insert(with_id(vec![b'r'], id), value);
+                for (o, p) in objects {
+                    batch.insert(
+                        with_id(named_prefix(b'o', o), id),
+                        block::encode_positions(&p),
+                    );
+                }
+                for (c, p) in classes {
+                    batch.insert(
+                        with_id(named_prefix(b'c', c), id),
+                        block::encode_positions(&p),
+                    );
+                }
+                for (c, p) in cells {
+                    batch.insert(with_id(cell_prefix(c), id), block::encode_positions(&p));
+                }
             }
         }
         if stats.inserted > 0 {
@@ -581,26 +673,30 @@ impl Store {
             .to_us
             .map(|t| self.bucket_of(t.saturating_sub(1)))
             .unwrap_or(i64::MAX);
-        let mut picked: Option<BTreeMap<BlockId, BTreeSet<u32>>> = None;
+        let mut picked: Option<Vec<(BlockId, Vec<u32>)>> = None;
         if let Some(obj) = &query.object {
             picked = Some(self.index(&named_prefix(b'o', obj), from_b, to_b)?);
         } else if let Some(cells) = query.near.as_ref().and_then(cells_covering) {
-            let mut all = BTreeMap::new();
+            let mut all: BTreeMap<BlockId, Vec<u32>> = BTreeMap::new();
             for c in cells {
                 for (id, p) in self.index(&cell_prefix(c), from_b, to_b)? {
-                    all.entry(id).or_insert_with(BTreeSet::new).extend(p);
+                    all.entry(id).or_default().extend(p);
                 }
             }
-            picked = Some(all);
+            picked = Some(
+                all.into_iter()
+                    .map(|(id, mut p)| {
+                        p.sort_unstable();
+                        p.dedup();
+                        (id, p)
+                    })
+                    .collect(),
+            );
         } else if let Some(class) = &query.class {
             picked = Some(self.index(&named_prefix(b'c', class), from_b, to_b)?);
         }
         let source = match picked {
-            Some(m) => Source::Keys(
-                m.into_iter()
-                    .map(|(id, p)| (id, Some(p.into_iter().collect())))
-                    .collect(),
-            ),
+            Some(m) => Source::Keys(m.into_iter().map(|(id, p)| (id, Some(p))).collect()),
             None => {
                 let lo = with_id(
                     vec![b'r'],
@@ -636,7 +732,7 @@ impl Store {
         prefix: &[u8],
         from_b: i64,
         to_b: i64,
-    ) -> Result<BTreeMap<BlockId, BTreeSet<u32>>, QueryError> {
+    ) -> Result<Vec<(BlockId, Vec<u32>)>, QueryError> {
         let lo = with_id(
             prefix.to_vec(),
             BlockId {
@@ -651,15 +747,18 @@ impl Store {
                 seq: u64::MAX,
             },
         );
-        let mut out = BTreeMap::new();
+        // keys `prefix · bucket · seq` come in block order, one per block
+        let mut out = Vec::new();
         for item in self.data.range(lo..=hi) {
             let (k, v) = item.map_err(q)?;
             let id = k
                 .get(prefix.len()..)
                 .and_then(BlockId::from_bytes)
                 .ok_or_else(|| corrupt("index key"))?;
-            let pos = block::decode_positions(&v).map_err(QueryError::Corrupt)?;
-            out.entry(id).or_insert_with(BTreeSet::new).extend(pos);
+            out.push((
+                id,
+                block::decode_positions(&v).map_err(QueryError::Corrupt)?,
+            ));
         }
         Ok(out)
     }
@@ -1044,27 +1143,22 @@ impl QueryIter {
             let mut recs: Vec<StoredRecord> = Vec::new();
             for (v, pos) in &blocks {
                 let blk = Block::new(v).map_err(QueryError::Corrupt)?;
-                let mut take = |e: EntryRef<'_>| {
+                let mut take = |e: RawEntry<'_>| -> Result<(), QueryError> {
                     if self.matches(&e) {
-                        recs.push(StoredRecord {
-                            ts_us: e.ts_us,
-                            object: e.object.to_string(),
-                            class: e.class.to_string(),
-                            lat: e.lat,
-                            lon: e.lon,
-                            line: e.line.to_string(),
-                        });
+                        let e = e.checked().map_err(QueryError::Corrupt)?;
+                        recs.push(StoredRecord::new(v, &e));
                     }
+                    Ok(())
                 };
                 match pos {
                     Some(p) => {
                         for &i in p {
-                            take(blk.get(i as usize).map_err(QueryError::Corrupt)?);
+                            take(blk.raw(i as usize).map_err(QueryError::Corrupt)?)?;
                         }
                     }
                     None => {
-                        for e in blk.entries() {
-                            take(e.map_err(QueryError::Corrupt)?);
+                        for i in 0..blk.len() {
+                            take(blk.raw(i).map_err(QueryError::Corrupt)?)?;
                         }
                     }
                 }
@@ -1073,8 +1167,8 @@ impl QueryIter {
                 recs.sort_by(|a, b| {
                     a.ts_us
                         .cmp(&b.ts_us)
-                        .then_with(|| a.object.cmp(&b.object))
-                        .then_with(|| a.line.cmp(&b.line))
+                        .then_with(|| a.bytes(a.object).cmp(b.bytes(b.object)))
+                        .then_with(|| a.bytes(a.line).cmp(b.bytes(b.line)))
                 });
             }
             self.out.extend(recs);
@@ -1082,13 +1176,13 @@ impl QueryIter {
         Ok(())
     }
 
-    fn matches(&self, e: &EntryRef<'_>) -> bool {
+    fn matches(&self, e: &RawEntry<'_>) -> bool {
         let q = &self.query;
         if q.from_us.is_some_and(|f| e.ts_us < f) || q.to_us.is_some_and(|t| e.ts_us >= t) {
             return false;
         }
-        if q.object.as_ref().is_some_and(|o| o != e.object)
-            || q.class.as_ref().is_some_and(|c| c != e.class)
+        if q.object.as_ref().is_some_and(|o| o.as_bytes() != e.object)
+            || q.class.as_ref().is_some_and(|c| c.as_bytes() != e.class)
         {
             return false;
         }
