@@ -267,10 +267,17 @@ fn pct(sorted: &[f64], p: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)]
 }
 
+/// Flush interval of the `--group-commit` mode.
+const GROUP_COMMIT_MS: u64 = 50;
+
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     // `--no-store`: rules only, to tell the engine's memory and time from the store's.
     let no_store = std::env::args().any(|a| a == "--no-store");
+    // `--group-commit`: frames are written without waiting for the disk
+    // (`Store::write_batch` / `write_events`) and a flusher thread makes them durable every
+    // GROUP_COMMIT_MS, as a roadside unit that must not stall a frame on an fsync would.
+    let group = std::env::args().any(|a| a == "--group-commit");
     let frames: u64 = if quick { 3_600 } else { 36_000 };
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let scratch = std::env::var_os("ROADCTX_BENCH_DIR")
@@ -293,6 +300,21 @@ fn main() {
     let mut engine = loaded.engine(EngineOptions::default());
     let store = Store::open(scratch.join("db"), &StoreConfig::default()).unwrap();
     let mut traffic = Traffic::new(Road::load(&site));
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flusher = group.then(|| {
+        let (store, stop) = (store.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut lags = Vec::new();
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                std::thread::sleep(std::time::Duration::from_millis(GROUP_COMMIT_MS));
+                let t = Instant::now();
+                store.flush().unwrap();
+                // a frame written just after the previous flush waits this long to be durable
+                lags.push(GROUP_COMMIT_MS as f64 + t.elapsed().as_secs_f64() * 1e3);
+            }
+            lags
+        })
+    });
 
     let mut buf = String::new();
     let mut frame = Frame::default();
@@ -316,7 +338,11 @@ fn main() {
         let events = engine.eval_frame(&mut frame);
         let t2 = Instant::now();
         if !no_store {
-            store.put_batch(&rd.records_of_frame).unwrap();
+            if group {
+                store.write_batch(&rd.records_of_frame).unwrap();
+            } else {
+                store.put_batch(&rd.records_of_frame).unwrap();
+            }
         }
         let t25 = Instant::now();
         if !events.is_empty() && !no_store {
@@ -329,7 +355,11 @@ fn main() {
                 .into_iter()
                 .map(|(id, (t, b))| (id.to_string(), t, b.into_bytes()))
                 .collect();
-            store.put_events(&batch).unwrap();
+            if group {
+                store.write_events(&batch).unwrap();
+            } else {
+                store.put_events(&batch).unwrap();
+            }
         }
         let t3 = Instant::now();
         records += rd.records_of_frame.len() as u64;
@@ -356,6 +386,8 @@ fn main() {
     }
     let wall = wall0.elapsed().as_secs_f64();
     let cpu = cpu_s() - cpu0;
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let mut lags = flusher.map(|h| h.join().unwrap()).unwrap_or_default();
     store.flush().unwrap();
     // The disk's floor: `put_batch` ends with a flush (fsync), as "flushed = accepted" needs.
     // The same disk, right after: write 64 KiB (about a frame's block) and fdatasync it.
@@ -402,7 +434,13 @@ fn main() {
     println!(
         "{frames} frames × {OBJECTS} objects at 10 Hz ({:.0} simulated minutes, {records} records, {objects_seen} distinct objects{}); rules: {}",
         frames as f64 / HZ / 60.0,
-        if no_store { ", store writes off" } else { "" },
+        if no_store {
+            ", store writes off"
+        } else if group {
+            ", group commit"
+        } else {
+            ""
+        },
         rule_names.join(", ")
     );
     println!("event starts: {starts:?}");
@@ -420,7 +458,14 @@ fn main() {
         ("rules (`eval_frame`, 3 standard files)", ev),
         ("read + rules, no store", rt),
         ("store writes (`put_batch` + `put_events`), baseline", wr),
-        ("`put_batch` of the 200 records (ends with a flush)", pu),
+        (
+            if group {
+                "`write_batch` of the 200 records (group commit, no fsync)"
+            } else {
+                "`put_batch` of the 200 records (ends with a flush)"
+            },
+            pu,
+        ),
         ("`put_events` of the frame's events", pe),
         ("disk floor: write 64 KiB + fdatasync (after the run)", fs),
     ] {
@@ -430,6 +475,16 @@ fn main() {
             s.1,
             s.2,
             s.1 / base.1
+        );
+    }
+    if !lags.is_empty() {
+        let l = stats(&mut lags);
+        println!(
+            "| group commit: longest wait of a frame for durability ({} flushes every {GROUP_COMMIT_MS} ms) | {:.3} | {:.3} | {:.3} | |",
+            lags.len(),
+            l.0,
+            l.1,
+            l.2
         );
     }
     println!();

@@ -508,6 +508,17 @@ impl Store {
     /// Writes a batch of records and their index entries atomically, then flushes:
     /// when this returns `Ok`, every record of the batch is durable.
     pub fn put_batch(&self, records: &[NewRecord]) -> Result<BatchStats, WriteError> {
+        let stats = self.write_batch(records)?;
+        self.db.flush().map_err(|e| self.failed(e))?;
+        Ok(stats)
+    }
+
+    /// Writes a batch atomically like [`Store::put_batch`] but does not wait for the disk:
+    /// the batch is visible to queries at once and durable after the next
+    /// [`Store::flush`]. This is group commit for a per-frame writer: frames are written
+    /// as they come and one thread flushes every few tens of milliseconds, so a frame does
+    /// not wait for an fsync; what counts as accepted is what a flush has covered.
+    pub fn write_batch(&self, records: &[NewRecord]) -> Result<BatchStats, WriteError> {
         let mut recent = self
             .recent
             .lock()
@@ -624,7 +635,6 @@ impl Store {
             batch.insert(K_BYTES, &b.to_be_bytes());
             self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
         }
-        self.db.flush().map_err(|e| self.failed(e))?;
         for (bucket, fp, id, pos) in fresh_prints {
             recent.add(bucket, fp, id, pos);
         }
@@ -895,6 +905,14 @@ impl Store {
 
     /// Stores fired events (id, time, JSON body), then flushes. Writing an id again replaces it.
     pub fn put_events(&self, events: &[(String, i64, Vec<u8>)]) -> Result<(), WriteError> {
+        self.write_events(events)?;
+        self.db.flush().map_err(|e| self.failed(e))?;
+        Ok(())
+    }
+
+    /// Stores events like [`Store::put_events`], durable after the next [`Store::flush`]
+    /// (group commit, as [`Store::write_batch`]).
+    pub fn write_events(&self, events: &[(String, i64, Vec<u8>)]) -> Result<(), WriteError> {
         let mut batch = sled::Batch::default();
         for (id, ts_us, body) in events {
             if let Some(old) = self.events.get(id_key(id)).map_err(|e| self.failed(e))? {
@@ -906,7 +924,6 @@ impl Store {
             batch.insert(id_key(id), &ts_us.to_be_bytes());
         }
         self.events.apply_batch(batch).map_err(|e| self.failed(e))?;
-        self.db.flush().map_err(|e| self.failed(e))?;
         Ok(())
     }
 
