@@ -29,6 +29,9 @@ pub struct Interner {
     names: Vec<Box<str>>,
     recent: [(Sym, u8); 4],
     next_recent: usize,
+    /// The last time string parsed and its value: the records of one frame share it, so a
+    /// byte comparison replaces a parse.
+    last_ts: ([u8; 40], u8, i64),
 }
 
 impl Default for Interner {
@@ -38,11 +41,28 @@ impl Default for Interner {
             names: Vec::new(),
             recent: [(Sym::NONE, u8::MAX); 4],
             next_recent: 0,
+            last_ts: ([0; 40], u8::MAX, 0),
         }
     }
 }
 
 impl Interner {
+    /// Microseconds since the epoch of an RFC 3339 time ([`parse_ts_us`]), remembering the
+    /// last string parsed.
+    pub fn ts_us(&mut self, s: &str) -> Option<i64> {
+        let (buf, len, v) = &mut self.last_ts;
+        if *len as usize == s.len() && buf.get(..s.len()) == Some(s.as_bytes()) {
+            return Some(*v);
+        }
+        let t = parse_ts_us(s)?;
+        if let Some(dst) = buf.get_mut(..s.len()) {
+            dst.copy_from_slice(s.as_bytes());
+            *len = s.len() as u8;
+            *v = t;
+        }
+        Some(t)
+    }
+
     /// The symbol of `s`, adding it when new.
     pub fn intern(&mut self, s: &str) -> Sym {
         // Lanes and classes repeat record after record: a few recent strings first.
@@ -422,7 +442,7 @@ impl<'de> serde::de::Visitor<'de> for Seed<'_, '_, '_> {
                 F::Ts => {
                     let s: BStr<'de> = m.next_value()?;
                     ts = Some(
-                        parse_ts_us(&s.0)
+                        syms.ts_us(&s.0)
                             .ok_or_else(|| A::Error::custom(ObjError::Time(s.0.to_string())))?,
                     );
                 }
