@@ -24,7 +24,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let store = Store::open(tmp.join("store"), &StoreConfig::default())?;
     // The same check and compile path as the daemon's hot reload.
     let set = check_dir(&rules)?;
-    let mut rules_engine = RuntimeFactory.build(&set)?;
+    let mut rules_engine = RuntimeFactory::default().build(&set)?;
     println!(
         "{} rule(s) from {}",
         rules_engine.rule_count(),

@@ -18,8 +18,9 @@ pub struct Args {
     /// Rules folder.
     #[arg(long, default_value = "rules")]
     rules: PathBuf,
-    /// Frames at 10 Hz (the first half in rain, the second clear).
-    #[arg(long, default_value_t = 80)]
+    /// Frames at 10 Hz (the first half in rain, the second clear). 16 s by default: the
+    /// truck stops at about 4 s and `congestion`'s standstill hold is 10 s.
+    #[arg(long, default_value_t = 160)]
     frames: usize,
     /// Image scale against KITTI's 1242×375.
     #[arg(long, default_value_t = 0.5)]

@@ -67,7 +67,9 @@ pub fn load_rules(dir: &Path) -> anyhow::Result<CheckedSet> {
 /// Runs the whole pipeline over a scene; prints progress and per-stage timings on stderr.
 pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let set = load_rules(&a.rules)?;
-    let mut rules = RuntimeFactory
+    // the scene's lanes (written by `roadctx synth`), so rules know lane widths from frame 0
+    let site = Some(a.scene.join("site.geojson")).filter(|p| p.exists());
+    let mut rules = RuntimeFactory { site }
         .build(&set)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let store = Store::open(&a.db, &StoreConfig::default())?;

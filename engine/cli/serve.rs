@@ -31,7 +31,8 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         signal_hook::flag::register(sig, stop.clone())
             .with_context(|| format!("cannot install the handler for signal {sig}"))?;
     }
-    let runtime: Arc<dyn serve::rules::EvaluatorFactory> = Arc::new(serve::runtime::RuntimeFactory);
+    let runtime: Arc<dyn serve::rules::EvaluatorFactory> =
+        Arc::new(serve::runtime::RuntimeFactory::default());
     serve::run(cfg, Some(runtime), stop, |_| {})?;
     Ok(0)
 }

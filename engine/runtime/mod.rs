@@ -110,6 +110,16 @@ pub fn load_rules(
             }
         }
     }
+    compile_checked(checked, site, overrides)
+}
+
+/// Compiles rule files already checked (as the daemon holds them after a reload), with a
+/// site file and parameter overrides.
+pub fn compile_checked(
+    checked: Vec<CheckedFile>,
+    site: Option<&Path>,
+    overrides: &BTreeMap<String, Value>,
+) -> Result<Loaded, LoadError> {
     let site_path: Option<PathBuf> = site.map(Path::to_path_buf).or_else(|| {
         checked
             .iter()

@@ -11,15 +11,22 @@ use std::collections::BTreeMap;
 
 use super::rules::{CheckedSet, Evaluator, EvaluatorFactory, Phase, Transition};
 use crate::record::Record;
-use crate::runtime::{load_rules, obj, Engine, EngineOptions, Frame, FrameContext, Status};
+use crate::runtime::{compile_checked, obj, Engine, EngineOptions, Frame, FrameContext, Status};
 
 /// Builds runtime engines for the daemon.
-#[derive(Debug, Default, Clone, Copy)]
-pub struct RuntimeFactory;
+#[derive(Debug, Default, Clone)]
+pub struct RuntimeFactory {
+    /// Site file (lanes, zones) given to the rules, unless a rule file names its own.
+    pub site: Option<std::path::PathBuf>,
+}
 
 impl EvaluatorFactory for RuntimeFactory {
     fn build(&self, set: &CheckedSet) -> Result<Box<dyn Evaluator>, String> {
-        let loaded = load_rules(&set.dir, None, &BTreeMap::new()).map_err(|e| e.to_string())?;
+        // the files of the set as checked (a caller may have left some out, as `run`
+        // leaves out `bench/`), not the folder read again
+        let checked = set.files.iter().map(|(_, c)| c.clone()).collect();
+        let loaded = compile_checked(checked, self.site.as_deref(), &BTreeMap::new())
+            .map_err(|e| e.to_string())?;
         let rules = loaded.plan.rules.len();
         Ok(Box::new(RuntimeEvaluator {
             engine: loaded.engine(EngineOptions::default()),

@@ -954,10 +954,37 @@ pub fn write_scene(spec: &SceneSpec, dir: &Path) -> Result<Manifest, SynthError>
         frame_dt_s: FRAME_DT_S,
         frames,
     };
+    let p = dir.join("site.geojson");
+    std::fs::write(&p, site_geojson(start_site)).map_err(|e| io_err(&p, e))?;
     let p = dir.join("scene.json");
     let text = serde_json::to_string_pretty(&m).map_err(|e| io_err(&p, e))?;
     std::fs::write(&p, text).map_err(|e| io_err(&p, e))?;
     Ok(m)
+}
+
+/// The scene's lanes as a roadctx site file (GeoJSON): lanes `L1`..`L4` (the ids the
+/// pipeline's records carry), centre lines from 50 m behind to 200 m ahead of the sensor at
+/// `site` (lat, lon, heading), each [`LANE_WIDTH_M`] wide. Rules read lane widths and
+/// boundaries from it.
+pub fn site_geojson(site: [f64; 3]) -> String {
+    let g = crate::decision::Gps {
+        lat: site[0],
+        lon: site[1],
+        heading_deg: site[2],
+    };
+    let features: Vec<serde_json::Value> = (0..LANES)
+        .map(|k| {
+            let y = FIRST_LANE_Y_M + k as f64 * LANE_WIDTH_M;
+            let a = crate::decision::to_lat_lon(&g, -50.0, y);
+            let b = crate::decision::to_lat_lon(&g, 200.0, y);
+            serde_json::json!({
+                "type": "Feature",
+                "properties": { "id": format!("L{}", k + 1), "width_m": LANE_WIDTH_M },
+                "geometry": { "type": "LineString", "coordinates": [[a[1], a[0]], [b[1], b[0]]] }
+            })
+        })
+        .collect();
+    serde_json::json!({ "type": "FeatureCollection", "features": features }).to_string()
 }
 
 /// Scene start time (event time of frame 0).
