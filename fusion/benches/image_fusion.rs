@@ -61,40 +61,9 @@ fn ssim_naive(x: &Plane, y: &Plane) -> f64 {
     sum / n as f64
 }
 
-/// CPU time of this thread in nanoseconds (`/proc/thread-self/schedstat`, first field), so a
-/// reader can judge absolute targets on a shared machine; `None` off Linux.
-fn thread_cpu_ns() -> Option<u64> {
-    std::fs::read_to_string("/proc/thread-self/schedstat")
-        .ok()?
-        .split_whitespace()
-        .next()?
-        .parse()
-        .ok()
-}
-
-/// With `ROADCTX_CPU_TIME=1`: runs `f` `iters` times and prints wall and CPU milliseconds per
-/// iteration with the load average, before criterion starts.
-fn cpu_report<R>(name: &str, iters: u32, mut f: impl FnMut() -> R) {
-    if std::env::var_os("ROADCTX_CPU_TIME").is_none() {
-        return;
-    }
-    black_box(f());
-    let (c0, t0) = (thread_cpu_ns(), std::time::Instant::now());
-    for _ in 0..iters {
-        black_box(f());
-    }
-    let wall = t0.elapsed().as_secs_f64() * 1e3 / f64::from(iters);
-    let cpu = match (c0, thread_cpu_ns()) {
-        (Some(a), Some(b)) => format!("{:.3}", (b - a) as f64 / 1e6 / f64::from(iters)),
-        _ => "?".to_string(),
-    };
-    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    let load: Vec<&str> = load.split_whitespace().take(3).collect();
-    println!(
-        "cpu-time {name}: {cpu} ms cpu/iter, {wall:.3} ms wall/iter over {iters} iters, load {}",
-        load.join(" ")
-    );
-}
+#[path = "common/cpu.rs"]
+mod cpu;
+use cpu::cpu_report;
 
 fn bench(c: &mut Criterion) {
     let (ms, pan) = inputs();
