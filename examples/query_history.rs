@@ -61,7 +61,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let r = r?;
         println!(
             "near: {} {} at {:.5},{:.5}",
-            r.ts_us, r.object, r.lat, r.lon
+            r.ts_us,
+            r.object(),
+            r.lat,
+            r.lon
         );
     }
     store.flush()?;

@@ -123,9 +123,9 @@ status_topic = "rsu/1/status"
         .map(|r| r.unwrap())
         .collect();
     assert_eq!(all.len(), 40 + 5 + 15, "{log}");
-    let from_b = all.iter().filter(|r| r.line.contains("rsu-b")).count();
+    let from_b = all.iter().filter(|r| r.line().contains("rsu-b")).count();
     assert_eq!(from_b, 15);
-    assert!(all.iter().any(|r| r.line == rec(39, "v1", 10.0, "rsu-a")));
+    assert!(all.iter().any(|r| r.line() == rec(39, "v1", 10.0, "rsu-a")));
     // The status is retained as `offline` for whoever subscribes next.
     let (_c, status2) = subscribe(broker.port, "t-status2", "rsu/1/status");
     let (_, payload, retain) = status2.recv_timeout(Duration::from_secs(10)).unwrap();

@@ -130,7 +130,7 @@ mod tests {
         )
         .unwrap();
         let set = super::super::rules::check_dir(&dir).unwrap();
-        let mut ev = RuntimeFactory.build(&set).unwrap();
+        let mut ev = RuntimeFactory::default().build(&set).unwrap();
         assert_eq!(ev.rule_count(), 1);
         let rec = |s: u32, v: f64| {
             Record::from_line(&format!(
