@@ -13,7 +13,7 @@ use roadctx::store::{Store, StoreConfig};
 use roadctx_fusion::detect::draw;
 use roadctx_fusion::pipeline::{Pipeline, PipelineConfig, Scene, StageTimes};
 use roadctx_fusion::track::{
-    clear_mot, scene_ground_truth, Labelled, MatchBy, MotReport, MotSummary,
+    clear_mot, mot_ignored, scene_ground_truth, Labelled, MatchBy, MotReport, MotSummary,
 };
 
 /// Run a scene folder (the layout of `docs/scene-layout.md`) end to end.
@@ -181,15 +181,7 @@ pub fn score_ids(
     let t_s: Vec<f64> = scene.manifest.frames.iter().map(|f| f.t_s).collect();
     let gt = scene_ground_truth(&scene.dir, tracks, &t_s)?;
     let min_h = 25.0 * f64::from(scene.manifest.image_size[0]) / 1242.0;
-    let ignore: Vec<Vec<String>> = gt
-        .iter()
-        .map(|f| {
-            f.iter()
-                .filter(|g| g.occluded >= 2 || g.bbox.y2 - g.bbox.y1 < min_h)
-                .map(|g| g.id.clone())
-                .collect()
-        })
-        .collect();
+    let ignore = mot_ignored(&gt, min_h);
     let frames: Vec<(Vec<Labelled>, Vec<Labelled>)> = gt
         .into_iter()
         .map(|f| {

@@ -558,6 +558,20 @@ pub struct GtObject {
     pub occluded: i32,
 }
 
+/// Per frame, the ids of the ground-truth objects a detector is not asked to find, for
+/// [`clear_mot`]'s ignore list: mostly occluded (KITTI `occluded` ≥ 2) or shorter than
+/// `min_height_px` in the image.
+pub fn mot_ignored(gt: &[Vec<GtObject>], min_height_px: f64) -> Vec<Vec<String>> {
+    gt.iter()
+        .map(|f| {
+            f.iter()
+                .filter(|g| g.occluded >= 2 || g.bbox.y2 - g.bbox.y1 < min_height_px)
+                .map(|g| g.id.clone())
+                .collect()
+        })
+        .collect()
+}
+
 /// Ground-truth ids of a rendered scene: each KITTI label of `label_2/NNNNNN.txt` (frame
 /// times `t_s`) is given the id of the track-file track (`docs/scene-layout.md`, "Track
 /// files") whose interpolated position is nearest its location (at most 0.5 m away; labels

@@ -8,7 +8,9 @@
 
 use roadctx_fusion::pipeline::{run_scene, PipelineConfig};
 use roadctx_fusion::synth::{write_scene, Context, SceneSpec, FIRST_LANE_Y_M, LANE_WIDTH_M};
-use roadctx_fusion::track::{clear_mot, scene_ground_truth, Labelled, MatchBy, TrackerConfig};
+use roadctx_fusion::track::{
+    clear_mot, mot_ignored, scene_ground_truth, Labelled, MatchBy, TrackerConfig,
+};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -58,15 +60,7 @@ fn score(d: &Path, tracks: &Path, tracker: TrackerConfig) -> roadctx_fusion::tra
     let t_s: Vec<f64> = (0..frames.len()).map(|i| i as f64 * 0.1).collect();
     let gt = scene_ground_truth(d, tracks, &t_s).unwrap();
     let min_h = 25.0 * 0.4;
-    let ignore: Vec<Vec<String>> = gt
-        .iter()
-        .map(|f| {
-            f.iter()
-                .filter(|g| g.occluded >= 2 || g.bbox.y2 - g.bbox.y1 < min_h)
-                .map(|g| g.id.clone())
-                .collect()
-        })
-        .collect();
+    let ignore = mot_ignored(&gt, min_h);
     let pairs: Vec<(Vec<Labelled>, Vec<Labelled>)> = gt
         .iter()
         .zip(&frames)
