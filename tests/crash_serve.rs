@@ -10,16 +10,15 @@
 mod serve_support;
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use roadctx::store::{Store, StoreConfig};
 use rumqttc::{Client, Event, MqttOptions, Packet, QoS};
-use serve_support::{free_port, metric, tempdir, wait_until, MOSQUITTO};
+use serve_support::{broker_with, free_port, metric, tempdir, wait_until, Broker};
 
 /// Objects per frame (one MQTT message is one frame).
 const PER_FRAME: usize = 4;
@@ -41,48 +40,8 @@ impl Rng {
 
 /// mosquitto with an unlimited queue for offline persistent sessions (the default of 1000
 /// queued messages would drop records while the daemon is down: the broker's limit, not ours).
-struct Broker {
-    child: Child,
-    port: u16,
-}
-
-impl Drop for Broker {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 fn broker(dir: &Path) -> Option<Broker> {
-    if !Path::new(MOSQUITTO).exists() {
-        eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
-        return None;
-    }
-    let port = free_port();
-    let conf = dir.join("mosquitto.conf");
-    std::fs::write(
-        &conf,
-        format!(
-            "listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 0\nmax_queued_bytes 0\n"
-        ),
-    )
-    .unwrap();
-    let child = Command::new(MOSQUITTO)
-        .arg("-c")
-        .arg(&conf)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = Instant::now();
-    while TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(10),
-            "mosquitto did not start"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    Some(Broker { child, port })
+    broker_with(dir, "max_queued_messages 0\nmax_queued_bytes 0\n")
 }
 
 /// Record `j` of frame `i`; objects are unique, one in three is slow (below the rule's 1 m/s).

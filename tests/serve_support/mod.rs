@@ -45,6 +45,11 @@ impl Drop for Broker {
 
 /// Starts mosquitto, or prints the skip notice and returns `None` when it is not installed.
 pub fn broker(dir: &Path) -> Option<Broker> {
+    broker_with(dir, "")
+}
+
+/// [`broker`] with extra lines for its configuration file.
+pub fn broker_with(dir: &Path, extra_conf: &str) -> Option<Broker> {
     if !Path::new(MOSQUITTO).exists() {
         eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
         return None;
@@ -53,7 +58,7 @@ pub fn broker(dir: &Path) -> Option<Broker> {
     let conf = dir.join("mosquitto.conf");
     std::fs::write(
         &conf,
-        format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"),
+        format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n{extra_conf}"),
     )
     .unwrap();
     let child = Command::new(MOSQUITTO)
