@@ -229,30 +229,94 @@ pub fn dec_i64(b: &[u8]) -> Option<i64> {
     Some((u64::from_be_bytes(a) ^ (1 << 63)) as i64)
 }
 
-/// Identity of a block: its bucket start and a store-wide sequence number.
+/// Identity of a block: its bucket start, a store-wide sequence number and the spatial
+/// cell it is filed under (the first cell of the neighbouring cells it packs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct BlockId {
     /// Bucket start, µs since the epoch.
     pub bucket: i64,
     /// Sequence number, unique in the store.
     pub seq: u64,
+    /// The block's spatial cell (see [`cell_of`]).
+    pub cell: (u32, u32),
 }
 
+/// Bytes of [`BlockId::bytes`].
+pub const ID_BYTES: usize = 24;
+
 impl BlockId {
-    /// The 16 key bytes `bucket · seq`.
-    pub fn bytes(&self) -> [u8; 16] {
-        let mut k = [0u8; 16];
+    /// The key suffix `bucket · seq · cell` of an index entry: index keys of one name
+    /// or cell sort by time, and the cell lets the entry name its block's key.
+    pub fn bytes(&self) -> [u8; ID_BYTES] {
+        let mut k = [0u8; ID_BYTES];
         k[..8].copy_from_slice(&enc_i64(self.bucket));
-        k[8..].copy_from_slice(&self.seq.to_be_bytes());
+        k[8..16].copy_from_slice(&self.seq.to_be_bytes());
+        k[16..20].copy_from_slice(&self.cell.0.to_be_bytes());
+        k[20..].copy_from_slice(&self.cell.1.to_be_bytes());
         k
     }
 
-    /// Reads `bucket · seq` from 16 bytes.
+    /// Reads `bucket · seq · cell` from 24 bytes.
     pub fn from_bytes(b: &[u8]) -> Option<BlockId> {
-        let bucket = dec_i64(b.get(..8)?)?;
-        let seq = u64::from_be_bytes(b.get(8..16)?.try_into().ok()?);
-        Some(BlockId { bucket, seq })
+        if b.len() != ID_BYTES {
+            return None;
+        }
+        let bucket = dec_i64(&b[..8])?;
+        let seq = u64::from_be_bytes(b[8..16].try_into().ok()?);
+        let la = u32::from_be_bytes(b[16..20].try_into().ok()?);
+        let lo = u32::from_be_bytes(b[20..24].try_into().ok()?);
+        Some(BlockId {
+            bucket,
+            seq,
+            cell: (la, lo),
+        })
     }
+}
+
+/// Bytes of a block key: `r · group · cell · bucket · seq`.
+pub const BLOCK_KEY_BYTES: usize = 1 + 8 + 8 + 8 + 8;
+
+/// The key of a block: `r · group · cell · bucket · seq`, where `group` is the start of the
+/// block's group of buckets. Within a group, blocks sort by cell and then by time, so an
+/// object's (or a place's) blocks over the group's seconds are neighbours in the tree and a
+/// history query pages in few leaves; across groups, keys still sort by time.
+pub fn block_key(group: i64, id: BlockId) -> [u8; BLOCK_KEY_BYTES] {
+    let mut k = [0u8; BLOCK_KEY_BYTES];
+    k[0] = b'r';
+    k[1..9].copy_from_slice(&enc_i64(group));
+    k[9..13].copy_from_slice(&id.cell.0.to_be_bytes());
+    k[13..17].copy_from_slice(&id.cell.1.to_be_bytes());
+    k[17..25].copy_from_slice(&enc_i64(id.bucket));
+    k[25..].copy_from_slice(&id.seq.to_be_bytes());
+    k
+}
+
+/// The group start and block id of a block key, or `None` when it is not one.
+pub fn parse_block_key(k: &[u8]) -> Option<(i64, BlockId)> {
+    if k.len() != BLOCK_KEY_BYTES || k[0] != b'r' {
+        return None;
+    }
+    let group = dec_i64(&k[1..9])?;
+    let la = u32::from_be_bytes(k[9..13].try_into().ok()?);
+    let lo = u32::from_be_bytes(k[13..17].try_into().ok()?);
+    let bucket = dec_i64(&k[17..25])?;
+    let seq = u64::from_be_bytes(k[25..33].try_into().ok()?);
+    Some((
+        group,
+        BlockId {
+            bucket,
+            seq,
+            cell: (la, lo),
+        },
+    ))
+}
+
+/// `r · group`, the head of every block key of one group.
+pub fn group_prefix(group: i64) -> [u8; 9] {
+    let mut k = [0u8; 9];
+    k[0] = b'r';
+    k[1..].copy_from_slice(&enc_i64(group));
+    k
 }
 
 /// `prefix · name · 0`, the head of a per-name index key.
@@ -336,7 +400,21 @@ mod tests {
             assert!(enc_i64(pair[0]) < enc_i64(pair[1]));
             assert_eq!(dec_i64(&enc_i64(pair[0])), Some(pair[0]));
         }
-        let a = BlockId { bucket: -1, seq: 9 };
+        let a = BlockId {
+            bucket: -1,
+            seq: 9,
+            cell: (7, u32::MAX),
+        };
         assert_eq!(BlockId::from_bytes(&a.bytes()), Some(a));
+        assert_eq!(parse_block_key(&block_key(-16, a)), Some((-16, a)));
+        // within a group, cells come first; across groups, time
+        let b = BlockId {
+            bucket: -2,
+            seq: 1,
+            cell: (8, 0),
+        };
+        assert!(block_key(-16, a) < block_key(-16, b));
+        assert!(block_key(-16, b) < block_key(0, a));
+        assert!(block_key(-16, a).starts_with(&group_prefix(-16)));
     }
 }

@@ -4,23 +4,27 @@
 //! BENCHMARKS.md): the records of one flushed batch that fall into one time bucket
 //! (default 1 s) are clustered by spatial cell and packed, neighbouring cells together,
 //! into *blocks* of about 8 KiB, compact binary values ([`block`]) that keep the original
-//! JSON line of every record. An object's second of history and the records near a point
-//! then sit in one or a few small blocks, so history queries read little more than what
-//! they return, while a time scan still reads blocks in time order. One tree `data` holds,
-//! under one-byte prefixes,
+//! JSON line of every record. Block keys sort by a *group* of 16 buckets first, then by the
+//! block's cell, then by time: sled reads a whole leaf (≈ 16 keys) to return one value, so
+//! a leaf should hold one place's consecutive seconds, not one second of every place. An
+//! object's history and the records near a point then page in few leaves, while a time
+//! scan still reads groups in time order (and sorts each group's buckets). One tree `data`
+//! holds, under one-byte prefixes,
 //!
 //! | prefix | key | value |
 //! |---|---|---|
-//! | `r` | bucket · seq | the block |
-//! | `o` | object · `0` · bucket · seq | positions of the object's records in the block |
-//! | `c` | class · `0` · bucket · seq | positions of the class's records |
-//! | `g` | spatial cell (0.001° lat, lon) · bucket · seq | positions of the records in the cell |
+//! | `r` | group · cell · bucket · seq | the block |
+//! | `o` | object · `0` · bucket · seq · cell | positions of the object's records in the block |
+//! | `c` | class · `0` · bucket · seq · cell | positions of the class's records |
+//! | `g` | spatial cell (0.001° lat, lon) · bucket · seq · cell | positions of the records in the cell |
 //!
-//! (bucket = bucket start in µs, big-endian with the sign flipped; seq = a store-wide
-//! sequence number), so a time range is one ordered scan of `r` keys, indexes are at block
-//! granularity with record positions, and a block and its index entries are written in one
-//! atomic batch. Counters (records, bytes) live under `\0`-prefixed keys in the same batch.
-//! `events` holds fired events by time and by id; `meta` the schema version, checked at open.
+//! (group and bucket = their start in µs, big-endian with the sign flipped; seq = a
+//! store-wide sequence number; the trailing cell names the block's key), so index entries
+//! of one name come in time order at block granularity with record positions, and a block
+//! and its index entries are written in one atomic batch. Counters (records, bytes) live
+//! under `\0`-prefixed keys in the same batch. `events` holds fired events by time and by
+//! id; `meta` the schema version, checked at open (a schema-1 store, keyed by time alone,
+//! is rewritten into this layout when it is opened).
 //!
 //! Durability: [`Store::put_batch`] returns only after sled has flushed the batch; a record
 //! counts as accepted from then on. Re-ingesting an identical record (same time, object and
@@ -40,14 +44,17 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use block::{
-    cell_of, cell_prefix, dec_i64, enc_i64, named_prefix, with_id, Block, BlockId, EntryRef,
-    RawEntry,
+    block_key, cell_of, cell_prefix, dec_i64, enc_i64, group_prefix, named_prefix, parse_block_key,
+    with_id, Block, BlockId, EntryRef, RawEntry, BLOCK_KEY_BYTES,
 };
 
 use crate::record::KeyFields;
 
-/// Schema version written by this build; a store with a higher version is refused.
-pub const SCHEMA_VERSION: u32 = 1;
+/// Schema version written by this build; a store with a higher version is refused, one
+/// with version 1 (blocks keyed by time alone) is migrated when it is opened.
+pub const SCHEMA_VERSION: u32 = 2;
+/// Buckets per key group: block keys sort by group, then cell, then bucket.
+pub const GROUP_BUCKETS: i64 = 16;
 /// Default time bucket of a block, in microseconds.
 pub const DEFAULT_BUCKET_US: i64 = 1_000_000;
 /// A near query that would scan more cells than this falls back to a time scan.
@@ -341,6 +348,8 @@ pub struct Store {
     events: sled::Tree,
     path: PathBuf,
     bucket_us: i64,
+    /// `GROUP_BUCKETS` buckets: the time span of one key group.
+    group_us: i64,
     /// Fingerprints of the records of recently written buckets; also the writer lock.
     recent: Arc<Mutex<Recent>>,
     /// Set once a write failed and a handle was leaked (see [`Store::failed`]).
@@ -454,6 +463,7 @@ impl Store {
         let meta = db.open_tree("meta").map_err(|e| db_err(path, e))?;
         let data = db.open_tree("data").map_err(|e| db_err(path, e))?;
         let events = db.open_tree("events").map_err(|e| db_err(path, e))?;
+        let mut migrate = false;
         let bucket_us = match meta.get(K_SCHEMA).map_err(|e| db_err(path, e))? {
             Some(v) => {
                 let found = read_u32(&v).ok_or_else(|| OpenError::NotAStore(path.to_path_buf()))?;
@@ -463,6 +473,7 @@ impl Store {
                         found,
                     });
                 }
+                migrate = found < SCHEMA_VERSION;
                 let b = meta.get(K_BUCKET).map_err(|e| db_err(path, e))?;
                 b.as_deref()
                     .and_then(read_i64)
@@ -485,15 +496,85 @@ impl Store {
                 bucket
             }
         };
-        Ok(Store {
+        let store = Store {
             db,
             data,
             events,
             path: path.to_path_buf(),
             bucket_us,
+            group_us: bucket_us.saturating_mul(GROUP_BUCKETS),
             recent: Arc::default(),
             leaked: Arc::default(),
-        })
+        };
+        if migrate {
+            store.migrate_v1().map_err(|e| OpenError::Db {
+                path: path.to_path_buf(),
+                reason: format!("migrating the store from schema version 1 failed: {e}"),
+            })?;
+            meta.insert(K_SCHEMA, &SCHEMA_VERSION.to_be_bytes())
+                .map_err(|e| db_err(path, e))?;
+            store.db.flush().map_err(|e| db_err(path, e))?;
+        }
+        Ok(store)
+    }
+
+    /// Rewrites a schema-1 store (block keys `r · bucket · seq`, index suffixes
+    /// `bucket · seq`) into the grouped layout, a few hundred blocks per atomic batch: a
+    /// migration cut short resumes at the next open, and no record is ever absent.
+    fn migrate_v1(&self) -> Result<(), WriteError> {
+        const OLD_ID: usize = 16;
+        let mut old_keys = Vec::new();
+        for k in self.data.scan_prefix(b"r").keys() {
+            let k = k.map_err(|e| self.failed(e))?;
+            if k.len() == 1 + OLD_ID {
+                old_keys.push(k);
+            }
+        }
+        for chunk in old_keys.chunks(256) {
+            let mut batch = sled::Batch::default();
+            for k in chunk {
+                let Some(v) = self.data.get(k).map_err(|e| self.failed(e))? else {
+                    continue;
+                };
+                let old = &k[1..];
+                let bad = || WriteError::Corrupt("malformed schema-1 block key".into());
+                let bucket = dec_i64(&old[..8]).ok_or_else(bad)?;
+                let seq = u64::from_be_bytes(old[8..16].try_into().map_err(|_| bad())?);
+                let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
+                let mut objects: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
+                let mut classes: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
+                let mut cells: BTreeMap<(u32, u32), Vec<u32>> = BTreeMap::new();
+                for (i, e) in blk.entries().enumerate() {
+                    let e = e.map_err(WriteError::Corrupt)?;
+                    objects.entry(e.object).or_default().push(i as u32);
+                    classes.entry(e.class).or_default().push(i as u32);
+                    cells
+                        .entry(cell_of(e.lat, e.lon))
+                        .or_default()
+                        .push(i as u32);
+                }
+                let id = BlockId {
+                    bucket,
+                    seq,
+                    cell: cells.keys().next().copied().unwrap_or_default(),
+                };
+                let heads = objects
+                    .into_iter()
+                    .map(|(o, p)| (named_prefix(b'o', o), p))
+                    .chain(classes.into_iter().map(|(c, p)| (named_prefix(b'c', c), p)))
+                    .chain(cells.into_iter().map(|(c, p)| (cell_prefix(c), p)));
+                for (head, p) in heads {
+                    let mut old_key = head.clone();
+                    old_key.extend_from_slice(old);
+                    batch.remove(old_key);
+                    batch.insert(with_id(head, id), block::encode_positions(&p));
+                }
+                batch.insert(&self.block_key(id)[..], v.clone());
+                batch.remove(k.clone());
+            }
+            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        }
+        self.flush()
     }
 
     /// The directory this store lives in.
@@ -502,7 +583,21 @@ impl Store {
     }
 
     fn bucket_of(&self, ts_us: i64) -> i64 {
-        ts_us.div_euclid(self.bucket_us) * self.bucket_us
+        ts_us
+            .div_euclid(self.bucket_us)
+            .checked_mul(self.bucket_us)
+            .unwrap_or(i64::MIN)
+    }
+
+    fn group_of(&self, bucket: i64) -> i64 {
+        bucket
+            .div_euclid(self.group_us)
+            .checked_mul(self.group_us)
+            .unwrap_or(i64::MIN)
+    }
+
+    fn block_key(&self, id: BlockId) -> [u8; BLOCK_KEY_BYTES] {
+        block_key(self.group_of(id.bucket), id)
     }
 
     /// Writes a batch of records and their index entries atomically, then flushes:
@@ -587,6 +682,7 @@ impl Store {
                         break;
                     }
                 }
+                let cell = clustered[from].0;
                 let group = &mut clustered[from..to];
                 from = to;
                 group.sort_by(|(_, a, _), (_, b, _)| {
@@ -595,6 +691,7 @@ impl Store {
                 let id = BlockId {
                     bucket,
                     seq: self.db.generate_id().map_err(|e| self.failed(e))?,
+                    cell,
                 };
                 let mut objects: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
                 let mut classes: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
@@ -610,7 +707,7 @@ impl Store {
                 let value = block::encode(&entries);
                 bytes += value.len() as u64;
                 stats.inserted += entries.len() as u64;
-                batch.insert(with_id(vec![b'r'], id), value);
+                batch.insert(&self.block_key(id)[..], value);
                 for (o, p) in objects {
                     batch.insert(
                         with_id(named_prefix(b'o', o), id),
@@ -708,21 +805,14 @@ impl Store {
         let source = match picked {
             Some(m) => Source::Keys(m.into_iter().map(|(id, p)| (id, Some(p))).collect()),
             None => {
-                let lo = with_id(
-                    vec![b'r'],
-                    BlockId {
-                        bucket: from_b,
-                        seq: 0,
-                    },
-                );
-                let hi = with_id(
-                    vec![b'r'],
-                    BlockId {
-                        bucket: to_b,
-                        seq: u64::MAX,
-                    },
-                );
-                Source::Scan(Box::new(self.data.range(lo..=hi)))
+                let lo = group_prefix(self.group_of(from_b)).to_vec();
+                let mut hi = group_prefix(self.group_of(to_b)).to_vec();
+                hi.extend_from_slice(&[0xFF; BLOCK_KEY_BYTES]);
+                Source::Scan {
+                    iter: Box::new(self.data.range(lo..=hi)),
+                    from_b,
+                    to_b,
+                }
             }
         };
         Ok(QueryIter {
@@ -730,13 +820,15 @@ impl Store {
             query: query.clone(),
             source,
             pending: None,
+            group: BTreeMap::new(),
             out: VecDeque::new(),
             emitted: 0,
             done: false,
         })
     }
 
-    /// Reads an index whose keys are `prefix · bucket · seq` for buckets in `from_b..=to_b`.
+    /// Reads an index whose keys are `prefix · bucket · seq · cell` for buckets in
+    /// `from_b..=to_b`.
     fn index(
         &self,
         prefix: &[u8],
@@ -748,6 +840,7 @@ impl Store {
             BlockId {
                 bucket: from_b,
                 seq: 0,
+                cell: (0, 0),
             },
         );
         let hi = with_id(
@@ -755,9 +848,10 @@ impl Store {
             BlockId {
                 bucket: to_b,
                 seq: u64::MAX,
+                cell: (u32::MAX, u32::MAX),
             },
         );
-        // keys `prefix · bucket · seq` come in block order, one per block
+        // keys `prefix · bucket · seq · cell` come in block order, one per block
         let mut out = Vec::new();
         for item in self.data.range(lo..=hi) {
             let (k, v) = item.map_err(q)?;
@@ -773,28 +867,27 @@ impl Store {
         Ok(out)
     }
 
-    /// Ids and bytes of the blocks of one bucket.
-    fn blocks_of_bucket(&self, bucket: i64) -> Result<Vec<(BlockId, sled::IVec)>, sled::Error> {
-        let mut p = vec![b'r'];
-        p.extend_from_slice(&enc_i64(bucket));
+    /// Ids and bytes of the blocks of one key group.
+    fn blocks_of_group(&self, group: i64) -> Result<Vec<(BlockId, sled::IVec)>, WriteError> {
         let mut out = Vec::new();
-        for item in self.data.scan_prefix(p) {
-            let (k, v) = item?;
-            if let Some(id) = k.get(1..).and_then(BlockId::from_bytes) {
-                out.push((id, v));
-            }
+        for item in self.data.scan_prefix(group_prefix(group)) {
+            let (k, v) = item.map_err(|e| self.failed(e))?;
+            let (_, id) =
+                parse_block_key(&k).ok_or_else(|| WriteError::Corrupt("block key".into()))?;
+            out.push((id, v));
         }
         Ok(out)
     }
 
     /// Removes whole blocks by age (relative to `now_us`) and then by size, oldest first,
-    /// with their index entries; each step is one atomic batch, flushed.
+    /// with their index entries; each step is one atomic batch, flushed. Age retention is
+    /// bucket-exact: every block of a bucket older than the cutoff's bucket goes, no other.
     pub fn retain(&self, policy: &Retention, now_us: i64) -> Result<RetentionStats, WriteError> {
         let mut stats = RetentionStats::default();
         if let Some(age) = policy.max_age_us {
             let cutoff = self.bucket_of(now_us.saturating_sub(age));
             loop {
-                let removed = self.remove_oldest(|id, _| id.bucket < cutoff, 256)?;
+                let removed = self.remove_oldest(|id, _| id.bucket < cutoff)?;
                 stats.blocks += removed.blocks;
                 stats.records += removed.records;
                 if removed.blocks == 0 {
@@ -810,14 +903,11 @@ impl Store {
                 }
                 let excess = held - cap;
                 let mut freed = 0u64;
-                let removed = self.remove_oldest(
-                    |_, len| {
-                        let go = freed < excess;
-                        freed += len as u64;
-                        go
-                    },
-                    256,
-                )?;
+                let removed = self.remove_oldest(|_, len| {
+                    let go = freed < excess;
+                    freed += len as u64;
+                    go
+                })?;
                 stats.blocks += removed.blocks;
                 stats.records += removed.records;
                 if removed.blocks == 0 {
@@ -828,25 +918,28 @@ impl Store {
         Ok(stats)
     }
 
-    /// Removes up to `max` of the oldest blocks while `keep_going(id, value_len)` says so.
+    /// Removes blocks of the oldest key group in time order (bucket, then sequence) while
+    /// `keep_going(id, value_len)` says so, in one atomic batch.
     fn remove_oldest(
         &self,
         mut keep_going: impl FnMut(BlockId, usize) -> bool,
-        max: usize,
     ) -> Result<RetentionStats, WriteError> {
         let mut recent = self
             .recent
             .lock()
             .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
-        let mut batch = sled::Batch::default();
         let mut stats = RetentionStats::default();
+        let Some(first) = self.data.scan_prefix(b"r").keys().next() else {
+            return Ok(stats);
+        };
+        let first = first.map_err(|e| self.failed(e))?;
+        let (group, _) =
+            parse_block_key(&first).ok_or_else(|| WriteError::Corrupt("block key".into()))?;
+        let mut blocks = self.blocks_of_group(group)?;
+        blocks.sort_by_key(|(id, _)| (id.bucket, id.seq));
+        let mut batch = sled::Batch::default();
         let mut bytes = 0u64;
-        for item in self.data.scan_prefix(b"r").take(max) {
-            let (k, v) = item.map_err(|e| self.failed(e))?;
-            let id = k
-                .get(1..)
-                .and_then(BlockId::from_bytes)
-                .ok_or_else(|| WriteError::Corrupt("record key".into()))?;
+        for (id, v) in blocks {
             if !keep_going(id, v.len()) {
                 break;
             }
@@ -865,7 +958,7 @@ impl Store {
             for c in cells {
                 batch.remove(with_id(cell_prefix(c), id));
             }
-            batch.remove(k);
+            batch.remove(&self.block_key(id)[..]);
             recent.forget(id.bucket);
             stats.blocks += 1;
             stats.records += blk.len() as u64;
@@ -890,15 +983,32 @@ impl Store {
 
     /// Time of the newest stored record (µs since the epoch), if any.
     pub fn newest_us(&self) -> Result<Option<i64>, QueryError> {
-        let Some(item) = self.data.scan_prefix(b"r").next_back() else {
+        let Some(last) = self.data.scan_prefix(b"r").keys().next_back() else {
             return Ok(None);
         };
-        let (_, v) = item.map_err(q)?;
-        let blk = Block::new(&v).map_err(QueryError::Corrupt)?;
+        let last = last.map_err(q)?;
+        let (group, _) = parse_block_key(&last).ok_or_else(|| corrupt("block key"))?;
+        // the newest group's blocks are ordered by cell: find its newest bucket's blocks
+        let mut newest_bucket = i64::MIN;
+        let mut blocks = Vec::new();
+        for item in self.data.scan_prefix(group_prefix(group)) {
+            let (k, v) = item.map_err(q)?;
+            let (_, id) = parse_block_key(&k).ok_or_else(|| corrupt("block key"))?;
+            if id.bucket > newest_bucket {
+                newest_bucket = id.bucket;
+                blocks.clear();
+            }
+            if id.bucket == newest_bucket {
+                blocks.push(v);
+            }
+        }
         let mut newest = None;
-        for e in blk.entries() {
-            let t = e.map_err(QueryError::Corrupt)?.ts_us;
-            newest = Some(newest.map_or(t, |n: i64| n.max(t)));
+        for v in blocks {
+            let blk = Block::new(&v).map_err(QueryError::Corrupt)?;
+            for e in blk.entries() {
+                let t = e.map_err(QueryError::Corrupt)?.ts_us;
+                newest = Some(newest.map_or(t, |n: i64| n.max(t)));
+            }
         }
         Ok(newest)
     }
@@ -1003,15 +1113,24 @@ struct Recent {
 
 impl Recent {
     /// Makes sure the fingerprints of `bucket` are loaded (from disk when not cached).
+    /// A bucket's blocks are spread over its key group, so the whole group is read once
+    /// and every bucket of it is cached, empty ones included: writing a group's seconds
+    /// in order reads the group once, not once per second.
     fn load(&mut self, store: &Store, bucket: i64) -> Result<(), WriteError> {
         if self.buckets.contains_key(&bucket) {
             return Ok(());
         }
-        let mut prints: FpMap<Vec<(BlockId, u32)>> = FpMap::default();
-        for (id, v) in store
-            .blocks_of_bucket(bucket)
-            .map_err(|e| store.failed(e))?
-        {
+        let group = store.group_of(bucket);
+        let mut fresh: BTreeMap<i64, FpMap<Vec<(BlockId, u32)>>> = (0..GROUP_BUCKETS)
+            .filter_map(|i| group.checked_add(i.checked_mul(store.bucket_us)?))
+            .filter(|b| !self.buckets.contains_key(b))
+            .map(|b| (b, FpMap::default()))
+            .collect();
+        fresh.entry(bucket).or_default();
+        for (id, v) in store.blocks_of_group(group)? {
+            let Some(prints) = fresh.get_mut(&id.bucket) else {
+                continue;
+            };
             let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
             for (i, e) in blk.entries().enumerate() {
                 let e = e.map_err(WriteError::Corrupt)?;
@@ -1021,8 +1140,10 @@ impl Recent {
                     .push((id, i as u32));
             }
         }
-        self.buckets.insert(bucket, prints);
-        self.order.push_back(bucket);
+        for (b, prints) in fresh {
+            self.buckets.insert(b, prints);
+            self.order.push_back(b);
+        }
         while self.order.len() > CACHED_BUCKETS {
             if let Some(old) = self.order.pop_front() {
                 self.buckets.remove(&old);
@@ -1045,7 +1166,7 @@ impl Recent {
         for (id, pos) in cands {
             let Some(v) = store
                 .data
-                .get(with_id(vec![b'r'], *id))
+                .get(store.block_key(*id))
                 .map_err(|e| store.failed(e))?
             else {
                 continue;
@@ -1095,8 +1216,14 @@ fn fingerprint(e: &EntryRef<'_>) -> u64 {
 }
 
 enum Source {
+    /// Blocks picked by an index, in (bucket, seq) order, with the positions to read.
     Keys(VecDeque<(BlockId, Option<Vec<u32>>)>),
-    Scan(Box<sled::Iter>),
+    /// Every block of the key groups covering `from_b..=to_b`, group by group.
+    Scan {
+        iter: Box<sled::Iter>,
+        from_b: i64,
+        to_b: i64,
+    },
 }
 
 /// Lazy iterator over query results, in (time, object) order.
@@ -1104,8 +1231,10 @@ pub struct QueryIter {
     store: Store,
     query: Query,
     source: Source,
-    /// A block read from the scan that belongs to the next bucket.
-    pending: Option<(BlockId, sled::IVec)>,
+    /// A block read from the scan that belongs to the next key group.
+    pending: Option<(i64, BlockId, sled::IVec)>,
+    /// The blocks of the current key group not yet returned, by bucket (scan only).
+    group: BTreeMap<i64, Vec<sled::IVec>>,
     out: VecDeque<StoredRecord>,
     emitted: usize,
     done: bool,
@@ -1126,30 +1255,43 @@ impl QueryIter {
                         bucket = Some(id.bucket);
                         if let Some((id, pos)) = keys.pop_front() {
                             if let Some(v) =
-                                self.store.data.get(with_id(vec![b'r'], id)).map_err(q)?
+                                self.store.data.get(self.store.block_key(id)).map_err(q)?
                             {
                                 blocks.push((v, pos));
                             }
                         }
                     }
                 }
-                Source::Scan(iter) => {
-                    if let Some((id, v)) = self.pending.take() {
-                        bucket = Some(id.bucket);
-                        blocks.push((v, None));
-                    }
-                    for item in iter.by_ref() {
-                        let (k, v) = item.map_err(q)?;
-                        let id = k
-                            .get(1..)
-                            .and_then(BlockId::from_bytes)
-                            .ok_or_else(|| corrupt("record key"))?;
-                        if bucket.is_some_and(|cur| cur != id.bucket) {
-                            self.pending = Some((id, v));
+                Source::Scan { iter, from_b, to_b } => {
+                    // within a group blocks are ordered by cell: gather the group, then
+                    // hand out its buckets in time order
+                    while self.group.is_empty() {
+                        let mut cur = self.pending.as_ref().map(|(g, _, _)| *g);
+                        let mut next = self.pending.take();
+                        loop {
+                            if let Some((g, id, v)) = next.take() {
+                                if cur.is_some_and(|c| c != g) {
+                                    self.pending = Some((g, id, v));
+                                    break;
+                                }
+                                cur = Some(g);
+                                if (*from_b..=*to_b).contains(&id.bucket) {
+                                    self.group.entry(id.bucket).or_default().push(v);
+                                }
+                            }
+                            let Some(item) = iter.next() else { break };
+                            let (k, v) = item.map_err(q)?;
+                            let (g, id) =
+                                parse_block_key(&k).ok_or_else(|| corrupt("block key"))?;
+                            next = Some((g, id, v));
+                        }
+                        if cur.is_none() {
                             break;
                         }
-                        bucket = Some(id.bucket);
-                        blocks.push((v, None));
+                    }
+                    if let Some((b, vs)) = self.group.pop_first() {
+                        bucket = Some(b);
+                        blocks.extend(vs.into_iter().map(|v| (v, None)));
                     }
                 }
             }
@@ -1305,6 +1447,145 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("newer than this roadctx"), "{err}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Writes records in the schema-1 layout (block keys `r · bucket · seq`, index suffixes
+    /// `bucket · seq`), as a roadctx of that schema did.
+    fn write_v1(store: &Store, recs: &[NewRecord], seq0: u64) {
+        let mut by_bucket: BTreeMap<i64, Vec<&NewRecord>> = BTreeMap::new();
+        for r in recs {
+            by_bucket
+                .entry(store.bucket_of(r.key.ts_us))
+                .or_default()
+                .push(r);
+        }
+        let mut n = 0u64;
+        let mut bytes = 0u64;
+        for (i, (bucket, rs)) in by_bucket.into_iter().enumerate() {
+            let mut old = enc_i64(bucket).to_vec();
+            old.extend_from_slice(&(seq0 + i as u64).to_be_bytes());
+            let mut entries: Vec<EntryRef<'_>> = rs
+                .iter()
+                .map(|r| EntryRef {
+                    ts_us: r.key.ts_us,
+                    lat: r.key.lat,
+                    lon: r.key.lon,
+                    object: &r.key.object,
+                    class: &r.key.class,
+                    line: &r.line,
+                })
+                .collect();
+            entries.sort_by(|a, b| (a.ts_us, a.object, a.line).cmp(&(b.ts_us, b.object, b.line)));
+            let value = block::encode(&entries);
+            bytes += value.len() as u64;
+            n += entries.len() as u64;
+            let mut heads: BTreeMap<Vec<u8>, Vec<u32>> = BTreeMap::new();
+            for (p, e) in entries.iter().enumerate() {
+                for h in [
+                    named_prefix(b'o', e.object),
+                    named_prefix(b'c', e.class),
+                    cell_prefix(cell_of(e.lat, e.lon)),
+                ] {
+                    heads.entry(h).or_default().push(p as u32);
+                }
+            }
+            for (mut h, p) in heads {
+                h.extend_from_slice(&old);
+                store.data.insert(h, block::encode_positions(&p)).unwrap();
+            }
+            let mut k = vec![b'r'];
+            k.extend_from_slice(&old);
+            store.data.insert(k, value).unwrap();
+        }
+        store.data.insert(K_RECORDS, &n.to_be_bytes()).unwrap();
+        store.data.insert(K_BYTES, &bytes.to_be_bytes()).unwrap();
+    }
+
+    fn rec(t_s: i64, obj: &str, lat: f64) -> NewRecord {
+        let t = chrono::DateTime::from_timestamp(1_768_464_000 + t_s, 0).unwrap();
+        NewRecord::from_line(&format!(
+            r#"{{"ts":"{}","object":"{obj}","class":"car","lat":{lat},"lon":8.5}}"#,
+            t.to_rfc3339()
+        ))
+        .unwrap()
+    }
+
+    #[test]
+    fn a_schema_1_store_is_migrated_on_open_and_answers_the_same() {
+        let dir = std::env::temp_dir().join(format!("roadctx-migrate-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let recs: Vec<NewRecord> = (0..40)
+            .flat_map(|t| {
+                [
+                    rec(t, "a", 47.0 + t as f64 * 1e-4),
+                    rec(t, "b", 47.01),
+                    rec(t / 2, "c", 47.02),
+                ]
+            })
+            .collect();
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        write_v1(&store, &recs, 1_000);
+        let meta = store.db.open_tree("meta").unwrap();
+        meta.insert(K_SCHEMA, &1u32.to_be_bytes()).unwrap();
+        store.flush().unwrap();
+        drop((meta, store));
+
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let meta = store.db.open_tree("meta").unwrap();
+        assert_eq!(
+            meta.get(K_SCHEMA).unwrap().as_deref().and_then(read_u32),
+            Some(SCHEMA_VERSION)
+        );
+        // every record is there, in order, through every access path
+        let mut want: Vec<(i64, String, String)> = recs
+            .iter()
+            .map(|r| (r.key.ts_us, r.key.object.clone(), r.line.clone()))
+            .collect();
+        want.sort();
+        let lines = |q: &Query| -> Vec<String> {
+            store
+                .query(q)
+                .unwrap()
+                .map(|r| r.unwrap().line().to_string())
+                .collect()
+        };
+        let all: Vec<String> = want.iter().map(|w| w.2.clone()).collect();
+        assert_eq!(lines(&Query::default()), all);
+        let a: Vec<String> = want
+            .iter()
+            .filter(|w| w.1 == "a")
+            .map(|w| w.2.clone())
+            .collect();
+        assert_eq!(
+            lines(&Query {
+                object: Some("a".into()),
+                ..Query::default()
+            }),
+            a
+        );
+        let near = lines(&Query {
+            near: Some(Near {
+                lat: 47.01,
+                lon: 8.5,
+                radius_m: 5.0,
+            }),
+            ..Query::default()
+        });
+        assert_eq!(near.len(), 40);
+        assert_eq!(store.stats().unwrap().records, recs.len() as u64);
+        assert_eq!(store.newest_us().unwrap(), want.last().map(|w| w.0));
+        // no schema-1 key is left, and re-ingesting is still a no-op
+        assert!(store
+            .data
+            .scan_prefix(b"r")
+            .keys()
+            .all(|k| k.unwrap().len() == BLOCK_KEY_BYTES));
+        assert_eq!(
+            store.put_batch(&recs).unwrap().duplicates,
+            recs.len() as u64
+        );
+        drop((meta, store));
         let _ = std::fs::remove_dir_all(&dir);
     }
 
