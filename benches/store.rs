@@ -105,9 +105,21 @@ fn ingest_naive(path: &Path, db: &Path) -> (f64, u64) {
     (n as f64 / s, dir_bytes(db))
 }
 
+/// CPU time of this thread in ms (`/proc/thread-self/schedstat`), a fairer absolute than
+/// wall time on a shared machine.
+fn thread_cpu_ms() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .map(|ns| ns / 1e6)
+        .unwrap_or(f64::NAN)
+}
+
 /// Times `q` through the store's indexes and the same answer from an unindexed scan of its
-/// time range filtered by `keep`; checks both count the same. Returns both in ms.
-fn against_scan(store: &Store, q: &Query, keep: impl Fn(&StoredRecord) -> bool) -> (f64, f64) {
+/// time range filtered by `keep`; checks both count the same. Returns both in ms, wall
+/// time, and the indexed query's CPU time.
+fn against_scan(store: &Store, q: &Query, keep: impl Fn(&StoredRecord) -> bool) -> (f64, f64, f64) {
+    let c = thread_cpu_ms();
     let t = Instant::now();
     // every returned line is read, so a lazy result cannot look fast
     let n: (usize, usize) = store
@@ -116,6 +128,11 @@ fn against_scan(store: &Store, q: &Query, keep: impl Fn(&StoredRecord) -> bool) 
         .map(|r| r.unwrap().line().len())
         .fold((0, 0), |(n, b), l| (n + 1, b + l));
     let indexed = t.elapsed().as_secs_f64() * 1e3;
+    let cpu = thread_cpu_ms() - c;
+    // `--no-baseline` (profiling the indexed path only) skips the scan and its check
+    if std::env::args().any(|a| a == "--no-baseline") {
+        return (indexed, f64::NAN, cpu);
+    }
     let t = Instant::now();
     let scan = Query {
         from_us: q.from_us,
@@ -130,7 +147,7 @@ fn against_scan(store: &Store, q: &Query, keep: impl Fn(&StoredRecord) -> bool) 
         .fold((0, 0), |(n, b), r| (n + 1, b + r.line().len()));
     let scanned = t.elapsed().as_secs_f64() * 1e3;
     assert_eq!(n, base, "index and scan disagree for {q:?}");
-    (indexed, scanned)
+    (indexed, scanned, cpu)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -149,20 +166,23 @@ fn main() {
     gen(frames, 50, 1, &w);
     let jsonl = std::fs::metadata(&w).unwrap().len();
 
-    let (ours_rps, ours_disk) = ingest_ours(&w, &scratch.join("db-ours"));
-    let rss = vm_hwm_mb();
-    let (naive_rps, naive_disk) = ingest_naive(&w, &scratch.join("db-naive"));
-
     println!("| measure | roadctx | baseline | ratio |");
     println!("|---|---:|---:|---:|");
-    println!("| ingest w{frames}x50, records/s (flush every 1,000) | {ours_rps:.0} | {naive_rps:.0} (key per record + 3 index keys) | {:.1}× |", ours_rps / naive_rps);
-    println!(
-        "| disk use / JSONL size | {:.2} | {:.2} | {:.2}× smaller |",
-        ours_disk as f64 / jsonl as f64,
-        naive_disk as f64 / jsonl as f64,
-        naive_disk as f64 / ours_disk as f64
-    );
-    println!("| peak RSS while ingesting (MB, whole process) | {rss:.0} | | |");
+    // `--queries-only` skips the ingest rows (for profiling the history queries)
+    if !std::env::args().any(|a| a == "--queries-only") {
+        let (ours_rps, ours_disk) = ingest_ours(&w, &scratch.join("db-ours"));
+        let rss = vm_hwm_mb();
+        let (naive_rps, naive_disk) = ingest_naive(&w, &scratch.join("db-naive"));
+
+        println!("| ingest w{frames}x50, records/s (flush every 1,000) | {ours_rps:.0} | {naive_rps:.0} (key per record + 3 index keys) | {:.1}× |", ours_rps / naive_rps);
+        println!(
+            "| disk use / JSONL size | {:.2} | {:.2} | {:.2}× smaller |",
+            ours_disk as f64 / jsonl as f64,
+            naive_disk as f64 / jsonl as f64,
+            naive_disk as f64 / ours_disk as f64
+        );
+        println!("| peak RSS while ingesting (MB, whole process) | {rss:.0} | | |");
+    }
 
     // One hour of 50 objects at 10 Hz.
     let h = scratch.join(format!("w{hour}x50.jsonl"));
@@ -183,6 +203,7 @@ fn main() {
     };
     let (mut obj_ms, mut obj_base_ms, mut near_ms, mut near_base_ms) =
         (vec![], vec![], vec![], vec![]);
+    let (mut obj_cpu, mut near_cpu) = (vec![], vec![]);
     let win5 = 300_000_000i64.min(span / 2);
     let win10 = 600_000_000i64.min(span / 2);
     for _ in 0..15 {
@@ -194,9 +215,10 @@ fn main() {
             object: Some(obj.clone()),
             ..Query::default()
         };
-        let (a, b) = against_scan(&store, &q, |r| r.object() == obj);
+        let (a, b, c) = against_scan(&store, &q, |r| r.object() == obj);
         obj_ms.push(a);
         obj_base_ms.push(b);
+        obj_cpu.push(c);
 
         let from = t0 + rnd((span - win10) as u64) as i64;
         let probe = store
@@ -220,15 +242,18 @@ fn main() {
             near: Some(near),
             ..Query::default()
         };
-        let (a, b) = against_scan(&store, &q, |r| {
+        let (a, b, c) = against_scan(&store, &q, |r| {
             haversine_m(near.lat, near.lon, r.lat, r.lon) <= 50.0
         });
         near_ms.push(a);
         near_base_ms.push(b);
+        near_cpu.push(c);
     }
     let records = store.stats().unwrap().records;
-    let (a, b) = (median(obj_ms), median(obj_base_ms));
-    println!("| one object's 5-min history in {records} records, median ms | {a:.2} | {b:.2} (time scan, no index) | {:.0}× |", b / a);
-    let (a, b) = (median(near_ms), median(near_base_ms));
-    println!("| records within 50 m over 10 min, median ms | {a:.2} | {b:.2} (time scan, no index) | {:.0}× |", b / a);
+    let (a, b, c) = (median(obj_ms), median(obj_base_ms), median(obj_cpu));
+    println!("| one object's 5-min history in {records} records, median ms (CPU {c:.2}) | {a:.2} | {b:.2} (time scan, no index) | {:.1}× |", b / a);
+    let (a, b, c) = (median(near_ms), median(near_base_ms), median(near_cpu));
+    println!("| records within 50 m over 10 min, median ms (CPU {c:.2}) | {a:.2} | {b:.2} (time scan, no index) | {:.1}× |", b / a);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("load average: {}", load.trim());
 }

@@ -197,9 +197,9 @@ pub struct StoredRecord {
 struct Span(u32, u32);
 
 impl StoredRecord {
-    fn new(block: &sled::IVec, e: &EntryRef<'_>) -> StoredRecord {
+    fn new(block: &sled::IVec, e: &RawEntry<'_>) -> StoredRecord {
         let base = block.as_ptr() as usize;
-        let span = |s: &str| {
+        let span = |s: &[u8]| {
             Span(
                 (s.as_ptr() as usize).saturating_sub(base) as u32,
                 s.len() as u32,
@@ -223,7 +223,8 @@ impl StoredRecord {
     }
 
     fn str(&self, s: Span) -> &str {
-        // checked when the record was read from its block
+        // object and class were checked when the record was read from its block; the line
+        // is checked here, where it is read (a corrupt, non-UTF-8 line reads as empty)
         std::str::from_utf8(self.bytes(s)).unwrap_or_default()
     }
 
@@ -824,6 +825,7 @@ impl Store {
             out: VecDeque::new(),
             emitted: 0,
             done: false,
+            near_box: query.near.as_ref().and_then(near_box),
         })
     }
 
@@ -1238,6 +1240,33 @@ pub struct QueryIter {
     out: VecDeque<StoredRecord>,
     emitted: usize,
     done: bool,
+    /// For a near query: half-widths in degrees (lat, lon) of a box around the centre that
+    /// holds every point of the circle (see [`near_box`]).
+    near_box: Option<(f64, f64)>,
+}
+
+/// Half-widths in degrees (latitude, longitude) of a box around the centre of `n` outside
+/// which no point is within `n.radius_m` by [`haversine_m`]. From the haversine formula,
+/// hav(d/R) = hav(Δφ) + cos φ1 cos φ2 hav(Δλ): a point within the circle has
+/// |Δφ| ≤ d/R and cos φ1 cos φ2 hav(Δλ) ≤ hav(d/R), with cos φ2 ≥ cos(|φ1| + d/R). Widened
+/// by a relative 1e-6 against rounding; `None` for the longitude when every longitude may
+/// qualify (circles reaching a pole).
+fn near_box(n: &Near) -> Option<(f64, f64)> {
+    const R: f64 = 6_371_008.8; // geo's mean Earth radius, as haversine_m uses
+    let a = n.radius_m / R;
+    if !a.is_finite() || a >= std::f64::consts::FRAC_PI_2 {
+        return None;
+    }
+    let dlat = a.to_degrees() * (1.0 + 1e-6) + 1e-12;
+    let phi = n.lat.to_radians().abs();
+    let c = phi.cos() * (phi + a).min(std::f64::consts::FRAC_PI_2).cos();
+    let hav = (a / 2.0).sin().powi(2);
+    let dlon = if c > 0.0 && hav / c < 1.0 {
+        (2.0 * (hav / c).sqrt().asin()).to_degrees() * (1.0 + 1e-6) + 1e-12
+    } else {
+        f64::INFINITY
+    };
+    Some((dlat, dlon))
 }
 
 impl QueryIter {
@@ -1304,7 +1333,13 @@ impl QueryIter {
                 let blk = Block::new(v).map_err(QueryError::Corrupt)?;
                 let mut take = |e: RawEntry<'_>| -> Result<(), QueryError> {
                     if self.matches(&e) {
-                        let e = e.checked().map_err(QueryError::Corrupt)?;
+                        for (b, what) in [(e.object, "object id"), (e.class, "class")] {
+                            std::str::from_utf8(b).map_err(|err| {
+                                QueryError::Corrupt(format!(
+                                    "invalid UTF-8 in a stored {what}: {err}"
+                                ))
+                            })?;
+                        }
                         recs.push(StoredRecord::new(v, &e));
                     }
                     Ok(())
@@ -1339,6 +1374,13 @@ impl QueryIter {
         let q = &self.query;
         if q.from_us.is_some_and(|f| e.ts_us < f) || q.to_us.is_some_and(|t| e.ts_us >= t) {
             return false;
+        }
+        if let (Some(n), Some((dlat, dlon))) = (&q.near, self.near_box) {
+            // no trigonometry for what is surely outside the circle
+            let dl = (e.lon - n.lon).abs();
+            if (e.lat - n.lat).abs() > dlat || dl.min(360.0 - dl) > dlon {
+                return false;
+            }
         }
         if q.object.as_ref().is_some_and(|o| o.as_bytes() != e.object)
             || q.class.as_ref().is_some_and(|c| c.as_bytes() != e.class)
@@ -1587,6 +1629,49 @@ mod tests {
         );
         drop((meta, store));
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_near_box_holds_every_point_of_the_circle() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut inside = 0;
+        for &(lat, lon) in &[
+            (0.0, 0.0),
+            (40.7484, -73.9846),
+            (-66.0, 179.99),
+            (89.9, 10.0),
+        ] {
+            for &r in &[1.0, 50.0, 10_000.0, 2_000_000.0] {
+                let n = Near {
+                    lat,
+                    lon,
+                    radius_m: r,
+                };
+                let Some((dlat, dlon)) = near_box(&n) else {
+                    continue;
+                };
+                // points around the circle's rim, just inside it
+                let span = (r / 111_000.0 * 3.0).min(90.0);
+                for _ in 0..20_000 {
+                    let plat = (lat + (rnd() * 2.0 - 1.0) * span).clamp(-90.0, 90.0);
+                    let mut plon = lon + (rnd() * 2.0 - 1.0) * span * 4.0;
+                    plon = (plon + 540.0).rem_euclid(360.0) - 180.0;
+                    if haversine_m(lat, lon, plat, plon) <= r {
+                        inside += 1;
+                        let dl = (plon - lon).abs();
+                        assert!((plat - lat).abs() <= dlat, "{n:?} {plat},{plon}");
+                        assert!(dl.min(360.0 - dl) <= dlon, "{n:?} {plat},{plon}");
+                    }
+                }
+            }
+        }
+        assert!(inside > 10_000, "{inside}");
     }
 
     #[test]
