@@ -139,13 +139,29 @@ pub struct Engine {
     out: Vec<Event>,
     frames: u64,
     cand: Vec<(Sym, f64, u32, bool, bool)>,
+    /// Event time of the next release of the symbols of objects that left.
+    next_release_us: i64,
+    /// How long after its last record an object's symbol and per-object slots are kept.
+    retain_us: i64,
+    /// Scratch: symbols some rule still holds state for.
+    busy: Vec<bool>,
 }
 
 impl Engine {
     /// An engine for `plan` (compiled against `syms`), with an optional site.
     pub fn new(plan: Plan, syms: Interner, site: Option<Site>, opts: EngineOptions) -> Engine {
         let n = plan.rules.len();
+        let horizon = plan.rules.iter().map(|r| r.horizon_us).max().unwrap_or(0);
+        let lanes_memory = if plan.needs_lanes {
+            super::lanes::HOME_MEMORY_US
+        } else {
+            0
+        };
+        let retain_us = opts.object_timeout_us.max(horizon).max(lanes_memory);
         Engine {
+            next_release_us: i64::MIN,
+            retain_us,
+            busy: Vec::new(),
             matches: vec![0; n],
             states: (0..n).map(|_| RuleState::default()).collect(),
             lanes: LaneModel::new(site.is_some()),
@@ -171,9 +187,13 @@ impl Engine {
         &self.lanes
     }
 
-    /// Approximate bytes of per-key state held (monitors and open events).
+    /// Approximate bytes of state held for keys and objects: monitors and open events of every
+    /// rule, the per-object tables (interned ids, lane memory, positions).
     pub fn state_bytes(&self) -> usize {
-        let mut total = 0;
+        let mut total = self.syms.heap_bytes()
+            + self.lanes.heap_bytes()
+            + self.pos_stamp.capacity() * std::mem::size_of::<(i64, u32)>()
+            + self.busy.capacity();
         for s in &self.states {
             total += s.single.capacity() * 8
                 + s.pairs.capacity() * (16 + std::mem::size_of::<KeyState>());
@@ -185,6 +205,13 @@ impl Engine {
             }
         }
         total
+    }
+
+    /// Object ids the engine holds now: present, recently seen, or still needed by a rule
+    /// (an open event, a suppression); ids of objects that left are released
+    /// ([`Interner::release_unused`]) and their numbers reused.
+    pub fn tracked_objects(&self) -> usize {
+        self.syms.object_count()
     }
 
     /// Number of live keys (objects or pairs with state) over all rules.
@@ -238,6 +265,52 @@ impl Engine {
 
     fn finish_frame(&mut self, frame: &mut Frame) {
         std::mem::swap(&mut self.view.objs, &mut frame.objs);
+        let now = self.view.now;
+        if now >= self.next_release_us {
+            self.next_release_us = now.saturating_add(1_000_000);
+            self.release_left(now);
+        }
+    }
+
+    /// Releases the ids of objects without a record for longer than the retention (the
+    /// object timeout, the rules' longest horizon and the lane memory, whichever is longest)
+    /// that no rule holds state for (an open event still to end, a suppression running), with
+    /// their per-object slots. A returning id then starts as a new object, as it would have
+    /// after the timeout anyway: nothing any rule evaluates depends on the release.
+    fn release_left(&mut self, now: i64) {
+        let busy = &mut self.busy;
+        busy.clear();
+        busy.resize(self.syms.len(), false);
+        let mut mark = |s: Sym| {
+            if let Some(b) = busy.get_mut(s.0 as usize) {
+                *b = true;
+            }
+        };
+        for st in &self.states {
+            st.live.iter().for_each(|&s| mark(s));
+            for (a, b) in st.pairs.keys() {
+                mark(*a);
+                mark(*b);
+            }
+        }
+        let busy = &self.busy;
+        let (pos_stamp, lanes, states) = (&mut self.pos_stamp, &mut self.lanes, &mut self.states);
+        self.syms.release_unused(
+            now.saturating_sub(self.retain_us),
+            |s| !busy.get(s.0 as usize).copied().unwrap_or(true),
+            |s| {
+                let k = s.0 as usize;
+                if let Some(p) = pos_stamp.get_mut(k) {
+                    *p = (i64::MIN, 0);
+                }
+                lanes.forget(s);
+                for st in states.iter_mut() {
+                    if let Some(slot) = st.single.get_mut(k) {
+                        *slot = None;
+                    }
+                }
+            },
+        );
     }
 
     fn eval_rule(&mut self, r: usize) {
@@ -609,6 +682,7 @@ impl Engine {
             i += 1;
         }
         if !st.pairs.is_empty() {
+            let first_pair_event = out.len();
             let mut gone = Vec::new();
             for (key, ks) in st.pairs.iter_mut() {
                 let both = present(key.0) && present(key.1);
@@ -656,6 +730,8 @@ impl Engine {
             for k in gone {
                 st.pairs.remove(&k);
             }
+            // The map's order depends on the symbols' numbers: give the ends in key order.
+            out[first_pair_event..].sort_by(|a, b| a.objects.cmp(&b.objects));
         }
     }
 

@@ -38,6 +38,10 @@ struct Home {
 
 const NO_LANE: u32 = u32::MAX;
 
+/// How long an object's lane is remembered after its last observation; after that it starts
+/// in the nearest lane, as a new object does.
+pub const HOME_MEMORY_US: i64 = 5_000_000;
+
 impl Default for Home {
     fn default() -> Self {
         Home {
@@ -54,7 +58,7 @@ impl Home {
     /// within a quarter width of its centre; `n` is the number of lanes.
     fn update(&mut self, ts: i64, near: usize, inside: bool, n: usize) -> usize {
         let fresh = self.lane != NO_LANE
-            && ts.saturating_sub(self.seen_us) < 5_000_000
+            && ts.saturating_sub(self.seen_us) < HOME_MEMORY_US
             && (self.lane as usize) < n;
         self.seen_us = ts;
         if !fresh {
@@ -223,6 +227,19 @@ impl LaneModel {
         }
         let inside = (centres[near] - l).abs() <= 0.25 * width;
         self.home[idx].update(ts, near, inside, centres.len())
+    }
+
+    /// Forgets the lane memory of an object whose id was released.
+    pub fn forget(&mut self, obj: Sym) {
+        if let Some(h) = self.home.get_mut(obj.0 as usize) {
+            *h = Home::default();
+        }
+    }
+
+    /// Approximate heap bytes of the per-object lane memory and the pending samples.
+    pub fn heap_bytes(&self) -> usize {
+        self.home.capacity() * std::mem::size_of::<Home>()
+            + self.samples.capacity() * std::mem::size_of::<(f64, f64, f64)>()
     }
 
     /// Half the width of the object's lane: the site's, else the estimate's, else `NaN`.

@@ -23,10 +23,26 @@ impl Sym {
 
 /// String interner: every distinct string gets a dense [`Sym`], so per-object state can live in
 /// a `Vec` indexed by the object's symbol.
+///
+/// Object ids come and go: a symbol interned only as an object id ([`Interner::intern_object`])
+/// can be released once its object has left ([`Interner::release`]); its number is then given
+/// to the next new string, so the tables indexed by symbols stay as large as the objects
+/// present, not as the objects ever seen. Every other string (classes, lanes, sources, context
+/// labels, rule constants: [`Interner::intern`]) is kept for good.
 #[derive(Debug, Clone)]
 pub struct Interner {
     map: HashMap<Box<str>, Sym, fxhash::FxBuildHasher>,
     names: Vec<Box<str>>,
+    /// Per symbol: kept for good (interned as something else than an object id).
+    pinned: Vec<bool>,
+    /// Per symbol: the latest record time that named it as an object (`i64::MIN`: none).
+    touched: Vec<i64>,
+    /// Released symbol numbers, reused last released first.
+    free: Vec<u32>,
+    /// Symbols that may be released (interned as object ids only), in no particular order.
+    objects: Vec<Sym>,
+    /// The last object id interned: a parse may hold it in a record not yet evaluated.
+    last_object: Sym,
     recent: [(Sym, u8); 4],
     next_recent: usize,
     /// The last time string parsed and its value: the records of one frame share it, so a
@@ -39,6 +55,11 @@ impl Default for Interner {
         Interner {
             map: HashMap::default(),
             names: Vec::new(),
+            pinned: Vec::new(),
+            touched: Vec::new(),
+            free: Vec::new(),
+            objects: Vec::new(),
+            last_object: Sym::NONE,
             recent: [(Sym::NONE, u8::MAX); 4],
             next_recent: 0,
             last_ts: ([0; 40], u8::MAX, 0),
@@ -63,8 +84,34 @@ impl Interner {
         Some(t)
     }
 
-    /// The symbol of `s`, adding it when new.
+    /// The symbol of `s`, adding it when new; it is kept for good.
     pub fn intern(&mut self, s: &str) -> Sym {
+        let sym = self.lookup_or_add(s, false);
+        if let Some(p) = self.pinned.get_mut(sym.0 as usize) {
+            *p = true;
+        }
+        sym
+    }
+
+    /// The symbol of the object id `s`, adding it when new. Unless `s` is also interned as
+    /// something else, the symbol may be released once the object has left.
+    pub fn intern_object(&mut self, s: &str) -> Sym {
+        let sym = self.lookup_or_add(s, true);
+        self.last_object = sym;
+        sym
+    }
+
+    /// Notes that a record at `ts_us` named `sym` as its object (a symbol touched at or after
+    /// a release's cut-off is not released).
+    #[inline]
+    pub fn touch(&mut self, sym: Sym, ts_us: i64) {
+        if let Some(t) = self.touched.get_mut(sym.0 as usize) {
+            *t = (*t).max(ts_us);
+        }
+    }
+
+    #[inline]
+    fn lookup_or_add(&mut self, s: &str, object: bool) -> Sym {
         // Lanes and classes repeat record after record: a few recent strings first.
         for &(sym, len) in &self.recent {
             if len as usize == s.len() && self.names.get(sym.0 as usize).is_some_and(|n| &**n == s)
@@ -79,20 +126,90 @@ impl Interner {
             }
             return sym;
         }
-        let sym = Sym(self.names.len() as u32);
-        self.names.push(s.into());
+        let sym = match self.free.pop() {
+            Some(i) => {
+                let i = i as usize;
+                self.names[i] = s.into();
+                self.pinned[i] = false;
+                self.touched[i] = i64::MIN;
+                Sym(i as u32)
+            }
+            None => {
+                self.names.push(s.into());
+                self.pinned.push(false);
+                self.touched.push(i64::MIN);
+                Sym(self.names.len() as u32 - 1)
+            }
+        };
+        if object {
+            self.objects.push(sym);
+        }
         self.map.insert(s.into(), sym);
         sym
     }
+
+    /// Releases the object symbols not named by any record at or after `cutoff_us` for which
+    /// `unused` says nothing holds them any more (never a symbol kept for good, nor the last
+    /// object id interned). Calls `released` with each one released; their numbers are reused
+    /// by the next new strings. Deterministic: the same calls give the same symbols.
+    pub fn release_unused(
+        &mut self,
+        cutoff_us: i64,
+        mut unused: impl FnMut(Sym) -> bool,
+        mut released: impl FnMut(Sym),
+    ) {
+        let mut i = 0;
+        while i < self.objects.len() {
+            let sym = self.objects[i];
+            let k = sym.0 as usize;
+            if self.pinned.get(k).copied().unwrap_or(true) {
+                self.objects.swap_remove(i);
+                continue;
+            }
+            let idle = self.touched.get(k).is_some_and(|&t| t < cutoff_us);
+            if !idle || sym == self.last_object || !unused(sym) {
+                i += 1;
+                continue;
+            }
+            self.objects.swap_remove(i);
+            let name = std::mem::take(&mut self.names[k]);
+            self.map.remove(&name);
+            self.touched[k] = i64::MIN;
+            for r in &mut self.recent {
+                if r.0 == sym {
+                    *r = (Sym::NONE, u8::MAX);
+                }
+            }
+            self.free.push(sym.0);
+            released(sym);
+        }
+    }
+
+    /// Object symbols held now (interned as object ids only and not released).
+    pub fn object_count(&self) -> usize {
+        self.objects.len()
+    }
+
+    /// Approximate heap bytes held (names, the map, the per-symbol tables).
+    pub fn heap_bytes(&self) -> usize {
+        let names: usize = self.names.iter().map(|n| n.len()).sum();
+        2 * names
+            + self.map.capacity() * (std::mem::size_of::<(Box<str>, Sym)>() + 1)
+            + self.names.capacity() * std::mem::size_of::<Box<str>>()
+            + self.pinned.capacity()
+            + self.touched.capacity() * 8
+            + (self.free.capacity() + self.objects.capacity()) * 4
+    }
+
     /// The symbol of `s` if it was interned.
     pub fn get(&self, s: &str) -> Option<Sym> {
         self.map.get(s).copied()
     }
-    /// The text of `sym` (`""` for [`Sym::NONE`]).
+    /// The text of `sym` (`""` for [`Sym::NONE`] and released symbols).
     pub fn name(&self, sym: Sym) -> &str {
         self.names.get(sym.0 as usize).map(|b| &**b).unwrap_or("")
     }
-    /// Number of symbols.
+    /// Number of symbol numbers in use or free for reuse (the size of tables indexed by them).
     pub fn len(&self) -> usize {
         self.names.len()
     }
@@ -457,7 +574,11 @@ impl<'de> serde::de::Visitor<'de> for Seed<'_, '_, '_> {
                     if s.0.is_empty() {
                         return Err(A::Error::custom(ObjError::Empty(which)));
                     }
-                    let sym = if p.ids { syms.intern(&s.0) } else { Sym(0) };
+                    let sym = match (p.ids, k) {
+                        (false, _) => Sym(0),
+                        (true, F::Object) => syms.intern_object(&s.0),
+                        (true, _) => syms.intern(&s.0),
+                    };
                     if matches!(k, F::Object) {
                         o.object = sym;
                         obj = true;
@@ -544,6 +665,9 @@ impl<'de> serde::de::Visitor<'de> for Seed<'_, '_, '_> {
             return Err(A::Error::missing_field("lon"));
         }
         o.ts_us = ts;
+        if p.ids {
+            syms.touch(o.object, ts);
+        }
         Ok(o)
     }
 }
@@ -704,6 +828,39 @@ mod tests {
             parse_ts_us("2026-01-15t08:00:00z"),
             parse_ts_us("2026-01-15T08:00:00Z")
         );
+    }
+
+    #[test]
+    fn object_ids_are_released_and_their_numbers_reused() {
+        let mut syms = Interner::default();
+        let lane = syms.intern("L1");
+        let a = syms.intern_object("a");
+        let both = syms.intern_object("L2");
+        syms.intern("L2"); // also a lane: kept for good
+        let b = syms.intern_object("b");
+        syms.touch(a, 10);
+        syms.touch(b, 10);
+        let mut gone = Vec::new();
+        // `a` is idle before 20 and unused; `b` is the last object interned (a parse may hold
+        // it); `L2` is pinned; `L1` never was an object.
+        syms.release_unused(20, |_| true, |s| gone.push(s));
+        assert_eq!(gone, vec![a]);
+        assert_eq!(syms.get("a"), None);
+        assert_eq!(syms.name(a), "");
+        assert_eq!(syms.get("L2"), Some(both));
+        assert_eq!(syms.get("L1"), Some(lane));
+        // The next new string takes a's number; `b` goes once something else was interned.
+        let c = syms.intern_object("c");
+        assert_eq!(c, a);
+        assert_eq!(syms.name(c), "c");
+        syms.touch(c, 30);
+        gone.clear();
+        syms.release_unused(20, |_| true, |s| gone.push(s));
+        assert_eq!(gone, vec![b], "c was touched after the cut-off");
+        gone.clear();
+        syms.release_unused(40, |s| s != c, |s| gone.push(s));
+        assert!(gone.is_empty(), "c is the last object and still in use");
+        assert_eq!(syms.object_count(), 1);
     }
 
     #[test]
