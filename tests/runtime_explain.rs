@@ -51,6 +51,10 @@ fn explain_an_event_and_why_not() {
     let (code, text) = run(&["explain", "--db", db.to_str().unwrap(), "--event", id]);
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("key [lc-1]: holds"), "{text}");
+    assert!(
+        text.contains("\nfields: lane: \"est-1\", object: \"lc-1\", offset: "),
+        "{text}"
+    );
     assert!(text.contains("1. true"), "{text}");
     assert!(text.contains("records behind it:"), "{text}");
     assert!(text.contains("lc-1: {\"ts\""), "{text}");

@@ -109,6 +109,29 @@ fn check(v: &Value, min_pr: f64) {
     let queued = num(found, &["queued_field"]);
     let truth = num(found, &["queued_truth_within_gap"]);
     assert!(queued >= 1.0 && (queued - truth).abs() <= 1.0, "{found}");
+    // ... and names them: the vehicles behind it, nearest first, as SUMO places them (one
+    // may differ while it changes lanes), led by the first of SUMO's queue.
+    let ids = |k: &str| -> Vec<String> {
+        found[k]
+            .as_array()
+            .unwrap_or_else(|| panic!("no `{k}` list: {found}"))
+            .iter()
+            .map(|x| x.as_str().unwrap().to_string())
+            .collect()
+    };
+    let blocked = ids("blocked_field");
+    let blocked_truth = ids("blocked_truth_within_gap");
+    assert_eq!(blocked.len() as f64, queued, "{found}");
+    let differ = blocked
+        .iter()
+        .filter(|b| !blocked_truth.contains(b))
+        .count()
+        + blocked_truth
+            .iter()
+            .filter(|b| !blocked.contains(b))
+            .count();
+    assert!(differ <= 1, "{found}");
+    assert_eq!(blocked[0], found["queue_truth"][0], "{found}");
 
     // On one lane nobody gets round: a standing queue. The blocker is found, every other
     // vehicle reported as standing with vehicles behind it does stand in that queue (the
@@ -116,6 +139,11 @@ fn check(v: &Value, min_pr: f64) {
     let d = &v["d_stop_one_lane"]["congestion"];
     assert_eq!(num(d, &["found"]), 1.0, "{d}");
     assert_eq!(d["found_list"][0]["blocker"], "blocker");
+    // One lane, no lane changes: the blocked are exactly the vehicles SUMO stands behind it
+    // within `queue_gap`, nearest first.
+    let f = &d["found_list"][0];
+    assert!(!f["blocked_field"].as_array().unwrap().is_empty(), "{f}");
+    assert_eq!(f["blocked_field"], f["blocked_truth_within_gap"], "{f}");
     assert_eq!(num(d, &["false_blocker_events"]), 0.0, "{d}");
     assert!(num(d, &["queued_events"]) >= 3.0, "{d}");
     assert!(num(d, &["queue_events"]) >= 3.0, "{d}");

@@ -139,6 +139,10 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             ev["id"].as_str().unwrap_or(""),
             format_ts(at_us)
         );
+        if let Some(fields) = ev["fields"].as_object().filter(|f| !f.is_empty()) {
+            let f: Vec<String> = fields.iter().map(|(k, v)| format!("{k}: {v}")).collect();
+            println!("fields: {}", f.join(", "));
+        }
     }
     println!(
         "frame {} (window from {})",

@@ -123,6 +123,8 @@ enum C {
     /// `o.u` / `o.bbox` (as a list value).
     ListField(Slot, bool),
     List(Vec<C>),
+    /// `objects(x: ...)`: the ids of a set's objects (event fields only).
+    Objects(Set),
 }
 
 fn us(seconds: f64) -> i64 {
@@ -242,6 +244,7 @@ impl Cx<'_> {
                         C::B(b) => AnyExpr::Bool(b),
                         C::S(s) => AnyExpr::Str(s),
                         C::O(s) => AnyExpr::Obj(s),
+                        C::Objects(set) => AnyExpr::Objects(Box::new(set)),
                         _ => {
                             return Err(self.err(
                                 f.value.span,
@@ -528,6 +531,7 @@ impl Cx<'_> {
                     QuantifierKind::Count => C::N(Num::Count(Box::new(s)), Type::Number),
                     QuantifierKind::Exists => C::B(Cond::Exists(Box::new(s))),
                     QuantifierKind::Forall => C::B(Cond::Forall(Box::new(s))),
+                    QuantifierKind::Objects => C::Objects(s),
                     _ => return Err(self.err(e.span, "unsupported quantifier")),
                 }
             }

@@ -570,6 +570,19 @@ impl Engine {
                             .name(cx.f.objs[env[*s as usize] as usize].object)
                             .to_string(),
                     ),
+                    AnyExpr::Objects(set) => {
+                        let by_distance = rule.kind != MatchKind::Frame;
+                        let ids = cx.members(set, env, by_distance, |s| syms_tab.name(s));
+                        FieldValue::List(
+                            ids.into_iter()
+                                .map(|i| {
+                                    FieldValue::Str(
+                                        syms_tab.name(cx.f.objs[i as usize].object).to_string(),
+                                    )
+                                })
+                                .collect(),
+                        )
+                    }
                 };
                 out.push((name.clone(), v));
             }

@@ -355,6 +355,37 @@ impl Ctx<'_> {
         }
     }
 
+    /// The frame indexes of the set's objects that satisfy its condition, in the order of
+    /// [`AnyExpr::Objects`]: nearest first to the object in slot 0 when `by_distance`, ties
+    /// (and everything without `by_distance`) by object id; `name` gives an id's text.
+    pub fn members<'n>(
+        &self,
+        set: &Set,
+        env: &mut Env,
+        by_distance: bool,
+        name: impl Fn(Sym) -> &'n str,
+    ) -> Vec<u32> {
+        let mut out: Vec<(f64, u32)> = Vec::new();
+        let origin = match by_distance {
+            true => self.f.objs.get(env[0] as usize).map(|o| (o.lat, o.lon)),
+            false => None,
+        };
+        self.each(set, env, &mut |i, ok, _| {
+            if ok {
+                let o = &self.f.objs[i as usize];
+                let d = origin.map_or(0.0, |(lat, lon)| haversine_m(lat, lon, o.lat, o.lon));
+                out.push((d, i));
+            }
+            true
+        });
+        let objs = &self.f.objs;
+        out.sort_by(|a, b| {
+            a.0.total_cmp(&b.0)
+                .then_with(|| name(objs[a.1 as usize].object).cmp(name(objs[b.1 as usize].object)))
+        });
+        out.into_iter().map(|(_, i)| i).collect()
+    }
+
     /// Calls `f(index, condition holds)` for each object of the set's scope and class filter,
     /// until `f` returns false.
     fn each(&self, set: &Set, env: &mut Env, f: &mut dyn FnMut(u32, bool, &mut Env) -> bool) {

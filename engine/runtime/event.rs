@@ -31,6 +31,8 @@ pub enum FieldValue {
     Bool(bool),
     /// A string (or object id).
     Str(String),
+    /// A list (`objects(...)`: object ids).
+    List(Vec<FieldValue>),
     /// No value (a missing field or an empty aggregate).
     Null,
 }
@@ -41,6 +43,16 @@ impl std::fmt::Display for FieldValue {
             FieldValue::Num(v) => write!(f, "{v}"),
             FieldValue::Bool(b) => write!(f, "{b}"),
             FieldValue::Str(s) => write!(f, "{s:?}"),
+            FieldValue::List(v) => {
+                f.write_str("[")?;
+                for (i, x) in v.iter().enumerate() {
+                    if i > 0 {
+                        f.write_str(", ")?;
+                    }
+                    write!(f, "{x}")?;
+                }
+                f.write_str("]")
+            }
             FieldValue::Null => f.write_str("null"),
         }
     }

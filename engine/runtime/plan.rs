@@ -378,6 +378,9 @@ pub enum AnyExpr {
     Str(Str),
     /// An object: its id.
     Obj(Slot),
+    /// `objects(x: ...)`: the ids of the set's objects that satisfy its condition, nearest
+    /// first to the rule's first bound object (ties, and rules without one, by id).
+    Objects(Box<Set>),
 }
 
 /// What a rule ranges over.

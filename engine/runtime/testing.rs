@@ -435,6 +435,44 @@ fn trim(v: f64) -> String {
     }
 }
 
+/// An expected event field: one value, or a list (`objects(...)` fields).
+#[derive(Debug, Clone)]
+enum Want {
+    One(Value),
+    List(Vec<Value>),
+}
+
+fn want_value(e: &Expr) -> Option<Want> {
+    match &e.kind {
+        ExprKind::List(items) => items
+            .iter()
+            .map(const_value)
+            .collect::<Option<Vec<_>>>()
+            .map(Want::List),
+        _ => const_value(e).map(Want::One),
+    }
+}
+
+fn want_eq(want: &Want, got: Option<&FieldValue>) -> bool {
+    match (want, got) {
+        (Want::One(v), got) => value_eq(v, got),
+        (Want::List(w), Some(FieldValue::List(g))) => {
+            w.len() == g.len() && w.iter().zip(g).all(|(a, b)| value_eq(a, Some(b)))
+        }
+        _ => false,
+    }
+}
+
+fn describe(w: &Want) -> String {
+    match w {
+        Want::One(v) => describe_want(v),
+        Want::List(v) => format!(
+            "[{}]",
+            v.iter().map(describe_want).collect::<Vec<_>>().join(", ")
+        ),
+    }
+}
+
 fn value_eq(want: &Value, got: Option<&FieldValue>) -> bool {
     match (want, got) {
         (Value::String(a), Some(FieldValue::Str(b))) => a == b,
@@ -498,15 +536,15 @@ fn check_expect(
         }
         _ => (i64::MIN, i64::MAX, String::new(), None),
     };
-    let with: Vec<(String, Value)> = x
+    let with: Vec<(String, Want)> = x
         .with
         .iter()
-        .filter_map(|f| Some((f.name.name.clone(), const_value(&f.value)?)))
+        .filter_map(|f| Some((f.name.name.clone(), want_value(&f.value)?)))
         .collect();
     let matching = all
         .iter()
         .filter(|s| s.t_us >= lo && s.t_us <= hi)
-        .filter(|s| with.iter().all(|(k, v)| value_eq(v, s.fields.get(k))))
+        .filter(|s| with.iter().all(|(k, v)| want_eq(v, s.fields.get(k))))
         .count();
     let times = x.times.as_ref().and_then(seconds).map(|n| n as usize);
     let ok = match (x.negated, times) {
@@ -524,7 +562,7 @@ fn check_expect(
         format!(
             " with {{ {} }}",
             with.iter()
-                .map(|(k, v)| format!("{k}: {}", describe_want(v)))
+                .map(|(k, v)| format!("{k}: {}", describe(v)))
                 .collect::<Vec<_>>()
                 .join(", ")
         )
@@ -574,7 +612,11 @@ fn check_expect(
             // Keys of the objects the expectation names come first.
             let named: Vec<&str> = with
                 .iter()
-                .filter_map(|(_, v)| match v {
+                .flat_map(|(_, v)| match v {
+                    Want::One(v) => std::slice::from_ref(v),
+                    Want::List(l) => l.as_slice(),
+                })
+                .filter_map(|v| match v {
                     Value::String(s) => Some(s.as_str()),
                     _ => None,
                 })

@@ -549,6 +549,9 @@ pub enum QuantifierKind {
     Exists,
     /// Every object of the set satisfies the condition (true for an empty set).
     Forall,
+    /// `objects(x: ...)`: the ids of the objects of the set that satisfy the condition, a list
+    /// for an event field (nearest first to the rule's first bound object, ties by id).
+    Objects,
 }
 
 /// Aggregate functions. Over an empty set or window `min`/`max`/`avg` have no value and the

@@ -898,7 +898,16 @@ impl Checker<'_> {
                     self.emit(d);
                 }
                 let mut h2 = (0.0, 0.0);
-                self.expr(&f.value, &mut scope, &mut facts, &mut h2, false);
+                match &f.value.kind {
+                    // A list of ids is a value of an event field, and only of one.
+                    ExprKind::Quantifier {
+                        kind: QuantifierKind::Objects,
+                        set,
+                    } => self.object_set(set, &mut scope, &mut facts, &mut h2, false),
+                    _ => {
+                        self.expr(&f.value, &mut scope, &mut facts, &mut h2, false);
+                    }
+                }
                 horizon = (horizon.0.max(h2.0), horizon.1.max(h2.1));
             }
         }
@@ -1369,6 +1378,18 @@ impl Checker<'_> {
                 self.object_set(set, scope, facts, horizon, in_set);
                 match kind {
                     QuantifierKind::Count => T::Ty(Type::Number),
+                    QuantifierKind::Objects => {
+                        let d = self
+                            .diag(
+                                Code::BadSetUse,
+                                e.span,
+                                "`objects(...)` is a list of object ids for an event field",
+                            )
+                            .label("not an event field")
+                            .help("in a condition, count the set with `count(...)` or test it with `exists(...)`");
+                        self.emit(d);
+                        T::Err
+                    }
                     _ => T::Ty(Type::Bool),
                 }
             }
@@ -1695,7 +1716,7 @@ impl Checker<'_> {
         let Some(b) = schema::builtin(&func.name) else {
             let mut names: Vec<&str> = schema::BUILTINS.iter().map(|b| b.name).collect();
             names.extend([
-                "count", "exists", "forall", "avg", "sum", "rising", "falling",
+                "count", "exists", "forall", "objects", "avg", "sum", "rising", "falling",
             ]);
             let sugg = did_you_mean(&func.name, names.iter().copied());
             let d = self
@@ -2034,7 +2055,17 @@ impl Checker<'_> {
                                 });
                             self.emit(d);
                         }
-                        self.const_type(&f.value);
+                        match &f.value.kind {
+                            // the ids of an `objects(...)` field, in order
+                            ExprKind::List(items) => {
+                                for i in items {
+                                    self.const_type(i);
+                                }
+                            }
+                            _ => {
+                                self.const_type(&f.value);
+                            }
+                        }
                     }
                 }
             }

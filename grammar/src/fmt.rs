@@ -598,6 +598,7 @@ fn expr_raw(e: &Expr) -> String {
                 QuantifierKind::Count => "count",
                 QuantifierKind::Exists => "exists",
                 QuantifierKind::Forall => "forall",
+                QuantifierKind::Objects => "objects",
             };
             format!("{f}({})", set(s))
         }

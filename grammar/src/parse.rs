@@ -1529,6 +1529,7 @@ impl Lower<'_> {
             "count" => Some(QuantifierKind::Count),
             "exists" => Some(QuantifierKind::Exists),
             "forall" => Some(QuantifierKind::Forall),
+            "objects" => Some(QuantifierKind::Objects),
             _ => None,
         };
         let Some(args_pair) = args_pair else {

@@ -18,7 +18,8 @@ Ground truth is SUMO's own output, never the rules' inputs:
   slower than 5 m/s, in its lane within 20 m of the one ahead, chained back from the
   blocker, by SUMO's lane and position) is listed from the FCD at the event's start; the event's `queued` count is
   compared with SUMO's count of vehicles behind the blocker in its lane within
-  `queue_gap` = 15 m (moving or not, as the rule counts them).
+  `queue_gap` = 15 m (moving or not, as the rule counts them), and its `blocked` list with
+  SUMO's list of them, nearest first (`blocked_truth_within_gap`).
   A `queue` event is true when its head stands in the stop's lane upstream of the stop
   during it or its discharge.
 * free flow: every event of every standard rule is a false event.
@@ -117,8 +118,9 @@ def queue_behind(tracks, stop, t):
             break
         chain.append(veh)
         front = pos
-    # what the rule's `queued` counts: any vehicle behind in the lane within the gap
-    near = sum(1 for pos, _, _ in here if stop["pos"] - pos < QUEUE_GAP_M)
+    # what the rule's `queued` counts and `blocked` lists: any vehicle behind in the lane
+    # within the gap, nearest first
+    near = [veh for pos, _, veh in sorted(here, reverse=True) if stop["pos"] - pos < QUEUE_GAP_M]
     return chain, near
 
 
@@ -146,7 +148,8 @@ def score_stops(events, stops, tracks):
             out["found_list"].append({
                 "blocker": b, "lane": e["fields"].get("lane"), "t": round(e["t"], 2),
                 "stop_started": s["started"], "stop_ended": s["ended"],
-                "queued_field": e["fields"].get("queued"), "queued_truth_within_gap": near,
+                "queued_field": e["fields"].get("queued"), "queued_truth_within_gap": len(near),
+                "blocked_field": e["fields"].get("blocked"), "blocked_truth_within_gap": near,
                 "queue_truth": chain})
         elif any(in_queue(tracks, s, b, e["t"]) for s in stops):
             out["queued_events"] += 1
@@ -221,6 +224,8 @@ def print_table(r):
             print(f"{name}: `{f['blocker']}` stopped {f['stop_started']}-{f['stop_ended']} s, "
                   f"event at {f['t']} s in lane {f['lane']}, queued {f['queued_field']} "
                   f"(SUMO: {f['queued_truth_within_gap']} within 15 m); "
+                  f"blocked {', '.join(f['blocked_field'] or []) or 'none'} "
+                  f"(SUMO: {', '.join(f['blocked_truth_within_gap']) or 'none'}); "
                   f"queue behind it (SUMO): {', '.join(f['queue_truth']) or 'none'}")
         lc = r[name]["lane_crossing"]
         if lc["delay_s"]:
