@@ -51,9 +51,10 @@ def main():
             sh([sys.executable, os.path.join(peers, "gen_workload.py"), *args, "-o", p])
     target = os.path.join(a.scratch, "target")
     bins = {}
-    sh(["cargo", "build", "--release", "--bin", "roadctx-bench-rules"], cwd=REPO,
+    # built as the baseline is built (the `bench-rules` profile: one codegen unit, thin LTO)
+    sh(["cargo", "build", "--profile", "bench-rules", "--no-default-features", "--bin", "roadctx-bench-rules"], cwd=REPO,
        env={**os.environ, "CARGO_TARGET_DIR": os.environ.get("CARGO_TARGET_DIR", os.path.join(REPO, "target"))})
-    bins["roadctx"] = [os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(REPO, "target")), "release", "roadctx-bench-rules")]
+    bins["roadctx"] = [os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(REPO, "target")), "bench-rules", "roadctx-bench-rules")]
     for peer in ["baseline", "regorus"]:
         if peer in a.skip:
             continue

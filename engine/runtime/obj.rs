@@ -43,6 +43,9 @@ pub struct Interner {
     objects: Vec<Sym>,
     /// The last object id interned: a parse may hold it in a record not yet evaluated.
     last_object: Sym,
+    /// Per object symbol: the object id interned after it last time (records come in the same
+    /// object order frame after frame, so this usually names the next one).
+    succ: Vec<Sym>,
     recent: [(Sym, u8); 4],
     next_recent: usize,
     /// The last time string parsed and its value: the records of one frame share it, so a
@@ -60,6 +63,7 @@ impl Default for Interner {
             free: Vec::new(),
             objects: Vec::new(),
             last_object: Sym::NONE,
+            succ: Vec::new(),
             recent: [(Sym::NONE, u8::MAX); 4],
             next_recent: 0,
             last_ts: ([0; 40], u8::MAX, 0),
@@ -96,7 +100,17 @@ impl Interner {
     /// The symbol of the object id `s`, adding it when new. Unless `s` is also interned as
     /// something else, the symbol may be released once the object has left.
     pub fn intern_object(&mut self, s: &str) -> Sym {
+        let prev = self.last_object.0 as usize;
+        if let Some(&p) = self.succ.get(prev) {
+            if !s.is_empty() && self.names.get(p.0 as usize).is_some_and(|n| &**n == s) {
+                self.last_object = p;
+                return p;
+            }
+        }
         let sym = self.lookup_or_add(s, true);
+        if let Some(x) = self.succ.get_mut(prev) {
+            *x = sym;
+        }
         self.last_object = sym;
         sym
     }
@@ -113,14 +127,17 @@ impl Interner {
     #[inline]
     fn lookup_or_add(&mut self, s: &str, object: bool) -> Sym {
         // Lanes and classes repeat record after record: a few recent strings first.
-        for &(sym, len) in &self.recent {
-            if len as usize == s.len() && self.names.get(sym.0 as usize).is_some_and(|n| &**n == s)
-            {
-                return sym;
+        if !object {
+            for &(sym, len) in &self.recent {
+                if len as usize == s.len()
+                    && self.names.get(sym.0 as usize).is_some_and(|n| &**n == s)
+                {
+                    return sym;
+                }
             }
         }
         if let Some(&sym) = self.map.get(s) {
-            if s.len() <= 16 {
+            if s.len() <= 16 && !object {
                 self.recent[self.next_recent] = (sym, s.len() as u8);
                 self.next_recent = (self.next_recent + 1) % self.recent.len();
             }
@@ -132,12 +149,14 @@ impl Interner {
                 self.names[i] = s.into();
                 self.pinned[i] = false;
                 self.touched[i] = i64::MIN;
+                self.succ[i] = Sym::NONE;
                 Sym(i as u32)
             }
             None => {
                 self.names.push(s.into());
                 self.pinned.push(false);
                 self.touched.push(i64::MIN);
+                self.succ.push(Sym::NONE);
                 Sym(self.names.len() as u32 - 1)
             }
         };
@@ -198,6 +217,7 @@ impl Interner {
             + self.names.capacity() * std::mem::size_of::<Box<str>>()
             + self.pinned.capacity()
             + self.touched.capacity() * 8
+            + self.succ.capacity() * 4
             + (self.free.capacity() + self.objects.capacity()) * 4
     }
 
@@ -672,8 +692,9 @@ impl<'de> serde::de::Visitor<'de> for Seed<'_, '_, '_> {
     }
 }
 
-/// [`parse_obj`] converting only the fields of `proj`.
-pub fn parse_obj_with(
+/// The full parse (serde_json): every line the fast scanner leaves, and the messages of every
+/// malformed line.
+pub(crate) fn parse_serde(
     line: &str,
     syms: &mut Interner,
     ctx: &mut FrameContext,
@@ -685,6 +706,20 @@ pub fn parse_obj_with(
         .deserialize(&mut de)
         .map_err(json_err)?;
     de.end().map_err(json_err)?;
+    Ok(o)
+}
+
+/// [`parse_obj`] converting only the fields of `proj`.
+pub fn parse_obj_with(
+    line: &str,
+    syms: &mut Interner,
+    ctx: &mut FrameContext,
+    proj: &Projection,
+) -> Result<Obj, ObjError> {
+    let o = match super::scan::scan(line, syms, ctx, proj) {
+        Some(o) => o,
+        None => parse_serde(line, syms, ctx, proj)?,
+    };
     if !(o.lat.is_finite() && (-90.0..=90.0).contains(&o.lat)) {
         return Err(ObjError::Range(
             "lat",
