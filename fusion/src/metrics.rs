@@ -233,22 +233,23 @@ pub fn sd(f: &Plane) -> Result<f64, MetricsError> {
 fn ag_row(f: &Plane, r: usize, line: &mut [f64]) -> f64 {
     let (w, h) = (f.width, f.height);
     let fr = f.row(r);
-    let (up, dn, div) = if r == 0 {
+    // `inv` is 1 or 1/2: multiplying by it is exactly dividing by 1 or 2, without a division
+    let (up, dn, inv) = if r == 0 {
         (fr, f.row(1), 1.0)
     } else if r == h - 1 {
         (f.row(r - 1), fr, 1.0)
     } else {
-        (f.row(r - 1), f.row(r + 1), 2.0)
+        (f.row(r - 1), f.row(r + 1), 0.5)
     };
-    let g = |gx: f64, gy: f64| ((gx * gx + gy * gy) / 2.0).sqrt();
-    line[0] = g(fr[1] - fr[0], (dn[0] - up[0]) / div);
-    line[w - 1] = g(fr[w - 1] - fr[w - 2], (dn[w - 1] - up[w - 1]) / div);
+    let g = |gx: f64, gy: f64| ((gx * gx + gy * gy) * 0.5).sqrt();
+    line[0] = g(fr[1] - fr[0], (dn[0] - up[0]) * inv);
+    line[w - 1] = g(fr[w - 1] - fr[w - 2], (dn[w - 1] - up[w - 1]) * inv);
     let inner = line[1..w - 1]
         .iter_mut()
         .zip(fr[2..].iter().zip(&fr[..w - 2]))
         .zip(up[1..w - 1].iter().zip(&dn[1..w - 1]));
     for ((o, (&xp, &xm)), (&u, &d)) in inner {
-        *o = g((xp - xm) / 2.0, (d - u) / div);
+        *o = g((xp - xm) * 0.5, (d - u) * inv);
     }
     sum4(&line[..w])
 }
@@ -320,13 +321,8 @@ pub enum EnBinning {
 /// (no libm call per pixel; equal to `floor` after the clamp for every finite `v`).
 #[inline]
 fn en_bin_floor(v: f64) -> usize {
-    if v <= 0.0 {
-        0
-    } else if v >= 255.0 {
-        255
-    } else {
-        v as usize
-    }
+    // truncation of a value in [0, 255] is its floor; `clamp` keeps the bin in range
+    (v.clamp(0.0, 255.0) as i32 & 255) as usize
 }
 
 /// Shannon entropy in bits of a histogram of `n` values.
@@ -385,7 +381,38 @@ struct MiQuant {
 impl MiQuant {
     fn of(x: &Plane) -> Self {
         let (lo, hi) = min_max(&x.data);
+        Self::from_range(lo, hi)
+    }
+
+    fn from_range(lo: f64, hi: f64) -> Self {
         Self { lo, span: hi - lo }
+    }
+
+    /// [`MiQuant::bins`] without a division per pixel: `y' = (v − lo)·(255/span)` is within
+    /// a few ulps (< 1e-12 at 255) of the exact `(v − lo)/span·255`, so both round alike
+    /// unless `y'` lies within 1e-6 of a half; a row with such a pixel is redone exactly
+    /// (test `fast_bins_equal_exact_bins`).
+    #[inline]
+    fn bins_fast(self, x: &[f64], out: &mut [u32]) {
+        if self.span <= 0.0 {
+            out.fill(0);
+            return;
+        }
+        let s = 255.0 / self.span;
+        // adding 2^52 rounds a value in [0, 255] to an integer (half to even) that is then
+        // the low bits of the sum: no float-to-integer conversion per pixel; it equals
+        // `round` (half away from zero) everywhere but at halves, which are redone exactly
+        const MAGIC: f64 = 4_503_599_627_370_496.0;
+        let mut near_half = false;
+        for (o, &v) in out.iter_mut().zip(x) {
+            let y = ((v - self.lo) * s).clamp(0.0, 255.0);
+            let z = y + MAGIC;
+            near_half |= ((y - (z - MAGIC)).abs() - 0.5).abs() < 1e-6;
+            *o = z.to_bits() as u32;
+        }
+        if near_half {
+            self.bins(x, out);
+        }
     }
 
     /// The bins of a row, into `out` (same length). Rounding is done by truncation and a
@@ -596,47 +623,70 @@ fn ssim_weights(win: SsimWindow) -> Vec<f64> {
     }
 }
 
-/// `out = k[r]·src(r) + Σ_{t<r} k[t]·(src(t) + src(L−1−t))` for a symmetric kernel `k` of odd
-/// length `L = 2r+1`: the mirrored taps are folded (one multiply per pair) and two pairs
-/// are taken per pass over `out` (contiguous slices, auto-vectorised).
+/// `out[i] = k[r]·src(r)[i] + Σ_{t<r} k[t]·(src(t)[i] + src(L−1−t)[i])` for a symmetric
+/// kernel `k` of odd length `L = 2r+1`: the mirrored taps are folded (one multiply per pair).
+/// The window lengths of [`SsimWindow`] (11 and 7) take a path with the length known at
+/// compile time, one pass over `out` with every tap in registers; other lengths fall back to
+/// a tap-by-tap loop.
 #[inline]
 fn folded_sum<'a>(out: &mut [f64], k: &[f64], src: impl Fn(usize) -> &'a [f64]) {
+    match k.len() {
+        11 => folded_fixed::<11, 5>(out, k, src),
+        7 => folded_fixed::<7, 3>(out, k, src),
+        _ => folded_any(out, k, src),
+    }
+}
+
+#[inline(always)]
+fn folded_fixed<'a, const L: usize, const R: usize>(
+    out: &mut [f64],
+    k: &[f64],
+    src: impl Fn(usize) -> &'a [f64],
+) {
+    let n = out.len();
+    let rows: [&[f64]; L] = std::array::from_fn(|t| &src(t)[..n]);
+    let kk: [f64; L] = std::array::from_fn(|t| k[t]);
+    for (i, o) in out.iter_mut().enumerate() {
+        let mut s = kk[R] * rows[R][i];
+        for t in 0..R {
+            s += kk[t] * (rows[t][i] + rows[L - 1 - t][i]);
+        }
+        *o = s;
+    }
+}
+
+fn folded_any<'a>(out: &mut [f64], k: &[f64], src: impl Fn(usize) -> &'a [f64]) {
     let n = out.len();
     let l = k.len();
     let r = l / 2;
-    let kr = k[r];
     for (o, &c) in out.iter_mut().zip(&src(r)[..n]) {
-        *o = kr * c;
+        *o = k[r] * c;
     }
-    let mut t = 0;
-    while t < r {
-        if t + 1 < r {
-            let (ka, kb) = (k[t], k[t + 1]);
-            let (a0, a1) = (&src(t)[..n], &src(l - 1 - t)[..n]);
-            let (b0, b1) = (&src(t + 1)[..n], &src(l - 2 - t)[..n]);
-            for ((((o, &u0), &u1), &v0), &v1) in out.iter_mut().zip(a0).zip(a1).zip(b0).zip(b1) {
-                *o += ka * (u0 + u1) + kb * (v0 + v1);
-            }
-            t += 2;
-        } else {
-            let ka = k[t];
-            let (a0, a1) = (&src(t)[..n], &src(l - 1 - t)[..n]);
-            for ((o, &u0), &u1) in out.iter_mut().zip(a0).zip(a1) {
-                *o += ka * (u0 + u1);
-            }
-            t += 1;
+    for t in 0..r {
+        let (a0, a1) = (&src(t)[..n], &src(l - 1 - t)[..n]);
+        for ((o, &u0), &u1) in out.iter_mut().zip(a0).zip(a1) {
+            *o += k[t] * (u0 + u1);
         }
     }
 }
 
-/// Mean SSIM of `f` against each plane of `others` over the valid area, in one streaming
-/// sweep: the window statistics of `f` (μ, E[f²]) are shared by every pair, and the
-/// `2 + 3·others.len()` local sums (f, f², x, x², x·f per other) are filtered row by row
-/// through a ring of `L` product rows (each product formed once per pixel) and one column-sum
-/// line per quantity, so no full-size intermediate image is made. The kernel is symmetric
-/// (Gaussian or uniform) and its mirrored taps are folded. Planes must share `f`'s size, at
-/// least `L × L`.
-fn ssim_shared(f: &Plane, others: &[&Plane], win: SsimWindow, data_range: f64) -> Vec<f64> {
+/// Mean SSIM of `f` against each plane `x` of `others` over the valid area, in one streaming
+/// sweep. SSIM needs, per window, μx, μf, σx² + σf² and σxf; so per pair only the window
+/// means of x, of `x² + f²` and of `x·f` are filtered, and μf once for all pairs
+/// (`1 + 3·others.len()` quantities: 7 for the fusion SSIM's two pairs, not 8). The two
+/// product rows per pair go through a ring of `L` rows (each product formed once per pixel);
+/// the linear quantities are filtered straight from the planes' rows. Vertical pass into a
+/// column-sum line, horizontal pass from it, both with folded taps: no full-size intermediate
+/// image. `on_row(y)` is called once per source row, in order, right after row `y` entered
+/// the ring, so a caller can gather other statistics in the same sweep while the row is hot.
+/// Planes must share `f`'s size, at least `L × L`.
+fn ssim_shared(
+    f: &Plane,
+    others: &[&Plane],
+    win: SsimWindow,
+    data_range: f64,
+    on_row: &mut dyn FnMut(usize),
+) -> Vec<f64> {
     let k = ssim_weights(win);
     let l = k.len();
     let (w, h) = (f.width, f.height);
@@ -644,8 +694,11 @@ fn ssim_shared(f: &Plane, others: &[&Plane], win: SsimWindow, data_range: f64) -
         return vec![f64::NAN; others.len()];
     }
     let (ow, oh) = (w + 1 - l, h + 1 - l);
-    let nq = 2 + 3 * others.len();
-    let mut ring = vec![0.0; nq * l * w];
+    // ring quantities: per other j, 2j = x² + f², 2j + 1 = x·f
+    let nr = 2 * others.len();
+    // filtered lines: 0 = f, per other j: 1 + 3j = x, 2 + 3j = x² + f², 3 + 3j = x·f
+    let nq = 1 + 3 * others.len();
+    let mut ring = vec![0.0; nr * l * w];
     let mut vline = vec![0.0; nq * w];
     let mut hline = vec![0.0; nq * ow];
     let np = (l * l) as f64;
@@ -658,25 +711,19 @@ fn ssim_shared(f: &Plane, others: &[&Plane], win: SsimWindow, data_range: f64) -
     let mut sums = vec![0.0f64; others.len()];
     let mut smap = vec![0.0; ow];
     // the products of source row y go to ring slot y % l
-    let fill = |ring: &mut [f64], y: usize| {
+    let mut fill = |ring: &mut [f64], y: usize| {
         let slot = y % l;
         let at = |q: usize| (q * l + slot) * w;
-        let fr = &f.data[y * w..(y + 1) * w];
-        ring[at(0)..at(0) + w].copy_from_slice(fr);
-        for (o, &v) in ring[at(1)..at(1) + w].iter_mut().zip(fr) {
-            *o = v * v;
-        }
+        let fr = f.row(y);
         for (j, x) in others.iter().enumerate() {
-            let xr = &x.data[y * w..(y + 1) * w];
-            let q = 2 + 3 * j;
-            ring[at(q)..at(q) + w].copy_from_slice(xr);
-            for (o, &v) in ring[at(q + 1)..at(q + 1) + w].iter_mut().zip(xr) {
-                *o = v * v;
-            }
-            for ((o, &v), &u) in ring[at(q + 2)..at(q + 2) + w].iter_mut().zip(xr).zip(fr) {
-                *o = v * u;
+            let xr = x.row(y);
+            let (s, p) = ring[at(2 * j)..at(2 * j + 1) + w].split_at_mut(l * w);
+            for (((s, p), &v), &u) in s[..w].iter_mut().zip(&mut p[..w]).zip(xr).zip(fr) {
+                *s = v * v + u * u;
+                *p = v * u;
             }
         }
+        on_row(y);
     };
     for y in 0..l - 1 {
         fill(&mut ring, y);
@@ -685,31 +732,33 @@ fn ssim_shared(f: &Plane, others: &[&Plane], win: SsimWindow, data_range: f64) -
         fill(&mut ring, y0 + l - 1);
         for q in 0..nq {
             let ring = &ring;
-            folded_sum(&mut vline[q * w..(q + 1) * w], &k, |t| {
-                let slot = (y0 + t) % l;
-                &ring[(q * l + slot) * w..(q * l + slot + 1) * w]
-            });
+            let out = &mut vline[q * w..(q + 1) * w];
+            match q {
+                0 => folded_sum(out, &k, |t| f.row(y0 + t)),
+                _ if q % 3 == 1 => folded_sum(out, &k, |t| others[q / 3].row(y0 + t)),
+                _ => {
+                    let rq = 2 * ((q - 1) / 3) + usize::from(q % 3 == 0);
+                    folded_sum(out, &k, |t| {
+                        let slot = (y0 + t) % l;
+                        &ring[(rq * l + slot) * w..(rq * l + slot + 1) * w]
+                    })
+                }
+            }
             let v = &vline[q * w..(q + 1) * w];
             folded_sum(&mut hline[q * ow..(q + 1) * ow], &k, |t| &v[t..t + ow]);
         }
         let line = |q: usize| &hline[q * ow..(q + 1) * ow];
-        let (mu_f, mu_ff) = (line(0), line(1));
+        let mu_f = line(0);
         for (j, acc) in sums.iter_mut().enumerate() {
-            let q = 2 + 3 * j;
-            let (mu_x, mu_xx, mu_xf) = (line(q), line(q + 1), line(q + 2));
-            let it = smap
-                .iter_mut()
-                .zip(mu_x)
-                .zip(mu_xx)
-                .zip(mu_xf)
-                .zip(mu_f)
-                .zip(mu_ff);
-            for (((((o, &ux), &xx), &xf), &uy), &yy) in it {
-                let vx = cov_norm * (xx - ux * ux);
-                let vy = cov_norm * (yy - uy * uy);
+            let q = 1 + 3 * j;
+            let (mu_x, m_ss, m_xf) = (line(q), line(q + 1), line(q + 2));
+            let it = smap.iter_mut().zip(mu_x).zip(m_ss).zip(m_xf).zip(mu_f);
+            for ((((o, &ux), &ss), &xf), &uy) in it {
+                let m2 = ux * ux + uy * uy;
+                let vsum = cov_norm * (ss - m2);
                 let vxy = cov_norm * (xf - ux * uy);
                 let num = (2.0 * ux * uy + c1) * (2.0 * vxy + c2);
-                let den = (ux * ux + uy * uy + c1) * (vx + vy + c2);
+                let den = (m2 + c1) * (vsum + c2);
                 *o = num / den;
             }
             *acc += sum4(&smap);
@@ -730,7 +779,7 @@ pub fn ssim_pair(
     same_size(x, y)?;
     let k = ssim_weights(win);
     non_empty(x, k.len(), k.len(), "ssim")?;
-    Ok(ssim_shared(y, &[x], win, data_range)[0])
+    Ok(ssim_shared(y, &[x], win, data_range, &mut |_| {})[0])
 }
 
 /// VIFB fusion SSIM: `ssim(A,F) + ssim(B,F)`.
@@ -745,7 +794,7 @@ pub fn ssim(
     same_size(b, f)?;
     let k = ssim_weights(win);
     non_empty(f, k.len(), k.len(), "ssim")?;
-    let s = ssim_shared(f, &[a, b], win, data_range);
+    let s = ssim_shared(f, &[a, b], win, data_range, &mut |_| {});
     Ok(s[0] + s[1])
 }
 
@@ -779,14 +828,21 @@ impl MetricReport {
     /// Computes every metric on 0..255 planes; sizes must match.
     ///
     /// The values are those of the single-metric functions ([`sd`], [`ag`], [`sf`], [`psnr`],
-    /// [`cc`], [`en`], [`mi`], [`ssim`]) up to summation order, but computed in three sweeps
-    /// over the images instead of about twenty: one for the means and ranges, one row by row
-    /// for every moment, gradient, difference, histogram and joint histogram, and the shared
-    /// SSIM sweep ([`ssim`]'s, with F's window statistics used by both pairs).
+    /// [`cc`], [`en`], [`mi`], [`ssim`]) up to summation order, but computed in two sweeps
+    /// over the images instead of about twenty: one for the means and ranges of A, B and F,
+    /// then the shared SSIM sweep ([`ssim`]'s, with F's window statistics used by both pairs),
+    /// which hands each row, while it is in cache, to the gathering of every moment,
+    /// gradient, difference, histogram and joint histogram.
     pub fn compute(a: &Plane, b: &Plane, f: &Plane) -> Result<Self, MetricsError> {
         same_size(a, f)?;
         same_size(b, f)?;
         non_empty(f, 1, 1, "metrics")?;
+        if f.len() > u32::MAX as usize {
+            return Err(MetricsError::Undefined {
+                metric: "metrics",
+                reason: "more than 2^32 pixels (histogram counts are 32-bit)",
+            });
+        }
         let mut notes = Vec::new();
         let mut keep = |name: &str, r: Result<f64, MetricsError>| match r {
             Ok(v) if v.is_finite() => Some(v),
@@ -799,16 +855,26 @@ impl MetricReport {
                 None
             }
         };
-        let s = ReportSums::of(a, b, f);
+        let mut s = ReportSums::new(a, b, f);
         let (w, h) = (f.width, f.height);
         let n = f.len() as f64;
         let grad = non_empty(f, 2, 2, "ag");
         let diff = non_empty(f, 2, 2, "sf");
         let win = ssim_weights(SsimWindow::Gaussian).len();
-        let ssim_v = non_empty(f, win, win, "ssim").map(|()| {
-            let v = ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0);
-            v[0] + v[1]
-        });
+        let ssim_v = match non_empty(f, win, win, "ssim") {
+            Ok(()) => {
+                let v = ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0, &mut |y| {
+                    s.row(a, b, f, y)
+                });
+                Ok(v[0] + v[1])
+            }
+            Err(e) => {
+                for y in 0..h {
+                    s.row(a, b, f, y);
+                }
+                Err(e)
+            }
+        };
         Ok(Self {
             sd: keep("sd", Ok((s.ss_f / n).sqrt())),
             ag_vifb: keep("ag_vifb", grad.map(|()| s.ag / ((w - 1) * (h - 1)) as f64)),
@@ -834,21 +900,101 @@ impl MetricReport {
                 pearson_from(s.s_af, s.ss_a, s.ss_f)
                     .and_then(|ra| Ok((ra + pearson_from(s.s_bf, s.ss_b, s.ss_f)?) / 2.0)),
             ),
-            en_bits: keep("en_bits", Ok(entropy_bits(&s.en_hist, n))),
-            mi_nats: keep(
-                "mi_nats",
-                Ok(mi_from_joint(&s.joint_af, n) + mi_from_joint(&s.joint_bf, n)),
-            ),
+            en_bits: keep("en_bits", Ok(s.en_bits(n))),
+            mi_nats: keep("mi_nats", Ok(s.joint_af.mi(n) + s.joint_bf.mi(n))),
             ssim_gaussian: keep("ssim_gaussian", ssim_v),
             notes,
         })
     }
 }
 
-/// Everything [`MetricReport::compute`] reads apart from SSIM, gathered in two sweeps over
-/// (A, B, F): means and ranges first, then per row the central moments, squared errors,
+/// `Σ x` (summed exactly as [`sum4`]), smallest and largest value, in one pass.
+fn sum_min_max(x: &[f64]) -> (f64, f64, f64) {
+    let mut acc = [0.0; 4];
+    let (mut lo, mut hi) = ([f64::INFINITY; 4], [f64::NEG_INFINITY; 4]);
+    let chunks = x.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..4 {
+            acc[i] += c[i];
+            lo[i] = if c[i] < lo[i] { c[i] } else { lo[i] };
+            hi[i] = if c[i] > hi[i] { c[i] } else { hi[i] };
+        }
+    }
+    let tail: f64 = rest.iter().sum();
+    for &v in rest {
+        lo[0] = lo[0].min(v);
+        hi[0] = hi[0].max(v);
+    }
+    (
+        (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail,
+        lo.iter().fold(f64::INFINITY, |m, &v| m.min(v)),
+        hi.iter().fold(f64::NEG_INFINITY, |m, &v| m.max(v)),
+    )
+}
+
+/// A 256×256 joint histogram (`[i·256 + j]`) kept as two 32-bit copies, even and odd
+/// pixels of a row in different copies: neighbouring pixels of a smooth image often fall in
+/// one bin, and one copy would make each increment wait for the previous one's store.
+struct JointHist {
+    even: Vec<u32>,
+    odd: Vec<u32>,
+}
+
+impl JointHist {
+    fn new() -> Self {
+        Self {
+            even: vec![0; 65536],
+            odd: vec![0; 65536],
+        }
+    }
+
+    /// Adds the pixel pairs of binned rows `x`, `f` (bins ≤ 255).
+    #[inline]
+    fn add(&mut self, x: &[u32], f: &[u32]) {
+        let (Ok(even), Ok(odd)) = (
+            <&mut [u32; 65536]>::try_from(&mut self.even[..]),
+            <&mut [u32; 65536]>::try_from(&mut self.odd[..]),
+        ) else {
+            return;
+        };
+        let key = |i: u32, j: u32| (((i << 8) | j) & 0xffff) as usize;
+        let (cx, cf) = (x.chunks_exact(2), f.chunks_exact(2));
+        for (&i, &j) in cx.remainder().iter().zip(cf.remainder()) {
+            even[key(i, j)] += 1;
+        }
+        for (p, q) in cx.zip(cf) {
+            even[key(p[0], q[0])] += 1;
+            odd[key(p[1], q[1])] += 1;
+        }
+    }
+
+    /// MI in nats of `n` pixels, as [`mi_from_joint`].
+    fn mi(&self, n: f64) -> f64 {
+        let count = |k: usize| u64::from(self.even[k]) + u64::from(self.odd[k]);
+        let (mut hx, mut hf) = ([0u64; 256], [0u64; 256]);
+        for i in 0..256 {
+            for j in 0..256 {
+                let c = count(i * 256 + j);
+                hx[i] += c;
+                hf[j] += c;
+            }
+        }
+        entropy_nat(hx.into_iter(), n) + entropy_nat(hf.into_iter(), n)
+            - entropy_nat((0..65536).map(count), n)
+    }
+}
+
+/// Everything [`MetricReport::compute`] reads apart from SSIM: the means and MI ranges from
+/// a first pass over (A, B, F), then, row by row, the central moments, squared errors,
 /// gradients, differences and histograms.
 struct ReportSums {
+    ma: f64,
+    mb: f64,
+    mf: f64,
+    qa: MiQuant,
+    qb: MiQuant,
+    qf: MiQuant,
     ss_f: f64,
     ss_a: f64,
     ss_b: f64,
@@ -861,9 +1007,12 @@ struct ReportSums {
     /// Σ horizontal and vertical squared first differences.
     rf: f64,
     cf: f64,
-    en_hist: [u64; 256],
-    joint_af: Vec<u64>,
-    joint_bf: Vec<u64>,
+    /// EN (floor) histogram, four copies by column modulo 4 (see [`JointHist`]).
+    en_hist: [[u32; 256]; 4],
+    joint_af: JointHist,
+    joint_bf: JointHist,
+    line: Vec<f64>,
+    bins: [Vec<u32>; 3],
 }
 
 /// `Σ (x − c)²` with four interleaved accumulators.
@@ -897,12 +1046,20 @@ fn sum_sq_diff(x: &[f64], y: &[f64]) -> f64 {
 }
 
 impl ReportSums {
-    fn of(a: &Plane, b: &Plane, f: &Plane) -> Self {
-        let (w, h) = (f.width, f.height);
+    /// The first pass: means and MI ranges of the three planes.
+    fn new(a: &Plane, b: &Plane, f: &Plane) -> Self {
+        let w = f.width;
         let n = f.len() as f64;
-        let (ma, mb, mf) = (sum4(&a.data) / n, sum4(&b.data) / n, sum4(&f.data) / n);
-        let (qa, qb, qf) = (MiQuant::of(a), MiQuant::of(b), MiQuant::of(f));
-        let mut s = ReportSums {
+        let (sa, alo, ahi) = sum_min_max(&a.data);
+        let (sb, blo, bhi) = sum_min_max(&b.data);
+        let (sf, flo, fhi) = sum_min_max(&f.data);
+        ReportSums {
+            ma: sa / n,
+            mb: sb / n,
+            mf: sf / n,
+            qa: MiQuant::from_range(alo, ahi),
+            qb: MiQuant::from_range(blo, bhi),
+            qf: MiQuant::from_range(flo, fhi),
             ss_f: 0.0,
             ss_a: 0.0,
             ss_b: 0.0,
@@ -913,76 +1070,97 @@ impl ReportSums {
             ag: 0.0,
             rf: 0.0,
             cf: 0.0,
-            en_hist: [0; 256],
-            joint_af: vec![0; 256 * 256],
-            joint_bf: vec![0; 256 * 256],
-        };
-        let mut line = vec![0.0; w];
-        let mut bins = [vec![0u32; w], vec![0u32; w], vec![0u32; w]];
-        for r in 0..h {
-            let (ar, br, fr) = (a.row(r), b.row(r), f.row(r));
-            // moments and squared errors, two lanes per sum
-            let mut acc = [[0.0f64; 2]; 7];
-            let body = w - w % 2;
-            for ((a2, b2), f2) in ar[..body]
-                .chunks_exact(2)
-                .zip(br[..body].chunks_exact(2))
-                .zip(fr[..body].chunks_exact(2))
-            {
-                for i in 0..2 {
-                    let (da, db, df) = (a2[i] - ma, b2[i] - mb, f2[i] - mf);
-                    let (ea, eb) = (a2[i] - f2[i], b2[i] - f2[i]);
-                    acc[0][i] += df * df;
-                    acc[1][i] += da * da;
-                    acc[2][i] += db * db;
-                    acc[3][i] += da * df;
-                    acc[4][i] += db * df;
-                    acc[5][i] += ea * ea;
-                    acc[6][i] += eb * eb;
-                }
-            }
-            for c in body..w {
-                let (da, db, df) = (ar[c] - ma, br[c] - mb, fr[c] - mf);
-                let (ea, eb) = (ar[c] - fr[c], br[c] - fr[c]);
-                let v = [
-                    df * df,
-                    da * da,
-                    db * db,
-                    da * df,
-                    db * df,
-                    ea * ea,
-                    eb * eb,
-                ];
-                for (t, x) in acc.iter_mut().zip(v) {
-                    t[0] += x;
-                }
-            }
-            let [f0, a0, b0, af, bf, ea, eb] = acc.map(|t| t[0] + t[1]);
-            s.ss_f += f0;
-            s.ss_a += a0;
-            s.ss_b += b0;
-            s.s_af += af;
-            s.s_bf += bf;
-            s.sse_a += ea;
-            s.sse_b += eb;
-            if w >= 2 && h >= 2 {
-                s.ag += ag_row(f, r, &mut line);
-                // SF
-                s.rf += sum_sq_diff(&fr[1..], &fr[..w - 1]);
-                if r > 0 {
-                    s.cf += sum_sq_diff(fr, f.row(r - 1));
-                }
-            }
-            for &v in fr {
-                s.en_hist[en_bin_floor(v)] += 1;
-            }
-            qa.bins(ar, &mut bins[0]);
-            qb.bins(br, &mut bins[1]);
-            qf.bins(fr, &mut bins[2]);
-            add_joint(&mut s.joint_af, &bins[0], &bins[2]);
-            add_joint(&mut s.joint_bf, &bins[1], &bins[2]);
+            en_hist: [[0; 256]; 4],
+            joint_af: JointHist::new(),
+            joint_bf: JointHist::new(),
+            line: vec![0.0; w],
+            bins: [vec![0u32; w], vec![0u32; w], vec![0u32; w]],
         }
-        s
+    }
+
+    /// EN in bits (floor binning) from the four histogram copies.
+    fn en_bits(&self, n: f64) -> f64 {
+        let mut hist = [0u64; 256];
+        for copy in &self.en_hist {
+            for (t, &c) in hist.iter_mut().zip(copy) {
+                *t += u64::from(c);
+            }
+        }
+        entropy_bits(&hist, n)
+    }
+
+    /// Adds row `r` of the three planes.
+    fn row(&mut self, a: &Plane, b: &Plane, f: &Plane, r: usize) {
+        let (w, h) = (f.width, f.height);
+        let (ma, mb, mf) = (self.ma, self.mb, self.mf);
+        let (ar, br, fr) = (a.row(r), b.row(r), f.row(r));
+        // moments and squared errors, two lanes per sum
+        let mut acc = [[0.0f64; 2]; 7];
+        let body = w - w % 2;
+        for ((a2, b2), f2) in ar[..body]
+            .chunks_exact(2)
+            .zip(br[..body].chunks_exact(2))
+            .zip(fr[..body].chunks_exact(2))
+        {
+            for i in 0..2 {
+                let (da, db, df) = (a2[i] - ma, b2[i] - mb, f2[i] - mf);
+                let (ea, eb) = (a2[i] - f2[i], b2[i] - f2[i]);
+                acc[0][i] += df * df;
+                acc[1][i] += da * da;
+                acc[2][i] += db * db;
+                acc[3][i] += da * df;
+                acc[4][i] += db * df;
+                acc[5][i] += ea * ea;
+                acc[6][i] += eb * eb;
+            }
+        }
+        for c in body..w {
+            let (da, db, df) = (ar[c] - ma, br[c] - mb, fr[c] - mf);
+            let (ea, eb) = (ar[c] - fr[c], br[c] - fr[c]);
+            let v = [
+                df * df,
+                da * da,
+                db * db,
+                da * df,
+                db * df,
+                ea * ea,
+                eb * eb,
+            ];
+            for (t, x) in acc.iter_mut().zip(v) {
+                t[0] += x;
+            }
+        }
+        let [f0, a0, b0, af, bf, ea, eb] = acc.map(|t| t[0] + t[1]);
+        self.ss_f += f0;
+        self.ss_a += a0;
+        self.ss_b += b0;
+        self.s_af += af;
+        self.s_bf += bf;
+        self.sse_a += ea;
+        self.sse_b += eb;
+        if w >= 2 && h >= 2 {
+            self.ag += ag_row(f, r, &mut self.line);
+            // SF
+            self.rf += sum_sq_diff(&fr[1..], &fr[..w - 1]);
+            if r > 0 {
+                self.cf += sum_sq_diff(fr, f.row(r - 1));
+            }
+        }
+        let en = fr.chunks_exact(4);
+        for &v in en.remainder() {
+            self.en_hist[0][en_bin_floor(v)] += 1;
+        }
+        for q in en {
+            for (copy, &v) in self.en_hist.iter_mut().zip(q) {
+                copy[en_bin_floor(v)] += 1;
+            }
+        }
+        let [ba, bb, bf] = &mut self.bins;
+        self.qa.bins_fast(ar, ba);
+        self.qb.bins_fast(br, bb);
+        self.qf.bins_fast(fr, bf);
+        self.joint_af.add(ba, bf);
+        self.joint_bf.add(bb, bf);
     }
 }
 
@@ -1095,6 +1273,34 @@ mod tests {
         }
         assert_eq!(en_bin_floor(300.0), 255);
         assert_eq!(en_bin_floor(-0.5), 0);
+    }
+
+    /// The division-free MI bins against the exact ones, on values that land on, next to and
+    /// away from halves, for ranges that make exact halves occur (integer images) and not.
+    #[test]
+    fn fast_bins_equal_exact_bins() {
+        for (lo, hi) in [(0.0, 255.0), (1.0, 255.0), (-3.5, 13.75), (0.1, 0.7), (12.0, 200.0)] {
+            let q = MiQuant::from_range(lo, hi);
+            let mut xs: Vec<f64> = (0..=4000)
+                .map(|i| lo + (hi - lo) * f64::from(i) / 4000.0)
+                .collect();
+            // integers, and the exact pre-images of every half
+            xs.extend((0..=255).map(|i| (f64::from(i)).clamp(lo, hi)));
+            xs.extend((0..255).map(|t| lo + (f64::from(t) + 0.5) / 255.0 * (hi - lo)));
+            let mut seed = 0x2545_f491_4f6c_dd1du64;
+            xs.extend((0..4000).map(|_| {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                lo + (hi - lo) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
+            }));
+            for chunk in xs.chunks(97) {
+                let (mut fast, mut exact) = (vec![0; chunk.len()], vec![0; chunk.len()]);
+                q.bins_fast(chunk, &mut fast);
+                q.bins(chunk, &mut exact);
+                assert_eq!(fast, exact, "range {lo}..{hi}");
+            }
+        }
     }
 
     #[test]
