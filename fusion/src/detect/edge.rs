@@ -84,81 +84,114 @@ pub struct EdgeMap {
 }
 
 /// Computes the edge map (steps 5–9 of Algorithm 2).
+///
+/// One sweep makes the integer BT.601 luma, the 3×3 Sobel magnitude `|gx| + |gy|` (exact in
+/// 16 bits: at most 2040) and its sums; the threshold (`mean + 2·std` of the magnitudes, or
+/// the given one) is then applied to the stored magnitudes. The sums are integers, exact in
+/// `f64`, so the threshold is the same as summing the magnitudes in `f64` one by one.
 pub fn edge_map(image: &RgbImage, threshold: Option<f64>) -> EdgeMap {
     let (w, h) = (image.width() as usize, image.height() as usize);
     let raw = image.as_raw();
-    // luma, integer BT.601 weights
-    let gray: Vec<i32> = raw
-        .chunks_exact(3)
-        .map(|p| (77 * i32::from(p[0]) + 150 * i32::from(p[1]) + 29 * i32::from(p[2])) >> 8)
-        .collect();
-    let mut mag = vec![0i32; w * h];
+    let mut mag = vec![0u16; w * h];
+    let (mut s, mut s2) = (0u64, 0u64);
     if w >= 3 && h >= 3 {
-        for y in 1..h - 1 {
-            let (r0, r1, r2) = ((y - 1) * w, y * w, (y + 1) * w);
-            for x in 1..w - 1 {
-                let gx = gray[r0 + x + 1] + 2 * gray[r1 + x + 1] + gray[r2 + x + 1]
-                    - gray[r0 + x - 1]
-                    - 2 * gray[r1 + x - 1]
-                    - gray[r2 + x - 1];
-                let gy = gray[r2 + x - 1] + 2 * gray[r2 + x] + gray[r2 + x + 1]
-                    - gray[r0 + x - 1]
-                    - 2 * gray[r0 + x]
-                    - gray[r0 + x + 1];
-                mag[r1 + x] = gx.abs() + gy.abs();
+        // a ring of three luma rows (i16) and the two vertical Sobel passes of the middle row
+        let luma_row = |y: usize, out: &mut [i16]| {
+            for (o, p) in out.iter_mut().zip(raw[y * 3 * w..(y + 1) * 3 * w].chunks_exact(3)) {
+                *o = ((77 * u32::from(p[0]) + 150 * u32::from(p[1]) + 29 * u32::from(p[2])) >> 8)
+                    as i16;
             }
+        };
+        let mut rows = [vec![0i16; w], vec![0i16; w], vec![0i16; w]];
+        luma_row(0, &mut rows[0]);
+        luma_row(1, &mut rows[1]);
+        let (mut sm, mut df) = (vec![0i16; w], vec![0i16; w]);
+        for y in 1..h - 1 {
+            luma_row(y + 1, &mut rows[(y + 1) % 3]);
+            let (r0, r1, r2) = (&rows[(y - 1) % 3], &rows[y % 3], &rows[(y + 1) % 3]);
+            // smoothed column (for gx) and column difference (for gy)
+            for ((((o, d), &a), &b), &c) in sm.iter_mut().zip(df.iter_mut()).zip(r0).zip(r1).zip(r2)
+            {
+                *o = a + 2 * b + c;
+                *d = c - a;
+            }
+            let out = &mut mag[y * w + 1..y * w + w - 1];
+            let it = out
+                .iter_mut()
+                .zip(sm[2..].iter().zip(&sm[..w - 2]))
+                .zip(df[..w - 2].iter().zip(&df[1..w - 1]).zip(&df[2..]));
+            let (mut rs, mut rs2) = (0u64, 0u64);
+            for ((o, (&sp, &sn)), ((&d0, &d1), &d2)) in it {
+                let gx = sp - sn;
+                let gy = d0 + 2 * d1 + d2;
+                let m = gx.unsigned_abs() + gy.unsigned_abs();
+                *o = m;
+                rs += u64::from(m);
+                rs2 += u64::from(u32::from(m) * u32::from(m));
+            }
+            s += rs;
+            s2 += rs2;
         }
     }
     let thr = threshold.unwrap_or_else(|| {
         let n = mag.len().max(1) as f64;
-        let (s, s2) = mag.iter().fold((0f64, 0f64), |(s, s2), &m| {
-            let m = f64::from(m);
-            (s + m, s2 + m * m)
-        });
-        let mean = s / n;
-        let var = (s2 / n - mean * mean).max(0.0);
+        let mean = s as f64 / n;
+        let var = (s2 as f64 / n - mean * mean).max(0.0);
         mean + 2.0 * var.sqrt()
     });
+    // for an integer m, `m > thr` ⇔ `m > floor(thr)`; NaN marks nothing
+    let cut: i32 = if thr.is_nan() {
+        i32::MAX
+    } else {
+        thr.floor().clamp(-1.0, 70_000.0) as i32
+    };
     EdgeMap {
         width: w,
         height: h,
-        edges: mag.iter().map(|&m| f64::from(m) > thr).collect(),
+        edges: mag.iter().map(|&m| i32::from(m) > cut).collect(),
     }
 }
 
-/// Separable square dilation with radius `r` (running counts, O(pixels)).
+/// Separable square dilation with radius `r`: rows by prefix counts, columns by running
+/// counts kept per column while the rows stream by; O(pixels) for any `r`.
 fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
-    if r == 0 {
+    if r == 0 || w == 0 || h == 0 {
         return m.to_vec();
     }
-    let mut tmp = vec![false; w * h];
+    let mut tmp = vec![0u32; w * h];
+    let mut prefix = vec![0u32; w + 1];
     for y in 0..h {
         let row = &m[y * w..(y + 1) * w];
-        let mut count: usize = row.iter().take(r.min(w)).map(|&b| usize::from(b)).sum();
-        for x in 0..w {
-            if x + r < w {
-                count += usize::from(row[x + r]);
-            }
-            if x > r {
-                count -= usize::from(row[x - r - 1]);
-            }
-            tmp[y * w + x] = count > 0;
+        let mut acc = 0u32;
+        for (p, &b) in prefix[1..].iter_mut().zip(row) {
+            acc += u32::from(b);
+            *p = acc;
+        }
+        let out = &mut tmp[y * w..(y + 1) * w];
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = u32::from(prefix[(x + r + 1).min(w)] > prefix[x.saturating_sub(r)]);
+        }
+    }
+    let mut count = vec![0u32; w];
+    for y in 0..r.min(h) {
+        for (c, &t) in count.iter_mut().zip(&tmp[y * w..(y + 1) * w]) {
+            *c += t;
         }
     }
     let mut out = vec![false; w * h];
-    for x in 0..w {
-        let mut count = 0usize;
-        for y in 0..(r.min(h)) {
-            count += usize::from(tmp[y * w + x]);
+    for y in 0..h {
+        if y + r < h {
+            for (c, &t) in count.iter_mut().zip(&tmp[(y + r) * w..(y + r + 1) * w]) {
+                *c += t;
+            }
         }
-        for y in 0..h {
-            if y + r < h {
-                count += usize::from(tmp[(y + r) * w + x]);
+        if y > r {
+            for (c, &t) in count.iter_mut().zip(&tmp[(y - r - 1) * w..(y - r) * w]) {
+                *c -= t;
             }
-            if y > r {
-                count -= usize::from(tmp[(y - r - 1) * w + x]);
-            }
-            out[y * w + x] = count > 0;
+        }
+        for (o, &c) in out[y * w..(y + 1) * w].iter_mut().zip(&count) {
+            *o = c > 0;
         }
     }
     out
@@ -173,74 +206,118 @@ fn find(parent: &mut [u32], mut x: u32) -> u32 {
     x
 }
 
+/// One horizontal run of the dilated mask, with the edge pixels it holds.
+struct Run {
+    y: usize,
+    x0: usize,
+    x1: usize,
+    edge_min_x: usize,
+    edge_max_x: usize,
+    edges: usize,
+}
+
 /// Regions of joined edges and their min/max boxes (steps 10–12), with edge pixel counts.
+///
+/// Regions are the 8-connected components of the dilated edge mask, found over its runs
+/// (union–find on runs, a run of row `y` joined to each run of row `y − 1` it touches,
+/// diagonals included); each component's root is its first run in raster order, so the
+/// regions come out in the raster order of their first pixel. A box spans the region's
+/// edge pixels only.
 pub fn edge_regions(map: &EdgeMap, join_radius: usize) -> Vec<(BoxXyxy, usize)> {
     let (w, h) = (map.width, map.height);
     let mask = dilate(&map.edges, w, h, join_radius);
-    let mut label = vec![0u32; w * h];
-    let mut parent: Vec<u32> = vec![0];
+    let mut runs: Vec<Run> = Vec::new();
+    let mut parent: Vec<u32> = Vec::new();
+    let mut prev = 0..0;
     for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            if !mask[i] {
+        let row = &mask[y * w..(y + 1) * w];
+        let edges = &map.edges[y * w..(y + 1) * w];
+        let start = runs.len();
+        let mut x = 0;
+        while x < w {
+            if !row[x] {
+                x += 1;
                 continue;
             }
-            let mut best = 0u32;
-            let mut neigh = [0u32; 4];
-            if x > 0 {
-                neigh[0] = label[i - 1];
+            let x0 = x;
+            while x < w && row[x] {
+                x += 1;
             }
-            if y > 0 {
-                neigh[1] = label[i - w];
-                if x > 0 {
-                    neigh[2] = label[i - w - 1];
-                }
-                if x + 1 < w {
-                    neigh[3] = label[i - w + 1];
-                }
+            let x1 = x - 1;
+            let seg = &edges[x0..=x1];
+            let count = seg.iter().filter(|&&e| e).count();
+            let (mut emin, mut emax) = (usize::MAX, 0);
+            if count > 0 {
+                emin = x0 + seg.iter().position(|&e| e).unwrap_or(0);
+                emax = x0 + seg.iter().rposition(|&e| e).unwrap_or(0);
             }
-            for &n in &neigh {
-                if n != 0 {
-                    let rn = find(&mut parent, n);
-                    if best == 0 {
-                        best = rn;
-                    } else if rn != best {
-                        let (a, b) = (best.min(rn), best.max(rn));
-                        parent[b as usize] = a;
-                        best = a;
-                    }
-                }
-            }
-            if best == 0 {
-                best = parent.len() as u32;
-                parent.push(best);
-            }
-            label[i] = best;
+            let id = runs.len() as u32;
+            runs.push(Run {
+                y,
+                x0,
+                x1,
+                edge_min_x: emin,
+                edge_max_x: emax,
+                edges: count,
+            });
+            parent.push(id);
         }
-    }
-    let n = parent.len();
-    let mut boxes: Vec<(f64, f64, f64, f64, usize)> =
-        vec![(f64::MAX, f64::MAX, f64::MIN, f64::MIN, 0); n];
-    for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            if !map.edges[i] || label[i] == 0 {
-                continue;
+        // join with the touching runs of the previous row (both lists are sorted by x)
+        let mut p = prev.start;
+        for i in start..runs.len() {
+            let (s, e) = (runs[i].x0, runs[i].x1);
+            while p < prev.end && runs[p].x1 + 1 < s {
+                p += 1;
             }
-            let r = find(&mut parent, label[i]) as usize;
-            let b = &mut boxes[r];
-            let (fx, fy) = (x as f64, y as f64);
-            b.0 = b.0.min(fx);
-            b.1 = b.1.min(fy);
-            b.2 = b.2.max(fx);
-            b.3 = b.3.max(fy);
-            b.4 += 1;
+            let mut q = p;
+            while q < prev.end && runs[q].x0 <= e + 1 {
+                let (ra, rb) = (find(&mut parent, q as u32), find(&mut parent, i as u32));
+                if ra != rb {
+                    let (lo, hi) = (ra.min(rb), ra.max(rb));
+                    parent[hi as usize] = lo;
+                }
+                q += 1;
+            }
         }
+        prev = start..runs.len();
     }
-    boxes
+    // accumulate per root, in root order (the raster order of each region's first run)
+    let mut slot = vec![u32::MAX; runs.len()];
+    let mut boxes: Vec<(usize, usize, usize, usize, usize)> = Vec::new();
+    for i in 0..runs.len() {
+        let root = find(&mut parent, i as u32) as usize;
+        let run = &runs[i];
+        if run.edges == 0 {
+            continue;
+        }
+        if slot[root] == u32::MAX {
+            slot[root] = boxes.len() as u32;
+            boxes.push((usize::MAX, usize::MAX, 0, 0, 0));
+        }
+        let b = &mut boxes[slot[root] as usize];
+        b.0 = b.0.min(run.edge_min_x);
+        b.1 = b.1.min(run.y);
+        b.2 = b.2.max(run.edge_max_x);
+        b.3 = b.3.max(run.y);
+        b.4 += run.edges;
+    }
+    // a region's first run may hold no edge pixel: order by root, not by first edge run
+    let mut order: Vec<(usize, usize)> = slot
+        .iter()
+        .enumerate()
+        .filter(|(_, &s)| s != u32::MAX)
+        .map(|(root, &s)| (root, s as usize))
+        .collect();
+    order.sort_unstable();
+    order
         .into_iter()
-        .filter(|b| b.4 > 0)
-        .map(|b| (BoxXyxy::new(b.0, b.1, b.2, b.3), b.4))
+        .map(|(_, s)| {
+            let b = boxes[s];
+            (
+                BoxXyxy::new(b.0 as f64, b.1 as f64, b.2 as f64, b.3 as f64),
+                b.4,
+            )
+        })
         .collect()
 }
 
@@ -347,6 +424,125 @@ mod tests {
         let mut d = EdgeDetector::new(EdgeParams::default());
         assert!(d.detect(&img).unwrap().is_empty());
         assert!(d.detect(&RgbImage::new(1, 2)).unwrap().is_empty());
+    }
+
+    fn noisy_frame(w: u32, h: u32, seed: u32) -> RgbImage {
+        let mut img = RgbImage::from_fn(w, h, |x, y| {
+            let n = ((x * 7919 + y * 104_729 + seed * 31) % 23) as u8;
+            let g = (60 + (y * 3) % 150) as u8;
+            Rgb([g + n, g + 2 * n, g + 10 + n])
+        });
+        for (x0, y0, bw, bh) in [(5u32, 7u32, 20u32, 9u32), (40, 3, 6, 30), (w / 2, h / 2, 15, 12)] {
+            for y in y0..(y0 + bh).min(h) {
+                for x in x0..(x0 + bw).min(w) {
+                    img.put_pixel(x, y, Rgb([230, 40, (x * seed) as u8]));
+                }
+            }
+        }
+        img
+    }
+
+    /// The streamed Sobel map against the per-pixel formula with the `f64` threshold of
+    /// Algorithm 2 (mean + 2·std summed one value at a time).
+    #[test]
+    fn edge_map_equals_the_per_pixel_formula() {
+        for (w, h, seed) in [(97u32, 61u32, 1u32), (3, 3, 2), (64, 5, 3), (2, 40, 4)] {
+            let img = noisy_frame(w, h, seed);
+            let (wu, hu) = (w as usize, h as usize);
+            let g = |x: usize, y: usize| {
+                let p = img.get_pixel(x as u32, y as u32).0;
+                (77 * i32::from(p[0]) + 150 * i32::from(p[1]) + 29 * i32::from(p[2])) >> 8
+            };
+            let mut mag = vec![0i32; wu * hu];
+            for y in 1..hu.saturating_sub(1) {
+                for x in 1..wu.saturating_sub(1) {
+                    let gx = g(x + 1, y - 1) + 2 * g(x + 1, y) + g(x + 1, y + 1)
+                        - g(x - 1, y - 1)
+                        - 2 * g(x - 1, y)
+                        - g(x - 1, y + 1);
+                    let gy = g(x - 1, y + 1) + 2 * g(x, y + 1) + g(x + 1, y + 1)
+                        - g(x - 1, y - 1)
+                        - 2 * g(x, y - 1)
+                        - g(x + 1, y - 1);
+                    mag[y * wu + x] = gx.abs() + gy.abs();
+                }
+            }
+            let n = mag.len() as f64;
+            let (mut s, mut s2) = (0f64, 0f64);
+            for &m in &mag {
+                s += f64::from(m);
+                s2 += f64::from(m) * f64::from(m);
+            }
+            let mean = s / n;
+            let auto = mean + 2.0 * (s2 / n - mean * mean).max(0.0).sqrt();
+            for thr in [None, Some(100.0), Some(99.5), Some(-1.0), Some(f64::NAN)] {
+                let t = thr.unwrap_or(auto);
+                let want: Vec<bool> = mag.iter().map(|&m| f64::from(m) > t).collect();
+                assert_eq!(edge_map(&img, thr).edges, want, "{w}x{h} thr {thr:?}");
+            }
+        }
+    }
+
+    /// Regions by runs against a pixel flood fill (8-connected) of the dilated mask, boxes
+    /// and counts over the edge pixels, regions in the raster order of their first pixel.
+    #[test]
+    fn run_regions_equal_a_pixel_flood_fill() {
+        for (w, h, seed, r, one_in) in [
+            (61usize, 43usize, 5u64, 2usize, 90u64),
+            (40, 30, 9, 0, 5),
+            (33, 17, 11, 1, 30),
+            (120, 50, 3, 2, 60),
+        ] {
+            let mut st = seed;
+            let edges: Vec<bool> = (0..w * h)
+                .map(|_| {
+                    st = st.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+                    (st >> 33) % one_in == 0
+                })
+                .collect();
+            let map = EdgeMap {
+                width: w,
+                height: h,
+                edges: edges.clone(),
+            };
+            let mask = dilate(&edges, w, h, r);
+            let mut seen = vec![false; w * h];
+            let mut want = Vec::new();
+            for start in 0..w * h {
+                if !mask[start] || seen[start] {
+                    continue;
+                }
+                let (mut bx, mut n) = ((usize::MAX, usize::MAX, 0, 0), 0);
+                let mut stack = vec![start];
+                seen[start] = true;
+                while let Some(i) = stack.pop() {
+                    let (x, y) = (i % w, i / w);
+                    if edges[i] {
+                        bx = (bx.0.min(x), bx.1.min(y), bx.2.max(x), bx.3.max(y));
+                        n += 1;
+                    }
+                    for dy in -1i64..=1 {
+                        for dx in -1i64..=1 {
+                            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                                continue;
+                            }
+                            let j = ny as usize * w + nx as usize;
+                            if mask[j] && !seen[j] {
+                                seen[j] = true;
+                                stack.push(j);
+                            }
+                        }
+                    }
+                }
+                if n > 0 {
+                    let b = BoxXyxy::new(bx.0 as f64, bx.1 as f64, bx.2 as f64, bx.3 as f64);
+                    want.push((b, n));
+                }
+            }
+            assert!(want.len() > 3, "{w}x{h}: too few regions to test");
+            assert_eq!(edge_regions(&map, r), want, "{w}x{h} r {r}");
+        }
     }
 
     #[test]
