@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use clap::Subcommand;
-use roadctx_fusion::image_fusion::compare::{bar_chart, compare_all, table, METHOD_COLOURS};
-use roadctx_fusion::image_fusion::{io, resize_bilinear, Method};
+use roadctx_fusion::image_fusion::compare::{bar_chart, compare_all, table, COLUMNS, METRIC_COLOURS};
+use roadctx_fusion::image_fusion::{io, resize_bilinear};
 use roadctx_fusion::metrics::{MetricReport, Plane};
 
 /// Quality metrics of fused data.
@@ -88,13 +88,13 @@ fn image(a: ImageArgs) -> anyhow::Result<i32> {
             Format::Json => println!("{}", serde_json::to_string_pretty(&rows)?),
             Format::Table => {
                 print!("{}", table(&rows));
-                let legend: Vec<String> = Method::ALL
+                let legend: Vec<String> = COLUMNS
                     .iter()
-                    .zip(METHOD_COLOURS)
-                    .map(|(m, c)| format!("{} #{:02x}{:02x}{:02x}", m.name(), c[0], c[1], c[2]))
+                    .zip(METRIC_COLOURS)
+                    .map(|((m, _), c)| format!("{m} #{:02x}{:02x}{:02x}", c[0], c[1], c[2]))
                     .collect();
                 println!(
-                    "bar chart `{}`: one group per column, bars {}",
+                    "bar chart `{}`: one group per method, bars {}",
                     a.plot.display(),
                     legend.join(", ")
                 );
