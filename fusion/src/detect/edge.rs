@@ -97,7 +97,10 @@ pub fn edge_map(image: &RgbImage, threshold: Option<f64>) -> EdgeMap {
     if w >= 3 && h >= 3 {
         // a ring of three luma rows (i16) and the two vertical Sobel passes of the middle row
         let luma_row = |y: usize, out: &mut [i16]| {
-            for (o, p) in out.iter_mut().zip(raw[y * 3 * w..(y + 1) * 3 * w].chunks_exact(3)) {
+            for (o, p) in out
+                .iter_mut()
+                .zip(raw[y * 3 * w..(y + 1) * 3 * w].chunks_exact(3))
+            {
                 *o = ((77 * u32::from(p[0]) + 150 * u32::from(p[1]) + 29 * u32::from(p[2])) >> 8)
                     as i16;
             }
@@ -120,17 +123,21 @@ pub fn edge_map(image: &RgbImage, threshold: Option<f64>) -> EdgeMap {
                 .iter_mut()
                 .zip(sm[2..].iter().zip(&sm[..w - 2]))
                 .zip(df[..w - 2].iter().zip(&df[1..w - 1]).zip(&df[2..]));
-            let (mut rs, mut rs2) = (0u64, 0u64);
             for ((o, (&sp, &sn)), ((&d0, &d1), &d2)) in it {
                 let gx = sp - sn;
                 let gy = d0 + 2 * d1 + d2;
-                let m = gx.unsigned_abs() + gy.unsigned_abs();
-                *o = m;
-                rs += u64::from(m);
-                rs2 += u64::from(u32::from(m) * u32::from(m));
+                *o = gx.unsigned_abs() + gy.unsigned_abs();
             }
-            s += rs;
-            s2 += rs2;
+            // 32-bit sums over at most 1024 magnitudes: 1024 · 2040² < 2^32
+            for c in mag[y * w..(y + 1) * w].chunks(1024) {
+                let (mut rs, mut rs2) = (0u32, 0u32);
+                for &m in c {
+                    rs += u32::from(m);
+                    rs2 += u32::from(m) * u32::from(m);
+                }
+                s += u64::from(rs);
+                s2 += u64::from(rs2);
+            }
         }
     }
     let thr = threshold.unwrap_or_else(|| {
@@ -158,8 +165,10 @@ fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
     if r == 0 || w == 0 || h == 0 {
         return m.to_vec();
     }
-    let mut tmp = vec![0u32; w * h];
+    let mut tmp = vec![0u8; w * h];
     let mut prefix = vec![0u32; w + 1];
+    // columns whose window lies inside the row: `r..w − r`
+    let inner = if w > 2 * r { r..w - r } else { 0..0 };
     for y in 0..h {
         let row = &m[y * w..(y + 1) * w];
         let mut acc = 0u32;
@@ -168,26 +177,34 @@ fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
             *p = acc;
         }
         let out = &mut tmp[y * w..(y + 1) * w];
-        for (x, o) in out.iter_mut().enumerate() {
-            *o = u32::from(prefix[(x + r + 1).min(w)] > prefix[x.saturating_sub(r)]);
+        let any = |x: usize| u8::from(prefix[(x + r + 1).min(w)] > prefix[x.saturating_sub(r)]);
+        for x in (0..inner.start).chain(inner.end..w) {
+            out[x] = any(x);
+        }
+        if !inner.is_empty() {
+            let n = inner.len();
+            let (hi, lo) = (&prefix[2 * r + 1..2 * r + 1 + n], &prefix[..n]);
+            for ((o, &a), &b) in out[inner.clone()].iter_mut().zip(hi).zip(lo) {
+                *o = u8::from(a > b);
+            }
         }
     }
     let mut count = vec![0u32; w];
     for y in 0..r.min(h) {
         for (c, &t) in count.iter_mut().zip(&tmp[y * w..(y + 1) * w]) {
-            *c += t;
+            *c += u32::from(t);
         }
     }
     let mut out = vec![false; w * h];
     for y in 0..h {
         if y + r < h {
             for (c, &t) in count.iter_mut().zip(&tmp[(y + r) * w..(y + r + 1) * w]) {
-                *c += t;
+                *c += u32::from(t);
             }
         }
         if y > r {
             for (c, &t) in count.iter_mut().zip(&tmp[(y - r - 1) * w..(y - r) * w]) {
-                *c -= t;
+                *c -= u32::from(t);
             }
         }
         for (o, &c) in out[y * w..(y + 1) * w].iter_mut().zip(&count) {
@@ -432,7 +449,11 @@ mod tests {
             let g = (60 + (y * 3) % 150) as u8;
             Rgb([g + n, g + 2 * n, g + 10 + n])
         });
-        for (x0, y0, bw, bh) in [(5u32, 7u32, 20u32, 9u32), (40, 3, 6, 30), (w / 2, h / 2, 15, 12)] {
+        for (x0, y0, bw, bh) in [
+            (5u32, 7u32, 20u32, 9u32),
+            (40, 3, 6, 30),
+            (w / 2, h / 2, 15, 12),
+        ] {
             for y in y0..(y0 + bh).min(h) {
                 for x in x0..(x0 + bw).min(w) {
                     img.put_pixel(x, y, Rgb([230, 40, (x * seed) as u8]));
@@ -547,18 +568,19 @@ mod tests {
 
     #[test]
     fn dilation_matches_a_brute_force_window() {
-        let (w, h, r) = (13, 7, 2);
-        let m: Vec<bool> = (0..w * h).map(|i| (i * 7919) % 11 == 0).collect();
-        let d = dilate(&m, w, h, r);
-        for y in 0..h {
-            for x in 0..w {
-                let mut any = false;
-                for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
-                    for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
-                        any |= m[yy * w + xx];
+        for (w, h, r) in [(13, 7, 2), (13, 7, 1), (13, 7, 3), (13, 7, 7), (5, 9, 4)] {
+            let m: Vec<bool> = (0..w * h).map(|i| (i * 7919) % 11 == 0).collect();
+            let d = dilate(&m, w, h, r);
+            for y in 0..h {
+                for x in 0..w {
+                    let mut any = false;
+                    for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                        for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                            any |= m[yy * w + xx];
+                        }
                     }
+                    assert_eq!(d[y * w + x], any, "at {x},{y}");
                 }
-                assert_eq!(d[y * w + x], any, "at {x},{y}");
             }
         }
     }

@@ -94,7 +94,7 @@ pub const METRIC_COLOURS: [[u8; 3]; 9] = [
 pub const CHART_TITLE: &str = "fusion quality by method";
 
 /// The y axis caption: every metric is drawn as a fraction of its largest magnitude.
-pub const CHART_AXIS: &str = "fraction of the metric's max";
+pub const CHART_AXIS: &str = "fraction of the largest value of each metric";
 
 /// Where [`bar_chart`] puts its parts, in pixels of an image `width × height`: the text
 /// bands are separate from the plot, so a reader (or a test) knows where labels are.
