@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use clap::Subcommand;
-use roadctx_fusion::image_fusion::compare::{bar_chart, compare_all, table, COLUMNS, METRIC_COLOURS};
+use roadctx_fusion::image_fusion::compare::{
+    bar_chart, compare_all, table, COLUMNS, METRIC_COLOURS,
+};
 use roadctx_fusion::image_fusion::{io, resize_bilinear};
 use roadctx_fusion::metrics::{MetricReport, Plane};
 

@@ -1279,7 +1279,13 @@ mod tests {
     /// away from halves, for ranges that make exact halves occur (integer images) and not.
     #[test]
     fn fast_bins_equal_exact_bins() {
-        for (lo, hi) in [(0.0, 255.0), (1.0, 255.0), (-3.5, 13.75), (0.1, 0.7), (12.0, 200.0)] {
+        for (lo, hi) in [
+            (0.0, 255.0),
+            (1.0, 255.0),
+            (-3.5, 13.75),
+            (0.1, 0.7),
+            (12.0, 200.0),
+        ] {
             let q = MiQuant::from_range(lo, hi);
             let mut xs: Vec<f64> = (0..=4000)
                 .map(|i| lo + (hi - lo) * f64::from(i) / 4000.0)

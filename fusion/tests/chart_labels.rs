@@ -8,8 +8,8 @@
 use image::{Rgb, RgbImage};
 use roadctx_fusion::detect::draw::{draw_text, text_width};
 use roadctx_fusion::image_fusion::compare::{
-    bar_chart, bar_chart_styled, chart_layout, compare_all, short_number, MethodScore,
-    CHART_TITLE, COLUMNS,
+    bar_chart, bar_chart_styled, chart_layout, compare_all, short_number, MethodScore, CHART_TITLE,
+    COLUMNS,
 };
 use roadctx_fusion::image_fusion::{Method, Raster};
 
@@ -20,7 +20,9 @@ const BLACK: Rgb<u8> = Rgb([0, 0, 0]);
 fn rows() -> Vec<MethodScore> {
     let (w, h) = (48, 36);
     let band = |f: &dyn Fn(usize, usize) -> f64| -> Vec<f64> {
-        (0..w * h).map(|p| f(p / w, p % w).clamp(0.0, 1.0)).collect()
+        (0..w * h)
+            .map(|p| f(p / w, p % w).clamp(0.0, 1.0))
+            .collect()
     };
     let r = band(&|i, j| 0.5 + 0.4 * (i as f64 / 5.0).sin() * (j as f64 / 7.0).cos());
     let g = band(&|i, j| 0.5 + 0.3 * (i as f64 / 3.0 + j as f64 / 9.0).sin());
@@ -58,7 +60,10 @@ fn title_is_drawn_in_the_font_at_the_layout_position() {
     let (tx, ty) = lay.title_at;
     let tw = text_width(CHART_TITLE, 2);
     assert_eq!(black_in(&off, tx, ty, tx + tw, ty + 14), 0);
-    assert_eq!(black_in(&on, tx, ty, tx + tw, ty + 14), ink_of(CHART_TITLE, 2));
+    assert_eq!(
+        black_in(&on, tx, ty, tx + tw, ty + 14),
+        ink_of(CHART_TITLE, 2)
+    );
     // the first letter, `f` (drawn upper case), against its 5×7 bitmap at scale 2
     let f_rows: [u8; 7] = [31, 16, 16, 30, 16, 16, 16];
     for (r, bits) in f_rows.iter().enumerate() {
@@ -115,7 +120,11 @@ fn every_method_name_lies_under_its_group_and_every_metric_in_the_legend() {
     // the bars themselves do not depend on the labels
     for y in py0..py1 {
         for x in px0..px1 {
-            assert_eq!(on.get_pixel(x, y), off.get_pixel(x, y), "plot pixel {x},{y}");
+            assert_eq!(
+                on.get_pixel(x, y),
+                off.get_pixel(x, y),
+                "plot pixel {x},{y}"
+            );
         }
     }
 }
