@@ -662,10 +662,10 @@ fn folded_any<'a>(out: &mut [f64], k: &[f64], src: impl Fn(usize) -> &'a [f64]) 
     for (o, &c) in out.iter_mut().zip(&src(r)[..n]) {
         *o = k[r] * c;
     }
-    for t in 0..r {
+    for (t, &kt) in k[..r].iter().enumerate() {
         let (a0, a1) = (&src(t)[..n], &src(l - 1 - t)[..n]);
         for ((o, &u0), &u1) in out.iter_mut().zip(a0).zip(a1) {
-            *o += k[t] * (u0 + u1);
+            *o += kt * (u0 + u1);
         }
     }
 }
@@ -973,11 +973,11 @@ impl JointHist {
     fn mi(&self, n: f64) -> f64 {
         let count = |k: usize| u64::from(self.even[k]) + u64::from(self.odd[k]);
         let (mut hx, mut hf) = ([0u64; 256], [0u64; 256]);
-        for i in 0..256 {
-            for j in 0..256 {
+        for (i, tx) in hx.iter_mut().enumerate() {
+            for (j, tf) in hf.iter_mut().enumerate() {
                 let c = count(i * 256 + j);
-                hx[i] += c;
-                hf[j] += c;
+                *tx += c;
+                *tf += c;
             }
         }
         entropy_nat(hx.into_iter(), n) + entropy_nat(hf.into_iter(), n)

@@ -301,9 +301,8 @@ pub fn edge_regions(map: &EdgeMap, join_radius: usize) -> Vec<(BoxXyxy, usize)> 
     // accumulate per root, in root order (the raster order of each region's first run)
     let mut slot = vec![u32::MAX; runs.len()];
     let mut boxes: Vec<(usize, usize, usize, usize, usize)> = Vec::new();
-    for i in 0..runs.len() {
+    for (i, run) in runs.iter().enumerate() {
         let root = find(&mut parent, i as u32) as usize;
-        let run = &runs[i];
         if run.edges == 0 {
             continue;
         }
