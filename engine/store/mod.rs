@@ -590,6 +590,15 @@ impl Store {
             .unwrap_or(i64::MIN)
     }
 
+    /// The records of a batch by time bucket.
+    fn by_bucket<'a>(&self, records: &'a [NewRecord]) -> BTreeMap<i64, Vec<&'a NewRecord>> {
+        let mut out: BTreeMap<i64, Vec<&NewRecord>> = BTreeMap::new();
+        for r in records {
+            out.entry(self.bucket_of(r.key.ts_us)).or_default().push(r);
+        }
+        out
+    }
+
     fn group_of(&self, bucket: i64) -> i64 {
         bucket
             .div_euclid(self.group_us)
@@ -619,13 +628,7 @@ impl Store {
             .recent
             .lock()
             .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
-        let mut by_bucket: BTreeMap<i64, Vec<&NewRecord>> = BTreeMap::new();
-        for r in records {
-            by_bucket
-                .entry(self.bucket_of(r.key.ts_us))
-                .or_default()
-                .push(r);
-        }
+        let by_bucket = self.by_bucket(records);
         let mut batch = sled::Batch::default();
         let mut stats = BatchStats::default();
         let mut bytes = 0u64;
@@ -1495,13 +1498,7 @@ mod tests {
     /// Writes records in the schema-1 layout (block keys `r · bucket · seq`, index suffixes
     /// `bucket · seq`), as a roadctx of that schema did.
     fn write_v1(store: &Store, recs: &[NewRecord], seq0: u64) {
-        let mut by_bucket: BTreeMap<i64, Vec<&NewRecord>> = BTreeMap::new();
-        for r in recs {
-            by_bucket
-                .entry(store.bucket_of(r.key.ts_us))
-                .or_default()
-                .push(r);
-        }
+        let by_bucket = store.by_bucket(recs);
         let mut n = 0u64;
         let mut bytes = 0u64;
         for (i, (bucket, rs)) in by_bucket.into_iter().enumerate() {
