@@ -40,8 +40,9 @@ fn ramp(t: f64, t0: f64, t1: f64) -> f64 {
 
 /// Position along the road of a vehicle braking from `v0` at `t_brake` to a stop at `x_stop`.
 fn braking(t: f64, x0: f64, v0: f64, x_stop: f64) -> f64 {
-    // constant speed until it must brake, then constant deceleration to x_stop
-    let brake_len = 12.0;
+    // constant speed until it must brake, then constant deceleration to x_stop over 12 m (or
+    // what is left of the way)
+    let brake_len = (x_stop - x0).clamp(1.0, 12.0);
     let t_brake = ((x_stop - brake_len - x0) / v0).max(0.0);
     if t < t_brake {
         return x0 + v0 * t;
@@ -62,17 +63,20 @@ fn demo_tracks(duration_s: f64) -> String {
                 r#"{{"t_s":{t:.2},"id":"{id}","class":"{class}","x_m":{x:.3},"y_m":{y:.3}}}"#
             );
         };
-        // the blocker: a truck braking to a standstill in lane 1, and the queue behind it
-        put("truck-1", "truck", braking(t, 24.0, 8.0, 42.0), lane_y(1.0));
-        put("car-2", "car", braking(t, 12.0, 8.0, 33.0), lane_y(1.0));
-        put("van-3", "van", braking(t, 4.0, 8.0, 25.0), lane_y(1.0));
-        // lane changes: a car overtaking in lane 0 cuts back into lane 1 past the truck,
+        // the blocker: a truck braking to a standstill in lane 0 (the rightmost, 5.25 m to the
+        // right of the unit), and the queue behind it, near enough that the unit sees the
+        // three side by side in the image rather than one behind the other
+        // (all three in view from the first frame, standing still from about 3 s)
+        put("truck-1", "truck", braking(t, 18.0, 8.0, 30.0), lane_y(0.0));
+        put("car-2", "car", braking(t, 10.0, 6.0, 21.5), lane_y(0.0));
+        put("van-3", "van", braking(t, 8.5, 5.0, 14.5), lane_y(0.0));
+        // lane changes: a car overtaking the queue in lane 1 cuts into lane 0 past the truck,
         // an oncoming car moves from lane 2 to lane 3
         put(
             "car-4",
             "car",
-            6.0 + 9.0 * t,
-            lane_y(0.0) + 3.5 * ramp(t, 5.2, 6.8),
+            10.0 + 9.0 * t,
+            lane_y(1.0) - 3.5 * ramp(t, 5.2, 6.8),
         );
         put(
             "car-5",
@@ -80,8 +84,8 @@ fn demo_tracks(duration_s: f64) -> String {
             70.0 - 8.0 * t,
             lane_y(2.0) + 3.5 * ramp(t, 1.5, 3.0),
         );
-        // a pedestrian on the kerb
-        put("ped-6", "pedestrian", 14.0 + 1.3 * t, lane_y(0.0) - 3.0);
+        // a pedestrian on the far kerb
+        put("ped-6", "pedestrian", 14.0 + 1.3 * t, lane_y(3.0) + 3.0);
         t += 0.5;
     }
     out
