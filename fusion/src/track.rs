@@ -32,6 +32,9 @@ pub struct TrackerConfig {
     pub merge_m: f64,
     /// Seconds in a new lane before a track's lane switches ([`LaneKeeper`]).
     pub lane_settle_s: f64,
+    /// Speed at and above which the filtered velocity gives a track's course, m/s; below it
+    /// (a standstill, where the velocity is mostly position noise) the course is kept.
+    pub course_min_mps: f64,
 }
 
 impl Default for TrackerConfig {
@@ -45,6 +48,7 @@ impl Default for TrackerConfig {
             beta: 0.25,
             merge_m: 2.0,
             lane_settle_s: 1.0,
+            course_min_mps: 1.0,
         }
     }
 }
@@ -90,6 +94,11 @@ pub struct TrackOutput {
     pub xy_m: [f64; 2],
     /// Filtered velocity (x, y), metres per second; `None` on a track's first hit.
     pub velocity_mps: Option<[f64; 2]>,
+    /// Direction of travel in the sensor frame, radians (0 = +x, anticlockwise): of the
+    /// filtered velocity while it is at least [`TrackerConfig::course_min_mps`], else the
+    /// last such direction — a vehicle that stops keeps the way it faces; `None` until the
+    /// track has moved that fast.
+    pub course_rad: Option<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -98,6 +107,7 @@ struct Track {
     class: i64,
     xy: [f64; 2],
     v: Option<[f64; 2]>,
+    course: Option<f64>,
     frame: usize,
     hits: usize,
 }
@@ -202,6 +212,9 @@ impl Tracker {
                             t.xy = m.xy_m;
                         }
                     }
+                    if let Some(v) = t.v.filter(|v| v[0].hypot(v[1]) >= c.course_min_mps) {
+                        t.course = Some(v[1].atan2(v[0]));
+                    }
                     t.frame = frame;
                     t.hits += 1;
                     ti
@@ -212,6 +225,7 @@ impl Tracker {
                         class: m.class,
                         xy: m.xy_m,
                         v: None,
+                        course: None,
                         frame,
                         hits: 1,
                     });
@@ -227,13 +241,15 @@ impl Tracker {
                 id: t.id,
                 xy_m: t.xy,
                 velocity_mps: t.v,
+                course_rad: t.course,
             });
         }
-        // a track not yet born dies at its first miss; a born one coasts
+        // a track not yet born, or seen once, dies at its first miss (a one-frame blip must
+        // not hold a gate open for the next road user that passes); a confirmed one coasts
         let coast = c.max_coast_frames;
         self.tracks.retain(|t| {
             let gap = frame.saturating_sub(t.frame);
-            if t.id.is_none() {
+            if t.id.is_none() || t.hits < 2 {
                 gap == 0
             } else {
                 gap <= coast
@@ -689,6 +705,39 @@ mod tests {
         let o = t.update(30, 0.1, &[m(55.0, -1.75)]);
         let v = o[0].velocity_mps.unwrap_or([0.0, 0.0]);
         assert!((v[0] - 15.0).abs() < 1.5 && v[1].abs() < 1.0, "{v:?}");
+    }
+
+    #[test]
+    fn a_vehicle_that_stops_keeps_its_course_and_a_single_hit_does_not_coast() {
+        let mut t = Tracker::new(TrackerConfig::default());
+        // drives along +y at 8 m/s for 1 s, then stands with 5 cm of position noise
+        let mut f = 0;
+        for k in 0..10 {
+            t.update(f, 0.1, &[m(20.0, 0.8 * k as f64)]);
+            f += 1;
+        }
+        let mut last = None;
+        for k in 0..60 {
+            let n = if k % 2 == 0 { 0.05 } else { -0.05 };
+            last = Some(t.update(f, 0.1, &[m(20.0 + n, 8.0 - n)])[0]);
+            f += 1;
+        }
+        let o = last.unwrap();
+        let v = o.velocity_mps.unwrap();
+        assert!(v[0].hypot(v[1]) < 0.5, "{v:?}");
+        let c = o.course_rad.unwrap();
+        assert!((c - std::f64::consts::FRAC_PI_2).abs() < 0.1, "{c}");
+        // a track seen once is born (min_hits 1) but dies at its first miss: the next
+        // measurement near it starts a new track instead of taking over its id
+        let mut t = Tracker::new(TrackerConfig::default());
+        let a = t.update(0, 0.1, &[m(5.0, 0.0)])[0].id;
+        t.update(1, 0.1, &[]);
+        let b = t.update(2, 0.1, &[m(6.0, 1.0)])[0].id;
+        assert!(a.is_some() && b.is_some() && a != b, "{a:?} {b:?}");
+        assert!(t.update(3, 0.1, &[m(6.0, 1.0)])[0].course_rad.is_none());
+        // a track seen twice coasts through a miss and keeps its id
+        t.update(4, 0.1, &[]);
+        assert_eq!(t.update(5, 0.1, &[m(6.0, 1.0)])[0].id, b);
     }
 
     #[test]
