@@ -8,7 +8,7 @@ use crate::boxes::{self, BoxXyxy, FusionInput, IouConvention, ScoredBox, Suppres
 use crate::context::{self, ContextEstimate, Features, KnowledgeBase, RoadMap, Thresholds};
 use crate::decision::{self, DecisionConfig, FusedContext, FusedObject, Gps, Thermal};
 use crate::detect::background::{BackgroundModel, BackgroundParams};
-use crate::detect::edge::ShapeClassifier;
+use crate::detect::edge::{CropClassifier, ShapeClassifier};
 use crate::detect::{Detection, ObjectClass};
 use crate::eval::{self, DetBox, GroundTruth, GtBox};
 use crate::gate::{self, Branch, BranchInputs, Camera, Gate, GateError};
@@ -445,7 +445,7 @@ impl Pipeline {
         // decision
         let t = Instant::now();
         let (fc, unborn) = self.decide(
-            i, &entry, &fused, &outs, &selected, &cloud, &radar, &thermal, gps, est,
+            i, &entry, &left, &fused, &outs, &selected, &cloud, &radar, &thermal, gps, est,
         );
         times.decision_ms = ms(t);
         times.total_ms = ms(t_all);
@@ -469,6 +469,7 @@ impl Pipeline {
         &mut self,
         i: usize,
         entry: &synth::FrameEntry,
+        left: &image::RgbImage,
         fused: &[Detection],
         outs: &[Vec<Detection>],
         selected: &[(Branch, f64)],
@@ -481,14 +482,14 @@ impl Pipeline {
         let sc = &self.scene;
         let cam = &sc.camera;
         let ground_z = -synth::SENSOR_HEIGHT_M;
-        // above-ground LiDAR returns in the image, once per frame
-        let pts: Vec<(f64, f64, f64, f64)> = cloud
+        // above-ground LiDAR returns in the image, once per frame: (u, v, x, y, z)
+        let pts: Vec<LidarReturn> = cloud
             .xyz
             .iter()
             .filter(|p| f64::from(p[2]) > ground_z + 0.3 && p[0] > 1.0)
             .filter_map(|p| {
                 let x = [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])];
-                cam.project(x).map(|(u, v, _)| (u, v, x[0], x[1]))
+                cam.project(x).map(|(u, v, _)| LidarReturn { u, v, xyz: x })
             })
             .collect();
         let ground_c = context::thermal_ground_c(thermal);
@@ -501,16 +502,57 @@ impl Pipeline {
         let mut rejected = 0;
         let mut unborn = 0usize;
         let mut candidates: Vec<Candidate> = Vec::new();
+        let camera_boxes: Vec<&Detection> = outs
+            .iter()
+            .flatten()
+            .filter(|o| o.branch == "camera" || o.branch == "stereo" || o.branch == "camera_lidar")
+            .collect();
         for d in fused {
-            let b = d.bbox;
-            let inside: Vec<&(f64, f64, f64, f64)> = pts
-                .iter()
-                .filter(|p| p.0 >= b.x1 && p.0 <= b.x2 && p.1 >= b.y1 && p.1 <= b.y2)
+            let inside: Vec<&LidarReturn> = pts.iter().filter(|p| p.in_box(&d.bbox)).collect();
+            // one image region over several road users (a queue seen from behind, a car and
+            // the pedestrian beside it): the LiDAR returns fall apart into ground-plane
+            // clusters, and each becomes a candidate of its own
+            let blobs: Vec<LidarBlob> = lidar_blobs(&inside, BLOB_LINK_M, BLOB_MIN_RETURNS)
+                .into_iter()
+                .filter(|b| b.on_road(ground_z))
                 .collect();
+            if blobs.len() >= 2 {
+                for blob in &blobs {
+                    let Some(b) = cam.project_box(blob.box_3d(ground_z)) else {
+                        continue;
+                    };
+                    let u_lidar = 1.0 - (-(blob.returns as f64) / mp).exp();
+                    let u_radar = gate::radar_power_at(radar, blob.xy_m[0], blob.xy_m[1]);
+                    let (u_thermal, temp_c) = thermal_evidence(thermal, &b, kx, ky, ground_c);
+                    // the camera saw this part of the region when a camera box covers most of it
+                    let u_cam = cam_ran.then(|| {
+                        camera_boxes
+                            .iter()
+                            .filter(|o| covered(&b, &o.bbox) >= 0.5)
+                            .map(|o| o.score)
+                            .fold(0.0, f64::max)
+                    });
+                    let u = [u_cam, Some(u_lidar), Some(u_radar), u_thermal];
+                    candidates.push(Candidate {
+                        accepted: decision::accept(&u, &self.config.decision),
+                        class: size_class(blob, ground_z)
+                            .or_else(|| ShapeClassifier.classify(left, &b).0)
+                            .unwrap_or(ObjectClass::Car),
+                        bbox: b,
+                        score: d.score,
+                        u,
+                        position: blob.xy_m,
+                        temp_c,
+                        source: d.branch.clone(),
+                    });
+                }
+                continue;
+            }
+            let b = d.bbox;
             let u_lidar = 1.0 - (-(inside.len() as f64) / mp).exp();
             let position = if inside.len() >= 3 {
-                let mut xs: Vec<f64> = inside.iter().map(|p| p.2).collect();
-                let mut ys: Vec<f64> = inside.iter().map(|p| p.3).collect();
+                let mut xs: Vec<f64> = inside.iter().map(|p| p.xyz[0]).collect();
+                let mut ys: Vec<f64> = inside.iter().map(|p| p.xyz[1]).collect();
                 xs.sort_by(f64::total_cmp);
                 ys.sort_by(f64::total_cmp);
                 [xs[xs.len() / 2], ys[ys.len() / 2]]
@@ -522,11 +564,8 @@ impl Pipeline {
             let u_radar = gate::radar_power_at(radar, position[0], position[1]);
             let (u_thermal, temp_c) = thermal_evidence(thermal, &b, kx, ky, ground_c);
             let u_cam = cam_ran.then(|| {
-                outs.iter()
-                    .flatten()
-                    .filter(|o| {
-                        o.branch == "camera" || o.branch == "stereo" || o.branch == "camera_lidar"
-                    })
+                camera_boxes
+                    .iter()
                     .map(|o| {
                         o.score
                             * f64::from(u8::from(
@@ -537,7 +576,13 @@ impl Pipeline {
             });
             let u = [u_cam, Some(u_lidar), Some(u_radar), u_thermal];
             let accepted = decision::accept(&u, &self.config.decision);
-            let class = d.class.unwrap_or(ObjectClass::Car);
+            // the LiDAR's metric size over the image shape's guess (a van seen from behind is
+            // as square as a bicycle in the image, but 2 m wide)
+            let class = blobs
+                .first()
+                .and_then(|blob| size_class(blob, ground_z))
+                .or(d.class)
+                .unwrap_or(ObjectClass::Car);
             candidates.push(Candidate {
                 accepted,
                 class,
@@ -596,17 +641,16 @@ impl Pipeline {
             };
             let position = t.xy_m;
             let speed = t.velocity_mps.map(|v| v[0].hypot(v[1]));
-            let heading = t
-                .velocity_mps
-                .filter(|v| v[0].hypot(v[1]) > 0.5)
-                .and_then(|v| {
-                    gps.map(|g| {
-                        let hr = g.heading_deg.to_radians();
-                        let north = v[0] * hr.cos() + v[1] * hr.sin();
-                        let east = v[0] * hr.sin() - v[1] * hr.cos();
-                        east.atan2(north).to_degrees().rem_euclid(360.0)
-                    })
-                });
+            // the track's course (kept through a standstill), as a compass heading
+            let heading = t.course_rad.and_then(|c| {
+                gps.map(|g| {
+                    let (vy, vx) = c.sin_cos();
+                    let hr = g.heading_deg.to_radians();
+                    let north = vx * hr.cos() + vy * hr.sin();
+                    let east = vx * hr.sin() - vy * hr.cos();
+                    east.atan2(north).to_degrees().rem_euclid(360.0)
+                })
+            });
             let lane = self.lanes.assign(
                 id,
                 position[1],
@@ -651,6 +695,149 @@ impl Pipeline {
         };
         (fc, unborn)
     }
+}
+
+/// One above-ground LiDAR return: its pixel in the left camera and its point (x forward,
+/// y left, z up), metres.
+#[derive(Debug, Clone, Copy)]
+struct LidarReturn {
+    u: f64,
+    v: f64,
+    xyz: [f64; 3],
+}
+
+impl LidarReturn {
+    fn in_box(&self, b: &BoxXyxy) -> bool {
+        self.u >= b.x1 && self.u <= b.x2 && self.v >= b.y1 && self.v <= b.y2
+    }
+}
+
+/// Returns closer than this on the ground plane belong to one road user, metres. Two
+/// vehicles queued in one lane stand ≥ 2 m apart, in neighbouring lanes ≥ 1.5 m; the
+/// returns of one vehicle at 60 m are ≤ 0.5 m apart (0.45° azimuth steps).
+const BLOB_LINK_M: f64 = 1.0;
+/// Fewest returns of a cluster that counts as a road user of its own.
+const BLOB_MIN_RETURNS: usize = 8;
+
+/// A ground-plane cluster of LiDAR returns inside one image box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LidarBlob {
+    /// Returns in it.
+    returns: usize,
+    /// Median position (x, y), metres.
+    xy_m: [f64; 2],
+    /// Extent `[xmin, ymin, zmin, xmax, ymax, zmax]`, metres.
+    extent: [f64; 6],
+}
+
+impl LidarBlob {
+    /// Inside the road corridor of [`lidar_marks`] (|y| < 12 m, ≤ 4.5 m high): not a
+    /// building or a tree beside the road.
+    fn on_road(&self, ground_z: f64) -> bool {
+        self.xy_m[1].abs() < 12.0 && self.extent[5] <= ground_z + 4.5
+    }
+
+    /// The blob's 3D box standing on the ground, for projecting into the image.
+    fn box_3d(&self, ground_z: f64) -> [f64; 6] {
+        let e = self.extent;
+        [e[0], e[1], ground_z, e[3], e[4], e[5]]
+    }
+}
+
+/// Single-link clusters (link `link_m` on the ground plane) of `pts`, largest first, of at
+/// least `min_returns` returns each.
+fn lidar_blobs(pts: &[&LidarReturn], link_m: f64, min_returns: usize) -> Vec<LidarBlob> {
+    // union–find over the returns, sweeping in x so only neighbours within link_m are tried
+    let mut order: Vec<usize> = (0..pts.len()).collect();
+    order.sort_by(|a, b| pts[*a].xyz[0].total_cmp(&pts[*b].xyz[0]));
+    let mut parent: Vec<usize> = (0..pts.len()).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    for (k, &i) in order.iter().enumerate() {
+        for &j in &order[k + 1..] {
+            let (a, b) = (pts[i].xyz, pts[j].xyz);
+            if b[0] - a[0] > link_m {
+                break;
+            }
+            if (b[0] - a[0]).hypot(b[1] - a[1]) <= link_m {
+                let (ri, rj) = (root(&mut parent, i), root(&mut parent, j));
+                if ri != rj {
+                    parent[ri.max(rj)] = ri.min(rj);
+                }
+            }
+        }
+    }
+    let mut groups: std::collections::BTreeMap<usize, Vec<[f64; 3]>> = Default::default();
+    for i in 0..pts.len() {
+        let r = root(&mut parent, i);
+        groups.entry(r).or_default().push(pts[i].xyz);
+    }
+    let mut out: Vec<LidarBlob> = groups
+        .into_values()
+        .filter(|g| g.len() >= min_returns)
+        .map(|g| {
+            let median = |k: usize| {
+                let mut v: Vec<f64> = g.iter().map(|p| p[k]).collect();
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            let mut e = [f64::MAX, f64::MAX, f64::MAX, f64::MIN, f64::MIN, f64::MIN];
+            for p in &g {
+                for k in 0..3 {
+                    e[k] = e[k].min(p[k]);
+                    e[k + 3] = e[k + 3].max(p[k]);
+                }
+            }
+            LidarBlob {
+                returns: g.len(),
+                xy_m: [median(0), median(1)],
+                extent: e,
+            }
+        })
+        .collect();
+    out.sort_by(|a, b| {
+        b.returns
+            .cmp(&a.returns)
+            .then(a.xy_m[0].total_cmp(&b.xy_m[0]))
+    });
+    out
+}
+
+/// A vehicle class from a blob's metric size, `None` when the size does not say (then the
+/// image classifier's class stands). Vehicle-sized: returns ≥ 2.2 m long or across (a
+/// cyclist or a pedestrian is ≤ 1.8 m), or ≥ 1.4 m and reaching ≥ 1.9 m above the road
+/// (a van or a truck seen square from behind; people are ≤ 1.8 m); nothing lower than
+/// 1.1 m. Returns higher than 2.3 m (the HDL-64E's top beam sees 2.6 m at 25 m) or ≥ 5.6 m
+/// of visible length make a truck, ≥ 1.85 m a van, else a car (the bench's sizes: car
+/// 1.5 m, van 2.1 m, truck 3.2 m high).
+fn size_class(blob: &LidarBlob, ground_z: f64) -> Option<ObjectClass> {
+    let e = blob.extent;
+    let (dx, dy) = (e[3] - e[0], e[4] - e[1]);
+    let major = dx.max(dy);
+    let top = e[5] - ground_z;
+    if top < 1.1 || !(major >= 2.2 || (major >= 1.4 && top >= 1.9)) {
+        return None;
+    }
+    Some(if top >= 2.3 || major >= 5.6 {
+        ObjectClass::Truck
+    } else if top >= 1.85 {
+        ObjectClass::Van
+    } else {
+        ObjectClass::Car
+    })
+}
+
+/// The fraction of `a`'s area inside `b`.
+fn covered(a: &BoxXyxy, b: &BoxXyxy) -> f64 {
+    let w = (a.x2.min(b.x2) - a.x1.max(b.x1)).max(0.0);
+    let h = (a.y2.min(b.y2) - a.y1.max(b.y1)).max(0.0);
+    let area = ((a.x2 - a.x1) * (a.y2 - a.y1)).max(1e-9);
+    w * h / area
 }
 
 /// Seeds the background model when it is empty or `left` is a scene cut: frame `i` and the
@@ -895,4 +1082,108 @@ pub fn bar_chart(rows: &[(String, f64)], title: &str, highlight: &str) -> image:
         );
     }
     img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GROUND_Z: f64 = -synth::SENSOR_HEIGHT_M;
+
+    /// LiDAR returns on the visible faces of a box standing on the road (centre x, y, length,
+    /// width, height), every `step` metres, as a unit 5.25 m to its left sees it: the rear
+    /// face and the left side.
+    fn faces(x: f64, y: f64, l: f64, w: f64, h: f64, step: f64) -> Vec<LidarReturn> {
+        let mut out = Vec::new();
+        let z0 = GROUND_Z + 0.35;
+        let mut z = z0;
+        while z <= GROUND_Z + h {
+            let mut s = 0.0;
+            while s <= w {
+                out.push([x - l / 2.0, y - w / 2.0 + s, z]);
+                s += step;
+            }
+            let mut s = 0.0;
+            while s <= l {
+                out.push([x - l / 2.0 + s, y + w / 2.0, z]);
+                s += step;
+            }
+            z += step;
+        }
+        out.into_iter()
+            .map(|xyz| LidarReturn {
+                u: 0.0,
+                v: 0.0,
+                xyz,
+            })
+            .collect()
+    }
+
+    fn blobs_of(pts: &[LidarReturn]) -> Vec<LidarBlob> {
+        let refs: Vec<&LidarReturn> = pts.iter().collect();
+        lidar_blobs(&refs, BLOB_LINK_M, BLOB_MIN_RETURNS)
+    }
+
+    #[test]
+    fn a_queue_in_one_image_region_splits_into_its_vehicles() {
+        // the demo's queue: truck at 30 m, car at 21.5 m, van at 14.5 m, 2.4 m gaps
+        let mut pts = faces(30.0, -5.25, 8.0, 2.5, 3.2, 0.3);
+        pts.extend(faces(21.5, -5.25, 4.2, 1.8, 1.5, 0.3));
+        pts.extend(faces(14.5, -5.25, 5.0, 2.0, 2.1, 0.3));
+        // a few stray returns do not make a road user
+        pts.extend(faces(40.0, 0.0, 0.1, 0.1, 0.7, 0.3));
+        let b = blobs_of(&pts);
+        assert_eq!(b.len(), 3, "{b:?}");
+        let mut xs: Vec<f64> = b.iter().map(|b| b.extent[0]).collect();
+        xs.sort_by(f64::total_cmp);
+        assert!(
+            (xs[0] - 12.0).abs() < 0.01 && (xs[1] - 19.4).abs() < 0.01,
+            "{xs:?}"
+        );
+        assert!((xs[2] - 26.0).abs() < 0.01, "{xs:?}");
+        let classes: Vec<Option<ObjectClass>> = b.iter().map(|b| size_class(b, GROUND_Z)).collect();
+        assert!(classes.contains(&Some(ObjectClass::Truck)), "{classes:?}");
+        assert!(classes.contains(&Some(ObjectClass::Van)), "{classes:?}");
+        assert!(classes.contains(&Some(ObjectClass::Car)), "{classes:?}");
+        // one vehicle's L of returns is one blob
+        assert_eq!(blobs_of(&faces(30.0, -5.25, 8.0, 2.5, 3.2, 0.3)).len(), 1);
+    }
+
+    #[test]
+    fn size_class_tells_a_square_van_from_a_cyclist_and_leaves_people_alone() {
+        let blob = |extent: [f64; 6]| LidarBlob {
+            returns: 50,
+            xy_m: [extent[0], extent[1]],
+            extent,
+        };
+        let z = |h: f64| GROUND_Z + h;
+        // a van seen square from behind: 2 m across, 2.1 m high (the image calls it a bicycle)
+        let van = blob([20.0, -2.75, z(0.35), 20.1, -0.75, z(2.1)]);
+        assert_eq!(size_class(&van, GROUND_Z), Some(ObjectClass::Van));
+        // a car from behind is only 1.8 m across and 1.5 m high: the size does not say
+        let car_rear = blob([20.0, -2.65, z(0.35), 20.1, -0.85, z(1.5)]);
+        assert_eq!(size_class(&car_rear, GROUND_Z), None);
+        // a car's side and rear
+        let car = blob([20.0, -2.65, z(0.35), 24.2, -0.85, z(1.5)]);
+        assert_eq!(size_class(&car, GROUND_Z), Some(ObjectClass::Car));
+        // a truck whose top the LiDAR's highest beam cuts at 2.5 m
+        let truck = blob([26.0, -6.5, z(0.35), 34.0, -4.0, z(2.5)]);
+        assert_eq!(size_class(&truck, GROUND_Z), Some(ObjectClass::Truck));
+        // a cyclist along the road (1.8 m) and a pedestrian are not vehicle-sized
+        let cyclist = blob([14.0, 8.0, z(0.35), 15.8, 8.6, z(1.7)]);
+        assert_eq!(size_class(&cyclist, GROUND_Z), None);
+        let person = blob([14.0, 8.0, z(0.35), 14.6, 8.6, z(1.75)]);
+        assert_eq!(size_class(&person, GROUND_Z), None);
+        // a low return (a kerb, a bag) is nothing
+        let low = blob([14.0, 8.0, z(0.35), 17.0, 8.6, z(0.8)]);
+        assert_eq!(size_class(&low, GROUND_Z), None);
+    }
+
+    #[test]
+    fn covered_is_the_share_of_the_first_box_inside_the_second() {
+        let a = BoxXyxy::new(0.0, 0.0, 10.0, 10.0);
+        let b = BoxXyxy::new(5.0, 0.0, 40.0, 20.0);
+        assert!((covered(&a, &b) - 0.5).abs() < 1e-12);
+        assert!((covered(&b, &a) - 50.0 / 700.0).abs() < 1e-12);
+    }
 }
