@@ -1,5 +1,6 @@
 //! `roadctx demo`: builds the bundled demo scene — rain, then clear; two lane changes; a
-//! truck stopping in its lane with a queue forming behind it — and runs it end to end
+//! truck stopping in the rightmost lane with a car and a van queued behind it, near enough
+//! to the unit that it sees all three — and runs it end to end
 //! (`roadctx run`) on an embedded store in a folder it creates, then prints the events and
 //! where the annotated frames, the scene and the store are.
 
@@ -19,7 +20,8 @@ pub struct Args {
     #[arg(long, default_value = "rules")]
     rules: PathBuf,
     /// Frames at 10 Hz (the first half in rain, the second clear). 16 s by default: the
-    /// truck stops at about 4 s and `congestion`'s standstill hold is 10 s.
+    /// truck stands still from 3 s and `congestion`'s standstill hold is 10 s, so
+    /// `stationary_blocker` needs at least 130 frames.
     #[arg(long, default_value_t = 160)]
     frames: usize,
     /// Image scale against KITTI's 1242×375.
