@@ -8,7 +8,7 @@ use crate::boxes::{self, BoxXyxy, FusionInput, IouConvention, ScoredBox, Suppres
 use crate::context::{self, ContextEstimate, Features, KnowledgeBase, RoadMap, Thresholds};
 use crate::decision::{self, DecisionConfig, FusedContext, FusedObject, Gps, Thermal};
 use crate::detect::background::{BackgroundModel, BackgroundParams};
-use crate::detect::edge::{CropClassifier, ShapeClassifier};
+use crate::detect::edge::ShapeClassifier;
 use crate::detect::{Detection, ObjectClass};
 use crate::eval::{self, DetBox, GroundTruth, GtBox};
 use crate::gate::{self, Branch, BranchInputs, Camera, Gate, GateError};
@@ -445,7 +445,7 @@ impl Pipeline {
         // decision
         let t = Instant::now();
         let (fc, unborn) = self.decide(
-            i, &entry, &left, &fused, &outs, &selected, &cloud, &radar, &thermal, gps, est,
+            i, &entry, &fused, &outs, &selected, &cloud, &radar, &thermal, gps, est,
         );
         times.decision_ms = ms(t);
         times.total_ms = ms(t_all);
@@ -469,7 +469,6 @@ impl Pipeline {
         &mut self,
         i: usize,
         entry: &synth::FrameEntry,
-        left: &image::RgbImage,
         fused: &[Detection],
         outs: &[Vec<Detection>],
         selected: &[(Branch, f64)],
@@ -509,15 +508,20 @@ impl Pipeline {
             .collect();
         for d in fused {
             let inside: Vec<&LidarReturn> = pts.iter().filter(|p| p.in_box(&d.bbox)).collect();
-            // one image region over several road users (a queue seen from behind, a car and
-            // the pedestrian beside it): the LiDAR returns fall apart into ground-plane
-            // clusters, and each becomes a candidate of its own
+            // one image region over several vehicles (a queue seen from behind, two cars side
+            // by side): their LiDAR returns fall apart into vehicle-sized ground-plane
+            // clusters, and each becomes a candidate of its own (smaller clusters — a
+            // pedestrian beside them, a vehicle's occluded sliver — stay unsplit, as before)
             let blobs: Vec<LidarBlob> = lidar_blobs(&inside, BLOB_LINK_M, BLOB_MIN_RETURNS)
                 .into_iter()
                 .filter(|b| b.on_road(ground_z))
                 .collect();
-            if blobs.len() >= 2 {
-                for blob in &blobs {
+            let vehicles: Vec<(&LidarBlob, ObjectClass)> = blobs
+                .iter()
+                .filter_map(|b| size_class(b, ground_z).map(|c| (b, c)))
+                .collect();
+            if vehicles.len() >= 2 {
+                for &(blob, class) in &vehicles {
                     let Some(b) = cam.project_box(blob.box_3d(ground_z)) else {
                         continue;
                     };
@@ -535,9 +539,7 @@ impl Pipeline {
                     let u = [u_cam, Some(u_lidar), Some(u_radar), u_thermal];
                     candidates.push(Candidate {
                         accepted: decision::accept(&u, &self.config.decision),
-                        class: size_class(blob, ground_z)
-                            .or_else(|| ShapeClassifier.classify(left, &b).0)
-                            .unwrap_or(ObjectClass::Car),
+                        class,
                         bbox: b,
                         score: d.score,
                         u,
@@ -550,7 +552,11 @@ impl Pipeline {
             }
             let b = d.bbox;
             let u_lidar = 1.0 - (-(inside.len() as f64) / mp).exp();
-            let position = if inside.len() >= 3 {
+            // the road user's own returns when they stand out (the same position a split
+            // would give it, so two branches' boxes of it merge), else all of them
+            let position = if let Some(blob) = blobs.first() {
+                blob.xy_m
+            } else if inside.len() >= 3 {
                 let mut xs: Vec<f64> = inside.iter().map(|p| p.xyz[0]).collect();
                 let mut ys: Vec<f64> = inside.iter().map(|p| p.xyz[1]).collect();
                 xs.sort_by(f64::total_cmp);
@@ -745,12 +751,29 @@ impl LidarBlob {
 }
 
 /// Single-link clusters (link `link_m` on the ground plane) of `pts`, largest first, of at
-/// least `min_returns` returns each.
+/// least `min_returns` returns each. The link is tested between the occupied 0.1 m ground
+/// cells (a column of returns up a vehicle's rear is one cell), not between every pair.
 fn lidar_blobs(pts: &[&LidarReturn], link_m: f64, min_returns: usize) -> Vec<LidarBlob> {
-    // union–find over the returns, sweeping in x so only neighbours within link_m are tried
-    let mut order: Vec<usize> = (0..pts.len()).collect();
-    order.sort_by(|a, b| pts[*a].xyz[0].total_cmp(&pts[*b].xyz[0]));
-    let mut parent: Vec<usize> = (0..pts.len()).collect();
+    const CELL_M: f64 = 0.1;
+    let mut cell_index: std::collections::HashMap<(i64, i64), usize> = Default::default();
+    let mut cells: Vec<[f64; 2]> = Vec::new();
+    let cell_of: Vec<usize> = pts
+        .iter()
+        .map(|p| {
+            let key = (
+                (p.xyz[0] / CELL_M).floor() as i64,
+                (p.xyz[1] / CELL_M).floor() as i64,
+            );
+            *cell_index.entry(key).or_insert_with(|| {
+                cells.push([(key.0 as f64 + 0.5) * CELL_M, (key.1 as f64 + 0.5) * CELL_M]);
+                cells.len() - 1
+            })
+        })
+        .collect();
+    // union–find over the cells, sweeping in x so only neighbours within link_m are tried
+    let mut order: Vec<usize> = (0..cells.len()).collect();
+    order.sort_by(|a, b| cells[*a][0].total_cmp(&cells[*b][0]));
+    let mut parent: Vec<usize> = (0..cells.len()).collect();
     fn root(parent: &mut [usize], mut i: usize) -> usize {
         while parent[i] != i {
             parent[i] = parent[parent[i]];
@@ -760,7 +783,7 @@ fn lidar_blobs(pts: &[&LidarReturn], link_m: f64, min_returns: usize) -> Vec<Lid
     }
     for (k, &i) in order.iter().enumerate() {
         for &j in &order[k + 1..] {
-            let (a, b) = (pts[i].xyz, pts[j].xyz);
+            let (a, b) = (cells[i], cells[j]);
             if b[0] - a[0] > link_m {
                 break;
             }
@@ -773,9 +796,9 @@ fn lidar_blobs(pts: &[&LidarReturn], link_m: f64, min_returns: usize) -> Vec<Lid
         }
     }
     let mut groups: std::collections::BTreeMap<usize, Vec<[f64; 3]>> = Default::default();
-    for i in 0..pts.len() {
-        let r = root(&mut parent, i);
-        groups.entry(r).or_default().push(pts[i].xyz);
+    for (p, &c) in pts.iter().zip(&cell_of) {
+        let r = root(&mut parent, c);
+        groups.entry(r).or_default().push(p.xyz);
     }
     let mut out: Vec<LidarBlob> = groups
         .into_values()
