@@ -3,7 +3,9 @@
 //! (`ROADCTX_CRASH_KILLS`, default 5; seed `ROADCTX_CRASH_SEED`). After every kill the store
 //! must open and hold no fewer records than before; at the end (SIGTERM) every published
 //! record is in the store exactly once (MQTT at-least-once + persistent session + acks only
-//! after the flush), and the one-rule folder's events are stored once per object.
+//! after the flush), and the one-rule folder's events are stored exactly once per slow
+//! object (the daemon replays its last rule horizon on start, so a kill loses no event).
+//! Events published over MQTT are collected too: one id per object, the stored one.
 #![cfg(feature = "serve")]
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -18,7 +20,7 @@ use std::time::Duration;
 
 use roadctx::store::{Store, StoreConfig};
 use rumqttc::{Client, Event, MqttOptions, Packet, QoS};
-use serve_support::{broker_with, free_port, metric, tempdir, wait_until, Broker};
+use serve_support::{broker_with, free_port, metric, subscribe, tempdir, wait_until, Broker};
 
 /// Objects per frame (one MQTT message is one frame).
 const PER_FRAME: usize = 4;
@@ -199,6 +201,7 @@ fn mqtt_records_survive_sigkill_of_the_daemon() {
         std::fs::read_to_string(&log).unwrap_or_default()
     );
 
+    let (_sub, events_rx) = subscribe(broker.port, "t-crash-sub", "rsu/c/events/#");
     let (pubc, puback) = publisher(broker.port);
     let publishing = std::thread::spawn(move || {
         for i in 0..frames {
@@ -283,10 +286,50 @@ fn mqtt_records_survive_sigkill_of_the_daemon() {
     assert!(doubled.is_empty(), "events stored twice for {doubled:?}");
     let ids: BTreeSet<&str> = events.iter().map(|(id, _)| id.as_str()).collect();
     assert_eq!(ids.len(), events.len(), "an event id stored twice");
+    let lost: Vec<&String> = slow
+        .iter()
+        .filter(|o| !per_object.contains_key(o.as_str()))
+        .collect();
+    assert!(
+        lost.is_empty(),
+        "{} of {} slow objects have no event (lost to a kill); first: {:?}",
+        lost.len(),
+        slow.len(),
+        lost.first()
+    );
+
+    // Published: QoS 1 is at least once, so a message can come twice, but always with the
+    // stored event's id (subscribers dedupe by id, status and ts).
+    let stored_id: BTreeMap<&str, &str> = events
+        .iter()
+        .map(|(id, o)| (o.as_str(), id.as_str()))
+        .collect();
+    // (id, status, ts) → deliveries; an event has a start and, once its object is gone, an end
+    let mut published: BTreeMap<(String, String, String), usize> = BTreeMap::new();
+    while let Ok((_, payload, _)) = events_rx.recv_timeout(Duration::from_millis(500)) {
+        let v: serde_json::Value = serde_json::from_str(&payload).unwrap();
+        let id = v["id"].as_str().unwrap().to_string();
+        let o = v["fields"]["object"]
+            .as_str()
+            .or_else(|| v["objects"][0].as_str())
+            .unwrap();
+        assert_eq!(
+            stored_id.get(o).copied(),
+            Some(id.as_str()),
+            "published event of `{o}` has another id than the stored one: {v}"
+        );
+        let key = (id, v["status"].to_string(), v["ts"].to_string());
+        *published.entry(key).or_insert(0) += 1;
+    }
+    let repeats: usize = published.values().map(|n| n - 1).sum();
+    let ids_published: BTreeSet<&str> = published.keys().map(|k| k.0.as_str()).collect();
+    let unpublished = ids.difference(&ids_published).count();
     eprintln!(
-        "{kills} kills (seed {seed:#x}): {total} records published and stored exactly once; {} of {} slow objects have their event",
+        "{kills} kills (seed {seed:#x}): {total} records published and stored exactly once; {} of {} slow objects have exactly one event; over MQTT: {} transitions of {} event ids received, {repeats} received twice (same id, status, ts), {unpublished} stored events never received",
         events.len(),
-        slow.len()
+        slow.len(),
+        published.len(),
+        ids_published.len()
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -5,14 +5,21 @@
 //! which keeps a partial line across read timeouts and discards an over-long line up to its
 //! newline (counted as one rejected record). Valid records go to the worker in chunks;
 //! rejections are logged with the peer and line number and counted.
+//!
+//! A sender that writes the line `{"acks":true}` gets acknowledgements back on the same
+//! connection ([`super::acks`]): every chunk then carries a [`TcpMark`] (the connection and
+//! its last line number), which the worker hands to the ack thread once the chunk's batch
+//! is flushed. Lines are numbered from 1, every line counted (blank, control and rejected
+//! lines too), so `{"ack":N}` means "your first N lines are handled".
 
 use std::io::Read;
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::mpsc::SyncSender;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc::{Sender, SyncSender};
 use std::sync::Arc;
 use std::time::Duration;
 
+use super::acks::AckMsg;
 use super::metrics::Metrics;
 use super::Msg;
 use crate::store::NewRecord;
@@ -145,6 +152,30 @@ pub enum FeedError {
     },
 }
 
+/// Where a chunk of an acknowledged TCP connection ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TcpMark {
+    /// The connection's id.
+    pub conn: u64,
+    /// Its last line number covered by the chunk (every line before it was sent earlier).
+    pub line: u64,
+    /// The connection ended after this chunk.
+    pub last: bool,
+}
+
+/// Whether `line` is the control line `{"acks":true}` (or `{"acks":false}`): its value.
+pub fn acks_request(line: &[u8]) -> Option<bool> {
+    let t = line.trim_ascii();
+    if !t.starts_with(b"{") || t.len() > 64 {
+        return None;
+    }
+    let v: serde_json::Map<String, serde_json::Value> = serde_json::from_slice(t).ok()?;
+    if v.len() != 1 {
+        return None;
+    }
+    v.get("acks")?.as_bool()
+}
+
 /// Validates one line: size, UTF-8, record schema.
 pub fn parse_line(line: &[u8], limits: &Limits) -> Result<NewRecord, FeedError> {
     if line.len() > limits.max_record_bytes {
@@ -230,6 +261,7 @@ pub fn parse_message(payload: &[u8], limits: &Limits) -> (Vec<NewRecord>, Vec<(u
 pub fn accept_loop(
     listener: TcpListener,
     tx: SyncSender<Msg>,
+    acks: Sender<AckMsg>,
     metrics: Arc<Metrics>,
     limits: Limits,
     max_connections: usize,
@@ -240,6 +272,7 @@ pub fn accept_loop(
         return;
     }
     let open = Arc::new(AtomicUsize::new(0));
+    let ids = AtomicU64::new(1);
     let mut threads: Vec<std::thread::JoinHandle<()>> = Vec::new();
     while !stop.load(Ordering::Relaxed) {
         match listener.accept() {
@@ -252,12 +285,25 @@ pub fn accept_loop(
                     continue;
                 }
                 open.fetch_add(1, Ordering::Relaxed);
-                let (tx, metrics, stop, open) =
-                    (tx.clone(), metrics.clone(), stop.clone(), open.clone());
+                let (tx, acks, metrics, stop, open) = (
+                    tx.clone(),
+                    acks.clone(),
+                    metrics.clone(),
+                    stop.clone(),
+                    open.clone(),
+                );
+                let id = ids.fetch_add(1, Ordering::Relaxed);
                 let t = std::thread::Builder::new()
                     .name(format!("tcp {peer}"))
                     .spawn(move || {
-                        connection(stream, peer, &tx, &metrics, &limits, &stop);
+                        let feed = Feed {
+                            tx: &tx,
+                            acks: &acks,
+                            metrics: &metrics,
+                            limits: &limits,
+                            stop: &stop,
+                        };
+                        connection(stream, peer, id, &feed);
                         open.fetch_sub(1, Ordering::Relaxed);
                     });
                 match t {
@@ -280,36 +326,85 @@ pub fn accept_loop(
     }
 }
 
-fn connection(
-    mut stream: TcpStream,
-    peer: SocketAddr,
-    tx: &SyncSender<Msg>,
-    metrics: &Metrics,
-    limits: &Limits,
-    stop: &AtomicBool,
-) {
+/// What a connection thread shares with the daemon.
+struct Feed<'a> {
+    tx: &'a SyncSender<Msg>,
+    acks: &'a Sender<AckMsg>,
+    metrics: &'a Metrics,
+    limits: &'a Limits,
+    stop: &'a AtomicBool,
+}
+
+/// What a connection thread keeps between reads.
+#[derive(Default)]
+struct ConnState {
+    /// Lines seen so far (the number of the last one).
+    line_no: u64,
+    /// The sender asked for acks.
+    acking: bool,
+    /// Valid records not sent to the worker yet.
+    out: Vec<NewRecord>,
+}
+
+fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>) {
+    let Feed {
+        tx,
+        acks,
+        metrics,
+        limits,
+        stop,
+    } = *feed;
     let _ = stream.set_nonblocking(false);
     let _ = stream.set_read_timeout(Some(Duration::from_millis(200)));
     let mut split = LineSplitter::new(limits.max_record_bytes);
     let mut frames = FrameCounter::default();
-    let mut line_no: u64 = 0;
     let mut rejected: u64 = 0;
+    // acks: off until the sender asks; `marked` is the last line number sent to the worker
+    let mut st = ConnState::default();
+    let mut marked: u64 = 0;
+    let writer = stream.try_clone().ok();
     let mut buf = vec![0u8; 64 * 1024];
-    let mut out: Vec<NewRecord> = Vec::new();
-    let mut on_piece = |p: Piece<'_>, out: &mut Vec<NewRecord>| {
-        line_no += 1;
+    let mut on_piece = |p: Piece<'_>, st: &mut ConnState| {
+        st.line_no += 1;
+        let line_no = st.line_no;
         let res = match p {
             Piece::TooLong => Err(FeedError::TooLong(limits.max_record_bytes)),
             Piece::Line(l) if l.iter().all(u8::is_ascii_whitespace) => return,
-            Piece::Line(l) => parse_line(l, limits)
-                .and_then(|r| frames.admit(&r, limits.max_objects_per_frame).map(|_| r)),
+            Piece::Line(l) => {
+                if let Some(on) = acks_request(l) {
+                    // once on, acks stay on for the connection (`false` changes nothing)
+                    if on && !st.acking {
+                        match writer.as_ref().map(TcpStream::try_clone) {
+                            Some(Ok(w)) => {
+                                st.acking = acks.send(AckMsg::Open { id, stream: w }).is_ok();
+                            }
+                            Some(Err(e)) => eprintln!(
+                                "roadctx serve: tcp {peer}: cannot acknowledge this connection: {e}"
+                            ),
+                            None => eprintln!(
+                                "roadctx serve: tcp {peer}: cannot acknowledge this connection"
+                            ),
+                        }
+                    }
+                    return;
+                }
+                parse_line(l, limits)
+                    .and_then(|r| frames.admit(&r, limits.max_objects_per_frame).map(|_| r))
+            }
         };
         metrics.received_tcp.fetch_add(1, Ordering::Relaxed);
         match res {
-            Ok(r) => out.push(r),
+            Ok(r) => st.out.push(r),
             Err(e) => {
                 metrics.rejected.fetch_add(1, Ordering::Relaxed);
                 rejected += 1;
+                if st.acking {
+                    let _ = acks.send(AckMsg::Reject {
+                        id,
+                        line: line_no,
+                        error: e.to_string(),
+                    });
+                }
                 if rejected <= LOG_REJECTS {
                     eprintln!("roadctx serve: tcp {peer}:{line_no}: {e}");
                 } else if rejected == LOG_REJECTS + 1 {
@@ -320,48 +415,53 @@ fn connection(
             }
         }
     };
+    let mut ended = false;
     loop {
         match stream.read(&mut buf) {
             Ok(0) => {
-                split.finish(&mut |p| on_piece(p, &mut out));
-                break;
+                split.finish(&mut |p| on_piece(p, &mut st));
+                ended = true;
             }
             Ok(n) => {
                 let data = buf.get(..n).unwrap_or_default();
-                split.feed(data, &mut |p| on_piece(p, &mut out));
+                split.feed(data, &mut |p| on_piece(p, &mut st));
             }
             Err(e)
                 if e.kind() == std::io::ErrorKind::WouldBlock
                     || e.kind() == std::io::ErrorKind::TimedOut
                     || e.kind() == std::io::ErrorKind::Interrupted =>
             {
-                if stop.load(Ordering::Relaxed) {
-                    break;
-                }
+                ended = stop.load(Ordering::Relaxed);
             }
             Err(e) => {
                 eprintln!("roadctx serve: tcp {peer}: read failed: {e}");
+                ended = true;
+            }
+        }
+        let mark = (st.acking && (st.line_no > marked || ended)).then_some(TcpMark {
+            conn: id,
+            line: st.line_no,
+            last: ended,
+        });
+        if !st.out.is_empty() || mark.is_some() {
+            marked = st.line_no;
+            let chunk = std::mem::take(&mut st.out);
+            let sent = tx.send(Msg::Records {
+                records: chunk,
+                ack: None,
+                tcp: mark,
+            });
+            if sent.is_err() {
                 break;
             }
         }
-        if !out.is_empty() {
-            let chunk = std::mem::take(&mut out);
-            if tx
-                .send(Msg::Records {
-                    records: chunk,
-                    ack: None,
-                })
-                .is_err()
-            {
-                return;
-            }
+        if ended {
+            return;
         }
     }
-    if !out.is_empty() {
-        let _ = tx.send(Msg::Records {
-            records: out,
-            ack: None,
-        });
+    if st.acking {
+        // the worker is gone: nothing more will be acknowledged
+        let _ = acks.send(AckMsg::Close { id });
     }
 }
 

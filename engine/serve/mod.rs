@@ -3,10 +3,12 @@
 //! Threads and what they own:
 //! - `tcp` (one per connection, [`feed`]) and `mqtt` ([`mqtt`]) validate records and send
 //!   them to the worker over one bounded channel (backpressure, not unbounded memory);
+//! - `acks` writes acknowledgements to the TCP senders that asked for them ([`acks`]);
 //! - the worker batches records (up to `store.batch_max`, at most `store.batch_wait_ms`),
-//!   writes each batch to the store (flushed = accepted), acknowledges the MQTT messages it
-//!   held, feeds the records to the current [`rules::Evaluator`] in event-time order, and
-//!   stores and publishes every transition once;
+//!   writes each batch to the store (flushed = accepted), acknowledges the MQTT messages and
+//!   TCP lines it held, feeds the records to the current [`rules::Evaluator`] in event-time order, and
+//!   stores and publishes every transition once; on start it first replays the store's
+//!   last rule horizon through the rules ([`replay`]), so a kill loses no event;
 //! - `reload` polls the rules folder, checks a changed set and hands a good one to the
 //!   worker, which swaps it between batches ([`rules`]);
 //! - `http` answers `/health`, `/metrics`, `/events` ([`http`]).
@@ -16,11 +18,13 @@
 //! retained status becomes `offline` and the broker connection is closed.
 //! Wall-clock time is used here and in [`metrics`] only; rules see event time.
 
+pub mod acks;
 pub mod config;
 pub mod feed;
 pub mod http;
 pub mod metrics;
 pub mod mqtt;
+pub mod replay;
 pub mod rules;
 pub mod runtime;
 
@@ -79,6 +83,8 @@ pub enum Msg {
         records: Vec<NewRecord>,
         /// The message they came in, if over MQTT.
         ack: Option<mqtt::Ack>,
+        /// The TCP lines they end, if the connection asked for acks.
+        tcp: Option<feed::TcpMark>,
     },
     /// Flush everything received so far, then answer.
     Drain(mpsc::Sender<()>),
@@ -266,21 +272,28 @@ pub fn run(
         None => None,
     };
     let publisher = mqtt.as_ref().map(|m| m.publisher.clone());
+    let (acks_tx, acks_rx) = mpsc::channel::<acks::AckMsg>();
+    let acks_thread = spawn("acks", move || acks::run(acks_rx))?;
     let worker = {
-        let (store, shared) = (store.clone(), shared.clone());
+        let out = Out {
+            store: store.clone(),
+            shared: shared.clone(),
+            publisher,
+            acks: acks_tx.clone(),
+            watermark: replay::watermark_path(&cfg.store.path),
+        };
         let batch_max = cfg.store.batch_max;
         let wait = cfg.batch_wait();
-        spawn("worker", move || {
-            worker(rx, swap_rx, store, shared, publisher, batch_max, wait)
-        })?
+        spawn("worker", move || worker(rx, swap_rx, out, batch_max, wait))?
     };
     let feed_stop = Arc::new(AtomicBool::new(false));
     let tcp_thread = match tcp_listener {
         Some(l) => {
             let (tx, m, s) = (tx.clone(), metrics.clone(), feed_stop.clone());
+            let acks = acks_tx.clone();
             let maxc = cfg.ingest.max_connections;
             Some(spawn("tcp", move || {
-                feed::accept_loop(l, tx, m, limits, maxc, s)
+                feed::accept_loop(l, tx, acks, m, limits, maxc, s)
             })?)
         }
         None => None,
@@ -360,6 +373,9 @@ pub fn run(
     }
     drop(tx);
     let _ = worker.join();
+    // the last acks are written (for up to a second) once every sender is gone
+    drop(acks_tx);
+    let _ = acks_thread.join();
     http_stop.store(true, Ordering::Relaxed);
     if let Some(t) = http_thread {
         let _ = t.join();
@@ -439,22 +455,40 @@ fn load_set(
 struct Pending {
     records: Vec<NewRecord>,
     acks: Vec<mqtt::Ack>,
+    marks: Vec<feed::TcpMark>,
     first_at: Option<Instant>,
+}
+
+/// Where the worker's results go.
+struct Out {
+    store: Store,
+    shared: Arc<Shared>,
+    publisher: Option<mqtt::Publisher>,
+    acks: mpsc::Sender<acks::AckMsg>,
+    watermark: std::path::PathBuf,
 }
 
 fn worker(
     rx: Receiver<Msg>,
     swap: Receiver<Box<dyn rules::Evaluator>>,
-    store: Store,
-    shared: Arc<Shared>,
-    publisher: Option<mqtt::Publisher>,
+    out: Out,
     batch_max: usize,
     wait: Duration,
 ) {
     let mut eval: Option<Box<dyn rules::Evaluator>> = None;
+    // The first rule set was sent before the worker started: rebuild its state from the
+    // store before any live record is taken.
+    while let Ok(ev) = swap.try_recv() {
+        eval = Some(ev);
+    }
+    let mut seen = match eval.as_mut() {
+        Some(ev) => start_replay(ev.as_mut(), &out),
+        None => replay::Seen::default(),
+    };
     let mut pending = Pending {
         records: Vec::new(),
         acks: Vec::new(),
+        marks: Vec::new(),
         first_at: None,
     };
     let mut last_stats = Instant::now() - Duration::from_secs(10);
@@ -475,12 +509,13 @@ fn worker(
         let mut drained = None;
         let got_any = got.is_some();
         match got {
-            Some(Msg::Records { records, ack }) => {
+            Some(Msg::Records { records, ack, tcp }) => {
                 if pending.first_at.is_none() {
                     pending.first_at = Some(Instant::now());
                 }
                 pending.records.extend(records);
                 pending.acks.extend(ack);
+                pending.marks.extend(tcp);
             }
             Some(Msg::Drain(reply)) => drained = Some(reply),
             None => {}
@@ -491,26 +526,20 @@ fn worker(
             || drained.is_some()
             || !got_any;
         if due && pending.first_at.is_some() {
-            flush(
-                &mut pending,
-                &store,
-                &shared,
-                eval.as_mut(),
-                publisher.as_ref(),
-            );
+            flush(&mut pending, &out, eval.as_mut(), &mut seen);
         }
         if let Some(reply) = drained {
             if let Some(ev) = eval.as_mut() {
                 let last = ev.finish();
-                publish(last, &store, &shared, publisher.as_ref());
+                publish(last, &out, &seen);
             }
-            let _ = store.flush();
+            let _ = out.store.flush();
             let _ = reply.send(());
         }
         if last_stats.elapsed() > Duration::from_secs(2) {
             last_stats = Instant::now();
-            if let Ok(s) = store.stats() {
-                let m = &shared.metrics;
+            if let Ok(s) = out.store.stats() {
+                let m = &out.shared.metrics;
                 m.store_records.store(s.records, Ordering::Relaxed);
                 m.store_disk_bytes.store(s.disk_bytes, Ordering::Relaxed);
             }
@@ -521,18 +550,68 @@ fn worker(
     }
 }
 
+/// Replays the store's last rule horizon through `ev` and publishes what the previous run
+/// lost ([`replay`]).
+fn start_replay(ev: &mut dyn rules::Evaluator, out: &Out) -> replay::Seen {
+    let t0 = Instant::now();
+    let mark = replay::read_watermark(&out.watermark);
+    match replay::replay(&out.store, ev, mark) {
+        Ok(r) => {
+            if r.records > 0 {
+                let from = r
+                    .from_us
+                    .and_then(chrono::DateTime::from_timestamp_micros)
+                    .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Millis, true))
+                    .unwrap_or_default();
+                eprintln!(
+                    "roadctx serve: replayed {} stored record(s) from {from}{} through the rules in {:.2} s: {} transition(s), {} not stored before (published now)",
+                    r.records,
+                    if mark.is_none() { " (no watermark)" } else { "" },
+                    t0.elapsed().as_secs_f64(),
+                    r.transitions,
+                    r.missing.len()
+                );
+            }
+            let seen = r.seen;
+            publish(r.missing, out, &seen);
+            seen
+        }
+        Err(e) => {
+            eprintln!("roadctx serve: cannot replay the store's history through the rules: {e}");
+            replay::Seen::default()
+        }
+    }
+}
+
 fn flush(
     p: &mut Pending,
-    store: &Store,
-    shared: &Shared,
+    out: &Out,
     eval: Option<&mut Box<dyn rules::Evaluator>>,
-    publisher: Option<&mqtt::Publisher>,
+    seen: &mut replay::Seen,
 ) {
+    let (store, shared) = (&out.store, &out.shared);
     let m = &shared.metrics;
     let records = std::mem::take(&mut p.records);
     let acks = std::mem::take(&mut p.acks);
+    let marks = std::mem::take(&mut p.marks);
     let first_at = p.first_at.take();
     if !records.is_empty() {
+        if let Some(ev) = eval.as_ref() {
+            // before the write: every stored record not evaluated yet is at or after it
+            let batch_min = records.iter().map(|r| r.key.ts_us).min();
+            let mark = match (ev.held_from_us(), batch_min) {
+                (Some(h), Some(b)) => Some(h.min(b)),
+                (h, b) => h.or(b),
+            };
+            if let Some(w) = mark {
+                if let Err(e) = replay::write_watermark(&out.watermark, w) {
+                    eprintln!(
+                        "roadctx serve: cannot write `{}`: {e}",
+                        out.watermark.display()
+                    );
+                }
+            }
+        }
         match store.put_batch(&records) {
             Ok(stats) => {
                 m.accepted
@@ -550,14 +629,22 @@ fn flush(
                 }
             }
             Err(e) => {
-                // Not accepted: MQTT messages stay unacknowledged and come again.
+                // Not accepted: MQTT messages stay unacknowledged and come again; TCP
+                // senders are told and disconnected, to send again from their last ack.
                 m.rejected
                     .fetch_add(records.len() as u64, Ordering::Relaxed);
-                eprintln!(
-                    "roadctx serve: cannot write to store `{}`, {} record(s) not accepted: {e}",
+                let msg = format!(
+                    "cannot write to store `{}`, {} record(s) not accepted: {e}",
                     store.path().display(),
                     records.len()
                 );
+                eprintln!("roadctx serve: {msg}");
+                for k in &marks {
+                    let _ = out.acks.send(acks::AckMsg::Failed {
+                        id: k.conn,
+                        error: msg.clone(),
+                    });
+                }
                 if let Ok(mut g) = shared.last_store_error.lock() {
                     *g = Some(e.to_string());
                 }
@@ -565,33 +652,55 @@ fn flush(
             }
         }
     }
-    if let Some(pubr) = publisher {
+    if let Some(pubr) = &out.publisher {
         for a in &acks {
             pubr.ack(a);
+        }
+    }
+    for k in &marks {
+        let _ = out.acks.send(acks::AckMsg::Durable {
+            id: k.conn,
+            line: k.line,
+        });
+        if k.last {
+            let _ = out.acks.send(acks::AckMsg::Close { id: k.conn });
         }
     }
     let Some(eval) = eval else { return };
     if records.is_empty() {
         return;
     }
-    let mut typed: Vec<Record> = records
-        .iter()
-        .filter_map(|r| Record::from_line(&r.line).ok())
-        .collect();
+    let mut typed: Vec<Record> = Vec::with_capacity(records.len());
+    let mut redelivered = 0usize;
+    for r in &records {
+        // a record delivered again after a restart was evaluated by the replay already
+        if seen.replayed(&r.line) {
+            redelivered += 1;
+            continue;
+        }
+        if let Ok(t) = Record::from_line(&r.line) {
+            typed.push(t);
+        }
+    }
+    if seen.has_lines()
+        && redelivered == 0
+        && seen
+            .newest_us
+            .is_some_and(|n| records.iter().all(|r| r.key.ts_us > n))
+    {
+        seen.forget_lines();
+    }
     typed.sort_by_key(|r| r.ts_utc());
     let t0 = Instant::now();
     let transitions = eval.eval(&typed);
     m.rule_latency.observe(t0.elapsed());
-    publish(transitions, store, shared, publisher);
+    publish(transitions, out, seen);
 }
 
-/// Stores, publishes and lists transitions, each once.
-fn publish(
-    transitions: Vec<rules::Transition>,
-    store: &Store,
-    shared: &Shared,
-    publisher: Option<&mqtt::Publisher>,
-) {
+/// Stores, publishes and lists transitions, each once: a transition an earlier run of the
+/// daemon already stored (re-derived from the store's history after a restart) is dropped.
+fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) {
+    let (store, shared) = (&out.store, &out.shared);
     let m = &shared.metrics;
     if transitions.is_empty() {
         return;
@@ -599,10 +708,16 @@ fn publish(
     let mut to_store = Vec::with_capacity(transitions.len());
     let mut bodies = Vec::with_capacity(transitions.len());
     for t in transitions {
+        if seen.already_stored(store, &t) {
+            continue;
+        }
         let v = t.message();
         let bytes = v.to_string().into_bytes();
         to_store.push((t.id, t.ts_us, bytes.clone()));
         bodies.push((t.rule, bytes, v));
+    }
+    if to_store.is_empty() {
+        return;
     }
     if let Err(e) = store.put_events(&to_store) {
         eprintln!(
@@ -611,7 +726,7 @@ fn publish(
         );
     }
     for (rule, bytes, v) in bodies {
-        if let Some(pubr) = publisher {
+        if let Some(pubr) = &out.publisher {
             if !pubr.event(&rule, bytes) {
                 eprintln!(
                     "roadctx serve: mqtt queue full; event of `{rule}` kept in the store only"

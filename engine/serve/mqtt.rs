@@ -201,6 +201,7 @@ pub fn start(
                         let msg = Msg::Records {
                             records,
                             ack: Some(Ack(p)),
+                            tcp: None,
                         };
                         if tx.send(msg).is_err() {
                             break;

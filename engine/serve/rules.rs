@@ -92,6 +92,14 @@ pub trait Evaluator: Send {
     fn finish(&mut self) -> Vec<Transition> {
         Vec::new()
     }
+    /// The longest look-back of the rules, µs: how much history rebuilds their state.
+    fn horizon_us(&self) -> i64 {
+        0
+    }
+    /// The oldest event time among records fed but not evaluated yet (held back), µs.
+    fn held_from_us(&self) -> Option<i64> {
+        None
+    }
 }
 
 /// A rule set that passed the checker: every root file with its checked form.

@@ -29,10 +29,20 @@ impl EvaluatorFactory for RuntimeFactory {
             .map_err(|e| e.to_string())?;
         let rules = loaded.plan.rules.len();
         Ok(Box::new(RuntimeEvaluator {
+            // look-backs, and the suppression after an end (a replay shorter than that
+            // would start again an event the first run suppressed)
+            horizon_us: loaded
+                .plan
+                .rules
+                .iter()
+                .map(|r| r.horizon_us.max(r.suppress_us))
+                .max()
+                .unwrap_or(0),
             engine: loaded.engine(EngineOptions::default()),
             rules,
             held: Vec::new(),
             held_key: None,
+            held_from_us: None,
         }))
     }
 }
@@ -43,6 +53,8 @@ pub struct RuntimeEvaluator {
     rules: usize,
     held: Vec<String>,
     held_key: Option<i64>,
+    held_from_us: Option<i64>,
+    horizon_us: i64,
 }
 
 fn frame_key(r: &Record) -> i64 {
@@ -51,6 +63,7 @@ fn frame_key(r: &Record) -> i64 {
 
 impl RuntimeEvaluator {
     fn run_held(&mut self, out: &mut Vec<Transition>) {
+        self.held_from_us = None;
         if self.held.is_empty() {
             return;
         }
@@ -95,6 +108,8 @@ impl Evaluator for RuntimeEvaluator {
                 self.run_held(&mut out);
             }
             self.held_key = Some(key);
+            let ts = r.ts_utc().timestamp_micros();
+            self.held_from_us = Some(self.held_from_us.map_or(ts, |h| h.min(ts)));
             match serde_json::to_string(r) {
                 Ok(line) => self.held.push(line),
                 Err(e) => eprintln!("roadctx serve: runtime skipped a record: {e}"),
@@ -112,6 +127,14 @@ impl Evaluator for RuntimeEvaluator {
         self.run_held(&mut out);
         self.held_key = None;
         out
+    }
+
+    fn horizon_us(&self) -> i64 {
+        self.horizon_us
+    }
+
+    fn held_from_us(&self) -> Option<i64> {
+        self.held_from_us
     }
 }
 
