@@ -74,3 +74,136 @@ fn rules_run_online_in_the_daemon() {
     assert_eq!(starts[0].1, "2026-01-15T08:00:01.000000Z", "{got:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Frame `i` (10 Hz) of two objects: `v1` at `speed`, `w1` always moving.
+fn frame_lines(i: u32, speed: f64) -> String {
+    let ts = format!("2026-01-15T08:00:{:02}.{:03}Z", i / 10, (i % 10) * 100);
+    format!(
+        "{{\"ts\":\"{ts}\",\"object\":\"v1\",\"class\":\"car\",\"lat\":48.1375,\"lon\":11.5755,\"speed_mps\":{speed},\"source\":\"rsu-4\"}}\n{{\"ts\":\"{ts}\",\"object\":\"w1\",\"class\":\"car\",\"lat\":48.1385,\"lon\":11.5755,\"speed_mps\":9.0,\"source\":\"rsu-4\"}}\n"
+    )
+}
+
+/// Sends lines with acks on and waits for the ack of the last one.
+fn send_acked(port: u16, body: &str) {
+    use std::io::Read;
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    let all = format!("{{\"acks\":true}}\n{body}");
+    s.write_all(all.as_bytes()).unwrap();
+    s.shutdown(std::net::Shutdown::Write).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let mut back = String::new();
+    s.read_to_string(&mut back).unwrap();
+    let last: serde_json::Value = serde_json::from_str(back.lines().last().unwrap()).unwrap();
+    assert_eq!(
+        last["ack"].as_u64(),
+        Some(all.lines().count() as u64),
+        "{back}"
+    );
+}
+
+/// A temporal event open when the daemon is SIGKILLed goes on under the same id after the
+/// restart (the replay starts at the open event's start), and ends once.
+#[test]
+fn an_open_event_keeps_its_id_across_a_kill() {
+    let dir = tempdir("serve-open-kill");
+    let Some(broker) = broker(&dir) else { return };
+    let rules = dir.join("rules");
+    std::fs::create_dir_all(&rules).unwrap();
+    std::fs::write(
+        rules.join("slow.rules"),
+        "rule slow {\n  match o: object\n  when for 1 s { o.speed_mps < 1 m/s }\n  emit slow { object: o.object }\n}\n",
+    )
+    .unwrap();
+    let (tcp, http) = (free_port(), free_port());
+    let db = dir.join("db");
+    let cfg = format!(
+        "[store]\npath = \"{}\"\nbatch_wait_ms = 20\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {}\nclient_id = \"rsu-test-4\"\nevents_topic = \"rsu/4/events\"\nstatus_topic = \"rsu/4/status\"\n[rules]\ndir = \"{}\"\n",
+        db.display(),
+        broker.port,
+        rules.display()
+    );
+    let cfg_path = dir.join("roadctx.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    let log = dir.join("serve.log");
+    let (_c, events) = subscribe(broker.port, "t-open", "rsu/4/events/#");
+    let start = || {
+        let err = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log)
+            .unwrap();
+        let c = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+            .args(["serve", "--config"])
+            .arg(&cfg_path)
+            .stderr(err)
+            .spawn()
+            .unwrap();
+        assert!(wait_until(20, || get(http, "/health").is_some_and(
+            |(s, b)| s == 200 && b.contains("\"rules_loaded\":1")
+        )));
+        assert!(wait_until(10, || metric(http, "roadctx_mqtt_connected") == Some(1.0)));
+        c
+    };
+    let mut got: Vec<serde_json::Value> = Vec::new();
+    let mut collect = |secs: u64, got: &mut Vec<serde_json::Value>| {
+        while let Ok((_, p, _)) = events.recv_timeout(Duration::from_secs(secs)) {
+            got.push(serde_json::from_str(&p).unwrap());
+        }
+    };
+    let mut child = start();
+    // v1 slow from 0 s: the event starts at 1 s and is open at 5 s; two batches, so the
+    // replay's watermark is near the end (about 3.9 s), well after the event's start
+    let body: String = (0..40).map(|i| frame_lines(i, 0.5)).collect();
+    send_acked(tcp, &body);
+    let body: String = (40..50).map(|i| frame_lines(i, 0.5)).collect();
+    send_acked(tcp, &body);
+    collect(2, &mut got);
+    let first: Vec<_> = got.iter().filter(|v| v["status"] == "start").collect();
+    assert_eq!(first.len(), 1, "{got:?}");
+    let id = first[0]["id"].as_str().unwrap().to_string();
+    child.kill().unwrap(); // SIGKILL while the event is open
+    child.wait().unwrap();
+    let mut child = start();
+    // still slow until 8 s, then moving: the event ends
+    let body: String = (50..80)
+        .map(|i| frame_lines(i, 0.5))
+        .chain((80..90).map(|i| frame_lines(i, 6.0)))
+        .collect();
+    send_acked(tcp, &body);
+    collect(2, &mut got);
+    Command::new("kill")
+        .arg("-TERM")
+        .arg(child.id().to_string())
+        .status()
+        .unwrap();
+    assert!(child.wait().unwrap().success());
+    let log_text = std::fs::read_to_string(&log).unwrap_or_default();
+    let ids: std::collections::BTreeSet<&str> =
+        got.iter().map(|v| v["id"].as_str().unwrap()).collect();
+    assert_eq!(
+        ids.len(),
+        1,
+        "events with another id after the restart: {got:?}\n{log_text}"
+    );
+    assert!(ids.contains(id.as_str()));
+    let statuses: Vec<&str> = got.iter().map(|v| v["status"].as_str().unwrap()).collect();
+    assert_eq!(statuses.first(), Some(&"start"), "{got:?}");
+    assert_eq!(
+        statuses.iter().filter(|s| **s == "start").count(),
+        1,
+        "{got:?}"
+    );
+    assert_eq!(
+        statuses.iter().filter(|s| **s == "end").count(),
+        1,
+        "{got:?}"
+    );
+    let store = roadctx::store::Store::open(&db, &roadctx::store::StoreConfig::default()).unwrap();
+    let stored = store.events_between(i64::MIN, i64::MAX).unwrap();
+    assert_eq!(stored.len(), 1, "{stored:?}");
+    assert_eq!(stored[0].0, id);
+    let v: serde_json::Value = serde_json::from_slice(&stored[0].2).unwrap();
+    assert_eq!(v["status"], "end");
+    assert!(log_text.contains("replayed"), "{log_text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

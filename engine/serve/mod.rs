@@ -491,7 +491,14 @@ fn worker(
         marks: Vec::new(),
         first_at: None,
     };
-    let mut last_stats = Instant::now() - Duration::from_secs(10);
+    // `Store::stats` counts the events tree (a scan that grows with the store): once here,
+    // then the worker counts what it inserts and walks the store's folder for its size.
+    if let Ok(s) = out.store.stats() {
+        let m = &out.shared.metrics;
+        m.store_records.store(s.records, Ordering::Relaxed);
+        m.store_disk_bytes.store(s.disk_bytes, Ordering::Relaxed);
+    }
+    let mut last_stats = Instant::now();
     loop {
         // Swap in a new rule set between batches only.
         while let Ok(ev) = swap.try_recv() {
@@ -538,16 +545,24 @@ fn worker(
         }
         if last_stats.elapsed() > Duration::from_secs(2) {
             last_stats = Instant::now();
-            if let Ok(s) = out.store.stats() {
-                let m = &out.shared.metrics;
-                m.store_records.store(s.records, Ordering::Relaxed);
-                m.store_disk_bytes.store(s.disk_bytes, Ordering::Relaxed);
-            }
+            let bytes = folder_bytes(out.store.path());
+            out.shared
+                .metrics
+                .store_disk_bytes
+                .store(bytes, Ordering::Relaxed);
         }
         if closed {
             break;
         }
     }
+}
+
+/// Bytes of the files under `path` (the store's size on disk).
+fn folder_bytes(path: &std::path::Path) -> u64 {
+    let Ok(rd) = std::fs::read_dir(path) else {
+        return std::fs::metadata(path).map_or(0, |m| m.len());
+    };
+    rd.flatten().map(|e| folder_bytes(&e.path())).sum()
 }
 
 /// Replays the store's last rule horizon through `ev` and publishes what the previous run
@@ -617,6 +632,7 @@ fn flush(
                 m.accepted
                     .fetch_add(records.len() as u64, Ordering::Relaxed);
                 m.duplicates.fetch_add(stats.duplicates, Ordering::Relaxed);
+                m.store_records.fetch_add(stats.inserted, Ordering::Relaxed);
                 m.batches.fetch_add(1, Ordering::Relaxed);
                 if let Some(t) = first_at {
                     m.flush_latency.observe(t.elapsed());

@@ -6,8 +6,9 @@
 //! held back until the next one. So the worker keeps a *watermark* beside the store
 //! (`<store>.replay-from`, written before every batch write): a time at or before every
 //! stored record that may not have been evaluated. On start, [`replay`] feeds the stored
-//! records from `watermark − horizon` (the rules' longest look-back or suppression) through
-//! the new evaluator. Event ids are stable (rule, key objects, start time), so a transition
+//! records from `watermark − horizon` (the rules' longest look-back or suppression) — or
+//! from the start of an event still open, if earlier (at most 10 min more) — through the
+//! new evaluator. Event ids are stable (rule, key objects, start time), so a transition
 //! re-derived this way is the one the previous run made: [`Seen::already_stored`] compares
 //! it with the store's events tree (one row per id, its latest transition) and only the
 //! missing ones are stored and published. Records the broker delivers again after the
@@ -25,6 +26,10 @@ use crate::store::{Query, QueryError, Store};
 /// Replayed when the watermark file is missing or unreadable: this much before the newest
 /// stored record, plus the horizon.
 pub const FALLBACK_TAIL_US: i64 = 60_000_000;
+
+/// How long before the replay's start an event still open may have started and still be
+/// continued under its own id after a restart (the replay then starts at its start).
+pub const MAX_OPEN_BACK_US: i64 = 600_000_000;
 
 /// Records fed to the evaluator per call during a replay.
 const CHUNK: usize = 4096;
@@ -124,6 +129,24 @@ pub struct Replay {
     pub seen: Seen,
 }
 
+/// The oldest start among the stored events whose last transition (from
+/// [`MAX_OPEN_BACK_US`] before `from` on) is not an end.
+fn open_since(store: &Store, from: i64) -> Result<Option<i64>, QueryError> {
+    let mut oldest: Option<i64> = None;
+    for (_, _, body) in store.events_between(from.saturating_sub(MAX_OPEN_BACK_US), i64::MAX)? {
+        let Ok(v) = serde_json::from_slice::<serde_json::Value>(&body) else {
+            continue;
+        };
+        if v["status"] == "end" {
+            continue;
+        }
+        if let Some(s) = v["start_us"].as_i64() {
+            oldest = Some(oldest.map_or(s, |o| o.min(s)));
+        }
+    }
+    Ok(oldest)
+}
+
 /// Replays the store's records from `watermark − horizon` through `eval` (see the module
 /// documentation). The last frame stays held in `eval`, as in live operation.
 pub fn replay(
@@ -138,7 +161,18 @@ pub fn replay(
     let mark = watermark
         .unwrap_or(newest.saturating_sub(FALLBACK_TAIL_US))
         .min(newest);
-    let from = mark.saturating_sub(eval.horizon_us());
+    let horizon = eval.horizon_us();
+    let mut from = mark.saturating_sub(horizon);
+    // An event still open started maybe long before: replay from its start (less its
+    // look-back), so the rules see it start again at the same time, with the same id,
+    // instead of starting a second one.
+    if let Some(start) = open_since(store, from)? {
+        from = from.min(
+            start
+                .saturating_sub(horizon)
+                .max(from.saturating_sub(MAX_OPEN_BACK_US)),
+        );
+    }
     out.from_us = Some(from);
     out.seen.newest_us = Some(newest);
     let mut chunk: Vec<Record> = Vec::with_capacity(CHUNK);
