@@ -145,7 +145,7 @@ fn an_open_event_keeps_its_id_across_a_kill() {
         c
     };
     let mut got: Vec<serde_json::Value> = Vec::new();
-    let mut collect = |secs: u64, got: &mut Vec<serde_json::Value>| {
+    let collect = |secs: u64, got: &mut Vec<serde_json::Value>| {
         while let Ok((_, p, _)) = events.recv_timeout(Duration::from_secs(secs)) {
             got.push(serde_json::from_str(&p).unwrap());
         }

@@ -98,6 +98,8 @@ pub struct Outbox {
     unreported: u64,
     /// The newest ack that arrived while the queue was full.
     late_ack: Option<u64>,
+    /// The highest ack queued so far (an ack that covers nothing new is not sent).
+    highest: u64,
 }
 
 impl Outbox {
@@ -107,6 +109,10 @@ impl Outbox {
 
     /// Queues an ack (replacing a queued ack that nothing follows: acks are cumulative).
     pub fn ack(&mut self, n: u64) {
+        if n <= self.highest {
+            return;
+        }
+        self.highest = n;
         if self.full() {
             self.late_ack = Some(self.late_ack.map_or(n, |a| a.max(n)));
             return;
@@ -317,13 +323,12 @@ mod tests {
         o.reject(6, "bad".into());
         o.ack(9);
         o.ack(12);
+        assert_eq!(o.pop().as_deref(), Some("{\"ack\":5}\n"));
+        o.ack(5); // covers nothing new (the end of a connection repeats its last line)
+        o.ack(12);
         assert_eq!(
             drain(&mut o),
-            vec![
-                r#"{"ack":5}"#,
-                r#"{"rejected":6,"error":"bad"}"#,
-                r#"{"ack":12}"#
-            ]
+            vec![r#"{"rejected":6,"error":"bad"}"#, r#"{"ack":12}"#]
         );
         assert!(o.is_empty());
     }
