@@ -20,7 +20,9 @@ use std::time::Duration;
 
 use roadctx::store::{Store, StoreConfig};
 use rumqttc::{Client, Event, MqttOptions, Packet, QoS};
-use serve_support::{broker_with, free_port, metric, subscribe, tempdir, wait_until, Broker};
+use serve_support::{
+    broker_with, free_port, metric, store_lines, subscribe, tempdir, wait_until, Broker,
+};
 
 /// Objects per frame (one MQTT message is one frame).
 const PER_FRAME: usize = 4;
@@ -113,25 +115,6 @@ fn start(cfg: &Path, log: &Path) -> Guard {
         .spawn()
         .map(Guard)
         .unwrap()
-}
-
-/// Every record line in the store (read back by `roadctx query`), with how often it is there.
-fn store_lines(db: &Path) -> BTreeMap<String, usize> {
-    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
-        .args(["query", "--format", "json", "--db"])
-        .arg(db)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "store does not open after a kill: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let mut lines = BTreeMap::new();
-    for l in String::from_utf8(out.stdout).unwrap().lines() {
-        *lines.entry(l.to_string()).or_insert(0) += 1;
-    }
-    lines
 }
 
 /// (event id, object) of every stored event.

@@ -15,7 +15,7 @@
 
 mod serve_support;
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{Shutdown, TcpStream};
 use std::path::{Path, PathBuf};
@@ -24,7 +24,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use serve_support::{free_port, metric, tempdir, wait_until};
+use serve_support::{free_port, metric, store_lines, tempdir, wait_until};
 
 /// The daemon, killed when dropped (so a failing assertion leaves no process behind).
 struct Guard(Child);
@@ -111,25 +111,6 @@ fn record(i: usize) -> String {
         t / 1000 % 60,
         t % 1000,
     )
-}
-
-/// Every record line in the store, with how often it is there.
-fn store_lines(db: &Path) -> BTreeMap<String, usize> {
-    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
-        .args(["query", "--format", "json", "--db"])
-        .arg(db)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "store does not open: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let mut lines = BTreeMap::new();
-    for l in String::from_utf8(out.stdout).unwrap().lines() {
-        *lines.entry(l.to_string()).or_insert(0) += 1;
-    }
-    lines
 }
 
 /// Splits what arrives on a socket into lines.

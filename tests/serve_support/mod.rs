@@ -169,3 +169,24 @@ pub fn rec(sec: u32, object: &str, speed: f64, source: &str) -> String {
         sec % 60
     )
 }
+
+/// Every record line in the store (read back by `roadctx query`, which must open it), with how
+/// often it is there.
+pub fn store_lines(db: &Path) -> std::collections::BTreeMap<String, usize> {
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["query", "--format", "json", "--db"])
+        .arg(db)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "store `{}` does not open: {}",
+        db.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut lines = std::collections::BTreeMap::new();
+    for l in String::from_utf8(out.stdout).unwrap().lines() {
+        *lines.entry(l.to_string()).or_insert(0) += 1;
+    }
+    lines
+}
