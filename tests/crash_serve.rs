@@ -21,26 +21,11 @@ use std::time::Duration;
 use roadctx::store::{Store, StoreConfig};
 use rumqttc::{Client, Event, MqttOptions, Packet, QoS};
 use serve_support::{
-    broker_with, free_port, metric, store_lines, subscribe, tempdir, wait_until, Broker,
+    broker_with, free_port, metric, store_lines, subscribe, tempdir, wait_until, Broker, Rng,
 };
 
 /// Objects per frame (one MQTT message is one frame).
 const PER_FRAME: usize = 4;
-
-/// A small deterministic generator (xorshift64*), so a failing run can be repeated.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-    fn range(&mut self, lo: u64, hi: u64) -> u64 {
-        lo + self.next() % (hi - lo)
-    }
-}
 
 /// mosquitto with an unlimited queue for offline persistent sessions (the default of 1000
 /// queued messages would drop records while the daemon is down: the broker's limit, not ours).

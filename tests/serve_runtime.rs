@@ -7,31 +7,38 @@ mod serve_support;
 
 use std::io::Write;
 use std::net::TcpStream;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use serve_support::*;
 
-#[test]
-fn rules_run_online_in_the_daemon() {
-    let dir = tempdir("serve-runtime");
-    let Some(broker) = broker(&dir) else { return };
+/// Writes a rule folder with one rule `slow` (`when WHEN`) and a daemon config for unit `n`
+/// (store `DIR/db`, MQTT topics `rsu/N/…`); returns the TCP and HTTP ports and the config.
+fn slow_rule_daemon(dir: &Path, broker_port: u16, when: &str, n: u32) -> (u16, u16, PathBuf) {
     let rules = dir.join("rules");
     std::fs::create_dir_all(&rules).unwrap();
     std::fs::write(
         rules.join("slow.rules"),
-        "rule slow {\n  match o: object\n  when o.speed_mps < 1 m/s\n  emit slow { object: o.object }\n}\n",
+        format!("rule slow {{\n  match o: object\n  when {when}\n  emit slow {{ object: o.object }}\n}}\n"),
     )
     .unwrap();
     let (tcp, http) = (free_port(), free_port());
     let cfg = format!(
-        "[store]\npath = \"{}\"\nbatch_wait_ms = 20\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {}\nclient_id = \"rsu-test-3\"\nevents_topic = \"rsu/3/events\"\nstatus_topic = \"rsu/3/status\"\n[rules]\ndir = \"{}\"\n",
+        "[store]\npath = \"{}\"\nbatch_wait_ms = 20\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {broker_port}\nclient_id = \"rsu-test-{n}\"\nevents_topic = \"rsu/{n}/events\"\nstatus_topic = \"rsu/{n}/status\"\n[rules]\ndir = \"{}\"\n",
         dir.join("db").display(),
-        broker.port,
         rules.display()
     );
     let cfg_path = dir.join("roadctx.toml");
     std::fs::write(&cfg_path, cfg).unwrap();
+    (tcp, http, cfg_path)
+}
+
+#[test]
+fn rules_run_online_in_the_daemon() {
+    let dir = tempdir("serve-runtime");
+    let Some(broker) = broker(&dir) else { return };
+    let (tcp, http, cfg_path) = slow_rule_daemon(&dir, broker.port, "o.speed_mps < 1 m/s", 3);
     let (_c, events) = subscribe(broker.port, "t-rt", "rsu/3/events/#");
     let mut child = Command::new(env!("CARGO_BIN_EXE_roadctx"))
         .args(["serve", "--config"])
@@ -61,12 +68,7 @@ fn rules_run_online_in_the_daemon() {
             v["ts"].as_str().unwrap().to_string(),
         ));
     }
-    Command::new("kill")
-        .arg("-TERM")
-        .arg(child.id().to_string())
-        .status()
-        .unwrap();
-    assert!(child.wait().unwrap().success());
+    stop(&mut child);
     let starts: Vec<_> = got.iter().filter(|g| g.0 == "start").collect();
     let ends: Vec<_> = got.iter().filter(|g| g.0 == "end").collect();
     assert_eq!(starts.len(), 1, "{got:?}");
@@ -107,23 +109,9 @@ fn send_acked(port: u16, body: &str) {
 fn an_open_event_keeps_its_id_across_a_kill() {
     let dir = tempdir("serve-open-kill");
     let Some(broker) = broker(&dir) else { return };
-    let rules = dir.join("rules");
-    std::fs::create_dir_all(&rules).unwrap();
-    std::fs::write(
-        rules.join("slow.rules"),
-        "rule slow {\n  match o: object\n  when for 1 s { o.speed_mps < 1 m/s }\n  emit slow { object: o.object }\n}\n",
-    )
-    .unwrap();
-    let (tcp, http) = (free_port(), free_port());
     let db = dir.join("db");
-    let cfg = format!(
-        "[store]\npath = \"{}\"\nbatch_wait_ms = 20\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {}\nclient_id = \"rsu-test-4\"\nevents_topic = \"rsu/4/events\"\nstatus_topic = \"rsu/4/status\"\n[rules]\ndir = \"{}\"\n",
-        db.display(),
-        broker.port,
-        rules.display()
-    );
-    let cfg_path = dir.join("roadctx.toml");
-    std::fs::write(&cfg_path, cfg).unwrap();
+    let (tcp, http, cfg_path) =
+        slow_rule_daemon(&dir, broker.port, "for 1 s { o.speed_mps < 1 m/s }", 4);
     let log = dir.join("serve.log");
     let (_c, events) = subscribe(broker.port, "t-open", "rsu/4/events/#");
     let start = || {
@@ -171,12 +159,7 @@ fn an_open_event_keeps_its_id_across_a_kill() {
         .collect();
     send_acked(tcp, &body);
     collect(2, &mut got);
-    Command::new("kill")
-        .arg("-TERM")
-        .arg(child.id().to_string())
-        .status()
-        .unwrap();
-    assert!(child.wait().unwrap().success());
+    stop(&mut child);
     let log_text = std::fs::read_to_string(&log).unwrap_or_default();
     let ids: std::collections::BTreeSet<&str> =
         got.iter().map(|v| v["id"].as_str().unwrap()).collect();

@@ -92,19 +92,24 @@ impl<'a> Cur<'a> {
         Some((acc, n))
     }
 
-    /// A JSON number as serde_json (without `float_roundtrip`) converts it to `f64`: the
-    /// significand as `f64`, multiplied or divided by the power of ten. Exponents, more than
-    /// 18 digits and `-0` integers are left to serde_json.
+    /// The start of a JSON number: an optional minus sign (consumed) and the first digit
+    /// (not consumed); `None` when no digit follows.
     #[inline]
-    fn num(&mut self) -> Option<f64> {
+    fn sign_and_first_digit(&mut self) -> Option<(bool, u8)> {
         let neg = self.peek()? == b'-';
         if neg {
             self.i += 1;
         }
         let first = self.peek()?;
-        if !first.is_ascii_digit() {
-            return None;
-        }
+        first.is_ascii_digit().then_some((neg, first))
+    }
+
+    /// A JSON number as serde_json (without `float_roundtrip`) converts it to `f64`: the
+    /// significand as `f64`, multiplied or divided by the power of ten. Exponents, more than
+    /// 18 digits and `-0` integers are left to serde_json.
+    #[inline]
+    fn num(&mut self) -> Option<f64> {
+        let (neg, first) = self.sign_and_first_digit()?;
         let (int, n_int) = self.digits(0, 18)?;
         if first == b'0' && n_int > 1 {
             return None;
@@ -132,14 +137,7 @@ impl<'a> Cur<'a> {
     /// An integer (`frame`), as serde_json reads it into an `i64`.
     #[inline]
     fn int(&mut self) -> Option<i64> {
-        let neg = self.peek()? == b'-';
-        if neg {
-            self.i += 1;
-        }
-        let first = self.peek()?;
-        if !first.is_ascii_digit() {
-            return None;
-        }
+        let (neg, first) = self.sign_and_first_digit()?;
         let (v, n) = self.digits(0, 18)?;
         // serde_json reads `-0` as a float, which an `i64` refuses
         if (first == b'0' && n > 1)

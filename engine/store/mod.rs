@@ -170,6 +170,18 @@ impl NewRecord {
             line: line.to_string(),
         })
     }
+
+    /// The record as a block entry, borrowing its strings.
+    fn entry(&self) -> EntryRef<'_> {
+        EntryRef {
+            ts_us: self.key.ts_us,
+            lat: self.key.lat,
+            lon: self.key.lon,
+            object: &self.key.object,
+            class: &self.key.class,
+            line: &self.line,
+        }
+    }
 }
 
 /// A record read back from the store.
@@ -639,14 +651,7 @@ impl Store {
             let mut kept: Vec<(EntryRef<'_>, u64)> = Vec::with_capacity(recs.len());
             let mut seen_here: FpMap<Vec<usize>> = FpMap::default();
             for r in recs {
-                let e = EntryRef {
-                    ts_us: r.key.ts_us,
-                    lat: r.key.lat,
-                    lon: r.key.lon,
-                    object: &r.key.object,
-                    class: &r.key.class,
-                    line: &r.line,
-                };
+                let e = r.entry();
                 let fp = fingerprint(&e);
                 let dup_here = seen_here
                     .get(&fp)
@@ -1504,17 +1509,7 @@ mod tests {
         for (i, (bucket, rs)) in by_bucket.into_iter().enumerate() {
             let mut old = enc_i64(bucket).to_vec();
             old.extend_from_slice(&(seq0 + i as u64).to_be_bytes());
-            let mut entries: Vec<EntryRef<'_>> = rs
-                .iter()
-                .map(|r| EntryRef {
-                    ts_us: r.key.ts_us,
-                    lat: r.key.lat,
-                    lon: r.key.lon,
-                    object: &r.key.object,
-                    class: &r.key.class,
-                    line: &r.line,
-                })
-                .collect();
+            let mut entries: Vec<EntryRef<'_>> = rs.iter().map(|r| r.entry()).collect();
             entries.sort_by(|a, b| (a.ts_us, a.object, a.line).cmp(&(b.ts_us, b.object, b.line)));
             let value = block::encode(&entries);
             bytes += value.len() as u64;

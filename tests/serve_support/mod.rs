@@ -190,3 +190,31 @@ pub fn store_lines(db: &Path) -> std::collections::BTreeMap<String, usize> {
     }
     lines
 }
+
+/// A small deterministic generator (xorshift64*), so a failing run can be repeated.
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+    pub fn range(&mut self, lo: u64, hi: u64) -> u64 {
+        lo + self.next() % (hi - lo)
+    }
+}
+
+/// Stops a daemon with SIGTERM and checks that it exits cleanly (its store flushed).
+pub fn stop(child: &mut Child) {
+    Command::new("kill")
+        .arg("-TERM")
+        .arg(child.id().to_string())
+        .status()
+        .unwrap();
+    assert!(
+        child.wait().unwrap().success(),
+        "the daemon did not exit cleanly on SIGTERM"
+    );
+}
