@@ -91,8 +91,11 @@ fn model_answer(model: &Model, q: &Query) -> Vec<String> {
 
 fn run_seed(seed: u64) {
     let dir = tempdir(seed);
+    // odd seeds use small segment files, so rotation and the deletion of emptied files
+    // run between the model's restarts and retention passes
     let cfg = StoreConfig {
         bucket_us: 1_000_000,
+        segment_bytes: if seed % 2 == 1 { 2048 } else { 64 << 20 },
         ..StoreConfig::default()
     };
     let mut store = Store::open(&dir, &cfg).unwrap();

@@ -72,6 +72,10 @@ pub enum ServeError {
     /// The final flush failed.
     #[error(transparent)]
     Write(#[from] crate::store::WriteError),
+    /// The daemon stopped while its last store write had failed (disk full, I/O error):
+    /// what it did accept is durable, what it did not was never acknowledged.
+    #[error("stopped with the store degraded: {0}")]
+    Degraded(String),
 }
 
 /// What travels from the feeds to the worker.
@@ -384,6 +388,9 @@ pub fn run(
         let _ = t.join();
     }
     store.flush()?;
+    if let Some(e) = shared.last_store_error.lock().ok().and_then(|g| g.clone()) {
+        return Err(ServeError::Degraded(e));
+    }
     let summary = ServeSummary {
         accepted: metrics.accepted.load(Ordering::Relaxed),
         rejected: metrics.rejected.load(Ordering::Relaxed),

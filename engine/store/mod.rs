@@ -36,6 +36,7 @@
 pub mod block;
 #[doc(hidden)]
 pub mod naive;
+pub mod segment;
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 use std::hash::BuildHasherDefault;
@@ -48,11 +49,13 @@ use block::{
     with_id, Block, BlockId, EntryRef, RawEntry, BLOCK_KEY_BYTES,
 };
 
+use segment::{Locator, Position, Segments};
+
 use crate::record::KeyFields;
 
 /// Schema version written by this build; a store with a higher version is refused, one
 /// with version 1 (blocks keyed by time alone) is migrated when it is opened.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 /// Buckets per key group: block keys sort by group, then cell, then bucket.
 pub const GROUP_BUCKETS: i64 = 16;
 /// Default time bucket of a block, in microseconds.
@@ -67,6 +70,10 @@ const K_RECORDS: &[u8] = b"\0records";
 const K_BYTES: &[u8] = b"\0bytes";
 const K_SCHEMA: &[u8] = b"schema_version";
 const K_BUCKET: &[u8] = b"bucket_us";
+/// Where segment writes continue ([`Position`]), written in every batch that adds blocks.
+const K_POSITION: &[u8] = b"\0segpos";
+/// `\0live · segment id`: bytes of live blocks in that segment file.
+const K_LIVE: &[u8] = b"\0live";
 
 /// How a store is opened.
 #[derive(Debug, Clone)]
@@ -75,6 +82,9 @@ pub struct StoreConfig {
     pub cache_bytes: u64,
     /// Time bucket of a block for a new store, in microseconds (an existing store keeps its own).
     pub bucket_us: i64,
+    /// Size at which a new segment file of record blocks is started; retention deletes a
+    /// segment file once none of its blocks is left.
+    pub segment_bytes: u64,
 }
 
 impl Default for StoreConfig {
@@ -82,6 +92,7 @@ impl Default for StoreConfig {
         StoreConfig {
             cache_bytes: 32 << 20,
             bucket_us: DEFAULT_BUCKET_US,
+            segment_bytes: segment::DEFAULT_SEGMENT_BYTES,
         }
     }
 }
@@ -198,7 +209,7 @@ pub struct StoredRecord {
     pub lat: f64,
     /// WGS84 longitude in degrees.
     pub lon: f64,
-    block: sled::IVec,
+    block: Arc<[u8]>,
     object: Span,
     class: Span,
     line: Span,
@@ -209,7 +220,7 @@ pub struct StoredRecord {
 struct Span(u32, u32);
 
 impl StoredRecord {
-    fn new(block: &sled::IVec, e: &RawEntry<'_>) -> StoredRecord {
+    fn new(block: &Arc<[u8]>, e: &RawEntry<'_>) -> StoredRecord {
         let base = block.as_ptr() as usize;
         let span = |s: &[u8]| {
             Span(
@@ -359,6 +370,8 @@ pub struct Store {
     db: sled::Db,
     data: sled::Tree,
     events: sled::Tree,
+    /// The record blocks; `data` holds their locators.
+    segments: Arc<Segments>,
     path: PathBuf,
     bucket_us: i64,
     /// `GROUP_BUCKETS` buckets: the time span of one key group.
@@ -425,6 +438,20 @@ fn w(e: sled::Error) -> WriteError {
     WriteError::Db(sled_reason(&e))
 }
 
+/// The text of an I/O error as the OS words it, lower-cased like [`sled_reason`]'s.
+fn io_reason(e: &std::io::Error) -> String {
+    let s = e.to_string();
+    let mut c = s.chars();
+    match c.next() {
+        Some(f) => f.to_lowercase().chain(c).collect(),
+        None => s,
+    }
+}
+
+fn seg_w(e: std::io::Error) -> WriteError {
+    WriteError::Db(io_reason(&e))
+}
+
 fn q(e: sled::Error) -> QueryError {
     QueryError::Db(sled_reason(&e))
 }
@@ -476,7 +503,7 @@ impl Store {
         let meta = db.open_tree("meta").map_err(|e| db_err(path, e))?;
         let data = db.open_tree("data").map_err(|e| db_err(path, e))?;
         let events = db.open_tree("events").map_err(|e| db_err(path, e))?;
-        let mut migrate = false;
+        let mut found_schema = SCHEMA_VERSION;
         let bucket_us = match meta.get(K_SCHEMA).map_err(|e| db_err(path, e))? {
             Some(v) => {
                 let found = read_u32(&v).ok_or_else(|| OpenError::NotAStore(path.to_path_buf()))?;
@@ -486,7 +513,7 @@ impl Store {
                         found,
                     });
                 }
-                migrate = found < SCHEMA_VERSION;
+                found_schema = found;
                 let b = meta.get(K_BUCKET).map_err(|e| db_err(path, e))?;
                 b.as_deref()
                     .and_then(read_i64)
@@ -509,26 +536,169 @@ impl Store {
                 bucket
             }
         };
+        let recorded = data
+            .get(K_POSITION)
+            .map_err(|e| db_err(path, e))?
+            .as_deref()
+            .and_then(Position::decode);
+        let io_err = |e: std::io::Error| OpenError::Db {
+            path: path.to_path_buf(),
+            reason: format!("segment files: {}", io_reason(&e)),
+        };
+        let (segments, recovery) =
+            Segments::open(&path.join("segments"), recorded, config.segment_bytes)
+                .map_err(io_err)?;
         let store = Store {
             db,
             data,
             events,
+            segments: Arc::new(segments),
             path: path.to_path_buf(),
             bucket_us,
             group_us: bucket_us.saturating_mul(GROUP_BUCKETS),
             recent: Arc::default(),
             leaked: Arc::default(),
         };
-        if migrate {
-            store.migrate_v1().map_err(|e| OpenError::Db {
-                path: path.to_path_buf(),
-                reason: format!("migrating the store from schema version 1 failed: {e}"),
-            })?;
+        let failed_open = |what: &str, e: WriteError| OpenError::Db {
+            path: path.to_path_buf(),
+            reason: format!("{what}: {e}"),
+        };
+        if let (Some(short), Some(rec)) = (recovery.short_at, recorded) {
+            store
+                .drop_lost_blocks(rec.segment, short)
+                .map_err(|e| failed_open("dropping blocks lost in a power cut", e))?;
+        }
+        store
+            .remove_dead_segments()
+            .map_err(|e| failed_open("removing emptied segment files", e))?;
+        if found_schema < SCHEMA_VERSION {
+            if found_schema < 2 {
+                store
+                    .migrate_v1()
+                    .map_err(|e| failed_open("migrating the store from schema version 1", e))?;
+            }
+            store
+                .migrate_inline()
+                .map_err(|e| failed_open("moving record blocks into segment files", e))?;
             meta.insert(K_SCHEMA, &SCHEMA_VERSION.to_be_bytes())
                 .map_err(|e| db_err(path, e))?;
             store.db.flush().map_err(|e| db_err(path, e))?;
         }
         Ok(store)
+    }
+
+    /// Removes the locators of blocks that a power cut took from the end of segment
+    /// `segment` (its file is `len` bytes long): they were written but never synced, so never
+    /// acknowledged. Their index entries stay and are skipped when read.
+    fn drop_lost_blocks(&self, segment: u32, len: u64) -> Result<(), WriteError> {
+        let mut batch = sled::Batch::default();
+        let (mut records, mut bytes) = (0u64, 0u64);
+        for item in self.data.scan_prefix(b"r") {
+            let (k, v) = item.map_err(|e| self.failed(e))?;
+            if let Some(l) = Locator::decode(&v).filter(|l| l.segment == segment && l.end() > len) {
+                batch.remove(k);
+                records += u64::from(l.records);
+                bytes += u64::from(l.len);
+            }
+        }
+        for (key, lost) in [(K_RECORDS, records), (K_BYTES, bytes)] {
+            let held = self.counter(key).map_err(|e| self.failed(e))?;
+            batch.insert(key, &held.saturating_sub(lost).to_be_bytes());
+        }
+        let live = self.live_bytes(segment).map_err(|e| self.failed(e))?;
+        batch.insert(
+            &Self::live_key(segment)[..],
+            &live.saturating_sub(bytes).to_be_bytes(),
+        );
+        batch.insert(K_POSITION, &Position { segment, end: len }.encode()[..]);
+        self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        self.flush()
+    }
+
+    /// Deletes segment files before the current one that hold no live block (their last
+    /// blocks were removed by retention, and the process stopped before deleting them).
+    fn remove_dead_segments(&self) -> Result<(), WriteError> {
+        let current = self.segments.position().map_err(seg_w)?.segment;
+        for id in self.segments.ids().map_err(seg_w)? {
+            if id < current && self.live_bytes(id).map_err(|e| self.failed(e))? == 0 {
+                self.segments.remove(id).map_err(seg_w)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn live_key(segment: u32) -> [u8; 9] {
+        let mut k = [0u8; 9];
+        k[..5].copy_from_slice(K_LIVE);
+        k[5..].copy_from_slice(&segment.to_be_bytes());
+        k
+    }
+
+    fn live_bytes(&self, segment: u32) -> Result<u64, sled::Error> {
+        self.counter(&Self::live_key(segment))
+    }
+
+    /// Moves blocks stored inline in sled (schema 2 and before) into segment files, 256
+    /// blocks per atomic batch: a move cut short resumes at the next open, and every block is
+    /// readable all along (the read path takes either form).
+    fn migrate_inline(&self) -> Result<(), WriteError> {
+        let mut inline = Vec::new();
+        for item in self.data.scan_prefix(b"r") {
+            let (k, v) = item.map_err(|e| self.failed(e))?;
+            if Locator::decode(&v).is_none() {
+                inline.push(k);
+            }
+        }
+        for chunk in inline.chunks(256) {
+            let mut keys = Vec::with_capacity(chunk.len());
+            let mut blocks = Vec::with_capacity(chunk.len());
+            for k in chunk {
+                if let Some(v) = self.data.get(k).map_err(|e| self.failed(e))? {
+                    keys.push(k.clone());
+                    blocks.push(v.to_vec());
+                }
+            }
+            let mut batch = sled::Batch::default();
+            self.put_blocks(&mut batch, keys.iter().map(|k| &k[..]), &blocks)?;
+            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Writes `blocks` to the segment files and adds their locators under `keys`, the
+    /// segment's live bytes and the new write position to `batch`.
+    fn put_blocks<'k>(
+        &self,
+        batch: &mut sled::Batch,
+        keys: impl Iterator<Item = &'k [u8]>,
+        blocks: &[Vec<u8>],
+    ) -> Result<(), WriteError> {
+        if blocks.is_empty() {
+            return Ok(());
+        }
+        let (mut locs, pos) = self.segments.write(blocks).map_err(seg_w)?;
+        let mut live: BTreeMap<u32, u64> = BTreeMap::new();
+        for ((k, l), b) in keys.zip(&mut locs).zip(blocks) {
+            l.records = Block::new(b).map(|b| b.len() as u32).unwrap_or(0);
+            batch.insert(k, &l.encode()[..]);
+            *live.entry(l.segment).or_default() += u64::from(l.len);
+        }
+        for (seg, add) in live {
+            let held = self.live_bytes(seg).map_err(|e| self.failed(e))?;
+            batch.insert(&Self::live_key(seg)[..], &(held + add).to_be_bytes());
+        }
+        batch.insert(K_POSITION, &pos.encode()[..]);
+        Ok(())
+    }
+
+    /// The bytes of a block from its sled value: a locator (read from its segment file,
+    /// checksum verified) or, in a store not yet migrated, the block itself.
+    fn load(&self, v: &[u8]) -> Result<Arc<[u8]>, String> {
+        match Locator::decode(v) {
+            Some(l) => self.segments.read(&l),
+            None => Ok(Arc::from(v)),
+        }
     }
 
     /// Rewrites a schema-1 store (block keys `r · bucket · seq`, index suffixes
@@ -626,7 +796,7 @@ impl Store {
     /// when this returns `Ok`, every record of the batch is durable.
     pub fn put_batch(&self, records: &[NewRecord]) -> Result<BatchStats, WriteError> {
         let stats = self.write_batch(records)?;
-        self.db.flush().map_err(|e| self.failed(e))?;
+        self.flush()?;
         Ok(stats)
     }
 
@@ -645,6 +815,8 @@ impl Store {
         let mut stats = BatchStats::default();
         let mut bytes = 0u64;
         let mut fresh_prints: Vec<(i64, u64, BlockId, u32)> = Vec::new();
+        let mut block_keys: Vec<[u8; BLOCK_KEY_BYTES]> = Vec::new();
+        let mut block_values: Vec<Vec<u8>> = Vec::new();
         for (bucket, recs) in by_bucket {
             recent.load(self, bucket)?;
             // each kept entry with its fingerprint, computed once
@@ -716,7 +888,8 @@ impl Store {
                 let value = block::encode(&entries);
                 bytes += value.len() as u64;
                 stats.inserted += entries.len() as u64;
-                batch.insert(&self.block_key(id)[..], value);
+                block_keys.push(self.block_key(id));
+                block_values.push(value);
                 for (o, p) in objects {
                     batch.insert(
                         with_id(named_prefix(b'o', o), id),
@@ -735,6 +908,7 @@ impl Store {
             }
         }
         if stats.inserted > 0 {
+            self.put_blocks(&mut batch, block_keys.iter().map(|k| &k[..]), &block_values)?;
             let recs = self.counter(K_RECORDS).map_err(|e| self.failed(e))? + stats.inserted;
             let b = self.counter(K_BYTES).map_err(|e| self.failed(e))? + bytes;
             batch.insert(K_RECORDS, &recs.to_be_bytes());
@@ -762,7 +936,11 @@ impl Store {
             records: self.counter(K_RECORDS).map_err(q)?,
             record_bytes: self.counter(K_BYTES).map_err(q)?,
             events: self.events.scan_prefix(b"i").count() as u64,
-            disk_bytes: self.db.size_on_disk().map_err(q)?,
+            disk_bytes: self.db.size_on_disk().map_err(q)?
+                + self
+                    .segments
+                    .disk_bytes()
+                    .map_err(|e| QueryError::Db(io_reason(&e)))?,
         })
     }
 
@@ -877,14 +1055,20 @@ impl Store {
         Ok(out)
     }
 
-    /// Ids and bytes of the blocks of one key group.
-    fn blocks_of_group(&self, group: i64) -> Result<Vec<(BlockId, sled::IVec)>, WriteError> {
+    /// Ids, locators (`None` for a block still inline in sled) and bytes of the blocks of
+    /// one key group.
+    #[allow(clippy::type_complexity)]
+    fn blocks_of_group(
+        &self,
+        group: i64,
+    ) -> Result<Vec<(BlockId, Option<Locator>, Arc<[u8]>)>, WriteError> {
         let mut out = Vec::new();
         for item in self.data.scan_prefix(group_prefix(group)) {
             let (k, v) = item.map_err(|e| self.failed(e))?;
             let (_, id) =
                 parse_block_key(&k).ok_or_else(|| WriteError::Corrupt("block key".into()))?;
-            out.push((id, v));
+            let bytes = self.load(&v).map_err(WriteError::Corrupt)?;
+            out.push((id, Locator::decode(&v), bytes));
         }
         Ok(out)
     }
@@ -946,10 +1130,11 @@ impl Store {
         let (group, _) =
             parse_block_key(&first).ok_or_else(|| WriteError::Corrupt("block key".into()))?;
         let mut blocks = self.blocks_of_group(group)?;
-        blocks.sort_by_key(|(id, _)| (id.bucket, id.seq));
+        blocks.sort_by_key(|(id, _, _)| (id.bucket, id.seq));
         let mut batch = sled::Batch::default();
         let mut bytes = 0u64;
-        for (id, v) in blocks {
+        let mut freed: BTreeMap<u32, u64> = BTreeMap::new();
+        for (id, loc, v) in blocks {
             if !keep_going(id, v.len()) {
                 break;
             }
@@ -969,6 +1154,9 @@ impl Store {
                 batch.remove(with_id(cell_prefix(c), id));
             }
             batch.remove(&self.block_key(id)[..]);
+            if let Some(l) = loc {
+                *freed.entry(l.segment).or_default() += u64::from(l.len);
+            }
             recent.forget(id.bucket);
             stats.blocks += 1;
             stats.records += blk.len() as u64;
@@ -985,8 +1173,25 @@ impl Store {
                 .saturating_sub(bytes);
             batch.insert(K_RECORDS, &recs.to_be_bytes());
             batch.insert(K_BYTES, &b.to_be_bytes());
+            let mut emptied = Vec::new();
+            for (seg, n) in freed {
+                let left = self
+                    .live_bytes(seg)
+                    .map_err(|e| self.failed(e))?
+                    .saturating_sub(n);
+                if left == 0 {
+                    batch.remove(&Self::live_key(seg)[..]);
+                    emptied.push(seg);
+                } else {
+                    batch.insert(&Self::live_key(seg)[..], &left.to_be_bytes());
+                }
+            }
             self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
-            self.db.flush().map_err(|e| self.failed(e))?;
+            self.flush()?;
+            // only once no durable locator can name them
+            for seg in emptied {
+                self.segments.remove(seg).map_err(seg_w)?;
+            }
         }
         Ok(stats)
     }
@@ -1000,7 +1205,7 @@ impl Store {
         let (group, _) = parse_block_key(&last).ok_or_else(|| corrupt("block key"))?;
         // the newest group's blocks are ordered by cell: find its newest bucket's blocks
         let mut newest_bucket = i64::MIN;
-        let mut blocks = Vec::new();
+        let mut blocks: Vec<sled::IVec> = Vec::new();
         for item in self.data.scan_prefix(group_prefix(group)) {
             let (k, v) = item.map_err(q)?;
             let (_, id) = parse_block_key(&k).ok_or_else(|| corrupt("block key"))?;
@@ -1014,6 +1219,7 @@ impl Store {
         }
         let mut newest = None;
         for v in blocks {
+            let v = self.load(&v).map_err(QueryError::Corrupt)?;
             let blk = Block::new(&v).map_err(QueryError::Corrupt)?;
             for e in blk.entries() {
                 let t = e.map_err(QueryError::Corrupt)?.ts_us;
@@ -1083,8 +1289,10 @@ impl Store {
         Ok(out)
     }
 
-    /// Flushes everything written so far (used on shutdown).
+    /// Makes everything written so far durable: the segment files first, then sled, so a
+    /// durable locator never names bytes that are not.
     pub fn flush(&self) -> Result<(), WriteError> {
+        self.segments.sync().map_err(seg_w)?;
         self.db.flush().map(|_| ()).map_err(|e| self.failed(e))
     }
 }
@@ -1137,7 +1345,7 @@ impl Recent {
             .map(|b| (b, FpMap::default()))
             .collect();
         fresh.entry(bucket).or_default();
-        for (id, v) in store.blocks_of_group(group)? {
+        for (id, _, v) in store.blocks_of_group(group)? {
             let Some(prints) = fresh.get_mut(&id.bucket) else {
                 continue;
             };
@@ -1181,6 +1389,7 @@ impl Recent {
             else {
                 continue;
             };
+            let v = store.load(&v).map_err(WriteError::Corrupt)?;
             let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
             if same(&blk.get(*pos as usize).map_err(WriteError::Corrupt)?, e) {
                 return Ok(true);
@@ -1225,6 +1434,9 @@ fn fingerprint(e: &EntryRef<'_>) -> u64 {
     h ^ (h >> 31)
 }
 
+/// A block's bytes and, when an index picked it, the positions to read.
+type PickedBlock = (Arc<[u8]>, Option<Vec<u32>>);
+
 enum Source {
     /// Blocks picked by an index, in (bucket, seq) order, with the positions to read.
     Keys(VecDeque<(BlockId, Option<Vec<u32>>)>),
@@ -1243,7 +1455,8 @@ pub struct QueryIter {
     source: Source,
     /// A block read from the scan that belongs to the next key group.
     pending: Option<(i64, BlockId, sled::IVec)>,
-    /// The blocks of the current key group not yet returned, by bucket (scan only).
+    /// The blocks (their sled values) of the current key group not yet returned, by
+    /// bucket (scan only).
     group: BTreeMap<i64, Vec<sled::IVec>>,
     out: VecDeque<StoredRecord>,
     emitted: usize,
@@ -1281,7 +1494,7 @@ impl QueryIter {
     /// Loads the next bucket's matching records into `out`.
     fn fill(&mut self) -> Result<(), QueryError> {
         while self.out.is_empty() && !self.done {
-            let mut blocks: Vec<(sled::IVec, Option<Vec<u32>>)> = Vec::new();
+            let mut blocks: Vec<PickedBlock> = Vec::new();
             let mut bucket = None;
             match &mut self.source {
                 Source::Keys(keys) => {
@@ -1294,6 +1507,7 @@ impl QueryIter {
                             if let Some(v) =
                                 self.store.data.get(self.store.block_key(id)).map_err(q)?
                             {
+                                let v = self.store.load(&v).map_err(QueryError::Corrupt)?;
                                 blocks.push((v, pos));
                             }
                         }
@@ -1328,7 +1542,10 @@ impl QueryIter {
                     }
                     if let Some((b, vs)) = self.group.pop_first() {
                         bucket = Some(b);
-                        blocks.extend(vs.into_iter().map(|v| (v, None)));
+                        for v in vs {
+                            let v = self.store.load(&v).map_err(QueryError::Corrupt)?;
+                            blocks.push((v, None));
+                        }
                     }
                 }
             }
@@ -1615,11 +1832,160 @@ mod tests {
             .scan_prefix(b"r")
             .keys()
             .all(|k| k.unwrap().len() == BLOCK_KEY_BYTES));
+        // and every block moved out of sled into a segment file
+        assert!(store
+            .data
+            .scan_prefix(b"r")
+            .values()
+            .all(|v| Locator::decode(&v.unwrap()).is_some()));
         assert_eq!(
             store.put_batch(&recs).unwrap().duplicates,
             recs.len() as u64
         );
         drop((meta, store));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    fn all_lines(store: &Store) -> Vec<String> {
+        store
+            .query(&Query::default())
+            .unwrap()
+            .map(|r| r.unwrap().line().to_string())
+            .collect()
+    }
+
+    fn segment_files(dir: &Path) -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("segments"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "seg"))
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn a_crash_between_segment_write_and_sled_batch_leaves_no_trace() {
+        let dir = std::env::temp_dir().join(format!("roadctx-segcrash-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let recs: Vec<NewRecord> = (0..30).map(|t| rec(t, "a", 47.0)).collect();
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        store.put_batch(&recs[..20]).unwrap();
+        drop(store);
+        // bytes a killed writer left past the recorded end, and a segment it had started
+        let seg = segment_files(&dir).pop().unwrap();
+        let len = std::fs::metadata(&seg).unwrap().len();
+        let mut f = std::fs::OpenOptions::new().append(true).open(&seg).unwrap();
+        std::io::Write::write_all(&mut f, &[0xAB; 777]).unwrap();
+        std::fs::write(dir.join("segments/00000099.seg"), b"RCTXSEG1...").unwrap();
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        assert_eq!(std::fs::metadata(&seg).unwrap().len(), len);
+        assert_eq!(segment_files(&dir), vec![seg]);
+        assert_eq!(all_lines(&store).len(), 20);
+        assert_eq!(store.put_batch(&recs).unwrap().inserted, 10);
+        let want: Vec<String> = recs.iter().map(|r| r.line.clone()).collect();
+        assert_eq!(all_lines(&store), want);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn blocks_a_power_cut_took_are_dropped_and_the_rest_answers() {
+        let dir = std::env::temp_dir().join(format!("roadctx-segcut-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let early: Vec<NewRecord> = (0..10).map(|t| rec(t, "a", 47.0)).collect();
+        let late: Vec<NewRecord> = (10..20).map(|t| rec(t, "a", 47.0)).collect();
+        store.put_batch(&early).unwrap();
+        let seg = segment_files(&dir).pop().unwrap();
+        let cut = std::fs::metadata(&seg).unwrap().len();
+        store.put_batch(&late).unwrap();
+        drop(store);
+        // the page cache never reached the disk for the second batch
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(&seg)
+            .unwrap()
+            .set_len(cut + 5)
+            .unwrap();
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let want: Vec<String> = early.iter().map(|r| r.line.clone()).collect();
+        assert_eq!(all_lines(&store), want);
+        assert_eq!(store.stats().unwrap().records, 10);
+        let obj: Vec<String> = store
+            .query(&Query {
+                object: Some("a".into()),
+                ..Query::default()
+            })
+            .unwrap()
+            .map(|r| r.unwrap().line().to_string())
+            .collect();
+        assert_eq!(obj, want);
+        // the lost records can be sent again
+        assert_eq!(store.put_batch(&late).unwrap().inserted, 10);
+        assert_eq!(all_lines(&store).len(), 20);
+        assert_eq!(store.stats().unwrap().records, 20);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_torn_block_reads_as_corruption_not_as_records() {
+        let dir = std::env::temp_dir().join(format!("roadctx-segtorn-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        store
+            .put_batch(&(0..5).map(|t| rec(t, "a", 47.0)).collect::<Vec<_>>())
+            .unwrap();
+        let seg = segment_files(&dir).pop().unwrap();
+        let f = std::fs::OpenOptions::new().write(true).open(&seg).unwrap();
+        std::os::unix::fs::FileExt::write_all_at(&f, b"XX", 40).unwrap();
+        let err = store
+            .query(&Query::default())
+            .unwrap()
+            .find_map(|r| r.err())
+            .unwrap();
+        assert!(
+            matches!(&err, QueryError::Corrupt(m) if m.contains("checksum")),
+            "{err}"
+        );
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn retention_deletes_segment_files_it_emptied() {
+        let dir = std::env::temp_dir().join(format!("roadctx-segret-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let cfg = StoreConfig {
+            segment_bytes: 600,
+            ..StoreConfig::default()
+        };
+        let store = Store::open(&dir, &cfg).unwrap();
+        for t in 0..60 {
+            store.put_batch(&[rec(t, "a", 47.0)]).unwrap();
+        }
+        let before = segment_files(&dir).len();
+        assert!(before > 10, "{before}");
+        let now = 1_768_464_000_000_000 + 60_000_000;
+        let removed = store
+            .retain(
+                &Retention {
+                    max_age_us: Some(10_000_000),
+                    max_bytes: None,
+                },
+                now,
+            )
+            .unwrap();
+        assert_eq!(removed.records, 50);
+        let after = segment_files(&dir).len();
+        assert!(after * 4 < before, "{before} -> {after}");
+        assert_eq!(all_lines(&store).len(), 10);
+        drop(store);
+        let store = Store::open(&dir, &cfg).unwrap();
+        assert_eq!(all_lines(&store).len(), 10);
+        assert_eq!(segment_files(&dir).len(), after);
+        drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

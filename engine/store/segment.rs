@@ -1,0 +1,485 @@
+//! Append-only segment files that hold the store's record blocks (no sled here).
+//!
+//! sled 0.34 reads a whole leaf of about 16 keys to return one value, so with blocks of
+//! about 8 KiB as sled values a query that wants one block paid for 16 (see
+//! `docs/notes/store.md`). The blocks therefore live in plain files under `segments/` and
+//! sled keeps, under each block key, a 25-byte [`Locator`]: segment, offset, length, the
+//! block's CRC-32 and its record count. A block read is one positioned read of the block itself.
+//!
+//! A segment is `RCTXSEG1` followed by blocks back to back; a new one is started when the
+//! current one would pass the configured size. Writes are positioned (`pwrite` at the end
+//! the store knows), never appends, so a failed write (disk full) leaves nothing the next
+//! write does not overwrite.
+//!
+//! Crash rules (the store writes the current segment's id and end into the same sled batch
+//! as the locators, and syncs the segment files before every sled flush):
+//! * after a SIGKILL the files can hold bytes past the end sled knows (a write whose sled
+//!   batch never landed): they are cut off at the next open;
+//! * files with a higher id than the current one were started by such a write: removed;
+//! * a file shorter than its recorded end (a power cut lost page-cache writes that were not
+//!   yet synced, i.e. not yet acknowledged) is reported to the store, which drops the
+//!   locators that point past it;
+//! * every block read checks its CRC, so bytes torn by a power cut read as a clear
+//!   corruption error, never as wrong records.
+
+use std::collections::HashMap;
+use std::fs::{File, OpenOptions};
+use std::io;
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+/// First byte of a sled value that is a [`Locator`] (an inline block starts with its
+/// format version, 1).
+pub const LOCATOR_TAG: u8 = 0xB5;
+/// Bytes of an encoded [`Locator`].
+pub const LOCATOR_BYTES: usize = 1 + 4 + 8 + 4 + 4 + 4;
+/// The head of every segment file.
+const MAGIC: &[u8; 8] = b"RCTXSEG1";
+/// Default size at which a new segment file is started.
+pub const DEFAULT_SEGMENT_BYTES: u64 = 64 << 20;
+
+/// Where one block lies in the segment files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Locator {
+    /// Segment id.
+    pub segment: u32,
+    /// Byte offset of the block in its segment.
+    pub offset: u64,
+    /// Length of the block in bytes.
+    pub len: u32,
+    /// CRC-32 (IEEE) of the block's bytes.
+    pub crc: u32,
+    /// Records in the block (so the store's counters stay exact if a block is lost).
+    pub records: u32,
+}
+
+impl Locator {
+    /// The sled value for this locator.
+    pub fn encode(&self) -> [u8; LOCATOR_BYTES] {
+        let mut v = [0u8; LOCATOR_BYTES];
+        v[0] = LOCATOR_TAG;
+        v[1..5].copy_from_slice(&self.segment.to_le_bytes());
+        v[5..13].copy_from_slice(&self.offset.to_le_bytes());
+        v[13..17].copy_from_slice(&self.len.to_le_bytes());
+        v[17..21].copy_from_slice(&self.crc.to_le_bytes());
+        v[21..25].copy_from_slice(&self.records.to_le_bytes());
+        v
+    }
+
+    /// Reads a locator value; `None` when `v` is not one (e.g. an inline block).
+    pub fn decode(v: &[u8]) -> Option<Locator> {
+        if v.len() != LOCATOR_BYTES || v[0] != LOCATOR_TAG {
+            return None;
+        }
+        Some(Locator {
+            segment: u32::from_le_bytes(v[1..5].try_into().ok()?),
+            offset: u64::from_le_bytes(v[5..13].try_into().ok()?),
+            len: u32::from_le_bytes(v[13..17].try_into().ok()?),
+            crc: u32::from_le_bytes(v[17..21].try_into().ok()?),
+            records: u32::from_le_bytes(v[21..25].try_into().ok()?),
+        })
+    }
+
+    /// The end of the block in its segment.
+    pub fn end(&self) -> u64 {
+        self.offset.saturating_add(u64::from(self.len))
+    }
+}
+
+/// The position writes continue at: current segment id and its end.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Position {
+    /// Current segment id.
+    pub segment: u32,
+    /// Its end: where the next block goes.
+    pub end: u64,
+}
+
+impl Position {
+    /// 12 bytes: id, end (big-endian).
+    pub fn encode(&self) -> [u8; 12] {
+        let mut v = [0u8; 12];
+        v[..4].copy_from_slice(&self.segment.to_be_bytes());
+        v[4..].copy_from_slice(&self.end.to_be_bytes());
+        v
+    }
+
+    /// Inverse of [`Position::encode`].
+    pub fn decode(v: &[u8]) -> Option<Position> {
+        if v.len() != 12 {
+            return None;
+        }
+        Some(Position {
+            segment: u32::from_be_bytes(v[..4].try_into().ok()?),
+            end: u64::from_be_bytes(v[4..].try_into().ok()?),
+        })
+    }
+}
+
+struct Writer {
+    pos: Position,
+    file: Arc<File>,
+    /// Files written since the last sync (the current one and any it replaced).
+    unsynced: Vec<Arc<File>>,
+    /// A segment was created since the last sync: the directory entry needs a sync too.
+    dir_unsynced: bool,
+}
+
+/// The segment files of one store.
+pub struct Segments {
+    dir: PathBuf,
+    max_bytes: u64,
+    files: Mutex<HashMap<u32, Arc<File>>>,
+    writer: Mutex<Writer>,
+}
+
+/// What [`Segments::open`] found and repaired.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Recovery {
+    /// Bytes cut off past the recorded end (an unacknowledged write before a crash).
+    pub truncated_bytes: u64,
+    /// Segment files removed that no recorded locator can name.
+    pub removed_files: u64,
+    /// The current segment is shorter than its recorded end: blocks past this length are gone.
+    pub short_at: Option<u64>,
+}
+
+fn seg_name(id: u32) -> String {
+    format!("{id:08}.seg")
+}
+
+fn seg_id(name: &str) -> Option<u32> {
+    let stem = name.strip_suffix(".seg")?;
+    if stem.len() != 8 || !stem.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    stem.parse().ok()
+}
+
+fn lock<T>(m: &Mutex<T>) -> io::Result<std::sync::MutexGuard<'_, T>> {
+    m.lock()
+        .map_err(|_| io::Error::other("segment lock poisoned"))
+}
+
+impl Segments {
+    /// Opens the segment directory `dir` (created when absent), given the position the
+    /// store last recorded (`None` for a store that has never written a segment).
+    pub fn open(
+        dir: &Path,
+        recorded: Option<Position>,
+        max_bytes: u64,
+    ) -> io::Result<(Segments, Recovery)> {
+        std::fs::create_dir_all(dir)?;
+        let mut recovery = Recovery::default();
+        let pos = recorded.unwrap_or(Position {
+            segment: 0,
+            end: MAGIC.len() as u64,
+        });
+        for entry in std::fs::read_dir(dir)? {
+            let entry = entry?;
+            let Some(id) = entry.file_name().to_str().and_then(seg_id) else {
+                continue;
+            };
+            // no recorded locator names a segment past the current one
+            if id > pos.segment || (recorded.is_none() && id == pos.segment) {
+                std::fs::remove_file(entry.path())?;
+                recovery.removed_files += 1;
+            }
+        }
+        let path = dir.join(seg_name(pos.segment));
+        let fresh = !path.exists();
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)?;
+        let mut pos = pos;
+        let mut len = file.metadata()?.len();
+        if len < MAGIC.len() as u64 {
+            file.write_all_at(MAGIC, 0)?;
+            len = MAGIC.len() as u64;
+        }
+        if len > pos.end {
+            file.set_len(pos.end)?;
+            recovery.truncated_bytes = len - pos.end;
+        } else if len < pos.end {
+            recovery.short_at = Some(len);
+            pos.end = len;
+        }
+        file.sync_all()?;
+        if fresh || recovery.removed_files > 0 {
+            File::open(dir)?.sync_all()?;
+        }
+        let file = Arc::new(file);
+        let mut files = HashMap::new();
+        files.insert(pos.segment, file.clone());
+        Ok((
+            Segments {
+                dir: dir.to_path_buf(),
+                max_bytes: max_bytes.max(MAGIC.len() as u64 + 1),
+                files: Mutex::new(files),
+                writer: Mutex::new(Writer {
+                    pos,
+                    file,
+                    unsynced: Vec::new(),
+                    dir_unsynced: false,
+                }),
+            },
+            recovery,
+        ))
+    }
+
+    /// Where the next block goes.
+    pub fn position(&self) -> io::Result<Position> {
+        Ok(lock(&self.writer)?.pos)
+    }
+
+    /// Writes `blocks` into the current segment (starting a new one first when they would
+    /// pass the size limit) with one positioned write, and returns their locators (record
+    /// counts left 0 for the caller, which knows the block format) and the position after
+    /// them. Not synced: see [`Segments::sync`]. The caller serialises
+    /// writers and records the position in the same sled batch as the locators.
+    pub fn write(&self, blocks: &[Vec<u8>]) -> io::Result<(Vec<Locator>, Position)> {
+        let mut w = lock(&self.writer)?;
+        let total: u64 = blocks.iter().map(|b| b.len() as u64).sum();
+        if w.pos.end > MAGIC.len() as u64 && w.pos.end.saturating_add(total) > self.max_bytes {
+            self.start_next(&mut w)?;
+        }
+        let mut buf = Vec::with_capacity(total as usize);
+        let mut locs = Vec::with_capacity(blocks.len());
+        let mut at = w.pos.end;
+        for b in blocks {
+            let len = u32::try_from(b.len())
+                .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "block over 4 GiB"))?;
+            locs.push(Locator {
+                segment: w.pos.segment,
+                offset: at,
+                len,
+                crc: crc32fast::hash(b),
+                records: 0,
+            });
+            at += u64::from(len);
+            buf.extend_from_slice(b);
+        }
+        w.file.write_all_at(&buf, w.pos.end)?;
+        w.pos.end = at;
+        if !w.unsynced.iter().any(|f| Arc::ptr_eq(f, &w.file)) {
+            let f = w.file.clone();
+            w.unsynced.push(f);
+        }
+        Ok((locs, w.pos))
+    }
+
+    fn start_next(&self, w: &mut Writer) -> io::Result<()> {
+        let id = w
+            .pos
+            .segment
+            .checked_add(1)
+            .ok_or_else(|| io::Error::other("segment ids exhausted"))?;
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(self.dir.join(seg_name(id)))?;
+        file.write_all_at(MAGIC, 0)?;
+        let file = Arc::new(file);
+        lock(&self.files)?.insert(id, file.clone());
+        w.file = file.clone();
+        w.unsynced.push(file);
+        w.dir_unsynced = true;
+        w.pos = Position {
+            segment: id,
+            end: MAGIC.len() as u64,
+        };
+        Ok(())
+    }
+
+    /// Makes every block written so far durable (fdatasync of the files written since the
+    /// last sync, and of the directory when a segment was started).
+    pub fn sync(&self) -> io::Result<()> {
+        let (files, dir) = {
+            let mut w = lock(&self.writer)?;
+            (
+                std::mem::take(&mut w.unsynced),
+                std::mem::take(&mut w.dir_unsynced),
+            )
+        };
+        let mut result = Ok(());
+        for f in &files {
+            if let Err(e) = f.sync_data() {
+                result = Err(e);
+            }
+        }
+        if dir {
+            if let Err(e) = File::open(&self.dir).and_then(|d| d.sync_all()) {
+                result = Err(e);
+            }
+        }
+        if result.is_err() {
+            // keep them for the next try: nothing counts as durable until a sync succeeds
+            let mut w = lock(&self.writer)?;
+            for f in files {
+                if !w.unsynced.iter().any(|g| Arc::ptr_eq(g, &f)) {
+                    w.unsynced.push(f);
+                }
+            }
+            w.dir_unsynced |= dir;
+        }
+        result
+    }
+
+    fn file(&self, id: u32) -> io::Result<Arc<File>> {
+        let mut files = lock(&self.files)?;
+        if let Some(f) = files.get(&id) {
+            return Ok(f.clone());
+        }
+        let f = Arc::new(File::open(self.dir.join(seg_name(id)))?);
+        files.insert(id, f.clone());
+        Ok(f)
+    }
+
+    /// Reads one block and checks its CRC.
+    pub fn read(&self, loc: &Locator) -> Result<Arc<[u8]>, String> {
+        let file = self
+            .file(loc.segment)
+            .map_err(|e| format!("segment {} cannot be opened: {e}", seg_name(loc.segment)))?;
+        let mut buf = vec![0u8; loc.len as usize];
+        file.read_exact_at(&mut buf, loc.offset).map_err(|e| {
+            format!(
+                "block at {}:{} ({} bytes) cannot be read: {e}",
+                seg_name(loc.segment),
+                loc.offset,
+                loc.len
+            )
+        })?;
+        if crc32fast::hash(&buf) != loc.crc {
+            return Err(format!(
+                "block at {}:{} fails its checksum",
+                seg_name(loc.segment),
+                loc.offset
+            ));
+        }
+        Ok(Arc::from(buf))
+    }
+
+    /// Removes a segment file that no locator names any more (never the current one).
+    pub fn remove(&self, id: u32) -> io::Result<()> {
+        if lock(&self.writer)?.pos.segment == id {
+            return Ok(());
+        }
+        lock(&self.files)?.remove(&id);
+        match std::fs::remove_file(self.dir.join(seg_name(id))) {
+            Err(e) if e.kind() != io::ErrorKind::NotFound => Err(e),
+            _ => Ok(()),
+        }
+    }
+
+    /// Ids of the segment files on disk.
+    pub fn ids(&self) -> io::Result<Vec<u32>> {
+        let mut out = Vec::new();
+        for entry in std::fs::read_dir(&self.dir)? {
+            if let Some(id) = entry?.file_name().to_str().and_then(seg_id) {
+                out.push(id);
+            }
+        }
+        out.sort_unstable();
+        Ok(out)
+    }
+
+    /// Bytes of the segment files on disk.
+    pub fn disk_bytes(&self) -> io::Result<u64> {
+        let mut n = 0;
+        for entry in std::fs::read_dir(&self.dir)? {
+            let entry = entry?;
+            if entry.file_name().to_str().and_then(seg_id).is_some() {
+                n += entry.metadata()?.len();
+            }
+        }
+        Ok(n)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("roadctx-seg-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn locators_round_trip_and_inline_blocks_are_not_locators() {
+        let l = Locator {
+            segment: 7,
+            offset: 1 << 40,
+            len: 8191,
+            crc: 0xDEAD_BEEF,
+            records: 12,
+        };
+        assert_eq!(Locator::decode(&l.encode()), Some(l));
+        assert_eq!(Locator::decode(&[1, 0, 0, 0, 0]), None);
+        let p = Position {
+            segment: 3,
+            end: 99,
+        };
+        assert_eq!(Position::decode(&p.encode()), Some(p));
+    }
+
+    #[test]
+    fn blocks_read_back_and_rotate_and_a_torn_block_is_an_error() {
+        let d = dir("rw");
+        let (s, rec) = Segments::open(&d, None, 64).unwrap();
+        assert_eq!(rec, Recovery::default());
+        let (a, _) = s.write(&[vec![1; 30], vec![2; 20]]).unwrap();
+        // 8 + 30 + 20 = 58: the next 10 bytes would pass 64, so a new segment starts
+        let (b, pos) = s.write(&[vec![3; 10]]).unwrap();
+        assert_eq!((a[0].segment, b[0].segment), (0, 1));
+        assert_eq!(pos.end, 8 + 10);
+        s.sync().unwrap();
+        assert_eq!(&*s.read(&a[1]).unwrap(), &[2; 20][..]);
+        assert_eq!(&*s.read(&b[0]).unwrap(), &[3; 10][..]);
+        assert_eq!(s.ids().unwrap(), vec![0, 1]);
+        let f = OpenOptions::new()
+            .write(true)
+            .open(d.join(seg_name(0)))
+            .unwrap();
+        f.write_all_at(&[9], a[0].offset + 3).unwrap();
+        assert!(s.read(&a[0]).unwrap_err().contains("checksum"));
+        s.remove(0).unwrap();
+        s.remove(1).unwrap(); // the current one stays
+        assert_eq!(s.ids().unwrap(), vec![1]);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn reopening_cuts_unrecorded_tails_and_files_and_reports_short_ones() {
+        let d = dir("crash");
+        let (s, _) = Segments::open(&d, None, 1 << 20).unwrap();
+        let (_, recorded) = s.write(&[vec![5; 100]]).unwrap();
+        s.write(&[vec![6; 50]]).unwrap(); // its sled batch "never landed"
+        s.sync().unwrap();
+        drop(s);
+        std::fs::write(d.join(seg_name(4)), b"RCTXSEG1junk").unwrap();
+        let (s, rec) = Segments::open(&d, Some(recorded), 1 << 20).unwrap();
+        assert_eq!(rec.truncated_bytes, 50);
+        assert_eq!(rec.removed_files, 1);
+        assert_eq!(rec.short_at, None);
+        assert_eq!(s.position().unwrap(), recorded);
+        drop(s);
+        // a power cut lost the last 40 bytes
+        let f = OpenOptions::new()
+            .write(true)
+            .open(d.join(seg_name(0)))
+            .unwrap();
+        f.set_len(recorded.end - 40).unwrap();
+        let (s, rec) = Segments::open(&d, Some(recorded), 1 << 20).unwrap();
+        assert_eq!(rec.short_at, Some(recorded.end - 40));
+        assert_eq!(s.position().unwrap().end, recorded.end - 40);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
