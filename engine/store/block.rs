@@ -1,19 +1,35 @@
 //! Binary encoding of record blocks and store keys (no database here).
 //!
 //! A block is records of one flushed batch that fall into one time bucket and a few
-//! neighbouring spatial cells, sorted by (time, object, line). Layout (little-endian numbers):
+//! neighbouring spatial cells, sorted by (cell, object, time, line), so that one object's or
+//! one cell's records of the bucket lie side by side. Layout (little-endian numbers):
 //!
 //! ```text
-//! u8 version · u32 count · u32 offset[count] · entry[count]
+//! u8 version (2) · u32 count · (u32 offset · u32 crc)[count] · entry[count]
 //! entry = i64 ts_us · f64 lat · f64 lon · u16 len · object · u16 len · class · u32 len · line
 //! ```
 //!
-//! The offset table lets an index entry name records by position, so a query for one
-//! object reads only that object's entries. Keys are big-endian with the sign bit of
-//! times flipped, so byte order is numeric order.
+//! The table lets an index entry name records by position, so a query for one object reads
+//! the table and then only the byte runs of that object's entries; each entry's CRC-32
+//! checks such a partial read. Version 1 blocks (no CRCs, time order) are still read.
+//! Keys are big-endian with the sign bit of times flipped, so byte order is numeric order.
 
-/// Block format version.
-pub const BLOCK_VERSION: u8 = 1;
+/// Block format version written by this build.
+pub const BLOCK_VERSION: u8 = 2;
+
+/// Bytes of a block's table slot in format `version`.
+fn slot_bytes(version: u8) -> usize {
+    if version == 1 {
+        4
+    } else {
+        8
+    }
+}
+
+/// Bytes of the header and table of a version-2 block of `count` records.
+pub fn head_bytes(count: usize) -> usize {
+    5 + 8 * count
+}
 /// Spatial cell size of the geo index, in degrees of latitude and longitude.
 pub const CELL_DEG: f64 = 0.001;
 
@@ -68,22 +84,21 @@ impl<'a> RawEntry<'a> {
     }
 }
 
-/// Bytes one entry takes in a block, its offset-table slot included.
+/// Bytes one entry takes in a block, its table slot included.
 pub fn entry_bytes(e: &EntryRef<'_>) -> usize {
-    4 + 24 + 2 + e.object.len() + 2 + e.class.len() + 4 + e.line.len()
+    8 + 24 + 2 + e.object.len() + 2 + e.class.len() + 4 + e.line.len()
 }
 
-/// Encodes entries (already sorted) into a block.
+/// Encodes entries (already in block order) into a block.
 pub fn encode(entries: &[EntryRef<'_>]) -> Vec<u8> {
     let body: usize = entries.iter().map(entry_bytes).sum();
-    let mut out = Vec::with_capacity(5 + 4 * entries.len() + body);
+    let mut out = Vec::with_capacity(5 + body);
     out.push(BLOCK_VERSION);
     out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
     let table = out.len();
-    out.resize(table + 4 * entries.len(), 0);
+    out.resize(head_bytes(entries.len()), 0);
     for (i, e) in entries.iter().enumerate() {
-        let at = (out.len() as u32).to_le_bytes();
-        out[table + 4 * i..table + 4 * i + 4].copy_from_slice(&at);
+        let start = out.len();
         out.extend_from_slice(&e.ts_us.to_le_bytes());
         out.extend_from_slice(&e.lat.to_le_bytes());
         out.extend_from_slice(&e.lon.to_le_bytes());
@@ -93,32 +108,119 @@ pub fn encode(entries: &[EntryRef<'_>]) -> Vec<u8> {
         out.extend_from_slice(e.class.as_bytes());
         out.extend_from_slice(&(e.line.len() as u32).to_le_bytes());
         out.extend_from_slice(e.line.as_bytes());
+        let crc = crc32fast::hash(&out[start..]);
+        let slot = table + 8 * i;
+        out[slot..slot + 4].copy_from_slice(&(start as u32).to_le_bytes());
+        out[slot + 4..slot + 8].copy_from_slice(&crc.to_le_bytes());
     }
     out
+}
+
+/// The table of a version-2 block, read on its own: where each entry lies and its CRC.
+pub struct Table<'a> {
+    head: &'a [u8],
+    count: usize,
+    block_len: usize,
+}
+
+impl<'a> Table<'a> {
+    /// Checks the first [`head_bytes`]`(count)` bytes of a block of `block_len` bytes that
+    /// should hold `count` records. `None` for a version-1 block (no entry CRCs: read it
+    /// whole).
+    pub fn new(
+        head: &'a [u8],
+        count: usize,
+        block_len: usize,
+    ) -> Result<Option<Table<'a>>, String> {
+        match head.first() {
+            Some(1) => return Ok(None),
+            Some(&BLOCK_VERSION) => {}
+            Some(v) => return Err(format!("unknown block version {v}")),
+            None => return Err("empty block".into()),
+        }
+        let found = head
+            .get(1..5)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
+        if found != Some(count) || head.len() < head_bytes(count) {
+            return Err("block table does not match its locator".into());
+        }
+        Ok(Some(Table {
+            head,
+            count,
+            block_len,
+        }))
+    }
+
+    /// Byte range and CRC of entry `i`.
+    pub fn entry(&self, i: usize) -> Result<(usize, usize, u32), String> {
+        if i >= self.count {
+            return Err(format!("record {i} out of range ({} in block)", self.count));
+        }
+        let slot = |j: usize| -> (usize, u32) {
+            let s = &self.head[5 + 8 * j..13 + 8 * j];
+            (
+                u32::from_le_bytes([s[0], s[1], s[2], s[3]]) as usize,
+                u32::from_le_bytes([s[4], s[5], s[6], s[7]]),
+            )
+        };
+        let (start, crc) = slot(i);
+        let end = if i + 1 < self.count {
+            slot(i + 1).0
+        } else {
+            self.block_len
+        };
+        if start < head_bytes(self.count) || start > end || end > self.block_len {
+            return Err(format!("record {i} has a malformed table slot"));
+        }
+        Ok((start, end, crc))
+    }
+}
+
+/// Reads the entry that starts at `at` in `buf` (a block, or a run of its entries).
+pub fn entry_at(buf: &[u8], at: usize) -> Result<RawEntry<'_>, String> {
+    let mut r = Cursor { buf, pos: at };
+    let ts_us = i64::from_le_bytes(r.array()?);
+    let lat = f64::from_le_bytes(r.array()?);
+    let lon = f64::from_le_bytes(r.array()?);
+    let ol = u16::from_le_bytes(r.array()?) as usize;
+    let object = r.take(ol)?;
+    let cl = u16::from_le_bytes(r.array()?) as usize;
+    let class = r.take(cl)?;
+    let ll = u32::from_le_bytes(r.array()?) as usize;
+    let line = r.take(ll)?;
+    Ok(RawEntry {
+        ts_us,
+        lat,
+        lon,
+        object,
+        class,
+        line,
+    })
 }
 
 /// A decoded view of a block.
 pub struct Block<'a> {
     buf: &'a [u8],
     count: usize,
+    slot: usize,
 }
 
 impl<'a> Block<'a> {
     /// Checks the header of a block.
     pub fn new(buf: &'a [u8]) -> Result<Block<'a>, String> {
-        match buf.first() {
-            Some(&BLOCK_VERSION) => {}
+        let slot = match buf.first() {
+            Some(&v) if v == 1 || v == BLOCK_VERSION => slot_bytes(v),
             Some(v) => return Err(format!("unknown block version {v}")),
             None => return Err("empty block".into()),
-        }
+        };
         let count = buf
             .get(1..5)
             .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
         let count = count.ok_or("block header truncated")?;
-        if buf.len() < 5 + 4 * count {
+        if buf.len() < 5 + slot * count {
             return Err("block offset table truncated".into());
         }
-        Ok(Block { buf, count })
+        Ok(Block { buf, count, slot })
     }
 
     /// Number of records.
@@ -142,28 +244,8 @@ impl<'a> Block<'a> {
         if i >= self.count {
             return Err(format!("record {i} out of range ({} in block)", self.count));
         }
-        let at = u32::from_le_bytes(self.array(5 + 4 * i)?) as usize;
-        let mut r = Cursor {
-            buf: self.buf,
-            pos: at,
-        };
-        let ts_us = i64::from_le_bytes(r.array()?);
-        let lat = f64::from_le_bytes(r.array()?);
-        let lon = f64::from_le_bytes(r.array()?);
-        let ol = u16::from_le_bytes(r.array()?) as usize;
-        let object = r.take(ol)?;
-        let cl = u16::from_le_bytes(r.array()?) as usize;
-        let class = r.take(cl)?;
-        let ll = u32::from_le_bytes(r.array()?) as usize;
-        let line = r.take(ll)?;
-        Ok(RawEntry {
-            ts_us,
-            lat,
-            lon,
-            object,
-            class,
-            line,
-        })
+        let at = u32::from_le_bytes(self.array(5 + self.slot * i)?) as usize;
+        entry_at(self.buf, at)
     }
 
     fn array<const N: usize>(&self, at: usize) -> Result<[u8; N], String> {
@@ -382,6 +464,48 @@ mod tests {
         assert_eq!(b.get(2).unwrap(), entries[2]);
         assert_eq!(b.entries().collect::<Result<Vec<_>, _>>().unwrap(), entries);
         assert!(b.get(3).is_err());
+    }
+
+    /// A version-1 block (no entry CRCs), as roadctx wrote before segment files.
+    fn encode_v1(entries: &[EntryRef<'_>]) -> Vec<u8> {
+        let mut out = vec![1u8];
+        out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
+        let table = out.len();
+        out.resize(table + 4 * entries.len(), 0);
+        for (i, e) in entries.iter().enumerate() {
+            let at = (out.len() as u32).to_le_bytes();
+            out[table + 4 * i..table + 4 * i + 4].copy_from_slice(&at);
+            out.extend_from_slice(&e.ts_us.to_le_bytes());
+            out.extend_from_slice(&e.lat.to_le_bytes());
+            out.extend_from_slice(&e.lon.to_le_bytes());
+            for s in [e.object, e.class] {
+                out.extend_from_slice(&(s.len() as u16).to_le_bytes());
+                out.extend_from_slice(s.as_bytes());
+            }
+            out.extend_from_slice(&(e.line.len() as u32).to_le_bytes());
+            out.extend_from_slice(e.line.as_bytes());
+        }
+        out
+    }
+
+    #[test]
+    fn version_1_blocks_still_read_and_version_2_tables_name_each_entry() {
+        let entries = [e(1, "a", "{}"), e(2, "bb", "{\"k\":2}")];
+        let v1 = encode_v1(&entries);
+        let b = Block::new(&v1).unwrap();
+        assert_eq!(b.entries().collect::<Result<Vec<_>, _>>().unwrap(), entries);
+        assert!(Table::new(&v1, 2, v1.len()).unwrap().is_none());
+        let v2 = encode(&entries);
+        let t = Table::new(&v2[..head_bytes(2)], 2, v2.len())
+            .unwrap()
+            .unwrap();
+        for (i, want) in entries.iter().enumerate() {
+            let (s, end, crc) = t.entry(i).unwrap();
+            assert_eq!(crc32fast::hash(&v2[s..end]), crc);
+            assert_eq!(entry_at(&v2, s).unwrap().checked().unwrap(), *want);
+        }
+        assert!(t.entry(2).is_err());
+        assert!(Table::new(&v2[..head_bytes(2)], 3, v2.len()).is_err());
     }
 
     #[test]

@@ -692,6 +692,79 @@ impl Store {
         Ok(())
     }
 
+    /// Reads the entries at `positions` (ascending) of the block at `loc` and hands each to
+    /// `f` with the buffer it lies in: first the block's table, then one read per run of
+    /// nearby entries, each entry checked against its own CRC. A block whose wanted entries
+    /// cover most of it, or that predates entry CRCs, is read whole (its CRC checked).
+    fn read_entries(
+        &self,
+        loc: &Locator,
+        positions: &[u32],
+        mut f: impl FnMut(&Arc<[u8]>, RawEntry<'_>) -> Result<(), QueryError>,
+    ) -> Result<(), QueryError> {
+        /// Entries closer than this are read in one run.
+        const GAP: usize = 4096;
+        let corrupt = QueryError::Corrupt;
+        let (count, len) = (loc.records as usize, loc.len as usize);
+        let head_len = block::head_bytes(count);
+        let head = if positions.is_empty() || head_len > len {
+            None
+        } else {
+            Some(self.segments.read_part(loc, 0, head_len).map_err(corrupt)?)
+        };
+        let table = match &head {
+            Some(h) => block::Table::new(h, count, len).map_err(corrupt)?,
+            None => None,
+        };
+        let spans: Vec<(usize, usize, u32)> = match &table {
+            Some(t) => positions
+                .iter()
+                .map(|&p| t.entry(p as usize))
+                .collect::<Result<_, _>>()
+                .map_err(corrupt)?,
+            None => Vec::new(),
+        };
+        let needed: usize = spans.iter().map(|(a, b, _)| b - a).sum();
+        if table.is_none() || needed * 2 > len - head_len {
+            if positions.is_empty() {
+                return Ok(());
+            }
+            let buf = self.segments.read(loc).map_err(corrupt)?;
+            let blk = Block::new(&buf).map_err(corrupt)?;
+            for &p in positions {
+                f(&buf, blk.raw(p as usize).map_err(corrupt)?)?;
+            }
+            return Ok(());
+        }
+        let mut i = 0;
+        while i < spans.len() {
+            let (start, mut end, _) = spans[i];
+            let mut j = i + 1;
+            while j < spans.len() && spans[j].0 >= end && spans[j].0 - end < GAP {
+                end = spans[j].1;
+                j += 1;
+            }
+            let buf: Arc<[u8]> = Arc::from(
+                self.segments
+                    .read_part(loc, start as u64, end - start)
+                    .map_err(corrupt)?,
+            );
+            for &(s, e, crc) in &spans[i..j] {
+                let bytes = buf.get(s - start..e - start).unwrap_or_default();
+                if crc32fast::hash(bytes) != crc {
+                    return Err(QueryError::Corrupt(format!(
+                        "a record at byte {} of segment {} fails its checksum",
+                        loc.offset + s as u64,
+                        loc.segment
+                    )));
+                }
+                f(&buf, block::entry_at(&buf, s - start).map_err(corrupt)?)?;
+            }
+            i = j;
+        }
+        Ok(())
+    }
+
     /// The bytes of a block from its sled value: a locator (read from its segment file,
     /// checksum verified) or, in a store not yet migrated, the block itself.
     fn load(&self, v: &[u8]) -> Result<Arc<[u8]>, String> {
@@ -866,8 +939,10 @@ impl Store {
                 let cell = clustered[from].0;
                 let group = &mut clustered[from..to];
                 from = to;
-                group.sort_by(|(_, a, _), (_, b, _)| {
-                    (a.ts_us, a.object, a.line).cmp(&(b.ts_us, b.object, b.line))
+                // block order: an object's (and a cell's) records of the bucket side by
+                // side, so an indexed query reads short runs of the block
+                group.sort_by(|(ca, a, _), (cb, b, _)| {
+                    (ca, a.object, a.ts_us, a.line).cmp(&(cb, b.object, b.ts_us, b.line))
                 });
                 let id = BlockId {
                     bucket,
@@ -1434,9 +1509,6 @@ fn fingerprint(e: &EntryRef<'_>) -> u64 {
     h ^ (h >> 31)
 }
 
-/// A block's bytes and, when an index picked it, the positions to read.
-type PickedBlock = (Arc<[u8]>, Option<Vec<u32>>);
-
 enum Source {
     /// Blocks picked by an index, in (bucket, seq) order, with the positions to read.
     Keys(VecDeque<(BlockId, Option<Vec<u32>>)>),
@@ -1494,8 +1566,12 @@ impl QueryIter {
     /// Loads the next bucket's matching records into `out`.
     fn fill(&mut self) -> Result<(), QueryError> {
         while self.out.is_empty() && !self.done {
-            let mut blocks: Vec<PickedBlock> = Vec::new();
+            let mut recs: Vec<StoredRecord> = Vec::new();
             let mut bucket = None;
+            let filter = Filter {
+                query: &self.query,
+                near_box: self.near_box,
+            };
             match &mut self.source {
                 Source::Keys(keys) => {
                     while let Some((id, _)) = keys.front() {
@@ -1503,12 +1579,22 @@ impl QueryIter {
                             break;
                         }
                         bucket = Some(id.bucket);
-                        if let Some((id, pos)) = keys.pop_front() {
-                            if let Some(v) =
-                                self.store.data.get(self.store.block_key(id)).map_err(q)?
-                            {
-                                let v = self.store.load(&v).map_err(QueryError::Corrupt)?;
-                                blocks.push((v, pos));
+                        let Some((id, pos)) = keys.pop_front() else {
+                            break;
+                        };
+                        let Some(v) = self.store.data.get(self.store.block_key(id)).map_err(q)?
+                        else {
+                            continue; // a block lost in a power cut, or removed meanwhile
+                        };
+                        match (Locator::decode(&v), pos) {
+                            (Some(loc), Some(pos)) => {
+                                self.store.read_entries(&loc, &pos, |buf, e| {
+                                    filter.take(buf, e, &mut recs)
+                                })?;
+                            }
+                            (_, pos) => {
+                                let buf = self.store.load(&v).map_err(QueryError::Corrupt)?;
+                                filter.take_block(&buf, pos.as_deref(), &mut recs)?;
                             }
                         }
                     }
@@ -1543,8 +1629,8 @@ impl QueryIter {
                     if let Some((b, vs)) = self.group.pop_first() {
                         bucket = Some(b);
                         for v in vs {
-                            let v = self.store.load(&v).map_err(QueryError::Corrupt)?;
-                            blocks.push((v, None));
+                            let buf = self.store.load(&v).map_err(QueryError::Corrupt)?;
+                            filter.take_block(&buf, None, &mut recs)?;
                         }
                     }
                 }
@@ -1553,50 +1639,69 @@ impl QueryIter {
                 self.done = true;
                 break;
             }
-            let mut recs: Vec<StoredRecord> = Vec::new();
-            for (v, pos) in &blocks {
-                let blk = Block::new(v).map_err(QueryError::Corrupt)?;
-                let mut take = |e: RawEntry<'_>| -> Result<(), QueryError> {
-                    if self.matches(&e) {
-                        for (b, what) in [(e.object, "object id"), (e.class, "class")] {
-                            std::str::from_utf8(b).map_err(|err| {
-                                QueryError::Corrupt(format!(
-                                    "invalid UTF-8 in a stored {what}: {err}"
-                                ))
-                            })?;
-                        }
-                        recs.push(StoredRecord::new(v, &e));
-                    }
-                    Ok(())
-                };
-                match pos {
-                    Some(p) => {
-                        for &i in p {
-                            take(blk.raw(i as usize).map_err(QueryError::Corrupt)?)?;
-                        }
-                    }
-                    None => {
-                        for i in 0..blk.len() {
-                            take(blk.raw(i).map_err(QueryError::Corrupt)?)?;
-                        }
-                    }
+            // blocks are in (cell, object, time) order and a bucket may have several
+            recs.sort_by(|a, b| {
+                a.ts_us
+                    .cmp(&b.ts_us)
+                    .then_with(|| a.bytes(a.object).cmp(b.bytes(b.object)))
+                    .then_with(|| a.bytes(a.line).cmp(b.bytes(b.line)))
+            });
+            self.out.extend(recs);
+        }
+        Ok(())
+    }
+}
+
+/// A query's record filter, apart from the iterator's state.
+struct Filter<'q> {
+    query: &'q Query,
+    near_box: Option<(f64, f64)>,
+}
+
+impl Filter<'_> {
+    /// Keeps `e` (borrowed from `buf`) when it matches.
+    fn take(
+        &self,
+        buf: &Arc<[u8]>,
+        e: RawEntry<'_>,
+        recs: &mut Vec<StoredRecord>,
+    ) -> Result<(), QueryError> {
+        if self.matches(&e) {
+            for (b, what) in [(e.object, "object id"), (e.class, "class")] {
+                std::str::from_utf8(b).map_err(|err| {
+                    QueryError::Corrupt(format!("invalid UTF-8 in a stored {what}: {err}"))
+                })?;
+            }
+            recs.push(StoredRecord::new(buf, &e));
+        }
+        Ok(())
+    }
+
+    /// Keeps the matching records of a whole block (at `pos` only, when given).
+    fn take_block(
+        &self,
+        buf: &Arc<[u8]>,
+        pos: Option<&[u32]>,
+        recs: &mut Vec<StoredRecord>,
+    ) -> Result<(), QueryError> {
+        let blk = Block::new(buf).map_err(QueryError::Corrupt)?;
+        match pos {
+            Some(p) => {
+                for &i in p {
+                    self.take(buf, blk.raw(i as usize).map_err(QueryError::Corrupt)?, recs)?;
                 }
             }
-            if blocks.len() > 1 {
-                recs.sort_by(|a, b| {
-                    a.ts_us
-                        .cmp(&b.ts_us)
-                        .then_with(|| a.bytes(a.object).cmp(b.bytes(b.object)))
-                        .then_with(|| a.bytes(a.line).cmp(b.bytes(b.line)))
-                });
+            None => {
+                for i in 0..blk.len() {
+                    self.take(buf, blk.raw(i).map_err(QueryError::Corrupt)?, recs)?;
+                }
             }
-            self.out.extend(recs);
         }
         Ok(())
     }
 
     fn matches(&self, e: &RawEntry<'_>) -> bool {
-        let q = &self.query;
+        let q = self.query;
         if q.from_us.is_some_and(|f| e.ts_us < f) || q.to_us.is_some_and(|t| e.ts_us >= t) {
             return false;
         }
@@ -1934,12 +2039,27 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("roadctx-segtorn-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let store = Store::open(&dir, &StoreConfig::default()).unwrap();
-        store
-            .put_batch(&(0..5).map(|t| rec(t, "a", 47.0)).collect::<Vec<_>>())
-            .unwrap();
+        // 60 objects in one second and one cell: one block, in object order
+        let recs: Vec<NewRecord> = (0..60).map(|i| rec(0, &format!("o{i:02}"), 47.0)).collect();
+        store.put_batch(&recs).unwrap();
+        assert_eq!(store.stats().unwrap().records, 60);
+        let one = |o: &str| -> Result<Vec<String>, QueryError> {
+            store
+                .query(&Query {
+                    object: Some(o.into()),
+                    ..Query::default()
+                })
+                .unwrap()
+                .map(|r| r.map(|r| r.line().to_string()))
+                .collect()
+        };
+        assert_eq!(one("o07").unwrap(), vec![recs[7].line.clone()]);
+        // tear the last record's bytes (o59's, at the end of the segment)
         let seg = segment_files(&dir).pop().unwrap();
+        let len = std::fs::metadata(&seg).unwrap().len();
         let f = std::fs::OpenOptions::new().write(true).open(&seg).unwrap();
-        std::os::unix::fs::FileExt::write_all_at(&f, b"XX", 40).unwrap();
+        std::os::unix::fs::FileExt::write_all_at(&f, b"XX", len - 3).unwrap();
+        // a scan reads the block whole: its CRC fails
         let err = store
             .query(&Query::default())
             .unwrap()
@@ -1949,6 +2069,14 @@ mod tests {
             matches!(&err, QueryError::Corrupt(m) if m.contains("checksum")),
             "{err}"
         );
+        // an indexed query reads its own records' bytes, each checked on its own: the torn
+        // one is reported, an intact one still answers
+        let err = one("o59").unwrap_err();
+        assert!(
+            matches!(&err, QueryError::Corrupt(m) if m.contains("checksum")),
+            "{err}"
+        );
+        assert_eq!(one("o07").unwrap(), vec![recs[7].line.clone()]);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }

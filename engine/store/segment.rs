@@ -365,6 +365,31 @@ impl Segments {
         Ok(Arc::from(buf))
     }
 
+    /// Reads `len` bytes at `offset` of the block at `loc` (a part of it: the caller checks
+    /// the part's own CRCs).
+    pub fn read_part(&self, loc: &Locator, offset: u64, len: usize) -> Result<Vec<u8>, String> {
+        if offset.saturating_add(len as u64) > u64::from(loc.len) {
+            return Err(format!(
+                "a read past the block at {}:{}",
+                seg_name(loc.segment),
+                loc.offset
+            ));
+        }
+        let file = self
+            .file(loc.segment)
+            .map_err(|e| format!("segment {} cannot be opened: {e}", seg_name(loc.segment)))?;
+        let mut buf = vec![0u8; len];
+        file.read_exact_at(&mut buf, loc.offset + offset)
+            .map_err(|e| {
+                format!(
+                    "block at {}:{} cannot be read: {e}",
+                    seg_name(loc.segment),
+                    loc.offset
+                )
+            })?;
+        Ok(buf)
+    }
+
     /// Removes a segment file that no locator names any more (never the current one).
     pub fn remove(&self, id: u32) -> io::Result<()> {
         if lock(&self.writer)?.pos.segment == id {
