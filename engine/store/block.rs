@@ -14,6 +14,8 @@
 //! checks such a partial read. Version 1 blocks (no CRCs, time order) are still read.
 //! Keys are big-endian with the sign bit of times flipped, so byte order is numeric order.
 
+use super::segment::{Locator, LOCATOR_BYTES};
+
 /// Block format version written by this build.
 pub const BLOCK_VERSION: u8 = 2;
 
@@ -281,6 +283,30 @@ impl<'a> Cursor<'a> {
         a.copy_from_slice(self.take(N)?);
         Ok(a)
     }
+}
+
+/// An index entry's value: the block's locator (when its block is in a segment file) and
+/// the positions of the entry's records in the block.
+pub fn encode_index(loc: Option<&Locator>, p: &[u32]) -> Vec<u8> {
+    let mut v = Vec::with_capacity(LOCATOR_BYTES + 4 * p.len());
+    if let Some(l) = loc {
+        v.extend_from_slice(&l.encode());
+    }
+    v.extend(p.iter().flat_map(|x| x.to_le_bytes()));
+    v
+}
+
+// a locator-led index value must not look like plain positions
+const _: () = assert!(!LOCATOR_BYTES.is_multiple_of(4));
+
+/// Decodes [`encode_index`]: a value of plain positions (a multiple of 4 bytes, as written
+/// before locators moved into the index) has no locator.
+pub fn decode_index(v: &[u8]) -> Result<(Option<Locator>, Vec<u32>), String> {
+    if v.len() % 4 == LOCATOR_BYTES % 4 && v.len() >= LOCATOR_BYTES {
+        let loc = Locator::decode(&v[..LOCATOR_BYTES]).ok_or("malformed index entry")?;
+        return Ok((Some(loc), decode_positions(&v[LOCATOR_BYTES..])?));
+    }
+    Ok((None, decode_positions(v)?))
 }
 
 /// Encodes a list of record positions (an index entry's value).

@@ -660,6 +660,7 @@ impl Store {
             }
             let mut batch = sled::Batch::default();
             self.put_blocks(&mut batch, keys.iter().map(|k| &k[..]), &blocks)?;
+            // (index entries keep their plain positions: queries then look the block up)
             self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
             self.flush()?;
         }
@@ -667,15 +668,15 @@ impl Store {
     }
 
     /// Writes `blocks` to the segment files and adds their locators under `keys`, the
-    /// segment's live bytes and the new write position to `batch`.
+    /// segment's live bytes and the new write position to `batch`; returns the locators.
     fn put_blocks<'k>(
         &self,
         batch: &mut sled::Batch,
         keys: impl Iterator<Item = &'k [u8]>,
         blocks: &[Vec<u8>],
-    ) -> Result<(), WriteError> {
+    ) -> Result<Vec<Locator>, WriteError> {
         if blocks.is_empty() {
-            return Ok(());
+            return Ok(Vec::new());
         }
         let (mut locs, pos) = self.segments.write(blocks).map_err(seg_w)?;
         let mut live: BTreeMap<u32, u64> = BTreeMap::new();
@@ -689,7 +690,7 @@ impl Store {
             batch.insert(&Self::live_key(seg)[..], &(held + add).to_be_bytes());
         }
         batch.insert(K_POSITION, &pos.encode()[..]);
-        Ok(())
+        Ok(locs)
     }
 
     /// Reads the entries at `positions` (ascending) of the block at `loc` and hands each to
@@ -890,6 +891,7 @@ impl Store {
         let mut fresh_prints: Vec<(i64, u64, BlockId, u32)> = Vec::new();
         let mut block_keys: Vec<[u8; BLOCK_KEY_BYTES]> = Vec::new();
         let mut block_values: Vec<Vec<u8>> = Vec::new();
+        let mut index_entries: Vec<(usize, Vec<u8>, Vec<u32>)> = Vec::new();
         for (bucket, recs) in by_bucket {
             recent.load(self, bucket)?;
             // each kept entry with its fingerprint, computed once
@@ -963,27 +965,25 @@ impl Store {
                 let value = block::encode(&entries);
                 bytes += value.len() as u64;
                 stats.inserted += entries.len() as u64;
+                let n = block_values.len();
                 block_keys.push(self.block_key(id));
                 block_values.push(value);
-                for (o, p) in objects {
-                    batch.insert(
-                        with_id(named_prefix(b'o', o), id),
-                        block::encode_positions(&p),
-                    );
-                }
-                for (c, p) in classes {
-                    batch.insert(
-                        with_id(named_prefix(b'c', c), id),
-                        block::encode_positions(&p),
-                    );
-                }
-                for (c, p) in cells {
-                    batch.insert(with_id(cell_prefix(c), id), block::encode_positions(&p));
-                }
+                let heads = objects
+                    .into_iter()
+                    .map(|(o, p)| (named_prefix(b'o', o), p))
+                    .chain(classes.into_iter().map(|(c, p)| (named_prefix(b'c', c), p)))
+                    .chain(cells.into_iter().map(|(c, p)| (cell_prefix(c), p)));
+                index_entries.extend(heads.map(|(h, p)| (n, with_id(h, id), p)));
             }
         }
         if stats.inserted > 0 {
-            self.put_blocks(&mut batch, block_keys.iter().map(|k| &k[..]), &block_values)?;
+            let locs =
+                self.put_blocks(&mut batch, block_keys.iter().map(|k| &k[..]), &block_values)?;
+            // index entries carry their block's locator: an indexed query reads the block
+            // without looking its key up
+            for (n, key, p) in index_entries {
+                batch.insert(key, block::encode_index(locs.get(n), &p));
+            }
             let recs = self.counter(K_RECORDS).map_err(|e| self.failed(e))? + stats.inserted;
             let b = self.counter(K_BYTES).map_err(|e| self.failed(e))? + bytes;
             batch.insert(K_RECORDS, &recs.to_be_bytes());
@@ -1042,22 +1042,23 @@ impl Store {
             .to_us
             .map(|t| self.bucket_of(t.saturating_sub(1)))
             .unwrap_or(i64::MAX);
-        let mut picked: Option<Vec<(BlockId, Vec<u32>)>> = None;
+        let mut picked: Option<Vec<Picked>> = None;
         if let Some(obj) = &query.object {
             picked = Some(self.index(&named_prefix(b'o', obj), from_b, to_b)?);
         } else if let Some(cells) = query.near.as_ref().and_then(cells_covering) {
-            let mut all: BTreeMap<BlockId, Vec<u32>> = BTreeMap::new();
+            let mut all: BTreeMap<BlockId, (Option<Locator>, Vec<u32>)> = BTreeMap::new();
             for c in cells {
-                for (id, p) in self.index(&cell_prefix(c), from_b, to_b)? {
-                    all.entry(id).or_default().extend(p);
+                for (id, loc, p) in self.index(&cell_prefix(c), from_b, to_b)? {
+                    let slot = all.entry(id).or_insert((loc, Vec::new()));
+                    slot.1.extend(p);
                 }
             }
             picked = Some(
                 all.into_iter()
-                    .map(|(id, mut p)| {
+                    .map(|(id, (loc, mut p))| {
                         p.sort_unstable();
                         p.dedup();
-                        (id, p)
+                        (id, loc, p)
                     })
                     .collect(),
             );
@@ -1065,7 +1066,11 @@ impl Store {
             picked = Some(self.index(&named_prefix(b'c', class), from_b, to_b)?);
         }
         let source = match picked {
-            Some(m) => Source::Keys(m.into_iter().map(|(id, p)| (id, Some(p))).collect()),
+            Some(m) => Source::Keys(
+                m.into_iter()
+                    .map(|(id, loc, p)| (id, loc, Some(p)))
+                    .collect(),
+            ),
             None => {
                 let lo = group_prefix(self.group_of(from_b)).to_vec();
                 let mut hi = group_prefix(self.group_of(to_b)).to_vec();
@@ -1092,12 +1097,7 @@ impl Store {
 
     /// Reads an index whose keys are `prefix · bucket · seq · cell` for buckets in
     /// `from_b..=to_b`.
-    fn index(
-        &self,
-        prefix: &[u8],
-        from_b: i64,
-        to_b: i64,
-    ) -> Result<Vec<(BlockId, Vec<u32>)>, QueryError> {
+    fn index(&self, prefix: &[u8], from_b: i64, to_b: i64) -> Result<Vec<Picked>, QueryError> {
         let lo = with_id(
             prefix.to_vec(),
             BlockId {
@@ -1122,10 +1122,8 @@ impl Store {
                 .get(prefix.len()..)
                 .and_then(BlockId::from_bytes)
                 .ok_or_else(|| corrupt("index key"))?;
-            out.push((
-                id,
-                block::decode_positions(&v).map_err(QueryError::Corrupt)?,
-            ));
+            let (loc, p) = block::decode_index(&v).map_err(QueryError::Corrupt)?;
+            out.push((id, loc, p));
         }
         Ok(out)
     }
@@ -1509,9 +1507,14 @@ fn fingerprint(e: &EntryRef<'_>) -> u64 {
     h ^ (h >> 31)
 }
 
+/// A block an index picked: its id, its locator when the index entry carries it, and the
+/// positions of the matching records.
+type Picked = (BlockId, Option<Locator>, Vec<u32>);
+
 enum Source {
-    /// Blocks picked by an index, in (bucket, seq) order, with the positions to read.
-    Keys(VecDeque<(BlockId, Option<Vec<u32>>)>),
+    /// Blocks picked by an index, in (bucket, seq) order, with their locators when known
+    /// and the positions to read.
+    Keys(VecDeque<(BlockId, Option<Locator>, Option<Vec<u32>>)>),
     /// Every block of the key groups covering `from_b..=to_b`, group by group.
     Scan {
         iter: Box<sled::Iter>,
@@ -1574,14 +1577,33 @@ impl QueryIter {
             };
             match &mut self.source {
                 Source::Keys(keys) => {
-                    while let Some((id, _)) = keys.front() {
+                    while let Some((id, _, _)) = keys.front() {
                         if bucket.is_some_and(|cur| cur != id.bucket) {
                             break;
                         }
                         bucket = Some(id.bucket);
-                        let Some((id, pos)) = keys.pop_front() else {
+                        let Some((id, loc, pos)) = keys.pop_front() else {
                             break;
                         };
+                        if let (Some(loc), Some(pos)) = (loc, &pos) {
+                            let before = recs.len();
+                            let read = self
+                                .store
+                                .read_entries(&loc, pos, |buf, e| filter.take(buf, e, &mut recs));
+                            match read {
+                                Ok(()) => continue,
+                                Err(e) => {
+                                    recs.truncate(before);
+                                    // removed by retention meanwhile, or lost in a power
+                                    // cut (its key was dropped at open): not an error
+                                    let key = self.store.block_key(id);
+                                    if self.store.data.get(key).map_err(q)?.is_none() {
+                                        continue;
+                                    }
+                                    return Err(e);
+                                }
+                            }
+                        }
                         let Some(v) = self.store.data.get(self.store.block_key(id)).map_err(q)?
                         else {
                             continue; // a block lost in a power cut, or removed meanwhile
