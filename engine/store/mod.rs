@@ -49,7 +49,7 @@ use block::{
     with_id, Block, BlockId, EntryRef, RawEntry, BLOCK_KEY_BYTES,
 };
 
-use segment::{Locator, Position, Segments};
+use segment::{Frame, Locator, Position, Segments};
 
 use crate::record::KeyFields;
 
@@ -85,6 +85,11 @@ pub struct StoreConfig {
     /// Size at which a new segment file of record blocks is started; retention deletes a
     /// segment file once none of its blocks is left.
     pub segment_bytes: u64,
+    /// How often sled writes the index (locators, index entries, counters) in the
+    /// background, in ms; `None`: only on [`Store::flush`]. Records are durable when
+    /// [`Store::put_batch`] returns either way: the segment files are the log, and opening
+    /// the store indexes again what the index had not yet written.
+    pub index_flush_ms: Option<u64>,
 }
 
 impl Default for StoreConfig {
@@ -93,6 +98,7 @@ impl Default for StoreConfig {
             cache_bytes: 32 << 20,
             bucket_us: DEFAULT_BUCKET_US,
             segment_bytes: segment::DEFAULT_SEGMENT_BYTES,
+            index_flush_ms: Some(500),
         }
     }
 }
@@ -380,6 +386,8 @@ pub struct Store {
     recent: Arc<Mutex<Recent>>,
     /// Set once a write failed and a handle was leaked (see [`Store::failed`]).
     leaked: Arc<AtomicBool>,
+    /// Blocks indexed again from the segment log when the store was opened.
+    recovered: u64,
 }
 
 impl std::fmt::Debug for Store {
@@ -486,6 +494,7 @@ impl Store {
         let config_sled = sled::Config::new()
             .path(path)
             .cache_capacity(config.cache_bytes)
+            .flush_every_ms(config.index_flush_ms)
             .mode(sled::Mode::HighThroughput);
         // A store closed a moment ago in this process may still hold its lock while sled's
         // background flusher winds down: retry briefly before reporting it as in use.
@@ -558,7 +567,9 @@ impl Store {
             group_us: bucket_us.saturating_mul(GROUP_BUCKETS),
             recent: Arc::default(),
             leaked: Arc::default(),
+            recovered: 0,
         };
+        let mut store = store;
         let failed_open = |what: &str, e: WriteError| OpenError::Db {
             path: path.to_path_buf(),
             reason: format!("{what}: {e}"),
@@ -568,6 +579,9 @@ impl Store {
                 .drop_lost_blocks(rec.segment, short)
                 .map_err(|e| failed_open("dropping blocks lost in a power cut", e))?;
         }
+        store.recovered = store
+            .index_frames(recovery.frames)
+            .map_err(|e| failed_open("indexing blocks from the segment log", e))?;
         store
             .remove_dead_segments()
             .map_err(|e| failed_open("removing emptied segment files", e))?;
@@ -613,6 +627,69 @@ impl Store {
         batch.insert(K_POSITION, &Position { segment, end: len }.encode()[..]);
         self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
         self.flush()
+    }
+
+    /// Indexes blocks found in the segment log past the position the index recorded: they
+    /// were acknowledged (their frames synced) but the index had not written their
+    /// locators when the process stopped. Each gets its locator, index entries and counters
+    /// back, in one atomic batch, flushed. Returns how many blocks were indexed.
+    fn index_frames(&self, frames: Vec<Frame>) -> Result<u64, WriteError> {
+        let Some(last) = frames.last().map(|f| f.loc) else {
+            return Ok(0);
+        };
+        let mut batch = sled::Batch::default();
+        let (mut n, mut records, mut bytes) = (0u64, 0u64, 0u64);
+        let mut live: BTreeMap<u32, u64> = BTreeMap::new();
+        for Frame { key, mut loc } in frames {
+            let Some((_, id)) = parse_block_key(&key) else {
+                continue; // not a block of this store's layout: left unindexed
+            };
+            if self.data.get(&key).map_err(|e| self.failed(e))?.is_some() {
+                continue; // the index has it
+            }
+            let buf = self.segments.read(&loc).map_err(WriteError::Corrupt)?;
+            let blk = Block::new(&buf).map_err(WriteError::Corrupt)?;
+            loc.records = blk.len() as u32;
+            let mut heads: BTreeMap<Vec<u8>, Vec<u32>> = BTreeMap::new();
+            for (i, e) in blk.entries().enumerate() {
+                let e = e.map_err(WriteError::Corrupt)?;
+                for h in [
+                    named_prefix(b'o', e.object),
+                    named_prefix(b'c', e.class),
+                    cell_prefix(cell_of(e.lat, e.lon)),
+                ] {
+                    heads.entry(h).or_default().push(i as u32);
+                }
+            }
+            for (h, p) in heads {
+                batch.insert(with_id(h, id), block::encode_index(Some(&loc), &p));
+            }
+            batch.insert(key, &loc.encode()[..]);
+            *live.entry(loc.segment).or_default() += u64::from(loc.len);
+            n += 1;
+            records += blk.len() as u64;
+            bytes += u64::from(loc.len);
+        }
+        for (key, add) in [(K_RECORDS, records), (K_BYTES, bytes)] {
+            let held = self.counter(key).map_err(|e| self.failed(e))?;
+            batch.insert(key, &(held + add).to_be_bytes());
+        }
+        for (seg, add) in live {
+            let held = self.live_bytes(seg).map_err(|e| self.failed(e))?;
+            batch.insert(&Self::live_key(seg)[..], &(held + add).to_be_bytes());
+        }
+        let pos = self.segments.position().map_err(seg_w)?;
+        debug_assert!(pos.segment >= last.segment);
+        batch.insert(K_POSITION, &pos.encode()[..]);
+        self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        self.flush()?;
+        Ok(n)
+    }
+
+    /// Blocks that opening the store indexed again from the segment log (acknowledged
+    /// records whose index entries a crash had kept from the disk).
+    pub fn recovered_blocks(&self) -> u64 {
+        self.recovered
     }
 
     /// Deletes segment files before the current one that hold no live block (their last
@@ -678,9 +755,15 @@ impl Store {
         if blocks.is_empty() {
             return Ok(Vec::new());
         }
-        let (mut locs, pos) = self.segments.write(blocks).map_err(seg_w)?;
+        let keys: Vec<&[u8]> = keys.collect();
+        let framed: Vec<(&[u8], &[u8])> = keys
+            .iter()
+            .zip(blocks)
+            .map(|(k, b)| (*k, b.as_slice()))
+            .collect();
+        let (mut locs, pos) = self.segments.write(&framed).map_err(seg_w)?;
         let mut live: BTreeMap<u32, u64> = BTreeMap::new();
-        for ((k, l), b) in keys.zip(&mut locs).zip(blocks) {
+        for ((k, l), b) in keys.into_iter().zip(&mut locs).zip(blocks) {
             l.records = Block::new(b).map(|b| b.len() as u32).unwrap_or(0);
             batch.insert(k, &l.encode()[..]);
             *live.entry(l.segment).or_default() += u64::from(l.len);
@@ -866,11 +949,12 @@ impl Store {
         block_key(self.group_of(id.bucket), id)
     }
 
-    /// Writes a batch of records and their index entries atomically, then flushes:
-    /// when this returns `Ok`, every record of the batch is durable.
+    /// Writes a batch of records and their index entries atomically, then syncs the
+    /// segment log: when this returns `Ok`, every record of the batch is durable (one
+    /// fsync; the index follows in the background, see [`StoreConfig::index_flush_ms`]).
     pub fn put_batch(&self, records: &[NewRecord]) -> Result<BatchStats, WriteError> {
         let stats = self.write_batch(records)?;
-        self.flush()?;
+        self.segments.sync().map_err(seg_w)?;
         Ok(stats)
     }
 
@@ -2014,6 +2098,73 @@ mod tests {
         assert_eq!(all_lines(&store), want);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    fn copy_dir(from: &Path, to: &Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for e in std::fs::read_dir(from).unwrap() {
+            let e = e.unwrap();
+            if e.file_type().unwrap().is_dir() {
+                copy_dir(&e.path(), &to.join(e.file_name()));
+            } else {
+                std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn acknowledged_records_the_index_never_wrote_are_indexed_again_from_the_log() {
+        let dir = std::env::temp_dir().join(format!("roadctx-replay-{}", std::process::id()));
+        let copy = dir.with_extension("crashed");
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&copy);
+        // sled never writes the index on its own: only the log is on disk
+        let cfg = StoreConfig {
+            index_flush_ms: None,
+            segment_bytes: 4096,
+            ..StoreConfig::default()
+        };
+        let store = Store::open(&dir, &cfg).unwrap();
+        let recs: Vec<NewRecord> = (0..40)
+            .flat_map(|t| [rec(t, "a", 47.0), rec(t, "b", 47.01)])
+            .collect();
+        for chunk in recs.chunks(16) {
+            store.put_batch(chunk).unwrap();
+        }
+        // what a SIGKILL leaves: the files as they are now
+        copy_dir(&dir, &copy);
+        drop(store);
+        let store = Store::open(&copy, &cfg).unwrap();
+        assert!(store.recovered_blocks() > 0);
+        let mut want: Vec<(i64, String, String)> = recs
+            .iter()
+            .map(|r| (r.key.ts_us, r.key.object.clone(), r.line.clone()))
+            .collect();
+        want.sort();
+        let want: Vec<String> = want.into_iter().map(|w| w.2).collect();
+        assert_eq!(all_lines(&store), want);
+        assert_eq!(store.stats().unwrap().records, recs.len() as u64);
+        let b: Vec<String> = store
+            .query(&Query {
+                object: Some("b".into()),
+                ..Query::default()
+            })
+            .unwrap()
+            .map(|r| r.unwrap().line().to_string())
+            .collect();
+        assert_eq!(b.len(), 40);
+        assert_eq!(
+            store.put_batch(&recs).unwrap().duplicates,
+            recs.len() as u64
+        );
+        // indexed once: a second open finds nothing more to do
+        drop(store);
+        let store = Store::open(&copy, &cfg).unwrap();
+        assert_eq!(store.recovered_blocks(), 0);
+        assert_eq!(store.stats().unwrap().records, recs.len() as u64);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&copy);
     }
 
     #[test]

@@ -6,18 +6,22 @@
 //! sled keeps, under each block key, a 25-byte [`Locator`]: segment, offset, length, the
 //! block's CRC-32 and its record count. A block read is one positioned read of the block itself.
 //!
-//! A segment is `RCTXSEG1` followed by blocks back to back; a new one is started when the
-//! current one would pass the configured size. Writes are positioned (`pwrite` at the end
-//! the store knows), never appends, so a failed write (disk full) leaves nothing the next
-//! write does not overwrite.
+//! A segment is `RCTXSEG1` followed by frames back to back, each `b'F' · u32 block length ·
+//! u32 block CRC · u8 key length · key · block`; a new segment is started when the current
+//! one would pass the configured size. Writes are positioned (`pwrite` at the end the store
+//! knows), never appends, so a failed write (disk full) leaves nothing the next write does
+//! not overwrite.
 //!
-//! Crash rules (the store writes the current segment's id and end into the same sled batch
-//! as the locators, and syncs the segment files before every sled flush):
-//! * after a SIGKILL the files can hold bytes past the end sled knows (a write whose sled
-//!   batch never landed): they are cut off at the next open;
-//! * files with a higher id than the current one were started by such a write: removed;
-//! * a file shorter than its recorded end (a power cut lost page-cache writes that were not
-//!   yet synced, i.e. not yet acknowledged) is reported to the store, which drops the
+//! The segment files are also the store's log. A batch of records is acknowledged once its
+//! frames are synced; the sled batch with the locators and the log position follows in
+//! sled's own time. Crash rules, applied by [`Segments::open`]:
+//! * frames past the position sled recorded were acknowledged (or were about to be) but
+//!   sled never made their locators durable: they are handed back to the store, which
+//!   indexes them again from the blocks themselves;
+//! * bytes after the last valid frame (a write cut short) are cut off, and segment files
+//!   after the one the log ends in are removed;
+//! * a file shorter than its recorded end (a power cut lost page-cache writes that were
+//!   never synced, i.e. never acknowledged) is reported to the store, which drops the
 //!   locators that point past it;
 //! * every block read checks its CRC, so bytes torn by a power cut read as a clear
 //!   corruption error, never as wrong records.
@@ -135,7 +139,7 @@ pub struct Segments {
 }
 
 /// What [`Segments::open`] found and repaired.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Recovery {
     /// Bytes cut off past the recorded end (an unacknowledged write before a crash).
     pub truncated_bytes: u64,
@@ -143,6 +147,8 @@ pub struct Recovery {
     pub removed_files: u64,
     /// The current segment is shorter than its recorded end: blocks past this length are gone.
     pub short_at: Option<u64>,
+    /// Blocks written past the recorded position, in log order.
+    pub frames: Vec<Frame>,
 }
 
 fn seg_name(id: u32) -> String {
@@ -162,9 +168,60 @@ fn lock<T>(m: &Mutex<T>) -> io::Result<std::sync::MutexGuard<'_, T>> {
         .map_err(|_| io::Error::other("segment lock poisoned"))
 }
 
+/// A block found in the log past the position the store had recorded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Frame {
+    /// The block's key, as written with it.
+    pub key: Vec<u8>,
+    /// Where the block lies (record count 0: the caller knows the block format).
+    pub loc: Locator,
+}
+
+/// Bytes of a frame header before its key: tag, block length, block CRC, key length.
+const FRAME_HEAD: usize = 1 + 4 + 4 + 1;
+const FRAME_TAG: u8 = b'F';
+
+/// Reads the valid frames of `buf` (a segment's bytes from `from` on) until the first
+/// invalid or incomplete one; returns them and the offset where valid frames end.
+fn scan_frames(segment: u32, buf: &[u8], from: u64) -> (Vec<Frame>, u64) {
+    let mut out = Vec::new();
+    let mut at = 0usize;
+    while let Some(head) = buf.get(at..at + FRAME_HEAD) {
+        let len = u32::from_le_bytes([head[1], head[2], head[3], head[4]]) as usize;
+        let crc = u32::from_le_bytes([head[5], head[6], head[7], head[8]]);
+        let klen = head[9] as usize;
+        let key_at = at + FRAME_HEAD;
+        let block_at = key_at + klen;
+        let (Some(key), Some(block)) = (
+            buf.get(key_at..block_at),
+            buf.get(block_at..block_at.saturating_add(len)),
+        ) else {
+            break;
+        };
+        if head[0] != FRAME_TAG || crc32fast::hash(block) != crc {
+            break;
+        }
+        out.push(Frame {
+            key: key.to_vec(),
+            loc: Locator {
+                segment,
+                offset: from + block_at as u64,
+                len: len as u32,
+                crc,
+                records: 0,
+            },
+        });
+        at = block_at + len;
+    }
+    (out, from + at as u64)
+}
+
 impl Segments {
     /// Opens the segment directory `dir` (created when absent), given the position the
-    /// store last recorded (`None` for a store that has never written a segment).
+    /// store last recorded in its index (`None` for a store that never recorded one).
+    /// The log past that position is read back: its valid blocks are returned in
+    /// [`Recovery::frames`] for the store to index again, and what follows the last valid
+    /// block (a write cut short) is cut off.
     pub fn open(
         dir: &Path,
         recorded: Option<Position>,
@@ -172,41 +229,76 @@ impl Segments {
     ) -> io::Result<(Segments, Recovery)> {
         std::fs::create_dir_all(dir)?;
         let mut recovery = Recovery::default();
-        let pos = recorded.unwrap_or(Position {
+        let mut pos = recorded.unwrap_or(Position {
             segment: 0,
             end: MAGIC.len() as u64,
         });
+        let mut on_disk: Vec<u32> = Vec::new();
         for entry in std::fs::read_dir(dir)? {
-            let entry = entry?;
-            let Some(id) = entry.file_name().to_str().and_then(seg_id) else {
-                continue;
-            };
-            // no recorded locator names a segment past the current one
-            if id > pos.segment || (recorded.is_none() && id == pos.segment) {
-                std::fs::remove_file(entry.path())?;
-                recovery.removed_files += 1;
+            if let Some(id) = entry?.file_name().to_str().and_then(seg_id) {
+                on_disk.push(id);
             }
         }
-        let path = dir.join(seg_name(pos.segment));
-        let fresh = !path.exists();
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(&path)?;
-        let mut pos = pos;
+        let open_rw = |id: u32| -> io::Result<(File, bool)> {
+            let path = dir.join(seg_name(id));
+            let fresh = !path.exists();
+            let f = OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .open(&path)?;
+            Ok((f, fresh))
+        };
+        let (mut file, mut fresh) = open_rw(pos.segment)?;
         let mut len = file.metadata()?.len();
         if len < MAGIC.len() as u64 {
             file.write_all_at(MAGIC, 0)?;
             len = MAGIC.len() as u64;
         }
-        if len > pos.end {
-            file.set_len(pos.end)?;
-            recovery.truncated_bytes = len - pos.end;
-        } else if len < pos.end {
+        if len < pos.end {
+            // a power cut took synced-looking but unsynced bytes: nothing to replay
             recovery.short_at = Some(len);
             pos.end = len;
+        } else {
+            loop {
+                let mut tail = vec![0u8; (len - pos.end) as usize];
+                file.read_exact_at(&mut tail, pos.end)?;
+                let (frames, end) = scan_frames(pos.segment, &tail, pos.end);
+                recovery.frames.extend(frames);
+                if end < len {
+                    file.set_len(end)?;
+                    recovery.truncated_bytes += len - end;
+                    pos.end = end;
+                    break;
+                }
+                pos.end = end;
+                // the log goes on in the next segment when one was started
+                let next = pos.segment.saturating_add(1);
+                if !on_disk.contains(&next) {
+                    break;
+                }
+                let (f, _) = open_rw(next)?;
+                let mut magic = [0u8; 8];
+                if f.read_exact_at(&mut magic, 0).is_err() || &magic != MAGIC {
+                    break;
+                }
+                file.sync_all()?;
+                file = f;
+                fresh = false;
+                len = file.metadata()?.len();
+                pos = Position {
+                    segment: next,
+                    end: MAGIC.len() as u64,
+                };
+            }
+        }
+        // no locator can name a segment past the current one
+        for id in on_disk {
+            if id > pos.segment {
+                std::fs::remove_file(dir.join(seg_name(id)))?;
+                recovery.removed_files += 1;
+            }
         }
         file.sync_all()?;
         if fresh || recovery.removed_files > 0 {
@@ -236,35 +328,45 @@ impl Segments {
         Ok(lock(&self.writer)?.pos)
     }
 
-    /// Writes `blocks` into the current segment (starting a new one first when they would
-    /// pass the size limit) with one positioned write, and returns their locators (record
-    /// counts left 0 for the caller, which knows the block format) and the position after
-    /// them. Not synced: see [`Segments::sync`]. The caller serialises
-    /// writers and records the position in the same sled batch as the locators.
-    pub fn write(&self, blocks: &[Vec<u8>]) -> io::Result<(Vec<Locator>, Position)> {
+    /// Writes `blocks`, each framed with its key (so an open can index it again if the
+    /// store's index never recorded it), into the current segment (starting a new one
+    /// first when they would pass the size limit) with one positioned write. Returns their
+    /// locators (record counts left 0 for the caller, which knows the block format) and the
+    /// position after them. Not synced: see [`Segments::sync`]. The caller serialises
+    /// writers and records the position in the same index batch as the locators.
+    pub fn write(&self, blocks: &[(&[u8], &[u8])]) -> io::Result<(Vec<Locator>, Position)> {
         let mut w = lock(&self.writer)?;
-        let total: u64 = blocks.iter().map(|b| b.len() as u64).sum();
+        let total: u64 = blocks
+            .iter()
+            .map(|(k, b)| (FRAME_HEAD + k.len() + b.len()) as u64)
+            .sum();
         if w.pos.end > MAGIC.len() as u64 && w.pos.end.saturating_add(total) > self.max_bytes {
             self.start_next(&mut w)?;
         }
         let mut buf = Vec::with_capacity(total as usize);
         let mut locs = Vec::with_capacity(blocks.len());
-        let mut at = w.pos.end;
-        for b in blocks {
+        for (key, b) in blocks {
             let len = u32::try_from(b.len())
                 .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "block over 4 GiB"))?;
+            let klen = u8::try_from(key.len())
+                .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "key over 255 bytes"))?;
+            let crc = crc32fast::hash(b);
+            buf.push(FRAME_TAG);
+            buf.extend_from_slice(&len.to_le_bytes());
+            buf.extend_from_slice(&crc.to_le_bytes());
+            buf.push(klen);
+            buf.extend_from_slice(key);
             locs.push(Locator {
                 segment: w.pos.segment,
-                offset: at,
+                offset: w.pos.end + buf.len() as u64,
                 len,
-                crc: crc32fast::hash(b),
+                crc,
                 records: 0,
             });
-            at += u64::from(len);
             buf.extend_from_slice(b);
         }
         w.file.write_all_at(&buf, w.pos.end)?;
-        w.pos.end = at;
+        w.pos.end += buf.len() as u64;
         if !w.unsynced.iter().any(|f| Arc::ptr_eq(f, &w.file)) {
             let f = w.file.clone();
             w.unsynced.push(f);
@@ -458,13 +560,13 @@ mod tests {
     #[test]
     fn blocks_read_back_and_rotate_and_a_torn_block_is_an_error() {
         let d = dir("rw");
-        let (s, rec) = Segments::open(&d, None, 64).unwrap();
+        let (s, rec) = Segments::open(&d, None, 100).unwrap();
         assert_eq!(rec, Recovery::default());
-        let (a, _) = s.write(&[vec![1; 30], vec![2; 20]]).unwrap();
-        // 8 + 30 + 20 = 58: the next 10 bytes would pass 64, so a new segment starts
-        let (b, pos) = s.write(&[vec![3; 10]]).unwrap();
+        let (a, _) = s.write(&[(b"k1", &[1; 30]), (b"k2", &[2; 20])]).unwrap();
+        // 8 + (10 + 2 + 30) + (10 + 2 + 20) = 82: the next 22 bytes would pass 100
+        let (b, pos) = s.write(&[(b"k3", &[3; 10])]).unwrap();
         assert_eq!((a[0].segment, b[0].segment), (0, 1));
-        assert_eq!(pos.end, 8 + 10);
+        assert_eq!(pos.end, 8 + 22);
         s.sync().unwrap();
         assert_eq!(&*s.read(&a[1]).unwrap(), &[2; 20][..]);
         assert_eq!(&*s.read(&b[0]).unwrap(), &[3; 10][..]);
@@ -482,29 +584,49 @@ mod tests {
     }
 
     #[test]
-    fn reopening_cuts_unrecorded_tails_and_files_and_reports_short_ones() {
+    fn reopening_hands_back_unrecorded_frames_and_cuts_what_follows_them() {
         let d = dir("crash");
-        let (s, _) = Segments::open(&d, None, 1 << 20).unwrap();
-        let (_, recorded) = s.write(&[vec![5; 100]]).unwrap();
-        s.write(&[vec![6; 50]]).unwrap(); // its sled batch "never landed"
+        let (s, _) = Segments::open(&d, None, 120).unwrap();
+        let (_, recorded) = s.write(&[(b"a", &[5; 40])]).unwrap();
+        // written and synced, but the index never recorded them; the second rotates
+        let (b, _) = s.write(&[(b"b", &[6; 30])]).unwrap();
+        let (c, _) = s.write(&[(b"c", &[7; 50])]).unwrap();
+        assert_eq!((b[0].segment, c[0].segment), (0, 1));
         s.sync().unwrap();
         drop(s);
-        std::fs::write(d.join(seg_name(4)), b"RCTXSEG1junk").unwrap();
-        let (s, rec) = Segments::open(&d, Some(recorded), 1 << 20).unwrap();
-        assert_eq!(rec.truncated_bytes, 50);
-        assert_eq!(rec.removed_files, 1);
-        assert_eq!(rec.short_at, None);
-        assert_eq!(s.position().unwrap(), recorded);
-        drop(s);
-        // a power cut lost the last 40 bytes
+        // a write cut short after them, and a stray file past a gap
         let f = OpenOptions::new()
             .write(true)
-            .open(d.join(seg_name(0)))
+            .open(d.join(seg_name(1)))
             .unwrap();
-        f.set_len(recorded.end - 40).unwrap();
-        let (s, rec) = Segments::open(&d, Some(recorded), 1 << 20).unwrap();
-        assert_eq!(rec.short_at, Some(recorded.end - 40));
-        assert_eq!(s.position().unwrap().end, recorded.end - 40);
+        let len = f.metadata().unwrap().len();
+        f.write_all_at(b"F\x10\0\0\0junk", len).unwrap();
+        std::fs::write(d.join(seg_name(4)), b"RCTXSEG1").unwrap();
+        let (s, rec) = Segments::open(&d, Some(recorded), 120).unwrap();
+        let keys: Vec<&[u8]> = rec.frames.iter().map(|f| &f.key[..]).collect();
+        assert_eq!(keys, vec![&b"b"[..], &b"c"[..]]);
+        assert_eq!(rec.frames[1].loc, c[0]);
+        assert_eq!(&*s.read(&rec.frames[0].loc).unwrap(), &[6; 30][..]);
+        assert_eq!(rec.truncated_bytes, 9);
+        assert_eq!(rec.removed_files, 1);
+        assert_eq!(s.position().unwrap().segment, 1);
+        assert_eq!(s.position().unwrap().end, len);
+        drop(s);
+        // a power cut lost the end of segment 1 before its position was recorded there
+        let at_c = Position {
+            segment: 1,
+            end: len,
+        };
+        OpenOptions::new()
+            .write(true)
+            .open(d.join(seg_name(1)))
+            .unwrap()
+            .set_len(len - 20)
+            .unwrap();
+        let (s, rec) = Segments::open(&d, Some(at_c), 120).unwrap();
+        assert_eq!(rec.short_at, Some(len - 20));
+        assert!(rec.frames.is_empty());
+        assert_eq!(s.position().unwrap().end, len - 20);
         let _ = std::fs::remove_dir_all(&d);
     }
 }
