@@ -5,13 +5,14 @@
 //! one cell's records of the bucket lie side by side. Layout (little-endian numbers):
 //!
 //! ```text
-//! u8 version (2) · u32 count · (u32 offset · u32 crc)[count] · entry[count]
+//! u8 version (2) · u32 count · (u32 offset · u32 crc · f32 lat · f32 lon)[count] · entry[count]
 //! entry = i64 ts_us · f64 lat · f64 lon · u16 len · object · u16 len · class · u32 len · line
 //! ```
 //!
 //! The table lets an index entry name records by position, so a query for one object reads
 //! the table and then only the byte runs of that object's entries; each entry's CRC-32
-//! checks such a partial read. Version 1 blocks (no CRCs, time order) are still read.
+//! checks such a partial read. The table's rounded positions let a query near a point skip
+//! the entries of its cells that lie far from it without reading them. Version 1 blocks (no CRCs, time order) are still read.
 //! Keys are big-endian with the sign bit of times flipped, so byte order is numeric order.
 
 use super::segment::{Locator, LOCATOR_BYTES};
@@ -24,13 +25,16 @@ fn slot_bytes(version: u8) -> usize {
     if version == 1 {
         4
     } else {
-        8
+        SLOT
     }
 }
 
+/// Bytes of a version-2 table slot.
+const SLOT: usize = 16;
+
 /// Bytes of the header and table of a version-2 block of `count` records.
 pub fn head_bytes(count: usize) -> usize {
-    5 + 8 * count
+    5 + SLOT * count
 }
 /// Spatial cell size of the geo index, in degrees of latitude and longitude.
 pub const CELL_DEG: f64 = 0.001;
@@ -88,7 +92,7 @@ impl<'a> RawEntry<'a> {
 
 /// Bytes one entry takes in a block, its table slot included.
 pub fn entry_bytes(e: &EntryRef<'_>) -> usize {
-    8 + 24 + 2 + e.object.len() + 2 + e.class.len() + 4 + e.line.len()
+    SLOT + 24 + 2 + e.object.len() + 2 + e.class.len() + 4 + e.line.len()
 }
 
 /// Encodes entries (already in block order) into a block.
@@ -111,9 +115,11 @@ pub fn encode(entries: &[EntryRef<'_>]) -> Vec<u8> {
         out.extend_from_slice(&(e.line.len() as u32).to_le_bytes());
         out.extend_from_slice(e.line.as_bytes());
         let crc = crc32fast::hash(&out[start..]);
-        let slot = table + 8 * i;
+        let slot = table + SLOT * i;
         out[slot..slot + 4].copy_from_slice(&(start as u32).to_le_bytes());
         out[slot + 4..slot + 8].copy_from_slice(&crc.to_le_bytes());
+        out[slot + 8..slot + 12].copy_from_slice(&(e.lat as f32).to_le_bytes());
+        out[slot + 12..slot + 16].copy_from_slice(&(e.lon as f32).to_le_bytes());
     }
     out
 }
@@ -159,7 +165,7 @@ impl<'a> Table<'a> {
             return Err(format!("record {i} out of range ({} in block)", self.count));
         }
         let slot = |j: usize| -> (usize, u32) {
-            let s = &self.head[5 + 8 * j..13 + 8 * j];
+            let s = &self.head[5 + SLOT * j..13 + SLOT * j];
             (
                 u32::from_le_bytes([s[0], s[1], s[2], s[3]]) as usize,
                 u32::from_le_bytes([s[4], s[5], s[6], s[7]]),
@@ -175,6 +181,19 @@ impl<'a> Table<'a> {
             return Err(format!("record {i} has a malformed table slot"));
         }
         Ok((start, end, crc))
+    }
+
+    /// Latitude and longitude of entry `i`, rounded to `f32` (within 2e-5° of the stored
+    /// values anywhere on Earth): for skipping entries that are surely far from a point.
+    pub fn position(&self, i: usize) -> Option<(f32, f32)> {
+        if i >= self.count {
+            return None;
+        }
+        let s = &self.head[5 + SLOT * i + 8..5 + SLOT * i + 16];
+        Some((
+            f32::from_le_bytes([s[0], s[1], s[2], s[3]]),
+            f32::from_le_bytes([s[4], s[5], s[6], s[7]]),
+        ))
     }
 }
 
@@ -528,6 +547,7 @@ mod tests {
         for (i, want) in entries.iter().enumerate() {
             let (s, end, crc) = t.entry(i).unwrap();
             assert_eq!(crc32fast::hash(&v2[s..end]), crc);
+            assert_eq!(t.position(i), Some((want.lat as f32, want.lon as f32)));
             assert_eq!(entry_at(&v2, s).unwrap().checked().unwrap(), *want);
         }
         assert!(t.entry(2).is_err());

@@ -776,14 +776,16 @@ impl Store {
         Ok(locs)
     }
 
-    /// Reads the entries at `positions` (ascending) of the block at `loc` and hands each to
-    /// `f` with the buffer it lies in: first the block's table, then one read per run of
-    /// nearby entries, each entry checked against its own CRC. A block whose wanted entries
+    /// Reads the entries at `positions` (ascending) of the block at `loc` whose rounded
+    /// position in the table passes `maybe`, and hands each to `f` with the buffer it lies
+    /// in: first the block's table, then one read per run of nearby entries, each entry
+    /// checked against its own CRC. A block whose wanted entries
     /// cover most of it, or that predates entry CRCs, is read whole (its CRC checked).
     fn read_entries(
         &self,
         loc: &Locator,
         positions: &[u32],
+        maybe: impl Fn(f32, f32) -> bool,
         mut f: impl FnMut(&Arc<[u8]>, RawEntry<'_>) -> Result<(), QueryError>,
     ) -> Result<(), QueryError> {
         /// Entries closer than this are read in one run.
@@ -803,11 +805,18 @@ impl Store {
         let spans: Vec<(usize, usize, u32)> = match &table {
             Some(t) => positions
                 .iter()
+                .filter(|&&p| {
+                    t.position(p as usize)
+                        .is_none_or(|(lat, lon)| maybe(lat, lon))
+                })
                 .map(|&p| t.entry(p as usize))
                 .collect::<Result<_, _>>()
                 .map_err(corrupt)?,
             None => Vec::new(),
         };
+        if table.is_some() && spans.is_empty() {
+            return Ok(());
+        }
         let needed: usize = spans.iter().map(|(a, b, _)| b - a).sum();
         if table.is_none() || needed * 2 > len - head_len {
             if positions.is_empty() {
@@ -1671,9 +1680,12 @@ impl QueryIter {
                         };
                         if let (Some(loc), Some(pos)) = (loc, &pos) {
                             let before = recs.len();
-                            let read = self
-                                .store
-                                .read_entries(&loc, pos, |buf, e| filter.take(buf, e, &mut recs));
+                            let read = self.store.read_entries(
+                                &loc,
+                                pos,
+                                |lat, lon| filter.maybe_near(lat, lon),
+                                |buf, e| filter.take(buf, e, &mut recs),
+                            );
                             match read {
                                 Ok(()) => continue,
                                 Err(e) => {
@@ -1694,9 +1706,12 @@ impl QueryIter {
                         };
                         match (Locator::decode(&v), pos) {
                             (Some(loc), Some(pos)) => {
-                                self.store.read_entries(&loc, &pos, |buf, e| {
-                                    filter.take(buf, e, &mut recs)
-                                })?;
+                                self.store.read_entries(
+                                    &loc,
+                                    &pos,
+                                    |lat, lon| filter.maybe_near(lat, lon),
+                                    |buf, e| filter.take(buf, e, &mut recs),
+                                )?;
                             }
                             (_, pos) => {
                                 let buf = self.store.load(&v).map_err(QueryError::Corrupt)?;
@@ -1765,6 +1780,20 @@ struct Filter<'q> {
 }
 
 impl Filter<'_> {
+    /// False when a record at (`lat`, `lon`), rounded to `f32`, is surely outside the near
+    /// circle (true without one).
+    fn maybe_near(&self, lat: f32, lon: f32) -> bool {
+        // degrees: far above the f32 rounding of any latitude or longitude (≤ 1e-5°)
+        const SLACK: f64 = 1e-4;
+        match (&self.query.near, self.near_box) {
+            (Some(n), Some((dlat, dlon))) => {
+                let dl = (f64::from(lon) - n.lon).abs();
+                (f64::from(lat) - n.lat).abs() <= dlat + SLACK && dl.min(360.0 - dl) <= dlon + SLACK
+            }
+            _ => true,
+        }
+    }
+
     /// Keeps `e` (borrowed from `buf`) when it matches.
     fn take(
         &self,
