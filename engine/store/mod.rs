@@ -1,37 +1,40 @@
 //! The embedded context store: fused records, their indexes and fired events on disk.
 //!
 //! This is the only module that talks to sled. Layout, decided by measurement (see
-//! BENCHMARKS.md): the records of one flushed batch that fall into one time bucket
-//! (default 1 s) are clustered by spatial cell and packed, neighbouring cells together,
-//! into *blocks* of about 8 KiB, compact binary values ([`block`]) that keep the original
-//! JSON line of every record. Block keys sort by a *group* of 16 buckets first, then by the
-//! block's cell, then by time: sled reads a whole leaf (≈ 16 keys) to return one value, so
-//! a leaf should hold one place's consecutive seconds, not one second of every place. An
-//! object's history and the records near a point then page in few leaves, while a time
-//! scan still reads groups in time order (and sorts each group's buckets). One tree `data`
-//! holds, under one-byte prefixes,
+//! BENCHMARKS.md and `docs/notes/store.md`): the records of one flushed batch that fall into
+//! one time bucket (default 1 s) are clustered by spatial cell and packed, neighbouring cells
+//! together, into *blocks* of about 8 KiB ([`block`]: records in cell, object, time order,
+//! the original JSON line of each, a CRC per record). Blocks live in append-only segment
+//! files ([`segment`]), which are also the store's log; sled holds the index. One tree
+//! `data` holds, under one-byte prefixes,
 //!
 //! | prefix | key | value |
 //! |---|---|---|
-//! | `r` | group · cell · bucket · seq | the block |
-//! | `o` | object · `0` · bucket · seq · cell | positions of the object's records in the block |
-//! | `c` | class · `0` · bucket · seq · cell | positions of the class's records |
-//! | `g` | spatial cell (0.001° lat, lon) · bucket · seq · cell | positions of the records in the cell |
+//! | `r` | group · cell · bucket · seq | the block's [`Locator`] (segment, offset, length, CRC, records) |
+//! | `o` | object · `0` · bucket · seq · cell | the block's locator, then the positions of the object's records |
+//! | `c` | class · `0` · bucket · seq · cell | the locator, then the positions of the class's records |
+//! | `g` | spatial cell (0.001° lat, lon) · bucket · seq · cell | the locator, then the positions of the cell's records |
 //!
-//! (group and bucket = their start in µs, big-endian with the sign flipped; seq = a
-//! store-wide sequence number; the trailing cell names the block's key), so index entries
-//! of one name come in time order at block granularity with record positions, and a block
-//! and its index entries are written in one atomic batch. Counters (records, bytes) live
-//! under `\0`-prefixed keys in the same batch. `events` holds fired events by time and by
-//! id; `meta` the schema version, checked at open (a schema-1 store, keyed by time alone,
-//! is rewritten into this layout when it is opened).
+//! (group = 16 buckets; group and bucket = their start in µs, big-endian with the sign
+//! flipped; seq = a store-wide sequence number; the trailing cell names the block's key), so
+//! index entries of one name come in time order at block granularity, and an indexed query
+//! reads each block's table and then only its records' bytes, without a lookup of the
+//! block's key. A time scan reads the `r` keys group by group and sorts each group's
+//! buckets. Counters (records, bytes, live bytes per segment) and the log position live under
+//! `\0`-prefixed keys in the same batch as the locators. `events` holds fired events by time
+//! and by id; `meta` the schema version, checked at open (schema 1, keyed by time alone, and
+//! schema 2, blocks stored inside sled, are migrated when opened).
 //!
-//! Durability: [`Store::put_batch`] returns only after sled has flushed the batch; a record
-//! counts as accepted from then on. Re-ingesting an identical record (same time, object and
-//! line) is a no-op: each batch is checked against the records already stored in its
-//! buckets (a fingerprint cache of recent buckets, verified byte for byte on a hit).
-//! Records arriving out of order land in their own bucket and query in order: the blocks of
-//! one bucket are merged by (time, object, line) as they are read.
+//! Durability: [`Store::put_batch`] returns once the batch's blocks are synced to the log
+//! (one fsync); a record counts as accepted from then on. sled writes the index in the
+//! background ([`StoreConfig::index_flush_ms`]); an open after a crash indexes again the
+//! blocks the log holds past the position the index recorded. Re-ingesting an identical
+//! record (same time, object and line) is a no-op: each batch is checked against the records
+//! already stored in its buckets (a fingerprint cache of recent buckets, verified byte for
+//! byte on a hit). Records arriving out of order land in their own bucket and query in order:
+//! the records of one bucket are merged by (time, object, line) as they are read. A batch the
+//! store refused after its blocks reached the log may still be indexed at the next open:
+//! sending it again is then a no-op.
 
 pub mod block;
 #[doc(hidden)]
