@@ -234,8 +234,11 @@ pub fn ingest_source(
 ) -> Result<(), IngestError> {
     let batch_size = opts.batch.max(1);
     let (tx, rx) = std::sync::mpsc::sync_channel::<std::io::Result<Chunk>>(2);
+    // written batches go back to the parsing thread, which frees their records where it
+    // allocated them and reuses the vector: the writer, the busier thread, does neither
+    let (spent_tx, spent_rx) = std::sync::mpsc::sync_channel::<Vec<NewRecord>>(2);
     std::thread::scope(|scope| {
-        scope.spawn(move || parse_chunks(reader, source, batch_size, tx));
+        scope.spawn(move || parse_chunks(reader, source, batch_size, tx, spent_rx));
         let mut held: Vec<NewRecord> = Vec::new();
         let mut bad = 0u64;
         let mut read = 0u64;
@@ -271,10 +274,11 @@ pub fn ingest_source(
                 continue;
             }
             if !chunk.records.is_empty() {
-                if let Err(e) = write(store, &mut chunk.records, summary) {
+                if let Err(e) = write(store, &chunk.records, summary) {
                     failure = Some(e);
                     continue;
                 }
+                let _ = spent_tx.try_send(std::mem::take(&mut chunk.records));
                 progress(Progress::Flushed {
                     accepted: summary.accepted,
                     bytes_read,
@@ -294,8 +298,7 @@ pub fn ingest_source(
                 return Ok(());
             }
             for chunk in held.chunks(batch_size) {
-                let mut batch = chunk.to_vec();
-                write(store, &mut batch, summary)?;
+                write(store, chunk, summary)?;
                 progress(Progress::Flushed {
                     accepted: summary.accepted,
                     bytes_read,
@@ -312,10 +315,17 @@ fn parse_chunks(
     source: &str,
     batch_size: usize,
     tx: std::sync::mpsc::SyncSender<std::io::Result<Chunk>>,
+    spent: std::sync::mpsc::Receiver<Vec<NewRecord>>,
 ) {
     let mut lines = Lines::new(reader);
     let fresh = || Chunk {
-        records: Vec::with_capacity(batch_size),
+        records: match spent.try_recv() {
+            Ok(mut v) => {
+                v.clear();
+                v
+            }
+            Err(_) => Vec::with_capacity(batch_size),
+        },
         rejections: Vec::new(),
         lines: 0,
         bytes_read: 0,
@@ -357,7 +367,7 @@ fn parse_chunks(
 
 fn write(
     store: &Store,
-    batch: &mut Vec<NewRecord>,
+    batch: &[NewRecord],
     summary: &mut IngestSummary,
 ) -> Result<(), IngestError> {
     let stats = store
@@ -368,7 +378,6 @@ fn write(
         })?;
     summary.accepted += batch.len() as u64;
     summary.duplicates += stats.duplicates;
-    batch.clear();
     Ok(())
 }
 

@@ -992,18 +992,19 @@ impl Store {
             recent.load(self, bucket)?;
             // each kept entry with its fingerprint, computed once
             let mut kept: Vec<(EntryRef<'_>, u64)> = Vec::with_capacity(recs.len());
-            let mut seen_here: FpMap<Vec<usize>> = FpMap::default();
+            let mut seen_here: FpMap<Hits<usize>> =
+                FpMap::with_capacity_and_hasher(recs.len(), Default::default());
             for r in recs {
                 let e = r.entry();
                 let fp = fingerprint(&e);
                 let dup_here = seen_here
                     .get(&fp)
-                    .is_some_and(|v| v.iter().any(|&i| same(&kept[i].0, &e)));
+                    .is_some_and(|v| v.as_slice().iter().any(|&i| same(&kept[i].0, &e)));
                 if dup_here || recent.contains(self, bucket, fp, &e)? {
                     stats.duplicates += 1;
                     continue;
                 }
-                seen_here.entry(fp).or_default().push(kept.len());
+                add_hit(&mut seen_here, fp, kept.len());
                 kept.push((e, fp));
             }
             if kept.is_empty() {
@@ -1491,10 +1492,43 @@ impl std::hash::Hasher for IdentityHasher {
     }
 }
 
+/// What one fingerprint names: one value, or several when fingerprints collide (no
+/// allocation for the common single hit: these maps hold one entry per record).
+#[derive(Debug, Clone)]
+enum Hits<T> {
+    One(T),
+    Many(Vec<T>),
+}
+
+impl<T: Copy> Hits<T> {
+    fn as_slice(&self) -> &[T] {
+        match self {
+            Hits::One(a) => std::slice::from_ref(a),
+            Hits::Many(m) => m,
+        }
+    }
+}
+
+fn add_hit<T: Copy>(map: &mut FpMap<Hits<T>>, fp: u64, v: T) {
+    use std::collections::hash_map::Entry;
+    match map.entry(fp) {
+        Entry::Vacant(e) => {
+            e.insert(Hits::One(v));
+        }
+        Entry::Occupied(mut e) => {
+            let h = e.get_mut();
+            match h {
+                Hits::One(a) => *h = Hits::Many(vec![*a, v]),
+                Hits::Many(m) => m.push(v),
+            }
+        }
+    }
+}
+
 /// Fingerprints of the records in recently written buckets, for duplicate checks.
 #[derive(Default)]
 struct Recent {
-    buckets: HashMap<i64, FpMap<Vec<(BlockId, u32)>>>,
+    buckets: HashMap<i64, FpMap<Hits<(BlockId, u32)>>>,
     order: VecDeque<i64>,
 }
 
@@ -1508,7 +1542,7 @@ impl Recent {
             return Ok(());
         }
         let group = store.group_of(bucket);
-        let mut fresh: BTreeMap<i64, FpMap<Vec<(BlockId, u32)>>> = (0..GROUP_BUCKETS)
+        let mut fresh: BTreeMap<i64, FpMap<Hits<(BlockId, u32)>>> = (0..GROUP_BUCKETS)
             .filter_map(|i| group.checked_add(i.checked_mul(store.bucket_us)?))
             .filter(|b| !self.buckets.contains_key(b))
             .map(|b| (b, FpMap::default()))
@@ -1521,10 +1555,7 @@ impl Recent {
             let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
             for (i, e) in blk.entries().enumerate() {
                 let e = e.map_err(WriteError::Corrupt)?;
-                prints
-                    .entry(fingerprint(&e))
-                    .or_default()
-                    .push((id, i as u32));
+                add_hit(prints, fingerprint(&e), (id, i as u32));
             }
         }
         for (b, prints) in fresh {
@@ -1550,7 +1581,7 @@ impl Recent {
         let Some(cands) = self.buckets.get(&bucket).and_then(|b| b.get(&fp)) else {
             return Ok(false);
         };
-        for (id, pos) in cands {
+        for (id, pos) in cands.as_slice() {
             let Some(v) = store
                 .data
                 .get(store.block_key(*id))
@@ -1569,7 +1600,7 @@ impl Recent {
 
     fn add(&mut self, bucket: i64, fp: u64, id: BlockId, pos: u32) {
         if let Some(b) = self.buckets.get_mut(&bucket) {
-            b.entry(fp).or_default().push((id, pos));
+            add_hit(b, fp, (id, pos));
         }
     }
 
