@@ -390,8 +390,10 @@ impl MiQuant {
 
     /// [`MiQuant::bins`] without a division per pixel: `y' = (v − lo)·(255/span)` is within
     /// a few ulps (< 1e-12 at 255) of the exact `(v − lo)/span·255`, so both round alike
-    /// unless `y'` lies within 1e-6 of a half; a row with such a pixel is redone exactly
-    /// (test `fast_bins_equal_exact_bins`).
+    /// unless `y'` lies within 1e-6 of a half; a chunk of 64 pixels with such a pixel is
+    /// redone exactly (test `fast_bins_equal_exact_bins`). Halves are common in practice
+    /// (an integer image with range 1..255 maps 128 to 127.5; a constant column at a range's
+    /// midpoint lands on one in every row), so the redo is per chunk, not per row.
     #[inline]
     fn bins_fast(self, x: &[f64], out: &mut [u32]) {
         if self.span <= 0.0 {
@@ -403,15 +405,17 @@ impl MiQuant {
         // the low bits of the sum: no float-to-integer conversion per pixel; it equals
         // `round` (half away from zero) everywhere but at halves, which are redone exactly
         const MAGIC: f64 = 4_503_599_627_370_496.0;
-        let mut near_half = false;
-        for (o, &v) in out.iter_mut().zip(x) {
-            let y = ((v - self.lo) * s).clamp(0.0, 255.0);
-            let z = y + MAGIC;
-            near_half |= ((y - (z - MAGIC)).abs() - 0.5).abs() < 1e-6;
-            *o = z.to_bits() as u32;
-        }
-        if near_half {
-            self.bins(x, out);
+        for (oc, xc) in out.chunks_mut(64).zip(x.chunks(64)) {
+            let mut near_half = false;
+            for (o, &v) in oc.iter_mut().zip(xc) {
+                let y = ((v - self.lo) * s).clamp(0.0, 255.0);
+                let z = y + MAGIC;
+                near_half |= ((y - (z - MAGIC)).abs() - 0.5).abs() < 1e-6;
+                *o = z.to_bits() as u32;
+            }
+            if near_half {
+                self.bins(xc, oc);
+            }
         }
     }
 
@@ -670,8 +674,71 @@ fn folded_any<'a>(out: &mut [f64], k: &[f64], src: impl Fn(usize) -> &'a [f64]) 
     }
 }
 
-/// Mean SSIM of `f` against each plane `x` of `others` over the valid area, in one streaming
-/// sweep. SSIM needs, per window, μx, μf, σx² + σf² and σxf; so per pair only the window
+#[derive(Clone, Copy)]
+struct SsimConsts {
+    c1: f64,
+    c2: f64,
+    cov_norm: f64,
+}
+
+/// SSIM's numerator and denominator of one window from μx, μf, mean(x² + f²) and mean(x·f):
+/// `(2μxμf + C1)(2σxf + C2)` and `(μx² + μf² + C1)(σx² + σf² + C2)`, with
+/// `σx² + σf² = mean(x² + f²) − μx² − μf²` and `σxf = mean(x·f) − μxμf`, both times the
+/// sample-covariance factor when `SAMPLE` (skipped for the Gaussian window, where it is 1).
+#[inline(always)]
+fn ssim_terms<const SAMPLE: bool>(ux: f64, uy: f64, ss: f64, xf: f64, k: SsimConsts) -> (f64, f64) {
+    let m2 = ux * ux + uy * uy;
+    let (mut vsum, mut vxy) = (ss - m2, xf - ux * uy);
+    if SAMPLE {
+        vsum *= k.cov_norm;
+        vxy *= k.cov_norm;
+    }
+    (
+        (2.0 * ux * uy + k.c1) * (2.0 * vxy + k.c2),
+        (m2 + k.c1) * (vsum + k.c2),
+    )
+}
+
+/// Σ over one output row of the SSIM map, summed over the pairs, from the filtered lines
+/// (`hline`: μf, then μx, mean(x² + f²), mean(x·f) per pair, each `ow` long). Two pairs take
+/// one division per pixel: `n_a/d_a + n_b/d_b = (n_a·d_b + n_b·d_a)/(d_a·d_b)`.
+#[inline(always)]
+fn ssim_line_sum<const SAMPLE: bool>(
+    hline: &[f64],
+    ow: usize,
+    pairs: usize,
+    smap: &mut [f64],
+    k: SsimConsts,
+) -> f64 {
+    let line = |q: usize| &hline[q * ow..(q + 1) * ow];
+    let mu_f = line(0);
+    let smap = &mut smap[..ow];
+    if pairs == 2 {
+        let (a0, a1, a2) = (line(1), line(2), line(3));
+        let (b0, b1, b2) = (line(4), line(5), line(6));
+        for (i, o) in smap.iter_mut().enumerate() {
+            let uy = mu_f[i];
+            let (na, da) = ssim_terms::<SAMPLE>(a0[i], uy, a1[i], a2[i], k);
+            let (nb, db) = ssim_terms::<SAMPLE>(b0[i], uy, b1[i], b2[i], k);
+            *o = (na * db + nb * da) / (da * db);
+        }
+        return sum4(smap);
+    }
+    let mut total = 0.0;
+    for j in 0..pairs {
+        let q = 1 + 3 * j;
+        let (mu_x, m_ss, m_xf) = (line(q), line(q + 1), line(q + 2));
+        for (i, o) in smap.iter_mut().enumerate() {
+            let (num, den) = ssim_terms::<SAMPLE>(mu_x[i], mu_f[i], m_ss[i], m_xf[i], k);
+            *o = num / den;
+        }
+        total += sum4(smap);
+    }
+    total
+}
+
+/// Σ over the planes `x` of `others` of the mean SSIM of `f` against `x` over the valid area,
+/// in one streaming sweep (NaN if a size does not fit). SSIM needs, per window, μx, μf, σx² + σf² and σxf; so per pair only the window
 /// means of x, of `x² + f²` and of `x·f` are filtered, and μf once for all pairs
 /// (`1 + 3·others.len()` quantities: 7 for the fusion SSIM's two pairs, not 8). The two
 /// product rows per pair go through a ring of `L` rows (each product formed once per pixel);
@@ -686,12 +753,12 @@ fn ssim_shared(
     win: SsimWindow,
     data_range: f64,
     on_row: &mut dyn FnMut(usize),
-) -> Vec<f64> {
+) -> f64 {
     let k = ssim_weights(win);
     let l = k.len();
     let (w, h) = (f.width, f.height);
     if w < l || h < l || others.iter().any(|o| o.width != w || o.height != h) {
-        return vec![f64::NAN; others.len()];
+        return f64::NAN;
     }
     let (ow, oh) = (w + 1 - l, h + 1 - l);
     // ring quantities: per other j, 2j = x² + f², 2j + 1 = x·f
@@ -708,7 +775,7 @@ fn ssim_shared(
     };
     let c1 = (0.01 * data_range).powi(2);
     let c2 = (0.03 * data_range).powi(2);
-    let mut sums = vec![0.0f64; others.len()];
+    let mut total = 0.0f64;
     let mut smap = vec![0.0; ow];
     // the products of source row y go to ring slot y % l
     let mut fill = |ring: &mut [f64], y: usize| {
@@ -747,25 +814,14 @@ fn ssim_shared(
             let v = &vline[q * w..(q + 1) * w];
             folded_sum(&mut hline[q * ow..(q + 1) * ow], &k, |t| &v[t..t + ow]);
         }
-        let line = |q: usize| &hline[q * ow..(q + 1) * ow];
-        let mu_f = line(0);
-        for (j, acc) in sums.iter_mut().enumerate() {
-            let q = 1 + 3 * j;
-            let (mu_x, m_ss, m_xf) = (line(q), line(q + 1), line(q + 2));
-            let it = smap.iter_mut().zip(mu_x).zip(m_ss).zip(m_xf).zip(mu_f);
-            for ((((o, &ux), &ss), &xf), &uy) in it {
-                let m2 = ux * ux + uy * uy;
-                let vsum = cov_norm * (ss - m2);
-                let vxy = cov_norm * (xf - ux * uy);
-                let num = (2.0 * ux * uy + c1) * (2.0 * vxy + c2);
-                let den = (m2 + c1) * (vsum + c2);
-                *o = num / den;
-            }
-            *acc += sum4(&smap);
-        }
+        let consts = SsimConsts { c1, c2, cov_norm };
+        total += if cov_norm == 1.0 {
+            ssim_line_sum::<false>(&hline, ow, others.len(), &mut smap, consts)
+        } else {
+            ssim_line_sum::<true>(&hline, ow, others.len(), &mut smap, consts)
+        };
     }
-    let count = (ow * oh) as f64;
-    sums.iter().map(|a| a / count).collect()
+    total / (ow * oh) as f64
 }
 
 /// Mean SSIM of one pair over the valid area (skimage `structural_similarity` with
@@ -779,7 +835,7 @@ pub fn ssim_pair(
     same_size(x, y)?;
     let k = ssim_weights(win);
     non_empty(x, k.len(), k.len(), "ssim")?;
-    Ok(ssim_shared(y, &[x], win, data_range, &mut |_| {})[0])
+    Ok(ssim_shared(y, &[x], win, data_range, &mut |_| {}))
 }
 
 /// VIFB fusion SSIM: `ssim(A,F) + ssim(B,F)`.
@@ -794,8 +850,7 @@ pub fn ssim(
     same_size(b, f)?;
     let k = ssim_weights(win);
     non_empty(f, k.len(), k.len(), "ssim")?;
-    let s = ssim_shared(f, &[a, b], win, data_range, &mut |_| {});
-    Ok(s[0] + s[1])
+    Ok(ssim_shared(f, &[a, b], win, data_range, &mut |_| {}))
 }
 
 /// Every metric of one fused image against its two sources, each named by its convention.
@@ -862,12 +917,13 @@ impl MetricReport {
         let diff = non_empty(f, 2, 2, "sf");
         let win = ssim_weights(SsimWindow::Gaussian).len();
         let ssim_v = match non_empty(f, win, win, "ssim") {
-            Ok(()) => {
-                let v = ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0, &mut |y| {
-                    s.row(a, b, f, y)
-                });
-                Ok(v[0] + v[1])
-            }
+            Ok(()) => Ok(ssim_shared(
+                f,
+                &[a, b],
+                SsimWindow::Gaussian,
+                255.0,
+                &mut |y| s.row(a, b, f, y),
+            )),
             Err(e) => {
                 for y in 0..h {
                     s.row(a, b, f, y);
