@@ -101,6 +101,11 @@ fn bench(c: &mut Criterion) {
     cpu_report("ssim_pair", 10, || {
         metrics::ssim_pair(&pa, &pf, SsimWindow::Gaussian, 255.0).unwrap()
     });
+    // the report's parts on their own: its SSIM (two pairs, one sweep) and MI
+    cpu_report("ssim_two_pairs", 10, || {
+        metrics::ssim(&pa, &pb, &pf, SsimWindow::Gaussian, 255.0).unwrap()
+    });
+    cpu_report("mi_two_pairs", 10, || metrics::mi(&pa, &pb, &pf).unwrap());
     let mut g = c.benchmark_group("metrics_1242x375");
     g.sample_size(20);
     g.bench_function("paper_five_sd_ag_sf_psnr_cc", |b| {

@@ -631,18 +631,21 @@ fn ssim_weights(win: SsimWindow) -> Vec<f64> {
 /// kernel `k` of odd length `L = 2r+1`: the mirrored taps are folded (one multiply per pair).
 /// The window lengths of [`SsimWindow`] (11 and 7) take a path with the length known at
 /// compile time, one pass over `out` with every tap in registers; other lengths fall back to
-/// a tap-by-tap loop.
+/// a tap-by-tap loop. With `unit_center` the caller promises `k[r] = 1` and its multiply is
+/// skipped (the SSIM sweep's vertical taps are `k/k[r]`, its horizontal ones `k·k[r]`).
 #[inline]
-fn folded_sum<'a>(out: &mut [f64], k: &[f64], src: impl Fn(usize) -> &'a [f64]) {
-    match k.len() {
-        11 => folded_fixed::<11, 5>(out, k, src),
-        7 => folded_fixed::<7, 3>(out, k, src),
+fn folded_sum<'a>(out: &mut [f64], k: &[f64], unit_center: bool, src: impl Fn(usize) -> &'a [f64]) {
+    match (k.len(), unit_center) {
+        (11, true) => folded_fixed::<11, 5, true>(out, k, src),
+        (11, false) => folded_fixed::<11, 5, false>(out, k, src),
+        (7, true) => folded_fixed::<7, 3, true>(out, k, src),
+        (7, false) => folded_fixed::<7, 3, false>(out, k, src),
         _ => folded_any(out, k, src),
     }
 }
 
 #[inline(always)]
-fn folded_fixed<'a, const L: usize, const R: usize>(
+fn folded_fixed<'a, const L: usize, const R: usize, const UNIT: bool>(
     out: &mut [f64],
     k: &[f64],
     src: impl Fn(usize) -> &'a [f64],
@@ -651,7 +654,7 @@ fn folded_fixed<'a, const L: usize, const R: usize>(
     let rows: [&[f64]; L] = std::array::from_fn(|t| &src(t)[..n]);
     let kk: [f64; L] = std::array::from_fn(|t| k[t]);
     for (i, o) in out.iter_mut().enumerate() {
-        let mut s = kk[R] * rows[R][i];
+        let mut s = if UNIT { rows[R][i] } else { kk[R] * rows[R][i] };
         for t in 0..R {
             s += kk[t] * (rows[t][i] + rows[L - 1 - t][i]);
         }
@@ -760,6 +763,11 @@ fn ssim_shared(
     if w < l || h < l || others.iter().any(|o| o.width != w || o.height != h) {
         return f64::NAN;
     }
+    // the 2-D window weight k[u]·k[v] as (k[u]/k[r])·(k[v]·k[r]): the vertical taps have a
+    // centre of exactly 1, one multiply per pixel and quantity fewer
+    let kc = k[l / 2];
+    let kv: Vec<f64> = k.iter().map(|&t| t / kc).collect();
+    let kh: Vec<f64> = k.iter().map(|&t| t * kc).collect();
     let (ow, oh) = (w + 1 - l, h + 1 - l);
     // ring quantities: per other j, 2j = x² + f², 2j + 1 = x·f
     let nr = 2 * others.len();
@@ -801,18 +809,20 @@ fn ssim_shared(
             let ring = &ring;
             let out = &mut vline[q * w..(q + 1) * w];
             match q {
-                0 => folded_sum(out, &k, |t| f.row(y0 + t)),
-                _ if q % 3 == 1 => folded_sum(out, &k, |t| others[q / 3].row(y0 + t)),
+                0 => folded_sum(out, &kv, true, |t| f.row(y0 + t)),
+                _ if q % 3 == 1 => folded_sum(out, &kv, true, |t| others[q / 3].row(y0 + t)),
                 _ => {
                     let rq = 2 * ((q - 1) / 3) + usize::from(q % 3 == 0);
-                    folded_sum(out, &k, |t| {
+                    folded_sum(out, &kv, true, |t| {
                         let slot = (y0 + t) % l;
                         &ring[(rq * l + slot) * w..(rq * l + slot + 1) * w]
                     })
                 }
             }
             let v = &vline[q * w..(q + 1) * w];
-            folded_sum(&mut hline[q * ow..(q + 1) * ow], &k, |t| &v[t..t + ow]);
+            folded_sum(&mut hline[q * ow..(q + 1) * ow], &kh, false, |t| {
+                &v[t..t + ow]
+            });
         }
         let consts = SsimConsts { c1, c2, cov_norm };
         total += if cov_norm == 1.0 {
