@@ -132,6 +132,55 @@ fn open3(m: &[bool], w: usize, h: usize) -> Vec<bool> {
     out
 }
 
+/// Windows up to this many frames take the sorting network of [`median_lower`].
+const NETWORK_MAX: usize = 32;
+
+/// Per-pixel lower median (`sorted[(n − 1)/2]`) of `n` equal-length frames into `out`.
+///
+/// Up to [`NETWORK_MAX`] frames, pixels go in blocks of 64 through an odd–even transposition
+/// sort (a sorting network: `n` rounds of compare–exchange between neighbouring frames, so
+/// the frames of every pixel end up sorted). Each compare–exchange is a `min` and a `max` over
+/// 64 bytes at once, which the compiler turns into vector instructions; the default window of
+/// 8 frames costs 32 of them per block, against a sort of 8 bytes per pixel. Larger windows
+/// sort each pixel's values. Both give the same median.
+fn median_lower(frames: &[&[u8]], out: &mut [u8]) {
+    const BLOCK: usize = 64;
+    let n = frames.len();
+    if n == 0 {
+        return;
+    }
+    let pick = (n - 1) / 2;
+    if n > NETWORK_MAX {
+        let mut buf = vec![0u8; n];
+        for (i, b) in out.iter_mut().enumerate() {
+            for (v, f) in buf.iter_mut().zip(frames) {
+                *v = f[i];
+            }
+            buf.sort_unstable();
+            *b = buf[pick];
+        }
+        return;
+    }
+    let mut lanes = vec![[0u8; BLOCK]; n];
+    for (start, o) in (0..out.len()).step_by(BLOCK).zip(out.chunks_mut(BLOCK)) {
+        let m = o.len();
+        for (l, f) in lanes.iter_mut().zip(frames) {
+            l[..m].copy_from_slice(&f[start..start + m]);
+        }
+        for round in 0..n {
+            for a in (round % 2..n.saturating_sub(1)).step_by(2) {
+                let (lo, hi) = lanes.split_at_mut(a + 1);
+                for (p, q) in lo[a].iter_mut().zip(hi[0].iter_mut()) {
+                    let (s, t) = ((*p).min(*q), (*p).max(*q));
+                    *p = s;
+                    *q = t;
+                }
+            }
+        }
+        o.copy_from_slice(&lanes[pick][..m]);
+    }
+}
+
 impl BackgroundModel {
     /// An empty model (seed it before use).
     pub fn new(params: BackgroundParams) -> Self {
@@ -187,19 +236,8 @@ impl BackgroundModel {
     }
 
     fn recompute(&mut self) {
-        let n = self.luma.len();
-        if n == 0 {
-            return;
-        }
-        let mut buf = vec![0u8; n];
-        for (i, b) in self.background.iter_mut().enumerate() {
-            for (k, f) in self.luma.iter().enumerate() {
-                buf[k] = f[i];
-            }
-            buf.sort_unstable();
-            // lower median for an even count
-            *b = buf[(n - 1) / 2];
-        }
+        let frames: Vec<&[u8]> = self.luma.iter().map(Vec::as_slice).collect();
+        median_lower(&frames, &mut self.background);
     }
 
     /// Starts the model afresh from frames of one view (all the size of the first).
@@ -432,6 +470,36 @@ mod tests {
             }
         }
         img
+    }
+
+    /// The sorting network's median against sorting each pixel's values, for every window
+    /// length up to past the network's limit, on lengths that are not a multiple of the block.
+    #[test]
+    fn median_network_equals_sorted_median() {
+        let mut s = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            // few distinct values too, so ties occur
+            if s.is_multiple_of(3) {
+                (s >> 40) as u8 & 3
+            } else {
+                (s >> 40) as u8
+            }
+        };
+        for n in 1..=NETWORK_MAX + 2 {
+            let len = 64 * 3 + 17;
+            let frames: Vec<Vec<u8>> = (0..n).map(|_| (0..len).map(|_| next()).collect()).collect();
+            let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+            let mut got = vec![0u8; len];
+            median_lower(&refs, &mut got);
+            for (i, &g) in got.iter().enumerate() {
+                let mut v: Vec<u8> = frames.iter().map(|f| f[i]).collect();
+                v.sort_unstable();
+                assert_eq!(g, v[(n - 1) / 2], "n {n}, pixel {i}");
+            }
+        }
     }
 
     #[test]
