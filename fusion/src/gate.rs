@@ -488,35 +488,56 @@ fn radar_lidar_branch(inp: &BranchInputs) -> Result<Vec<Detection>, GateError> {
 /// Early stereo fusion: each left pixel averaged with the right pixel, on the same row and up
 /// to the disparity of a 4 m depth to its left, whose grey level is closest (a per-pixel
 /// winner-take-all match in steps of 2 px). Bright specks seen by one camera only are halved.
+///
+/// The grey level `3R + 4G + B` of both images is formed once per row; the search then runs
+/// disparity by disparity over the whole row (best difference and match per pixel, updated
+/// only on a strictly smaller difference, so the smallest disparity wins ties as in a search
+/// pixel by pixel), which the compiler vectorises.
 pub fn fuse_stereo(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImage {
     let (w, h) = left.dimensions();
     if right.dimensions() != (w, h) {
         return left.clone();
     }
-    let dmax = (stereo_bf / 4.0).round().max(2.0) as u32;
+    let (w, h) = (w as usize, h as usize);
+    let dmax = (stereo_bf / 4.0).round().max(2.0) as usize;
     let (l, r) = (left.as_raw(), right.as_raw());
-    let g = |raw: &[u8], i: usize| {
-        i32::from(raw[i]) * 3 + i32::from(raw[i + 1]) * 4 + i32::from(raw[i + 2])
+    let grey = |row: &[u8], out: &mut [i32]| {
+        for (g, p) in out.iter_mut().zip(row.chunks_exact(3)) {
+            *g = i32::from(p[0]) * 3 + i32::from(p[1]) * 4 + i32::from(p[2]);
+        }
     };
-    let mut out = RgbImage::new(w, h);
+    let (mut gl, mut gr) = (vec![0i32; w], vec![0i32; w]);
+    let (mut best, mut disp) = (vec![0i32; w], vec![0u32; w]);
+    let mut out = RgbImage::new(w as u32, h as u32);
     let o = &mut *out;
     for y in 0..h {
-        for x in 0..w {
-            let i = 3 * (y * w + x) as usize;
-            let gl = g(l, i);
-            let mut best = (i32::MAX, i);
-            let mut d = 0;
-            while d <= dmax.min(x) {
-                let j = 3 * (y * w + x - d) as usize;
-                let diff = (g(r, j) - gl).abs();
-                if diff < best.0 {
-                    best = (diff, j);
-                }
-                d += 2;
+        let (lr, rr) = (
+            &l[3 * w * y..3 * w * (y + 1)],
+            &r[3 * w * y..3 * w * (y + 1)],
+        );
+        grey(lr, &mut gl);
+        grey(rr, &mut gr);
+        best.fill(i32::MAX);
+        disp.fill(0);
+        // pixel x at disparity d (d ≤ x) matches right pixel x − d
+        for d in (0..=dmax.min(w.saturating_sub(1))).step_by(2) {
+            let it = best[d..]
+                .iter_mut()
+                .zip(&mut disp[d..])
+                .zip(&gl[d..])
+                .zip(&gr[..w - d]);
+            for (((b, k), &g), &q) in it {
+                let diff = (q - g).abs();
+                let better = diff < *b;
+                *b = if better { diff } else { *b };
+                *k = if better { d as u32 } else { *k };
             }
-            let j = best.1;
+        }
+        let orow = &mut o[3 * w * y..3 * w * (y + 1)];
+        for (x, &d) in disp.iter().enumerate() {
+            let (i, j) = (3 * x, 3 * (x - d as usize));
             for k in 0..3 {
-                o[i + k] = ((u16::from(l[i + k]) + u16::from(r[j + k])) / 2) as u8;
+                orow[i + k] = ((u16::from(lr[i + k]) + u16::from(rr[j + k])) / 2) as u8;
             }
         }
     }
@@ -712,6 +733,75 @@ impl Gate {
 
 #[cfg(test)]
 mod tests {
+
+    /// The per-row disparity sweep against the pixel-by-pixel search it replaces.
+    #[test]
+    fn fuse_stereo_equals_the_pixel_search() {
+        fn reference(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImage {
+            let (w, h) = left.dimensions();
+            let dmax = (stereo_bf / 4.0).round().max(2.0) as u32;
+            let (l, r) = (left.as_raw(), right.as_raw());
+            let g = |raw: &[u8], i: usize| {
+                i32::from(raw[i]) * 3 + i32::from(raw[i + 1]) * 4 + i32::from(raw[i + 2])
+            };
+            let mut out = RgbImage::new(w, h);
+            let o = &mut *out;
+            for y in 0..h {
+                for x in 0..w {
+                    let i = 3 * (y * w + x) as usize;
+                    let gl = g(l, i);
+                    let mut best = (i32::MAX, i);
+                    let mut d = 0;
+                    while d <= dmax.min(x) {
+                        let j = 3 * (y * w + x - d) as usize;
+                        let diff = (g(r, j) - gl).abs();
+                        if diff < best.0 {
+                            best = (diff, j);
+                        }
+                        d += 2;
+                    }
+                    let j = best.1;
+                    for k in 0..3 {
+                        o[i + k] = ((u16::from(l[i + k]) + u16::from(r[j + k])) / 2) as u8;
+                    }
+                }
+            }
+            out
+        }
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        let mut px = |coarse: bool| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            let v = (s >> 32) as u8;
+            // coarse levels make ties between disparities common
+            if coarse {
+                v & 0xc0
+            } else {
+                v
+            }
+        };
+        for (w, h, bf, coarse) in [
+            (37, 5, 40.0, false),
+            (37, 5, 40.0, true),
+            (9, 3, 100.0, true),
+            (64, 4, 8.0, false),
+            (1, 2, 30.0, false),
+        ] {
+            let left = RgbImage::from_fn(w, h, |_, _| {
+                image::Rgb([px(coarse), px(coarse), px(coarse)])
+            });
+            let right = RgbImage::from_fn(w, h, |_, _| {
+                image::Rgb([px(coarse), px(coarse), px(coarse)])
+            });
+            assert_eq!(
+                fuse_stereo(&left, &right, bf),
+                reference(&left, &right, bf),
+                "{w}x{h} bf {bf}"
+            );
+        }
+    }
+
     use super::*;
 
     #[test]
