@@ -190,3 +190,114 @@ fn an_open_event_keeps_its_id_across_a_kill() {
     assert!(log_text.contains("replayed"), "{log_text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Frame `i` of unit `u` (10 Hz, its own clock `offset_s` ahead, its own frame numbers):
+/// `U-s` stopped, `U-m` moving, and `U-gone` stopped while `i < gone_from`.
+fn unit_frame(u: &str, offset_s: u32, i: u32, gone_from: u32) -> String {
+    let t = offset_s * 10 + i;
+    let ts = format!(
+        "2026-01-15T08:{:02}:{:02}.{:03}Z",
+        t / 600,
+        (t / 10) % 60,
+        (t % 10) * 100
+    );
+    let frame = offset_s * 1000 + i;
+    let mut objs = vec![(format!("{u}-s"), 0.2), (format!("{u}-m"), 9.0)];
+    if i < gone_from {
+        objs.push((format!("{u}-gone"), 0.3));
+    }
+    objs.iter()
+        .enumerate()
+        .map(|(k, (o, v))| {
+            format!(
+                "{{\"ts\":\"{ts}\",\"frame\":{frame},\"object\":\"{o}\",\"class\":\"car\",\"lat\":{:.5},\"lon\":11.5755,\"speed_mps\":{v},\"source\":\"{u}\"}}\n",
+                48.1375 + 0.001 * k as f64
+            )
+        })
+        .collect()
+}
+
+/// Units whose clocks drift apart feed one daemon: each unit's frames are its own instants,
+/// so one unit's frame never ends another unit's events (issue 10: 732,664 transitions for
+/// 882,475 records), while an object that leaves its unit's frames, and the objects of a unit
+/// that falls silent, still end as lost.
+#[test]
+fn drifting_units_do_not_end_each_others_events() {
+    let dir = tempdir("serve-drift");
+    let Some(broker) = broker(&dir) else { return };
+    let (tcp, http, cfg_path) = slow_rule_daemon(&dir, broker.port, "o.speed_mps < 1 m/s", 5);
+    let (_c, events) = subscribe(broker.port, "t-drift", "rsu/5/events/#");
+    let log = dir.join("serve.log");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["serve", "--config"])
+        .arg(&cfg_path)
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    assert!(wait_until(20, || get(http, "/health").is_some_and(
+        |(s, b)| s == 200 && b.contains("\"rules_loaded\":1")
+    )));
+    assert!(wait_until(10, || metric(http, "roadctx_mqtt_connected") == Some(1.0)));
+    // a on time, b 4 s ahead, c 9 s ahead; one acknowledged batch per unit and second, in
+    // turn, so every batch of the daemon holds one unit's frames
+    let units = [("rsu-a", 0u32, 20u32), ("rsu-b", 4, 0), ("rsu-c", 9, 0)];
+    for chunk in 0..6 {
+        for (u, off, gone) in units {
+            let body: String = (chunk * 10..chunk * 10 + 10)
+                .map(|i| unit_frame(u, off, i, gone))
+                .collect();
+            send_acked(tcp, &body);
+        }
+    }
+    // c falls silent; a and b go on in real time for 4.5 s (c's objects end once c has
+    // been silent for the silence limit)
+    let t0 = std::time::Instant::now();
+    let mut i = 60;
+    while t0.elapsed() < Duration::from_millis(4500) {
+        for (u, off, gone) in &units[..2] {
+            send_acked(
+                tcp,
+                &(i..i + 2)
+                    .map(|i| unit_frame(u, *off, i, *gone))
+                    .collect::<String>(),
+            );
+        }
+        i += 2;
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let mut got: Vec<serde_json::Value> = Vec::new();
+    while let Ok((_, p, _)) = events.recv_timeout(Duration::from_secs(2)) {
+        got.push(serde_json::from_str(&p).unwrap());
+    }
+    stop(&mut child);
+    let log_text = std::fs::read_to_string(&log).unwrap_or_default();
+    let of = |status: &str| -> Vec<String> {
+        let mut v: Vec<String> = got
+            .iter()
+            .filter(|e| e["status"] == status)
+            .map(|e| e["objects"][0].as_str().unwrap_or("?").to_string())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(
+        of("start"),
+        ["rsu-a-gone", "rsu-a-s", "rsu-b-s", "rsu-c-s"],
+        "{got:#?}\n{log_text}"
+    );
+    assert_eq!(of("end"), ["rsu-a-gone", "rsu-c-s"], "{got:#?}\n{log_text}");
+    for e in got.iter().filter(|e| e["status"] == "end") {
+        assert_eq!(e["reason"], "lost", "{e}");
+    }
+    // a-gone was last seen at 1.9 s of a's clock and ends on a's clock, a second later
+    let gone_end = got
+        .iter()
+        .find(|e| e["status"] == "end" && e["objects"][0] == "rsu-a-gone")
+        .unwrap();
+    let ts = gone_end["ts"].as_str().unwrap();
+    assert!(
+        ts.starts_with("2026-01-15T08:00:02") || ts.starts_with("2026-01-15T08:00:03"),
+        "{gone_end}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

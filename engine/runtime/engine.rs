@@ -224,7 +224,18 @@ impl Engine {
 
     /// Prepares a frame: derived lane fields, the frame time, the indexes.
     fn prepare(&mut self, frame: &mut Frame) {
-        let now = frame.objs.iter().map(|o| o.ts_us).min().unwrap_or(0);
+        self.prepare_at(frame, None);
+    }
+
+    /// [`Engine::prepare`] with the time of a frame without objects.
+    fn prepare_at(&mut self, frame: &mut Frame, empty_at_us: Option<i64>) {
+        let now = frame
+            .objs
+            .iter()
+            .map(|o| o.ts_us)
+            .min()
+            .or(empty_at_us)
+            .unwrap_or(0);
         if self.plan.needs_lanes {
             self.lanes
                 .enrich(&mut frame.objs, self.site.as_ref(), &mut self.syms);
@@ -260,6 +271,24 @@ impl Engine {
             self.eval_rule(r);
         }
         self.finish_frame(frame);
+        std::mem::take(&mut self.out)
+    }
+
+    /// Evaluates a frame without objects at `now_us`: the source saw nothing up to then, so
+    /// its objects are absent and their events end as lost once they pass the object
+    /// timeout. Does nothing (and returns nothing) when `now_us` is not after the last
+    /// frame's time.
+    pub fn eval_empty_at(&mut self, now_us: i64) -> Vec<Event> {
+        if self.frames > 0 && now_us <= self.view.now {
+            return Vec::new();
+        }
+        let mut frame = Frame::default();
+        self.prepare_at(&mut frame, Some(now_us));
+        self.frames += 1;
+        for r in 0..self.plan.rules.len() {
+            self.eval_rule(r);
+        }
+        self.finish_frame(&mut frame);
         std::mem::take(&mut self.out)
     }
 

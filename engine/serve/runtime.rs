@@ -1,17 +1,36 @@
 //! The rule runtime behind the daemon's [`Evaluator`] hook: a checked rule folder is loaded
-//! with [`crate::runtime::load_rules`] into an [`Engine`], records are grouped into frames
-//! (consecutive records sharing a `frame` number, or a `ts` without one, as `roadctx replay`
-//! does) and each frame is evaluated once.
+//! with [`crate::runtime::load_rules`] into one [`Engine`] per source, records are grouped
+//! into frames and each frame is evaluated once.
 //!
-//! A batch can end in the middle of a frame, so the last frame of every batch is held back
-//! and evaluated with the next batch (or when a newer frame arrives): one frame's worth of
-//! latency, never a frame split in two.
+//! A frame is one source's instant: consecutive records of one `source` (the unit id every
+//! record carries; records without one form one source of their own) sharing a `frame`
+//! number, or a `ts` without one, as `roadctx replay` does. Each source has its own engine,
+//! so its clock, its objects (ids are unique within a unit) and the time since each object
+//! was last seen are its own: units whose clocks drift apart, or whose batches arrive late,
+//! never end one another's events (issue 10), and frame rules see one unit's frame.
+//!
+//! A batch can end in the middle of a frame, so the last frame of every source in a batch is
+//! held back and evaluated with that source's next records (or when a newer frame of it
+//! arrives): one frame's worth of latency, never a frame split in two.
+//!
+//! A source that falls silent (no record for [`SILENT_AFTER`] of the daemon's clock) has its
+//! held frame evaluated and then frames without objects, at its last record's time plus the
+//! time it has been silent, so its objects end as lost as they would have if the unit had
+//! gone on sending empty frames. A source silent for longer than the rules' horizon and the
+//! object timeout is dropped (state is bounded by the sources sending now).
 
 use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
 
 use super::rules::{CheckedSet, Evaluator, EvaluatorFactory, Phase, Transition};
 use crate::record::Record;
+use crate::runtime::obj::Interner;
+use crate::runtime::plan::Plan;
+use crate::runtime::site::Site;
 use crate::runtime::{compile_checked, obj, Engine, EngineOptions, Frame, FrameContext, Status};
+
+/// How long a source may send nothing (daemon's clock) before its objects count as absent.
+pub const SILENT_AFTER: Duration = Duration::from_secs(3);
 
 /// Builds runtime engines for the daemon.
 #[derive(Debug, Default, Clone)]
@@ -28,6 +47,7 @@ impl EvaluatorFactory for RuntimeFactory {
         let loaded = compile_checked(checked, self.site.as_deref(), &BTreeMap::new())
             .map_err(|e| e.to_string())?;
         let rules = loaded.plan.rules.len();
+        let opts = EngineOptions::default();
         Ok(Box::new(RuntimeEvaluator {
             // look-backs, and the suppression after an end (a replay shorter than that
             // would start again an event the first run suppressed)
@@ -38,22 +58,32 @@ impl EvaluatorFactory for RuntimeFactory {
                 .map(|r| r.horizon_us.max(r.suppress_us))
                 .max()
                 .unwrap_or(0),
-            engine: loaded.engine(EngineOptions::default()),
+            template: (loaded.plan, loaded.syms, loaded.site),
+            opts,
             rules,
-            held: Vec::new(),
-            held_key: None,
-            held_from_us: None,
+            sources: BTreeMap::new(),
         }))
     }
 }
 
-/// An [`Engine`] fed record by record.
-pub struct RuntimeEvaluator {
+/// One source's engine and the frame held back for it.
+struct SourceState {
     engine: Engine,
-    rules: usize,
     held: Vec<String>,
     held_key: Option<i64>,
     held_from_us: Option<i64>,
+    /// Newest record time of the source.
+    last_ts_us: i64,
+    /// When its last record came (daemon's clock).
+    last_arrival: Instant,
+}
+
+/// An [`Engine`] per source, fed record by record.
+pub struct RuntimeEvaluator {
+    template: (Plan, Interner, Option<Site>),
+    opts: EngineOptions,
+    rules: usize,
+    sources: BTreeMap<Option<String>, SourceState>,
     horizon_us: i64,
 }
 
@@ -61,9 +91,10 @@ fn frame_key(r: &Record) -> i64 {
     r.frame.unwrap_or_else(|| r.ts_utc().timestamp_micros())
 }
 
-impl RuntimeEvaluator {
-    fn run_held(&mut self, out: &mut Vec<Transition>) {
+impl SourceState {
+    fn run_held(&mut self, source: Option<&str>, out: &mut Vec<Transition>) {
         self.held_from_us = None;
+        self.held_key = None;
         if self.held.is_empty() {
             return;
         }
@@ -76,25 +107,84 @@ impl RuntimeEvaluator {
             }
         }
         frame.ctx = ctx;
-        for ev in self.engine.eval_frame(&mut frame) {
-            let mut body = match serde_json::from_str::<serde_json::Value>(&ev.to_json()) {
-                Ok(serde_json::Value::Object(m)) => m,
-                _ => serde_json::Map::new(),
-            };
-            for k in ["id", "rule", "status", "ts"] {
-                body.remove(k);
+        let events = self.engine.eval_frame(&mut frame);
+        transitions(events, source, out);
+    }
+}
+
+/// The engine's events as the daemon's transitions; `source` is added to each body.
+fn transitions(
+    events: Vec<crate::runtime::Event>,
+    source: Option<&str>,
+    out: &mut Vec<Transition>,
+) {
+    for ev in events {
+        let mut body = match serde_json::from_str::<serde_json::Value>(&ev.to_json()) {
+            Ok(serde_json::Value::Object(m)) => m,
+            _ => serde_json::Map::new(),
+        };
+        for k in ["id", "rule", "status", "ts"] {
+            body.remove(k);
+        }
+        if let Some(s) = source {
+            body.insert("source".into(), s.into());
+        }
+        out.push(Transition {
+            id: ev.id.clone(),
+            rule: ev.rule.clone(),
+            phase: match ev.status {
+                Status::Start => Phase::Start,
+                Status::Update => Phase::Update,
+                Status::End => Phase::End,
+            },
+            ts_us: ev.ts_us,
+            body,
+        });
+    }
+}
+
+impl RuntimeEvaluator {
+    fn new_source(&self, now: Instant) -> SourceState {
+        let (plan, syms, site) = &self.template;
+        SourceState {
+            engine: Engine::new(plan.clone(), syms.clone(), site.clone(), self.opts),
+            held: Vec::new(),
+            held_key: None,
+            held_from_us: None,
+            last_ts_us: i64::MIN,
+            last_arrival: now,
+        }
+    }
+
+    /// Sources without a record for [`SILENT_AFTER`]: their held frame is complete, their
+    /// objects are absent from then on (a frame without objects at their last time plus
+    /// the silence); dropped once silent for longer than any state they could hold.
+    fn tick_silent(&mut self, now: Instant, out: &mut Vec<Transition>) {
+        let keep_us = self.horizon_us.max(0) + self.opts.object_timeout_us + 1_000_000;
+        let mut gone = Vec::new();
+        for (src, st) in self.sources.iter_mut() {
+            let silent = now.saturating_duration_since(st.last_arrival);
+            if silent < SILENT_AFTER {
+                continue;
             }
-            out.push(Transition {
-                id: ev.id.clone(),
-                rule: ev.rule.clone(),
-                phase: match ev.status {
-                    Status::Start => Phase::Start,
-                    Status::Update => Phase::Update,
-                    Status::End => Phase::End,
-                },
-                ts_us: ev.ts_us,
-                body,
-            });
+            st.run_held(src.as_deref(), out);
+            let silent_us = i64::try_from(silent.as_micros()).unwrap_or(i64::MAX);
+            if st.last_ts_us == i64::MIN {
+                gone.push(src.clone());
+                continue;
+            }
+            let at = st.last_ts_us.saturating_add(silent_us);
+            // one empty frame per 100 ms of silence at most
+            if at >= st.engine.now_us().saturating_add(100_000) {
+                let events = st.engine.eval_empty_at(at);
+                transitions(events, src.as_deref(), out);
+            }
+            if silent_us > keep_us {
+                gone.push(src.clone());
+            }
+        }
+        for g in gone {
+            self.sources.remove(&g);
         }
     }
 }
@@ -102,19 +192,30 @@ impl RuntimeEvaluator {
 impl Evaluator for RuntimeEvaluator {
     fn eval(&mut self, records: &[Record]) -> Vec<Transition> {
         let mut out = Vec::new();
+        let now = Instant::now();
         for r in records {
             let key = frame_key(r);
-            if self.held_key.is_some_and(|k| k != key) {
-                self.run_held(&mut out);
+            if !self.sources.contains_key(&r.source) {
+                let st = self.new_source(now);
+                self.sources.insert(r.source.clone(), st);
             }
-            self.held_key = Some(key);
+            let Some(st) = self.sources.get_mut(&r.source) else {
+                continue;
+            };
+            if st.held_key.is_some_and(|k| k != key) {
+                st.run_held(r.source.as_deref(), &mut out);
+            }
+            st.held_key = Some(key);
+            st.last_arrival = now;
             let ts = r.ts_utc().timestamp_micros();
-            self.held_from_us = Some(self.held_from_us.map_or(ts, |h| h.min(ts)));
+            st.last_ts_us = st.last_ts_us.max(ts);
+            st.held_from_us = Some(st.held_from_us.map_or(ts, |h| h.min(ts)));
             match serde_json::to_string(r) {
-                Ok(line) => self.held.push(line),
+                Ok(line) => st.held.push(line),
                 Err(e) => eprintln!("roadctx serve: runtime skipped a record: {e}"),
             }
         }
+        self.tick_silent(now, &mut out);
         out
     }
 
@@ -124,8 +225,18 @@ impl Evaluator for RuntimeEvaluator {
 
     fn finish(&mut self) -> Vec<Transition> {
         let mut out = Vec::new();
-        self.run_held(&mut out);
-        self.held_key = None;
+        // the held frames in time order
+        let mut order: Vec<(i64, Option<String>)> = self
+            .sources
+            .iter()
+            .filter_map(|(s, st)| st.held_from_us.map(|t| (t, s.clone())))
+            .collect();
+        order.sort();
+        for (_, s) in order {
+            if let Some(st) = self.sources.get_mut(&s) {
+                st.run_held(s.as_deref(), &mut out);
+            }
+        }
         out
     }
 
@@ -134,7 +245,7 @@ impl Evaluator for RuntimeEvaluator {
     }
 
     fn held_from_us(&self) -> Option<i64> {
-        self.held_from_us
+        self.sources.values().filter_map(|s| s.held_from_us).min()
     }
 }
 
