@@ -5,7 +5,10 @@
 //!   with the site `rules/sites/fixture_road.geojson`) plus the store writes, at 200 objects
 //!   per frame: per frame, the JSON lines are read and validated (`FrameReader` with
 //!   `keep_records`, as `roadctx replay` does), evaluated (`Engine::eval_frame`), and the
-//!   records and the frame's events written (`Store::put_batch`, `Store::put_events`);
+//!   records and the frame's events written (`Store::put_batch`, `Store::put_events`), or
+//!   with `--group-commit` handed to the writer thread as `roadctx run` does
+//!   (`roadctx::writer::FrameWriter`: bounded queue, one write and one flush per group of
+//!   queued frames; the frame's wait for durability is reported apart);
 //!   p50 / p99 / max of the whole and of each part (target: p99 ≤ 2 ms);
 //! * monitor state (`Engine::state_bytes()`) over one hour of such traffic (36,000 frames at
 //!   10 Hz), sampled every 6 minutes to show whether it stays flat, with the process RSS
@@ -31,6 +34,7 @@ use std::time::Instant;
 
 use roadctx::runtime::{load_rules, EngineOptions, Frame, FrameReader};
 use roadctx::store::{Store, StoreConfig};
+use roadctx::writer::{FrameWriter, WriterConfig};
 
 const OBJECTS: usize = 200;
 const STOPPED: usize = 30;
@@ -267,16 +271,14 @@ fn pct(sorted: &[f64], p: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)]
 }
 
-/// Flush interval of the `--group-commit` mode.
-const GROUP_COMMIT_MS: u64 = 50;
-
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     // `--no-store`: rules only, to tell the engine's memory and time from the store's.
     let no_store = std::env::args().any(|a| a == "--no-store");
-    // `--group-commit`: frames are written without waiting for the disk
-    // (`Store::write_batch` / `write_events`) and a flusher thread makes them durable every
-    // GROUP_COMMIT_MS, as a roadside unit that must not stall a frame on an fsync would.
+    // `--group-commit`: the product's path (`roadctx run`): each frame's records and events
+    // go to the writer thread (`roadctx::writer::FrameWriter`, a bounded queue), which
+    // writes the queued frames as one batch and flushes once per group; the frame waits
+    // only when the queue is full. Durability is reported apart (submit → flushed).
     let group = std::env::args().any(|a| a == "--group-commit");
     let frames: u64 = if quick { 3_600 } else { 36_000 };
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -300,21 +302,7 @@ fn main() {
     let mut engine = loaded.engine(EngineOptions::default());
     let store = Store::open(scratch.join("db"), &StoreConfig::default()).unwrap();
     let mut traffic = Traffic::new(Road::load(&site));
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let flusher = group.then(|| {
-        let (store, stop) = (store.clone(), stop.clone());
-        std::thread::spawn(move || {
-            let mut lags = Vec::new();
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                std::thread::sleep(std::time::Duration::from_millis(GROUP_COMMIT_MS));
-                let t = Instant::now();
-                store.flush().unwrap();
-                // a frame written just after the previous flush waits this long to be durable
-                lags.push(GROUP_COMMIT_MS as f64 + t.elapsed().as_secs_f64() * 1e3);
-            }
-            lags
-        })
-    });
+    let mut writer = group.then(|| FrameWriter::new(store.clone(), WriterConfig::default()));
 
     let mut buf = String::new();
     let mut frame = Frame::default();
@@ -337,15 +325,24 @@ fn main() {
         let t1 = Instant::now();
         let events = engine.eval_frame(&mut frame);
         let t2 = Instant::now();
-        if !no_store {
-            if group {
-                store.write_batch(&rd.records_of_frame).unwrap();
-            } else {
-                store.put_batch(&rd.records_of_frame).unwrap();
-            }
+        let frame_records = rd.records_of_frame.len() as u64;
+        if !no_store && writer.is_none() {
+            store.put_batch(&rd.records_of_frame).unwrap();
         }
         let t25 = Instant::now();
-        if !events.is_empty() && !no_store {
+        if let Some(w) = writer.as_mut() {
+            // the frame's records and the latest message of each of its events
+            let mut last: BTreeMap<&str, (i64, String)> = BTreeMap::new();
+            for e in &events {
+                last.insert(&e.id, (e.start_us, e.to_json()));
+            }
+            let batch: Vec<(String, i64, Vec<u8>)> = last
+                .into_iter()
+                .map(|(id, (t, b))| (id.to_string(), t, b.into_bytes()))
+                .collect();
+            w.submit(std::mem::take(&mut rd.records_of_frame), batch)
+                .unwrap();
+        } else if !events.is_empty() && !no_store {
             // The latest message of each event, as `roadctx replay` stores them.
             let mut last: BTreeMap<&str, (i64, String)> = BTreeMap::new();
             for e in &events {
@@ -355,14 +352,10 @@ fn main() {
                 .into_iter()
                 .map(|(id, (t, b))| (id.to_string(), t, b.into_bytes()))
                 .collect();
-            if group {
-                store.write_events(&batch).unwrap();
-            } else {
-                store.put_events(&batch).unwrap();
-            }
+            store.put_events(&batch).unwrap();
         }
         let t3 = Instant::now();
-        records += rd.records_of_frame.len() as u64;
+        records += frame_records;
         for e in &events {
             if e.status == roadctx::runtime::Status::Start {
                 *starts.entry(e.rule.clone()).or_default() += 1;
@@ -386,8 +379,7 @@ fn main() {
     }
     let wall = wall0.elapsed().as_secs_f64();
     let cpu = cpu_s() - cpu0;
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    let mut lags = flusher.map(|h| h.join().unwrap()).unwrap_or_default();
+    let written = writer.map(|w| w.finish().unwrap());
     store.flush().unwrap();
     // The disk's floor: `put_batch` ends with a flush (fsync), as "flushed = accepted" needs.
     // The same disk, right after: write 64 KiB (about a frame's block) and fdatasync it.
@@ -437,7 +429,7 @@ fn main() {
         if no_store {
             ", store writes off"
         } else if group {
-            ", group commit"
+            ", writer thread (group commit)"
         } else {
             ""
         },
@@ -447,28 +439,35 @@ fn main() {
     println!();
     let (base, base_name) = if no_store {
         (ev, "rules p99")
+    } else if group {
+        (rt, "read + rules p99")
     } else {
         (wr, "store-write p99")
     };
     println!("| per frame (ms) | p50 | p99 | max | p99 / {base_name} |");
     println!("|---|---:|---:|---:|---:|");
-    for (name, s) in [
-        ("whole frame: read + rules + store", tot),
-        ("read and validate 200 JSON lines", par),
-        ("rules (`eval_frame`, 3 standard files)", ev),
-        ("read + rules, no store", rt),
-        ("store writes (`put_batch` + `put_events`), baseline", wr),
-        (
-            if group {
-                "`write_batch` of the 200 records (group commit, no fsync)"
-            } else {
-                "`put_batch` of the 200 records (ends with a flush)"
-            },
-            pu,
-        ),
-        ("`put_events` of the frame's events", pe),
-        ("disk floor: write 64 KiB + fdatasync (after the run)", fs),
-    ] {
+    let rows: Vec<(&str, (f64, f64, f64))> = if group {
+        vec![
+            ("whole frame: read + rules + hand-off to the writer", tot),
+            ("read and validate 200 JSON lines", par),
+            ("rules (`eval_frame`, 3 standard files)", ev),
+            ("read + rules, no store (baseline)", rt),
+            ("`FrameWriter::submit` of records + events (queue)", pe),
+            ("disk floor: write 64 KiB + fdatasync (after the run)", fs),
+        ]
+    } else {
+        vec![
+            ("whole frame: read + rules + store", tot),
+            ("read and validate 200 JSON lines", par),
+            ("rules (`eval_frame`, 3 standard files)", ev),
+            ("read + rules, no store", rt),
+            ("store writes (`put_batch` + `put_events`), baseline", wr),
+            ("`put_batch` of the 200 records (ends with a flush)", pu),
+            ("`put_events` of the frame's events", pe),
+            ("disk floor: write 64 KiB + fdatasync (after the run)", fs),
+        ]
+    };
+    for (name, s) in rows {
         println!(
             "| {name} | {:.3} | {:.3} | {:.3} | {:.2}× |",
             s.0,
@@ -477,14 +476,15 @@ fn main() {
             s.1 / base.1
         );
     }
-    if !lags.is_empty() {
-        let l = stats(&mut lags);
+    if let Some(w) = &written {
         println!(
-            "| group commit: longest wait of a frame for durability ({} flushes every {GROUP_COMMIT_MS} ms) | {:.3} | {:.3} | {:.3} | |",
-            lags.len(),
-            l.0,
-            l.1,
-            l.2
+            "| writer: frame wait for durability, submit → flushed ({} groups for {} frames; the queue was full {} times) | {:.1} | {:.1} | {:.1} | |",
+            w.groups,
+            w.frames,
+            w.full_waits,
+            w.wait_quantile_ms(0.5),
+            w.wait_quantile_ms(0.99),
+            w.max_wait_ms
         );
     }
     println!();

@@ -14,3 +14,4 @@ pub mod runtime;
 #[cfg(feature = "serve")]
 pub mod serve;
 pub mod store;
+pub mod writer;

@@ -10,6 +10,7 @@ use roadctx::record::Record;
 use roadctx::serve::rules::{check_dir, CheckedSet, EvaluatorFactory, Phase, Transition};
 use roadctx::serve::runtime::RuntimeFactory;
 use roadctx::store::{Store, StoreConfig};
+use roadctx::writer::{FrameWriter, WriterConfig};
 use roadctx_fusion::detect::draw;
 use roadctx_fusion::pipeline::{Pipeline, PipelineConfig, Scene, StageTimes};
 use roadctx_fusion::track::{
@@ -73,6 +74,8 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         .build(&set)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let store = Store::open(&a.db, &StoreConfig::default())?;
+    // records and events go to the writer thread: a frame never waits on the disk
+    let mut writer = FrameWriter::new(store, WriterConfig::default());
     let scene = Scene::open(&a.scene)?;
     let n = scene.manifest.frames.len();
     let frames_dir = a
@@ -103,11 +106,8 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
                 })
                 .collect(),
         );
-        let t = std::time::Instant::now();
         let recs = roadctx::pipeline::context_records(&r.fused, Some(&a.unit))?;
-        store.put_batch(&recs)?;
         records += recs.len() as u64;
-        store_ms += t.elapsed().as_secs_f64() * 1e3;
         let t = std::time::Instant::now();
         let typed: Vec<Record> = recs
             .iter()
@@ -115,8 +115,10 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
             .collect::<Result<_, _>>()?;
         let fired = rules.eval(&typed);
         rules_ms += t.elapsed().as_secs_f64() * 1e3;
+        let t = std::time::Instant::now();
         let events: Vec<_> = fired.iter().map(Transition::store_row).collect();
-        store.put_events(&events)?;
+        writer.submit(recs, events)?;
+        store_ms += t.elapsed().as_secs_f64() * 1e3;
         annotate(&pipeline.scene, i, &r, &fired, &frames_dir)?;
         for t in &fired {
             let line = describe(t);
@@ -131,17 +133,20 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
             b.inc(1);
         }
     }
-    for t in rules.finish() {
-        eprintln!("{}", describe(&t));
-        store.put_events(&[t.store_row()])?;
-        transitions.push(t);
+    let last = rules.finish();
+    for t in &last {
+        eprintln!("{}", describe(t));
     }
+    writer.submit(Vec::new(), last.iter().map(Transition::store_row).collect())?;
+    transitions.extend(last);
+    // every record and event durable before the summary says they are stored
+    let written = writer.finish()?;
     if let Some(b) = bar {
         b.finish_and_clear();
     }
     let per = |x: f64| x / n.max(1) as f64;
     eprintln!(
-        "{n} frames; mean per frame: read {:.1} ms, context {:.1} ms, gate {:.2} ms, detect {:.1} ms, box fusion {:.2} ms, decision {:.2} ms, store {:.2} ms, rules {:.3} ms (pipeline total {:.1} ms)",
+        "{n} frames; mean per frame: read {:.1} ms, context {:.1} ms, gate {:.2} ms, detect {:.1} ms, box fusion {:.2} ms, decision {:.2} ms, store queue {:.2} ms, rules {:.3} ms (pipeline total {:.1} ms); store: {} group commit(s), frame wait for durability p99 {:.1} ms",
         per(sum.read_ms),
         per(sum.context_ms),
         per(sum.gate_ms),
@@ -150,7 +155,9 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         per(sum.decision_ms),
         per(store_ms),
         per(rules_ms),
-        per(sum.total_ms)
+        per(sum.total_ms),
+        written.groups,
+        written.wait_quantile_ms(0.99)
     );
     let mot = match &a.truth_tracks {
         Some(t) => {
