@@ -10,7 +10,7 @@
 //! nothing submitted after the last durable frame is claimed, and the next
 //! [`FrameWriter::submit`] (or `finish`) returns the error.
 
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -27,6 +27,11 @@ pub struct WriterConfig {
     pub queue_frames: usize,
     /// Most frames written (and flushed) as one group.
     pub max_frames_per_group: usize,
+    /// How often the writer looks at the queue. It is not woken by each frame, so a frame's
+    /// hand-off never switches to the writer in the middle of the frame thread's work (on a
+    /// unit with two cores that switch was the frame's p99); a frame waits up to this long,
+    /// plus the write and the flush, to be durable.
+    pub group_wait: Duration,
 }
 
 impl Default for WriterConfig {
@@ -34,6 +39,7 @@ impl Default for WriterConfig {
         WriterConfig {
             queue_frames: 64,
             max_frames_per_group: 32,
+            group_wait: Duration::from_millis(20),
         }
     }
 }
@@ -133,9 +139,10 @@ impl FrameWriter {
         let store_path = store.path().display().to_string();
         let sh = shared.clone();
         let max = cfg.max_frames_per_group.max(1);
+        let wait = cfg.group_wait;
         let thread = std::thread::Builder::new()
             .name("roadctx-writer".into())
-            .spawn(move || write_loop(&store, &rx, &sh, max))
+            .spawn(move || write_loop(&store, &rx, &sh, max, wait))
             .ok();
         if thread.is_none() {
             if let Ok(mut st) = shared.state.lock() {
@@ -254,16 +261,26 @@ impl Drop for FrameWriter {
     }
 }
 
-fn write_loop(store: &Store, rx: &Receiver<Job>, shared: &Shared, max: usize) {
+fn write_loop(store: &Store, rx: &Receiver<Job>, shared: &Shared, max: usize, wait: Duration) {
     let mut group: Vec<Job> = Vec::with_capacity(max);
     let mut records: Vec<NewRecord> = Vec::new();
-    while let Ok(first) = rx.recv() {
-        group.push(first);
+    let mut closed = false;
+    while !closed {
         while group.len() < max {
             match rx.try_recv() {
                 Ok(j) => group.push(j),
-                Err(_) => break,
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    closed = true;
+                    break;
+                }
             }
+        }
+        if group.is_empty() {
+            if !closed {
+                std::thread::sleep(wait);
+            }
+            continue;
         }
         records.clear();
         for j in &mut group {
@@ -319,6 +336,7 @@ mod tests {
             WriterConfig {
                 queue_frames: 2,
                 max_frames_per_group: 3,
+                group_wait: Duration::from_millis(1),
             },
         );
         for f in 0..20u32 {
