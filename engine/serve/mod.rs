@@ -40,7 +40,6 @@ use feed::Limits;
 use metrics::Metrics;
 use rules::{EvaluatorFactory, LoadError};
 
-use crate::record::Record;
 use crate::store::{NewRecord, Store, StoreConfig};
 
 /// Why the daemon could not start (or stopped).
@@ -686,7 +685,7 @@ fn flush(
     if records.is_empty() {
         return;
     }
-    let mut typed: Vec<Record> = Vec::with_capacity(records.len());
+    let mut live: Vec<&crate::store::NewRecord> = Vec::with_capacity(records.len());
     let mut redelivered = 0usize;
     for r in &records {
         // a record delivered again after a restart was evaluated by the replay already
@@ -694,9 +693,7 @@ fn flush(
             redelivered += 1;
             continue;
         }
-        if let Ok(t) = Record::from_line(&r.line) {
-            typed.push(t);
-        }
+        live.push(r);
     }
     if seen.has_lines()
         && redelivered == 0
@@ -706,9 +703,14 @@ fn flush(
     {
         seen.forget_lines();
     }
-    typed.sort_by_key(|r| r.ts_utc());
+    // the lines as received (validated on the way in): the evaluator reads what it needs
+    live.sort_by_key(|r| r.key.ts_us);
+    let lines: Vec<(&str, i64)> = live
+        .iter()
+        .map(|r| (r.line.as_str(), r.key.ts_us))
+        .collect();
     let t0 = Instant::now();
-    let transitions = eval.eval(&typed);
+    let transitions = eval.eval_lines(&lines);
     m.rule_latency.observe(t0.elapsed());
     publish(transitions, out, seen);
 }

@@ -86,6 +86,16 @@ impl Transition {
 pub trait Evaluator: Send {
     /// Feeds records; returns the transitions they caused, in order.
     fn eval(&mut self, records: &[Record]) -> Vec<Transition>;
+    /// Feeds stored record lines (each already validated as a record) with their event
+    /// times in µs, in event-time order; the default reads each into a [`Record`] and calls
+    /// [`Evaluator::eval`].
+    fn eval_lines(&mut self, lines: &[(&str, i64)]) -> Vec<Transition> {
+        let typed: Vec<Record> = lines
+            .iter()
+            .filter_map(|(l, _)| Record::from_line(l).ok())
+            .collect();
+        self.eval(&typed)
+    }
     /// Rules this evaluator runs (for `/health` and the log).
     fn rule_count(&self) -> usize;
     /// Called once at shutdown, after the last batch: evaluates whatever is held back.

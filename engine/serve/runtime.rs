@@ -189,29 +189,73 @@ impl RuntimeEvaluator {
     }
 }
 
+/// The fields of a record line that place it in a frame (besides its time).
+#[derive(serde::Deserialize)]
+struct Placement<'a> {
+    #[serde(default)]
+    frame: Option<i64>,
+    #[serde(default, borrow)]
+    source: Option<std::borrow::Cow<'a, str>>,
+}
+
+impl RuntimeEvaluator {
+    /// Adds one record line (at `ts_us`, frame key `key`) to its source's held frame,
+    /// evaluating the frame held before when this line starts a new one.
+    fn feed(
+        &mut self,
+        source: Option<&str>,
+        key: i64,
+        ts_us: i64,
+        line: String,
+        now: Instant,
+        out: &mut Vec<Transition>,
+    ) {
+        let src = source.map(str::to_string);
+        if !self.sources.contains_key(&src) {
+            let st = self.new_source(now);
+            self.sources.insert(src.clone(), st);
+        }
+        let Some(st) = self.sources.get_mut(&src) else {
+            return;
+        };
+        if st.held_key.is_some_and(|k| k != key) {
+            st.run_held(source, out);
+        }
+        st.held_key = Some(key);
+        st.last_arrival = now;
+        st.last_ts_us = st.last_ts_us.max(ts_us);
+        st.held_from_us = Some(st.held_from_us.map_or(ts_us, |h| h.min(ts_us)));
+        st.held.push(line);
+    }
+}
+
 impl Evaluator for RuntimeEvaluator {
     fn eval(&mut self, records: &[Record]) -> Vec<Transition> {
         let mut out = Vec::new();
         let now = Instant::now();
         for r in records {
-            let key = frame_key(r);
-            if !self.sources.contains_key(&r.source) {
-                let st = self.new_source(now);
-                self.sources.insert(r.source.clone(), st);
-            }
-            let Some(st) = self.sources.get_mut(&r.source) else {
-                continue;
-            };
-            if st.held_key.is_some_and(|k| k != key) {
-                st.run_held(r.source.as_deref(), &mut out);
-            }
-            st.held_key = Some(key);
-            st.last_arrival = now;
-            let ts = r.ts_utc().timestamp_micros();
-            st.last_ts_us = st.last_ts_us.max(ts);
-            st.held_from_us = Some(st.held_from_us.map_or(ts, |h| h.min(ts)));
             match serde_json::to_string(r) {
-                Ok(line) => st.held.push(line),
+                Ok(line) => {
+                    let ts = r.ts_utc().timestamp_micros();
+                    self.feed(r.source.as_deref(), frame_key(r), ts, line, now, &mut out);
+                }
+                Err(e) => eprintln!("roadctx serve: runtime skipped a record: {e}"),
+            }
+        }
+        self.tick_silent(now, &mut out);
+        out
+    }
+
+    fn eval_lines(&mut self, lines: &[(&str, i64)]) -> Vec<Transition> {
+        let mut out = Vec::new();
+        let now = Instant::now();
+        for &(line, ts) in lines {
+            match serde_json::from_str::<Placement>(line) {
+                Ok(p) => {
+                    let source = p.source.map(|s| s.into_owned());
+                    let key = p.frame.unwrap_or(ts);
+                    self.feed(source.as_deref(), key, ts, line.to_string(), now, &mut out);
+                }
                 Err(e) => eprintln!("roadctx serve: runtime skipped a record: {e}"),
             }
         }
