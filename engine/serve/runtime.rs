@@ -331,6 +331,23 @@ mod tests {
         );
         assert_eq!(phases.last().map(|p| p.0), Some(Phase::End), "{all:?}");
         assert!(all.iter().all(|t| t.rule == "slow" && t.id == all[0].id));
+        // the stored lines with their times give the same transitions
+        let mut ev2 = RuntimeFactory::default().build(&set).unwrap();
+        let lines: Vec<(String, i64)> = [(0, 5.0), (1, 0.5), (2, 0.4), (3, 5.0), (4, 6.0)]
+            .iter()
+            .map(|&(s, v)| {
+                let r = rec(s, v);
+                (
+                    serde_json::to_string(&r).unwrap(),
+                    r.ts_utc().timestamp_micros(),
+                )
+            })
+            .collect();
+        let refs: Vec<(&str, i64)> = lines.iter().map(|(l, t)| (l.as_str(), *t)).collect();
+        let mut again = ev2.eval_lines(&refs[..3]);
+        again.extend(ev2.eval_lines(&refs[3..]));
+        again.extend(ev2.finish());
+        assert_eq!(again, all);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
