@@ -126,11 +126,16 @@ fn transitions(
         for k in ["id", "rule", "status", "ts"] {
             body.remove(k);
         }
-        if let Some(s) = source {
-            body.insert("source".into(), s.into());
-        }
+        // object ids are unique within a unit only: the id names the unit too
+        let id = match source {
+            Some(s) => {
+                body.insert("source".into(), s.into());
+                crate::runtime::event::event_id(&ev.rule, &[s, &ev.id], ev.start_us)
+            }
+            None => ev.id.clone(),
+        };
         out.push(Transition {
-            id: ev.id.clone(),
+            id,
             rule: ev.rule.clone(),
             phase: match ev.status {
                 Status::Start => Phase::Start,
@@ -348,6 +353,18 @@ mod tests {
         again.extend(ev2.eval_lines(&refs[3..]));
         again.extend(ev2.finish());
         assert_eq!(again, all);
+        // two units numbering their objects alike: two events, two ids
+        let mut ev3 = RuntimeFactory::default().build(&set).unwrap();
+        let of = |src: &str| {
+            let mut r = rec(1, 0.5);
+            r.source = Some(src.into());
+            r
+        };
+        let both = ev3.eval(&[of("rsu-1"), of("rsu-2")]);
+        let both: Vec<_> = both.into_iter().chain(ev3.finish()).collect();
+        assert_eq!(both.len(), 2, "{both:?}");
+        assert_ne!(both[0].id, both[1].id);
+        assert_eq!(both[0].body["source"], "rsu-1");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
