@@ -16,7 +16,8 @@
 //! A source that falls silent (no record for [`SILENT_AFTER`] of the daemon's clock) has its
 //! held frame evaluated and then frames without objects, at its last record's time plus the
 //! time it has been silent, so its objects end as lost as they would have if the unit had
-//! gone on sending empty frames. A source silent for longer than the rules' horizon and the
+//! gone on sending empty frames (looked at whenever a batch comes, so only while some
+//! source sends). A source silent for longer than the rules' horizon and the
 //! object timeout is dropped (state is bounded by the sources sending now).
 
 use std::collections::BTreeMap;
