@@ -218,7 +218,7 @@ pub struct StoredRecord {
     pub lat: f64,
     /// WGS84 longitude in degrees.
     pub lon: f64,
-    block: Arc<[u8]>,
+    block: Arc<Vec<u8>>,
     object: Span,
     class: Span,
     line: Span,
@@ -229,7 +229,7 @@ pub struct StoredRecord {
 struct Span(u32, u32);
 
 impl StoredRecord {
-    fn new(block: &Arc<[u8]>, e: &RawEntry<'_>) -> StoredRecord {
+    fn new(block: &Arc<Vec<u8>>, e: &RawEntry<'_>) -> StoredRecord {
         let base = block.as_ptr() as usize;
         let span = |s: &[u8]| {
             Span(
@@ -789,7 +789,7 @@ impl Store {
         loc: &Locator,
         positions: &[u32],
         maybe: impl Fn(f32, f32) -> bool,
-        mut f: impl FnMut(&Arc<[u8]>, RawEntry<'_>) -> Result<(), QueryError>,
+        mut f: impl FnMut(&Arc<Vec<u8>>, RawEntry<'_>) -> Result<(), QueryError>,
     ) -> Result<(), QueryError> {
         /// Entries closer than this are read in one run.
         const GAP: usize = 4096;
@@ -840,7 +840,7 @@ impl Store {
                 end = spans[j].1;
                 j += 1;
             }
-            let buf: Arc<[u8]> = Arc::from(
+            let buf = Arc::new(
                 self.segments
                     .read_part(loc, start as u64, end - start)
                     .map_err(corrupt)?,
@@ -863,10 +863,10 @@ impl Store {
 
     /// The bytes of a block from its sled value: a locator (read from its segment file,
     /// checksum verified) or, in a store not yet migrated, the block itself.
-    fn load(&self, v: &[u8]) -> Result<Arc<[u8]>, String> {
+    fn load(&self, v: &[u8]) -> Result<Arc<Vec<u8>>, String> {
         match Locator::decode(v) {
             Some(l) => self.segments.read(&l),
-            None => Ok(Arc::from(v)),
+            None => Ok(Arc::new(v.to_vec())),
         }
     }
 
@@ -1189,6 +1189,7 @@ impl Store {
             emitted: 0,
             done: false,
             near_box: query.near.as_ref().and_then(near_box),
+            inner_box: query.near.as_ref().and_then(inner_box),
         })
     }
 
@@ -1231,7 +1232,7 @@ impl Store {
     fn blocks_of_group(
         &self,
         group: i64,
-    ) -> Result<Vec<(BlockId, Option<Locator>, Arc<[u8]>)>, WriteError> {
+    ) -> Result<Vec<(BlockId, Option<Locator>, Arc<Vec<u8>>)>, WriteError> {
         let mut out = Vec::new();
         for item in self.data.scan_prefix(group_prefix(group)) {
             let (k, v) = item.map_err(|e| self.failed(e))?;
@@ -1666,6 +1667,8 @@ pub struct QueryIter {
     /// For a near query: half-widths in degrees (lat, lon) of a box around the centre that
     /// holds every point of the circle (see [`near_box`]).
     near_box: Option<(f64, f64)>,
+    /// For a near query: half-widths of a box every point of which is in the circle.
+    inner_box: Option<(f64, f64)>,
 }
 
 /// Half-widths in degrees (latitude, longitude) of a box around the centre of `n` outside
@@ -1692,6 +1695,30 @@ fn near_box(n: &Near) -> Option<(f64, f64)> {
     Some((dlat, dlon))
 }
 
+/// Half-widths in degrees (latitude, longitude) of a box around the centre of `n` every
+/// point of which is within `n.radius_m` by [`haversine_m`]. From hav(d/R) = hav(Δφ) +
+/// cos φ1 cos φ2 hav(Δλ) with cos φ2 ≤ 1: |Δφ| ≤ a/√2 gives hav(Δφ) ≤ hav(a)/2 (hav is
+/// convex from 0), and hav(Δλ) ≤ (hav(a) − hav(a/√2)) / cos φ1 the rest, where a = d/R.
+/// Narrowed by a relative 1e-6 against rounding; `None` where no such box is useful.
+fn inner_box(n: &Near) -> Option<(f64, f64)> {
+    const R: f64 = 6_371_008.8; // as haversine_m
+    let a = n.radius_m / R;
+    if !a.is_finite() || a >= std::f64::consts::FRAC_PI_2 {
+        return None;
+    }
+    let hav = |x: f64| (x / 2.0).sin().powi(2);
+    let dphi = a / std::f64::consts::SQRT_2;
+    let rest = (hav(a) - hav(dphi)) / n.lat.to_radians().cos().abs().max(1e-300);
+    if !(0.0..1.0).contains(&rest) {
+        return None;
+    }
+    let dlam = 2.0 * rest.sqrt().asin();
+    Some((
+        dphi.to_degrees() * (1.0 - 1e-6),
+        dlam.to_degrees() * (1.0 - 1e-6),
+    ))
+}
+
 impl QueryIter {
     /// Loads the next bucket's matching records into `out`.
     fn fill(&mut self) -> Result<(), QueryError> {
@@ -1701,6 +1728,7 @@ impl QueryIter {
             let filter = Filter {
                 query: &self.query,
                 near_box: self.near_box,
+                inner_box: self.inner_box,
             };
             match &mut self.source {
                 Source::Keys(keys) => {
@@ -1794,8 +1822,9 @@ impl QueryIter {
                 self.done = true;
                 break;
             }
-            // blocks are in (cell, object, time) order and a bucket may have several
-            recs.sort_by(|a, b| {
+            // blocks are in (cell, object, time) order and a bucket may have several;
+            // (time, object, line) is a total order on a bucket's distinct records
+            recs.sort_unstable_by(|a, b| {
                 a.ts_us
                     .cmp(&b.ts_us)
                     .then_with(|| a.bytes(a.object).cmp(b.bytes(b.object)))
@@ -1811,6 +1840,7 @@ impl QueryIter {
 struct Filter<'q> {
     query: &'q Query,
     near_box: Option<(f64, f64)>,
+    inner_box: Option<(f64, f64)>,
 }
 
 impl Filter<'_> {
@@ -1831,7 +1861,7 @@ impl Filter<'_> {
     /// Keeps `e` (borrowed from `buf`) when it matches.
     fn take(
         &self,
-        buf: &Arc<[u8]>,
+        buf: &Arc<Vec<u8>>,
         e: RawEntry<'_>,
         recs: &mut Vec<StoredRecord>,
     ) -> Result<(), QueryError> {
@@ -1849,7 +1879,7 @@ impl Filter<'_> {
     /// Keeps the matching records of a whole block (at `pos` only, when given).
     fn take_block(
         &self,
-        buf: &Arc<[u8]>,
+        buf: &Arc<Vec<u8>>,
         pos: Option<&[u32]>,
         recs: &mut Vec<StoredRecord>,
     ) -> Result<(), QueryError> {
@@ -1874,12 +1904,17 @@ impl Filter<'_> {
         if q.from_us.is_some_and(|f| e.ts_us < f) || q.to_us.is_some_and(|t| e.ts_us >= t) {
             return false;
         }
+        let mut surely_in = false;
         if let (Some(n), Some((dlat, dlon))) = (&q.near, self.near_box) {
-            // no trigonometry for what is surely outside the circle
+            // no trigonometry for what is surely outside the circle, or surely inside
             let dl = (e.lon - n.lon).abs();
-            if (e.lat - n.lat).abs() > dlat || dl.min(360.0 - dl) > dlon {
+            let (dlat_e, dlon_e) = ((e.lat - n.lat).abs(), dl.min(360.0 - dl));
+            if dlat_e > dlat || dlon_e > dlon {
                 return false;
             }
+            surely_in = self
+                .inner_box
+                .is_some_and(|(ilat, ilon)| dlat_e <= ilat && dlon_e <= ilon);
         }
         if q.object.as_ref().is_some_and(|o| o.as_bytes() != e.object)
             || q.class.as_ref().is_some_and(|c| c.as_bytes() != e.class)
@@ -1887,7 +1922,7 @@ impl Filter<'_> {
             return false;
         }
         if let Some(n) = &q.near {
-            if haversine_m(n.lat, n.lon, e.lat, e.lon) > n.radius_m {
+            if !surely_in && haversine_m(n.lat, n.lon, e.lat, e.lon) > n.radius_m {
                 return false;
             }
         }
@@ -2394,6 +2429,53 @@ mod tests {
             }
         }
         assert!(inside > 10_000, "{inside}");
+    }
+
+    #[test]
+    fn every_point_of_the_inner_box_is_in_the_circle() {
+        let mut checked = 0;
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut rnd = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for &(lat, lon) in &[
+            (0.0, 0.0),
+            (40.7484, -73.9846),
+            (-66.0, 179.99),
+            (89.9, 10.0),
+        ] {
+            for &r in &[0.5, 50.0, 10_000.0, 2_000_000.0] {
+                let n = Near {
+                    lat,
+                    lon,
+                    radius_m: r,
+                };
+                let Some((ilat, ilon)) = inner_box(&n) else {
+                    continue;
+                };
+                let (olat, olon) = near_box(&n).unwrap();
+                assert!(ilat <= olat && ilon <= olon, "{n:?}");
+                for _ in 0..20_000 {
+                    // corners and edges first: the box's worst points
+                    let (u, v) = match rnd() {
+                        t if t < 0.25 => (1.0, 1.0),
+                        t if t < 0.5 => (1.0, rnd() * 2.0 - 1.0),
+                        _ => (rnd() * 2.0 - 1.0, rnd() * 2.0 - 1.0),
+                    };
+                    let sign = if rnd() < 0.5 { -1.0 } else { 1.0 };
+                    let plat = (lat + sign * u * ilat).clamp(-90.0, 90.0);
+                    let mut plon = lon + v * ilon;
+                    plon = (plon + 540.0).rem_euclid(360.0) - 180.0;
+                    let d = haversine_m(lat, lon, plat, plon);
+                    assert!(d <= r, "{n:?} {plat},{plon}: {d}");
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 200_000, "{checked}");
     }
 
     #[test]

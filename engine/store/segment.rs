@@ -444,7 +444,7 @@ impl Segments {
     }
 
     /// Reads one block and checks its CRC.
-    pub fn read(&self, loc: &Locator) -> Result<Arc<[u8]>, String> {
+    pub fn read(&self, loc: &Locator) -> Result<Arc<Vec<u8>>, String> {
         let file = self
             .file(loc.segment)
             .map_err(|e| format!("segment {} cannot be opened: {e}", seg_name(loc.segment)))?;
@@ -464,7 +464,7 @@ impl Segments {
                 loc.offset
             ));
         }
-        Ok(Arc::from(buf))
+        Ok(Arc::new(buf))
     }
 
     /// Reads `len` bytes at `offset` of the block at `loc` (a part of it: the caller checks
