@@ -67,6 +67,9 @@ pub const DEFAULT_BUCKET_US: i64 = 1_000_000;
 const MAX_CELLS: usize = 1024;
 /// Buckets whose fingerprints are kept in memory for duplicate checks.
 const CACHED_BUCKETS: usize = 64;
+/// ... but no more fingerprints than this (about 15 MB) beyond the last loaded group: at
+/// 20,000 records/s (ten busy units into one daemon) 64 buckets would hold 1.3 M of them.
+const CACHED_PRINTS: usize = 1 << 18;
 /// Records of one bucket are packed into blocks of about this many bytes, by spatial cell.
 const BLOCK_TARGET_BYTES: usize = 8 << 10;
 const K_RECORDS: &[u8] = b"\0records";
@@ -1563,9 +1566,12 @@ impl Recent {
             self.buckets.insert(b, prints);
             self.order.push_back(b);
         }
-        while self.order.len() > CACHED_BUCKETS {
+        let mut prints: usize = self.buckets.values().map(|b| b.len()).sum();
+        while self.order.len() > CACHED_BUCKETS
+            || (prints > CACHED_PRINTS && self.order.len() > GROUP_BUCKETS as usize)
+        {
             if let Some(old) = self.order.pop_front() {
-                self.buckets.remove(&old);
+                prints -= self.buckets.remove(&old).map_or(0, |b| b.len());
             }
         }
         Ok(())
