@@ -248,6 +248,17 @@ impl Traffic {
     }
 }
 
+/// The latest message of each event of a frame, as `roadctx replay` stores them.
+fn latest_messages(events: &[roadctx::runtime::Event]) -> Vec<(String, i64, Vec<u8>)> {
+    let mut last: BTreeMap<&str, (i64, String)> = BTreeMap::new();
+    for e in events {
+        last.insert(&e.id, (e.start_us, e.to_json()));
+    }
+    last.into_iter()
+        .map(|(id, (t, b))| (id.to_string(), t, b.into_bytes()))
+        .collect()
+}
+
 fn proc_status_mb(key: &str) -> f64 {
     let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
     s.lines()
@@ -352,28 +363,12 @@ fn main() {
         let mut t25 = Instant::now();
         if let Some(w) = writer.as_mut() {
             // the frame's records and the latest message of each of its events
-            let mut last: BTreeMap<&str, (i64, String)> = BTreeMap::new();
-            for e in &events {
-                last.insert(&e.id, (e.start_us, e.to_json()));
-            }
-            let batch: Vec<(String, i64, Vec<u8>)> = last
-                .into_iter()
-                .map(|(id, (t, b))| (id.to_string(), t, b.into_bytes()))
-                .collect();
+            let batch = latest_messages(&events);
             t25 = Instant::now();
             w.submit(std::mem::take(&mut rd.records_of_frame), batch)
                 .unwrap();
         } else if !events.is_empty() && !no_store {
-            // The latest message of each event, as `roadctx replay` stores them.
-            let mut last: BTreeMap<&str, (i64, String)> = BTreeMap::new();
-            for e in &events {
-                last.insert(&e.id, (e.start_us, e.to_json()));
-            }
-            let batch: Vec<(String, i64, Vec<u8>)> = last
-                .into_iter()
-                .map(|(id, (t, b))| (id.to_string(), t, b.into_bytes()))
-                .collect();
-            store.put_events(&batch).unwrap();
+            store.put_events(&latest_messages(&events)).unwrap();
         }
         let t3 = Instant::now();
         records += frame_records;

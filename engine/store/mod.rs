@@ -2394,22 +2394,30 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
-    #[test]
-    fn the_near_box_holds_every_point_of_the_circle() {
-        let mut x = 0x2545_f491_4f6c_dd1du64;
-        let mut rnd = || {
+    /// Uniform numbers in [0, 1) from a xorshift generator.
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut x = seed;
+        move || {
             x ^= x << 13;
             x ^= x >> 7;
             x ^= x << 17;
             (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        }
+    }
+
+    /// Circle centres for the box tests: the equator, a city, near the antimeridian, a pole.
+    const CENTRES: [(f64, f64); 4] = [
+        (0.0, 0.0),
+        (40.7484, -73.9846),
+        (-66.0, 179.99),
+        (89.9, 10.0),
+    ];
+
+    #[test]
+    fn the_near_box_holds_every_point_of_the_circle() {
+        let mut rnd = uniform(0x2545_f491_4f6c_dd1d);
         let mut inside = 0;
-        for &(lat, lon) in &[
-            (0.0, 0.0),
-            (40.7484, -73.9846),
-            (-66.0, 179.99),
-            (89.9, 10.0),
-        ] {
+        for &(lat, lon) in &CENTRES {
             for &r in &[1.0, 50.0, 10_000.0, 2_000_000.0] {
                 let n = Near {
                     lat,
@@ -2440,19 +2448,8 @@ mod tests {
     #[test]
     fn every_point_of_the_inner_box_is_in_the_circle() {
         let mut checked = 0;
-        let mut x = 0x9e37_79b9_7f4a_7c15u64;
-        let mut rnd = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
-        for &(lat, lon) in &[
-            (0.0, 0.0),
-            (40.7484, -73.9846),
-            (-66.0, 179.99),
-            (89.9, 10.0),
-        ] {
+        let mut rnd = uniform(0x9e37_79b9_7f4a_7c15);
+        for &(lat, lon) in &CENTRES {
             for &r in &[0.5, 50.0, 10_000.0, 2_000_000.0] {
                 let n = Near {
                     lat,
