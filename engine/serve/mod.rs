@@ -224,6 +224,13 @@ pub fn run(
             ..StoreConfig::default()
         },
     )?;
+    if store.recovered_blocks() > 0 {
+        eprintln!(
+            "roadctx serve: store `{}`: {} block(s) of acknowledged records indexed again from the log after an unclean stop",
+            cfg.store.path.display(),
+            store.recovered_blocks()
+        );
+    }
     let metrics = Arc::new(Metrics::default());
     let limits = Limits {
         max_record_bytes: cfg.ingest.max_record_bytes,
