@@ -14,6 +14,10 @@
 //! the store must hold exactly the records sent, none rejected, and the RSS at the end must
 //! be within 10 % of the RSS after warm-up (the first tenth of the run, at least 10 s).
 //! `ROADCTX_SOAK_RULES=none` runs it with an empty rules folder (store and feeds only).
+//! `ROADCTX_SOAK_STORE` adds lines to the daemon's `[store]` section (`;` separates them),
+//! e.g. `"cache_mib = 4"` or `"batch_max = 10000; batch_wait_ms = 500"`.
+//! `ROADCTX_SOAK_WRAP` runs the daemon under a command, e.g. `"heaptrack -o /tmp/soakheap"`
+//! (the RSS samples are then the wrapper's, not the daemon's).
 #![cfg(feature = "serve")]
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -173,10 +177,17 @@ fn soak_units_over_tcp() {
     let (tcp, http) = (free_port(), free_port());
     let db = dir.join("db");
     let cfg = dir.join("roadctx.toml");
+    let store_extra: String = std::env::var("ROADCTX_SOAK_STORE")
+        .unwrap_or_default()
+        .split(';')
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(|l| format!("{l}\n"))
+        .collect();
     std::fs::write(
         &cfg,
         format!(
-            "[store]\npath = \"{}\"\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {}\nclient_id = \"rsu-soak\"\nevents_topic = \"rsu/soak/events\"\nstatus_topic = \"rsu/soak/status\"\n[rules]\ndir = \"{}\"\n",
+            "[store]\npath = \"{}\"\n{store_extra}[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {}\nclient_id = \"rsu-soak\"\nevents_topic = \"rsu/soak/events\"\nstatus_topic = \"rsu/soak/status\"\n[rules]\ndir = \"{}\"\n",
             db.display(),
             broker.port,
             rules.display()
@@ -184,7 +195,11 @@ fn soak_units_over_tcp() {
     )
     .unwrap();
     let log = dir.join("serve.log");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+    let wrap = std::env::var("ROADCTX_SOAK_WRAP").unwrap_or_default();
+    let mut argv: Vec<String> = wrap.split_whitespace().map(String::from).collect();
+    argv.push(env!("CARGO_BIN_EXE_roadctx").to_string());
+    let mut child = Command::new(&argv[0])
+        .args(&argv[1..])
         .args(["serve", "--config"])
         .arg(&cfg)
         .stdout(Stdio::null())

@@ -41,7 +41,7 @@ pub mod block;
 pub mod naive;
 pub mod segment;
 
-use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::hash::BuildHasherDefault;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -432,6 +432,11 @@ fn sled_reason(e: &sled::Error) -> String {
         },
         other => other.to_string(),
     };
+    lower_first(s)
+}
+
+/// `s` with its first letter lower-cased, as error texts read inside a sentence.
+fn lower_first(s: String) -> String {
     let mut c = s.chars();
     match c.next() {
         Some(f) => f.to_lowercase().chain(c).collect(),
@@ -454,12 +459,7 @@ fn w(e: sled::Error) -> WriteError {
 
 /// The text of an I/O error as the OS words it, lower-cased like [`sled_reason`]'s.
 fn io_reason(e: &std::io::Error) -> String {
-    let s = e.to_string();
-    let mut c = s.chars();
-    match c.next() {
-        Some(f) => f.to_lowercase().chain(c).collect(),
-        None => s,
-    }
+    lower_first(e.to_string())
 }
 
 fn seg_w(e: std::io::Error) -> WriteError {
@@ -640,9 +640,9 @@ impl Store {
     /// locators when the process stopped. Each gets its locator, index entries and counters
     /// back, in one atomic batch, flushed. Returns how many blocks were indexed.
     fn index_frames(&self, frames: Vec<Frame>) -> Result<u64, WriteError> {
-        let Some(last) = frames.last().map(|f| f.loc) else {
+        if frames.is_empty() {
             return Ok(0);
-        };
+        }
         let mut batch = sled::Batch::default();
         let (mut n, mut records, mut bytes) = (0u64, 0u64, 0u64);
         let mut live: BTreeMap<u32, u64> = BTreeMap::new();
@@ -656,18 +656,7 @@ impl Store {
             let buf = self.segments.read(&loc).map_err(WriteError::Corrupt)?;
             let blk = Block::new(&buf).map_err(WriteError::Corrupt)?;
             loc.records = blk.len() as u32;
-            let mut heads: BTreeMap<Vec<u8>, Vec<u32>> = BTreeMap::new();
-            for (i, e) in blk.entries().enumerate() {
-                let e = e.map_err(WriteError::Corrupt)?;
-                for h in [
-                    named_prefix(b'o', e.object),
-                    named_prefix(b'c', e.class),
-                    cell_prefix(cell_of(e.lat, e.lon)),
-                ] {
-                    heads.entry(h).or_default().push(i as u32);
-                }
-            }
-            for (h, p) in heads {
+            for (h, p) in BlockIndex::of(&blk)?.heads {
                 batch.insert(with_id(h, id), block::encode_index(Some(&loc), &p));
             }
             batch.insert(key, &loc.encode()[..]);
@@ -685,7 +674,6 @@ impl Store {
             batch.insert(&Self::live_key(seg)[..], &(held + add).to_be_bytes());
         }
         let pos = self.segments.position().map_err(seg_w)?;
-        debug_assert!(pos.segment >= last.segment);
         batch.insert(K_POSITION, &pos.encode()[..]);
         self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
         self.flush()?;
@@ -895,30 +883,13 @@ impl Store {
                 let bad = || WriteError::Corrupt("malformed schema-1 block key".into());
                 let bucket = dec_i64(&old[..8]).ok_or_else(bad)?;
                 let seq = u64::from_be_bytes(old[8..16].try_into().map_err(|_| bad())?);
-                let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
-                let mut objects: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
-                let mut classes: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
-                let mut cells: BTreeMap<(u32, u32), Vec<u32>> = BTreeMap::new();
-                for (i, e) in blk.entries().enumerate() {
-                    let e = e.map_err(WriteError::Corrupt)?;
-                    objects.entry(e.object).or_default().push(i as u32);
-                    classes.entry(e.class).or_default().push(i as u32);
-                    cells
-                        .entry(cell_of(e.lat, e.lon))
-                        .or_default()
-                        .push(i as u32);
-                }
+                let index = BlockIndex::of(&Block::new(&v).map_err(WriteError::Corrupt)?)?;
                 let id = BlockId {
                     bucket,
                     seq,
-                    cell: cells.keys().next().copied().unwrap_or_default(),
+                    cell: index.first_cell,
                 };
-                let heads = objects
-                    .into_iter()
-                    .map(|(o, p)| (named_prefix(b'o', o), p))
-                    .chain(classes.into_iter().map(|(c, p)| (named_prefix(b'c', c), p)))
-                    .chain(cells.into_iter().map(|(c, p)| (cell_prefix(c), p)));
-                for (head, p) in heads {
+                for (head, p) in index.heads {
                     let mut old_key = head.clone();
                     old_key.extend_from_slice(old);
                     batch.remove(old_key);
@@ -1313,19 +1284,8 @@ impl Store {
                 break;
             }
             let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
-            let mut names = BTreeSet::new();
-            let mut cells = BTreeSet::new();
-            for e in blk.entries() {
-                let e = e.map_err(WriteError::Corrupt)?;
-                names.insert((b'o', e.object));
-                names.insert((b'c', e.class));
-                cells.insert(cell_of(e.lat, e.lon));
-            }
-            for (p, n) in names {
-                batch.remove(with_id(named_prefix(p, n), id));
-            }
-            for c in cells {
-                batch.remove(with_id(cell_prefix(c), id));
+            for head in BlockIndex::of(&blk)?.heads.into_keys() {
+                batch.remove(with_id(head, id));
             }
             batch.remove(&self.block_key(id)[..]);
             if let Some(l) = loc {
@@ -1614,6 +1574,36 @@ impl Recent {
     fn forget(&mut self, bucket: i64) {
         self.buckets.remove(&bucket);
         self.order.retain(|b| *b != bucket);
+    }
+}
+
+/// The index entries a block's records give: key heads (`o`/`c` · name · `0`, `g` · cell)
+/// with the positions of their records, and the block's first cell (its key's cell).
+struct BlockIndex {
+    heads: BTreeMap<Vec<u8>, Vec<u32>>,
+    first_cell: (u32, u32),
+}
+
+impl BlockIndex {
+    fn of(blk: &Block<'_>) -> Result<BlockIndex, WriteError> {
+        let mut heads: BTreeMap<Vec<u8>, Vec<u32>> = BTreeMap::new();
+        let mut first_cell: Option<(u32, u32)> = None;
+        for (i, e) in blk.entries().enumerate() {
+            let e = e.map_err(WriteError::Corrupt)?;
+            let cell = cell_of(e.lat, e.lon);
+            first_cell = Some(first_cell.map_or(cell, |c| c.min(cell)));
+            for h in [
+                named_prefix(b'o', e.object),
+                named_prefix(b'c', e.class),
+                cell_prefix(cell),
+            ] {
+                heads.entry(h).or_default().push(i as u32);
+            }
+        }
+        Ok(BlockIndex {
+            heads,
+            first_cell: first_cell.unwrap_or_default(),
+        })
     }
 }
 
