@@ -9,6 +9,7 @@ use anyhow::{bail, Context as _};
 use roadctx_fusion::gate::{Branch, Gate, GateTable};
 use roadctx_fusion::pipeline::{bar_chart, mean_ap, Pipeline, PipelineConfig, Scene};
 use roadctx_fusion::synth::Context;
+use roadctx_fusion::training::{self, Training};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -36,6 +37,10 @@ pub struct Args {
     /// Run every configuration in this process (peak memory is then the process's so far).
     #[arg(long)]
     pub in_process: bool,
+    /// Train the learned gates on every frame of this scene instead of the even frames of
+    /// `--scene` (a held-out check: e.g. another `roadctx synth --seed`).
+    #[arg(long)]
+    pub train_scene: Option<PathBuf>,
 }
 
 fn configs(learned: &GateTable) -> Vec<(String, Gate)> {
@@ -74,6 +79,12 @@ fn configs(learned: &GateTable) -> Vec<(String, Gate)> {
             },
         ));
     }
+    v.push((
+        "selective: learned set".into(),
+        Gate::Set {
+            table: learned.clone(),
+        },
+    ));
     v
 }
 
@@ -199,48 +210,19 @@ fn run_config(dir: &Path, name: &str, gate: Gate) -> anyhow::Result<ConfigResult
     })
 }
 
-/// Each branch's detections of one frame.
-type BranchOutputs = Vec<(Branch, Vec<roadctx_fusion::detect::Detection>)>;
-
-/// Trains the learned gate: every branch on the training frames, each branch's mAP per
-/// context as γ labelled the frames.
-pub fn train_gate(dir: &Path) -> anyhow::Result<GateTable> {
-    let scene = Scene::open(dir)?;
-    let (train, _) = eval_frames(&scene);
-    let cfg = PipelineConfig {
-        gate: Gate::Static(Branch::ALL.to_vec()),
-        ..PipelineConfig::default()
+/// Trains the learned gate ([`roadctx_fusion::training`]) on the even frames of `dir`, or on
+/// every frame of `train_scene`.
+pub fn train_gate(dir: &Path, train_scene: Option<&Path>) -> anyhow::Result<Training> {
+    let scene = Scene::open(train_scene.unwrap_or(dir))?;
+    let train = match train_scene {
+        Some(_) => (0..scene.manifest.frames.len()).collect(),
+        None => eval_frames(&scene).0,
     };
-    let mut p = Pipeline::new(scene.clone(), cfg);
-    let mut per: BTreeMap<Context, Vec<(usize, BranchOutputs)>> = BTreeMap::new();
-    for &i in &train {
-        let r = p.frame(i)?;
-        per.entry(r.estimate.label())
-            .or_default()
-            .push((i, r.branch_outputs));
-    }
-    let mut scores = BTreeMap::new();
-    for (ctx, frames) in per {
-        let ids: Vec<usize> = frames.iter().map(|f| f.0).collect();
-        let gt = scene.ground_truth(&ids)?;
-        let mut s = [0.0; 6];
-        for b in Branch::ALL {
-            let d: Vec<_> = frames
-                .iter()
-                .map(|(i, outs)| {
-                    let v = outs
-                        .iter()
-                        .find(|o| o.0 == b)
-                        .map(|o| o.1.clone())
-                        .unwrap_or_default();
-                    (*i, v)
-                })
-                .collect();
-            s[b.index()] = mean_ap(&gt, &d).unwrap_or(0.0);
-        }
-        scores.insert(ctx, (s, ids.len()));
-    }
-    Ok(GateTable::learned(&scores))
+    Ok(training::train_gate(
+        &scene,
+        &train,
+        &PipelineConfig::default(),
+    )?)
 }
 
 fn fmt_opt(v: Option<f64>, d: usize) -> String {
@@ -326,10 +308,18 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     }
     let out = a.out.clone().unwrap_or_else(|| a.scene.join("bench"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating `{}`", out.display()))?;
-    eprintln!("training the learned gate on the even frames …");
-    let learned = train_gate(&a.scene)?;
+    match &a.train_scene {
+        Some(t) => eprintln!("training the learned gates on `{}` …", t.display()),
+        None => eprintln!("training the learned gates on the even frames …"),
+    }
+    let trained = train_gate(&a.scene, a.train_scene.as_deref())?;
+    let learned = trained.table.clone();
     let gate_path = out.join("gate.json");
     std::fs::write(&gate_path, serde_json::to_string_pretty(&learned)?)?;
+    std::fs::write(
+        out.join("training.json"),
+        serde_json::to_string_pretty(&trained)?,
+    )?;
     let mut rows = Vec::new();
     let exe = std::env::current_exe()?;
     for (name, gate) in configs(&learned) {

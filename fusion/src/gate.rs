@@ -3,8 +3,10 @@
 //! aligned data (left + right camera matched per pixel, camera + LiDAR painted into the image,
 //! radar + LiDAR on the bird's-eye grid). Two gates pick the top-k: a knowledge table after
 //! the paper's Table 1, and a learned table (each branch's mAP per estimated context on a
-//! training scene). Only the selected branches run; their outputs meet in late fusion
-//! (WBF weighted by the gate, or NMS) in [`crate::pipeline`].
+//! training scene). A learned table can also hold, per context, the branch set whose late
+//! fusion scored best on the training frames for its cost ([`crate::training`]): the gate
+//! [`Gate::Set`] runs that set, of any size. Only the selected branches run; their outputs
+//! meet in late fusion (WBF weighted by the gate, or NMS) in [`crate::pipeline`].
 
 use crate::boxes::BoxXyxy;
 use crate::detect::edge::{EdgeDetector, EdgeParams};
@@ -642,6 +644,10 @@ pub struct GateTable {
     /// Training frames per context (learned tables).
     #[serde(default)]
     pub frames: BTreeMap<Context, usize>,
+    /// Per context, the branch set chosen by the training search (learned tables; empty
+    /// otherwise): what [`Gate::Set`] runs.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub sets: BTreeMap<Context, Vec<Branch>>,
 }
 
 impl GateTable {
@@ -662,6 +668,7 @@ impl GateTable {
             kind: "knowledge".into(),
             weights: rows.into_iter().collect(),
             frames: BTreeMap::new(),
+            sets: BTreeMap::new(),
         }
     }
 
@@ -693,6 +700,7 @@ impl GateTable {
             kind: "learned".into(),
             weights,
             frames,
+            sets: BTreeMap::new(),
         }
     }
 
@@ -703,6 +711,18 @@ impl GateTable {
         let mut v: Vec<(Branch, f64)> = Branch::ALL.iter().map(|b| (*b, w[b.index()])).collect();
         v.sort_by(|a, b| b.1.total_cmp(&a.1));
         v.truncate(k.clamp(1, 6));
+        v
+    }
+
+    /// The branch set of a context with the table's weights, best weight first (ties in
+    /// branch order). A context without a set (a table that was never searched, or a context
+    /// the training scene lacked) gets the top 3 by weight.
+    pub fn select_set(&self, ctx: Context) -> Vec<(Branch, f64)> {
+        let Some(set) = self.sets.get(&ctx).filter(|s| !s.is_empty()) else {
+            return self.select(ctx, 3);
+        };
+        let mut v: Vec<(Branch, f64)> = self.select(ctx, 6);
+        v.retain(|(b, _)| set.contains(b));
         v
     }
 }
@@ -719,6 +739,11 @@ pub enum Gate {
         /// How many branches.
         k: usize,
     },
+    /// The table's branch set for the estimated context ([`GateTable::select_set`]).
+    Set {
+        /// The table (a learned one with its searched sets).
+        table: GateTable,
+    },
 }
 
 impl Gate {
@@ -727,6 +752,7 @@ impl Gate {
         match self {
             Gate::Static(b) => b.iter().map(|b| (*b, 1.0)).collect(),
             Gate::Table { table, k } => table.select(ctx, *k),
+            Gate::Set { table } => table.select_set(ctx),
         }
     }
 }
@@ -826,6 +852,38 @@ mod tests {
         assert_eq!(t.select(Context::Clear, 1)[0].0, Branch::Camera);
         assert_eq!(t.select(Context::Rain, 1)[0].0, Branch::Lidar);
         assert_eq!(t.weights[&Context::Fog], [0.5, 0.5, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn set_gate_runs_the_searched_set_in_weight_order() {
+        let mut s = BTreeMap::new();
+        s.insert(Context::Clear, ([0.1, 0.9, 0.0, 0.0, 0.5, 0.7], 4));
+        let mut t = GateTable::learned(&s);
+        t.sets.insert(
+            Context::Clear,
+            vec![
+                Branch::Camera,
+                Branch::CameraLidar,
+                Branch::Lidar,
+                Branch::Radar,
+            ],
+        );
+        let g = Gate::Set { table: t.clone() };
+        let names: Vec<Branch> = g.select(Context::Clear).iter().map(|b| b.0).collect();
+        assert_eq!(
+            names,
+            [
+                Branch::Lidar,
+                Branch::CameraLidar,
+                Branch::Camera,
+                Branch::Radar
+            ]
+        );
+        // a context without a set falls back to the top 3 by weight
+        assert_eq!(g.select(Context::Rain), t.select(Context::Rain, 3));
+        // and the sets survive the table's JSON
+        let back: GateTable = serde_json::from_str(&serde_json::to_string(&t).unwrap()).unwrap();
+        assert_eq!(back, t);
     }
 
     #[test]

@@ -22,3 +22,4 @@ pub mod records;
 pub mod sensors;
 pub mod synth;
 pub mod track;
+pub mod training;

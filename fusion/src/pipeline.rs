@@ -268,6 +268,9 @@ pub struct FrameResult {
     pub audio_rms: Option<f64>,
     /// Each selected branch's own detections (before late fusion).
     pub branch_outputs: Vec<(Branch, Vec<Detection>)>,
+    /// Each selected branch's own time, ms (the camera branches share the background model:
+    /// the first of them to run pays for its update).
+    pub branch_ms: Vec<(Branch, f64)>,
     /// Accepted objects held back because their track is not yet born (seen too few times).
     pub unborn: usize,
 }
@@ -391,10 +394,12 @@ impl Pipeline {
             stereo_bf: sc.stereo_bf,
         };
         let mut outs = Vec::with_capacity(selected.len());
+        let mut branch_ms = Vec::with_capacity(selected.len());
         let mut updated = false;
         for (b, _) in &selected {
+            let tb = Instant::now();
             let bg = self.config.camera_detector == CameraDetector::Background;
-            if bg && *b == Branch::Stereo {
+            let v = if bg && *b == Branch::Stereo {
                 let Some(r) = right.as_ref() else {
                     return Err(GateError::MissingInput {
                         branch: *b,
@@ -411,30 +416,30 @@ impl Pipeline {
                 for d in &mut v {
                     d.branch = b.name().into();
                 }
-                outs.push(v);
-                continue;
-            }
-            if !(bg && matches!(b, Branch::Camera | Branch::CameraLidar)) {
-                outs.push(gate::run_branch(*b, &inputs)?);
-                continue;
-            }
-            if !updated {
-                seed_background(&mut self.background, sc, i, &left)?;
-            }
-            let extra = if *b == Branch::CameraLidar {
-                lidar_marks(&cloud, &sc.camera, ground_z)
+                v
+            } else if !(bg && matches!(b, Branch::Camera | Branch::CameraLidar)) {
+                gate::run_branch(*b, &inputs)?
             } else {
-                Vec::new()
+                if !updated {
+                    seed_background(&mut self.background, sc, i, &left)?;
+                }
+                let extra = if *b == Branch::CameraLidar {
+                    lidar_marks(&cloud, &sc.camera, ground_z)
+                } else {
+                    Vec::new()
+                };
+                let mut v = self
+                    .background
+                    .detect_with(&left, &ShapeClassifier, &extra, !updated)
+                    .map_err(GateError::from)?;
+                updated = true;
+                for d in &mut v {
+                    d.branch = b.name().into();
+                }
+                v
             };
-            let mut v = self
-                .background
-                .detect_with(&left, &ShapeClassifier, &extra, !updated)
-                .map_err(GateError::from)?;
-            updated = true;
-            for d in &mut v {
-                d.branch = b.name().into();
-            }
             outs.push(v);
+            branch_ms.push((*b, ms(tb)));
         }
         times.detect_ms = ms(t);
         // late fusion
@@ -460,6 +465,7 @@ impl Pipeline {
             times,
             audio_rms,
             branch_outputs: selected.iter().map(|s| s.0).zip(outs).collect(),
+            branch_ms,
             unborn,
         })
     }
