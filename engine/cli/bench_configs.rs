@@ -7,7 +7,9 @@
 
 use anyhow::{bail, Context as _};
 use roadctx_fusion::gate::{Branch, Gate, GateTable};
-use roadctx_fusion::pipeline::{bar_chart, mean_ap, Pipeline, PipelineConfig, Scene};
+use roadctx_fusion::pipeline::{
+    bar_chart, mean_ap, CameraDetector, Pipeline, PipelineConfig, Scene,
+};
 use roadctx_fusion::synth::Context;
 use roadctx_fusion::training::{self, Training};
 use serde::{Deserialize, Serialize};
@@ -41,6 +43,29 @@ pub struct Args {
     /// `--scene` (a held-out check: e.g. another `roadctx synth --seed`).
     #[arg(long)]
     pub train_scene: Option<PathBuf>,
+    /// The image detector of the camera branches: `background` (the fixed camera's
+    /// background model), `edge` (Algorithm 2) or `onnx` (the `--model` detector; needs ONNX
+    /// Runtime, see `scripts/install_onnxruntime.sh`).
+    #[arg(long, default_value = "background", value_parser = ["background", "edge", "onnx"])]
+    pub detector: String,
+    /// Model config of `--detector onnx`.
+    #[arg(long, default_value = roadctx_fusion::pipeline::DEFAULT_ONNX_MODEL)]
+    pub model: PathBuf,
+}
+
+impl Args {
+    /// The pipeline settings every configuration shares (its gate is set per configuration).
+    fn pipeline(&self) -> PipelineConfig {
+        PipelineConfig {
+            camera_detector: match self.detector.as_str() {
+                "edge" => CameraDetector::Edge,
+                "onnx" => CameraDetector::Onnx,
+                _ => CameraDetector::Background,
+            },
+            onnx_model: self.model.clone(),
+            ..PipelineConfig::default()
+        }
+    }
 }
 
 fn configs(learned: &GateTable) -> Vec<(String, Gate)> {
@@ -145,15 +170,17 @@ fn eval_frames(scene: &Scene) -> (Vec<usize>, Vec<usize>) {
     ((0..n).step_by(2).collect(), (1..n).step_by(2).collect())
 }
 
-fn run_config(dir: &Path, name: &str, gate: Gate) -> anyhow::Result<ConfigResult> {
+fn run_config(
+    dir: &Path,
+    name: &str,
+    gate: Gate,
+    base: PipelineConfig,
+) -> anyhow::Result<ConfigResult> {
     let scene = Scene::open(dir)?;
     let (_, evals) = eval_frames(&scene);
     let gt = scene.ground_truth(&evals)?;
     let truth: Vec<Context> = scene.manifest.frames.iter().map(|f| f.context).collect();
-    let cfg = PipelineConfig {
-        gate,
-        ..PipelineConfig::default()
-    };
+    let cfg = PipelineConfig { gate, ..base };
     let mut p = Pipeline::new(scene.clone(), cfg);
     let (e0, c0) = (rapl_uj(), cpu_time_s());
     let mut dets = Vec::new();
@@ -212,17 +239,17 @@ fn run_config(dir: &Path, name: &str, gate: Gate) -> anyhow::Result<ConfigResult
 
 /// Trains the learned gate ([`roadctx_fusion::training`]) on the even frames of `dir`, or on
 /// every frame of `train_scene`.
-pub fn train_gate(dir: &Path, train_scene: Option<&Path>) -> anyhow::Result<Training> {
+pub fn train_gate(
+    dir: &Path,
+    train_scene: Option<&Path>,
+    base: &PipelineConfig,
+) -> anyhow::Result<Training> {
     let scene = Scene::open(train_scene.unwrap_or(dir))?;
     let train = match train_scene {
         Some(_) => (0..scene.manifest.frames.len()).collect(),
         None => eval_frames(&scene).0,
     };
-    Ok(training::train_gate(
-        &scene,
-        &train,
-        &PipelineConfig::default(),
-    )?)
+    Ok(training::train_gate(&scene, &train, base)?)
 }
 
 fn fmt_opt(v: Option<f64>, d: usize) -> String {
@@ -302,7 +329,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         let Some((n, g)) = configs(&learned).into_iter().find(|c| &c.0 == name) else {
             bail!("unknown configuration `{name}`");
         };
-        let r = run_config(&a.scene, &n, g)?;
+        let r = run_config(&a.scene, &n, g, a.pipeline())?;
         println!("{}", serde_json::to_string(&r)?);
         return Ok(0);
     }
@@ -312,7 +339,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         Some(t) => eprintln!("training the learned gates on `{}` …", t.display()),
         None => eprintln!("training the learned gates on the even frames …"),
     }
-    let trained = train_gate(&a.scene, a.train_scene.as_deref())?;
+    let trained = train_gate(&a.scene, a.train_scene.as_deref(), &a.pipeline())?;
     let learned = trained.table.clone();
     let gate_path = out.join("gate.json");
     std::fs::write(&gate_path, serde_json::to_string_pretty(&learned)?)?;
@@ -325,13 +352,15 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     for (name, gate) in configs(&learned) {
         eprintln!("{name} …");
         let r = if a.in_process {
-            run_config(&a.scene, &name, gate)?
+            run_config(&a.scene, &name, gate, a.pipeline())?
         } else {
             let o = std::process::Command::new(&exe)
                 .args(["bench", "configs", "--scene"])
                 .arg(&a.scene)
                 .args(["--only", &name, "--gate"])
                 .arg(&gate_path)
+                .args(["--detector", &a.detector, "--model"])
+                .arg(&a.model)
                 .output()
                 .with_context(|| format!("running `{}`", exe.display()))?;
             if !o.status.success() {

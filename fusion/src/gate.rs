@@ -597,6 +597,17 @@ pub fn edge_params(width: u32) -> EdgeParams {
 /// Runs one branch on a frame with the edge detector as the image detector.
 pub fn run_branch(branch: Branch, inp: &BranchInputs) -> Result<Vec<Detection>, GateError> {
     let mut edge = EdgeDetector::new(edge_params(inp.left.width()));
+    run_branch_with(branch, inp, &mut edge)
+}
+
+/// Runs one branch on a frame; the camera branches run `image_detector` on their image (the
+/// left image, the fused stereo image, the image painted with LiDAR returns).
+pub fn run_branch_with(
+    branch: Branch,
+    inp: &BranchInputs,
+    image_detector: &mut dyn Detector,
+) -> Result<Vec<Detection>, GateError> {
+    let edge = image_detector;
     let tag = |mut v: Vec<Detection>| {
         for d in &mut v {
             d.branch = branch.name().into();

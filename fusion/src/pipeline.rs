@@ -78,6 +78,9 @@ pub struct PipelineConfig {
     pub tracker: TrackerConfig,
     /// The image detector of the camera and camera+LiDAR branches.
     pub camera_detector: CameraDetector,
+    /// The model config of [`CameraDetector::Onnx`] (`models/*.json`); loaded when a camera
+    /// branch first runs.
+    pub onnx_model: PathBuf,
 }
 
 /// The image detector of the camera branches.
@@ -92,7 +95,15 @@ pub enum CameraDetector {
     /// stereo branch.
     #[default]
     Background,
+    /// An ONNX detector ([`crate::detect::onnx`], the model of
+    /// [`PipelineConfig::onnx_model`]) on each camera branch's image: the left image, the
+    /// fused stereo image, the image painted with LiDAR returns.
+    Onnx,
 }
+
+/// The model config [`CameraDetector::Onnx`] uses unless told otherwise: the COCO detector
+/// the repository ships.
+pub const DEFAULT_ONNX_MODEL: &str = "models/centernet-mobilenetv3-coco.json";
 
 impl Default for PipelineConfig {
     fn default() -> Self {
@@ -108,6 +119,7 @@ impl Default for PipelineConfig {
             knowledge: KnowledgeBase::builtin(),
             tracker: TrackerConfig::default(),
             camera_detector: CameraDetector::default(),
+            onnx_model: PathBuf::from(DEFAULT_ONNX_MODEL),
         }
     }
 }
@@ -298,6 +310,38 @@ pub struct Pipeline {
     lanes: LaneKeeper,
     background: BackgroundModel,
     background_stereo: BackgroundModel,
+    onnx: OnnxSlot,
+}
+
+/// The ONNX detector of the camera branches, loaded when one first runs.
+#[cfg(feature = "onnx")]
+type OnnxSlot = Option<crate::detect::onnx::OnnxDetector>;
+#[cfg(not(feature = "onnx"))]
+type OnnxSlot = ();
+
+#[cfg(feature = "onnx")]
+fn onnx_detector<'a>(
+    slot: &'a mut OnnxSlot,
+    model: &Path,
+) -> Result<&'a mut dyn crate::detect::Detector, PipelineError> {
+    let d = match slot.take() {
+        Some(d) => d,
+        None => {
+            crate::detect::onnx::OnnxDetector::from_config_file(model).map_err(GateError::from)?
+        }
+    };
+    Ok(slot.insert(d))
+}
+
+#[cfg(not(feature = "onnx"))]
+fn onnx_detector<'a>(
+    _slot: &'a mut OnnxSlot,
+    _model: &Path,
+) -> Result<&'a mut dyn crate::detect::Detector, PipelineError> {
+    Err(GateError::from(crate::detect::DetectError::Runtime {
+        msg: "this build of roadctx-fusion has no ONNX detector (the `onnx` feature is off)".into(),
+    })
+    .into())
 }
 
 fn ms(t: Instant) -> f64 {
@@ -314,6 +358,7 @@ impl Pipeline {
             lanes: LaneKeeper::new(),
             background: BackgroundModel::new(BackgroundParams::for_width(width)),
             background_stereo: BackgroundModel::new(BackgroundParams::for_width(width)),
+            onnx: OnnxSlot::default(),
             config,
         }
     }
@@ -399,7 +444,10 @@ impl Pipeline {
         for (b, _) in &selected {
             let tb = Instant::now();
             let bg = self.config.camera_detector == CameraDetector::Background;
-            let v = if bg && *b == Branch::Stereo {
+            let v = if self.config.camera_detector == CameraDetector::Onnx && b.uses_camera() {
+                let det = onnx_detector(&mut self.onnx, &self.config.onnx_model)?;
+                gate::run_branch_with(*b, &inputs, det)?
+            } else if bg && *b == Branch::Stereo {
                 let Some(r) = right.as_ref() else {
                     return Err(GateError::MissingInput {
                         branch: *b,

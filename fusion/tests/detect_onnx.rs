@@ -171,3 +171,84 @@ fn centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg() {
         assert!(best > 0.9, "{cls} at {b:?}: best IoU {best}; got {got:#?}");
     }
 }
+
+/// The pipeline's camera branches with `CameraDetector::Onnx` run the configured model: the
+/// camera branch's boxes are the model's on the left image, tagged with the branch; a missing
+/// model config is an error naming it.
+#[test]
+fn pipeline_camera_branches_run_the_onnx_model() {
+    use roadctx_fusion::gate::{Branch, Gate};
+    use roadctx_fusion::pipeline::{CameraDetector, Pipeline, PipelineConfig, Scene};
+    use roadctx_fusion::synth::{write_scene, Context, SceneSpec};
+    if !runtime_or_skip("pipeline_camera_branches_run_the_onnx_model") {
+        return;
+    }
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = std::env::temp_dir().join(format!("roadctx-onnx-pipe-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let spec = SceneSpec {
+        contexts: vec![Context::Clear],
+        frames: 1,
+        seed: 4,
+        scale: 0.5,
+        ..SceneSpec::default()
+    };
+    write_scene(&spec, &dir).unwrap();
+    // the shipped model with a low score threshold, so the rendered street gives it boxes
+    let mut c: Value = serde_json::from_str(
+        &std::fs::read_to_string(root.join("models/centernet-mobilenetv3-coco.json")).unwrap(),
+    )
+    .unwrap();
+    c["model"] = root
+        .join("models/centernet-mobilenetv3-coco.onnx")
+        .display()
+        .to_string()
+        .into();
+    c["score_threshold"] = 0.02.into();
+    let model = dir.join("low-threshold.json");
+    std::fs::write(&model, c.to_string()).unwrap();
+    let scene = Scene::open(&dir).unwrap();
+    let cfg = PipelineConfig {
+        gate: Gate::Static(vec![Branch::Camera, Branch::CameraLidar, Branch::Lidar]),
+        camera_detector: CameraDetector::Onnx,
+        onnx_model: model.clone(),
+        ..PipelineConfig::default()
+    };
+    let r = Pipeline::new(scene.clone(), cfg.clone()).frame(0).unwrap();
+    let ran: Vec<Branch> = r.branch_outputs.iter().map(|b| b.0).collect();
+    assert_eq!(ran, [Branch::Camera, Branch::CameraLidar, Branch::Lidar]);
+    let left = roadctx_fusion::detect::load_rgb(&dir.join("image_2/000000.png")).unwrap();
+    let mut direct = OnnxDetector::from_config_file(&model)
+        .unwrap()
+        .detect(&left)
+        .unwrap();
+    for d in &mut direct {
+        d.branch = "camera".into();
+    }
+    let camera = &r.branch_outputs[0].1;
+    assert!(
+        !direct.is_empty(),
+        "the model finds something on the rendered street"
+    );
+    assert_eq!(camera.len(), direct.len());
+    for (a, b) in camera.iter().zip(&direct) {
+        assert_eq!(a.bbox, b.bbox);
+        assert_eq!(a.score, b.score);
+        assert_eq!(a.class, b.class);
+        assert_eq!(a.branch, b.branch);
+    }
+    assert!(r.branch_outputs[1]
+        .1
+        .iter()
+        .all(|d| d.branch == "camera_lidar"));
+    let missing = PipelineConfig {
+        onnx_model: dir.join("no-such-model.json"),
+        ..cfg
+    };
+    let e = Pipeline::new(scene, missing)
+        .frame(0)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no-such-model.json"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
