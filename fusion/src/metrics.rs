@@ -898,7 +898,15 @@ impl MetricReport {
     /// then the shared SSIM sweep ([`ssim`]'s, with F's window statistics used by both pairs),
     /// which hands each row, while it is in cache, to the gathering of every moment,
     /// gradient, difference, histogram and joint histogram.
+    ///
+    /// On a machine with two cores and an image of at least 2^17 pixels the SSIM sweep runs
+    /// on a second thread beside the other sums (bit-identical values: each part sums in its
+    /// own order either way).
     pub fn compute(a: &Plane, b: &Plane, f: &Plane) -> Result<Self, MetricsError> {
+        Self::compute_split(a, b, f, f.len() >= PARALLEL_PIXELS && two_cores())
+    }
+
+    fn compute_split(a: &Plane, b: &Plane, f: &Plane, split: bool) -> Result<Self, MetricsError> {
         same_size(a, f)?;
         same_size(b, f)?;
         non_empty(f, 1, 1, "metrics")?;
@@ -927,6 +935,21 @@ impl MetricReport {
         let diff = non_empty(f, 2, 2, "sf");
         let win = ssim_weights(SsimWindow::Gaussian).len();
         let ssim_v = match non_empty(f, win, win, "ssim") {
+            // two cores: the SSIM sweep on one, every other sum on the other; each part sums
+            // in the order it does alone, so the values do not depend on the split
+            Ok(()) if split => std::thread::scope(|sc| {
+                let ssim =
+                    sc.spawn(|| ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0, &mut |_| {}));
+                for y in 0..h {
+                    s.row(a, b, f, y);
+                }
+                // the sweep does not panic on planes that passed the size checks above; if
+                // it did, the value is reported missing rather than the caller torn down
+                ssim.join().map_err(|_| MetricsError::Undefined {
+                    metric: "ssim",
+                    reason: "the SSIM sweep failed",
+                })
+            }),
             Ok(()) => Ok(ssim_shared(
                 f,
                 &[a, b],
@@ -972,6 +995,15 @@ impl MetricReport {
             notes,
         })
     }
+}
+
+/// From this many pixels on (a quarter of 1242×375), [`MetricReport::compute`] runs its
+/// SSIM sweep on a second thread when the machine has a second core: below it, the thread's
+/// start costs more than it saves.
+const PARALLEL_PIXELS: usize = 1 << 17;
+
+fn two_cores() -> bool {
+    std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2)
 }
 
 /// `Σ x` (summed exactly as [`sum4`]), smallest and largest value, in one pass.
@@ -1309,6 +1341,29 @@ mod tests {
             );
             assert!(r.notes.is_empty(), "{:?}", r.notes);
         }
+    }
+
+    /// The report split over two threads gives the very values of the one-thread sweep.
+    #[test]
+    fn split_report_equals_the_single_sweep() {
+        let (w, h) = (531, 257);
+        let a = Plane::from_fn(w, h, |i, j| ((i * 7919 + j * 104729) % 256) as f64);
+        let b = Plane::from_fn(w, h, |i, j| {
+            (127.5 + 127.5 * (i as f64 / 9.0 + j as f64 / 5.0).sin()).floor()
+        });
+        let f = Plane::from_fn(w, h, |i, j| 0.4 * a.at(i, j) + 0.6 * b.at(i, j));
+        let one = MetricReport::compute_split(&a, &b, &f, false).unwrap();
+        let two = MetricReport::compute_split(&a, &b, &f, true).unwrap();
+        assert_eq!(one, two);
+        assert!(
+            one.ssim_gaussian.is_some_and(|v| v > 0.0 && v < 2.0),
+            "{one:?}"
+        );
+        assert!(
+            f.len() >= PARALLEL_PIXELS,
+            "the public entry point takes the split here"
+        );
+        assert_eq!(MetricReport::compute(&a, &b, &f).unwrap(), one);
     }
 
     /// The exact-rounding shortcuts against `round` and `floor` on values around the halves.
