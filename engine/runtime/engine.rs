@@ -145,6 +145,11 @@ pub struct Engine {
     retain_us: i64,
     /// Scratch: symbols some rule still holds state for.
     busy: Vec<bool>,
+    /// Per rule, per emitted field: for `count(S)`, the index of an `objects(S)` field of
+    /// the same set `S`, whose list it counts.
+    shared_sets: Vec<Vec<Option<usize>>>,
+    /// Scratch: (frame index, condition value) of a single-object rule's keys this frame.
+    matched: Vec<(u32, bool)>,
 }
 
 impl Engine {
@@ -162,6 +167,8 @@ impl Engine {
             next_release_us: i64::MIN,
             retain_us,
             busy: Vec::new(),
+            matched: Vec::new(),
+            shared_sets: plan.rules.iter().map(|r| shared_sets(&r.emit)).collect(),
             matches: vec![0; n],
             states: (0..n).map(|_| RuleState::default()).collect(),
             lanes: LaneModel::new(site.is_some()),
@@ -376,7 +383,8 @@ impl Engine {
                     self.matches[r] += n;
                     return;
                 }
-                let mut matched: Vec<(u32, bool)> = Vec::new();
+                let mut matched = std::mem::take(&mut self.matched);
+                matched.clear();
                 let st = &mut self.states[r];
                 for (i, o) in self.view.objs.iter().enumerate() {
                     if !rule.classes[0].admits(o.class) {
@@ -405,10 +413,11 @@ impl Engine {
                 let n = matched.iter().filter(|(_, m)| *m).count() as u64;
                 self.matches[r] += n;
                 if self.opts.events {
-                    for (i, m) in matched {
+                    for &(i, m) in &matched {
                         self.lifecycle(r, &[i], m);
                     }
                 }
+                self.matched = matched;
                 self.sweep(r);
             }
             MatchKind::Pair { unordered } => {
@@ -524,10 +533,12 @@ impl Engine {
     fn lifecycle(&mut self, r: usize, idx: &[u32], m: bool) {
         let now = self.view.now;
         let rule = &self.plan.rules[r];
-        let syms: Vec<Sym> = idx
-            .iter()
-            .map(|&i| self.view.objs[i as usize].object)
-            .collect();
+        // The key's objects (none for a frame rule, one, or a pair), without an allocation.
+        let mut key = [Sym::NONE; 2];
+        for (k, &i) in key.iter_mut().zip(idx) {
+            *k = self.view.objs[i as usize].object;
+        }
+        let syms = &key[..idx.len().min(2)];
         let pos = idx
             .first()
             .map(|&i| {
@@ -573,12 +584,40 @@ impl Engine {
         } else {
             ks.rearm = false;
         }
+        // `count(S)` fields whose set is that of an `objects(S)` field count its list: one
+        // pass over the set for both (`shared`, from `Engine::new`).
+        let shared = &self.shared_sets[r];
+        let members_of = |memo: &mut Option<(usize, Vec<u32>)>,
+                          j: usize,
+                          cx: &Ctx,
+                          env: &mut Env,
+                          syms_tab: &Interner|
+         -> Vec<u32> {
+            if let Some((k, ids)) = memo.as_ref() {
+                if *k == j {
+                    return ids.clone();
+                }
+            }
+            let ids = match rule.emit.get(j) {
+                Some((_, AnyExpr::Objects(set))) => {
+                    let by_distance = rule.kind != MatchKind::Frame;
+                    cx.members(set, env, by_distance, |s| syms_tab.name(s))
+                }
+                _ => Vec::new(),
+            };
+            *memo = Some((j, ids.clone()));
+            ids
+        };
         let fields = |cx: &Ctx, env: &mut Env, syms_tab: &Interner| -> Fields {
             let mut out = Vec::with_capacity(rule.emit.len());
-            for (name, e) in &rule.emit {
+            let mut memo = None;
+            for (k, (name, e)) in rule.emit.iter().enumerate() {
                 let v = match e {
                     AnyExpr::Num(n, _) => {
-                        let x = cx.num(n, env, &mut []);
+                        let x = match shared.get(k).copied().flatten() {
+                            Some(j) => members_of(&mut memo, j, cx, env, syms_tab).len() as f64,
+                            None => cx.num(n, env, &mut []),
+                        };
                         if x.is_finite() {
                             FieldValue::Num(x)
                         } else {
@@ -599,12 +638,11 @@ impl Engine {
                             .name(cx.f.objs[env[*s as usize] as usize].object)
                             .to_string(),
                     ),
-                    AnyExpr::Objects(set) => {
-                        let by_distance = rule.kind != MatchKind::Frame;
-                        let ids = cx.members(set, env, by_distance, |s| syms_tab.name(s));
+                    AnyExpr::Objects(_) => {
+                        let ids = members_of(&mut memo, k, cx, env, syms_tab);
                         FieldValue::List(
-                            ids.into_iter()
-                                .map(|i| {
+                            ids.iter()
+                                .map(|&i| {
                                     FieldValue::Str(
                                         syms_tab.name(cx.f.objs[i as usize].object).to_string(),
                                     )
@@ -617,6 +655,57 @@ impl Engine {
             }
             Fields(out)
         };
+        // Whether this frame's fields equal `old`, evaluated without building them: an open
+        // event's fields usually stay the same frame after frame. Exactly `fields(..) == *old`
+        // (the evaluation has no side effect, so `fields` may evaluate them again).
+        let same = |cx: &Ctx, env: &mut Env, syms_tab: &Interner, old: &Fields| -> bool {
+            if old.0.len() != rule.emit.len() {
+                return false;
+            }
+            let name_is =
+                |v: &FieldValue, s: Sym| matches!(v, FieldValue::Str(t) if t == syms_tab.name(s));
+            let mut memo = None;
+            for (k, ((name, e), (was_name, was))) in rule.emit.iter().zip(&old.0).enumerate() {
+                if name != was_name {
+                    return false;
+                }
+                let eq = match e {
+                    AnyExpr::Num(n, _) => {
+                        let x = match shared.get(k).copied().flatten() {
+                            Some(j) => members_of(&mut memo, j, cx, env, syms_tab).len() as f64,
+                            None => cx.num(n, env, &mut []),
+                        };
+                        if x.is_finite() {
+                            matches!(was, FieldValue::Num(y) if *y == x)
+                        } else {
+                            matches!(was, FieldValue::Null)
+                        }
+                    }
+                    AnyExpr::Bool(c) => {
+                        let b = cx.cond(c, env, &mut []);
+                        matches!(was, FieldValue::Bool(y) if *y == b)
+                    }
+                    AnyExpr::Str(s) => {
+                        let s = cx.str(s, env);
+                        if s.is_none() {
+                            matches!(was, FieldValue::Null)
+                        } else {
+                            name_is(was, s)
+                        }
+                    }
+                    AnyExpr::Obj(s) => name_is(was, cx.f.objs[env[*s as usize] as usize].object),
+                    AnyExpr::Objects(_) => {
+                        let ids = members_of(&mut memo, k, cx, env, syms_tab);
+                        matches!(was, FieldValue::List(v) if v.len() == ids.len()
+                            && v.iter().zip(&ids).all(|(x, &i)| name_is(x, cx.f.objs[i as usize].object)))
+                    }
+                };
+                if !eq {
+                    return false;
+                }
+            }
+            true
+        };
         let mut emit: Option<(Status, Option<&'static str>)> = None;
         if let Some(open) = &mut ks.open {
             let until = rule.until.as_ref().map(|u| cx.cond(u, &mut env, &mut []));
@@ -626,19 +715,15 @@ impl Engine {
                     ks.rearm = m;
                 }
                 Some(false) => {
-                    if m {
-                        let f = fields(&cx, &mut env, &self.syms);
-                        if f != open.fields {
-                            open.fields = f;
-                            emit = Some((Status::Update, None));
-                        }
+                    if m && !same(&cx, &mut env, &self.syms, &open.fields) {
+                        open.fields = fields(&cx, &mut env, &self.syms);
+                        emit = Some((Status::Update, None));
                     }
                 }
                 None => {
                     if m {
-                        let f = fields(&cx, &mut env, &self.syms);
-                        if f != open.fields {
-                            open.fields = f;
+                        if !same(&cx, &mut env, &self.syms, &open.fields) {
+                            open.fields = fields(&cx, &mut env, &self.syms);
                             emit = Some((Status::Update, None));
                         }
                     } else {
@@ -656,7 +741,7 @@ impl Engine {
             emit = Some((Status::Start, None));
         }
         if let Some((status, reason)) = emit {
-            let ev = make_event(rule, ks, status, reason, now, &syms, &self.syms, &self.opts);
+            let ev = make_event(rule, ks, status, reason, now, syms, &self.syms, &self.opts);
             if status == Status::End {
                 ks.open = None;
                 ks.suppress_until = now.saturating_add(rule.suppress_us);
@@ -933,6 +1018,19 @@ impl Engine {
         }
         out
     }
+}
+
+/// For each emitted field that is `count(S)`, the index of an `objects(S)` field with the
+/// same set: `count` counts exactly the objects `objects` lists.
+fn shared_sets(emit: &[(String, AnyExpr)]) -> Vec<Option<usize>> {
+    emit.iter()
+        .map(|(_, e)| match e {
+            AnyExpr::Num(Num::Count(set), _) => emit
+                .iter()
+                .position(|(_, x)| matches!(x, AnyExpr::Objects(s) if **s == **set)),
+            _ => None,
+        })
+        .collect()
 }
 
 #[allow(clippy::too_many_arguments)]

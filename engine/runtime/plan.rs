@@ -140,7 +140,7 @@ impl CmpOp {
 }
 
 /// A numeric expression.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Num {
     /// A constant (literal or parameter), SI.
     Const(f64),
@@ -192,7 +192,7 @@ pub enum Num {
 }
 
 /// A string expression.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Str {
     /// A constant.
     Const(Sym),
@@ -205,7 +205,7 @@ pub enum Str {
 }
 
 /// A condition.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Cond {
     /// A constant.
     Const(bool),
@@ -330,7 +330,7 @@ impl Num {
 }
 
 /// Which objects a class filter admits: empty = every class.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct ClassFilter(pub Vec<Sym>);
 
 impl ClassFilter {
@@ -342,7 +342,7 @@ impl ClassFilter {
 }
 
 /// The objects a quantifier or set aggregate ranges over.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Set {
     /// The environment slot the set's binding occupies.
     pub slot: Slot,
@@ -355,7 +355,7 @@ pub struct Set {
 }
 
 /// The neighbourhood of a [`Set`].
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum SetScope {
     /// Every object of the frame.
     All,
