@@ -16,6 +16,7 @@
 //!
 //! Missing numeric fields are `NaN`: comparisons with them are false (and `!=` true).
 
+use std::cell::Cell;
 use std::collections::VecDeque;
 
 use roadctx_grammar::ast::AggFunc;
@@ -103,6 +104,11 @@ pub struct FrameView {
     pub by_lane: Vec<(Sym, u32)>,
     /// (lat, index) sorted, when a rule needs the latitude index.
     pub by_lat: Vec<(f64, u32)>,
+    /// Per object: cos of its latitude, sin and cos of its heading, each computed at its
+    /// first use in the frame (`NaN` until then) and reused by every pair that object is in
+    /// (`distance`, `ahead_of`, `within R of`): the same operations on the same values as
+    /// computing them each time, so the same results bit for bit.
+    trig: Vec<[Cell<f64>; 3]>,
 }
 
 impl FrameView {
@@ -110,6 +116,14 @@ impl FrameView {
     pub fn index(&mut self, plan: &Plan) {
         self.by_lane.clear();
         self.by_lat.clear();
+        self.trig.clear();
+        self.trig.resize_with(self.objs.len(), || {
+            [
+                Cell::new(f64::NAN),
+                Cell::new(f64::NAN),
+                Cell::new(f64::NAN),
+            ]
+        });
         if plan.needs_lane_index {
             self.by_lane.extend(
                 self.objs
@@ -125,6 +139,56 @@ impl FrameView {
             self.by_lat
                 .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         }
+    }
+}
+
+impl FrameView {
+    /// `f(x)` of object `i`'s cached value `k` (0: cos of the latitude, 1 and 2: sin and cos
+    /// of the heading), computed from `x` at the first use.
+    #[inline]
+    fn cached(&self, i: u32, k: usize, x: f64, f: fn(f64) -> f64) -> f64 {
+        match self.trig.get(i as usize) {
+            Some(c) => {
+                let v = c[k].get();
+                if !v.is_nan() {
+                    return v;
+                }
+                let v = f(x);
+                c[k].set(v);
+                v
+            }
+            None => f(x),
+        }
+    }
+
+    /// cos of object `i`'s latitude in radians.
+    #[inline]
+    fn cos_lat(&self, i: u32) -> f64 {
+        self.cached(i, 0, self.objs[i as usize].lat, |lat| {
+            lat.to_radians().cos()
+        })
+    }
+
+    /// [`haversine_m`] between objects `i` and `j`, with their latitudes' cosines cached.
+    #[inline]
+    fn distance(&self, i: u32, j: u32) -> f64 {
+        let (p, q) = (&self.objs[i as usize], &self.objs[j as usize]);
+        let dp = (q.lat - p.lat).to_radians();
+        let dl = (q.lon - p.lon).to_radians();
+        let a =
+            (dp / 2.0).sin().powi(2) + self.cos_lat(i) * self.cos_lat(j) * (dl / 2.0).sin().powi(2);
+        2.0 * EARTH_R_M * a.sqrt().asin()
+    }
+
+    /// `ahead_of(p, q)`: object `i` lies ahead of object `j` along `j`'s heading.
+    #[inline]
+    fn ahead_of(&self, i: u32, j: u32) -> bool {
+        let (p, q) = (&self.objs[i as usize], &self.objs[j as usize]);
+        let sin_h = self.cached(j, 1, q.heading_deg, |h| h.to_radians().sin());
+        let cos_h = self.cached(j, 2, q.heading_deg, |h| h.to_radians().cos());
+        let dn = (p.lat - q.lat).to_radians() * EARTH_R_M;
+        let de = (p.lon - q.lon).to_radians() * EARTH_R_M * self.cos_lat(j);
+        de * sin_h + dn * cos_h > 0.0
     }
 }
 
@@ -216,10 +280,7 @@ impl Ctx<'_> {
                 }
                 acc
             }
-            Num::Distance(a, b) => {
-                let (p, q) = (self.o(env, *a), self.o(env, *b));
-                haversine_m(p.lat, p.lon, q.lat, q.lon)
-            }
+            Num::Distance(a, b) => self.f.distance(env[*a as usize], env[*b as usize]),
             Num::LateralOffset(s) => self.o(env, *s).lateral_offset_m,
             Num::LaneHalfWidth(s) => self
                 .f
@@ -367,13 +428,12 @@ impl Ctx<'_> {
     ) -> Vec<u32> {
         let mut out: Vec<(f64, u32)> = Vec::new();
         let origin = match by_distance {
-            true => self.f.objs.get(env[0] as usize).map(|o| (o.lat, o.lon)),
+            true => (self.f.objs.len() > env[0] as usize).then_some(env[0]),
             false => None,
         };
         self.each(set, env, &mut |i, ok, _| {
             if ok {
-                let o = &self.f.objs[i as usize];
-                let d = origin.map_or(0.0, |(lat, lon)| haversine_m(lat, lon, o.lat, o.lon));
+                let d = origin.map_or(0.0, |c| self.f.distance(c, i));
                 out.push((d, i));
             }
             true
@@ -435,6 +495,7 @@ impl Ctx<'_> {
             }
             SetScope::Radius(r, c) => {
                 let r = self.num(r, env, &mut []);
+                let ci = env[*c as usize];
                 let center = *self.o(env, *c);
                 if r.is_finite() {
                     let dlat = ((r + 0.001) / EARTH_R_M).to_degrees();
@@ -444,9 +505,7 @@ impl Ctx<'_> {
                         if lat > center.lat + dlat {
                             break;
                         }
-                        let o = &self.f.objs[i as usize];
-                        if haversine_m(center.lat, center.lon, o.lat, o.lon) <= r && !visit(i, env)
-                        {
+                        if self.f.distance(ci, i) <= r && !visit(i, env) {
                             break;
                         }
                     }
@@ -663,13 +722,7 @@ impl Ctx<'_> {
                 let (x, y) = (self.o(env, *a).lane, self.o(env, *b).lane);
                 x == y && !x.is_none()
             }
-            Cond::AheadOf(a, b) => {
-                let (p, q) = (self.o(env, *a), self.o(env, *b));
-                let h = q.heading_deg.to_radians();
-                let dn = (p.lat - q.lat).to_radians() * EARTH_R_M;
-                let de = (p.lon - q.lon).to_radians() * EARTH_R_M * q.lat.to_radians().cos();
-                de * h.sin() + dn * h.cos() > 0.0
-            }
+            Cond::AheadOf(a, b) => self.f.ahead_of(env[*a as usize], env[*b as usize]),
         }
     }
 }
