@@ -140,6 +140,15 @@ pub const MAX_NESTING: usize = 64;
 
 /// True when the JSON text nests arrays/objects deeper than [`MAX_NESTING`] (strings skipped).
 fn too_deep(line: &str) -> bool {
+    // Deeper than MAX_NESTING takes more opening brackets than that: a record has a handful,
+    // counted (vectorised) much faster than the walk below, which the count makes exact.
+    let opening: usize = line
+        .bytes()
+        .map(|b| (b == b'[' || b == b'{') as usize)
+        .sum();
+    if opening <= MAX_NESTING {
+        return false;
+    }
     let (mut depth, mut in_str, mut escaped) = (0usize, false, false);
     for &b in line.as_bytes() {
         if in_str {
@@ -263,6 +272,14 @@ impl KeyFields {
         if too_deep(line) {
             return Err(RecordError::TooDeep);
         }
+        match fast_parse(line) {
+            Some(k) => Ok(k),
+            None => KeyFields::parse_serde(line),
+        }
+    }
+
+    /// The checks of [`KeyFields::parse`] after the length and the nesting, through serde.
+    fn parse_serde(line: &str) -> Result<KeyFields, RecordError> {
         let c: Check<'_> = serde_json::from_str(line).map_err(RecordError::from_json)?;
         let ts =
             DateTime::parse_from_rfc3339(&c.ts).map_err(|_| RecordError::Time(c.ts.to_string()))?;
@@ -326,6 +343,195 @@ impl KeyFields {
     }
 }
 
+/// The fields of [`Check`] with the type serde gives them there: how [`fast_parse`] reads
+/// each one.
+#[derive(Clone, Copy)]
+enum Kind {
+    Ts,
+    Id,
+    Num,
+    OptNum,
+    OptInt,
+    OptStr,
+    U,
+    Bbox,
+}
+
+/// [`KeyFields::parse`] of the usual record line without serde: the same checks on the same
+/// values (numbers converted as serde_json converts them, `crate::runtime::scan`), for lines
+/// whose strings have no escapes and whose numbers no exponents. `None` for anything else and
+/// for every line that fails a check, which the serde path then reads (and reports, with the
+/// message it always gave): a line accepted here is accepted there, with equal fields.
+fn fast_parse(line: &str) -> Option<KeyFields> {
+    use crate::runtime::scan::Cur;
+    let mut c = Cur::new(line);
+    let (mut ts, mut object, mut class) = (None, None, None);
+    let (mut lat, mut lon) = (None, None);
+    // Known fields seen: a repeated one is serde's "duplicate field" error.
+    let mut seen = 0u32;
+    c.ws();
+    c.eat(b'{')?;
+    c.ws();
+    if c.peek()? == b'}' {
+        return None;
+    }
+    loop {
+        c.ws();
+        let key = c.str()?;
+        c.ws();
+        c.eat(b':')?;
+        c.ws();
+        let (bit, kind) = match key {
+            "ts" => (0, Kind::Ts),
+            "object" => (1, Kind::Id),
+            "class" => (2, Kind::Id),
+            "lat" => (3, Kind::Num),
+            "lon" => (4, Kind::Num),
+            "frame" => (5, Kind::OptInt),
+            "score" => (6, Kind::OptNum),
+            "speed_mps" => (7, Kind::OptNum),
+            "heading_deg" => (8, Kind::OptNum),
+            "lane" => (9, Kind::OptStr),
+            "lane_index" => (10, Kind::OptInt),
+            "lateral_offset_m" => (11, Kind::OptNum),
+            "temp_c" => (12, Kind::OptNum),
+            "u" => (13, Kind::U),
+            "bbox" => (14, Kind::Bbox),
+            "source" => (15, Kind::OptStr),
+            _ => {
+                c.skip(0)?;
+                (u32::MAX, Kind::Num)
+            }
+        };
+        if bit != u32::MAX {
+            if seen & (1 << bit) != 0 {
+                return None;
+            }
+            seen |= 1 << bit;
+            let range_of = |v: f64| -> Option<()> {
+                let (lo, hi) = match bit {
+                    3 => (-90.0, 90.0),
+                    4 => (-180.0, 180.0),
+                    6 => (0.0, 1.0),
+                    7 => (0.0, 1000.0),
+                    8 => (-360.0, 360.0),
+                    11 => (-1000.0, 1000.0),
+                    12 => (-273.15, 2000.0),
+                    13 => (0.0, 1.0),
+                    _ => return Some(()),
+                };
+                (v.is_finite() && v >= lo && v <= hi).then_some(())
+            };
+            match kind {
+                Kind::Ts => ts = Some(c.str()?),
+                Kind::Id => {
+                    let v = c.str()?;
+                    check_id("", v).ok()?;
+                    if bit == 1 {
+                        object = Some(v);
+                    } else {
+                        class = Some(v);
+                    }
+                }
+                Kind::Num => {
+                    let v = c.num()?;
+                    range_of(v)?;
+                    if bit == 3 {
+                        lat = Some(v);
+                    } else {
+                        lon = Some(v);
+                    }
+                }
+                Kind::OptNum => {
+                    if let Some(v) = c.opt_num()? {
+                        range_of(v)?;
+                    }
+                }
+                Kind::OptInt => {
+                    if !c.null() {
+                        c.int()?;
+                    }
+                }
+                Kind::OptStr => {
+                    if !c.null() {
+                        c.str()?;
+                    }
+                }
+                Kind::U | Kind::Bbox => {
+                    if !c.null() {
+                        c.eat(b'[')?;
+                        c.ws();
+                        let mut n = 0;
+                        if c.eat(b']').is_none() {
+                            loop {
+                                c.ws();
+                                range_of(c.num()?)?;
+                                n += 1;
+                                c.ws();
+                                match c.peek()? {
+                                    b',' => c.i += 1,
+                                    b']' => {
+                                        c.i += 1;
+                                        break;
+                                    }
+                                    _ => return None,
+                                }
+                            }
+                        }
+                        if matches!(kind, Kind::Bbox) && n != 4 {
+                            return None;
+                        }
+                    }
+                }
+            }
+        }
+        c.ws();
+        match c.peek()? {
+            b',' => c.i += 1,
+            b'}' => {
+                c.i += 1;
+                break;
+            }
+            _ => return None,
+        }
+    }
+    c.ws();
+    if !c.at_end() {
+        return None;
+    }
+    let ts_text = ts?;
+    let (object, class, lat, lon) = (object?, class?, lat?, lon?);
+    let ts = parse_rfc3339_cached(ts_text)?;
+    Some(KeyFields {
+        ts,
+        ts_us: ts.timestamp_micros(),
+        object: object.to_string(),
+        class: class.to_string(),
+        lat,
+        lon,
+    })
+}
+
+/// `DateTime::parse_from_rfc3339`, remembering the last text parsed on this thread: the
+/// records of one frame share their `ts`.
+fn parse_rfc3339_cached(s: &str) -> Option<DateTime<FixedOffset>> {
+    thread_local! {
+        static LAST: std::cell::RefCell<(String, Option<DateTime<FixedOffset>>)> =
+            const { std::cell::RefCell::new((String::new(), None)) };
+    }
+    LAST.with(|last| {
+        let mut last = last.borrow_mut();
+        if last.1.is_some() && last.0 == s {
+            return last.1;
+        }
+        let t = DateTime::parse_from_rfc3339(s).ok()?;
+        last.0.clear();
+        last.0.push_str(s);
+        last.1 = Some(t);
+        Some(t)
+    })
+}
+
 /// Parses an RFC 3339 time given on the command line or in a query.
 pub fn parse_time(s: &str) -> Result<DateTime<Utc>, RecordError> {
     DateTime::parse_from_rfc3339(s)
@@ -347,6 +553,35 @@ mod tests {
         assert_eq!(r.extra["vendor"]["x"], 1);
         let k = KeyFields::parse(LINE).unwrap();
         assert_eq!(k.ts_us, 1_768_464_000_100_000);
+    }
+
+    #[test]
+    fn the_fast_check_agrees_with_serde_or_leaves_the_line_to_it() {
+        // The runtime scanner's generated lines: odd numbers, escapes, nulls, repeated keys,
+        // nesting, truncation.
+        use crate::runtime::scan::tests::{line, Lcg};
+        let mut r = Lcg(11);
+        let (mut fast, mut total) = (0, 0);
+        for _ in 0..40_000 {
+            let l = line(&mut r);
+            if too_deep(&l) {
+                continue;
+            }
+            total += 1;
+            let Some(k) = fast_parse(&l) else { continue };
+            fast += 1;
+            let want = KeyFields::parse_serde(&l);
+            assert_eq!(Ok(&k), want.as_ref(), "{l}");
+            let want = want.unwrap();
+            assert_eq!(
+                (k.lat.to_bits(), k.lon.to_bits(), k.ts.offset()),
+                (want.lat.to_bits(), want.lon.to_bits(), want.ts.offset()),
+                "{l}"
+            );
+        }
+        assert!(fast * 20 > total, "{fast} of {total}");
+        assert_eq!(KeyFields::parse(LINE), KeyFields::parse_serde(LINE));
+        assert!(fast_parse(LINE).is_some());
     }
 
     #[test]

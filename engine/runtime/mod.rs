@@ -15,7 +15,7 @@ pub mod event;
 pub mod lanes;
 pub mod obj;
 pub mod plan;
-mod scan;
+pub(crate) mod scan;
 pub mod site;
 pub mod testing;
 

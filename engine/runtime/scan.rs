@@ -24,33 +24,48 @@ const POW10: [f64; 20] = {
     t
 };
 
-struct Cur<'a> {
+/// A cursor over one JSON text (also the store's record check: `crate::record`).
+pub(crate) struct Cur<'a> {
     s: &'a str,
     b: &'a [u8],
-    i: usize,
+    pub(crate) i: usize,
 }
 
 impl<'a> Cur<'a> {
+    /// A cursor at the start of `s`.
+    pub(crate) fn new(s: &'a str) -> Cur<'a> {
+        Cur {
+            s,
+            b: s.as_bytes(),
+            i: 0,
+        }
+    }
+
+    /// Whether the whole text was consumed.
+    pub(crate) fn at_end(&self) -> bool {
+        self.i == self.b.len()
+    }
+
     #[inline]
-    fn ws(&mut self) {
+    pub(crate) fn ws(&mut self) {
         while let Some(b' ' | b'\t' | b'\n' | b'\r') = self.b.get(self.i) {
             self.i += 1;
         }
     }
 
     #[inline]
-    fn peek(&self) -> Option<u8> {
+    pub(crate) fn peek(&self) -> Option<u8> {
         self.b.get(self.i).copied()
     }
 
     #[inline]
-    fn eat(&mut self, c: u8) -> Option<()> {
+    pub(crate) fn eat(&mut self, c: u8) -> Option<()> {
         (self.peek()? == c).then(|| self.i += 1)
     }
 
     /// `null`, if it comes next.
     #[inline]
-    fn null(&mut self) -> bool {
+    pub(crate) fn null(&mut self) -> bool {
         if self.b.get(self.i..self.i + 4) == Some(b"null") {
             self.i += 4;
             true
@@ -61,7 +76,7 @@ impl<'a> Cur<'a> {
 
     /// A string without escapes or control characters, borrowed.
     #[inline]
-    fn str(&mut self) -> Option<&'a str> {
+    pub(crate) fn str(&mut self) -> Option<&'a str> {
         self.eat(b'"')?;
         let start = self.i;
         loop {
@@ -108,7 +123,7 @@ impl<'a> Cur<'a> {
     /// significand as `f64`, multiplied or divided by the power of ten. Exponents, more than
     /// 18 digits and `-0` integers are left to serde_json.
     #[inline]
-    fn num(&mut self) -> Option<f64> {
+    pub(crate) fn num(&mut self) -> Option<f64> {
         let (neg, first) = self.sign_and_first_digit()?;
         let (int, n_int) = self.digits(0, 18)?;
         if first == b'0' && n_int > 1 {
@@ -136,7 +151,7 @@ impl<'a> Cur<'a> {
 
     /// An integer (`frame`), as serde_json reads it into an `i64`.
     #[inline]
-    fn int(&mut self) -> Option<i64> {
+    pub(crate) fn int(&mut self) -> Option<i64> {
         let (neg, first) = self.sign_and_first_digit()?;
         let (v, n) = self.digits(0, 18)?;
         // serde_json reads `-0` as a float, which an `i64` refuses
@@ -150,7 +165,7 @@ impl<'a> Cur<'a> {
     }
 
     /// Checks one JSON value of any kind without converting it.
-    fn skip(&mut self, depth: u32) -> Option<()> {
+    pub(crate) fn skip(&mut self, depth: u32) -> Option<()> {
         if depth > 64 {
             return None;
         }
@@ -243,7 +258,7 @@ impl<'a> Cur<'a> {
 
     /// `null` (None) or a number.
     #[inline]
-    fn opt_num(&mut self) -> Option<Option<f64>> {
+    pub(crate) fn opt_num(&mut self) -> Option<Option<f64>> {
         if self.null() {
             Some(None)
         } else {
@@ -467,13 +482,13 @@ pub(crate) fn scan(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::super::obj::parse_serde;
     use super::*;
 
-    struct Lcg(u64);
+    pub(crate) struct Lcg(pub(crate) u64);
     impl Lcg {
-        fn next(&mut self, n: usize) -> usize {
+        pub(crate) fn next(&mut self, n: usize) -> usize {
             self.0 = self
                 .0
                 .wrapping_mul(6364136223846793005)
@@ -630,7 +645,7 @@ mod tests {
 
     /// A record line: mostly well formed (the required fields, valid values), with random
     /// extra fields, odd values, repeated keys, whitespace and truncation.
-    fn line(r: &mut Lcg) -> String {
+    pub(crate) fn line(r: &mut Lcg) -> String {
         let mut fields: Vec<(String, String)> = vec![
             ("ts".into(), "\"2026-01-15T08:00:00.100Z\"".into()),
             ("object".into(), format!("\"obj-{}\"", r.next(5))),
