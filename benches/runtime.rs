@@ -421,11 +421,16 @@ fn main() {
             "rule `{r}` never fired: {starts:?}"
         );
     }
-    // `queue` (evaluated every frame either way) has named only the head of a queue since
-    // session 3, and this traffic's queue has not produced one in session 4's runs: said,
-    // not fatal.
+    // `queue` (evaluated every frame either way) names the head of a queue: a stopped vehicle
+    // with `min_queue` (3) stopped vehicles, itself included, within `queue_gap` (15 m) and
+    // none ahead. This traffic's standing vehicles are 8 m apart, so its head has only one
+    // other within 15 m and every other one has one ahead: no vehicle is a head by the rule's
+    // definition (`roadctx replay` of like traffic at 7 m spacing fires it; session 5). Said, not fatal.
     if !starts.contains_key("queue") {
-        println!("note: rule `queue` never fired in this traffic");
+        println!(
+            "note: rule `queue` never fired: expected here, the standing vehicles are 8 m apart, so \
+             the queue's head has 2 (not min_queue = 3) stopped vehicles within queue_gap = 15 m"
+        );
     }
 
     let stats = |v: &mut Vec<f64>| {
