@@ -328,6 +328,97 @@ pub fn decode_index(v: &[u8]) -> Result<(Option<Locator>, Vec<u32>), String> {
     Ok((None, decode_positions(v)?))
 }
 
+/// Length class (modulo 4) of an index value that covers several blocks of one bucket
+/// ([`encode_parts`]); single-block values are `LOCATOR_BYTES % 4` (locator and positions)
+/// or 0 (plain positions).
+const PARTS_CLASS: usize = 2;
+const _: () = assert!(PARTS_CLASS != LOCATOR_BYTES % 4 && PARTS_CLASS != 0);
+
+/// Bytes of a part of a several-block index value before its positions: `seq · cell ·
+/// locator · count`.
+const PART_HEAD: usize = 8 + 8 + LOCATOR_BYTES + 4;
+
+/// One block's share of an index entry that covers several blocks of its bucket.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Part {
+    /// The block's sequence number.
+    pub seq: u64,
+    /// The block's cell.
+    pub cell: (u32, u32),
+    /// Where the block lies.
+    pub loc: Locator,
+    /// Positions of the entry's records in the block.
+    pub positions: Vec<u32>,
+}
+
+/// Appends one part (`seq · cell · locator · count · positions`, little-endian) to `out`.
+pub fn push_part(out: &mut Vec<u8>, id: BlockId, loc: &Locator, p: &[u32]) {
+    out.extend_from_slice(&id.seq.to_le_bytes());
+    out.extend_from_slice(&id.cell.0.to_le_bytes());
+    out.extend_from_slice(&id.cell.1.to_le_bytes());
+    out.extend_from_slice(&loc.encode());
+    out.extend_from_slice(&(p.len() as u32).to_le_bytes());
+    out.extend(p.iter().flat_map(|x| x.to_le_bytes()));
+}
+
+/// An index value covering several blocks of one bucket: the parts [`push_part`] wrote,
+/// then 0–3 zero bytes so that the length is [`PARTS_CLASS`] modulo 4 (one key per name
+/// and bucket rather than one per block: the writer extends the entry of its bucket).
+pub fn encode_parts(parts: &[u8]) -> Vec<u8> {
+    let mut v = Vec::with_capacity(parts.len() + 3);
+    v.extend_from_slice(parts);
+    while v.len() % 4 != PARTS_CLASS {
+        v.push(0);
+    }
+    v
+}
+
+/// A decoded index value.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IndexValue {
+    /// One block, the key's: its locator (`None`: a block inline in sled) and positions.
+    One(Option<Locator>, Vec<u32>),
+    /// Several blocks of the key's bucket.
+    Parts(Vec<Part>),
+}
+
+/// Decodes an index value of any of its three forms.
+pub fn decode_index_value(v: &[u8]) -> Result<IndexValue, String> {
+    if v.len() % 4 != PARTS_CLASS {
+        let (loc, p) = decode_index(v)?;
+        return Ok(IndexValue::One(loc, p));
+    }
+    let bad = || "malformed index entry".to_string();
+    let mut parts = Vec::new();
+    let mut at = 0;
+    while v.len() - at >= PART_HEAD {
+        let h = &v[at..at + PART_HEAD];
+        let u32_at = |i: usize| u32::from_le_bytes([h[i], h[i + 1], h[i + 2], h[i + 3]]);
+        let seq = u64::from_le_bytes(h[..8].try_into().map_err(|_| bad())?);
+        let cell = (u32_at(8), u32_at(12));
+        let loc = Locator::decode(&h[16..16 + LOCATOR_BYTES]).ok_or_else(bad)?;
+        let n = u32_at(16 + LOCATOR_BYTES) as usize;
+        at += PART_HEAD;
+        let end = n
+            .checked_mul(4)
+            .and_then(|b| at.checked_add(b))
+            .filter(|&e| e <= v.len())
+            .ok_or_else(bad)?;
+        let positions = decode_positions(&v[at..end])?;
+        at = end;
+        parts.push(Part {
+            seq,
+            cell,
+            loc,
+            positions,
+        });
+    }
+    if v[at..].len() >= 4 || v[at..].iter().any(|&b| b != 0) {
+        return Err(bad());
+    }
+    Ok(IndexValue::Parts(parts))
+}
+
 /// Encodes a list of record positions (an index entry's value).
 pub fn encode_positions(p: &[u32]) -> Vec<u8> {
     p.iter().flat_map(|x| x.to_le_bytes()).collect()
@@ -552,6 +643,51 @@ mod tests {
         }
         assert!(t.entry(2).is_err());
         assert!(Table::new(&v2[..head_bytes(2)], 3, v2.len()).is_err());
+    }
+
+    #[test]
+    fn index_values_of_several_blocks_round_trip_and_differ_from_single_ones() {
+        let loc = |n: u32| Locator {
+            segment: n,
+            offset: 100 * u64::from(n),
+            len: 77,
+            crc: n,
+            records: 3,
+        };
+        let id = |seq: u64| BlockId {
+            bucket: 0,
+            seq,
+            cell: (seq as u32, 9),
+        };
+        for k in 1..=6u32 {
+            let mut buf = Vec::new();
+            let mut want = Vec::new();
+            for i in 0..k {
+                let p: Vec<u32> = (0..i).collect();
+                push_part(&mut buf, id(u64::from(i)), &loc(i), &p);
+                want.push(Part {
+                    seq: u64::from(i),
+                    cell: (i, 9),
+                    loc: loc(i),
+                    positions: p,
+                });
+            }
+            let v = encode_parts(&buf);
+            assert_eq!(decode_index_value(&v).unwrap(), IndexValue::Parts(want));
+            for n in 0..v.len() {
+                // a cut value is an error or a shorter list, never a panic
+                let _ = decode_index_value(&v[..n]);
+            }
+        }
+        let one = encode_index(Some(&loc(1)), &[0, 2]);
+        assert_eq!(
+            decode_index_value(&one).unwrap(),
+            IndexValue::One(Some(loc(1)), vec![0, 2])
+        );
+        assert_eq!(
+            decode_index_value(&encode_positions(&[4])).unwrap(),
+            IndexValue::One(None, vec![4])
+        );
     }
 
     #[test]

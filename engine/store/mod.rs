@@ -19,8 +19,12 @@
 //! flipped; seq = a store-wide sequence number; the trailing cell names the block's key), so
 //! index entries of one name come in time order at block granularity, and an indexed query
 //! reads each block's table and then only its records' bytes, without a lookup of the
-//! block's key. A time scan reads the `r` keys group by group and sorts each group's
-//! buckets. Counters (records, bytes, live bytes per segment) and the log position live under
+//! block's key. A name's entry for a bucket covers up to 16 blocks of that bucket: the writer
+//! extends the entry its last batch wrote (the value is then a list of `seq · cell · locator
+//! · positions`, [`block::encode_parts`]) instead of adding a key per block, so a daemon
+//! that writes every 50 ms adds about one key per object and second, not one per record
+//! (sled keeps per-page state in memory that its cache bound does not cover). A time scan
+//! reads the `r` keys group by group and sorts each group's buckets. Counters (records, bytes, live bytes per segment) and the log position live under
 //! `\0`-prefixed keys in the same batch as the locators. `events` holds fired events by time
 //! and by id; `meta` the schema version, checked at open (schema 1, keyed by time alone, and
 //! schema 2, blocks stored inside sled, are migrated when opened).
@@ -49,7 +53,7 @@ use std::sync::{Arc, Mutex};
 
 use block::{
     block_key, cell_of, cell_prefix, dec_i64, enc_i64, group_prefix, named_prefix, parse_block_key,
-    with_id, Block, BlockId, EntryRef, RawEntry, BLOCK_KEY_BYTES,
+    with_id, Block, BlockId, EntryRef, IndexValue, RawEntry, BLOCK_KEY_BYTES,
 };
 
 use segment::{Frame, Locator, Position, Segments};
@@ -57,8 +61,10 @@ use segment::{Frame, Locator, Position, Segments};
 use crate::record::KeyFields;
 
 /// Schema version written by this build; a store with a higher version is refused, one
-/// with version 1 (blocks keyed by time alone) is migrated when it is opened.
-pub const SCHEMA_VERSION: u32 = 3;
+/// with version 1 (blocks keyed by time alone) is migrated when it is opened. Version 4:
+/// an index entry may cover several blocks of its bucket (version 3 stores open as they
+/// are; a build of version 3 refuses a version 4 store rather than misread such entries).
+pub const SCHEMA_VERSION: u32 = 4;
 /// Buckets per key group: block keys sort by group, then cell, then bucket.
 pub const GROUP_BUCKETS: i64 = 16;
 /// Default time bucket of a block, in microseconds.
@@ -70,6 +76,12 @@ const CACHED_BUCKETS: usize = 64;
 /// ... but no more fingerprints than this (about 15 MB) beyond the last loaded group: at
 /// 20,000 records/s (ten busy units into one daemon) 64 buckets would hold 1.3 M of them.
 const CACHED_PRINTS: usize = 1 << 18;
+/// Blocks one index entry covers at most (its bucket's later blocks then start a new key).
+const MAX_PARTS: usize = 16;
+/// Newest buckets whose index entries the writer extends.
+const OPEN_BUCKETS: i64 = 3;
+/// ... and no more open entries than this (about 1 KB each at most).
+const MAX_OPEN: usize = 1 << 16;
 /// Records of one bucket are packed into blocks of about this many bytes, by spatial cell.
 const BLOCK_TARGET_BYTES: usize = 8 << 10;
 const K_RECORDS: &[u8] = b"\0records";
@@ -597,9 +609,11 @@ impl Store {
                     .migrate_v1()
                     .map_err(|e| failed_open("migrating the store from schema version 1", e))?;
             }
-            store
-                .migrate_inline()
-                .map_err(|e| failed_open("moving record blocks into segment files", e))?;
+            if found_schema < 3 {
+                store
+                    .migrate_inline()
+                    .map_err(|e| failed_open("moving record blocks into segment files", e))?;
+            }
             meta.insert(K_SCHEMA, &SCHEMA_VERSION.to_be_bytes())
                 .map_err(|e| db_err(path, e))?;
             store.db.flush().map_err(|e| db_err(path, e))?;
@@ -961,7 +975,7 @@ impl Store {
         let mut fresh_prints: Vec<(i64, u64, BlockId, u32)> = Vec::new();
         let mut block_keys: Vec<[u8; BLOCK_KEY_BYTES]> = Vec::new();
         let mut block_values: Vec<Vec<u8>> = Vec::new();
-        let mut index_entries: Vec<(usize, Vec<u8>, Vec<u32>)> = Vec::new();
+        let mut index_entries: Vec<(usize, Vec<u8>, BlockId, Vec<u32>)> = Vec::new();
         for (bucket, recs) in by_bucket {
             recent.load(self, bucket)?;
             // each kept entry with its fingerprint, computed once
@@ -1044,22 +1058,64 @@ impl Store {
                     .map(|(o, p)| (named_prefix(b'o', o), p))
                     .chain(classes.into_iter().map(|(c, p)| (named_prefix(b'c', c), p)))
                     .chain(cells.into_iter().map(|(c, p)| (cell_prefix(c), p)));
-                index_entries.extend(heads.map(|(h, p)| (n, with_id(h, id), p)));
+                index_entries.extend(heads.map(|(h, p)| (n, h, id, p)));
             }
         }
         if stats.inserted > 0 {
             let locs =
                 self.put_blocks(&mut batch, block_keys.iter().map(|k| &k[..]), &block_values)?;
             // index entries carry their block's locator: an indexed query reads the block
-            // without looking its key up
-            for (n, key, p) in index_entries {
-                batch.insert(key, block::encode_index(locs.get(n), &p));
+            // without looking its key up. A name's entry of a bucket is extended by the
+            // bucket's later blocks (up to MAX_PARTS), so the index grows by about one key
+            // per name and second, not one per block (per record, for a daemon writing
+            // every 50 ms).
+            let mut touched: HashMap<(Vec<u8>, i64), OpenEntry> = HashMap::new();
+            for (n, head, id, p) in index_entries {
+                let Some(loc) = locs.get(n) else {
+                    batch.insert(with_id(head, id), block::encode_index(None, &p));
+                    continue;
+                };
+                let slot = (head, id.bucket);
+                let open = match touched.remove(&slot) {
+                    Some(o) => Some(o),
+                    None => recent.open.get(&slot).cloned(),
+                };
+                let entry = match open {
+                    Some(mut o) if o.parts < MAX_PARTS => {
+                        block::push_part(&mut o.value, id, loc, &p);
+                        o.parts += 1;
+                        o
+                    }
+                    _ => {
+                        let mut value = Vec::new();
+                        block::push_part(&mut value, id, loc, &p);
+                        OpenEntry {
+                            key: with_id(slot.0.clone(), id),
+                            value,
+                            parts: 1,
+                            single: (*loc, p),
+                        }
+                    }
+                };
+                touched.insert(slot, entry);
+            }
+            for o in touched.values() {
+                let v = if o.parts == 1 {
+                    block::encode_index(Some(&o.single.0), &o.single.1)
+                } else {
+                    block::encode_parts(&o.value)
+                };
+                batch.insert(&o.key[..], v);
             }
             let recs = self.counter(K_RECORDS).map_err(|e| self.failed(e))? + stats.inserted;
             let b = self.counter(K_BYTES).map_err(|e| self.failed(e))? + bytes;
             batch.insert(K_RECORDS, &recs.to_be_bytes());
             batch.insert(K_BYTES, &b.to_be_bytes());
-            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+            if let Err(e) = self.data.apply_batch(batch) {
+                recent.open.clear();
+                return Err(self.failed(e));
+            }
+            recent.keep_open(touched, self.bucket_us);
         }
         for (bucket, fp, id, pos) in fresh_prints {
             recent.add(bucket, fp, id, pos);
@@ -1186,7 +1242,8 @@ impl Store {
                 cell: (u32::MAX, u32::MAX),
             },
         );
-        // keys `prefix · bucket · seq · cell` come in block order, one per block
+        // keys `prefix · bucket · seq · cell` come in time order, one per block or (an
+        // entry the writer extended) one per several blocks of the key's bucket
         let mut out = Vec::new();
         for item in self.data.range(lo..=hi) {
             let (k, v) = item.map_err(q)?;
@@ -1194,8 +1251,17 @@ impl Store {
                 .get(prefix.len()..)
                 .and_then(BlockId::from_bytes)
                 .ok_or_else(|| corrupt("index key"))?;
-            let (loc, p) = block::decode_index(&v).map_err(QueryError::Corrupt)?;
-            out.push((id, loc, p));
+            match block::decode_index_value(&v).map_err(QueryError::Corrupt)? {
+                IndexValue::One(loc, p) => out.push((id, loc, p)),
+                IndexValue::Parts(parts) => out.extend(parts.into_iter().map(|pt| {
+                    let id = BlockId {
+                        bucket: id.bucket,
+                        seq: pt.seq,
+                        cell: pt.cell,
+                    };
+                    (id, Some(pt.loc), pt.positions)
+                })),
+            }
         }
         Ok(out)
     }
@@ -1279,14 +1345,20 @@ impl Store {
         let mut batch = sled::Batch::default();
         let mut bytes = 0u64;
         let mut freed: BTreeMap<u32, u64> = BTreeMap::new();
+        let mut gone: std::collections::HashSet<BlockId> = Default::default();
+        let mut heads: std::collections::BTreeSet<(Vec<u8>, i64)> = Default::default();
         for (id, loc, v) in blocks {
             if !keep_going(id, v.len()) {
                 break;
             }
             let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
-            for head in BlockIndex::of(&blk)?.heads.into_keys() {
-                batch.remove(with_id(head, id));
-            }
+            heads.extend(
+                BlockIndex::of(&blk)?
+                    .heads
+                    .into_keys()
+                    .map(|h| (h, id.bucket)),
+            );
+            gone.insert(id);
             batch.remove(&self.block_key(id)[..]);
             if let Some(l) = loc {
                 *freed.entry(l.segment).or_default() += u64::from(l.len);
@@ -1297,6 +1369,9 @@ impl Store {
             bytes += v.len() as u64;
         }
         if stats.blocks > 0 {
+            for (head, bucket) in heads {
+                self.drop_index_parts(&mut batch, &head, bucket, &gone)?;
+            }
             let recs = self
                 .counter(K_RECORDS)
                 .map_err(|e| self.failed(e))?
@@ -1328,6 +1403,59 @@ impl Store {
             }
         }
         Ok(stats)
+    }
+
+    /// Removes from the index entries `head · bucket · …` the blocks in `gone`: an entry of
+    /// one block goes with it, one of several blocks keeps the others (or goes with the last).
+    fn drop_index_parts(
+        &self,
+        batch: &mut sled::Batch,
+        head: &[u8],
+        bucket: i64,
+        gone: &std::collections::HashSet<BlockId>,
+    ) -> Result<(), WriteError> {
+        let at = |seq, cell| with_id(head.to_vec(), BlockId { bucket, seq, cell });
+        let (lo, hi) = (at(0, (0, 0)), at(u64::MAX, (u32::MAX, u32::MAX)));
+        for item in self.data.range(lo..=hi) {
+            let (k, v) = item.map_err(|e| self.failed(e))?;
+            let Some(id) = k.get(head.len()..).and_then(BlockId::from_bytes) else {
+                continue;
+            };
+            match block::decode_index_value(&v).map_err(WriteError::Corrupt)? {
+                IndexValue::One(..) => {
+                    if gone.contains(&id) {
+                        batch.remove(k);
+                    }
+                }
+                IndexValue::Parts(parts) => {
+                    let is_gone = |p: &block::Part| {
+                        gone.contains(&BlockId {
+                            bucket,
+                            seq: p.seq,
+                            cell: p.cell,
+                        })
+                    };
+                    if !parts.iter().any(is_gone) {
+                        continue;
+                    }
+                    let mut kept = Vec::new();
+                    for p in parts.iter().filter(|p| !is_gone(p)) {
+                        let pid = BlockId {
+                            bucket,
+                            seq: p.seq,
+                            cell: p.cell,
+                        };
+                        block::push_part(&mut kept, pid, &p.loc, &p.positions);
+                    }
+                    if kept.is_empty() {
+                        batch.remove(k);
+                    } else {
+                        batch.insert(k, block::encode_parts(&kept));
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Time of the newest stored record (µs since the epoch), if any.
@@ -1489,11 +1617,25 @@ fn add_hit<T: Copy>(map: &mut FpMap<Hits<T>>, fp: u64, v: T) {
     }
 }
 
-/// Fingerprints of the records in recently written buckets, for duplicate checks.
+/// Fingerprints of the records in recently written buckets, for duplicate checks, and the
+/// index entries of the newest buckets that the next blocks of their bucket extend.
 #[derive(Default)]
 struct Recent {
     buckets: HashMap<i64, FpMap<Hits<(BlockId, u32)>>>,
     order: VecDeque<i64>,
+    /// (key head, bucket) → the entry as stored; only entries the index holds (updated
+    /// after a batch is applied, cleared when one fails).
+    open: HashMap<(Vec<u8>, i64), OpenEntry>,
+}
+
+/// An index entry the writer may extend: its key, its parts so far ([`block::push_part`]),
+/// and its first part as a single-block value (how an entry of one part is stored).
+#[derive(Clone)]
+struct OpenEntry {
+    key: Vec<u8>,
+    value: Vec<u8>,
+    parts: usize,
+    single: (Locator, Vec<u32>),
 }
 
 impl Recent {
@@ -1574,6 +1716,21 @@ impl Recent {
     fn forget(&mut self, bucket: i64) {
         self.buckets.remove(&bucket);
         self.order.retain(|b| *b != bucket);
+        self.open.retain(|(_, b), _| *b != bucket);
+    }
+
+    /// Takes the entries a batch wrote as the open ones, and keeps open only those of the
+    /// OPEN_BUCKETS newest buckets (a late record's bucket gets new keys instead).
+    fn keep_open(&mut self, touched: HashMap<(Vec<u8>, i64), OpenEntry>, bucket_us: i64) {
+        self.open.extend(touched);
+        let Some(newest) = self.open.keys().map(|(_, b)| *b).max() else {
+            return;
+        };
+        let oldest = newest.saturating_sub(bucket_us.saturating_mul(OPEN_BUCKETS - 1));
+        self.open.retain(|(_, b), _| *b >= oldest);
+        if self.open.len() > MAX_OPEN {
+            self.open.clear();
+        }
     }
 }
 
@@ -2491,5 +2648,97 @@ mod tests {
             radius_m: 1e6
         })
         .is_none());
+    }
+    #[test]
+    fn blocks_of_one_bucket_share_their_index_entries_and_retention_keeps_them_exact() {
+        let dir = std::env::temp_dir().join(format!("roadctx-parts-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let at = |ms: i64, obj: &str| {
+            let t = chrono::DateTime::from_timestamp_millis(1_768_464_000_000 + ms).unwrap();
+            NewRecord::from_line(&format!(
+                r#"{{"ts":"{}","object":"{obj}","class":"car","lat":48.1,"lon":8.5}}"#,
+                t.to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+            ))
+            .unwrap()
+        };
+        // 20 batches of 3 objects in two buckets (as a daemon writes every 50 ms): 40 and
+        // 20 blocks, but one `o` key per object and bucket while MAX_PARTS allows
+        for b in 0..20 {
+            let recs: Vec<NewRecord> = ["a", "b", "c"].iter().map(|o| at(b * 50, o)).collect();
+            store.put_batch(&recs).unwrap();
+            if b < 10 {
+                store.put_batch(&[at(1000 + b * 50, "a")]).unwrap();
+            }
+        }
+        let keys = |head: &[u8]| store.data.scan_prefix(head).count();
+        // bucket 0: 20 blocks of a, in entries of at most MAX_PARTS; bucket 1: 10 blocks
+        assert_eq!(
+            keys(&named_prefix(b'o', "a")),
+            20usize.div_ceil(MAX_PARTS) + 1
+        );
+        assert_eq!(keys(&named_prefix(b'o', "b")), 20usize.div_ceil(MAX_PARTS));
+        let count = |store: &Store, obj: &str| {
+            store
+                .query(&Query {
+                    object: Some(obj.into()),
+                    ..Query::default()
+                })
+                .unwrap()
+                .map(|r| r.unwrap().line().to_string())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(count(&store, "a").len(), 30);
+        assert_eq!(count(&store, "c").len(), 20);
+        let near = |store: &Store| {
+            store
+                .query(&Query {
+                    near: Some(Near {
+                        lat: 48.1,
+                        lon: 8.5,
+                        radius_m: 10.0,
+                    }),
+                    ..Query::default()
+                })
+                .unwrap()
+                .count()
+        };
+        assert_eq!(near(&store), 70);
+        // size retention cuts bucket 0 in the middle: what an index still names must be
+        // exactly what a time scan (the block keys) still finds
+        let bytes = store.counter(K_BYTES).unwrap();
+        let gone = store
+            .retain(
+                &Retention {
+                    max_age_us: None,
+                    max_bytes: Some(bytes * 2 / 3),
+                },
+                0,
+            )
+            .unwrap();
+        assert!(gone.blocks > 0 && gone.blocks < 20, "{gone:?}");
+        let scan = all_lines(&store);
+        for obj in ["a", "b", "c"] {
+            let want: Vec<String> = scan
+                .iter()
+                .filter(|l| l.contains(&format!("\"object\":\"{obj}\"")))
+                .cloned()
+                .collect();
+            assert_eq!(count(&store, obj), want, "object {obj}");
+        }
+        assert_eq!(near(&store), scan.len());
+        // writing on into the cut bucket and reopening change nothing of that
+        store.put_batch(&[at(975, "b")]).unwrap();
+        drop(store);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let scan = all_lines(&store);
+        assert_eq!(near(&store), scan.len());
+        let b_scan = scan
+            .iter()
+            .filter(|l| l.contains("\"object\":\"b\""))
+            .count();
+        assert_eq!(count(&store, "b").len(), b_scan);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
