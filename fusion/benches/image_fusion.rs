@@ -1,6 +1,6 @@
 //! Image fusion and metrics on a KITTI-sized 1242×375 pair (targets: hybrid ≤ 20 ms, all
-//! metrics ≤ 10 ms). Baselines in the same run: IHS (the cheapest method) for fusion, and a
-//! naive non-separable 11×11 SSIM for the metrics.
+//! metrics ≤ 10 ms). Baselines in the same run: IHS (the cheapest method) for fusion, the
+//! metric report on one thread, and a naive non-separable 11×11 SSIM for the metrics.
 //! Run: `cargo bench -p roadctx-fusion --bench image_fusion`.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -98,6 +98,10 @@ fn bench(c: &mut Criterion) {
     cpu_report("all_metric_report", 10, || {
         MetricReport::compute(&pa, &pb, &pf).unwrap()
     });
+    // the same-run baseline: the same report on one thread
+    cpu_report("all_metric_report_one_thread", 10, || {
+        MetricReport::compute_one_thread(&pa, &pb, &pf).unwrap()
+    });
     cpu_report("ssim_pair", 10, || {
         metrics::ssim_pair(&pa, &pf, SsimWindow::Gaussian, 255.0).unwrap()
     });
@@ -121,6 +125,9 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("all_metric_report", |b| {
         b.iter(|| MetricReport::compute(black_box(&pa), &pb, &pf).unwrap())
+    });
+    g.bench_function("all_metric_report_one_thread", |b| {
+        b.iter(|| MetricReport::compute_one_thread(black_box(&pa), &pb, &pf).unwrap())
     });
     g.bench_function("ssim_pair_separable", |b| {
         b.iter(|| metrics::ssim_pair(black_box(&pa), &pf, SsimWindow::Gaussian, 255.0).unwrap())

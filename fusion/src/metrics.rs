@@ -906,6 +906,12 @@ impl MetricReport {
         Self::compute_split(a, b, f, f.len() >= PARALLEL_PIXELS && two_cores())
     }
 
+    /// [`MetricReport::compute`] on the calling thread only (the same values), for a caller
+    /// that keeps the second core for other work.
+    pub fn compute_one_thread(a: &Plane, b: &Plane, f: &Plane) -> Result<Self, MetricsError> {
+        Self::compute_split(a, b, f, false)
+    }
+
     fn compute_split(a: &Plane, b: &Plane, f: &Plane, split: bool) -> Result<Self, MetricsError> {
         same_size(a, f)?;
         same_size(b, f)?;
@@ -1364,6 +1370,7 @@ mod tests {
             "the public entry point takes the split here"
         );
         assert_eq!(MetricReport::compute(&a, &b, &f).unwrap(), one);
+        assert_eq!(MetricReport::compute_one_thread(&a, &b, &f).unwrap(), one);
     }
 
     /// The exact-rounding shortcuts against `round` and `floor` on values around the halves.
