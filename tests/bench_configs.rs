@@ -112,6 +112,16 @@ fn expected_branches(configs: &Value, sets: &[(String, usize)]) -> (f64, f64) {
     )
 }
 
+/// How many frames the learned table was trained on, over all contexts.
+fn trained_frames(training: &Value) -> u64 {
+    training["table"]["frames"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum()
+}
+
 #[test]
 fn the_set_gate_runs_the_sets_its_training_chose() {
     let scene = tmp("scene");
@@ -122,12 +132,7 @@ fn the_set_gate_runs_the_sets_its_training_chose() {
     assert!(md.contains("| late: all 6 branches |"), "{md}");
     let sets = check_sets(&training);
     // trained on the even frames: 4 of the 8
-    let frames: u64 = training["table"]["frames"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let frames = trained_frames(&training);
     assert_eq!(frames, 4);
     let (got, want) = expected_branches(&configs, &sets);
     assert!(
@@ -144,12 +149,7 @@ fn the_set_gate_runs_the_sets_its_training_chose() {
     synth(&other, "6");
     let out2 = tmp("out2");
     let (training, configs, _) = study(&scene, &out2, Some(&other));
-    let frames: u64 = training["table"]["frames"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let frames = trained_frames(&training);
     assert_eq!(frames, 8);
     let sets = check_sets(&training);
     let (got, want) = expected_branches(&configs, &sets);
