@@ -90,12 +90,17 @@ pub fn subscribe(port: u16, id: &str, filter: &str) -> (Client, Receiver<(String
     let c2 = c.clone();
     let filter = filter.to_string();
     std::thread::spawn(move || {
+        // a connection error before the subscription is acknowledged (the broker's listener
+        // just opened, a port raced) is retried: the next poll reconnects; after it, an
+        // error ends the subscriber
+        let (mut ready, mut retries) = (false, 0);
         for ev in conn.iter() {
             match ev {
                 Ok(Event::Incoming(Packet::ConnAck(_))) => {
                     c2.subscribe(filter.clone(), QoS::AtLeastOnce).unwrap();
                 }
                 Ok(Event::Incoming(Packet::SubAck(_))) => {
+                    ready = true;
                     let _ = ready_tx.send(());
                 }
                 Ok(Event::Incoming(Packet::Publish(p))) => {
@@ -105,6 +110,10 @@ pub fn subscribe(port: u16, id: &str, filter: &str) -> (Client, Receiver<(String
                     }
                 }
                 Ok(_) => {}
+                Err(_) if !ready && retries < 50 => {
+                    retries += 1;
+                    std::thread::sleep(Duration::from_millis(100));
+                }
                 Err(_) => return,
             }
         }
