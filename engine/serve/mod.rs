@@ -71,8 +71,9 @@ pub enum ServeError {
     /// The final flush failed.
     #[error(transparent)]
     Write(#[from] crate::store::WriteError),
-    /// The daemon stopped while its last store write had failed (disk full, I/O error):
-    /// what it did accept is durable, what it did not was never acknowledged.
+    /// The daemon stopped after a store write had failed during its run (disk full, I/O
+    /// error), even if later writes went through: what it did accept is durable, what it did
+    /// not was never acknowledged.
     #[error("stopped with the store degraded: {0}")]
     Degraded(String),
 }
@@ -122,6 +123,9 @@ struct Shared {
     rules_dir: Option<String>,
     mqtt_on: bool,
     last_store_error: Mutex<Option<String>>,
+    /// The last store write failure of the whole run, never cleared: the exit status reports
+    /// it even when later (smaller) writes went through.
+    store_error_seen: Mutex<Option<String>>,
     store_path: String,
 }
 
@@ -244,6 +248,7 @@ pub fn run(
         rules_dir: cfg.rules.as_ref().map(|r| r.dir.display().to_string()),
         mqtt_on: cfg.mqtt.is_some(),
         last_store_error: Mutex::new(None),
+        store_error_seen: Mutex::new(None),
         store_path: cfg.store.path.display().to_string(),
     });
     let (tx, rx) = mpsc::sync_channel::<Msg>(1024);
@@ -394,7 +399,7 @@ pub fn run(
         let _ = t.join();
     }
     store.flush()?;
-    if let Some(e) = shared.last_store_error.lock().ok().and_then(|g| g.clone()) {
+    if let Some(e) = shared.store_error_seen.lock().ok().and_then(|g| g.clone()) {
         return Err(ServeError::Degraded(e));
     }
     let summary = ServeSummary {
@@ -653,8 +658,12 @@ fn flush(
                 let newest = records.iter().map(|r| r.key.ts_us).max().unwrap_or(0);
                 let now_us = chrono::Utc::now().timestamp_micros();
                 m.lag_us.store(now_us - newest, Ordering::Relaxed);
-                if let Ok(mut g) = shared.last_store_error.lock() {
-                    *g = None;
+                // healthy again only when a write reached the disk: a batch of duplicates
+                // (MQTT redelivering what was stored) writes nothing and proves nothing
+                if stats.inserted > 0 {
+                    if let Ok(mut g) = shared.last_store_error.lock() {
+                        *g = None;
+                    }
                 }
             }
             Err(e) => {
@@ -675,6 +684,9 @@ fn flush(
                     });
                 }
                 if let Ok(mut g) = shared.last_store_error.lock() {
+                    *g = Some(e.to_string());
+                }
+                if let Ok(mut g) = shared.store_error_seen.lock() {
                     *g = Some(e.to_string());
                 }
                 return;
