@@ -77,24 +77,25 @@ pub fn train_gate(
     let n = frames.len().max(1) as f64;
     let branch_ms = spent.map(|t| t / n);
     let mut scores = BTreeMap::new();
+    // each context's labels, read once for its branch scores and its set search
+    let mut truth = BTreeMap::new();
     for (ctx, fr) in &per {
         let ids: Vec<usize> = fr.iter().map(|f| f.0).collect();
-        let gt = scene.ground_truth(&ids)?;
+        let gt = truth.entry(*ctx).or_insert(scene.ground_truth(&ids)?);
         let mut s = [0.0; 6];
         for b in Branch::ALL {
             let d: Vec<_> = fr
                 .iter()
                 .map(|(i, outs)| (*i, outputs_of(outs, b)))
                 .collect();
-            s[b.index()] = mean_ap(&gt, &d).unwrap_or(0.0);
+            s[b.index()] = mean_ap(gt, &d).unwrap_or(0.0);
         }
         scores.insert(*ctx, (s, ids.len()));
     }
     let mut table = GateTable::learned(&scores);
     let mut sets = BTreeMap::new();
     for (ctx, fr) in &per {
-        let ids: Vec<usize> = fr.iter().map(|f| f.0).collect();
-        let gt = scene.ground_truth(&ids)?;
+        let Some(gt) = truth.get(ctx) else { continue };
         let ranked = table.select(*ctx, 6);
         let mut all = Vec::with_capacity(63);
         for mask in 1u32..64 {
@@ -116,7 +117,7 @@ pub fn train_gate(
             }
             all.push(SetScore {
                 cost_ms: set_cost(&branches, &branch_ms),
-                map: mean_ap(&gt, &dets).unwrap_or(0.0),
+                map: mean_ap(gt, &dets).unwrap_or(0.0),
                 branches,
             });
         }
