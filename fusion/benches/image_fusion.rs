@@ -1,6 +1,7 @@
 //! Image fusion and metrics on a KITTI-sized 1242×375 pair (targets: hybrid ≤ 20 ms, all
 //! metrics ≤ 10 ms). Baselines in the same run: IHS (the cheapest method) for fusion, the
-//! metric report on one thread, and a naive non-separable 11×11 SSIM for the metrics.
+//! metric report on one thread and on one thread in the portable (non-AVX2) build, and a
+//! naive non-separable 11×11 SSIM for the metrics.
 //! Run: `cargo bench -p roadctx-fusion --bench image_fusion`.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -8,7 +9,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use roadctx_fusion::image_fusion::{hybrid, ihs, HybridParams, Raster};
-use roadctx_fusion::metrics::{self, MetricReport, Plane, SsimWindow};
+use roadctx_fusion::metrics::{self, MetricReport, Plane, ReportExec, SsimWindow};
 use std::hint::black_box;
 
 const W: usize = 1242;
@@ -98,9 +99,13 @@ fn bench(c: &mut Criterion) {
     cpu_report("all_metric_report", 10, || {
         MetricReport::compute(&pa, &pb, &pf).unwrap()
     });
-    // the same-run baseline: the same report on one thread
+    // the same-run baselines: the same report on one thread, and on one thread in the
+    // portable build (no AVX2)
     cpu_report("all_metric_report_one_thread", 10, || {
         MetricReport::compute_one_thread(&pa, &pb, &pf).unwrap()
+    });
+    cpu_report("all_metric_report_portable_one_thread", 10, || {
+        MetricReport::compute_with(&pa, &pb, &pf, ReportExec::BASELINE).unwrap()
     });
     cpu_report("ssim_pair", 10, || {
         metrics::ssim_pair(&pa, &pf, SsimWindow::Gaussian, 255.0).unwrap()
@@ -128,6 +133,11 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("all_metric_report_one_thread", |b| {
         b.iter(|| MetricReport::compute_one_thread(black_box(&pa), &pb, &pf).unwrap())
+    });
+    g.bench_function("all_metric_report_portable_one_thread", |b| {
+        b.iter(|| {
+            MetricReport::compute_with(black_box(&pa), &pb, &pf, ReportExec::BASELINE).unwrap()
+        })
     });
     g.bench_function("ssim_pair_separable", |b| {
         b.iter(|| metrics::ssim_pair(black_box(&pa), &pf, SsimWindow::Gaussian, 255.0).unwrap())

@@ -206,7 +206,7 @@ fn non_empty(
 }
 
 /// `Σ x` with four interleaved accumulators (vectorisable; at least as accurate as one).
-#[inline]
+#[inline(always)]
 fn sum4(x: &[f64]) -> f64 {
     let mut acc = [0.0; 4];
     let chunks = x.chunks_exact(4);
@@ -230,6 +230,7 @@ pub fn sd(f: &Plane) -> Result<f64, MetricsError> {
 
 /// `Σ_c √((gx² + gy²)/2)` over row `r` of `f` (at least 2×2) with numpy `gradient`:
 /// central differences inside, one-sided at the borders; `line` (width `w`) is scratch.
+#[inline(always)]
 fn ag_row(f: &Plane, r: usize, line: &mut [f64]) -> f64 {
     let (w, h) = (f.width, f.height);
     let fr = f.row(r);
@@ -394,7 +395,7 @@ impl MiQuant {
     /// redone exactly (test `fast_bins_equal_exact_bins`). Halves are common in practice
     /// (an integer image with range 1..255 maps 128 to 127.5; a constant column at a range's
     /// midpoint lands on one in every row), so the redo is per chunk, not per row.
-    #[inline]
+    #[inline(always)]
     fn bins_fast(self, x: &[f64], out: &mut [u32]) {
         if self.span <= 0.0 {
             out.fill(0);
@@ -633,7 +634,7 @@ fn ssim_weights(win: SsimWindow) -> Vec<f64> {
 /// compile time, one pass over `out` with every tap in registers; other lengths fall back to
 /// a tap-by-tap loop. With `unit_center` the caller promises `k[r] = 1` and its multiply is
 /// skipped (the SSIM sweep's vertical taps are `k/k[r]`, its horizontal ones `k·k[r]`).
-#[inline]
+#[inline(always)]
 fn folded_sum<'a>(out: &mut [f64], k: &[f64], unit_center: bool, src: impl Fn(usize) -> &'a [f64]) {
     match (k.len(), unit_center) {
         (11, true) => folded_fixed::<11, 5, true>(out, k, src),
@@ -673,6 +674,58 @@ fn folded_any<'a>(out: &mut [f64], k: &[f64], src: impl Fn(usize) -> &'a [f64]) 
         let (a0, a1) = (&src(t)[..n], &src(l - 1 - t)[..n]);
         for ((o, &u0), &u1) in out.iter_mut().zip(a0).zip(a1) {
             *o += kt * (u0 + u1);
+        }
+    }
+}
+
+/// Output rows per block of the SSIM sweep's vertical pass.
+const BLOCK: usize = 4;
+
+/// The vertical pass of `rows` (≤ [`BLOCK`]) consecutive output rows: line `b` of `out`
+/// (each `n` long) is [`folded_sum`] with unit centre over the source lines
+/// `src(b) … src(b + L − 1)`. The block's rows are computed column by column, so a source
+/// line's values are loaded once for every output row that uses them; each value is the
+/// same sum, in the same order, as [`folded_sum`]'s.
+#[inline(always)]
+fn folded_rows<'a>(
+    out: &mut [f64],
+    n: usize,
+    rows: usize,
+    k: &[f64],
+    src: impl Fn(usize) -> &'a [f64],
+) {
+    match (k.len(), rows) {
+        (11, BLOCK) => folded_block::<11, 5, BLOCK>(out, n, k, src),
+        (7, BLOCK) => folded_block::<7, 3, BLOCK>(out, n, k, src),
+        _ => {
+            for (b, line) in out.chunks_exact_mut(n).take(rows).enumerate() {
+                folded_sum(line, k, true, |t| src(b + t));
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn folded_block<'a, const L: usize, const R: usize, const B: usize>(
+    out: &mut [f64],
+    n: usize,
+    k: &[f64],
+    src: impl Fn(usize) -> &'a [f64],
+) {
+    // the L + B − 1 source lines (at most 16 here); the unused tail stays empty
+    let lines: [&[f64]; 16] =
+        std::array::from_fn(|t| if t < L + B - 1 { &src(t)[..n] } else { &[] });
+    let mut chunks = out.chunks_exact_mut(n);
+    let outs: [&mut [f64]; B] = std::array::from_fn(|_| chunks.next().unwrap_or(&mut []));
+    let mut outs = outs.map(|o| &mut o[..n]);
+    let kk: [f64; L] = std::array::from_fn(|t| k[t]);
+    for i in 0..n {
+        for (b, o) in outs.iter_mut().enumerate() {
+            let mut s = lines[R + b][i];
+            for t in 0..R {
+                s += kk[t] * (lines[t + b][i] + lines[L - 1 - t + b][i]);
+            }
+            o[i] = s;
         }
     }
 }
@@ -750,7 +803,31 @@ fn ssim_line_sum<const SAMPLE: bool>(
 /// folded taps: no full-size intermediate image. `on_row(y)` is called once per source row,
 /// in order, right after row `y` entered the ring, so a caller can gather other statistics in
 /// the same sweep while the row is hot. Planes must share `f`'s size, at least `L × L`.
+///
+/// With `wide`, the sweep runs as compiled for AVX2 where the CPU has it ([`wide`]); the
+/// values are bit-identical either way.
 fn ssim_shared(
+    f: &Plane,
+    others: &[&Plane],
+    win: SsimWindow,
+    data_range: f64,
+    on_row: &mut dyn FnMut(usize),
+    wide: bool,
+) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if wide {
+        if let Some(v) = wide::ssim(f, others, win, data_range, on_row) {
+            return v;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = wide;
+    ssim_sweep(f, others, win, data_range, on_row)
+}
+
+/// The body of [`ssim_shared`], inlined into each build of it.
+#[inline(always)]
+fn ssim_sweep(
     f: &Plane,
     others: &[&Plane],
     win: SsimWindow,
@@ -773,8 +850,11 @@ fn ssim_shared(
     let nr = 2 * others.len();
     // filtered lines: 0 = f, per other j: 1 + 3j = x, 2 + 3j = x² + f², 3 + 3j = x·f
     let nq = 1 + 3 * others.len();
-    let mut ring = vec![0.0; nr * l * w];
-    let mut vline = vec![0.0; nq * w];
+    // the ring holds the products of the `l + BLOCK - 1` source rows of one block of output
+    // rows; the vertical pass writes `BLOCK` lines per quantity
+    let slots = l + BLOCK - 1;
+    let mut ring = vec![0.0; nr * slots * w];
+    let mut vline = vec![0.0; BLOCK * nq * w];
     let mut hline = vec![0.0; nq * ow];
     let np = (l * l) as f64;
     let cov_norm = match win {
@@ -783,53 +863,70 @@ fn ssim_shared(
     };
     let c1 = (0.01 * data_range).powi(2);
     let c2 = (0.03 * data_range).powi(2);
+    let consts = SsimConsts { c1, c2, cov_norm };
     let mut total = 0.0f64;
     let mut smap = vec![0.0; ow];
-    // the products of source row y go to ring slot y % l
-    let mut fill = |ring: &mut [f64], y: usize| {
-        let slot = y % l;
-        let at = |q: usize| (q * l + slot) * w;
+    // the products of source row y go to ring slot y % slots (a function, not a closure, so
+    // that it is inlined into each build of the sweep)
+    #[inline(always)]
+    fn fill(ring: &mut [f64], f: &Plane, others: &[&Plane], slots: usize, y: usize) {
+        let w = f.width;
+        let slot = y % slots;
+        let at = |q: usize| (q * slots + slot) * w;
         let fr = f.row(y);
         for (j, x) in others.iter().enumerate() {
             let xr = x.row(y);
-            let (s, p) = ring[at(2 * j)..at(2 * j + 1) + w].split_at_mut(l * w);
+            let (s, p) = ring[at(2 * j)..at(2 * j + 1) + w].split_at_mut(slots * w);
             for (((s, p), &v), &u) in s[..w].iter_mut().zip(&mut p[..w]).zip(xr).zip(fr) {
                 *s = v * v + u * u;
                 *p = v * u;
             }
         }
-        on_row(y);
-    };
-    for y in 0..l - 1 {
-        fill(&mut ring, y);
     }
-    for y0 in 0..oh {
-        fill(&mut ring, y0 + l - 1);
+    for y in 0..l - 1 {
+        fill(&mut ring, f, others, slots, y);
+        on_row(y);
+    }
+    // output rows in blocks of BLOCK: the vertical pass of a block reads each source row's
+    // column once for all the block's rows (`folded_rows`), a quarter of the reads from L2
+    // of one row at a time; every output value is summed in the same order either way
+    let mut y0 = 0;
+    while y0 < oh {
+        let rows = BLOCK.min(oh - y0);
+        for y in y0 + l - 1..y0 + l - 1 + rows {
+            fill(&mut ring, f, others, slots, y);
+            on_row(y);
+        }
         for q in 0..nq {
             let ring = &ring;
-            let out = &mut vline[q * w..(q + 1) * w];
-            match q {
-                0 => folded_sum(out, &kv, true, |t| f.row(y0 + t)),
-                _ if q % 3 == 1 => folded_sum(out, &kv, true, |t| others[q / 3].row(y0 + t)),
-                _ => {
-                    let rq = 2 * ((q - 1) / 3) + usize::from(q % 3 == 0);
-                    folded_sum(out, &kv, true, |t| {
-                        let slot = (y0 + t) % l;
-                        &ring[(rq * l + slot) * w..(rq * l + slot + 1) * w]
-                    })
+            let out = &mut vline[q * BLOCK * w..(q * BLOCK + rows) * w];
+            let at = |t: usize| -> &[f64] {
+                match q {
+                    0 => f.row(y0 + t),
+                    _ if q % 3 == 1 => others[q / 3].row(y0 + t),
+                    _ => {
+                        let rq = 2 * ((q - 1) / 3) + usize::from(q % 3 == 0);
+                        let slot = (y0 + t) % slots;
+                        &ring[(rq * slots + slot) * w..(rq * slots + slot + 1) * w]
+                    }
                 }
-            }
-            let v = &vline[q * w..(q + 1) * w];
-            folded_sum(&mut hline[q * ow..(q + 1) * ow], &kh, false, |t| {
-                &v[t..t + ow]
-            });
+            };
+            folded_rows(out, w, rows, &kv, at);
         }
-        let consts = SsimConsts { c1, c2, cov_norm };
-        total += if cov_norm == 1.0 {
-            ssim_line_sum::<false>(&hline, ow, others.len(), &mut smap, consts)
-        } else {
-            ssim_line_sum::<true>(&hline, ow, others.len(), &mut smap, consts)
-        };
+        for b in 0..rows {
+            for q in 0..nq {
+                let v = &vline[(q * BLOCK + b) * w..(q * BLOCK + b + 1) * w];
+                folded_sum(&mut hline[q * ow..(q + 1) * ow], &kh, false, |t| {
+                    &v[t..t + ow]
+                });
+            }
+            total += if cov_norm == 1.0 {
+                ssim_line_sum::<false>(&hline, ow, others.len(), &mut smap, consts)
+            } else {
+                ssim_line_sum::<true>(&hline, ow, others.len(), &mut smap, consts)
+            };
+        }
+        y0 += rows;
     }
     total / (ow * oh) as f64
 }
@@ -845,7 +942,7 @@ pub fn ssim_pair(
     same_size(x, y)?;
     let k = ssim_weights(win);
     non_empty(x, k.len(), k.len(), "ssim")?;
-    Ok(ssim_shared(y, &[x], win, data_range, &mut |_| {}))
+    Ok(ssim_shared(y, &[x], win, data_range, &mut |_| {}, true))
 }
 
 /// VIFB fusion SSIM: `ssim(A,F) + ssim(B,F)`.
@@ -860,7 +957,7 @@ pub fn ssim(
     same_size(b, f)?;
     let k = ssim_weights(win);
     non_empty(f, k.len(), k.len(), "ssim")?;
-    Ok(ssim_shared(f, &[a, b], win, data_range, &mut |_| {}))
+    Ok(ssim_shared(f, &[a, b], win, data_range, &mut |_| {}, true))
 }
 
 /// Every metric of one fused image against its two sources, each named by its convention.
@@ -899,20 +996,50 @@ impl MetricReport {
     /// which hands each row, while it is in cache, to the gathering of every moment,
     /// gradient, difference, histogram and joint histogram.
     ///
-    /// On a machine with two cores and an image of at least 2^17 pixels the SSIM sweep runs
-    /// on a second thread beside the other sums (bit-identical values: each part sums in its
-    /// own order either way).
+    /// On a machine with two cores and an image of at least 2^17 pixels the SSIM sweep, with
+    /// the sums that read F alone (AG, SF, EN), runs on a second thread while the first pass
+    /// and the sums against A and B run on the calling one. On an x86-64 CPU with AVX2 both
+    /// parts run as compiled for it. The values are bit-identical either way: each part sums
+    /// in its own order, and the wider build changes no operation, only how many lanes run
+    /// at once.
     pub fn compute(a: &Plane, b: &Plane, f: &Plane) -> Result<Self, MetricsError> {
-        Self::compute_split(a, b, f, f.len() >= PARALLEL_PIXELS && two_cores())
+        Self::compute_with(a, b, f, ReportExec::default())
     }
 
     /// [`MetricReport::compute`] on the calling thread only (the same values), for a caller
     /// that keeps the second core for other work.
     pub fn compute_one_thread(a: &Plane, b: &Plane, f: &Plane) -> Result<Self, MetricsError> {
-        Self::compute_split(a, b, f, false)
+        Self::compute_with(
+            a,
+            b,
+            f,
+            ReportExec {
+                second_thread: false,
+                ..ReportExec::default()
+            },
+        )
     }
 
-    fn compute_split(a: &Plane, b: &Plane, f: &Plane, split: bool) -> Result<Self, MetricsError> {
+    /// [`MetricReport::compute`] with the use of the machine chosen by the caller (the same
+    /// values in every case); `ReportExec::BASELINE` is the portable one-thread build, the
+    /// benchmarks' same-run baseline.
+    pub fn compute_with(
+        a: &Plane,
+        b: &Plane,
+        f: &Plane,
+        exec: ReportExec,
+    ) -> Result<Self, MetricsError> {
+        let split = exec.second_thread && f.len() >= PARALLEL_PIXELS && two_cores();
+        Self::compute_inner(a, b, f, split, exec.wide_simd)
+    }
+
+    fn compute_inner(
+        a: &Plane,
+        b: &Plane,
+        f: &Plane,
+        split: bool,
+        wide: bool,
+    ) -> Result<Self, MetricsError> {
         same_size(a, f)?;
         same_size(b, f)?;
         non_empty(f, 1, 1, "metrics")?;
@@ -934,48 +1061,58 @@ impl MetricReport {
                 None
             }
         };
-        let mut s = ReportSums::new(a, b, f);
         let (w, h) = (f.width, f.height);
         let n = f.len() as f64;
         let grad = non_empty(f, 2, 2, "ag");
         let diff = non_empty(f, 2, 2, "sf");
         let win = ssim_weights(SsimWindow::Gaussian).len();
-        let ssim_v = match non_empty(f, win, win, "ssim") {
-            // two cores: the SSIM sweep on one, every other sum on the other; each part sums
-            // in the order it does alone, so the values do not depend on the split
+        let (s, fs, ssim_v) = match non_empty(f, win, win, "ssim") {
+            // two cores: the SSIM sweep with F's own sums on one, the first pass and every
+            // sum against A and B on the other; each part sums in the order it does alone,
+            // so the values do not depend on the split
             Ok(()) if split => std::thread::scope(|sc| {
-                let ssim =
-                    sc.spawn(|| ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0, &mut |_| {}));
-                for y in 0..h {
-                    s.row(a, b, f, y);
-                }
+                let sweep = sc.spawn(|| {
+                    let mut fs = FusedRowSums::new(w);
+                    let on_row = &mut |y: usize| fs.rows(f, y..y + 1, wide);
+                    let v = ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0, on_row, wide);
+                    (fs, v)
+                });
+                let mut s = ReportSums::first_pass(a, b, f, wide);
+                s.rows(a, b, f, 0..h, wide);
                 // the sweep does not panic on planes that passed the size checks above; if
-                // it did, the value is reported missing rather than the caller torn down
-                ssim.join().map_err(|_| MetricsError::Undefined {
-                    metric: "ssim",
-                    reason: "the SSIM sweep failed",
-                })
-            }),
-            Ok(()) => Ok(ssim_shared(
-                f,
-                &[a, b],
-                SsimWindow::Gaussian,
-                255.0,
-                &mut |y| s.row(a, b, f, y),
-            )),
-            Err(e) => {
-                for y in 0..h {
-                    s.row(a, b, f, y);
+                // it did, the report is an error rather than the caller torn down
+                match sweep.join() {
+                    Ok((fs, v)) => Ok((s, fs, Ok(v))),
+                    Err(_) => Err(MetricsError::Undefined {
+                        metric: "ssim",
+                        reason: "the SSIM sweep failed",
+                    }),
                 }
-                Err(e)
+            })?,
+            Ok(()) => {
+                let mut s = ReportSums::first_pass(a, b, f, wide);
+                let mut fs = FusedRowSums::new(w);
+                let on_row = &mut |y: usize| {
+                    s.rows(a, b, f, y..y + 1, wide);
+                    fs.rows(f, y..y + 1, wide);
+                };
+                let v = ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0, on_row, wide);
+                (s, fs, Ok(v))
+            }
+            Err(e) => {
+                let mut s = ReportSums::first_pass(a, b, f, wide);
+                let mut fs = FusedRowSums::new(w);
+                s.rows(a, b, f, 0..h, wide);
+                fs.rows(f, 0..h, wide);
+                (s, fs, Err(e))
             }
         };
         Ok(Self {
             sd: keep("sd", Ok((s.ss_f / n).sqrt())),
-            ag_vifb: keep("ag_vifb", grad.map(|()| s.ag / ((w - 1) * (h - 1)) as f64)),
+            ag_vifb: keep("ag_vifb", grad.map(|()| fs.ag / ((w - 1) * (h - 1)) as f64)),
             sf_vifb: keep(
                 "sf_vifb",
-                diff.map(|()| (s.rf / (w * h) as f64 + s.cf / (w * h) as f64).sqrt()),
+                diff.map(|()| (fs.rf / (w * h) as f64 + fs.cf / (w * h) as f64).sqrt()),
             ),
             psnr_standard_db: keep(
                 "psnr_standard_db",
@@ -995,11 +1132,40 @@ impl MetricReport {
                 pearson_from(s.s_af, s.ss_a, s.ss_f)
                     .and_then(|ra| Ok((ra + pearson_from(s.s_bf, s.ss_b, s.ss_f)?) / 2.0)),
             ),
-            en_bits: keep("en_bits", Ok(s.en_bits(n))),
+            en_bits: keep("en_bits", Ok(fs.en_bits(n))),
             mi_nats: keep("mi_nats", Ok(s.joint_af.mi(n) + s.joint_bf.mi(n))),
             ssim_gaussian: keep("ssim_gaussian", ssim_v),
             notes,
         })
+    }
+}
+
+/// How [`MetricReport::compute_with`] may use the machine; the values do not depend on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReportExec {
+    /// Run the SSIM sweep on a second thread when the machine has two cores and the image
+    /// is large enough to gain from it.
+    pub second_thread: bool,
+    /// Run the sweeps as compiled for AVX2 when the CPU has it (x86-64; elsewhere, and on a
+    /// CPU without it, the build's own instruction set).
+    pub wide_simd: bool,
+}
+
+impl ReportExec {
+    /// One thread, the build's own instruction set: the portable baseline.
+    pub const BASELINE: ReportExec = ReportExec {
+        second_thread: false,
+        wide_simd: false,
+    };
+}
+
+impl Default for ReportExec {
+    /// Both cores and the widest vectors the CPU offers.
+    fn default() -> Self {
+        ReportExec {
+            second_thread: true,
+            wide_simd: true,
+        }
     }
 }
 
@@ -1013,6 +1179,7 @@ fn two_cores() -> bool {
 }
 
 /// `Σ x` (summed exactly as [`sum4`]), smallest and largest value, in one pass.
+#[inline(always)]
 fn sum_min_max(x: &[f64]) -> (f64, f64, f64) {
     let mut acc = [0.0; 4];
     let (mut lo, mut hi) = ([f64::INFINITY; 4], [f64::NEG_INFINITY; 4]);
@@ -1054,7 +1221,7 @@ impl JointHist {
     }
 
     /// Adds the pixel pairs of binned rows `x`, `f` (bins ≤ 255).
-    #[inline]
+    #[inline(always)]
     fn add(&mut self, x: &[u32], f: &[u32]) {
         let (Ok(even), Ok(odd)) = (
             <&mut [u32; 65536]>::try_from(&mut self.even[..]),
@@ -1089,9 +1256,9 @@ impl JointHist {
     }
 }
 
-/// Everything [`MetricReport::compute`] reads apart from SSIM: the means and MI ranges from
-/// a first pass over (A, B, F), then, row by row, the central moments, squared errors,
-/// gradients, differences and histograms.
+/// Every sum of [`MetricReport::compute`] that reads A or B, apart from SSIM: the means and
+/// MI ranges from a first pass over (A, B, F), then, row by row, the central moments,
+/// squared errors and the MI histograms ([`FusedRowSums`] has F's own sums).
 struct ReportSums {
     ma: f64,
     mb: f64,
@@ -1106,6 +1273,15 @@ struct ReportSums {
     s_bf: f64,
     sse_a: f64,
     sse_b: f64,
+    joint_af: JointHist,
+    joint_bf: JointHist,
+    bins: [Vec<u32>; 3],
+}
+
+/// The sums of [`MetricReport::compute`] that read F alone (no mean, no range): the
+/// gradients, differences and EN histogram. Gathered beside the SSIM sweep, on its thread
+/// when the report is split over two.
+struct FusedRowSums {
     /// Σ √((gx² + gy²)/2), numpy `gradient` (0 for planes under 2×2).
     ag: f64,
     /// Σ horizontal and vertical squared first differences.
@@ -1113,14 +1289,71 @@ struct ReportSums {
     cf: f64,
     /// EN (floor) histogram, four copies by column modulo 4 (see [`JointHist`]).
     en_hist: [[u32; 256]; 4],
-    joint_af: JointHist,
-    joint_bf: JointHist,
     line: Vec<f64>,
-    bins: [Vec<u32>; 3],
+}
+
+impl FusedRowSums {
+    fn new(w: usize) -> Self {
+        FusedRowSums {
+            ag: 0.0,
+            rf: 0.0,
+            cf: 0.0,
+            en_hist: [[0; 256]; 4],
+            line: vec![0.0; w],
+        }
+    }
+
+    /// EN in bits (floor binning) from the four histogram copies.
+    fn en_bits(&self, n: f64) -> f64 {
+        let mut hist = [0u64; 256];
+        for copy in &self.en_hist {
+            for (t, &c) in hist.iter_mut().zip(copy) {
+                *t += u64::from(c);
+            }
+        }
+        entropy_bits(&hist, n)
+    }
+
+    /// Adds the rows `rows` of F, as compiled for AVX2 when `wide` and the CPU has it.
+    fn rows(&mut self, f: &Plane, rows: std::ops::Range<usize>, wide: bool) {
+        #[cfg(target_arch = "x86_64")]
+        if wide && wide::fused_rows(self, f, rows.clone()) {
+            return;
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = wide;
+        for r in rows {
+            self.row(f, r);
+        }
+    }
+
+    /// Adds row `r` of F.
+    #[inline(always)]
+    fn row(&mut self, f: &Plane, r: usize) {
+        let (w, h) = (f.width, f.height);
+        let fr = f.row(r);
+        if w >= 2 && h >= 2 {
+            self.ag += ag_row(f, r, &mut self.line);
+            // SF
+            self.rf += sum_sq_diff(&fr[1..], &fr[..w - 1]);
+            if r > 0 {
+                self.cf += sum_sq_diff(fr, f.row(r - 1));
+            }
+        }
+        let en = fr.chunks_exact(4);
+        for &v in en.remainder() {
+            self.en_hist[0][en_bin_floor(v)] += 1;
+        }
+        for q in en {
+            for (copy, &v) in self.en_hist.iter_mut().zip(q) {
+                copy[en_bin_floor(v)] += 1;
+            }
+        }
+    }
 }
 
 /// `Σ (x − c)²` with four interleaved accumulators.
-#[inline]
+#[inline(always)]
 fn sum_sq_diff_const(x: &[f64], c: f64) -> f64 {
     let chunks = x.chunks_exact(4);
     let tail: f64 = chunks.remainder().iter().map(|&v| (v - c) * (v - c)).sum();
@@ -1134,7 +1367,7 @@ fn sum_sq_diff_const(x: &[f64], c: f64) -> f64 {
 }
 
 /// `Σ (x − y)²` with four interleaved accumulators.
-#[inline]
+#[inline(always)]
 fn sum_sq_diff(x: &[f64], y: &[f64]) -> f64 {
     let n = x.len().min(y.len());
     let body = n - n % 4;
@@ -1150,7 +1383,21 @@ fn sum_sq_diff(x: &[f64], y: &[f64]) -> f64 {
 }
 
 impl ReportSums {
+    /// [`ReportSums::new`], as compiled for AVX2 when `wide` and the CPU has it.
+    fn first_pass(a: &Plane, b: &Plane, f: &Plane, wide: bool) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if wide {
+            if let Some(s) = wide::report_new(a, b, f) {
+                return s;
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = wide;
+        Self::new(a, b, f)
+    }
+
     /// The first pass: means and MI ranges of the three planes.
+    #[inline(always)]
     fn new(a: &Plane, b: &Plane, f: &Plane) -> Self {
         let w = f.width;
         let n = f.len() as f64;
@@ -1171,31 +1418,30 @@ impl ReportSums {
             s_bf: 0.0,
             sse_a: 0.0,
             sse_b: 0.0,
-            ag: 0.0,
-            rf: 0.0,
-            cf: 0.0,
-            en_hist: [[0; 256]; 4],
             joint_af: JointHist::new(),
             joint_bf: JointHist::new(),
-            line: vec![0.0; w],
             bins: [vec![0u32; w], vec![0u32; w], vec![0u32; w]],
         }
     }
 
-    /// EN in bits (floor binning) from the four histogram copies.
-    fn en_bits(&self, n: f64) -> f64 {
-        let mut hist = [0u64; 256];
-        for copy in &self.en_hist {
-            for (t, &c) in hist.iter_mut().zip(copy) {
-                *t += u64::from(c);
-            }
+    /// Adds the rows `rows` of the three planes, as compiled for AVX2 when `wide` and the
+    /// CPU has it ([`wide`]; the same sums either way).
+    fn rows(&mut self, a: &Plane, b: &Plane, f: &Plane, rows: std::ops::Range<usize>, wide: bool) {
+        #[cfg(target_arch = "x86_64")]
+        if wide && wide::report_rows(self, a, b, f, rows.clone()) {
+            return;
         }
-        entropy_bits(&hist, n)
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = wide;
+        for r in rows {
+            self.row(a, b, f, r);
+        }
     }
 
     /// Adds row `r` of the three planes.
+    #[inline(always)]
     fn row(&mut self, a: &Plane, b: &Plane, f: &Plane, r: usize) {
-        let (w, h) = (f.width, f.height);
+        let w = f.width;
         let (ma, mb, mf) = (self.ma, self.mb, self.mf);
         let (ar, br, fr) = (a.row(r), b.row(r), f.row(r));
         // moments and squared errors, two lanes per sum
@@ -1242,29 +1488,131 @@ impl ReportSums {
         self.s_bf += bf;
         self.sse_a += ea;
         self.sse_b += eb;
-        if w >= 2 && h >= 2 {
-            self.ag += ag_row(f, r, &mut self.line);
-            // SF
-            self.rf += sum_sq_diff(&fr[1..], &fr[..w - 1]);
-            if r > 0 {
-                self.cf += sum_sq_diff(fr, f.row(r - 1));
-            }
-        }
-        let en = fr.chunks_exact(4);
-        for &v in en.remainder() {
-            self.en_hist[0][en_bin_floor(v)] += 1;
-        }
-        for q in en {
-            for (copy, &v) in self.en_hist.iter_mut().zip(q) {
-                copy[en_bin_floor(v)] += 1;
-            }
-        }
         let [ba, bb, bf] = &mut self.bins;
         self.qa.bins_fast(ar, ba);
         self.qb.bins_fast(br, bb);
         self.qf.bins_fast(fr, bf);
         self.joint_af.add(ba, bf);
         self.joint_bf.add(bb, bf);
+    }
+}
+
+/// The metric sweeps compiled a second time for AVX2, chosen at run time.
+///
+/// The portable x86-64 build has 128-bit SSE2 vectors: two f64 lanes. The SSIM filters and
+/// the report's sums are elementwise f64 loops bound by arithmetic, so a CPU with AVX2 runs
+/// them on four lanes, about twice the work per instruction. The AVX2 builds are the same
+/// Rust functions ([`ssim_sweep`], [`ReportSums::new`], [`ReportSums::row`] and
+/// [`FusedRowSums::row`], all
+/// `#[inline(always)]`, as are the helpers they call) inlined
+/// into a `#[target_feature(enable = "avx2")]` wrapper; no FMA is enabled, so every
+/// multiply and add rounds as in the portable build and the values are bit-identical (tested).
+///
+/// This is the one place in roadctx that needs `unsafe`: calling a `target_feature`
+/// function is unsafe because running AVX2 instructions on a CPU without them is undefined
+/// behaviour. Each call below is made only after `is_x86_feature_detected!("avx2")` said the
+/// CPU has them, which is that function's whole safety contract.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod wide {
+    use super::{ssim_sweep, FusedRowSums, Plane, ReportSums, SsimWindow};
+
+    /// Whether this CPU runs AVX2 (std caches the answer after the first call).
+    fn has_avx2() -> bool {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn ssim_sweep_avx2(
+        f: &Plane,
+        others: &[&Plane],
+        win: SsimWindow,
+        data_range: f64,
+        on_row: &mut dyn FnMut(usize),
+    ) -> f64 {
+        ssim_sweep(f, others, win, data_range, on_row)
+    }
+
+    /// [`ssim_sweep`] in its AVX2 build, or `None` on a CPU without AVX2.
+    pub(super) fn ssim(
+        f: &Plane,
+        others: &[&Plane],
+        win: SsimWindow,
+        data_range: f64,
+        on_row: &mut dyn FnMut(usize),
+    ) -> Option<f64> {
+        if !has_avx2() {
+            return None;
+        }
+        // SAFETY: the CPU has AVX2 (checked just above), the only requirement of a
+        // `target_feature(enable = "avx2")` function; the function itself is safe Rust.
+        Some(unsafe { ssim_sweep_avx2(f, others, win, data_range, on_row) })
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn fused_rows_avx2(s: &mut FusedRowSums, f: &Plane, rows: std::ops::Range<usize>) {
+        for r in rows {
+            s.row(f, r);
+        }
+    }
+
+    /// Adds `rows` of F to `s` in the AVX2 build and returns true, or returns false (and
+    /// adds nothing) on a CPU without AVX2.
+    pub(super) fn fused_rows(
+        s: &mut FusedRowSums,
+        f: &Plane,
+        rows: std::ops::Range<usize>,
+    ) -> bool {
+        if !has_avx2() {
+            return false;
+        }
+        // SAFETY: as in `ssim`: the CPU has AVX2, checked just above.
+        unsafe { fused_rows_avx2(s, f, rows) };
+        true
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn report_new_avx2(a: &Plane, b: &Plane, f: &Plane) -> ReportSums {
+        ReportSums::new(a, b, f)
+    }
+
+    /// [`ReportSums::new`] in its AVX2 build, or `None` on a CPU without AVX2.
+    pub(super) fn report_new(a: &Plane, b: &Plane, f: &Plane) -> Option<ReportSums> {
+        if !has_avx2() {
+            return None;
+        }
+        // SAFETY: as in `ssim`: the CPU has AVX2, checked just above.
+        Some(unsafe { report_new_avx2(a, b, f) })
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn report_rows_avx2(
+        s: &mut ReportSums,
+        a: &Plane,
+        b: &Plane,
+        f: &Plane,
+        rows: std::ops::Range<usize>,
+    ) {
+        for r in rows {
+            s.row(a, b, f, r);
+        }
+    }
+
+    /// Adds `rows` to `s` in the AVX2 build and returns true, or returns false (and adds
+    /// nothing) on a CPU without AVX2.
+    pub(super) fn report_rows(
+        s: &mut ReportSums,
+        a: &Plane,
+        b: &Plane,
+        f: &Plane,
+        rows: std::ops::Range<usize>,
+    ) -> bool {
+        if !has_avx2() {
+            return false;
+        }
+        // SAFETY: as in `ssim`: the CPU has AVX2, checked just above.
+        unsafe { report_rows_avx2(s, a, b, f, rows) };
+        true
     }
 }
 
@@ -1349,18 +1697,31 @@ mod tests {
         }
     }
 
-    /// The report split over two threads gives the very values of the one-thread sweep.
+    /// The report split over two threads, and the AVX2 build of its sweeps, give the very
+    /// values of the portable one-thread sweep.
     #[test]
-    fn split_report_equals_the_single_sweep() {
+    fn split_and_wide_reports_equal_the_single_sweep() {
         let (w, h) = (531, 257);
         let a = Plane::from_fn(w, h, |i, j| ((i * 7919 + j * 104729) % 256) as f64);
         let b = Plane::from_fn(w, h, |i, j| {
             (127.5 + 127.5 * (i as f64 / 9.0 + j as f64 / 5.0).sin()).floor()
         });
         let f = Plane::from_fn(w, h, |i, j| 0.4 * a.at(i, j) + 0.6 * b.at(i, j));
-        let one = MetricReport::compute_split(&a, &b, &f, false).unwrap();
-        let two = MetricReport::compute_split(&a, &b, &f, true).unwrap();
-        assert_eq!(one, two);
+        let one = MetricReport::compute_inner(&a, &b, &f, false, false).unwrap();
+        for (split, wide) in [(true, false), (false, true), (true, true)] {
+            let other = MetricReport::compute_inner(&a, &b, &f, split, wide).unwrap();
+            assert_eq!(other, one, "split {split}, wide {wide}");
+        }
+        assert_eq!(
+            MetricReport::compute_with(&a, &b, &f, ReportExec::BASELINE).unwrap(),
+            one
+        );
+        // the single-metric SSIM takes the wide build: the same value as the report's
+        // portable sweep, bit for bit
+        assert_eq!(
+            Some(ssim(&a, &b, &f, SsimWindow::Gaussian, 255.0).unwrap()),
+            one.ssim_gaussian
+        );
         assert!(
             one.ssim_gaussian.is_some_and(|v| v > 0.0 && v < 2.0),
             "{one:?}"
