@@ -1178,20 +1178,29 @@ fn two_cores() -> bool {
     std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2)
 }
 
-/// `Σ x` (summed exactly as [`sum4`]), smallest and largest value, in one pass.
+/// `Σ x` (summed exactly as [`sum4`]), smallest and largest value, in one pass over memory:
+/// blocks of 1,024 values, each summed and then scanned for its extremes while it is in L1.
+/// (One loop doing both made LLVM keep the extremes in a chain of lane shuffles, three
+/// times slower than the two simple loops.)
 #[inline(always)]
 fn sum_min_max(x: &[f64]) -> (f64, f64, f64) {
     let mut acc = [0.0; 4];
     let (mut lo, mut hi) = ([f64::INFINITY; 4], [f64::NEG_INFINITY; 4]);
-    let chunks = x.chunks_exact(4);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for i in 0..4 {
-            acc[i] += c[i];
-            lo[i] = if c[i] < lo[i] { c[i] } else { lo[i] };
-            hi[i] = if c[i] > hi[i] { c[i] } else { hi[i] };
+    let body = x.len() - x.len() % 4;
+    for blk in x[..body].chunks(1024) {
+        for c in blk.chunks_exact(4) {
+            for i in 0..4 {
+                acc[i] += c[i];
+            }
+        }
+        for c in blk.chunks_exact(4) {
+            for i in 0..4 {
+                lo[i] = if c[i] < lo[i] { c[i] } else { lo[i] };
+                hi[i] = if c[i] > hi[i] { c[i] } else { hi[i] };
+            }
         }
     }
+    let rest = &x[body..];
     let tail: f64 = rest.iter().sum();
     for &v in rest {
         lo[0] = lo[0].min(v);
