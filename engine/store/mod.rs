@@ -73,7 +73,7 @@ pub const DEFAULT_BUCKET_US: i64 = 1_000_000;
 const MAX_CELLS: usize = 1024;
 /// Buckets whose fingerprints are kept in memory for duplicate checks.
 const CACHED_BUCKETS: usize = 64;
-/// ... but no more fingerprints than this (about 15 MB) beyond the last loaded group: at
+/// ... but no more fingerprints than this (about 6 MB, see [`Prints`]) beyond the last loaded group: at
 /// 20,000 records/s (ten busy units into one daemon) 64 buckets would hold 1.3 M of them.
 const CACHED_PRINTS: usize = 1 << 18;
 /// Blocks one index entry covers at most (its bucket's later blocks then start a new key).
@@ -1617,11 +1617,55 @@ fn add_hit<T: Copy>(map: &mut FpMap<Hits<T>>, fp: u64, v: T) {
     }
 }
 
+/// The fingerprints of one bucket's records, each naming where its record is: the index
+/// of its block in `blocks` and its position in the block. A slot is 16 bytes (8 for the
+/// fingerprint, 4 + 4 for the place), against 48 for a block id, a position and a
+/// collision list per slot: at 20,000 records/s the cached buckets hold about 600,000
+/// fingerprints. Collisions (different records, same 64-bit fingerprint) go to `more`.
+#[derive(Default)]
+struct Prints {
+    first: FpMap<(u32, u32)>,
+    more: FpMap<Vec<(u32, u32)>>,
+    blocks: Vec<BlockId>,
+}
+
+impl Prints {
+    fn len(&self) -> usize {
+        self.first.len()
+    }
+
+    fn add(&mut self, fp: u64, id: BlockId, pos: u32) {
+        // a block's records are added one after the other, so only the last block is
+        // looked at (a repeated id would only cost a slot)
+        if self.blocks.last() != Some(&id) {
+            self.blocks.push(id);
+        }
+        let place = (self.blocks.len().saturating_sub(1) as u32, pos);
+        use std::collections::hash_map::Entry;
+        match self.first.entry(fp) {
+            Entry::Vacant(e) => {
+                e.insert(place);
+            }
+            Entry::Occupied(_) => self.more.entry(fp).or_default().push(place),
+        }
+    }
+
+    /// The blocks and positions of the records with fingerprint `fp`.
+    fn get(&self, fp: u64) -> impl Iterator<Item = (BlockId, u32)> + '_ {
+        let more = self.more.get(&fp).map(|m| m.as_slice()).unwrap_or_default();
+        self.first
+            .get(&fp)
+            .into_iter()
+            .chain(more)
+            .filter_map(|&(b, pos)| Some((*self.blocks.get(b as usize)?, pos)))
+    }
+}
+
 /// Fingerprints of the records in recently written buckets, for duplicate checks, and the
 /// index entries of the newest buckets that the next blocks of their bucket extend.
 #[derive(Default)]
 struct Recent {
-    buckets: HashMap<i64, FpMap<Hits<(BlockId, u32)>>>,
+    buckets: HashMap<i64, Prints>,
     order: VecDeque<i64>,
     /// (key head, bucket) → the entry as stored; only entries the index holds (updated
     /// after a batch is applied, cleared when one fails).
@@ -1648,10 +1692,10 @@ impl Recent {
             return Ok(());
         }
         let group = store.group_of(bucket);
-        let mut fresh: BTreeMap<i64, FpMap<Hits<(BlockId, u32)>>> = (0..GROUP_BUCKETS)
+        let mut fresh: BTreeMap<i64, Prints> = (0..GROUP_BUCKETS)
             .filter_map(|i| group.checked_add(i.checked_mul(store.bucket_us)?))
             .filter(|b| !self.buckets.contains_key(b))
-            .map(|b| (b, FpMap::default()))
+            .map(|b| (b, Prints::default()))
             .collect();
         fresh.entry(bucket).or_default();
         for (id, _, v) in store.blocks_of_group(group)? {
@@ -1661,7 +1705,7 @@ impl Recent {
             let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
             for (i, e) in blk.entries().enumerate() {
                 let e = e.map_err(WriteError::Corrupt)?;
-                add_hit(prints, fingerprint(&e), (id, i as u32));
+                prints.add(fingerprint(&e), id, i as u32);
             }
         }
         for (b, prints) in fresh {
@@ -1687,20 +1731,20 @@ impl Recent {
         fp: u64,
         e: &EntryRef<'_>,
     ) -> Result<bool, WriteError> {
-        let Some(cands) = self.buckets.get(&bucket).and_then(|b| b.get(&fp)) else {
+        let Some(prints) = self.buckets.get(&bucket) else {
             return Ok(false);
         };
-        for (id, pos) in cands.as_slice() {
+        for (id, pos) in prints.get(fp) {
             let Some(v) = store
                 .data
-                .get(store.block_key(*id))
+                .get(store.block_key(id))
                 .map_err(|e| store.failed(e))?
             else {
                 continue;
             };
             let v = store.load(&v).map_err(WriteError::Corrupt)?;
             let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
-            if same(&blk.get(*pos as usize).map_err(WriteError::Corrupt)?, e) {
+            if same(&blk.get(pos as usize).map_err(WriteError::Corrupt)?, e) {
                 return Ok(true);
             }
         }
@@ -1709,7 +1753,7 @@ impl Recent {
 
     fn add(&mut self, bucket: i64, fp: u64, id: BlockId, pos: u32) {
         if let Some(b) = self.buckets.get_mut(&bucket) {
-            add_hit(b, fp, (id, pos));
+            b.add(fp, id, pos);
         }
     }
 
@@ -2161,6 +2205,26 @@ fn event_key(ts_us: i64, id: &str) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn prints_keep_every_record_of_a_colliding_fingerprint() {
+        let id = |seq| BlockId {
+            bucket: 0,
+            seq,
+            cell: (1, 2),
+        };
+        let mut p = Prints::default();
+        p.add(7, id(1), 0);
+        p.add(9, id(1), 1);
+        p.add(7, id(2), 5);
+        p.add(7, id(2), 6);
+        assert_eq!(p.len(), 2);
+        let got: Vec<_> = p.get(7).collect();
+        assert_eq!(got, vec![(id(1), 0), (id(2), 5), (id(2), 6)]);
+        assert_eq!(p.get(9).collect::<Vec<_>>(), vec![(id(1), 1)]);
+        assert_eq!(p.get(8).count(), 0);
+        assert_eq!(p.blocks.len(), 2);
+    }
 
     #[test]
     fn a_store_from_a_newer_schema_is_refused() {
