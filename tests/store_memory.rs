@@ -11,7 +11,8 @@
 //! them, `ROADCTX_MEM_RECORDS` records in all (12,000,000: the soak's ten minutes). Prints
 //! this process's VmRSS every 1,000,000 records, so the store's memory can be told from the
 //! daemon's in seconds rather than minutes. `ROADCTX_MEM_CACHE_MIB` sets the page cache
-//! (64, the daemon's default).
+//! (64, the daemon's default), `ROADCTX_MEM_BUCKET_MS` the store's time bucket (1,000:
+//! the default; with larger batches, a larger bucket gives fewer sled keys per record).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::time::Instant;
@@ -62,8 +63,10 @@ fn store_memory_under_the_soak_pattern() {
     let (units, objects, hz) = (10usize, 200usize, 10u64);
     let dir = std::env::temp_dir().join(format!("roadctx-mem-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
+    let bucket_ms = env("ROADCTX_MEM_BUCKET_MS", 1000) as i64;
     let cfg = StoreConfig {
         cache_bytes: cache_mib << 20,
+        bucket_us: bucket_ms * 1000,
         ..StoreConfig::default()
     };
     let store = Store::open(&dir, &cfg).unwrap();
