@@ -410,14 +410,14 @@ fn fast_parse(line: &str) -> Option<KeyFields> {
             seen |= 1 << bit;
             let range_of = |v: f64| -> Option<()> {
                 let (lo, hi) = match bit {
-                    3 => (-90.0, 90.0),
-                    4 => (-180.0, 180.0),
-                    6 => (0.0, 1.0),
-                    7 => (0.0, 1000.0),
-                    8 => (-360.0, 360.0),
-                    11 => (-1000.0, 1000.0),
-                    12 => (-273.15, 2000.0),
-                    13 => (0.0, 1.0),
+                    3 => range::LAT,
+                    4 => range::LON,
+                    6 => range::SCORE,
+                    7 => range::SPEED,
+                    8 => range::HEADING,
+                    11 => range::LATERAL,
+                    12 => range::TEMP,
+                    13 => range::U,
                     _ => return Some(()),
                 };
                 (v.is_finite() && v >= lo && v <= hi).then_some(())
@@ -512,9 +512,41 @@ fn fast_parse(line: &str) -> Option<KeyFields> {
     })
 }
 
+/// The ranges (inclusive) of [`KeyFields::parse_serde`]'s checks, for the checks without serde
+/// (this module's `fast_parse`, the runtime's combined scan `crate::runtime::scan`).
+pub(crate) mod range {
+    /// `lat`, degrees.
+    pub(crate) const LAT: (f64, f64) = (-90.0, 90.0);
+    /// `lon`, degrees.
+    pub(crate) const LON: (f64, f64) = (-180.0, 180.0);
+    /// `score`.
+    pub(crate) const SCORE: (f64, f64) = (0.0, 1.0);
+    /// `speed_mps`, m/s.
+    pub(crate) const SPEED: (f64, f64) = (0.0, 1000.0);
+    /// `heading_deg`, degrees.
+    pub(crate) const HEADING: (f64, f64) = (-360.0, 360.0);
+    /// `lateral_offset_m`, m.
+    pub(crate) const LATERAL: (f64, f64) = (-1000.0, 1000.0);
+    /// `temp_c`, °C.
+    pub(crate) const TEMP: (f64, f64) = (-273.15, 2000.0);
+    /// Each value of `u`.
+    pub(crate) const U: (f64, f64) = (0.0, 1.0);
+}
+
+/// Whether `line` passes [`KeyFields::parse`]'s first checks (length and nesting), which the
+/// checks without serde leave to it.
+pub(crate) fn passes_size_checks(line: &str) -> bool {
+    line.len() <= MAX_RECORD_BYTES && !too_deep(line)
+}
+
+/// Whether `s` passes the check of the `object` and `class` ids.
+pub(crate) fn id_ok(s: &str) -> bool {
+    check_id("", s).is_ok()
+}
+
 /// `DateTime::parse_from_rfc3339`, remembering the last text parsed on this thread: the
 /// records of one frame share their `ts`.
-fn parse_rfc3339_cached(s: &str) -> Option<DateTime<FixedOffset>> {
+pub(crate) fn parse_rfc3339_cached(s: &str) -> Option<DateTime<FixedOffset>> {
     thread_local! {
         static LAST: std::cell::RefCell<(String, Option<DateTime<FixedOffset>>)> =
             const { std::cell::RefCell::new((String::new(), None)) };

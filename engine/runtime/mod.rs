@@ -176,6 +176,9 @@ pub struct FrameReader<R> {
     /// validated by the store's own record check.
     pub records_of_frame: Vec<NewRecord>,
     keep_records: bool,
+    /// With `keep_records`: check and read the usual line in one scan (off only in the tests
+    /// that compare it with the two passes).
+    single_scan: bool,
     pending_record: Option<NewRecord>,
     proj: obj::Projection,
 }
@@ -203,6 +206,7 @@ impl<R: BufRead> FrameReader<R> {
             records: 0,
             records_of_frame: Vec::new(),
             keep_records: false,
+            single_scan: true,
             pending_record: None,
             proj: obj::Projection::ALL,
         }
@@ -253,29 +257,44 @@ impl<R: BufRead> FrameReader<R> {
                     continue;
                 }
             };
-            let stored = if self.keep_records {
-                match NewRecord::from_line(line) {
-                    Ok(r) => Some(r),
-                    Err(e) => {
-                        self.bad.push(BadLine {
-                            line: line_no,
-                            reason: e.to_string(),
-                        });
-                        continue;
-                    }
-                }
-            } else {
-                None
-            };
             let mut ctx = frame.ctx;
-            let o = match obj::parse_obj_with(line, syms, &mut ctx, &self.proj) {
-                Ok(o) => o,
-                Err(e) => {
-                    self.bad.push(BadLine {
-                        line: line_no,
-                        reason: e.to_string(),
-                    });
-                    continue;
+            // The usual line: the store's check and the record in one scan.
+            let once = match self.keep_records && self.single_scan {
+                true => scan::scan_checked(line, syms, &mut ctx, &self.proj),
+                false => None,
+            };
+            let (o, stored) = match once {
+                Some((o, key)) => {
+                    let line = line.to_string();
+                    (o, Some(NewRecord { key, line }))
+                }
+                // Anything else: the store's check, then the record's parse (each with
+                // its own message for a line it refuses).
+                None => {
+                    let stored = if self.keep_records {
+                        match NewRecord::from_line(line) {
+                            Ok(r) => Some(r),
+                            Err(e) => {
+                                self.bad.push(BadLine {
+                                    line: line_no,
+                                    reason: e.to_string(),
+                                });
+                                continue;
+                            }
+                        }
+                    } else {
+                        None
+                    };
+                    match obj::parse_obj_with(line, syms, &mut ctx, &self.proj) {
+                        Ok(o) => (o, stored),
+                        Err(e) => {
+                            self.bad.push(BadLine {
+                                line: line_no,
+                                reason: e.to_string(),
+                            });
+                            continue;
+                        }
+                    }
                 }
             };
             self.records += 1;
@@ -339,6 +358,67 @@ impl<R: BufRead> FastLines<R> {
         match std::str::from_utf8(&self.buf) {
             Ok(s) => Ok(Some(Ok(s))),
             Err(e) => Ok(Some(Err(LineError::Utf8(e.valid_up_to())))),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::scan::tests::{line, shaped_line, Lcg};
+    use super::*;
+
+    /// Everything a reader with `keep_records` gives for `text`: each frame, its store
+    /// records, the bad lines, the count, and the interner's names at the end.
+    fn read_all(text: &str, single_scan: bool, proj: obj::Projection) -> Vec<String> {
+        let mut syms = Interner::default();
+        let mut rd = FrameReader::new(std::io::Cursor::new(text.as_bytes()))
+            .projection(proj)
+            .keep_records();
+        rd.single_scan = single_scan;
+        let mut frame = Frame::default();
+        let mut out = Vec::new();
+        while rd.next_frame(&mut syms, &mut frame).unwrap_or(false) {
+            out.push(format!("{frame:?}\n{:?}", rd.records_of_frame));
+        }
+        out.push(format!("{:?} {}", rd.bad, rd.records));
+        out.push(format!(
+            "{:?}",
+            (0..syms.len() as u32)
+                .map(|i| syms.name(Sym(i)).to_string())
+                .collect::<Vec<_>>()
+        ));
+        out
+    }
+
+    #[test]
+    fn the_one_scan_reads_what_the_check_and_the_parse_read_one_after_the_other() {
+        // Lines of the workload's shape and random ones (malformed, odd values, repeated
+        // keys), grouped into frames by their `frame` or `ts`; every frame, store record,
+        // rejected line (number and message) and interned name must be the same.
+        let mut r = Lcg(5);
+        let mut text = String::new();
+        for n in 0..30_000 {
+            if n % 4 == 0 {
+                text.push_str(&line(&mut r));
+            } else {
+                text.push_str(&shaped_line(&mut r));
+            }
+            text.push('\n');
+        }
+        let proj = obj::Projection {
+            score: false,
+            temp: false,
+            ..obj::Projection::ALL
+        };
+        for p in [obj::Projection::ALL, proj] {
+            let (one, two) = (read_all(&text, true, p), read_all(&text, false, p));
+            assert_eq!(one.len(), two.len());
+            for (a, b) in one.iter().zip(&two) {
+                assert_eq!(a, b);
+            }
+            // many frames and some rejected lines: the test would prove little otherwise
+            assert!(two.len() - 2 > 100, "{} frames", two.len() - 2);
+            assert!(!two[two.len() - 2].starts_with("[]"), "no line rejected");
         }
     }
 }

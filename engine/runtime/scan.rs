@@ -8,8 +8,13 @@
 //! reports it with exactly the message it always did. It has no side effect before it
 //! succeeds (strings are interned at the end, in the order of their keys, as the serde path
 //! interns them), so a fallback sees the interner and the frame context untouched.
+//!
+//! [`scan_checked`] adds the store's record check (`crate::record::KeyFields`) to the same
+//! pass, for the readers that keep the records for the store: one scan of the line instead
+//! of the check's and then the scanner's.
 
 use super::obj::{FrameContext, Interner, Obj, Projection, Sym, MAX_U};
+use crate::record::KeyFields;
 
 /// 10^k for k in 0..=19, exactly (the values of serde_json's table of powers of ten).
 const POW10: [f64; 20] = {
@@ -286,6 +291,57 @@ pub(crate) fn scan(
     ctx: &mut FrameContext,
     p: &Projection,
 ) -> Option<Obj> {
+    scan_impl::<false>(line, syms, ctx, p, &mut None)
+}
+
+/// [`scan`] and the store's record check ([`KeyFields::parse`]) of the same line in one pass:
+/// `Some` only when both would accept the line, with what each of them returns (the check's
+/// types and ranges applied to every field it knows, projected or not). `None` leaves the
+/// line to the two of them, one after the other, so every message stays theirs; as with
+/// [`scan`], nothing is interned before success.
+pub(crate) fn scan_checked(
+    line: &str,
+    syms: &mut Interner,
+    ctx: &mut FrameContext,
+    p: &Projection,
+) -> Option<(Obj, KeyFields)> {
+    let mut key = None;
+    let o = scan_impl::<true>(line, syms, ctx, p, &mut key)?;
+    Some((o, key?))
+}
+
+/// Whether `v` lies in the store check's range for the field of scanner bit `bit` (fields
+/// without a range: always).
+#[inline]
+fn in_check_range(bit: u32, v: f64) -> bool {
+    use crate::record::range as r;
+    let (lo, hi) = match bit {
+        5 => r::LAT,
+        6 => r::LON,
+        7 => r::SCORE,
+        8 => r::SPEED,
+        9 => r::HEADING,
+        12 => r::LATERAL,
+        13 => r::TEMP,
+        14 => r::U,
+        _ => return true,
+    };
+    v.is_finite() && v >= lo && v <= hi
+}
+
+/// The scanner; with `CHECK`, also the store's record check, whose `KeyFields` go to `key`
+/// when the line passes (an out-parameter: the plain scan returns no more than its `Obj`).
+#[inline(always)]
+fn scan_impl<const CHECK: bool>(
+    line: &str,
+    syms: &mut Interner,
+    ctx: &mut FrameContext,
+    p: &Projection,
+    key: &mut Option<KeyFields>,
+) -> Option<Obj> {
+    if CHECK && !crate::record::passes_size_checks(line) {
+        return None;
+    }
     let mut c = Cur {
         s: line,
         b: line.as_bytes(),
@@ -293,6 +349,7 @@ pub(crate) fn scan(
     };
     let mut o = Obj::new(0, Sym::NONE, Sym::NONE, f64::NAN, f64::NAN);
     let mut ts: Option<&str> = None;
+    let (mut object_s, mut class_s) = ("", "");
     let (mut has_obj, mut has_class, mut has_lat, mut has_lon) = (false, false, false, false);
     let mut strs: [(To, &str); 8] = [(To::Object, ""); 8];
     let mut n_strs = 0;
@@ -348,13 +405,15 @@ pub(crate) fn scan(
             2 => o.frame = if c.null() { i64::MIN } else { c.int()? },
             3 | 4 => {
                 let s = c.str()?;
-                if s.is_empty() {
+                if s.is_empty() || (CHECK && !crate::record::id_ok(s)) {
                     return None;
                 }
                 if bit == 3 {
                     has_obj = true;
+                    object_s = s;
                 } else {
                     has_class = true;
+                    class_s = s;
                 }
                 if p.ids {
                     *strs.get_mut(n_strs)? = (if bit == 3 { To::Object } else { To::Class }, s);
@@ -363,18 +422,58 @@ pub(crate) fn scan(
             }
             5 => {
                 o.lat = c.num()?;
+                if CHECK && !in_check_range(bit, o.lat) {
+                    return None;
+                }
                 has_lat = true;
             }
             6 => {
                 o.lon = c.num()?;
+                if CHECK && !in_check_range(bit, o.lon) {
+                    return None;
+                }
                 has_lon = true;
+            }
+            // With the check, every one of these is a number (or null) in its range, projected
+            // or not.
+            7 | 8 | 9 | 12 | 13 if CHECK => {
+                let v = c.opt_num()?;
+                if v.is_some_and(|v| !in_check_range(bit, v)) {
+                    return None;
+                }
+                let v = v.unwrap_or(f64::NAN);
+                match bit {
+                    7 if p.score => o.score = v,
+                    8 if p.speed => o.speed_mps = v,
+                    9 if p.heading => o.heading_deg = v,
+                    12 if p.lateral => o.lateral_offset_m = v,
+                    13 if p.temp => o.temp_c = v,
+                    _ => {}
+                }
             }
             7 if p.score => o.score = c.opt_num()?.unwrap_or(f64::NAN),
             8 if p.speed => o.speed_mps = c.opt_num()?.unwrap_or(f64::NAN),
             9 if p.heading => o.heading_deg = c.opt_num()?.unwrap_or(f64::NAN),
-            11 if p.lane_index => o.lane_index = c.opt_num()?.unwrap_or(f64::NAN),
+            11 if p.lane_index && !CHECK => o.lane_index = c.opt_num()?.unwrap_or(f64::NAN),
             12 if p.lateral => o.lateral_offset_m = c.opt_num()?.unwrap_or(f64::NAN),
             13 if p.temp => o.temp_c = c.opt_num()?.unwrap_or(f64::NAN),
+            // an integer (or null), read as the projection reads it
+            11 if CHECK => {
+                let start = c.i;
+                if !c.null() {
+                    c.int()?;
+                }
+                if p.lane_index {
+                    c.i = start;
+                    o.lane_index = c.opt_num()?.unwrap_or(f64::NAN);
+                }
+            }
+            // a string (or null)
+            10 | 16 if CHECK && !((bit == 10 && p.lane) || (bit == 16 && p.source)) => {
+                if !c.null() {
+                    c.str()?;
+                }
+            }
             10 | 16 | 17 | 19 | 21
                 if (bit == 10 && p.lane) || (bit == 16 && p.source) || (bit >= 17 && p.ctx) =>
             {
@@ -400,7 +499,7 @@ pub(crate) fn scan(
                     }
                 }
             }
-            14 if p.u => {
+            14 if p.u || CHECK => {
                 if !c.null() {
                     c.eat(b'[')?;
                     c.ws();
@@ -409,6 +508,9 @@ pub(crate) fn scan(
                         loop {
                             c.ws();
                             let v = c.num()?;
+                            if CHECK && !in_check_range(bit, v) {
+                                return None;
+                            }
                             if n < MAX_U {
                                 u[n] = v;
                                 n += 1;
@@ -424,11 +526,14 @@ pub(crate) fn scan(
                             }
                         }
                     }
-                    o.u = u;
-                    o.u_len = n as u8;
+                    if p.u {
+                        o.u = u;
+                        o.u_len = n as u8;
+                    }
                 }
             }
-            15 if p.bbox => {
+            // (the check wants exactly four numbers too)
+            15 if p.bbox || CHECK => {
                 if !c.null() {
                     c.eat(b'[')?;
                     let mut b = [0f64; 4];
@@ -438,7 +543,9 @@ pub(crate) fn scan(
                         c.ws();
                         c.eat(if k == 3 { b']' } else { b',' })?;
                     }
-                    o.bbox = b;
+                    if p.bbox {
+                        o.bbox = b;
+                    }
                 }
             }
             _ => c.skip(0)?,
@@ -457,8 +564,22 @@ pub(crate) fn scan(
     if c.i != c.b.len() || !(has_obj && has_class && has_lat && has_lon) {
         return None;
     }
+    let ts = ts?;
+    let checked = if CHECK {
+        let t = crate::record::parse_rfc3339_cached(ts)?;
+        Some(KeyFields {
+            ts: t,
+            ts_us: t.timestamp_micros(),
+            object: object_s.to_string(),
+            class: class_s.to_string(),
+            lat: o.lat,
+            lon: o.lon,
+        })
+    } else {
+        None
+    };
     // Everything is well formed: now the side effects, in the serde path's order.
-    o.ts_us = syms.ts_us(ts?)?;
+    o.ts_us = syms.ts_us(ts)?;
     if !p.ids {
         o.object = Sym(0);
         o.class = Sym(0);
@@ -478,6 +599,9 @@ pub(crate) fn scan(
         syms.touch(o.object, o.ts_us);
     }
     *ctx = new_ctx;
+    if CHECK {
+        *key = checked;
+    }
     Some(o)
 }
 
@@ -744,5 +868,134 @@ pub(crate) mod tests {
         let got = outcome(line, true, &Projection::ALL);
         assert_ne!(got.0, "fallback");
         assert_eq!(got, outcome(line, false, &Projection::ALL));
+    }
+
+    /// A line of the workload's shape; each field usually valid, sometimes one of the values
+    /// that the store's check or the scan refuses (or leaves to serde).
+    pub(crate) fn shaped_line(r: &mut Lcg) -> String {
+        let mut pick = |l: &[&'static str]| {
+            if r.next(4) > 0 {
+                l[0]
+            } else {
+                l[r.next(l.len())]
+            }
+        };
+        let score = pick(&["0.7277", "1.5", "null", "-0.0", "1"]);
+        let speed = pick(&["6.599", "1000", "1000.5", "null", "-0.0", "-1"]);
+        let heading = pick(&["29.2", "-360", "360.01", "null"]);
+        let lane = pick(&["\"L1\"", "null", "3", "\"L\\u0031\""]);
+        let lane_index = pick(&["1", "null", "1.0", "-0", "\"1\"", "-12"]);
+        let lateral = pick(&["-0.213", "1000", "-1000.001", "null", "1e-3"]);
+        let temp = pick(&["29.32", "-273.15", "-273.16", "2000"]);
+        let u = pick(&[
+            "[0.393,0.696,0.621,0.789]",
+            "[]",
+            "[1,0]",
+            "[0.5,1.01]",
+            "[-0.0]",
+            "null",
+            "[0,0,0,0,0,0,0,0,0,1]",
+            "[0,0,0,0,0,0,0,0,0,1.5]",
+        ]);
+        let bbox = pick(&[
+            "[1,2,3,4]",
+            "[1,2,3]",
+            "null",
+            "[1,2,3,4,5]",
+            "[0.5, -2 ,3,4]",
+        ]);
+        let object = pick(&["obj-1", "", "obj-\\u0001", "obj-\u{85}"]);
+        let lat = pick(&["40.74903994", "90.1", "-90", "null"]);
+        let ts = pick(&[
+            "2026-01-15T08:00:00.000Z",
+            "2026-02-30T00:00:00Z",
+            "2026-01-15T09:00:00+01:00",
+        ]);
+        format!(
+            r#"{{"ts":"{ts}","frame":{},"object":"{object}{}","class":"car","score":{score},"lat":{lat},"lon":-73.98413545,"speed_mps":{speed},"heading_deg":{heading},"lane":{lane},"lane_index":{lane_index},"lateral_offset_m":{lateral},"temp_c":{temp},"u":{u},"bbox":{bbox}}}"#,
+            r.next(3),
+            r.next(1000),
+        )
+    }
+
+    /// What the reader's two passes give for `line` on a fresh interner: the store's check
+    /// (its record or its message), then, when it accepts, the record's parse.
+    fn two_passes(line: &str, p: &Projection) -> (String, String, String, Vec<String>) {
+        let mut syms = Interner::default();
+        syms.intern("car");
+        let mut ctx = FrameContext::default();
+        let stored = crate::store::NewRecord::from_line(line);
+        let o = match &stored {
+            Ok(_) => format!(
+                "{:?}",
+                super::super::obj::parse_obj_with(line, &mut syms, &mut ctx, p)
+            ),
+            Err(_) => String::new(),
+        };
+        let names = (0..syms.len() as u32)
+            .map(|i| syms.name(Sym(i)).to_string())
+            .collect();
+        (
+            format!("{:?}", stored.map(|r| r.key)),
+            o,
+            format!("{ctx:?}"),
+            names,
+        )
+    }
+
+    #[test]
+    fn the_combined_scan_agrees_with_the_check_and_the_scan_or_leaves_the_line_to_them() {
+        let mut r = Lcg(23);
+        let projections = [
+            Projection::ALL,
+            Projection {
+                score: false,
+                heading: false,
+                lane_index: false,
+                temp: false,
+                bbox: false,
+                source: false,
+                u: false,
+                ctx: false,
+                ids: false,
+                ..Projection::ALL
+            },
+        ];
+        let (mut fast, mut total) = (0, 0);
+        for n in 0..40_000 {
+            let mut l = line(&mut r);
+            if n % 3 == 0 {
+                l = shaped_line(&mut r);
+            }
+            for p in &projections {
+                total += 1;
+                let mut syms = Interner::default();
+                syms.intern("car");
+                let mut ctx = FrameContext::default();
+                let want = two_passes(&l, p);
+                match scan_checked(&l, &mut syms, &mut ctx, p) {
+                    Some((o, key)) => {
+                        fast += 1;
+                        let names: Vec<String> = (0..syms.len() as u32)
+                            .map(|i| syms.name(Sym(i)).to_string())
+                            .collect();
+                        let got = (
+                            format!("{:?}", Ok::<_, crate::record::RecordError>(key)),
+                            format!("{:?}", Ok::<_, super::super::obj::ObjError>(o)),
+                            format!("{ctx:?}"),
+                            names,
+                        );
+                        assert_eq!(got, want, "{l}");
+                    }
+                    None => {
+                        // nothing happened: the two passes start from the same state
+                        assert_eq!(syms.len(), 1, "{l}");
+                        assert_eq!(format!("{ctx:?}"), format!("{:?}", FrameContext::default()));
+                    }
+                }
+            }
+        }
+        // Many lines take the one scan (the test would prove little otherwise).
+        assert!(fast * 5 > total, "{fast} of {total}");
     }
 }
