@@ -73,6 +73,28 @@ pub struct StoreSection {
     pub batch_max: usize,
     /// Longest a record waits before its batch is flushed, in milliseconds.
     pub batch_wait_ms: u64,
+    /// Keep this many seconds of record history, counted back from the newest stored record
+    /// (absent: no age limit). Applied as `roadctx retain --max-age` is, while the daemon runs.
+    pub retain_max_age_s: Option<u64>,
+    /// Keep at most this many MiB of records (absent: no size limit), the oldest going first.
+    pub retain_max_mib: Option<u64>,
+    /// Seconds between retention passes.
+    pub retain_every_s: u64,
+}
+
+impl StoreSection {
+    /// The retention policy of this section, if it sets one.
+    pub fn retention(&self) -> Option<crate::store::Retention> {
+        if self.retain_max_age_s.is_none() && self.retain_max_mib.is_none() {
+            return None;
+        }
+        Some(crate::store::Retention {
+            max_age_us: self
+                .retain_max_age_s
+                .map(|s| i64::try_from(s.saturating_mul(1_000_000)).unwrap_or(i64::MAX)),
+            max_bytes: self.retain_max_mib.map(|m| m.saturating_mul(1024 * 1024)),
+        })
+    }
 }
 
 impl Default for StoreSection {
@@ -82,6 +104,9 @@ impl Default for StoreSection {
             cache_mib: 64,
             batch_max: 1000,
             batch_wait_ms: 50,
+            retain_max_age_s: None,
+            retain_max_mib: None,
+            retain_every_s: 60,
         }
     }
 }
@@ -291,6 +316,20 @@ impl Config {
         if self.store.batch_max == 0 {
             return Err(invalid("store.batch_max", "0".into(), "at least 1"));
         }
+        if self.store.retain_every_s == 0 {
+            return Err(invalid(
+                "store.retain_every_s",
+                "0".into(),
+                "at least 1 second",
+            ));
+        }
+        if self.store.retain_max_age_s == Some(0) {
+            return Err(invalid(
+                "store.retain_max_age_s",
+                "0".into(),
+                "at least 1 second (leave it out for no age limit)",
+            ));
+        }
         if let Some(m) = &self.mqtt {
             if !m.allow_remote && !is_loopback_host(&m.host) {
                 return Err(invalid(
@@ -416,6 +455,33 @@ mod tests {
             .to_string();
         assert!(e.starts_with("c.toml: line 3:"), "{e}");
         assert!(e.contains("batch"), "{e}");
+    }
+
+    #[test]
+    fn retention_needs_a_positive_period_and_age() {
+        let c = Config::parse(
+            "[store]\nretain_max_age_s = 3600\nretain_max_mib = 2048\n",
+            Path::new("c.toml"),
+        )
+        .unwrap();
+        let r = c.store.retention().unwrap();
+        assert_eq!(r.max_age_us, Some(3_600_000_000));
+        assert_eq!(r.max_bytes, Some(2048 * 1024 * 1024));
+        assert_eq!(c.store.retain_every_s, 60);
+        assert!(Config::parse("", Path::new("c.toml"))
+            .unwrap()
+            .store
+            .retention()
+            .is_none());
+        for (text, field) in [
+            ("[store]\nretain_every_s = 0\n", "store.retain_every_s"),
+            ("[store]\nretain_max_age_s = 0\n", "store.retain_max_age_s"),
+        ] {
+            let e = Config::parse(text, Path::new("c.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{e}");
+        }
     }
 
     #[test]

@@ -84,6 +84,8 @@ pub struct Metrics {
     pub store_records: AtomicU64,
     /// Store size on disk in bytes (sampled).
     pub store_disk_bytes: AtomicU64,
+    /// Records removed by the retention policy.
+    pub retained_records: AtomicU64,
     /// Whether the MQTT connection is up (0 or 1).
     pub mqtt_connected: AtomicU64,
     /// Time the rule evaluation took per batch.
@@ -110,6 +112,7 @@ impl Default for Metrics {
             lag_us: AtomicI64::new(0),
             store_records: AtomicU64::new(0),
             store_disk_bytes: AtomicU64::new(0),
+            retained_records: AtomicU64::new(0),
             mqtt_connected: AtomicU64::new(0),
             rule_latency: Histogram::default(),
             flush_latency: Histogram::default(),
@@ -234,6 +237,13 @@ impl Metrics {
         );
         g(
             &mut out,
+            "roadctx_store_retained_records_total",
+            "counter",
+            "Records removed by the store's retention policy.",
+            ld(&self.retained_records),
+        );
+        g(
+            &mut out,
             "roadctx_mqtt_connected",
             "gauge",
             "1 while the MQTT connection is up.",
@@ -291,6 +301,7 @@ mod tests {
             "roadctx_ingest_rate_records_per_second",
             "roadctx_rule_latency_seconds_count 0",
             "roadctx_store_disk_bytes",
+            "roadctx_store_retained_records_total 0",
         ] {
             assert!(s.contains(name), "missing {name} in {s}");
         }

@@ -202,6 +202,42 @@ fn bind(addr: &str, what: &'static str) -> Result<TcpListener, ServeError> {
     })
 }
 
+/// Applies `policy` every `every` until `stop`, ages counted back from the newest stored
+/// record (event time: a unit replaying old data keeps what it replays). A pass that fails
+/// is reported and tried again at the next one; the write path reports a store that cannot
+/// be written.
+fn retain_loop(
+    store: &Store,
+    policy: &crate::store::Retention,
+    every: Duration,
+    m: &Metrics,
+    stop: &AtomicBool,
+) {
+    while !stop.load(Ordering::Relaxed) {
+        let t0 = Instant::now();
+        while t0.elapsed() < every && !stop.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let newest = match store.newest_us() {
+            Ok(Some(t)) => t,
+            Ok(None) => continue,
+            Err(e) => {
+                eprintln!("roadctx serve: retention: cannot read the newest record: {e}");
+                continue;
+            }
+        };
+        match store.retain(policy, newest) {
+            Ok(r) => {
+                m.retained_records.fetch_add(r.records, Ordering::Relaxed);
+            }
+            Err(e) => eprintln!("roadctx serve: retention pass failed (tried again later): {e}"),
+        }
+    }
+}
+
 fn spawn<F: FnOnce() + Send + 'static>(
     name: &'static str,
     f: F,
@@ -301,6 +337,18 @@ pub fn run(
         let wait = cfg.batch_wait();
         spawn("worker", move || worker(rx, swap_rx, out, batch_max, wait))?
     };
+    // Retention: every `retain_every_s` the oldest history beyond the policy goes, as
+    // `roadctx retain` would remove it, so a unit left by the road keeps a bounded store.
+    let retain_thread = match cfg.store.retention() {
+        Some(policy) => {
+            let (store, m, stop) = (store.clone(), metrics.clone(), stop.clone());
+            let every = Duration::from_secs(cfg.store.retain_every_s);
+            Some(spawn("retain", move || {
+                retain_loop(&store, &policy, every, &m, &stop)
+            })?)
+        }
+        None => None,
+    };
     let feed_stop = Arc::new(AtomicBool::new(false));
     let tcp_thread = match tcp_listener {
         Some(l) => {
@@ -396,6 +444,9 @@ pub fn run(
         let _ = t.join();
     }
     if let Some(t) = reload_thread {
+        let _ = t.join();
+    }
+    if let Some(t) = retain_thread {
         let _ = t.join();
     }
     store.flush()?;
