@@ -305,6 +305,7 @@ fn acknowledged_records_survive_sigkill() {
             }
         }
         let _ = child.wait();
+        eprintln!("kill {k}: after {seen} ack(s), {acked} records acknowledged");
         check_store(&db, &all, acked);
     }
 }
@@ -325,9 +326,19 @@ fn check_store(db: &Path, all: &[&str], acked: u64) {
     sorted.sort_unstable();
     sorted.dedup();
     assert_eq!(sorted.len(), got.len(), "duplicates after crash");
-    assert_eq!(
-        got,
-        all[..got.len()],
-        "store holds something other than a prefix of the input"
-    );
+    if got != all[..got.len()] {
+        // say which it is: the records of a prefix in another order, or other records
+        let mut prefix = all[..got.len()].to_vec();
+        prefix.sort_unstable();
+        let first = got.iter().zip(all).position(|(g, a)| g != a);
+        panic!(
+            "store holds something other than a prefix of the input: {} records, {acked} acknowledged; {}; first difference at record {first:?}",
+            got.len(),
+            if prefix == sorted {
+                "the same records as the prefix, in another order"
+            } else {
+                "records that are not the prefix"
+            }
+        );
+    }
 }

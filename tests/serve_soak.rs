@@ -16,6 +16,10 @@
 //! `ROADCTX_SOAK_RULES=none` runs it with an empty rules folder (store and feeds only).
 //! `ROADCTX_SOAK_STORE` adds lines to the daemon's `[store]` section (`;` separates them),
 //! e.g. `"cache_mib = 4"` or `"batch_max = 10000; batch_wait_ms = 500"`.
+//! With retention in it (`"retain_max_age_s = 60; retain_every_s = 5"`) the store keeps only
+//! the policy's window: the check is then that every record sent was accepted. The store
+//! fills to its bound during the first minutes, so `ROADCTX_SOAK_WARMUP_S` sets the warm-up
+//! the RSS verdict counts from (default a tenth of the run, at least 10 s).
 //! `ROADCTX_SOAK_WRAP` runs the daemon under a command, e.g. `"heaptrack -o /tmp/soakheap"`
 //! (the RSS samples are then the wrapper's, not the daemon's).
 #![cfg(feature = "serve")]
@@ -223,7 +227,7 @@ fn soak_units_over_tcp() {
         })
         .collect();
     // samples: (seconds since start, VmRSS KiB, records accepted)
-    let warmup = (secs / 10).max(10).min(secs);
+    let warmup = env("ROADCTX_SOAK_WARMUP_S", (secs / 10).max(10)).min(secs);
     let mut samples: Vec<(u64, u64, f64)> = Vec::new();
     while Instant::now() < until {
         std::thread::sleep(Duration::from_secs(1));
@@ -247,6 +251,8 @@ fn soak_units_over_tcp() {
             .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse::<f64>().ok())
     };
     let rejected = pick("roadctx_records_rejected_total");
+    let accepted = pick("roadctx_records_accepted_total");
+    let retained = pick("roadctx_store_retained_records_total").unwrap_or(0.0);
     let events = pick("roadctx_events_published_total");
     Command::new("kill")
         .arg("-TERM")
@@ -267,7 +273,7 @@ fn soak_units_over_tcp() {
     let growth = (end_rss as f64 - warm_rss as f64) / warm_rss.max(1) as f64 * 100.0;
     let disk: u64 = walk_bytes(&db);
     eprintln!(
-        "soak: {secs} s, {units} units x {objects} objects x {hz} Hz: {sent} records sent ({:.0}/s), {stored} stored, rejected {rejected:?}, event transitions {events:?}",
+        "soak: {secs} s, {units} units x {objects} objects x {hz} Hz: {sent} records sent ({:.0}/s), {accepted:?} accepted, {stored} stored at the end ({retained} removed by retention), rejected {rejected:?}, event transitions {events:?}",
         sent as f64 / secs as f64
     );
     eprintln!(
@@ -294,7 +300,15 @@ fn soak_units_over_tcp() {
     eprintln!("soak: samples in {}", keep.display());
     // gigabytes after a long run: removed before the verdict, pass or fail
     let _ = std::fs::remove_dir_all(&dir);
-    assert_eq!(stored, sent, "records sent vs stored");
+    if retained > 0.0 {
+        // the store keeps the policy's window only: every record sent was acknowledged
+        // (each unit checked its last ack) and accepted, and the rest of what is gone was
+        // removed by retention
+        assert_eq!(accepted, Some(sent as f64), "records sent vs accepted");
+        assert!(stored > 0 && stored <= sent, "{stored} stored of {sent}");
+    } else {
+        assert_eq!(stored, sent, "records sent vs stored");
+    }
     assert_eq!(rejected, Some(0.0));
     assert!(
         growth <= 10.0,

@@ -996,9 +996,9 @@ impl MetricReport {
     /// which hands each row, while it is in cache, to the gathering of every moment,
     /// gradient, difference, histogram and joint histogram.
     ///
-    /// On a machine with two cores and an image of at least 2^17 pixels the SSIM sweep, with
-    /// the sums that read F alone (AG, SF, EN), runs on a second thread while the first pass
-    /// and the sums against A and B run on the calling one. On an x86-64 CPU with AVX2 both
+    /// On a machine with two cores and an image of at least 2^17 pixels the SSIM sweep and
+    /// AG run on a second thread while the first pass and every other sum run on the calling
+    /// one (the two halves take about the same time). On an x86-64 CPU with AVX2 both
     /// parts run as compiled for it. The values are bit-identical either way: each part sums
     /// in its own order, and the wider build changes no operation, only how many lanes run
     /// at once.
@@ -1067,22 +1067,29 @@ impl MetricReport {
         let diff = non_empty(f, 2, 2, "sf");
         let win = ssim_weights(SsimWindow::Gaussian).len();
         let (s, fs, ssim_v) = match non_empty(f, win, win, "ssim") {
-            // two cores: the SSIM sweep with F's own sums on one, the first pass and every
-            // sum against A and B on the other; each part sums in the order it does alone,
-            // so the values do not depend on the split
+            // two cores: the SSIM sweep and AG on one, the first pass and every other sum on
+            // the other (row by row, while the row is in cache); each part sums in the order
+            // it does alone, so the values do not depend on the split
             Ok(()) if split => std::thread::scope(|sc| {
                 let sweep = sc.spawn(|| {
-                    let mut fs = FusedRowSums::new(w);
-                    let on_row = &mut |y: usize| fs.rows(f, y..y + 1, wide);
+                    let mut g = FusedRowSums::new(w, true, false);
+                    let on_row = &mut |y: usize| g.rows(f, y..y + 1, wide);
                     let v = ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0, on_row, wide);
-                    (fs, v)
+                    (g.ag, v)
                 });
                 let mut s = ReportSums::first_pass(a, b, f, wide);
-                s.rows(a, b, f, 0..h, wide);
+                let mut fs = FusedRowSums::new(w, false, true);
+                for y in 0..h {
+                    s.rows(a, b, f, y..y + 1, wide);
+                    fs.rows(f, y..y + 1, wide);
+                }
                 // the sweep does not panic on planes that passed the size checks above; if
                 // it did, the report is an error rather than the caller torn down
                 match sweep.join() {
-                    Ok((fs, v)) => Ok((s, fs, Ok(v))),
+                    Ok((ag, v)) => {
+                        fs.ag = ag;
+                        Ok((s, fs, Ok(v)))
+                    }
                     Err(_) => Err(MetricsError::Undefined {
                         metric: "ssim",
                         reason: "the SSIM sweep failed",
@@ -1091,7 +1098,7 @@ impl MetricReport {
             })?,
             Ok(()) => {
                 let mut s = ReportSums::first_pass(a, b, f, wide);
-                let mut fs = FusedRowSums::new(w);
+                let mut fs = FusedRowSums::new(w, true, true);
                 let on_row = &mut |y: usize| {
                     s.rows(a, b, f, y..y + 1, wide);
                     fs.rows(f, y..y + 1, wide);
@@ -1101,7 +1108,7 @@ impl MetricReport {
             }
             Err(e) => {
                 let mut s = ReportSums::first_pass(a, b, f, wide);
-                let mut fs = FusedRowSums::new(w);
+                let mut fs = FusedRowSums::new(w, true, true);
                 s.rows(a, b, f, 0..h, wide);
                 fs.rows(f, 0..h, wide);
                 (s, fs, Err(e))
@@ -1288,8 +1295,7 @@ struct ReportSums {
 }
 
 /// The sums of [`MetricReport::compute`] that read F alone (no mean, no range): the
-/// gradients, differences and EN histogram. Gathered beside the SSIM sweep, on its thread
-/// when the report is split over two.
+/// gradients, differences and EN histogram, gathered row by row beside [`ReportSums`].
 struct FusedRowSums {
     /// Σ √((gx² + gy²)/2), numpy `gradient` (0 for planes under 2×2).
     ag: f64,
@@ -1299,16 +1305,24 @@ struct FusedRowSums {
     /// EN (floor) histogram, four copies by column modulo 4 (see [`JointHist`]).
     en_hist: [[u32; 256]; 4],
     line: Vec<f64>,
+    /// Gather AG.
+    grad: bool,
+    /// Gather SF and EN.
+    rest: bool,
 }
 
 impl FusedRowSums {
-    fn new(w: usize) -> Self {
+    /// Sums for AG when `grad`, for SF and EN when `rest` (so a split report can gather the
+    /// two parts on different threads, each in row order).
+    fn new(w: usize, grad: bool, rest: bool) -> Self {
         FusedRowSums {
             ag: 0.0,
             rf: 0.0,
             cf: 0.0,
             en_hist: [[0; 256]; 4],
             line: vec![0.0; w],
+            grad,
+            rest,
         }
     }
 
@@ -1341,8 +1355,13 @@ impl FusedRowSums {
     fn row(&mut self, f: &Plane, r: usize) {
         let (w, h) = (f.width, f.height);
         let fr = f.row(r);
-        if w >= 2 && h >= 2 {
+        if w >= 2 && h >= 2 && self.grad {
             self.ag += ag_row(f, r, &mut self.line);
+        }
+        if !self.rest {
+            return;
+        }
+        if w >= 2 && h >= 2 {
             // SF
             self.rf += sum_sq_diff(&fr[1..], &fr[..w - 1]);
             if r > 0 {
