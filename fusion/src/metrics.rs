@@ -797,9 +797,10 @@ fn ssim_line_sum<const SAMPLE: bool>(
 /// in one streaming sweep (NaN if a size does not fit). SSIM needs, per window, μx, μf,
 /// σx² + σf² and σxf; so per pair only the window means of x, of `x² + f²` and of `x·f` are
 /// filtered, and μf once for all pairs (`1 + 3·others.len()` quantities: 7 for the fusion
-/// SSIM's two pairs, not 8). The two product rows per pair go through a ring of `L` rows
-/// (each product formed once per pixel); the linear quantities are filtered straight from the
-/// planes' rows. Vertical pass into a column-sum line, horizontal pass from it, both with
+/// SSIM's two pairs, not 8). The two product rows per pair go through a ring of
+/// `L + BLOCK − 1` rows (each product formed once per pixel); the linear quantities are
+/// filtered straight from the planes' rows. The vertical pass makes [`BLOCK`] column-sum lines
+/// at a time ([`folded_rows`]), the horizontal pass one output row from each, both with
 /// folded taps: no full-size intermediate image. `on_row(y)` is called once per source row,
 /// in order, right after row `y` entered the ring, so a caller can gather other statistics in
 /// the same sweep while the row is hot. Planes must share `f`'s size, at least `L × L`.
