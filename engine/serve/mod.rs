@@ -213,14 +213,7 @@ fn retain_loop(
     m: &Metrics,
     stop: &AtomicBool,
 ) {
-    while !stop.load(Ordering::Relaxed) {
-        let t0 = Instant::now();
-        while t0.elapsed() < every && !stop.load(Ordering::Relaxed) {
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        if stop.load(Ordering::Relaxed) {
-            break;
-        }
+    while wait_unless_stopped(every, stop) {
         let newest = match store.newest_us() {
             Ok(Some(t)) => t,
             Ok(None) => continue,
@@ -236,6 +229,19 @@ fn retain_loop(
             Err(e) => eprintln!("roadctx serve: retention pass failed (tried again later): {e}"),
         }
     }
+}
+
+/// Sleeps `d` in steps of 50 ms; false as soon as `stop` is set (then at once), true when
+/// `d` has passed. The periodic threads' loop: `while wait_unless_stopped(d, &stop) { … }`.
+fn wait_unless_stopped(d: Duration, stop: &AtomicBool) -> bool {
+    let t0 = Instant::now();
+    while t0.elapsed() < d {
+        if stop.load(Ordering::Relaxed) {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    !stop.load(Ordering::Relaxed)
 }
 
 fn spawn<F: FnOnce() + Send + 'static>(
@@ -380,11 +386,7 @@ pub fn run(
             let (shared, stop) = (shared.clone(), stop.clone());
             Some(spawn("reload", move || {
                 let mut fp = fingerprint;
-                while !stop.load(Ordering::Relaxed) {
-                    let t0 = Instant::now();
-                    while t0.elapsed() < poll && !stop.load(Ordering::Relaxed) {
-                        std::thread::sleep(Duration::from_millis(50));
-                    }
+                while wait_unless_stopped(poll, &stop) {
                     let now = rules::fingerprint(&dir);
                     if now != fp {
                         fp = now;
