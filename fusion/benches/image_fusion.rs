@@ -96,15 +96,15 @@ fn bench(c: &mut Criterion) {
             metrics::cc(&pa, &pb, &pf).unwrap(),
         )
     });
-    cpu_report("all_metric_report", 10, || {
+    cpu_report("all_metric_report", 40, || {
         MetricReport::compute(&pa, &pb, &pf).unwrap()
     });
     // the same-run baselines: the same report on one thread, and on one thread in the
     // portable build (no AVX2)
-    cpu_report("all_metric_report_one_thread", 10, || {
+    cpu_report("all_metric_report_one_thread", 20, || {
         MetricReport::compute_one_thread(&pa, &pb, &pf).unwrap()
     });
-    cpu_report("all_metric_report_portable_one_thread", 10, || {
+    cpu_report("all_metric_report_portable_one_thread", 20, || {
         MetricReport::compute_with(&pa, &pb, &pf, ReportExec::BASELINE).unwrap()
     });
     cpu_report("ssim_pair", 10, || {

@@ -25,19 +25,26 @@ pub fn process_cpu_ns() -> Option<u64> {
     Some(ticks * 10_000_000)
 }
 
-/// With `ROADCTX_CPU_TIME=1`: runs `f` `iters` times and prints wall and CPU milliseconds per
-/// iteration (this thread's, and the whole process's for work split over threads) with the
-/// load average, before criterion starts.
+/// With `ROADCTX_CPU_TIME=1`: runs `f` `iters` (≥ 1) times and prints wall and CPU
+/// milliseconds per iteration (this thread's, and the whole process's for work split over
+/// threads), the median and fastest wall time of one call (a call the neighbours' load
+/// preempted moves the mean, not the median), and the load average, before criterion starts.
 pub fn cpu_report<R>(name: &str, iters: u32, mut f: impl FnMut() -> R) {
     if std::env::var_os("ROADCTX_CPU_TIME").is_none() {
         return;
     }
+    let iters = iters.max(1);
     black_box(f());
+    let mut calls = Vec::with_capacity(iters as usize);
     let (c0, p0, t0) = (thread_cpu_ns(), process_cpu_ns(), std::time::Instant::now());
     for _ in 0..iters {
+        let t = std::time::Instant::now();
         black_box(f());
+        calls.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let wall = t0.elapsed().as_secs_f64() * 1e3 / f64::from(iters);
+    calls.sort_by(f64::total_cmp);
+    let (median, fastest) = (calls[calls.len() / 2], calls[0]);
     let cpu = match (c0, thread_cpu_ns()) {
         (Some(a), Some(b)) => format!("{:.3}", (b - a) as f64 / 1e6 / f64::from(iters)),
         _ => "?".to_string(),
@@ -49,7 +56,7 @@ pub fn cpu_report<R>(name: &str, iters: u32, mut f: impl FnMut() -> R) {
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load: Vec<&str> = load.split_whitespace().take(3).collect();
     println!(
-        "cpu-time {name}: {cpu} ms cpu/iter (process {process}), {wall:.3} ms wall/iter over {iters} iters, load {}",
+        "cpu-time {name}: {cpu} ms cpu/iter (process {process}), {wall:.3} ms wall/iter over {iters} iters (per call: median {median:.3}, fastest {fastest:.3}), load {}",
         load.join(" ")
     );
 }
