@@ -18,8 +18,9 @@
 //! e.g. `"cache_mib = 4"` or `"batch_max = 10000; batch_wait_ms = 500"`.
 //! With retention in it (`"retain_max_age_s = 60; retain_every_s = 5"`) the store keeps only
 //! the policy's window: the check is then that every record sent was accepted. The store
-//! fills to its bound during the first minutes, so `ROADCTX_SOAK_WARMUP_S` sets the warm-up
-//! the RSS verdict counts from (default a tenth of the run, at least 10 s).
+//! fills to its bound during the first minutes, so the warm-up the RSS verdict counts from is
+//! then at least twice the window plus one pass period (at most half the run; otherwise a
+//! tenth of the run, at least 10 s); `ROADCTX_SOAK_WARMUP_S` overrides it.
 //! `ROADCTX_SOAK_WRAP` runs the daemon under a command, e.g. `"heaptrack -o /tmp/soakheap"`
 //! (the RSS samples are then the wrapper's, not the daemon's).
 #![cfg(feature = "serve")]
@@ -43,6 +44,40 @@ fn env(name: &str, default: u64) -> u64 {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
+}
+
+/// The warm-up the RSS verdict counts from: a tenth of the run, at least 10 s; with a
+/// retention window in the `[store]` lines, the store only reaches its bound (and the
+/// daemon its steady state) once the window has passed and the passes have caught up, so
+/// at least twice the window plus one pass period, but never more than half the run.
+fn default_warmup(secs: u64, store_lines: &str) -> u64 {
+    let setting = |key: &str| {
+        store_lines.lines().find_map(|l| {
+            let (k, v) = l.split_once('=')?;
+            (k.trim() == key).then(|| v.trim().parse::<u64>().ok())?
+        })
+    };
+    let base = (secs / 10).max(10);
+    match setting("retain_max_age_s") {
+        Some(age) => {
+            let every = setting("retain_every_s").unwrap_or(60);
+            base.max(2 * age + every).min(secs / 2)
+        }
+        None => base,
+    }
+}
+
+#[test]
+fn the_warm_up_waits_for_the_retention_window() {
+    assert_eq!(default_warmup(600, ""), 60);
+    assert_eq!(default_warmup(30, "cache_mib = 4\n"), 10);
+    assert_eq!(
+        default_warmup(600, "retain_max_age_s = 60\nretain_every_s = 5\n"),
+        125
+    );
+    assert_eq!(default_warmup(600, "retain_max_age_s = 60\n"), 180);
+    // a window too long for the run: half the run
+    assert_eq!(default_warmup(600, "retain_max_age_s = 3600\n"), 300);
 }
 
 fn rss_kib(pid: u32) -> Option<u64> {
@@ -227,7 +262,7 @@ fn soak_units_over_tcp() {
         })
         .collect();
     // samples: (seconds since start, VmRSS KiB, records accepted)
-    let warmup = env("ROADCTX_SOAK_WARMUP_S", (secs / 10).max(10)).min(secs);
+    let warmup = env("ROADCTX_SOAK_WARMUP_S", default_warmup(secs, &store_extra)).min(secs);
     let mut samples: Vec<(u64, u64, f64)> = Vec::new();
     while Instant::now() < until {
         std::thread::sleep(Duration::from_secs(1));
