@@ -78,6 +78,8 @@ const CACHED_BUCKETS: usize = 64;
 const CACHED_PRINTS: usize = 1 << 18;
 /// Blocks one index entry covers at most (its bucket's later blocks then start a new key).
 const MAX_PARTS: usize = 16;
+/// Blocks one atomic step of retention removes at most (the writer waits for one step).
+const RETAIN_STEP_BLOCKS: usize = 256;
 /// Newest buckets whose index entries the writer extends.
 const OPEN_BUCKETS: i64 = 3;
 /// ... and no more open entries than this (about 1 KB each at most).
@@ -1285,17 +1287,34 @@ impl Store {
     }
 
     /// Removes whole blocks by age (relative to `now_us`) and then by size, oldest first,
-    /// with their index entries; each step is one atomic batch, flushed. Age retention is
-    /// bucket-exact: every block of a bucket older than the cutoff's bucket goes, no other.
+    /// with their index entries. Age retention is bucket-exact: every block of a bucket older
+    /// than the cutoff's bucket goes, no other.
+    ///
+    /// The pass runs in small steps, each one atomic batch (at most one bucket and 256
+    /// blocks), flushed before the segment files it emptied are
+    /// deleted; the pass ends with a flush.
+    /// A step reads its blocks (to name their index entries) before it takes the writer
+    /// lock and holds the lock only to check that they are still there, rewrite the index
+    /// entries and apply the batch: a writer waits for one step at most, not for the pass.
     pub fn retain(&self, policy: &Retention, now_us: i64) -> Result<RetentionStats, WriteError> {
+        self.retain_steps(policy, now_us, |_| {})
+    }
+
+    /// [`Store::retain`], calling `between` after every step with the pass's totals so far
+    /// (the writer lock is free then).
+    fn retain_steps(
+        &self,
+        policy: &Retention,
+        now_us: i64,
+        mut between: impl FnMut(&RetentionStats),
+    ) -> Result<RetentionStats, WriteError> {
         let mut stats = RetentionStats::default();
         if let Some(age) = policy.max_age_us {
             let cutoff = self.bucket_of(now_us.saturating_sub(age));
             loop {
-                let removed = self.remove_oldest(|id, _| id.bucket < cutoff)?;
-                stats.blocks += removed.blocks;
-                stats.records += removed.records;
-                if removed.blocks == 0 {
+                let removed =
+                    self.remove_oldest(|id, _| id.bucket < cutoff, &mut stats, &mut between)?;
+                if removed == 0 {
                     break;
                 }
             }
@@ -1308,101 +1327,180 @@ impl Store {
                 }
                 let excess = held - cap;
                 let mut freed = 0u64;
-                let removed = self.remove_oldest(|_, len| {
+                let keep_going = |_, len: usize| {
                     let go = freed < excess;
                     freed += len as u64;
                     go
-                })?;
-                stats.blocks += removed.blocks;
-                stats.records += removed.records;
-                if removed.blocks == 0 {
+                };
+                let removed = self.remove_oldest(keep_going, &mut stats, &mut between)?;
+                if removed == 0 {
                     break;
                 }
             }
+        }
+        if stats.blocks > 0 {
+            self.flush()?;
         }
         Ok(stats)
     }
 
     /// Removes blocks of the oldest key group in time order (bucket, then sequence) while
-    /// `keep_going(id, value_len)` says so, in one atomic batch.
+    /// `keep_going(id, block_len)` says so, in steps of at most one bucket and
+    /// `RETAIN_STEP_BLOCKS` blocks, each one atomic batch; adds what went to `stats` and
+    /// calls `between` after each step. Returns the blocks removed.
     fn remove_oldest(
         &self,
         mut keep_going: impl FnMut(BlockId, usize) -> bool,
-    ) -> Result<RetentionStats, WriteError> {
-        let mut recent = self
-            .recent
-            .lock()
-            .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
-        let mut stats = RetentionStats::default();
+        stats: &mut RetentionStats,
+        between: &mut impl FnMut(&RetentionStats),
+    ) -> Result<u64, WriteError> {
         let Some(first) = self.data.scan_prefix(b"r").keys().next() else {
-            return Ok(stats);
+            return Ok(0);
         };
         let first = first.map_err(|e| self.failed(e))?;
         let (group, _) =
             parse_block_key(&first).ok_or_else(|| WriteError::Corrupt("block key".into()))?;
-        let mut blocks = self.blocks_of_group(group)?;
-        blocks.sort_by_key(|(id, _, _)| (id.bucket, id.seq));
+        // the group's block keys and locators only (no block is read for this)
+        let mut blocks: Vec<(BlockId, sled::IVec)> = Vec::new();
+        for item in self.data.scan_prefix(group_prefix(group)) {
+            let (k, v) = item.map_err(|e| self.failed(e))?;
+            let (_, id) =
+                parse_block_key(&k).ok_or_else(|| WriteError::Corrupt("block key".into()))?;
+            blocks.push((id, v));
+        }
+        blocks.sort_by_key(|(id, _)| (id.bucket, id.seq));
+        let mut removed = 0u64;
+        let mut blocks = blocks.into_iter().peekable();
+        loop {
+            // one step: the next blocks of one bucket that the policy lets go
+            let mut step: Vec<(BlockId, sled::IVec)> = Vec::new();
+            let mut done = false;
+            while let Some((id, v)) = blocks.peek() {
+                if step.len() >= RETAIN_STEP_BLOCKS
+                    || step.first().is_some_and(|(f, _)| f.bucket != id.bucket)
+                {
+                    break;
+                }
+                let len = Locator::decode(v).map_or(v.len(), |l| l.len as usize);
+                if !keep_going(*id, len) {
+                    done = true;
+                    break;
+                }
+                if let Some(b) = blocks.next() {
+                    step.push(b);
+                }
+            }
+            if step.is_empty() {
+                break;
+            }
+            let n = self.remove_step(step, stats)?;
+            removed += n;
+            between(stats);
+            if done {
+                break;
+            }
+        }
+        Ok(removed)
+    }
+
+    /// One step of [`Store::remove_oldest`]: reads the blocks (without the writer lock) to
+    /// name their index entries, then under the lock removes those still stored as they
+    /// were, their index parts and their bytes from the counters, in one atomic batch;
+    /// flushes it and deletes the segment files it emptied. Returns the blocks removed.
+    fn remove_step(
+        &self,
+        step: Vec<(BlockId, sled::IVec)>,
+        stats: &mut RetentionStats,
+    ) -> Result<u64, WriteError> {
+        struct Going {
+            id: BlockId,
+            value: sled::IVec,
+            loc: Option<Locator>,
+            heads: Vec<Vec<u8>>,
+            records: u64,
+            len: u64,
+        }
+        let mut going = Vec::with_capacity(step.len());
+        for (id, value) in step {
+            let bytes = self.load(&value).map_err(WriteError::Corrupt)?;
+            let blk = Block::new(&bytes).map_err(WriteError::Corrupt)?;
+            going.push(Going {
+                id,
+                loc: Locator::decode(&value),
+                heads: BlockIndex::of(&blk)?.heads.into_keys().collect(),
+                records: blk.len() as u64,
+                len: bytes.len() as u64,
+                value,
+            });
+        }
+        let mut recent = self
+            .recent
+            .lock()
+            .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
         let mut batch = sled::Batch::default();
-        let mut bytes = 0u64;
+        let (mut blocks, mut records, mut bytes) = (0u64, 0u64, 0u64);
         let mut freed: BTreeMap<u32, u64> = BTreeMap::new();
         let mut gone: std::collections::HashSet<BlockId> = Default::default();
         let mut heads: std::collections::BTreeSet<(Vec<u8>, i64)> = Default::default();
-        for (id, loc, v) in blocks {
-            if !keep_going(id, v.len()) {
-                break;
+        for g in going {
+            let key = self.block_key(g.id);
+            // removed or rewritten since it was read (another pass, a migration): skipped
+            if self.data.get(key).map_err(|e| self.failed(e))?.as_ref() != Some(&g.value) {
+                continue;
             }
-            let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
-            heads.extend(
-                BlockIndex::of(&blk)?
-                    .heads
-                    .into_keys()
-                    .map(|h| (h, id.bucket)),
-            );
-            gone.insert(id);
-            batch.remove(&self.block_key(id)[..]);
-            if let Some(l) = loc {
+            heads.extend(g.heads.into_iter().map(|h| (h, g.id.bucket)));
+            gone.insert(g.id);
+            batch.remove(&key[..]);
+            if let Some(l) = g.loc {
                 *freed.entry(l.segment).or_default() += u64::from(l.len);
             }
-            recent.forget(id.bucket);
-            stats.blocks += 1;
-            stats.records += blk.len() as u64;
-            bytes += v.len() as u64;
+            recent.forget(g.id.bucket);
+            blocks += 1;
+            records += g.records;
+            bytes += g.len;
         }
-        if stats.blocks > 0 {
-            for (head, bucket) in heads {
-                self.drop_index_parts(&mut batch, &head, bucket, &gone)?;
-            }
-            let recs = self
-                .counter(K_RECORDS)
+        if blocks == 0 {
+            return Ok(0);
+        }
+        for (head, bucket) in heads {
+            self.drop_index_parts(&mut batch, &head, bucket, &gone)?;
+        }
+        let recs = self
+            .counter(K_RECORDS)
+            .map_err(|e| self.failed(e))?
+            .saturating_sub(records);
+        let b = self
+            .counter(K_BYTES)
+            .map_err(|e| self.failed(e))?
+            .saturating_sub(bytes);
+        batch.insert(K_RECORDS, &recs.to_be_bytes());
+        batch.insert(K_BYTES, &b.to_be_bytes());
+        let mut emptied = Vec::new();
+        for (seg, n) in freed {
+            let left = self
+                .live_bytes(seg)
                 .map_err(|e| self.failed(e))?
-                .saturating_sub(stats.records);
-            let b = self
-                .counter(K_BYTES)
-                .map_err(|e| self.failed(e))?
-                .saturating_sub(bytes);
-            batch.insert(K_RECORDS, &recs.to_be_bytes());
-            batch.insert(K_BYTES, &b.to_be_bytes());
-            let mut emptied = Vec::new();
-            for (seg, n) in freed {
-                let left = self
-                    .live_bytes(seg)
-                    .map_err(|e| self.failed(e))?
-                    .saturating_sub(n);
-                if left == 0 {
-                    batch.remove(&Self::live_key(seg)[..]);
-                    emptied.push(seg);
-                } else {
-                    batch.insert(&Self::live_key(seg)[..], &left.to_be_bytes());
-                }
+                .saturating_sub(n);
+            if left == 0 {
+                batch.remove(&Self::live_key(seg)[..]);
+                emptied.push(seg);
+            } else {
+                batch.insert(&Self::live_key(seg)[..], &left.to_be_bytes());
             }
-            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        }
+        self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        drop(recent);
+        // durable before the files go: no durable locator may name a deleted segment (a
+        // step that empties none is made durable by the pass's last flush, or redone)
+        if !emptied.is_empty() {
             self.flush()?;
-            // only once no durable locator can name them
             for seg in emptied {
                 self.segments.remove(seg).map_err(seg_w)?;
             }
         }
-        Ok(stats)
+        stats.blocks += blocks;
+        stats.records += records;
+        Ok(blocks)
     }
 
     /// Removes from the index entries `head · bucket · …` the blocks in `gone`: an entry of
@@ -2802,6 +2900,206 @@ mod tests {
             .filter(|l| l.contains("\"object\":\"b\""))
             .count();
         assert_eq!(count(&store, "b").len(), b_scan);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A record of `obj` (class by its name's first letter) at `ms` after the tests' epoch,
+    /// somewhere within a few hundred metres.
+    fn placed(ms: i64, obj: &str, k: u32) -> NewRecord {
+        let t = chrono::DateTime::from_timestamp_millis(1_768_464_000_000 + ms).unwrap();
+        let class = if obj.starts_with('p') {
+            "person"
+        } else {
+            "car"
+        };
+        NewRecord::from_line(&format!(
+            r#"{{"ts":"{}","object":"{obj}","class":"{class}","lat":{},"lon":{},"k":{k}}}"#,
+            t.to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
+            48.1 + f64::from(k % 7) * 0.0011,
+            8.5 + f64::from(k % 5) * 0.0013,
+        ))
+        .unwrap()
+    }
+
+    fn lines_of(store: &Store, q: Query) -> Vec<String> {
+        store
+            .query(&q)
+            .unwrap()
+            .map(|r| r.unwrap().line().to_string())
+            .collect()
+    }
+
+    /// What the queries of the kept history answer: a time scan, each object, each class,
+    /// two circles, a time window.
+    fn answers(store: &Store, from_us: i64, objects: &[String]) -> Vec<Vec<String>> {
+        let from = Query {
+            from_us: Some(from_us),
+            ..Query::default()
+        };
+        let mut out = vec![lines_of(store, from.clone())];
+        for o in objects {
+            out.push(lines_of(
+                store,
+                Query {
+                    object: Some(o.clone()),
+                    ..from.clone()
+                },
+            ));
+        }
+        for c in ["car", "person"] {
+            out.push(lines_of(
+                store,
+                Query {
+                    class: Some(c.into()),
+                    ..from.clone()
+                },
+            ));
+        }
+        for (lat, r) in [(48.1, 30.0), (48.1044, 200.0)] {
+            out.push(lines_of(
+                store,
+                Query {
+                    near: Some(Near {
+                        lat,
+                        lon: 8.5026,
+                        radius_m: r,
+                    }),
+                    ..from.clone()
+                },
+            ));
+        }
+        out.push(lines_of(
+            store,
+            Query {
+                from_us: Some((1_768_464_000_000 + 25_000) * 1000),
+                to_us: Some((1_768_464_000_000 + 29_500) * 1000),
+                ..Query::default()
+            },
+        ));
+        out
+    }
+
+    #[test]
+    fn retention_leaves_the_kept_history_exactly_as_it_was_and_indexed() {
+        let dir = std::env::temp_dir().join(format!("roadctx-retsame-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let cfg = StoreConfig {
+            segment_bytes: 64 << 10,
+            ..StoreConfig::default()
+        };
+        let store = Store::open(&dir, &cfg).unwrap();
+        let objects: Vec<String> = (0..12)
+            .map(|i| format!("{}{i}", if i % 3 == 0 { 'p' } else { 'v' }))
+            .collect();
+        // 40 s as a daemon writes them (a batch every 100 ms: entries of several parts),
+        // plus late records of earlier seconds
+        for b in 0..400i64 {
+            let recs: Vec<NewRecord> = objects
+                .iter()
+                .enumerate()
+                .map(|(i, o)| placed(b * 100, o, (b as u32 / 10) + i as u32))
+                .collect();
+            store.put_batch(&recs).unwrap();
+            if b % 37 == 5 {
+                store
+                    .put_batch(&[placed((b - 30).max(0) * 100 + 7, "late", b as u32)])
+                    .unwrap();
+            }
+        }
+        let mut objects = objects;
+        objects.push("late".into());
+        let cut_us = (1_768_464_000_000 + 22_000) * 1000;
+        let total = store.stats().unwrap().records;
+        let before = answers(&store, cut_us, &objects);
+        let kept = before[0].len() as u64;
+        assert!(kept > 0 && kept < total, "{kept} of {total}");
+        let removed = store
+            .retain(
+                &Retention {
+                    max_age_us: Some(18_000_000),
+                    max_bytes: None,
+                },
+                cut_us + 18_000_000,
+            )
+            .unwrap();
+        assert_eq!(removed.records, total - kept);
+        assert_eq!(store.stats().unwrap().records, kept);
+        // nothing older is left, and every query of the rest answers as before
+        assert_eq!(all_lines(&store), before[0]);
+        assert_eq!(answers(&store, cut_us, &objects), before);
+        assert_eq!(answers(&store, i64::MIN, &objects), before);
+        // and so after a reopen, and with more written into the kept seconds
+        drop(store);
+        let store = Store::open(&dir, &cfg).unwrap();
+        assert_eq!(answers(&store, i64::MIN, &objects), before);
+        assert_eq!(store.stats().unwrap().records, kept);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_retention_pass_releases_the_writer_lock_between_steps() {
+        let dir = std::env::temp_dir().join(format!("roadctx-retlock-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        // 20 seconds of 3 blocks each, then one second of 300 blocks (one record a batch)
+        for b in 0..60i64 {
+            store
+                .put_batch(&[placed(b / 3 * 1000 + b % 3, "a", 0)])
+                .unwrap();
+        }
+        for i in 0..300i64 {
+            store.put_batch(&[placed(20_000 + i, "b", 0)]).unwrap();
+        }
+        store.put_batch(&[placed(40_000, "c", 0)]).unwrap();
+        let mut steps = Vec::new();
+        let mut last = 0u64;
+        let mut written = 0i64;
+        let stats = store
+            .retain_steps(
+                &Retention {
+                    max_age_us: Some(10_000_000),
+                    max_bytes: None,
+                },
+                (1_768_464_000_000 + 40_000) * 1000,
+                |s| {
+                    // the lock is free between steps: a writer gets in
+                    assert!(
+                        store.recent.try_lock().is_ok(),
+                        "writer lock held between steps"
+                    );
+                    store
+                        .put_batch(&[placed(41_000 + written, "w", 1)])
+                        .unwrap();
+                    written += 1;
+                    steps.push(s.blocks - last);
+                    last = s.blocks;
+                },
+            )
+            .unwrap();
+        assert_eq!(stats.blocks, 360);
+        assert_eq!(stats.records, 360);
+        // one step per second of history, the 300-block second in two
+        assert_eq!(steps.len(), 22, "{steps:?}");
+        assert!(
+            steps.iter().all(|&n| n <= RETAIN_STEP_BLOCKS as u64),
+            "{steps:?}"
+        );
+        assert_eq!(steps.iter().sum::<u64>(), 360);
+        let lines = all_lines(&store);
+        assert_eq!(lines.len() as i64, 1 + written);
+        assert_eq!(
+            lines_of(
+                &store,
+                Query {
+                    object: Some("w".into()),
+                    ..Query::default()
+                }
+            )
+            .len() as i64,
+            written
+        );
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }
