@@ -21,7 +21,8 @@ use std::time::Duration;
 use roadctx::store::{Store, StoreConfig};
 use rumqttc::{Client, Event, MqttOptions, Packet, QoS};
 use serve_support::{
-    broker_with, free_port, metric, store_lines, subscribe, tempdir, wait_until, Broker, Rng,
+    broker_on, broker_with, free_port, metric, store_lines, subscribe, tempdir, wait_until, Broker,
+    Rng,
 };
 
 /// Objects per frame (one MQTT message is one frame).
@@ -118,6 +119,21 @@ fn store_events(db: &Path) -> Vec<(String, String)> {
                 .unwrap_or_else(|| panic!("event without its object: {v}"))
                 .to_string();
             (id, obj)
+        })
+        .collect()
+}
+
+/// (id, status, ts) of every stored event transition (an id's latest), as the MQTT
+/// messages are keyed below.
+fn stored_transitions(db: &Path) -> BTreeSet<(String, String, String)> {
+    let store = Store::open(db, &StoreConfig::default()).unwrap();
+    store
+        .events_between(i64::MIN, i64::MAX)
+        .unwrap()
+        .into_iter()
+        .map(|(id, _, body)| {
+            let v: serde_json::Value = serde_json::from_slice(&body).unwrap();
+            (id, v["status"].to_string(), v["ts"].to_string())
         })
         .collect()
 }
@@ -289,6 +305,19 @@ fn mqtt_records_survive_sigkill_of_the_daemon() {
         let key = (id, v["status"].to_string(), v["ts"].to_string());
         *published.entry(key).or_insert(0) += 1;
     }
+    // at least once: every transition the store holds (an id's latest) reached the broker,
+    // also those stored a moment before a kill (published again from the outbox)
+    let never: Vec<String> = stored_transitions(&db)
+        .into_iter()
+        .filter(|k| !published.contains_key(k))
+        .map(|k| format!("{k:?}"))
+        .collect();
+    assert!(
+        never.is_empty(),
+        "{} stored transition(s) never received over MQTT; first: {:?}",
+        never.len(),
+        never.first()
+    );
     let repeats: usize = published.values().map(|n| n - 1).sum();
     let ids_published: BTreeSet<&str> = published.keys().map(|k| k.0.as_str()).collect();
     let unpublished = ids.difference(&ids_published).count();
@@ -298,6 +327,151 @@ fn mqtt_records_survive_sigkill_of_the_daemon() {
         slow.len(),
         published.len(),
         ids_published.len()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// At least once across a SIGKILL: events stored while the broker was away sat in the MQTT
+/// client's queue, which dies with the process. The daemon keeps an outbox of stored
+/// transitions the broker has not acknowledged and publishes them again at its next start.
+#[test]
+fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
+    let dir = tempdir("crash-outbox");
+    if !Path::new(serve_support::MOSQUITTO).exists() {
+        eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
+        return;
+    }
+    let rules = dir.join("rules");
+    std::fs::create_dir_all(&rules).unwrap();
+    std::fs::write(
+        rules.join("slow.rules"),
+        "rule slow {\n  match o: object\n  when o.speed_mps < 1 m/s\n  emit slow { object: o.object }\n}\n",
+    )
+    .unwrap();
+    let (http, tcp, mqtt_port) = (free_port(), free_port(), free_port());
+    let db: PathBuf = dir.join("db");
+    let cfg = format!(
+        "[store]\npath = \"{}\"\nbatch_max = 24\nbatch_wait_ms = 30\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {mqtt_port}\nclient_id = \"rsu-outbox\"\nevents_topic = \"rsu/o/events\"\nstatus_topic = \"rsu/o/status\"\n[rules]\ndir = \"{}\"\n",
+        db.display(),
+        rules.display()
+    );
+    let cfg_path = dir.join("roadctx.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    let log = dir.join("serve.log");
+    let log_text = || std::fs::read_to_string(&log).unwrap_or_default();
+
+    // no broker yet: records come over TCP, events are stored and queued, never sent
+    let mut child = start(&cfg_path, &log);
+    assert!(
+        wait_until(30, || metric(http, "roadctx_uptime_seconds").is_some()),
+        "daemon did not start; log: {}",
+        log_text()
+    );
+    let frames = 60;
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", tcp)).unwrap();
+    for i in 0..frames {
+        std::io::Write::write_all(&mut s, format!("{}\n", frame(i)).as_bytes()).unwrap();
+    }
+    std::io::Write::flush(&mut s).unwrap();
+    let total = (frames * PER_FRAME) as f64;
+    assert!(
+        wait_until(30, || metric(http, "roadctx_store_records") == Some(total)),
+        "records not stored; log: {}",
+        log_text()
+    );
+    // the events of every frame but the held last are stored once the rules have run
+    assert!(
+        wait_until(30, || metric(http, "roadctx_events_published_total")
+            .is_some_and(|n| n >= 120.0)),
+        "events not stored; log: {}",
+        log_text()
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    child.0.kill().unwrap();
+    child.0.wait().unwrap();
+    drop(s);
+    let stored = stored_transitions(&db);
+    // every transition the killed run made (an id's start and end), not only the latest
+    let outbox: BTreeSet<(String, String, String)> = Store::open(&db, &StoreConfig::default())
+        .unwrap()
+        .unpublished()
+        .unwrap()
+        .iter()
+        .map(|u| {
+            let v: serde_json::Value = serde_json::from_slice(&u.body).unwrap();
+            (
+                v["id"].as_str().unwrap().to_string(),
+                v["status"].to_string(),
+                v["ts"].to_string(),
+            )
+        })
+        .collect();
+    let waiting = outbox.len();
+    assert!(stored.len() >= 60, "{} events stored", stored.len());
+    assert!(
+        stored.is_subset(&outbox),
+        "a stored transition not in the outbox"
+    );
+    let stored = outbox;
+
+    // the broker is back: the restarted daemon publishes what it had stored
+    let Some(_broker) = broker_on(&dir, mqtt_port, "") else {
+        return;
+    };
+    let (_sub, events_rx) = subscribe(mqtt_port, "t-outbox-sub", "rsu/o/events/#");
+    let mut child = start(&cfg_path, &log);
+    let mut got: BTreeSet<(String, String, String)> = BTreeSet::new();
+    let t0 = std::time::Instant::now();
+    while t0.elapsed() < Duration::from_secs(30) && !stored.is_subset(&got) {
+        if let Ok((_, payload, _)) = events_rx.recv_timeout(Duration::from_millis(200)) {
+            let v: serde_json::Value = serde_json::from_str(&payload).unwrap();
+            got.insert((
+                v["id"].as_str().unwrap().to_string(),
+                v["status"].to_string(),
+                v["ts"].to_string(),
+            ));
+        }
+    }
+    let never: Vec<_> = stored.difference(&got).collect();
+    assert!(
+        never.is_empty(),
+        "{} of {} stored transitions never reached the broker; first: {:?}; log: {}",
+        never.len(),
+        stored.len(),
+        never.first(),
+        log_text()
+    );
+    assert!(
+        log_text()
+            .contains("not confirmed published by the broker before the last stop published again"),
+        "{}",
+        log_text()
+    );
+    // every PUBACK came: a clean stop leaves none of those in the outbox
+    std::thread::sleep(Duration::from_millis(500));
+    serve_support::stop(&mut child.0);
+    let left = Store::open(&db, &StoreConfig::default())
+        .unwrap()
+        .unpublished()
+        .unwrap();
+    let left_ids: BTreeSet<String> = left
+        .iter()
+        .map(|u| {
+            let v: serde_json::Value = serde_json::from_slice(&u.body).unwrap();
+            format!("{}{}{}", v["id"], v["status"], v["ts"])
+        })
+        .collect();
+    let still: Vec<_> = stored
+        .iter()
+        .filter(|(id, st, ts)| left_ids.contains(&format!("\"{id}\"{st}{ts}")))
+        .collect();
+    assert!(
+        still.is_empty(),
+        "still in the outbox after their PUBACK: {still:?}"
+    );
+    eprintln!(
+        "outbox: {waiting} transitions stored with no broker and in the outbox at the kill, all received after the restart ({} distinct received)",
+        got.len()
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

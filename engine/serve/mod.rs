@@ -319,13 +319,24 @@ pub fn run(
         load_set(&r.dir, factory.as_deref(), &shared, &swap_tx);
     }
     let mqtt = match &cfg.mqtt {
-        Some(m) => Some(mqtt::start(
-            m,
-            tx.clone(),
-            metrics.clone(),
-            limits,
-            stop.clone(),
-        )?),
+        Some(m) => {
+            // the broker has an event: its outbox entry goes (a crash before that
+            // publishes it again at the next start)
+            let s = store.clone();
+            let published: mqtt::OnPublished = Arc::new(move |key: &[u8]| {
+                if let Err(e) = s.mark_published(key) {
+                    eprintln!("roadctx serve: cannot mark an event published: {e}");
+                }
+            });
+            Some(mqtt::start(
+                m,
+                tx.clone(),
+                metrics.clone(),
+                limits,
+                stop.clone(),
+                published,
+            )?)
+        }
         None => None,
     };
     let publisher = mqtt.as_ref().map(|m| m.publisher.clone());
@@ -547,6 +558,8 @@ fn worker(
     wait: Duration,
 ) {
     let mut eval: Option<Box<dyn rules::Evaluator>> = None;
+    // Transitions an earlier run stored but the broker never acknowledged go out first.
+    republish(&out);
     // The first rule set was sent before the worker started: rebuild its state from the
     // store before any live record is taken.
     while let Ok(ev) = swap.try_recv() {
@@ -626,6 +639,50 @@ fn worker(
             break;
         }
     }
+}
+
+/// Publishes again, in the order stored, every event transition the store holds as not
+/// confirmed published (its outbox: stored by an earlier run that stopped before the broker's
+/// PUBACK, e.g. killed with it still in the MQTT client's queue). A transition can reach the
+/// broker twice this way; subscribers dedupe by id and status. What the client's queue
+/// cannot take now stays in the outbox for the next start.
+fn republish(out: &Out) {
+    let Some(p) = &out.publisher else { return };
+    let list = match out.store.unpublished() {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("roadctx serve: cannot read the events not yet published: {e}");
+            return;
+        }
+    };
+    if list.is_empty() {
+        return;
+    }
+    let n = list.len();
+    let mut queued = 0usize;
+    for u in list {
+        let mut tries = 0;
+        // the client's queue (1,024) fills while the broker is not yet connected
+        while !p.event(&u.rule, u.body.clone(), Some(u.key.clone())) {
+            tries += 1;
+            if tries > 20 {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if tries > 20 {
+            break;
+        }
+        queued += 1;
+    }
+    eprintln!(
+        "roadctx serve: {queued} of {n} stored event transition(s) not confirmed published by the broker before the last stop published again{}",
+        if queued < n {
+            "; the rest at the next start (mqtt queue full)"
+        } else {
+            ""
+        }
+    );
 }
 
 /// Bytes of the files under `path` (the store's size on disk).
@@ -816,17 +873,31 @@ fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) 
     if to_store.is_empty() {
         return;
     }
-    if let Err(e) = store.put_events(&to_store) {
-        eprintln!(
-            "roadctx serve: cannot store {} event(s): {e}",
-            to_store.len()
-        );
+    // with MQTT, each transition is stored with an outbox entry that its PUBACK removes
+    let stored = match &out.publisher {
+        Some(_) => {
+            let rules: Vec<&str> = bodies.iter().map(|b| b.0.as_str()).collect();
+            store.put_events_unpublished(&to_store, &rules).map(Some)
+        }
+        None => store.put_events(&to_store).map(|()| None),
+    };
+    let mut marks = match stored {
+        Ok(keys) => keys.unwrap_or_default(),
+        Err(e) => {
+            eprintln!(
+                "roadctx serve: cannot store {} event(s): {e}",
+                to_store.len()
+            );
+            Vec::new()
+        }
     }
+    .into_iter();
     for (rule, bytes, v) in bodies {
+        let mark = marks.next();
         if let Some(pubr) = &out.publisher {
-            if !pubr.event(&rule, bytes) {
+            if !pubr.event(&rule, bytes, mark) {
                 eprintln!(
-                    "roadctx serve: mqtt queue full; event of `{rule}` kept in the store only"
+                    "roadctx serve: mqtt queue full; event of `{rule}` kept in the store (published again at the next start)"
                 );
             }
         }

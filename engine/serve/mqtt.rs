@@ -5,14 +5,18 @@
 //!   manual acknowledgement: a message is acknowledged to the broker only after its records
 //!   are flushed to the store, so a message acknowledged is a message stored, and one that
 //!   was not (the daemon stopped or crashed first) is delivered again by the broker.
-//! - Events: published with QoS 1 under `<events_topic>/<rule>`.
+//! - Events: published with QoS 1 under `<events_topic>/<rule>`; each is stored first with
+//!   an outbox entry ([`crate::store::Store::put_events_unpublished`]) that the broker's
+//!   PUBACK for it removes, and the daemon publishes what is left in the outbox at its next
+//!   start: at least once, even across a SIGKILL (a transition can then come twice).
 //! - Status: `<status_topic>` holds `online` (retained) while connected; the broker publishes
 //!   the retained last will `offline` if the daemon dies, and the daemon publishes it itself
 //!   on a clean shutdown.
 
+use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::SyncSender;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use rumqttc::{
@@ -31,21 +35,52 @@ const MAX_PACKET: usize = 8 * 1024 * 1024;
 #[derive(Debug)]
 pub struct Ack(Publish);
 
+/// Called with an event's outbox key once the broker acknowledged (PUBACK) its publish.
+pub type OnPublished = Arc<dyn Fn(&[u8]) + Send + Sync>;
+
+/// The outbox keys of the QoS 1 publishes queued to the client, in the order queued (`None`
+/// for a publish without one: the status). The client's event loop takes requests in that
+/// order and reports each first send as `Outgoing::Publish(pkid)`: the connection thread
+/// pairs the two, and a PUBACK of that packet id marks the key published.
+type Sent = Arc<Mutex<VecDeque<Option<Vec<u8>>>>>;
+
+/// Queues a QoS 1 publish and notes its mark in `sent`, under `sent`'s lock so that the
+/// order in `sent` is the order of the client's queue.
+fn publish_marked(
+    client: &Client,
+    sent: &Sent,
+    topic: String,
+    retain: bool,
+    payload: Vec<u8>,
+    mark: Option<Vec<u8>>,
+) -> bool {
+    let Ok(mut q) = sent.lock() else {
+        return false;
+    };
+    let ok = client
+        .try_publish(topic, QoS::AtLeastOnce, retain, payload)
+        .is_ok();
+    if ok {
+        q.push_back(mark);
+    }
+    ok
+}
+
 /// Publishes events and acknowledges messages; cheap to clone.
 #[derive(Clone)]
 pub struct Publisher {
     client: Client,
     events_topic: String,
+    sent: Sent,
 }
 
 impl Publisher {
     /// Queues an event with QoS 1; false when the client's queue is full (the event is
-    /// still in the store).
-    pub fn event(&self, rule: &str, payload: Vec<u8>) -> bool {
+    /// still in the store). `mark`: its outbox key, reported to the connection's
+    /// [`OnPublished`] once the broker acknowledged it.
+    pub fn event(&self, rule: &str, payload: Vec<u8>, mark: Option<Vec<u8>>) -> bool {
         let topic = format!("{}/{}", self.events_topic, topic_safe(rule));
-        self.client
-            .try_publish(topic, QoS::AtLeastOnce, false, payload)
-            .is_ok()
+        publish_marked(&self.client, &self.sent, topic, false, payload, mark)
     }
 
     /// Acknowledges a stored message to the broker.
@@ -65,6 +100,7 @@ fn topic_safe(s: &str) -> String {
 /// The running MQTT connection.
 pub struct Mqtt {
     client: Client,
+    sent: Sent,
     status_topic: String,
     thread: std::thread::JoinHandle<()>,
     closing: Arc<AtomicBool>,
@@ -117,13 +153,15 @@ fn set_tls(_opts: &mut MqttOptions, cfg: &MqttSection) -> Result<(), ServeError>
 }
 
 /// Connects (in the background: the client reconnects by itself) and starts the thread
-/// that drives the connection and forwards records to the worker.
+/// that drives the connection and forwards records to the worker; `published` is told the
+/// outbox key of every event the broker acknowledged.
 pub fn start(
     cfg: &MqttSection,
     tx: SyncSender<Msg>,
     metrics: Arc<Metrics>,
     limits: Limits,
     stop: Arc<AtomicBool>,
+    published: OnPublished,
 ) -> Result<Mqtt, ServeError> {
     let mut opts = MqttOptions::new(cfg.client_id.clone(), cfg.host.clone(), cfg.port);
     opts.set_keep_alive(Duration::from_secs(cfg.keep_alive_s.max(5)));
@@ -146,7 +184,9 @@ pub fn start(
     let (client, mut conn) = Client::new(opts, 1024);
     let closing = Arc::new(AtomicBool::new(false));
     let forwarding_stopped = Arc::new(AtomicBool::new(false));
+    let sent: Sent = Arc::default();
     let (c2, cl2, fs2) = (client.clone(), closing.clone(), forwarding_stopped.clone());
+    let sent2 = sent.clone();
     let records_topic = cfg.records_topic.clone();
     let status_topic = cfg.status_topic.clone();
     let broker = format!("{}:{}", cfg.host, cfg.port);
@@ -158,6 +198,8 @@ pub fn start(
             // distinct reason, not every retry
             let mut last_err: Option<String> = None;
             let mut closing_since: Option<Instant> = None;
+            // packet id → outbox key of the QoS 1 publishes sent and not yet acknowledged
+            let mut inflight: HashMap<u16, Option<Vec<u8>>> = HashMap::new();
             loop {
                 if stop.load(Ordering::Relaxed) {
                     fs2.store(true, Ordering::Relaxed);
@@ -179,12 +221,27 @@ pub fn start(
                                 eprintln!("roadctx serve: mqtt: cannot subscribe to `{t}`: {e}");
                             }
                         }
-                        let _ = c2.try_publish(
+                        let _ = publish_marked(
+                            &c2,
+                            &sent2,
                             status_topic.clone(),
-                            QoS::AtLeastOnce,
                             true,
-                            "online",
+                            b"online".to_vec(),
+                            None,
                         );
+                    }
+                    Ok(Ok(Event::Outgoing(Outgoing::Publish(pkid)))) => {
+                        // a packet id still in flight is a retransmission after a reconnect
+                        if let std::collections::hash_map::Entry::Vacant(e) = inflight.entry(pkid)
+                        {
+                            let mark = sent2.lock().ok().and_then(|mut q| q.pop_front());
+                            e.insert(mark.flatten());
+                        }
+                    }
+                    Ok(Ok(Event::Incoming(Packet::PubAck(a)))) => {
+                        if let Some(Some(key)) = inflight.remove(&a.pkid) {
+                            published(&key);
+                        }
                     }
                     Ok(Ok(Event::Incoming(Packet::Publish(p)))) => {
                         if fs2.load(Ordering::Relaxed) {
@@ -241,8 +298,10 @@ pub fn start(
         publisher: Publisher {
             client: client.clone(),
             events_topic: cfg.events_topic.clone(),
+            sent: sent.clone(),
         },
         client,
+        sent,
         status_topic: cfg.status_topic.clone(),
         thread,
         closing,
@@ -261,9 +320,14 @@ impl Mqtt {
 
     /// Publishes the retained `offline` status, disconnects and joins the thread.
     pub fn shutdown(self) {
-        let _ =
-            self.client
-                .try_publish(self.status_topic.clone(), QoS::AtLeastOnce, true, "offline");
+        let _ = publish_marked(
+            &self.client,
+            &self.sent,
+            self.status_topic.clone(),
+            true,
+            b"offline".to_vec(),
+            None,
+        );
         let _ = self.client.try_disconnect();
         self.closing.store(true, Ordering::Relaxed);
         let _ = self.thread.join();

@@ -92,6 +92,9 @@ const K_SCHEMA: &[u8] = b"schema_version";
 const K_BUCKET: &[u8] = b"bucket_us";
 /// Where segment writes continue ([`Position`]), written in every batch that adds blocks.
 const K_POSITION: &[u8] = b"\0segpos";
+/// `u · sequence` in the events tree: an event transition stored and not yet confirmed
+/// published (its rule and body), see [`Store::put_events_unpublished`].
+const K_OUTBOX: &[u8] = b"u";
 /// `\0live · segment id`: bytes of live blocks in that segment file.
 const K_LIVE: &[u8] = b"\0live";
 
@@ -375,6 +378,17 @@ pub struct RetentionStats {
     pub blocks: u64,
     /// Records removed.
     pub records: u64,
+}
+
+/// A stored event transition not yet confirmed published ([`Store::unpublished`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Unpublished {
+    /// Its outbox key, for [`Store::mark_published`].
+    pub key: Vec<u8>,
+    /// The rule it is published under.
+    pub rule: String,
+    /// The event's JSON body as stored.
+    pub body: Vec<u8>,
 }
 
 /// Store-level counters.
@@ -1600,16 +1614,102 @@ impl Store {
     /// (group commit, as [`Store::write_batch`]).
     pub fn write_events(&self, events: &[(String, i64, Vec<u8>)]) -> Result<(), WriteError> {
         let mut batch = sled::Batch::default();
+        self.events_to_batch(events, &mut batch)?;
+        self.events.apply_batch(batch).map_err(|e| self.failed(e))?;
+        Ok(())
+    }
+
+    /// Stores events like [`Store::put_events`] and, in the same atomic batch, an *outbox*
+    /// entry for each (the rule it is published under and its body): the transition counts
+    /// as unpublished until [`Store::mark_published`] removes its entry (the daemon does when
+    /// the broker's PUBACK for it arrives), and [`Store::unpublished`] lists what is left,
+    /// so a daemon killed before its MQTT queue was sent publishes it again at its next
+    /// start. `rules[i]` is the rule of `events[i]`. Flushed before it returns; returns the
+    /// outbox key of each event, in order.
+    pub fn put_events_unpublished(
+        &self,
+        events: &[(String, i64, Vec<u8>)],
+        rules: &[&str],
+    ) -> Result<Vec<Vec<u8>>, WriteError> {
+        let mut batch = sled::Batch::default();
+        self.events_to_batch(events, &mut batch)?;
+        let mut keys = Vec::with_capacity(events.len());
+        for ((_, _, body), rule) in events.iter().zip(rules) {
+            let seq = self.db.generate_id().map_err(|e| self.failed(e))?;
+            let mut key = K_OUTBOX.to_vec();
+            key.extend_from_slice(&seq.to_be_bytes());
+            let rule = rule.as_bytes();
+            let n = u16::try_from(rule.len()).unwrap_or(u16::MAX);
+            let mut v = Vec::with_capacity(2 + rule.len() + body.len());
+            v.extend_from_slice(&n.to_be_bytes());
+            v.extend_from_slice(rule.get(..usize::from(n)).unwrap_or(rule));
+            v.extend_from_slice(body);
+            batch.insert(key.as_slice(), v);
+            keys.push(key);
+        }
+        self.events.apply_batch(batch).map_err(|e| self.failed(e))?;
+        self.db.flush().map_err(|e| self.failed(e))?;
+        Ok(keys)
+    }
+
+    /// The outbox ([`Store::put_events_unpublished`]): transitions stored but not yet
+    /// confirmed published, in the order they were stored.
+    pub fn unpublished(&self) -> Result<Vec<Unpublished>, QueryError> {
+        let mut out = Vec::new();
+        for item in self.events.scan_prefix(K_OUTBOX) {
+            let (k, v) = item.map_err(q)?;
+            let n = v
+                .get(..2)
+                .map(|b| usize::from(u16::from_be_bytes([b[0], b[1]])))
+                .ok_or_else(|| corrupt("outbox entry"))?;
+            let rule = v
+                .get(2..2 + n)
+                .and_then(|r| std::str::from_utf8(r).ok())
+                .ok_or_else(|| corrupt("outbox entry"))?;
+            out.push(Unpublished {
+                key: k.to_vec(),
+                rule: rule.to_string(),
+                body: v.get(2 + n..).unwrap_or_default().to_vec(),
+            });
+        }
+        Ok(out)
+    }
+
+    /// Removes an outbox entry: its transition reached the broker. Not flushed (a removal a
+    /// crash loses only publishes the transition once more).
+    pub fn mark_published(&self, key: &[u8]) -> Result<(), WriteError> {
+        if !key.starts_with(K_OUTBOX) {
+            return Ok(());
+        }
+        self.events.remove(key).map_err(|e| self.failed(e))?;
+        Ok(())
+    }
+
+    /// Adds the rows of `events` (by time, by id; an id's older row replaced) to `batch`.
+    fn events_to_batch(
+        &self,
+        events: &[(String, i64, Vec<u8>)],
+        batch: &mut sled::Batch,
+    ) -> Result<(), WriteError> {
+        // an id's row written earlier in this batch (a start and its end in one call)
+        let mut here: HashMap<&str, i64> = HashMap::new();
         for (id, ts_us, body) in events {
-            if let Some(old) = self.events.get(id_key(id)).map_err(|e| self.failed(e))? {
-                if let Some(old_ts) = read_i64(&old) {
-                    batch.remove(event_key(old_ts, id));
-                }
+            let old_ts = match here.get(id.as_str()) {
+                Some(&t) => Some(t),
+                None => self
+                    .events
+                    .get(id_key(id))
+                    .map_err(|e| self.failed(e))?
+                    .as_deref()
+                    .and_then(read_i64),
+            };
+            if let Some(old_ts) = old_ts {
+                batch.remove(event_key(old_ts, id));
             }
+            here.insert(id, *ts_us);
             batch.insert(event_key(*ts_us, id), body.as_slice());
             batch.insert(id_key(id), &ts_us.to_be_bytes());
         }
-        self.events.apply_batch(batch).map_err(|e| self.failed(e))?;
         Ok(())
     }
 
@@ -3100,6 +3200,43 @@ mod tests {
             .len() as i64,
             written
         );
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_event_stored_twice_in_one_call_keeps_one_row() {
+        let dir = std::env::temp_dir().join(format!("roadctx-evtwice-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let ev = |ts: i64, st: &str| ("e1".to_string(), ts, st.as_bytes().to_vec());
+        // a start and its end in one call, then an update of another id and the end again
+        let keys = store
+            .put_events_unpublished(&[ev(10, "start"), ev(20, "end")], &["r", "r"])
+            .unwrap();
+        assert_eq!(keys.len(), 2);
+        let rows = store.events_between(i64::MIN, i64::MAX).unwrap();
+        assert_eq!(rows, vec![("e1".to_string(), 20, b"end".to_vec())]);
+        store.put_events(&[ev(30, "end2")]).unwrap();
+        let rows = store.events_between(i64::MIN, i64::MAX).unwrap();
+        assert_eq!(rows, vec![("e1".to_string(), 30, b"end2".to_vec())]);
+        // the outbox holds both transitions of the first call, in order, until marked
+        let out = store.unpublished().unwrap();
+        assert_eq!(out.len(), 2);
+        assert_eq!(
+            (out[0].rule.as_str(), &out[0].body[..]),
+            ("r", &b"start"[..])
+        );
+        assert_eq!(&out[1].body[..], b"end");
+        store.mark_published(&keys[0]).unwrap();
+        assert_eq!(store.unpublished().unwrap().len(), 1);
+        // a key that is not the outbox's is ignored
+        store.mark_published(b"ie1").unwrap();
+        assert!(store.event("e1").unwrap().is_some());
+        drop(store);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        assert_eq!(store.unpublished().unwrap()[0].key, keys[1]);
+        assert_eq!(store.stats().unwrap().events, 1);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }

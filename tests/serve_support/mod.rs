@@ -50,11 +50,15 @@ pub fn broker(dir: &Path) -> Option<Broker> {
 
 /// [`broker`] with extra lines for its configuration file.
 pub fn broker_with(dir: &Path, extra_conf: &str) -> Option<Broker> {
+    broker_on(dir, free_port(), extra_conf)
+}
+
+/// [`broker_with`] on a given port (e.g. one a daemon was already told to use).
+pub fn broker_on(dir: &Path, port: u16, extra_conf: &str) -> Option<Broker> {
     if !Path::new(MOSQUITTO).exists() {
         eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
         return None;
     }
-    let port = free_port();
     let conf = dir.join("mosquitto.conf");
     std::fs::write(
         &conf,
