@@ -64,7 +64,11 @@ use crate::record::KeyFields;
 /// with version 1 (blocks keyed by time alone) is migrated when it is opened. Version 4:
 /// an index entry may cover several blocks of its bucket (version 3 stores open as they
 /// are; a build of version 3 refuses a version 4 store rather than misread such entries).
-pub const SCHEMA_VERSION: u32 = 4;
+/// Version 5: the segment log marks the last frame of each write (a batch), so a batch a
+/// kill cut short is not half indexed again at the next open; version 4 logs open as they
+/// are (each frame its own unit), and a build of version 4 refuses a version 5 store rather
+/// than cut its log at the first frame it does not know.
+pub const SCHEMA_VERSION: u32 = 5;
 /// Buckets per key group: block keys sort by group, then cell, then bucket.
 pub const GROUP_BUCKETS: i64 = 16;
 /// Default time bucket of a block, in microseconds.
@@ -3239,5 +3243,50 @@ mod tests {
         assert_eq!(store.stats().unwrap().events, 1);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_batch_a_kill_cut_short_is_recovered_whole_or_not_at_all() {
+        let dir = std::env::temp_dir().join(format!("roadctx-cutbatch-{}", std::process::id()));
+        let copy = dir.with_extension("killed");
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&copy);
+        let cfg = StoreConfig {
+            index_flush_ms: None,
+            ..StoreConfig::default()
+        };
+        let store = Store::open(&dir, &cfg).unwrap();
+        let a: Vec<NewRecord> = (0..20).map(|t| rec(t, "a", 47.0)).collect();
+        store.put_batch(&a).unwrap();
+        store.flush().unwrap();
+        let seg = segment_files(&dir).pop().unwrap();
+        let end_a = std::fs::metadata(&seg).unwrap().len();
+        // one batch of 40 blocks (one per second), never acknowledged: the kill came
+        // while its one write was being copied into the page cache
+        let b: Vec<NewRecord> = (100..140).map(|t| rec(t, "b", 47.0)).collect();
+        store.write_batch(&b).unwrap();
+        copy_dir(&dir, &copy);
+        drop(store);
+        let seg = segment_files(&copy).pop().unwrap();
+        let full = std::fs::metadata(&seg).unwrap().len();
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(&seg)
+            .unwrap()
+            .set_len(end_a + (full - end_a) / 2)
+            .unwrap();
+        let store = Store::open(&copy, &cfg).unwrap();
+        let got = all_lines(&store);
+        let a_lines: Vec<String> = a.iter().map(|r| r.line.clone()).collect();
+        assert_eq!(got, a_lines, "a batch was recovered in part");
+        assert_eq!(store.stats().unwrap().records, 20);
+        // the store goes on from there
+        assert_eq!(store.put_batch(&b).unwrap().inserted, 40);
+        drop(store);
+        let store = Store::open(&copy, &cfg).unwrap();
+        assert_eq!(all_lines(&store).len(), 60);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&copy);
     }
 }

@@ -6,8 +6,10 @@
 //! sled keeps, under each block key, a 25-byte [`Locator`]: segment, offset, length, the
 //! block's CRC-32 and its record count. A block read is one positioned read of the block itself.
 //!
-//! A segment is `RCTXSEG1` followed by frames back to back, each `b'F' · u32 block length ·
-//! u32 block CRC · u8 key length · key · block`; a new segment is started when the current
+//! A segment is `RCTXSEG1` followed by frames back to back, each `tag · u32 block length ·
+//! u32 block CRC · u8 key length · key · block`, the tag `b'F'` for the last frame of one
+//! write (one batch) and `b'C'` for the others (store schema 5; before, every frame was
+//! `F`); a new segment is started when the current
 //! one would pass the configured size. Writes are positioned (`pwrite` at the end the store
 //! knows), never appends, so a failed write (disk full) leaves nothing the next write does
 //! not overwrite.
@@ -18,8 +20,9 @@
 //! * frames past the position sled recorded were acknowledged (or were about to be) but
 //!   sled never made their locators durable: they are handed back to the store, which
 //!   indexes them again from the blocks themselves;
-//! * bytes after the last valid frame (a write cut short) are cut off, and segment files
-//!   after the one the log ends in are removed;
+//! * bytes after the last valid frame that ends a write (a write cut short, also one whose
+//!   first frames were complete) are cut off, and segment files after the one the log ends
+//!   in are removed;
 //! * a file shorter than its recorded end (a power cut lost page-cache writes that were
 //!   never synced, i.e. never acknowledged) is reported to the store, which drops the
 //!   locators that point past it;
@@ -179,13 +182,21 @@ pub struct Frame {
 
 /// Bytes of a frame header before its key: tag, block length, block CRC, key length.
 const FRAME_HEAD: usize = 1 + 4 + 4 + 1;
+/// Tag of the last frame of a write (a batch), and of every frame of logs written before
+/// store schema 5 (one frame, one unit).
 const FRAME_TAG: u8 = b'F';
+/// Tag of a frame that more frames of the same write follow.
+const FRAME_MORE: u8 = b'C';
 
 /// Reads the valid frames of `buf` (a segment's bytes from `from` on) until the first
-/// invalid or incomplete one; returns them and the offset where valid frames end.
+/// invalid or incomplete one and returns those of complete writes (up to the last frame
+/// tagged [`FRAME_TAG`]) and the offset where they end. A write is one batch, so a batch a
+/// kill cut short (some of its frames reached the page cache, not all: a write of many
+/// pages stops between pages on SIGKILL) is dropped whole, never half indexed.
 fn scan_frames(segment: u32, buf: &[u8], from: u64) -> (Vec<Frame>, u64) {
     let mut out = Vec::new();
     let mut at = 0usize;
+    let (mut whole, mut whole_end) = (0usize, 0usize);
     while let Some(head) = buf.get(at..at + FRAME_HEAD) {
         let len = u32::from_le_bytes([head[1], head[2], head[3], head[4]]) as usize;
         let crc = u32::from_le_bytes([head[5], head[6], head[7], head[8]]);
@@ -198,7 +209,7 @@ fn scan_frames(segment: u32, buf: &[u8], from: u64) -> (Vec<Frame>, u64) {
         ) else {
             break;
         };
-        if head[0] != FRAME_TAG || crc32fast::hash(block) != crc {
+        if (head[0] != FRAME_TAG && head[0] != FRAME_MORE) || crc32fast::hash(block) != crc {
             break;
         }
         out.push(Frame {
@@ -212,8 +223,12 @@ fn scan_frames(segment: u32, buf: &[u8], from: u64) -> (Vec<Frame>, u64) {
             },
         });
         at = block_at + len;
+        if head[0] == FRAME_TAG {
+            (whole, whole_end) = (out.len(), at);
+        }
     }
-    (out, from + at as u64)
+    out.truncate(whole);
+    (out, from + whole_end as u64)
 }
 
 impl Segments {
@@ -345,13 +360,18 @@ impl Segments {
         }
         let mut buf = Vec::with_capacity(total as usize);
         let mut locs = Vec::with_capacity(blocks.len());
-        for (key, b) in blocks {
+        for (i, (key, b)) in blocks.iter().enumerate() {
             let len = u32::try_from(b.len())
                 .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "block over 4 GiB"))?;
             let klen = u8::try_from(key.len())
                 .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "key over 255 bytes"))?;
             let crc = crc32fast::hash(b);
-            buf.push(FRAME_TAG);
+            // the last frame of the write closes it (see `scan_frames`)
+            buf.push(if i + 1 == blocks.len() {
+                FRAME_TAG
+            } else {
+                FRAME_MORE
+            });
             buf.extend_from_slice(&len.to_le_bytes());
             buf.extend_from_slice(&crc.to_le_bytes());
             buf.push(klen);
@@ -627,6 +647,57 @@ mod tests {
         assert_eq!(rec.short_at, Some(len - 20));
         assert!(rec.frames.is_empty());
         assert_eq!(s.position().unwrap().end, len - 20);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_write_cut_short_is_dropped_whole_and_old_logs_read_frame_by_frame() {
+        let d = dir("batch");
+        let (s, recorded) = Segments::open(&d, None, 1 << 20).unwrap();
+        assert!(recorded.frames.is_empty());
+        let at = s.position().unwrap();
+        let (one, _) = s.write(&[(b"a1", &[1; 40]), (b"a2", &[2; 40])]).unwrap();
+        let (two, _) = s
+            .write(&[(b"b1", &[3; 40]), (b"b2", &[4; 40]), (b"b3", &[5; 40])])
+            .unwrap();
+        s.sync().unwrap();
+        drop(s);
+        let path = d.join(seg_name(0));
+        let keys =
+            |r: &Recovery| -> Vec<Vec<u8>> { r.frames.iter().map(|f| f.key.clone()).collect() };
+        let (s, rec) = Segments::open(&d, Some(at), 1 << 20).unwrap();
+        assert_eq!(
+            keys(&rec),
+            vec![
+                b"a1".to_vec(),
+                b"a2".to_vec(),
+                b"b1".to_vec(),
+                b"b2".to_vec(),
+                b"b3".to_vec()
+            ]
+        );
+        drop(s);
+        // the kill stopped the second write after two of its frames: the write goes whole
+        let cut = two[2].offset - 12;
+        OpenOptions::new()
+            .write(true)
+            .open(&path)
+            .unwrap()
+            .set_len(cut)
+            .unwrap();
+        let (s, rec) = Segments::open(&d, Some(at), 1 << 20).unwrap();
+        assert_eq!(keys(&rec), vec![b"a1".to_vec(), b"a2".to_vec()]);
+        let end_one = one[1].offset + 40;
+        assert_eq!(s.position().unwrap().end, end_one);
+        assert_eq!(rec.truncated_bytes, cut - end_one);
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), end_one);
+        drop(s);
+        // a log of schema 4 tagged every frame `F`: each frame is its own unit
+        let f = OpenOptions::new().write(true).open(&path).unwrap();
+        f.write_all_at(&[FRAME_TAG], one[0].offset - 12).unwrap();
+        f.set_len(one[1].offset + 20).unwrap();
+        let (_s, rec) = Segments::open(&d, Some(at), 1 << 20).unwrap();
+        assert_eq!(keys(&rec), vec![b"a1".to_vec()]);
         let _ = std::fs::remove_dir_all(&d);
     }
 }
