@@ -64,7 +64,11 @@ use crate::record::KeyFields;
 /// with version 1 (blocks keyed by time alone) is migrated when it is opened. Version 4:
 /// an index entry may cover several blocks of its bucket (version 3 stores open as they
 /// are; a build of version 3 refuses a version 4 store rather than misread such entries).
-pub const SCHEMA_VERSION: u32 = 4;
+/// Version 5: the segment log marks the last frame of each write (a batch), so a batch a
+/// kill cut short is not half indexed again at the next open; version 4 logs open as they
+/// are (each frame its own unit), and a build of version 4 refuses a version 5 store rather
+/// than cut its log at the first frame it does not know.
+pub const SCHEMA_VERSION: u32 = 5;
 /// Buckets per key group: block keys sort by group, then cell, then bucket.
 pub const GROUP_BUCKETS: i64 = 16;
 /// Default time bucket of a block, in microseconds.
@@ -78,6 +82,8 @@ const CACHED_BUCKETS: usize = 64;
 const CACHED_PRINTS: usize = 1 << 18;
 /// Blocks one index entry covers at most (its bucket's later blocks then start a new key).
 const MAX_PARTS: usize = 16;
+/// Blocks one atomic step of retention removes at most (the writer waits for one step).
+const RETAIN_STEP_BLOCKS: usize = 256;
 /// Newest buckets whose index entries the writer extends.
 const OPEN_BUCKETS: i64 = 3;
 /// ... and no more open entries than this (about 1 KB each at most).
@@ -90,6 +96,9 @@ const K_SCHEMA: &[u8] = b"schema_version";
 const K_BUCKET: &[u8] = b"bucket_us";
 /// Where segment writes continue ([`Position`]), written in every batch that adds blocks.
 const K_POSITION: &[u8] = b"\0segpos";
+/// `u · sequence` in the events tree: an event transition stored and not yet confirmed
+/// published (its rule and body), see [`Store::put_events_unpublished`].
+const K_OUTBOX: &[u8] = b"u";
 /// `\0live · segment id`: bytes of live blocks in that segment file.
 const K_LIVE: &[u8] = b"\0live";
 
@@ -373,6 +382,17 @@ pub struct RetentionStats {
     pub blocks: u64,
     /// Records removed.
     pub records: u64,
+}
+
+/// A stored event transition not yet confirmed published ([`Store::unpublished`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Unpublished {
+    /// Its outbox key, for [`Store::mark_published`].
+    pub key: Vec<u8>,
+    /// The rule it is published under.
+    pub rule: String,
+    /// The event's JSON body as stored.
+    pub body: Vec<u8>,
 }
 
 /// Store-level counters.
@@ -1285,17 +1305,34 @@ impl Store {
     }
 
     /// Removes whole blocks by age (relative to `now_us`) and then by size, oldest first,
-    /// with their index entries; each step is one atomic batch, flushed. Age retention is
-    /// bucket-exact: every block of a bucket older than the cutoff's bucket goes, no other.
+    /// with their index entries. Age retention is bucket-exact: every block of a bucket older
+    /// than the cutoff's bucket goes, no other.
+    ///
+    /// The pass runs in small steps, each one atomic batch (at most one bucket and 256
+    /// blocks), flushed before the segment files it emptied are
+    /// deleted; the pass ends with a flush.
+    /// A step reads its blocks (to name their index entries) before it takes the writer
+    /// lock and holds the lock only to check that they are still there, rewrite the index
+    /// entries and apply the batch: a writer waits for one step at most, not for the pass.
     pub fn retain(&self, policy: &Retention, now_us: i64) -> Result<RetentionStats, WriteError> {
+        self.retain_steps(policy, now_us, |_| {})
+    }
+
+    /// [`Store::retain`], calling `between` after every step with the pass's totals so far
+    /// (the writer lock is free then).
+    fn retain_steps(
+        &self,
+        policy: &Retention,
+        now_us: i64,
+        mut between: impl FnMut(&RetentionStats),
+    ) -> Result<RetentionStats, WriteError> {
         let mut stats = RetentionStats::default();
         if let Some(age) = policy.max_age_us {
             let cutoff = self.bucket_of(now_us.saturating_sub(age));
             loop {
-                let removed = self.remove_oldest(|id, _| id.bucket < cutoff)?;
-                stats.blocks += removed.blocks;
-                stats.records += removed.records;
-                if removed.blocks == 0 {
+                let removed =
+                    self.remove_oldest(|id, _| id.bucket < cutoff, &mut stats, &mut between)?;
+                if removed == 0 {
                     break;
                 }
             }
@@ -1308,101 +1345,180 @@ impl Store {
                 }
                 let excess = held - cap;
                 let mut freed = 0u64;
-                let removed = self.remove_oldest(|_, len| {
+                let keep_going = |_, len: usize| {
                     let go = freed < excess;
                     freed += len as u64;
                     go
-                })?;
-                stats.blocks += removed.blocks;
-                stats.records += removed.records;
-                if removed.blocks == 0 {
+                };
+                let removed = self.remove_oldest(keep_going, &mut stats, &mut between)?;
+                if removed == 0 {
                     break;
                 }
             }
+        }
+        if stats.blocks > 0 {
+            self.flush()?;
         }
         Ok(stats)
     }
 
     /// Removes blocks of the oldest key group in time order (bucket, then sequence) while
-    /// `keep_going(id, value_len)` says so, in one atomic batch.
+    /// `keep_going(id, block_len)` says so, in steps of at most one bucket and
+    /// `RETAIN_STEP_BLOCKS` blocks, each one atomic batch; adds what went to `stats` and
+    /// calls `between` after each step. Returns the blocks removed.
     fn remove_oldest(
         &self,
         mut keep_going: impl FnMut(BlockId, usize) -> bool,
-    ) -> Result<RetentionStats, WriteError> {
-        let mut recent = self
-            .recent
-            .lock()
-            .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
-        let mut stats = RetentionStats::default();
+        stats: &mut RetentionStats,
+        between: &mut impl FnMut(&RetentionStats),
+    ) -> Result<u64, WriteError> {
         let Some(first) = self.data.scan_prefix(b"r").keys().next() else {
-            return Ok(stats);
+            return Ok(0);
         };
         let first = first.map_err(|e| self.failed(e))?;
         let (group, _) =
             parse_block_key(&first).ok_or_else(|| WriteError::Corrupt("block key".into()))?;
-        let mut blocks = self.blocks_of_group(group)?;
-        blocks.sort_by_key(|(id, _, _)| (id.bucket, id.seq));
+        // the group's block keys and locators only (no block is read for this)
+        let mut blocks: Vec<(BlockId, sled::IVec)> = Vec::new();
+        for item in self.data.scan_prefix(group_prefix(group)) {
+            let (k, v) = item.map_err(|e| self.failed(e))?;
+            let (_, id) =
+                parse_block_key(&k).ok_or_else(|| WriteError::Corrupt("block key".into()))?;
+            blocks.push((id, v));
+        }
+        blocks.sort_by_key(|(id, _)| (id.bucket, id.seq));
+        let mut removed = 0u64;
+        let mut blocks = blocks.into_iter().peekable();
+        loop {
+            // one step: the next blocks of one bucket that the policy lets go
+            let mut step: Vec<(BlockId, sled::IVec)> = Vec::new();
+            let mut done = false;
+            while let Some((id, v)) = blocks.peek() {
+                if step.len() >= RETAIN_STEP_BLOCKS
+                    || step.first().is_some_and(|(f, _)| f.bucket != id.bucket)
+                {
+                    break;
+                }
+                let len = Locator::decode(v).map_or(v.len(), |l| l.len as usize);
+                if !keep_going(*id, len) {
+                    done = true;
+                    break;
+                }
+                if let Some(b) = blocks.next() {
+                    step.push(b);
+                }
+            }
+            if step.is_empty() {
+                break;
+            }
+            let n = self.remove_step(step, stats)?;
+            removed += n;
+            between(stats);
+            if done {
+                break;
+            }
+        }
+        Ok(removed)
+    }
+
+    /// One step of [`Store::remove_oldest`]: reads the blocks (without the writer lock) to
+    /// name their index entries, then under the lock removes those still stored as they
+    /// were, their index parts and their bytes from the counters, in one atomic batch;
+    /// flushes it and deletes the segment files it emptied. Returns the blocks removed.
+    fn remove_step(
+        &self,
+        step: Vec<(BlockId, sled::IVec)>,
+        stats: &mut RetentionStats,
+    ) -> Result<u64, WriteError> {
+        struct Going {
+            id: BlockId,
+            value: sled::IVec,
+            loc: Option<Locator>,
+            heads: Vec<Vec<u8>>,
+            records: u64,
+            len: u64,
+        }
+        let mut going = Vec::with_capacity(step.len());
+        for (id, value) in step {
+            let bytes = self.load(&value).map_err(WriteError::Corrupt)?;
+            let blk = Block::new(&bytes).map_err(WriteError::Corrupt)?;
+            going.push(Going {
+                id,
+                loc: Locator::decode(&value),
+                heads: BlockIndex::of(&blk)?.heads.into_keys().collect(),
+                records: blk.len() as u64,
+                len: bytes.len() as u64,
+                value,
+            });
+        }
+        let mut recent = self
+            .recent
+            .lock()
+            .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
         let mut batch = sled::Batch::default();
-        let mut bytes = 0u64;
+        let (mut blocks, mut records, mut bytes) = (0u64, 0u64, 0u64);
         let mut freed: BTreeMap<u32, u64> = BTreeMap::new();
         let mut gone: std::collections::HashSet<BlockId> = Default::default();
         let mut heads: std::collections::BTreeSet<(Vec<u8>, i64)> = Default::default();
-        for (id, loc, v) in blocks {
-            if !keep_going(id, v.len()) {
-                break;
+        for g in going {
+            let key = self.block_key(g.id);
+            // removed or rewritten since it was read (another pass, a migration): skipped
+            if self.data.get(key).map_err(|e| self.failed(e))?.as_ref() != Some(&g.value) {
+                continue;
             }
-            let blk = Block::new(&v).map_err(WriteError::Corrupt)?;
-            heads.extend(
-                BlockIndex::of(&blk)?
-                    .heads
-                    .into_keys()
-                    .map(|h| (h, id.bucket)),
-            );
-            gone.insert(id);
-            batch.remove(&self.block_key(id)[..]);
-            if let Some(l) = loc {
+            heads.extend(g.heads.into_iter().map(|h| (h, g.id.bucket)));
+            gone.insert(g.id);
+            batch.remove(&key[..]);
+            if let Some(l) = g.loc {
                 *freed.entry(l.segment).or_default() += u64::from(l.len);
             }
-            recent.forget(id.bucket);
-            stats.blocks += 1;
-            stats.records += blk.len() as u64;
-            bytes += v.len() as u64;
+            recent.forget(g.id.bucket);
+            blocks += 1;
+            records += g.records;
+            bytes += g.len;
         }
-        if stats.blocks > 0 {
-            for (head, bucket) in heads {
-                self.drop_index_parts(&mut batch, &head, bucket, &gone)?;
-            }
-            let recs = self
-                .counter(K_RECORDS)
+        if blocks == 0 {
+            return Ok(0);
+        }
+        for (head, bucket) in heads {
+            self.drop_index_parts(&mut batch, &head, bucket, &gone)?;
+        }
+        let recs = self
+            .counter(K_RECORDS)
+            .map_err(|e| self.failed(e))?
+            .saturating_sub(records);
+        let b = self
+            .counter(K_BYTES)
+            .map_err(|e| self.failed(e))?
+            .saturating_sub(bytes);
+        batch.insert(K_RECORDS, &recs.to_be_bytes());
+        batch.insert(K_BYTES, &b.to_be_bytes());
+        let mut emptied = Vec::new();
+        for (seg, n) in freed {
+            let left = self
+                .live_bytes(seg)
                 .map_err(|e| self.failed(e))?
-                .saturating_sub(stats.records);
-            let b = self
-                .counter(K_BYTES)
-                .map_err(|e| self.failed(e))?
-                .saturating_sub(bytes);
-            batch.insert(K_RECORDS, &recs.to_be_bytes());
-            batch.insert(K_BYTES, &b.to_be_bytes());
-            let mut emptied = Vec::new();
-            for (seg, n) in freed {
-                let left = self
-                    .live_bytes(seg)
-                    .map_err(|e| self.failed(e))?
-                    .saturating_sub(n);
-                if left == 0 {
-                    batch.remove(&Self::live_key(seg)[..]);
-                    emptied.push(seg);
-                } else {
-                    batch.insert(&Self::live_key(seg)[..], &left.to_be_bytes());
-                }
+                .saturating_sub(n);
+            if left == 0 {
+                batch.remove(&Self::live_key(seg)[..]);
+                emptied.push(seg);
+            } else {
+                batch.insert(&Self::live_key(seg)[..], &left.to_be_bytes());
             }
-            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        }
+        self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        drop(recent);
+        // durable before the files go: no durable locator may name a deleted segment (a
+        // step that empties none is made durable by the pass's last flush, or redone)
+        if !emptied.is_empty() {
             self.flush()?;
-            // only once no durable locator can name them
             for seg in emptied {
                 self.segments.remove(seg).map_err(seg_w)?;
             }
         }
-        Ok(stats)
+        stats.blocks += blocks;
+        stats.records += records;
+        Ok(blocks)
     }
 
     /// Removes from the index entries `head · bucket · …` the blocks in `gone`: an entry of
@@ -1502,16 +1618,102 @@ impl Store {
     /// (group commit, as [`Store::write_batch`]).
     pub fn write_events(&self, events: &[(String, i64, Vec<u8>)]) -> Result<(), WriteError> {
         let mut batch = sled::Batch::default();
+        self.events_to_batch(events, &mut batch)?;
+        self.events.apply_batch(batch).map_err(|e| self.failed(e))?;
+        Ok(())
+    }
+
+    /// Stores events like [`Store::put_events`] and, in the same atomic batch, an *outbox*
+    /// entry for each (the rule it is published under and its body): the transition counts
+    /// as unpublished until [`Store::mark_published`] removes its entry (the daemon does when
+    /// the broker's PUBACK for it arrives), and [`Store::unpublished`] lists what is left,
+    /// so a daemon killed before its MQTT queue was sent publishes it again at its next
+    /// start. `rules[i]` is the rule of `events[i]`. Flushed before it returns; returns the
+    /// outbox key of each event, in order.
+    pub fn put_events_unpublished(
+        &self,
+        events: &[(String, i64, Vec<u8>)],
+        rules: &[&str],
+    ) -> Result<Vec<Vec<u8>>, WriteError> {
+        let mut batch = sled::Batch::default();
+        self.events_to_batch(events, &mut batch)?;
+        let mut keys = Vec::with_capacity(events.len());
+        for ((_, _, body), rule) in events.iter().zip(rules) {
+            let seq = self.db.generate_id().map_err(|e| self.failed(e))?;
+            let mut key = K_OUTBOX.to_vec();
+            key.extend_from_slice(&seq.to_be_bytes());
+            let rule = rule.as_bytes();
+            let n = u16::try_from(rule.len()).unwrap_or(u16::MAX);
+            let mut v = Vec::with_capacity(2 + rule.len() + body.len());
+            v.extend_from_slice(&n.to_be_bytes());
+            v.extend_from_slice(rule.get(..usize::from(n)).unwrap_or(rule));
+            v.extend_from_slice(body);
+            batch.insert(key.as_slice(), v);
+            keys.push(key);
+        }
+        self.events.apply_batch(batch).map_err(|e| self.failed(e))?;
+        self.db.flush().map_err(|e| self.failed(e))?;
+        Ok(keys)
+    }
+
+    /// The outbox ([`Store::put_events_unpublished`]): transitions stored but not yet
+    /// confirmed published, in the order they were stored.
+    pub fn unpublished(&self) -> Result<Vec<Unpublished>, QueryError> {
+        let mut out = Vec::new();
+        for item in self.events.scan_prefix(K_OUTBOX) {
+            let (k, v) = item.map_err(q)?;
+            let n = v
+                .get(..2)
+                .map(|b| usize::from(u16::from_be_bytes([b[0], b[1]])))
+                .ok_or_else(|| corrupt("outbox entry"))?;
+            let rule = v
+                .get(2..2 + n)
+                .and_then(|r| std::str::from_utf8(r).ok())
+                .ok_or_else(|| corrupt("outbox entry"))?;
+            out.push(Unpublished {
+                key: k.to_vec(),
+                rule: rule.to_string(),
+                body: v.get(2 + n..).unwrap_or_default().to_vec(),
+            });
+        }
+        Ok(out)
+    }
+
+    /// Removes an outbox entry: its transition reached the broker. Not flushed (a removal a
+    /// crash loses only publishes the transition once more).
+    pub fn mark_published(&self, key: &[u8]) -> Result<(), WriteError> {
+        if !key.starts_with(K_OUTBOX) {
+            return Ok(());
+        }
+        self.events.remove(key).map_err(|e| self.failed(e))?;
+        Ok(())
+    }
+
+    /// Adds the rows of `events` (by time, by id; an id's older row replaced) to `batch`.
+    fn events_to_batch(
+        &self,
+        events: &[(String, i64, Vec<u8>)],
+        batch: &mut sled::Batch,
+    ) -> Result<(), WriteError> {
+        // an id's row written earlier in this batch (a start and its end in one call)
+        let mut here: HashMap<&str, i64> = HashMap::new();
         for (id, ts_us, body) in events {
-            if let Some(old) = self.events.get(id_key(id)).map_err(|e| self.failed(e))? {
-                if let Some(old_ts) = read_i64(&old) {
-                    batch.remove(event_key(old_ts, id));
-                }
+            let old_ts = match here.get(id.as_str()) {
+                Some(&t) => Some(t),
+                None => self
+                    .events
+                    .get(id_key(id))
+                    .map_err(|e| self.failed(e))?
+                    .as_deref()
+                    .and_then(read_i64),
+            };
+            if let Some(old_ts) = old_ts {
+                batch.remove(event_key(old_ts, id));
             }
+            here.insert(id, *ts_us);
             batch.insert(event_key(*ts_us, id), body.as_slice());
             batch.insert(id_key(id), &ts_us.to_be_bytes());
         }
-        self.events.apply_batch(batch).map_err(|e| self.failed(e))?;
         Ok(())
     }
 
@@ -2804,5 +3006,287 @@ mod tests {
         assert_eq!(count(&store, "b").len(), b_scan);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A record of `obj` (class by its name's first letter) at `ms` after the tests' epoch,
+    /// somewhere within a few hundred metres.
+    fn placed(ms: i64, obj: &str, k: u32) -> NewRecord {
+        let t = chrono::DateTime::from_timestamp_millis(1_768_464_000_000 + ms).unwrap();
+        let class = if obj.starts_with('p') {
+            "person"
+        } else {
+            "car"
+        };
+        NewRecord::from_line(&format!(
+            r#"{{"ts":"{}","object":"{obj}","class":"{class}","lat":{},"lon":{},"k":{k}}}"#,
+            t.to_rfc3339_opts(chrono::SecondsFormat::Millis, true),
+            48.1 + f64::from(k % 7) * 0.0011,
+            8.5 + f64::from(k % 5) * 0.0013,
+        ))
+        .unwrap()
+    }
+
+    fn lines_of(store: &Store, q: Query) -> Vec<String> {
+        store
+            .query(&q)
+            .unwrap()
+            .map(|r| r.unwrap().line().to_string())
+            .collect()
+    }
+
+    /// What the queries of the kept history answer: a time scan, each object, each class,
+    /// two circles, a time window.
+    fn answers(store: &Store, from_us: i64, objects: &[String]) -> Vec<Vec<String>> {
+        let from = Query {
+            from_us: Some(from_us),
+            ..Query::default()
+        };
+        let mut out = vec![lines_of(store, from.clone())];
+        for o in objects {
+            out.push(lines_of(
+                store,
+                Query {
+                    object: Some(o.clone()),
+                    ..from.clone()
+                },
+            ));
+        }
+        for c in ["car", "person"] {
+            out.push(lines_of(
+                store,
+                Query {
+                    class: Some(c.into()),
+                    ..from.clone()
+                },
+            ));
+        }
+        for (lat, r) in [(48.1, 30.0), (48.1044, 200.0)] {
+            out.push(lines_of(
+                store,
+                Query {
+                    near: Some(Near {
+                        lat,
+                        lon: 8.5026,
+                        radius_m: r,
+                    }),
+                    ..from.clone()
+                },
+            ));
+        }
+        out.push(lines_of(
+            store,
+            Query {
+                from_us: Some((1_768_464_000_000 + 25_000) * 1000),
+                to_us: Some((1_768_464_000_000 + 29_500) * 1000),
+                ..Query::default()
+            },
+        ));
+        out
+    }
+
+    #[test]
+    fn retention_leaves_the_kept_history_exactly_as_it_was_and_indexed() {
+        let dir = std::env::temp_dir().join(format!("roadctx-retsame-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let cfg = StoreConfig {
+            segment_bytes: 64 << 10,
+            ..StoreConfig::default()
+        };
+        let store = Store::open(&dir, &cfg).unwrap();
+        let objects: Vec<String> = (0..12)
+            .map(|i| format!("{}{i}", if i % 3 == 0 { 'p' } else { 'v' }))
+            .collect();
+        // 40 s as a daemon writes them (a batch every 100 ms: entries of several parts),
+        // plus late records of earlier seconds
+        for b in 0..400i64 {
+            let recs: Vec<NewRecord> = objects
+                .iter()
+                .enumerate()
+                .map(|(i, o)| placed(b * 100, o, (b as u32 / 10) + i as u32))
+                .collect();
+            store.put_batch(&recs).unwrap();
+            if b % 37 == 5 {
+                store
+                    .put_batch(&[placed((b - 30).max(0) * 100 + 7, "late", b as u32)])
+                    .unwrap();
+            }
+        }
+        let mut objects = objects;
+        objects.push("late".into());
+        let cut_us = (1_768_464_000_000 + 22_000) * 1000;
+        let total = store.stats().unwrap().records;
+        let before = answers(&store, cut_us, &objects);
+        let kept = before[0].len() as u64;
+        assert!(kept > 0 && kept < total, "{kept} of {total}");
+        let removed = store
+            .retain(
+                &Retention {
+                    max_age_us: Some(18_000_000),
+                    max_bytes: None,
+                },
+                cut_us + 18_000_000,
+            )
+            .unwrap();
+        assert_eq!(removed.records, total - kept);
+        assert_eq!(store.stats().unwrap().records, kept);
+        // nothing older is left, and every query of the rest answers as before
+        assert_eq!(all_lines(&store), before[0]);
+        assert_eq!(answers(&store, cut_us, &objects), before);
+        assert_eq!(answers(&store, i64::MIN, &objects), before);
+        // and so after a reopen, and with more written into the kept seconds
+        drop(store);
+        let store = Store::open(&dir, &cfg).unwrap();
+        assert_eq!(answers(&store, i64::MIN, &objects), before);
+        assert_eq!(store.stats().unwrap().records, kept);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_retention_pass_releases_the_writer_lock_between_steps() {
+        let dir = std::env::temp_dir().join(format!("roadctx-retlock-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        // 20 seconds of 3 blocks each, then one second of 300 blocks (one record a batch)
+        for b in 0..60i64 {
+            store
+                .put_batch(&[placed(b / 3 * 1000 + b % 3, "a", 0)])
+                .unwrap();
+        }
+        for i in 0..300i64 {
+            store.put_batch(&[placed(20_000 + i, "b", 0)]).unwrap();
+        }
+        store.put_batch(&[placed(40_000, "c", 0)]).unwrap();
+        let mut steps = Vec::new();
+        let mut last = 0u64;
+        let mut written = 0i64;
+        let stats = store
+            .retain_steps(
+                &Retention {
+                    max_age_us: Some(10_000_000),
+                    max_bytes: None,
+                },
+                (1_768_464_000_000 + 40_000) * 1000,
+                |s| {
+                    // the lock is free between steps: a writer gets in
+                    assert!(
+                        store.recent.try_lock().is_ok(),
+                        "writer lock held between steps"
+                    );
+                    store
+                        .put_batch(&[placed(41_000 + written, "w", 1)])
+                        .unwrap();
+                    written += 1;
+                    steps.push(s.blocks - last);
+                    last = s.blocks;
+                },
+            )
+            .unwrap();
+        assert_eq!(stats.blocks, 360);
+        assert_eq!(stats.records, 360);
+        // one step per second of history, the 300-block second in two
+        assert_eq!(steps.len(), 22, "{steps:?}");
+        assert!(
+            steps.iter().all(|&n| n <= RETAIN_STEP_BLOCKS as u64),
+            "{steps:?}"
+        );
+        assert_eq!(steps.iter().sum::<u64>(), 360);
+        let lines = all_lines(&store);
+        assert_eq!(lines.len() as i64, 1 + written);
+        assert_eq!(
+            lines_of(
+                &store,
+                Query {
+                    object: Some("w".into()),
+                    ..Query::default()
+                }
+            )
+            .len() as i64,
+            written
+        );
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_event_stored_twice_in_one_call_keeps_one_row() {
+        let dir = std::env::temp_dir().join(format!("roadctx-evtwice-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let ev = |ts: i64, st: &str| ("e1".to_string(), ts, st.as_bytes().to_vec());
+        // a start and its end in one call, then an update of another id and the end again
+        let keys = store
+            .put_events_unpublished(&[ev(10, "start"), ev(20, "end")], &["r", "r"])
+            .unwrap();
+        assert_eq!(keys.len(), 2);
+        let rows = store.events_between(i64::MIN, i64::MAX).unwrap();
+        assert_eq!(rows, vec![("e1".to_string(), 20, b"end".to_vec())]);
+        store.put_events(&[ev(30, "end2")]).unwrap();
+        let rows = store.events_between(i64::MIN, i64::MAX).unwrap();
+        assert_eq!(rows, vec![("e1".to_string(), 30, b"end2".to_vec())]);
+        // the outbox holds both transitions of the first call, in order, until marked
+        let out = store.unpublished().unwrap();
+        assert_eq!(out.len(), 2);
+        assert_eq!(
+            (out[0].rule.as_str(), &out[0].body[..]),
+            ("r", &b"start"[..])
+        );
+        assert_eq!(&out[1].body[..], b"end");
+        store.mark_published(&keys[0]).unwrap();
+        assert_eq!(store.unpublished().unwrap().len(), 1);
+        // a key that is not the outbox's is ignored
+        store.mark_published(b"ie1").unwrap();
+        assert!(store.event("e1").unwrap().is_some());
+        drop(store);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        assert_eq!(store.unpublished().unwrap()[0].key, keys[1]);
+        assert_eq!(store.stats().unwrap().events, 1);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_batch_a_kill_cut_short_is_recovered_whole_or_not_at_all() {
+        let dir = std::env::temp_dir().join(format!("roadctx-cutbatch-{}", std::process::id()));
+        let copy = dir.with_extension("killed");
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&copy);
+        let cfg = StoreConfig {
+            index_flush_ms: None,
+            ..StoreConfig::default()
+        };
+        let store = Store::open(&dir, &cfg).unwrap();
+        let a: Vec<NewRecord> = (0..20).map(|t| rec(t, "a", 47.0)).collect();
+        store.put_batch(&a).unwrap();
+        store.flush().unwrap();
+        let seg = segment_files(&dir).pop().unwrap();
+        let end_a = std::fs::metadata(&seg).unwrap().len();
+        // one batch of 40 blocks (one per second), never acknowledged: the kill came
+        // while its one write was being copied into the page cache
+        let b: Vec<NewRecord> = (100..140).map(|t| rec(t, "b", 47.0)).collect();
+        store.write_batch(&b).unwrap();
+        copy_dir(&dir, &copy);
+        drop(store);
+        let seg = segment_files(&copy).pop().unwrap();
+        let full = std::fs::metadata(&seg).unwrap().len();
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(&seg)
+            .unwrap()
+            .set_len(end_a + (full - end_a) / 2)
+            .unwrap();
+        let store = Store::open(&copy, &cfg).unwrap();
+        let got = all_lines(&store);
+        let a_lines: Vec<String> = a.iter().map(|r| r.line.clone()).collect();
+        assert_eq!(got, a_lines, "a batch was recovered in part");
+        assert_eq!(store.stats().unwrap().records, 20);
+        // the store goes on from there
+        assert_eq!(store.put_batch(&b).unwrap().inserted, 40);
+        drop(store);
+        let store = Store::open(&copy, &cfg).unwrap();
+        assert_eq!(all_lines(&store).len(), 60);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&copy);
     }
 }
