@@ -301,9 +301,12 @@ impl<R: BufRead> FrameReader<R> {
             let k = frame_key(&o);
             match key {
                 Some(cur) if cur != k => {
-                    // Context fields of the next frame's first record belong to it.
+                    // Context fields of the next frame's first record belong to it (without
+                    // the context in the projection, a parse leaves the context as it is).
                     let mut next_ctx = FrameContext::default();
-                    let _ = obj::parse_obj_with(line, syms, &mut next_ctx, &self.proj);
+                    if self.proj.ctx {
+                        let _ = obj::parse_obj_with(line, syms, &mut next_ctx, &self.proj);
+                    }
                     self.pending = Some((k, o));
                     self.pending_ctx = next_ctx;
                     self.pending_record = stored;
@@ -419,6 +422,57 @@ mod tests {
             // many frames and some rejected lines: the test would prove little otherwise
             assert!(two.len() - 2 > 100, "{} frames", two.len() - 2);
             assert!(!two[two.len() - 2].starts_with("[]"), "no line rejected");
+        }
+    }
+
+    #[test]
+    fn without_the_context_in_the_projection_every_frame_has_the_default_context() {
+        // Lines with context fields, frames of one to three records: the first record of a
+        // frame (read while the previous frame ends) is not parsed again for its context.
+        let mut text = String::new();
+        for f in 0..200 {
+            for o in 0..1 + f % 3 {
+                text.push_str(&format!(
+                    "{{\"ts\":\"2026-01-15T08:00:{:02}.000Z\",\"frame\":{f},\"object\":\"o{o}\",\"class\":\"car\",\"lat\":40.7,\"lon\":-73.9,\"weather\":\"rain\",\"weather_confidence\":0.{o}}}\n",
+                    f % 60
+                ));
+            }
+        }
+        let no_ctx = obj::Projection {
+            ctx: false,
+            ..obj::Projection::ALL
+        };
+        for keep in [false, true] {
+            let (mut a, mut b) = (Interner::default(), Interner::default());
+            let mut ra = FrameReader::new(std::io::Cursor::new(text.as_bytes())).projection(no_ctx);
+            let mut rb = FrameReader::new(std::io::Cursor::new(text.as_bytes()));
+            if keep {
+                ra = ra.keep_records();
+                rb = rb.keep_records();
+            }
+            let (mut fa, mut fb) = (Frame::default(), Frame::default());
+            let mut n = 0;
+            while ra.next_frame(&mut a, &mut fa).unwrap() {
+                assert!(rb.next_frame(&mut b, &mut fb).unwrap());
+                assert_eq!(
+                    format!("{:?}", fa.ctx),
+                    format!("{:?}", FrameContext::default())
+                );
+                assert_ne!(
+                    format!("{:?}", fb.ctx),
+                    format!("{:?}", FrameContext::default())
+                );
+                // (the symbols differ: the context's strings are interned with it only)
+                let ids = |f: &Frame, s: &Interner| -> Vec<(i64, String)> {
+                    f.objs
+                        .iter()
+                        .map(|o| (o.frame, s.name(o.object).to_string()))
+                        .collect()
+                };
+                assert_eq!(ids(&fa, &a), ids(&fb, &b));
+                n += 1;
+            }
+            assert_eq!(n, 200);
         }
     }
 }

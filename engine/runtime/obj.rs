@@ -51,6 +51,10 @@ pub struct Interner {
     /// The last time string parsed and its value: the records of one frame share it, so a
     /// byte comparison replaces a parse.
     last_ts: ([u8; 40], u8, i64),
+    /// The record scanner's memory of the key order (`scan.rs`): per key, the key that
+    /// followed it in the last line that had it. A hint for speed only: whatever it says,
+    /// the scan reads the same record.
+    pub(crate) key_next: [u8; 32],
 }
 
 impl Default for Interner {
@@ -67,6 +71,7 @@ impl Default for Interner {
             recent: [(Sym::NONE, u8::MAX); 4],
             next_recent: 0,
             last_ts: ([0; 40], u8::MAX, 0),
+            key_next: [0; 32],
         }
     }
 }

@@ -272,6 +272,124 @@ impl<'a> Cur<'a> {
     }
 }
 
+/// The keys the scanner converts or checks, by their bit (0: any other key).
+const KEY_NAMES: [&str; 24] = [
+    "",
+    "ts",
+    "frame",
+    "object",
+    "class",
+    "lat",
+    "lon",
+    "score",
+    "speed_mps",
+    "heading_deg",
+    "lane",
+    "lane_index",
+    "lateral_offset_m",
+    "temp_c",
+    "u",
+    "bbox",
+    "source",
+    "weather",
+    "weather_confidence",
+    "light",
+    "light_confidence",
+    "road",
+    "road_confidence",
+    "thermal_ambient_c",
+];
+
+/// The slot of [`Interner::key_next`] for what follows a key the scanner does not know.
+const UNKNOWN_KEY: usize = 24;
+
+/// The bit of a key (0: not one of [`KEY_NAMES`]).
+#[inline]
+fn key_bit(key: &str) -> u32 {
+    match key {
+        "ts" => 1,
+        "frame" => 2,
+        "object" => 3,
+        "class" => 4,
+        "lat" => 5,
+        "lon" => 6,
+        "score" => 7,
+        "speed_mps" => 8,
+        "heading_deg" => 9,
+        "lane" => 10,
+        "lane_index" => 11,
+        "lateral_offset_m" => 12,
+        "temp_c" => 13,
+        "u" => 14,
+        "bbox" => 15,
+        "source" => 16,
+        "weather" => 17,
+        "weather_confidence" => 18,
+        "light" => 19,
+        "light_confidence" => 20,
+        "road" => 21,
+        "road_confidence" => 22,
+        "thermal_ambient_c" => 23,
+        _ => 0,
+    }
+}
+
+/// A key as it appears in a compact line, `"key":`, as three masked little-endian words
+/// (at most 24 bytes) and its length (0: no pattern).
+#[derive(Clone, Copy)]
+struct KeyPat {
+    w: [u64; 3],
+    m: [u64; 3],
+    len: usize,
+}
+
+/// [`KeyPat`] of every bit of [`KEY_NAMES`] (none for bit 0 and beyond).
+const KEY_PATS: [KeyPat; 32] = {
+    let mut t = [KeyPat {
+        w: [0; 3],
+        m: [0; 3],
+        len: 0,
+    }; 32];
+    let mut k = 1;
+    while k < KEY_NAMES.len() {
+        let name = KEY_NAMES[k].as_bytes();
+        let len = name.len() + 3;
+        let mut j = 0;
+        while j < len {
+            let c = if j == 0 || j == len - 2 {
+                b'"'
+            } else if j == len - 1 {
+                b':'
+            } else {
+                name[j - 1]
+            };
+            t[k].w[j / 8] |= (c as u64) << (8 * (j % 8));
+            t[k].m[j / 8] |= 0xff << (8 * (j % 8));
+            j += 1;
+        }
+        t[k].len = len;
+        k += 1;
+    }
+    t
+};
+
+/// The length of key `bit`'s `"key":` when `b` holds exactly that at `i` (and at least 24
+/// bytes from `i` on); `None` otherwise.
+#[inline]
+fn key_at(b: &[u8], i: usize, bit: usize) -> Option<usize> {
+    let k = KEY_PATS.get(bit)?;
+    let w = b.get(i..)?.first_chunk::<24>()?;
+    let word = |j: usize| {
+        let mut a = [0u8; 8];
+        a.copy_from_slice(&w[8 * j..8 * j + 8]);
+        u64::from_le_bytes(a)
+    };
+    let diff = ((word(0) ^ k.w[0]) & k.m[0])
+        | ((word(1) ^ k.w[1]) & k.m[1])
+        | ((word(2) ^ k.w[2]) & k.m[2]);
+    (k.len != 0 && diff == 0).then_some(k.len)
+}
+
 /// Where an interned string goes.
 #[derive(Clone, Copy)]
 enum To {
@@ -356,6 +474,8 @@ fn scan_impl<const CHECK: bool>(
     let mut new_ctx = *ctx;
     // Fields seen (a repeated field is left to serde_json).
     let mut seen = 0u32;
+    // The previous key's bit (0: none yet; `UNKNOWN_KEY`: a key the scanner does not know).
+    let mut prev = 0usize;
     c.ws();
     c.eat(b'{')?;
     c.ws();
@@ -364,36 +484,26 @@ fn scan_impl<const CHECK: bool>(
     }
     loop {
         c.ws();
-        let key = c.str()?;
-        c.ws();
-        c.eat(b':')?;
-        c.ws();
-        let bit = match key {
-            "ts" => 1,
-            "frame" => 2,
-            "object" => 3,
-            "class" => 4,
-            "lat" => 5,
-            "lon" => 6,
-            "score" => 7,
-            "speed_mps" => 8,
-            "heading_deg" => 9,
-            "lane" => 10,
-            "lane_index" => 11,
-            "lateral_offset_m" => 12,
-            "temp_c" => 13,
-            "u" => 14,
-            "bbox" => 15,
-            "source" => 16,
-            "weather" => 17,
-            "weather_confidence" => 18,
-            "light" => 19,
-            "light_confidence" => 20,
-            "road" => 21,
-            "road_confidence" => 22,
-            "thermal_ambient_c" => 23,
-            _ => 0,
+        // The key that followed the previous one last time, as `"key":` (no escapes, no
+        // whitespace): when the bytes are that, they are read as it; otherwise the key is
+        // read as a string, and remembered.
+        let want = syms.key_next[prev] as usize;
+        let bit = match key_at(c.b, c.i, want) {
+            Some(n) => {
+                c.i += n;
+                want as u32
+            }
+            None => {
+                let key = c.str()?;
+                c.ws();
+                c.eat(b':')?;
+                let bit = key_bit(key);
+                syms.key_next[prev] = bit as u8;
+                bit
+            }
         };
+        prev = if bit == 0 { UNKNOWN_KEY } else { bit as usize };
+        c.ws();
         if bit != 0 {
             if seen & (1 << bit) != 0 {
                 return None;
@@ -607,7 +717,7 @@ fn scan_impl<const CHECK: bool>(
 
 #[cfg(test)]
 pub(crate) mod tests {
-    use super::super::obj::parse_serde;
+    use super::super::obj::{parse_serde, ObjError};
     use super::*;
 
     pub(crate) struct Lcg(pub(crate) u64);
@@ -997,5 +1107,88 @@ pub(crate) mod tests {
         }
         // Many lines take the one scan (the test would prove little otherwise).
         assert!(fast * 5 > total, "{fast} of {total}");
+    }
+
+    #[test]
+    fn every_key_pattern_is_its_key_and_nothing_else() {
+        for (bit, name) in KEY_NAMES.iter().enumerate().skip(1) {
+            assert_eq!(key_bit(name) as usize, bit);
+            let line = format!("\"{name}\":{}", " ".repeat(30));
+            assert_eq!(
+                key_at(line.as_bytes(), 0, bit),
+                Some(name.len() + 3),
+                "{name}"
+            );
+            // another key, a longer key with the same start, a space before the colon, an
+            // escape, too few bytes after it
+            for other in [
+                format!("\"{name}x\":{}", " ".repeat(30)),
+                format!("\"{name}\" :{}", " ".repeat(30)),
+                format!("\"\\{name}\":{}", " ".repeat(30)),
+                format!("\"{name}\":"),
+            ] {
+                assert_eq!(key_at(other.as_bytes(), 0, bit), None, "{other}");
+            }
+            for (b2, n2) in KEY_NAMES.iter().enumerate().skip(1) {
+                if b2 != bit {
+                    let l2 = format!("\"{n2}\":{}", " ".repeat(30));
+                    assert_eq!(key_at(l2.as_bytes(), 0, bit), None, "{n2} as {name}");
+                }
+            }
+        }
+        assert_eq!(key_at(&[b' '; 40], 0, 0), None);
+        assert_eq!(key_at(&[b' '; 40], 0, UNKNOWN_KEY), None);
+        assert_eq!(key_at(&[b' '; 40], 0, 99), None);
+    }
+
+    #[test]
+    fn the_scanner_with_a_learned_key_order_agrees_with_serde_json() {
+        // One interner for every line (as a reader has), so the key order the scanner
+        // remembers from one line meets the next: lines of the workload's shape, of the
+        // runtime bench's order, and random ones (other orders, unknown keys, repeats,
+        // whitespace). Each line's outcome must be serde's, on an interner fed the same lines.
+        let mut r = Lcg(31);
+        let p = Projection::ALL;
+        let (mut a, mut b) = (Interner::default(), Interner::default());
+        let (mut fast, mut total) = (0, 0);
+        for n in 0..30_000 {
+            let l = match n % 5 {
+                0 | 1 => shaped_line(&mut r),
+                2 => format!(
+                    r#"{{"ts":"2026-01-15T08:00:00.100Z","frame":{},"object":"veh-{}","class":"car","lat":40.7{},"lon":-73.9{},"speed_mps":{}.25,"heading_deg":29.00,"score":0.9,"u":[0.{},0.5,0.9,1]}}"#,
+                    r.next(9),
+                    r.next(30),
+                    r.next(100_000_000),
+                    r.next(1000),
+                    r.next(30),
+                    r.next(1000)
+                ),
+                _ => line(&mut r),
+            };
+            let (mut ca, mut cb) = (FrameContext::default(), FrameContext::default());
+            let got = scan(&l, &mut a, &mut ca, &p);
+            let want = parse_serde(&l, &mut b, &mut cb, &p);
+            total += 1;
+            match got {
+                Some(o) => {
+                    fast += 1;
+                    assert_eq!(
+                        format!("{:?}", Ok::<_, ObjError>(o)),
+                        format!("{want:?}"),
+                        "{l}"
+                    );
+                    assert_eq!(format!("{ca:?}"), format!("{cb:?}"), "{l}");
+                }
+                None => {
+                    // the fallback: the serde path on the scanner's interner, as the reader does
+                    let _ = parse_serde(&l, &mut a, &mut ca, &p);
+                }
+            }
+            assert_eq!(a.len(), b.len(), "{l}");
+        }
+        for i in 0..a.len() as u32 {
+            assert_eq!(a.name(Sym(i)), b.name(Sym(i)));
+        }
+        assert!(fast * 2 > total, "{fast} of {total}");
     }
 }
