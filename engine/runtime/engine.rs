@@ -9,6 +9,7 @@ use std::collections::HashMap;
 use super::compile::MAX_SLOTS;
 use super::eval::{Ctx, Env, FrameView, Mon, EARTH_R_M};
 use super::event::{event_id, link, Denm, Event, FieldValue, Fields, Status};
+use super::flat::Flat;
 use super::lanes::LaneModel;
 use super::obj::{format_ts, FrameContext, Interner, Obj, Sym};
 use super::plan::*;
@@ -150,6 +151,12 @@ pub struct Engine {
     shared_sets: Vec<Vec<Option<usize>>>,
     /// Scratch: (frame index, condition value) of a single-object rule's keys this frame.
     matched: Vec<(u32, bool)>,
+    /// Per rule: the flat form of a single-object rule's condition without state
+    /// ([`Flat`]), evaluated a column at a time instead of object by object.
+    flats: Vec<Option<Flat>>,
+    /// Scratch for the flat forms: per object, the comparisons that hold; a column of values.
+    flat_bits: Vec<u64>,
+    flat_vals: Vec<f64>,
 }
 
 impl Engine {
@@ -168,6 +175,16 @@ impl Engine {
             retain_us,
             busy: Vec::new(),
             matched: Vec::new(),
+            flats: plan
+                .rules
+                .iter()
+                .map(|r| match r.kind {
+                    MatchKind::Single if r.slots == 0 => Flat::new(&r.when),
+                    _ => None,
+                })
+                .collect(),
+            flat_bits: Vec::new(),
+            flat_vals: Vec::new(),
             shared_sets: plan.rules.iter().map(|r| shared_sets(&r.emit)).collect(),
             matches: vec![0; n],
             states: (0..n).map(|_| RuleState::default()).collect(),
@@ -372,15 +389,26 @@ impl Engine {
                 }
             }
             MatchKind::Single => {
+                // A flat condition: every object's comparisons first, one column at a time.
+                let flat = self.flats[r].as_ref();
+                let mut bits = std::mem::take(&mut self.flat_bits);
+                if let Some(f) = flat {
+                    f.eval(&self.view.objs, &mut bits, &mut self.flat_vals);
+                }
+                let holds = |i: usize, env: &mut Env| match flat {
+                    Some(f) => f.holds(bits[i]),
+                    None => cx.cond(&rule.when, env, &mut []),
+                };
                 if !stateful {
                     let mut n = 0u64;
                     for (i, o) in self.view.objs.iter().enumerate() {
                         if rule.classes[0].admits(o.class) {
                             env[0] = i as u32;
-                            n += cx.cond(&rule.when, &mut env, &mut []) as u64;
+                            n += holds(i, &mut env) as u64;
                         }
                     }
                     self.matches[r] += n;
+                    self.flat_bits = bits;
                     return;
                 }
                 let mut matched = std::mem::take(&mut self.matched);
@@ -393,7 +421,7 @@ impl Engine {
                     env[0] = i as u32;
                     let k = o.object.0 as usize;
                     if rule.slots == 0 {
-                        let m = cx.cond(&rule.when, &mut env, &mut []);
+                        let m = holds(i, &mut env);
                         if m || st.single.get(k).is_some_and(|s| s.is_some()) {
                             matched.push((i as u32, m));
                         }
@@ -410,6 +438,7 @@ impl Engine {
                     let m = cx.cond(&rule.when, &mut env, &mut ks.mon);
                     matched.push((i as u32, m));
                 }
+                self.flat_bits = bits;
                 let n = matched.iter().filter(|(_, m)| *m).count() as u64;
                 self.matches[r] += n;
                 if self.opts.events {
@@ -1076,5 +1105,89 @@ fn make_event(
         }),
         rules_file: rule.file.clone(),
         horizon_s: rule.horizon_us as f64 / 1e6,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::scan::tests::Lcg;
+    use super::super::{load_rules, FrameReader};
+    use super::*;
+    use std::collections::BTreeMap;
+    use std::path::Path;
+
+    /// Every frame's events (and the match counts at the end) of `rules` over `text`, with
+    /// the flat forms of the single-object conditions or without them.
+    fn run(rules: &str, text: &str, events: bool, flat: bool) -> (Vec<String>, Vec<u64>) {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(rules);
+        let loaded = load_rules(&path, None, &BTreeMap::new()).unwrap();
+        let proj = loaded.plan.projection(events);
+        let mut e = loaded.engine(EngineOptions {
+            events,
+            ..EngineOptions::default()
+        });
+        if flat {
+            assert!(e.flats.iter().any(Option::is_some), "{rules}: nothing flat");
+        } else {
+            e.flats.iter_mut().for_each(|f| *f = None);
+        }
+        let mut rd = FrameReader::new(std::io::Cursor::new(text.as_bytes())).projection(proj);
+        let mut frame = Frame::default();
+        let mut out = Vec::new();
+        while rd.next_frame(&mut e.syms, &mut frame).unwrap() {
+            out.push(format!("{:?}", e.eval_frame(&mut frame)));
+        }
+        (out, e.matches.clone())
+    }
+
+    #[test]
+    fn flat_conditions_give_the_interpreters_matches_and_events() {
+        // Objects coming and going, `u` at and around the thresholds (short, missing,
+        // null), lateral offsets at and around 1.6 m: the same events frame by frame and the
+        // same counts, with the contract rules and the standard hypothesis rules.
+        let mut r = Lcg(17);
+        let us = ["0.5", "0.9", "0.91", "0.49", "0.51", "0", "1", "0.7"];
+        let mut text = String::new();
+        for f in 0..400 {
+            for id in 0..r.next(25) {
+                if r.next(6) == 0 {
+                    continue;
+                }
+                let u: Vec<&str> = (0..[4, 4, 4, 3, 0, 5][r.next(6)])
+                    .map(|_| us[r.next(us.len())])
+                    .collect();
+                let u = match r.next(10) {
+                    0 => String::new(),
+                    1 => ",\"u\":null".into(),
+                    _ => format!(",\"u\":[{}]", u.join(",")),
+                };
+                let lat = ["1.6", "-1.6", "1.601", "-2", "0.3", "null"][r.next(6)];
+                text.push_str(&format!(
+                    "{{\"ts\":\"2026-01-15T08:00:{:02}.{}00Z\",\"frame\":{f},\"object\":\"o{id}\",\"class\":\"car\",\"lat\":40.7484{},\"lon\":-73.9846,\"speed_mps\":0.{},\"lane\":\"L{}\",\"lateral_offset_m\":{lat}{u}}}\n",
+                    f / 10 % 60,
+                    f % 10,
+                    r.next(10),
+                    r.next(9),
+                    r.next(2),
+                ));
+            }
+        }
+        for (rules, events) in [
+            ("rules/bench/contract.rules", false),
+            ("rules/bench/contract.rules", true),
+            ("rules/hypothesis.rules", true),
+            ("rules/hypothesis.rules", false),
+        ] {
+            let (a, b) = (
+                run(rules, &text, events, true),
+                run(rules, &text, events, false),
+            );
+            assert_eq!(a.1, b.1, "{rules}");
+            assert!(a.1.iter().all(|&n| n > 0), "{rules}: {:?}", a.1);
+            assert_eq!(a.0.len(), b.0.len());
+            for (x, y) in a.0.iter().zip(&b.0) {
+                assert_eq!(x, y, "{rules}");
+            }
+        }
     }
 }

@@ -39,6 +39,29 @@ pub fn haversine_m(lat1: f64, lon1: f64, lat2: f64, lon2: f64) -> f64 {
     2.0 * EARTH_R_M * a.sqrt().asin()
 }
 
+/// A numeric record field of `o`.
+#[inline]
+pub(crate) fn num_field(o: &Obj, f: NumField) -> f64 {
+    match f {
+        NumField::Ts => o.ts_us as f64 / 1e6,
+        NumField::Lat => o.lat,
+        NumField::Lon => o.lon,
+        NumField::Frame => {
+            if o.frame == i64::MIN {
+                f64::NAN
+            } else {
+                o.frame as f64
+            }
+        }
+        NumField::Score => o.score,
+        NumField::Speed => o.speed_mps,
+        NumField::Heading => o.heading_deg,
+        NumField::LaneIndex => o.lane_index,
+        NumField::LateralOffset => o.lateral_offset_m,
+        NumField::Temp => o.temp_c,
+    }
+}
+
 /// The state of one monitor slot.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Mon {
@@ -213,27 +236,7 @@ impl Ctx<'_> {
     pub fn num(&self, n: &Num, env: &mut Env, mon: &mut [Mon]) -> f64 {
         match n {
             Num::Const(v) => *v,
-            Num::Field(s, f) => {
-                let o = self.o(env, *s);
-                match f {
-                    NumField::Ts => o.ts_us as f64 / 1e6,
-                    NumField::Lat => o.lat,
-                    NumField::Lon => o.lon,
-                    NumField::Frame => {
-                        if o.frame == i64::MIN {
-                            f64::NAN
-                        } else {
-                            o.frame as f64
-                        }
-                    }
-                    NumField::Score => o.score,
-                    NumField::Speed => o.speed_mps,
-                    NumField::Heading => o.heading_deg,
-                    NumField::LaneIndex => o.lane_index,
-                    NumField::LateralOffset => o.lateral_offset_m,
-                    NumField::Temp => o.temp_c,
-                }
-            }
+            Num::Field(s, f) => num_field(self.o(env, *s), *f),
             Num::U(s, i) => {
                 let o = self.o(env, *s);
                 if *i < o.u_len as usize {

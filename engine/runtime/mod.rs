@@ -12,6 +12,7 @@ pub mod compile;
 pub mod engine;
 pub mod eval;
 pub mod event;
+pub(crate) mod flat;
 pub mod lanes;
 pub mod obj;
 pub mod plan;
