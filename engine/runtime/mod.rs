@@ -200,6 +200,7 @@ impl<R: BufRead> FrameReader<R> {
                 inner: r,
                 buf: Vec::new(),
                 line_no: 0,
+                borrowed: 0,
             },
             pending: None,
             pending_ctx: FrameContext::default(),
@@ -328,15 +329,39 @@ impl<R: BufRead> FrameReader<R> {
 }
 
 /// Lines of at most [`MAX_RECORD_BYTES`] (longer ones are skipped and reported without
-/// being held in memory), found with the standard library's `read_until`.
+/// being held in memory). A line that lies whole in the reader's buffer is borrowed from it
+/// (and consumed at the next call); any other is copied out with `read_until`.
 struct FastLines<R> {
     inner: R,
     buf: Vec<u8>,
     line_no: u64,
+    /// Bytes of the reader's buffer that the last line borrowed, not consumed yet.
+    borrowed: usize,
 }
 
 impl<R: BufRead> FastLines<R> {
     fn next_line(&mut self) -> std::io::Result<Option<Result<&str, LineError>>> {
+        if self.borrowed > 0 {
+            self.inner.consume(self.borrowed);
+            self.borrowed = 0;
+        }
+        // The usual line: its newline in the buffer, within the limit (as `read_until`
+        // through `take(limit)` below would read it).
+        let limit = MAX_RECORD_BYTES + 2;
+        let whole = memchr::memchr(b'\n', self.inner.fill_buf()?).filter(|&p| p < limit);
+        if let Some(p) = whole {
+            // (a second `fill_buf` without a `consume` gives the same bytes)
+            let line = self.inner.fill_buf()?.get(..=p).unwrap_or_default();
+            self.borrowed = line.len();
+            self.line_no += 1;
+            let mut end = line.len();
+            while end > 0 && matches!(line[end - 1], b'\n' | b'\r') {
+                end -= 1;
+            }
+            return Ok(Some(
+                std::str::from_utf8(&line[..end]).map_err(|e| LineError::Utf8(e.valid_up_to())),
+            ));
+        }
         self.buf.clear();
         let limit = MAX_RECORD_BYTES as u64 + 2;
         let n = std::io::Read::take(&mut self.inner, limit).read_until(b'\n', &mut self.buf)?;
@@ -474,6 +499,83 @@ mod tests {
                 n += 1;
             }
             assert_eq!(n, 200);
+        }
+    }
+
+    /// The lines `read_until` alone gave (the reader before lines were borrowed).
+    fn lines_copied(text: &[u8]) -> Vec<(u64, Result<String, LineError>)> {
+        let mut rd = std::io::BufReader::with_capacity(1 << 16, text);
+        let (mut out, mut n) = (Vec::new(), 0);
+        let limit = MAX_RECORD_BYTES as u64 + 2;
+        loop {
+            let mut buf = Vec::new();
+            let k = std::io::Read::take(&mut rd, limit)
+                .read_until(b'\n', &mut buf)
+                .unwrap();
+            if k == 0 {
+                return out;
+            }
+            n += 1;
+            if !buf.ends_with(b"\n") && buf.len() as u64 >= limit {
+                loop {
+                    buf.clear();
+                    let k = std::io::Read::take(&mut rd, 1 << 16)
+                        .read_until(b'\n', &mut buf)
+                        .unwrap();
+                    if k == 0 || buf.ends_with(b"\n") {
+                        break;
+                    }
+                }
+                out.push((n, Err(LineError::TooLong)));
+                continue;
+            }
+            while matches!(buf.last(), Some(b'\n' | b'\r')) {
+                buf.pop();
+            }
+            out.push((
+                n,
+                std::str::from_utf8(&buf)
+                    .map(str::to_string)
+                    .map_err(|e| LineError::Utf8(e.valid_up_to())),
+            ));
+        }
+    }
+
+    #[test]
+    fn borrowed_lines_are_the_lines_read_until_gives() {
+        // Lines of every length around the buffer sizes and the record limit, `\r`s, empty
+        // lines, invalid UTF-8, with and without a last newline, through buffers from one
+        // byte to 64 KiB: the same lines, numbers and errors.
+        let mut r = Lcg(9);
+        for round in 0..60 {
+            let mut text = Vec::new();
+            for _ in 0..r.next(40) {
+                let len = match r.next(20) {
+                    0 => MAX_RECORD_BYTES - 2 + r.next(6),
+                    1 => r.next(3),
+                    _ => r.next(400),
+                };
+                text.extend((0..len).map(|_| b"ab{}:,\"0\r\xff\xc3\xa9"[r.next(12)]));
+                text.extend_from_slice([&b"\n"[..], b"\r\n", b"\r\r\n"][r.next(3)]);
+            }
+            if r.next(2) == 0 {
+                text.extend_from_slice(b"tail");
+            }
+            let want = lines_copied(&text);
+            for cap in [1, 7, 64, 300, 8192, 1 << 16] {
+                let mut fl = FastLines {
+                    inner: std::io::BufReader::with_capacity(cap, &text[..]),
+                    buf: Vec::new(),
+                    line_no: 0,
+                    borrowed: 0,
+                };
+                let mut got = Vec::new();
+                while let Some(l) = fl.next_line().unwrap() {
+                    let l = l.map(str::to_string);
+                    got.push((fl.line_no, l));
+                }
+                assert_eq!(got, want, "round {round}, capacity {cap}");
+            }
         }
     }
 }
