@@ -115,6 +115,8 @@ status_topic = "rsu/1/status"
     assert!(log.contains(":11: "), "bad line 11 not reported: {log}");
     assert!(log.contains("more than 5 objects"), "{log}");
     assert!(log.contains("60 records accepted, 4 rejected"), "{log}");
+    // a unit without a retention policy is told at start that its store is unbounded
+    assert!(log.contains("has no retention policy"), "{log}");
 
     let store = Store::open(&db, &StoreConfig::default()).unwrap();
     let all: Vec<_> = store

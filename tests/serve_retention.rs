@@ -9,7 +9,7 @@ mod serve_support;
 
 use std::io::Write;
 use std::net::TcpStream;
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use serve_support::*;
 
@@ -27,7 +27,7 @@ fn the_daemon_keeps_only_the_history_its_policy_allows() {
     let mut child = Command::new(env!("CARGO_BIN_EXE_roadctx"))
         .args(["serve", "--config"])
         .arg(&cfg_path)
-        .stderr(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("serve.log")).unwrap())
         .spawn()
         .unwrap();
     assert!(
@@ -56,6 +56,11 @@ fn the_daemon_keeps_only_the_history_its_policy_allows() {
         metric(http, "roadctx_store_retained_records_total")
     );
     stop(&mut child);
+    let log = std::fs::read_to_string(dir.join("serve.log")).unwrap();
+    assert!(
+        !log.contains("no retention policy"),
+        "warned of a missing policy it has: {log}"
+    );
     let kept = store_lines(&db);
     let expected: std::collections::BTreeMap<String, usize> = (89..120)
         .map(|s| (rec(s, "v1", 10.0, "rsu-a"), 1))

@@ -277,6 +277,12 @@ pub fn run(
             store.recovered_blocks()
         );
     }
+    if cfg.store.retention().is_none() {
+        eprintln!(
+            "roadctx serve: store `{}` has no retention policy ([store] retain_max_age_s / retain_max_mib): it grows until the disk is full, and the daemon's memory with it",
+            cfg.store.path.display()
+        );
+    }
     let metrics = Arc::new(Metrics::default());
     let limits = Limits {
         max_record_bytes: cfg.ingest.max_record_bytes,
