@@ -475,3 +475,127 @@ fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// At least once without a restart: while the broker is away, more transitions are made than
+/// the MQTT client's queue holds (1,024); the ones it refused stay in the outbox, and once the
+/// broker is back the running daemon hands them over itself (before, they waited for the next
+/// start). Every transition reaches the subscriber and the outbox empties.
+#[test]
+fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
+    let dir = tempdir("outbox-retry");
+    if !Path::new(serve_support::MOSQUITTO).exists() {
+        eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
+        return;
+    }
+    let rules = dir.join("rules");
+    std::fs::create_dir_all(&rules).unwrap();
+    std::fs::write(
+        rules.join("slow.rules"),
+        "rule slow {\n  match o: object\n  when o.speed_mps < 1 m/s\n  emit slow { object: o.object }\n}\n",
+    )
+    .unwrap();
+    let (http, tcp, mqtt_port) = (free_port(), free_port(), free_port());
+    let db: PathBuf = dir.join("db");
+    let cfg = format!(
+        "[store]\npath = \"{}\"\nbatch_max = 200\nbatch_wait_ms = 30\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {mqtt_port}\nclient_id = \"rsu-retry\"\nevents_topic = \"rsu/r/events\"\nstatus_topic = \"rsu/r/status\"\n[rules]\ndir = \"{}\"\n",
+        db.display(),
+        rules.display()
+    );
+    let cfg_path = dir.join("roadctx.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    let log = dir.join("serve.log");
+    let log_text = || std::fs::read_to_string(&log).unwrap_or_default();
+
+    let mut child = start(&cfg_path, &log);
+    assert!(
+        wait_until(30, || metric(http, "roadctx_uptime_seconds").is_some()),
+        "daemon did not start; log: {}",
+        log_text()
+    );
+    // 600 frames, one object in three slow: ≈ 1,600 transitions (a start and an end each)
+    let frames = 600;
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", tcp)).unwrap();
+    for i in 0..frames {
+        std::io::Write::write_all(&mut s, format!("{}\n", frame(i)).as_bytes()).unwrap();
+    }
+    std::io::Write::flush(&mut s).unwrap();
+    let total = (frames * PER_FRAME) as f64;
+    assert!(
+        wait_until(60, || metric(http, "roadctx_store_records") == Some(total)),
+        "records not stored; log: {}",
+        log_text()
+    );
+    assert!(
+        wait_until(30, || metric(http, "roadctx_events_published_total")
+            .is_some_and(|n| n >= 1500.0)),
+        "events not stored: {:?}; log: {}",
+        metric(http, "roadctx_events_published_total"),
+        log_text()
+    );
+    assert!(
+        log_text().contains("mqtt queue full"),
+        "the client's queue never filled: {}",
+        log_text()
+    );
+    let made = metric(http, "roadctx_events_published_total").unwrap() as usize;
+
+    // the broker comes up; the daemon, still running, connects by itself
+    let Some(_broker) = broker_on(&dir, mqtt_port, "max_queued_messages 0\n") else {
+        return;
+    };
+    let (_sub, events_rx) = subscribe(mqtt_port, "t-retry-sub", "rsu/r/events/#");
+    let mut got: BTreeSet<(String, String, String)> = BTreeSet::new();
+    let t0 = std::time::Instant::now();
+    while t0.elapsed() < Duration::from_secs(60) && got.len() < made {
+        if let Ok((_, payload, _)) = events_rx.recv_timeout(Duration::from_millis(200)) {
+            let v: serde_json::Value = serde_json::from_str(&payload).unwrap();
+            got.insert((
+                v["id"].as_str().unwrap().to_string(),
+                v["status"].to_string(),
+                v["ts"].to_string(),
+            ));
+        }
+    }
+    assert_eq!(
+        got.len(),
+        made,
+        "{} of {made} transitions reached the subscriber without a restart; log: {}",
+        got.len(),
+        log_text()
+    );
+    assert!(
+        log_text()
+            .contains("kept in the outbox while the mqtt queue was full handed to the client"),
+        "{}",
+        log_text()
+    );
+    // every PUBACK came back: a clean stop leaves nothing in the outbox
+    std::thread::sleep(Duration::from_millis(500));
+    serve_support::stop(&mut child.0);
+    let left = Store::open(&db, &StoreConfig::default())
+        .unwrap()
+        .unpublished()
+        .unwrap();
+    // (the stop's own last transitions, the held frame's ends, may still wait for theirs)
+    let still: Vec<String> = left
+        .iter()
+        .map(|u| {
+            let v: serde_json::Value = serde_json::from_slice(&u.body).unwrap();
+            (
+                v["id"].as_str().unwrap().to_string(),
+                v["status"].to_string(),
+                v["ts"].to_string(),
+            )
+        })
+        .filter(|t| got.contains(t))
+        .map(|t| format!("{t:?}"))
+        .collect();
+    assert!(
+        still.is_empty(),
+        "{} of {} received transitions still in the outbox after their PUBACK: {still:?}",
+        still.len(),
+        got.len()
+    );
+    eprintln!("outbox retry: {made} transitions made with no broker, all received once it came back, no restart");
+    let _ = std::fs::remove_dir_all(&dir);
+}

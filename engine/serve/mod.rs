@@ -355,6 +355,7 @@ pub fn run(
             publisher,
             acks: acks_tx.clone(),
             watermark: replay::watermark_path(&cfg.store.path),
+            stranded: AtomicBool::new(false),
         };
         let batch_max = cfg.store.batch_max;
         let wait = cfg.batch_wait();
@@ -554,7 +555,13 @@ struct Out {
     publisher: Option<mqtt::Publisher>,
     acks: mpsc::Sender<acks::AckMsg>,
     watermark: std::path::PathBuf,
+    /// Set when an outbox entry could not be handed to the MQTT client (its queue full while
+    /// the broker is away); the worker publishes the outbox again once connected.
+    stranded: AtomicBool,
 }
+
+/// How often the worker looks at a stranded outbox while the broker is connected.
+const OUTBOX_RETRY: Duration = Duration::from_secs(2);
 
 fn worker(
     rx: Receiver<Msg>,
@@ -589,7 +596,12 @@ fn worker(
         m.store_disk_bytes.store(s.disk_bytes, Ordering::Relaxed);
     }
     let mut last_stats = Instant::now();
+    let mut last_retry = Instant::now();
     loop {
+        if last_retry.elapsed() >= OUTBOX_RETRY {
+            last_retry = Instant::now();
+            retry_outbox(&out);
+        }
         // Swap in a new rule set between batches only.
         while let Ok(ev) = swap.try_recv() {
             eval = Some(ev);
@@ -677,6 +689,7 @@ fn republish(out: &Out) {
             std::thread::sleep(Duration::from_millis(50));
         }
         if tries > 20 {
+            out.stranded.store(true, Ordering::Relaxed);
             break;
         }
         queued += 1;
@@ -684,10 +697,47 @@ fn republish(out: &Out) {
     eprintln!(
         "roadctx serve: {queued} of {n} stored event transition(s) not confirmed published by the broker before the last stop published again{}",
         if queued < n {
-            "; the rest at the next start (mqtt queue full)"
+            "; the rest once the connection takes them (mqtt queue full)"
         } else {
             ""
         }
+    );
+}
+
+/// While connected, hands the client the outbox entries it could not take before (its queue
+/// was full), in the order stored, skipping those it holds (queued or awaiting their
+/// PUBACK); stops at the first the queue refuses, to go on at the next look. The outbox is
+/// read only while something is stranded, so a unit whose broker keeps up never scans it.
+fn retry_outbox(out: &Out) {
+    let Some(p) = &out.publisher else { return };
+    if !out.stranded.load(Ordering::Relaxed)
+        || out.shared.metrics.mqtt_connected.load(Ordering::Relaxed) != 1
+    {
+        return;
+    }
+    let list = match out.store.unpublished() {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("roadctx serve: cannot read the events not yet published: {e}");
+            return;
+        }
+    };
+    let mut handed = 0usize;
+    for u in list {
+        if p.is_queued(&u.key) || !out.store.is_unpublished(&u.key) {
+            continue;
+        }
+        if !p.event(&u.rule, u.body, Some(u.key)) {
+            eprintln!(
+                "roadctx serve: {handed} stranded event transition(s) handed to the mqtt client; the rest at the next look (queue full)"
+            );
+            return;
+        }
+        handed += 1;
+    }
+    out.stranded.store(false, Ordering::Relaxed);
+    eprintln!(
+        "roadctx serve: {handed} event transition(s) kept in the outbox while the mqtt queue was full handed to the client"
     );
 }
 
@@ -901,9 +951,9 @@ fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) 
     for (rule, bytes, v) in bodies {
         let mark = marks.next();
         if let Some(pubr) = &out.publisher {
-            if !pubr.event(&rule, bytes, mark) {
+            if !pubr.event(&rule, bytes, mark) && !out.stranded.swap(true, Ordering::Relaxed) {
                 eprintln!(
-                    "roadctx serve: mqtt queue full; event of `{rule}` kept in the store (published again at the next start)"
+                    "roadctx serve: mqtt queue full (the broker away?); events from `{rule}` on are kept in the store's outbox and published once the connection takes them"
                 );
             }
         }

@@ -7,13 +7,15 @@
 //!   was not (the daemon stopped or crashed first) is delivered again by the broker.
 //! - Events: published with QoS 1 under `<events_topic>/<rule>`; each is stored first with
 //!   an outbox entry ([`crate::store::Store::put_events_unpublished`]) that the broker's
-//!   PUBACK for it removes, and the daemon publishes what is left in the outbox at its next
-//!   start: at least once, even across a SIGKILL (a transition can then come twice).
+//!   PUBACK for it removes. What the client's queue could not take (the broker away for
+//!   long) is published from the outbox once the connection is up again, and what is left at
+//!   a stop at the next start: at least once, even across a SIGKILL (a transition can then
+//!   come twice).
 //! - Status: `<status_topic>` holds `online` (retained) while connected; the broker publishes
 //!   the retained last will `offline` if the daemon dies, and the daemon publishes it itself
 //!   on a clean shutdown.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Mutex};
@@ -44,11 +46,17 @@ pub type OnPublished = Arc<dyn Fn(&[u8]) + Send + Sync>;
 /// pairs the two, and a PUBACK of that packet id marks the key published.
 type Sent = Arc<Mutex<VecDeque<Option<Vec<u8>>>>>;
 
+/// The outbox keys handed to the client and not yet acknowledged by the broker: queued, or
+/// sent and waiting for the PUBACK (the client sends them again after a reconnect). An
+/// outbox entry not in it was never handed over, or its PUBACK just came.
+type Queued = Arc<Mutex<HashSet<Vec<u8>>>>;
+
 /// Queues a QoS 1 publish and notes its mark in `sent`, under `sent`'s lock so that the
 /// order in `sent` is the order of the client's queue.
 fn publish_marked(
     client: &Client,
     sent: &Sent,
+    queued: &Queued,
     topic: String,
     retain: bool,
     payload: Vec<u8>,
@@ -61,6 +69,9 @@ fn publish_marked(
         .try_publish(topic, QoS::AtLeastOnce, retain, payload)
         .is_ok();
     if ok {
+        if let (Some(m), Ok(mut set)) = (&mark, queued.lock()) {
+            set.insert(m.clone());
+        }
         q.push_back(mark);
     }
     ok
@@ -72,6 +83,7 @@ pub struct Publisher {
     client: Client,
     events_topic: String,
     sent: Sent,
+    queued: Queued,
 }
 
 impl Publisher {
@@ -80,7 +92,21 @@ impl Publisher {
     /// [`OnPublished`] once the broker acknowledged it.
     pub fn event(&self, rule: &str, payload: Vec<u8>, mark: Option<Vec<u8>>) -> bool {
         let topic = format!("{}/{}", self.events_topic, topic_safe(rule));
-        publish_marked(&self.client, &self.sent, topic, false, payload, mark)
+        publish_marked(
+            &self.client,
+            &self.sent,
+            &self.queued,
+            topic,
+            false,
+            payload,
+            mark,
+        )
+    }
+
+    /// Whether the publish of this outbox key is with the client: queued or sent and not yet
+    /// acknowledged.
+    pub fn is_queued(&self, mark: &[u8]) -> bool {
+        self.queued.lock().is_ok_and(|s| s.contains(mark))
     }
 
     /// Acknowledges a stored message to the broker.
@@ -101,6 +127,7 @@ fn topic_safe(s: &str) -> String {
 pub struct Mqtt {
     client: Client,
     sent: Sent,
+    queued: Queued,
     status_topic: String,
     thread: std::thread::JoinHandle<()>,
     closing: Arc<AtomicBool>,
@@ -185,8 +212,9 @@ pub fn start(
     let closing = Arc::new(AtomicBool::new(false));
     let forwarding_stopped = Arc::new(AtomicBool::new(false));
     let sent: Sent = Arc::default();
+    let queued: Queued = Arc::default();
     let (c2, cl2, fs2) = (client.clone(), closing.clone(), forwarding_stopped.clone());
-    let sent2 = sent.clone();
+    let (sent2, queued2) = (sent.clone(), queued.clone());
     let records_topic = cfg.records_topic.clone();
     let status_topic = cfg.status_topic.clone();
     let broker = format!("{}:{}", cfg.host, cfg.port);
@@ -224,6 +252,7 @@ pub fn start(
                         let _ = publish_marked(
                             &c2,
                             &sent2,
+                            &queued2,
                             status_topic.clone(),
                             true,
                             b"online".to_vec(),
@@ -240,7 +269,12 @@ pub fn start(
                     }
                     Ok(Ok(Event::Incoming(Packet::PubAck(a)))) => {
                         if let Some(Some(key)) = inflight.remove(&a.pkid) {
+                            // out of the outbox first, then out of the set: an entry is
+                            // never both in the outbox and free to be handed over again
                             published(&key);
+                            if let Ok(mut set) = queued2.lock() {
+                                set.remove(&key);
+                            }
                         }
                     }
                     Ok(Ok(Event::Incoming(Packet::Publish(p)))) => {
@@ -299,9 +333,11 @@ pub fn start(
             client: client.clone(),
             events_topic: cfg.events_topic.clone(),
             sent: sent.clone(),
+            queued: queued.clone(),
         },
         client,
         sent,
+        queued,
         status_topic: cfg.status_topic.clone(),
         thread,
         closing,
@@ -323,6 +359,7 @@ impl Mqtt {
         let _ = publish_marked(
             &self.client,
             &self.sent,
+            &self.queued,
             self.status_topic.clone(),
             true,
             b"offline".to_vec(),

@@ -1679,6 +1679,11 @@ impl Store {
         Ok(out)
     }
 
+    /// Whether an outbox entry is still there (its transition not yet confirmed published).
+    pub fn is_unpublished(&self, key: &[u8]) -> bool {
+        key.starts_with(K_OUTBOX) && self.events.contains_key(key).unwrap_or(false)
+    }
+
     /// Removes an outbox entry: its transition reached the broker. Not flushed (a removal a
     /// crash loses only publishes the transition once more).
     pub fn mark_published(&self, key: &[u8]) -> Result<(), WriteError> {
