@@ -663,7 +663,7 @@ fn worker(
 /// confirmed published (its outbox: stored by an earlier run that stopped before the broker's
 /// PUBACK, e.g. killed with it still in the MQTT client's queue). A transition can reach the
 /// broker twice this way; subscribers dedupe by id and status. What the client's queue
-/// cannot take now stays in the outbox for the next start.
+/// cannot take now stays in the outbox for the worker's [`retry_outbox`].
 fn republish(out: &Out) {
     let Some(p) = &out.publisher else { return };
     let list = match out.store.unpublished() {
