@@ -28,10 +28,11 @@ fi
 scripts/fetch_test_image.sh >/dev/null || echo "warning: could not fetch bus.jpg; that test will say skipped" >&2
 
 cargo test --workspace --locked
-# MQTT over TLS (feature `tls`, off by default: rustls with the ring provider) against a real
-# mosquitto with certificates made at test time.
-cargo test --locked --features tls --test serve_tls
 
 # The rule files' own unit tests (test blocks), through the CLI a rule author uses.
 cargo run --quiet --locked --bin roadctx -- check rules/
 cargo run --quiet --locked --bin roadctx -- test rules/
+
+# MQTT over TLS (feature `tls`, off by default: rustls with the ring provider) against a real
+# mosquitto with certificates made at test time (last: the feature rebuilds the crate).
+cargo test --locked --features tls --test serve_tls
