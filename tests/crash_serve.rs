@@ -331,61 +331,152 @@ fn mqtt_records_survive_sigkill_of_the_daemon() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A daemon with one rule (`slow`: an event per slow object), fed over TCP, publishing its
+/// events to an MQTT port on which no broker listens yet.
+struct OutboxDaemon {
+    dir: PathBuf,
+    db: PathBuf,
+    cfg_path: PathBuf,
+    log: PathBuf,
+    http: u16,
+    tcp: u16,
+    mqtt_port: u16,
+    topic: String,
+}
+
+impl OutboxDaemon {
+    /// None when mosquitto is not installed (the test is skipped).
+    fn new(name: &str, batch_max: usize) -> Option<Self> {
+        let dir = tempdir(name);
+        if !Path::new(serve_support::MOSQUITTO).exists() {
+            eprintln!(
+                "\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n"
+            );
+            return None;
+        }
+        let rules = dir.join("rules");
+        std::fs::create_dir_all(&rules).unwrap();
+        std::fs::write(
+            rules.join("slow.rules"),
+            "rule slow {\n  match o: object\n  when o.speed_mps < 1 m/s\n  emit slow { object: o.object }\n}\n",
+        )
+        .unwrap();
+        let (http, tcp, mqtt_port) = (free_port(), free_port(), free_port());
+        let db: PathBuf = dir.join("db");
+        let cfg = format!(
+            "[store]\npath = \"{}\"\nbatch_max = {batch_max}\nbatch_wait_ms = 30\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {mqtt_port}\nclient_id = \"rsu-{name}\"\nevents_topic = \"rsu/{name}/events\"\nstatus_topic = \"rsu/{name}/status\"\n[rules]\ndir = \"{}\"\n",
+            db.display(),
+            rules.display()
+        );
+        let cfg_path = dir.join("roadctx.toml");
+        std::fs::write(&cfg_path, cfg).unwrap();
+        let log = dir.join("serve.log");
+        let topic = format!("rsu/{name}/events/#");
+        Some(Self {
+            dir,
+            db,
+            cfg_path,
+            log,
+            http,
+            tcp,
+            mqtt_port,
+            topic,
+        })
+    }
+
+    fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Starts the daemon and waits for its metrics endpoint.
+    fn start(&self) -> Guard {
+        let child = start(&self.cfg_path, &self.log);
+        assert!(
+            wait_until(30, || metric(self.http, "roadctx_uptime_seconds").is_some()),
+            "daemon did not start; log: {}",
+            self.log_text()
+        );
+        child
+    }
+
+    /// Sends frames `0..frames` over TCP and waits until they are stored and at least
+    /// `events` transitions were made; the connection is returned open.
+    fn feed(&self, frames: usize, events: f64) -> std::net::TcpStream {
+        let mut s = std::net::TcpStream::connect(("127.0.0.1", self.tcp)).unwrap();
+        for i in 0..frames {
+            std::io::Write::write_all(&mut s, format!("{}\n", frame(i)).as_bytes()).unwrap();
+        }
+        std::io::Write::flush(&mut s).unwrap();
+        let total = (frames * PER_FRAME) as f64;
+        assert!(
+            wait_until(60, || metric(self.http, "roadctx_store_records")
+                == Some(total)),
+            "records not stored; log: {}",
+            self.log_text()
+        );
+        assert!(
+            wait_until(30, || metric(self.http, "roadctx_events_published_total")
+                .is_some_and(|n| n >= events)),
+            "events not stored: {:?}; log: {}",
+            metric(self.http, "roadctx_events_published_total"),
+            self.log_text()
+        );
+        s
+    }
+
+    /// Collects (id, status, ts) of the events received until `done` holds or 60 s pass.
+    fn receive(
+        rx: &std::sync::mpsc::Receiver<(String, String, bool)>,
+        got: &mut BTreeSet<(String, String, String)>,
+        done: impl Fn(&BTreeSet<(String, String, String)>) -> bool,
+    ) {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < Duration::from_secs(60) && !done(got) {
+            if let Ok((_, payload, _)) = rx.recv_timeout(Duration::from_millis(200)) {
+                got.insert(transition(&serde_json::from_str(&payload).unwrap()));
+            }
+        }
+    }
+}
+
+/// Stops the daemon cleanly (after half a second for the last PUBACKs) and returns what is
+/// left in its outbox.
+fn outbox_after_stop(child: &mut Guard, db: &Path) -> BTreeSet<(String, String, String)> {
+    std::thread::sleep(Duration::from_millis(500));
+    serve_support::stop(&mut child.0);
+    Store::open(db, &StoreConfig::default())
+        .unwrap()
+        .unpublished()
+        .unwrap()
+        .iter()
+        .map(|u| transition(&serde_json::from_slice(&u.body).unwrap()))
+        .collect()
+}
+
+/// (id, status, ts) of an event message.
+fn transition(v: &serde_json::Value) -> (String, String, String) {
+    (
+        v["id"].as_str().unwrap().to_string(),
+        v["status"].to_string(),
+        v["ts"].to_string(),
+    )
+}
+
 /// At least once across a SIGKILL: events stored while the broker was away sat in the MQTT
 /// client's queue, which dies with the process. The daemon keeps an outbox of stored
 /// transitions the broker has not acknowledged and publishes them again at its next start.
 #[test]
 fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
-    let dir = tempdir("crash-outbox");
-    if !Path::new(serve_support::MOSQUITTO).exists() {
-        eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
+    let Some(d) = OutboxDaemon::new("outbox", 24) else {
         return;
-    }
-    let rules = dir.join("rules");
-    std::fs::create_dir_all(&rules).unwrap();
-    std::fs::write(
-        rules.join("slow.rules"),
-        "rule slow {\n  match o: object\n  when o.speed_mps < 1 m/s\n  emit slow { object: o.object }\n}\n",
-    )
-    .unwrap();
-    let (http, tcp, mqtt_port) = (free_port(), free_port(), free_port());
-    let db: PathBuf = dir.join("db");
-    let cfg = format!(
-        "[store]\npath = \"{}\"\nbatch_max = 24\nbatch_wait_ms = 30\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {mqtt_port}\nclient_id = \"rsu-outbox\"\nevents_topic = \"rsu/o/events\"\nstatus_topic = \"rsu/o/status\"\n[rules]\ndir = \"{}\"\n",
-        db.display(),
-        rules.display()
-    );
-    let cfg_path = dir.join("roadctx.toml");
-    std::fs::write(&cfg_path, cfg).unwrap();
-    let log = dir.join("serve.log");
-    let log_text = || std::fs::read_to_string(&log).unwrap_or_default();
+    };
+    let (db, mqtt_port) = (d.db.clone(), d.mqtt_port);
+    let log_text = || d.log_text();
 
     // no broker yet: records come over TCP, events are stored and queued, never sent
-    let mut child = start(&cfg_path, &log);
-    assert!(
-        wait_until(30, || metric(http, "roadctx_uptime_seconds").is_some()),
-        "daemon did not start; log: {}",
-        log_text()
-    );
-    let frames = 60;
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", tcp)).unwrap();
-    for i in 0..frames {
-        std::io::Write::write_all(&mut s, format!("{}\n", frame(i)).as_bytes()).unwrap();
-    }
-    std::io::Write::flush(&mut s).unwrap();
-    let total = (frames * PER_FRAME) as f64;
-    assert!(
-        wait_until(30, || metric(http, "roadctx_store_records") == Some(total)),
-        "records not stored; log: {}",
-        log_text()
-    );
+    let mut child = d.start();
     // the events of every frame but the held last are stored once the rules have run
-    assert!(
-        wait_until(30, || metric(http, "roadctx_events_published_total")
-            .is_some_and(|n| n >= 120.0)),
-        "events not stored; log: {}",
-        log_text()
-    );
+    let s = d.feed(60, 120.0);
     std::thread::sleep(Duration::from_millis(300));
     child.0.kill().unwrap();
     child.0.wait().unwrap();
@@ -397,14 +488,7 @@ fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
         .unpublished()
         .unwrap()
         .iter()
-        .map(|u| {
-            let v: serde_json::Value = serde_json::from_slice(&u.body).unwrap();
-            (
-                v["id"].as_str().unwrap().to_string(),
-                v["status"].to_string(),
-                v["ts"].to_string(),
-            )
-        })
+        .map(|u| transition(&serde_json::from_slice(&u.body).unwrap()))
         .collect();
     let waiting = outbox.len();
     assert!(stored.len() >= 60, "{} events stored", stored.len());
@@ -415,23 +499,13 @@ fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
     let stored = outbox;
 
     // the broker is back: the restarted daemon publishes what it had stored
-    let Some(_broker) = broker_on(&dir, mqtt_port, "") else {
+    let Some(_broker) = broker_on(&d.dir, mqtt_port, "") else {
         return;
     };
-    let (_sub, events_rx) = subscribe(mqtt_port, "t-outbox-sub", "rsu/o/events/#");
-    let mut child = start(&cfg_path, &log);
+    let (_sub, events_rx) = subscribe(mqtt_port, "t-outbox-sub", &d.topic);
+    let mut child = d.start();
     let mut got: BTreeSet<(String, String, String)> = BTreeSet::new();
-    let t0 = std::time::Instant::now();
-    while t0.elapsed() < Duration::from_secs(30) && !stored.is_subset(&got) {
-        if let Ok((_, payload, _)) = events_rx.recv_timeout(Duration::from_millis(200)) {
-            let v: serde_json::Value = serde_json::from_str(&payload).unwrap();
-            got.insert((
-                v["id"].as_str().unwrap().to_string(),
-                v["status"].to_string(),
-                v["ts"].to_string(),
-            ));
-        }
-    }
+    OutboxDaemon::receive(&events_rx, &mut got, |g| stored.is_subset(g));
     let never: Vec<_> = stored.difference(&got).collect();
     assert!(
         never.is_empty(),
@@ -448,23 +522,8 @@ fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
         log_text()
     );
     // every PUBACK came: a clean stop leaves none of those in the outbox
-    std::thread::sleep(Duration::from_millis(500));
-    serve_support::stop(&mut child.0);
-    let left = Store::open(&db, &StoreConfig::default())
-        .unwrap()
-        .unpublished()
-        .unwrap();
-    let left_ids: BTreeSet<String> = left
-        .iter()
-        .map(|u| {
-            let v: serde_json::Value = serde_json::from_slice(&u.body).unwrap();
-            format!("{}{}{}", v["id"], v["status"], v["ts"])
-        })
-        .collect();
-    let still: Vec<_> = stored
-        .iter()
-        .filter(|(id, st, ts)| left_ids.contains(&format!("\"{id}\"{st}{ts}")))
-        .collect();
+    let left = outbox_after_stop(&mut child, &db);
+    let still: Vec<_> = stored.intersection(&left).collect();
     assert!(
         still.is_empty(),
         "still in the outbox after their PUBACK: {still:?}"
@@ -473,7 +532,7 @@ fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
         "outbox: {waiting} transitions stored with no broker and in the outbox at the kill, all received after the restart ({} distinct received)",
         got.len()
     );
-    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&d.dir);
 }
 
 /// At least once without a restart: while the broker is away, more transitions are made than
@@ -482,56 +541,14 @@ fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
 /// start). Every transition reaches the subscriber and the outbox empties.
 #[test]
 fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
-    let dir = tempdir("outbox-retry");
-    if !Path::new(serve_support::MOSQUITTO).exists() {
-        eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
+    let Some(d) = OutboxDaemon::new("retry", 200) else {
         return;
-    }
-    let rules = dir.join("rules");
-    std::fs::create_dir_all(&rules).unwrap();
-    std::fs::write(
-        rules.join("slow.rules"),
-        "rule slow {\n  match o: object\n  when o.speed_mps < 1 m/s\n  emit slow { object: o.object }\n}\n",
-    )
-    .unwrap();
-    let (http, tcp, mqtt_port) = (free_port(), free_port(), free_port());
-    let db: PathBuf = dir.join("db");
-    let cfg = format!(
-        "[store]\npath = \"{}\"\nbatch_max = 200\nbatch_wait_ms = 30\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {mqtt_port}\nclient_id = \"rsu-retry\"\nevents_topic = \"rsu/r/events\"\nstatus_topic = \"rsu/r/status\"\n[rules]\ndir = \"{}\"\n",
-        db.display(),
-        rules.display()
-    );
-    let cfg_path = dir.join("roadctx.toml");
-    std::fs::write(&cfg_path, cfg).unwrap();
-    let log = dir.join("serve.log");
-    let log_text = || std::fs::read_to_string(&log).unwrap_or_default();
-
-    let mut child = start(&cfg_path, &log);
-    assert!(
-        wait_until(30, || metric(http, "roadctx_uptime_seconds").is_some()),
-        "daemon did not start; log: {}",
-        log_text()
-    );
+    };
+    let (db, http, mqtt_port) = (d.db.clone(), d.http, d.mqtt_port);
+    let log_text = || d.log_text();
+    let mut child = d.start();
     // 600 frames, one object in three slow: ≈ 1,600 transitions (a start and an end each)
-    let frames = 600;
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", tcp)).unwrap();
-    for i in 0..frames {
-        std::io::Write::write_all(&mut s, format!("{}\n", frame(i)).as_bytes()).unwrap();
-    }
-    std::io::Write::flush(&mut s).unwrap();
-    let total = (frames * PER_FRAME) as f64;
-    assert!(
-        wait_until(60, || metric(http, "roadctx_store_records") == Some(total)),
-        "records not stored; log: {}",
-        log_text()
-    );
-    assert!(
-        wait_until(30, || metric(http, "roadctx_events_published_total")
-            .is_some_and(|n| n >= 1500.0)),
-        "events not stored: {:?}; log: {}",
-        metric(http, "roadctx_events_published_total"),
-        log_text()
-    );
+    let _s = d.feed(600, 1500.0);
     assert!(
         log_text().contains("mqtt queue full"),
         "the client's queue never filled: {}",
@@ -540,22 +557,12 @@ fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
     let made = metric(http, "roadctx_events_published_total").unwrap() as usize;
 
     // the broker comes up; the daemon, still running, connects by itself
-    let Some(_broker) = broker_on(&dir, mqtt_port, "max_queued_messages 0\n") else {
+    let Some(_broker) = broker_on(&d.dir, mqtt_port, "max_queued_messages 0\n") else {
         return;
     };
-    let (_sub, events_rx) = subscribe(mqtt_port, "t-retry-sub", "rsu/r/events/#");
+    let (_sub, events_rx) = subscribe(mqtt_port, "t-retry-sub", &d.topic);
     let mut got: BTreeSet<(String, String, String)> = BTreeSet::new();
-    let t0 = std::time::Instant::now();
-    while t0.elapsed() < Duration::from_secs(60) && got.len() < made {
-        if let Ok((_, payload, _)) = events_rx.recv_timeout(Duration::from_millis(200)) {
-            let v: serde_json::Value = serde_json::from_str(&payload).unwrap();
-            got.insert((
-                v["id"].as_str().unwrap().to_string(),
-                v["status"].to_string(),
-                v["ts"].to_string(),
-            ));
-        }
-    }
+    OutboxDaemon::receive(&events_rx, &mut got, |g| g.len() >= made);
     assert_eq!(
         got.len(),
         made,
@@ -569,27 +576,10 @@ fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
         "{}",
         log_text()
     );
-    // every PUBACK came back: a clean stop leaves nothing in the outbox
-    std::thread::sleep(Duration::from_millis(500));
-    serve_support::stop(&mut child.0);
-    let left = Store::open(&db, &StoreConfig::default())
-        .unwrap()
-        .unpublished()
-        .unwrap();
-    // (the stop's own last transitions, the held frame's ends, may still wait for theirs)
-    let still: Vec<String> = left
-        .iter()
-        .map(|u| {
-            let v: serde_json::Value = serde_json::from_slice(&u.body).unwrap();
-            (
-                v["id"].as_str().unwrap().to_string(),
-                v["status"].to_string(),
-                v["ts"].to_string(),
-            )
-        })
-        .filter(|t| got.contains(t))
-        .map(|t| format!("{t:?}"))
-        .collect();
+    // every PUBACK came back: a clean stop leaves none of those in the outbox (the stop's
+    // own last transitions, the held frame's ends, may still wait for theirs)
+    let left = outbox_after_stop(&mut child, &db);
+    let still: Vec<_> = got.intersection(&left).collect();
     assert!(
         still.is_empty(),
         "{} of {} received transitions still in the outbox after their PUBACK: {still:?}",
@@ -597,5 +587,5 @@ fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
         got.len()
     );
     eprintln!("outbox retry: {made} transitions made with no broker, all received once it came back, no restart");
-    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&d.dir);
 }
