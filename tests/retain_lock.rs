@@ -145,6 +145,7 @@ fn writer_wait_during_retention_passes() {
     let policy = Retention {
         max_age_us: Some(60_000_000),
         max_bytes: None,
+        events_max_age_us: None,
     };
     for pass in 0..=passes {
         if pass > 0 {

@@ -137,6 +137,7 @@ fn run_seed(seed: u64) {
                         &Retention {
                             max_age_us: Some(age),
                             max_bytes: None,
+                            events_max_age_us: None,
                         },
                         now,
                     )
@@ -208,6 +209,7 @@ fn size_cap_removes_oldest_blocks_first() {
             &Retention {
                 max_age_us: None,
                 max_bytes: Some(cap),
+                events_max_age_us: None,
             },
             0,
         )

@@ -78,6 +78,10 @@ pub struct StoreSection {
     pub retain_max_age_s: Option<u64>,
     /// Keep at most this many MiB of records (absent: no size limit), the oldest going first.
     pub retain_max_mib: Option<u64>,
+    /// Keep the events whose latest transition is at most this many seconds older than the
+    /// newest stored record (absent: events are kept); an event not yet confirmed published
+    /// keeps its outbox entry.
+    pub retain_events_max_age_s: Option<u64>,
     /// Seconds between retention passes.
     pub retain_every_s: u64,
 }
@@ -85,7 +89,10 @@ pub struct StoreSection {
 impl StoreSection {
     /// The retention policy of this section, if it sets one.
     pub fn retention(&self) -> Option<crate::store::Retention> {
-        if self.retain_max_age_s.is_none() && self.retain_max_mib.is_none() {
+        if self.retain_max_age_s.is_none()
+            && self.retain_max_mib.is_none()
+            && self.retain_events_max_age_s.is_none()
+        {
             return None;
         }
         Some(crate::store::Retention {
@@ -93,6 +100,9 @@ impl StoreSection {
                 .retain_max_age_s
                 .map(|s| i64::try_from(s.saturating_mul(1_000_000)).unwrap_or(i64::MAX)),
             max_bytes: self.retain_max_mib.map(|m| m.saturating_mul(1024 * 1024)),
+            events_max_age_us: self
+                .retain_events_max_age_s
+                .map(|s| i64::try_from(s.saturating_mul(1_000_000)).unwrap_or(i64::MAX)),
         })
     }
 }
@@ -106,6 +116,7 @@ impl Default for StoreSection {
             batch_wait_ms: 50,
             retain_max_age_s: None,
             retain_max_mib: None,
+            retain_events_max_age_s: None,
             retain_every_s: 60,
         }
     }
@@ -330,6 +341,13 @@ impl Config {
                 "at least 1 second (leave it out for no age limit)",
             ));
         }
+        if self.store.retain_events_max_age_s == Some(0) {
+            return Err(invalid(
+                "store.retain_events_max_age_s",
+                "0".into(),
+                "at least 1 second (leave it out to keep events)",
+            ));
+        }
         if let Some(m) = &self.mqtt {
             if !m.allow_remote && !is_loopback_host(&m.host) {
                 return Err(invalid(
@@ -458,6 +476,18 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_unit_config_parses_with_its_retention() {
+        let c = Config::parse(
+            include_str!("../../deploy/roadctx.toml"),
+            Path::new("deploy/roadctx.toml"),
+        )
+        .unwrap();
+        let r = c.store.retention().unwrap();
+        assert_eq!(r.max_age_us, Some(7 * 86_400_000_000));
+        assert_eq!(r.events_max_age_us, Some(90 * 86_400_000_000));
+    }
+
+    #[test]
     fn retention_needs_a_positive_period_and_age() {
         let c = Config::parse(
             "[store]\nretain_max_age_s = 3600\nretain_max_mib = 2048\n",
@@ -467,7 +497,16 @@ mod tests {
         let r = c.store.retention().unwrap();
         assert_eq!(r.max_age_us, Some(3_600_000_000));
         assert_eq!(r.max_bytes, Some(2048 * 1024 * 1024));
+        assert_eq!(r.events_max_age_us, None, "events are kept unless told");
         assert_eq!(c.store.retain_every_s, 60);
+        let e = Config::parse(
+            "[store]\nretain_events_max_age_s = 86400\n",
+            Path::new("c.toml"),
+        )
+        .unwrap();
+        let r = e.store.retention().unwrap();
+        assert_eq!(r.events_max_age_us, Some(86_400_000_000));
+        assert_eq!((r.max_age_us, r.max_bytes), (None, None));
         assert!(Config::parse("", Path::new("c.toml"))
             .unwrap()
             .store
@@ -476,6 +515,10 @@ mod tests {
         for (text, field) in [
             ("[store]\nretain_every_s = 0\n", "store.retain_every_s"),
             ("[store]\nretain_max_age_s = 0\n", "store.retain_max_age_s"),
+            (
+                "[store]\nretain_events_max_age_s = 0\n",
+                "store.retain_events_max_age_s",
+            ),
         ] {
             let e = Config::parse(text, Path::new("c.toml"))
                 .unwrap_err()

@@ -86,6 +86,8 @@ pub struct Metrics {
     pub store_disk_bytes: AtomicU64,
     /// Records removed by the retention policy.
     pub retained_records: AtomicU64,
+    /// Events removed by the retention policy.
+    pub retained_events: AtomicU64,
     /// Whether the MQTT connection is up (0 or 1).
     pub mqtt_connected: AtomicU64,
     /// Time the rule evaluation took per batch.
@@ -113,6 +115,7 @@ impl Default for Metrics {
             store_records: AtomicU64::new(0),
             store_disk_bytes: AtomicU64::new(0),
             retained_records: AtomicU64::new(0),
+            retained_events: AtomicU64::new(0),
             mqtt_connected: AtomicU64::new(0),
             rule_latency: Histogram::default(),
             flush_latency: Histogram::default(),
@@ -244,6 +247,13 @@ impl Metrics {
         );
         g(
             &mut out,
+            "roadctx_store_retained_events_total",
+            "counter",
+            "Events removed by the store's retention policy.",
+            ld(&self.retained_events),
+        );
+        g(
+            &mut out,
             "roadctx_mqtt_connected",
             "gauge",
             "1 while the MQTT connection is up.",
@@ -302,6 +312,7 @@ mod tests {
             "roadctx_rule_latency_seconds_count 0",
             "roadctx_store_disk_bytes",
             "roadctx_store_retained_records_total 0",
+            "roadctx_store_retained_events_total 0",
         ] {
             assert!(s.contains(name), "missing {name} in {s}");
         }

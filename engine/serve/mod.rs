@@ -225,6 +225,7 @@ fn retain_loop(
         match store.retain(policy, newest) {
             Ok(r) => {
                 m.retained_records.fetch_add(r.records, Ordering::Relaxed);
+                m.retained_events.fetch_add(r.events, Ordering::Relaxed);
             }
             Err(e) => eprintln!("roadctx serve: retention pass failed (tried again later): {e}"),
         }
@@ -277,7 +278,7 @@ pub fn run(
             store.recovered_blocks()
         );
     }
-    if cfg.store.retention().is_none() {
+    if cfg.store.retain_max_age_s.is_none() && cfg.store.retain_max_mib.is_none() {
         eprintln!(
             "roadctx serve: store `{}` has no retention policy ([store] retain_max_age_s / retain_max_mib): it grows until the disk is full, and the daemon's memory with it",
             cfg.store.path.display()

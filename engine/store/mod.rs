@@ -84,6 +84,8 @@ const CACHED_PRINTS: usize = 1 << 18;
 const MAX_PARTS: usize = 16;
 /// Blocks one atomic step of retention removes at most (the writer waits for one step).
 const RETAIN_STEP_BLOCKS: usize = 256;
+/// Events removed per retention step at most (one atomic batch).
+const RETAIN_STEP_EVENTS: usize = 1024;
 /// Newest buckets whose index entries the writer extends.
 const OPEN_BUCKETS: i64 = 3;
 /// ... and no more open entries than this (about 1 KB each at most).
@@ -373,6 +375,9 @@ pub struct Retention {
     pub max_age_us: Option<i64>,
     /// Remove the oldest blocks until the stored record bytes are at most this.
     pub max_bytes: Option<u64>,
+    /// Remove the stored events whose latest transition is older than this many µs before
+    /// `now` (absent: events are kept). Their outbox entries stay until published.
+    pub events_max_age_us: Option<i64>,
 }
 
 /// What a retention pass removed.
@@ -382,6 +387,8 @@ pub struct RetentionStats {
     pub blocks: u64,
     /// Records removed.
     pub records: u64,
+    /// Events removed (each with its id row).
+    pub events: u64,
 }
 
 /// A stored event transition not yet confirmed published ([`Store::unpublished`]).
@@ -1356,10 +1363,56 @@ impl Store {
                 }
             }
         }
-        if stats.blocks > 0 {
+        if let Some(age) = policy.events_max_age_us {
+            self.retain_events(now_us.saturating_sub(age), &mut stats, &mut between)?;
+        }
+        if stats.blocks > 0 || stats.events > 0 {
             self.flush()?;
         }
         Ok(stats)
+    }
+
+    /// Removes the events whose latest transition is before `cutoff_us`, in steps of at most
+    /// `RETAIN_STEP_EVENTS`. An id's row goes only while it still names the removed
+    /// transition (compare and swap): the daemon's worker may store a newer one for the id at
+    /// the same moment, and that one stays. A crash between the two leaves a row without its
+    /// id entry, which the next pass removes.
+    fn retain_events(
+        &self,
+        cutoff_us: i64,
+        stats: &mut RetentionStats,
+        between: &mut impl FnMut(&RetentionStats),
+    ) -> Result<(), WriteError> {
+        let hi = event_key(cutoff_us, "");
+        loop {
+            let mut step = Vec::new();
+            for k in self.events.range(b"e".to_vec()..hi.clone()).keys() {
+                step.push(k.map_err(|e| self.failed(e))?);
+                if step.len() >= RETAIN_STEP_EVENTS {
+                    break;
+                }
+            }
+            if step.is_empty() {
+                return Ok(());
+            }
+            let mut batch = sled::Batch::default();
+            for k in &step {
+                let (Some(ts), Some(id)) = (k.get(1..9).and_then(dec_i64), k.get(9..)) else {
+                    return Err(WriteError::Corrupt("event key".into()));
+                };
+                let mut ik = b"i".to_vec();
+                ik.extend_from_slice(id);
+                // Err(_) inside: the id names a newer transition now; it keeps its row
+                let _ = self
+                    .events
+                    .compare_and_swap(ik, Some(&ts.to_be_bytes()[..]), None::<&[u8]>)
+                    .map_err(|e| self.failed(e))?;
+                batch.remove(k.clone());
+            }
+            self.events.apply_batch(batch).map_err(|e| self.failed(e))?;
+            stats.events += step.len() as u64;
+            between(stats);
+        }
     }
 
     /// Removes blocks of the oldest key group in time order (bucket, then sequence) while
@@ -2777,6 +2830,87 @@ mod tests {
     }
 
     #[test]
+    fn event_retention_removes_old_events_and_keeps_newer_ones_and_the_outbox() {
+        let dir = std::env::temp_dir().join(format!("roadctx-evret-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let s = 1_000_000i64;
+        let ev = |id: &str, t: i64| {
+            (
+                id.to_string(),
+                t * s,
+                format!("{{\"id\":\"{id}\",\"t\":{t}}}").into_bytes(),
+            )
+        };
+        // 2,500 old events (more than one step), `b` old then renewed, `c` new
+        let old: Vec<_> = (0..2500)
+            .map(|i| ev(&format!("old{i}"), 10 + i % 7))
+            .collect();
+        store.put_events(&old).unwrap();
+        store.put_events(&[ev("b", 20)]).unwrap();
+        store.put_events(&[ev("b", 95), ev("c", 100)]).unwrap();
+        // an old transition not yet confirmed published: its outbox entry must stay
+        let keys = store
+            .put_events_unpublished(&[ev("d", 5)], &["slow"])
+            .unwrap();
+        // a row whose id names a newer transition (a retention pass that crashed between
+        // its two removals, or the worker renewing the id meanwhile): the row goes, the
+        // id's entry and newer row stay
+        store.put_events(&[ev("y", 90)]).unwrap();
+        store
+            .events
+            .insert(event_key(15 * s, "y"), &b"{}"[..])
+            .unwrap();
+        let stats = store
+            .retain(
+                &Retention {
+                    events_max_age_us: Some(30 * s),
+                    ..Retention::default()
+                },
+                100 * s,
+            )
+            .unwrap();
+        assert_eq!(stats.events, 2500 + 1 + 1, "{stats:?}");
+        assert_eq!(stats.records, 0);
+        let left: Vec<(String, i64)> = store
+            .events_between(i64::MIN, i64::MAX)
+            .unwrap()
+            .into_iter()
+            .map(|(id, ts, _)| (id, ts / s))
+            .collect();
+        assert_eq!(
+            left,
+            vec![("y".into(), 90), ("b".into(), 95), ("c".into(), 100)]
+        );
+        assert!(store.event("old3").unwrap().is_none());
+        assert!(store.event("d").unwrap().is_none());
+        assert_eq!(store.event("b").unwrap().unwrap(), ev("b", 95).2);
+        assert_eq!(store.event("y").unwrap().unwrap(), ev("y", 90).2);
+        assert!(
+            store.events.get(id_key("old3")).unwrap().is_none(),
+            "id row kept"
+        );
+        assert!(
+            store.is_unpublished(&keys[0]),
+            "the outbox entry went with its event"
+        );
+        assert_eq!(store.unpublished().unwrap().len(), 1);
+        // nothing older is left: a second pass removes nothing
+        let again = store
+            .retain(
+                &Retention {
+                    events_max_age_us: Some(30 * s),
+                    ..Retention::default()
+                },
+                100 * s,
+            )
+            .unwrap();
+        assert_eq!(again.events, 0);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn retention_deletes_segment_files_it_emptied() {
         let dir = std::env::temp_dir().join(format!("roadctx-segret-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
@@ -2796,6 +2930,7 @@ mod tests {
                 &Retention {
                     max_age_us: Some(10_000_000),
                     max_bytes: None,
+                    events_max_age_us: None,
                 },
                 now,
             )
@@ -2983,6 +3118,7 @@ mod tests {
                 &Retention {
                     max_age_us: None,
                     max_bytes: Some(bytes * 2 / 3),
+                    events_max_age_us: None,
                 },
                 0,
             )
@@ -3128,6 +3264,7 @@ mod tests {
                 &Retention {
                     max_age_us: Some(18_000_000),
                     max_bytes: None,
+                    events_max_age_us: None,
                 },
                 cut_us + 18_000_000,
             )
@@ -3170,6 +3307,7 @@ mod tests {
                 &Retention {
                     max_age_us: Some(10_000_000),
                     max_bytes: None,
+                    events_max_age_us: None,
                 },
                 (1_768_464_000_000 + 40_000) * 1000,
                 |s| {
