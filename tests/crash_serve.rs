@@ -535,8 +535,8 @@ fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
     let _ = std::fs::remove_dir_all(&d.dir);
 }
 
-/// At least once without a restart: while the broker is away, more transitions are made than
-/// the MQTT client's queue holds (1,024); the ones it refused stay in the outbox, and once the
+/// At least once without a restart: while the broker is away, far more transitions are made
+/// than the MQTT client's queue holds (1,024); the ones it refused stay in the outbox, and once the
 /// broker is back the running daemon hands them over itself (before, they waited for the next
 /// start). Every transition reaches the subscriber and the outbox empties.
 #[test]
@@ -547,8 +547,10 @@ fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
     let (db, http, mqtt_port) = (d.db.clone(), d.http, d.mqtt_port);
     let log_text = || d.log_text();
     let mut child = d.start();
-    // 600 frames, one object in three slow: ≈ 1,600 transitions (a start and an end each)
-    let _s = d.feed(600, 1500.0);
+    // 1,500 frames, one object in three slow: ≈ 4,000 transitions (a start and an end
+    // each): 1,024 fit in the client's queue, the rest take the retry two looks of at most
+    // 2,048 outbox entries
+    let _s = d.feed(1500, 3900.0);
     assert!(
         log_text().contains("mqtt queue full"),
         "the client's queue never filled: {}",

@@ -357,6 +357,7 @@ pub fn run(
             acks: acks_tx.clone(),
             watermark: replay::watermark_path(&cfg.store.path),
             stranded: AtomicBool::new(false),
+            retry: std::cell::RefCell::new((None, 0)),
         };
         let batch_max = cfg.store.batch_max;
         let wait = cfg.batch_wait();
@@ -559,10 +560,16 @@ struct Out {
     /// Set when an outbox entry could not be handed to the MQTT client (its queue full while
     /// the broker is away); the worker publishes the outbox again once connected.
     stranded: AtomicBool,
+    /// Where the retry of a stranded outbox goes on (the last entry it passed) and what it
+    /// handed over so far in this episode.
+    retry: std::cell::RefCell<(Option<Vec<u8>>, usize)>,
 }
 
 /// How often the worker looks at a stranded outbox while the broker is connected.
 const OUTBOX_RETRY: Duration = Duration::from_secs(2);
+/// Outbox entries one look reads at most: the worker's pause stays short however large the
+/// outbox grew while the broker was away.
+const OUTBOX_RETRY_ROWS: usize = 2048;
 
 fn worker(
     rx: Receiver<Msg>,
@@ -707,8 +714,9 @@ fn republish(out: &Out) {
 
 /// While connected, hands the client the outbox entries it could not take before (its queue
 /// was full), in the order stored, skipping those it holds (queued or awaiting their
-/// PUBACK); stops at the first the queue refuses, to go on at the next look. The outbox is
-/// read only while something is stranded, so a unit whose broker keeps up never scans it.
+/// PUBACK); stops at the first the queue refuses and goes on from there at the next look,
+/// reading at most `OUTBOX_RETRY_ROWS` entries a look. The outbox is read only while
+/// something is stranded, so a unit whose broker keeps up never scans it.
 fn retry_outbox(out: &Out) {
     let Some(p) = &out.publisher else { return };
     if !out.stranded.load(Ordering::Relaxed)
@@ -716,30 +724,37 @@ fn retry_outbox(out: &Out) {
     {
         return;
     }
-    let list = match out.store.unpublished() {
+    let mut retry = out.retry.borrow_mut();
+    let (cursor, handed) = &mut *retry;
+    let list = match out
+        .store
+        .unpublished_after(cursor.as_deref(), OUTBOX_RETRY_ROWS)
+    {
         Ok(l) => l,
         Err(e) => {
             eprintln!("roadctx serve: cannot read the events not yet published: {e}");
             return;
         }
     };
-    let mut handed = 0usize;
+    let at_end = list.len() < OUTBOX_RETRY_ROWS;
     for u in list {
-        if p.is_queued(&u.key) || !out.store.is_unpublished(&u.key) {
-            continue;
+        let key = u.key.clone();
+        if !p.is_queued(&u.key) && out.store.is_unpublished(&u.key) {
+            if !p.event(&u.rule, u.body, Some(u.key)) {
+                return;
+            }
+            *handed += 1;
         }
-        if !p.event(&u.rule, u.body, Some(u.key)) {
-            eprintln!(
-                "roadctx serve: {handed} stranded event transition(s) handed to the mqtt client; the rest at the next look (queue full)"
-            );
-            return;
-        }
-        handed += 1;
+        *cursor = Some(key);
     }
-    out.stranded.store(false, Ordering::Relaxed);
-    eprintln!(
-        "roadctx serve: {handed} event transition(s) kept in the outbox while the mqtt queue was full handed to the client"
-    );
+    if at_end {
+        out.stranded.store(false, Ordering::Relaxed);
+        eprintln!(
+            "roadctx serve: {handed} event transition(s) kept in the outbox while the mqtt queue was full handed to the client"
+        );
+        *cursor = None;
+        *handed = 0;
+    }
 }
 
 /// Bytes of the files under `path` (the store's size on disk).

@@ -1712,8 +1712,30 @@ impl Store {
     /// The outbox ([`Store::put_events_unpublished`]): transitions stored but not yet
     /// confirmed published, in the order they were stored.
     pub fn unpublished(&self) -> Result<Vec<Unpublished>, QueryError> {
+        self.unpublished_after(None, usize::MAX)
+    }
+
+    /// At most `limit` outbox entries in the order stored, after the entry with key `after`
+    /// (from the first without it): a reader goes through a large outbox a piece at a time.
+    pub fn unpublished_after(
+        &self,
+        after: Option<&[u8]>,
+        limit: usize,
+    ) -> Result<Vec<Unpublished>, QueryError> {
         let mut out = Vec::new();
-        for item in self.events.scan_prefix(K_OUTBOX) {
+        let mut end = K_OUTBOX.to_vec();
+        end.push(0xff);
+        let range = match after {
+            Some(k) => self.events.range::<&[u8], _>((
+                std::ops::Bound::Excluded(k),
+                std::ops::Bound::Excluded(&end[..]),
+            )),
+            None => self.events.range::<&[u8], _>(K_OUTBOX..&end[..]),
+        };
+        for item in range {
+            if out.len() >= limit {
+                break;
+            }
             let (k, v) = item.map_err(q)?;
             let n = v
                 .get(..2)
@@ -2825,6 +2847,42 @@ mod tests {
             "{err}"
         );
         assert_eq!(one("o07").unwrap(), vec![recs[7].line.clone()]);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_outbox_reads_a_piece_at_a_time_in_the_order_stored() {
+        let dir = std::env::temp_dir().join(format!("roadctx-outbox-page-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir, &StoreConfig::default()).unwrap();
+        let evs: Vec<_> = (0..25)
+            .map(|i| (format!("e{i}"), i64::from(i), format!("{i}").into_bytes()))
+            .collect();
+        let rules = vec!["r"; evs.len()];
+        let keys = store.put_events_unpublished(&evs, &rules).unwrap();
+        store.mark_published(&keys[3]).unwrap();
+        let mut cursor: Option<Vec<u8>> = None;
+        let mut bodies = Vec::new();
+        let mut pieces = 0;
+        loop {
+            let piece = store.unpublished_after(cursor.as_deref(), 10).unwrap();
+            if piece.is_empty() {
+                break;
+            }
+            assert!(piece.len() <= 10);
+            pieces += 1;
+            cursor = piece.last().map(|u| u.key.clone());
+            bodies.extend(
+                piece
+                    .into_iter()
+                    .map(|u| String::from_utf8(u.body).unwrap()),
+            );
+        }
+        let expected: Vec<String> = (0..25).filter(|&i| i != 3).map(|i| i.to_string()).collect();
+        assert_eq!(bodies, expected);
+        assert_eq!(pieces, 3);
+        assert_eq!(store.unpublished().unwrap().len(), 24);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }
