@@ -1068,18 +1068,17 @@ impl MetricReport {
         let diff = non_empty(f, 2, 2, "sf");
         let win = ssim_weights(SsimWindow::Gaussian).len();
         let (s, fs, ssim_v) = match non_empty(f, win, win, "ssim") {
-            // two cores: the SSIM sweep and AG on one, the first pass and every other sum on
-            // the other (row by row, while the row is in cache); each part sums in the order
-            // it does alone, so the values do not depend on the split
+            // two cores: the SSIM sweep on one, the first pass and every other sum (AG
+            // included: the sweep is the longer part) on the other, row by row while the row
+            // is in cache; each part sums in the order it does alone, so the values do not
+            // depend on the split
             Ok(()) if split => std::thread::scope(|sc| {
                 let sweep = sc.spawn(|| {
-                    let mut g = FusedRowSums::new(w, true, false);
-                    let on_row = &mut |y: usize| g.rows(f, y..y + 1, wide);
-                    let v = ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0, on_row, wide);
-                    (g.ag, v)
+                    let on_row = &mut |_: usize| {};
+                    ssim_shared(f, &[a, b], SsimWindow::Gaussian, 255.0, on_row, wide)
                 });
                 let mut s = ReportSums::first_pass(a, b, f, wide);
-                let mut fs = FusedRowSums::new(w, false, true);
+                let mut fs = FusedRowSums::new(w, true, true);
                 for y in 0..h {
                     s.rows(a, b, f, y..y + 1, wide);
                     fs.rows(f, y..y + 1, wide);
@@ -1087,10 +1086,7 @@ impl MetricReport {
                 // the sweep does not panic on planes that passed the size checks above; if
                 // it did, the report is an error rather than the caller torn down
                 match sweep.join() {
-                    Ok((ag, v)) => {
-                        fs.ag = ag;
-                        Ok((s, fs, Ok(v)))
-                    }
+                    Ok(v) => Ok((s, fs, Ok(v))),
                     Err(_) => Err(MetricsError::Undefined {
                         metric: "ssim",
                         reason: "the SSIM sweep failed",
