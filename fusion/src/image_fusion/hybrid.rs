@@ -17,6 +17,14 @@
 //!    sum so the scale is kept). The result is clipped to [0, 1].
 
 use super::filter::{gaussian_kernel, RowFilter};
+
+/// Output pixels from which the second sweep splits its rows over two threads (below, the
+/// thread's start costs more than it saves).
+const PARALLEL_PIXELS: usize = 1 << 16;
+
+fn two_cores() -> bool {
+    std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2)
+}
 use super::{check_pan, FusionError, Raster};
 
 /// Settings of the hybrid method.
@@ -116,6 +124,16 @@ fn shift_of(x: &[f64], w: usize) -> f64 {
 /// - Sweep 2 filters again (cheaper than storing and re-reading the details) and writes
 ///   `S_k = A_k + gain_k·E_B − g_k·E_A,k`, the Brovey ratio and the clipped output per row.
 pub fn hybrid(ms: &Raster, pan: &[f64], params: &HybridParams) -> Result<Raster, FusionError> {
+    hybrid_with(ms, pan, params, two_cores())
+}
+
+/// [`hybrid`], its second sweep on two threads when `split` and the image is large enough.
+fn hybrid_with(
+    ms: &Raster,
+    pan: &[f64],
+    params: &HybridParams,
+    split: bool,
+) -> Result<Raster, FusionError> {
     check_pan(ms, pan)?;
     if !(params.wmf_sigma_px > 0.0 && params.wmf_sigma_px.is_finite()) {
         return Err(FusionError::BadParameter {
@@ -168,38 +186,91 @@ pub fn hybrid(ms: &Raster, pan: &[f64], params: &HybridParams) -> Result<Raster,
             }
         })
         .collect();
-    // sweep 2: S_k = A_k + gain_k·E_B − g_k·E_A,k ; F_k = A_k/(I_A + ε)·mean_k S_k, clipped
-    let inv_c = 1.0 / nb as f64;
+    // sweep 2: S_k = A_k + gain_k·E_B − g_k·E_A,k ; F_k = A_k/(I_A + ε)·mean_k S_k, clipped.
+    // Each output row depends on the inputs alone, so on two cores the lower half of the
+    // rows runs on a second thread (the same arithmetic per row: the same output bits).
     let mut out: Vec<Vec<f64>> = (0..nb).map(|_| vec![0.0; n]).collect();
-    let (mut i_sum, mut s_sum) = (vec![0.0; w], vec![0.0; w]);
-    for y in 0..h {
-        let row = y * w..(y + 1) * w;
-        fill_e_b(&mut filter, &mut e_b, y);
-        for (s, &e) in s_sum.iter_mut().zip(&e_b) {
-            *s = gain_sum * e;
-        }
-        i_sum.fill(0.0);
-        for (a, &gk) in ms.bands().iter().zip(&g) {
-            let low = filter.row(a, y);
-            for (((s, i), &x), &l) in s_sum
-                .iter_mut()
-                .zip(i_sum.iter_mut())
-                .zip(&a[row.clone()])
-                .zip(low)
-            {
-                *i += x;
-                *s += x - gk * (x - l);
+    let sweep2 = |rows: std::ops::Range<usize>, mut outs: Vec<&mut [f64]>| {
+        let mut filter = RowFilter::new(w, h, &k);
+        let mut e_b = vec![0.0; w];
+        let inv_c = 1.0 / nb as f64;
+        let (mut i_sum, mut s_sum) = (vec![0.0; w], vec![0.0; w]);
+        let first = rows.start;
+        for y in rows {
+            let row = y * w..(y + 1) * w;
+            fill_e_b(&mut filter, &mut e_b, y);
+            for (s, &e) in s_sum.iter_mut().zip(&e_b) {
+                *s = gain_sum * e;
+            }
+            i_sum.fill(0.0);
+            for (a, &gk) in ms.bands().iter().zip(&g) {
+                let low = filter.row(a, y);
+                for (((s, i), &x), &l) in s_sum
+                    .iter_mut()
+                    .zip(i_sum.iter_mut())
+                    .zip(&a[row.clone()])
+                    .zip(low)
+                {
+                    *i += x;
+                    *s += x - gk * (x - l);
+                }
+            }
+            // Brovey ratio (S/C)/(I/C + ε), kept in s_sum
+            for (s, &i) in s_sum.iter_mut().zip(&i_sum) {
+                *s = (*s * inv_c) / (i * inv_c + 1e-8);
+            }
+            let local = (y - first) * w..(y - first + 1) * w;
+            for (f, a) in outs.iter_mut().zip(ms.bands()) {
+                for ((o, &x), &r) in f[local.clone()].iter_mut().zip(&a[row.clone()]).zip(&s_sum) {
+                    *o = (x * r).clamp(0.0, 1.0);
+                }
             }
         }
-        // Brovey ratio (S/C)/(I/C + ε), kept in s_sum
-        for (s, &i) in s_sum.iter_mut().zip(&i_sum) {
-            *s = (*s * inv_c) / (i * inv_c + 1e-8);
-        }
-        for (f, a) in out.iter_mut().zip(ms.bands()) {
-            for ((o, &x), &r) in f[row.clone()].iter_mut().zip(&a[row.clone()]).zip(&s_sum) {
-                *o = (x * r).clamp(0.0, 1.0);
+    };
+    let mid = if split && n >= PARALLEL_PIXELS {
+        h / 2
+    } else {
+        h
+    };
+    let (top, bottom): (Vec<&mut [f64]>, Vec<&mut [f64]>) =
+        out.iter_mut().map(|b| b.split_at_mut(mid * w)).unzip();
+    if mid < h {
+        std::thread::scope(|sc| {
+            sc.spawn(|| sweep2(mid..h, bottom));
+            sweep2(0..mid, top);
+        });
+    } else {
+        sweep2(0..h, top);
+    }
+    Ok(Raster::from_parts(w, h, out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_split_second_sweep_gives_the_same_bits() {
+        for (w, h) in [(400, 300), (331, 257), (256, 256)] {
+            let px = |b: usize| -> Vec<f64> {
+                (0..w * h)
+                    .map(|p| {
+                        let (y, x) = ((p / w) as f64, (p % w) as f64);
+                        (0.5 + 0.4 * ((x * 0.07 + b as f64).sin() * (y * 0.05).cos()))
+                            .clamp(0.0, 1.0)
+                    })
+                    .collect()
+            };
+            let ms = Raster::new(w, h, vec![px(0), px(1), px(2)], "ms").unwrap();
+            let pan = px(7);
+            let p = HybridParams::default();
+            let one = hybrid_with(&ms, &pan, &p, false).unwrap();
+            let two = hybrid_with(&ms, &pan, &p, true).unwrap();
+            assert!(w * h >= PARALLEL_PIXELS, "{w}x{h} would not split");
+            for (a, b) in one.bands().iter().zip(two.bands()) {
+                let same = a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(same, "{w}x{h}: the split sweep changed the output");
             }
         }
     }
-    Ok(Raster::from_parts(w, h, out))
 }
