@@ -2919,15 +2919,11 @@ mod tests {
             .events
             .insert(event_key(15 * s, "y"), &b"{}"[..])
             .unwrap();
-        let stats = store
-            .retain(
-                &Retention {
-                    events_max_age_us: Some(30 * s),
-                    ..Retention::default()
-                },
-                100 * s,
-            )
-            .unwrap();
+        let policy = Retention {
+            events_max_age_us: Some(30 * s),
+            ..Retention::default()
+        };
+        let stats = store.retain(&policy, 100 * s).unwrap();
         assert_eq!(stats.events, 2500 + 1 + 1, "{stats:?}");
         assert_eq!(stats.records, 0);
         let left: Vec<(String, i64)> = store
@@ -2954,16 +2950,7 @@ mod tests {
         );
         assert_eq!(store.unpublished().unwrap().len(), 1);
         // nothing older is left: a second pass removes nothing
-        let again = store
-            .retain(
-                &Retention {
-                    events_max_age_us: Some(30 * s),
-                    ..Retention::default()
-                },
-                100 * s,
-            )
-            .unwrap();
-        assert_eq!(again.events, 0);
+        assert_eq!(store.retain(&policy, 100 * s).unwrap().events, 0);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }
