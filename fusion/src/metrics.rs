@@ -1178,7 +1178,9 @@ impl Default for ReportExec {
 /// start costs more than it saves.
 const PARALLEL_PIXELS: usize = 1 << 17;
 
-fn two_cores() -> bool {
+/// Whether the machine has a second core for a split sweep (the metric report's, the
+/// hybrid fusion's).
+pub(crate) fn two_cores() -> bool {
     std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2)
 }
 

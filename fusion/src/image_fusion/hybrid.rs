@@ -17,14 +17,12 @@
 //!    sum so the scale is kept). The result is clipped to [0, 1].
 
 use super::filter::{gaussian_kernel, RowFilter};
+use crate::metrics::two_cores;
 
 /// Output pixels from which the second sweep splits its rows over two threads (below, the
 /// thread's start costs more than it saves).
 const PARALLEL_PIXELS: usize = 1 << 16;
 
-fn two_cores() -> bool {
-    std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2)
-}
 use super::{check_pan, FusionError, Raster};
 
 /// Settings of the hybrid method.
