@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use roadctx::store::{NewRecord, Retention, Store, StoreConfig};
+use roadctx::store::{NewRecord, Query, Retention, Store, StoreConfig};
 
 fn env(name: &str, default: u64) -> u64 {
     std::env::var(name)
@@ -164,6 +164,21 @@ fn writer_wait_during_retention_passes() {
             r.records,
             max as f64 / 1e3,
             p99 as f64 / 1e3
+        );
+        // what the numbers are of: the first pass removes the history beyond the window,
+        // and after every pass none older than the window (bucket-exact: 1 s) is left
+        if pass == 0 && frames / 10 > 61 {
+            assert!(r.records > 0, "the first pass removed nothing");
+        }
+        let old = Query {
+            to_us: Some(newest - 61_000_000),
+            limit: Some(1),
+            ..Query::default()
+        };
+        assert_eq!(
+            store.query(&old).unwrap().count(),
+            0,
+            "pass {pass} left records older than the window"
         );
     }
     stop.store(true, Ordering::Relaxed);
