@@ -32,11 +32,13 @@ fn a_wrong_expectation_fails_with_expected_actual_and_margin() {
         dir.join("fixtures/lane_change.jsonl"),
     )
     .unwrap();
-    std::fs::copy(
-        format!("{ROOT}/rules/fixtures/free_flow.jsonl"),
-        dir.join("fixtures/free_flow.jsonl"),
-    )
-    .unwrap();
+    for f in ["free_flow.jsonl", "lane_change_lanes.jsonl"] {
+        std::fs::copy(
+            format!("{ROOT}/rules/fixtures/{f}"),
+            dir.join("fixtures").join(f),
+        )
+        .unwrap();
+    }
     let src = std::fs::read_to_string(format!("{ROOT}/rules/lane_crossing.rules"))
         .unwrap()
         .replace("at 22.5 s ± 500 ms", "at 21 s ± 200 ms");
@@ -49,12 +51,11 @@ fn a_wrong_expectation_fails_with_expected_actual_and_margin() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(1), "{text}");
     assert!(text.contains("FAIL "), "{text}");
-    assert!(text.contains("expected `lane_crossing` to start at 21 s ± 0.2 s with { object: \"lc-1\" }; 0 matching starts"), "{text}");
+    assert!(text.contains("expected `lane_crossing` to start at 21 s ± 0.2 s with { object: \"lc-1\", direction: \"right\" }; 0 matching starts"), "{text}");
     assert!(text.contains("actual: 1 start:"), "{text}");
     assert!(text.contains("at 21 s [lc-1]: condition 1"), "{text}");
-    assert!(text.contains("is not above"), "{text}");
     assert!(
-        text.lines().last().unwrap() == "1 passed, 1 failed",
+        text.lines().last().unwrap() == "2 passed, 1 failed",
         "{text}"
     );
     let _ = std::fs::remove_dir_all(&dir);

@@ -824,7 +824,8 @@ impl Cx<'_> {
                     _ => C::B(Cond::AheadOf(a, b)),
                 }
             }
-            "lateral_offset" | "lane_half_width" | "lane_of" => {
+            "lateral_offset" | "lane_half_width" | "lane_of" | "lane_change" | "lane_from"
+            | "lane_to" | "lane_change_direction" => {
                 arity(1).map_err(|e| self.err(span, e.message))?;
                 self.needs_lanes = true;
                 for f in [
@@ -841,6 +842,10 @@ impl Cx<'_> {
                 match n {
                     "lateral_offset" => C::N(Num::LateralOffset(a), Type::Length),
                     "lane_half_width" => C::N(Num::LaneHalfWidth(a), Type::Length),
+                    "lane_change" => C::B(Cond::LaneChange(a)),
+                    "lane_from" => C::S(Str::LaneFrom(a)),
+                    "lane_to" => C::S(Str::LaneTo(a)),
+                    "lane_change_direction" => C::S(Str::LaneDirection(a)),
                     _ => C::S(Str::LaneOf(a)),
                 }
             }
@@ -1039,7 +1044,7 @@ pub(crate) fn cond_slots(c: &Cond, used: &mut [bool; MAX_SLOTS]) {
             num_slots(release, used);
         }
         Cond::Exists(s) | Cond::Forall(s) => set_slots(s, used),
-        Cond::Inside(a, _) => m(*a),
+        Cond::Inside(a, _) | Cond::LaneChange(a) => m(*a),
     }
 }
 
@@ -1104,7 +1109,11 @@ fn num_slots(n: &Num, used: &mut [bool; MAX_SLOTS]) {
 
 fn str_slots(s: &Str, used: &mut [bool; MAX_SLOTS]) {
     match s {
-        Str::Field(x, _) | Str::LaneOf(x) => {
+        Str::Field(x, _)
+        | Str::LaneOf(x)
+        | Str::LaneFrom(x)
+        | Str::LaneTo(x)
+        | Str::LaneDirection(x) => {
             if let Some(u) = used.get_mut(*x as usize) {
                 *u = true
             }

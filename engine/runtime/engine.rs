@@ -270,6 +270,12 @@ impl Engine {
         std::mem::swap(&mut v.objs, &mut frame.objs);
         v.ctx = frame.ctx;
         v.half_width.clear();
+        v.lane_change.clear();
+        if self.plan.needs_lanes {
+            let lanes = &self.lanes;
+            v.lane_change
+                .extend(v.objs.iter().map(|o| lanes.change_of(o.object, o.ts_us)));
+        }
         if self.plan.needs_lanes && self.lanes.active() {
             let (lanes, site, syms) = (&self.lanes, self.site.as_ref(), &self.syms);
             v.half_width

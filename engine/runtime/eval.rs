@@ -22,6 +22,7 @@ use std::collections::VecDeque;
 use roadctx_grammar::ast::AggFunc;
 
 use super::compile::MAX_SLOTS;
+use super::lanes::LaneChange;
 use super::obj::{FrameContext, Obj, Sym};
 use super::plan::*;
 use super::site::Site;
@@ -123,6 +124,8 @@ pub struct FrameView {
     pub ctx: FrameContext,
     /// Half lane widths per object (site or estimate), `NaN` when unknown.
     pub half_width: Vec<f64>,
+    /// The lane change each object is making (reported for its hold time), per object.
+    pub lane_change: Vec<Option<LaneChange>>,
     /// (lane, index) sorted, when a rule needs the lane index.
     pub by_lane: Vec<(Sym, u32)>,
     /// (lat, index) sorted, when a rule needs the latitude index.
@@ -230,6 +233,15 @@ impl Ctx<'_> {
     #[inline]
     fn o(&self, env: &Env, s: Slot) -> &Obj {
         &self.f.objs[env[s as usize] as usize]
+    }
+
+    #[inline]
+    fn change(&self, env: &Env, s: Slot) -> Option<LaneChange> {
+        self.f
+            .lane_change
+            .get(env[s as usize] as usize)
+            .copied()
+            .flatten()
     }
 
     /// Evaluates a number.
@@ -416,6 +428,11 @@ impl Ctx<'_> {
                 CtxStr::Road => self.f.ctx.road,
             },
             Str::LaneOf(slot) => self.o(env, *slot).lane,
+            Str::LaneFrom(slot) => self.change(env, *slot).map_or(Sym::NONE, |c| c.from),
+            Str::LaneTo(slot) => self.change(env, *slot).map_or(Sym::NONE, |c| c.to),
+            Str::LaneDirection(slot) => self
+                .change(env, *slot)
+                .map_or(Sym::NONE, |c| c.direction),
         }
     }
 
@@ -721,6 +738,7 @@ impl Ctx<'_> {
                 }
                 _ => false,
             },
+            Cond::LaneChange(s) => self.change(env, *s).is_some(),
             Cond::SameLane(a, b) => {
                 let (x, y) = (self.o(env, *a).lane, self.o(env, *b).lane);
                 x == y && !x.is_none()

@@ -1,91 +1,251 @@
 //! Lanes for rules: fills in an observation's `lane` and `lateral_offset_m` when the record
-//! lacks them and gives each object its lane's half width, from the site file when there is
-//! one, else from lane boundaries estimated from the trajectories of moving objects (the
-//! paper's method: "the actual boundaries of the lane are estimated from the actual positions
-//! of the moving objects").
+//! lacks them, gives each object its lane's half width, and follows each object's lane over
+//! time to tell lane changes (the paper's Rule 1) from noise and from a road's segments.
+//!
+//! Where an observation's lane comes from, in this order: the record's own `lane` (an HD map
+//! tracker, a perception stack or SUMO's FCD give it, with `lateral_offset_m` measured from
+//! the lane the object is assigned to now); else the site file's lanes (the nearest centre line
+//! among the lanes whose extent covers the position, see [`Site::nearest_lane`]); else lanes
+//! estimated from the trajectories of moving objects (the paper's method: "the actual
+//! boundaries of the lane are estimated from the actual positions of the moving objects").
+//!
+//! One lane-change semantics for every source ([`Track`]): an object's *settled* lane changes
+//! once it has been observed in another lane without interruption for [`CHANGE_DWELL_US`]
+//! (so an assignment that flickers at the boundary under position noise counts once). A
+//! settled change is a *lane change* when it is lateral: for the record's lanes, the offset
+//! jumps by more than [`JUMP_M`] with its sign flipped (the assignment switched at the
+//! boundary) or `lane_index` changed; for the site's lanes, the new lane does not continue
+//! the old one (`next` or geometry); estimated lanes are always side by side. A lane change is
+//! reported from its confirmation for [`CHANGE_HOLD_US`], with the lane it left, the lane it
+//! entered and its direction. An object unseen for [`HOME_MEMORY_US`] starts afresh.
 //!
 //! The estimate: the road axis is the circular mean heading of moving objects (speed above
 //! 1 m/s); each position is projected on the axis' right normal; a histogram of these lateral
 //! coordinates (0.25 m bins, smoothed over 1 m) has one peak per lane; the lane width is the
 //! median gap between neighbouring peaks (3.5 m with a single peak) and the boundaries lie
 //! half a width either side of each centre. It is computed once [`WARMUP`] moving
-//! observations have been seen and refreshed every [`WARMUP`] more. An object keeps its lane
-//! until [`SWITCH_DWELL_US`] after it came within a quarter width of another lane's centre,
-//! provided that lane stayed the nearest, so a lane change shows as an offset that grows past
-//! the boundary and stays there while the object settles in the new lane (position noise
-//! cannot cut it short).
+//! observations have been seen and refreshed every [`WARMUP`] more.
 
 use super::obj::{Interner, Obj, Sym};
-use super::site::Site;
+use super::site::{Site, END_MARGIN_M};
 
 /// Moving observations collected before lanes are estimated.
 pub const WARMUP: usize = 600;
 
-/// How long after an object came within a quarter width of another lane's centre that lane
-/// becomes its own, if it stayed the nearest lane meanwhile. Switching at the first such observation made a lane change's offset
-/// beyond the boundary last only while the object moved across 0.7 m (under a second), which
-/// position noise of 0.3 m cut below the rules' debounce in a third of SUMO's lane changes.
-pub const SWITCH_DWELL_US: i64 = 1_000_000;
+/// How long an object must be seen in another lane, without a record back in its settled
+/// lane, before that lane becomes its settled lane. Four to five records at 10 Hz: with
+/// 0.3 m of position noise the assignment of an object crossing at 0.5 m/s flickers for about
+/// a second around the boundary, and settles after the last flicker.
+pub const CHANGE_DWELL_US: i64 = 400_000;
 
-/// An object's lane so far, and the lane it may be moving to.
-#[derive(Debug, Clone, Copy)]
-struct Home {
-    lane: u32,
-    seen_us: i64,
-    cand: u32,
-    cand_since_us: i64,
-}
+/// How long a confirmed lane change is reported (`lane_change(o)` true): the time the
+/// object takes to settle in the new lane.
+pub const CHANGE_HOLD_US: i64 = 1_000_000;
+
+/// An offset that jumps by more than this (metres) with its sign flipped, at a switch of the
+/// record's own lane, says the assignment moved across a boundary (a lateral move); a
+/// smaller jump is a continuation onto the next segment of the same lane.
+pub const JUMP_M: f64 = 1.0;
+
+/// How long an object's lane is remembered after its last observation; after that it starts
+/// afresh in the lane it is observed in, as a new object does.
+pub const HOME_MEMORY_US: i64 = 5_000_000;
 
 const NO_LANE: u32 = u32::MAX;
 
-/// How long an object's lane is remembered after its last observation; after that it starts
-/// in the nearest lane, as a new object does.
-pub const HOME_MEMORY_US: i64 = 5_000_000;
+/// A confirmed lane change.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LaneChange {
+    /// The lane the object left.
+    pub from: Sym,
+    /// The lane it entered.
+    pub to: Sym,
+    /// `left` or `right` (interned), [`Sym::NONE`] when no source tells.
+    pub direction: Sym,
+    /// Time of the first record in the new lane (the crossing), microseconds.
+    pub crossed_us: i64,
+    /// Time the change was confirmed, microseconds.
+    pub confirmed_us: i64,
+}
 
-impl Default for Home {
+/// One observation's lane evidence.
+#[derive(Debug, Clone, Copy)]
+struct Evidence {
+    lane: Sym,
+    /// Index of the lane in the site or the estimate, [`NO_LANE`] for a record's own lane
+    /// that the site does not know.
+    idx: u32,
+    /// Offset from that lane's centre, metres (+ right), `NaN` when unknown.
+    off: f64,
+    /// The record's `lane_index`, `NaN` when absent.
+    lane_index: f64,
+}
+
+/// How a settled change is judged.
+#[derive(Clone, Copy)]
+enum Source<'a> {
+    Record,
+    Site(&'a Site),
+    Estimate(&'a Estimate),
+}
+
+/// One object's lane over time.
+#[derive(Debug, Clone, Copy)]
+pub struct Track {
+    settled: Evidence,
+    seen_us: i64,
+    /// The latest evidence in the settled lane.
+    last: Evidence,
+    /// The lane the object may be moving to, with the settled lane's evidence just before
+    /// the object left it, and the first evidence in the candidate.
+    cand: Option<(Evidence, Evidence)>,
+    cand_first_us: i64,
+    /// Start of the current uninterrupted run of records in the candidate lane.
+    run_since_us: i64,
+    cand_last_us: i64,
+    change: Option<LaneChange>,
+}
+
+impl Default for Track {
     fn default() -> Self {
-        Home {
-            lane: NO_LANE,
+        let none = Evidence {
+            lane: Sym::NONE,
+            idx: NO_LANE,
+            off: f64::NAN,
+            lane_index: f64::NAN,
+        };
+        Track {
+            settled: none,
             seen_us: i64::MIN,
-            cand: NO_LANE,
-            cand_since_us: i64::MIN,
+            last: none,
+            cand: None,
+            cand_first_us: i64::MIN,
+            run_since_us: i64::MIN,
+            cand_last_us: i64::MIN,
+            change: None,
         }
     }
 }
 
-impl Home {
-    /// The lane at `ts`: `near` is the nearest lane; `inside` says whether the position is
-    /// within a quarter width of its centre; `n` is the number of lanes.
-    fn update(&mut self, ts: i64, near: usize, inside: bool, n: usize) -> usize {
-        let fresh = self.lane != NO_LANE
-            && ts.saturating_sub(self.seen_us) < HOME_MEMORY_US
-            && (self.lane as usize) < n;
+impl Track {
+    fn fresh(&self, ts: i64) -> bool {
+        !self.settled.lane.is_none() && ts.saturating_sub(self.seen_us) < HOME_MEMORY_US
+    }
+
+    /// Takes one observation. `force` switches at once (the settled lane no longer covers
+    /// the position).
+    fn observe(&mut self, ts: i64, ev: Evidence, force: bool, src: Source, dirs: (Sym, Sym)) {
+        if !self.fresh(ts) {
+            *self = Track {
+                settled: ev,
+                seen_us: ts,
+                last: ev,
+                ..Track::default()
+            };
+            return;
+        }
         self.seen_us = ts;
-        if !fresh {
-            self.lane = near as u32;
-            self.cand = NO_LANE;
-            return near;
+        if ev.lane == self.settled.lane {
+            self.last = ev;
+            self.run_since_us = i64::MIN;
+            if self.cand.is_some() && ts - self.cand_last_us >= CHANGE_DWELL_US {
+                self.cand = None;
+            }
+            return;
         }
-        if near == self.lane as usize {
-            self.cand = NO_LANE;
-        } else if self.cand == near as u32 {
-            // Still nearest the candidate: the dwell goes on (noise may scatter a position out
-            // of the quarter width without the object leaving the lane).
-        } else if inside {
-            self.cand = near as u32;
-            self.cand_since_us = ts;
-        } else {
-            self.cand = NO_LANE;
+        match self.cand {
+            Some((_, first)) if first.lane == ev.lane => {
+                if self.run_since_us == i64::MIN {
+                    self.run_since_us = ts;
+                }
+            }
+            _ => {
+                self.cand = Some((self.last, ev));
+                self.cand_first_us = ts;
+                self.run_since_us = ts;
+            }
         }
-        if self.cand != NO_LANE && ts - self.cand_since_us >= SWITCH_DWELL_US {
-            self.lane = self.cand;
-            self.cand = NO_LANE;
+        self.cand_last_us = ts;
+        if !force && ts - self.run_since_us < CHANGE_DWELL_US {
+            return;
         }
-        self.lane as usize
+        let (before, first) = self.cand.unwrap_or((self.last, ev));
+        if let Some(right) = judge(src, self.settled, before, first, ev) {
+            self.change = Some(LaneChange {
+                from: self.settled.lane,
+                to: ev.lane,
+                direction: match right {
+                    Some(true) => dirs.1,
+                    Some(false) => dirs.0,
+                    None => Sym::NONE,
+                },
+                crossed_us: self.cand_first_us,
+                confirmed_us: ts,
+            });
+        }
+        self.settled = ev;
+        self.last = ev;
+        self.cand = None;
+        self.run_since_us = i64::MIN;
+    }
+
+    /// The lane change being reported at `ts`, if any.
+    fn change_at(&self, ts: i64) -> Option<LaneChange> {
+        self.change
+            .filter(|c| ts >= c.confirmed_us && ts - c.confirmed_us < CHANGE_HOLD_US)
     }
 }
 
-/// Lane state: the site's lanes, or the estimate.
+/// Whether the move from `settled` (last seen as `before`) into the lane first seen as
+/// `first` and now as `now` is a lane change: `None` for a continuation, else the direction
+/// (`Some(true)` right, `Some(false)` left, `None` unknown).
+fn judge(
+    src: Source,
+    settled: Evidence,
+    before: Evidence,
+    first: Evidence,
+    now: Evidence,
+) -> Option<Option<bool>> {
+    match src {
+        Source::Record => {
+            let (b, a) = (before.off, first.off);
+            if b.is_finite() && a.is_finite() && (b - a).abs() > JUMP_M && b * a < 0.0 {
+                // Right of the old centre, left of the new one: the object moved right.
+                return Some(Some(b > 0.0));
+            }
+            let (bi, ai) = (before.lane_index, now.lane_index);
+            if bi.is_finite() && ai.is_finite() && bi != ai {
+                // Lanes numbered from the rightmost (0), as SUMO and OpenDRIVE's right side do.
+                return Some(Some(ai < bi));
+            }
+            None
+        }
+        Source::Site(site) => {
+            let (from, to) = (settled.idx as usize, now.idx as usize);
+            if settled.idx == NO_LANE || now.idx == NO_LANE || site.continues(from, to) {
+                return None;
+            }
+            // The old lane's offset of the latest position (the object now lies in the new
+            // lane, about a width from the old centre); the last one in the old lane when
+            // the old lane no longer covers it.
+            let side = if before.off.is_finite() && before.off != 0.0 {
+                before.off
+            } else {
+                -now.off
+            };
+            Some(side.is_finite().then_some(side > 0.0))
+        }
+        Source::Estimate(est) => {
+            let (from, to) = (settled.idx as usize, now.idx as usize);
+            match (est.centres.get(from), est.centres.get(to)) {
+                (Some(f), Some(t)) => Some(Some(t > f)),
+                _ => Some(None),
+            }
+        }
+    }
+}
+
+/// Lane state: the site's lanes, or the estimate, and each object's [`Track`].
 #[derive(Debug, Clone, Default)]
 pub struct LaneModel {
     site: bool,
@@ -94,8 +254,11 @@ pub struct LaneModel {
     heading_sum: (f64, f64),
     /// Estimated road axis heading (degrees) and lane centres (m, lateral coordinate).
     estimate: Option<Estimate>,
-    home: Vec<Home>,
+    tracks: Vec<Track>,
     lane_syms: Vec<Sym>,
+    site_syms: Vec<Sym>,
+    /// `left` and `right`, interned at the first frame.
+    dirs: Option<(Sym, Sym)>,
     seen_moving: usize,
 }
 
@@ -145,32 +308,37 @@ impl LaneModel {
         x * h.cos() - y * h.sin()
     }
 
-    /// Fills missing `lane` / `lateral_offset_m` of this frame's observations.
+    fn track(&mut self, obj: Sym) -> &mut Track {
+        let idx = obj.0 as usize;
+        if self.tracks.len() <= idx {
+            self.tracks.resize(idx + 1, Track::default());
+        }
+        &mut self.tracks[idx]
+    }
+
+    /// The lane change object `obj` is making at `ts` (confirmed less than
+    /// [`CHANGE_HOLD_US`] ago), if any.
+    pub fn change_of(&self, obj: Sym, ts: i64) -> Option<LaneChange> {
+        self.tracks.get(obj.0 as usize)?.change_at(ts)
+    }
+
+    /// Fills missing `lane` / `lateral_offset_m` of this frame's observations and follows
+    /// each object's lane.
     pub fn enrich(&mut self, objs: &mut [Obj], site: Option<&Site>, syms: &mut Interner) {
+        let dirs = *self
+            .dirs
+            .get_or_insert_with(|| (syms.intern("left"), syms.intern("right")));
         if let Some(site) = site {
+            if self.site_syms.len() != site.lanes.len() {
+                self.site_syms = site.lanes.iter().map(|l| syms.intern(&l.id)).collect();
+            }
             for o in objs.iter_mut() {
-                if !o.lateral_offset_m.is_nan() && !o.lane.is_none() {
-                    continue;
-                }
-                let lane = if o.lane.is_none() {
-                    let Some((i, _)) = self.sticky_site(o, site) else {
-                        continue;
-                    };
-                    o.lane = syms.intern(&site.lanes[i].id);
-                    Some(i)
-                } else {
-                    site.lane_index(syms.name(o.lane))
-                };
-                if o.lateral_offset_m.is_nan() {
-                    if let Some(i) = lane {
-                        o.lateral_offset_m = site.offset_from(i, o.lat, o.lon).unwrap_or(f64::NAN);
-                    }
-                }
+                self.enrich_on_site(o, site, syms, dirs);
             }
             return;
         }
         for o in objs.iter() {
-            if o.speed_mps > 1.0 && o.heading_deg.is_finite() {
+            if o.speed_mps > 1.0 && o.heading_deg.is_finite() && o.lane.is_none() {
                 let (x, y) = self.local(o.lat, o.lon);
                 let h = o.heading_deg.to_radians();
                 self.heading_sum.0 += h.sin();
@@ -184,61 +352,110 @@ impl LaneModel {
             self.samples.clear();
             self.heading_sum = (0.0, 0.0);
         }
-        let Some(est) = self.estimate.clone() else {
-            return;
-        };
-        if self.lane_syms.len() != est.centres.len() {
-            self.lane_syms = (0..est.centres.len())
-                .map(|k| syms.intern(&format!("est-{k}")))
-                .collect();
+        let est = self.estimate.clone();
+        if let Some(est) = &est {
+            if self.lane_syms.len() != est.centres.len() {
+                self.lane_syms = (0..est.centres.len())
+                    .map(|k| syms.intern(&format!("est-{k}")))
+                    .collect();
+            }
         }
         for o in objs.iter_mut() {
-            if !o.lateral_offset_m.is_nan() && !o.lane.is_none() {
+            if !o.lane.is_none() {
+                let ev = Evidence {
+                    lane: o.lane,
+                    idx: NO_LANE,
+                    off: o.lateral_offset_m,
+                    lane_index: o.lane_index,
+                };
+                self.track(o.object)
+                    .observe(o.ts_us, ev, false, Source::Record, dirs);
                 continue;
             }
+            let Some(est) = &est else {
+                continue;
+            };
             let (x, y) = self.local(o.lat, o.lon);
-            let l = self.lateral(&est, x, y);
-            let k = self.sticky(o.object, o.ts_us, l, &est.centres, est.width_m);
+            let l = self.lateral(est, x, y);
+            let near = nearest(&est.centres, l);
+            let ev = Evidence {
+                lane: self.lane_syms[near],
+                idx: near as u32,
+                off: l - est.centres[near],
+                lane_index: f64::NAN,
+            };
+            let t = self.track(o.object);
+            t.observe(o.ts_us, ev, false, Source::Estimate(est), dirs);
+            let k = (t.settled.idx as usize).min(est.centres.len() - 1);
             if o.lateral_offset_m.is_nan() {
                 o.lateral_offset_m = l - est.centres[k];
             }
-            if o.lane.is_none() {
-                o.lane = self.lane_syms[k];
+            o.lane = self.lane_syms[k];
+        }
+    }
+
+    fn enrich_on_site(&mut self, o: &mut Obj, site: &Site, syms: &Interner, dirs: (Sym, Sym)) {
+        if !o.lane.is_none() {
+            let idx = site.lane_index(syms.name(o.lane));
+            if o.lateral_offset_m.is_nan() {
+                if let Some(i) = idx {
+                    o.lateral_offset_m = site.offset_from(i, o.lat, o.lon).unwrap_or(f64::NAN);
+                }
             }
+            let ev = Evidence {
+                lane: o.lane,
+                idx: idx.map_or(NO_LANE, |i| i as u32),
+                off: o.lateral_offset_m,
+                lane_index: o.lane_index,
+            };
+            self.track(o.object)
+                .observe(o.ts_us, ev, false, Source::Record, dirs);
+            return;
         }
-    }
-
-    fn sticky_site(&mut self, o: &Obj, site: &Site) -> Option<(usize, f64)> {
-        let (near, off) = site.nearest_lane(o.lat, o.lon)?;
-        let idx = o.object.0 as usize;
-        if self.home.len() <= idx {
-            self.home.resize(idx + 1, Home::default());
+        let Some((near, off)) = site.nearest_lane(o.lat, o.lon) else {
+            return;
+        };
+        let ev = Evidence {
+            lane: self.site_syms[near],
+            idx: near as u32,
+            off,
+            lane_index: f64::NAN,
+        };
+        let (lat, lon, ts) = (o.lat, o.lon, o.ts_us);
+        let t = self.track(o.object);
+        // The settled lane has ended (or the object left its extent): move on at once.
+        let force = t.fresh(ts)
+            && t.settled.idx != NO_LANE
+            && site
+                .place_on(t.settled.idx as usize, lat, lon)
+                .is_none_or(|p| p.past_end_m > END_MARGIN_M);
+        if !force && t.fresh(ts) && ev.lane != t.settled.lane {
+            // Off the settled lane's centre line by more than half a width: the offset the
+            // change is judged by is the one from the settled lane.
+            t.last.off = site
+                .offset_from(t.settled.idx as usize, lat, lon)
+                .unwrap_or(f64::NAN);
         }
-        let inside = off.abs() <= 0.25 * site.lanes[near].width_m;
-        let lane = self.home[idx].update(o.ts_us, near, inside, site.lanes.len());
-        Some((lane, off))
-    }
-
-    fn sticky(&mut self, obj: Sym, ts: i64, l: f64, centres: &[f64], width: f64) -> usize {
-        let near = nearest(centres, l);
-        let idx = obj.0 as usize;
-        if self.home.len() <= idx {
-            self.home.resize(idx + 1, Home::default());
-        }
-        let inside = (centres[near] - l).abs() <= 0.25 * width;
-        self.home[idx].update(ts, near, inside, centres.len())
+        t.observe(ts, ev, force, Source::Site(site), dirs);
+        let k = t.settled.idx as usize;
+        o.lane = self.site_syms.get(k).copied().unwrap_or(ev.lane);
+        o.lateral_offset_m = if k == near {
+            off
+        } else {
+            site.offset_from(k, lat, lon).unwrap_or(off)
+        };
     }
 
     /// Forgets the lane memory of an object whose id was released.
     pub fn forget(&mut self, obj: Sym) {
-        if let Some(h) = self.home.get_mut(obj.0 as usize) {
-            *h = Home::default();
+        if let Some(t) = self.tracks.get_mut(obj.0 as usize) {
+            *t = Track::default();
         }
     }
 
     /// Approximate heap bytes of the per-object lane memory and the pending samples.
     pub fn heap_bytes(&self) -> usize {
-        self.home.capacity() * std::mem::size_of::<Home>()
+        self.tracks.capacity() * std::mem::size_of::<Track>()
             + self.samples.capacity() * std::mem::size_of::<(f64, f64, f64)>()
     }
 
@@ -341,37 +558,77 @@ fn nearest(centres: &[f64], l: f64) -> usize {
 mod tests {
     use super::*;
 
+    fn ev(lane: u32, off: f64, idx: f64) -> Evidence {
+        Evidence {
+            lane: Sym(lane),
+            idx: NO_LANE,
+            off,
+            lane_index: idx,
+        }
+    }
+
+    const DIRS: (Sym, Sym) = (Sym(100), Sym(101));
+
+    /// Feeds (time in ms, lane, offset, lane_index) and returns the changes confirmed.
+    fn changes(obs: &[(i64, u32, f64, f64)]) -> Vec<LaneChange> {
+        let mut t = Track::default();
+        let mut out: Vec<LaneChange> = Vec::new();
+        for &(ms, lane, off, idx) in obs {
+            t.observe(ms * 1000, ev(lane, off, idx), false, Source::Record, DIRS);
+            if let Some(c) = t.change_at(ms * 1000) {
+                if out.last() != Some(&c) {
+                    out.push(c);
+                }
+            }
+        }
+        out
+    }
+
     #[test]
-    fn the_lane_switches_after_the_object_has_settled_in_the_new_one() {
-        let mut h = Home::default();
-        // Lane 0 from the start; at 1 s the object comes within a quarter width of lane 1.
-        assert_eq!(h.update(0, 0, true, 3), 0);
-        assert_eq!(
-            h.update(500_000, 1, false, 3),
-            0,
-            "nearer lane 1, not inside it"
-        );
-        assert_eq!(
-            h.update(1_000_000, 1, true, 3),
-            0,
-            "inside lane 1: the dwell starts"
-        );
-        assert_eq!(h.update(1_900_000, 1, true, 3), 0);
-        // Nearer lane 0 again: the dwell restarts (at the next position inside lane 1).
-        assert_eq!(h.update(1_950_000, 0, false, 3), 0);
-        assert_eq!(h.update(2_000_000, 1, false, 3), 0, "outside: no dwell yet");
-        assert_eq!(h.update(2_100_000, 1, true, 3), 0, "the dwell starts again");
-        // Scattered out of the quarter width but still nearest lane 1: the dwell goes on.
-        assert_eq!(h.update(2_600_000, 1, false, 3), 0);
-        assert_eq!(h.update(3_000_000, 1, true, 3), 0);
-        assert_eq!(
-            h.update(3_100_000, 1, false, 3),
-            1,
-            "1 s after entering lane 1"
-        );
-        assert_eq!(h.update(3_200_000, 1, true, 3), 1);
-        // Unseen for 5 s: the nearest lane at once.
-        assert_eq!(h.update(8_200_000, 2, false, 3), 2);
+    fn a_flickering_upstream_assignment_is_one_lane_change() {
+        // Lane 1 to lane 2, moving right: the offset from the current lane grows to about
+        // +1.5 m, the assignment switches and the offset jumps to about -1.5 m; noise makes
+        // the assignment flicker for 300 ms.
+        let mut obs = Vec::new();
+        for k in 0..30 {
+            obs.push((k * 100, 1, 0.05 * k as f64, 1.0));
+        }
+        obs.extend([
+            (3000, 2, -1.6, 2.0),
+            (3100, 1, 1.55, 1.0),
+            (3200, 2, -1.5, 2.0),
+            (3300, 1, 1.7, 1.0),
+        ]);
+        for k in 0..20 {
+            obs.push((3400 + k * 100, 2, -1.4 + 0.05 * k as f64, 2.0));
+        }
+        let c = changes(&obs);
+        assert_eq!(c.len(), 1, "{c:?}");
+        assert_eq!((c[0].from, c[0].to, c[0].direction), (Sym(1), Sym(2), DIRS.1));
+        assert_eq!(c[0].crossed_us, 3_000_000, "the first record in lane 2");
+        assert_eq!(c[0].confirmed_us, 3_800_000);
+    }
+
+    #[test]
+    fn a_new_segment_with_a_continuous_offset_is_no_lane_change() {
+        // `e1_0` then `e2_0`: the same lane on the next edge, offset continuous, same index.
+        let mut obs: Vec<_> = (0..20).map(|k| (k * 100, 1, 0.1, 0.0)).collect();
+        obs.extend((20..40).map(|k| (k * 100, 2, 0.12, 0.0)));
+        assert!(changes(&obs).is_empty());
+        // Without offsets, a change of `lane_index` is a lateral move; lanes count from the
+        // right, so a higher index is to the left.
+        let mut obs: Vec<_> = (0..20).map(|k| (k * 100, 1, f64::NAN, 0.0)).collect();
+        obs.extend((20..40).map(|k| (k * 100, 2, f64::NAN, 1.0)));
+        let c = changes(&obs);
+        assert_eq!(c.len(), 1);
+        assert_eq!(c[0].direction, DIRS.0);
+    }
+
+    #[test]
+    fn an_object_unseen_for_long_starts_afresh() {
+        let mut obs: Vec<_> = (0..10).map(|k| (k * 100, 1, 0.0, 1.0)).collect();
+        obs.extend((0..10).map(|k| (7000 + k * 100, 2, 0.0, 2.0)));
+        assert!(changes(&obs).is_empty());
     }
 
     #[test]

@@ -202,6 +202,12 @@ pub enum Str {
     Ctx(CtxStr),
     /// `lane_of(o)`.
     LaneOf(Slot),
+    /// `lane_from(o)`: the lane of the lane change being reported.
+    LaneFrom(Slot),
+    /// `lane_to(o)`.
+    LaneTo(Slot),
+    /// `lane_change_direction(o)`: `left` or `right`.
+    LaneDirection(Slot),
 }
 
 /// A condition.
@@ -290,6 +296,8 @@ pub enum Cond {
     Inside(Slot, Option<usize>),
     /// `same_lane(a, b)`.
     SameLane(Slot, Slot),
+    /// `lane_change(o)`: the object changed lanes less than the hold time ago.
+    LaneChange(Slot),
     /// `ahead_of(a, b)`.
     AheadOf(Slot, Slot),
 }

@@ -1,8 +1,15 @@
 //! Site geometry: lanes (GeoJSON `LineString`s with a `width_m` property, drawn in the
-//! direction of travel) and zones (`Polygon`s) in WGS84, projected once into a local metric
-//! plane (equirectangular about the site's first point, fine over a few kilometres). Gives the
-//! lane and signed lateral offset (+ right of the direction of travel) of a position, and
-//! whether a position is inside a zone.
+//! direction of travel) and zones (`Polygon`s, with holes, and `MultiPolygon`s) in WGS84,
+//! projected once into a local metric plane (equirectangular about the site's first point,
+//! fine over a few kilometres). Gives the lane and signed lateral offset (+ right of the
+//! direction of travel) of a position, and whether a position is inside a zone.
+//!
+//! Lane topology: a road is drawn as lane segments joined end to end (`up_0` → `neck_0` →
+//! `down_0`). A lane's successors are named by its `next` property (an id or a list of ids),
+//! else found by geometry: a lane whose first point lies within [`JOIN_M`] of this lane's last
+//! point. A position is *on* a lane only between the lane's ends (with [`END_MARGIN_M`] of
+//! slack), so an object never keeps a segment that has ended; moving from a segment to its
+//! successor is a continuation, never a lane change.
 
 use std::path::Path;
 
@@ -37,15 +44,24 @@ pub struct Lane {
     pub width_m: f64,
     /// Centre line in local metres.
     pub line: Vec<(f64, f64)>,
+    /// Indexes of the lanes that continue this one (its successors).
+    pub next: Vec<usize>,
 }
+
+/// Two lane ends closer than this (metres) join: the second lane continues the first.
+pub const JOIN_M: f64 = 0.5;
+
+/// Slack (metres) past a lane's first and last point within which a position still counts as
+/// on the lane (positions scatter, and joined segments must overlap a little).
+pub const END_MARGIN_M: f64 = 1.0;
 
 /// One zone.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Zone {
     /// Zone name (`properties.name`, else `properties.id`).
     pub name: String,
-    /// Outer ring in local metres.
-    pub ring: Vec<(f64, f64)>,
+    /// Polygons, each an outer ring then its holes, in local metres.
+    pub polygons: Vec<Vec<Vec<(f64, f64)>>>,
 }
 
 /// Lanes and zones of one site.
@@ -57,6 +73,15 @@ pub struct Site {
     pub zones: Vec<Zone>,
     origin: (f64, f64),
     m_per_deg_lon: f64,
+}
+
+/// A lane as read, before projection and topology.
+struct RawLane {
+    feature: usize,
+    id: String,
+    width_m: f64,
+    pts: Vec<(f64, f64)>,
+    next: Option<Vec<String>>,
 }
 
 const M_PER_DEG_LAT: f64 = 6_371_000.0 * std::f64::consts::PI / 180.0;
@@ -90,7 +115,7 @@ impl Site {
         };
         let mut site = Site::default();
         let mut first: Option<(f64, f64)> = None;
-        let mut raw_lanes = Vec::new();
+        let mut raw_lanes: Vec<RawLane> = Vec::new();
         let mut raw_zones = Vec::new();
         for (i, f) in feats.iter().enumerate() {
             let geom = f
@@ -151,31 +176,86 @@ impl Site {
                             }
                         },
                     };
-                    first.get_or_insert(pts[0]);
-                    raw_lanes.push((id, width, pts));
-                }
-                "Polygon" => {
-                    let ring = coords
-                        .get(0)
-                        .ok_or_else(|| bad(i, "a polygon needs a ring".into()))?;
-                    let pts = points(ring)?;
-                    if pts.len() < 3 {
-                        return Err(bad(i, "a zone needs at least three points".into()));
+                    let next = match prop("next") {
+                        None | Some(serde_json::Value::Null) => None,
+                        Some(serde_json::Value::String(n)) => Some(vec![n.clone()]),
+                        Some(serde_json::Value::Array(v)) => {
+                            let mut names = Vec::new();
+                            for n in v {
+                                match n.as_str() {
+                                    Some(n) => names.push(n.to_string()),
+                                    None => {
+                                        return Err(bad(
+                                            i,
+                                            format!("lane `{id}`: `next` holds {n}, expected lane ids"),
+                                        ))
+                                    }
+                                }
+                            }
+                            Some(names)
+                        }
+                        Some(other) => {
+                            return Err(bad(
+                                i,
+                                format!("lane `{id}`: `next` is {other}, expected a lane id or a list of them"),
+                            ))
+                        }
+                    };
+                    if raw_lanes.iter().any(|l: &RawLane| l.id == id) {
+                        return Err(bad(i, format!("lane id `{id}` is used by two lanes")));
                     }
+                    first.get_or_insert(pts[0]);
+                    raw_lanes.push(RawLane {
+                        feature: i,
+                        id,
+                        width_m: width,
+                        pts,
+                        next,
+                    });
+                }
+                "Polygon" | "MultiPolygon" => {
                     let name = prop("name")
                         .or_else(|| prop("id"))
                         .and_then(|x| x.as_str())
                         .ok_or_else(|| bad(i, "a zone needs `properties.name`".into()))?
                         .to_string();
-                    first.get_or_insert(pts[0]);
-                    raw_zones.push((name, pts));
+                    let polys: Vec<&serde_json::Value> = if kind == "Polygon" {
+                        vec![coords]
+                    } else {
+                        coords
+                            .as_array()
+                            .ok_or_else(|| bad(i, "coordinates must be a list".into()))?
+                            .iter()
+                            .collect()
+                    };
+                    let mut rings_of = Vec::new();
+                    for poly in polys {
+                        let rings = poly
+                            .as_array()
+                            .filter(|r| !r.is_empty())
+                            .ok_or_else(|| bad(i, "a polygon needs a ring".into()))?;
+                        let mut out = Vec::new();
+                        for ring in rings {
+                            let pts = points(ring)?;
+                            if pts.len() < 3 {
+                                return Err(bad(i, "a zone ring needs at least three points".into()));
+                            }
+                            first.get_or_insert(pts[0]);
+                            out.push(pts);
+                        }
+                        rings_of.push(out);
+                    }
+                    if rings_of.is_empty() {
+                        return Err(bad(i, "a zone needs at least one polygon".into()));
+                    }
+                    raw_zones.push((name, rings_of));
                 }
                 "Point" | "MultiPoint" => {}
                 other => {
                     return Err(bad(
                         i,
                         format!(
-                        "geometry `{other}` is neither a lane (LineString) nor a zone (Polygon)"
+                        "geometry `{other}` is neither a lane (LineString) nor a zone (Polygon, MultiPolygon)"
                     ),
                     ))
                 }
@@ -184,19 +264,74 @@ impl Site {
         let origin = first.unwrap_or((0.0, 0.0));
         site.origin = origin;
         site.m_per_deg_lon = M_PER_DEG_LAT * origin.1.to_radians().cos();
-        for (id, width_m, pts) in raw_lanes {
-            let line = pts
+        for l in &raw_lanes {
+            let line: Vec<(f64, f64)> = l
+                .pts
                 .iter()
                 .map(|&(lon, lat)| site.project(lat, lon))
                 .collect();
-            site.lanes.push(Lane { id, width_m, line });
+            let length: f64 = line
+                .windows(2)
+                .map(|w| ((w[1].0 - w[0].0).powi(2) + (w[1].1 - w[0].1).powi(2)).sqrt())
+                .sum();
+            if length < 0.01 {
+                return Err(bad(
+                    l.feature,
+                    format!("lane `{}` has no length (its points coincide)", l.id),
+                ));
+            }
+            site.lanes.push(Lane {
+                id: l.id.clone(),
+                width_m: l.width_m,
+                line,
+                next: Vec::new(),
+            });
         }
-        for (name, pts) in raw_zones {
-            let ring = pts
+        for (k, l) in raw_lanes.iter().enumerate() {
+            let next = match &l.next {
+                Some(names) => {
+                    let mut next = Vec::new();
+                    for n in names {
+                        let j = site.lane_index(n).ok_or_else(|| {
+                            bad(
+                                l.feature,
+                                format!("lane `{}`: `next` names `{n}`, which is no lane of the site", l.id),
+                            )
+                        })?;
+                        if j == k {
+                            return Err(bad(
+                                l.feature,
+                                format!("lane `{}`: `next` names the lane itself", l.id),
+                            ));
+                        }
+                        next.push(j);
+                    }
+                    next
+                }
+                None => {
+                    let end = site.lanes[k].line[site.lanes[k].line.len() - 1];
+                    (0..site.lanes.len())
+                        .filter(|&j| j != k)
+                        .filter(|&j| {
+                            let s = site.lanes[j].line[0];
+                            ((s.0 - end.0).powi(2) + (s.1 - end.1).powi(2)).sqrt() <= JOIN_M
+                        })
+                        .collect()
+                }
+            };
+            site.lanes[k].next = next;
+        }
+        for (name, polys) in raw_zones {
+            let polygons = polys
                 .iter()
-                .map(|&(lon, lat)| site.project(lat, lon))
+                .map(|rings| {
+                    rings
+                        .iter()
+                        .map(|pts| pts.iter().map(|&(lon, lat)| site.project(lat, lon)).collect())
+                        .collect()
+                })
                 .collect();
-            site.zones.push(Zone { name, ring });
+            site.zones.push(Zone { name, polygons });
         }
         Ok(site)
     }
@@ -222,61 +357,158 @@ impl Site {
     /// Signed lateral offset (m, + right of travel) of a position from lane `lane`'s centre line.
     pub fn offset_from(&self, lane: usize, lat: f64, lon: f64) -> Option<f64> {
         let l = self.lanes.get(lane)?;
-        Some(polyline_offset(&l.line, self.project(lat, lon)))
+        Some(project_on(&l.line, self.project(lat, lon)).offset_m)
     }
 
-    /// The lane whose centre line is nearest, with the signed offset from it.
+    /// Where a position lies against lane `lane`: offset, distance along, and how far past an
+    /// end of the lane.
+    pub fn place_on(&self, lane: usize, lat: f64, lon: f64) -> Option<Placement> {
+        let l = self.lanes.get(lane)?;
+        Some(project_on(&l.line, self.project(lat, lon)))
+    }
+
+    /// Whether a position lies on lane `lane`: between its ends (with [`END_MARGIN_M`]) and
+    /// within its width.
+    pub fn on_lane(&self, lane: usize, lat: f64, lon: f64) -> bool {
+        self.place_on(lane, lat, lon).is_some_and(|p| {
+            p.past_end_m <= END_MARGIN_M && p.offset_m.abs() <= self.lanes[lane].width_m
+        })
+    }
+
+    /// The lane whose centre line is nearest among the lanes whose extent covers the position
+    /// (between the lane's ends, with [`END_MARGIN_M`]); when none covers it, the nearest of
+    /// all. With the signed offset from it.
     pub fn nearest_lane(&self, lat: f64, lon: f64) -> Option<(usize, f64)> {
         let p = self.project(lat, lon);
-        self.lanes
-            .iter()
-            .enumerate()
-            .map(|(i, l)| (i, polyline_offset(&l.line, p)))
-            .min_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+        let mut best: Option<(usize, Placement)> = None;
+        for (i, l) in self.lanes.iter().enumerate() {
+            let q = project_on(&l.line, p);
+            let better = match &best {
+                None => true,
+                Some((_, b)) => {
+                    let (qin, bin) = (q.past_end_m <= END_MARGIN_M, b.past_end_m <= END_MARGIN_M);
+                    if qin != bin {
+                        qin
+                    } else if qin {
+                        q.offset_m.abs() < b.offset_m.abs()
+                    } else {
+                        q.distance_m() < b.distance_m()
+                    }
+                }
+            };
+            if better {
+                best = Some((i, q));
+            }
+        }
+        best.map(|(i, q)| (i, q.offset_m))
     }
 
-    /// Whether a position is inside zone `zone` (even-odd rule).
+    /// Whether lane `b` continues lane `a` or the reverse (successors by `next` or by geometry).
+    pub fn continues(&self, a: usize, b: usize) -> bool {
+        let has = |x: usize, y: usize| self.lanes.get(x).is_some_and(|l| l.next.contains(&y));
+        has(a, b) || has(b, a)
+    }
+
+    /// Whether a position is inside zone `zone`: inside one of its polygons' outer ring and in
+    /// none of that polygon's holes (even-odd rule per ring).
     pub fn inside(&self, zone: usize, lat: f64, lon: f64) -> bool {
         let Some(z) = self.zones.get(zone) else {
             return false;
         };
-        let (x, y) = self.project(lat, lon);
-        let mut inside = false;
-        let n = z.ring.len();
-        let mut j = n - 1;
-        for i in 0..n {
-            let (xi, yi) = z.ring[i];
-            let (xj, yj) = z.ring[j];
-            if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
-                inside = !inside;
-            }
-            j = i;
-        }
-        inside
+        let p = self.project(lat, lon);
+        z.polygons.iter().any(|rings| {
+            rings.first().is_some_and(|outer| in_ring(outer, p))
+                && !rings.iter().skip(1).any(|hole| in_ring(hole, p))
+        })
     }
 }
 
-/// Signed distance from `p` to the nearest segment of `line` (+ right of the line's direction).
-pub fn polyline_offset(line: &[(f64, f64)], p: (f64, f64)) -> f64 {
+fn in_ring(ring: &[(f64, f64)], (x, y): (f64, f64)) -> bool {
+    let mut inside = false;
+    let n = ring.len();
+    if n == 0 {
+        return false;
+    }
+    let mut j = n - 1;
+    for i in 0..n {
+        let (xi, yi) = ring[i];
+        let (xj, yj) = ring[j];
+        if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
+            inside = !inside;
+        }
+        j = i;
+    }
+    inside
+}
+
+/// Where a position lies against a lane's centre line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    /// Signed distance from the nearest point of the line (+ right of the line's direction).
+    pub offset_m: f64,
+    /// Distance along the line from its first point to the nearest point, metres.
+    pub along_m: f64,
+    /// How far the position lies beyond the line's first or last point, measured along the
+    /// end segment's direction (0 when its foot falls on the line).
+    pub past_end_m: f64,
+}
+
+impl Placement {
+    fn distance_m(&self) -> f64 {
+        self.offset_m.hypot(self.past_end_m)
+    }
+}
+
+/// Projects `p` on `line`: the nearest segment point, the signed offset from it, the distance
+/// along the line, and how far past the line's ends the position lies.
+pub fn project_on(line: &[(f64, f64)], p: (f64, f64)) -> Placement {
     let mut best = f64::INFINITY;
-    let mut signed = f64::NAN;
-    for w in line.windows(2) {
+    let mut out = Placement {
+        offset_m: f64::NAN,
+        along_m: f64::NAN,
+        past_end_m: f64::INFINITY,
+    };
+    let mut walked = 0.0;
+    let last = line.len().saturating_sub(2);
+    for (k, w) in line.windows(2).enumerate() {
         let (a, b) = (w[0], w[1]);
         let (dx, dy) = (b.0 - a.0, b.1 - a.1);
         let len2 = dx * dx + dy * dy;
         if len2 == 0.0 {
             continue;
         }
-        let t = (((p.0 - a.0) * dx + (p.1 - a.1) * dy) / len2).clamp(0.0, 1.0);
+        let len = len2.sqrt();
+        let t_raw = ((p.0 - a.0) * dx + (p.1 - a.1) * dy) / len2;
+        let t = t_raw.clamp(0.0, 1.0);
         let (cx, cy) = (a.0 + t * dx, a.1 + t * dy);
         let d = ((p.0 - cx).powi(2) + (p.1 - cy).powi(2)).sqrt();
         if d < best {
             best = d;
             let cross = dx * (p.1 - a.1) - dy * (p.0 - a.0);
-            signed = if cross > 0.0 { -d } else { d };
+            // The lateral part of the distance, signed, whether or not the foot is clamped.
+            let lateral = cross.abs() / len;
+            let past = if k == 0 && t_raw < 0.0 {
+                -t_raw * len
+            } else if k == last && t_raw > 1.0 {
+                (t_raw - 1.0) * len
+            } else {
+                0.0
+            };
+            let off = if past > 0.0 { lateral } else { d };
+            out = Placement {
+                offset_m: if cross > 0.0 { -off } else { off },
+                along_m: walked + t * len,
+                past_end_m: past,
+            };
         }
+        walked += len;
     }
-    signed
+    out
+}
+
+/// Signed distance from `p` to the nearest segment of `line` (+ right of the line's direction).
+pub fn polyline_offset(line: &[(f64, f64)], p: (f64, f64)) -> f64 {
+    project_on(line, p).offset_m
 }
 
 #[cfg(test)]

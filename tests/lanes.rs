@@ -1,0 +1,317 @@
+//! Lane changes against site files from the outside (`roadctx replay --site`): a road drawn
+//! in segments end to end finds the one lane change and nothing at the segment joints, a lane
+//! that ends hands its objects on to the lane that continues it, and site files with a broken
+//! topology are refused naming the feature and the lane.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn tmp(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("roadctx-lanes-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn replay(dir: &Path, site: &Path, records: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["replay", "--rules"])
+        .arg(format!("{ROOT}/rules/lane_crossing.rules"))
+        .arg("--site")
+        .arg(site)
+        .arg("--db")
+        .arg(dir.join("db"))
+        .arg("--events")
+        .arg(dir.join("events.jsonl"))
+        .arg(records)
+        .output()
+        .unwrap()
+}
+
+/// The starts of `lane_crossing` events.
+fn starts(dir: &Path) -> Vec<Value> {
+    std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|e| e["rule"] == "lane_crossing" && e["status"] == "start")
+        .collect()
+}
+
+#[test]
+fn a_segmented_road_gives_the_one_lane_change_and_none_at_the_joints() {
+    let site = PathBuf::from(format!("{ROOT}/rules/sites/segmented_road.geojson"));
+    let dir = tmp("segments");
+    let out = replay(
+        &dir,
+        &site,
+        Path::new(&format!("{ROOT}/rules/fixtures/lane_change.jsonl")),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = starts(&dir);
+    assert_eq!(s.len(), 1, "{s:?}");
+    let f = &s[0]["fields"];
+    assert_eq!(s[0]["objects"][0], "lc-1");
+    assert_eq!(
+        (&f["from_lane"], &f["to_lane"], &f["direction"]),
+        (&Value::from("up_1"), &Value::from("up_0"), &Value::from("right")),
+        "{f}"
+    );
+    // The change confirmed 0.4 s after the crossing (about 22.0 s into the fixture).
+    let t = s[0]["ts_us"].as_i64().unwrap();
+    let t0 = 1_768_464_000_000_000i64; // 2026-01-15T08:00:00Z
+    assert!((22_000_000..23_000_000).contains(&(t - t0)), "{t}");
+
+    let dir = tmp("segments-free");
+    let out = replay(
+        &dir,
+        &site,
+        Path::new(&format!("{ROOT}/rules/fixtures/free_flow.jsonl")),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(starts(&dir), Vec::<Value>::new());
+}
+
+const M_PER_DEG: f64 = 6_371_000.0 * std::f64::consts::PI / 180.0;
+const LAT0: f64 = 48.1;
+const LON0: f64 = 11.5;
+
+/// WGS84 of a point `x` m east, `y` m north of the origin.
+fn wgs(x: f64, y: f64) -> (f64, f64) {
+    (
+        LAT0 + y / M_PER_DEG,
+        LON0 + x / (M_PER_DEG * LAT0.to_radians().cos()),
+    )
+}
+
+fn lane(id: &str, y: f64, x0: f64, x1: f64, next: Option<&str>) -> Value {
+    let (a, b) = (wgs(x0, y), wgs(x1, y));
+    let mut props = serde_json::json!({ "id": id, "width_m": 3.5 });
+    if let Some(n) = next {
+        props["next"] = Value::from(n);
+    }
+    serde_json::json!({
+        "type": "Feature",
+        "properties": props,
+        "geometry": { "type": "LineString", "coordinates": [[a.1, a.0], [b.1, b.0]] }
+    })
+}
+
+#[test]
+fn a_lane_that_ends_hands_its_objects_on_and_a_merge_is_one_change() {
+    // Eastbound: three lanes `up_0..2` for 200 m (up_0 rightmost, y = -3.5), two lanes
+    // `neck_0..1` for 200 m (the leftmost lane drops), three again after. The ends of the
+    // lanes that go on touch; `up_2` ends.
+    let feats = vec![
+        lane("up_0", -3.5, 0.0, 200.0, None),
+        lane("up_1", 0.0, 0.0, 200.0, None),
+        lane("up_2", 3.5, 0.0, 200.0, None),
+        lane("neck_0", -3.5, 200.0, 400.0, None),
+        lane("neck_1", 0.0, 200.0, 400.0, Some("down_1")),
+        lane("down_0", -3.5, 400.0, 600.0, None),
+        lane("down_1", 0.0, 400.0, 600.0, None),
+        lane("down_2", 3.5, 400.0, 600.0, None),
+    ];
+    let dir = tmp("drop");
+    let site = dir.join("site.geojson");
+    std::fs::write(
+        &site,
+        serde_json::json!({ "type": "FeatureCollection", "features": feats }).to_string(),
+    )
+    .unwrap();
+    // Three cars at 15 m/s, 10 Hz, 40 s: `a` in lane 0 all along, `b` in lane 1 all along,
+    // `c` in lane 2 merging into lane 1 between 150 m and 180 m (before its lane ends).
+    let mut text = String::new();
+    for k in 0..400 {
+        let t = k as f64 / 10.0;
+        for (name, y0, start) in [("a", -3.5, 0.0), ("b", 0.0, 40.0), ("c", 3.5, 0.0)] {
+            let x = start + 15.0 * t;
+            if x > 590.0 {
+                continue;
+            }
+            let y = if name == "c" {
+                let u = ((x - 150.0) / 30.0).clamp(0.0, 1.0);
+                y0 - 3.5 * (1.0 - (std::f64::consts::PI * u).cos()) / 2.0
+            } else {
+                y0
+            };
+            let (lat, lon) = wgs(x, y);
+            let (s, ms) = (k / 10, (k % 10) * 100);
+            text.push_str(&format!(
+                "{{\"ts\":\"2026-01-15T08:00:{:02}.{:03}Z\",\"object\":\"{name}\",\"class\":\"car\",\"lat\":{lat:.8},\"lon\":{lon:.8},\"speed_mps\":15.0,\"heading_deg\":90.0}}\n",
+                s, ms
+            ));
+        }
+    }
+    let records = dir.join("records.jsonl");
+    std::fs::write(&records, text).unwrap();
+    let out = replay(&dir, &site, &records);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = starts(&dir);
+    assert_eq!(s.len(), 1, "only `c` changes lanes: {s:?}");
+    assert_eq!(s[0]["objects"][0], "c");
+    let f = &s[0]["fields"];
+    assert_eq!(f["from_lane"], "up_2", "{f}");
+    assert_eq!(f["to_lane"], "up_1", "{f}");
+    assert_eq!(f["direction"], "right", "{f}");
+    // The offset stays that of a lane the object is on, never of a lane that has ended.
+    let off = f["offset"].as_f64().unwrap();
+    assert!(off.abs() < 2.0, "{f}");
+}
+
+#[test]
+fn a_site_with_a_broken_topology_is_refused_naming_feature_and_lane() {
+    let dir = tmp("bad");
+    let records = dir.join("r.jsonl");
+    std::fs::write(
+        &records,
+        "{\"ts\":\"2026-01-15T08:00:00Z\",\"object\":\"a\",\"class\":\"car\",\"lat\":48.1,\"lon\":11.5}\n",
+    )
+    .unwrap();
+    let cases: Vec<(&str, Vec<Value>, &str)> = vec![
+        (
+            "unknown-next",
+            vec![
+                lane("up_0", 0.0, 0.0, 100.0, None),
+                lane("up_1", 3.5, 0.0, 100.0, Some("nowhere")),
+            ],
+            "feature 1: lane `up_1`: `next` names `nowhere`, which is no lane of the site",
+        ),
+        (
+            "self-loop",
+            vec![lane("up_0", 0.0, 0.0, 100.0, Some("up_0"))],
+            "feature 0: lane `up_0`: `next` names the lane itself",
+        ),
+        (
+            "one-point",
+            vec![serde_json::json!({
+                "type": "Feature", "properties": { "id": "p" },
+                "geometry": { "type": "LineString", "coordinates": [[11.5, 48.1]] }
+            })],
+            "feature 0: a lane needs at least two points",
+        ),
+        (
+            "no-length",
+            vec![serde_json::json!({
+                "type": "Feature", "properties": { "id": "z" },
+                "geometry": { "type": "LineString", "coordinates": [[11.5, 48.1], [11.5, 48.1]] }
+            })],
+            "feature 0: lane `z` has no length",
+        ),
+        (
+            "duplicate",
+            vec![
+                lane("up_0", 0.0, 0.0, 100.0, None),
+                lane("up_0", 3.5, 0.0, 100.0, None),
+            ],
+            "feature 1: lane id `up_0` is used by two lanes",
+        ),
+    ];
+    for (tag, feats, want) in cases {
+        let site = dir.join(format!("{tag}.geojson"));
+        std::fs::write(
+            &site,
+            serde_json::json!({ "type": "FeatureCollection", "features": feats }).to_string(),
+        )
+        .unwrap();
+        let out = replay(&dir.join(tag), &site, &records);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{tag}: accepted");
+        assert!(err.contains(want), "{tag}: {err}");
+        assert!(!err.contains("panicked"), "{tag}: {err}");
+    }
+}
+
+#[test]
+fn zones_with_holes_and_multipolygons_contain_what_they_should() {
+    // A square zone 0..100 m with a hole 40..60 m, and a two-square MultiPolygon; a rule
+    // fires for objects inside each.
+    let sq = |x0: f64, y0: f64, x1: f64, y1: f64| -> Value {
+        let pts = [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)];
+        Value::from(
+            pts.iter()
+                .map(|&(x, y)| {
+                    let (lat, lon) = wgs(x, y);
+                    serde_json::json!([lon, lat])
+                })
+                .collect::<Vec<_>>(),
+        )
+    };
+    let feats = vec![
+        serde_json::json!({ "type": "Feature", "properties": { "name": "ring" },
+            "geometry": { "type": "Polygon",
+                "coordinates": [sq(0.0, 0.0, 100.0, 100.0), sq(40.0, 40.0, 60.0, 60.0)] } }),
+        serde_json::json!({ "type": "Feature", "properties": { "name": "pair" },
+            "geometry": { "type": "MultiPolygon",
+                "coordinates": [[sq(200.0, 0.0, 210.0, 10.0)], [sq(300.0, 0.0, 310.0, 10.0)]] } }),
+    ];
+    let dir = tmp("zones");
+    let site = dir.join("site.geojson");
+    std::fs::write(
+        &site,
+        serde_json::json!({ "type": "FeatureCollection", "features": feats }).to_string(),
+    )
+    .unwrap();
+    let rules = dir.join("zones.rules");
+    std::fs::write(
+        &rules,
+        "rule in_ring {\n  match o: object(vehicle)\n  when inside(o, \"ring\")\n  emit in_ring { object: o.object }\n}\n\
+         rule in_pair {\n  match o: object(vehicle)\n  when inside(o, \"pair\")\n  emit in_pair { object: o.object }\n}\n",
+    )
+    .unwrap();
+    let mut text = String::new();
+    for (name, x, y) in [
+        ("in-ring", 20.0, 20.0),
+        ("in-hole", 50.0, 50.0),
+        ("in-first", 205.0, 5.0),
+        ("in-second", 305.0, 5.0),
+        ("between", 250.0, 5.0),
+    ] {
+        let (lat, lon) = wgs(x, y);
+        text.push_str(&format!(
+            "{{\"ts\":\"2026-01-15T08:00:00Z\",\"object\":\"{name}\",\"class\":\"car\",\"lat\":{lat:.9},\"lon\":{lon:.9}}}\n"
+        ));
+    }
+    let records = dir.join("r.jsonl");
+    std::fs::write(&records, text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["replay", "--rules"])
+        .arg(&rules)
+        .arg("--site")
+        .arg(&site)
+        .arg("--db")
+        .arg(dir.join("db"))
+        .arg("--events")
+        .arg(dir.join("events.jsonl"))
+        .arg(&records)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mut got: Vec<(String, String)> = std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|e| e["status"] == "start")
+        .map(|e| {
+            (
+                e["rule"].as_str().unwrap().to_string(),
+                e["objects"][0].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    got.sort();
+    assert_eq!(
+        got,
+        vec![
+            ("in_pair".to_string(), "in-first".to_string()),
+            ("in_pair".to_string(), "in-second".to_string()),
+            ("in_ring".to_string(), "in-ring".to_string()),
+        ]
+    );
+}
