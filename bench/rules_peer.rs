@@ -1,5 +1,5 @@
 //! `roadctx-bench-rules`: the roadctx peer of the rule-engine benchmark kit
-//! (`shared/bench/peers/README.md`). Loads the contract rules (`rules/bench/contract.rules`
+//! (`shared/bench/peers/README.md`). Loads the contract rules (`bench/contract.rules`
 //! by default) through the real checker and compiler, streams the workload one frame at a
 //! time through the engine, and prints the kit's JSON line:
 //! `{"peer","version","records","frames","r1","r2","r3","engine_s","total_s","engine_rps","e2e_rps"}`.
@@ -19,10 +19,7 @@ fn main() -> ExitCode {
     let t0 = Instant::now();
     let mut args = std::env::args().skip(1);
     let mut workload = None;
-    let mut rules = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/rules/bench/contract.rules"
-    ));
+    let mut rules = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/bench/contract.rules"));
     let mut events = false;
     while let Some(a) = args.next() {
         match a.as_str() {

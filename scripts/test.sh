@@ -32,6 +32,7 @@ cargo test --workspace --locked
 # The rule files' own unit tests (test blocks), through the CLI a rule author uses.
 cargo run --quiet --locked --bin roadctx -- check rules/
 cargo run --quiet --locked --bin roadctx -- test rules/
+cargo run --quiet --locked --bin roadctx -- test bench/contract.rules
 
 # MQTT over TLS (feature `tls`, off by default: rustls with the ring provider) against a real
 # mosquitto with certificates made at test time (last: the feature rebuilds the crate).

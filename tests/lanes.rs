@@ -53,14 +53,22 @@ fn a_segmented_road_gives_the_one_lane_change_and_none_at_the_joints() {
         &site,
         Path::new(&format!("{ROOT}/rules/fixtures/lane_change.jsonl")),
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let s = starts(&dir);
     assert_eq!(s.len(), 1, "{s:?}");
     let f = &s[0]["fields"];
     assert_eq!(s[0]["objects"][0], "lc-1");
     assert_eq!(
         (&f["from_lane"], &f["to_lane"], &f["direction"]),
-        (&Value::from("up_1"), &Value::from("up_0"), &Value::from("right")),
+        (
+            &Value::from("up_1"),
+            &Value::from("up_0"),
+            &Value::from("right")
+        ),
         "{f}"
     );
     // The change confirmed 0.4 s after the crossing (about 22.0 s into the fixture).
@@ -74,7 +82,11 @@ fn a_segmented_road_gives_the_one_lane_change_and_none_at_the_joints() {
         &site,
         Path::new(&format!("{ROOT}/rules/fixtures/free_flow.jsonl")),
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_eq!(starts(&dir), Vec::<Value>::new());
 }
 
@@ -152,7 +164,11 @@ fn a_lane_that_ends_hands_its_objects_on_and_a_merge_is_one_change() {
     let records = dir.join("records.jsonl");
     std::fs::write(&records, text).unwrap();
     let out = replay(&dir, &site, &records);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let s = starts(&dir);
     assert_eq!(s.len(), 1, "only `c` changes lanes: {s:?}");
     assert_eq!(s[0]["objects"][0], "c");
@@ -292,7 +308,11 @@ fn zones_with_holes_and_multipolygons_contain_what_they_should() {
         .arg(&records)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let mut got: Vec<(String, String)> = std::fs::read_to_string(dir.join("events.jsonl"))
         .unwrap()
         .lines()

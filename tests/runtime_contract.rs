@@ -1,4 +1,4 @@
-//! The contract rules R1–R3 (`rules/bench/contract.rules`) give exactly the counts of the peer
+//! The contract rules R1–R3 (`bench/contract.rules`) give exactly the counts of the peer
 //! kit's independent reference checker (`reference.py`) on a fixed workload, and every
 //! frame's R2 count equals an all-pairs count done here without the engine's pruned join.
 
@@ -30,7 +30,7 @@ fn contract_counts_equal_the_reference_checker() {
     )
     .unwrap();
     let loaded = load_rules(
-        Path::new(&format!("{ROOT}/rules/bench/contract.rules")),
+        Path::new(&format!("{ROOT}/bench/contract.rules")),
         None,
         &BTreeMap::new(),
     )
@@ -78,7 +78,7 @@ fn contract_counts_equal_the_reference_checker() {
 
     fn loaded_engine(events: bool) -> roadctx::runtime::Engine {
         let l = load_rules(
-            Path::new(&format!("{ROOT}/rules/bench/contract.rules")),
+            Path::new(&format!("{ROOT}/bench/contract.rules")),
             None,
             &BTreeMap::new(),
         )
@@ -102,7 +102,7 @@ fn full_workloads_match_the_published_reference_counts() {
         ("w600x200.jsonl", [3737, 22353, 46176]),
     ] {
         let l = load_rules(
-            Path::new(&format!("{ROOT}/rules/bench/contract.rules")),
+            Path::new(&format!("{ROOT}/bench/contract.rules")),
             None,
             &BTreeMap::new(),
         )

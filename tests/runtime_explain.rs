@@ -1,5 +1,6 @@
 //! `roadctx explain`: an event's conditions and records, and `--why-not` with the first
-//! failing condition and its margin.
+//! failing condition and its margin, on a lane-crossing rule written by its offset (the
+//! distance past the lane boundary, held for a debounce).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -27,7 +28,19 @@ fn explain_an_event_and_why_not() {
     std::fs::create_dir_all(&dir).unwrap();
     let db = dir.join("db");
     let ev = dir.join("ev.jsonl");
-    let rules = format!("{ROOT}/rules/lane_crossing.rules");
+    let rules = dir.join("offset.rules");
+    std::fs::write(
+        &rules,
+        "param hysteresis: length = 0 m in [0 m, 1 m]\n\
+         param debounce: duration = 100 ms in [100 ms, 5 s]\n\n\
+         rule lane_crossing {\n  \
+           match o: object(vehicle)\n  \
+           when for debounce { abs(lateral_offset(o)) > lane_half_width(o) + hysteresis }\n  \
+           emit lane_crossing { object: o.object, lane: lane_of(o), offset: lateral_offset(o) }\n  \
+           until abs(lateral_offset(o)) < lane_half_width(o)\n}\n",
+    )
+    .unwrap();
+    let rules = rules.to_str().unwrap().to_string();
     let (code, text) = run(&[
         "replay",
         "--rules",
@@ -52,7 +65,7 @@ fn explain_an_event_and_why_not() {
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("key [lc-1]: holds"), "{text}");
     assert!(
-        text.contains("\nfields: lane: \"est-1\", object: \"lc-1\", offset: "),
+        text.contains("\nfields: lane: \"est-") && text.contains("\", object: \"lc-1\", offset: "),
         "{text}"
     );
     assert!(text.contains("1. true"), "{text}");

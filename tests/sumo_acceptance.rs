@@ -1,12 +1,15 @@
-//! Issue 4's acceptance on traffic from a real traffic simulator: SUMO runs four
-//! geo-referenced scenarios (lane changes in moderate traffic, a vehicle stopped in its lane
-//! with traffic held up behind it on two lanes, free flow, the same stop on one lane where a
-//! standing queue builds), `scripts/sumo_scenarios/make_traces.sh` turns the
-//! floating-car data into records without `lane` or `lateral_offset_m` (the rules find both
-//! from lat/lon against the site lanes made from the SUMO network), replays the standard
-//! rules and scores the events against SUMO's lane-change and stop outputs (`score.py`).
-//! This test asserts on that score, on exact positions and with 0.3 m of position noise.
-//! Without `sumo` on PATH it says so loudly and passes.
+//! Acceptance on traffic from a real traffic simulator: SUMO runs six geo-referenced
+//! scenarios (lane changes in moderate traffic, a vehicle stopped in its lane with traffic
+//! held up behind it on two lanes, free flow, the same stop on one lane where a standing queue
+//! builds, a lane drop over three edges, lane changes on a curved avenue),
+//! `scripts/sumo_scenarios/make_traces.sh` turns the floating-car data into records, replays
+//! the standard rules and scores the events against SUMO's lane-change and stop outputs
+//! (`score.py`). Two input modes: lat/lon only against the site lanes made from the SUMO
+//! network (`MODE=site`), and records carrying SUMO's own lane fields (`MODE=lanes`: `lane`,
+//! `lane_index`, and the offset from the lane assigned now, which jumps at a change); exact,
+//! and with 0.3 m of position noise and 5 % of the records dropped. The third mode (lat/lon
+//! only, lanes learned from the trajectories) is measured by the script, not asserted here
+//! (BENCHMARKS.md). Fails when `sumo` is missing: `scripts/test.sh` installs it.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -74,13 +77,27 @@ fn check(v: &Value, min_pr: f64) {
         "free flow is not free"
     );
 
-    for s in ["a_lane_changes", "b_stop"] {
+    check_lane_changes(v, min_pr);
+    check_congestion(v);
+}
+
+/// Lane changes found in every scenario that has them, nothing on free flow or on the one
+/// lane of (d).
+fn check_lane_changes(v: &Value, min_pr: f64) {
+    assert!(num(v, &["e_lane_drop", "sumo_lane_changes"]) >= 15.0);
+    assert!(num(v, &["f_curve", "sumo_lane_changes"]) >= 20.0);
+    for s in ["a_lane_changes", "b_stop", "e_lane_drop", "f_curve"] {
         let p = num(v, &[s, "lane_crossing", "precision"]);
         let r = num(v, &[s, "lane_crossing", "recall"]);
         assert!(p >= min_pr, "{s}: lane_crossing precision {p} < {min_pr}");
         assert!(r >= min_pr, "{s}: lane_crossing recall {r} < {min_pr}");
     }
+    assert_eq!(rule_events(v, "c_free_flow", "lane_crossing"), 0.0);
+    assert_eq!(rule_events(v, "d_stop_one_lane", "lane_crossing"), 0.0);
+}
 
+/// The stops and queues of (b) and (d), and nothing congesting elsewhere.
+fn check_congestion(v: &Value) {
     // The blocking stop: found, naming the stopped vehicle and its lane, while it stood.
     let c = &v["b_stop"]["congestion"];
     assert_eq!(
@@ -167,20 +184,41 @@ fn check(v: &Value, min_pr: f64) {
 
 #[test]
 fn standard_rules_on_sumo_traces() {
-    if !sumo_available() {
-        eprintln!(
-            "*** skipped: sumo not installed (apt-get install sumo sumo-tools) ***\n\
-             *** tests/sumo_acceptance.rs checked nothing ***"
-        );
-        return;
-    }
-    // SUMO's positions are exact: precision and recall of the lane changes measure 1.0.
+    assert!(
+        sumo_available(),
+        "sumo, netconvert and libsumo are needed (apt-get install sumo sumo-tools; scripts/test.sh installs them)"
+    );
+    // SUMO's positions are exact: precision and recall of the lane changes measure 1.0
+    // (0.96 recall on the lane drop, whose one miss is a change SUMO logs inside the taper).
     let (out, v) = score("clean", &[]);
     check(&v, 0.95);
     let _ = std::fs::remove_dir_all(Path::new(&out));
-    // With 0.3 m of Gaussian position noise (a tracker's scatter) they still measure 1.0;
-    // before the lane switch waited for the object to settle, recall here was 0.66.
+    // With 0.3 m of Gaussian position noise (a tracker's scatter) they measure the same.
     let (out, v) = score("noisy", &[("NOISE_M", "0.3")]);
-    check(&v, 0.9);
+    check(&v, 0.95);
     let _ = std::fs::remove_dir_all(Path::new(&out));
+}
+
+#[test]
+fn lane_changes_hold_with_noise_and_dropped_records_in_both_lane_modes() {
+    assert!(
+        sumo_available(),
+        "sumo is needed (apt-get install sumo sumo-tools)"
+    );
+    for mode in ["site", "lanes"] {
+        let (out, v) = score(
+            &format!("{mode}-drop"),
+            &[
+                ("MODE", mode),
+                ("NOISE_M", "0.3"),
+                ("DROP", "0.05"),
+                (
+                    "SCENARIOS",
+                    "a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve",
+                ),
+            ],
+        );
+        check_lane_changes(&v, 0.95);
+        let _ = std::fs::remove_dir_all(Path::new(&out));
+    }
 }

@@ -39,18 +39,26 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let files = collect_rule_files(&paths)?;
     let (mut errors, mut warnings) = (0, 0);
     let mut all = Diagnostics::new();
+    let mut ok = Vec::new();
     for (file, root) in &files {
         let opts = CheckOptions {
             rules_root: Some(root.clone()),
         };
         let d = match check_file_with(file, &opts) {
-            Ok(c) => c.warnings,
+            Ok(mut c) => {
+                let w = std::mem::take(&mut c.warnings);
+                ok.push(c);
+                w
+            }
             Err(d) => d,
         };
         errors += d.error_count();
         warnings += d.warning_count();
         all.extend(d);
     }
+    let d = roadctx_grammar::check::check_unique(&ok);
+    errors += d.error_count();
+    all.extend(d);
     match a.error_format {
         ErrorFormat::Human => {
             eprint!("{}", all.render_human(std::io::stderr().is_terminal()));

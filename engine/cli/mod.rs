@@ -30,6 +30,7 @@ pub mod retain;
 pub mod run;
 #[cfg(feature = "serve")]
 pub mod serve;
+pub mod site;
 pub mod synth;
 pub mod test;
 
@@ -84,6 +85,8 @@ enum Command {
     /// The roadside-unit daemon: live feeds, rules, events over MQTT, HTTP metrics.
     #[cfg(feature = "serve")]
     Serve(serve::Args),
+    /// Site files: `learn` the lane map from stored history or records.
+    Site(site::Args),
     /// Export records as Parquet partitioned by day and unit (DuckDB, Spark, DataFusion).
     #[cfg(feature = "parquet")]
     Export(export::Args),
@@ -114,6 +117,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Command::Fmt(a) => fmt::run(a),
         #[cfg(feature = "serve")]
         Command::Serve(a) => serve::run(a),
+        Command::Site(a) => site::run(a),
         #[cfg(feature = "parquet")]
         Command::Export(a) => export::run(a),
     }

@@ -22,7 +22,7 @@ use roadctx_fusion::track::{
 pub struct Args {
     /// Scene folder (made by `roadctx synth` or laid out the same way).
     pub scene: PathBuf,
-    /// Rules folder (every `*.rules` file in it, except `bench/`).
+    /// Rules folder (every `*.rules` file in it).
     #[arg(long, default_value = "rules")]
     pub rules: PathBuf,
     /// Store directory (created if missing).
@@ -54,11 +54,9 @@ pub struct RunSummary {
     pub mot: Option<MotReport>,
 }
 
-/// Loads the rules folder, leaving out `bench/` (the peer-benchmark contract rules).
+/// Loads the rules folder.
 pub fn load_rules(dir: &Path) -> anyhow::Result<CheckedSet> {
-    let mut set = check_dir(dir).with_context(|| format!("rules in `{}`", dir.display()))?;
-    set.files
-        .retain(|(p, _)| !p.strip_prefix(dir).is_ok_and(|r| r.starts_with("bench")));
+    let set = check_dir(dir).with_context(|| format!("rules in `{}`", dir.display()))?;
     if !set.warnings.trim().is_empty() {
         eprintln!("{}", set.warnings.trim_end());
     }

@@ -824,8 +824,13 @@ impl Cx<'_> {
                     _ => C::B(Cond::AheadOf(a, b)),
                 }
             }
-            "lateral_offset" | "lane_half_width" | "lane_of" | "lane_change" | "lane_from"
-            | "lane_to" | "lane_change_direction" => {
+            "lateral_offset"
+            | "lane_half_width"
+            | "lane_of"
+            | "lane_change"
+            | "lane_from"
+            | "lane_to"
+            | "lane_change_direction" => {
                 arity(1).map_err(|e| self.err(span, e.message))?;
                 self.needs_lanes = true;
                 for f in [

@@ -1179,8 +1179,8 @@ mod tests {
             }
         }
         for (rules, events) in [
-            ("rules/bench/contract.rules", false),
-            ("rules/bench/contract.rules", true),
+            ("bench/contract.rules", false),
+            ("bench/contract.rules", true),
             ("rules/hypothesis.rules", true),
             ("rules/hypothesis.rules", false),
         ] {

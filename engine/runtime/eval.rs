@@ -430,9 +430,7 @@ impl Ctx<'_> {
             Str::LaneOf(slot) => self.o(env, *slot).lane,
             Str::LaneFrom(slot) => self.change(env, *slot).map_or(Sym::NONE, |c| c.from),
             Str::LaneTo(slot) => self.change(env, *slot).map_or(Sym::NONE, |c| c.to),
-            Str::LaneDirection(slot) => self
-                .change(env, *slot)
-                .map_or(Sym::NONE, |c| c.direction),
+            Str::LaneDirection(slot) => self.change(env, *slot).map_or(Sym::NONE, |c| c.direction),
         }
     }
 

@@ -17,20 +17,28 @@
 //! boundary) or `lane_index` changed; for the site's lanes, the new lane does not continue
 //! the old one (`next` or geometry); estimated lanes are always side by side. A lane change is
 //! reported from its confirmation for [`CHANGE_HOLD_US`], with the lane it left, the lane it
-//! entered and its direction. An object unseen for [`HOME_MEMORY_US`] starts afresh.
+//! entered and its direction. An object unseen for [`HOME_MEMORY_US`] starts afresh. Only
+//! positions on a lane (between its ends, within its width) move an object's lane.
 //!
-//! The estimate: the road axis is the circular mean heading of moving objects (speed above
-//! 1 m/s); each position is projected on the axis' right normal; a histogram of these lateral
-//! coordinates (0.25 m bins, smoothed over 1 m) has one peak per lane; the lane width is the
-//! median gap between neighbouring peaks (3.5 m with a single peak) and the boundaries lie
-//! half a width either side of each centre. It is computed once [`WARMUP`] moving
-//! observations have been seen and refreshed every [`WARMUP`] more.
+//! The estimate is a lane map learned from the positions of moving objects (speed above
+//! 1 m/s, records without a lane of their own; [`super::lane_learn`]): local, so it follows
+//! curves and serves several roads. It is learned once [`WARMUP`] moving observations have
+//! been seen and again each time their number doubles (every [`RELEARN_MAX`] at most, from
+//! the latest [`MAX_SAMPLES`]); it is then used exactly as a site file's lanes are. At each
+//! new map every object keeps the lane of the new map nearest its last position.
 
+use super::lane_learn;
 use super::obj::{Interner, Obj, Sym};
 use super::site::{Site, END_MARGIN_M};
 
 /// Moving observations collected before lanes are estimated.
 pub const WARMUP: usize = 600;
+
+/// The most moving observations between two lane maps.
+pub const RELEARN_MAX: usize = 100_000;
+
+/// The most moving observations kept for learning (the oldest half goes when full).
+pub const MAX_SAMPLES: usize = 200_000;
 
 /// How long an object must be seen in another lane, without a record back in its settled
 /// lane, before that lane becomes its settled lane. Four to five records at 10 Hz: with
@@ -86,7 +94,6 @@ struct Evidence {
 enum Source<'a> {
     Record,
     Site(&'a Site),
-    Estimate(&'a Estimate),
 }
 
 /// One object's lane over time.
@@ -104,6 +111,8 @@ pub struct Track {
     run_since_us: i64,
     cand_last_us: i64,
     change: Option<LaneChange>,
+    /// The latest position (lat, lon) observed in the settled lane.
+    pos: (f64, f64),
 }
 
 impl Default for Track {
@@ -123,6 +132,7 @@ impl Default for Track {
             run_since_us: i64::MIN,
             cand_last_us: i64::MIN,
             change: None,
+            pos: (f64::NAN, f64::NAN),
         }
     }
 }
@@ -134,7 +144,18 @@ impl Track {
 
     /// Takes one observation. `force` switches at once (the settled lane no longer covers
     /// the position).
-    fn observe(&mut self, ts: i64, ev: Evidence, force: bool, src: Source, dirs: (Sym, Sym)) {
+    ///
+    /// `old_off` is the position's offset from the settled lane's centre line (extended past
+    /// its ends), for site lanes; `NaN` otherwise.
+    fn observe(
+        &mut self,
+        ts: i64,
+        ev: Evidence,
+        force: bool,
+        old_off: f64,
+        src: Source,
+        dirs: (Sym, Sym),
+    ) {
         if !self.fresh(ts) {
             *self = Track {
                 settled: ev,
@@ -170,7 +191,7 @@ impl Track {
             return;
         }
         let (before, first) = self.cand.unwrap_or((self.last, ev));
-        if let Some(right) = judge(src, self.settled, before, first, ev) {
+        if let Some(right) = judge(src, self.settled, before, first, ev, old_off) {
             self.change = Some(LaneChange {
                 from: self.settled.lane,
                 to: ev.lane,
@@ -205,6 +226,7 @@ fn judge(
     before: Evidence,
     first: Evidence,
     now: Evidence,
+    old_off: f64,
 ) -> Option<Option<bool>> {
     match src {
         Source::Record => {
@@ -225,87 +247,66 @@ fn judge(
             if settled.idx == NO_LANE || now.idx == NO_LANE || site.continues(from, to) {
                 return None;
             }
-            // The old lane's offset of the latest position (the object now lies in the new
-            // lane, about a width from the old centre); the last one in the old lane when
-            // the old lane no longer covers it.
-            let side = if before.off.is_finite() && before.off != 0.0 {
+            // A lateral move is to a lane whose centre line lies about a lane width from the old
+            // one's (extended past its end) where the object is; nearer, the new lane overlaps
+            // the old one or continues it (a taper where a road gains or loses a lane shifts
+            // the lanes by half a width), and the object has not moved across.
+            let width = site.lanes.get(from).map_or(3.5, |l| l.width_m);
+            if old_off.is_finite() && (old_off - now.off).abs() < 0.75 * width {
+                return None;
+            }
+            let side = if old_off.is_finite() {
+                old_off
+            } else if before.off.is_finite() && before.off != 0.0 {
                 before.off
             } else {
                 -now.off
             };
             Some(side.is_finite().then_some(side > 0.0))
         }
-        Source::Estimate(est) => {
-            let (from, to) = (settled.idx as usize, now.idx as usize);
-            match (est.centres.get(from), est.centres.get(to)) {
-                (Some(f), Some(t)) => Some(Some(t > f)),
-                _ => Some(None),
-            }
-        }
     }
 }
 
-/// Lane state: the site's lanes, or the estimate, and each object's [`Track`].
+/// Lane state: the site's lanes, or the learned lane map, and each object's [`Track`].
 #[derive(Debug, Clone, Default)]
 pub struct LaneModel {
     site: bool,
+    /// The local plane's origin (lat, lon): the first moving position seen.
     origin: Option<(f64, f64)>,
     samples: Vec<(f64, f64, f64)>,
-    heading_sum: (f64, f64),
-    /// Estimated road axis heading (degrees) and lane centres (m, lateral coordinate).
-    estimate: Option<Estimate>,
+    /// The lane map learned from the samples, used as a site.
+    learned: Option<Site>,
+    next_learn: usize,
     tracks: Vec<Track>,
     lane_syms: Vec<Sym>,
-    site_syms: Vec<Sym>,
     /// `left` and `right`, interned at the first frame.
     dirs: Option<(Sym, Sym)>,
     seen_moving: usize,
 }
-
-/// Lanes estimated from trajectories.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Estimate {
-    /// Road axis, degrees clockwise from north.
-    pub heading_deg: f64,
-    /// Lane centres on the right normal of the axis, metres, ascending.
-    pub centres: Vec<f64>,
-    /// Lane width, metres.
-    pub width_m: f64,
-}
-
-const M_PER_DEG: f64 = 6_371_000.0 * std::f64::consts::PI / 180.0;
 
 impl LaneModel {
     /// A model; `site` says whether a site file gives the lanes.
     pub fn new(site: bool) -> LaneModel {
         LaneModel {
             site,
+            next_learn: WARMUP,
             ..LaneModel::default()
         }
     }
 
-    /// Whether half widths are available (a site, or an estimate so far).
+    /// Whether half widths are available (a site, or a learned map so far).
     pub fn active(&self) -> bool {
-        self.site || self.estimate.is_some() || self.seen_moving > 0
+        self.site || self.learned.is_some() || self.seen_moving > 0
     }
 
-    /// The current estimate, if any.
-    pub fn estimate(&self) -> Option<&Estimate> {
-        self.estimate.as_ref()
+    /// The lane map learned so far (without a site file), if any.
+    pub fn learned(&self) -> Option<&Site> {
+        self.learned.as_ref()
     }
 
     fn local(&mut self, lat: f64, lon: f64) -> (f64, f64) {
         let o = *self.origin.get_or_insert((lat, lon));
-        (
-            (lon - o.1) * M_PER_DEG * o.0.to_radians().cos(),
-            (lat - o.0) * M_PER_DEG,
-        )
-    }
-
-    fn lateral(&self, est: &Estimate, x: f64, y: f64) -> f64 {
-        let h = est.heading_deg.to_radians();
-        // Right normal of the direction (sin h, cos h) in (east, north).
-        x * h.cos() - y * h.sin()
+        lane_learn::to_local(o, lat, lon)
     }
 
     fn track(&mut self, obj: Sym) -> &mut Track {
@@ -329,8 +330,8 @@ impl LaneModel {
             .dirs
             .get_or_insert_with(|| (syms.intern("left"), syms.intern("right")));
         if let Some(site) = site {
-            if self.site_syms.len() != site.lanes.len() {
-                self.site_syms = site.lanes.iter().map(|l| syms.intern(&l.id)).collect();
+            if self.lane_syms.len() != site.lanes.len() {
+                self.lane_syms = site.lanes.iter().map(|l| syms.intern(&l.id)).collect();
             }
             for o in objs.iter_mut() {
                 self.enrich_on_site(o, site, syms, dirs);
@@ -340,58 +341,74 @@ impl LaneModel {
         for o in objs.iter() {
             if o.speed_mps > 1.0 && o.heading_deg.is_finite() && o.lane.is_none() {
                 let (x, y) = self.local(o.lat, o.lon);
-                let h = o.heading_deg.to_radians();
-                self.heading_sum.0 += h.sin();
-                self.heading_sum.1 += h.cos();
+                if self.samples.len() >= MAX_SAMPLES {
+                    self.samples.drain(..MAX_SAMPLES / 2);
+                }
                 self.samples.push((x, y, o.heading_deg));
                 self.seen_moving += 1;
             }
         }
-        if self.samples.len() >= WARMUP {
-            self.estimate = estimate(&self.samples, self.heading_sum).or(self.estimate.take());
-            self.samples.clear();
-            self.heading_sum = (0.0, 0.0);
+        if self.seen_moving >= self.next_learn {
+            self.relearn(syms);
         }
-        let est = self.estimate.clone();
-        if let Some(est) = &est {
-            if self.lane_syms.len() != est.centres.len() {
-                self.lane_syms = (0..est.centres.len())
-                    .map(|k| syms.intern(&format!("est-{k}")))
-                    .collect();
-            }
-        }
+        let learned = self.learned.take();
         for o in objs.iter_mut() {
-            if !o.lane.is_none() {
-                let ev = Evidence {
-                    lane: o.lane,
-                    idx: NO_LANE,
-                    off: o.lateral_offset_m,
-                    lane_index: o.lane_index,
-                };
-                self.track(o.object)
-                    .observe(o.ts_us, ev, false, Source::Record, dirs);
-                continue;
+            match &learned {
+                Some(l) if o.lane.is_none() => self.enrich_on_site(o, l, syms, dirs),
+                _ if !o.lane.is_none() => {
+                    let ev = Evidence {
+                        lane: o.lane,
+                        idx: NO_LANE,
+                        off: o.lateral_offset_m,
+                        lane_index: o.lane_index,
+                    };
+                    self.track(o.object).observe(
+                        o.ts_us,
+                        ev,
+                        false,
+                        f64::NAN,
+                        Source::Record,
+                        dirs,
+                    );
+                }
+                _ => {}
             }
-            let Some(est) = &est else {
-                continue;
-            };
-            let (x, y) = self.local(o.lat, o.lon);
-            let l = self.lateral(est, x, y);
-            let near = nearest(&est.centres, l);
-            let ev = Evidence {
-                lane: self.lane_syms[near],
-                idx: near as u32,
-                off: l - est.centres[near],
-                lane_index: f64::NAN,
-            };
-            let t = self.track(o.object);
-            t.observe(o.ts_us, ev, false, Source::Estimate(est), dirs);
-            let k = (t.settled.idx as usize).min(est.centres.len() - 1);
-            if o.lateral_offset_m.is_nan() {
-                o.lateral_offset_m = l - est.centres[k];
-            }
-            o.lane = self.lane_syms[k];
         }
+        self.learned = learned;
+    }
+
+    /// Learns the lane map again from the samples; every object keeps the new lane nearest
+    /// its last position.
+    fn relearn(&mut self, syms: &mut Interner) {
+        self.next_learn = self
+            .seen_moving
+            .saturating_add(self.seen_moving.clamp(WARMUP, RELEARN_MAX));
+        let (Some(origin), Some(map)) = (self.origin, lane_learn::learn(&self.samples)) else {
+            return;
+        };
+        let site = lane_learn::to_site(origin, map);
+        self.lane_syms = site.lanes.iter().map(|l| syms.intern(&l.id)).collect();
+        for t in self.tracks.iter_mut() {
+            if t.settled.lane.is_none() || t.settled.idx == NO_LANE {
+                continue;
+            }
+            let (lat, lon) = t.pos;
+            match site.nearest_lane(lat, lon) {
+                Some((k, off)) if site.on_lane(k, lat, lon) => {
+                    t.settled = Evidence {
+                        lane: self.lane_syms[k],
+                        idx: k as u32,
+                        off,
+                        lane_index: f64::NAN,
+                    };
+                    t.last = t.settled;
+                    t.cand = None;
+                    t.run_since_us = i64::MIN;
+                }
+                _ => *t = Track::default(),
+            }
+        }
+        self.learned = Some(site);
     }
 
     fn enrich_on_site(&mut self, o: &mut Obj, site: &Site, syms: &Interner, dirs: (Sym, Sym)) {
@@ -409,36 +426,49 @@ impl LaneModel {
                 lane_index: o.lane_index,
             };
             self.track(o.object)
-                .observe(o.ts_us, ev, false, Source::Record, dirs);
+                .observe(o.ts_us, ev, false, f64::NAN, Source::Record, dirs);
             return;
         }
         let Some((near, off)) = site.nearest_lane(o.lat, o.lon) else {
             return;
         };
+        let (lat, lon, ts) = (o.lat, o.lon, o.ts_us);
+        let sym = self.lane_syms.get(near).copied().unwrap_or(Sym::NONE);
+        let t = self.track(o.object);
+        if !site.on_lane(near, lat, lon) {
+            // Off every lane (past their ends, or wider than a lane from them): the object
+            // keeps the lane it was in, with the offset from that lane's centre line extended
+            // past its end; an object without one is in no lane.
+            if t.fresh(ts) && t.settled.idx != NO_LANE {
+                let k = t.settled.idx as usize;
+                o.lane = self.lane_syms.get(k).copied().unwrap_or(Sym::NONE);
+                o.lateral_offset_m = site.place_on(k, lat, lon).map_or(f64::NAN, |p| p.offset_m);
+            }
+            return;
+        }
         let ev = Evidence {
-            lane: self.site_syms[near],
+            lane: sym,
             idx: near as u32,
             off,
             lane_index: f64::NAN,
         };
-        let (lat, lon, ts) = (o.lat, o.lon, o.ts_us);
-        let t = self.track(o.object);
+        let old = (t.fresh(ts) && t.settled.idx != NO_LANE)
+            .then(|| site.place_on(t.settled.idx as usize, lat, lon))
+            .flatten();
         // The settled lane has ended (or the object left its extent): move on at once.
-        let force = t.fresh(ts)
-            && t.settled.idx != NO_LANE
-            && site
-                .place_on(t.settled.idx as usize, lat, lon)
-                .is_none_or(|p| p.past_end_m > END_MARGIN_M);
+        let force = old.is_some_and(|p| p.past_end_m > END_MARGIN_M);
+        let old_off = old.map_or(f64::NAN, |p| p.offset_m);
         if !force && t.fresh(ts) && ev.lane != t.settled.lane {
-            // Off the settled lane's centre line by more than half a width: the offset the
-            // change is judged by is the one from the settled lane.
-            t.last.off = site
-                .offset_from(t.settled.idx as usize, lat, lon)
-                .unwrap_or(f64::NAN);
+            // Nearer another lane: the offset the change is judged by is the one from the
+            // settled lane.
+            t.last.off = old_off;
         }
-        t.observe(ts, ev, force, Source::Site(site), dirs);
+        t.observe(ts, ev, force, old_off, Source::Site(site), dirs);
+        if t.settled.lane == ev.lane {
+            t.pos = (lat, lon);
+        }
         let k = t.settled.idx as usize;
-        o.lane = self.site_syms.get(k).copied().unwrap_or(ev.lane);
+        o.lane = self.lane_syms.get(k).copied().unwrap_or(ev.lane);
         o.lateral_offset_m = if k == near {
             off
         } else {
@@ -457,101 +487,23 @@ impl LaneModel {
     pub fn heap_bytes(&self) -> usize {
         self.tracks.capacity() * std::mem::size_of::<Track>()
             + self.samples.capacity() * std::mem::size_of::<(f64, f64, f64)>()
+            + self.learned.as_ref().map_or(0, |s| {
+                s.lanes
+                    .iter()
+                    .map(|l| l.line.capacity() * 16 + l.id.capacity() + 64)
+                    .sum()
+            })
     }
 
-    /// Half the width of the object's lane: the site's, else the estimate's, else `NaN`.
+    /// Half the width of the object's lane: the site's or the learned map's, else `NaN`.
     pub fn half_width(&self, o: &Obj, site: Option<&Site>, syms: &Interner) -> f64 {
-        if let Some(site) = site {
-            return site
-                .lane_index(syms.name(o.lane))
-                .map(|i| site.lanes[i].width_m / 2.0)
-                .unwrap_or(f64::NAN);
-        }
-        self.estimate.as_ref().map_or(f64::NAN, |e| e.width_m / 2.0)
+        let Some(site) = site.or(self.learned.as_ref()) else {
+            return f64::NAN;
+        };
+        site.lane_index(syms.name(o.lane))
+            .map(|i| site.lanes[i].width_m / 2.0)
+            .unwrap_or(f64::NAN)
     }
-}
-
-/// Estimates lanes from positions `(x, y, heading)` of moving objects.
-pub fn estimate(samples: &[(f64, f64, f64)], heading_sum: (f64, f64)) -> Option<Estimate> {
-    if samples.len() < 20 {
-        return None;
-    }
-    let heading = heading_sum.0.atan2(heading_sum.1);
-    let (c, s) = (heading.cos(), heading.sin());
-    let lat: Vec<f64> = samples.iter().map(|&(x, y, _)| x * c - y * s).collect();
-    let lo = lat.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = lat.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let bin = 0.25;
-    let n = (((hi - lo) / bin).ceil() as usize + 1).min(4000);
-    let mut hist = vec![0f64; n];
-    for &l in &lat {
-        let i = (((l - lo) / bin) as usize).min(n - 1);
-        hist[i] += 1.0;
-    }
-    // Smooth over +-2 bins (1 m in all).
-    let sm: Vec<f64> = (0..n)
-        .map(|i| {
-            let a = i.saturating_sub(2);
-            let b = (i + 2).min(n - 1);
-            hist[a..=b].iter().sum::<f64>() / (b - a + 1) as f64
-        })
-        .collect();
-    let max = sm.iter().copied().fold(0.0, f64::max);
-    let mut peaks: Vec<(f64, f64)> = Vec::new();
-    for i in 0..n {
-        let left = if i == 0 { -1.0 } else { sm[i - 1] };
-        let right = if i + 1 == n { -1.0 } else { sm[i + 1] };
-        if sm[i] >= 0.1 * max && sm[i] > left && sm[i] >= right {
-            let pos = lo + (i as f64 + 0.5) * bin;
-            match peaks.last_mut() {
-                Some(p) if pos - p.0 < 2.0 => {
-                    if sm[i] > p.1 {
-                        *p = (pos, sm[i]);
-                    }
-                }
-                _ => peaks.push((pos, sm[i])),
-            }
-        }
-    }
-    let mut centres: Vec<f64> = peaks.iter().map(|p| p.0).collect();
-    if centres.is_empty() {
-        return None;
-    }
-    // Refine the histogram peaks with a few 1-D k-means steps over the samples.
-    for _ in 0..8 {
-        let mut sum = vec![(0.0f64, 0usize); centres.len()];
-        for &l in &lat {
-            let k = nearest(&centres, l);
-            sum[k].0 += l;
-            sum[k].1 += 1;
-        }
-        for (c, (s, n)) in centres.iter_mut().zip(sum) {
-            if n > 0 {
-                *c = s / n as f64;
-            }
-        }
-    }
-    let mut gaps: Vec<f64> = centres.windows(2).map(|w| w[1] - w[0]).collect();
-    gaps.sort_by(f64::total_cmp);
-    let width_m = if gaps.is_empty() {
-        3.5
-    } else {
-        gaps[gaps.len() / 2]
-    };
-    Some(Estimate {
-        heading_deg: heading.to_degrees().rem_euclid(360.0),
-        centres,
-        width_m,
-    })
-}
-
-fn nearest(centres: &[f64], l: f64) -> usize {
-    centres
-        .iter()
-        .enumerate()
-        .min_by(|a, b| (a.1 - l).abs().total_cmp(&(b.1 - l).abs()))
-        .map(|(i, _)| i)
-        .unwrap_or(0)
 }
 
 #[cfg(test)]
@@ -574,7 +526,14 @@ mod tests {
         let mut t = Track::default();
         let mut out: Vec<LaneChange> = Vec::new();
         for &(ms, lane, off, idx) in obs {
-            t.observe(ms * 1000, ev(lane, off, idx), false, Source::Record, DIRS);
+            t.observe(
+                ms * 1000,
+                ev(lane, off, idx),
+                false,
+                f64::NAN,
+                Source::Record,
+                DIRS,
+            );
             if let Some(c) = t.change_at(ms * 1000) {
                 if out.last() != Some(&c) {
                     out.push(c);
@@ -604,7 +563,10 @@ mod tests {
         }
         let c = changes(&obs);
         assert_eq!(c.len(), 1, "{c:?}");
-        assert_eq!((c[0].from, c[0].to, c[0].direction), (Sym(1), Sym(2), DIRS.1));
+        assert_eq!(
+            (c[0].from, c[0].to, c[0].direction),
+            (Sym(1), Sym(2), DIRS.1)
+        );
         assert_eq!(c[0].crossed_us, 3_000_000, "the first record in lane 2");
         assert_eq!(c[0].confirmed_us, 3_800_000);
     }
@@ -629,29 +591,5 @@ mod tests {
         let mut obs: Vec<_> = (0..10).map(|k| (k * 100, 1, 0.0, 1.0)).collect();
         obs.extend((0..10).map(|k| (7000 + k * 100, 2, 0.0, 2.0)));
         assert!(changes(&obs).is_empty());
-    }
-
-    #[test]
-    fn three_lanes_are_found_from_positions() {
-        // A road heading 29 deg; three lanes 3.5 m apart; objects spread along the road.
-        let h = 29f64.to_radians();
-        let (dx, dy) = (h.sin(), h.cos());
-        let (nx, ny) = (h.cos(), -h.sin());
-        let mut samples = Vec::new();
-        let mut hs = (0.0, 0.0);
-        for k in 0..3 {
-            for i in 0..300 {
-                let along = i as f64 * 1.3;
-                let jitter = ((i * 7919 % 13) as f64 / 13.0 - 0.5) * 0.6;
-                let lat = k as f64 * 3.5 + jitter;
-                samples.push((dx * along + nx * lat, dy * along + ny * lat, 29.0));
-                hs.0 += h.sin();
-                hs.1 += h.cos();
-            }
-        }
-        let e = estimate(&samples, hs).unwrap();
-        assert_eq!(e.centres.len(), 3, "{e:?}");
-        assert!((e.width_m - 3.5).abs() < 0.3, "{e:?}");
-        assert!((e.heading_deg - 29.0).abs() < 1e-6);
     }
 }

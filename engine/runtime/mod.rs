@@ -13,6 +13,7 @@ pub mod engine;
 pub mod eval;
 pub mod event;
 pub(crate) mod flat;
+pub mod lane_learn;
 pub mod lanes;
 pub mod obj;
 pub mod plan;
@@ -111,6 +112,14 @@ pub fn load_rules(
                 });
             }
         }
+    }
+    let d = roadctx_grammar::check::check_unique(&checked);
+    if d.error_count() > 0 {
+        let rendered = d.render_human(false);
+        return Err(LoadError::Check {
+            diagnostics: Box::new(d),
+            rendered,
+        });
     }
     compile_checked(checked, site, overrides)
 }

@@ -295,7 +295,10 @@ impl Site {
                         let j = site.lane_index(n).ok_or_else(|| {
                             bad(
                                 l.feature,
-                                format!("lane `{}`: `next` names `{n}`, which is no lane of the site", l.id),
+                                format!(
+                                    "lane `{}`: `next` names `{n}`, which is no lane of the site",
+                                    l.id
+                                ),
                             )
                         })?;
                         if j == k {
@@ -327,13 +330,71 @@ impl Site {
                 .map(|rings| {
                     rings
                         .iter()
-                        .map(|pts| pts.iter().map(|&(lon, lat)| site.project(lat, lon)).collect())
+                        .map(|pts| {
+                            pts.iter()
+                                .map(|&(lon, lat)| site.project(lat, lon))
+                                .collect()
+                        })
                         .collect()
                 })
                 .collect();
             site.zones.push(Zone { name, polygons });
         }
         Ok(site)
+    }
+
+    /// A site of the lanes `lanes` (centre lines in local metres about the WGS84 position
+    /// `origin_lat`, `origin_lon`, with ids, widths and successors), and no zones: a learned
+    /// lane map.
+    pub fn from_local(origin_lat: f64, origin_lon: f64, lanes: Vec<Lane>) -> Site {
+        Site {
+            lanes,
+            zones: Vec::new(),
+            origin: (origin_lon, origin_lat),
+            m_per_deg_lon: M_PER_DEG_LAT * origin_lat.to_radians().cos(),
+        }
+    }
+
+    /// The WGS84 position (lat, lon) of local metres (east, north).
+    pub fn unproject(&self, x: f64, y: f64) -> (f64, f64) {
+        (
+            self.origin.1 + y / M_PER_DEG_LAT,
+            self.origin.0 + x / self.m_per_deg_lon,
+        )
+    }
+
+    /// The site's lanes (with `id`, `width_m` and `next`) and zones as a GeoJSON
+    /// `FeatureCollection`, in the form [`Site::parse`] reads.
+    pub fn to_geojson(&self) -> serde_json::Value {
+        let pos = |&(x, y): &(f64, f64)| {
+            let (lat, lon) = self.unproject(x, y);
+            serde_json::json!([(lon * 1e9).round() / 1e9, (lat * 1e9).round() / 1e9])
+        };
+        let mut feats: Vec<serde_json::Value> = self
+            .lanes
+            .iter()
+            .map(|l| {
+                let next: Vec<&str> = l.next.iter().map(|&j| self.lanes[j].id.as_str()).collect();
+                serde_json::json!({
+                    "type": "Feature",
+                    "properties": { "id": l.id, "width_m": (l.width_m * 1000.0).round() / 1000.0, "next": next },
+                    "geometry": { "type": "LineString", "coordinates": l.line.iter().map(pos).collect::<Vec<_>>() },
+                })
+            })
+            .collect();
+        for z in &self.zones {
+            let polys: Vec<Vec<Vec<serde_json::Value>>> = z
+                .polygons
+                .iter()
+                .map(|rings| rings.iter().map(|r| r.iter().map(pos).collect()).collect())
+                .collect();
+            feats.push(serde_json::json!({
+                "type": "Feature",
+                "properties": { "name": z.name },
+                "geometry": { "type": "MultiPolygon", "coordinates": polys },
+            }));
+        }
+        serde_json::json!({ "type": "FeatureCollection", "features": feats })
     }
 
     /// Local metres (east, north) of a WGS84 position.
@@ -368,10 +429,11 @@ impl Site {
     }
 
     /// Whether a position lies on lane `lane`: between its ends (with [`END_MARGIN_M`]) and
-    /// within its width.
+    /// within three quarters of its width of its centre line (half a width, and room for
+    /// position noise and an object halfway across its boundary).
     pub fn on_lane(&self, lane: usize, lat: f64, lon: f64) -> bool {
         self.place_on(lane, lat, lon).is_some_and(|p| {
-            p.past_end_m <= END_MARGIN_M && p.offset_m.abs() <= self.lanes[lane].width_m
+            p.past_end_m <= END_MARGIN_M && p.offset_m.abs() <= 0.75 * self.lanes[lane].width_m
         })
     }
 

@@ -196,6 +196,8 @@ pub fn check_dir(dir: &Path) -> Result<CheckedSet, LoadError> {
             Err(d) => all_errors.extend(d),
         }
     }
+    let checked: Vec<_> = files.iter().map(|(_, c)| c.clone()).collect();
+    all_errors.extend(roadctx_grammar::check::check_unique(&checked));
     let errors = all_errors.error_count();
     if errors > 0 {
         return Err(LoadError::Check {

@@ -158,6 +158,72 @@ pub fn check_file(path: &Path) -> Result<CheckedFile, Diagnostics> {
     check_file_with(path, &CheckOptions::default())
 }
 
+/// Names that must be unique across the rule files one path loads (a folder of files, each
+/// checked on its own): two rules with one name, or two declarations of one (global)
+/// parameter, in different places. A rule or parameter that two files reach through one
+/// included file is one definition, not two. Each duplicate is an error at the second place,
+/// naming the first.
+pub fn check_unique(checked: &[CheckedFile]) -> Diagnostics {
+    let mut out = Diagnostics::new();
+    let mut rules: BTreeMap<&str, (&str, Span)> = BTreeMap::new();
+    let mut params: BTreeMap<&str, (&str, Span)> = BTreeMap::new();
+    let place = |file: &str, span: Span| -> String {
+        let src = std::fs::read_to_string(file).unwrap_or_default();
+        let (l, c) = crate::diag::line_col(&src, span.start.min(src.len()));
+        format!("{file}:{l}:{c}")
+    };
+    for c in checked {
+        for r in &c.rules {
+            let (name, span) = (r.rule.name.name.as_str(), r.rule.name.span);
+            match rules.get(name) {
+                Some(&(f, sp)) if (f, sp) != (r.file.as_str(), span) => {
+                    out.push(
+                        Diagnostic::new(
+                            Code::DuplicateRule,
+                            &r.file,
+                            span,
+                            format!("rule `{name}` is defined in two files"),
+                        )
+                        .label("second definition")
+                        .help(format!(
+                            "first defined at {}; rule names are ids and must be unique across the files one `--rules` path loads",
+                            place(f, sp)
+                        )),
+                    );
+                }
+                Some(_) => {}
+                None => {
+                    rules.insert(name, (r.file.as_str(), span));
+                }
+            }
+        }
+        for p in c.params.values() {
+            match params.get(p.name.as_str()) {
+                Some(&(f, sp)) if (f, sp) != (p.file.as_str(), p.span) => {
+                    out.push(
+                        Diagnostic::new(
+                            Code::DuplicateParam,
+                            &p.file,
+                            p.span,
+                            format!("parameter `{}` is declared in two files", p.name),
+                        )
+                        .label("second declaration")
+                        .help(format!(
+                            "first declared at {}; parameters are global to the files one `--rules` path loads: rename one, or declare it once in a file both include",
+                            place(f, sp)
+                        )),
+                    );
+                }
+                Some(_) => {}
+                None => {
+                    params.insert(p.name.as_str(), (p.file.as_str(), p.span));
+                }
+            }
+        }
+    }
+    out
+}
+
 /// Checks the rule file at `path` with `opts`.
 pub fn check_file_with(path: &Path, opts: &CheckOptions) -> Result<CheckedFile, Diagnostics> {
     let name = path.display().to_string();

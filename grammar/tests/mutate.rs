@@ -10,7 +10,7 @@ use roadctx_grammar::{check_str, format_file, parse_str};
 
 fn corpus() -> Vec<String> {
     let mut out = Vec::new();
-    for dir in ["tests/ok", "tests/err", "../rules", "../rules/bench"] {
+    for dir in ["tests/ok", "tests/err", "../rules", "../bench"] {
         let Ok(rd) = std::fs::read_dir(dir) else {
             continue;
         };

@@ -2,13 +2,22 @@
 """Converts SUMO floating-car data (written with `--fcd-output.geo`) into roadctx records.
 
 Usage: fcd2records.py FCD.xml OUT.jsonl [--start 2026-01-15T08:00:00Z] [--noise-m SIGMA]
+                      [--lanes] [--drop FRACTION]
 
 One JSON line per vehicle and time step, in the schema of engine/record.rs: `ts` (RFC 3339,
 the simulation time added to a fixed start so the output is reproducible), `frame` (the step
 number), `object` (the SUMO vehicle id), `class` (from the vehicle type's name: car, truck,
 bus, motorbike), `lat`, `lon` (WGS84 degrees), `speed_mps`, `heading_deg` (SUMO's angle,
-degrees clockwise from north). Deliberately no `lane` and no `lateral_offset_m`: the rules
-must find them from lat/lon against the site file's lanes.
+degrees clockwise from north). By default no `lane` and no `lateral_offset_m`: the rules
+must find them from lat/lon (against the site file's lanes, or estimated). With `--lanes`
+every record also carries SUMO's own lane fields, as a tracker with an HD map gives them:
+`lane` (SUMO's lane id, `e0_1`), `lane_index` (its index, 0 the rightmost) and
+`lateral_offset_m` (SUMO's `posLat` with its sign turned: roadctx counts + to the right; the
+FCD must be written with `--fcd-output.attributes ...,posLat`). The offset is measured from
+the lane the vehicle is assigned to now, so it jumps at a lane change.
+
+`--drop FRACTION` leaves out that fraction of the records at random (seeded), as a tracker
+loses detections.
 
 SUMO's positions are exact; `--noise-m SIGMA` adds independent Gaussian noise of SIGMA
 metres east and north to every position (seeded by `--seed`, so reproducible), the way a
@@ -39,6 +48,8 @@ def main():
     ap.add_argument("--start", default="2026-01-15T08:00:00Z")
     ap.add_argument("--noise-m", type=float, default=0.0)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--lanes", action="store_true")
+    ap.add_argument("--drop", type=float, default=0.0)
     a = ap.parse_args()
     rng = random.Random(a.seed)
     m_per_deg = 6_371_000.0 * math.pi / 180.0
@@ -53,6 +64,8 @@ def main():
             ts = start + timedelta(milliseconds=round(t * 1000))
             stamp = ts.strftime("%Y-%m-%dT%H:%M:%S.") + f"{ts.microsecond // 1000:03d}Z"
             for v in el.iter("vehicle"):
+                if a.drop > 0 and rng.random() < a.drop:
+                    continue
                 lat, lon = float(v.get("y")), float(v.get("x"))
                 if a.noise_m > 0:
                     lat += rng.gauss(0.0, a.noise_m) / m_per_deg
@@ -67,6 +80,11 @@ def main():
                     "speed_mps": float(v.get("speed")),
                     "heading_deg": float(v.get("angle")),
                 }
+                if a.lanes:
+                    lane = v.get("lane")
+                    rec["lane"] = lane
+                    rec["lane_index"] = int(lane.rsplit("_", 1)[1])
+                    rec["lateral_offset_m"] = round(-float(v.get("posLat", "0")), 3)
                 out.write(json.dumps(rec, separators=(",", ":")) + "\n")
                 n += 1
             step += 1

@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# Issue 4's acceptance on SUMO traffic: builds four geo-referenced SUMO scenarios, runs them,
-# turns the floating-car data into roadctx records and the network's lanes into a site file,
-# replays the standard rules over them and scores the events against SUMO's own lane-change
-# and stop outputs.
+# Acceptance on SUMO traffic: builds six geo-referenced SUMO scenarios (lane changes, a
+# stop with traffic held up on two lanes, free flow, a stop on one lane with a standing
+# queue, a lane drop over three edges, lane changes on a curved avenue), runs them, turns the
+# floating-car data into roadctx records and the network's lanes into a site file, replays
+# the standard rules over them and scores the events against SUMO's own lane-change and stop
+# outputs.
 #
 #   scripts/sumo_scenarios/make_traces.sh [OUT_DIR]
 #
@@ -13,7 +15,12 @@
 # Environment: ROADCTX (the roadctx binary; default target/debug/roadctx, built if missing),
 # HZ (frames per second, default 10), LC_DURATION (seconds a lane change takes, default 4),
 # SEED (SUMO's random seed, default 1), NOISE_M (Gaussian position noise in metres added to
-# the records, default 0: SUMO's positions are exact), PARAMS (extra `--param name=value` for replay).
+# the records, default 0: SUMO's positions are exact), DROP (fraction of records left out at
+# random, default 0), PARAMS (extra `--param name=value` for replay), MODE (what the records
+# carry and what the rules get, default `site`: `lanes` = SUMO's own lane fields in every
+# record (lane, lane_index, lateral_offset_m), no site; `site` = lat/lon only, with the site
+# file made from the network; `positions` = lat/lon only, no site: lanes estimated from the
+# trajectories), SCENARIOS (the scenario names to run, default all).
 # Needs the Debian packages `sumo` and `sumo-tools` (netconvert, sumo, and libsumo for
 # /usr/bin/python3). Nothing is fetched; the same inputs give the same traces.
 set -euo pipefail
@@ -36,7 +43,7 @@ step=$("$py" -c "print(1 / $hz)")
 # UTM zone 32 (Munich) with the network's own offset: FCD's geo output is real WGS84.
 proj="+proj=utm +zone=32 +ellps=WGS84 +datum=WGS84 +units=m +no_defs"
 
-# The standard rules only (rules/bench/ holds the contract rules R1-R3, not standard ones).
+# The standard rules.
 # OUT_DIR is emptied first, so it must be new, empty, or one this script made.
 if [ -e "$out" ] && [ -n "$(ls -A "$out" 2>/dev/null)" ] && [ ! -e "$out/.roadctx-sumo" ]; then
   echo "error: \`$out\` is not empty and was not made by make_traces.sh; give a new folder" >&2
@@ -46,26 +53,42 @@ rm -rf "$out" && mkdir -p "$out/rules" && touch "$out/.roadctx-sumo"
 for f in lane_crossing congestion hypothesis; do cp "$root/rules/$f.rules" "$out/rules/"; done
 ln -s "$root/rules/fixtures" "$out/rules/fixtures"
 
-run_scenario() {  # name edges-file routes-file end-time
-  local name=$1 edges=$2 routes=$3 end=$4 d="$out/$1"
+mode="${MODE:-site}"
+case "$mode" in
+  lanes) fcd_flags=(--lanes) ;;
+  site | positions) fcd_flags=() ;;
+  *) echo "error: MODE is \`$mode\`, expected lanes, site or positions" >&2; exit 2 ;;
+esac
+only=" ${SCENARIOS:-a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve} "
+
+run_scenario() {  # name nodes-file edges-file routes-file end-time [connections-file]
+  local name=$1 nodes=$2 edges=$3 routes=$4 end=$5 cons=${6:-} d="$out/$1"
+  case "$only" in *" $name "*) ;; *) return 0 ;; esac
   mkdir -p "$d"
-  netconvert --node-files "$here/road.nod.xml" --edge-files "$here/$edges" --proj "$proj" \
-    --output-file "$d/net.net.xml" --no-warnings >/dev/null
+  local con_flags=()
+  [ -n "$cons" ] && con_flags=(--connection-files "$here/$cons")
+  netconvert --node-files "$here/$nodes" --edge-files "$here/$edges" "${con_flags[@]}" \
+    --proj "$proj" --output-file "$d/net.net.xml" --no-warnings >/dev/null
   sumo --net-file "$d/net.net.xml" --route-files "$here/$routes" --begin 0 --end "$end" \
     --step-length "$step" --lanechange.duration "$lc_duration" --seed "$seed" \
     --fcd-output "$d/fcd.xml" --fcd-output.geo --precision.geo 8 \
+    --fcd-output.attributes x,y,angle,type,speed,pos,lane,posLat \
     --lanechange-output "$d/lanechanges.xml" --stop-output "$d/stops.xml" \
     --no-step-log --no-warnings --duration-log.disable >/dev/null
   "$py" "$here/net2site.py" "$d/net.net.xml" "$d/site.geojson"
-  "$py" "$here/fcd2records.py" "$d/fcd.xml" "$d/records.jsonl" \
-    --noise-m "${NOISE_M:-0}" --seed "$seed" >/dev/null
+  "$py" "$here/fcd2records.py" "$d/fcd.xml" "$d/records.jsonl" "${fcd_flags[@]}" \
+    --noise-m "${NOISE_M:-0}" --drop "${DROP:-0}" --seed "$seed" >/dev/null
+  local site_flags=()
+  [ "$mode" = site ] && site_flags=(--site "$d/site.geojson")
   # shellcheck disable=SC2086
-  "$roadctx" replay --rules "$out/rules" --site "$d/site.geojson" --db "$d/db" \
+  "$roadctx" replay --rules "$out/rules" "${site_flags[@]}" --db "$d/db" \
     --events "$d/events.jsonl" ${PARAMS:-} "$d/records.jsonl" 2>"$d/replay.log"
 }
 
-run_scenario a_lane_changes road3.edg.xml a_lane_changes.rou.xml 200
-run_scenario b_stop road2.edg.xml b_stop.rou.xml 180
-run_scenario c_free_flow road3.edg.xml c_free_flow.rou.xml 200
-run_scenario d_stop_one_lane road1.edg.xml d_stop_one_lane.rou.xml 180
+run_scenario a_lane_changes road.nod.xml road3.edg.xml a_lane_changes.rou.xml 200
+run_scenario b_stop road.nod.xml road2.edg.xml b_stop.rou.xml 180
+run_scenario c_free_flow road.nod.xml road3.edg.xml c_free_flow.rou.xml 200
+run_scenario d_stop_one_lane road.nod.xml road1.edg.xml d_stop_one_lane.rou.xml 180
+run_scenario e_lane_drop drop.nod.xml drop.edg.xml e_lane_drop.rou.xml 200 drop.con.xml
+run_scenario f_curve curve.nod.xml curve.edg.xml f_curve.rou.xml 200
 "$py" "$here/score.py" "$out" --json "$out/score.json"

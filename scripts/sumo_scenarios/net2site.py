@@ -6,7 +6,9 @@ Usage: net2site.py NET.net.xml OUT.geojson
 Each lane becomes a `LineString` feature with `properties.id` (the SUMO lane id, e.g.
 `e0_1`) and `properties.width_m`, drawn in the direction of travel, with its points turned
 into WGS84 by SUMO itself (libsumo's `simulation.convertGeo`, the same PROJ definition that
-made the network and that `--fcd-output.geo` uses). Internal (junction) lanes are left out.
+made the network and that `--fcd-output.geo` uses), and `properties.next`: the lanes it
+connects to across the next junction (SUMO's connections), so a vehicle moving on to the
+next edge is a continuation. Internal (junction) lanes are left out.
 Needs the Debian `sumo` package (libsumo for /usr/bin/python3).
 """
 
@@ -27,9 +29,12 @@ def main(net, out):
             for x, y in libsumo.lane.getShape(lane):
                 lon, lat = libsumo.simulation.convertGeo(x, y)
                 coords.append([round(lon, 9), round(lat, 9)])
+            nxt = sorted({link[0] for link in libsumo.lane.getLinks(lane)
+                          if not link[0].startswith(":")})
             feats.append({
                 "type": "Feature",
-                "properties": {"id": lane, "width_m": round(libsumo.lane.getWidth(lane), 3)},
+                "properties": {"id": lane, "width_m": round(libsumo.lane.getWidth(lane), 3),
+                               "next": nxt},
                 "geometry": {"type": "LineString", "coordinates": coords},
             })
     finally:

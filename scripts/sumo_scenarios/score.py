@@ -33,7 +33,8 @@ import xml.etree.ElementTree as ET
 from datetime import datetime, timezone
 
 START = datetime(2026, 1, 15, 8, 0, 0, tzinfo=timezone.utc).timestamp()
-SCENARIOS = ("a_lane_changes", "b_stop", "c_free_flow", "d_stop_one_lane")
+# the scenario folders of OUT_DIR (those with events), in name order
+SCENARIOS = []
 STANDSTILL_MPS = 0.5
 QUEUE_GAP_M = 15.0
 # the queue SUMO shows behind a blocker: held up (slower than HELD_MPS) and each vehicle
@@ -175,6 +176,8 @@ def main():
     ap.add_argument("--tolerance", type=float, default=2.0)
     a = ap.parse_args()
     result = {"tolerance_s": a.tolerance}
+    SCENARIOS[:] = sorted(n for n in os.listdir(a.out)
+                          if os.path.exists(os.path.join(a.out, n, "events.jsonl")))
     for name in SCENARIOS:
         d = os.path.join(a.out, name)
         events = load_events(os.path.join(d, "events.jsonl"))

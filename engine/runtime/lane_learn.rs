@@ -1,0 +1,435 @@
+//! Lane maps learned from the positions of moving objects (the paper's "boundaries estimated
+//! from the actual positions of the moving objects"), local so that they follow curves and
+//! serve several roads and both directions of one.
+//!
+//! The plane is cut into [`TILE_M`] tiles. In each tile the samples are grouped by heading
+//! (a group takes the samples within [`HEADING_GROUP_DEG`] of its running circular mean), and
+//! each group's positions are projected on the right normal of its mean heading; a histogram
+//! of these lateral coordinates (0.25 m bins, smoothed over 1 m) has one peak per lane, refined
+//! by a few 1-D k-means steps. Each peak is a *piece*: a lane's centre point in that tile with
+//! the group's heading. Pieces are chained into lanes: a piece's successor is the piece of a
+//! neighbouring tile with a heading within 20° that lies ahead of it (along its heading, less
+//! than three tiles) and nearest its line laterally (within a third of a lane width). A chain's
+//! centre line runs through its pieces' points, extended a tile at both ends (consecutive
+//! chains overlap, so no gap between them hands an object to the next lane), in the direction
+//! of travel. Chains that meet end to end are joined by `next`. The lane width is
+//! the median gap between neighbouring peaks (3.5 m when no tile has two lanes).
+
+use std::collections::HashMap;
+
+use super::site::{Lane, Site};
+
+const M_PER_DEG: f64 = 6_371_000.0 * std::f64::consts::PI / 180.0;
+
+/// Local metres (east, north) of a WGS84 position about `origin` (lat, lon), the projection
+/// of [`Site`].
+pub fn to_local(origin: (f64, f64), lat: f64, lon: f64) -> (f64, f64) {
+    (
+        (lon - origin.1) * M_PER_DEG * origin.0.to_radians().cos(),
+        (lat - origin.0) * M_PER_DEG,
+    )
+}
+
+/// The learned lanes as a site about `origin` (lat, lon): lanes `est-0`, `est-1`, ….
+pub fn to_site(origin: (f64, f64), map: LearnedLanes) -> Site {
+    let lanes = map
+        .lanes
+        .into_iter()
+        .enumerate()
+        .map(|(k, l)| Lane {
+            id: format!("est-{k}"),
+            width_m: map.width_m,
+            line: l.line,
+            next: l.next,
+        })
+        .collect();
+    Site::from_local(origin.0, origin.1, lanes)
+}
+
+/// Learns a site from positions `(lat, lon, speed_mps, heading_deg)`: those moving faster
+/// than 1 m/s with a heading count. `None` when no lane could be found.
+pub fn learn_site(points: impl IntoIterator<Item = (f64, f64, f64, f64)>) -> Option<Site> {
+    let mut origin = None;
+    let mut samples = Vec::new();
+    for (lat, lon, speed, heading) in points {
+        if speed > 1.0 && heading.is_finite() && lat.is_finite() && lon.is_finite() {
+            let o = *origin.get_or_insert((lat, lon));
+            let (x, y) = to_local(o, lat, lon);
+            samples.push((x, y, heading));
+        }
+    }
+    Some(to_site(origin?, learn(&samples)?))
+}
+
+/// Side of the tiles the samples are grouped in, metres.
+pub const TILE_M: f64 = 30.0;
+
+/// Samples of one tile whose headings lie within this of a group's mean join that group.
+pub const HEADING_GROUP_DEG: f64 = 35.0;
+
+/// Fewest samples of one heading group in one tile for lanes to be found there.
+pub const MIN_GROUP: usize = 20;
+
+/// Fewest samples that make a lane centre in one tile.
+pub const MIN_PEAK: usize = 8;
+
+/// One learned lane: its centre line in local metres, in the direction of travel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedLane {
+    /// Centre line, local metres (east, north).
+    pub line: Vec<(f64, f64)>,
+    /// Lanes that continue this one.
+    pub next: Vec<usize>,
+}
+
+/// A learned lane map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedLanes {
+    /// The lanes.
+    pub lanes: Vec<LearnedLane>,
+    /// Lane width, metres.
+    pub width_m: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Piece {
+    /// Centre point of the lane in the tile.
+    p: (f64, f64),
+    /// Unit direction of travel.
+    d: (f64, f64),
+    tile: (i64, i64),
+}
+
+/// Learns lanes from samples `(x, y, heading_deg)` of moving objects in local metres.
+pub fn learn(samples: &[(f64, f64, f64)]) -> Option<LearnedLanes> {
+    let mut tiles: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+    for (i, &(x, y, h)) in samples.iter().enumerate() {
+        if x.is_finite() && y.is_finite() && h.is_finite() {
+            let key = ((x / TILE_M).floor() as i64, (y / TILE_M).floor() as i64);
+            tiles.entry(key).or_default().push(i);
+        }
+    }
+    let mut keys: Vec<(i64, i64)> = tiles.keys().copied().collect();
+    keys.sort_unstable();
+    let mut pieces: Vec<Piece> = Vec::new();
+    let mut gaps: Vec<f64> = Vec::new();
+    for key in keys {
+        for group in heading_groups(samples, &tiles[&key]) {
+            if group.len() < MIN_GROUP {
+                continue;
+            }
+            let (s, c) = group.iter().fold((0.0, 0.0), |(s, c), &i| {
+                let h = samples[i].2.to_radians();
+                (s + h.sin(), c + h.cos())
+            });
+            let h = s.atan2(c);
+            let d = (h.sin(), h.cos());
+            let n = (h.cos(), -h.sin());
+            let m = group.len() as f64;
+            let cx = group.iter().map(|&i| samples[i].0).sum::<f64>() / m;
+            let cy = group.iter().map(|&i| samples[i].1).sum::<f64>() / m;
+            let lat: Vec<f64> = group
+                .iter()
+                .map(|&i| (samples[i].0 - cx) * n.0 + (samples[i].1 - cy) * n.1)
+                .collect();
+            let centres = lateral_peaks(&lat);
+            gaps.extend(centres.windows(2).map(|w| w[1] - w[0]));
+            for l in centres {
+                pieces.push(Piece {
+                    p: (cx + n.0 * l, cy + n.1 * l),
+                    d,
+                    tile: key,
+                });
+            }
+        }
+    }
+    if pieces.is_empty() {
+        return None;
+    }
+    gaps.sort_by(f64::total_cmp);
+    let width_m = if gaps.is_empty() {
+        3.5
+    } else {
+        gaps[gaps.len() / 2].clamp(2.0, 6.0)
+    };
+    Some(chain(&pieces, width_m))
+}
+
+/// The samples of one tile grouped by heading.
+fn heading_groups(samples: &[(f64, f64, f64)], idx: &[usize]) -> Vec<Vec<usize>> {
+    let mut groups: Vec<((f64, f64), Vec<usize>)> = Vec::new();
+    for &i in idx {
+        let h = samples[i].2.to_radians();
+        let (s, c) = (h.sin(), h.cos());
+        let best = groups
+            .iter()
+            .enumerate()
+            .map(|(k, ((gs, gc), _))| {
+                let mean = gs.atan2(*gc);
+                let diff = (h - mean).sin().atan2((h - mean).cos()).abs().to_degrees();
+                (k, diff)
+            })
+            .filter(|&(_, diff)| diff <= HEADING_GROUP_DEG)
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        match best {
+            Some((k, _)) => {
+                let g = &mut groups[k];
+                g.0 .0 += s;
+                g.0 .1 += c;
+                g.1.push(i);
+            }
+            None => groups.push(((s, c), vec![i])),
+        }
+    }
+    groups.into_iter().map(|(_, g)| g).collect()
+}
+
+/// Lane centres (ascending) of lateral coordinates: histogram peaks refined by k-means.
+pub fn lateral_peaks(lat: &[f64]) -> Vec<f64> {
+    if lat.is_empty() {
+        return Vec::new();
+    }
+    let lo = lat.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = lat.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let bin = 0.25;
+    let n = (((hi - lo) / bin).ceil() as usize + 1).min(4000);
+    let mut hist = vec![0f64; n];
+    for &l in lat {
+        let i = (((l - lo) / bin) as usize).min(n - 1);
+        hist[i] += 1.0;
+    }
+    // Smooth over +-2 bins (1 m in all).
+    let sm: Vec<f64> = (0..n)
+        .map(|i| {
+            let a = i.saturating_sub(2);
+            let b = (i + 2).min(n - 1);
+            hist[a..=b].iter().sum::<f64>() / (b - a + 1) as f64
+        })
+        .collect();
+    let max = sm.iter().copied().fold(0.0, f64::max);
+    let mut peaks: Vec<(f64, f64)> = Vec::new();
+    for i in 0..n {
+        let left = if i == 0 { -1.0 } else { sm[i - 1] };
+        let right = if i + 1 == n { -1.0 } else { sm[i + 1] };
+        if sm[i] >= 0.1 * max && sm[i] > left && sm[i] >= right {
+            let pos = lo + (i as f64 + 0.5) * bin;
+            match peaks.last_mut() {
+                Some(p) if pos - p.0 < 2.0 => {
+                    if sm[i] > p.1 {
+                        *p = (pos, sm[i]);
+                    }
+                }
+                _ => peaks.push((pos, sm[i])),
+            }
+        }
+    }
+    let mut centres: Vec<f64> = peaks.iter().map(|p| p.0).collect();
+    let mut support = vec![0usize; centres.len()];
+    for round in 0..10 {
+        let mut sum = vec![(0.0f64, 0usize); centres.len()];
+        for &l in lat {
+            let k = nearest(&centres, l);
+            sum[k].0 += l;
+            sum[k].1 += 1;
+        }
+        for (c, &(s, n)) in centres.iter_mut().zip(&sum) {
+            if n > 0 {
+                *c = s / n as f64;
+            }
+        }
+        support = sum.iter().map(|&(_, n)| n).collect();
+        // A centre few samples hold (a stray trajectory, a tile's corner) is no lane: it goes,
+        // and the rest settle without it.
+        if round == 4 {
+            let most = support.iter().copied().max().unwrap_or(0);
+            let keep: Vec<bool> = support
+                .iter()
+                .map(|&n| n >= MIN_PEAK.max(most / 6))
+                .collect();
+            let mut k = 0;
+            centres.retain(|_| {
+                k += 1;
+                keep[k - 1]
+            });
+        }
+    }
+    let mut out: Vec<f64> = centres
+        .iter()
+        .zip(&support)
+        .filter(|(_, &n)| n >= MIN_PEAK)
+        .map(|(&c, _)| c)
+        .collect();
+    out.sort_by(f64::total_cmp);
+    out
+}
+
+/// Index of the centre nearest `l` (0 when there is none).
+pub fn nearest(centres: &[f64], l: f64) -> usize {
+    centres
+        .iter()
+        .enumerate()
+        .min_by(|a, b| (a.1 - l).abs().total_cmp(&(b.1 - l).abs()))
+        .map(|(i, _)| i)
+        .unwrap_or(0)
+}
+
+/// Chains pieces into lanes.
+fn chain(pieces: &[Piece], width_m: f64) -> LearnedLanes {
+    let mut by_tile: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+    for (i, p) in pieces.iter().enumerate() {
+        by_tile.entry(p.tile).or_default().push(i);
+    }
+    // Best successor of each piece: ahead along its direction, laterally near its line.
+    let mut succ: Vec<Option<(usize, f64)>> = vec![None; pieces.len()];
+    for (i, a) in pieces.iter().enumerate() {
+        for dx in -3..=3 {
+            for dy in -3..=3 {
+                let Some(cands) = by_tile.get(&(a.tile.0 + dx, a.tile.1 + dy)) else {
+                    continue;
+                };
+                for &j in cands {
+                    let b = &pieces[j];
+                    if j == i || b.tile == a.tile || a.d.0 * b.d.0 + a.d.1 * b.d.1 < 0.94 {
+                        continue;
+                    }
+                    let (vx, vy) = (b.p.0 - a.p.0, b.p.1 - a.p.1);
+                    let along = vx * a.d.0 + vy * a.d.1;
+                    let side = (vx * a.d.1 - vy * a.d.0).abs();
+                    if along <= 0.2 * TILE_M || along > 3.0 * TILE_M || side > width_m / 3.0 {
+                        continue;
+                    }
+                    // Prefer the nearest ahead, then the best aligned.
+                    let cost = along + 4.0 * side;
+                    if succ[i].is_none_or(|(_, c)| cost < c) {
+                        succ[i] = Some((j, cost));
+                    }
+                }
+            }
+        }
+    }
+    // Keep one predecessor per piece: the cheapest link wins.
+    let mut pred: Vec<Option<(usize, f64)>> = vec![None; pieces.len()];
+    for (i, s) in succ.iter().enumerate() {
+        if let Some((j, c)) = *s {
+            if pred[j].is_none_or(|(_, pc)| c < pc) {
+                pred[j] = Some((i, c));
+            }
+        }
+    }
+    let next: Vec<Option<usize>> = (0..pieces.len())
+        .map(|i| succ[i].and_then(|(j, _)| (pred[j].map(|p| p.0) == Some(i)).then_some(j)))
+        .collect();
+    let has_pred: Vec<bool> = (0..pieces.len())
+        .map(|j| next.contains(&Some(j)))
+        .collect();
+    let mut lane_of = vec![usize::MAX; pieces.len()];
+    let mut chains: Vec<Vec<usize>> = Vec::new();
+    let starts: Vec<usize> = (0..pieces.len()).filter(|&i| !has_pred[i]).collect();
+    // Chains from their first piece, then whatever is left (cycles, broken at any piece).
+    for first in starts.into_iter().chain(0..pieces.len()) {
+        if lane_of[first] != usize::MAX {
+            continue;
+        }
+        let mut c = Vec::new();
+        let mut at = Some(first);
+        while let Some(i) = at {
+            if lane_of[i] != usize::MAX {
+                break;
+            }
+            lane_of[i] = chains.len();
+            c.push(i);
+            at = next[i];
+        }
+        chains.push(c);
+    }
+    let half = TILE_M;
+    let mut lanes: Vec<LearnedLane> = chains
+        .iter()
+        .map(|c| {
+            let f = &pieces[c[0]];
+            let l = &pieces[c[c.len() - 1]];
+            let mut line = vec![(f.p.0 - f.d.0 * half, f.p.1 - f.d.1 * half)];
+            line.extend(c.iter().map(|&i| pieces[i].p));
+            line.push((l.p.0 + l.d.0 * half, l.p.1 + l.d.1 * half));
+            LearnedLane {
+                line,
+                next: Vec::new(),
+            }
+        })
+        .collect();
+    // A chain that ends where another begins (its last piece links to that one's first
+    // piece, which kept a better predecessor) continues into it.
+    for (k, c) in chains.iter().enumerate() {
+        let last = c[c.len() - 1];
+        if let Some((j, _)) = succ[last] {
+            let to = lane_of[j];
+            if to != k && chains[to].first() == Some(&j) {
+                lanes[k].next.push(to);
+            }
+        }
+    }
+    LearnedLanes { lanes, width_m }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Samples of `lanes` lanes 3.5 m apart along an arc of radius `r` (centre at (0, r)),
+    /// starting east and turning left over `deg` degrees.
+    fn arc(lanes: usize, r: f64, deg: f64) -> Vec<(f64, f64, f64)> {
+        let mut out = Vec::new();
+        for k in 0..lanes {
+            let rad = r - 3.5 * k as f64; // lane 0 outermost (right), turning left
+            for i in 0..2000 {
+                let th = (deg * i as f64 / 2000.0).to_radians();
+                let jitter = ((i * 7919 % 13) as f64 / 13.0 - 0.5) * 0.4;
+                let rr = rad + jitter;
+                let (x, y) = (rr * th.sin(), r - rr * th.cos());
+                // Heading: east turning north, degrees clockwise from north.
+                out.push((x, y, 90.0 - th.to_degrees()));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn lanes_on_a_curve_are_found_as_curves() {
+        let s = arc(3, 400.0, 60.0);
+        let l = learn(&s).unwrap();
+        assert!((l.width_m - 3.5).abs() < 0.3, "{}", l.width_m);
+        // The centre lines follow the arc: every point of the long lanes lies within 0.5 m of
+        // a true lane centre; the three long lanes hold most of the map.
+        let mut long: Vec<&LearnedLane> = l.lanes.iter().filter(|x| x.line.len() > 8).collect();
+        long.sort_by_key(|x| std::cmp::Reverse(x.line.len()));
+        assert!(long.len() >= 3, "{:?}", l.lanes.len());
+        for lane in &long[..3] {
+            for &(x, y) in &lane.line[1..lane.line.len() - 1] {
+                let rr = (x * x + (y - 400.0).powi(2)).sqrt();
+                let err = (0..3)
+                    .map(|k| (rr - (400.0 - 3.5 * k as f64)).abs())
+                    .fold(f64::INFINITY, f64::min);
+                assert!(err < 0.5, "({x}, {y}) is {err} m off");
+            }
+        }
+    }
+
+    #[test]
+    fn two_directions_of_one_road_are_separate_lanes() {
+        // Eastbound at y = -1.75, westbound at y = +1.75.
+        let mut s = Vec::new();
+        for i in 0..3000 {
+            let x = i as f64 * 0.1;
+            s.push((x, -1.75, 90.0));
+            s.push((x, 1.75, 270.0));
+        }
+        let l = learn(&s).unwrap();
+        let east = l.lanes.iter().filter(|x| x.line[1].0 < x.line[2].0).count();
+        let west = l.lanes.iter().filter(|x| x.line[1].0 > x.line[2].0).count();
+        assert!(east >= 1 && west >= 1, "{l:?}");
+        for lane in &l.lanes {
+            let y = lane.line[1].1;
+            assert!((y.abs() - 1.75).abs() < 0.3, "{lane:?}");
+        }
+    }
+}
