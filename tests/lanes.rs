@@ -335,3 +335,87 @@ fn zones_with_holes_and_multipolygons_contain_what_they_should() {
         ]
     );
 }
+
+#[test]
+fn site_learn_writes_the_lane_map_of_a_curve_and_replay_takes_it_back() {
+    // Three lanes 3.5 m apart on an arc of radius 400 m (centre 400 m north of the origin),
+    // eastbound turning left over 60 degrees; ten cars per lane at 15 m/s, 10 Hz. Car `x`
+    // moves from the middle lane to the inner (left) one halfway.
+    let r0 = 400.0;
+    let mut text = String::new();
+    for k in 0..600 {
+        let t = k as f64 / 10.0;
+        for lane in 0..3 {
+            for c in 0..10 {
+                let name = if lane == 1 && c == 0 {
+                    "x".to_string()
+                } else {
+                    format!("c{lane}{c}")
+                };
+                let s = 15.0 * t - 40.0 * c as f64;
+                if !(0.0..=400.0).contains(&s) {
+                    continue;
+                }
+                let mut rad = r0 - 3.5 * lane as f64;
+                if name == "x" && s > 200.0 {
+                    rad -= 3.5 * ((s - 200.0) / 40.0).clamp(0.0, 1.0);
+                }
+                let th = s / r0;
+                let (x, y) = (rad * th.sin(), r0 - rad * th.cos());
+                let (lat, lon) = wgs(x, y);
+                let heading = 90.0 - th.to_degrees();
+                text.push_str(&format!(
+                    "{{\"ts\":\"2026-01-15T08:{:02}:{:02}.{:03}Z\",\"object\":\"{name}\",\"class\":\"car\",\"lat\":{lat:.9},\"lon\":{lon:.9},\"speed_mps\":15.0,\"heading_deg\":{heading:.3}}}\n",
+                    k / 600,
+                    (k / 10) % 60,
+                    (k % 10) * 100
+                ));
+            }
+        }
+    }
+    let dir = tmp("learn");
+    let records = dir.join("records.jsonl");
+    std::fs::write(&records, text).unwrap();
+    let learned = dir.join("learned.geojson");
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["site", "learn", "-o"])
+        .arg(&learned)
+        .arg(&records)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("learned "), "{err}");
+    let map: Value = serde_json::from_str(&std::fs::read_to_string(&learned).unwrap()).unwrap();
+    let feats = map["features"].as_array().unwrap();
+    assert!(feats.len() >= 3, "{feats:?}");
+    // The inner vertices lie on the three true centre lines: median error under 0.2 m, none
+    // a quarter of a lane off (the lane-changing car pulls a tile's centre a little).
+    let mut errs = Vec::new();
+    for f in feats {
+        let pts = f["geometry"]["coordinates"].as_array().unwrap();
+        assert!((f["properties"]["width_m"].as_f64().unwrap() - 3.5).abs() < 0.3, "{f}");
+        for p in &pts[1..pts.len() - 1] {
+            let (lon, lat) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+            let x = (lon - LON0) * M_PER_DEG * LAT0.to_radians().cos();
+            let y = (lat - LAT0) * M_PER_DEG;
+            let rr = (x * x + (y - r0).powi(2)).sqrt();
+            let err = (0..3)
+                .map(|k| (rr - (r0 - 3.5 * k as f64)).abs())
+                .fold(f64::INFINITY, f64::min);
+            assert!(err < 0.9, "vertex ({x:.1}, {y:.1}) is {err:.2} m off a lane");
+            errs.push(err);
+        }
+    }
+    assert!(errs.len() > 20, "{errs:?}");
+    errs.sort_by(f64::total_cmp);
+    assert!(errs[errs.len() / 2] < 0.2, "median error {:.2} m", errs[errs.len() / 2]);
+    // The learned file is a site file: passed back, it finds the one lane change.
+    let ev_dir = tmp("learn-replay");
+    let out = replay(&ev_dir, &learned, &records);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = starts(&ev_dir);
+    assert_eq!(s.len(), 1, "{s:?}");
+    assert_eq!(s[0]["objects"][0], "x");
+    assert_eq!(s[0]["fields"]["direction"], "left");
+}
