@@ -394,7 +394,10 @@ fn site_learn_writes_the_lane_map_of_a_curve_and_replay_takes_it_back() {
     let mut errs = Vec::new();
     for f in feats {
         let pts = f["geometry"]["coordinates"].as_array().unwrap();
-        assert!((f["properties"]["width_m"].as_f64().unwrap() - 3.5).abs() < 0.3, "{f}");
+        assert!(
+            (f["properties"]["width_m"].as_f64().unwrap() - 3.5).abs() < 0.3,
+            "{f}"
+        );
         for p in &pts[1..pts.len() - 1] {
             let (lon, lat) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
             let x = (lon - LON0) * M_PER_DEG * LAT0.to_radians().cos();
@@ -403,19 +406,118 @@ fn site_learn_writes_the_lane_map_of_a_curve_and_replay_takes_it_back() {
             let err = (0..3)
                 .map(|k| (rr - (r0 - 3.5 * k as f64)).abs())
                 .fold(f64::INFINITY, f64::min);
-            assert!(err < 0.9, "vertex ({x:.1}, {y:.1}) is {err:.2} m off a lane");
+            assert!(
+                err < 0.9,
+                "vertex ({x:.1}, {y:.1}) is {err:.2} m off a lane"
+            );
             errs.push(err);
         }
     }
     assert!(errs.len() > 20, "{errs:?}");
     errs.sort_by(f64::total_cmp);
-    assert!(errs[errs.len() / 2] < 0.2, "median error {:.2} m", errs[errs.len() / 2]);
+    assert!(
+        errs[errs.len() / 2] < 0.2,
+        "median error {:.2} m",
+        errs[errs.len() / 2]
+    );
     // The learned file is a site file: passed back, it finds the one lane change.
     let ev_dir = tmp("learn-replay");
     let out = replay(&ev_dir, &learned, &records);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let s = starts(&ev_dir);
     assert_eq!(s.len(), 1, "{s:?}");
     assert_eq!(s[0]["objects"][0], "x");
     assert_eq!(s[0]["fields"]["direction"], "left");
+}
+
+#[test]
+fn gaps_along_the_lane_and_lane_headings_drive_rules() {
+    // One eastbound lane (and a westbound one 3.5 m north): `lead` and `tail` 12 m apart at
+    // 15 m/s (0.8 s), `far` 60 m behind `tail`; `ww` drives west in the eastbound lane.
+    let feats = vec![lane("east", 0.0, 0.0, 1000.0, None), {
+        let (a, b) = (wgs(1000.0, 3.5), wgs(0.0, 3.5));
+        serde_json::json!({ "type": "Feature", "properties": { "id": "west" },
+                "geometry": { "type": "LineString", "coordinates": [[a.1, a.0], [b.1, b.0]] } })
+    }];
+    let dir = tmp("gaps");
+    let site = dir.join("site.geojson");
+    std::fs::write(
+        &site,
+        serde_json::json!({ "type": "FeatureCollection", "features": feats }).to_string(),
+    )
+    .unwrap();
+    let rules = dir.join("gaps.rules");
+    std::fs::write(
+        &rules,
+        "rule tailgating {\n  match o: object(vehicle)\n  when for 1 s { time_gap_ahead(o) < 1 s }\n  emit tailgating { object: o.object, gap: gap_ahead(o), time_gap: time_gap_ahead(o) }\n}\n\
+         rule wrong_way_driver {\n  match o: object(vehicle)\n  when for 1 s { wrong_way(o) }\n  emit wrong_way_driver { object: o.object, lane_heading: lane_heading(o) }\n}\n",
+    )
+    .unwrap();
+    let mut text = String::new();
+    for k in 0..50 {
+        let t = k as f64 / 10.0;
+        for (name, x, heading) in [
+            ("lead", 112.0 + 15.0 * t, 90.0),
+            ("tail", 100.0 + 15.0 * t, 90.0),
+            ("far", 40.0 + 15.0 * t, 90.0),
+            ("ww", 800.0 - 15.0 * t, 270.0),
+        ] {
+            let (lat, lon) = wgs(x, 0.0);
+            text.push_str(&format!(
+                "{{\"ts\":\"2026-01-15T08:00:{:02}.{:03}Z\",\"object\":\"{name}\",\"class\":\"car\",\"lat\":{lat:.9},\"lon\":{lon:.9},\"speed_mps\":15.0,\"heading_deg\":{heading}}}\n",
+                k / 10,
+                (k % 10) * 100
+            ));
+        }
+    }
+    let records = dir.join("r.jsonl");
+    std::fs::write(&records, text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["replay", "--rules"])
+        .arg(&rules)
+        .arg("--site")
+        .arg(&site)
+        .arg("--db")
+        .arg(dir.join("db"))
+        .arg("--events")
+        .arg(dir.join("events.jsonl"))
+        .arg(&records)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let starts: Vec<Value> = std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|e| e["status"] == "start")
+        .collect();
+    let fired: Vec<(String, String)> = starts
+        .iter()
+        .map(|e| {
+            (
+                e["rule"].as_str().unwrap().to_string(),
+                e["objects"][0].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        fired,
+        vec![
+            ("tailgating".to_string(), "tail".to_string()),
+            ("wrong_way_driver".to_string(), "ww".to_string()),
+        ],
+        "{starts:?}"
+    );
+    let f = &starts[0]["fields"];
+    assert!((f["gap"].as_f64().unwrap() - 12.0).abs() < 0.05, "{f}");
+    assert!((f["time_gap"].as_f64().unwrap() - 0.8).abs() < 0.01, "{f}");
+    assert!((starts[1]["fields"]["lane_heading"].as_f64().unwrap() - 90.0).abs() < 0.5);
 }

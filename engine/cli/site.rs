@@ -51,7 +51,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
 }
 
 fn learn(a: LearnArgs) -> anyhow::Result<i32> {
-    let mut points: Vec<(f64, f64, f64, f64)> = Vec::new();
+    let mut points: Vec<(f64, f64, f64, f64, u32)> = Vec::new();
     let mut syms = Interner::default();
     match (&a.db, a.inputs.is_empty()) {
         (Some(_), false) | (None, true) => {
@@ -78,7 +78,7 @@ fn learn(a: LearnArgs) -> anyhow::Result<i32> {
                 let mut ctx = FrameContext::default();
                 if let Ok(o) = parse_obj(rec.line(), &mut syms, &mut ctx) {
                     if o.lane.is_none() {
-                        points.push((o.lat, o.lon, o.speed_mps, o.heading_deg));
+                        points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
                     }
                 }
             }
@@ -93,7 +93,7 @@ fn learn(a: LearnArgs) -> anyhow::Result<i32> {
                             .objs
                             .iter()
                             .filter(|o| o.lane.is_none())
-                            .map(|o| (o.lat, o.lon, o.speed_mps, o.heading_deg)),
+                            .map(|o| (o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0)),
                     );
                 }
                 for b in &reader.bad {

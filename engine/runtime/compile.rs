@@ -79,6 +79,7 @@ pub fn compile(
             needs_lane: false,
             needs_lat: false,
             needs_lanes: false,
+            needs_lane_geo: false,
             fields: Vec::new(),
             keep_cmp: false,
         };
@@ -86,6 +87,7 @@ pub fn compile(
         plan.needs_lane_index |= cx.needs_lane;
         plan.needs_lat_index |= cx.needs_lat;
         plan.needs_lanes |= cx.needs_lanes;
+        plan.needs_lane_geo |= cx.needs_lane_geo;
         plan.fields.append(&mut cx.fields);
         plan.fields.sort();
         plan.fields.dedup();
@@ -108,6 +110,7 @@ struct Cx<'a> {
     needs_lane: bool,
     needs_lat: bool,
     needs_lanes: bool,
+    needs_lane_geo: bool,
     fields: Vec<String>,
     /// Keep comparisons in their general form (for conjuncts that explain shows sides of).
     keep_cmp: bool,
@@ -830,8 +833,18 @@ impl Cx<'_> {
             | "lane_change"
             | "lane_from"
             | "lane_to"
-            | "lane_change_direction" => {
+            | "lane_change_direction"
+            | "lane_heading"
+            | "wrong_way"
+            | "gap_ahead"
+            | "time_gap_ahead" => {
                 arity(1).map_err(|e| self.err(span, e.message))?;
+                if matches!(
+                    n,
+                    "lane_heading" | "wrong_way" | "gap_ahead" | "time_gap_ahead"
+                ) {
+                    self.needs_lane_geo = true;
+                }
                 self.needs_lanes = true;
                 for f in [
                     "lat",
@@ -848,6 +861,10 @@ impl Cx<'_> {
                     "lateral_offset" => C::N(Num::LateralOffset(a), Type::Length),
                     "lane_half_width" => C::N(Num::LaneHalfWidth(a), Type::Length),
                     "lane_change" => C::B(Cond::LaneChange(a)),
+                    "wrong_way" => C::B(Cond::WrongWay(a)),
+                    "lane_heading" => C::N(Num::LaneHeading(a), Type::Angle),
+                    "gap_ahead" => C::N(Num::GapAhead(a), Type::Length),
+                    "time_gap_ahead" => C::N(Num::TimeGapAhead(a), Type::Duration),
                     "lane_from" => C::S(Str::LaneFrom(a)),
                     "lane_to" => C::S(Str::LaneTo(a)),
                     "lane_change_direction" => C::S(Str::LaneDirection(a)),
@@ -1049,7 +1066,7 @@ pub(crate) fn cond_slots(c: &Cond, used: &mut [bool; MAX_SLOTS]) {
             num_slots(release, used);
         }
         Cond::Exists(s) | Cond::Forall(s) => set_slots(s, used),
-        Cond::Inside(a, _) | Cond::LaneChange(a) => m(*a),
+        Cond::Inside(a, _) | Cond::LaneChange(a) | Cond::WrongWay(a) => m(*a),
     }
 }
 
@@ -1082,7 +1099,12 @@ fn num_slots(n: &Num, used: &mut [bool; MAX_SLOTS]) {
     match n {
         Num::Const(_) | Num::Ctx(_) => {}
         Num::Field(s, _) | Num::U(s, _) | Num::Bbox(s, _) => m(*s),
-        Num::LateralOffset(s) | Num::LaneHalfWidth(s) | Num::WeightedU(s, _) => m(*s),
+        Num::LateralOffset(s)
+        | Num::LaneHalfWidth(s)
+        | Num::WeightedU(s, _)
+        | Num::LaneHeading(s)
+        | Num::GapAhead(s)
+        | Num::TimeGapAhead(s) => m(*s),
         Num::Distance(a, b) | Num::HeadingDiff(a, b) => {
             m(*a);
             m(*b);

@@ -271,6 +271,10 @@ impl Engine {
         v.ctx = frame.ctx;
         v.half_width.clear();
         v.lane_change.clear();
+        v.lane_place.clear();
+        if self.plan.needs_lane_geo {
+            v.lane_place = self.lanes.places(&v.objs, self.site.as_ref(), &self.syms);
+        }
         if self.plan.needs_lanes {
             let lanes = &self.lanes;
             v.lane_change

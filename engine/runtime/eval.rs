@@ -22,7 +22,7 @@ use std::collections::VecDeque;
 use roadctx_grammar::ast::AggFunc;
 
 use super::compile::MAX_SLOTS;
-use super::lanes::LaneChange;
+use super::lanes::{LaneChange, LanePlace};
 use super::obj::{FrameContext, Obj, Sym};
 use super::plan::*;
 use super::site::Site;
@@ -126,6 +126,8 @@ pub struct FrameView {
     pub half_width: Vec<f64>,
     /// The lane change each object is making (reported for its hold time), per object.
     pub lane_change: Vec<Option<LaneChange>>,
+    /// Where each object lies along its lane, when a rule needs it.
+    pub lane_place: Vec<LanePlace>,
     /// (lane, index) sorted, when a rule needs the lane index.
     pub by_lane: Vec<(Sym, u32)>,
     /// (lat, index) sorted, when a rule needs the latitude index.
@@ -236,6 +238,11 @@ impl Ctx<'_> {
     }
 
     #[inline]
+    fn place(&self, env: &Env, s: Slot) -> Option<LanePlace> {
+        self.f.lane_place.get(env[s as usize] as usize).copied()
+    }
+
+    #[inline]
     fn change(&self, env: &Env, s: Slot) -> Option<LaneChange> {
         self.f
             .lane_change
@@ -297,6 +304,9 @@ impl Ctx<'_> {
             }
             Num::Distance(a, b) => self.f.distance(env[*a as usize], env[*b as usize]),
             Num::LateralOffset(s) => self.o(env, *s).lateral_offset_m,
+            Num::LaneHeading(s) => self.place(env, *s).map_or(f64::NAN, |p| p.heading_deg),
+            Num::GapAhead(s) => self.place(env, *s).map_or(f64::NAN, |p| p.gap_m),
+            Num::TimeGapAhead(s) => self.place(env, *s).map_or(f64::NAN, |p| p.time_gap_s),
             Num::LaneHalfWidth(s) => self
                 .f
                 .half_width
@@ -737,6 +747,11 @@ impl Ctx<'_> {
                 _ => false,
             },
             Cond::LaneChange(s) => self.change(env, *s).is_some(),
+            Cond::WrongWay(s) => {
+                let lane = self.place(env, *s).map_or(f64::NAN, |p| p.heading_deg);
+                let d = (self.o(env, *s).heading_deg - lane).rem_euclid(360.0);
+                d.is_finite() && d > 120.0 && d < 240.0
+            }
             Cond::SameLane(a, b) => {
                 let (x, y) = (self.o(env, *a).lane, self.o(env, *b).lane);
                 x == y && !x.is_none()

@@ -46,16 +46,20 @@ pub fn to_site(origin: (f64, f64), map: LearnedLanes) -> Site {
     Site::from_local(origin.0, origin.1, lanes)
 }
 
-/// Learns a site from positions `(lat, lon, speed_mps, heading_deg)`: those moving faster
-/// than 1 m/s with a heading count. `None` when no lane could be found.
-pub fn learn_site(points: impl IntoIterator<Item = (f64, f64, f64, f64)>) -> Option<Site> {
+/// One position of a moving object: local metres east and north, heading in degrees, and a
+/// number naming the object (samples of one object count once towards [`MIN_OBJECTS`]).
+pub type Sample = (f64, f64, f64, u32);
+
+/// Learns a site from positions `(lat, lon, speed_mps, heading_deg, object)`: those moving
+/// faster than 1 m/s with a heading count. `None` when no lane could be found.
+pub fn learn_site(points: impl IntoIterator<Item = (f64, f64, f64, f64, u32)>) -> Option<Site> {
     let mut origin = None;
     let mut samples = Vec::new();
-    for (lat, lon, speed, heading) in points {
+    for (lat, lon, speed, heading, obj) in points {
         if speed > 1.0 && heading.is_finite() && lat.is_finite() && lon.is_finite() {
             let o = *origin.get_or_insert((lat, lon));
             let (x, y) = to_local(o, lat, lon);
-            samples.push((x, y, heading));
+            samples.push((x, y, heading, obj));
         }
     }
     Some(to_site(origin?, learn(&samples)?))
@@ -70,8 +74,16 @@ pub const HEADING_GROUP_DEG: f64 = 35.0;
 /// Fewest samples of one heading group in one tile for lanes to be found there.
 pub const MIN_GROUP: usize = 20;
 
+/// Samples further than this (metres) from their lane centre do not move it.
+pub const TRIM_M: f64 = 1.25;
+
 /// Fewest samples that make a lane centre in one tile.
 pub const MIN_PEAK: usize = 8;
+
+/// Fewest distinct objects of one heading group in one tile, and of one lane centre in it, for
+/// a lane to be found there: one odd trajectory (a wrong-way driver, a vehicle reversing)
+/// makes no lane.
+pub const MIN_OBJECTS: usize = 2;
 
 /// One learned lane: its centre line in local metres, in the direction of travel.
 #[derive(Debug, Clone, PartialEq)]
@@ -100,10 +112,10 @@ struct Piece {
     tile: (i64, i64),
 }
 
-/// Learns lanes from samples `(x, y, heading_deg)` of moving objects in local metres.
-pub fn learn(samples: &[(f64, f64, f64)]) -> Option<LearnedLanes> {
+/// Learns lanes from samples of moving objects.
+pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
     let mut tiles: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
-    for (i, &(x, y, h)) in samples.iter().enumerate() {
+    for (i, &(x, y, h, _)) in samples.iter().enumerate() {
         if x.is_finite() && y.is_finite() && h.is_finite() {
             let key = ((x / TILE_M).floor() as i64, (y / TILE_M).floor() as i64);
             tiles.entry(key).or_default().push(i);
@@ -116,6 +128,12 @@ pub fn learn(samples: &[(f64, f64, f64)]) -> Option<LearnedLanes> {
     for key in keys {
         for group in heading_groups(samples, &tiles[&key]) {
             if group.len() < MIN_GROUP {
+                continue;
+            }
+            let mut objects: Vec<u32> = group.iter().map(|&i| samples[i].3).collect();
+            objects.sort_unstable();
+            objects.dedup();
+            if objects.len() < MIN_OBJECTS {
                 continue;
             }
             let (s, c) = group.iter().fold((0.0, 0.0), |(s, c), &i| {
@@ -132,7 +150,23 @@ pub fn learn(samples: &[(f64, f64, f64)]) -> Option<LearnedLanes> {
                 .iter()
                 .map(|&i| (samples[i].0 - cx) * n.0 + (samples[i].1 - cy) * n.1)
                 .collect();
-            let centres = lateral_peaks(&lat);
+            let mut centres = lateral_peaks(&lat);
+            // A centre held by fewer than MIN_OBJECTS objects is one odd trajectory (a
+            // wrong-way driver among the traffic of the other direction), not a lane.
+            let mut seen: Vec<Vec<u32>> = vec![Vec::new(); centres.len()];
+            for (&i, &l) in group.iter().zip(&lat) {
+                if !centres.is_empty() {
+                    seen[nearest(&centres, l)].push(samples[i].3);
+                }
+            }
+            let mut k = 0;
+            centres.retain(|_| {
+                let objs = &mut seen[k];
+                k += 1;
+                objs.sort_unstable();
+                objs.dedup();
+                objs.len() >= MIN_OBJECTS
+            });
             gaps.extend(centres.windows(2).map(|w| w[1] - w[0]));
             for l in centres {
                 pieces.push(Piece {
@@ -156,7 +190,7 @@ pub fn learn(samples: &[(f64, f64, f64)]) -> Option<LearnedLanes> {
 }
 
 /// The samples of one tile grouped by heading.
-fn heading_groups(samples: &[(f64, f64, f64)], idx: &[usize]) -> Vec<Vec<usize>> {
+fn heading_groups(samples: &[Sample], idx: &[usize]) -> Vec<Vec<usize>> {
     let mut groups: Vec<((f64, f64), Vec<usize>)> = Vec::new();
     for &i in idx {
         let h = samples[i].2.to_radians();
@@ -228,7 +262,15 @@ pub fn lateral_peaks(lat: &[f64]) -> Vec<f64> {
     for round in 0..10 {
         let mut sum = vec![(0.0f64, 0usize); centres.len()];
         for &l in lat {
+            if centres.is_empty() {
+                break;
+            }
             let k = nearest(&centres, l);
+            // Once stray centres are gone, samples far from every centre (between lanes,
+            // or an odd trajectory) no longer pull a lane's centre towards them.
+            if round > 4 && (l - centres[k]).abs() > TRIM_M {
+                continue;
+            }
             sum[k].0 += l;
             sum[k].1 += 1;
         }
@@ -319,9 +361,7 @@ fn chain(pieces: &[Piece], width_m: f64) -> LearnedLanes {
     let next: Vec<Option<usize>> = (0..pieces.len())
         .map(|i| succ[i].and_then(|(j, _)| (pred[j].map(|p| p.0) == Some(i)).then_some(j)))
         .collect();
-    let has_pred: Vec<bool> = (0..pieces.len())
-        .map(|j| next.contains(&Some(j)))
-        .collect();
+    let has_pred: Vec<bool> = (0..pieces.len()).map(|j| next.contains(&Some(j))).collect();
     let mut lane_of = vec![usize::MAX; pieces.len()];
     let mut chains: Vec<Vec<usize>> = Vec::new();
     let starts: Vec<usize> = (0..pieces.len()).filter(|&i| !has_pred[i]).collect();
@@ -377,7 +417,7 @@ mod tests {
 
     /// Samples of `lanes` lanes 3.5 m apart along an arc of radius `r` (centre at (0, r)),
     /// starting east and turning left over `deg` degrees.
-    fn arc(lanes: usize, r: f64, deg: f64) -> Vec<(f64, f64, f64)> {
+    fn arc(lanes: usize, r: f64, deg: f64) -> Vec<Sample> {
         let mut out = Vec::new();
         for k in 0..lanes {
             let rad = r - 3.5 * k as f64; // lane 0 outermost (right), turning left
@@ -387,7 +427,7 @@ mod tests {
                 let rr = rad + jitter;
                 let (x, y) = (rr * th.sin(), r - rr * th.cos());
                 // Heading: east turning north, degrees clockwise from north.
-                out.push((x, y, 90.0 - th.to_degrees()));
+                out.push((x, y, 90.0 - th.to_degrees(), (k * 10 + i % 10) as u32));
             }
         }
         out
@@ -420,8 +460,8 @@ mod tests {
         let mut s = Vec::new();
         for i in 0..3000 {
             let x = i as f64 * 0.1;
-            s.push((x, -1.75, 90.0));
-            s.push((x, 1.75, 270.0));
+            s.push((x, -1.75, 90.0, (i % 7) as u32));
+            s.push((x, 1.75, 270.0, 100 + (i % 7) as u32));
         }
         let l = learn(&s).unwrap();
         let east = l.lanes.iter().filter(|x| x.line[1].0 < x.line[2].0).count();

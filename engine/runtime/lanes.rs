@@ -76,6 +76,20 @@ pub struct LaneChange {
     pub confirmed_us: i64,
 }
 
+/// Where an object lies along its lane in one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LanePlace {
+    /// Direction of travel of the lane where the object is, degrees clockwise from north
+    /// (`NaN` without site or learned lanes).
+    pub heading_deg: f64,
+    /// Distance along the lane to the nearest object ahead in the same lane, metres (`NaN`
+    /// when there is none).
+    pub gap_m: f64,
+    /// That distance over the object's speed, seconds (`NaN` when there is no object ahead or
+    /// the object stands).
+    pub time_gap_s: f64,
+}
+
 /// One observation's lane evidence.
 #[derive(Debug, Clone, Copy)]
 struct Evidence {
@@ -273,7 +287,7 @@ pub struct LaneModel {
     site: bool,
     /// The local plane's origin (lat, lon): the first moving position seen.
     origin: Option<(f64, f64)>,
-    samples: Vec<(f64, f64, f64)>,
+    samples: Vec<lane_learn::Sample>,
     /// The lane map learned from the samples, used as a site.
     learned: Option<Site>,
     next_learn: usize,
@@ -344,7 +358,7 @@ impl LaneModel {
                 if self.samples.len() >= MAX_SAMPLES {
                     self.samples.drain(..MAX_SAMPLES / 2);
                 }
-                self.samples.push((x, y, o.heading_deg));
+                self.samples.push((x, y, o.heading_deg, o.object.0));
                 self.seen_moving += 1;
             }
         }
@@ -429,7 +443,7 @@ impl LaneModel {
                 .observe(o.ts_us, ev, false, f64::NAN, Source::Record, dirs);
             return;
         }
-        let Some((near, off)) = site.nearest_lane(o.lat, o.lon) else {
+        let Some((near, off)) = site.nearest_lane_heading(o.lat, o.lon, o.heading_deg) else {
             return;
         };
         let (lat, lon, ts) = (o.lat, o.lon, o.ts_us);
@@ -476,6 +490,90 @@ impl LaneModel {
         };
     }
 
+    /// Where each object of a frame lies along its lane: the lane's direction there, and the
+    /// gap (along the lane, centre to centre) and time gap to the nearest object ahead in the
+    /// same lane. Along-lane positions come from the site or learned lanes; for lanes only the
+    /// records name, from the positions projected on the lane's mean heading in the frame.
+    pub fn places(&self, objs: &[Obj], site: Option<&Site>, syms: &Interner) -> Vec<LanePlace> {
+        let site = site.or(self.learned.as_ref());
+        let mut along = vec![f64::NAN; objs.len()];
+        let mut out: Vec<LanePlace> = objs
+            .iter()
+            .map(|_| LanePlace {
+                heading_deg: f64::NAN,
+                gap_m: f64::NAN,
+                time_gap_s: f64::NAN,
+            })
+            .collect();
+        for (i, o) in objs.iter().enumerate() {
+            if o.lane.is_none() {
+                continue;
+            }
+            let k = site.and_then(|s| {
+                self.lane_syms
+                    .iter()
+                    .position(|&l| l == o.lane)
+                    .filter(|&k| k < s.lanes.len())
+                    .or_else(|| s.lane_index(syms.name(o.lane)))
+            });
+            if let (Some(s), Some(k)) = (site, k) {
+                if let Some(p) = s.place_on(k, o.lat, o.lon) {
+                    out[i].heading_deg = p.heading_deg;
+                    along[i] = p.along_m;
+                }
+            }
+        }
+        // Per lane: objects in order along it; each one's leader is the next.
+        let mut by_lane: Vec<(Sym, usize)> = objs
+            .iter()
+            .enumerate()
+            .filter(|(_, o)| !o.lane.is_none())
+            .map(|(i, o)| (o.lane, i))
+            .collect();
+        by_lane.sort_unstable();
+        let mut start = 0;
+        while start < by_lane.len() {
+            let lane = by_lane[start].0;
+            let end = start
+                + by_lane[start..]
+                    .iter()
+                    .take_while(|(l, _)| *l == lane)
+                    .count();
+            let mut members: Vec<usize> = by_lane[start..end].iter().map(|&(_, i)| i).collect();
+            if members.iter().any(|&i| along[i].is_nan()) {
+                // No lane geometry: along the lane's mean heading among its objects.
+                let (s, c) = members.iter().fold((0.0, 0.0), |(s, c), &i| {
+                    let h = objs[i].heading_deg.to_radians();
+                    if h.is_finite() {
+                        (s + h.sin(), c + h.cos())
+                    } else {
+                        (s, c)
+                    }
+                });
+                if s != 0.0 || c != 0.0 {
+                    let h = s.atan2(c);
+                    let o0 = &objs[members[0]];
+                    for &i in &members {
+                        let (x, y) =
+                            lane_learn::to_local((o0.lat, o0.lon), objs[i].lat, objs[i].lon);
+                        along[i] = x * h.sin() + y * h.cos();
+                    }
+                }
+            }
+            members.retain(|&i| along[i].is_finite());
+            members.sort_by(|&a, &b| along[a].total_cmp(&along[b]));
+            for w in members.windows(2) {
+                let (me, ahead) = (w[0], w[1]);
+                let gap = along[ahead] - along[me];
+                out[me].gap_m = gap;
+                let v = objs[me].speed_mps;
+                out[me].time_gap_s = if v > 0.1 { gap / v } else { f64::NAN };
+            }
+            start = end;
+        }
+        out
+    }
+
     /// Forgets the lane memory of an object whose id was released.
     pub fn forget(&mut self, obj: Sym) {
         if let Some(t) = self.tracks.get_mut(obj.0 as usize) {
@@ -486,7 +584,7 @@ impl LaneModel {
     /// Approximate heap bytes of the per-object lane memory and the pending samples.
     pub fn heap_bytes(&self) -> usize {
         self.tracks.capacity() * std::mem::size_of::<Track>()
-            + self.samples.capacity() * std::mem::size_of::<(f64, f64, f64)>()
+            + self.samples.capacity() * std::mem::size_of::<lane_learn::Sample>()
             + self.learned.as_ref().map_or(0, |s| {
                 s.lanes
                     .iter()

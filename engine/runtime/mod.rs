@@ -149,6 +149,7 @@ pub fn compile_checked(
         plan.needs_lane_index |= p.needs_lane_index;
         plan.needs_lat_index |= p.needs_lat_index;
         plan.needs_lanes |= p.needs_lanes;
+        plan.needs_lane_geo |= p.needs_lane_geo;
         plan.fields.extend(p.fields);
         plan.rules.extend(p.rules);
     }

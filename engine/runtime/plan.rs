@@ -166,6 +166,12 @@ pub enum Num {
     LateralOffset(Slot),
     /// `lane_half_width(o)`.
     LaneHalfWidth(Slot),
+    /// `lane_heading(o)`: the direction of travel of the object's lane where it is, degrees.
+    LaneHeading(Slot),
+    /// `gap_ahead(o)`: distance along the lane to the nearest object ahead in it, metres.
+    GapAhead(Slot),
+    /// `time_gap_ahead(o)`: that distance over the object's speed, seconds.
+    TimeGapAhead(Slot),
     /// `heading_diff(a, b)`.
     HeadingDiff(Slot, Slot),
     /// `weighted(values, weights)`.
@@ -298,6 +304,8 @@ pub enum Cond {
     SameLane(Slot, Slot),
     /// `lane_change(o)`: the object changed lanes less than the hold time ago.
     LaneChange(Slot),
+    /// `wrong_way(o)`: the object's heading is more than 120° off its lane's direction.
+    WrongWay(Slot),
     /// `ahead_of(a, b)`.
     AheadOf(Slot, Slot),
 }
@@ -501,6 +509,9 @@ pub struct Plan {
     pub needs_lat_index: bool,
     /// Whether any rule uses lane geometry (`lateral_offset`, `lane_half_width`, `lane_of`).
     pub needs_lanes: bool,
+    /// Whether any rule uses positions along lanes (`lane_heading`, `wrong_way`, `gap_ahead`,
+    /// `time_gap_ahead`).
+    pub needs_lane_geo: bool,
     /// Record fields (and `context`) the rules read, sorted.
     pub fields: Vec<String>,
 }

@@ -441,10 +441,43 @@ impl Site {
     /// (between the lane's ends, with [`END_MARGIN_M`]); when none covers it, the nearest of
     /// all. With the signed offset from it.
     pub fn nearest_lane(&self, lat: f64, lon: f64) -> Option<(usize, f64)> {
+        self.nearest_lane_heading(lat, lon, f64::NAN)
+    }
+
+    /// [`Site::nearest_lane`] for an object heading `heading_deg` (degrees clockwise from
+    /// north; `NaN` when unknown): lanes whose direction of travel lies within 90° of the
+    /// heading go first, so on a two-way road each object gets a lane of its own direction
+    /// where one covers the position (a wrong-way driver, with none, gets the lane it drives
+    /// against).
+    pub fn nearest_lane_heading(
+        &self,
+        lat: f64,
+        lon: f64,
+        heading_deg: f64,
+    ) -> Option<(usize, f64)> {
         let p = self.project(lat, lon);
         let mut best: Option<(usize, Placement)> = None;
+        let agrees = |q: &Placement| {
+            let d = (q.heading_deg - heading_deg).rem_euclid(360.0);
+            !heading_deg.is_finite() || !(90.0..=270.0).contains(&d)
+        };
         for (i, l) in self.lanes.iter().enumerate() {
             let q = project_on(&l.line, p);
+            let on = |q: &Placement, w: f64| {
+                q.past_end_m <= END_MARGIN_M && q.offset_m.abs() <= 0.75 * w
+            };
+            if let Some((b, bq)) = &best {
+                let (qa, ba) = (
+                    agrees(&q) && on(&q, l.width_m),
+                    agrees(bq) && on(bq, self.lanes[*b].width_m),
+                );
+                if qa != ba {
+                    if qa {
+                        best = Some((i, q));
+                    }
+                    continue;
+                }
+            }
             let better = match &best {
                 None => true,
                 Some((_, b)) => {
@@ -513,6 +546,8 @@ pub struct Placement {
     /// How far the position lies beyond the line's first or last point, measured along the
     /// end segment's direction (0 when its foot falls on the line).
     pub past_end_m: f64,
+    /// Direction of the nearest segment, degrees clockwise from north.
+    pub heading_deg: f64,
 }
 
 impl Placement {
@@ -529,6 +564,7 @@ pub fn project_on(line: &[(f64, f64)], p: (f64, f64)) -> Placement {
         offset_m: f64::NAN,
         along_m: f64::NAN,
         past_end_m: f64::INFINITY,
+        heading_deg: f64::NAN,
     };
     let mut walked = 0.0;
     let last = line.len().saturating_sub(2);
@@ -561,6 +597,7 @@ pub fn project_on(line: &[(f64, f64)], p: (f64, f64)) -> Placement {
                 offset_m: if cross > 0.0 { -off } else { off },
                 along_m: walked + t * len,
                 past_end_m: past,
+                heading_deg: dx.atan2(dy).to_degrees().rem_euclid(360.0),
             };
         }
         walked += len;
