@@ -132,11 +132,17 @@ pub struct IngestSection {
     pub allow_remote: bool,
     /// Longest accepted record in bytes (at most 65536).
     pub max_record_bytes: usize,
-    /// Most records in one frame (one MQTT message; on TCP, consecutive records with the
-    /// same `ts` and `source`); the rest of a larger frame is rejected.
+    /// Most records in one frame: one MQTT message, and the records of one `source` with
+    /// one `ts`, counted across every connection and message; the rest is rejected.
     pub max_objects_per_frame: usize,
+    /// Most distinct `source` values (units) records are taken from; a record of one more
+    /// is rejected (a source silent for 10 minutes no longer counts).
+    pub max_sources: usize,
     /// Most simultaneous TCP connections.
     pub max_connections: usize,
+    /// A TCP connection that completes no line for this many seconds is closed, so silent
+    /// connections cannot hold every slot.
+    pub idle_timeout_s: u64,
 }
 
 impl Default for IngestSection {
@@ -146,7 +152,9 @@ impl Default for IngestSection {
             allow_remote: false,
             max_record_bytes: crate::record::MAX_RECORD_BYTES,
             max_objects_per_frame: 1000,
+            max_sources: 1024,
             max_connections: 64,
+            idle_timeout_s: 30,
         }
     }
 }
@@ -322,6 +330,20 @@ impl Config {
                 "ingest.max_objects_per_frame",
                 "0".into(),
                 "at least 1",
+            ));
+        }
+        if self.ingest.max_sources == 0 || self.ingest.max_sources > 1_000_000 {
+            return Err(invalid(
+                "ingest.max_sources",
+                self.ingest.max_sources.to_string(),
+                "from 1 to 1000000 sources",
+            ));
+        }
+        if self.ingest.idle_timeout_s == 0 || self.ingest.idle_timeout_s > 86_400 {
+            return Err(invalid(
+                "ingest.idle_timeout_s",
+                self.ingest.idle_timeout_s.to_string(),
+                "a time from 1 to 86400 seconds",
             ));
         }
         if self.store.batch_max == 0 {

@@ -1,5 +1,5 @@
-//! Record feeds: JSONL over TCP, and the validation shared with the MQTT feed (record size
-//! and objects-per-frame limits).
+//! Record feeds: JSONL over TCP, and the validation shared with the MQTT feed (record size;
+//! the bounds on sources and objects per frame are [`super::admit`]'s).
 //!
 //! Each TCP connection has its own thread; bytes are split into lines by [`LineSplitter`],
 //! which keeps a partial line across read timeouts and discards an over-long line up to its
@@ -17,9 +17,10 @@ use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Sender, SyncSender};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use super::acks::AckMsg;
+use super::admit::Admission;
 use super::metrics::Metrics;
 use super::Msg;
 use crate::store::NewRecord;
@@ -142,6 +143,15 @@ pub enum FeedError {
         /// The configured limit.
         limit: usize,
     },
+    /// The record's source is new and the daemon already takes records from as many
+    /// sources as it may.
+    #[error("source `{unit}` is new and records already come from {limit} sources (`ingest.max_sources`); record rejected")]
+    TooManySources {
+        /// The new source (empty for records without one).
+        unit: String,
+        /// The configured limit.
+        limit: usize,
+    },
     /// An MQTT message with more records than one frame may hold.
     #[error("message holds {count} records, more than the limit of {limit} objects per frame")]
     MessageTooBig {
@@ -185,44 +195,14 @@ pub fn parse_line(line: &[u8], limits: &Limits) -> Result<NewRecord, FeedError> 
     Ok(NewRecord::from_line(s)?)
 }
 
-/// Counts consecutive records of one frame (same `ts` and `source`) on a stream.
-#[derive(Debug, Default)]
-pub struct FrameCounter {
-    key: Option<(i64, Option<String>)>,
-    count: usize,
-}
-
-impl FrameCounter {
-    /// Admits a record, or says its frame is full.
-    pub fn admit(&mut self, rec: &NewRecord, limit: usize) -> Result<(), FeedError> {
-        let source = source_of(&rec.line);
-        let key = (rec.key.ts_us, source);
-        if self.key.as_ref() != Some(&key) {
-            self.key = Some(key);
-            self.count = 0;
-        }
-        self.count += 1;
-        if self.count > limit {
-            return Err(FeedError::FrameFull {
-                frame: rec.key.ts.to_rfc3339(),
-                limit,
-            });
-        }
-        Ok(())
-    }
-}
-
-fn source_of(line: &str) -> Option<String> {
-    if !line.contains("\"source\"") {
-        return None;
-    }
-    let v: serde_json::Value = serde_json::from_str(line).ok()?;
-    v.get("source")?.as_str().map(str::to_string)
-}
-
-/// Validates an MQTT message: one or more JSONL records forming one frame. Returns the
-/// valid records and the rejected ones with their 1-based line numbers.
-pub fn parse_message(payload: &[u8], limits: &Limits) -> (Vec<NewRecord>, Vec<(usize, FeedError)>) {
+/// Validates an MQTT message: one or more JSONL records forming one frame, each admitted
+/// by `admit`. Returns the valid records and the rejected ones with their 1-based line
+/// numbers.
+pub fn parse_message(
+    payload: &[u8],
+    limits: &Limits,
+    admit: &Admission,
+) -> (Vec<NewRecord>, Vec<(usize, FeedError)>) {
     let mut lines: Vec<&[u8]> = payload
         .split(|&b| b == b'\n')
         .map(|l| l.strip_suffix(b"\r").unwrap_or(l))
@@ -249,12 +229,23 @@ pub fn parse_message(payload: &[u8], limits: &Limits) -> (Vec<NewRecord>, Vec<(u
         if l.is_empty() {
             continue;
         }
-        match parse_line(l, limits) {
+        match parse_line(l, limits).and_then(|r| admit.admit(&r).map(|()| r)) {
             Ok(r) => ok.push(r),
             Err(e) => bad.push((i + 1, e)),
         }
     }
     (ok, bad)
+}
+
+/// How the TCP listener treats its connections.
+#[derive(Debug, Clone)]
+pub struct TcpPolicy {
+    /// Most simultaneous connections; the next one is closed at once.
+    pub max_connections: usize,
+    /// A connection that completes no line for this long is closed (its slot freed).
+    pub idle_timeout: Duration,
+    /// The bounds shared with every other feed (sources, objects per frame).
+    pub admit: Arc<Admission>,
 }
 
 /// Accepts TCP connections until `stop` is set; each connection runs on its own thread.
@@ -264,9 +255,10 @@ pub fn accept_loop(
     acks: Sender<AckMsg>,
     metrics: Arc<Metrics>,
     limits: Limits,
-    max_connections: usize,
+    policy: TcpPolicy,
     stop: Arc<AtomicBool>,
 ) {
+    let max_connections = policy.max_connections;
     if let Err(e) = listener.set_nonblocking(true) {
         eprintln!("roadctx serve: tcp: cannot make the listener non-blocking: {e}");
         return;
@@ -278,20 +270,24 @@ pub fn accept_loop(
         match listener.accept() {
             Ok((stream, peer)) => {
                 if open.load(Ordering::Relaxed) >= max_connections {
-                    eprintln!(
-                        "roadctx serve: tcp: refusing {peer}: {max_connections} connections already open"
-                    );
+                    if metrics.tcp_refused.fetch_add(1, Ordering::Relaxed) < LOG_REJECTS {
+                        eprintln!(
+                            "roadctx serve: tcp: refusing {peer}: {max_connections} connections already open"
+                        );
+                    }
                     drop(stream);
                     continue;
                 }
                 open.fetch_add(1, Ordering::Relaxed);
-                let (tx, acks, metrics, stop, open) = (
+                let (tx, acks, metrics, stop, open, admit) = (
                     tx.clone(),
                     acks.clone(),
                     metrics.clone(),
                     stop.clone(),
                     open.clone(),
+                    policy.admit.clone(),
                 );
+                let idle_timeout = policy.idle_timeout;
                 let id = ids.fetch_add(1, Ordering::Relaxed);
                 let t = std::thread::Builder::new()
                     .name(format!("tcp {peer}"))
@@ -301,6 +297,8 @@ pub fn accept_loop(
                             acks: &acks,
                             metrics: &metrics,
                             limits: &limits,
+                            idle_timeout,
+                            admit: &admit,
                             stop: &stop,
                         };
                         connection(stream, peer, id, &feed);
@@ -332,11 +330,12 @@ struct Feed<'a> {
     acks: &'a Sender<AckMsg>,
     metrics: &'a Metrics,
     limits: &'a Limits,
+    idle_timeout: Duration,
+    admit: &'a Admission,
     stop: &'a AtomicBool,
 }
 
 /// What a connection thread keeps between reads.
-#[derive(Default)]
 struct ConnState {
     /// Lines seen so far (the number of the last one).
     line_no: u64,
@@ -344,6 +343,19 @@ struct ConnState {
     acking: bool,
     /// Valid records not sent to the worker yet.
     out: Vec<NewRecord>,
+    /// When the last line was completed (or the connection opened).
+    last_line: Instant,
+}
+
+impl ConnState {
+    fn new() -> ConnState {
+        ConnState {
+            line_no: 0,
+            acking: false,
+            out: Vec::new(),
+            last_line: Instant::now(),
+        }
+    }
 }
 
 fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>) {
@@ -352,20 +364,22 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
         acks,
         metrics,
         limits,
+        idle_timeout,
+        admit,
         stop,
     } = *feed;
     let _ = stream.set_nonblocking(false);
     let _ = stream.set_read_timeout(Some(Duration::from_millis(200)));
     let mut split = LineSplitter::new(limits.max_record_bytes);
-    let mut frames = FrameCounter::default();
     let mut rejected: u64 = 0;
     // acks: off until the sender asks; `marked` is the last line number sent to the worker
-    let mut st = ConnState::default();
+    let mut st = ConnState::new();
     let mut marked: u64 = 0;
     let writer = stream.try_clone().ok();
     let mut buf = vec![0u8; 64 * 1024];
     let mut on_piece = |p: Piece<'_>, st: &mut ConnState| {
         st.line_no += 1;
+        st.last_line = Instant::now();
         let line_no = st.line_no;
         let res = match p {
             Piece::TooLong => Err(FeedError::TooLong(limits.max_record_bytes)),
@@ -388,8 +402,7 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
                     }
                     return;
                 }
-                parse_line(l, limits)
-                    .and_then(|r| frames.admit(&r, limits.max_objects_per_frame).map(|_| r))
+                parse_line(l, limits).and_then(|r| admit.admit(&r).map(|()| r))
             }
         };
         metrics.received_tcp.fetch_add(1, Ordering::Relaxed);
@@ -397,6 +410,9 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
             Ok(r) => st.out.push(r),
             Err(e) => {
                 metrics.rejected.fetch_add(1, Ordering::Relaxed);
+                if matches!(e, FeedError::TooManySources { .. }) {
+                    metrics.rejected_sources.fetch_add(1, Ordering::Relaxed);
+                }
                 rejected += 1;
                 if st.acking {
                     let _ = acks.send(AckMsg::Reject {
@@ -437,6 +453,17 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
                 eprintln!("roadctx serve: tcp {peer}: read failed: {e}");
                 ended = true;
             }
+        }
+        if !ended && st.last_line.elapsed() >= idle_timeout {
+            // a silent (or dripping) sender holds a connection slot: free it; a partial
+            // line is dropped, everything before it is handled as at any other end
+            if metrics.tcp_idle_closed.fetch_add(1, Ordering::Relaxed) < LOG_REJECTS {
+                eprintln!(
+                    "roadctx serve: tcp {peer}: closed, no complete line for {} s",
+                    idle_timeout.as_secs()
+                );
+            }
+            ended = true;
         }
         let mark = (st.acking && (st.line_no > marked || ended)).then_some(TcpMark {
             conn: id,
@@ -505,34 +532,19 @@ mod tests {
         r#"{"ts":"2026-01-15T08:00:00Z","object":"v1","class":"car","lat":48.1,"lon":11.5}"#;
 
     #[test]
-    fn frame_limit_counts_consecutive_records_of_one_instant() {
-        let limits = Limits {
-            max_record_bytes: 1000,
-            max_objects_per_frame: 2,
-        };
-        let r = parse_line(R.as_bytes(), &limits).unwrap();
-        let mut fc = FrameCounter::default();
-        assert!(fc.admit(&r, 2).is_ok());
-        assert!(fc.admit(&r, 2).is_ok());
-        let e = fc.admit(&r, 2).unwrap_err().to_string();
-        assert!(e.contains("more than 2 objects"), "{e}");
-        let other = parse_line(R.replace("08:00:00", "08:00:01").as_bytes(), &limits).unwrap();
-        assert!(fc.admit(&other, 2).is_ok());
-    }
-
-    #[test]
     fn messages_are_frames() {
         let limits = Limits {
             max_record_bytes: 1000,
             max_objects_per_frame: 2,
         };
         let msg = format!("{R}\nnot json\n");
-        let (ok, bad) = parse_message(msg.as_bytes(), &limits);
+        let admit = Admission::new(10, 2);
+        let (ok, bad) = parse_message(msg.as_bytes(), &limits, &admit);
         assert_eq!(ok.len(), 1);
         assert_eq!(bad.len(), 1);
         assert_eq!(bad[0].0, 2);
         let msg = format!("{R}\n{R}\n{R}\n");
-        let (ok, bad) = parse_message(msg.as_bytes(), &limits);
+        let (ok, bad) = parse_message(msg.as_bytes(), &limits, &admit);
         assert!(ok.is_empty());
         assert!(matches!(
             bad[0].1,
@@ -542,7 +554,7 @@ mod tests {
             max_record_bytes: 10,
             max_objects_per_frame: 2,
         };
-        let (_, bad) = parse_message(R.as_bytes(), &tight);
+        let (_, bad) = parse_message(R.as_bytes(), &tight, &admit);
         assert_eq!(bad[0].1, FeedError::TooLong(10));
     }
 }

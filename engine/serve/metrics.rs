@@ -66,6 +66,8 @@ pub struct Metrics {
     pub duplicates: AtomicU64,
     /// Records rejected (invalid, too long, over the per-frame limit).
     pub rejected: AtomicU64,
+    /// Of those, records of a new source beyond `max_sources`.
+    pub rejected_sources: AtomicU64,
     /// Records received over TCP.
     pub received_tcp: AtomicU64,
     /// Records received over MQTT.
@@ -90,6 +92,12 @@ pub struct Metrics {
     pub retained_events: AtomicU64,
     /// Whether the MQTT connection is up (0 or 1).
     pub mqtt_connected: AtomicU64,
+    /// MQTT record messages dropped for being larger than the message limit.
+    pub mqtt_oversized: AtomicU64,
+    /// TCP connections closed at once because `max_connections` were open.
+    pub tcp_refused: AtomicU64,
+    /// TCP connections closed for completing no line within the idle timeout.
+    pub tcp_idle_closed: AtomicU64,
     /// Time the rule evaluation took per batch.
     pub rule_latency: Histogram,
     /// Time from a batch's first record arriving to its flush.
@@ -105,6 +113,7 @@ impl Default for Metrics {
             accepted: AtomicU64::new(0),
             duplicates: AtomicU64::new(0),
             rejected: AtomicU64::new(0),
+            rejected_sources: AtomicU64::new(0),
             received_tcp: AtomicU64::new(0),
             received_mqtt: AtomicU64::new(0),
             batches: AtomicU64::new(0),
@@ -117,6 +126,9 @@ impl Default for Metrics {
             retained_records: AtomicU64::new(0),
             retained_events: AtomicU64::new(0),
             mqtt_connected: AtomicU64::new(0),
+            mqtt_oversized: AtomicU64::new(0),
+            tcp_refused: AtomicU64::new(0),
+            tcp_idle_closed: AtomicU64::new(0),
             rule_latency: Histogram::default(),
             flush_latency: Histogram::default(),
             rate: Mutex::new((now, 0, 0.0)),
@@ -175,6 +187,13 @@ impl Metrics {
             "counter",
             "Records rejected (invalid, too long, over the per-frame limit).",
             ld(&self.rejected),
+        );
+        g(
+            &mut out,
+            "roadctx_records_rejected_sources_total",
+            "counter",
+            "Rejected records of a new source beyond ingest.max_sources.",
+            ld(&self.rejected_sources),
         );
         let _ = writeln!(
             out,
@@ -258,6 +277,27 @@ impl Metrics {
             "gauge",
             "1 while the MQTT connection is up.",
             ld(&self.mqtt_connected),
+        );
+        g(
+            &mut out,
+            "roadctx_mqtt_messages_oversized_total",
+            "counter",
+            "MQTT record messages dropped for being larger than the message limit.",
+            ld(&self.mqtt_oversized),
+        );
+        g(
+            &mut out,
+            "roadctx_tcp_connections_refused_total",
+            "counter",
+            "TCP connections closed at once because max_connections were open.",
+            ld(&self.tcp_refused),
+        );
+        g(
+            &mut out,
+            "roadctx_tcp_connections_idle_closed_total",
+            "counter",
+            "TCP connections closed for completing no line within idle_timeout_s.",
+            ld(&self.tcp_idle_closed),
         );
         g(
             &mut out,

@@ -19,6 +19,7 @@
 //! Wall-clock time is used here and in [`metrics`] only; rules see event time.
 
 pub mod acks;
+pub mod admit;
 pub mod config;
 pub mod feed;
 pub mod http;
@@ -289,6 +290,10 @@ pub fn run(
         max_record_bytes: cfg.ingest.max_record_bytes,
         max_objects_per_frame: cfg.ingest.max_objects_per_frame,
     };
+    let admit = Arc::new(admit::Admission::new(
+        cfg.ingest.max_sources,
+        cfg.ingest.max_objects_per_frame,
+    ));
     let shared = Arc::new(Shared {
         metrics: metrics.clone(),
         recent: Mutex::new(VecDeque::new()),
@@ -340,6 +345,7 @@ pub fn run(
                 tx.clone(),
                 metrics.clone(),
                 limits,
+                admit.clone(),
                 stop.clone(),
                 published,
             )?)
@@ -380,9 +386,13 @@ pub fn run(
         Some(l) => {
             let (tx, m, s) = (tx.clone(), metrics.clone(), feed_stop.clone());
             let acks = acks_tx.clone();
-            let maxc = cfg.ingest.max_connections;
+            let policy = feed::TcpPolicy {
+                max_connections: cfg.ingest.max_connections,
+                idle_timeout: Duration::from_secs(cfg.ingest.idle_timeout_s),
+                admit: admit.clone(),
+            };
             Some(spawn("tcp", move || {
-                feed::accept_loop(l, tx, acks, m, limits, maxc, s)
+                feed::accept_loop(l, tx, acks, m, limits, policy, s)
             })?)
         }
         None => None,

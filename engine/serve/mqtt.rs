@@ -25,13 +25,32 @@ use rumqttc::{
     Client, Event, LastWill, MqttOptions, Outgoing, Packet, Publish, QoS, RecvTimeoutError,
 };
 
+use super::admit::Admission;
 use super::config::MqttSection;
-use super::feed::{parse_message, Limits};
+use super::feed::{parse_message, FeedError, Limits};
 use super::metrics::Metrics;
 use super::{Msg, ServeError};
 
-/// Largest MQTT packet accepted or sent.
+/// Largest MQTT packet sent, and the largest record message taken (the application
+/// limit: a larger one is dropped, acknowledged and counted).
 const MAX_PACKET: usize = 8 * 1024 * 1024;
+
+/// Largest MQTT packet the client reads: the protocol's own maximum (remaining length
+/// 268,435,455 bytes), so no message the broker delivers makes the client drop the
+/// connection (it would come again on the persistent session, forever). The broker's
+/// `max_packet_size` keeps what it delivers, and so the memory one message takes, small.
+const MAX_INCOMING: usize = 268_435_455;
+
+/// Oversized messages logged before the log goes quiet (they are still counted).
+const LOG_OVERSIZED: u64 = 100;
+
+/// The largest record message taken under `limits`: a full frame of records of the
+/// largest size, at least 64 KiB, at most 8 MiB.
+pub fn max_message_bytes(limits: &Limits) -> usize {
+    (limits.max_record_bytes + 1)
+        .saturating_mul(limits.max_objects_per_frame)
+        .clamp(64 * 1024, MAX_PACKET)
+}
 
 /// A received message, to be acknowledged once its records are stored.
 #[derive(Debug)]
@@ -187,6 +206,7 @@ pub fn start(
     tx: SyncSender<Msg>,
     metrics: Arc<Metrics>,
     limits: Limits,
+    admit: Arc<Admission>,
     stop: Arc<AtomicBool>,
     published: OnPublished,
 ) -> Result<Mqtt, ServeError> {
@@ -194,10 +214,8 @@ pub fn start(
     opts.set_keep_alive(Duration::from_secs(cfg.keep_alive_s.max(5)));
     opts.set_clean_session(false);
     opts.set_manual_acks(true);
-    let incoming = (limits.max_record_bytes + 1)
-        .saturating_mul(limits.max_objects_per_frame)
-        .clamp(64 * 1024, MAX_PACKET);
-    opts.set_max_packet_size(incoming, MAX_PACKET);
+    opts.set_max_packet_size(MAX_INCOMING, MAX_PACKET);
+    let max_message = max_message_bytes(&limits);
     opts.set_last_will(LastWill::new(
         cfg.status_topic.clone(),
         "offline",
@@ -282,11 +300,35 @@ pub fn start(
                             // Not acknowledged: the broker delivers it again next time.
                             continue;
                         }
-                        let (records, bad) = parse_message(&p.payload, &limits);
+                        if p.payload.len() > max_message {
+                            // dropped, and acknowledged in turn so the broker lets it go
+                            let n = metrics.mqtt_oversized.fetch_add(1, Ordering::Relaxed);
+                            metrics.rejected.fetch_add(1, Ordering::Relaxed);
+                            if n < LOG_OVERSIZED {
+                                eprintln!(
+                                    "roadctx serve: mqtt `{}`: message of {} bytes dropped, more than the limit of {max_message} bytes",
+                                    p.topic,
+                                    p.payload.len()
+                                );
+                            }
+                            let msg = Msg::Records {
+                                records: Vec::new(),
+                                ack: Some(Ack(p)),
+                                tcp: None,
+                            };
+                            if tx.send(msg).is_err() {
+                                break;
+                            }
+                            continue;
+                        }
+                        let (records, bad) = parse_message(&p.payload, &limits, &admit);
                         let n = (records.len() + bad.len()) as u64;
                         metrics.received_mqtt.fetch_add(n, Ordering::Relaxed);
                         for (line, e) in &bad {
                             metrics.rejected.fetch_add(1, Ordering::Relaxed);
+                            if matches!(e, FeedError::TooManySources { .. }) {
+                                metrics.rejected_sources.fetch_add(1, Ordering::Relaxed);
+                            }
                             eprintln!("roadctx serve: mqtt `{}`:{line}: {e}", p.topic);
                         }
                         let msg = Msg::Records {

@@ -130,8 +130,14 @@ pub fn subscribe(port: u16, id: &str, filter: &str) -> (Client, Receiver<(String
 
 /// A publisher client (its connection driven on a thread).
 pub fn publisher(port: u16, id: &str) -> Client {
+    publisher_sized(port, id, 10 * 1024)
+}
+
+/// [`publisher`] that may send packets of up to `max_bytes`.
+pub fn publisher_sized(port: u16, id: &str, max_bytes: usize) -> Client {
     let mut o = MqttOptions::new(id, "127.0.0.1", port);
     o.set_keep_alive(Duration::from_secs(5));
+    o.set_max_packet_size(max_bytes, max_bytes);
     let (c, mut conn) = Client::new(o, 100);
     std::thread::spawn(move || {
         for ev in conn.iter() {
