@@ -17,12 +17,20 @@ pub struct Args {
     /// Check the configuration and exit.
     #[arg(long)]
     check_config: bool,
+    /// Start even when the rules folder holds no rule that loads (as `[rules]
+    /// allow_no_rules = true`); `/health` says `degraded` meanwhile.
+    #[arg(long)]
+    allow_no_rules: bool,
 }
 
 /// Runs `roadctx serve`.
 pub fn run(a: Args) -> anyhow::Result<i32> {
-    let cfg = Config::load(&a.config)?;
+    let mut cfg = Config::load(&a.config)?;
+    if let Some(r) = cfg.rules.as_mut() {
+        r.allow_no_rules |= a.allow_no_rules;
+    }
     if a.check_config {
+        cfg.check_files()?;
         eprintln!("configuration `{}` is valid", a.config.display());
         return Ok(0);
     }

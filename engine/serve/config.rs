@@ -3,7 +3,9 @@
 //!
 //! Every section and field has a default, so an empty file is a valid configuration that
 //! listens on loopback only. Addresses that are not loopback are refused unless the file
-//! says `allow_remote = true` in that section.
+//! says `allow_remote = true` in that section. [`Config::parse`] checks the text (limits,
+//! credentials, a clear-text remote broker); [`Config::check_files`] checks what it names on
+//! disk (the password file's mode and owner, the store path, the rules folder).
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -59,6 +61,9 @@ pub struct Config {
     pub http: HttpSection,
     /// Rule files (absent: records are stored, no rules run).
     pub rules: Option<RulesSection>,
+    /// The file this configuration was read from (for messages).
+    #[serde(skip)]
+    pub source: PathBuf,
 }
 
 /// `[store]`.
@@ -171,10 +176,13 @@ pub struct MqttSection {
     pub client_id: String,
     /// User name (MQTT 3.1.1 credentials).
     pub username: Option<String>,
-    /// Password, inline.
+    /// Password, inline (refused unless `allow_inline_password = true`).
     pub password: Option<String>,
-    /// Password read from this file (first line), preferred over `password`.
+    /// Password read from this file (first line): mode 0600 or 0400, owned by the daemon's
+    /// user.
     pub password_file: Option<PathBuf>,
+    /// Allow an inline `password` (the configuration file is usually world-readable).
+    pub allow_inline_password: bool,
     /// Topic filter to subscribe to for records (absent: no MQTT feed).
     pub records_topic: Option<String>,
     /// Events are published under `<events_topic>/<rule>` with QoS 1.
@@ -185,6 +193,9 @@ pub struct MqttSection {
     pub keep_alive_s: u64,
     /// Allow a broker that is not on loopback.
     pub allow_remote: bool,
+    /// Allow a broker that is not on loopback without `[mqtt.tls]` (credentials and
+    /// records in clear text on the network).
+    pub allow_insecure: bool,
     /// TLS to the broker (needs a build with the `tls` feature).
     pub tls: Option<TlsSection>,
 }
@@ -198,11 +209,13 @@ impl Default for MqttSection {
             username: None,
             password: None,
             password_file: None,
+            allow_inline_password: false,
             records_topic: None,
             events_topic: "roadctx/events".to_string(),
             status_topic: "roadctx/status".to_string(),
             keep_alive_s: 30,
             allow_remote: false,
+            allow_insecure: false,
             tls: None,
         }
     }
@@ -250,6 +263,9 @@ pub struct RulesSection {
     pub dir: PathBuf,
     /// How often file modification times are polled, in milliseconds.
     pub reload_poll_ms: u64,
+    /// Start (and take a reloaded set) without any rule; otherwise a folder without rules,
+    /// or whose set the checker refuses, stops the daemon at start.
+    pub allow_no_rules: bool,
 }
 
 impl Default for RulesSection {
@@ -257,6 +273,7 @@ impl Default for RulesSection {
         RulesSection {
             dir: PathBuf::from("rules"),
             reload_poll_ms: 2000,
+            allow_no_rules: false,
         }
     }
 }
@@ -294,11 +311,12 @@ impl Config {
 
     /// Parses and validates configuration text; `path` is only used in messages.
     pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        let mut cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: path.to_path_buf(),
             reason: toml_reason(text, &e),
         })?;
         cfg.validate(path)?;
+        cfg.source = path.to_path_buf();
         Ok(cfg)
     }
 
@@ -316,6 +334,25 @@ impl Config {
         if let Some(b) = &self.http.bind {
             check_bind(b, self.http.allow_remote)
                 .map_err(|exp| invalid("http.bind", b.clone(), exp))?;
+        }
+        if let (Some(t), Some(h)) = (&self.ingest.tcp_bind, &self.http.bind) {
+            if same_listener(t, h) {
+                return Err(invalid(
+                    "http.bind",
+                    h.clone(),
+                    "a port other than the one of `ingest.tcp_bind`",
+                ));
+            }
+        }
+        if self.ingest.max_connections == 0 {
+            return Err(invalid("ingest.max_connections", "0".into(), "at least 1"));
+        }
+        if self.store.batch_wait_ms > MAX_BATCH_WAIT_MS {
+            return Err(invalid(
+                "store.batch_wait_ms",
+                self.store.batch_wait_ms.to_string(),
+                "at most 3600000 (one hour)",
+            ));
         }
         let max = self.ingest.max_record_bytes;
         if max == 0 || max > crate::record::MAX_RECORD_BYTES {
@@ -409,6 +446,82 @@ impl Config {
                     "either `password` or `password_file`, not both",
                 ));
             }
+            if m.password.is_some() && !m.allow_inline_password {
+                return Err(invalid(
+                    "mqtt.password",
+                    "(hidden)".into(),
+                    "`password_file` (mode 0600) instead, or `allow_inline_password = true` in `[mqtt]`",
+                ));
+            }
+            let has_password = m.password.is_some() || m.password_file.is_some();
+            match (&m.username, has_password) {
+                (Some(u), false) => {
+                    return Err(invalid(
+                        "mqtt.username",
+                        u.clone(),
+                        "a `password_file` (or `password`) with it",
+                    ))
+                }
+                (None, true) => {
+                    return Err(invalid(
+                        "mqtt.username",
+                        "(none)".into(),
+                        "a user name for the password",
+                    ))
+                }
+                _ => {}
+            }
+            if m.tls.is_none() && !m.allow_insecure && !is_loopback_host(&m.host) {
+                return Err(invalid(
+                    "mqtt.host",
+                    m.host.clone(),
+                    "TLS (`[mqtt.tls]`) for a broker that is not on loopback, or `allow_insecure = true` in `[mqtt]`",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks what the configuration names on disk: the password file (there, a file, mode
+    /// 0600 or 0400, owned by this process's user), the TLS files, the store path (a folder
+    /// or nothing yet) and the rules folder. Run at start and by `--check-config`.
+    pub fn check_files(&self) -> Result<(), ConfigError> {
+        let invalid = |field, path: &Path, expected| ConfigError::Invalid {
+            path: self.source.clone(),
+            field,
+            value: path.display().to_string(),
+            expected,
+        };
+        if self.store.path.exists() && !self.store.path.is_dir() {
+            return Err(invalid(
+                "store.path",
+                &self.store.path,
+                "a folder, or a path where one can be created (it is a file)",
+            ));
+        }
+        if let Some(r) = &self.rules {
+            if !r.dir.is_dir() {
+                return Err(invalid(
+                    "rules.dir",
+                    &r.dir,
+                    "an existing folder of rule files",
+                ));
+            }
+        }
+        let Some(m) = &self.mqtt else { return Ok(()) };
+        if let Some(f) = &m.password_file {
+            check_secret(f).map_err(|exp| invalid("mqtt.password_file", f, exp))?;
+        }
+        if let Some(t) = &m.tls {
+            for (field, f) in [
+                ("mqtt.tls.ca_file", Some(&t.ca_file)),
+                ("mqtt.tls.client_cert_file", t.client_cert_file.as_ref()),
+                ("mqtt.tls.client_key_file", t.client_key_file.as_ref()),
+            ] {
+                if let Some(f) = f.filter(|f| !f.is_file()) {
+                    return Err(invalid(field, f, "an existing PEM file"));
+                }
+            }
         }
         Ok(())
     }
@@ -417,6 +530,50 @@ impl Config {
     pub fn batch_wait(&self) -> Duration {
         Duration::from_millis(self.store.batch_wait_ms)
     }
+}
+
+/// The longest `store.batch_wait_ms` taken: one hour.
+const MAX_BATCH_WAIT_MS: u64 = 3_600_000;
+
+/// Whether two listener addresses would take the same port.
+fn same_listener(a: &str, b: &str) -> bool {
+    match (a.parse::<SocketAddr>(), b.parse::<SocketAddr>()) {
+        (Ok(a), Ok(b)) => {
+            a.port() != 0
+                && a.port() == b.port()
+                && (a.ip() == b.ip() || a.ip().is_unspecified() || b.ip().is_unspecified())
+        }
+        _ => false,
+    }
+}
+
+/// A secret file must exist, be a file, be readable by its owner only and be owned by the
+/// user this process runs as.
+fn check_secret(f: &Path) -> Result<(), &'static str> {
+    let meta = std::fs::metadata(f).map_err(|_| "an existing file (it cannot be read)")?;
+    if !meta.is_file() {
+        return Err("a file (it is not one)");
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        let mode = meta.mode() & 0o777;
+        if mode != 0o600 && mode != 0o400 {
+            return Err("a file of mode 0600 or 0400 (others can read it)");
+        }
+        if effective_uid().is_some_and(|uid| uid != meta.uid()) {
+            return Err("a file owned by the user the daemon runs as");
+        }
+    }
+    Ok(())
+}
+
+/// The effective user id of this process (Linux: from `/proc/self/status`).
+#[cfg(unix)]
+fn effective_uid() -> Option<u32> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("Uid:"))?;
+    line.split_whitespace().nth(2)?.parse().ok()
 }
 
 fn rebase(base: &Path, p: &Path) -> PathBuf {
@@ -547,6 +704,59 @@ mod tests {
                 .to_string();
             assert!(e.contains(field), "{e}");
         }
+    }
+
+    #[test]
+    fn credentials_and_insecure_brokers_are_refused_unless_allowed() {
+        let refused = |text: &str, field: &str| {
+            let e = Config::parse(text, Path::new("c.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(&format!("`{field}`")), "{text}: {e}");
+            assert!(!e.contains("s3cret"), "the password is shown: {e}");
+        };
+        refused(
+            "[mqtt]\nusername = \"u\"\npassword = \"s3cret\"\n",
+            "mqtt.password",
+        );
+        refused("[mqtt]\nusername = \"u\"\n", "mqtt.username");
+        refused("[mqtt]\npassword_file = \"p\"\n", "mqtt.username");
+        refused(
+            "[mqtt]\nhost = \"broker.city\"\nallow_remote = true\n",
+            "mqtt.host",
+        );
+        for ok in [
+            "[mqtt]\nusername = \"u\"\npassword = \"s3cret\"\nallow_inline_password = true\n",
+            "[mqtt]\nusername = \"u\"\npassword_file = \"p\"\n",
+            "[mqtt]\nhost = \"broker.city\"\nallow_remote = true\nallow_insecure = true\n",
+            "[mqtt]\nhost = \"broker.city\"\nallow_remote = true\n[mqtt.tls]\nca_file = \"ca.pem\"\n",
+        ] {
+            assert!(Config::parse(ok, Path::new("c.toml")).is_ok(), "{ok}");
+        }
+    }
+
+    #[test]
+    fn absurd_limits_and_a_shared_port_are_refused() {
+        for (text, field) in [
+            ("[ingest]\nmax_connections = 0\n", "ingest.max_connections"),
+            ("[ingest]\nidle_timeout_s = 0\n", "ingest.idle_timeout_s"),
+            ("[ingest]\nmax_sources = 0\n", "ingest.max_sources"),
+            (
+                "[store]\nbatch_wait_ms = 18446744073709551615\n",
+                "store.batch_wait_ms",
+            ),
+            (
+                "[ingest]\ntcp_bind = \"127.0.0.1:7800\"\n[http]\nbind = \"127.0.0.1:7800\"\n",
+                "http.bind",
+            ),
+        ] {
+            let e = Config::parse(text, Path::new("c.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{text}: {e}");
+        }
+        let ok = "[ingest]\ntcp_bind = \"127.0.0.1:0\"\n[http]\nbind = \"127.0.0.1:0\"\n";
+        assert!(Config::parse(ok, Path::new("c.toml")).is_ok());
     }
 
     #[test]

@@ -47,6 +47,9 @@ use crate::store::{NewRecord, Store, StoreConfig};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ServeError {
+    /// The configuration names a file or folder that is not as it must be.
+    #[error(transparent)]
+    Config(#[from] config::ConfigError),
     /// The store could not be opened.
     #[error(transparent)]
     Open(#[from] crate::store::OpenError),
@@ -72,6 +75,17 @@ pub enum ServeError {
     /// The final flush failed.
     #[error(transparent)]
     Write(#[from] crate::store::WriteError),
+    /// The rules folder of the configuration does not exist.
+    #[error("rules folder `{0}` (`rules.dir`) does not exist")]
+    RulesDir(String),
+    /// No rule could be loaded at start and the configuration does not allow that.
+    #[error("no rule loaded from `{dir}`: {reason}; the daemon does not start without rules unless `[rules]` says `allow_no_rules = true` (or `--allow-no-rules` is given)")]
+    NoRules {
+        /// The rules folder.
+        dir: String,
+        /// Why nothing was loaded.
+        reason: String,
+    },
     /// The daemon stopped after a store write had failed during its run (disk full, I/O
     /// error), even if later writes went through: what it did accept is durable, what it did
     /// not was never acknowledged.
@@ -122,7 +136,11 @@ struct Shared {
     recent_cap: usize,
     rules_loaded: AtomicUsize,
     rules_dir: Option<String>,
+    /// A set without rules may run (`[rules] allow_no_rules`).
+    allow_no_rules: bool,
     mqtt_on: bool,
+    /// The broker, as `host:port`.
+    mqtt_broker: String,
     last_store_error: Mutex<Option<String>>,
     /// The last store write failure of the whole run, never cleared: the exit status reports
     /// it even when later (smaller) writes went through.
@@ -136,26 +154,37 @@ impl http::Handler for Shared {
         match path {
             "/health" => {
                 let err = self.last_store_error.lock().ok().and_then(|g| g.clone());
-                let mqtt = match (
-                    self.mqtt_on,
-                    self.metrics.mqtt_connected.load(Ordering::Relaxed),
-                ) {
+                let connected = self.metrics.mqtt_connected.load(Ordering::Relaxed) == 1;
+                let mqtt = match (self.mqtt_on, connected) {
                     (false, _) => "off",
-                    (true, 1) => "connected",
-                    (true, _) => "disconnected",
+                    (true, true) => "connected",
+                    (true, false) => "disconnected",
                 };
+                let rules_loaded = self.rules_loaded.load(Ordering::Relaxed);
+                // what keeps the unit from doing its job, each a reason of its own
+                let mut reasons = Vec::new();
+                if let Some(e) = &err {
+                    reasons.push(format!("store: {e}"));
+                }
+                if let (Some(dir), 0) = (&self.rules_dir, rules_loaded) {
+                    reasons.push(format!("no rules loaded from `{dir}`"));
+                }
+                if self.mqtt_on && !connected {
+                    reasons.push(format!("mqtt: not connected to {}", self.mqtt_broker));
+                }
                 let body = serde_json::json!({
-                    "status": if err.is_some() { "degraded" } else { "ok" },
+                    "status": if reasons.is_empty() { "ok" } else { "degraded" },
+                    "reasons": reasons,
                     "uptime_s": self.metrics.uptime_s(),
                     "store": self.store_path,
                     "store_error": err,
                     "mqtt": mqtt,
                     "rules_dir": self.rules_dir,
-                    "rules_loaded": self.rules_loaded.load(Ordering::Relaxed),
+                    "rules_loaded": rules_loaded,
                     "records_accepted": self.metrics.accepted.load(Ordering::Relaxed),
                     "records_rejected": self.metrics.rejected.load(Ordering::Relaxed),
                 });
-                let status = if err.is_some() { 503 } else { 200 };
+                let status = if reasons.is_empty() { 200 } else { 503 };
                 http::Response::new(status, "application/json", format!("{body}\n"))
             }
             "/metrics" => {
@@ -265,6 +294,10 @@ pub fn run(
     stop: Arc<AtomicBool>,
     on_bound: impl FnOnce(&Bound),
 ) -> Result<ServeSummary, ServeError> {
+    if let Some(r) = cfg.rules.as_ref().filter(|r| !r.dir.is_dir()) {
+        return Err(ServeError::RulesDir(r.dir.display().to_string()));
+    }
+    cfg.check_files()?;
     let store = Store::open(
         &cfg.store.path,
         &StoreConfig {
@@ -300,7 +333,12 @@ pub fn run(
         recent_cap: cfg.http.recent_events.max(1),
         rules_loaded: AtomicUsize::new(0),
         rules_dir: cfg.rules.as_ref().map(|r| r.dir.display().to_string()),
+        allow_no_rules: cfg.rules.as_ref().is_some_and(|r| r.allow_no_rules),
         mqtt_on: cfg.mqtt.is_some(),
+        mqtt_broker: cfg
+            .mqtt
+            .as_ref()
+            .map_or_else(String::new, |m| format!("{}:{}", m.host, m.port)),
         last_store_error: Mutex::new(None),
         store_error_seen: Mutex::new(None),
         store_path: cfg.store.path.display().to_string(),
@@ -328,7 +366,17 @@ pub fn run(
     let mut fingerprint = rules::Fingerprint::default();
     if let Some(r) = &cfg.rules {
         fingerprint = rules::fingerprint(&r.dir);
-        load_set(&r.dir, factory.as_deref(), &shared, &swap_tx);
+        if let Err(reason) = load_set(&r.dir, factory.as_deref(), &shared, &swap_tx) {
+            if !r.allow_no_rules {
+                return Err(ServeError::NoRules {
+                    dir: r.dir.display().to_string(),
+                    reason,
+                });
+            }
+            eprintln!(
+                "roadctx serve: starting without rules (`allow_no_rules`): /health says `degraded` until a rule set loads"
+            );
+        }
     }
     let mqtt = match &cfg.mqtt {
         Some(m) => {
@@ -424,7 +472,7 @@ pub fn run(
                             "roadctx serve: rules changed in `{}`; reloading",
                             dir.display()
                         );
-                        load_set(&dir, factory.as_deref(), &shared, &swap_tx);
+                        let _ = load_set(&dir, factory.as_deref(), &shared, &swap_tx);
                     }
                 }
             })?)
@@ -497,28 +545,39 @@ pub fn run(
     Ok(summary)
 }
 
+/// Checks and builds the set in `dir` and hands it to the worker. `Err`: why nothing was
+/// loaded (logged already; the running set, if any, keeps going). A set without rules is
+/// refused unless `allow_no_rules`.
 fn load_set(
     dir: &std::path::Path,
     factory: Option<&dyn EvaluatorFactory>,
     shared: &Shared,
     swap: &mpsc::Sender<Box<dyn rules::Evaluator>>,
-) {
+) -> Result<usize, String> {
     let m = &shared.metrics;
+    let keep = if shared.rules_loaded.load(Ordering::Relaxed) > 0 {
+        "; the running rule set is kept"
+    } else {
+        ""
+    };
+    let refuse = |e: String| {
+        m.reloads_refused.fetch_add(1, Ordering::Relaxed);
+        eprintln!("roadctx serve: {e}{keep}");
+        Err(e)
+    };
     let set = match rules::check_dir(dir) {
         Ok(s) => s,
-        Err(e) => {
-            m.reloads_refused.fetch_add(1, Ordering::Relaxed);
-            let keep = if shared.rules_loaded.load(Ordering::Relaxed) > 0 {
-                "; the running rule set is kept"
-            } else {
-                ""
-            };
-            eprintln!("roadctx serve: {e}{keep}");
-            return;
-        }
+        Err(e) => return refuse(e.to_string()),
     };
     if !set.warnings.is_empty() {
         eprint!("{}", set.warnings);
+    }
+    if set.rule_count() == 0 && !shared.allow_no_rules {
+        return refuse(format!(
+            "rule set in `{}` refused: it holds no rule ({} file(s))",
+            dir.display(),
+            set.files.len()
+        ));
     }
     let Some(factory) = factory else {
         m.reloads_ok.fetch_add(1, Ordering::Relaxed);
@@ -528,27 +587,28 @@ fn load_set(
             set.rule_count(),
             set.files.len()
         );
-        return;
+        return Ok(set.rule_count());
     };
     match factory.build(&set) {
         Ok(ev) => {
             let n = ev.rule_count();
-            if swap.send(ev).is_ok() {
-                m.reloads_ok.fetch_add(1, Ordering::Relaxed);
-                shared.rules_loaded.store(n, Ordering::Relaxed);
-                eprintln!(
-                    "roadctx serve: rule set in `{}` loaded: {n} rule(s)",
-                    dir.display()
-                );
+            if swap.send(ev).is_err() {
+                return Err("the worker is gone".into());
             }
+            m.reloads_ok.fetch_add(1, Ordering::Relaxed);
+            shared.rules_loaded.store(n, Ordering::Relaxed);
+            eprintln!(
+                "roadctx serve: rule set in `{}` loaded: {n} rule(s)",
+                dir.display()
+            );
+            Ok(n)
         }
         Err(reason) => {
-            m.reloads_refused.fetch_add(1, Ordering::Relaxed);
             let e = LoadError::Build {
                 dir: dir.to_path_buf(),
                 reason,
             };
-            eprintln!("roadctx serve: {e}; the running rule set is kept");
+            refuse(e.to_string())
         }
     }
 }
