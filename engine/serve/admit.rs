@@ -82,7 +82,7 @@ impl Admission {
             }
             if st.sources.len() >= self.max_sources {
                 return Err(FeedError::TooManySources {
-                    unit: source.unwrap_or_default(),
+                    unit: source.unwrap_or_else(|| "(none)".into()),
                     limit: self.max_sources,
                 });
             }

@@ -147,7 +147,7 @@ pub enum FeedError {
     /// sources as it may.
     #[error("source `{unit}` is new and records already come from {limit} sources (`ingest.max_sources`); record rejected")]
     TooManySources {
-        /// The new source (empty for records without one).
+        /// The new source (`(none)` for records without one).
         unit: String,
         /// The configured limit.
         limit: usize,
