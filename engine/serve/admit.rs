@@ -5,11 +5,13 @@
 //! again (a sender resending after a reconnect, the broker redelivering) is no new object.
 //!
 //! The rule runtime keeps state per source ([`super::runtime`]); a source silent for
-//! [`SOURCE_FORGET`] no longer counts, so units that come and go over months do not fill
-//! the bound.
+//! [`SOURCE_FORGET`], or for the rules' horizon and a minute if that is longer (the runtime
+//! has dropped its state by then), no longer counts, so units that come and go over months
+//! do not fill the bound.
 
 use std::collections::{HashMap, HashSet};
 use std::hash::{DefaultHasher, Hash, Hasher};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -28,6 +30,8 @@ const FRAMES_KEPT: usize = 4;
 pub struct Admission {
     max_sources: usize,
     max_objects: usize,
+    /// How long a silent source is remembered, ms.
+    forget_after_ms: AtomicU64,
     state: Mutex<State>,
 }
 
@@ -44,6 +48,10 @@ struct Slot {
     frames: Vec<(i64, HashSet<u64>)>,
 }
 
+fn millis(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
+}
+
 fn line_hash(line: &str) -> u64 {
     let mut h = DefaultHasher::new();
     line.hash(&mut h);
@@ -56,11 +64,21 @@ impl Admission {
         Admission {
             max_sources,
             max_objects,
+            forget_after_ms: AtomicU64::new(millis(SOURCE_FORGET)),
             state: Mutex::new(State {
                 sources: HashMap::new(),
                 last_sweep: Instant::now(),
             }),
         }
+    }
+
+    /// Remembers silent sources at least as long as rules of this horizon (µs) keep their
+    /// state, plus a minute.
+    pub fn remember_for(&self, horizon_us: i64) {
+        let keep = Duration::from_micros(u64::try_from(horizon_us).unwrap_or(0))
+            .saturating_add(Duration::from_secs(60));
+        self.forget_after_ms
+            .store(millis(keep.max(SOURCE_FORGET)), Ordering::Relaxed);
     }
 
     /// Admits a record, or says which bound it is over.
@@ -77,8 +95,9 @@ impl Admission {
             // full: forget the sources gone silent (at most once a second)
             if now.saturating_duration_since(st.last_sweep) >= Duration::from_secs(1) {
                 st.last_sweep = now;
+                let forget = Duration::from_millis(self.forget_after_ms.load(Ordering::Relaxed));
                 st.sources
-                    .retain(|_, s| now.saturating_duration_since(s.last_seen) < SOURCE_FORGET);
+                    .retain(|_, s| now.saturating_duration_since(s.last_seen) < forget);
             }
             if st.sources.len() >= self.max_sources {
                 return Err(FeedError::TooManySources {
@@ -191,5 +210,10 @@ mod tests {
         assert!(a.admit_at(&rec(2, "a"), later).is_ok());
         assert!(a.admit_at(&rec(2, "c"), later).is_ok(), "b was forgotten");
         assert_eq!(a.sources(), 2);
+        // rules that look back an hour: a source is remembered for as long
+        a.remember_for(3_600_000_000);
+        let after_forget = later + SOURCE_FORGET + Duration::from_secs(2);
+        assert!(a.admit_at(&rec(3, "a"), after_forget).is_ok());
+        assert!(a.admit_at(&rec(3, "d"), after_forget).is_err(), "c is kept");
     }
 }

@@ -410,6 +410,7 @@ pub fn run(
             publisher,
             acks: acks_tx.clone(),
             watermark: replay::watermark_path(&cfg.store.path),
+            admit: admit.clone(),
             stranded: AtomicBool::new(false),
             retry: std::cell::RefCell::new((None, 0)),
         };
@@ -627,6 +628,9 @@ struct Out {
     publisher: Option<mqtt::Publisher>,
     acks: mpsc::Sender<acks::AckMsg>,
     watermark: std::path::PathBuf,
+    /// The feeds' bounds: a source is remembered at least as long as the rules keep its
+    /// state.
+    admit: Arc<admit::Admission>,
     /// Set when an outbox entry could not be handed to the MQTT client (its queue full while
     /// the broker is away); the worker publishes the outbox again once connected.
     stranded: AtomicBool,
@@ -654,6 +658,7 @@ fn worker(
     // The first rule set was sent before the worker started: rebuild its state from the
     // store before any live record is taken.
     while let Ok(ev) = swap.try_recv() {
+        out.admit.remember_for(ev.horizon_us());
         eval = Some(ev);
     }
     let mut seen = match eval.as_mut() {
@@ -682,6 +687,7 @@ fn worker(
         }
         // Swap in a new rule set between batches only.
         while let Ok(ev) = swap.try_recv() {
+            out.admit.remember_for(ev.horizon_us());
             eval = Some(ev);
         }
         let timeout = match pending.first_at {
