@@ -521,3 +521,44 @@ fn gaps_along_the_lane_and_lane_headings_drive_rules() {
     assert!((f["time_gap"].as_f64().unwrap() - 0.8).abs() < 0.01, "{f}");
     assert!((starts[1]["fields"]["lane_heading"].as_f64().unwrap() - 90.0).abs() < 0.5);
 }
+
+#[test]
+fn check_reads_the_site_file_and_the_zones_rules_name() {
+    let dir = tmp("check-site");
+    let good = "{\"type\":\"FeatureCollection\",\"features\":[{\"type\":\"Feature\",\"properties\":{\"name\":\"approach\"},\"geometry\":{\"type\":\"Polygon\",\"coordinates\":[[[11.5,48.1],[11.501,48.1],[11.501,48.101],[11.5,48.1]]]}}]}";
+    std::fs::write(dir.join("good.geojson"), good).unwrap();
+    std::fs::write(dir.join("bad.geojson"), "{\"type\":\"FeatureCollection\",\"features\":[{\"type\":\"Feature\",\"properties\":{\"id\":\"a\",\"next\":\"b\"},\"geometry\":{\"type\":\"LineString\",\"coordinates\":[[11.5,48.1],[11.501,48.1]]}}]}").unwrap();
+    let rule = |site: &str, zone: &str| {
+        format!("site \"{site}\"\n\nrule in_zone {{\n  match o: object(vehicle)\n  when inside(o, \"{zone}\")\n  emit in_zone {{ object: o.object }}\n}}\n")
+    };
+    let run = |name: &str, text: String| {
+        let f = dir.join(name);
+        std::fs::write(&f, text).unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+            .arg("check")
+            .arg(&f)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, err) = run("ok.rules", rule("good.geojson", "approach"));
+    assert_eq!(code, Some(0), "{err}");
+    let (code, err) = run("typo.rules", rule("good.geojson", "aproach"));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains(
+            "the site has no zone `aproach` (its zones: approach); did you mean `approach`?"
+        ),
+        "{err}"
+    );
+    let (code, err) = run("bad.rules", rule("bad.geojson", "approach"));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("its site file is bad"), "{err}");
+    assert!(
+        err.contains("feature 0: lane `a`: `next` names `b`, which is no lane of the site"),
+        "{err}"
+    );
+}

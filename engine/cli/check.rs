@@ -1,6 +1,8 @@
 //! `roadctx check [PATHS...]`: parse and check rule files (names, types, units, parameter
-//! ranges, horizons, unused parameters). Directories are searched for `*.rules`. Exit 0 when
-//! no file has an error, 1 otherwise.
+//! ranges, horizons, unused parameters, names unique across the files), then load each file
+//! as `replay` and the daemon would: its site file read and validated (lanes, topology,
+//! zones) and every zone a rule names found in it. Directories are searched for `*.rules`.
+//! Exit 0 when no file has an error, 1 otherwise.
 
 use roadctx_grammar::check::{check_file_with, collect_rule_files, CheckOptions};
 use roadctx_grammar::diag::{Diagnostics, Format};
@@ -59,9 +61,29 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let d = roadctx_grammar::check::check_unique(&ok);
     errors += d.error_count();
     all.extend(d);
+    // What the checker cannot see: the site file itself, and the zones rules name in it.
+    let mut load_errors = Vec::new();
+    for c in &ok {
+        let file = c.files.first().map(|f| f.name.clone()).unwrap_or_default();
+        if let Err(e) = roadctx::runtime::compile_checked(
+            vec![c.clone()],
+            None,
+            &std::collections::BTreeMap::new(),
+        ) {
+            let what = match &e {
+                roadctx::runtime::LoadError::Site(_) => "its site file is bad",
+                _ => "it cannot be loaded",
+            };
+            load_errors.push((file, what, e.to_string()));
+        }
+    }
+    errors += load_errors.len();
     match a.error_format {
         ErrorFormat::Human => {
             eprint!("{}", all.render_human(std::io::stderr().is_terminal()));
+            for (file, what, e) in &load_errors {
+                eprintln!("error: `{file}`: {what}: {e}");
+            }
             eprintln!(
                 "checked {} file{}: {errors} error{}, {warnings} warning{}",
                 files.len(),
@@ -70,7 +92,15 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
                 plural(warnings)
             );
         }
-        ErrorFormat::Json => print!("{}", all.render(Format::Json)),
+        ErrorFormat::Json => {
+            print!("{}", all.render(Format::Json));
+            for (file, what, e) in &load_errors {
+                println!(
+                    "{}",
+                    serde_json::json!({ "level": "error", "code": "load", "file": file, "message": format!("{what}: {e}") })
+                );
+            }
+        }
     }
     Ok(i32::from(errors > 0 || (a.deny_warnings && warnings > 0)))
 }

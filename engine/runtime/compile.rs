@@ -878,7 +878,32 @@ impl Cx<'_> {
                     C::S(Str::Const(s)) => self.syms.name(s).to_string(),
                     _ => return Err(self.err(args[1].span, "a zone is named by a constant string")),
                 };
-                C::B(Cond::Inside(a, self.site.and_then(|s| s.zone_index(&name))))
+                let zone = match self.site {
+                    Some(site) => match site.zone_index(&name) {
+                        Some(z) => Some(z),
+                        None => {
+                            let names: Vec<&str> =
+                                site.zones.iter().map(|z| z.name.as_str()).collect();
+                            let hint =
+                                roadctx_grammar::diag::did_you_mean(&name, names.iter().copied())
+                                    .map(|n| format!("; did you mean `{n}`?"))
+                                    .unwrap_or_default();
+                            return Err(self.err(
+                                args[1].span,
+                                format!(
+                                    "the site has no zone `{name}` (its zones: {}){hint}",
+                                    if names.is_empty() {
+                                        "none".to_string()
+                                    } else {
+                                        names.join(", ")
+                                    }
+                                ),
+                            ));
+                        }
+                    },
+                    None => None,
+                };
+                C::B(Cond::Inside(a, zone))
             }
             "weighted" => {
                 arity(2).map_err(|e| self.err(span, e.message))?;
