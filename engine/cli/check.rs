@@ -42,6 +42,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let (mut errors, mut warnings) = (0, 0);
     let mut all = Diagnostics::new();
     let mut ok = Vec::new();
+    let mut roots = Vec::new();
     for (file, root) in &files {
         let opts = CheckOptions {
             rules_root: Some(root.clone()),
@@ -50,6 +51,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             Ok(mut c) => {
                 let w = std::mem::take(&mut c.warnings);
                 ok.push(c);
+                roots.push(root.clone());
                 w
             }
             Err(d) => d,
@@ -58,9 +60,21 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         warnings += d.warning_count();
         all.extend(d);
     }
-    let d = roadctx_grammar::check::check_unique(&ok);
-    errors += d.error_count();
-    all.extend(d);
+    // Names are unique within what one path loads (a folder, or a file), as `replay --rules`
+    // and the daemon load it.
+    let mut distinct = roots.clone();
+    distinct.dedup();
+    for root in distinct {
+        let set: Vec<_> = ok
+            .iter()
+            .zip(&roots)
+            .filter(|(_, r)| **r == root)
+            .map(|(c, _)| c.clone())
+            .collect();
+        let d = roadctx_grammar::check::check_unique(&set);
+        errors += d.error_count();
+        all.extend(d);
+    }
     // What the checker cannot see: the site file itself, and the zones rules name in it.
     let mut load_errors = Vec::new();
     for c in &ok {
