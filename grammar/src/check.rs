@@ -927,6 +927,9 @@ impl Checker<'_> {
         if self.diags.error_count() > before {
             return None;
         }
+        if let Some(g) = crate::cost::growth(r) {
+            self.growth(r, &g);
+        }
         Some(CheckedRule {
             file: self.file.clone(),
             rule: r.clone(),
@@ -937,6 +940,43 @@ impl Checker<'_> {
             },
             params_used: facts.params.into_iter().collect(),
         })
+    }
+
+    /// `W0004` for a rule whose time grows with the square of the frame's objects or faster,
+    /// underlining the pair match (or else the set) to bound.
+    fn growth(&mut self, r: &Rule, g: &crate::cost::Growth) {
+        let how = match g.power {
+            2 => "the square".to_string(),
+            3 => "the cube".to_string(),
+            p => format!("the power {p}"),
+        };
+        let mut fix = Vec::new();
+        if g.pair.is_some() {
+            fix.push("bound the pair in the `when` (a top-level `and`) with `distance(a, b) < R` or `a.lane == b.lane`");
+        }
+        if g.set.is_some() {
+            fix.push("give the set a neighbourhood, `within R of o` or `in lane o.lane`");
+        }
+        let (span, label) = match (g.pair, g.set) {
+            (Some(p), _) => (p, "every pair of objects is tried"),
+            (None, Some(s)) => (s, "each evaluation looks at every object of the frame"),
+            (None, None) => (r.name.span, ""),
+        };
+        let d = self
+            .diag(
+                Code::QuadraticCost,
+                span,
+                format!(
+                    "rule `{}` takes time that grows with {how} of the number of objects in a frame",
+                    r.name.name
+                ),
+            )
+            .label(label)
+            .help(format!(
+                "{}; the runtime suspends a rule that takes more than its evaluation budget in one frame",
+                fix.join(", and ")
+            ));
+        self.emit(d);
     }
 
     fn shadow(&mut self, id: &Ident, what: &str) {

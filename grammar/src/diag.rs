@@ -103,6 +103,7 @@ codes! {
     UnusedParam = "W0001", Warning, "a parameter no rule uses";
     LongHorizon = "W0002", Warning, "a rule looks back further than one hour";
     SiteNotFound = "W0003", Warning, "the site file does not exist (yet)";
+    QuadraticCost = "W0004", Warning, "a rule whose time grows with the square of the objects in a frame, or faster";
 }
 
 impl fmt::Display for Code {

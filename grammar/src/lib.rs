@@ -7,6 +7,7 @@
 
 pub mod ast;
 pub mod check;
+mod cost;
 pub mod diag;
 pub mod fmt;
 pub mod parse;
