@@ -12,6 +12,7 @@ use roadctx::record::parse_time;
 use roadctx::runtime::obj::parse_obj;
 use roadctx::runtime::{
     load_rules, EngineOptions, Event, Frame, FrameContext, FrameReader, LoadError, Status,
+    DEFAULT_BUDGET_STEPS,
 };
 use roadctx::store::{NewRecord, Query, Store, StoreConfig};
 
@@ -39,6 +40,9 @@ pub struct Args {
     /// Parameter override `name=value` (SI number, `true`/`false`, or text); repeatable.
     #[arg(long = "param", value_name = "NAME=VALUE")]
     params: Vec<String>,
+    /// Evaluation steps a rule may take per frame before it is suspended (0: no limit).
+    #[arg(long, value_name = "STEPS", default_value_t = DEFAULT_BUDGET_STEPS)]
+    eval_budget: u64,
     /// Record files (JSONL, `.gz`, `-` for stdin), sorted by time.
     inputs: Vec<String>,
 }
@@ -124,7 +128,10 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         }
     };
     let store = Store::open(&a.db, &StoreConfig::default())?;
-    let mut engine = loaded.engine(EngineOptions::default());
+    let mut engine = loaded.engine(EngineOptions {
+        budget_steps: (a.eval_budget > 0).then_some(a.eval_budget),
+        ..EngineOptions::default()
+    });
     let out = match &a.events {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p)
@@ -231,6 +238,18 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         "replayed {records} records in {frames} frames ({rejected} rejected); events: {} started, {} updated, {} ended, {open} still open",
         sink.counts[0], sink.counts[1], sink.counts[2]
     );
+    let suspended = engine.suspended_rules();
+    for s in suspended {
+        eprintln!("error: {s}");
+    }
+    if !suspended.is_empty() {
+        let n = match suspended.len() {
+            1 => "1 rule".to_string(),
+            n => format!("{n} rules"),
+        };
+        eprintln!("error: {n} suspended; the events of the other rules are recorded");
+        return Ok(1);
+    }
     Ok(0)
 }
 

@@ -6,6 +6,7 @@
 
 use std::collections::HashMap;
 
+use super::budget::{Suspension, DEFAULT_BUDGET_STEPS};
 use super::compile::MAX_SLOTS;
 use super::eval::{Ctx, Env, FrameView, Mon, EARTH_R_M};
 use super::event::{event_id, link, Denm, Event, FieldValue, Fields, Status};
@@ -26,6 +27,9 @@ pub struct EngineOptions {
     pub denm_validity_s: f64,
     /// DENM relevance radius, metres.
     pub denm_relevance_m: f64,
+    /// Evaluation steps each rule may take per frame ([`budget`](super::budget)); a rule
+    /// that needs more is suspended. `None`: no limit.
+    pub budget_steps: Option<u64>,
 }
 
 impl Default for EngineOptions {
@@ -35,6 +39,7 @@ impl Default for EngineOptions {
             object_timeout_us: 1_000_000,
             denm_validity_s: 60.0,
             denm_relevance_m: 200.0,
+            budget_steps: Some(DEFAULT_BUDGET_STEPS),
         }
     }
 }
@@ -157,6 +162,12 @@ pub struct Engine {
     /// Scratch for the flat forms: per object, the comparisons that hold; a column of values.
     flat_bits: Vec<u64>,
     flat_vals: Vec<f64>,
+    /// Per rule: whether it is suspended (over its budget at some frame).
+    suspended: Vec<bool>,
+    /// The suspensions so far, in the order they happened.
+    suspensions: Vec<Suspension>,
+    /// Per rule: the most steps it took in one frame.
+    peak_steps: Vec<u64>,
 }
 
 impl Engine {
@@ -187,6 +198,9 @@ impl Engine {
             flat_vals: Vec::new(),
             shared_sets: plan.rules.iter().map(|r| shared_sets(&r.emit)).collect(),
             matches: vec![0; n],
+            suspended: vec![false; n],
+            suspensions: Vec::new(),
+            peak_steps: vec![0; n],
             states: (0..n).map(|_| RuleState::default()).collect(),
             lanes: LaneModel::new(site.is_some()),
             plan,
@@ -204,6 +218,19 @@ impl Engine {
     /// Frames evaluated so far.
     pub fn frames(&self) -> u64 {
         self.frames
+    }
+
+    /// The rules suspended for taking more than their evaluation budget in one frame, in the
+    /// order it happened. A suspended rule is not evaluated again by this engine: loading
+    /// the rules again (a new engine) runs it again.
+    pub fn suspended_rules(&self) -> &[Suspension] {
+        &self.suspensions
+    }
+
+    /// Per rule (in plan order): the most evaluation steps it took in one frame so far (a
+    /// suspended rule: up to its budget). What a budget must leave room for.
+    pub fn peak_steps(&self) -> &[u64] {
+        &self.peak_steps
     }
 
     /// The lane model (site lanes, or lanes estimated from trajectories).
@@ -291,9 +318,7 @@ impl Engine {
     pub fn eval_frame(&mut self, frame: &mut Frame) -> Vec<Event> {
         self.prepare(frame);
         self.frames += 1;
-        for r in 0..self.plan.rules.len() {
-            self.eval_rule(r);
-        }
+        self.eval_rules();
         self.finish_frame(frame);
         std::mem::take(&mut self.out)
     }
@@ -309,9 +334,7 @@ impl Engine {
         let mut frame = Frame::default();
         self.prepare_at(&mut frame, Some(now_us));
         self.frames += 1;
-        for r in 0..self.plan.rules.len() {
-            self.eval_rule(r);
-        }
+        self.eval_rules();
         self.finish_frame(&mut frame);
         std::mem::take(&mut self.out)
     }
@@ -366,6 +389,69 @@ impl Engine {
         );
     }
 
+    /// Evaluates every rule that is not suspended over the prepared frame, each with a fresh
+    /// budget; suspends those that run out of it.
+    fn eval_rules(&mut self) {
+        for r in 0..self.plan.rules.len() {
+            if self.suspended[r] {
+                continue;
+            }
+            self.view.budget.reset(self.opts.budget_steps);
+            self.eval_rule(r);
+            let budget = self.opts.budget_steps.unwrap_or(u64::MAX);
+            let used = budget - self.view.budget.left();
+            self.peak_steps[r] = self.peak_steps[r].max(used);
+            if self.view.budget.over() {
+                self.suspend(r, budget);
+            }
+        }
+        self.view.budget.reset(None);
+    }
+
+    /// Suspends rule `r`: its open events end with reason `suspended` (in key order), its
+    /// state is freed, and it is not evaluated again. Called as soon as its budget ran out,
+    /// before it built any event of that frame from a set it could not finish.
+    fn suspend(&mut self, r: usize, budget_steps: u64) {
+        let now = self.view.now;
+        let rule = &self.plan.rules[r];
+        let st = std::mem::take(&mut self.states[r]);
+        let first = self.out.len();
+        if self.opts.events {
+            // The frame's key (no objects), each object's, each pair's.
+            let single = st.single.iter().enumerate().filter_map(|(i, k)| {
+                let k = k.as_deref()?;
+                Some((k, [Sym(i as u32), Sym::NONE], 1))
+            });
+            let pairs = st.pairs.iter().map(|(key, k)| (k, [key.0, key.1], 2));
+            let keys = st.frame.iter().map(|k| (k, [Sym::NONE; 2], 0));
+            for (ks, objects, n) in keys.chain(single).chain(pairs) {
+                if ks.open.is_some() {
+                    self.out.push(make_event(
+                        rule,
+                        ks,
+                        Status::End,
+                        Some("suspended"),
+                        now,
+                        &objects[..n],
+                        &self.syms,
+                        &self.opts,
+                    ));
+                }
+            }
+            self.out[first..].sort_by(|a, b| a.objects.cmp(&b.objects));
+        }
+        self.suspended[r] = true;
+        self.suspensions.push(Suspension {
+            rule: rule.name.clone(),
+            file: rule.file.clone(),
+            line: rule.line,
+            frame: self.frames,
+            ts_us: now,
+            budget_steps,
+            ended_events: self.out.len() - first,
+        });
+    }
+
     fn eval_rule(&mut self, r: usize) {
         let rule = &self.plan.rules[r];
         let stateful = self.opts.events || rule.slots > 0;
@@ -382,13 +468,21 @@ impl Engine {
                     .frame
                     .get_or_insert_with(|| KeyState::new(&rule.slot_kinds));
                 ks.last_seen = now;
-                let m = cx.cond(&rule.when, &mut env, &mut ks.mon);
+                let m = self.view.budget.take(1) && cx.cond(&rule.when, &mut env, &mut ks.mon);
+                if self.view.budget.over() {
+                    return;
+                }
                 self.matches[r] += m as u64;
                 if self.opts.events {
                     self.lifecycle(r, &[], m);
                 }
             }
             MatchKind::Single => {
+                // A step per object; a flat condition takes no other (it has no set).
+                let budget = &self.view.budget;
+                if !budget.take(self.view.objs.len() as u64) {
+                    return;
+                }
                 // A flat condition: every object's comparisons first, one column at a time.
                 let flat = self.flats[r].as_ref();
                 let mut bits = std::mem::take(&mut self.flat_bits);
@@ -405,10 +499,15 @@ impl Engine {
                         if rule.classes[0].admits(o.class) {
                             env[0] = i as u32;
                             n += holds(i, &mut env) as u64;
+                            if budget.over() {
+                                break;
+                            }
                         }
                     }
-                    self.matches[r] += n;
                     self.flat_bits = bits;
+                    if !budget.over() {
+                        self.matches[r] += n;
+                    }
                     return;
                 }
                 let mut matched = std::mem::take(&mut self.matched);
@@ -425,6 +524,9 @@ impl Engine {
                         if m || st.single.get(k).is_some_and(|s| s.is_some()) {
                             matched.push((i as u32, m));
                         }
+                        if budget.over() {
+                            break;
+                        }
                         continue;
                     }
                     if st.single.len() <= k {
@@ -437,8 +539,15 @@ impl Engine {
                     ks.last_seen = now;
                     let m = cx.cond(&rule.when, &mut env, &mut ks.mon);
                     matched.push((i as u32, m));
+                    if budget.over() {
+                        break;
+                    }
                 }
                 self.flat_bits = bits;
+                if budget.over() {
+                    self.matched = matched;
+                    return;
+                }
                 let n = matched.iter().filter(|(_, m)| *m).count() as u64;
                 self.matches[r] += n;
                 if self.opts.events {
@@ -447,11 +556,13 @@ impl Engine {
                     }
                 }
                 self.matched = matched;
-                self.sweep(r);
+                if !self.view.budget.over() {
+                    self.sweep(r);
+                }
             }
             MatchKind::Pair { unordered } => {
                 self.eval_pairs(r, unordered, stateful);
-                if stateful {
+                if stateful && !self.view.budget.over() {
                     self.sweep(r);
                 }
             }
@@ -466,6 +577,11 @@ impl Engine {
             site: self.site.as_ref(),
         };
         let mut env: Env = [0; MAX_SLOTS];
+        // A step per object tried as a candidate, one per pair tried.
+        let budget = &self.view.budget;
+        if !budget.take(self.view.objs.len() as u64) {
+            return;
+        }
         let cand = &mut self.cand;
         cand.clear();
         for (i, o) in self.view.objs.iter().enumerate() {
@@ -482,6 +598,9 @@ impl Engine {
                 cand.push((o.lane, o.lat, i as u32, pa, pb));
             }
         }
+        if budget.over() {
+            return;
+        }
         let radius = join.radius.as_ref().map(|n| cx.num(n, &mut env, &mut []));
         let max_dlat = radius
             .filter(|r| r.is_finite())
@@ -497,7 +616,11 @@ impl Engine {
         let now = self.view.now;
         for x in 0..cand.len() {
             let (lane, lat, i, pai, pbi) = cand[x];
+            // (the pairs tried are charged after the inner loop, which a set inside the
+            // condition stops early when the budget runs out)
+            let mut tried = 0u64;
             for &(lane2, lat2, j, paj, pbj) in &cand[x + 1..] {
+                tried += 1;
                 if join.lane_key && lane2 != lane {
                     break;
                 }
@@ -548,6 +671,9 @@ impl Engine {
                     }
                 }
             }
+            if !budget.take(tried) {
+                return;
+            }
         }
         self.matches[r] += n;
         if self.opts.events {
@@ -559,7 +685,15 @@ impl Engine {
 
     /// Start / update / end for the key made of the frame objects `idx` whose condition value
     /// this frame is `m`.
+    ///
+    /// Once the rule's budget ran out (while building an earlier key's fields), nothing more
+    /// changes: the rule is suspended after this frame's keys and its open events end then.
+    /// A key whose `until` or fields ran it out keeps its event as it was, so no event carries
+    /// a value computed over part of a set.
     fn lifecycle(&mut self, r: usize, idx: &[u32], m: bool) {
+        if self.view.budget.over() {
+            return;
+        }
         let now = self.view.now;
         let rule = &self.plan.rules[r];
         // The key's objects (none for a frame rule, one, or a pair), without an allocation.
@@ -735,37 +869,42 @@ impl Engine {
             }
             true
         };
+        let over = || cx.f.budget.over();
         let mut emit: Option<(Status, Option<&'static str>)> = None;
         if let Some(open) = &mut ks.open {
             let until = rule.until.as_ref().map(|u| cx.cond(u, &mut env, &mut []));
+            if over() {
+                return;
+            }
+            // (`same` evaluated over part of a set gives no update: the fields are not taken)
+            let changed = |env: &mut Env| match same(&cx, env, &self.syms, &open.fields) {
+                true => None,
+                false => Some(fields(&cx, env, &self.syms)).filter(|_| !over()),
+            };
             match until {
                 Some(true) => {
                     emit = Some((Status::End, Some("until")));
                     ks.rearm = m;
                 }
-                Some(false) => {
-                    if m && !same(&cx, &mut env, &self.syms, &open.fields) {
-                        open.fields = fields(&cx, &mut env, &self.syms);
+                Some(false) | None if m => {
+                    if let Some(f) = changed(&mut env) {
+                        open.fields = f;
                         emit = Some((Status::Update, None));
                     }
                 }
-                None => {
-                    if m {
-                        if !same(&cx, &mut env, &self.syms, &open.fields) {
-                            open.fields = fields(&cx, &mut env, &self.syms);
-                            emit = Some((Status::Update, None));
-                        }
-                    } else {
-                        emit = Some((Status::End, Some("condition")));
-                    }
-                }
+                Some(false) => {}
+                None => emit = Some((Status::End, Some("condition"))),
             }
         } else if m && !ks.rearm && now >= ks.suppress_until {
+            let fields = fields(&cx, &mut env, &self.syms);
+            if over() {
+                return;
+            }
             let names: Vec<&str> = syms.iter().map(|s| self.syms.name(*s)).collect();
             ks.open = Some(Open {
                 id: event_id(&rule.name, &names, now),
                 start_us: now,
-                fields: fields(&cx, &mut env, &self.syms),
+                fields,
             });
             emit = Some((Status::Start, None));
         }
@@ -902,9 +1041,7 @@ impl Engine {
         self.prepare(frame);
         let traces = self.trace(r, object);
         self.frames += 1;
-        for i in 0..self.plan.rules.len() {
-            self.eval_rule(i);
-        }
+        self.eval_rules();
         self.finish_frame(frame);
         (std::mem::take(&mut self.out), traces)
     }
@@ -916,9 +1053,7 @@ impl Engine {
             .map(|r| self.trace(r, None))
             .collect();
         self.frames += 1;
-        for i in 0..self.plan.rules.len() {
-            self.eval_rule(i);
-        }
+        self.eval_rules();
         self.finish_frame(frame);
         (std::mem::take(&mut self.out), traces)
     }
@@ -936,6 +1071,8 @@ impl Engine {
         if object.is_some() && want.is_none() {
             return Vec::new();
         }
+        // (a trace is for a person reading it: no budget)
+        self.view.budget.reset(None);
         let cx = Ctx {
             f: &self.view,
             site: self.site.as_ref(),

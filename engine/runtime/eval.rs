@@ -21,6 +21,7 @@ use std::collections::VecDeque;
 
 use roadctx_grammar::ast::AggFunc;
 
+use super::budget::Budget;
 use super::compile::MAX_SLOTS;
 use super::obj::{FrameContext, Obj, Sym};
 use super::plan::*;
@@ -132,6 +133,8 @@ pub struct FrameView {
     /// (`distance`, `ahead_of`, `within R of`): the same operations on the same values as
     /// computing them each time, so the same results bit for bit.
     trig: Vec<[Cell<f64>; 3]>,
+    /// The steps the rule being evaluated may still take in this frame.
+    pub(crate) budget: Budget,
 }
 
 impl FrameView {
@@ -450,10 +453,11 @@ impl Ctx<'_> {
     }
 
     /// Calls `f(index, condition holds)` for each object of the set's scope and class filter,
-    /// until `f` returns false.
+    /// until `f` returns false or the frame's [`Budget`] runs out (a step per object looked at).
     fn each(&self, set: &Set, env: &mut Env, f: &mut dyn FnMut(u32, bool, &mut Env) -> bool) {
         let slot = set.slot as usize;
         let saved = env[slot];
+        let budget = &self.f.budget;
         let mut visit = |i: u32, env: &mut Env| -> bool {
             let o = &self.f.objs[i as usize];
             if !set.classes.admits(o.class) {
@@ -469,7 +473,7 @@ impl Ctx<'_> {
         match &set.scope {
             SetScope::All => {
                 for i in 0..self.f.objs.len() as u32 {
-                    if !visit(i, env) {
+                    if !budget.take(1) || !visit(i, env) {
                         break;
                     }
                 }
@@ -477,6 +481,9 @@ impl Ctx<'_> {
             SetScope::Zone(z) => {
                 if let (Some(z), Some(site)) = (z, self.site) {
                     for i in 0..self.f.objs.len() as u32 {
+                        if !budget.take(1) {
+                            break;
+                        }
                         let o = &self.f.objs[i as usize];
                         if site.inside(*z, o.lat, o.lon) && !visit(i, env) {
                             break;
@@ -490,7 +497,7 @@ impl Ctx<'_> {
                     let idx = &self.f.by_lane;
                     let start = idx.partition_point(|(s, _)| *s < lane);
                     for &(s, i) in &idx[start..] {
-                        if s != lane || !visit(i, env) {
+                        if s != lane || !budget.take(1) || !visit(i, env) {
                             break;
                         }
                     }
@@ -505,7 +512,7 @@ impl Ctx<'_> {
                     let idx = &self.f.by_lat;
                     let start = idx.partition_point(|(lat, _)| *lat < center.lat - dlat);
                     for &(lat, i) in &idx[start..] {
-                        if lat > center.lat + dlat {
+                        if lat > center.lat + dlat || !budget.take(1) {
                             break;
                         }
                         if self.f.distance(ci, i) <= r && !visit(i, env) {

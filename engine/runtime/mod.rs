@@ -8,6 +8,7 @@
 //! that frame. Everything is deterministic: the same records give byte-identical events. The
 //! store, the CLI and the test runner sit on top; this module never touches sled.
 
+pub mod budget;
 pub mod compile;
 pub mod engine;
 pub mod eval;
@@ -24,6 +25,7 @@ use std::collections::BTreeMap;
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 
+pub use budget::{Suspension, DEFAULT_BUDGET_STEPS};
 pub use compile::CompileError;
 pub use engine::{Engine, EngineOptions, Frame, KeyTrace};
 pub use event::{Event, Status};
