@@ -113,6 +113,22 @@ pub enum RecordError {
     /// A string field holds something that cannot be used as an id.
     #[error("field `{0}` must be a non-empty string without control characters")]
     BadId(&'static str),
+    /// A number (in any field, nested ones included) lies beyond a 64-bit float, so the
+    /// record could be stored but never read back.
+    #[error("field `{field}` holds `{value}`: number out of range of a 64-bit float")]
+    NumberOutOfRange {
+        /// The top-level field that holds it.
+        field: String,
+        /// The number as written (shortened when long).
+        value: String,
+    },
+    /// A string (in any field or key) holds an unpaired UTF-16 surrogate escape such as
+    /// `\ud800`, which is no text.
+    #[error("field `{field}` holds a lone UTF-16 surrogate escape, which is not text")]
+    LoneSurrogate {
+        /// The top-level field that holds it.
+        field: String,
+    },
 }
 
 impl RecordError {
@@ -173,6 +189,98 @@ fn too_deep(line: &str) -> bool {
         }
     }
     false
+}
+
+/// Whether `line` may hold a value that the record's readers refuse although the checks
+/// skip it (values of fields outside the schema are skipped, not parsed): a number with an
+/// exponent or of more than 300 characters, or a `\u` escape. A cheap pass over the bytes;
+/// [`unreadable_value`] then decides.
+fn may_not_read_back(line: &str) -> bool {
+    let b = line.as_bytes();
+    let mut hit = false;
+    for (&p, &c) in b.iter().zip(b.iter().skip(1)) {
+        hit |= (p.is_ascii_digit() & (c | 0x20 == b'e')) | ((p == b'\\') & (c == b'u'));
+    }
+    hit || (b.len() > 300 && b.iter().filter(|c| c.is_ascii_digit()).count() > 300)
+}
+
+/// The first value of `line` that serde_json cannot read back into a [`Record`] although
+/// it can skip it: a number beyond `f64` (`1e400`) or a string with a lone surrogate escape
+/// (`"\ud800"`), in any field, nested or not, keys included. Walks the bytes; each suspect
+/// token is decided by serde_json itself, so the answer is the readers' answer.
+fn unreadable_value(line: &str) -> Option<RecordError> {
+    let b = line.as_bytes();
+    let (mut i, mut depth, mut expect_key) = (0usize, 0usize, false);
+    let mut field = (0usize, 0usize);
+    let name = |f: (usize, usize)| line.get(f.0..f.1).unwrap_or("").chars().take(64).collect();
+    while i < b.len() {
+        match b[i] {
+            b'"' => {
+                let start = i;
+                let mut escaped_u = false;
+                i += 1;
+                while i < b.len() && b[i] != b'"' {
+                    if b[i] == b'\\' {
+                        escaped_u |= b.get(i + 1) == Some(&b'u');
+                        i += 1;
+                    }
+                    i += 1;
+                }
+                let end = i.min(b.len());
+                i += 1;
+                if depth == 1 && expect_key {
+                    field = (start + 1, end);
+                    expect_key = false;
+                }
+                if escaped_u {
+                    let token = line.get(start..(end + 1).min(b.len()))?;
+                    if serde_json::from_str::<String>(token).is_err() {
+                        return Some(RecordError::LoneSurrogate { field: name(field) });
+                    }
+                }
+                continue;
+            }
+            b'{' => {
+                depth += 1;
+                expect_key = depth == 1;
+            }
+            b'[' => depth += 1,
+            b'}' | b']' => depth = depth.saturating_sub(1),
+            b',' => expect_key = depth == 1,
+            b'-' | b'0'..=b'9' => {
+                let start = i;
+                while i < b.len() && matches!(b[i], b'0'..=b'9' | b'.' | b'e' | b'E' | b'+' | b'-')
+                {
+                    i += 1;
+                }
+                let token = line.get(start..i)?;
+                let exp = token.bytes().any(|c| c | 0x20 == b'e');
+                if (exp || token.len() > 300) && token_out_of_range(token) {
+                    let mut value: String = token.chars().take(40).collect();
+                    if token.len() > 40 {
+                        value.push_str("...");
+                    }
+                    return Some(RecordError::NumberOutOfRange {
+                        field: name(field),
+                        value,
+                    });
+                }
+                continue;
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    None
+}
+
+/// Whether a well-formed JSON number token is one serde_json refuses as out of range
+/// (a malformed token is left to the parser's own message).
+fn token_out_of_range(token: &str) -> bool {
+    match serde_json::from_str::<f64>(token) {
+        Ok(_) => false,
+        Err(e) => e.to_string().starts_with("number out of range"),
+    }
 }
 
 /// The required fields of a context record.
@@ -271,6 +379,11 @@ impl KeyFields {
         }
         if too_deep(line) {
             return Err(RecordError::TooDeep);
+        }
+        if may_not_read_back(line) {
+            if let Some(e) = unreadable_value(line) {
+                return Err(e);
+            }
         }
         match fast_parse(line) {
             Some(k) => Ok(k),
@@ -533,10 +646,10 @@ pub(crate) mod range {
     pub(crate) const U: (f64, f64) = (0.0, 1.0);
 }
 
-/// Whether `line` passes [`KeyFields::parse`]'s first checks (length and nesting), which the
-/// checks without serde leave to it.
+/// Whether `line` passes [`KeyFields::parse`]'s first checks (length, nesting, and no value
+/// that may not read back), which the checks without serde leave to it.
 pub(crate) fn passes_size_checks(line: &str) -> bool {
-    line.len() <= MAX_RECORD_BYTES && !too_deep(line)
+    line.len() <= MAX_RECORD_BYTES && !too_deep(line) && !may_not_read_back(line)
 }
 
 /// Whether `s` passes the check of the `object` and `class` ids.
@@ -614,6 +727,47 @@ mod tests {
         assert!(fast * 20 > total, "{fast} of {total}");
         assert_eq!(KeyFields::parse(LINE), KeyFields::parse_serde(LINE));
         assert!(fast_parse(LINE).is_some());
+    }
+
+    #[test]
+    fn values_that_cannot_be_read_back_are_refused_in_any_field() {
+        let base = r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2,"#;
+        for (tail, want) in [
+            (
+                r#""x":1e400}"#,
+                "field `x` holds `1e400`: number out of range",
+            ),
+            (r#""x":{"y":[0,-1E+309]}}"#, "field `x` holds `-1E+309`"),
+            (r#""speed_mps":1e999}"#, "field `speed_mps` holds `1e999`"),
+            (
+                r#""note":"\ud800"}"#,
+                "field `note` holds a lone UTF-16 surrogate",
+            ),
+            (
+                r#""x":["\udfff"]}"#,
+                "field `x` holds a lone UTF-16 surrogate",
+            ),
+            (
+                r#""x":{"\ud800\u0041":1}}"#,
+                "field `x` holds a lone UTF-16 surrogate",
+            ),
+        ] {
+            let line = format!("{base}{tail}");
+            let err = KeyFields::parse(&line).unwrap_err().to_string();
+            assert!(err.contains(want), "{line}: got `{err}`, want `{want}`");
+            assert!(Record::from_line(&line).is_err(), "{line}");
+        }
+        // what reads back is still accepted, exponents, big integers and pairs included
+        for tail in [
+            r#""x":1e-400}"#,
+            r#""x":1.5e300,"y":"2e400"}"#,
+            r#""x":123456789012345678901234567890}"#,
+            r#""note":"\ud83d\ude97 \u00e9"}"#,
+        ] {
+            let line = format!("{base}{tail}");
+            assert!(KeyFields::parse(&line).is_ok(), "{line}");
+            assert!(Record::from_line(&line).is_ok(), "{line}");
+        }
     }
 
     #[test]

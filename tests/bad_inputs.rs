@@ -19,6 +19,47 @@ fn corpus() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/bad_inputs")
 }
 
+/// What goes wrong when the store's records are read back after an ingest that kept the two
+/// good lines: every reader (`query` as table, csv and json, `export`) must succeed and
+/// return both.
+fn read_back(db: &Path, out: &Path) -> Vec<String> {
+    let mut why = Vec::new();
+    for format in ["table", "csv", "json"] {
+        let q = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+            .args(["query", "--format", format, "--db"])
+            .arg(db)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&q.stdout);
+        let rows = text
+            .lines()
+            .filter(|l| l.contains("v1") || l.contains("v2"))
+            .count();
+        if !q.status.success() || rows != 2 {
+            why.push(format!(
+                "`query --format {format}` exit {:?}, {rows} good records: {}",
+                q.status.code(),
+                String::from_utf8_lossy(&q.stderr).trim()
+            ));
+        }
+    }
+    let e = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["export", "--db"])
+        .arg(db)
+        .arg(out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&e.stdout).to_string() + &String::from_utf8_lossy(&e.stderr);
+    if !e.status.success() || !text.contains("exported 2 records") {
+        why.push(format!(
+            "`export` exit {:?}: {}",
+            e.status.code(),
+            text.trim()
+        ));
+    }
+    why
+}
+
 #[test]
 fn every_bad_input_gets_a_clear_error_and_no_panic() {
     let cases: Vec<Case> =
@@ -80,6 +121,7 @@ fn every_bad_input_gets_a_clear_error_and_no_panic() {
             if n != "2" {
                 why.push(format!("{n} records kept, expected the 2 good ones"));
             }
+            why.extend(read_back(&db, &scratch.join(format!("export{i}"))));
         }
         if !why.is_empty() {
             let short: String = text.chars().take(400).collect();

@@ -45,7 +45,7 @@ rec_case("rec_missing_lat.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","cl
 rec_case("rec_lat_string.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":"40.7","lon":2}', "invalid type")
 rec_case("rec_lat_out_of_range.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":91,"lon":2}', "field `lat` is 91")
 rec_case("rec_lon_huge.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":1e308}', "field `lon`")
-rec_case("rec_number_overflow.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":1e999}', "number out of range")
+rec_case("rec_number_overflow.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":1e999}', "field `lon` holds `1e999`: number out of range")
 rec_case("rec_nan.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":NaN,"lon":2}', "expected value")
 rec_case("rec_infinity.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":Infinity,"lon":2}', "expected value")
 rec_case("rec_bad_time.jsonl", '{"ts":"2026-02-30T08:00:00Z","object":"a","class":"car","lat":1,"lon":2}', "field `ts` is `2026-02-30T08:00:00Z`")
@@ -63,6 +63,13 @@ rec_case("rec_deeply_nested.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","
 rec_case("rec_duplicate_key.jsonl", '{"ts":"2026-01-15T08:00:00Z","ts":"2026-01-15T08:00:01Z","object":"a","class":"car","lat":1,"lon":2}', "duplicate field `ts`")
 rec_case("rec_trailing_garbage.jsonl", GOOD + " xyz", "trailing characters")
 rec_case("rec_huge_line.jsonl", '{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2,"pad":"' + "x" * 200_000 + '"}', "line is longer than the limit")
+# values the checks used to skip but the readers (query, export) refuse: never accepted
+BASE = '{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2,'
+rec_case("rec_extra_number_overflow.jsonl", BASE + '"vendor":1e400}', "field `vendor` holds `1e400`: number out of range")
+rec_case("rec_nested_number_overflow.jsonl", BASE + '"vendor":{"m":[1,-2.5E+400]}}', "field `vendor` holds `-2.5E+400`: number out of range")
+rec_case("rec_extra_long_integer.jsonl", BASE + '"big":' + "9" * 400 + '}', "field `big` holds `9999")
+rec_case("rec_extra_lone_surrogate.jsonl", BASE + '"note":"x\\ud800y"}', "field `note` holds a lone UTF-16 surrogate")
+rec_case("rec_key_lone_surrogate.jsonl", BASE + '"vendor":{"\\udc00":1}}', "field `vendor` holds a lone UTF-16 surrogate")
 write("rec_bad_utf8.jsonl", (GOOD + "\n").encode() + b'{"ts":"2026-01-15T08:00:00Z","object":"\xff\xfe","class":"car","lat":1,"lon":2}\n' + (GOOD.replace('"v1"', '"v2"') + "\n").encode())
 cases.append({"file": "rec_bad_utf8.jsonl", "args": INGEST, "expect": [":2: line is not valid UTF-8"], "exit_nonzero": True})
 import gzip
