@@ -26,8 +26,8 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let mut failed = false;
     for (file, _) in collect_rule_files(&paths)? {
         let name = file.display().to_string();
-        let src = std::fs::read_to_string(&file)
-            .map_err(|e| anyhow::anyhow!("cannot read `{name}`: {e}"))?;
+        let limit = roadctx_grammar::parse::MAX_INPUT_BYTES as u64;
+        let src = roadctx_grammar::fsread::read_text(&file, limit)?;
         let formatted = match format_str(&name, &src) {
             Ok(f) => f,
             Err(d) => {

@@ -65,8 +65,8 @@ impl Site {
     /// Reads a GeoJSON `FeatureCollection`.
     pub fn load(path: &Path) -> Result<Site, SiteError> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| SiteError::Io(name.clone(), e.to_string()))?;
+        let text = roadctx_grammar::fsread::read_text(path, 64 << 20)
+            .map_err(|e| SiteError::Io(name.clone(), e.reason()))?;
         Site::parse(&name, &text)
     }
 

@@ -179,8 +179,8 @@ fn build(file: &str, test: &ast::Test, syms: &mut Interner) -> Result<Setup, Str
                 .parent()
                 .unwrap_or(Path::new(""))
                 .join(&path.value);
-            let f = std::fs::File::open(&p)
-                .map_err(|e| format!("cannot read fixture `{}`: {e}", p.display()))?;
+            let f = roadctx_grammar::fsread::open_regular(&p)
+                .map_err(|e| format!("cannot read fixture `{}`: {}", p.display(), e.reason()))?;
             let mut rd = FrameReader::new(BufReader::new(f));
             let mut fr = Frame::default();
             while rd

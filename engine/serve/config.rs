@@ -257,10 +257,11 @@ impl Config {
     /// Reads and validates a configuration file. Relative paths in it are taken relative
     /// to the file's folder.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
+        let text =
+            roadctx_grammar::fsread::read_text(path, 1 << 20).map_err(|e| ConfigError::Read {
+                path: path.to_path_buf(),
+                reason: e.reason(),
+            })?;
         let mut cfg = Config::parse(&text, path)?;
         let base = path.parent().unwrap_or(Path::new("."));
         cfg.store.path = rebase(base, &cfg.store.path);

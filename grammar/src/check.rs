@@ -5,6 +5,7 @@
 
 use crate::ast::*;
 use crate::diag::{did_you_mean, Code, Diagnostic, Diagnostics};
+use crate::fsread;
 use crate::parse::parse_str;
 use crate::schema::{self, ArgKind};
 use serde::Serialize;
@@ -143,8 +144,10 @@ pub fn collect_rule_files(paths: &[PathBuf]) -> std::io::Result<Vec<(PathBuf, Pa
 
 fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
     for entry in std::fs::read_dir(dir)? {
-        let path = entry?.path();
-        if path.is_dir() {
+        let entry = entry?;
+        let path = entry.path();
+        // a linked folder is not followed (it may lead outside, or back up into a loop)
+        if entry.file_type()?.is_dir() {
             walk(&path, out)?;
         } else if path.extension().is_some_and(|e| e == "rules") {
             out.push(path);
@@ -161,28 +164,71 @@ pub fn check_file(path: &Path) -> Result<CheckedFile, Diagnostics> {
 /// Checks the rule file at `path` with `opts`.
 pub fn check_file_with(path: &Path, opts: &CheckOptions) -> Result<CheckedFile, Diagnostics> {
     let name = path.display().to_string();
-    let src = match std::fs::read_to_string(path) {
-        Ok(s) => s,
-        Err(e) => {
-            let mut d = Diagnostics::new();
-            d.add_source(&name, "");
-            d.push(
-                Diagnostic::new(
-                    Code::IncludeNotFound,
-                    &name,
-                    Span::new(0, 0),
-                    format!("cannot read `{name}`: {e}"),
-                )
-                .help("check the path"),
-            );
-            return Err(d);
-        }
-    };
     let root = opts
         .rules_root
         .clone()
         .unwrap_or_else(|| path.parent().map(Path::to_path_buf).unwrap_or_default());
+    let fail = |code: Code, msg: String, help: &str| {
+        let mut d = Diagnostics::new();
+        d.add_source(&name, "");
+        d.push(Diagnostic::new(code, &name, Span::new(0, 0), msg).help(help.to_string()));
+        d
+    };
+    // Nothing is read from a file the rules directory only links to, nor from a link named
+    // like a rule file that leads to another kind of file: its text would show in diagnostics.
+    let real = real_path(path);
+    if !real.starts_with(real_path(&root)) {
+        return Err(fail(
+            Code::IncludeOutside,
+            format!(
+                "`{name}` leads outside the rules directory `{}`",
+                root.display()
+            ),
+            "keep rule files inside the rules directory; copy the file in instead of linking to it",
+        ));
+    }
+    if is_rules(path) && !is_rules(&real) {
+        return Err(fail(
+            Code::IncludeNotFound,
+            format!("`{name}` links to a file that is not a `.rules` file"),
+            "link rule files only to rule files",
+        ));
+    }
+    let src = match fsread::read_text(path, MAX_RULE_FILE_BYTES) {
+        Ok(s) => s,
+        Err(e @ fsread::ReadError::TooLarge { .. }) => {
+            return Err(fail(
+                Code::TooLarge,
+                format!("cannot read `{name}`: {}", e.reason()),
+                "split the rules into several files",
+            ))
+        }
+        Err(e) => {
+            return Err(fail(
+                Code::IncludeNotFound,
+                format!("cannot read `{name}`: {}", e.reason()),
+                "check the path",
+            ))
+        }
+    };
     check_source(&name, &src, Some((path, &root)))
+}
+
+/// The largest rule file read (the parser's limit).
+const MAX_RULE_FILE_BYTES: u64 = crate::parse::MAX_INPUT_BYTES as u64;
+
+/// `p` with every symbolic link resolved when it exists, else made absolute lexically.
+fn real_path(p: &Path) -> PathBuf {
+    let p = if p.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        p
+    };
+    std::fs::canonicalize(p).unwrap_or_else(|_| absolute(p))
+}
+
+fn is_rules(p: &Path) -> bool {
+    p.extension().is_some_and(|e| e == "rules")
 }
 
 /// Checks rule text `src` called `name`. Includes are resolved relative to `name`'s directory
@@ -205,6 +251,7 @@ fn check_source(
     if let Some((path, root)) = loc {
         let mut loader = Loader {
             root: absolute(root),
+            root_real: real_path(root),
             root_display: root.display().to_string(),
             loaded: BTreeSet::new(),
             diags: &mut diags,
@@ -227,6 +274,7 @@ fn check_source(
     }
     let mut cx = Checker {
         diags: &mut diags,
+        root_real: loc.map(|(_, root)| real_path(root)),
         params: BTreeMap::new(),
         rule_names: BTreeMap::new(),
         used: BTreeSet::new(),
@@ -271,6 +319,8 @@ fn normalize(p: &Path) -> PathBuf {
 
 struct Loader<'a> {
     root: PathBuf,
+    /// `root` with its symbolic links resolved.
+    root_real: PathBuf,
     root_display: String,
     loaded: BTreeSet<PathBuf>,
     diags: &'a mut Diagnostics,
@@ -320,15 +370,37 @@ impl Loader<'_> {
                 continue;
             }
             let name = display.display().to_string();
-            let src = match std::fs::read_to_string(&abs) {
+            let real = real_path(&abs);
+            if !real.starts_with(&self.root_real) {
+                self.diags.push(
+                    Diagnostic::new(
+                        Code::IncludeOutside,
+                        file_name,
+                        inc.path.span,
+                        format!(
+                            "include `{rel}` leads outside the rules directory `{}` through a symbolic link",
+                            self.root_display
+                        ),
+                    )
+                    .label("outside the rules directory")
+                    .help("copy the shared file into the rules directory instead of linking to it"),
+                );
+                continue;
+            }
+            let read = if is_rules(&real) {
+                fsread::read_text(&abs, MAX_RULE_FILE_BYTES).map_err(|e| e.reason())
+            } else {
+                Err("it is not a `.rules` file".to_string())
+            };
+            let src = match read {
                 Ok(s) => s,
-                Err(e) => {
+                Err(reason) => {
                     self.diags.push(
                         Diagnostic::new(
                             Code::IncludeNotFound,
                             file_name,
                             inc.path.span,
-                            format!("cannot read included file `{rel}`: {e}"),
+                            format!("cannot read included file `{rel}`: {reason}"),
                         )
                         .label("included here")
                         .help("include paths are relative to the including file"),
@@ -435,6 +507,8 @@ struct Scope {
 
 struct Checker<'a> {
     diags: &'a mut Diagnostics,
+    /// The rules directory with its symbolic links resolved, when the files are on disk.
+    root_real: Option<PathBuf>,
     params: BTreeMap<String, ParamInfo>,
     rule_names: BTreeMap<String, Span>,
     used: BTreeSet<String>,
@@ -455,6 +529,19 @@ impl Checker<'_> {
 
     fn diag(&self, code: Code, span: Span, msg: impl Into<String>) -> Diagnostic {
         Diagnostic::new(code, &self.file, span, msg)
+    }
+
+    /// Why the site file `resolved` (written `written`) may not be read: it lies outside the
+    /// rules directory, symbolic links resolved, or is not a regular file.
+    fn site_refused(&self, resolved: &Path, written: &str) -> Option<String> {
+        let root = self.root_real.as_ref()?;
+        if !real_path(resolved).starts_with(root) {
+            return Some(format!(
+                "site file `{written}` is outside the rules directory"
+            ));
+        }
+        fsread::not_regular_kind(resolved)
+            .map(|kind| format!("site file `{written}` is {kind}, not a regular file"))
     }
 
     fn run(&mut self, files: &[File], root_path: Option<&Path>) -> CheckedFile {
@@ -520,7 +607,13 @@ impl Checker<'_> {
                 match item {
                     Item::Site(s) => {
                         let resolved = dir.join(&s.path.value);
-                        if !resolved.exists() {
+                        let refused = self.site_refused(&resolved, &s.path.value);
+                        if let Some(msg) = refused {
+                            let d = self
+                                .diag(Code::SiteOutside, s.path.span, msg)
+                                .help("site files live in the rules directory as regular files; copy the file in instead of linking to it");
+                            self.emit(d);
+                        } else if !resolved.exists() {
                             let d = self
                                 .diag(
                                     Code::SiteNotFound,

@@ -94,6 +94,7 @@ codes! {
     IncludeNotFound = "E0130", Error, "an included file that cannot be read";
     IncludeOutside = "E0131", Error, "an include that leaves the rules directory";
     IncludeCycle = "E0132", Error, "files that include each other";
+    SiteOutside = "E0133", Error, "a site file outside the rules directory, or not a regular file";
     UnknownRule = "E0134", Error, "an expectation naming a rule that does not exist";
     TestTime = "E0135", Error, "a time in a test that is not a duration";
     UnknownRecordField = "E0136", Error, "an unknown field in a test record or context";

@@ -9,6 +9,7 @@ pub mod ast;
 pub mod check;
 pub mod diag;
 pub mod fmt;
+pub mod fsread;
 pub mod parse;
 pub mod schema;
 
