@@ -2,19 +2,29 @@
 //!
 //! Every line is validated on its own ([`crate::record::KeyFields::parse`]); a bad line is
 //! reported with its source and line number and skipped, so the valid lines of a file with
-//! a few bad ones are kept. In strict mode a file with any bad line writes nothing. Records
-//! are written in batches; a batch counts as accepted only once the store has flushed it.
+//! a few bad ones are kept. In strict mode a file with any bad line writes nothing (a file is
+//! read twice: once to validate, once to write, so it is never held in memory). Records are
+//! written in batches; a batch counts as accepted only once the store has flushed it.
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 use crate::record::{RecordError, MAX_RECORD_BYTES};
 use crate::store::{NewRecord, Store, WriteError};
 
+/// The largest batch accepted (records per flush); larger values are taken as this.
+pub const MAX_BATCH: usize = 1_000_000;
+
+/// Rejections handed over together at most: a source of nothing but bad lines is reported
+/// as it is read, never collected.
+const MAX_REJECTIONS_PER_CHUNK: usize = 1024;
+
 /// How records are ingested.
 #[derive(Debug, Clone, Copy)]
 pub struct IngestOptions {
-    /// Records per flushed batch.
+    /// Records per flushed batch (1..=[`MAX_BATCH`]).
     pub batch: usize,
     /// Reject a whole source if any of its lines is bad.
     pub strict: bool,
@@ -119,6 +129,39 @@ pub enum IngestError {
 
 /// Opens a source: `-` is stdin, a `.gz` name (or gzip magic bytes) is decompressed.
 pub fn open_source(name: &str) -> Result<Box<dyn BufRead + Send>, IngestError> {
+    open_counted(name).map(|(r, _)| r)
+}
+
+/// A [`BufRead`] that counts the bytes its reader consumed (the compressed offset of a gzip
+/// decoder reading from it).
+struct Counted<R> {
+    inner: R,
+    consumed: Arc<AtomicU64>,
+}
+
+impl<R: Read> Read for Counted<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.consumed.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
+    }
+}
+
+impl<R: BufRead> BufRead for Counted<R> {
+    fn fill_buf(&mut self) -> std::io::Result<&[u8]> {
+        self.inner.fill_buf()
+    }
+    fn consume(&mut self, amt: usize) {
+        self.consumed.fetch_add(amt as u64, Ordering::Relaxed);
+        self.inner.consume(amt);
+    }
+}
+
+/// An opened source and, for gzip, the count of compressed bytes its decoder consumed.
+type Opened = (Box<dyn BufRead + Send>, Option<Arc<AtomicU64>>);
+
+/// [`open_source`], with the count of compressed bytes consumed when the source is gzip.
+fn open_counted(name: &str) -> Result<Opened, IngestError> {
     let io = |e: std::io::Error| IngestError::Io {
         source_name: name.to_string(),
         reason: e.to_string(),
@@ -131,13 +174,104 @@ pub fn open_source(name: &str) -> Result<Box<dyn BufRead + Send>, IngestError> {
     let mut buf = BufReader::with_capacity(1 << 16, raw);
     let gz = name.ends_with(".gz") || buf.fill_buf().map_err(io)?.starts_with(&[0x1f, 0x8b]);
     if gz {
-        Ok(Box::new(BufReader::with_capacity(
-            1 << 16,
-            flate2::bufread::MultiGzDecoder::new(buf),
-        )))
+        let consumed = Arc::new(AtomicU64::new(0));
+        let counted = Counted {
+            inner: buf,
+            consumed: consumed.clone(),
+        };
+        Ok((
+            Box::new(BufReader::with_capacity(
+                1 << 16,
+                flate2::bufread::MultiGzDecoder::new(counted),
+            )),
+            Some(consumed),
+        ))
     } else {
-        Ok(Box::new(buf))
+        Ok((Box::new(buf), None))
     }
+}
+
+/// Opens and ingests the source `name` ([`open_source`], then [`ingest_source`]). A strict
+/// file is read twice, to validate and then to write, so it is never held in memory (stdin,
+/// which cannot be read again, is held). A read error names the byte it stopped at (of the
+/// compressed stream for gzip) and how many records of the source were kept.
+pub fn ingest_path(
+    store: &Store,
+    name: &str,
+    opts: &IngestOptions,
+    summary: &mut IngestSummary,
+    progress: &mut dyn FnMut(Progress<'_>),
+) -> Result<(), IngestError> {
+    let accepted_before = summary.accepted;
+    let mut opts = *opts;
+    if opts.strict && name != "-" {
+        let (reader, consumed) = open_counted(name)?;
+        let (lines, bad) = validate(reader, name, progress)
+            .map_err(|e| read_error(name, &e, consumed.as_deref(), 0))?;
+        if bad > 0 {
+            summary.lines += lines;
+            summary.rejected += lines;
+            progress(Progress::StrictRefused {
+                source: name,
+                bad_lines: bad,
+            });
+            return Ok(());
+        }
+        opts.strict = false;
+    }
+    let (reader, consumed) = open_counted(name)?;
+    match ingest_source(store, name, reader, &opts, summary, progress) {
+        Err(IngestError::Io { reason, .. }) => Err(read_error(
+            name,
+            &reason,
+            consumed.as_deref(),
+            summary.accepted - accepted_before,
+        )),
+        other => other,
+    }
+}
+
+fn read_error(name: &str, reason: &str, consumed: Option<&AtomicU64>, kept: u64) -> IngestError {
+    let at = match consumed {
+        Some(c) => format!(
+            "at byte {} of the compressed file",
+            c.load(Ordering::Relaxed)
+        ),
+        None => "here".to_string(),
+    };
+    IngestError::Io {
+        source_name: name.to_string(),
+        reason: format!("{reason} ({at}; {kept} records of this file kept)"),
+    }
+}
+
+/// The validating pass of a strict source: its lines and bad lines, rejections reported.
+fn validate(
+    reader: impl BufRead,
+    source: &str,
+    progress: &mut dyn FnMut(Progress<'_>),
+) -> Result<(u64, u64), String> {
+    let mut lines = Lines::new(reader);
+    let (mut n, mut bad) = (0u64, 0u64);
+    while let Some(item) = lines.next_line().map_err(|e| e.to_string())? {
+        let reason = match item {
+            Ok(l) if l.trim().is_empty() => continue,
+            Ok(l) => crate::record::KeyFields::parse(l)
+                .err()
+                .map(LineError::from),
+            Err(e) => Some(e),
+        };
+        n += 1;
+        if let Some(reason) = reason {
+            bad += 1;
+            progress(Progress::Rejected(&Rejection {
+                source: source.to_string(),
+                line: lines.line_no,
+                reason,
+            }));
+        }
+    }
+    Ok((n, bad))
 }
 
 /// Reads lines of at most [`MAX_RECORD_BYTES`]; longer lines are consumed and reported
@@ -232,7 +366,7 @@ pub fn ingest_source(
     summary: &mut IngestSummary,
     progress: &mut dyn FnMut(Progress<'_>),
 ) -> Result<(), IngestError> {
-    let batch_size = opts.batch.max(1);
+    let batch_size = opts.batch.clamp(1, MAX_BATCH);
     let (tx, rx) = std::sync::mpsc::sync_channel::<std::io::Result<Chunk>>(2);
     // written batches go back to the parsing thread, which frees their records where it
     // allocated them and reuses the vector: the writer, the busier thread, does neither
@@ -336,6 +470,9 @@ fn parse_chunks(
             Ok(Some(item)) => item,
             Ok(None) => break,
             Err(e) => {
+                // what was read before the error is still written
+                chunk.bytes_read = lines.bytes_read;
+                let _ = tx.send(Ok(chunk));
                 let _ = tx.send(Err(e));
                 return;
             }
@@ -354,7 +491,7 @@ fn parse_chunks(
                 reason,
             }),
         }
-        if chunk.records.len() >= batch_size {
+        if chunk.records.len() >= batch_size || chunk.rejections.len() >= MAX_REJECTIONS_PER_CHUNK {
             chunk.bytes_read = lines.bytes_read;
             if tx.send(Ok(std::mem::replace(&mut chunk, fresh()))).is_err() {
                 return;

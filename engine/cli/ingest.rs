@@ -2,13 +2,16 @@
 
 use std::io::IsTerminal;
 
-use roadctx::ingest::{ingest_source, open_source, IngestOptions, IngestSummary, Progress};
+use roadctx::ingest::{
+    ingest_path, IngestError, IngestOptions, IngestSummary, Progress, MAX_BATCH,
+};
 use roadctx::store::{Store, StoreConfig};
 
 /// Ingest context records (one JSON object per line) into a store.
 ///
 /// Valid lines of a file with some bad lines are kept and every bad line is reported as
-/// `file:line: reason`; with `--strict` a file with any bad line writes nothing.
+/// `file:line: reason` (the first 100 of a run; then only counted); with `--strict` a file with
+/// any bad line writes nothing. A file that cannot be read is reported and the next one read.
 #[derive(clap::Args)]
 pub struct Args {
     /// Store directory (created if missing).
@@ -20,9 +23,9 @@ pub struct Args {
     /// Reject a whole file if any of its lines is bad.
     #[arg(long)]
     strict: bool,
-    /// Records per flushed batch.
-    #[arg(long, default_value_t = 1000)]
-    batch: usize,
+    /// Records per flushed batch (1 to 1000000).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=MAX_BATCH as u64))]
+    batch: u64,
     /// Print `accepted N` on stdout after every flush (for supervisors and crash tests).
     #[arg(long)]
     acks: bool,
@@ -35,11 +38,12 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<i32> {
     let store = Store::open(&a.db, &StoreConfig::default())?;
     let opts = IngestOptions {
-        batch: a.batch,
+        batch: usize::try_from(a.batch).unwrap_or(MAX_BATCH),
         strict: a.strict,
     };
     let mut summary = IngestSummary::default();
     let show_bar = std::io::stderr().is_terminal() && !a.acks;
+    let (mut shown, mut unreadable) = (0u64, 0u64);
     for file in &a.files {
         let len = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
         let bar = (show_bar && len > 8 << 20).then(|| {
@@ -53,53 +57,72 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             b.set_message(file.clone());
             b
         });
-        let reader = open_source(file)?;
         let acks = a.acks;
-        ingest_source(
-            &store,
-            file,
-            reader,
-            &opts,
-            &mut summary,
-            &mut |p| match p {
-                Progress::Rejected(r) => {
-                    if let Some(b) = &bar {
-                        b.suspend(|| eprintln!("{r}"));
-                    } else {
-                        eprintln!("{r}");
-                    }
+        let result = ingest_path(&store, file, &opts, &mut summary, &mut |p| match p {
+            Progress::Rejected(r) => {
+                shown += 1;
+                if shown > MAX_SHOWN {
+                    return;
                 }
-                Progress::Flushed {
-                    accepted,
-                    bytes_read,
-                } => {
-                    if acks {
-                        println!("accepted {accepted}");
-                    }
-                    if let Some(b) = &bar {
-                        b.set_position(bytes_read);
-                    }
+                if let Some(b) = &bar {
+                    b.suspend(|| eprintln!("{r}"));
+                } else {
+                    eprintln!("{r}");
                 }
-                Progress::StrictRefused { source, bad_lines } => {
-                    eprintln!("{source}: refused (--strict): {bad_lines} bad line(s), nothing written from this file");
+            }
+            Progress::Flushed {
+                accepted,
+                bytes_read,
+            } => {
+                if acks {
+                    println!("accepted {accepted}");
                 }
-            },
-        )?;
+                if let Some(b) = &bar {
+                    b.set_position(bytes_read);
+                }
+            }
+            Progress::StrictRefused { source, bad_lines } => {
+                eprintln!("{source}: refused (--strict): {bad_lines} bad line(s), nothing written from this file");
+            }
+        });
         if let Some(b) = bar {
             b.finish_and_clear();
         }
+        match result {
+            Ok(()) => {}
+            Err(e @ IngestError::Io { .. }) => {
+                eprintln!("error: {e}");
+                unreadable += 1;
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    if shown > MAX_SHOWN {
+        eprintln!("{} more rejected line(s) not shown", shown - MAX_SHOWN);
     }
     if a.json {
         println!(
             "{}",
             serde_json::json!({"accepted": summary.accepted, "duplicates": summary.duplicates,
-                "rejected": summary.rejected, "lines": summary.lines, "db": a.db})
+                "rejected": summary.rejected, "lines": summary.lines,
+                "unreadable_files": unreadable, "db": a.db})
         );
     } else {
+        let files = match unreadable {
+            0 => String::new(),
+            n => format!(", {n} file(s) not read to the end"),
+        };
         eprintln!(
-            "{} accepted ({} already stored), {} rejected, into `{}`",
+            "{} accepted ({} already stored), {} rejected{files}, into `{}`",
             summary.accepted, summary.duplicates, summary.rejected, a.db
         );
     }
-    Ok(if summary.rejected > 0 { 1 } else { 0 })
+    Ok(if summary.rejected > 0 || unreadable > 0 {
+        1
+    } else {
+        0
+    })
 }
+
+/// Rejected lines printed per run; the rest are counted.
+const MAX_SHOWN: u64 = 100;
