@@ -196,9 +196,12 @@ pub trait Detector {
 
 /// Loads an image file as RGB8.
 pub fn load_rgb(path: &std::path::Path) -> Result<RgbImage, DetectError> {
-    let img = image::open(path).map_err(|e| DetectError::Image {
+    let img = crate::sensors::camera::read_image(path).map_err(|e| DetectError::Image {
         path: path.display().to_string(),
-        msg: e.to_string(),
+        msg: match e {
+            crate::sensors::SensorError::Decode { message, .. } => message,
+            other => other.to_string(),
+        },
     })?;
     Ok(img.to_rgb8())
 }

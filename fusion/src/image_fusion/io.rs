@@ -70,7 +70,10 @@ fn split(it: impl Iterator<Item = f64>, n: usize) -> Vec<Vec<f64>> {
 
 /// Reads an image file into a raster.
 pub fn load(path: &Path) -> Result<Raster, FusionError> {
-    let img = image::open(path).map_err(|e| file_err(path, e))?;
+    let img = crate::sensors::camera::read_image(path).map_err(|e| match e {
+        crate::sensors::SensorError::Decode { message, .. } => file_err(path, message),
+        other => file_err(path, other),
+    })?;
     from_dynamic(&img, &path.display().to_string())
 }
 
