@@ -52,6 +52,22 @@ pub enum LineError {
     /// The line is longer than the record size limit.
     #[error("line is longer than the limit of {MAX_RECORD_BYTES} bytes")]
     TooLong,
+    /// The line holds carriage returns and is no record: the file ends its lines with CR
+    /// alone (classic Mac), which is not a line end here.
+    #[error("line holds carriage returns (CR): lines must end in LF or CRLF, not CR alone")]
+    CrOnly,
+}
+
+impl LineError {
+    /// The error for a line the record check refused: a line with carriage returns inside
+    /// is most likely several records joined by CR-only line ends.
+    fn of_record(line: &str, e: RecordError) -> LineError {
+        if line.contains('\r') && matches!(e, RecordError::Json(_)) {
+            LineError::CrOnly
+        } else {
+            LineError::Record(e)
+        }
+    }
 }
 
 /// One rejected line.
@@ -258,7 +274,7 @@ fn validate(
             Ok(l) if l.trim().is_empty() => continue,
             Ok(l) => crate::record::KeyFields::parse(l)
                 .err()
-                .map(LineError::from),
+                .map(|e| LineError::of_record(l, e)),
             Err(e) => Some(e),
         };
         n += 1;
@@ -300,6 +316,7 @@ impl<R: BufRead> Lines<R> {
     pub fn next_line(&mut self) -> std::io::Result<Option<Result<&str, LineError>>> {
         self.buf.clear();
         let mut too_long = false;
+        let mut saw_cr = false;
         let mut any = false;
         loop {
             let chunk = self.inner.fill_buf()?;
@@ -312,6 +329,7 @@ impl<R: BufRead> Lines<R> {
                 None => (chunk.len(), false),
             };
             if !too_long {
+                saw_cr |= chunk[..take].contains(&b'\r');
                 if self.buf.len() + take > MAX_RECORD_BYTES + 2 {
                     too_long = true;
                     self.buf.clear();
@@ -330,12 +348,22 @@ impl<R: BufRead> Lines<R> {
         }
         self.line_no += 1;
         if too_long {
-            return Ok(Some(Err(LineError::TooLong)));
+            let cr_only = saw_cr && !self.buf.contains(&b'\n');
+            return Ok(Some(Err(if cr_only {
+                LineError::CrOnly
+            } else {
+                LineError::TooLong
+            })));
         }
         while matches!(self.buf.last(), Some(b'\n' | b'\r')) {
             self.buf.pop();
         }
-        match std::str::from_utf8(&self.buf) {
+        let mut text = &self.buf[..];
+        if self.line_no == 1 {
+            // a byte order mark some editors write is no part of the first record
+            text = text.strip_prefix(b"\xef\xbb\xbf").unwrap_or(text);
+        }
+        match std::str::from_utf8(text) {
             Ok(s) => Ok(Some(Ok(s))),
             Err(e) => Ok(Some(Err(LineError::Utf8(e.valid_up_to())))),
         }
@@ -479,7 +507,7 @@ fn parse_chunks(
         };
         let parsed = match item {
             Ok(l) if l.trim().is_empty() => continue,
-            Ok(l) => NewRecord::from_line(l).map_err(LineError::from),
+            Ok(l) => NewRecord::from_line(l).map_err(|e| LineError::of_record(l, e)),
             Err(e) => Err(e),
         };
         chunk.lines += 1;

@@ -41,10 +41,19 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     Ok(i32::from(failed > 0))
 }
 
-fn range(it: impl Iterator<Item = f32>) -> (f32, f32) {
-    it.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| {
-        (lo.min(v), hi.max(v))
+/// The range of the finite values, `None` when there is none.
+fn range(it: impl Iterator<Item = f32>) -> Option<(f32, f32)> {
+    it.filter(|v| v.is_finite()).fold(None, |r, v| match r {
+        None => Some((v, v)),
+        Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
     })
+}
+
+fn range_line(name: &str, unit: &str, r: Option<(f32, f32)>) -> String {
+    match r {
+        Some((lo, hi)) => format!("{name}: {lo:.3} .. {hi:.3}{unit}"),
+        None => format!("{name}: no finite value"),
+    }
 }
 
 fn cloud_lines(c: &lidar::PointCloud, out: &mut Vec<String>) {
@@ -52,12 +61,24 @@ fn cloud_lines(c: &lidar::PointCloud, out: &mut Vec<String>) {
     if c.is_empty() {
         return;
     }
-    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-        let (lo, hi) = range(c.xyz.iter().map(|p| p[k]));
-        out.push(format!("{axis}: {lo:.3} .. {hi:.3} m"));
+    let bad = c
+        .xyz
+        .iter()
+        .filter(|p| p.iter().any(|v| !v.is_finite()))
+        .count();
+    if bad > 0 {
+        out.push(format!(
+            "non-finite points: {bad} (NaN or infinite coordinates, left out of the ranges)"
+        ));
     }
-    let (lo, hi) = range(c.intensity.iter().copied());
-    out.push(format!("intensity: {lo:.3} .. {hi:.3}"));
+    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+        out.push(range_line(axis, " m", range(c.xyz.iter().map(|p| p[k]))));
+    }
+    out.push(range_line(
+        "intensity",
+        "",
+        range(c.intensity.iter().copied()),
+    ));
 }
 
 fn inspect(path: &Path, show_skipped: usize) -> anyhow::Result<Vec<String>> {
@@ -77,6 +98,16 @@ fn inspect(path: &Path, show_skipped: usize) -> anyhow::Result<Vec<String>> {
         FileKind::Nmea => {
             let log = nmea::read_nmea(path)?;
             let (gga, rmc, vtg) = log.counts();
+            if gga + rmc + vtg + log.other == 0 && !log.skipped.is_empty() {
+                let first = &log.skipped[0];
+                anyhow::bail!(
+                    "`{}`: no valid NMEA sentence, {} line(s) skipped (first, line {}: {})",
+                    path.display(),
+                    log.skipped.len(),
+                    first.line,
+                    first.reason
+                );
+            }
             out.push(format!(
                 "sentences: GGA {gga}, RMC {rmc}, VTG {vtg}, other {}, skipped {}",
                 log.other,

@@ -129,14 +129,20 @@ pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>, ReadError> {
     Ok(buf)
 }
 
-/// [`read_limited`] for UTF-8 text.
+/// [`read_limited`] for UTF-8 text; a byte order mark at the start is dropped.
 pub fn read_text(path: &Path, limit: u64) -> Result<String, ReadError> {
-    let bytes = read_limited(path, limit)?;
+    let mut bytes = read_limited(path, limit)?;
+    if bytes.starts_with(UTF8_BOM) {
+        bytes.drain(..UTF8_BOM.len());
+    }
     String::from_utf8(bytes).map_err(|e| ReadError::NotUtf8 {
         path: path.to_path_buf(),
         offset: e.utf8_error().valid_up_to(),
     })
 }
+
+/// The UTF-8 byte order mark some editors write at the start of a text file.
+pub const UTF8_BOM: &[u8] = b"\xef\xbb\xbf";
 
 #[cfg(test)]
 mod tests {

@@ -119,6 +119,22 @@ case("rules_deeply_nested.rules", "rule deep {\n  when " + "(" * 5000 + "true" +
 case("rules_bad_utf8.rules", b"rule r \xff\xfe {\n}\n", CHECK, [], exit_nonzero=True)
 case("rules_binary.rules", bytes(range(256)) * 4, CHECK, [], exit_nonzero=True)
 
+# ---- clear messages for common mistakes -----------------------------------------------------
+# a byte order mark before the first record is skipped: the good line after it is kept
+write("rec_bom.jsonl", b"\xef\xbb\xbf" + (GOOD + "\n" + '{"object":"a","class":"car","lat":1,"lon":2}' + "\n" + GOOD.replace('"v1"', '"v2"') + "\n").encode())
+cases.append({"file": "rec_bom.jsonl", "args": INGEST, "expect": [":2: missing required field `ts`"], "exit_nonzero": True})
+# CR-only line ends make one long line: said so, not "trailing characters"
+case("records_cr_only.jsonl", GOOD + "\r" + GOOD.replace('"v1"', '"v2"') + "\r", INGEST, [":1: line holds carriage returns (CR): lines must end in LF or CRLF"])
+# a rule file with a byte order mark: the BOM is skipped, the error is on the line it is on
+write("rules_bom.rules", b"\xef\xbb\xbf" + b"rule broken {\n  when o.speed_mps >\n}\n")
+cases.append({"file": "rules_bom.rules", "args": ["check", "--error-format", "json", "{file}"], "expect": ['"line":3,"column":1'], "exit_nonzero": True})
+case("label_14_fields.label", LABEL_OK.rsplit(" ", 1)[0] + "\n", INSPECT, [":1: expected 15 fields (16 with a score), found `14 fields`"], exit_nonzero=True)
+case("nmea_all_garbage.nmea", "hello world\nthis is no NMEA\n$GPGGA,garbage*00\n", INSPECT, ["no valid NMEA sentence, 3 line(s) skipped"], exit_nonzero=True)
+write("velodyne_nan.bin", struct.pack("<4f", 1, 2, 3, 0.5) + struct.pack("<4f", float("nan"), float("nan"), float("nan"), 0.1) + struct.pack("<4f", 4, 5, 6, 0.9))
+cases.append({"file": "velodyne_nan.bin", "args": INSPECT, "expect": ["non-finite points: 1", "x: 1.000 .. 4.000 m"], "exit_nonzero": False})
+wav0 = b"RIFF" + struct.pack("<I", 36 + 8) + b"WAVE" + b"fmt " + struct.pack("<IHHIIHH", 16, 1, 1, 0, 0, 2, 16) + b"data" + struct.pack("<I", 8) + b"\x00" * 8
+case("audio_zero_hz.wav", wav0, ["audio", "features", "{file}"], ["expected a sample rate above 0 Hz", "found `0 Hz`"], exit_nonzero=True)
+
 with open(os.path.join(HERE, "cases.json"), "w") as f:
     json.dump(cases, f, indent=1)
 print(f"{len(cases)} cases in {OUT}")

@@ -174,6 +174,7 @@ pub fn detect_kind(path: &Path, head: &[u8]) -> FileKind {
         "bin" => return FileKind::KittiBin,
         "pcd" => return FileKind::Pcd,
         "wav" => return FileKind::Wav,
+        "label" => return FileKind::KittiLabel,
         "png" | "jpg" | "jpeg" | "tif" | "tiff" => return FileKind::Image,
         _ => {}
     }
@@ -194,7 +195,8 @@ pub fn detect_kind(path: &Path, head: &[u8]) -> FileKind {
         return FileKind::KittiCalib;
     }
     if let Some(word) = first.split_whitespace().next() {
-        if kitti::OBJECT_TYPES.contains(&word) && first.split_whitespace().count() >= 15 {
+        // a label line of the wrong length is still a label line: its reader says so
+        if kitti::OBJECT_TYPES.contains(&word) && first.split_whitespace().count() >= 8 {
             return FileKind::KittiLabel;
         }
     }

@@ -36,6 +36,24 @@ fn dec(path: &Path, e: hound::Error) -> SensorError {
 pub fn read_wav(path: &Path) -> Result<Audio, SensorError> {
     let mut r = hound::WavReader::open(path).map_err(|e| dec(path, e))?;
     let spec = r.spec();
+    if spec.sample_rate == 0 {
+        return Err(super::SensorError::malformed(
+            "wav",
+            path,
+            super::Place::Offset(24),
+            "a sample rate above 0 Hz in the `fmt ` chunk",
+            "0 Hz",
+        ));
+    }
+    if spec.channels == 0 {
+        return Err(super::SensorError::malformed(
+            "wav",
+            path,
+            super::Place::Offset(22),
+            "at least one channel in the `fmt ` chunk",
+            "0 channels",
+        ));
+    }
     let samples = match spec.sample_format {
         hound::SampleFormat::Float => r
             .samples::<f32>()
