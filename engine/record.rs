@@ -196,12 +196,26 @@ fn too_deep(line: &str) -> bool {
 /// exponent or of more than 300 characters, or a `\u` escape. A cheap pass over the bytes;
 /// [`unreadable_value`] then decides.
 fn may_not_read_back(line: &str) -> bool {
+    // a search for the rare bytes (`\`, `e`, `E`), then a look at their neighbour: about the
+    // cost of the nesting count's pass on a usual record
     let b = line.as_bytes();
-    let mut hit = false;
-    for (&p, &c) in b.iter().zip(b.iter().skip(1)) {
-        hit |= (p.is_ascii_digit() & (c | 0x20 == b'e')) | ((p == b'\\') & (c == b'u'));
+    let mut i = 0;
+    while let Some(k) = b[i..]
+        .iter()
+        .position(|&c| c == b'\\' || (c | 0x20) == b'e')
+    {
+        let j = i + k;
+        let suspect = if b[j] == b'\\' {
+            b.get(j + 1) == Some(&b'u')
+        } else {
+            j > 0 && b[j - 1].is_ascii_digit()
+        };
+        if suspect {
+            return true;
+        }
+        i = j + 1;
     }
-    hit || (b.len() > 300 && b.iter().filter(|c| c.is_ascii_digit()).count() > 300)
+    b.len() > 300 && b.iter().filter(|c| c.is_ascii_digit()).count() > 300
 }
 
 /// The first value of `line` that serde_json cannot read back into a [`Record`] although
