@@ -115,6 +115,20 @@ fn rule_files_that_are_devices_fifos_or_links_out_are_refused_at_once() {
         &["is a character device"],
     );
     assert_refused(&["fmt", &fifo], "fifo.rules", &["is a FIFO"]);
+    // sensor files too
+    let nmea = rules.join("gps.nmea");
+    mkfifo(&nmea);
+    let nmea = nmea.display().to_string();
+    assert_refused(
+        &["inspect", &nmea],
+        "gps.nmea",
+        &["is a FIFO, not a regular file"],
+    );
+    assert_refused(
+        &["inspect", "/dev/zero"],
+        "/dev/zero",
+        &["is a character device"],
+    );
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -85,7 +85,8 @@ fn inspect(path: &Path, show_skipped: usize) -> anyhow::Result<Vec<String>> {
     let head = {
         use std::io::Read;
         let mut buf = vec![0u8; 512];
-        let mut file = std::fs::File::open(path).map_err(|e| sensors::SensorError::io(path, e))?;
+        // only a regular file: a FIFO would wait for ever, a device never end
+        let mut file = roadctx_grammar::fsread::open_regular(path)?;
         let n = file
             .read(&mut buf)
             .map_err(|e| sensors::SensorError::io(path, e))?;
