@@ -115,6 +115,15 @@ fn rule_files_that_are_devices_fifos_or_links_out_are_refused_at_once() {
         &["is a character device"],
     );
     assert_refused(&["fmt", &fifo], "fifo.rules", &["is a FIFO"]);
+    // through a linked folder, a missing file is missing, not outside
+    symlink(&rules, d.join("linked")).unwrap();
+    let missing = d.join("linked/missing.rules").display().to_string();
+    let (code, text) = roadctx(&["check", "--error-format", "json", &missing]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(
+        text.contains("cannot read") && text.contains("No such file"),
+        "{text}"
+    );
     // sensor files too
     let nmea = rules.join("gps.nmea");
     mkfifo(&nmea);

@@ -217,14 +217,24 @@ pub fn check_file_with(path: &Path, opts: &CheckOptions) -> Result<CheckedFile, 
 /// The largest rule file read (the parser's limit).
 const MAX_RULE_FILE_BYTES: u64 = crate::parse::MAX_INPUT_BYTES as u64;
 
-/// `p` with every symbolic link resolved when it exists, else made absolute lexically.
+/// `p` with every symbolic link resolved when it exists; else its folder's real path joined
+/// with its name, else `p` made absolute lexically.
 fn real_path(p: &Path) -> PathBuf {
     let p = if p.as_os_str().is_empty() {
         Path::new(".")
     } else {
         p
     };
-    std::fs::canonicalize(p).unwrap_or_else(|_| absolute(p))
+    if let Ok(real) = std::fs::canonicalize(p) {
+        return real;
+    }
+    let abs = absolute(p);
+    match (abs.parent(), abs.file_name()) {
+        (Some(dir), Some(name)) => std::fs::canonicalize(dir)
+            .map(|d| d.join(name))
+            .unwrap_or(abs.clone()),
+        _ => abs,
+    }
 }
 
 fn is_rules(p: &Path) -> bool {
