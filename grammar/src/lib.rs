@@ -10,6 +10,7 @@ pub mod check;
 mod cost;
 pub mod diag;
 pub mod fmt;
+pub mod fsread;
 pub mod parse;
 pub mod schema;
 
