@@ -15,8 +15,8 @@ use roadctx::store::{Query, Store, StoreConfig};
 /// Explain an event, or why a rule did not fire.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Store directory.
-    #[arg(long, default_value = "roadctx-data")]
+    /// Store directory (made by `roadctx replay --db DIR`).
+    #[arg(long, value_name = "DIR")]
     db: String,
     /// The event id (as printed by `replay --events`).
     #[arg(long, conflicts_with = "why_not")]
@@ -40,6 +40,13 @@ pub struct Args {
 
 /// Runs the verb.
 pub fn run(a: Args) -> anyhow::Result<i32> {
+    if !std::path::Path::new(&a.db).is_dir() {
+        eprintln!(
+            "error: no store at `{}` (make one with `roadctx replay --rules RULES --db {} FILE`)",
+            a.db, a.db
+        );
+        return Ok(1);
+    }
     let store = Store::open(&a.db, &StoreConfig::default())?;
     let (rule, at_us, object, rules_path, event) = if let Some(id) = &a.event {
         let Some(body) = store.event(id)? else {

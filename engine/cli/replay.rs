@@ -1,5 +1,6 @@
 //! `roadctx replay`: evaluate rules over records frame by frame in event time, storing the
-//! records and the events (start / update / end) in the store, optionally also as JSONL.
+//! records and the events (start / update / end) in the store (`--db DIR`), optionally also
+//! as JSONL. `--no-store` evaluates the input files and writes nothing but `--events`.
 //! Without input files, evaluates the store's own history (`--from` / `--to`), so new rules
 //! can be tried on old data.
 
@@ -9,9 +10,9 @@ use std::path::PathBuf;
 
 use roadctx::ingest::open_source;
 use roadctx::record::parse_time;
-use roadctx::runtime::obj::parse_obj;
+use roadctx::runtime::obj::{parse_obj, Projection};
 use roadctx::runtime::{
-    load_rules, EngineOptions, Event, Frame, FrameContext, FrameReader, LoadError, Status,
+    load_rules, Engine, EngineOptions, Event, Frame, FrameContext, FrameReader, LoadError, Status,
 };
 use roadctx::store::{NewRecord, Query, Store, StoreConfig};
 
@@ -21,9 +22,12 @@ pub struct Args {
     /// Rule file or directory of `.rules` files.
     #[arg(long)]
     rules: PathBuf,
-    /// Store directory (records and events are written there).
-    #[arg(long, default_value = "roadctx-data")]
-    db: String,
+    /// Store directory: the records and the events are written there (created if missing).
+    #[arg(long, value_name = "DIR", conflicts_with = "no_store")]
+    db: Option<String>,
+    /// Evaluate the input files without a store: nothing is written but `--events`.
+    #[arg(long)]
+    no_store: bool,
     /// Site file (GeoJSON lanes and zones); default: the rule files' `site`.
     #[arg(long)]
     site: Option<PathBuf>,
@@ -43,40 +47,55 @@ pub struct Args {
     inputs: Vec<String>,
 }
 
-struct Sink {
+/// Where the events go: counted always, written as JSON lines to `--events`, and kept for
+/// the store (the latest message of each event) when there is one.
+struct Sink<'a> {
     out: Option<std::io::BufWriter<std::fs::File>>,
+    store: Option<&'a Store>,
     pending: Vec<(String, i64, Vec<u8>)>,
     counts: [u64; 3],
 }
 
-impl Sink {
+impl Sink<'_> {
     fn push(&mut self, events: Vec<Event>) -> anyhow::Result<()> {
         for e in events {
-            let line = e.to_json();
-            if let Some(o) = &mut self.out {
-                writeln!(o, "{line}")?;
-            }
             self.counts[match e.status {
                 Status::Start => 0,
                 Status::Update => 1,
                 Status::End => 2,
             }] += 1;
-            self.pending
-                .push((e.id.clone(), e.start_us, line.into_bytes()));
+            if self.out.is_none() && self.store.is_none() {
+                continue;
+            }
+            let line = e.to_json();
+            if let Some(o) = &mut self.out {
+                writeln!(o, "{line}")?;
+            }
+            if self.store.is_some() {
+                self.pending.push((e.id, e.start_us, line.into_bytes()));
+            }
         }
         Ok(())
     }
-    fn flush(&mut self, store: &Store) -> anyhow::Result<()> {
-        if !self.pending.is_empty() {
-            // Keep only the latest message of each event: the store holds its current state.
-            let mut last: BTreeMap<String, (i64, Vec<u8>)> = BTreeMap::new();
-            for (id, ts, body) in self.pending.drain(..) {
-                last.insert(id, (ts, body));
+
+    /// Writes `records` and the pending events to the store, durable when this returns.
+    fn flush(&mut self, records: &mut Vec<NewRecord>) -> anyhow::Result<()> {
+        if let Some(store) = self.store {
+            if !records.is_empty() {
+                store.put_batch(records)?;
             }
-            let batch: Vec<(String, i64, Vec<u8>)> =
-                last.into_iter().map(|(id, (t, b))| (id, t, b)).collect();
-            store.put_events(&batch)?;
+            if !self.pending.is_empty() {
+                // Keep only the latest message of each event: the store holds its current state.
+                let mut last: BTreeMap<String, (i64, Vec<u8>)> = BTreeMap::new();
+                for (id, ts, body) in self.pending.drain(..) {
+                    last.insert(id, (ts, body));
+                }
+                let batch: Vec<(String, i64, Vec<u8>)> =
+                    last.into_iter().map(|(id, (t, b))| (id, t, b)).collect();
+                store.put_events(&batch)?;
+            }
         }
+        records.clear();
         if let Some(o) = &mut self.out {
             o.flush()?;
         }
@@ -109,6 +128,16 @@ pub fn parse_params(
 
 /// Runs the verb.
 pub fn run(a: Args) -> anyhow::Result<i32> {
+    if a.db.is_none() && !a.no_store {
+        eprintln!(
+            "error: give `--db DIR` to store the records and the events, or `--no-store` to evaluate without a store"
+        );
+        return Ok(2);
+    }
+    if a.no_store && a.inputs.is_empty() {
+        eprintln!("error: `--no-store` needs record files (without them replay evaluates the history of a `--db` store)");
+        return Ok(2);
+    }
     let overrides = parse_params(&a.params)?;
     let loaded = match load_rules(&a.rules, a.site.as_deref(), &overrides) {
         Ok(l) => l,
@@ -123,7 +152,11 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             return Ok(1);
         }
     };
-    let store = Store::open(&a.db, &StoreConfig::default())?;
+    let store = match &a.db {
+        Some(db) => Some(Store::open(db, &StoreConfig::default())?),
+        None => None,
+    };
+    let proj = loaded.plan.projection(true);
     let mut engine = loaded.engine(EngineOptions::default());
     let out = match &a.events {
         Some(p) => Some(std::io::BufWriter::new(
@@ -134,104 +167,137 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     };
     let mut sink = Sink {
         out,
+        store: store.as_ref(),
         pending: Vec::new(),
         counts: [0; 3],
     };
-    let (mut records, mut rejected, mut frames) = (0u64, 0u64, 0u64);
+    let n = if a.inputs.is_empty() {
+        replay_history(&a, &mut engine, &mut sink)?
+    } else {
+        replay_files(&a.inputs, proj, &mut engine, &mut sink)?
+    };
+    let open = engine.open_events().len();
+    eprintln!(
+        "replayed {} records in {} frames ({} rejected); events: {} started, {} updated, {} ended, {open} still open",
+        n.records, n.frames, n.rejected, sink.counts[0], sink.counts[1], sink.counts[2]
+    );
+    Ok(0)
+}
+
+/// What a replay read.
+#[derive(Default)]
+struct Counts {
+    records: u64,
+    rejected: u64,
+    frames: u64,
+}
+
+/// Records per store write (one durable batch of records and events).
+const BATCH: usize = 1000;
+
+/// The input files, frame by frame; with a store, their records are stored too.
+fn replay_files(
+    inputs: &[String],
+    proj: Projection,
+    engine: &mut Engine,
+    sink: &mut Sink,
+) -> anyhow::Result<Counts> {
+    let mut n = Counts::default();
     let mut frame = Frame::default();
-    if !a.inputs.is_empty() {
-        for input in &a.inputs {
-            let mut reader = FrameReader::new(open_source(input)?).keep_records();
-            let mut batch: Vec<NewRecord> = Vec::new();
-            let mut reported = 0;
-            while reader.next_frame(&mut engine.syms, &mut frame)? {
-                for b in &reader.bad[reported..] {
-                    eprintln!("{input}:{}: {}", b.line, b.reason);
-                }
-                reported = reader.bad.len();
-                batch.append(&mut reader.records_of_frame);
-                let events = engine.eval_frame(&mut frame);
-                sink.push(events)?;
-                frames += 1;
-                if batch.len() >= 1000 {
-                    store.put_batch(&batch)?;
-                    records += batch.len() as u64;
-                    batch.clear();
-                    sink.flush(&store)?;
-                }
-            }
+    let mut batch: Vec<NewRecord> = Vec::new();
+    for input in inputs {
+        let reader = FrameReader::new(open_source(input)?).projection(proj);
+        let mut reader = match sink.store.is_some() {
+            true => reader.keep_records(),
+            false => reader,
+        };
+        let mut reported = 0;
+        while reader.next_frame(&mut engine.syms, &mut frame)? {
             for b in &reader.bad[reported..] {
                 eprintln!("{input}:{}: {}", b.line, b.reason);
             }
-            rejected += reader.bad.len() as u64;
-            store.put_batch(&batch)?;
-            records += batch.len() as u64;
-            sink.flush(&store)?;
-        }
-    } else {
-        let q = Query {
-            from_us: a
-                .from
-                .as_deref()
-                .map(parse_time)
-                .transpose()?
-                .map(|t| t.timestamp_micros()),
-            to_us: a
-                .to
-                .as_deref()
-                .map(parse_time)
-                .transpose()?
-                .map(|t| t.timestamp_micros()),
-            ..Query::default()
-        };
-        let mut key: Option<i64> = None;
-        for rec in store.query(&q)? {
-            let rec = rec?;
-            let mut ctx = FrameContext::default();
-            let o = match parse_obj(rec.line(), &mut engine.syms, &mut ctx) {
-                Ok(o) => o,
-                Err(e) => {
-                    eprintln!(
-                        "{}: stored record of `{}` at {}: {e}",
-                        a.db,
-                        rec.object(),
-                        rec.ts_us
-                    );
-                    rejected += 1;
-                    continue;
-                }
-            };
-            let k = if o.frame != i64::MIN {
-                o.frame
-            } else {
-                o.ts_us
-            };
-            if key.is_some_and(|c| c != k) {
-                sink.push(engine.eval_frame(&mut frame))?;
-                frames += 1;
-                frame.objs.clear();
-                frame.ctx = FrameContext::default();
-                if frames % 100 == 0 {
-                    sink.flush(&store)?;
-                }
-            }
-            key = Some(k);
-            merge_ctx(&mut frame.ctx, &ctx);
-            frame.objs.push(o);
-            records += 1;
-        }
-        if !frame.objs.is_empty() {
+            reported = reader.bad.len();
+            batch.append(&mut reader.records_of_frame);
+            n.records += frame.objs.len() as u64;
             sink.push(engine.eval_frame(&mut frame))?;
-            frames += 1;
+            n.frames += 1;
+            if batch.len() >= BATCH {
+                sink.flush(&mut batch)?;
+            }
         }
-        sink.flush(&store)?;
+        for b in &reader.bad[reported..] {
+            eprintln!("{input}:{}: {}", b.line, b.reason);
+        }
+        n.rejected += reader.bad.len() as u64;
+        sink.flush(&mut batch)?;
     }
-    let open = engine.open_events().len();
-    eprintln!(
-        "replayed {records} records in {frames} frames ({rejected} rejected); events: {} started, {} updated, {} ended, {open} still open",
-        sink.counts[0], sink.counts[1], sink.counts[2]
-    );
-    Ok(0)
+    Ok(n)
+}
+
+/// The store's history between `--from` and `--to`, grouped into frames as it was stored.
+fn replay_history(a: &Args, engine: &mut Engine, sink: &mut Sink) -> anyhow::Result<Counts> {
+    let Some(store) = sink.store else {
+        return Ok(Counts::default());
+    };
+    let db = a.db.as_deref().unwrap_or_default();
+    let q = Query {
+        from_us: a
+            .from
+            .as_deref()
+            .map(parse_time)
+            .transpose()?
+            .map(|t| t.timestamp_micros()),
+        to_us: a
+            .to
+            .as_deref()
+            .map(parse_time)
+            .transpose()?
+            .map(|t| t.timestamp_micros()),
+        ..Query::default()
+    };
+    let mut n = Counts::default();
+    let mut frame = Frame::default();
+    let mut key: Option<i64> = None;
+    for rec in store.query(&q)? {
+        let rec = rec?;
+        let mut ctx = FrameContext::default();
+        let o = match parse_obj(rec.line(), &mut engine.syms, &mut ctx) {
+            Ok(o) => o,
+            Err(e) => {
+                eprintln!(
+                    "{db}: stored record of `{}` at {}: {e}",
+                    rec.object(),
+                    rec.ts_us
+                );
+                n.rejected += 1;
+                continue;
+            }
+        };
+        let k = if o.frame != i64::MIN {
+            o.frame
+        } else {
+            o.ts_us
+        };
+        if key.is_some_and(|c| c != k) {
+            sink.push(engine.eval_frame(&mut frame))?;
+            n.frames += 1;
+            frame.objs.clear();
+            frame.ctx = FrameContext::default();
+            if n.frames % 100 == 0 {
+                sink.flush(&mut Vec::new())?;
+            }
+        }
+        key = Some(k);
+        merge_ctx(&mut frame.ctx, &ctx);
+        frame.objs.push(o);
+        n.records += 1;
+    }
+    if !frame.objs.is_empty() {
+        sink.push(engine.eval_frame(&mut frame))?;
+        n.frames += 1;
+    }
+    sink.flush(&mut Vec::new())?;
+    Ok(n)
 }
 
 fn merge_ctx(into: &mut FrameContext, from: &FrameContext) {

@@ -1,0 +1,104 @@
+//! An installed `roadctx` away from the repository: the binary copied into a temporary folder
+//! and run with an empty folder as its working directory checks and tests the standard rules
+//! built into it, runs the demo end to end on them, and writes nothing it was not asked to.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+/// The built binary copied into `dir/bin`, and an empty working folder `dir/work`.
+fn installed(name: &str) -> (PathBuf, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("roadctx-installed-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let bin = dir.join("bin");
+    let work = dir.join("work");
+    std::fs::create_dir_all(&bin).unwrap();
+    std::fs::create_dir_all(&work).unwrap();
+    let exe = bin.join("roadctx");
+    std::fs::copy(env!("CARGO_BIN_EXE_roadctx"), &exe).unwrap();
+    (exe, work)
+}
+
+fn run_in(exe: &Path, cwd: &Path, args: &[&str]) -> Output {
+    Command::new(exe)
+        .args(args)
+        .current_dir(cwd)
+        .env_remove("CARGO_MANIFEST_DIR")
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn entries(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn replay_and_explain_need_a_store_they_are_given() {
+    let (exe, work) = installed("db");
+    let fixture = format!("{ROOT}/rules/fixtures/lane_change.jsonl");
+    let rules = format!("{ROOT}/rules/lane_crossing.rules");
+    let out = run_in(&exe, &work, &["replay", "--rules", &rules, &fixture]);
+    let (_, err) = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("`--db DIR`") && err.contains("`--no-store`"),
+        "{err}"
+    );
+    let out = run_in(&exe, &work, &["explain", "--db", "nowhere", "--event", "x"]);
+    let (_, err) = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("no store at `nowhere`"), "{err}");
+    let out = run_in(&exe, &work, &["explain", "--event", "x"]);
+    assert_eq!(out.status.code(), Some(2), "`--db` is required");
+    assert!(
+        entries(&work).is_empty(),
+        "nothing written: {:?}",
+        entries(&work)
+    );
+
+    // `--no-store` evaluates and writes only the events file it is asked for
+    let out = run_in(
+        &exe,
+        &work,
+        &[
+            "replay",
+            "--no-store",
+            "--rules",
+            &rules,
+            "--events",
+            "ev.jsonl",
+            &fixture,
+        ],
+    );
+    let (_, err) = text(&out);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("2400 records in 400 frames (0 rejected)"),
+        "{err}"
+    );
+    assert_eq!(entries(&work), ["ev.jsonl"]);
+    let ev = std::fs::read_to_string(work.join("ev.jsonl")).unwrap();
+    let starts: Vec<serde_json::Value> = ev
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|e| e["status"] == "start")
+        .collect();
+    assert_eq!(starts.len(), 1, "{ev}");
+    assert_eq!(starts[0]["objects"][0], "lc-1");
+    let _ = std::fs::remove_dir_all(work.parent().unwrap());
+}
