@@ -10,7 +10,7 @@ n=${1:-10}
 scratch=${2:-/tmp/roadctx-peers}
 ours=${OURS:-${CARGO_TARGET_DIR:-target}/bench-rules/roadctx-bench-rules}
 base=$scratch/target/release/peer-baseline
-[ -x "$ours" ] || { echo "build it first: cargo build --profile bench-rules --no-default-features --bin roadctx-bench-rules" >&2; exit 1; }
+[ -x "$ours" ] || { echo "build it first: cargo build --profile bench-rules --no-default-features --features bench-peer --bin roadctx-bench-rules" >&2; exit 1; }
 [ -x "$base" ] || { echo "run python3 bench/run_peers.py once first (it builds $base and the workloads)" >&2; exit 1; }
 cpu() { { /usr/bin/time -f "%U %S" "$@" >/dev/null; } 2>&1 | tail -1 | awk '{print $1 + $2}'; }
 for w in w3000x50 w600x200; do

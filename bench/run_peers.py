@@ -77,7 +77,8 @@ def main():
     target = os.path.join(a.scratch, "target")
     bins = {}
     # built as the baseline is built (the `bench-rules` profile: one codegen unit, thin LTO)
-    sh(["cargo", "build", "--profile", "bench-rules", "--no-default-features", "--bin", "roadctx-bench-rules"], cwd=REPO,
+    sh(["cargo", "build", "--profile", "bench-rules", "--no-default-features", "--features", "bench-peer",
+        "--bin", "roadctx-bench-rules"], cwd=REPO,
        env={**os.environ, "CARGO_TARGET_DIR": os.environ.get("CARGO_TARGET_DIR", os.path.join(REPO, "target"))})
     bins["roadctx"] = [os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(REPO, "target")), "bench-rules", "roadctx-bench-rules")]
     for peer in ["baseline", "regorus", "zen"]:

@@ -47,6 +47,54 @@ fn entries(dir: &Path) -> Vec<String> {
     v
 }
 
+/// Every `*.rules` file under `dir`.
+fn rule_files(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .map(|p| match p.is_dir() {
+            true => rule_files(&p),
+            false => usize::from(p.extension().is_some_and(|x| x == "rules")),
+        })
+        .sum()
+}
+
+#[test]
+fn check_and_test_use_the_built_in_standard_rules_in_an_empty_folder() {
+    let (exe, work) = installed("check");
+    let out = run_in(&exe, &work, &["check"]);
+    let (_, err) = text(&out);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("no `rules` folder here: using the standard rules built into roadctx"),
+        "{err}"
+    );
+    let want = rule_files(&Path::new(ROOT).join("rules"));
+    assert!(
+        err.contains(&format!("checked {want} files: 0 errors")),
+        "every rule file of the repository's `rules/` is built in: {err}"
+    );
+
+    let out = run_in(&exe, &work, &["test"]);
+    let (built_in, err) = text(&out);
+    assert!(out.status.success(), "{built_in}\n{err}");
+    let repo = run_in(&exe, Path::new(ROOT), &["test", "rules"]);
+    let (from_repo, _) = text(&repo);
+    let last = |s: &str| s.lines().last().unwrap_or_default().to_string();
+    assert!(last(&built_in).ends_with(" passed, 0 failed"), "{built_in}");
+    assert_eq!(
+        last(&built_in),
+        last(&from_repo),
+        "the built-in rules run the same test cases as the repository's, fixtures included"
+    );
+    assert!(
+        entries(&work).is_empty(),
+        "nothing written: {:?}",
+        entries(&work)
+    );
+    let _ = std::fs::remove_dir_all(work.parent().unwrap());
+}
+
 #[test]
 fn replay_and_explain_need_a_store_they_are_given() {
     let (exe, work) = installed("db");
@@ -100,5 +148,52 @@ fn replay_and_explain_need_a_store_they_are_given() {
         .collect();
     assert_eq!(starts.len(), 1, "{ev}");
     assert_eq!(starts[0]["objects"][0], "lc-1");
+    let _ = std::fs::remove_dir_all(work.parent().unwrap());
+}
+
+#[test]
+fn the_demo_runs_end_to_end_in_an_empty_folder() {
+    let (exe, work) = installed("demo");
+    let out = run_in(&exe, &work, &["demo", "--frames", "24", "--scale", "0.25"]);
+    let (stdout, err) = text(&out);
+    assert!(out.status.success(), "{stdout}\n{err}");
+    assert!(
+        err.contains(
+            "using the standard rules built into roadctx (written to `roadctx-demo/rules`)"
+        ),
+        "{err}"
+    );
+    assert!(stdout.contains("roadctx demo: 24 frames"), "{stdout}");
+    assert!(
+        stdout.contains("rules:            roadctx-demo/rules"),
+        "{stdout}"
+    );
+    let demo = work.join("roadctx-demo");
+    assert_eq!(entries(&work), ["roadctx-demo"]);
+    assert_eq!(
+        rule_files(&demo.join("rules")),
+        rule_files(&Path::new(ROOT).join("rules"))
+    );
+    assert!(demo.join("scene/scene.json").is_file());
+    assert_eq!(entries(&demo.join("annotated")).len(), 24);
+    // the store it made answers a query
+    let out = run_in(
+        &exe,
+        &work,
+        &[
+            "query",
+            "--db",
+            "roadctx-demo/store",
+            "--limit",
+            "1",
+            "--format",
+            "json",
+        ],
+    );
+    let (q, err) = text(&out);
+    assert!(out.status.success(), "{err}");
+    assert_eq!(q.lines().count(), 1, "{q}");
+    let rec: serde_json::Value = serde_json::from_str(q.trim()).unwrap();
+    assert_eq!(rec["source"], "rsu-demo", "{q}");
     let _ = std::fs::remove_dir_all(work.parent().unwrap());
 }

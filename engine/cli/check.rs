@@ -10,7 +10,8 @@ use std::path::PathBuf;
 /// Arguments of `roadctx check`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Rule files, or directories searched for `*.rules` (default: `rules`).
+    /// Rule files, or directories searched for `*.rules` (default: `rules`, or the standard
+    /// rules built into roadctx when there is no `rules` folder here).
     paths: Vec<PathBuf>,
     /// How diagnostics are printed: `human` (stderr) or `json` (one object per line, stdout).
     #[arg(long, value_enum, default_value_t = ErrorFormat::Human)]
@@ -31,8 +32,11 @@ pub enum ErrorFormat {
 
 /// Runs `roadctx check`.
 pub fn run(a: Args) -> anyhow::Result<i32> {
+    // held until the end: a temporary folder of standard rules is removed when it drops
+    let std_dir;
     let paths = if a.paths.is_empty() {
-        vec![PathBuf::from("rules")]
+        std_dir = super::std_rules::RulesDir::resolve(None)?;
+        vec![std_dir.path.clone()]
     } else {
         a.paths
     };

@@ -16,9 +16,10 @@ pub struct Args {
     /// Folder for the scene, the store and the annotated frames (created; reused if present).
     #[arg(long, default_value = "roadctx-demo")]
     dir: PathBuf,
-    /// Rules folder.
-    #[arg(long, default_value = "rules")]
-    rules: PathBuf,
+    /// Rules folder; default: `rules`, or the standard rules built into roadctx (written to
+    /// `DIR/rules`) when there is no `rules` folder here.
+    #[arg(long)]
+    rules: Option<PathBuf>,
     /// Frames at 10 Hz (the first half in rain, the second clear). 16 s by default: the
     /// truck stands still from 3 s and `congestion`'s standstill hold is 10 s, so
     /// `stationary_blocker` needs at least 130 frames.
@@ -120,9 +121,25 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     if db.exists() {
         std::fs::remove_dir_all(&db).with_context(|| format!("clearing `{}`", db.display()))?;
     }
+    let rules = match &a.rules {
+        Some(r) => r.clone(),
+        None if Path::new(super::std_rules::DEFAULT_DIR).is_dir() => {
+            PathBuf::from(super::std_rules::DEFAULT_DIR)
+        }
+        None => {
+            let r = a.dir.join("rules");
+            super::std_rules::write_to(&r)?;
+            eprintln!(
+                "no `{}` folder here: using the standard rules built into roadctx (written to `{}`)",
+                super::std_rules::DEFAULT_DIR,
+                r.display()
+            );
+            r
+        }
+    };
     let run = super::run::Args {
         scene: scene.clone(),
-        rules: a.rules.clone(),
+        rules: Some(rules.clone()),
         db: db.clone(),
         unit: "rsu-demo".into(),
         frames_out: Some(a.dir.join("annotated")),
@@ -175,6 +192,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     if let Some(m) = &s.mot {
         println!("{}", super::run::describe_mot(&m.summary));
     }
+    println!("rules:            {}", shown(&rules));
     println!("scene:            {}", shown(&scene));
     println!("annotated frames: {}", shown(&s.frames_dir));
     println!(

@@ -55,7 +55,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     } else {
         if !a.model.is_file() {
             anyhow::bail!(
-                "model config `{}` not found; pass `--model CFG` (the default model is models/centernet-mobilenetv3-coco.json in the repository)",
+                "model config `{}` not found: the default model (`centernet-mobilenetv3-coco.json` and its `.onnx`) is in the `models/` folder of the roadctx repository; run from the repository, copy that folder here, or pass `--model PATH/centernet-mobilenetv3-coco.json` (the ONNX Runtime library comes from `scripts/install_onnxruntime.sh`); `--detector edge` needs no model",
                 a.model.display()
             );
         }

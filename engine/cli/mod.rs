@@ -30,6 +30,7 @@ pub mod retain;
 pub mod run;
 #[cfg(feature = "serve")]
 pub mod serve;
+pub mod std_rules;
 pub mod synth;
 pub mod test;
 

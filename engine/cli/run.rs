@@ -22,9 +22,10 @@ use roadctx_fusion::track::{
 pub struct Args {
     /// Scene folder (made by `roadctx synth` or laid out the same way).
     pub scene: PathBuf,
-    /// Rules folder (every `*.rules` file in it, except `bench/`).
-    #[arg(long, default_value = "rules")]
-    pub rules: PathBuf,
+    /// Rules folder (every `*.rules` file in it, except `bench/`); default: `rules`, or the
+    /// standard rules built into roadctx when there is no `rules` folder here.
+    #[arg(long)]
+    pub rules: Option<PathBuf>,
     /// Store directory (created if missing).
     #[arg(long, default_value = "roadctx-data")]
     pub db: PathBuf,
@@ -67,7 +68,8 @@ pub fn load_rules(dir: &Path) -> anyhow::Result<CheckedSet> {
 
 /// Runs the whole pipeline over a scene; prints progress and per-stage timings on stderr.
 pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
-    let set = load_rules(&a.rules)?;
+    let rules_dir = super::std_rules::RulesDir::resolve(a.rules.clone())?;
+    let set = load_rules(&rules_dir.path)?;
     // the scene's lanes (written by `roadctx synth`), so rules know lane widths from frame 0
     let site = Some(a.scene.join("site.geojson")).filter(|p| p.exists());
     let mut rules = RuntimeFactory { site }

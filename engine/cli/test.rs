@@ -11,7 +11,8 @@ use roadctx_grammar::check::{check_file_with, CheckOptions};
 /// Run the rule unit tests.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Rule files or directories (default: `rules`).
+    /// Rule files or directories (default: `rules`, or the standard rules built into roadctx
+    /// when there is no `rules` folder here).
     paths: Vec<PathBuf>,
     /// List rules and conditions that no test exercised.
     #[arg(long)]
@@ -20,8 +21,11 @@ pub struct Args {
 
 /// Runs the verb.
 pub fn run(a: Args) -> anyhow::Result<i32> {
+    // held until the end: a temporary folder of standard rules is removed when it drops
+    let std_dir;
     let paths = if a.paths.is_empty() {
-        vec![PathBuf::from("rules")]
+        std_dir = super::std_rules::RulesDir::resolve(None)?;
+        vec![std_dir.path.clone()]
     } else {
         a.paths
     };
