@@ -15,6 +15,7 @@ use roadctx::runtime::{
     load_rules, Engine, EngineOptions, Event, Frame, FrameContext, FrameReader, LoadError, Status,
 };
 use roadctx::store::{NewRecord, Query, Store, StoreConfig};
+use roadctx::writer::{FrameWriter, WriterConfig};
 
 /// Evaluate rules over records (files, or the store's history) and record the events.
 #[derive(clap::Args)]
@@ -47,16 +48,17 @@ pub struct Args {
     inputs: Vec<String>,
 }
 
-/// Where the events go: counted always, written as JSON lines to `--events`, and kept for
-/// the store (the latest message of each event) when there is one.
-struct Sink<'a> {
+/// Where the events go: counted always, written as JSON lines to `--events`, and with a
+/// store handed with the frames' records to the store's writer thread (the latest message of
+/// each event: the store holds its current state).
+struct Sink {
     out: Option<std::io::BufWriter<std::fs::File>>,
-    store: Option<&'a Store>,
+    writer: Option<FrameWriter>,
     pending: Vec<(String, i64, Vec<u8>)>,
     counts: [u64; 3],
 }
 
-impl Sink<'_> {
+impl Sink {
     fn push(&mut self, events: Vec<Event>) -> anyhow::Result<()> {
         for e in events {
             self.counts[match e.status {
@@ -64,42 +66,49 @@ impl Sink<'_> {
                 Status::Update => 1,
                 Status::End => 2,
             }] += 1;
-            if self.out.is_none() && self.store.is_none() {
+            if self.out.is_none() && self.writer.is_none() {
                 continue;
             }
             let line = e.to_json();
             if let Some(o) = &mut self.out {
                 writeln!(o, "{line}")?;
             }
-            if self.store.is_some() {
+            if self.writer.is_some() {
                 self.pending.push((e.id, e.start_us, line.into_bytes()));
             }
         }
         Ok(())
     }
 
-    /// Writes `records` and the pending events to the store, durable when this returns.
+    /// Hands `records` and the pending events to the store's writer (it writes them while the
+    /// next frames are evaluated).
     fn flush(&mut self, records: &mut Vec<NewRecord>) -> anyhow::Result<()> {
-        if let Some(store) = self.store {
-            if !records.is_empty() {
-                store.put_batch(records)?;
+        if let Some(w) = self
+            .writer
+            .as_mut()
+            .filter(|_| !records.is_empty() || !self.pending.is_empty())
+        {
+            let mut last: BTreeMap<String, (i64, Vec<u8>)> = BTreeMap::new();
+            for (id, ts, body) in self.pending.drain(..) {
+                last.insert(id, (ts, body));
             }
-            if !self.pending.is_empty() {
-                // Keep only the latest message of each event: the store holds its current state.
-                let mut last: BTreeMap<String, (i64, Vec<u8>)> = BTreeMap::new();
-                for (id, ts, body) in self.pending.drain(..) {
-                    last.insert(id, (ts, body));
-                }
-                let batch: Vec<(String, i64, Vec<u8>)> =
-                    last.into_iter().map(|(id, (t, b))| (id, t, b)).collect();
-                store.put_events(&batch)?;
-            }
+            let events = last.into_iter().map(|(id, (t, b))| (id, t, b)).collect();
+            w.submit(std::mem::take(records), events)?;
         }
         records.clear();
+        Ok(())
+    }
+
+    /// Everything written and durable.
+    fn finish(mut self) -> anyhow::Result<[u64; 3]> {
+        self.flush(&mut Vec::new())?;
+        if let Some(w) = self.writer.take() {
+            w.finish()?;
+        }
         if let Some(o) = &mut self.out {
             o.flush()?;
         }
-        Ok(())
+        Ok(self.counts)
     }
 }
 
@@ -167,19 +176,21 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     };
     let mut sink = Sink {
         out,
-        store: store.as_ref(),
+        writer: store
+            .as_ref()
+            .map(|s| FrameWriter::new(s.clone(), WriterConfig::default())),
         pending: Vec::new(),
         counts: [0; 3],
     };
-    let n = if a.inputs.is_empty() {
-        replay_history(&a, &mut engine, &mut sink)?
-    } else {
-        replay_files(&a.inputs, proj, &mut engine, &mut sink)?
+    let n = match &store {
+        Some(store) if a.inputs.is_empty() => replay_history(&a, store, &mut engine, &mut sink)?,
+        _ => replay_files(&a.inputs, proj, &mut engine, &mut sink)?,
     };
+    let counts = sink.finish()?;
     let open = engine.open_events().len();
     eprintln!(
         "replayed {} records in {} frames ({} rejected); events: {} started, {} updated, {} ended, {open} still open",
-        n.records, n.frames, n.rejected, sink.counts[0], sink.counts[1], sink.counts[2]
+        n.records, n.frames, n.rejected, counts[0], counts[1], counts[2]
     );
     Ok(0)
 }
@@ -207,7 +218,7 @@ fn replay_files(
     let mut batch: Vec<NewRecord> = Vec::new();
     for input in inputs {
         let reader = FrameReader::new(open_source(input)?).projection(proj);
-        let mut reader = match sink.store.is_some() {
+        let mut reader = match sink.writer.is_some() {
             true => reader.keep_records(),
             false => reader,
         };
@@ -229,16 +240,18 @@ fn replay_files(
             eprintln!("{input}:{}: {}", b.line, b.reason);
         }
         n.rejected += reader.bad.len() as u64;
-        sink.flush(&mut batch)?;
     }
+    sink.flush(&mut batch)?;
     Ok(n)
 }
 
 /// The store's history between `--from` and `--to`, grouped into frames as it was stored.
-fn replay_history(a: &Args, engine: &mut Engine, sink: &mut Sink) -> anyhow::Result<Counts> {
-    let Some(store) = sink.store else {
-        return Ok(Counts::default());
-    };
+fn replay_history(
+    a: &Args,
+    store: &Store,
+    engine: &mut Engine,
+    sink: &mut Sink,
+) -> anyhow::Result<Counts> {
     let db = a.db.as_deref().unwrap_or_default();
     let q = Query {
         from_us: a
@@ -296,7 +309,6 @@ fn replay_history(a: &Args, engine: &mut Engine, sink: &mut Sink) -> anyhow::Res
         sink.push(engine.eval_frame(&mut frame))?;
         n.frames += 1;
     }
-    sink.flush(&mut Vec::new())?;
     Ok(n)
 }
 
