@@ -84,6 +84,48 @@ fn the_demo_finds_the_blocking_truck_and_the_lane_changes() {
     let starts: Vec<&Event> = ev.iter().filter(|e| e.phase == "start").collect();
     assert!(!starts.is_empty(), "{stdout}");
 
+    // the story first: frames, contexts, the gate's choices, tracks, events per rule; then
+    // the traffic events; the decision-fusion hypotheses only counted
+    let at = |prefix: &str| {
+        stdout
+            .lines()
+            .position(|l| l.starts_with(prefix))
+            .unwrap_or_else(|| panic!("no line `{prefix}…`:\n{stdout}"))
+    };
+    let order = [
+        at("roadctx demo: 160 frames"),
+        at("contexts: rain in frames 0-79"),
+        at("gate: "),
+        at("tracks: "),
+        at("events started, per rule: "),
+        at("traffic events"),
+        at("hypothesis events"),
+    ];
+    assert!(order.windows(2).all(|w| w[0] < w[1]), "{stdout}");
+    assert!(
+        stdout.lines().any(|l| l.contains("clear in frames 80-159")),
+        "{stdout}"
+    );
+    assert!(
+        ev.iter().all(|e| !e.rule.starts_with("hypothesis")),
+        "hypotheses are counted, not listed: {stdout}"
+    );
+    let per_rule = &stdout.lines().nth(order[4]).unwrap_or_default();
+    let hyp_started: usize = per_rule
+        .split(", ")
+        .filter(|p| p.contains("hypothesis"))
+        .filter_map(|p| p.rsplit(' ').next()?.parse::<usize>().ok())
+        .sum();
+    let hyp_line = stdout.lines().nth(order[6]).unwrap_or_default();
+    assert!(
+        hyp_started > 0 && hyp_line.contains(&format!(": {hyp_started} started")),
+        "the hypothesis count agrees with the per-rule counts: {per_rule} / {hyp_line}"
+    );
+    assert!(
+        !String::from_utf8_lossy(&out.stderr).contains(" hypothesis"),
+        "without --verbose no transition is listed as it happens"
+    );
+
     // the congestion event: the truck stands still for the rule's 10 s with the queue behind
     // it, and the event names its track as the blocker
     let blocker = starts

@@ -1,14 +1,21 @@
 //! `roadctx demo`: builds the bundled demo scene — rain, then clear; two lane changes; a
 //! truck stopping in the rightmost lane with a car and a van queued behind it, near enough
 //! to the unit that it sees all three — and runs it end to end
-//! (`roadctx run`) on an embedded store in a folder it creates, then prints the events and
-//! where the annotated frames, the scene and the store are.
+//! (`roadctx run`) on an embedded store in a folder it creates, then tells the story: a
+//! summary (contexts, the gate's choices, tracks, events per rule), the traffic events with
+//! the scripted road user behind each object id, the `hypothesis_*` events counted
+//! (`--verbose` lists every transition), and where the rules, the annotated frames, the
+//! scene and the store are.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
+use roadctx::serve::rules::{Phase, Transition};
 use roadctx_fusion::synth::{write_scene, Context, SceneSpec};
+
+use super::run::RunSummary;
 
 /// Build and run the bundled demo scene.
 #[derive(clap::Args)]
@@ -28,6 +35,9 @@ pub struct Args {
     /// Image scale against KITTI's 1242×375.
     #[arg(long, default_value_t = 0.5)]
     scale: f64,
+    /// Also list every event transition (the `hypothesis_*` ones too) as it happens.
+    #[arg(long)]
+    verbose: bool,
 }
 
 /// Lateral position of lane `k` in the sensor frame (lanes 0 and 1 drive away).
@@ -144,54 +154,40 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         unit: "rsu-demo".into(),
         frames_out: Some(a.dir.join("annotated")),
         truth_tracks: tracks.exists().then(|| tracks.clone()),
+        quiet: !a.verbose,
     };
     let s = super::run::run_scene(&run)?;
+    print_summary(&s);
     println!(
-        "\nroadctx demo: {} frames (rain, then clear) through the whole pipeline",
-        s.frames
+        "traffic events (lane crossings, congestion; {}), each object id with the scripted road user behind it:",
+        if a.verbose {
+            "start, update, end"
+        } else {
+            "start and end"
+        }
     );
-    let mut per_rule: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+    let listed = |t: &&Transition| a.verbose || t.phase != Phase::Update;
     for t in s
         .transitions
         .iter()
-        .filter(|t| t.phase == roadctx::serve::rules::Phase::Start)
+        .filter(|t| !is_hypothesis(t))
+        .filter(listed)
     {
-        *per_rule.entry(t.rule.as_str()).or_default() += 1;
+        println!("  {}{}", super::run::describe(t), truth(&s, t));
     }
+    let hyp: Vec<&Transition> = s.transitions.iter().filter(|t| is_hypothesis(t)).collect();
+    let phases = |p: Phase| hyp.iter().filter(|t| t.phase == p).count();
     println!(
-        "events started, per rule: {per_rule:?} ({} transitions in all, in the store)",
-        s.transitions.len()
+        "hypothesis events (decision fusion): {} started, {} updated, {} ended{}",
+        phases(Phase::Start),
+        phases(Phase::Update),
+        phases(Phase::End),
+        if a.verbose {
+            " (every transition is listed on stderr above)"
+        } else {
+            " (not listed; `--verbose` lists every transition)"
+        }
     );
-    println!("traffic events (lane crossings, congestion):");
-    for t in s
-        .transitions
-        .iter()
-        .filter(|t| !t.rule.starts_with("hypothesis"))
-    {
-        // which scripted road user each object id was, from the scene's track file
-        let truth = s.mot.as_ref().map(|m| {
-            let names: Vec<String> = t
-                .body
-                .get("objects")
-                .and_then(|o| o.as_array())
-                .map(|a| {
-                    a.iter()
-                        .filter_map(|o| o.as_str())
-                        .map(|o| {
-                            m.identity
-                                .get(o)
-                                .map_or_else(|| format!("{o}=?"), |(g, _)| format!("{o}={g}"))
-                        })
-                        .collect()
-                })
-                .unwrap_or_default();
-            format!(" (truth: {})", names.join(", "))
-        });
-        println!("  {}{}", super::run::describe(t), truth.unwrap_or_default());
-    }
-    if let Some(m) = &s.mot {
-        println!("{}", super::run::describe_mot(&m.summary));
-    }
     println!("rules:            {}", shown(&rules));
     println!("scene:            {}", shown(&scene));
     println!("annotated frames: {}", shown(&s.frames_dir));
@@ -202,6 +198,87 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         db.display()
     );
     Ok(0)
+}
+
+fn is_hypothesis(t: &Transition) -> bool {
+    t.rule.starts_with("hypothesis")
+}
+
+/// Which scripted road user each object id of the event was, from the scene's track file.
+fn truth(s: &RunSummary, t: &Transition) -> String {
+    let Some(m) = &s.mot else {
+        return String::new();
+    };
+    let names: Vec<String> = t
+        .body
+        .get("objects")
+        .and_then(|o| o.as_array())
+        .map(|a| {
+            a.iter()
+                .filter_map(|o| o.as_str())
+                .map(|o| {
+                    m.identity
+                        .get(o)
+                        .map_or_else(|| format!("{o}=?"), |(g, _)| format!("{o}={g}"))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    format!(" (truth: {})", names.join(", "))
+}
+
+/// The story in a few lines: frames, contexts (rendered and estimated), the gate's choices,
+/// the tracks against the script, events per rule.
+fn print_summary(s: &RunSummary) {
+    println!(
+        "\nroadctx demo: {} frames at 10 Hz through the whole pipeline",
+        s.frames
+    );
+    // the rendered contexts in order, each with how often γ estimated it
+    let mut runs: Vec<(Context, usize, usize, usize)> = Vec::new();
+    for (i, n) in s.notes.iter().enumerate() {
+        match runs.last_mut() {
+            Some((c, _, last, _)) if *c == n.truth => *last = i,
+            _ => runs.push((n.truth, i, i, 0)),
+        }
+        if let Some(r) = runs.last_mut() {
+            r.3 += usize::from(n.estimated == n.truth);
+        }
+    }
+    let ctx: Vec<String> = runs
+        .iter()
+        .map(|(c, first, last, right)| {
+            format!(
+                "{} in frames {first}-{last} (estimated so in {right} of {})",
+                c.name(),
+                last - first + 1
+            )
+        })
+        .collect();
+    println!("contexts: {}", ctx.join(", "));
+    let mut gate: BTreeMap<(Context, String), usize> = BTreeMap::new();
+    for n in &s.notes {
+        let b: Vec<&str> = n.branches.iter().map(|b| b.name()).collect();
+        *gate.entry((n.estimated, b.join("+"))).or_default() += 1;
+    }
+    let gate: Vec<String> = gate
+        .iter()
+        .map(|((c, b), k)| format!("{b} in {k} frames estimated {}", c.name()))
+        .collect();
+    println!("gate: {}", gate.join("; "));
+    if let Some(m) = &s.mot {
+        println!("tracks: {}", super::run::describe_mot(&m.summary));
+    }
+    let mut per_rule: BTreeMap<&str, usize> = BTreeMap::new();
+    for t in s.transitions.iter().filter(|t| t.phase == Phase::Start) {
+        *per_rule.entry(t.rule.as_str()).or_default() += 1;
+    }
+    let rules: Vec<String> = per_rule.iter().map(|(r, k)| format!("{r} {k}")).collect();
+    println!(
+        "events started, per rule: {} ({} transitions in all, in the store)",
+        rules.join(", "),
+        s.transitions.len()
+    );
 }
 
 fn shown(p: &Path) -> String {

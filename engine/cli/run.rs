@@ -12,7 +12,9 @@ use roadctx::serve::runtime::RuntimeFactory;
 use roadctx::store::{Store, StoreConfig};
 use roadctx::writer::{FrameWriter, WriterConfig};
 use roadctx_fusion::detect::draw;
+use roadctx_fusion::gate::Branch;
 use roadctx_fusion::pipeline::{Pipeline, PipelineConfig, Scene, StageTimes};
+use roadctx_fusion::synth::Context;
 use roadctx_fusion::track::{
     clear_mot, mot_ignored, scene_ground_truth, Labelled, MatchBy, MotReport, MotSummary,
 };
@@ -39,6 +41,19 @@ pub struct Args {
     /// (CLEAR-MOT: id switches, fragmentations, MOTA, tracks covered by one id).
     #[arg(long, value_name = "TRACKS.jsonl")]
     pub truth_tracks: Option<PathBuf>,
+    /// Leave out the line per event transition on stderr (the demo prints its own summary).
+    #[arg(skip)]
+    pub quiet: bool,
+}
+
+/// What one frame was, for a run's summary.
+pub struct FrameNote {
+    /// The context the scene rendered the frame under.
+    pub truth: Context,
+    /// γ's estimate, as the bench context the gates are keyed by.
+    pub estimated: Context,
+    /// The branches ρ selected.
+    pub branches: Vec<Branch>,
 }
 
 /// What a run produced, for the demo's closing lines.
@@ -53,6 +68,8 @@ pub struct RunSummary {
     pub frames_dir: PathBuf,
     /// Object ids scored against `--truth-tracks` (IoU ≥ 0.5 in the left image).
     pub mot: Option<MotReport>,
+    /// Each frame's context and the gate's choice.
+    pub notes: Vec<FrameNote>,
 }
 
 /// Loads the rules folder, leaving out `bench/` (the peer-benchmark contract rules).
@@ -95,8 +112,14 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let mut records = 0u64;
     let mut transitions = Vec::new();
     let mut hyp: Vec<Vec<Labelled>> = Vec::with_capacity(n);
+    let mut notes = Vec::with_capacity(n);
     for i in 0..n {
         let r = pipeline.frame(i)?;
+        notes.push(FrameNote {
+            truth: r.truth,
+            estimated: r.estimate.label(),
+            branches: r.selected.iter().map(|(b, _)| *b).collect(),
+        });
         hyp.push(
             r.fused
                 .objects
@@ -122,7 +145,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         writer.submit(recs, events)?;
         store_ms += t.elapsed().as_secs_f64() * 1e3;
         annotate(&pipeline.scene, i, &r, &fired, &frames_dir)?;
-        for t in &fired {
+        for t in fired.iter().filter(|_| !a.quiet) {
             let line = describe(t);
             match &bar {
                 Some(b) => b.suspend(|| eprintln!("{line}")),
@@ -136,7 +159,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         }
     }
     let last = rules.finish();
-    for t in &last {
+    for t in last.iter().filter(|_| !a.quiet) {
         eprintln!("{}", describe(t));
     }
     writer.submit(Vec::new(), last.iter().map(Transition::store_row).collect())?;
@@ -175,6 +198,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         transitions,
         frames_dir,
         mot,
+        notes,
     })
 }
 
