@@ -49,13 +49,29 @@ pub struct Args {
 }
 
 /// Where the events go: counted always, written as JSON lines to `--events`, and with a
-/// store handed with the frames' records to the store's writer thread (the latest message of
-/// each event: the store holds its current state).
+/// store handed to its writer threads (the latest message of each event: the store holds
+/// its current state).
 struct Sink {
     out: Option<std::io::BufWriter<std::fs::File>>,
-    writer: Option<FrameWriter>,
+    store: Option<Writers>,
     pending: Vec<(String, i64, Vec<u8>)>,
     counts: [u64; 3],
+}
+
+/// The store's writer threads: one for the records, one for the events, so that the events'
+/// index updates overlap the records' writes (and both overlap the rules).
+struct Writers {
+    records: FrameWriter,
+    events: FrameWriter,
+}
+
+impl Writers {
+    fn new(store: &Store) -> Writers {
+        Writers {
+            records: FrameWriter::new(store.clone(), WriterConfig::default()),
+            events: FrameWriter::new(store.clone(), WriterConfig::default()),
+        }
+    }
 }
 
 impl Sink {
@@ -66,34 +82,35 @@ impl Sink {
                 Status::Update => 1,
                 Status::End => 2,
             }] += 1;
-            if self.out.is_none() && self.writer.is_none() {
+            if self.out.is_none() && self.store.is_none() {
                 continue;
             }
             let line = e.to_json();
             if let Some(o) = &mut self.out {
                 writeln!(o, "{line}")?;
             }
-            if self.writer.is_some() {
+            if self.store.is_some() {
                 self.pending.push((e.id, e.start_us, line.into_bytes()));
             }
         }
         Ok(())
     }
 
-    /// Hands `records` and the pending events to the store's writer (it writes them while the
-    /// next frames are evaluated).
+    /// Hands `records` and the pending events to the store's writers (they write them while
+    /// the next frames are evaluated).
     fn flush(&mut self, records: &mut Vec<NewRecord>) -> anyhow::Result<()> {
-        if let Some(w) = self
-            .writer
-            .as_mut()
-            .filter(|_| !records.is_empty() || !self.pending.is_empty())
-        {
-            let mut last: BTreeMap<String, (i64, Vec<u8>)> = BTreeMap::new();
-            for (id, ts, body) in self.pending.drain(..) {
-                last.insert(id, (ts, body));
+        if let Some(w) = &mut self.store {
+            if !records.is_empty() {
+                w.records.submit(std::mem::take(records), Vec::new())?;
             }
-            let events = last.into_iter().map(|(id, (t, b))| (id, t, b)).collect();
-            w.submit(std::mem::take(records), events)?;
+            if !self.pending.is_empty() {
+                let mut last: BTreeMap<String, (i64, Vec<u8>)> = BTreeMap::new();
+                for (id, ts, body) in self.pending.drain(..) {
+                    last.insert(id, (ts, body));
+                }
+                let events: Vec<_> = last.into_iter().map(|(id, (t, b))| (id, t, b)).collect();
+                w.events.submit(Vec::new(), events)?;
+            }
         }
         records.clear();
         Ok(())
@@ -102,8 +119,9 @@ impl Sink {
     /// Everything written and durable.
     fn finish(mut self) -> anyhow::Result<[u64; 3]> {
         self.flush(&mut Vec::new())?;
-        if let Some(w) = self.writer.take() {
-            w.finish()?;
+        if let Some(w) = self.store.take() {
+            w.records.finish()?;
+            w.events.finish()?;
         }
         if let Some(o) = &mut self.out {
             o.flush()?;
@@ -176,9 +194,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     };
     let mut sink = Sink {
         out,
-        writer: store
-            .as_ref()
-            .map(|s| FrameWriter::new(s.clone(), WriterConfig::default())),
+        store: store.as_ref().map(Writers::new),
         pending: Vec::new(),
         counts: [0; 3],
     };
@@ -218,7 +234,7 @@ fn replay_files(
     let mut batch: Vec<NewRecord> = Vec::new();
     for input in inputs {
         let reader = FrameReader::new(open_source(input)?).projection(proj);
-        let mut reader = match sink.writer.is_some() {
+        let mut reader = match sink.store.is_some() {
             true => reader.keep_records(),
             false => reader,
         };
