@@ -219,7 +219,7 @@ struct Counts {
     frames: u64,
 }
 
-/// Records per store write (one durable batch of records and events).
+/// Records per hand-off to the store's writers (with the events of their frames).
 const BATCH: usize = 1000;
 
 /// The input files, frame by frame; with a store, their records are stored too.
