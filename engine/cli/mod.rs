@@ -31,6 +31,7 @@ pub mod run;
 #[cfg(feature = "serve")]
 pub mod serve;
 pub mod site;
+pub mod std_rules;
 pub mod synth;
 pub mod test;
 

@@ -12,7 +12,9 @@ use roadctx::serve::runtime::RuntimeFactory;
 use roadctx::store::{Store, StoreConfig};
 use roadctx::writer::{FrameWriter, WriterConfig};
 use roadctx_fusion::detect::draw;
+use roadctx_fusion::gate::Branch;
 use roadctx_fusion::pipeline::{Pipeline, PipelineConfig, Scene, StageTimes};
+use roadctx_fusion::synth::Context;
 use roadctx_fusion::track::{
     clear_mot, mot_ignored, scene_ground_truth, Labelled, MatchBy, MotReport, MotSummary,
 };
@@ -22,9 +24,10 @@ use roadctx_fusion::track::{
 pub struct Args {
     /// Scene folder (made by `roadctx synth` or laid out the same way).
     pub scene: PathBuf,
-    /// Rules folder (every `*.rules` file in it).
-    #[arg(long, default_value = "rules")]
-    pub rules: PathBuf,
+    /// Rules folder (every `*.rules` file in it); default: `rules`, or the standard rules
+    /// built into roadctx when there is no `rules` folder here.
+    #[arg(long)]
+    pub rules: Option<PathBuf>,
     /// Store directory (created if missing).
     #[arg(long, default_value = "roadctx-data")]
     pub db: PathBuf,
@@ -38,6 +41,19 @@ pub struct Args {
     /// (CLEAR-MOT: id switches, fragmentations, MOTA, tracks covered by one id).
     #[arg(long, value_name = "TRACKS.jsonl")]
     pub truth_tracks: Option<PathBuf>,
+    /// Leave out the line per event transition on stderr (the demo prints its own summary).
+    #[arg(skip)]
+    pub quiet: bool,
+}
+
+/// What one frame was, for a run's summary.
+pub struct FrameNote {
+    /// The context the scene rendered the frame under.
+    pub truth: Context,
+    /// γ's estimate, as the bench context the gates are keyed by.
+    pub estimated: Context,
+    /// The branches ρ selected.
+    pub branches: Vec<Branch>,
 }
 
 /// What a run produced, for the demo's closing lines.
@@ -52,6 +68,8 @@ pub struct RunSummary {
     pub frames_dir: PathBuf,
     /// Object ids scored against `--truth-tracks` (IoU ≥ 0.5 in the left image).
     pub mot: Option<MotReport>,
+    /// Each frame's context and the gate's choice.
+    pub notes: Vec<FrameNote>,
 }
 
 /// Loads the rules folder.
@@ -65,7 +83,8 @@ pub fn load_rules(dir: &Path) -> anyhow::Result<CheckedSet> {
 
 /// Runs the whole pipeline over a scene; prints progress and per-stage timings on stderr.
 pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
-    let set = load_rules(&a.rules)?;
+    let rules_dir = super::std_rules::RulesDir::resolve(a.rules.clone())?;
+    let set = load_rules(&rules_dir.path)?;
     // the scene's lanes (written by `roadctx synth`), so rules know lane widths from frame 0
     let site = Some(a.scene.join("site.geojson")).filter(|p| p.exists());
     let mut rules = RuntimeFactory { site }
@@ -91,8 +110,14 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let mut records = 0u64;
     let mut transitions = Vec::new();
     let mut hyp: Vec<Vec<Labelled>> = Vec::with_capacity(n);
+    let mut notes = Vec::with_capacity(n);
     for i in 0..n {
         let r = pipeline.frame(i)?;
+        notes.push(FrameNote {
+            truth: r.truth,
+            estimated: r.estimate.label(),
+            branches: r.selected.iter().map(|(b, _)| *b).collect(),
+        });
         hyp.push(
             r.fused
                 .objects
@@ -118,7 +143,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         writer.submit(recs, events)?;
         store_ms += t.elapsed().as_secs_f64() * 1e3;
         annotate(&pipeline.scene, i, &r, &fired, &frames_dir)?;
-        for t in &fired {
+        for t in fired.iter().filter(|_| !a.quiet) {
             let line = describe(t);
             match &bar {
                 Some(b) => b.suspend(|| eprintln!("{line}")),
@@ -132,7 +157,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         }
     }
     let last = rules.finish();
-    for t in &last {
+    for t in last.iter().filter(|_| !a.quiet) {
         eprintln!("{}", describe(t));
     }
     writer.submit(Vec::new(), last.iter().map(Transition::store_row).collect())?;
@@ -171,6 +196,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         transitions,
         frames_dir,
         mot,
+        notes,
     })
 }
 
