@@ -218,7 +218,7 @@ fn unit_frame(u: &str, offset_s: u32, i: u32, gone_from: u32) -> String {
 }
 
 /// Units whose clocks drift apart feed one daemon: each unit's frames are its own instants,
-/// so one unit's frame never ends another unit's events (issue 10: 732,664 transitions for
+/// so one unit's frame never ends another unit's events (with one shared clock: 732,664 transitions for
 /// 882,475 records), while an object that leaves its unit's frames, and the objects of a unit
 /// that falls silent, still end as lost.
 #[test]

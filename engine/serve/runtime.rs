@@ -7,7 +7,7 @@
 //! number, or a `ts` without one, as `roadctx replay` does. Each source has its own engine,
 //! so its clock, its objects (ids are unique within a unit) and the time since each object
 //! was last seen are its own: units whose clocks drift apart, or whose batches arrive late,
-//! never end one another's events (issue 10), and frame rules see one unit's frame.
+//! never end one another's events, and frame rules see one unit's frame.
 //!
 //! A batch can end in the middle of a frame, so the last frame of every source in a batch is
 //! held back and evaluated with that source's next records (or when a newer frame of it
