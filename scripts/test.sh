@@ -24,6 +24,13 @@ if ORT_DYLIB_PATH="$(scripts/install_onnxruntime.sh)"; then
 else
   echo "warning: could not install ONNX Runtime; ONNX tests will say skipped" >&2
 fi
+# pyarrow and DuckDB for the Parquet export's independent cross-check (tests/export_parquet.rs),
+# in the same venv; the test fails without them.
+venv_py="$root/.venv/bin/python"
+[ -x "$venv_py" ] || python3 -m venv "$root/.venv"
+"$venv_py" -c "import pyarrow, duckdb" 2>/dev/null ||
+  "$venv_py" -m pip install --quiet --disable-pip-version-check "pyarrow==18.1.0" "duckdb==1.1.3"
+export ROADCTX_PYTHON="$venv_py"
 # The street photo of the detection test (AGPL, fetched, never committed).
 scripts/fetch_test_image.sh >/dev/null || echo "warning: could not fetch bus.jpg; that test will say skipped" >&2
 

@@ -345,15 +345,13 @@ struct OutboxDaemon {
 }
 
 impl OutboxDaemon {
-    /// None when mosquitto is not installed (the test is skipped).
+    /// Always `Some`: a missing mosquitto fails the test (scripts/test.sh installs it).
     fn new(name: &str, batch_max: usize) -> Option<Self> {
         let dir = tempdir(name);
-        if !Path::new(serve_support::MOSQUITTO).exists() {
-            eprintln!(
-                "\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n"
-            );
-            return None;
-        }
+        assert!(
+            Path::new(serve_support::MOSQUITTO).exists(),
+            "mosquitto is not installed (apt-get install mosquitto)"
+        );
         let rules = dir.join("rules");
         std::fs::create_dir_all(&rules).unwrap();
         std::fs::write(

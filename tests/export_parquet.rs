@@ -189,7 +189,9 @@ fn export_partitions_by_day_and_unit_and_reads_back() {
 
     // Independent check: DuckDB (Hive partitions) and pyarrow read the same numbers.
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/export/read_back.py");
-    let py = Command::new("python3").arg(&script).arg(&out).output();
+    // scripts/test.sh installs pyarrow and DuckDB into .venv and names its python here.
+    let python = std::env::var("ROADCTX_PYTHON").unwrap_or_else(|_| "python3".to_string());
+    let py = Command::new(&python).arg(&script).arg(&out).output();
     match py {
         Ok(o) if o.status.success() => {
             let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -224,15 +226,11 @@ fn export_partitions_by_day_and_unit_and_reads_back() {
                 );
             }
         }
-        Ok(o) => {
-            let err = String::from_utf8_lossy(&o.stderr);
-            if err.contains("ModuleNotFoundError") {
-                eprintln!("\n*** skipped the DuckDB/pyarrow cross-check: python3 -m pip install pyarrow duckdb ***\n");
-            } else {
-                panic!("read_back.py failed: {err}");
-            }
-        }
-        Err(_) => eprintln!("\n*** skipped the DuckDB/pyarrow cross-check: no python3 ***\n"),
+        Ok(o) => panic!(
+            "read_back.py failed with `{python}` (pyarrow and duckdb are needed: scripts/test.sh installs them): {}",
+            String::from_utf8_lossy(&o.stderr)
+        ),
+        Err(e) => panic!("cannot run `{python}`: {e}"),
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

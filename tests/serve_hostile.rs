@@ -316,3 +316,52 @@ fn sources_are_bounded_and_a_frame_is_counted_across_connections() {
     assert_eq!(stored.len(), 3 + 1 + 5, "{stored:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_rule_over_its_budget_is_suspended_and_health_says_so() {
+    let dir = tempdir("hostile-budget");
+    let rules = dir.join("rules");
+    std::fs::create_dir_all(&rules).unwrap();
+    std::fs::write(
+        rules.join("pairs.rules"),
+        "rule crowd {\n  match {a, b}: object(vehicle)\n  when count(x: object(vehicle) where x != b) > 1000000\n  emit crowd { a: a.object, b: b.object }\n}\n\
+         rule fast {\n  match o: object(vehicle)\n  when o.speed_mps > 20 m/s\n  emit fast { object: o.object }\n}\n",
+    )
+    .unwrap();
+    let d = daemon(
+        &dir,
+        "",
+        &format!(
+            "[rules]\ndir = \"{}\"\neval_budget_steps = 1000\n",
+            rules.display()
+        ),
+    );
+    assert_eq!(metric(d.http, "roadctx_rules_suspended"), Some(0.0));
+    // One frame of 60 vehicles: the pair rule tries 1,770 pairs, over its budget of 1,000.
+    let lines: Vec<String> = (0..60)
+        .map(|i| rec(1, &format!("v{i}"), 25.0, "rsu-1"))
+        .collect();
+    let acks = send_acked(d.tcp, &lines);
+    assert!(!acks.is_empty(), "no acknowledgement: {}", d.log_text());
+    // A second frame closes the first (the frame is evaluated once the next one begins).
+    let next: Vec<String> = (0..2)
+        .map(|i| rec(2, &format!("v{i}"), 25.0, "rsu-1"))
+        .collect();
+    send_acked(d.tcp, &next);
+    assert!(
+        wait_until(30, || metric(d.http, "roadctx_rules_suspended")
+            == Some(1.0)),
+        "{}",
+        d.log_text()
+    );
+    let (code, body) = serve_support::get(d.http, "/health").unwrap();
+    assert_eq!(code, 503, "{body}");
+    assert!(body.contains("\"degraded\""), "{body}");
+    assert!(body.contains("rule suspended"), "{body}");
+    assert!(body.contains("crowd"), "{body}");
+    assert!(d.log_text().contains("crowd"), "{}", d.log_text());
+    // The cheap rule of the same set still ran on the frame.
+    let events = serve_support::get(d.http, "/events").unwrap().1;
+    assert!(events.contains("\"fast\""), "{events}");
+    d.term();
+}

@@ -137,14 +137,15 @@ fn config(dir: &Path, name: &str, tls_port: u16, http: u16, ca: &str) -> std::pa
 
 #[test]
 fn records_arrive_over_tls_and_a_wrong_ca_is_refused() {
-    if !Path::new(MOSQUITTO).exists() {
-        eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
-        return;
-    }
-    if Command::new("openssl").arg("version").output().is_err() {
-        eprintln!("\n\n*** skipped: openssl not installed (apt-get install openssl) ***\n\n");
-        return;
-    }
+    // Both tools are needed (scripts/test.sh installs them): without them the test fails.
+    assert!(
+        Path::new(MOSQUITTO).exists(),
+        "mosquitto is not installed (apt-get install mosquitto)"
+    );
+    assert!(
+        Command::new("openssl").arg("version").output().is_ok(),
+        "openssl is not installed (apt-get install openssl)"
+    );
     let dir = tempdir("serve-tls");
     certificates(&dir);
     let (plain, tls) = (free_port(), free_port());

@@ -87,9 +87,12 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let set = load_rules(&rules_dir.path)?;
     // the scene's lanes (written by `roadctx synth`), so rules know lane widths from frame 0
     let site = Some(a.scene.join("site.geojson")).filter(|p| p.exists());
-    let mut rules = RuntimeFactory { site }
-        .build(&set)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut rules = RuntimeFactory {
+        site,
+        ..Default::default()
+    }
+    .build(&set)
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
     let store = Store::open(&a.db, &StoreConfig::default())?;
     // records and events go to the writer thread: a frame never waits on the disk
     let mut writer = FrameWriter::new(store, WriterConfig::default());

@@ -40,7 +40,10 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             .with_context(|| format!("cannot install the handler for signal {sig}"))?;
     }
     let runtime: Arc<dyn serve::rules::EvaluatorFactory> =
-        Arc::new(serve::runtime::RuntimeFactory::default());
+        Arc::new(serve::runtime::RuntimeFactory {
+            budget_steps: cfg.rules.as_ref().map(|r| r.eval_budget_steps),
+            ..Default::default()
+        });
     serve::run(cfg, Some(runtime), stop, |_| {})?;
     Ok(0)
 }

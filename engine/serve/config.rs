@@ -266,6 +266,9 @@ pub struct RulesSection {
     /// Start (and take a reloaded set) without any rule; otherwise a folder without rules,
     /// or whose set the checker refuses, stops the daemon at start.
     pub allow_no_rules: bool,
+    /// Evaluation steps a rule may take per frame before it is suspended until the next
+    /// reload (0: no limit; see docs/language.md, "Evaluation budget").
+    pub eval_budget_steps: u64,
 }
 
 impl Default for RulesSection {
@@ -274,6 +277,7 @@ impl Default for RulesSection {
             dir: PathBuf::from("rules"),
             reload_poll_ms: 2000,
             allow_no_rules: false,
+            eval_budget_steps: crate::runtime::DEFAULT_BUDGET_STEPS,
         }
     }
 }

@@ -68,6 +68,8 @@ pub struct Metrics {
     pub rejected: AtomicU64,
     /// Of those, records of a new source beyond `max_sources`.
     pub rejected_sources: AtomicU64,
+    /// Rules suspended now (per unit) for exceeding the evaluation budget.
+    pub rules_suspended: AtomicU64,
     /// Records received over TCP.
     pub received_tcp: AtomicU64,
     /// Records received over MQTT.
@@ -114,6 +116,7 @@ impl Default for Metrics {
             duplicates: AtomicU64::new(0),
             rejected: AtomicU64::new(0),
             rejected_sources: AtomicU64::new(0),
+            rules_suspended: AtomicU64::new(0),
             received_tcp: AtomicU64::new(0),
             received_mqtt: AtomicU64::new(0),
             batches: AtomicU64::new(0),
@@ -194,6 +197,13 @@ impl Metrics {
             "counter",
             "Rejected records of a new source beyond ingest.max_sources.",
             ld(&self.rejected_sources),
+        );
+        g(
+            &mut out,
+            "roadctx_rules_suspended",
+            "gauge",
+            "Rules suspended (per unit) for exceeding the per-frame evaluation budget, until the next reload.",
+            ld(&self.rules_suspended),
         );
         let _ = writeln!(
             out,

@@ -142,6 +142,8 @@ struct Shared {
     /// The broker, as `host:port`.
     mqtt_broker: String,
     last_store_error: Mutex<Option<String>>,
+    /// Rules suspended for exceeding the evaluation budget (per unit), until a reload.
+    suspended: Mutex<Vec<String>>,
     /// The last store write failure of the whole run, never cleared: the exit status reports
     /// it even when later (smaller) writes went through.
     store_error_seen: Mutex<Option<String>>,
@@ -172,6 +174,10 @@ impl http::Handler for Shared {
                 if self.mqtt_on && !connected {
                     reasons.push(format!("mqtt: not connected to {}", self.mqtt_broker));
                 }
+                let suspended = self.suspended.lock().map(|g| g.clone()).unwrap_or_default();
+                for s in &suspended {
+                    reasons.push(format!("rule suspended: {s}"));
+                }
                 let body = serde_json::json!({
                     "status": if reasons.is_empty() { "ok" } else { "degraded" },
                     "reasons": reasons,
@@ -181,6 +187,7 @@ impl http::Handler for Shared {
                     "mqtt": mqtt,
                     "rules_dir": self.rules_dir,
                     "rules_loaded": rules_loaded,
+                    "rules_suspended": suspended,
                     "records_accepted": self.metrics.accepted.load(Ordering::Relaxed),
                     "records_rejected": self.metrics.rejected.load(Ordering::Relaxed),
                 });
@@ -340,6 +347,7 @@ pub fn run(
             .as_ref()
             .map_or_else(String::new, |m| format!("{}:{}", m.host, m.port)),
         last_store_error: Mutex::new(None),
+        suspended: Mutex::new(Vec::new()),
         store_error_seen: Mutex::new(None),
         store_path: cfg.store.path.display().to_string(),
     });
@@ -996,7 +1004,24 @@ fn flush(
     let t0 = Instant::now();
     let transitions = eval.eval_lines(&lines);
     m.rule_latency.observe(t0.elapsed());
+    note_suspended(eval.suspended(), &out.shared);
     publish(transitions, out, seen);
+}
+
+/// Keeps the rules suspended now for `/health` and the metrics, logging each once.
+fn note_suspended(now: Vec<String>, shared: &Shared) {
+    if let Ok(mut held) = shared.suspended.lock() {
+        if *held != now {
+            for s in now.iter().filter(|s| !held.contains(s)) {
+                eprintln!("roadctx serve: error: {s}");
+            }
+            shared
+                .metrics
+                .rules_suspended
+                .store(now.len() as u64, Ordering::Relaxed);
+            *held = now;
+        }
+    }
 }
 
 /// Stores, publishes and lists transitions, each once: a transition an earlier run of the

@@ -110,6 +110,11 @@ pub trait Evaluator: Send {
     fn held_from_us(&self) -> Option<i64> {
         None
     }
+    /// Rules suspended for exceeding the evaluation budget, one line each (rule, place,
+    /// unit, frame), until the next reload.
+    fn suspended(&self) -> Vec<String> {
+        Vec::new()
+    }
 }
 
 /// A rule set that passed the checker: every root file with its checked form.

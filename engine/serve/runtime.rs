@@ -38,6 +38,9 @@ pub const SILENT_AFTER: Duration = Duration::from_secs(3);
 pub struct RuntimeFactory {
     /// Site file (lanes, zones) given to the rules, unless a rule file names its own.
     pub site: Option<std::path::PathBuf>,
+    /// Evaluation steps a rule may take per frame (`None`: the engine's default; `Some(0)`:
+    /// no limit).
+    pub budget_steps: Option<u64>,
 }
 
 impl EvaluatorFactory for RuntimeFactory {
@@ -48,7 +51,10 @@ impl EvaluatorFactory for RuntimeFactory {
         let loaded = compile_checked(checked, self.site.as_deref(), &BTreeMap::new())
             .map_err(|e| e.to_string())?;
         let rules = loaded.plan.rules.len();
-        let opts = EngineOptions::default();
+        let mut opts = EngineOptions::default();
+        if let Some(b) = self.budget_steps {
+            opts.budget_steps = (b > 0).then_some(b);
+        }
         Ok(Box::new(RuntimeEvaluator {
             // look-backs, and the suppression after an end (a replay shorter than that
             // would start again an event the first run suppressed)
@@ -249,6 +255,19 @@ impl Evaluator for RuntimeEvaluator {
             }
         }
         self.tick_silent(now, &mut out);
+        out
+    }
+
+    fn suspended(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for (src, st) in &self.sources {
+            for s in st.engine.suspended_rules() {
+                out.push(match src {
+                    Some(u) => format!("unit `{u}`: {s}"),
+                    None => s.to_string(),
+                });
+            }
+        }
         out
     }
 

@@ -43,7 +43,7 @@ impl Drop for Broker {
     }
 }
 
-/// Starts mosquitto, or prints the skip notice and returns `None` when it is not installed.
+/// Starts mosquitto (always `Some`; a missing mosquitto fails the test).
 pub fn broker(dir: &Path) -> Option<Broker> {
     broker_with(dir, "")
 }
@@ -55,10 +55,11 @@ pub fn broker_with(dir: &Path, extra_conf: &str) -> Option<Broker> {
 
 /// [`broker_with`] on a given port (e.g. one a daemon was already told to use).
 pub fn broker_on(dir: &Path, port: u16, extra_conf: &str) -> Option<Broker> {
-    if !Path::new(MOSQUITTO).exists() {
-        eprintln!("\n\n*** skipped: mosquitto not installed (apt-get install mosquitto) ***\n\n");
-        return None;
-    }
+    // A test that needs the broker fails without it (scripts/test.sh installs it).
+    assert!(
+        Path::new(MOSQUITTO).exists(),
+        "mosquitto is not installed (apt-get install mosquitto; scripts/test.sh installs it)"
+    );
     let conf = dir.join("mosquitto.conf");
     std::fs::write(
         &conf,
