@@ -57,6 +57,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         row_group_rows: a.row_group_rows,
     };
     let store = Store::open(&a.db, &StoreConfig::default())?;
+    super::query::warn_torn("export", &store);
     let Format::Parquet = a.format;
     let s = export_parquet(&store, &a.out, &opts)?;
     for f in &s.files {
@@ -68,5 +69,10 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         s.files.len(),
         a.out.display()
     );
-    Ok(0)
+    let db = a.db.display().to_string();
+    Ok(super::query::warn_damaged(
+        "export",
+        &db,
+        &store.damaged_blocks(),
+    ))
 }

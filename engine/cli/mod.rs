@@ -31,6 +31,7 @@ pub mod run;
 #[cfg(feature = "serve")]
 pub mod serve;
 pub mod site;
+pub mod store;
 pub mod synth;
 pub mod test;
 
@@ -87,6 +88,8 @@ enum Command {
     Serve(serve::Args),
     /// Site files: `learn` the lane map from stored history or records.
     Site(site::Args),
+    /// Check a store on disk (`verify`) or rebuild its index from its segments (`repair`).
+    Store(store::Args),
     /// Export records as Parquet partitioned by day and unit (DuckDB, Spark, DataFusion).
     #[cfg(feature = "parquet")]
     Export(export::Args),
@@ -118,6 +121,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         #[cfg(feature = "serve")]
         Command::Serve(a) => serve::run(a),
         Command::Site(a) => site::run(a),
+        Command::Store(a) => store::run(a),
         #[cfg(feature = "parquet")]
         Command::Export(a) => export::run(a),
     }

@@ -85,6 +85,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         );
     }
     let store = Store::open(&a.db, &StoreConfig::default())?;
+    warn_torn("query", &store);
     let t = |s: &Option<String>, flag: &str| -> anyhow::Result<Option<i64>> {
         s.as_deref()
             .map(|s| {
@@ -118,7 +119,8 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             "ts,object,class,lat,lon,frame,speed_mps,heading_deg,lane,lateral_offset_m,temp_c"
         )?;
     }
-    for r in store.query(&query)? {
+    let mut results = store.query(&query)?;
+    for r in results.by_ref() {
         let r = r?;
         n += 1;
         if a.count {
@@ -167,7 +169,35 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         writeln!(out, "{n}")?;
     }
     out.flush()?;
-    Ok(0)
+    Ok(warn_damaged("query", &a.db, results.damaged()))
+}
+
+/// Warns on stderr of the torn segment tail opening the store cut, if any.
+pub fn warn_torn(verb: &str, store: &Store) {
+    if let Some(t) = store.torn_tail() {
+        eprintln!("roadctx {verb}: warning: {t}");
+    }
+}
+
+/// Exit status of a query or export that skipped damaged blocks: every other record was
+/// returned, the result is partial.
+pub const EXIT_DAMAGED: i32 = 3;
+
+/// Warns on stderr of each damaged block `verb` skipped and returns the exit status:
+/// 0, or [`EXIT_DAMAGED`] when any block was skipped.
+pub fn warn_damaged(verb: &str, db: &str, damaged: &[roadctx::store::Damaged]) -> i32 {
+    for d in damaged {
+        eprintln!("roadctx {verb}: warning: skipped a {d}");
+    }
+    if damaged.is_empty() {
+        return 0;
+    }
+    let records: u64 = damaged.iter().map(|d| u64::from(d.records)).sum();
+    eprintln!(
+        "roadctx {verb}: warning: {} damaged block(s) skipped ({records} records missing from the result); `roadctx store verify --db {db}` lists the damage, `roadctx store repair --db {db}` takes it out of the index",
+        damaged.len()
+    );
+    EXIT_DAMAGED
 }
 
 fn csv(s: &str) -> String {

@@ -312,6 +312,9 @@ pub fn run(
             store.recovered_blocks()
         );
     }
+    if let Some(t) = store.torn_tail() {
+        eprintln!("roadctx serve: store `{}`: {t}", cfg.store.path.display());
+    }
     if cfg.store.retain_max_age_s.is_none() && cfg.store.retain_max_mib.is_none() {
         eprintln!(
             "roadctx serve: store `{}` has no retention policy ([store] retain_max_age_s / retain_max_mib): it grows until the disk is full, and the daemon's memory with it",

@@ -43,6 +43,7 @@
 pub mod block;
 #[doc(hidden)]
 pub mod naive;
+pub mod repair;
 pub mod segment;
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
@@ -96,6 +97,9 @@ const K_RECORDS: &[u8] = b"\0records";
 const K_BYTES: &[u8] = b"\0bytes";
 const K_SCHEMA: &[u8] = b"schema_version";
 const K_BUCKET: &[u8] = b"bucket_us";
+/// Added to sled's id generator for block and outbox sequence numbers: an index rebuilt
+/// from the segment files ([`repair`]) starts past every sequence number they hold.
+const K_SEQ_BASE: &[u8] = b"seq_base";
 /// Where segment writes continue ([`Position`]), written in every batch that adds blocks.
 const K_POSITION: &[u8] = b"\0segpos";
 /// `u · sequence` in the events tree: an event transition stored and not yet confirmed
@@ -139,6 +143,11 @@ pub enum OpenError {
     /// The path exists but holds something other than a roadctx store.
     #[error("`{0}` is not a roadctx store (it exists and holds other files)")]
     NotAStore(PathBuf),
+    /// The store's segment files are there but its index (sled's `conf` and `db`) is not.
+    /// The index is not rebuilt at open: a rebuild reads every segment file, and it is for
+    /// the operator to decide (`roadctx store repair`).
+    #[error("store `{}` has its segment files but no index (`conf` and `db` are missing); `roadctx store repair --db {}` rebuilds the index from the segment files", .0.display(), .0.display())]
+    IndexMissing(PathBuf),
     /// The store was written by a newer roadctx.
     #[error("store `{path}` has schema version {found}, newer than this roadctx ({SCHEMA_VERSION}); upgrade roadctx")]
     NewerSchema {
@@ -415,6 +424,100 @@ pub struct StoreStats {
     pub disk_bytes: u64,
 }
 
+/// The end of a segment file that opening the store found torn and cut from the index
+/// (see [`Store::torn_tail`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct TornTail {
+    /// Segment file name under `segments/`.
+    pub segment_file: String,
+    /// Where the segment's readable blocks now end (writes continue there).
+    pub end: u64,
+    /// Bytes lost: cut off after the last whole write, or missing from a file shorter
+    /// than the index recorded.
+    pub bytes: u64,
+    /// Whole blocks dropped with them.
+    pub blocks: u64,
+    /// Records of those blocks, when known (the index's locators record them; the blocks of
+    /// a write never indexed are not decoded).
+    pub records: Option<u64>,
+    /// True when the file was shorter than the index recorded: blocks the index had were
+    /// lost (a power cut before the log was synced, or a file cut by hand); false for the
+    /// unfinished last write of a process stopped mid-write.
+    pub short: bool,
+}
+
+impl std::fmt::Display for TornTail {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let records = self
+            .records
+            .map(|r| format!(", {r} records"))
+            .unwrap_or_default();
+        if self.short {
+            write!(
+                f,
+                "segment `segments/{}` ends at byte {}, {} bytes short of what the index recorded: {} block(s){records} lost and dropped from the index",
+                self.segment_file, self.end, self.bytes, self.blocks
+            )
+        } else {
+            write!(
+                f,
+                "segment `segments/{}` had a torn tail: {} bytes after byte {} ({} whole block(s){records} of a write cut short, never acknowledged) cut off",
+                self.segment_file, self.bytes, self.end, self.blocks
+            )
+        }
+    }
+}
+
+/// A record block a query found damaged and skipped: its bytes fail their checksum, cannot
+/// be read (a segment file shorter than the index says, or gone) or do not decode. The
+/// records of every other block are still returned; `roadctx store repair` takes damaged
+/// blocks out of the index and keeps their bytes in the store's `quarantine/` folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Damaged {
+    /// Segment file name under `segments/`, e.g. `00000000.seg`.
+    pub segment_file: String,
+    /// Byte offset of the block in its segment file.
+    pub offset: u64,
+    /// Length of the block in bytes.
+    pub len: u32,
+    /// Records the block held, as its locator recorded.
+    pub records: u32,
+    /// What is wrong with it.
+    pub reason: String,
+}
+
+impl Damaged {
+    fn of(loc: &Locator, reason: String) -> Damaged {
+        // the read layer names the block's place; the fields carry it already
+        let reason = if reason.contains("fails its checksum") {
+            "it fails its checksum".to_string()
+        } else {
+            reason
+        };
+        Damaged {
+            segment_file: segment::seg_name(loc.segment),
+            offset: loc.offset,
+            len: loc.len,
+            records: loc.records,
+            reason,
+        }
+    }
+}
+
+impl std::fmt::Display for Damaged {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "damaged block at `segments/{}` offset {} ({} bytes, {} records): {}",
+            self.segment_file, self.offset, self.len, self.records, self.reason
+        )
+    }
+}
+
+/// Damaged blocks a store remembers having met (distinct blocks; a bound against a store
+/// whose every block is damaged).
+const MAX_DAMAGED: usize = 4096;
+
 /// The embedded store. Cheap to clone (shares the open database).
 #[derive(Clone)]
 pub struct Store {
@@ -433,6 +536,12 @@ pub struct Store {
     leaked: Arc<AtomicBool>,
     /// Blocks indexed again from the segment log when the store was opened.
     recovered: u64,
+    /// Damaged blocks queries met and skipped, by (segment, offset).
+    damaged: Arc<Mutex<BTreeMap<(u32, u64), Damaged>>>,
+    /// The torn tail opening the store cut, if any.
+    torn: Option<TornTail>,
+    /// See [`K_SEQ_BASE`].
+    seq_base: u64,
 }
 
 impl std::fmt::Debug for Store {
@@ -533,6 +642,9 @@ impl Store {
                     .map(|mut d| d.next().is_none())
                     .unwrap_or(false);
             if !looks_like_store && !empty_dir {
+                if segment::has_segments(&path.join("segments")) {
+                    return Err(OpenError::IndexMissing(path.to_path_buf()));
+                }
                 return Err(OpenError::NotAStore(path.to_path_buf()));
             }
         }
@@ -551,7 +663,17 @@ impl Store {
                     tries += 1;
                     std::thread::sleep(std::time::Duration::from_millis(20));
                 }
-                Err(e) => return Err(db_err(path, e)),
+                Err(e) if is_lock_error(&e) => return Err(db_err(path, e)),
+                Err(e) => {
+                    return Err(OpenError::Db {
+                        path: path.to_path_buf(),
+                        reason: format!(
+                            "{}; if its index is damaged, `roadctx store repair --db {}` rebuilds it from the segment files",
+                            sled_reason(&e),
+                            path.display()
+                        ),
+                    })
+                }
             }
         };
         let meta = db.open_tree("meta").map_err(|e| db_err(path, e))?;
@@ -590,6 +712,12 @@ impl Store {
                 bucket
             }
         };
+        let seq_base = meta
+            .get(K_SEQ_BASE)
+            .map_err(|e| db_err(path, e))?
+            .as_deref()
+            .and_then(read_u64)
+            .unwrap_or(0);
         let recorded = data
             .get(K_POSITION)
             .map_err(|e| db_err(path, e))?
@@ -613,6 +741,9 @@ impl Store {
             recent: Arc::default(),
             leaked: Arc::default(),
             recovered: 0,
+            damaged: Arc::default(),
+            torn: None,
+            seq_base,
         };
         let mut store = store;
         let failed_open = |what: &str, e: WriteError| OpenError::Db {
@@ -620,9 +751,26 @@ impl Store {
             reason: format!("{what}: {e}"),
         };
         if let (Some(short), Some(rec)) = (recovery.short_at, recorded) {
-            store
+            let (blocks, records) = store
                 .drop_lost_blocks(rec.segment, short)
                 .map_err(|e| failed_open("dropping blocks lost in a power cut", e))?;
+            store.torn = Some(TornTail {
+                segment_file: segment::seg_name(rec.segment),
+                end: short,
+                bytes: rec.end.saturating_sub(short),
+                blocks,
+                records: Some(records),
+                short: true,
+            });
+        } else if let Some((seg, end)) = recovery.cut_at {
+            store.torn = Some(TornTail {
+                segment_file: segment::seg_name(seg),
+                end,
+                bytes: recovery.truncated_bytes,
+                blocks: recovery.cut_blocks,
+                records: None,
+                short: false,
+            });
         }
         store.recovered = store
             .index_frames(recovery.frames)
@@ -651,13 +799,14 @@ impl Store {
     /// Removes the locators of blocks that a power cut took from the end of segment
     /// `segment` (its file is `len` bytes long): they were written but never synced, so never
     /// acknowledged. Their index entries stay and are skipped when read.
-    fn drop_lost_blocks(&self, segment: u32, len: u64) -> Result<(), WriteError> {
+    fn drop_lost_blocks(&self, segment: u32, len: u64) -> Result<(u64, u64), WriteError> {
         let mut batch = sled::Batch::default();
-        let (mut records, mut bytes) = (0u64, 0u64);
+        let (mut blocks, mut records, mut bytes) = (0u64, 0u64, 0u64);
         for item in self.data.scan_prefix(b"r") {
             let (k, v) = item.map_err(|e| self.failed(e))?;
             if let Some(l) = Locator::decode(&v).filter(|l| l.segment == segment && l.end() > len) {
                 batch.remove(k);
+                blocks += 1;
                 records += u64::from(l.records);
                 bytes += u64::from(l.len);
             }
@@ -673,7 +822,8 @@ impl Store {
         );
         batch.insert(K_POSITION, &Position { segment, end: len }.encode()[..]);
         self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
-        self.flush()
+        self.flush()?;
+        Ok((blocks, records))
     }
 
     /// Indexes blocks found in the segment log past the position the index recorded: they
@@ -725,6 +875,30 @@ impl Store {
     /// records whose index entries a crash had kept from the disk).
     pub fn recovered_blocks(&self) -> u64 {
         self.recovered
+    }
+
+    /// The torn end of a segment file that this open found and cut from the index (a
+    /// write cut short by a kill, or a file shorter than the index recorded), if any; later
+    /// opens do not see it again.
+    pub fn torn_tail(&self) -> Option<&TornTail> {
+        self.torn.as_ref()
+    }
+
+    /// The damaged blocks queries of this handle (and its clones) met and skipped since
+    /// the store was opened, in segment order.
+    pub fn damaged_blocks(&self) -> Vec<Damaged> {
+        self.damaged
+            .lock()
+            .map(|d| d.values().cloned().collect())
+            .unwrap_or_default()
+    }
+
+    fn note_damaged(&self, d: &Damaged, segment: u32) {
+        if let Ok(mut all) = self.damaged.lock() {
+            if all.len() < MAX_DAMAGED {
+                all.entry((segment, d.offset)).or_insert_with(|| d.clone());
+            }
+        }
     }
 
     /// Deletes segment files before the current one that hold no live block (their last
@@ -1060,7 +1234,7 @@ impl Store {
                 });
                 let id = BlockId {
                     bucket,
-                    seq: self.db.generate_id().map_err(|e| self.failed(e))?,
+                    seq: self.next_id().map_err(|e| self.failed(e))?,
                     cell,
                 };
                 let mut objects: BTreeMap<&str, Vec<u32>> = BTreeMap::new();
@@ -1148,6 +1322,11 @@ impl Store {
             recent.add(bucket, fp, id, pos);
         }
         Ok(stats)
+    }
+
+    /// The next store-wide sequence number (blocks, outbox entries).
+    fn next_id(&self) -> Result<u64, sled::Error> {
+        Ok(self.seq_base.saturating_add(self.db.generate_id()?))
     }
 
     fn counter(&self, key: &[u8]) -> Result<u64, sled::Error> {
@@ -1247,6 +1426,7 @@ impl Store {
             done: false,
             near_box: query.near.as_ref().and_then(near_box),
             inner_box: query.near.as_ref().and_then(inner_box),
+            damaged: Vec::new(),
         })
     }
 
@@ -1692,7 +1872,7 @@ impl Store {
         self.events_to_batch(events, &mut batch)?;
         let mut keys = Vec::with_capacity(events.len());
         for ((_, _, body), rule) in events.iter().zip(rules) {
-            let seq = self.db.generate_id().map_err(|e| self.failed(e))?;
+            let seq = self.next_id().map_err(|e| self.failed(e))?;
             let mut key = K_OUTBOX.to_vec();
             key.extend_from_slice(&seq.to_be_bytes());
             let rule = rule.as_bytes();
@@ -2148,6 +2328,30 @@ pub struct QueryIter {
     near_box: Option<(f64, f64)>,
     /// For a near query: half-widths of a box every point of which is in the circle.
     inner_box: Option<(f64, f64)>,
+    /// Damaged blocks this query skipped.
+    damaged: Vec<Damaged>,
+}
+
+/// Records `loc` as a damaged block that `e` showed and lets the query go on, when `e` is
+/// about the block's bytes; an error of the index itself ends the query.
+fn skip_damaged(
+    store: &Store,
+    out: &mut Vec<Damaged>,
+    loc: &Locator,
+    e: QueryError,
+) -> Result<(), QueryError> {
+    let QueryError::Corrupt(reason) = e else {
+        return Err(e);
+    };
+    let d = Damaged::of(loc, reason);
+    store.note_damaged(&d, loc.segment);
+    if !out
+        .iter()
+        .any(|o| o.segment_file == d.segment_file && o.offset == d.offset)
+    {
+        out.push(d);
+    }
+    Ok(())
 }
 
 /// Half-widths in degrees (latitude, longitude) of a box around the centre of `n` outside
@@ -2199,6 +2403,12 @@ fn inner_box(n: &Near) -> Option<(f64, f64)> {
 }
 
 impl QueryIter {
+    /// The damaged blocks this query skipped so far (see [`Damaged`]): their records are
+    /// missing from its results, every other block's are there.
+    pub fn damaged(&self) -> &[Damaged] {
+        &self.damaged
+    }
+
     /// Loads the next bucket's matching records into `out`.
     fn fill(&mut self) -> Result<(), QueryError> {
         while self.out.is_empty() && !self.done {
@@ -2219,44 +2429,47 @@ impl QueryIter {
                         let Some((id, loc, pos)) = keys.pop_front() else {
                             break;
                         };
+                        let before = recs.len();
                         if let (Some(loc), Some(pos)) = (loc, &pos) {
-                            let before = recs.len();
                             let read = self.store.read_entries(
                                 &loc,
                                 pos,
                                 |lat, lon| filter.maybe_near(lat, lon),
                                 |buf, e| filter.take(buf, e, &mut recs),
                             );
-                            match read {
-                                Ok(()) => continue,
-                                Err(e) => {
-                                    recs.truncate(before);
-                                    // removed by retention meanwhile, or lost in a power
-                                    // cut (its key was dropped at open): not an error
-                                    let key = self.store.block_key(id);
-                                    if self.store.data.get(key).map_err(q)?.is_none() {
-                                        continue;
-                                    }
-                                    return Err(e);
-                                }
+                            let Err(e) = read else { continue };
+                            recs.truncate(before);
+                            // removed by retention meanwhile, or lost in a power cut (its
+                            // key was dropped at open): not an error
+                            let key = self.store.block_key(id);
+                            if self.store.data.get(key).map_err(q)?.is_none() {
+                                continue;
                             }
+                            skip_damaged(&self.store, &mut self.damaged, &loc, e)?;
+                            continue;
                         }
                         let Some(v) = self.store.data.get(self.store.block_key(id)).map_err(q)?
                         else {
                             continue; // a block lost in a power cut, or removed meanwhile
                         };
-                        match (Locator::decode(&v), pos) {
-                            (Some(loc), Some(pos)) => {
-                                self.store.read_entries(
-                                    &loc,
-                                    &pos,
-                                    |lat, lon| filter.maybe_near(lat, lon),
-                                    |buf, e| filter.take(buf, e, &mut recs),
-                                )?;
-                            }
-                            (_, pos) => {
-                                let buf = self.store.load(&v).map_err(QueryError::Corrupt)?;
-                                filter.take_block(&buf, pos.as_deref(), &mut recs)?;
+                        let read = match (Locator::decode(&v), pos) {
+                            (Some(loc), Some(pos)) => self.store.read_entries(
+                                &loc,
+                                &pos,
+                                |lat, lon| filter.maybe_near(lat, lon),
+                                |buf, e| filter.take(buf, e, &mut recs),
+                            ),
+                            (_, pos) => self
+                                .store
+                                .load(&v)
+                                .map_err(QueryError::Corrupt)
+                                .and_then(|buf| filter.take_block(&buf, pos.as_deref(), &mut recs)),
+                        };
+                        if let Err(e) = read {
+                            recs.truncate(before);
+                            match Locator::decode(&v) {
+                                Some(loc) => skip_damaged(&self.store, &mut self.damaged, &loc, e)?,
+                                None => return Err(e),
                             }
                         }
                     }
@@ -2291,8 +2504,21 @@ impl QueryIter {
                     if let Some((b, vs)) = self.group.pop_first() {
                         bucket = Some(b);
                         for v in vs {
-                            let buf = self.store.load(&v).map_err(QueryError::Corrupt)?;
-                            filter.take_block(&buf, None, &mut recs)?;
+                            let before = recs.len();
+                            let read = self
+                                .store
+                                .load(&v)
+                                .map_err(QueryError::Corrupt)
+                                .and_then(|buf| filter.take_block(&buf, None, &mut recs));
+                            if let Err(e) = read {
+                                recs.truncate(before);
+                                match Locator::decode(&v) {
+                                    Some(loc) => {
+                                        skip_damaged(&self.store, &mut self.damaged, &loc, e)?
+                                    }
+                                    None => return Err(e),
+                                }
+                            }
                         }
                     }
                 }
@@ -2829,23 +3055,24 @@ mod tests {
         let len = std::fs::metadata(&seg).unwrap().len();
         let f = std::fs::OpenOptions::new().write(true).open(&seg).unwrap();
         std::os::unix::fs::FileExt::write_all_at(&f, b"XX", len - 3).unwrap();
-        // a scan reads the block whole: its CRC fails
-        let err = store
-            .query(&Query::default())
-            .unwrap()
-            .find_map(|r| r.err())
-            .unwrap();
-        assert!(
-            matches!(&err, QueryError::Corrupt(m) if m.contains("checksum")),
-            "{err}"
-        );
+        // a scan reads the block whole: its CRC fails, the block is skipped and named
+        let mut all = store.query(&Query::default()).unwrap();
+        assert_eq!(all.by_ref().map(|r| r.unwrap()).count(), 0);
+        let damaged = all.damaged().to_vec();
+        assert_eq!(damaged.len(), 1);
+        assert!(damaged[0].reason.contains("checksum"), "{:?}", damaged[0]);
+        assert_eq!(damaged[0].records, 60);
         // an indexed query reads its own records' bytes, each checked on its own: the torn
-        // one is reported, an intact one still answers
-        let err = one("o59").unwrap_err();
-        assert!(
-            matches!(&err, QueryError::Corrupt(m) if m.contains("checksum")),
-            "{err}"
-        );
+        // one's block is skipped, an intact one still answers
+        let mut torn = store
+            .query(&Query {
+                object: Some("o59".into()),
+                ..Query::default()
+            })
+            .unwrap();
+        assert!(torn.next().is_none());
+        assert_eq!(torn.damaged(), &damaged[..]);
+        assert_eq!(store.damaged_blocks(), damaged);
         assert_eq!(one("o07").unwrap(), vec![recs[7].line.clone()]);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);

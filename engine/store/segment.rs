@@ -152,13 +152,39 @@ pub struct Recovery {
     pub short_at: Option<u64>,
     /// Blocks written past the recorded position, in log order.
     pub frames: Vec<Frame>,
+    /// Segment whose tail was cut ([`Recovery::truncated_bytes`]), and where it now ends.
+    pub cut_at: Option<(u32, u64)>,
+    /// Whole blocks in the bytes cut off (the frames of a write that never closed).
+    pub cut_blocks: u64,
 }
 
-fn seg_name(id: u32) -> String {
+/// The file name of segment `id`, e.g. `00000007.seg`.
+pub fn seg_name(id: u32) -> String {
     format!("{id:08}.seg")
 }
 
-fn seg_id(name: &str) -> Option<u32> {
+/// Ids of the segment files in `dir`, ascending.
+pub fn segment_ids(dir: &Path) -> io::Result<Vec<u32>> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir)? {
+        if let Some(id) = entry?.file_name().to_str().and_then(seg_id) {
+            out.push(id);
+        }
+    }
+    out.sort_unstable();
+    Ok(out)
+}
+
+/// True when `dir` holds at least one segment file.
+pub fn has_segments(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|d| {
+        d.flatten()
+            .any(|e| e.file_name().to_str().and_then(seg_id).is_some())
+    })
+}
+
+/// The id of a segment file name, `None` for any other name.
+pub fn seg_id(name: &str) -> Option<u32> {
     let stem = name.strip_suffix(".seg")?;
     if stem.len() != 8 || !stem.bytes().all(|b| b.is_ascii_digit()) {
         return None;
@@ -193,7 +219,7 @@ const FRAME_MORE: u8 = b'C';
 /// tagged [`FRAME_TAG`]) and the offset where they end. A write is one batch, so a batch a
 /// kill cut short (some of its frames reached the page cache, not all: a write of many
 /// pages stops between pages on SIGKILL) is dropped whole, never half indexed.
-fn scan_frames(segment: u32, buf: &[u8], from: u64) -> (Vec<Frame>, u64) {
+fn scan_frames(segment: u32, buf: &[u8], from: u64) -> (Vec<Frame>, u64, u64) {
     let mut out = Vec::new();
     let mut at = 0usize;
     let (mut whole, mut whole_end) = (0usize, 0usize);
@@ -227,11 +253,157 @@ fn scan_frames(segment: u32, buf: &[u8], from: u64) -> (Vec<Frame>, u64) {
             (whole, whole_end) = (out.len(), at);
         }
     }
+    let unclosed = (out.len() - whole) as u64;
     out.truncate(whole);
-    (out, from + whole_end as u64)
+    (out, from + whole_end as u64, unclosed)
+}
+
+/// A frame [`scan_file`] found whole, with its CRC checked.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Scanned {
+    /// The block's key and place (record count 0).
+    pub frame: Frame,
+    /// Where the frame's header starts.
+    pub start: u64,
+    /// True when it is the last frame of a write.
+    pub closes: bool,
+}
+
+/// Bytes of a segment file that are not whole frames.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BadSpan {
+    /// First byte.
+    pub start: u64,
+    /// One past the last byte.
+    pub end: u64,
+    /// The block the span holds, when its frame header is intact (only its bytes fail
+    /// their checksum): key and place.
+    pub block: Option<Frame>,
+}
+
+/// What [`scan_file`] read in one segment file.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct FileScan {
+    /// The file's first 8 bytes are not the segment magic.
+    pub bad_magic: bool,
+    /// Whole frames in file order.
+    pub frames: Vec<Scanned>,
+    /// Damaged spans between whole frames, in file order (not the tail).
+    pub bad: Vec<BadSpan>,
+    /// Where the file's last whole frame ends: what follows is its torn tail.
+    pub tail_at: u64,
+    /// Where the file's last write that closed ends (frames after it belong to a write
+    /// that never closed: unacknowledged when they lie past the index's position).
+    pub closed_at: u64,
+    /// The file's length.
+    pub len: u64,
+}
+
+/// The whole frame at `at` of `buf`, if one starts there: the frame and where it ends.
+fn frame_at(segment: u32, buf: &[u8], at: usize) -> Option<(Scanned, usize)> {
+    let head = buf.get(at..at.checked_add(FRAME_HEAD)?)?;
+    if head[0] != FRAME_TAG && head[0] != FRAME_MORE {
+        return None;
+    }
+    let len = u32::from_le_bytes([head[1], head[2], head[3], head[4]]) as usize;
+    let crc = u32::from_le_bytes([head[5], head[6], head[7], head[8]]);
+    let block_at = at + FRAME_HEAD + head[9] as usize;
+    let block = buf.get(block_at..block_at.checked_add(len)?)?;
+    if crc32fast::hash(block) != crc {
+        return None;
+    }
+    let frame = Frame {
+        key: buf.get(at + FRAME_HEAD..block_at)?.to_vec(),
+        loc: Locator {
+            segment,
+            offset: block_at as u64,
+            len: len as u32,
+            crc,
+            records: 0,
+        },
+    };
+    Some((
+        Scanned {
+            frame,
+            start: at as u64,
+            closes: head[0] == FRAME_TAG,
+        },
+        block_at + len,
+    ))
+}
+
+/// The block a damaged span from `at` to `end` starts with when its header is intact: a
+/// frame tag, and a length that ends the block within the span.
+fn damaged_frame(segment: u32, buf: &[u8], at: usize, end: usize) -> Option<Frame> {
+    let head = buf.get(at..at + FRAME_HEAD)?;
+    let len = u32::from_le_bytes([head[1], head[2], head[3], head[4]]);
+    let block_at = at + FRAME_HEAD + head[9] as usize;
+    if (head[0] != FRAME_TAG && head[0] != FRAME_MORE) || block_at + len as usize > end {
+        return None;
+    }
+    Some(Frame {
+        key: buf.get(at + FRAME_HEAD..block_at)?.to_vec(),
+        loc: Locator {
+            segment,
+            offset: block_at as u64,
+            len,
+            crc: u32::from_le_bytes([head[5], head[6], head[7], head[8]]),
+            records: 0,
+        },
+    })
+}
+
+/// Reads every frame of segment `segment`'s bytes `buf`, past damage: where a frame is not
+/// whole, the scan looks for the next offset where one is (its CRC checked) and records the
+/// span between as damaged. Nothing is written.
+pub fn scan_file(segment: u32, buf: &[u8]) -> FileScan {
+    let mut scan = FileScan {
+        bad_magic: buf.get(..MAGIC.len()) != Some(&MAGIC[..]),
+        len: buf.len() as u64,
+        tail_at: MAGIC.len().min(buf.len()) as u64,
+        ..FileScan::default()
+    };
+    scan.closed_at = scan.tail_at;
+    let mut at = MAGIC.len();
+    while at < buf.len() {
+        if let Some((f, next)) = frame_at(segment, buf, at) {
+            if f.closes {
+                scan.closed_at = next as u64;
+            }
+            scan.frames.push(f);
+            at = next;
+            scan.tail_at = at as u64;
+            continue;
+        }
+        let Some(next) = (at + 1..buf.len()).find(|&p| frame_at(segment, buf, p).is_some()) else {
+            // no whole frame follows: the tail, unless it is one whole frame whose block
+            // fails its checksum
+            if let Some(block) = damaged_frame(segment, buf, at, buf.len()) {
+                scan.bad.push(BadSpan {
+                    start: at as u64,
+                    end: buf.len() as u64,
+                    block: Some(block),
+                });
+                scan.tail_at = buf.len() as u64;
+            }
+            break;
+        };
+        scan.bad.push(BadSpan {
+            start: at as u64,
+            end: next as u64,
+            block: damaged_frame(segment, buf, at, next),
+        });
+        at = next;
+    }
+    scan
 }
 
 impl Segments {
+    /// The directory of the segment files.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
     /// Opens the segment directory `dir` (created when absent), given the position the
     /// store last recorded in its index (`None` for a store that never recorded one).
     /// The log past that position is read back: its valid blocks are returned in
@@ -279,11 +451,13 @@ impl Segments {
             loop {
                 let mut tail = vec![0u8; (len - pos.end) as usize];
                 file.read_exact_at(&mut tail, pos.end)?;
-                let (frames, end) = scan_frames(pos.segment, &tail, pos.end);
+                let (frames, end, unclosed) = scan_frames(pos.segment, &tail, pos.end);
                 recovery.frames.extend(frames);
                 if end < len {
                     file.set_len(end)?;
                     recovery.truncated_bytes += len - end;
+                    recovery.cut_at = Some((pos.segment, end));
+                    recovery.cut_blocks = unclosed;
                     pos.end = end;
                     break;
                 }
@@ -647,6 +821,40 @@ mod tests {
         assert_eq!(rec.short_at, Some(len - 20));
         assert!(rec.frames.is_empty());
         assert_eq!(s.position().unwrap().end, len - 20);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_scan_reads_past_damage_and_names_a_block_whose_header_holds() {
+        let d = dir("scan");
+        let (s, _) = Segments::open(&d, None, 1 << 20).unwrap();
+        let (a, _) = s.write(&[(b"a", &[1; 40]), (b"b", &[2; 40])]).unwrap();
+        let (c, _) = s.write(&[(b"c", &[3; 40])]).unwrap();
+        s.sync().unwrap();
+        drop(s);
+        let path = d.join(seg_name(0));
+        let mut buf = std::fs::read(&path).unwrap();
+        let clean = scan_file(0, &buf);
+        assert_eq!(clean.frames.len(), 3);
+        assert!(clean.bad.is_empty() && !clean.bad_magic);
+        assert_eq!((clean.tail_at, clean.closed_at), (clean.len, clean.len));
+        // a flipped byte in block `a`, a broken header of `b`, a torn tail
+        buf[a[0].offset as usize + 5] ^= 0xFF;
+        buf[a[1].offset as usize - 2] ^= 0xFF;
+        buf.extend_from_slice(b"F\x05\0\0");
+        let scan = scan_file(0, &buf);
+        let keys: Vec<&[u8]> = scan.frames.iter().map(|f| &f.frame.key[..]).collect();
+        assert_eq!(keys, vec![&b"c"[..]]);
+        assert_eq!(scan.frames[0].frame.loc, c[0]);
+        // one span from `a` to `c`, which names `a` (b's header no longer says where it ends)
+        assert_eq!(scan.bad.len(), 1);
+        assert_eq!(
+            scan.bad[0].block.as_ref().map(|f| f.loc.offset),
+            Some(a[0].offset)
+        );
+        assert_eq!(scan.bad[0].end, c[0].offset - 11);
+        assert_eq!(scan.tail_at, c[0].end());
+        assert_eq!(scan.len, c[0].end() + 4);
         let _ = std::fs::remove_dir_all(&d);
     }
 
