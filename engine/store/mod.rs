@@ -3057,7 +3057,10 @@ mod tests {
         std::os::unix::fs::FileExt::write_all_at(&f, b"XX", len - 3).unwrap();
         // a scan reads the block whole: its CRC fails, the block is skipped and named
         let mut all = store.query(&Query::default()).unwrap();
-        assert_eq!(all.by_ref().map(|r| r.unwrap()).count(), 0);
+        assert!(
+            all.next().is_none(),
+            "no record of the torn block is returned"
+        );
         let damaged = all.damaged().to_vec();
         assert_eq!(damaged.len(), 1);
         assert!(damaged[0].reason.contains("checksum"), "{:?}", damaged[0]);
