@@ -103,6 +103,10 @@ pub enum RepairError {
         /// What went wrong.
         reason: String,
     },
+    /// The store is of a layout that kept blocks inside the index (schema 1 and 2): a
+    /// rebuild from the segment files would lose them.
+    #[error("store `{0}` keeps record blocks inside its index (an older layout); open it once with this roadctx (it is migrated then) before repairing it")]
+    OldLayout(PathBuf),
     /// The rebuilt index could not be written.
     #[error("rebuilding the index of `{path}`: {reason}")]
     Index {
@@ -122,6 +126,7 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> RepairError + '_ {
 
 /// What the old index holds that a rebuild keeps.
 struct OldIndex {
+    schema: Option<u32>,
     bucket_us: Option<i64>,
     position: Option<Position>,
     /// Block key → locator.
@@ -187,6 +192,7 @@ fn read_index(path: &Path) -> Result<Result<OldIndex, String>, RepairError> {
             }
         }
         Ok(OldIndex {
+            schema,
             bucket_us: meta
                 .get(K_BUCKET)?
                 .as_deref()
@@ -398,6 +404,12 @@ pub fn repair(path: &Path) -> Result<RepairReport, RepairError> {
             (None, None)
         }
     };
+    if old
+        .as_ref()
+        .is_some_and(|o| o.schema.is_some_and(|v| v < 3))
+    {
+        return Err(RepairError::OldLayout(path.to_path_buf()));
+    }
     let quarantine = path.join("quarantine");
     let seg_dir = path.join("segments");
     let mut keep: BTreeMap<Vec<u8>, Locator> = BTreeMap::new();
