@@ -440,6 +440,9 @@ pub struct TornTail {
     /// Records of those blocks, when known (the index's locators record them; the blocks of
     /// a write never indexed are not decoded).
     pub records: Option<u64>,
+    /// Files the open moved into `quarantine/` instead of deleting them: bytes it cut that
+    /// held whole blocks after damage, segment files past the end of the log.
+    pub kept: Vec<PathBuf>,
     /// True when the file was shorter than the index recorded: blocks the index had were
     /// lost (a power cut before the log was synced, or a file cut by hand); false for the
     /// unfinished last write of a process stopped mid-write.
@@ -458,12 +461,22 @@ impl std::fmt::Display for TornTail {
                 "segment `segments/{}` ends at byte {}, {} bytes short of what the index recorded: {} block(s){records} lost and dropped from the index",
                 self.segment_file, self.end, self.bytes, self.blocks
             )
-        } else {
+        } else if self.kept.is_empty() {
             write!(
                 f,
                 "segment `segments/{}` had a torn tail: {} bytes after byte {} ({} whole block(s){records} of a write cut short, never acknowledged) cut off",
                 self.segment_file, self.bytes, self.end, self.blocks
             )
+        } else {
+            write!(
+                f,
+                "segment `segments/{}` is damaged at byte {} and whole blocks follow: the log ends there, {} bytes after it and the files after it are kept in `quarantine/` and not indexed",
+                self.segment_file, self.end, self.bytes
+            )?;
+            for k in &self.kept {
+                write!(f, "; `{}`", k.display())?;
+            }
+            Ok(())
         }
     }
 }
@@ -760,6 +773,7 @@ impl Store {
                 bytes: rec.end.saturating_sub(short),
                 blocks,
                 records: Some(records),
+                kept: recovery.kept,
                 short: true,
             });
         } else if let Some((seg, end)) = recovery.cut_at {
@@ -769,7 +783,16 @@ impl Store {
                 bytes: recovery.truncated_bytes,
                 blocks: recovery.cut_blocks,
                 records: None,
+                kept: recovery.kept,
                 short: false,
+            });
+        } else if !recovery.kept.is_empty() {
+            let at = store.segments.position().map_err(io_err)?;
+            store.torn = Some(TornTail {
+                segment_file: segment::seg_name(at.segment),
+                end: at.end,
+                kept: recovery.kept,
+                ..TornTail::default()
             });
         }
         store.recovered = store

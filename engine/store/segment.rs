@@ -22,7 +22,8 @@
 //!   indexes them again from the blocks themselves;
 //! * bytes after the last valid frame that ends a write (a write cut short, also one whose
 //!   first frames were complete) are cut off, and segment files after the one the log ends
-//!   in are removed;
+//!   in are removed; when whole frames follow the break (damage, not a write cut short),
+//!   the cut bytes and those files are moved into the store's `quarantine/` instead;
 //! * a file shorter than its recorded end (a power cut lost page-cache writes that were
 //!   never synced, i.e. never acknowledged) is reported to the store, which drops the
 //!   locators that point past it;
@@ -156,6 +157,26 @@ pub struct Recovery {
     pub cut_at: Option<(u32, u64)>,
     /// Whole blocks in the bytes cut off (the frames of a write that never closed).
     pub cut_blocks: u64,
+    /// Files moved into the store's `quarantine/` folder: a cut tail that held whole
+    /// blocks past its damage, segment files past the end of the log that held blocks.
+    pub kept: Vec<PathBuf>,
+}
+
+/// True when `cut` (bytes an open cuts after the last whole write) holds a whole frame
+/// after its first broken one: damage, not a write a stop cut short.
+fn holds_frames_past_damage(cut: &[u8]) -> bool {
+    let mut at = 0;
+    while let Some((_, next)) = frame_at(0, cut, at) {
+        at = next;
+    }
+    (at + 1..cut.len()).any(|p| frame_at(0, cut, p).is_some())
+}
+
+/// A path for `name` in the store's `quarantine/` folder (beside `segments/`), created.
+fn keep_aside(segments: &Path, name: &str) -> io::Result<PathBuf> {
+    let q = segments.parent().unwrap_or(segments).join("quarantine");
+    std::fs::create_dir_all(&q)?;
+    Ok(q.join(name))
 }
 
 /// The file name of segment `id`, e.g. `00000007.seg`.
@@ -454,6 +475,14 @@ impl Segments {
                 let (frames, end, unclosed) = scan_frames(pos.segment, &tail, pos.end);
                 recovery.frames.extend(frames);
                 if end < len {
+                    let cut = &tail[(end - pos.end) as usize..];
+                    if holds_frames_past_damage(cut) {
+                        // not a write cut short: damage with whole blocks after it
+                        let to = keep_aside(dir, &format!("{}-{end}.cut", seg_name(pos.segment)))?;
+                        std::fs::write(&to, cut)?;
+                        File::open(&to)?.sync_all()?;
+                        recovery.kept.push(to);
+                    }
                     file.set_len(end)?;
                     recovery.truncated_bytes += len - end;
                     recovery.cut_at = Some((pos.segment, end));
@@ -485,7 +514,15 @@ impl Segments {
         // no locator can name a segment past the current one
         for id in on_disk {
             if id > pos.segment {
-                std::fs::remove_file(dir.join(seg_name(id)))?;
+                let path = dir.join(seg_name(id));
+                if std::fs::metadata(&path)?.len() > MAGIC.len() as u64 {
+                    // blocks the log cannot reach (damage before them): kept, not deleted
+                    let to = keep_aside(dir, &seg_name(id))?;
+                    std::fs::rename(&path, &to)?;
+                    recovery.kept.push(to);
+                } else {
+                    std::fs::remove_file(&path)?;
+                }
                 recovery.removed_files += 1;
             }
         }
@@ -856,6 +893,34 @@ mod tests {
         assert_eq!(scan.tail_at, c[0].end());
         assert_eq!(scan.len, c[0].end() + 4);
         let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn damage_in_the_unindexed_log_keeps_what_follows_it_aside() {
+        let root = dir("aside");
+        let d = root.join("segments");
+        let (s, _) = Segments::open(&d, None, 200).unwrap();
+        let at = s.position().unwrap();
+        let (a, _) = s.write(&[(b"a", &[1; 60])]).unwrap();
+        let (b, _) = s.write(&[(b"b", &[2; 60])]).unwrap();
+        let (c, _) = s.write(&[(b"c", &[3; 60])]).unwrap(); // rotates
+        assert_eq!((a[0].segment, b[0].segment, c[0].segment), (0, 0, 1));
+        s.sync().unwrap();
+        drop(s);
+        let path = d.join(seg_name(0));
+        let mut buf = std::fs::read(&path).unwrap();
+        buf[a[0].offset as usize + 7] ^= 0xFF;
+        std::fs::write(&path, &buf).unwrap();
+        // the index never recorded them: the open reads the log from `at`, stops at `a`
+        let (_s, rec) = Segments::open(&d, Some(at), 200).unwrap();
+        assert!(rec.frames.is_empty());
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), at.end);
+        let q = root.join("quarantine");
+        let cut = std::fs::read(q.join(format!("{}-{}.cut", seg_name(0), at.end))).unwrap();
+        assert_eq!(cut, buf[at.end as usize..]);
+        assert!(q.join(seg_name(1)).exists() && !d.join(seg_name(1)).exists());
+        assert_eq!(rec.kept.len(), 2);
+        let _ = std::fs::remove_dir_all(&root);
     }
 
     #[test]
