@@ -39,6 +39,11 @@
 //! the records of one bucket are merged by (time, object, line) as they are read. A batch the
 //! store refused after its blocks reached the log may still be indexed at the next open:
 //! sending it again is then a no-op.
+//!
+//! Damage beyond a crash: a query skips a block whose bytes fail their checksum and names
+//! it ([`QueryIter::damaged`], [`Store::damaged_blocks`]); an open reports the torn tail it
+//! cut ([`Store::torn_tail`]) and refuses a store whose index is gone
+//! ([`OpenError::IndexMissing`]); [`repair`] verifies a store and rebuilds its index.
 
 pub mod block;
 #[doc(hidden)]
