@@ -361,3 +361,77 @@ fn delete_index(db: &Path) {
         }
     }
 }
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn the_daemon_reports_the_torn_tail_its_start_cut() {
+    use std::io::BufRead;
+    let (db, _input, d) = ingest("torn-serve", 20, 10);
+    let last = blocks(&db).pop().unwrap();
+    let seg = last.file.file_name().unwrap().to_str().unwrap().to_string();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&last.file)
+        .unwrap()
+        .set_len(last.offset + 7)
+        .unwrap();
+    let rules = d.join("rules");
+    std::fs::create_dir_all(&rules).unwrap();
+    let cfg = d.join("roadctx.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[store]\npath = \"{}\"\n[ingest]\ntcp_bind = \"127.0.0.1:{}\"\n[http]\nbind = \"127.0.0.1:{}\"\n[mqtt]\nport = {}\nclient_id = \"rsu-torn\"\nevents_topic = \"rsu/t/events\"\nstatus_topic = \"rsu/t/status\"\n[rules]\ndir = \"{}\"\n",
+            db.display(),
+            free_port(),
+            free_port(),
+            free_port(),
+            rules.display()
+        ),
+    )
+    .unwrap();
+    let mut daemon = roadctx()
+        .args(["serve", "--allow-no-rules", "--config"])
+        .arg(&cfg)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = daemon.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let want = format!(
+        "segment `segments/{seg}` ends at byte {}, ",
+        last.offset + 7
+    );
+    let mut seen = Vec::new();
+    let found = loop {
+        match rx.recv_timeout(std::time::Duration::from_secs(30)) {
+            Ok(line) if line.contains(&want) => break Some(line),
+            Ok(line) => seen.push(line),
+            Err(_) => break None,
+        }
+    };
+    let _ = daemon.kill();
+    let _ = daemon.wait();
+    let line = found.unwrap_or_else(|| panic!("no torn-tail report at start: {seen:?}"));
+    assert!(
+        line.contains(&format!("1 block(s), {} records lost", last.lines.len())),
+        "{line}"
+    );
+}
