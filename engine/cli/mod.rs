@@ -32,6 +32,7 @@ pub mod run;
 pub mod serve;
 pub mod site;
 pub mod std_rules;
+pub mod store;
 pub mod synth;
 pub mod test;
 
@@ -88,6 +89,8 @@ enum Command {
     Serve(serve::Args),
     /// Site files: `learn` the lane map from stored history or records.
     Site(site::Args),
+    /// Check a store on disk (`verify`) or rebuild its index from its segments (`repair`).
+    Store(store::Args),
     /// Export records as Parquet partitioned by day and unit (DuckDB, Spark, DataFusion).
     #[cfg(feature = "parquet")]
     Export(export::Args),
@@ -119,6 +122,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         #[cfg(feature = "serve")]
         Command::Serve(a) => serve::run(a),
         Command::Site(a) => site::run(a),
+        Command::Store(a) => store::run(a),
         #[cfg(feature = "parquet")]
         Command::Export(a) => export::run(a),
     }
