@@ -149,6 +149,9 @@ pub struct Engine {
     /// Per rule, per emitted field: for `count(S)`, the index of an `objects(S)` field of
     /// the same set `S`, whose list it counts.
     shared_sets: Vec<Vec<Option<usize>>>,
+    /// Per rule: whether an emitted field keeps monitor state (a window aggregate, a
+    /// temporal operator), so the fields are evaluated with the key's monitors every frame.
+    emit_stateful: Vec<bool>,
     /// Scratch: (frame index, condition value) of a single-object rule's keys this frame.
     matched: Vec<(u32, bool)>,
     /// Per rule: the flat form of a single-object rule's condition without state
@@ -186,6 +189,11 @@ impl Engine {
             flat_bits: Vec::new(),
             flat_vals: Vec::new(),
             shared_sets: plan.rules.iter().map(|r| shared_sets(&r.emit)).collect(),
+            emit_stateful: plan
+                .rules
+                .iter()
+                .map(|r| r.emit.iter().any(|(_, e)| e.stateful()))
+                .collect(),
             matches: vec![0; n],
             states: (0..n).map(|_| RuleState::default()).collect(),
             lanes: LaneModel::new(site.is_some()),
@@ -647,7 +655,7 @@ impl Engine {
             *memo = Some((j, ids.clone()));
             ids
         };
-        let fields = |cx: &Ctx, env: &mut Env, syms_tab: &Interner| -> Fields {
+        let fields = |cx: &Ctx, env: &mut Env, syms_tab: &Interner, mon: &mut [Mon]| -> Fields {
             let mut out = Vec::with_capacity(rule.emit.len());
             let mut memo = None;
             for (k, (name, e)) in rule.emit.iter().enumerate() {
@@ -655,7 +663,7 @@ impl Engine {
                     AnyExpr::Num(n, _) => {
                         let x = match shared.get(k).copied().flatten() {
                             Some(j) => members_of(&mut memo, j, cx, env, syms_tab).len() as f64,
-                            None => cx.num(n, env, &mut []),
+                            None => cx.num(n, env, mon),
                         };
                         if x.is_finite() {
                             FieldValue::Num(x)
@@ -663,7 +671,7 @@ impl Engine {
                             FieldValue::Null
                         }
                     }
-                    AnyExpr::Bool(c) => FieldValue::Bool(cx.cond(c, env, &mut [])),
+                    AnyExpr::Bool(c) => FieldValue::Bool(cx.cond(c, env, mon)),
                     AnyExpr::Str(s) => {
                         let s = cx.str(s, env);
                         if s.is_none() {
@@ -745,6 +753,18 @@ impl Engine {
             }
             true
         };
+        // Fields that keep monitors (`max(v over 2 s)`) see every frame of the key, open
+        // event or not, so their window is filled when the event starts; they are evaluated
+        // once here, and `same` compares with this value.
+        let fresh = self.emit_stateful[r].then(|| fields(&cx, &mut env, &self.syms, &mut ks.mon));
+        let changed = |cx: &Ctx, env: &mut Env, old: &Fields| match &fresh {
+            Some(f) => f != old,
+            None => !same(cx, env, &self.syms, old),
+        };
+        let build = |cx: &Ctx, env: &mut Env| match &fresh {
+            Some(f) => f.clone(),
+            None => fields(cx, env, &self.syms, &mut []),
+        };
         let mut emit: Option<(Status, Option<&'static str>)> = None;
         if let Some(open) = &mut ks.open {
             let until = rule.until.as_ref().map(|u| cx.cond(u, &mut env, &mut []));
@@ -754,15 +774,15 @@ impl Engine {
                     ks.rearm = m;
                 }
                 Some(false) => {
-                    if m && !same(&cx, &mut env, &self.syms, &open.fields) {
-                        open.fields = fields(&cx, &mut env, &self.syms);
+                    if m && changed(&cx, &mut env, &open.fields) {
+                        open.fields = build(&cx, &mut env);
                         emit = Some((Status::Update, None));
                     }
                 }
                 None => {
                     if m {
-                        if !same(&cx, &mut env, &self.syms, &open.fields) {
-                            open.fields = fields(&cx, &mut env, &self.syms);
+                        if changed(&cx, &mut env, &open.fields) {
+                            open.fields = build(&cx, &mut env);
                             emit = Some((Status::Update, None));
                         }
                     } else {
@@ -775,7 +795,7 @@ impl Engine {
             ks.open = Some(Open {
                 id: event_id(&rule.name, &names, now),
                 start_us: now,
-                fields: fields(&cx, &mut env, &self.syms),
+                fields: build(&cx, &mut env),
             });
             emit = Some((Status::Start, None));
         }

@@ -345,6 +345,17 @@ impl Num {
     }
 }
 
+impl AnyExpr {
+    /// Whether evaluating this value updates monitor state.
+    pub fn stateful(&self) -> bool {
+        match self {
+            AnyExpr::Num(n, _) => n.stateful(),
+            AnyExpr::Bool(c) => c.stateful(),
+            _ => false,
+        }
+    }
+}
+
 /// Which objects a class filter admits: empty = every class.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ClassFilter(pub Vec<Sym>);

@@ -1,0 +1,106 @@
+//! Rules written from `docs/language.md` alone, run from the outside: what the page promises
+//! holds (window aggregates in event fields carry values), and what it forbids is refused by
+//! `check` or `replay` with a message that names the place, never silently wrong.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn dir(tag: &str, files: &[(&str, &str)]) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("roadctx-authoring-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    for (name, text) in files {
+        std::fs::write(d.join(name), text).unwrap();
+    }
+    d
+}
+
+/// Exit code, stdout, stderr.
+fn roadctx(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// One car `a`, a record every 500 ms from 08:00:00 with the speeds given.
+fn records(speeds: &[f64]) -> String {
+    let mut s = String::new();
+    for (i, v) in speeds.iter().enumerate() {
+        let ms = i * 500;
+        s += &format!(
+            "{{\"ts\":\"2026-01-15T08:00:{:02}.{:03}Z\",\"object\":\"a\",\"class\":\"car\",\"lat\":48.1,\"lon\":11.5,\"speed_mps\":{v}}}\n",
+            ms / 1000,
+            ms % 1000
+        );
+    }
+    s
+}
+
+/// `replay` of `rules` over `recs` in a fresh folder; the events written, parsed.
+fn replay(
+    tag: &str,
+    rules: &str,
+    recs: &str,
+    extra: &[&str],
+) -> (i32, Vec<serde_json::Value>, String) {
+    let d = dir(tag, &[("r.rules", rules), ("in.jsonl", recs)]);
+    let events = d.join("events.jsonl");
+    let mut args = vec![
+        "replay".to_string(),
+        "--rules".into(),
+        d.join("r.rules").display().to_string(),
+        "--db".into(),
+        d.join("db").display().to_string(),
+        "--events".into(),
+        events.display().to_string(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args.push(d.join("in.jsonl").display().to_string());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let (code, _, err) = roadctx(&args);
+    let evs = std::fs::read_to_string(&events)
+        .unwrap_or_default()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    (code, evs, err)
+}
+
+#[test]
+fn window_aggregates_in_event_fields_carry_their_values() {
+    let rules = "rule peak {\n  match o: object(vehicle)\n  when o.speed_mps > 3.5 m/s\n  emit peak { peak: max(o.speed_mps over 2 s), n: count(o.speed_mps > 1 m/s over 2 s), mean: avg(o.speed_mps over 1 s) }\n}\n";
+    let (code, _, err) = roadctx(&[
+        "check",
+        dir("agg-check", &[("r.rules", rules)])
+            .join("r.rules")
+            .to_str()
+            .unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    // 1, 2, 3, 4 m/s at 0 s .. 1.5 s, then 5 m/s, then 3 m/s (the event ends).
+    let (code, evs, err) = replay("agg", rules, &records(&[1.0, 2.0, 3.0, 4.0, 5.0, 3.0]), &[]);
+    assert_eq!(code, 0, "{err}");
+    let start = evs
+        .iter()
+        .find(|e| e["status"] == "start")
+        .expect("a start event");
+    // The window (-0.5 s, 1.5 s] holds 1, 2, 3, 4: the frames before the event count too.
+    assert_eq!(start["fields"]["peak"], 4.0, "{start}");
+    assert_eq!(start["fields"]["n"], 3.0, "{start}");
+    assert_eq!(start["fields"]["mean"], 3.5, "{start}");
+    let update = evs
+        .iter()
+        .find(|e| e["status"] == "update")
+        .expect("an update at 2 s");
+    assert_eq!(update["fields"]["peak"], 5.0, "{update}");
+    assert_eq!(update["fields"]["n"], 4.0, "{update}");
+    assert_eq!(update["fields"]["mean"], 4.5, "{update}");
+}
