@@ -104,3 +104,67 @@ fn window_aggregates_in_event_fields_carry_their_values() {
     assert_eq!(update["fields"]["n"], 4.0, "{update}");
     assert_eq!(update["fields"]["mean"], 4.5, "{update}");
 }
+
+const HOLD: &str = "param hold: duration = 2 s in [1 s, 10 s]\nparam limit: speed = 1 m/s\n\nrule slow {\n  match o: object(vehicle)\n  when for hold { o.speed_mps < limit }\n  emit slow { object: o.object }\n}\n";
+
+#[test]
+fn replay_params_are_checked_like_a_test_blocks_params() {
+    let recs = records(&[0.0; 11]);
+    let bad: &[(&str, &str)] = &[
+        (
+            "hlod=3 s",
+            "`hlod` is not a declared parameter; did you mean `hold`?",
+        ),
+        ("hold=-5", "override of `hold` is outside its range"),
+        ("hold=500", "the declared range (SI units) is [1, 10]"),
+        (
+            "hold=3 m",
+            "override of `hold` is a length, but a duration is expected",
+        ),
+        ("hold=soon", "`hold=soon`: unknown parameter `soon`"),
+        (
+            "hold=3 s }",
+            "`hold=3 s }` is not a value of a duration; write it like `3 s`",
+        ),
+        (
+            "limit=true",
+            "override of `limit` is a bool, but a speed is expected",
+        ),
+    ];
+    for (i, (p, want)) in bad.iter().enumerate() {
+        let (code, evs, err) = replay(&format!("bad{i}"), HOLD, &recs, &["--param", p]);
+        assert_eq!(code, 1, "--param {p}: {err}");
+        assert!(err.contains(want), "--param {p}: want `{want}` in:\n{err}");
+        assert!(err.contains("nothing was evaluated"), "{err}");
+        assert!(evs.is_empty(), "--param {p} evaluated: {evs:?}");
+    }
+    // Units as written: the event starts once the car has been slow for 3 s (default 2 s).
+    for (i, p) in ["hold=3 s", "hold=3000 ms", "hold=3"].iter().enumerate() {
+        let (code, evs, err) = replay(
+            &format!("ok{i}"),
+            HOLD,
+            &recs,
+            &["--param", p, "--param", "limit=50 km/h"],
+        );
+        assert_eq!(code, 0, "--param {p}: {err}");
+        let start = evs
+            .iter()
+            .find(|e| e["status"] == "start")
+            .expect("a start");
+        assert_eq!(start["ts"], "2026-01-15T08:00:03Z", "--param {p}: {start}");
+    }
+}
+
+#[test]
+fn a_window_parameter_whose_range_includes_zero_is_refused_by_check() {
+    let rules = "param hold: duration = 2 s in [0 s, 10 s]\n\nrule slow {\n  match o: object(vehicle)\n  when for hold { o.speed_mps < 1 m/s }\n}\n";
+    let d = dir("zero-window", &[("r.rules", rules)]);
+    let (code, _, err) = roadctx(&["check", d.join("r.rules").to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("E0122"), "{err}");
+    assert!(
+        err.contains("whose range [0 s, 10 s] includes 0 s"),
+        "{err}"
+    );
+    assert!(err.contains("r.rules:5"), "{err}");
+}

@@ -36,7 +36,8 @@ pub struct Args {
     /// Without input: end of the history (exclusive, RFC 3339).
     #[arg(long)]
     to: Option<String>,
-    /// Parameter override `name=value` (SI number, `true`/`false`, or text); repeatable.
+    /// Parameter override `name=value`, checked like a test's `params` (`hold=3 s`,
+    /// `limit=50 km/h`; a bare number is in SI units); repeatable.
     #[arg(long = "param", value_name = "NAME=VALUE")]
     params: Vec<String>,
     /// Record files (JSONL, `.gz`, `-` for stdin), sorted by time.

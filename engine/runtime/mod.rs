@@ -57,6 +57,10 @@ pub enum LoadError {
     /// The site file is bad.
     #[error(transparent)]
     Site(#[from] SiteError),
+    /// A parameter override (`--param NAME=VALUE`) names no parameter, or its value has the
+    /// wrong type or lies outside the declared range (one line per bad override).
+    #[error("{0}")]
+    Param(String),
     /// No rule file was found.
     #[error("no `.rules` files in `{0}`")]
     NoRules(String),
@@ -86,7 +90,9 @@ impl Loaded {
 }
 
 /// Checks and compiles the rule files at `path` (a file, or a directory searched for
-/// `*.rules`), with a site file and parameter overrides.
+/// `*.rules`), with a site file and parameter overrides, checked against the declarations
+/// by [`roadctx_grammar::check::check_overrides`] (a [`Value::String`] is read as written in
+/// a rule: `3 s`).
 pub fn load_rules(
     path: &Path,
     site: Option<&Path>,
@@ -121,7 +127,18 @@ pub fn load_rules(
             rendered,
         });
     }
-    compile_checked(checked, site, overrides)
+    let overrides = match overrides.is_empty() {
+        true => BTreeMap::new(),
+        false => {
+            let declared: BTreeMap<String, roadctx_grammar::check::ParamInfo> = checked
+                .iter()
+                .flat_map(|c| c.params.iter().map(|(k, p)| (k.clone(), p.clone())))
+                .collect();
+            roadctx_grammar::check::check_overrides(&declared, overrides)
+                .map_err(|e| LoadError::Param(e.join("\nerror: ")))?
+        }
+    };
+    compile_checked(checked, site, &overrides)
 }
 
 /// Compiles rule files already checked (as the daemon holds them after a reload), with a

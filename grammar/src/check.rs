@@ -48,6 +48,9 @@ pub struct ParamInfo {
     /// The declaration.
     #[serde(skip)]
     pub span: Span,
+    /// Whether a rule uses it in a window (`for hold { .. }`): it must stay above 0 s.
+    #[serde(skip)]
+    pub window: bool,
 }
 
 /// How far back a rule looks.
@@ -156,6 +159,149 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
 /// Checks the rule file at `path` and everything it includes.
 pub fn check_file(path: &Path) -> Result<CheckedFile, Diagnostics> {
     check_file_with(path, &CheckOptions::default())
+}
+
+/// Checks parameter overrides from outside the rule files (the command line's `--param
+/// NAME=VALUE`) against the declared `params`, as a test block's `params { NAME = VALUE }`
+/// is checked: the name is declared (else did-you-mean), the value has the declared type and
+/// lies in the declared range, and a parameter used as a window stays above 0 s. A
+/// [`Value::String`] is the value as written, read in the rule language (`3 s`, `50 km/h`,
+/// `500 ms`, `true`; a `string` parameter takes the text itself); a bare [`Value::Number`]
+/// is in the parameter's canonical unit (SI). Returns the values in SI, or one message per
+/// bad override.
+pub fn check_overrides(
+    params: &BTreeMap<String, ParamInfo>,
+    overrides: &BTreeMap<String, Value>,
+) -> Result<BTreeMap<String, Value>, Vec<String>> {
+    let mut out = BTreeMap::new();
+    let mut errors = Vec::new();
+    for (name, v) in overrides {
+        let shown = match v {
+            Value::String(t) => t.clone(),
+            Value::Number(x) => x.to_string(),
+            Value::Bool(b) => b.to_string(),
+        };
+        let Some(p) = params.get(name) else {
+            let help = match did_you_mean(name, params.keys().map(String::as_str)) {
+                Some(x) => format!("did you mean `{x}`?"),
+                None if params.is_empty() => "the rules declare no parameter".to_string(),
+                None => format!(
+                    "declared parameters: {}",
+                    params
+                        .keys()
+                        .map(|k| format!("`{k}`"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            };
+            errors.push(format!("`{name}` is not a declared parameter; {help}"));
+            continue;
+        };
+        // The value as rule text, so it is read (and its units checked) as in a test block.
+        let text = match (v, &p.ty) {
+            (Value::String(t), Type::String) if !t.starts_with('"') => {
+                out.insert(name.clone(), Value::String(t.clone()));
+                continue;
+            }
+            (Value::Number(x), Type::String) => {
+                out.insert(name.clone(), Value::String(x.to_string()));
+                continue;
+            }
+            (Value::Number(x), ty) => match canonical_unit(ty) {
+                Some(u) => format!("{x} {u}"),
+                None => x.to_string(),
+            },
+            _ => shown.clone(),
+        };
+        let src = format!("test \"\" {{ params {{ {name} = {text} }} }}");
+        let sets = match parse_str("--param", &src) {
+            Ok(f) => match f.items.as_slice() {
+                [Item::Test(t)] => match t.body.as_slice() {
+                    [TestStmt::Params(sets, _)] if sets.len() == 1 => Some(sets.clone()),
+                    _ => None,
+                },
+                _ => None,
+            },
+            Err(_) => None,
+        };
+        let Some(sets) = sets else {
+            errors.push(format!(
+                "`{name}={shown}` is not a value of {}; write it like `{}`",
+                a_type(&p.ty),
+                example_value(&p.ty)
+            ));
+            continue;
+        };
+        let mut diags = Diagnostics::new();
+        let mut cx = Checker {
+            diags: &mut diags,
+            params: params.clone(),
+            rule_names: BTreeMap::new(),
+            used: BTreeSet::new(),
+            file: "--param".to_string(),
+        };
+        let got = cx.overrides(&sets);
+        for d in &diags.items {
+            errors.push(match &d.help {
+                Some(h) => format!("`{name}={shown}`: {}; {h}", d.message),
+                None => format!("`{name}={shown}`: {}", d.message),
+            });
+        }
+        let Some(val) = got.get(name).filter(|_| diags.items.is_empty()) else {
+            continue;
+        };
+        if p.window && val.as_f64().is_some_and(|x| x <= 0.0) {
+            errors.push(format!(
+                "`{name}={shown}`: `{name}` is a window and must be longer than 0 s"
+            ));
+            continue;
+        }
+        out.insert(name.clone(), val.clone());
+    }
+    if errors.is_empty() {
+        Ok(out)
+    } else {
+        Err(errors)
+    }
+}
+
+/// The parameter names in a constant expression.
+fn param_names(e: &Expr, out: &mut Vec<String>) {
+    match &e.kind {
+        ExprKind::Name(id) => out.push(id.name.clone()),
+        ExprKind::Unary { operand, .. } => param_names(operand, out),
+        ExprKind::Binary { lhs, rhs, .. } => {
+            param_names(lhs, out);
+            param_names(rhs, out);
+        }
+        _ => {}
+    }
+}
+
+/// The unit a bare number of type `t` is read in, as written in rules.
+fn canonical_unit(t: &Type) -> Option<&'static str> {
+    match t {
+        Type::Length => Some("m"),
+        Type::Speed => Some("m/s"),
+        Type::Duration => Some("s"),
+        Type::Temperature => Some("°C"),
+        Type::Angle => Some("deg"),
+        _ => None,
+    }
+}
+
+fn example_value(t: &Type) -> &'static str {
+    match t {
+        Type::Length => "15 m",
+        Type::Speed => "50 km/h",
+        Type::Duration => "3 s",
+        Type::Temperature => "20 °C",
+        Type::Angle => "30 deg",
+        Type::Percent => "60 %",
+        Type::Bool => "true",
+        Type::String => "text",
+        _ => "0.5",
+    }
 }
 
 /// Names that must be unique across the rule files one path loads (a folder of files, each
@@ -724,6 +870,7 @@ impl Checker<'_> {
                 range,
                 file: self.file.clone(),
                 span: p.name.span,
+                window: false,
             },
         );
     }
@@ -1110,6 +1257,32 @@ impl Checker<'_> {
                 .help("use a positive duration");
             self.emit(d);
             return None;
+        }
+        let mut names = Vec::new();
+        param_names(e, &mut names);
+        for n in names {
+            let Some(p) = self.params.get_mut(&n) else {
+                continue;
+            };
+            p.window = true;
+            if let Some((lo, hi)) = p.range.filter(|(lo, _)| *lo <= 0.0) {
+                if matches!(&e.kind, ExprKind::Name(_)) {
+                    let d = self
+                        .diag(
+                            Code::WindowNotDuration,
+                            e.span,
+                            format!(
+                                "the window of {what} is `{n}`, whose range [{lo} s, {hi} s] includes 0 s"
+                            ),
+                        )
+                        .label("may be 0 s")
+                        .help(format!(
+                            "a window must be longer than 0 s: start the range of `{n}` above 0 s"
+                        ));
+                    self.emit(d);
+                    return None;
+                }
+            }
         }
         Some((v, vmax))
     }
