@@ -168,3 +168,59 @@ fn a_window_parameter_whose_range_includes_zero_is_refused_by_check() {
     );
     assert!(err.contains("r.rules:5"), "{err}");
 }
+
+#[test]
+fn a_context_field_compared_with_a_value_it_never_takes_is_refused() {
+    let rules = "rule dark {\n  when context.light == \"nigth\"\n  emit dark { weather: context.weather }\n}\n\nrule wet {\n  when context.weather in [\"rain\", \"snow\"] and context.road != \"urban\"\n}\n";
+    let d = dir("ctx", &[("r.rules", rules)]);
+    let (code, _, err) = roadctx(&["check", d.join("r.rules").to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("E0146"), "{err}");
+    assert!(err.contains("`context.light` is never `nigth`"), "{err}");
+    assert!(err.contains("did you mean `night`?"), "{err}");
+    assert!(err.contains("r.rules:2:"), "{err}");
+    assert!(
+        err.contains("1 error"),
+        "only the misspelt value is refused: {err}"
+    );
+}
+
+#[test]
+fn the_context_schema_names_the_labels_the_context_classifier_writes() {
+    use roadctx_fusion::context::{Light, Road, Weather};
+    // Exhaustive matches: a new label fails to compile here until the schema lists it.
+    let weather = |w: Weather| match w {
+        Weather::Clear | Weather::Rain | Weather::Fog | Weather::Snow => w,
+    };
+    let light = |l: Light| match l {
+        Light::Day | Light::Night => l,
+    };
+    let road = |r: Road| match r {
+        Road::Highway | Road::Urban => r,
+    };
+    let label = |v: serde_json::Value| v.as_str().unwrap().to_string();
+    let written: Vec<(&str, Vec<String>)> = vec![
+        (
+            "weather",
+            [Weather::Clear, Weather::Rain, Weather::Fog, Weather::Snow]
+                .map(|w| label(serde_json::to_value(weather(w)).unwrap()))
+                .to_vec(),
+        ),
+        (
+            "light",
+            [Light::Day, Light::Night]
+                .map(|l| label(serde_json::to_value(light(l)).unwrap()))
+                .to_vec(),
+        ),
+        (
+            "road",
+            [Road::Highway, Road::Urban]
+                .map(|r| label(serde_json::to_value(road(r)).unwrap()))
+                .to_vec(),
+        ),
+    ];
+    for (field, labels) in written {
+        let declared = roadctx_grammar::schema::context_values(field).unwrap();
+        assert_eq!(declared, labels.as_slice(), "context.{field}");
+    }
+}

@@ -1563,7 +1563,14 @@ impl Checker<'_> {
             ExprKind::Binary { op, lhs, rhs } => {
                 let a = self.expr(lhs, scope, facts, horizon, in_set);
                 let b = self.expr(rhs, scope, facts, horizon, in_set);
-                self.binary(*op, a, b, lhs, rhs, e.span)
+                let t = self.binary(*op, a, b, lhs, rhs, e.span);
+                if t != T::Err && matches!(op, BinaryOp::Eq | BinaryOp::Ne | BinaryOp::In) {
+                    self.context_constants(lhs, rhs, scope);
+                    if *op != BinaryOp::In {
+                        self.context_constants(rhs, lhs, scope);
+                    }
+                }
+                t
             }
             ExprKind::Call { func, args } => {
                 self.call(func, args, scope, facts, horizon, in_set, e.span)
@@ -2387,7 +2394,10 @@ impl Checker<'_> {
                 continue;
             }
             match schema::context_field(name) {
-                Some(want) => self.record_value(&fi.value, &want, name),
+                Some(want) => {
+                    self.record_value(&fi.value, &want, name);
+                    self.context_value(name, &fi.value);
+                }
                 None => {
                     let sugg = did_you_mean(name, schema::CONTEXT_FIELDS.iter().map(|(n, _)| *n));
                     let d = self
@@ -2404,6 +2414,60 @@ impl Checker<'_> {
                 }
             }
         }
+    }
+
+    /// `context.light == "nigth"`: `field` reads a context field with a closed set of values
+    /// (`schema::CONTEXT_VALUES`) and `value` is a string literal (or a list of them) outside it.
+    fn context_constants(&mut self, field: &Expr, value: &Expr, scope: &Scope) {
+        let ExprKind::Field { base, field: f } = &field.kind else {
+            return;
+        };
+        let ExprKind::Name(b) = &base.kind else {
+            return;
+        };
+        if b.name != "context"
+            || scope.bindings.contains(&b.name)
+            || self.params.contains_key(&b.name)
+        {
+            return;
+        }
+        let items = match &value.kind {
+            ExprKind::List(items) => items.iter().collect(),
+            _ => vec![value],
+        };
+        for it in items {
+            self.context_value(&f.name, it);
+        }
+    }
+
+    /// Reports a string literal `e` that `context.FIELD` never takes.
+    fn context_value(&mut self, field: &str, e: &Expr) {
+        let (Some(allowed), ExprKind::Literal(Literal::String(v))) =
+            (schema::context_values(field), &e.kind)
+        else {
+            return;
+        };
+        if allowed.contains(&v.as_str()) {
+            return;
+        }
+        let list = allowed
+            .iter()
+            .map(|a| format!("`{a}`"))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let help = match did_you_mean(v, allowed.iter().copied()) {
+            Some(s) => format!("did you mean `{s}`? `{field}` is one of {list}"),
+            None => format!("`{field}` is one of {list}"),
+        };
+        let d = self
+            .diag(
+                Code::UnknownContextValue,
+                e.span,
+                format!("`context.{field}` is never `{v}`"),
+            )
+            .label("not a value of this field")
+            .help(help);
+        self.emit(d);
     }
 
     fn record_value(&mut self, e: &Expr, want: &Type, name: &str) {

@@ -36,6 +36,23 @@ pub const CONTEXT_FIELDS: &[(&str, Type)] = &[
     ("thermal_ambient_c", Type::Temperature),
 ];
 
+/// The values each string field of the frame context takes: the labels of the context
+/// classifier (`roadctx_fusion::context`), which `fuse`, `synth` and the records' top-level
+/// `weather`, `light`, `road` carry. Comparing such a field with another constant is `E0146`.
+pub const CONTEXT_VALUES: &[(&str, &[&str])] = &[
+    ("weather", &["clear", "rain", "fog", "snow"]),
+    ("light", &["day", "night"]),
+    ("road", &["highway", "urban"]),
+];
+
+/// The values `context.FIELD` takes, for a string field with a closed set of values.
+pub fn context_values(name: &str) -> Option<&'static [&'static str]> {
+    CONTEXT_VALUES
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, v)| *v)
+}
+
 /// The type of `o.FIELD`, if the field exists.
 pub fn object_field(name: &str) -> Option<Type> {
     OBJECT_FIELDS
