@@ -224,3 +224,27 @@ fn the_context_schema_names_the_labels_the_context_classifier_writes() {
         assert_eq!(declared, labels.as_slice(), "context.{field}");
     }
 }
+
+#[test]
+fn check_reports_a_missing_test_fixture_at_the_tests_line() {
+    let rules = "rule stop {\n  match o: object(vehicle)\n  when o.speed_mps < 0.5 m/s\n}\n\ntest \"from a trace\" {\n  frames \"fixtures/trace.jsonl\"\n  expect fired stop\n}\n";
+    let d = dir("fixture", &[("r.rules", rules)]);
+    let file = d.join("r.rules");
+    let (code, _, err) = roadctx(&["check", file.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    let flat = err.split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(flat.contains("E0147"), "{err}");
+    assert!(
+        flat.contains("fixture `fixtures/trace.jsonl` of test `from a trace` does not exist"),
+        "{err}"
+    );
+    assert!(err.contains(&format!("{}:7:10", file.display())), "{err}");
+    // Once the fixture is there, the file checks and its test runs.
+    std::fs::create_dir_all(d.join("fixtures")).unwrap();
+    std::fs::write(d.join("fixtures/trace.jsonl"), records(&[0.0, 0.0])).unwrap();
+    let (code, _, err) = roadctx(&["check", file.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = roadctx(&["test", file.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("1 passed, 0 failed"), "{out}{err}");
+}

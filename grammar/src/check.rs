@@ -752,6 +752,7 @@ impl Checker<'_> {
                     }
                     Item::Test(t) => {
                         self.test(t, &rule_fields);
+                        self.fixtures(t, Path::new(&f.name));
                         tests.push(CheckedTest {
                             file: f.name.clone(),
                             test: t.clone(),
@@ -2413,6 +2414,36 @@ impl Checker<'_> {
                     self.emit(d);
                 }
             }
+        }
+    }
+
+    /// A test's `frames "PATH"` fixtures, relative to the test's file (as `roadctx test` reads
+    /// them), must be readable files.
+    fn fixtures(&mut self, t: &Test, file: &Path) {
+        let dir = file.parent().unwrap_or(Path::new(""));
+        for s in &t.body {
+            let TestStmt::Fixture(path) = s else {
+                continue;
+            };
+            let resolved = dir.join(&path.value);
+            let why = match std::fs::metadata(&resolved) {
+                Ok(m) if m.is_file() => continue,
+                Ok(_) => "is not a file".to_string(),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => "does not exist".to_string(),
+                Err(e) => format!("cannot be read: {e}"),
+            };
+            let d = self
+                .diag(
+                    Code::FixtureNotFound,
+                    path.span,
+                    format!("fixture `{}` of test `{}` {why}", path.value, t.name.value),
+                )
+                .label("not found")
+                .help(format!(
+                    "fixture paths are relative to the rule file; this one resolves to `{}`",
+                    resolved.display()
+                ));
+            self.emit(d);
         }
     }
 
