@@ -703,8 +703,9 @@ impl Engine {
             Fields(out)
         };
         // Whether this frame's fields equal `old`, evaluated without building them: an open
-        // event's fields usually stay the same frame after frame. Exactly `fields(..) == *old`
-        // (the evaluation has no side effect, so `fields` may evaluate them again).
+        // event's fields usually stay the same frame after frame. Exactly
+        // `fields_close(&fields(..), old)` (the evaluation has no side effect, so `fields` may
+        // evaluate them again).
         let same = |cx: &Ctx, env: &mut Env, syms_tab: &Interner, old: &Fields| -> bool {
             if old.0.len() != rule.emit.len() {
                 return false;
@@ -723,7 +724,7 @@ impl Engine {
                             None => cx.num(n, env, &mut []),
                         };
                         if x.is_finite() {
-                            matches!(was, FieldValue::Num(y) if *y == x)
+                            matches!(was, FieldValue::Num(y) if num_close(x, *y))
                         } else {
                             matches!(was, FieldValue::Null)
                         }
@@ -758,7 +759,7 @@ impl Engine {
         // once here, and `same` compares with this value.
         let fresh = self.emit_stateful[r].then(|| fields(&cx, &mut env, &self.syms, &mut ks.mon));
         let changed = |cx: &Ctx, env: &mut Env, old: &Fields| match &fresh {
-            Some(f) => f != old,
+            Some(f) => !fields_close(f, old),
             None => !same(cx, env, &self.syms, old),
         };
         let build = |cx: &Ctx, env: &mut Env| match &fresh {
@@ -1077,6 +1078,30 @@ impl Engine {
         }
         out
     }
+}
+
+/// A number field sends an `update` only when it moved from the value last sent by more than
+/// this fraction of that value ...
+pub const UPDATE_RELATIVE: f64 = 0.01;
+/// ... and by more than this much in its canonical unit (m, m/s, s, °C, deg, fraction).
+pub const UPDATE_ABSOLUTE: f64 = 0.01;
+
+/// Whether the number `x` of this frame is, for updates, the value `sent` last sent.
+fn num_close(x: f64, sent: f64) -> bool {
+    (x - sent).abs() <= UPDATE_ABSOLUTE.max(UPDATE_RELATIVE * sent.abs())
+}
+
+/// Whether this frame's fields `now` are, for updates, the fields `sent`: names, strings,
+/// bools, lists and nulls equal, numbers within the resolution ([`num_close`]).
+fn fields_close(now: &Fields, sent: &Fields) -> bool {
+    now.0.len() == sent.0.len()
+        && now.0.iter().zip(&sent.0).all(|((n, a), (m, b))| {
+            n == m
+                && match (a, b) {
+                    (FieldValue::Num(x), FieldValue::Num(y)) => num_close(*x, *y),
+                    _ => a == b,
+                }
+        })
 }
 
 /// For each emitted field that is `count(S)`, the index of an `objects(S)` field with the
