@@ -281,3 +281,34 @@ fn a_number_field_sends_an_update_only_when_it_moves_by_more_than_its_resolution
     assert_eq!(seq, want, "{evs:?}");
     assert_eq!(evs[2]["fields"]["crawling"], false, "{:?}", evs[2]);
 }
+
+#[test]
+fn update_on_change_of_sends_updates_for_the_named_fields_only() {
+    let rules = "rule slow {\n  update on change of crawling\n  match o: object(vehicle)\n  when o.speed_mps < 2 m/s\n  emit slow { speed: o.speed_mps, crawling: o.speed_mps < 0.5 m/s }\n}\n";
+    let (code, evs, err) = replay(
+        "update-on",
+        rules,
+        &records(&[1.5, 1.0, 0.6, 0.4, 0.3, 0.45, 0.7, 5.0]),
+        &[],
+    );
+    assert_eq!(code, 0, "{err}");
+    let seq: Vec<(String, String)> = evs
+        .iter()
+        .map(|e| {
+            (
+                e["status"].as_str().unwrap().to_string(),
+                e["fields"]["speed"].to_string(),
+            )
+        })
+        .collect();
+    let want: Vec<(String, String)> = [
+        ("start", "1.5"),
+        ("update", "0.4"),
+        ("update", "0.7"),
+        ("end", "0.7"),
+    ]
+    .iter()
+    .map(|(a, b)| (a.to_string(), b.to_string()))
+    .collect();
+    assert_eq!(seq, want, "speed changes alone send nothing: {evs:?}");
+}

@@ -261,6 +261,12 @@ impl Cx<'_> {
             }
             None => (r.name.name.clone(), Vec::new()),
         };
+        let update_on = r
+            .meta
+            .update_on
+            .iter()
+            .filter_map(|f| emit.iter().position(|(n, _)| *n == f.name))
+            .collect();
         let suppress_us = match &r.meta.suppress {
             Some(e) => us(self.constant(e)?),
             None => 0,
@@ -285,6 +291,7 @@ impl Cx<'_> {
             emit_name,
             emit,
             suppress_us,
+            update_on,
             slots: self.slots.len(),
             slot_kinds: std::mem::take(&mut self.slots),
             horizon_us: self.horizon_us,

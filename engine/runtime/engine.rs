@@ -758,9 +758,25 @@ impl Engine {
         // event or not, so their window is filled when the event starts; they are evaluated
         // once here, and `same` compares with this value.
         let fresh = self.emit_stateful[r].then(|| fields(&cx, &mut env, &self.syms, &mut ks.mon));
-        let changed = |cx: &Ctx, env: &mut Env, old: &Fields| match &fresh {
-            Some(f) => !fields_close(f, old),
-            None => !same(cx, env, &self.syms, old),
+        let changed = |cx: &Ctx, env: &mut Env, old: &Fields| {
+            if !rule.update_on.is_empty() {
+                let built;
+                let now = match &fresh {
+                    Some(f) => f,
+                    None => {
+                        built = fields(cx, env, &self.syms, &mut []);
+                        &built
+                    }
+                };
+                return rule
+                    .update_on
+                    .iter()
+                    .any(|&i| now.0.get(i).map(|f| &f.1) != old.0.get(i).map(|f| &f.1));
+            }
+            match &fresh {
+                Some(f) => !fields_close(f, old),
+                None => !same(cx, env, &self.syms, old),
+            }
         };
         let build = |cx: &Ctx, env: &mut Env| match &fresh {
             Some(f) => f.clone(),

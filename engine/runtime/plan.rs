@@ -484,6 +484,9 @@ pub struct RulePlan {
     pub emit: Vec<(String, AnyExpr)>,
     /// Suppression after an event ends, microseconds.
     pub suppress_us: i64,
+    /// `update on change of ...`: the indexes in `emit` of the fields whose change (exact)
+    /// sends an update; empty: any field's, numbers past the default resolution.
+    pub update_on: Vec<usize>,
     /// Number of monitor slots per key.
     pub slots: usize,
     /// Kind of each monitor slot.

@@ -677,6 +677,10 @@ pub struct RuleMeta {
     /// `suppress for D`: after an event of this rule and key ends, a new one is not started
     /// before `D` has passed.
     pub suppress: Option<Expr>,
+    /// `update on change of f, g`: only changes of these emitted fields send an `update`
+    /// (compared exactly); empty: any field's change, numbers past the default resolution.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub update_on: Vec<Ident>,
 }
 
 /// Rule severity.

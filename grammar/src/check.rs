@@ -1098,6 +1098,49 @@ impl Checker<'_> {
         if let Some(s) = &r.meta.suppress {
             self.window(s, "`suppress for`", &mut facts);
         }
+        let emitted: Vec<&str> = r
+            .emit
+            .iter()
+            .flat_map(|em| em.fields.iter().map(|f| f.name.name.as_str()))
+            .collect();
+        let mut named = BTreeSet::new();
+        for f in &r.meta.update_on {
+            if !named.insert(f.name.as_str()) {
+                let d = self
+                    .diag(
+                        Code::DuplicateField,
+                        f.span,
+                        format!("field `{}` is named twice", f.name),
+                    )
+                    .help("keep one");
+                self.emit(d);
+            } else if !emitted.contains(&f.name.as_str()) {
+                let help = match did_you_mean(&f.name, emitted.iter().copied()) {
+                    Some(s) => format!("did you mean `{s}`?"),
+                    None if emitted.is_empty() => "the rule has no `emit` fields".to_string(),
+                    None => format!(
+                        "the rule emits {}",
+                        emitted
+                            .iter()
+                            .map(|n| format!("`{n}`"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                };
+                let d = self
+                    .diag(
+                        Code::UnknownUpdateField,
+                        f.span,
+                        format!(
+                            "`update on change of` names `{}`, which the rule does not emit",
+                            f.name
+                        ),
+                    )
+                    .label("not an emitted field")
+                    .help(help);
+                self.emit(d);
+            }
+        }
         if let Some(em) = &r.emit {
             let mut seen = BTreeSet::new();
             for f in &em.fields {

@@ -102,6 +102,7 @@ codes! {
     NotNumeric = "E0145", Error, "an aggregate or `abs`/`min`/`max` over values that are not numbers";
     UnknownContextValue = "E0146", Error, "a context field compared with a value it never takes";
     FixtureNotFound = "E0147", Error, "a test's `frames` fixture that is not a readable file";
+    UnknownUpdateField = "E0148", Error, "`update on change of` a field the rule does not emit";
     UnusedParam = "W0001", Warning, "a parameter no rule uses";
     LongHorizon = "W0002", Warning, "a rule looks back further than one hour";
     SiteNotFound = "W0003", Warning, "the site file does not exist (yet)";

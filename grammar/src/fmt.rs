@@ -187,6 +187,11 @@ impl Printer<'_> {
             self.flush(s.span.start, 1);
             self.line(1, &format!("suppress for {}", expr_at(s, P_SUM)));
         }
+        if let Some(first) = m.update_on.first() {
+            self.flush(first.span.start, 1);
+            let names: Vec<&str> = m.update_on.iter().map(|f| f.name.as_str()).collect();
+            self.line(1, &format!("update on change of {}", names.join(", ")));
+        }
         if let Some(mt) = &r.matches {
             self.flush(mt.span.start, 1);
             self.line(1, &format!("match {}", match_clause(mt)));

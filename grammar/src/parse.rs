@@ -193,6 +193,7 @@ fn friendly(r: &Rule) -> String {
         | Rule::denm
         | Rule::priority
         | Rule::suppress
+        | Rule::update_on
         | Rule::match_clause
         | Rule::when
         | Rule::emit
@@ -326,6 +327,7 @@ fn summarize(mut raw: Vec<String>) -> Vec<String> {
         "`tags`",
         "`title`",
         "`until`",
+        "`update`",
         "`when`",
     ];
     const STMTS: &[&str] = &[
@@ -391,7 +393,7 @@ fn syntax_help(expected: &[String], word: &str) -> Option<String> {
     if !word.is_empty() && expected.iter().any(|e| e.starts_with("a rule clause")) {
         let clauses = [
             "match", "when", "emit", "until", "title", "severity", "tags", "denm", "priority",
-            "suppress",
+            "suppress", "update",
         ];
         if let Some(s) = crate::diag::did_you_mean(word, clauses) {
             return Some(format!("did you mean `{s}`?"));
@@ -513,6 +515,9 @@ fn is_kw(r: Rule) -> bool {
             | Rule::k_title
             | Rule::k_to
             | Rule::k_until
+            | Rule::k_update
+            | Rule::k_on
+            | Rule::k_change
             | Rule::k_when
             | Rule::k_where
             | Rule::k_with
@@ -677,6 +682,7 @@ impl Lower<'_> {
                 Rule::denm => "denm",
                 Rule::priority => "priority",
                 Rule::suppress => "suppress",
+                Rule::update_on => "update",
                 Rule::match_clause => "match",
                 Rule::when => "when",
                 Rule::emit => "emit",
@@ -690,6 +696,7 @@ impl Lower<'_> {
                 Rule::denm => meta.denm.is_some(),
                 Rule::priority => meta.priority.is_some(),
                 Rule::suppress => meta.suppress.is_some(),
+                Rule::update_on => !meta.update_on.is_empty(),
                 Rule::match_clause => matches.is_some(),
                 Rule::when => when.is_some(),
                 Rule::emit => emit.is_some(),
@@ -762,6 +769,13 @@ impl Lower<'_> {
                     if let Some(e) = parts.into_iter().next() {
                         meta.suppress = self.expr_any(e);
                     }
+                }
+                Rule::update_on => {
+                    meta.update_on = parts
+                        .into_iter()
+                        .filter(|p| p.as_rule() == Rule::ident)
+                        .map(|p| self.ident(p))
+                        .collect();
                 }
                 Rule::match_clause => {
                     matches = self.match_clause(parts, cspan);

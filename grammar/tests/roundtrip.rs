@@ -345,6 +345,7 @@ fn rule_strategy() -> impl Strategy<Value = Item> {
                         }),
                         priority: priority.map(|value| Spanned { value, span: sp() }),
                         suppress,
+                        update_on: vec![],
                     },
                     matches,
                     when,
