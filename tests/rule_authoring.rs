@@ -312,3 +312,20 @@ fn update_on_change_of_sends_updates_for_the_named_fields_only() {
     .collect();
     assert_eq!(seq, want, "speed changes alone send nothing: {evs:?}");
 }
+
+#[test]
+fn a_window_parameter_without_a_range_is_not_set_to_zero_by_replay() {
+    let rules = "param hold: duration = 2 s\n\nrule slow {\n  match o: object(vehicle)\n  when for hold { o.speed_mps < 1 m/s }\n  emit slow { object: o.object }\n}\n";
+    let (code, evs, err) = replay(
+        "zero-param",
+        rules,
+        &records(&[0.0; 4]),
+        &["--param", "hold=0 s"],
+    );
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("`hold` is a window and must be longer than 0 s"),
+        "{err}"
+    );
+    assert!(evs.is_empty(), "{evs:?}");
+}

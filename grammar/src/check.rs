@@ -247,16 +247,9 @@ pub fn check_overrides(
                 None => format!("`{name}={shown}`: {}", d.message),
             });
         }
-        let Some(val) = got.get(name).filter(|_| diags.items.is_empty()) else {
-            continue;
-        };
-        if p.window && val.as_f64().is_some_and(|x| x <= 0.0) {
-            errors.push(format!(
-                "`{name}={shown}`: `{name}` is a window and must be longer than 0 s"
-            ));
-            continue;
+        if let Some(val) = got.get(name).filter(|_| diags.items.is_empty()) {
+            out.insert(name.clone(), val.clone());
         }
-        out.insert(name.clone(), val.clone());
     }
     if errors.is_empty() {
         Ok(out)
@@ -1063,6 +1056,17 @@ impl Checker<'_> {
                     self.emit(d);
                     continue;
                 }
+            }
+            if p.window && v.as_f64().is_some_and(|x| x <= 0.0) {
+                let d = self
+                    .diag(
+                        Code::WindowNotDuration,
+                        s.value.span,
+                        format!("`{}` is a window and must be longer than 0 s", p.name),
+                    )
+                    .help("use a positive duration");
+                self.emit(d);
+                continue;
             }
             out.insert(s.name.name.clone(), v);
         }
