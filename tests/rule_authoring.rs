@@ -329,3 +329,19 @@ fn a_window_parameter_without_a_range_is_not_set_to_zero_by_replay() {
     );
     assert!(evs.is_empty(), "{evs:?}");
 }
+
+#[test]
+fn a_temporal_until_ends_the_event_once_it_has_held() {
+    let rules = "rule slow {\n  match o: object(vehicle)\n  when o.speed_mps < 1 m/s\n  emit slow { object: o.object }\n  until for 1 s { o.speed_mps > 3 m/s }\n}\n";
+    // Slow for 1.5 s, then fast: `until` holds 1 s after the first fast frame, at 2.5 s.
+    let (code, evs, err) = replay(
+        "until",
+        rules,
+        &records(&[0.5, 0.5, 0.5, 5.0, 5.0, 5.0, 5.0, 5.0]),
+        &[],
+    );
+    assert_eq!(code, 0, "{err}");
+    let end = evs.iter().find(|e| e["status"] == "end").expect("an end");
+    assert_eq!(end["reason"], "until", "{end}");
+    assert_eq!(end["ts"], "2026-01-15T08:00:02.500Z", "{end}");
+}

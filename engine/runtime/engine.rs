@@ -152,6 +152,9 @@ pub struct Engine {
     /// Per rule: whether an emitted field keeps monitor state (a window aggregate, a
     /// temporal operator), so the fields are evaluated with the key's monitors every frame.
     emit_stateful: Vec<bool>,
+    /// Per rule: whether its `until` keeps monitor state (`until for 2 s { .. }`), so it is
+    /// evaluated with the key's monitors every frame.
+    until_stateful: Vec<bool>,
     /// Scratch: (frame index, condition value) of a single-object rule's keys this frame.
     matched: Vec<(u32, bool)>,
     /// Per rule: the flat form of a single-object rule's condition without state
@@ -193,6 +196,11 @@ impl Engine {
                 .rules
                 .iter()
                 .map(|r| r.emit.iter().any(|(_, e)| e.stateful()))
+                .collect(),
+            until_stateful: plan
+                .rules
+                .iter()
+                .map(|r| r.until.as_ref().is_some_and(Cond::stateful))
                 .collect(),
             matches: vec![0; n],
             states: (0..n).map(|_| RuleState::default()).collect(),
@@ -782,9 +790,15 @@ impl Engine {
             Some(f) => f.clone(),
             None => fields(cx, env, &self.syms, &mut []),
         };
+        // A stateful `until` sees every frame of the key, like the condition.
+        let until_fed = match &rule.until {
+            Some(u) if self.until_stateful[r] => Some(cx.cond(u, &mut env, &mut ks.mon)),
+            _ => None,
+        };
         let mut emit: Option<(Status, Option<&'static str>)> = None;
         if let Some(open) = &mut ks.open {
-            let until = rule.until.as_ref().map(|u| cx.cond(u, &mut env, &mut []));
+            let until =
+                until_fed.or_else(|| rule.until.as_ref().map(|u| cx.cond(u, &mut env, &mut [])));
             match until {
                 Some(true) => {
                     emit = Some((Status::End, Some("until")));
