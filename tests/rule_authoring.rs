@@ -252,10 +252,10 @@ fn check_reports_a_missing_test_fixture_at_the_tests_line() {
 #[test]
 fn a_number_field_sends_an_update_only_when_it_moves_by_more_than_its_resolution() {
     let rules = "rule slow {\n  match o: object(vehicle)\n  when o.speed_mps < 2 m/s\n  emit slow { speed: o.speed_mps, crawling: o.speed_mps < 0.35 m/s }\n}\n";
-    // 0.3 m/s jittering by 1e-5 (no update), drifting by 2 mm/s a frame (an update once it is
-    // 1 cm/s from the value sent), a bool that flips (an update), then a real change.
+    // 0.3 m/s jittering by 1e-5 (no update), drifting (an update once it is more than 5 %
+    // from the value sent), a bool that flips (an update), then a real change.
     let speeds = [
-        0.3, 0.30001, 0.29999, 0.30002, 0.302, 0.304, 0.306, 0.308, 0.311, 0.312, 0.36, 1.0, 5.0,
+        0.3, 0.30001, 0.29999, 0.30002, 0.305, 0.31, 0.314, 0.316, 0.319, 0.36, 1.0, 5.0,
     ];
     let (code, evs, err) = replay("updates", rules, &records(&speeds), &[]);
     assert_eq!(code, 0, "{err}");
@@ -270,7 +270,7 @@ fn a_number_field_sends_an_update_only_when_it_moves_by_more_than_its_resolution
         .collect();
     let want: Vec<(String, String)> = [
         ("start", "0.3"),
-        ("update", "0.311"),
+        ("update", "0.316"),
         ("update", "0.36"),
         ("update", "1.0"),
         ("end", "1.0"),

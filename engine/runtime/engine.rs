@@ -1112,12 +1112,16 @@ impl Engine {
 
 /// A number field sends an `update` only when it moved from the value last sent by more than
 /// this fraction of that value ...
-pub const UPDATE_RELATIVE: f64 = 0.01;
+pub const UPDATE_RELATIVE: f64 = 0.05;
 /// ... and by more than this much in its canonical unit (m, m/s, s, °C, deg, fraction).
 pub const UPDATE_ABSOLUTE: f64 = 0.01;
 
-/// Whether the number `x` of this frame is, for updates, the value `sent` last sent.
+/// Whether the number `x` of this frame is, for updates, the value `sent` last sent: whole
+/// numbers (counts, indexes) exactly, others within the resolution.
 fn num_close(x: f64, sent: f64) -> bool {
+    if x.fract() == 0.0 && sent.fract() == 0.0 {
+        return x == sent;
+    }
     (x - sent).abs() <= UPDATE_ABSOLUTE.max(UPDATE_RELATIVE * sent.abs())
 }
 
