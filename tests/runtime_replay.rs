@@ -233,11 +233,17 @@ fn a_site_file_gives_lanes_and_offsets_to_records_without_them() {
     assert_eq!(starts[0].len(), 1, "{:?}", starts[0]);
     let e = &starts[0][0];
     assert_eq!(e["objects"][0], "lc-1");
-    assert_eq!(e["fields"]["lane"], "L1", "the lane it left, from the site");
+    assert_eq!(
+        e["fields"]["from_lane"], "L1",
+        "the lane it left, from the site"
+    );
+    assert_eq!(e["fields"]["to_lane"], "L2", "the lane it entered");
+    assert_eq!(e["fields"]["direction"], "right");
+    // Confirmed 400 ms after the crossing: left of the new lane's centre, not yet at it.
     let off = e["fields"]["offset"].as_f64().unwrap();
     assert!(
-        off > 1.9 && off < 3.5,
-        "offset {off} m from L1's centre line"
+        off > -1.75 && off < 0.0,
+        "offset {off} m from L2's centre line"
     );
     let t = e["ts_us"].as_i64().unwrap() - 1_768_464_000_000_000;
     assert!((22_200_000..=23_000_000).contains(&t), "fired at {t} µs");

@@ -154,6 +154,12 @@ pub struct Engine {
     /// Per rule, per emitted field: for `count(S)`, the index of an `objects(S)` field of
     /// the same set `S`, whose list it counts.
     shared_sets: Vec<Vec<Option<usize>>>,
+    /// Per rule: whether an emitted field keeps monitor state (a window aggregate, a
+    /// temporal operator), so the fields are evaluated with the key's monitors every frame.
+    emit_stateful: Vec<bool>,
+    /// Per rule: whether its `until` keeps monitor state (`until for 2 s { .. }`), so it is
+    /// evaluated with the key's monitors every frame.
+    until_stateful: Vec<bool>,
     /// Scratch: (frame index, condition value) of a single-object rule's keys this frame.
     matched: Vec<(u32, bool)>,
     /// Per rule: the flat form of a single-object rule's condition without state
@@ -197,6 +203,16 @@ impl Engine {
             flat_bits: Vec::new(),
             flat_vals: Vec::new(),
             shared_sets: plan.rules.iter().map(|r| shared_sets(&r.emit)).collect(),
+            emit_stateful: plan
+                .rules
+                .iter()
+                .map(|r| r.emit.iter().any(|(_, e)| e.stateful()))
+                .collect(),
+            until_stateful: plan
+                .rules
+                .iter()
+                .map(|r| r.until.as_ref().is_some_and(Cond::stateful))
+                .collect(),
             matches: vec![0; n],
             suspended: vec![false; n],
             suspensions: Vec::new(),
@@ -781,7 +797,7 @@ impl Engine {
             *memo = Some((j, ids.clone()));
             ids
         };
-        let fields = |cx: &Ctx, env: &mut Env, syms_tab: &Interner| -> Fields {
+        let fields = |cx: &Ctx, env: &mut Env, syms_tab: &Interner, mon: &mut [Mon]| -> Fields {
             let mut out = Vec::with_capacity(rule.emit.len());
             let mut memo = None;
             for (k, (name, e)) in rule.emit.iter().enumerate() {
@@ -789,7 +805,7 @@ impl Engine {
                     AnyExpr::Num(n, _) => {
                         let x = match shared.get(k).copied().flatten() {
                             Some(j) => members_of(&mut memo, j, cx, env, syms_tab).len() as f64,
-                            None => cx.num(n, env, &mut []),
+                            None => cx.num(n, env, mon),
                         };
                         if x.is_finite() {
                             FieldValue::Num(x)
@@ -797,7 +813,7 @@ impl Engine {
                             FieldValue::Null
                         }
                     }
-                    AnyExpr::Bool(c) => FieldValue::Bool(cx.cond(c, env, &mut [])),
+                    AnyExpr::Bool(c) => FieldValue::Bool(cx.cond(c, env, mon)),
                     AnyExpr::Str(s) => {
                         let s = cx.str(s, env);
                         if s.is_none() {
@@ -829,8 +845,9 @@ impl Engine {
             Fields(out)
         };
         // Whether this frame's fields equal `old`, evaluated without building them: an open
-        // event's fields usually stay the same frame after frame. Exactly `fields(..) == *old`
-        // (the evaluation has no side effect, so `fields` may evaluate them again).
+        // event's fields usually stay the same frame after frame. Exactly
+        // `fields_close(&fields(..), old)` (the evaluation has no side effect, so `fields` may
+        // evaluate them again).
         let same = |cx: &Ctx, env: &mut Env, syms_tab: &Interner, old: &Fields| -> bool {
             if old.0.len() != rule.emit.len() {
                 return false;
@@ -849,7 +866,7 @@ impl Engine {
                             None => cx.num(n, env, &mut []),
                         };
                         if x.is_finite() {
-                            matches!(was, FieldValue::Num(y) if *y == x)
+                            matches!(was, FieldValue::Num(y) if num_close(x, *y))
                         } else {
                             matches!(was, FieldValue::Null)
                         }
@@ -880,33 +897,80 @@ impl Engine {
             true
         };
         let over = || cx.f.budget.over();
+        // Fields that keep monitors (`max(v over 2 s)`) see every frame of the key, open
+        // event or not, so their window is filled when the event starts; they are evaluated
+        // once here, and `same` compares with this value.
+        let fresh = self.emit_stateful[r].then(|| fields(&cx, &mut env, &self.syms, &mut ks.mon));
+        let changed = |cx: &Ctx, env: &mut Env, old: &Fields| {
+            if !rule.update_on.is_empty() {
+                let built;
+                let now = match &fresh {
+                    Some(f) => f,
+                    None => {
+                        built = fields(cx, env, &self.syms, &mut []);
+                        &built
+                    }
+                };
+                return rule
+                    .update_on
+                    .iter()
+                    .any(|&i| now.0.get(i).map(|f| &f.1) != old.0.get(i).map(|f| &f.1));
+            }
+            match &fresh {
+                Some(f) => !fields_close(f, old),
+                None => !same(cx, env, &self.syms, old),
+            }
+        };
+        let build = |cx: &Ctx, env: &mut Env| match &fresh {
+            Some(f) => f.clone(),
+            None => fields(cx, env, &self.syms, &mut []),
+        };
+        // A stateful `until` sees every frame of the key, like the condition.
+        let until_fed = match &rule.until {
+            Some(u) if self.until_stateful[r] => Some(cx.cond(u, &mut env, &mut ks.mon)),
+            _ => None,
+        };
+        if over() {
+            return;
+        }
         let mut emit: Option<(Status, Option<&'static str>)> = None;
         if let Some(open) = &mut ks.open {
-            let until = rule.until.as_ref().map(|u| cx.cond(u, &mut env, &mut []));
+            let until =
+                until_fed.or_else(|| rule.until.as_ref().map(|u| cx.cond(u, &mut env, &mut [])));
             if over() {
                 return;
             }
-            // (`same` evaluated over part of a set gives no update: the fields are not taken)
-            let changed = |env: &mut Env| match same(&cx, env, &self.syms, &open.fields) {
-                true => None,
-                false => Some(fields(&cx, env, &self.syms)).filter(|_| !over()),
-            };
             match until {
                 Some(true) => {
                     emit = Some((Status::End, Some("until")));
                     ks.rearm = m;
                 }
-                Some(false) | None if m => {
-                    if let Some(f) = changed(&mut env) {
-                        open.fields = f;
-                        emit = Some((Status::Update, None));
+                Some(false) => {
+                    // (fields evaluated over part of a set give no update: they are not taken)
+                    if m && changed(&cx, &mut env, &open.fields) {
+                        let f = build(&cx, &mut env);
+                        if !over() {
+                            open.fields = f;
+                            emit = Some((Status::Update, None));
+                        }
                     }
                 }
-                Some(false) => {}
-                None => emit = Some((Status::End, Some("condition"))),
+                None => {
+                    if m {
+                        if changed(&cx, &mut env, &open.fields) {
+                            let f = build(&cx, &mut env);
+                            if !over() {
+                                open.fields = f;
+                                emit = Some((Status::Update, None));
+                            }
+                        }
+                    } else {
+                        emit = Some((Status::End, Some("condition")));
+                    }
+                }
             }
         } else if m && !ks.rearm && now >= ks.suppress_until {
-            let fields = fields(&cx, &mut env, &self.syms);
+            let fields = build(&cx, &mut env);
             if over() {
                 return;
             }
@@ -1194,6 +1258,34 @@ impl Engine {
         }
         out
     }
+}
+
+/// A number field sends an `update` only when it moved from the value last sent by more than
+/// this fraction of that value ...
+pub const UPDATE_RELATIVE: f64 = 0.05;
+/// ... and by more than this much in its canonical unit (m, m/s, s, °C, deg, fraction).
+pub const UPDATE_ABSOLUTE: f64 = 0.01;
+
+/// Whether the number `x` of this frame is, for updates, the value `sent` last sent: whole
+/// numbers (counts, indexes) exactly, others within the resolution.
+fn num_close(x: f64, sent: f64) -> bool {
+    if x.fract() == 0.0 && sent.fract() == 0.0 {
+        return x == sent;
+    }
+    (x - sent).abs() <= UPDATE_ABSOLUTE.max(UPDATE_RELATIVE * sent.abs())
+}
+
+/// Whether this frame's fields `now` are, for updates, the fields `sent`: names, strings,
+/// bools, lists and nulls equal, numbers within the resolution ([`num_close`]).
+fn fields_close(now: &Fields, sent: &Fields) -> bool {
+    now.0.len() == sent.0.len()
+        && now.0.iter().zip(&sent.0).all(|((n, a), (m, b))| {
+            n == m
+                && match (a, b) {
+                    (FieldValue::Num(x), FieldValue::Num(y)) => num_close(*x, *y),
+                    _ => a == b,
+                }
+        })
 }
 
 /// For each emitted field that is `count(S)`, the index of an `objects(S)` field with the

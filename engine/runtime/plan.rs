@@ -345,6 +345,17 @@ impl Num {
     }
 }
 
+impl AnyExpr {
+    /// Whether evaluating this value updates monitor state.
+    pub fn stateful(&self) -> bool {
+        match self {
+            AnyExpr::Num(n, _) => n.stateful(),
+            AnyExpr::Bool(c) => c.stateful(),
+            _ => false,
+        }
+    }
+}
+
 /// Which objects a class filter admits: empty = every class.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ClassFilter(pub Vec<Sym>);
@@ -473,6 +484,9 @@ pub struct RulePlan {
     pub emit: Vec<(String, AnyExpr)>,
     /// Suppression after an event ends, microseconds.
     pub suppress_us: i64,
+    /// `update on change of ...`: the indexes in `emit` of the fields whose change (exact)
+    /// sends an update; empty: any field's, numbers past the default resolution.
+    pub update_on: Vec<usize>,
     /// Number of monitor slots per key.
     pub slots: usize,
     /// Kind of each monitor slot.

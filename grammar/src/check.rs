@@ -49,6 +49,9 @@ pub struct ParamInfo {
     /// The declaration.
     #[serde(skip)]
     pub span: Span,
+    /// Whether a rule uses it in a window (`for hold { .. }`): it must stay above 0 s.
+    #[serde(skip)]
+    pub window: bool,
 }
 
 /// How far back a rule looks.
@@ -159,6 +162,143 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
 /// Checks the rule file at `path` and everything it includes.
 pub fn check_file(path: &Path) -> Result<CheckedFile, Diagnostics> {
     check_file_with(path, &CheckOptions::default())
+}
+
+/// Checks parameter overrides from outside the rule files (the command line's `--param
+/// NAME=VALUE`) against the declared `params`, as a test block's `params { NAME = VALUE }`
+/// is checked: the name is declared (else did-you-mean), the value has the declared type and
+/// lies in the declared range, and a parameter used as a window stays above 0 s. A
+/// [`Value::String`] is the value as written, read in the rule language (`3 s`, `50 km/h`,
+/// `500 ms`, `true`; a `string` parameter takes the text itself); a bare [`Value::Number`]
+/// is in the parameter's canonical unit (SI). Returns the values in SI, or one message per
+/// bad override.
+pub fn check_overrides(
+    params: &BTreeMap<String, ParamInfo>,
+    overrides: &BTreeMap<String, Value>,
+) -> Result<BTreeMap<String, Value>, Vec<String>> {
+    let mut out = BTreeMap::new();
+    let mut errors = Vec::new();
+    for (name, v) in overrides {
+        let shown = match v {
+            Value::String(t) => t.clone(),
+            Value::Number(x) => x.to_string(),
+            Value::Bool(b) => b.to_string(),
+        };
+        let Some(p) = params.get(name) else {
+            let help = match did_you_mean(name, params.keys().map(String::as_str)) {
+                Some(x) => format!("did you mean `{x}`?"),
+                None if params.is_empty() => "the rules declare no parameter".to_string(),
+                None => format!(
+                    "declared parameters: {}",
+                    params
+                        .keys()
+                        .map(|k| format!("`{k}`"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            };
+            errors.push(format!("`{name}` is not a declared parameter; {help}"));
+            continue;
+        };
+        // The value as rule text, so it is read (and its units checked) as in a test block.
+        let text = match (v, &p.ty) {
+            (Value::String(t), Type::String) if !t.starts_with('"') => {
+                out.insert(name.clone(), Value::String(t.clone()));
+                continue;
+            }
+            (Value::Number(x), Type::String) => {
+                out.insert(name.clone(), Value::String(x.to_string()));
+                continue;
+            }
+            (Value::Number(x), ty) => match canonical_unit(ty) {
+                Some(u) => format!("{x} {u}"),
+                None => x.to_string(),
+            },
+            _ => shown.clone(),
+        };
+        let src = format!("test \"\" {{ params {{ {name} = {text} }} }}");
+        let sets = match parse_str("--param", &src) {
+            Ok(f) => match f.items.as_slice() {
+                [Item::Test(t)] => match t.body.as_slice() {
+                    [TestStmt::Params(sets, _)] if sets.len() == 1 => Some(sets.clone()),
+                    _ => None,
+                },
+                _ => None,
+            },
+            Err(_) => None,
+        };
+        let Some(sets) = sets else {
+            errors.push(format!(
+                "`{name}={shown}` is not a value of {}; write it like `{}`",
+                a_type(&p.ty),
+                example_value(&p.ty)
+            ));
+            continue;
+        };
+        let mut diags = Diagnostics::new();
+        let mut cx = Checker {
+            diags: &mut diags,
+            root_real: None,
+            params: params.clone(),
+            rule_names: BTreeMap::new(),
+            used: BTreeSet::new(),
+            file: "--param".to_string(),
+        };
+        let got = cx.overrides(&sets);
+        for d in &diags.items {
+            errors.push(match &d.help {
+                Some(h) => format!("`{name}={shown}`: {}; {h}", d.message),
+                None => format!("`{name}={shown}`: {}", d.message),
+            });
+        }
+        if let Some(val) = got.get(name).filter(|_| diags.items.is_empty()) {
+            out.insert(name.clone(), val.clone());
+        }
+    }
+    if errors.is_empty() {
+        Ok(out)
+    } else {
+        Err(errors)
+    }
+}
+
+/// The parameter names in a constant expression.
+fn param_names(e: &Expr, out: &mut Vec<String>) {
+    match &e.kind {
+        ExprKind::Name(id) => out.push(id.name.clone()),
+        ExprKind::Unary { operand, .. } => param_names(operand, out),
+        ExprKind::Binary { lhs, rhs, .. } => {
+            param_names(lhs, out);
+            param_names(rhs, out);
+        }
+        _ => {}
+    }
+}
+
+/// The unit a bare number of type `t` is read in, as written in rules.
+fn canonical_unit(t: &Type) -> Option<&'static str> {
+    match t {
+        Type::Length => Some("m"),
+        Type::Speed => Some("m/s"),
+        Type::Duration => Some("s"),
+        Type::Temperature => Some("°C"),
+        Type::Angle => Some("deg"),
+        _ => None,
+    }
+}
+
+fn example_value(t: &Type) -> &'static str {
+    match t {
+        Type::Length => "15 m",
+        Type::Speed => "50 km/h",
+        Type::Duration => "3 s",
+        Type::Temperature => "20 °C",
+        Type::Angle => "30 deg",
+        Type::Percent => "60 %",
+        Type::Bool => "true",
+        Type::String => "text",
+        _ => "0.5",
+    }
 }
 
 /// Names that must be unique across the rule files one path loads (a folder of files, each
@@ -709,6 +849,7 @@ impl Checker<'_> {
                     }
                     Item::Test(t) => {
                         self.test(t, &rule_fields);
+                        self.fixtures(t, Path::new(&f.name));
                         tests.push(CheckedTest {
                             file: f.name.clone(),
                             test: t.clone(),
@@ -827,6 +968,7 @@ impl Checker<'_> {
                 range,
                 file: self.file.clone(),
                 span: p.name.span,
+                window: false,
             },
         );
     }
@@ -1019,6 +1161,17 @@ impl Checker<'_> {
                     continue;
                 }
             }
+            if p.window && v.as_f64().is_some_and(|x| x <= 0.0) {
+                let d = self
+                    .diag(
+                        Code::WindowNotDuration,
+                        s.value.span,
+                        format!("`{}` is a window and must be longer than 0 s", p.name),
+                    )
+                    .help("use a positive duration");
+                self.emit(d);
+                continue;
+            }
             out.insert(s.name.name.clone(), v);
         }
         out
@@ -1052,6 +1205,49 @@ impl Checker<'_> {
         }
         if let Some(s) = &r.meta.suppress {
             self.window(s, "`suppress for`", &mut facts);
+        }
+        let emitted: Vec<&str> = r
+            .emit
+            .iter()
+            .flat_map(|em| em.fields.iter().map(|f| f.name.name.as_str()))
+            .collect();
+        let mut named = BTreeSet::new();
+        for f in &r.meta.update_on {
+            if !named.insert(f.name.as_str()) {
+                let d = self
+                    .diag(
+                        Code::DuplicateField,
+                        f.span,
+                        format!("field `{}` is named twice", f.name),
+                    )
+                    .help("keep one");
+                self.emit(d);
+            } else if !emitted.contains(&f.name.as_str()) {
+                let help = match did_you_mean(&f.name, emitted.iter().copied()) {
+                    Some(s) => format!("did you mean `{s}`?"),
+                    None if emitted.is_empty() => "the rule has no `emit` fields".to_string(),
+                    None => format!(
+                        "the rule emits {}",
+                        emitted
+                            .iter()
+                            .map(|n| format!("`{n}`"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                };
+                let d = self
+                    .diag(
+                        Code::UnknownUpdateField,
+                        f.span,
+                        format!(
+                            "`update on change of` names `{}`, which the rule does not emit",
+                            f.name
+                        ),
+                    )
+                    .label("not an emitted field")
+                    .help(help);
+                self.emit(d);
+            }
         }
         if let Some(em) = &r.emit {
             let mut seen = BTreeSet::new();
@@ -1253,6 +1449,32 @@ impl Checker<'_> {
                 .help("use a positive duration");
             self.emit(d);
             return None;
+        }
+        let mut names = Vec::new();
+        param_names(e, &mut names);
+        for n in names {
+            let Some(p) = self.params.get_mut(&n) else {
+                continue;
+            };
+            p.window = true;
+            if let Some((lo, hi)) = p.range.filter(|(lo, _)| *lo <= 0.0) {
+                if matches!(&e.kind, ExprKind::Name(_)) {
+                    let d = self
+                        .diag(
+                            Code::WindowNotDuration,
+                            e.span,
+                            format!(
+                                "the window of {what} is `{n}`, whose range [{lo} s, {hi} s] includes 0 s"
+                            ),
+                        )
+                        .label("may be 0 s")
+                        .help(format!(
+                            "a window must be longer than 0 s: start the range of `{n}` above 0 s"
+                        ));
+                    self.emit(d);
+                    return None;
+                }
+            }
         }
         Some((v, vmax))
     }
@@ -1533,7 +1755,14 @@ impl Checker<'_> {
             ExprKind::Binary { op, lhs, rhs } => {
                 let a = self.expr(lhs, scope, facts, horizon, in_set);
                 let b = self.expr(rhs, scope, facts, horizon, in_set);
-                self.binary(*op, a, b, lhs, rhs, e.span)
+                let t = self.binary(*op, a, b, lhs, rhs, e.span);
+                if t != T::Err && matches!(op, BinaryOp::Eq | BinaryOp::Ne | BinaryOp::In) {
+                    self.context_constants(lhs, rhs, scope);
+                    if *op != BinaryOp::In {
+                        self.context_constants(rhs, lhs, scope);
+                    }
+                }
+                t
             }
             ExprKind::Call { func, args } => {
                 self.call(func, args, scope, facts, horizon, in_set, e.span)
@@ -2357,7 +2586,10 @@ impl Checker<'_> {
                 continue;
             }
             match schema::context_field(name) {
-                Some(want) => self.record_value(&fi.value, &want, name),
+                Some(want) => {
+                    self.record_value(&fi.value, &want, name);
+                    self.context_value(name, &fi.value);
+                }
                 None => {
                     let sugg = did_you_mean(name, schema::CONTEXT_FIELDS.iter().map(|(n, _)| *n));
                     let d = self
@@ -2374,6 +2606,90 @@ impl Checker<'_> {
                 }
             }
         }
+    }
+
+    /// A test's `frames "PATH"` fixtures, relative to the test's file (as `roadctx test` reads
+    /// them), must be readable files.
+    fn fixtures(&mut self, t: &Test, file: &Path) {
+        let dir = file.parent().unwrap_or(Path::new(""));
+        for s in &t.body {
+            let TestStmt::Fixture(path) = s else {
+                continue;
+            };
+            let resolved = dir.join(&path.value);
+            let why = match std::fs::metadata(&resolved) {
+                Ok(m) if m.is_file() => continue,
+                Ok(_) => "is not a file".to_string(),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => "does not exist".to_string(),
+                Err(e) => format!("cannot be read: {e}"),
+            };
+            let d = self
+                .diag(
+                    Code::FixtureNotFound,
+                    path.span,
+                    format!("fixture `{}` of test `{}` {why}", path.value, t.name.value),
+                )
+                .label("not found")
+                .help(format!(
+                    "fixture paths are relative to the rule file; this one resolves to `{}`",
+                    resolved.display()
+                ));
+            self.emit(d);
+        }
+    }
+
+    /// `context.light == "nigth"`: `field` reads a context field with a closed set of values
+    /// (`schema::CONTEXT_VALUES`) and `value` is a string literal (or a list of them) outside it.
+    fn context_constants(&mut self, field: &Expr, value: &Expr, scope: &Scope) {
+        let ExprKind::Field { base, field: f } = &field.kind else {
+            return;
+        };
+        let ExprKind::Name(b) = &base.kind else {
+            return;
+        };
+        if b.name != "context"
+            || scope.bindings.contains(&b.name)
+            || self.params.contains_key(&b.name)
+        {
+            return;
+        }
+        let items = match &value.kind {
+            ExprKind::List(items) => items.iter().collect(),
+            _ => vec![value],
+        };
+        for it in items {
+            self.context_value(&f.name, it);
+        }
+    }
+
+    /// Reports a string literal `e` that `context.FIELD` never takes.
+    fn context_value(&mut self, field: &str, e: &Expr) {
+        let (Some(allowed), ExprKind::Literal(Literal::String(v))) =
+            (schema::context_values(field), &e.kind)
+        else {
+            return;
+        };
+        if allowed.contains(&v.as_str()) {
+            return;
+        }
+        let list = allowed
+            .iter()
+            .map(|a| format!("`{a}`"))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let help = match did_you_mean(v, allowed.iter().copied()) {
+            Some(s) => format!("did you mean `{s}`? `{field}` is one of {list}"),
+            None => format!("`{field}` is one of {list}"),
+        };
+        let d = self
+            .diag(
+                Code::UnknownContextValue,
+                e.span,
+                format!("`context.{field}` is never `{v}`"),
+            )
+            .label("not a value of this field")
+            .help(help);
+        self.emit(d);
     }
 
     fn record_value(&mut self, e: &Expr, want: &Type, name: &str) {
