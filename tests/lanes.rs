@@ -19,10 +19,21 @@ fn tmp(tag: &str) -> PathBuf {
     d
 }
 
+/// `roadctx replay` of the standard lane-crossing rule; events in `dir/events.jsonl`.
 fn replay(dir: &Path, site: &Path, records: &Path) -> Output {
+    replay_rules(
+        dir,
+        Path::new(&format!("{ROOT}/rules/lane_crossing.rules")),
+        site,
+        records,
+    )
+}
+
+/// `roadctx replay` of `rules` against `site`; events in `dir/events.jsonl`.
+fn replay_rules(dir: &Path, rules: &Path, site: &Path, records: &Path) -> Output {
     Command::new(env!("CARGO_BIN_EXE_roadctx"))
         .args(["replay", "--rules"])
-        .arg(format!("{ROOT}/rules/lane_crossing.rules"))
+        .arg(rules)
         .arg("--site")
         .arg(site)
         .arg("--db")
@@ -296,18 +307,7 @@ fn zones_with_holes_and_multipolygons_contain_what_they_should() {
     }
     let records = dir.join("r.jsonl");
     std::fs::write(&records, text).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
-        .args(["replay", "--rules"])
-        .arg(&rules)
-        .arg("--site")
-        .arg(&site)
-        .arg("--db")
-        .arg(dir.join("db"))
-        .arg("--events")
-        .arg(dir.join("events.jsonl"))
-        .arg(&records)
-        .output()
-        .unwrap();
+    let out = replay_rules(&dir, &rules, &site, &records);
     assert!(
         out.status.success(),
         "{}",
@@ -476,18 +476,7 @@ fn gaps_along_the_lane_and_lane_headings_drive_rules() {
     }
     let records = dir.join("r.jsonl");
     std::fs::write(&records, text).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
-        .args(["replay", "--rules"])
-        .arg(&rules)
-        .arg("--site")
-        .arg(&site)
-        .arg("--db")
-        .arg(dir.join("db"))
-        .arg("--events")
-        .arg(dir.join("events.jsonl"))
-        .arg(&records)
-        .output()
-        .unwrap();
+    let out = replay_rules(&dir, &rules, &site, &records);
     assert!(
         out.status.success(),
         "{}",
