@@ -125,6 +125,8 @@ pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
     keys.sort_unstable();
     let mut pieces: Vec<Piece> = Vec::new();
     let mut gaps: Vec<f64> = Vec::new();
+    // Per sample: the piece (lane centre of its tile) it lies on, if any.
+    let mut piece_of: Vec<usize> = vec![usize::MAX; samples.len()];
     for key in keys {
         for group in heading_groups(samples, &tiles[&key]) {
             if group.len() < MIN_GROUP {
@@ -168,6 +170,14 @@ pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
                 objs.len() >= MIN_OBJECTS
             });
             gaps.extend(centres.windows(2).map(|w| w[1] - w[0]));
+            if !centres.is_empty() {
+                for (&i, &l) in group.iter().zip(&lat) {
+                    let k = nearest(&centres, l);
+                    if (l - centres[k]).abs() <= TRIM_M {
+                        piece_of[i] = pieces.len() + k;
+                    }
+                }
+            }
             for l in centres {
                 pieces.push(Piece {
                     p: (cx + n.0 * l, cy + n.1 * l),
@@ -186,7 +196,31 @@ pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
     } else {
         gaps[gaps.len() / 2].clamp(2.0, 6.0)
     };
-    Some(chain(&pieces, width_m))
+    let votes = transitions(samples, &piece_of, &pieces);
+    Some(chain(&pieces, &votes, width_m))
+}
+
+/// How many objects went from one piece straight on to another (of another tile), per pair:
+/// the road's own continuity, as the traffic drove it.
+fn transitions(
+    samples: &[Sample],
+    piece_of: &[usize],
+    pieces: &[Piece],
+) -> HashMap<(usize, usize), u32> {
+    let mut last: HashMap<u32, usize> = HashMap::new();
+    let mut votes: HashMap<(usize, usize), u32> = HashMap::new();
+    for (i, s) in samples.iter().enumerate() {
+        let p = piece_of[i];
+        if p == usize::MAX {
+            continue;
+        }
+        if let Some(prev) = last.insert(s.3, p) {
+            if prev != p && pieces[prev].tile != pieces[p].tile {
+                *votes.entry((prev, p)).or_default() += 1;
+            }
+        }
+    }
+    votes
 }
 
 /// The samples of one tile grouped by heading.
@@ -316,7 +350,7 @@ pub fn nearest(centres: &[f64], l: f64) -> usize {
 }
 
 /// Chains pieces into lanes.
-fn chain(pieces: &[Piece], width_m: f64) -> LearnedLanes {
+fn chain(pieces: &[Piece], votes: &HashMap<(usize, usize), u32>, width_m: f64) -> LearnedLanes {
     let mut by_tile: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
     for (i, p) in pieces.iter().enumerate() {
         by_tile.entry(p.tile).or_default().push(i);
@@ -346,6 +380,43 @@ fn chain(pieces: &[Piece], width_m: f64) -> LearnedLanes {
                         succ[i] = Some((j, cost));
                     }
                 }
+            }
+        }
+    }
+    // Where the traffic tells, it decides: the piece most objects went on to from this one
+    // (lane changers that cross a tile's edge mid-change are outvoted). Its cost is below
+    // any geometric link's, so it also wins the predecessor contest below.
+    let mut best_vote: Vec<Option<(usize, u32)>> = vec![None; pieces.len()];
+    for (&(a, b), &n) in votes {
+        let (pa, pb) = (&pieces[a], &pieces[b]);
+        let aligned = (pa.d.0 * pb.d.0 + pa.d.1 * pb.d.1) >= 0.94;
+        // Across the mean direction of both pieces, the step stays within half a lane: a lane
+        // changer's crossing from one lane's piece to the next lane's is never a link.
+        let (mx, my) = (pa.d.0 + pb.d.0, pa.d.1 + pb.d.1);
+        let norm = mx.hypot(my).max(1e-9);
+        let (vx, vy) = (pb.p.0 - pa.p.0, pb.p.1 - pa.p.1);
+        let beside = (vx * my - vy * mx).abs() / norm <= 0.5 * width_m;
+        // Ahead, and near: a number reused for a new object (ids come and go) joins its
+        // last piece to the first of another trip, far behind.
+        let along = (vx * mx + vy * my) / norm;
+        let ahead = along > 0.0 && along <= 3.0 * TILE_M;
+        if aligned
+            && beside
+            && ahead
+            && best_vote[a].is_none_or(|(bb, m)| n > m || (n == m && b < bb))
+        {
+            best_vote[a] = Some((b, n));
+        }
+    }
+    for (a, v) in best_vote.iter().enumerate() {
+        if let Some((b, n)) = *v {
+            let out: u32 = votes
+                .iter()
+                .filter(|((x, _), _)| *x == a)
+                .map(|(_, &m)| m)
+                .sum();
+            if 2 * n >= out {
+                succ[a] = Some((b, -f64::from(n)));
             }
         }
     }

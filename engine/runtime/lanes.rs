@@ -25,7 +25,7 @@
 //! curves and serves several roads. It is learned once [`WARMUP`] moving observations have
 //! been seen and again each time their number doubles (every [`RELEARN_MAX`] at most, from
 //! the latest [`MAX_SAMPLES`]); it is then used exactly as a site file's lanes are. At each
-//! new map every object keeps the lane of the new map nearest its last position.
+//! new map every object's lane becomes the new map's lane at its latest position on a lane.
 
 use super::lane_learn;
 use super::obj::{Interner, Obj, Sym};
@@ -125,8 +125,8 @@ pub struct Track {
     run_since_us: i64,
     cand_last_us: i64,
     change: Option<LaneChange>,
-    /// The latest position (lat, lon) observed in the settled lane.
-    pos: (f64, f64),
+    /// The latest position on a lane (lat, lon) and heading.
+    pos: (f64, f64, f64),
 }
 
 impl Default for Track {
@@ -146,7 +146,7 @@ impl Default for Track {
             run_since_us: i64::MIN,
             cand_last_us: i64::MIN,
             change: None,
-            pos: (f64::NAN, f64::NAN),
+            pos: (f64::NAN, f64::NAN, f64::NAN),
         }
     }
 }
@@ -267,6 +267,12 @@ fn judge(
             // the lanes by half a width), and the object has not moved across.
             let width = site.lanes.get(from).map_or(3.5, |l| l.width_m);
             if old_off.is_finite() && (old_off - now.off).abs() < 0.75 * width {
+                return None;
+            }
+            // And it puts the object in the new lane: within half its width of the centre
+            // line (with room for noise); further out, the lane map is off, not the object.
+            let new_half = site.lanes.get(to).map_or(1.75, |l| l.width_m / 2.0);
+            if now.off.is_finite() && now.off.abs() > new_half + 0.25 {
                 return None;
             }
             let side = if old_off.is_finite() {
@@ -391,12 +397,12 @@ impl LaneModel {
         self.learned = learned;
     }
 
-    /// Learns the lane map again from the samples; every object keeps the new lane nearest
-    /// its last position.
+    /// Learns the lane map again from the samples; every object's lane becomes the new map's
+    /// lane at its latest position on a lane.
     fn relearn(&mut self, syms: &mut Interner) {
         self.next_learn = self
             .seen_moving
-            .saturating_add(self.seen_moving.clamp(WARMUP, RELEARN_MAX));
+            .saturating_add((self.seen_moving / 4).clamp(WARMUP, RELEARN_MAX));
         let (Some(origin), Some(map)) = (self.origin, lane_learn::learn(&self.samples)) else {
             return;
         };
@@ -406,8 +412,8 @@ impl LaneModel {
             if t.settled.lane.is_none() || t.settled.idx == NO_LANE {
                 continue;
             }
-            let (lat, lon) = t.pos;
-            match site.nearest_lane(lat, lon) {
+            let (lat, lon, heading) = t.pos;
+            match site.nearest_lane_heading(lat, lon, heading) {
                 Some((k, off)) if site.on_lane(k, lat, lon) => {
                     t.settled = Evidence {
                         lane: self.lane_syms[k],
@@ -478,9 +484,7 @@ impl LaneModel {
             t.last.off = old_off;
         }
         t.observe(ts, ev, force, old_off, Source::Site(site), dirs);
-        if t.settled.lane == ev.lane {
-            t.pos = (lat, lon);
-        }
+        t.pos = (lat, lon, o.heading_deg);
         let k = t.settled.idx as usize;
         o.lane = self.lane_syms.get(k).copied().unwrap_or(ev.lane);
         o.lateral_offset_m = if k == near {
