@@ -2617,11 +2617,19 @@ impl Checker<'_> {
                 continue;
             };
             let resolved = dir.join(&path.value);
-            let why = match std::fs::metadata(&resolved) {
+            let (why, label) = match std::fs::metadata(&resolved) {
                 Ok(m) if m.is_file() => continue,
-                Ok(_) => "is not a file".to_string(),
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => "does not exist".to_string(),
-                Err(e) => format!("cannot be read: {e}"),
+                Ok(_) => (
+                    match crate::fsread::not_regular_kind(&resolved) {
+                        Some(kind) => format!("is {kind}, not a regular file"),
+                        None => "is not a regular file".to_string(),
+                    },
+                    "not a regular file",
+                ),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                    ("does not exist".to_string(), "not found")
+                }
+                Err(e) => (format!("cannot be read: {e}"), "cannot be read"),
             };
             let d = self
                 .diag(
@@ -2629,7 +2637,7 @@ impl Checker<'_> {
                     path.span,
                     format!("fixture `{}` of test `{}` {why}", path.value, t.name.value),
                 )
-                .label("not found")
+                .label(label)
                 .help(format!(
                     "fixture paths are relative to the rule file; this one resolves to `{}`",
                     resolved.display()
