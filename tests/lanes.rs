@@ -551,3 +551,47 @@ fn check_reads_the_site_file_and_the_zones_rules_name() {
         "{err}"
     );
 }
+
+#[test]
+fn a_lane_that_allows_buses_only_names_the_car_in_it() {
+    let mut bus = lane("bus", -3.5, 0.0, 1000.0, None);
+    bus["properties"]["allows"] = serde_json::json!(["bus"]);
+    let feats = vec![lane("main", 0.0, 0.0, 1000.0, None), bus];
+    let dir = tmp("allows");
+    let site = dir.join("site.geojson");
+    std::fs::write(
+        &site,
+        serde_json::json!({ "type": "FeatureCollection", "features": feats }).to_string(),
+    )
+    .unwrap();
+    let rules = dir.join("bus.rules");
+    std::fs::write(
+        &rules,
+        "rule not_for_its_class {\n  match o: object(vehicle)\n  when for 1 s { not lane_allows(o) }\n  emit not_for_its_class { object: o.object, lane: lane_of(o) }\n}\n",
+    )
+    .unwrap();
+    let mut text = String::new();
+    for k in 0..30 {
+        for (name, class, y) in [("b", "bus", -3.5), ("c", "car", -3.5), ("d", "car", 0.0)] {
+            let (lat, lon) = wgs(100.0 + 10.0 * k as f64 / 10.0, y);
+            text.push_str(&format!(
+                "{{\"ts\":\"2026-01-15T08:00:{:02}.{:03}Z\",\"object\":\"{name}\",\"class\":\"{class}\",\"lat\":{lat:.9},\"lon\":{lon:.9},\"speed_mps\":10.0,\"heading_deg\":90.0}}\n",
+                k / 10,
+                (k % 10) * 100
+            ));
+        }
+    }
+    let records = dir.join("r.jsonl");
+    std::fs::write(&records, text).unwrap();
+    let out = replay_rules(&dir, &rules, &site, &records);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let starts: Vec<Value> = std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|e| e["status"] == "start")
+        .collect();
+    assert_eq!(starts.len(), 1, "{starts:?}");
+    assert_eq!(starts[0]["objects"][0], "c");
+    assert_eq!(starts[0]["fields"]["lane"], "bus");
+}

@@ -843,14 +843,18 @@ impl Cx<'_> {
             | "lane_change_direction"
             | "lane_heading"
             | "wrong_way"
+            | "lane_allows"
             | "gap_ahead"
             | "time_gap_ahead" => {
                 arity(1).map_err(|e| self.err(span, e.message))?;
                 if matches!(
                     n,
-                    "lane_heading" | "wrong_way" | "gap_ahead" | "time_gap_ahead"
+                    "lane_heading" | "wrong_way" | "lane_allows" | "gap_ahead" | "time_gap_ahead"
                 ) {
                     self.needs_lane_geo = true;
+                }
+                if n == "lane_allows" {
+                    self.fields.push("class".into());
                 }
                 self.needs_lanes = true;
                 for f in [
@@ -869,6 +873,7 @@ impl Cx<'_> {
                     "lane_half_width" => C::N(Num::LaneHalfWidth(a), Type::Length),
                     "lane_change" => C::B(Cond::LaneChange(a)),
                     "wrong_way" => C::B(Cond::WrongWay(a)),
+                    "lane_allows" => C::B(Cond::LaneAllows(a)),
                     "lane_heading" => C::N(Num::LaneHeading(a), Type::Angle),
                     "gap_ahead" => C::N(Num::GapAhead(a), Type::Length),
                     "time_gap_ahead" => C::N(Num::TimeGapAhead(a), Type::Duration),
@@ -1098,7 +1103,7 @@ pub(crate) fn cond_slots(c: &Cond, used: &mut [bool; MAX_SLOTS]) {
             num_slots(release, used);
         }
         Cond::Exists(s) | Cond::Forall(s) => set_slots(s, used),
-        Cond::Inside(a, _) | Cond::LaneChange(a) | Cond::WrongWay(a) => m(*a),
+        Cond::Inside(a, _) | Cond::LaneChange(a) | Cond::WrongWay(a) | Cond::LaneAllows(a) => m(*a),
     }
 }
 

@@ -754,6 +754,7 @@ impl Ctx<'_> {
                 _ => false,
             },
             Cond::LaneChange(s) => self.change(env, *s).is_some(),
+            Cond::LaneAllows(s) => self.place(env, *s).is_none_or(|p| p.allowed),
             Cond::WrongWay(s) => {
                 let lane = self.place(env, *s).map_or(f64::NAN, |p| p.heading_deg);
                 let d = (self.o(env, *s).heading_deg - lane).rem_euclid(360.0);

@@ -41,6 +41,7 @@ pub fn to_site(origin: (f64, f64), map: LearnedLanes) -> Site {
             width_m: map.width_m,
             line: l.line,
             next: l.next,
+            allows: None,
         })
         .collect();
     Site::from_local(origin.0, origin.1, lanes)

@@ -88,6 +88,9 @@ pub struct LanePlace {
     /// That distance over the object's speed, seconds (`NaN` when there is no object ahead or
     /// the object stands).
     pub time_gap_s: f64,
+    /// Whether the lane is for the object's class (its `allows`; true without a list or a
+    /// known lane).
+    pub allowed: bool,
 }
 
 /// One observation's lane evidence.
@@ -507,6 +510,7 @@ impl LaneModel {
                 heading_deg: f64::NAN,
                 gap_m: f64::NAN,
                 time_gap_s: f64::NAN,
+                allowed: true,
             })
             .collect();
         for (i, o) in objs.iter().enumerate() {
@@ -524,6 +528,10 @@ impl LaneModel {
                 if let Some(p) = s.place_on(k, o.lat, o.lon) {
                     out[i].heading_deg = p.heading_deg;
                     along[i] = p.along_m;
+                }
+                if let Some(allows) = &s.lanes[k].allows {
+                    let class = syms.name(o.class);
+                    out[i].allowed = allows.iter().any(|c| c == class);
                 }
             }
         }

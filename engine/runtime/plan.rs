@@ -306,6 +306,8 @@ pub enum Cond {
     LaneChange(Slot),
     /// `wrong_way(o)`: the object's heading is more than 120° off its lane's direction.
     WrongWay(Slot),
+    /// `lane_allows(o)`: the object's lane is for its class.
+    LaneAllows(Slot),
     /// `ahead_of(a, b)`.
     AheadOf(Slot, Slot),
 }

@@ -46,6 +46,8 @@ pub struct Lane {
     pub line: Vec<(f64, f64)>,
     /// Indexes of the lanes that continue this one (its successors).
     pub next: Vec<usize>,
+    /// The object classes the lane is for (`properties.allows`, e.g. `["bus"]`); `None`: any.
+    pub allows: Option<Vec<String>>,
 }
 
 /// Two lane ends closer than this (metres) join: the second lane continues the first.
@@ -82,6 +84,7 @@ struct RawLane {
     width_m: f64,
     pts: Vec<(f64, f64)>,
     next: Option<Vec<String>>,
+    allows: Option<Vec<String>>,
 }
 
 const M_PER_DEG_LAT: f64 = 6_371_000.0 * std::f64::consts::PI / 180.0;
@@ -205,12 +208,37 @@ impl Site {
                         return Err(bad(i, format!("lane id `{id}` is used by two lanes")));
                     }
                     first.get_or_insert(pts[0]);
+                    let allows = match prop("allows") {
+                        None | Some(serde_json::Value::Null) => None,
+                        Some(serde_json::Value::Array(v)) => {
+                            let mut classes = Vec::new();
+                            for c in v {
+                                match c.as_str() {
+                                    Some(c) => classes.push(c.to_string()),
+                                    None => {
+                                        return Err(bad(
+                                            i,
+                                            format!("lane `{id}`: `allows` holds {c}, expected class names"),
+                                        ))
+                                    }
+                                }
+                            }
+                            Some(classes)
+                        }
+                        Some(other) => {
+                            return Err(bad(
+                                i,
+                                format!("lane `{id}`: `allows` is {other}, expected a list of class names"),
+                            ))
+                        }
+                    };
                     raw_lanes.push(RawLane {
                         feature: i,
                         id,
                         width_m: width,
                         pts,
                         next,
+                        allows,
                     });
                 }
                 "Polygon" | "MultiPolygon" => {
@@ -285,6 +313,7 @@ impl Site {
                 width_m: l.width_m,
                 line,
                 next: Vec::new(),
+                allows: l.allows.clone(),
             });
         }
         for (k, l) in raw_lanes.iter().enumerate() {
@@ -377,7 +406,7 @@ impl Site {
                 let next: Vec<&str> = l.next.iter().map(|&j| self.lanes[j].id.as_str()).collect();
                 serde_json::json!({
                     "type": "Feature",
-                    "properties": { "id": l.id, "width_m": (l.width_m * 1000.0).round() / 1000.0, "next": next },
+                    "properties": { "id": l.id, "width_m": (l.width_m * 1000.0).round() / 1000.0, "next": next, "allows": l.allows },
                     "geometry": { "type": "LineString", "coordinates": l.line.iter().map(pos).collect::<Vec<_>>() },
                 })
             })

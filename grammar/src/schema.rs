@@ -269,6 +269,13 @@ pub const BUILTINS: &[Builtin] = &[
         doc: "the object's heading is more than 120 deg off its lane's direction of travel (a wrong-way driver)",
     },
     Builtin {
+        name: "lane_allows",
+        args: &[ArgKind::Object],
+        variadic: false,
+        result: ArgKind::Is(&Type::Bool),
+        doc: "the object's lane is for its class (the site lane's `allows` list; true without one)",
+    },
+    Builtin {
         name: "gap_ahead",
         args: &[ArgKind::Object],
         variadic: false,
