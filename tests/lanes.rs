@@ -584,7 +584,11 @@ fn a_lane_that_allows_buses_only_names_the_car_in_it() {
     let records = dir.join("r.jsonl");
     std::fs::write(&records, text).unwrap();
     let out = replay_rules(&dir, &rules, &site, &records);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let starts: Vec<Value> = std::fs::read_to_string(dir.join("events.jsonl"))
         .unwrap()
         .lines()
