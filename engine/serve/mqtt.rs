@@ -157,8 +157,9 @@ pub struct Mqtt {
 
 fn read_password(cfg: &MqttSection) -> Result<Option<String>, ServeError> {
     if let Some(f) = &cfg.password_file {
-        let s = std::fs::read_to_string(f).map_err(|e| ServeError::Mqtt {
-            reason: format!("cannot read `mqtt.password_file` `{}`: {e}", f.display()),
+        // A regular file of at most 64 KiB, read with that limit (never a FIFO or a device).
+        let s = roadctx_grammar::fsread::read_text(f, 64 << 10).map_err(|e| ServeError::Mqtt {
+            reason: format!("`mqtt.password_file`: {e}"),
         })?;
         return Ok(Some(s.lines().next().unwrap_or("").to_string()));
     }
@@ -169,8 +170,8 @@ fn read_password(cfg: &MqttSection) -> Result<Option<String>, ServeError> {
 fn set_tls(opts: &mut MqttOptions, cfg: &MqttSection) -> Result<(), ServeError> {
     let Some(t) = &cfg.tls else { return Ok(()) };
     let read = |p: &std::path::Path| {
-        std::fs::read(p).map_err(|e| ServeError::Mqtt {
-            reason: format!("cannot read TLS file `{}`: {e}", p.display()),
+        roadctx_grammar::fsread::read_limited(p, 1 << 20).map_err(|e| ServeError::Mqtt {
+            reason: format!("TLS file: {e}"),
         })
     };
     let ca = read(&t.ca_file)?;
