@@ -204,6 +204,31 @@ fn a_flipped_byte_skips_its_block_with_a_warning_and_every_other_record_is_retur
     );
     assert!(names_it(&err), "{err}");
 
+    // replay of the store's history and `site learn` go on past it, and say so
+    let rules = d.join("fast.rules");
+    std::fs::write(
+        &rules,
+        "rule fast {\n  match o: object(vehicle)\n  when o.speed_mps > 1000 m/s\n  emit fast { object: o.object }\n}\n",
+    )
+    .unwrap();
+    let (code, _, err) = run(roadctx()
+        .args(["replay", "--rules"])
+        .arg(&rules)
+        .arg("--db")
+        .arg(&db));
+    assert_eq!(code, 3, "{err}");
+    assert!(
+        err.contains(&format!("replayed {} records", expected.lines().count())),
+        "{err}"
+    );
+    assert!(names_it(&err), "{err}");
+    let (_, _, err) = run(roadctx()
+        .args(["site", "learn", "--db"])
+        .arg(&db)
+        .args(["-o"])
+        .arg(d.join("learned.geojson")));
+    assert!(names_it(&err), "{err}");
+
     // verify names it; repair takes it out of the index and keeps its bytes
     let (code, out, _) = store(&db, "verify");
     assert_eq!(code, 1, "{out}");

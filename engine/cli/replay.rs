@@ -228,7 +228,15 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         eprintln!("error: {n} suspended; the events of the other rules are recorded");
         return Ok(1);
     }
-    Ok(0)
+    // The store's history read past damaged blocks: say which, as `query` does.
+    match (&store, &a.db) {
+        (Some(store), Some(db)) if a.inputs.is_empty() => Ok(super::query::warn_damaged(
+            "replay",
+            db,
+            &store.damaged_blocks(),
+        )),
+        _ => Ok(0),
+    }
 }
 
 /// What a replay read.

@@ -82,6 +82,12 @@ fn learn(a: LearnArgs) -> anyhow::Result<i32> {
                     }
                 }
             }
+            // Damaged blocks were skipped: named, and the map is learned from the rest.
+            super::query::warn_damaged(
+                "site learn",
+                &db.display().to_string(),
+                &store.damaged_blocks(),
+            );
         }
         (None, false) => {
             for input in &a.inputs {
