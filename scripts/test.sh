@@ -3,6 +3,8 @@
 # the ONNX Runtime library from PyPI, the street photo of the detection test), then the
 # whole workspace's tests and the rule files' own tests.
 set -euo pipefail
+# A missing tool fails the tests that need it (they skip, loudly, only outside CI).
+export CI="${CI:-true}"
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 
@@ -14,7 +16,7 @@ if [ -n "$missing" ]; then
   if [ "$(id -u)" = 0 ]; then
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing >/dev/null
   else
-    echo "warning: missing Debian packages:$missing (tests that need them will say skipped)" >&2
+    echo "warning: missing Debian packages:$missing (tests that need them will fail)" >&2
   fi
 fi
 
@@ -22,7 +24,7 @@ fi
 if ORT_DYLIB_PATH="$(scripts/install_onnxruntime.sh)"; then
   export ORT_DYLIB_PATH
 else
-  echo "warning: could not install ONNX Runtime; ONNX tests will say skipped" >&2
+  echo "warning: could not install ONNX Runtime; ONNX tests will fail" >&2
 fi
 # pyarrow and DuckDB for the Parquet export's independent cross-check (tests/export_parquet.rs),
 # in the same venv; the test fails without them.
@@ -32,7 +34,7 @@ venv_py="$root/.venv/bin/python"
   "$venv_py" -m pip install --quiet --disable-pip-version-check "pyarrow==18.1.0" "duckdb==1.1.3"
 export ROADCTX_PYTHON="$venv_py"
 # The street photo of the detection test (AGPL, fetched, never committed).
-scripts/fetch_test_image.sh >/dev/null || echo "warning: could not fetch bus.jpg; that test will say skipped" >&2
+scripts/fetch_test_image.sh >/dev/null || echo "warning: could not fetch bus.jpg; that test will fail" >&2
 
 cargo test --workspace --locked
 

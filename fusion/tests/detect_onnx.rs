@@ -2,7 +2,8 @@
 //! and Faster R-CNN decoders against detections decoded independently in numpy; the shipped
 //! CenterNet model must find the bus and the pedestrians on `bus.jpg`; a corrupt model, a
 //! wrong input shape and classes that do not fit give clear errors. Without ONNX Runtime (or
-//! without `bus.jpg`) each test prints a loud `skipped:` line naming the command that fixes it.
+//! without `bus.jpg`) each test prints a loud `skipped:` line naming the command that fixes it; in
+//! CI (`CI` set) it fails instead.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 #![cfg(feature = "onnx")]
@@ -23,11 +24,17 @@ fn loud(msg: &str) {
     let _ = writeln!(std::io::stderr(), "\n{msg}\n");
 }
 
+/// In CI (`CI` or `ROADCTX_REQUIRE_ONNX` set) a missing runtime or image fails the test: a
+/// green run must mean the detector ran.
+fn in_ci() -> bool {
+    std::env::var_os("CI").is_some() || std::env::var_os("ROADCTX_REQUIRE_ONNX").is_some()
+}
+
 fn runtime_or_skip(test: &str) -> bool {
     match find_runtime() {
         Ok(_) => true,
-        Err(e) if std::env::var_os("ROADCTX_REQUIRE_ONNX").is_some() => {
-            panic!("{test}: ROADCTX_REQUIRE_ONNX is set but {e}")
+        Err(e) if in_ci() => {
+            panic!("{test}: in CI (CI or ROADCTX_REQUIRE_ONNX set) but {e}; scripts/test.sh installs it")
         }
         Err(e) => {
             loud(&format!(
@@ -141,6 +148,11 @@ fn centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let img_path = root.join("fusion/tests/downloads/bus.jpg");
     if !img_path.is_file() {
+        assert!(
+            !in_ci(),
+            "`{}` is missing in CI; scripts/fetch_test_image.sh fetches it",
+            img_path.display()
+        );
         loud(&format!(
             "*** skipped: centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg: `{}` is missing\n*** fix: scripts/fetch_test_image.sh",
             img_path.display()
