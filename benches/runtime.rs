@@ -1,4 +1,4 @@
-//! Runtime benchmark (issue 4's two performance targets), each number beside its parts
+//! Runtime benchmark of the two rule-runtime targets, each number beside its parts
 //! measured on the same frames in the same run:
 //!
 //! * frame latency of the standard rules (`rules/{lane_crossing,congestion,hypothesis}.rules`
@@ -425,7 +425,7 @@ fn main() {
     // with `min_queue` (3) stopped vehicles, itself included, within `queue_gap` (15 m) and
     // none ahead. This traffic's standing vehicles are 8 m apart, so its head has only one
     // other within 15 m and every other one has one ahead: no vehicle is a head by the rule's
-    // definition (`roadctx replay` of like traffic at 7 m spacing fires it; session 5). Said, not fatal.
+    // definition (`roadctx replay` of like traffic at 7 m spacing fires it). Said, not fatal.
     if !starts.contains_key("queue") {
         println!(
             "note: rule `queue` never fired: expected here, the standing vehicles are 8 m apart, so \

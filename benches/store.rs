@@ -1,4 +1,4 @@
-//! Store benchmark (issue 2 targets), each number beside a baseline measured in the same run:
+//! Store benchmark of the store targets, each number beside a baseline measured in the same run:
 //!
 //! * ingest end to end (parse + index + flush every 1,000 records) against the naive layout
 //!   (one sled key per record plus three index keys), records/s and disk use vs JSONL size;

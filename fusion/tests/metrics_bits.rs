@@ -1,7 +1,7 @@
 //! The metric sweeps' exact values on fixed inputs, bit for bit: a change of summation order
 //! anywhere in SSIM or the report shows here, where the fixture tests (1e-12 and looser)
 //! would let it pass. The expected values were printed by this test's own loop at 773c09f
-//! (session 5, before the blocked vertical pass and the AVX2 build); the later builds must
+//! (before the blocked vertical pass and the AVX2 build); the later builds must
 //! reproduce them exactly. Sizes include odd ones, so the blocked pass's remainder rows and
 //! the uniform window run too.
 #![allow(clippy::unwrap_used)]
