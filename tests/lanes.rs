@@ -47,11 +47,19 @@ fn replay_rules(dir: &Path, rules: &Path, site: &Path, records: &Path) -> Output
 
 /// The starts of `lane_crossing` events.
 fn starts(dir: &Path) -> Vec<Value> {
+    all_starts(dir)
+        .into_iter()
+        .filter(|e| e["rule"] == "lane_crossing")
+        .collect()
+}
+
+/// The starts of every rule's events, in order.
+fn all_starts(dir: &Path) -> Vec<Value> {
     std::fs::read_to_string(dir.join("events.jsonl"))
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str::<Value>(l).unwrap())
-        .filter(|e| e["rule"] == "lane_crossing" && e["status"] == "start")
+        .filter(|e| e["status"] == "start")
         .collect()
 }
 
@@ -313,11 +321,8 @@ fn zones_with_holes_and_multipolygons_contain_what_they_should() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let mut got: Vec<(String, String)> = std::fs::read_to_string(dir.join("events.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<Value>(l).unwrap())
-        .filter(|e| e["status"] == "start")
+    let mut got: Vec<(String, String)> = all_starts(&dir)
+        .into_iter()
         .map(|e| {
             (
                 e["rule"].as_str().unwrap().to_string(),
@@ -482,12 +487,7 @@ fn gaps_along_the_lane_and_lane_headings_drive_rules() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let starts: Vec<Value> = std::fs::read_to_string(dir.join("events.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<Value>(l).unwrap())
-        .filter(|e| e["status"] == "start")
-        .collect();
+    let starts = all_starts(&dir);
     let fired: Vec<(String, String)> = starts
         .iter()
         .map(|e| {
@@ -589,12 +589,7 @@ fn a_lane_that_allows_buses_only_names_the_car_in_it() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let starts: Vec<Value> = std::fs::read_to_string(dir.join("events.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<Value>(l).unwrap())
-        .filter(|e| e["status"] == "start")
-        .collect();
+    let starts = all_starts(&dir);
     assert_eq!(starts.len(), 1, "{starts:?}");
     assert_eq!(starts[0]["objects"][0], "c");
     assert_eq!(starts[0]["fields"]["lane"], "bus");
