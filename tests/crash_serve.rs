@@ -544,6 +544,18 @@ fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
     };
     let (db, http, mqtt_port) = (d.db.clone(), d.http, d.mqtt_port);
     let log_text = || d.log_text();
+    // The subscriber's session is made before the daemon runs: whatever the daemon publishes
+    // once the broker is back, however soon, is queued for it.
+    let persist = serve_support::persistent_conf(&d.dir);
+    {
+        let Some(b) = broker_on(&d.dir, mqtt_port, &persist) else {
+            return;
+        };
+        let (sub, _) = serve_support::subscribe_session(mqtt_port, "t-retry-sub", &d.topic, false);
+        let _ = sub.disconnect();
+        std::thread::sleep(Duration::from_millis(200));
+        b.stop_gracefully();
+    }
     let mut child = d.start();
     // 1,500 frames, one object in three slow: ≈ 4,000 transitions (a start and an end
     // each): 1,024 fit in the client's queue, the rest take the retry two looks of at most
@@ -557,10 +569,11 @@ fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
     let made = metric(http, "roadctx_events_published_total").unwrap() as usize;
 
     // the broker comes up; the daemon, still running, connects by itself
-    let Some(_broker) = broker_on(&d.dir, mqtt_port, "max_queued_messages 0\n") else {
+    let Some(_broker) = broker_on(&d.dir, mqtt_port, &persist) else {
         return;
     };
-    let (_sub, events_rx) = subscribe(mqtt_port, "t-retry-sub", &d.topic);
+    let (_sub, events_rx) =
+        serve_support::subscribe_session(mqtt_port, "t-retry-sub", &d.topic, false);
     let mut got: BTreeSet<(String, String, String)> = BTreeSet::new();
     OutboxDaemon::receive(&events_rx, &mut got, |g| g.len() >= made);
     assert_eq!(

@@ -36,6 +36,37 @@ pub struct Broker {
     pub port: u16,
 }
 
+impl Broker {
+    /// Stops the broker with SIGTERM, so that with `persistence true` it writes its sessions
+    /// (and the messages queued for them) to disk first.
+    pub fn stop_gracefully(mut self) {
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(self.child.id().to_string())
+            .status();
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(10) {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+/// Broker configuration lines keeping sessions across restarts in a folder under `dir`
+/// (open to all: mosquitto started as root runs as the `mosquitto` user).
+pub fn persistent_conf(dir: &Path) -> String {
+    use std::os::unix::fs::PermissionsExt;
+    let data = dir.join("mosquitto-data");
+    std::fs::create_dir_all(&data).unwrap();
+    std::fs::set_permissions(&data, std::fs::Permissions::from_mode(0o777)).unwrap();
+    format!(
+        "persistence true\npersistence_location {}/\nmax_queued_messages 0\n",
+        data.display()
+    )
+}
+
 impl Drop for Broker {
     fn drop(&mut self) {
         let _ = self.child.kill();
@@ -86,8 +117,20 @@ pub fn broker_on(dir: &Path, port: u16, extra_conf: &str) -> Option<Broker> {
 
 /// Subscribes to `filter` and returns (topic, payload, retain) of every message received.
 pub fn subscribe(port: u16, id: &str, filter: &str) -> (Client, Receiver<(String, String, bool)>) {
+    subscribe_session(port, id, filter, true)
+}
+
+/// [`subscribe`] on a clean or a persistent (`clean: false`) session: a persistent
+/// subscriber gets what the broker queued for it while it was away.
+pub fn subscribe_session(
+    port: u16,
+    id: &str,
+    filter: &str,
+    clean: bool,
+) -> (Client, Receiver<(String, String, bool)>) {
     let mut o = MqttOptions::new(id, "127.0.0.1", port);
     o.set_keep_alive(Duration::from_secs(5));
+    o.set_clean_session(clean);
     o.set_max_packet_size(1 << 20, 1 << 20);
     let (c, mut conn) = Client::new(o, 100);
     let (tx, rx) = mpsc::channel();
