@@ -3,8 +3,8 @@
 //!
 //! Run: `cargo run --example roadside_unit [RULES_DIR]` (default: a one-rule folder it writes).
 
-use roadctx::serve::rules::{check_dir, EvaluatorFactory, Phase};
-use roadctx::serve::runtime::RuntimeFactory;
+use roadctx::flow::rules::{check_dir, EvaluatorFactory, Phase};
+use roadctx::flow::runtime::RuntimeFactory;
 use roadctx::store::{NewRecord, Store, StoreConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

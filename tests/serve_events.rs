@@ -14,9 +14,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use roadctx::flow::rules::{CheckedSet, Evaluator, EvaluatorFactory, Phase, Transition};
 use roadctx::record::Record;
 use roadctx::serve::config::Config;
-use roadctx::serve::rules::{CheckedSet, Evaluator, EvaluatorFactory, Phase, Transition};
 use roadctx::store::{Store, StoreConfig};
 use serve_support::*;
 

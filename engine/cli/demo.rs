@@ -12,7 +12,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use roadctx::serve::rules::{Phase, Transition};
+use roadctx::flow::rules::{Phase, Transition};
 use roadctx_fusion::synth::{write_scene, Context, SceneSpec};
 
 use super::run::RunSummary;

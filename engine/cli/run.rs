@@ -6,14 +6,14 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use roadctx::record::Record;
-use roadctx::serve::rules::{check_dir, CheckedSet, EvaluatorFactory, Phase, Transition};
-use roadctx::serve::runtime::RuntimeFactory;
+use roadctx::flow::perceive::Perceiver;
+use roadctx::flow::rules::{check_dir, CheckedSet, EvaluatorFactory, Phase, Transition};
+use roadctx::flow::runtime::RuntimeFactory;
 use roadctx::store::{Store, StoreConfig};
 use roadctx::writer::{FrameWriter, WriterConfig};
 use roadctx_fusion::detect::draw;
 use roadctx_fusion::gate::Branch;
-use roadctx_fusion::pipeline::{Pipeline, PipelineConfig, Scene, StageTimes};
+use roadctx_fusion::pipeline::{PipelineConfig, Scene, StageTimes};
 use roadctx_fusion::synth::Context;
 use roadctx_fusion::track::{
     clear_mot, mot_ignored, scene_ground_truth, Labelled, MatchBy, MotReport, MotSummary,
@@ -96,14 +96,13 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let store = Store::open(&a.db, &StoreConfig::default())?;
     // records and events go to the writer thread: a frame never waits on the disk
     let mut writer = FrameWriter::new(store, WriterConfig::default());
-    let scene = Scene::open(&a.scene)?;
-    let n = scene.manifest.frames.len();
+    let mut perceiver = Perceiver::open(&a.scene, PipelineConfig::default(), Some(&a.unit))?;
+    let n = perceiver.pipeline.scene.manifest.frames.len();
     let frames_dir = a
         .frames_out
         .clone()
         .unwrap_or_else(|| a.scene.join("annotated"));
     std::fs::create_dir_all(&frames_dir).with_context(|| format!("`{}`", frames_dir.display()))?;
-    let mut pipeline = Pipeline::new(scene, PipelineConfig::default());
     let bar = std::io::stderr()
         .is_terminal()
         .then(|| indicatif::ProgressBar::new(n as u64));
@@ -115,7 +114,8 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let mut hyp: Vec<Vec<Labelled>> = Vec::with_capacity(n);
     let mut notes = Vec::with_capacity(n);
     for i in 0..n {
-        let r = pipeline.frame(i)?;
+        let p = perceiver.frame(i)?;
+        let r = &p.result;
         notes.push(FrameNote {
             truth: r.truth,
             estimated: r.estimate.label(),
@@ -132,20 +132,17 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
                 })
                 .collect(),
         );
-        let recs = roadctx::pipeline::context_records(&r.fused, Some(&a.unit))?;
-        records += recs.len() as u64;
+        records += p.records.len() as u64;
         let t = std::time::Instant::now();
-        let typed: Vec<Record> = recs
-            .iter()
-            .map(|r| Record::from_line(&r.line))
-            .collect::<Result<_, _>>()?;
+        let typed = p.typed()?;
         let fired = rules.eval(&typed);
         rules_ms += t.elapsed().as_secs_f64() * 1e3;
+        annotate(&perceiver.pipeline.scene, i, r, &fired, &frames_dir)?;
+        add(&mut sum, &r.times);
         let t = std::time::Instant::now();
         let events: Vec<_> = fired.iter().map(Transition::store_row).collect();
-        writer.submit(recs, events)?;
+        writer.submit(p.records, events)?;
         store_ms += t.elapsed().as_secs_f64() * 1e3;
-        annotate(&pipeline.scene, i, &r, &fired, &frames_dir)?;
         for t in fired.iter().filter(|_| !a.quiet) {
             let line = describe(t);
             match &bar {
@@ -154,7 +151,6 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
             }
         }
         transitions.extend(fired);
-        add(&mut sum, &r.times);
         if let Some(b) = &bar {
             b.inc(1);
         }
@@ -187,7 +183,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     );
     let mot = match &a.truth_tracks {
         Some(t) => {
-            let m = score_ids(&pipeline.scene, t, hyp, MatchBy::Iou(0.5))?;
+            let m = score_ids(&perceiver.pipeline.scene, t, hyp, MatchBy::Iou(0.5))?;
             eprintln!("{}", describe_mot(&m.summary));
             Some(m)
         }

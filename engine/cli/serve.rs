@@ -39,8 +39,10 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         signal_hook::flag::register(sig, stop.clone())
             .with_context(|| format!("cannot install the handler for signal {sig}"))?;
     }
-    let runtime: Arc<dyn serve::rules::EvaluatorFactory> =
-        Arc::new(serve::runtime::RuntimeFactory {
+    let runtime: Arc<dyn roadctx::flow::rules::EvaluatorFactory> =
+        Arc::new(roadctx::flow::runtime::RuntimeFactory {
+            // live input: a unit that stops sending has its objects aged out
+            silent_after: Some(roadctx::flow::runtime::SILENT_AFTER),
             budget_steps: cfg.rules.as_ref().map(|r| r.eval_budget_steps),
             ..Default::default()
         });

@@ -4,7 +4,7 @@
 //! holds, counted across every TCP connection and MQTT message together. A line that comes
 //! again (a sender resending after a reconnect, the broker redelivering) is no new object.
 //!
-//! The rule runtime keeps state per source ([`super::runtime`]); a source silent for
+//! The rule runtime keeps state per source ([`crate::flow::runtime`]); a source silent for
 //! [`SOURCE_FORGET`], or for the rules' horizon and a minute if that is longer (the runtime
 //! has dropped its state by then), no longer counts, so units that come and go over months
 //! do not fill the bound.

@@ -26,8 +26,6 @@ pub mod http;
 pub mod metrics;
 pub mod mqtt;
 pub mod replay;
-pub mod rules;
-pub mod runtime;
 
 use std::collections::VecDeque;
 use std::net::TcpListener;
@@ -36,10 +34,10 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use crate::flow::rules::{self, EvaluatorFactory, LoadError};
 use config::Config;
 use feed::Limits;
 use metrics::Metrics;
-use rules::{EvaluatorFactory, LoadError};
 
 use crate::store::{NewRecord, Store, StoreConfig};
 

@@ -19,7 +19,7 @@ use std::collections::HashSet;
 use std::hash::{DefaultHasher, Hash, Hasher};
 use std::path::{Path, PathBuf};
 
-use super::rules::{Evaluator, Transition};
+use crate::flow::rules::{Evaluator, Transition};
 use crate::record::Record;
 use crate::store::{Query, QueryError, Store};
 

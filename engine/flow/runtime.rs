@@ -1,5 +1,5 @@
-//! The rule runtime behind the daemon's [`Evaluator`] hook: a checked rule folder is loaded
-//! with [`crate::runtime::load_rules`] into one [`Engine`] per source, records are grouped
+//! The rule runtime behind the [`Evaluator`] hook: a checked rule set is compiled with
+//! [`crate::runtime::compile_checked`] into one [`Engine`] per source, records are grouped
 //! into frames and each frame is evaluated once.
 //!
 //! A frame is one source's instant: consecutive records of one `source` (the unit id every
@@ -11,14 +11,17 @@
 //!
 //! A batch can end in the middle of a frame, so the last frame of every source in a batch is
 //! held back and evaluated with that source's next records (or when a newer frame of it
-//! arrives): one frame's worth of latency, never a frame split in two.
+//! arrives, or at [`Evaluator::finish`]): one frame's worth of latency, never a frame split
+//! in two. Event times are the records' times.
 //!
-//! A source that falls silent (no record for [`SILENT_AFTER`] of the daemon's clock) has its
-//! held frame evaluated and then frames without objects, at its last record's time plus the
-//! time it has been silent, so its objects end as lost as they would have if the unit had
-//! gone on sending empty frames (looked at whenever a batch comes, so only while some
-//! source sends). A source silent for longer than the rules' horizon and the
-//! object timeout is dropped (state is bounded by the sources sending now).
+//! Live input only ([`RuntimeFactory::silent_after`], what the daemon sets): a source that
+//! falls silent (no record for that long on the caller's clock) has its held frame evaluated
+//! and then frames without objects, at its last record's time plus the time it has been
+//! silent, so its objects end as lost as they would have if the unit had gone on sending
+//! empty frames (looked at whenever a batch comes, so only while some source sends). A
+//! source silent for longer than the rules' horizon and the object timeout is dropped
+//! (state is bounded by the sources sending now). Offline input (`roadctx run`, files)
+//! leaves it off, so no event time depends on how long a frame took to compute.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -30,12 +33,16 @@ use crate::runtime::plan::Plan;
 use crate::runtime::site::Site;
 use crate::runtime::{compile_checked, obj, Engine, EngineOptions, Frame, FrameContext, Status};
 
-/// How long a source may send nothing (daemon's clock) before its objects count as absent.
+/// How long a live source may send nothing (the daemon's clock) before its objects count
+/// as absent: what `roadctx serve` sets as [`RuntimeFactory::silent_after`].
 pub const SILENT_AFTER: Duration = Duration::from_secs(3);
 
-/// Builds runtime engines for the daemon.
+/// Builds rule runtimes: one per rule set (the daemon builds a new one at each reload).
 #[derive(Debug, Default, Clone)]
 pub struct RuntimeFactory {
+    /// Live input: a source with no record for this long on the wall clock has its objects
+    /// aged out (see the module doc). `None` (the default): event time is data time only.
+    pub silent_after: Option<Duration>,
     /// Site file (lanes, zones) given to the rules, unless a rule file names its own.
     pub site: Option<std::path::PathBuf>,
     /// Evaluation steps a rule may take per frame (`None`: the engine's default; `Some(0)`:
@@ -69,6 +76,7 @@ impl EvaluatorFactory for RuntimeFactory {
             opts,
             rules,
             sources: BTreeMap::new(),
+            silent_after: self.silent_after,
         }))
     }
 }
@@ -92,6 +100,7 @@ pub struct RuntimeEvaluator {
     rules: usize,
     sources: BTreeMap<Option<String>, SourceState>,
     horizon_us: i64,
+    silent_after: Option<Duration>,
 }
 
 fn frame_key(r: &Record) -> i64 {
@@ -110,7 +119,7 @@ impl SourceState {
         for line in self.held.drain(..) {
             match obj::parse_obj(&line, &mut self.engine.syms, &mut ctx) {
                 Ok(o) => frame.objs.push(o),
-                Err(e) => eprintln!("roadctx serve: runtime skipped a record: {e}"),
+                Err(e) => eprintln!("roadctx: the rules skipped a record: {e}"),
             }
         }
         frame.ctx = ctx;
@@ -168,15 +177,19 @@ impl RuntimeEvaluator {
         }
     }
 
-    /// Sources without a record for [`SILENT_AFTER`]: their held frame is complete, their
-    /// objects are absent from then on (a frame without objects at their last time plus
-    /// the silence); dropped once silent for longer than any state they could hold.
+    /// Sources without a record for `silent_after` (live input only): their held frame is
+    /// complete, their objects are absent from then on (a frame without objects at their
+    /// last time plus the silence); dropped once silent for longer than any state they
+    /// could hold.
     fn tick_silent(&mut self, now: Instant, out: &mut Vec<Transition>) {
+        let Some(silent_after) = self.silent_after else {
+            return;
+        };
         let keep_us = self.horizon_us.max(0) + self.opts.object_timeout_us + 1_000_000;
         let mut gone = Vec::new();
         for (src, st) in self.sources.iter_mut() {
             let silent = now.saturating_duration_since(st.last_arrival);
-            if silent < SILENT_AFTER {
+            if silent < silent_after {
                 continue;
             }
             st.run_held(src.as_deref(), out);
@@ -251,7 +264,7 @@ impl Evaluator for RuntimeEvaluator {
                     let ts = r.ts_utc().timestamp_micros();
                     self.feed(r.source.as_deref(), frame_key(r), ts, line, now, &mut out);
                 }
-                Err(e) => eprintln!("roadctx serve: runtime skipped a record: {e}"),
+                Err(e) => eprintln!("roadctx: the rules skipped a record: {e}"),
             }
         }
         self.tick_silent(now, &mut out);
@@ -281,7 +294,7 @@ impl Evaluator for RuntimeEvaluator {
                     let key = p.frame.unwrap_or(ts);
                     self.feed(source.as_deref(), key, ts, line.to_string(), now, &mut out);
                 }
-                Err(e) => eprintln!("roadctx serve: runtime skipped a record: {e}"),
+                Err(e) => eprintln!("roadctx: the rules skipped a record: {e}"),
             }
         }
         self.tick_silent(now, &mut out);
@@ -321,6 +334,59 @@ impl Evaluator for RuntimeEvaluator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Offline input (the default) is judged by data time alone: however long the caller
+    /// takes between two frames, nothing ends in between; a live evaluator
+    /// (`silent_after`) ages the silent source out on its own clock.
+    #[test]
+    fn event_times_are_data_times_unless_the_input_is_live() {
+        let dir = std::env::temp_dir().join(format!("roadctx-srt-live-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("slow.rules"),
+            "rule slow {\n  match o: object\n  when o.speed_mps < 1 m/s\n  emit slow { object: o.object }\n}\n",
+        )
+        .unwrap();
+        let set = super::super::rules::check_dir(&dir).unwrap();
+        let rec = |ms: u32, src: &str| {
+            Record::from_line(&format!(
+                r#"{{"ts":"2026-01-15T08:00:00.{ms:03}Z","object":"v1","class":"car","lat":48.1,"lon":11.5,"speed_mps":0.5,"source":"{src}"}}"#
+            ))
+            .unwrap()
+        };
+        let run = |silent_after: Option<Duration>| {
+            let mut ev = RuntimeFactory {
+                silent_after,
+                ..Default::default()
+            }
+            .build(&set)
+            .unwrap();
+            let mut all = ev.eval(&[rec(0, "a")]);
+            all.extend(ev.eval(&[rec(100, "a")]));
+            // unit `a` falls silent for longer than the object timeout (1 s) of the
+            // caller's clock; unit `b` goes on
+            std::thread::sleep(Duration::from_millis(1300));
+            all.extend(ev.eval(&[rec(200, "b")]));
+            all.extend(ev.finish());
+            all.iter()
+                .map(|t| (t.body["source"].as_str().unwrap().to_string(), t.phase))
+                .collect::<Vec<_>>()
+        };
+        let offline = run(None);
+        // an event per unit, both still going at the end of the input
+        assert_eq!(
+            offline,
+            vec![("a".into(), Phase::Start), ("b".into(), Phase::Start)],
+            "{offline:?}"
+        );
+        let live = run(Some(Duration::from_millis(10)));
+        assert!(
+            live.contains(&("a".into(), Phase::End)),
+            "the live evaluator never aged unit `a` out: {live:?}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn a_slow_object_starts_and_ends_one_event() {
