@@ -155,6 +155,8 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         frames_out: Some(a.dir.join("annotated")),
         truth_tracks: tracks.exists().then(|| tracks.clone()),
         quiet: !a.verbose,
+        live: false,
+        events: None,
     };
     let s = super::run::run_scene(&run)?;
     print_summary(&s);

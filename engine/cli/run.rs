@@ -41,6 +41,14 @@ pub struct Args {
     /// (CLEAR-MOT: id switches, fragmentations, MOTA, tracks covered by one id).
     #[arg(long, value_name = "TRACKS.jsonl")]
     pub truth_tracks: Option<PathBuf>,
+    /// Perceive as a live unit does (`roadctx serve` with `[sensors]`): no frame is read
+    /// ahead, so the camera's background model learns the view from the frames already seen.
+    #[arg(long)]
+    pub live: bool,
+    /// Also write every event transition as one JSON line: the message `roadctx serve`
+    /// stores and publishes.
+    #[arg(long, value_name = "FILE")]
+    pub events: Option<PathBuf>,
     /// Leave out the line per event transition on stderr (the demo prints its own summary).
     #[arg(skip)]
     pub quiet: bool,
@@ -96,7 +104,17 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let store = Store::open(&a.db, &StoreConfig::default())?;
     // records and events go to the writer thread: a frame never waits on the disk
     let mut writer = FrameWriter::new(store, WriterConfig::default());
-    let mut perceiver = Perceiver::open(&a.scene, PipelineConfig::default(), Some(&a.unit))?;
+    let config = PipelineConfig {
+        live: a.live,
+        ..PipelineConfig::default()
+    };
+    let mut perceiver = Perceiver::open(&a.scene, config, Some(&a.unit))?;
+    let mut events_out = match &a.events {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("`{}`", p.display()))?,
+        )),
+        None => None,
+    };
     let n = perceiver.pipeline.scene.manifest.frames.len();
     let frames_dir = a
         .frames_out
@@ -150,6 +168,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
                 None => eprintln!("{line}"),
             }
         }
+        write_events(&mut events_out, &fired)?;
         transitions.extend(fired);
         if let Some(b) = &bar {
             b.inc(1);
@@ -160,6 +179,10 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         eprintln!("{}", describe(t));
     }
     writer.submit(Vec::new(), last.iter().map(Transition::store_row).collect())?;
+    write_events(&mut events_out, &last)?;
+    if let Some(mut o) = events_out {
+        std::io::Write::flush(&mut o)?;
+    }
     transitions.extend(last);
     // every record and event durable before the summary says they are stored
     let written = writer.finish()?;
@@ -243,6 +266,19 @@ pub fn describe_mot(m: &MotSummary) -> String {
         m.false_positives,
         m.gt
     )
+}
+
+/// One JSON line per transition (`--events`).
+fn write_events(
+    out: &mut Option<std::io::BufWriter<std::fs::File>>,
+    fired: &[Transition],
+) -> anyhow::Result<()> {
+    if let Some(o) = out {
+        for t in fired {
+            std::io::Write::write_all(o, format!("{}\n", t.message()).as_bytes())?;
+        }
+    }
+    Ok(())
 }
 
 fn add(sum: &mut StageTimes, t: &StageTimes) {

@@ -44,7 +44,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             // live input: a unit that stops sending has its objects aged out
             silent_after: Some(roadctx::flow::runtime::SILENT_AFTER),
             budget_steps: cfg.rules.as_ref().map(|r| r.eval_budget_steps),
-            ..Default::default()
+            site: cfg.rules.as_ref().and_then(|r| r.site.clone()),
         });
     serve::run(cfg, Some(runtime), stop, |_| {})?;
     Ok(0)

@@ -61,6 +61,9 @@ pub struct Config {
     pub http: HttpSection,
     /// Rule files (absent: records are stored, no rules run).
     pub rules: Option<RulesSection>,
+    /// Live perception: a sensor folder the unit's drivers write frames to (absent: the
+    /// daemon takes fused JSON records only).
+    pub sensors: Option<SensorsSection>,
     /// The file this configuration was read from (for messages).
     #[serde(skip)]
     pub source: PathBuf,
@@ -269,6 +272,47 @@ pub struct RulesSection {
     /// Evaluation steps a rule may take per frame before it is suspended until the next
     /// reload (0: no limit; see docs/language.md, "Evaluation budget").
     pub eval_budget_steps: u64,
+    /// Site file (GeoJSON lanes and zones) the rules use, unless a rule file names its own.
+    pub site: Option<PathBuf>,
+}
+
+/// `[sensors]`: the folder a unit's sensor drivers write frames to, in the scene layout
+/// (`docs/scene-layout.md`); the daemon runs each frame through the fusion pipeline as soon
+/// as its files are there.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorsSection {
+    /// The sensor folder (`scene.json`, `calib/000000.txt`, `gps.nmea`, and per frame
+    /// `image_2/NNNNNN.png`, `velodyne/NNNNNN.bin`, `radar/NNNNNN.png`, `thermal/NNNNNN.png`,
+    /// optionally `image_3/`, `audio/`).
+    pub dir: PathBuf,
+    /// Unit id the records carry as `source`.
+    pub unit: String,
+    /// How long a frame whose first file is there may wait for the rest before it is
+    /// skipped (counted by missing modality), in milliseconds.
+    pub wait_ms: u64,
+    /// How often the folder is looked at, in milliseconds.
+    pub poll_ms: u64,
+    /// Keep the sensor files of processed frames (default: deleted once perceived).
+    pub keep_frames: bool,
+    /// The camera branches' detector: `background` (default), `edge` or `onnx`.
+    pub camera_detector: roadctx_fusion::pipeline::CameraDetector,
+    /// The ONNX detector's model config (`models/*.json`), for `camera_detector = "onnx"`.
+    pub onnx_model: Option<PathBuf>,
+}
+
+impl Default for SensorsSection {
+    fn default() -> Self {
+        SensorsSection {
+            dir: PathBuf::from("sensors"),
+            unit: "rsu".into(),
+            wait_ms: 1000,
+            poll_ms: 10,
+            keep_frames: false,
+            camera_detector: roadctx_fusion::pipeline::CameraDetector::default(),
+            onnx_model: None,
+        }
+    }
 }
 
 impl Default for RulesSection {
@@ -278,6 +322,7 @@ impl Default for RulesSection {
             reload_poll_ms: 2000,
             allow_no_rules: false,
             eval_budget_steps: crate::runtime::DEFAULT_BUDGET_STEPS,
+            site: None,
         }
     }
 }
@@ -296,6 +341,15 @@ impl Config {
         cfg.store.path = rebase(base, &cfg.store.path);
         if let Some(r) = cfg.rules.as_mut() {
             r.dir = rebase(base, &r.dir);
+            if let Some(s) = r.site.as_mut() {
+                *s = rebase(base, s);
+            }
+        }
+        if let Some(s) = cfg.sensors.as_mut() {
+            s.dir = rebase(base, &s.dir);
+            if let Some(m) = s.onnx_model.as_mut() {
+                *m = rebase(base, m);
+            }
         }
         if let Some(m) = cfg.mqtt.as_mut() {
             if let Some(p) = m.password_file.as_mut() {
@@ -390,6 +444,25 @@ impl Config {
         }
         if self.store.batch_max == 0 {
             return Err(invalid("store.batch_max", "0".into(), "at least 1"));
+        }
+        if let Some(s) = &self.sensors {
+            if s.unit.trim().is_empty() {
+                return Err(invalid("sensors.unit", s.unit.clone(), "a unit id"));
+            }
+            if s.poll_ms == 0 || s.poll_ms > 10_000 {
+                return Err(invalid(
+                    "sensors.poll_ms",
+                    s.poll_ms.to_string(),
+                    "from 1 to 10000 milliseconds",
+                ));
+            }
+            if s.wait_ms > 600_000 {
+                return Err(invalid(
+                    "sensors.wait_ms",
+                    s.wait_ms.to_string(),
+                    "at most 600000 milliseconds",
+                ));
+            }
         }
         if self.store.retain_every_s == 0 {
             return Err(invalid(
@@ -510,6 +583,18 @@ impl Config {
                     "rules.dir",
                     &r.dir,
                     "an existing folder of rule files",
+                ));
+            }
+            if let Some(s) = r.site.as_ref().filter(|s| !s.is_file()) {
+                return Err(invalid("rules.site", s, "an existing GeoJSON site file"));
+            }
+        }
+        if let Some(s) = &self.sensors {
+            if s.dir.exists() && !s.dir.is_dir() {
+                return Err(invalid(
+                    "sensors.dir",
+                    &s.dir,
+                    "a folder (the unit's drivers write frames into it)",
                 ));
             }
         }

@@ -104,6 +104,16 @@ pub struct Metrics {
     pub rule_latency: Histogram,
     /// Time from a batch's first record arriving to its flush.
     pub flush_latency: Histogram,
+    /// Sensor frames perceived (`[sensors]`).
+    pub sensor_frames: AtomicU64,
+    /// Records those frames made.
+    pub sensor_records: AtomicU64,
+    /// Sensor frames skipped (incomplete after `wait_ms`, or the pipeline failed on them).
+    pub sensor_skipped: AtomicU64,
+    /// Skipped frames per missing modality, in the order of [`super::sensors::REQUIRED`].
+    pub sensor_missing: [AtomicU64; 4],
+    /// Time from a sensor frame being complete to its records handed to the worker.
+    pub perception_latency: Histogram,
     rate: Mutex<(Instant, u64, f64)>,
 }
 
@@ -134,6 +144,11 @@ impl Default for Metrics {
             tcp_idle_closed: AtomicU64::new(0),
             rule_latency: Histogram::default(),
             flush_latency: Histogram::default(),
+            sensor_frames: AtomicU64::new(0),
+            sensor_records: AtomicU64::new(0),
+            sensor_skipped: AtomicU64::new(0),
+            sensor_missing: Default::default(),
+            perception_latency: Histogram::default(),
             rate: Mutex::new((now, 0, 0.0)),
         }
     }
@@ -325,6 +340,44 @@ impl Metrics {
             &mut out,
             "roadctx_flush_latency_seconds",
             "Time from a batch's first record to its flush.",
+        );
+        g(
+            &mut out,
+            "roadctx_sensor_frames_total",
+            "counter",
+            "Sensor frames perceived ([sensors]).",
+            ld(&self.sensor_frames),
+        );
+        g(
+            &mut out,
+            "roadctx_sensor_records_total",
+            "counter",
+            "Records made by the perceived sensor frames.",
+            ld(&self.sensor_records),
+        );
+        g(
+            &mut out,
+            "roadctx_sensor_frames_skipped_total",
+            "counter",
+            "Sensor frames skipped: incomplete after sensors.wait_ms, or unreadable.",
+            ld(&self.sensor_skipped),
+        );
+        let _ = writeln!(
+            out,
+            "# HELP roadctx_sensor_missing_total Skipped sensor frames by missing modality."
+        );
+        let _ = writeln!(out, "# TYPE roadctx_sensor_missing_total counter");
+        for (k, (sub, _)) in super::sensors::REQUIRED.iter().enumerate() {
+            let _ = writeln!(
+                out,
+                "roadctx_sensor_missing_total{{modality=\"{sub}\"}} {}",
+                ld(&self.sensor_missing[k])
+            );
+        }
+        self.perception_latency.render(
+            &mut out,
+            "roadctx_perception_latency_seconds",
+            "Time from a sensor frame being complete to its records handed to the worker.",
         );
         out
     }

@@ -26,6 +26,7 @@ pub mod http;
 pub mod metrics;
 pub mod mqtt;
 pub mod replay;
+pub mod sensors;
 
 use std::collections::VecDeque;
 use std::net::TcpListener;
@@ -455,6 +456,16 @@ pub fn run(
         }
         None => None,
     };
+    let sensors_thread = match &cfg.sensors {
+        Some(sc) => {
+            let (sc, tx, m, s) = (sc.clone(), tx.clone(), metrics.clone(), feed_stop.clone());
+            let store_path = cfg.store.path.clone();
+            Some(spawn("sensors", move || {
+                sensors::run(sc, store_path, tx, m, s)
+            })?)
+        }
+        None => None,
+    };
     let http_stop = Arc::new(AtomicBool::new(false));
     let http_thread = match http_listener {
         Some(l) => {
@@ -490,13 +501,16 @@ pub fn run(
         None => None,
     };
     eprintln!(
-        "roadctx serve: store `{}`; tcp {}; http {}; mqtt {}",
+        "roadctx serve: store `{}`; tcp {}; http {}; mqtt {}; sensors {}",
         cfg.store.path.display(),
         bound.tcp.map_or("off".to_string(), |a| a.to_string()),
         bound.http.map_or("off".to_string(), |a| a.to_string()),
         cfg.mqtt
             .as_ref()
             .map_or("off".to_string(), |m| format!("{}:{}", m.host, m.port)),
+        cfg.sensors
+            .as_ref()
+            .map_or("off".to_string(), |s| format!("`{}`", s.dir.display())),
     );
     on_bound(&bound);
     while !stop.load(Ordering::Relaxed) {
@@ -510,6 +524,9 @@ pub fn run(
     stop.store(true, Ordering::Relaxed);
     feed_stop.store(true, Ordering::Relaxed);
     if let Some(t) = tcp_thread {
+        let _ = t.join();
+    }
+    if let Some(t) = sensors_thread {
         let _ = t.join();
     }
     if let Some(m) = &mqtt {

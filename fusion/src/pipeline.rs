@@ -81,6 +81,12 @@ pub struct PipelineConfig {
     /// The model config of [`CameraDetector::Onnx`] (`models/*.json`); loaded when a camera
     /// branch first runs.
     pub onnx_model: PathBuf,
+    /// Frames arrive as the unit records them (a live sensor folder): the background model
+    /// is seeded from the frames already there, never read ahead; a frame the manifest does
+    /// not list is at `index × frame_dt_s`, with γ's estimate as its context (there is no
+    /// truth); `gps.nmea` is read again as it grows. Off: a recorded scene, its frames all
+    /// there (seeding reads up to the model's window ahead, as a unit's warm-up would).
+    pub live: bool,
 }
 
 /// The image detector of the camera branches.
@@ -120,6 +126,7 @@ impl Default for PipelineConfig {
             tracker: TrackerConfig::default(),
             camera_detector: CameraDetector::default(),
             onnx_model: PathBuf::from(DEFAULT_ONNX_MODEL),
+            live: false,
         }
     }
 }
@@ -158,6 +165,9 @@ pub struct Scene {
     pub stereo_bf: f64,
     /// GPS fixes: (t_s since start, lat, lon).
     pub fixes: Vec<(f64, f64, f64)>,
+    /// `gps.nmea` read so far: bytes parsed (to the last complete line), and where the next
+    /// read starts (a few lines back, so an epoch split across two reads merges whole).
+    gps_read: (u64, u64),
 }
 
 impl Scene {
@@ -170,29 +180,85 @@ impl Scene {
         let p2 = calib.p2();
         let f = p2[(0, 0)];
         let bf = calib.p[3].map_or(0.54 * f, |p3| (p2[(0, 3)] - p3[(0, 3)]).abs());
-        let start = chrono::DateTime::parse_from_rfc3339(&manifest.start)
-            .map(|d| d.naive_utc())
-            .ok();
-        let mut fixes = Vec::new();
-        let gps = dir.join("gps.nmea");
-        if gps.exists() {
-            for fx in sensors::nmea::read_nmea(&gps)?.fixes() {
-                if let (Some(dt), Some(s), Some(la), Some(lo)) =
-                    (fx.datetime, start, fx.lat_deg, fx.lon_deg)
-                {
-                    let t = (dt - s).num_milliseconds() as f64 / 1000.0;
-                    fixes.push((t, la, lo));
-                }
-            }
-        }
-        Ok(Scene {
+        let mut scene = Scene {
             dir: dir.to_path_buf(),
             manifest,
             camera,
             intrinsics: [f, p2[(0, 2)], p2[(1, 2)]],
             stereo_bf: bf,
-            fixes,
-        })
+            fixes: Vec::new(),
+            gps_read: (0, 0),
+        };
+        scene.read_gps(true)?;
+        Ok(scene)
+    }
+
+    /// Reads what `gps.nmea` gained since the last read (a live unit appends to it) into
+    /// [`Scene::fixes`], up to its last complete line; true when there was something new.
+    pub fn refresh_gps(&mut self) -> Result<bool, PipelineError> {
+        self.read_gps(false)
+    }
+
+    /// [`Scene::refresh_gps`]; `whole`: the file is complete, its last line too even without
+    /// a line end.
+    fn read_gps(&mut self, whole: bool) -> Result<bool, PipelineError> {
+        use std::io::{Read, Seek, SeekFrom};
+        let gps = self.dir.join("gps.nmea");
+        let io = |source| SensorError::Io {
+            path: gps.clone(),
+            source,
+        };
+        let len = match std::fs::metadata(&gps) {
+            Ok(m) => m.len(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+            Err(e) => return Err(io(e).into()),
+        };
+        let (done, from) = self.gps_read;
+        if len <= done {
+            return Ok(false);
+        }
+        let mut file = std::fs::File::open(&gps).map_err(io)?;
+        file.seek(SeekFrom::Start(from)).map_err(io)?;
+        let mut buf = Vec::new();
+        file.take(len - from).read_to_end(&mut buf).map_err(io)?;
+        let end = match buf.iter().rposition(|&b| b == b'\n') {
+            _ if whole => buf.len(),
+            Some(p) => p + 1,
+            None => return Ok(false),
+        };
+        let chunk = &buf[..end];
+        let start = chrono::DateTime::parse_from_rfc3339(&self.manifest.start)
+            .map(|d| d.naive_utc())
+            .ok();
+        let mut new = Vec::new();
+        for fx in sensors::nmea::parse_nmea(chunk).fixes() {
+            if let (Some(dt), Some(s), Some(la), Some(lo)) =
+                (fx.datetime, start, fx.lat_deg, fx.lon_deg)
+            {
+                let t = (dt - s).num_milliseconds() as f64 / 1000.0;
+                new.push((t, la, lo));
+            }
+        }
+        // the re-read lines replace the fixes they made last time
+        if let Some(first) = new.first() {
+            let t0 = first.0;
+            self.fixes.retain(|f| f.0 < t0);
+        }
+        self.fixes.extend(new);
+        // the next read starts four lines back (two epochs of GGA + RMC)
+        let starts: Vec<usize> = std::iter::once(0)
+            .chain(
+                chunk
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &b)| b == b'\n')
+                    .map(|(i, _)| i + 1),
+            )
+            .filter(|&i| i < end)
+            .collect();
+        let back = starts[starts.len().saturating_sub(4)];
+        self.gps_read = (from + end as u64, from + back as u64);
+        Ok(true)
     }
 
     fn path(&self, sub: &str, i: usize, ext: &str) -> PathBuf {
@@ -366,13 +432,27 @@ impl Pipeline {
     /// Runs frame `i`.
     pub fn frame(&mut self, i: usize) -> Result<FrameResult, PipelineError> {
         let sc = &self.scene;
-        let Some(entry) = sc.manifest.frames.get(i).cloned() else {
-            return Err(PipelineError::NoFrame {
+        let listed = sc.manifest.frames.get(i).cloned();
+        let entry = match listed.clone() {
+            Some(e) => e,
+            None if self.config.live => synth::FrameEntry {
                 index: i,
-                dir: sc.dir.clone(),
-                frames: sc.manifest.frames.len(),
-            });
+                t_s: i as f64 * sc.manifest.frame_dt_s,
+                context: Context::Clear,
+                objects: 0,
+            },
+            None => {
+                return Err(PipelineError::NoFrame {
+                    index: i,
+                    dir: sc.dir.clone(),
+                    frames: sc.manifest.frames.len(),
+                })
+            }
         };
+        if self.config.live && !sc.fixes.last().is_some_and(|f| f.0 >= entry.t_s - 0.05) {
+            self.scene.refresh_gps()?;
+        }
+        let sc = &self.scene;
         let t_all = Instant::now();
         let mut times = StageTimes::default();
         // read (the right camera only when a selected branch needs it: below)
@@ -456,7 +536,13 @@ impl Pipeline {
                     .into());
                 };
                 let fused = gate::fuse_stereo(&left, r, sc.stereo_bf);
-                seed_stereo_background(&mut self.background_stereo, sc, i, &fused)?;
+                seed_stereo_background(
+                    &mut self.background_stereo,
+                    sc,
+                    i,
+                    &fused,
+                    self.config.live,
+                )?;
                 let mut v = self
                     .background_stereo
                     .detect_with(&fused, &ShapeClassifier, &[], true)
@@ -469,7 +555,7 @@ impl Pipeline {
                 gate::run_branch(*b, &inputs)?
             } else {
                 if !updated {
-                    seed_background(&mut self.background, sc, i, &left)?;
+                    seed_background(&mut self.background, sc, i, &left, self.config.live)?;
                 }
                 let extra = if *b == Branch::CameraLidar {
                     lidar_marks(&cloud, &sc.camera, ground_z)
@@ -504,7 +590,11 @@ impl Pipeline {
         times.total_ms = ms(t_all);
         Ok(FrameResult {
             index: i,
-            truth: entry.context,
+            truth: if listed.is_some() {
+                entry.context
+            } else {
+                est.label()
+            },
             features: feat,
             estimate: est,
             selected: selected.clone(),
@@ -919,12 +1009,14 @@ fn covered(a: &BoxXyxy, b: &BoxXyxy) -> f64 {
 
 /// Seeds the background model when it is empty or `left` is a scene cut: frame `i` and the
 /// following frames of the same view, up to the window (the warm-up a live unit spends
-/// learning its view; on a recorded scene the frames are read ahead).
+/// learning its view; on a recorded scene the frames are read ahead, `live`: frame `i`
+/// alone, the model learning the rest as the frames come).
 fn seed_background(
     model: &mut BackgroundModel,
     sc: &Scene,
     i: usize,
     left: &image::RgbImage,
+    live: bool,
 ) -> Result<(), PipelineError> {
     if !model.is_cut(left) {
         return Ok(());
@@ -934,7 +1026,12 @@ fn seed_background(
         .seed(std::slice::from_ref(left))
         .map_err(GateError::from)?;
     let mut frames = vec![left.clone()];
-    let end = (i + model.params.window).min(sc.manifest.frames.len());
+    // live: the frames to come are not there yet
+    let end = if live {
+        i + 1
+    } else {
+        (i + model.params.window).min(sc.manifest.frames.len())
+    };
     for j in i + 1..end {
         let img = sensors::camera::read_image(&sc.path("image_2", j, "png"))?.to_rgb8();
         if model.is_cut(&img) {
@@ -952,6 +1049,7 @@ fn seed_stereo_background(
     sc: &Scene,
     i: usize,
     fused: &image::RgbImage,
+    live: bool,
 ) -> Result<(), PipelineError> {
     if !model.is_cut(fused) {
         return Ok(());
@@ -960,7 +1058,12 @@ fn seed_stereo_background(
         .seed(std::slice::from_ref(fused))
         .map_err(GateError::from)?;
     let mut frames = vec![fused.clone()];
-    let end = (i + model.params.window).min(sc.manifest.frames.len());
+    // live: the frames to come are not there yet
+    let end = if live {
+        i + 1
+    } else {
+        (i + model.params.window).min(sc.manifest.frames.len())
+    };
     for j in i + 1..end {
         let l = sensors::camera::read_image(&sc.path("image_2", j, "png"))?.to_rgb8();
         let r = sensors::camera::read_image(&sc.path("image_3", j, "png"))?.to_rgb8();
