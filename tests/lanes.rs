@@ -437,6 +437,34 @@ fn site_learn_writes_the_lane_map_of_a_curve_and_replay_takes_it_back() {
     assert_eq!(s.len(), 1, "{s:?}");
     assert_eq!(s[0]["objects"][0], "x");
     assert_eq!(s[0]["fields"]["direction"], "left");
+    // Without a site, replay learns the same map from the files before it evaluates them:
+    // the same one lane change.
+    let no_site = |dir: &Path, extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_roadctx"))
+            .args(["replay", "--no-store", "--rules"])
+            .arg(format!("{ROOT}/rules/lane_crossing.rules"))
+            .args(extra)
+            .arg("--events")
+            .arg(dir.join("events.jsonl"))
+            .arg(&records)
+            .output()
+            .unwrap()
+    };
+    let ev_dir = tmp("learn-replay-no-site");
+    let out = no_site(&ev_dir, &[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("lanes learned from the input"), "{err}");
+    let s = starts(&ev_dir);
+    assert_eq!(s.len(), 1, "{s:?}");
+    assert_eq!(s[0]["objects"][0], "x");
+    assert_eq!(s[0]["fields"]["direction"], "left");
+    // `--online-lanes` learns while it evaluates, as the daemon does: no map announced
+    let ev_dir = tmp("learn-replay-online");
+    let out = no_site(&ev_dir, &["--online-lanes"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("lanes learned from the input"), "{err}");
 }
 
 #[test]

@@ -8,8 +8,9 @@
 //! network (`MODE=site`), and records carrying SUMO's own lane fields (`MODE=lanes`: `lane`,
 //! `lane_index`, and the offset from the lane assigned now, which jumps at a change); exact,
 //! and with 0.3 m of position noise and 5 % of the records dropped. The third mode (lat/lon
-//! only, lanes learned from the trajectories) is measured by the script, not asserted here
-//! (BENCHMARKS.md). Fails when `sumo` is missing: `scripts/test.sh` installs it.
+//! only, no site: `MODE=positions`, replay learning the lane map from the trajectories of
+//! the input) is checked with noise and drops too. Fails when `sumo` is missing:
+//! `scripts/test.sh` installs it.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -221,4 +222,29 @@ fn lane_changes_hold_with_noise_and_dropped_records_in_both_lane_modes() {
         check_lane_changes(&v, 0.95);
         let _ = std::fs::remove_dir_all(Path::new(&out));
     }
+}
+
+#[test]
+fn lane_changes_hold_on_positions_alone_with_noise_and_dropped_records() {
+    assert!(
+        sumo_available(),
+        "sumo is needed (apt-get install sumo sumo-tools)"
+    );
+    // lat/lon only, no site: the lanes are learned from the input's own trajectories
+    let (out, v) = score(
+        "positions-drop",
+        &[("MODE", "positions"), ("NOISE_M", "0.3"), ("DROP", "0.05")],
+    );
+    for s in ["a_lane_changes", "b_stop", "e_lane_drop", "f_curve"] {
+        let p = num(&v, &[s, "lane_crossing", "precision"]);
+        let r = num(&v, &[s, "lane_crossing", "recall"]);
+        assert!(p >= 0.95, "{s}: lane_crossing precision {p} < 0.95");
+        // the learned map has no taper: the lane drop's changes inside it are missed
+        // (measured 0.846); everywhere else 1.0
+        let min_r = if s == "e_lane_drop" { 0.8 } else { 0.95 };
+        assert!(r >= min_r, "{s}: lane_crossing recall {r} < {min_r}");
+    }
+    assert_eq!(rule_events(&v, "c_free_flow", "lane_crossing"), 0.0);
+    assert_eq!(rule_events(&v, "d_stop_one_lane", "lane_crossing"), 0.0);
+    let _ = std::fs::remove_dir_all(Path::new(&out));
 }

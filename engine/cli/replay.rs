@@ -46,6 +46,12 @@ pub struct Args {
     /// `limit=50 km/h`; a bare number is in SI units); repeatable.
     #[arg(long = "param", value_name = "NAME=VALUE")]
     params: Vec<String>,
+    /// Without a site and without lane fields in the records, the lane built-ins follow a
+    /// lane map learned from the input files themselves (read once before the replay); with
+    /// this flag, the map is learned online while the records are evaluated, as the daemon
+    /// does.
+    #[arg(long)]
+    online_lanes: bool,
     /// Evaluation steps a rule may take per frame before it is suspended (0: no limit).
     #[arg(long, value_name = "STEPS", default_value_t = DEFAULT_BUDGET_STEPS)]
     eval_budget: u64,
@@ -171,7 +177,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         return Ok(2);
     }
     let overrides = parse_params(&a.params)?;
-    let loaded = match load_rules(&a.rules, a.site.as_deref(), &overrides) {
+    let mut loaded = match load_rules(&a.rules, a.site.as_deref(), &overrides) {
         Ok(l) => l,
         Err(LoadError::Check { rendered, .. }) => {
             eprint!("{rendered}");
@@ -188,6 +194,23 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         Some(db) => Some(Store::open(db, &StoreConfig::default())?),
         None => None,
     };
+    let files = !a.inputs.is_empty() && a.inputs.iter().all(|i| i != "-");
+    if loaded.site.is_none() && loaded.plan.needs_lanes && files && !a.online_lanes {
+        match learn_lanes(&a.inputs)? {
+            Learned::RecordLanes => {}
+            Learned::Map(site) => {
+                eprintln!(
+                    "replay: no site and no lane fields: {} lanes learned from the input's {} moving positions (`roadctx site learn` writes the map; `--site` gives one)",
+                    site.0.lanes.len(),
+                    site.1
+                );
+                loaded.site = Some(site.0);
+            }
+            Learned::Nothing(n) => eprintln!(
+                "replay: no site, no lane fields, and no lanes found in the input's {n} moving positions: the lane built-ins learn online"
+            ),
+        }
+    }
     let proj = loaded.plan.projection(true);
     let mut engine = loaded.engine(EngineOptions {
         budget_steps: (a.eval_budget > 0).then_some(a.eval_budget),
@@ -237,6 +260,42 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         )),
         _ => Ok(0),
     }
+}
+
+/// What the input files say about lanes.
+enum Learned {
+    /// Some record names its lane: the records' own lanes are followed.
+    RecordLanes,
+    /// A lane map learned from the moving positions, and how many there were.
+    Map((roadctx::runtime::site::Site, usize)),
+    /// No lane could be learned from this many moving positions.
+    Nothing(usize),
+}
+
+/// Reads the input files once for the lane map they imply (`roadctx site learn`'s map).
+fn learn_lanes(inputs: &[String]) -> anyhow::Result<Learned> {
+    let mut syms = roadctx::runtime::obj::Interner::default();
+    let mut points = Vec::new();
+    for input in inputs {
+        let mut reader = FrameReader::new(open_source(input)?);
+        let mut frame = Frame::default();
+        while reader.next_frame(&mut syms, &mut frame)? {
+            for o in &frame.objs {
+                if !o.lane.is_none() {
+                    return Ok(Learned::RecordLanes);
+                }
+                points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
+            }
+        }
+    }
+    let moving = points
+        .iter()
+        .filter(|p| p.2 > 1.0 && p.3.is_finite())
+        .count();
+    Ok(match roadctx::runtime::lane_learn::learn_site(points) {
+        Some(site) => Learned::Map((site, moving)),
+        None => Learned::Nothing(moving),
+    })
 }
 
 /// What a replay read.
