@@ -36,7 +36,9 @@ pub enum Format {
 
 /// Score a fused image against its sources, or compare every method on a pair.
 ///
-/// Metrics use 0..255 BT.601 luma planes. SD, AG, SF, EN, MI and SSIM follow VIFB
+/// Metrics use 0..255 grey planes: a colour image becomes 8-bit grey as MATLAB's `rgb2gray`
+/// makes it (weighted sum rounded to the nearest level), so a grey image stored as RGB scores
+/// as the same image stored as grey. SD, AG, SF, EN, MI and SSIM follow VIFB
 /// (`PSNR_vifb_dB` is VIFB's non-standard PSNR; `PSNR_std_dB` is `10·log10(255²/MSE)`);
 /// CC is the mean Pearson correlation with both sources. Sources of another size are
 /// resampled bilinearly onto the fused image's grid.

@@ -1,8 +1,8 @@
 //! The paper's Table 8 comparison: fuse one pair with every method and score each result
 //! with every metric ([`crate::metrics::MetricReport`]), plus a grouped bar chart of it.
 //!
-//! Metrics are computed on 0..255 luma planes of the registered sources and each fused image;
-//! the sources are the registered A (colour → luma) and B.
+//! Metrics are computed on 0..255 grey planes (`io::metric_plane`) of the registered sources
+//! and each fused image; the sources are the registered A (colour → 8-bit grey) and B.
 
 use super::{fuse, io::metric_plane, register, FusionError, Method, Raster};
 use crate::detect::draw;

@@ -112,8 +112,62 @@ pub fn save(r: &Raster, path: &Path) -> Result<(), FusionError> {
     img.save(path).map_err(|e| file_err(path, e))
 }
 
-/// The 0..255 grey plane a metric sees: BT.601 luma for colour, times 255.
+/// MATLAB `rgb2gray`'s weights of R, G and B (the first row of the inverse of the NTSC
+/// matrix; BT.601's 0.299, 0.587, 0.114 to three digits).
+pub const RGB2GRAY: [f64; 3] = [
+    0.298_936_021_293_775,
+    0.587_043_074_451_121,
+    0.114_020_904_255_103,
+];
+
+/// The 8-bit grey level of one colour pixel given on 0..255, as MATLAB's `rgb2gray` makes it
+/// from a `uint8` image: the weighted sum rounded to the nearest level (half away from zero)
+/// and clamped to 0..=255. A grey pixel `(v, v, v)` gives `v` for every `v` in 0..=255.
+pub fn rgb2gray_u8(r: f64, g: f64, b: f64) -> u8 {
+    (RGB2GRAY[0] * r + RGB2GRAY[1] * g + RGB2GRAY[2] * b)
+        .round()
+        .clamp(0.0, 255.0) as u8
+}
+
+/// The 0..255 grey plane a metric sees: a one-band raster times 255; a colour raster as the
+/// 8-bit grey of MATLAB's `rgb2gray` ([`rgb2gray_u8`]), the plane VIFB's metrics read. A grey
+/// image stored as RGB thus has the same plane (and every metric the same value) as the same
+/// image stored as grey.
 pub fn metric_plane(r: &Raster) -> Plane {
+    let w = r.width();
+    if r.band_count() >= 3 {
+        let (rb, gb, bb) = (r.band(0), r.band(1), r.band(2));
+        return Plane::from_fn(w, r.height(), |y, x| {
+            let i = y * w + x;
+            f64::from(rgb2gray_u8(rb[i] * 255.0, gb[i] * 255.0, bb[i] * 255.0))
+        });
+    }
     let g = r.to_grey();
-    Plane::from_fn(r.width(), r.height(), |y, x| g[y * r.width() + x] * 255.0)
+    Plane::from_fn(w, r.height(), |y, x| g[y * w + x] * 255.0)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn every_grey_level_stored_as_rgb_keeps_its_level() {
+        for v in 0..=255u8 {
+            let x = f64::from(v);
+            assert_eq!(rgb2gray_u8(x, x, x), v, "level {v}");
+        }
+        // the weighted sum is rounded, not truncated: BT.601 luma of (0, 0, 255) is 29.07
+        assert_eq!(rgb2gray_u8(0.0, 0.0, 255.0), 29);
+        assert_eq!(rgb2gray_u8(255.0, 0.0, 0.0), 76);
+        assert_eq!(rgb2gray_u8(0.0, 255.0, 0.0), 150);
+    }
+
+    #[test]
+    fn a_grey_image_and_its_rgb_twin_have_one_metric_plane() {
+        let levels: Vec<f64> = (0..256).map(|v| f64::from(v) / 255.0).collect();
+        let grey = Raster::new(16, 16, vec![levels.clone()], "grey").unwrap();
+        let rgb = Raster::new(16, 16, vec![levels.clone(), levels.clone(), levels], "rgb").unwrap();
+        assert_eq!(metric_plane(&grey).data(), metric_plane(&rgb).data());
+    }
 }
