@@ -65,3 +65,66 @@ fn en_of_a_grey_image_stored_as_rgb_equals_en_of_the_grey_image() {
     assert_eq!(mg["en_bits"], mc["en_bits"], "grey {mg}\nrgb {mc}");
     assert_eq!(mg, mc, "every metric of the twins is equal");
 }
+
+/// A 32-bit float WAV (format 3) holding `samples`, interleaved over `channels`.
+fn float_wav(channels: u16, samples: &[f32]) -> Vec<u8> {
+    let rate = 8000u32;
+    let data_len = (samples.len() * 4) as u32;
+    let mut b = Vec::new();
+    b.extend_from_slice(b"RIFF");
+    b.extend_from_slice(&(36 + data_len).to_le_bytes());
+    b.extend_from_slice(b"WAVEfmt ");
+    b.extend_from_slice(&16u32.to_le_bytes());
+    b.extend_from_slice(&3u16.to_le_bytes()); // IEEE float
+    b.extend_from_slice(&channels.to_le_bytes());
+    b.extend_from_slice(&rate.to_le_bytes());
+    b.extend_from_slice(&(rate * 4 * u32::from(channels)).to_le_bytes());
+    b.extend_from_slice(&(4 * channels).to_le_bytes());
+    b.extend_from_slice(&32u16.to_le_bytes());
+    b.extend_from_slice(b"data");
+    b.extend_from_slice(&data_len.to_le_bytes());
+    for s in samples {
+        b.extend_from_slice(&s.to_le_bytes());
+    }
+    b
+}
+
+#[test]
+fn a_wav_holding_nan_or_infinity_is_an_error_naming_the_file_and_sample() {
+    let d = scratch("wav");
+    let tone: Vec<f32> = (0..1600).map(|i| (i as f32 * 0.3).sin() * 0.5).collect();
+    let ok = d.join("ok.wav");
+    std::fs::write(&ok, float_wav(2, &tone)).unwrap();
+    let good = stdout_json(&run(&[
+        "audio",
+        "features",
+        "--format",
+        "json",
+        ok.to_str().unwrap(),
+    ]));
+    assert!(good.to_string().contains("energy"), "{good}");
+    for (name, bad) in [
+        ("nan", f32::NAN),
+        ("inf", f32::INFINITY),
+        ("neginf", f32::NEG_INFINITY),
+    ] {
+        let mut s = tone.clone();
+        s[7] = bad;
+        s[900] = f32::NAN;
+        let p = d.join(format!("{name}.wav"));
+        std::fs::write(&p, float_wav(2, &s)).unwrap();
+        let out = run(&["audio", "features", p.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success(),
+            "{name}: exit 0\n{}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+        assert!(err.contains(&format!("{name}.wav")), "{err}");
+        assert!(
+            err.contains("sample 7 ") && err.contains("frame 3, channel 1"),
+            "{err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}

@@ -17,10 +17,7 @@ pub struct Channels {
 
 /// Reads a WAV file into channels.
 pub fn load(path: &Path) -> Result<Channels, AudioError> {
-    let a = read_wav(path).map_err(|e| AudioError::File {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
+    let a = read_wav(path)?;
     let c = usize::from(a.channels.max(1));
     let mut channels = vec![Vec::with_capacity(a.samples.len() / c); c];
     for (i, v) in a.samples.iter().enumerate() {

@@ -56,7 +56,10 @@ pub enum AudioError {
     /// Every channel was rejected.
     #[error("no usable channel: {0}")]
     NoUsableChannel(String),
-    /// Reading or writing a WAV file failed.
+    /// Reading a WAV file failed (the reader's error names the file and the place).
+    #[error(transparent)]
+    Read(#[from] crate::sensors::SensorError),
+    /// Writing a WAV file failed.
     #[error("wav file `{path}`: {reason}")]
     File {
         /// Path.

@@ -32,7 +32,8 @@ fn dec(path: &Path, e: hound::Error) -> SensorError {
     }
 }
 
-/// Reads a WAV file (integer PCM 8–32 bit or float 32 bit).
+/// Reads a WAV file (integer PCM 8–32 bit or float 32 bit). A float sample that is NaN or
+/// infinite is an error naming the file and the first such sample's index.
 pub fn read_wav(path: &Path) -> Result<Audio, SensorError> {
     let mut r = hound::WavReader::open(path).map_err(|e| dec(path, e))?;
     let spec = r.spec();
@@ -67,6 +68,21 @@ pub fn read_wav(path: &Path) -> Result<Audio, SensorError> {
                 .map_err(|e| dec(path, e))?
         }
     };
+    // float WAV can hold NaN or ±inf, which no feature can use: refused, naming the first
+    if let Some(i) = samples.iter().position(|v| !v.is_finite()) {
+        let ch = usize::from(spec.channels);
+        return Err(super::SensorError::malformed(
+            "wav",
+            path,
+            super::Place::File,
+            format!(
+                "a finite value at sample {i} (0-based, interleaved: frame {}, channel {})",
+                i / ch,
+                i % ch
+            ),
+            samples[i].to_string(),
+        ));
+    }
     Ok(Audio {
         sample_rate_hz: spec.sample_rate,
         channels: spec.channels,
