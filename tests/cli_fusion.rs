@@ -128,3 +128,41 @@ fn a_wav_holding_nan_or_infinity_is_an_error_naming_the_file_and_sample() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn inspect_reads_a_binary_compressed_pcd_written_by_pcl() {
+    let c = fixture("fusion/tests/fixtures/pcd/compressed.pcd");
+    let a = fixture("fusion/tests/fixtures/pcd/compressed_ascii.pcd");
+    let out = run(&["inspect", c.to_str().unwrap(), a.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let blocks: Vec<&str> = text.split(".pcd:\n").collect();
+    assert_eq!(blocks.len(), 3, "{text}");
+    assert!(blocks[1].contains("data: binary_compressed") && blocks[1].contains("points: 40"));
+    // the same ranges as the ASCII original
+    let ranges = |b: &str| -> Vec<String> {
+        b.lines()
+            .filter(|l| l.contains(".."))
+            .map(str::to_string)
+            .collect()
+    };
+    assert_eq!(ranges(blocks[1]), ranges(blocks[2]), "{text}");
+    assert!(ranges(blocks[1]).len() >= 4, "{text}");
+    // truncated inside the compressed data: an error with the file and the byte, exit 1
+    let d = scratch("pcd");
+    let bytes = std::fs::read(&c).unwrap();
+    let t = d.join("cut.pcd");
+    std::fs::write(&t, &bytes[..600]).unwrap();
+    let out = run(&["inspect", t.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("cut.pcd") && err.contains("at byte") && err.contains("compressed"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}

@@ -1,5 +1,7 @@
 //! Readers on committed files: PCD written by `fixtures/make_pcd.py` (Python `struct`, from the
-//! PCL spec), the KITTI fixtures, and corrupted copies of them (errors, never panics).
+//! PCL spec) and by PCL itself (`fixtures/pcd/make_compressed.sh`, `binary_compressed`), the
+//! KITTI fixtures, and corrupted copies of them (errors, never panics). One test drives PCL's
+//! `pcl_convert_pcd_ascii_binary` (Debian `pcl-tools`) live and fails without it.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test helpers
 
@@ -41,6 +43,109 @@ fn pcd_ascii_and_binary_match_the_writer() {
             assert_eq!(f64::from(c.intensity[i]), inten[i], "{file} intensity {i}");
         }
     }
+}
+
+/// The offset just past the compressed data of a `binary_compressed` PCD (PCL pads the
+/// file to a page after it).
+fn compressed_end(bytes: &[u8]) -> usize {
+    let key = b"DATA binary_compressed\n";
+    let at = bytes.windows(key.len()).position(|w| w == key).unwrap() + key.len();
+    let packed = u32::from_le_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
+    at + 8 + packed
+}
+
+#[test]
+fn pcd_binary_compressed_written_by_pcl_reads_as_its_ascii_original() {
+    let (ha, a) = read_pcd(&fx("pcd/compressed_ascii.pcd")).unwrap();
+    let (hc, c) = read_pcd(&fx("pcd/compressed.pcd")).unwrap();
+    assert_eq!(ha.data, "ascii");
+    assert_eq!(hc.data, "binary_compressed");
+    assert_eq!(hc.fields, ["x", "y", "z", "intensity", "time"]);
+    assert_eq!(c.len(), 40);
+    // exact: every value is a multiple of 1/64, and intensity a 16-bit integer
+    assert_eq!(c, a);
+    assert_eq!(c.xyz[0], [-3.5, 0.0, -1.5]);
+    assert_eq!(c.intensity[39], 38883.0); // 39 · 997
+}
+
+#[test]
+fn truncated_or_corrupt_compressed_pcd_is_an_error_not_a_panic() {
+    let file = "pcd/compressed.pcd";
+    let bytes = std::fs::read(fx(file)).unwrap();
+    let end = compressed_end(&bytes);
+    for cut in 0..end {
+        let r = parse_pcd(&bytes[..cut], Path::new(file));
+        assert!(r.is_err(), "cut at {cut} of {end} accepted");
+    }
+    let e = parse_pcd(&bytes[..end - 1], Path::new(file))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("pcd binary_compressed `pcd/compressed.pcd` at byte"),
+        "{e}"
+    );
+    let key = b"DATA binary_compressed\n";
+    let at = bytes.windows(key.len()).position(|w| w == key).unwrap() + key.len();
+    let mut refused = 0;
+    for i in at + 8..end {
+        for bit in [0x01u8, 0x20, 0x80] {
+            let mut b = bytes.clone();
+            b[i] ^= bit;
+            refused += usize::from(parse_pcd(&b, Path::new(file)).is_err());
+        }
+    }
+    assert!(refused > 0, "no corrupted copy was refused");
+    // sizes that disagree with the header
+    let mut b = bytes.clone();
+    b[at + 4..at + 8].copy_from_slice(&879u32.to_le_bytes());
+    let e = parse_pcd(&b, Path::new(file)).unwrap_err().to_string();
+    assert!(e.contains("uncompressed size of 880 bytes"), "{e}");
+    let mut b = bytes.clone();
+    b[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    assert!(parse_pcd(&b, Path::new(file)).is_err());
+}
+
+#[test]
+fn pcl_tools_binary_compressed_of_a_random_cloud_reads_back_exactly() {
+    let tool = "pcl_convert_pcd_ascii_binary";
+    let dir = std::env::temp_dir().join(format!("roadctx-pcl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // a cloud of 1000 points with a COUNT 3 field between z and intensity; values k/64
+    let n = 1000;
+    let mut seed = 0x2545_f491_u64;
+    let mut next = |m: u64| {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed % m
+    };
+    let mut text = format!(
+        "VERSION 0.7\nFIELDS x y z normal intensity\nSIZE 4 4 4 4 1\nTYPE F F F F U\n\
+         COUNT 1 1 1 3 1\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA ascii\n"
+    );
+    for _ in 0..n {
+        let mut v = |m| (next(m) as f64 - (m / 2) as f64) / 64.0;
+        let row = [v(8192), v(8192), v(512), v(128), v(128), v(128)];
+        let row: Vec<String> = row.iter().map(|x| format!("{x}")).collect();
+        text.push_str(&format!("{} {}\n", row.join(" "), next(256)));
+    }
+    let (src, out) = (dir.join("in.pcd"), dir.join("out.pcd"));
+    std::fs::write(&src, &text).unwrap();
+    let status = std::process::Command::new(tool)
+        .arg(&src)
+        .arg(&out)
+        .arg("2")
+        .output()
+        .unwrap_or_else(|e| {
+            panic!("cannot run `{tool}` ({e}): install Debian `pcl-tools` (scripts/test.sh does)")
+        });
+    assert!(status.status.success(), "{tool}: {status:?}");
+    let (_, want) = read_pcd(&src).unwrap();
+    let (h, got) = read_pcd(&out).unwrap();
+    assert_eq!(h.data, "binary_compressed");
+    assert_eq!(got.len(), n);
+    assert_eq!(got, want);
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

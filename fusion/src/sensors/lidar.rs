@@ -1,10 +1,10 @@
-//! LiDAR point clouds: KITTI velodyne `.bin` and PCD (ascii and binary).
+//! LiDAR point clouds: KITTI velodyne `.bin` and PCD (ascii, binary, binary_compressed).
 //!
 //! A KITTI `.bin` is a flat array of little-endian float32 `x, y, z, reflectance` (16 bytes per
 //! point). PCD follows the PCL file-format spec (v0.7): a text header (`FIELDS`, `SIZE`,
 //! `TYPE`, `COUNT`, `WIDTH`, `HEIGHT`, `POINTS`, `DATA`) then ascii rows or packed binary
-//! records. `binary_compressed` is not supported and says so. Fields `x`, `y`, `z` are
-//! required; `intensity` (or `reflectance`, `i`) is read when present, else 0.
+//! records, or `binary_compressed` (LZF, [`super::lzf`], fields stored one after another).
+//! Fields `x`, `y`, `z` are required; `intensity` (or `reflectance`, `i`) is read when present, else 0.
 
 use std::path::Path;
 
@@ -97,7 +97,7 @@ pub struct PcdHeader {
     pub fields: Vec<String>,
     /// Declared number of points.
     pub points: usize,
-    /// `ascii` or `binary`.
+    /// `ascii`, `binary` or `binary_compressed`.
     pub data: String,
 }
 
@@ -124,7 +124,7 @@ pub fn parse_pcd(bytes: &[u8], path: &Path) -> Result<(PcdHeader, PointCloud), S
         if pos >= bytes.len() {
             return Err(err(
                 Place::Line(line_no + 1),
-                "a `DATA ascii|binary` header line",
+                "a `DATA ascii|binary|binary_compressed` header line",
                 "end of file",
             ));
         }
@@ -339,8 +339,15 @@ pub fn parse_pcd(bytes: &[u8], path: &Path) -> Result<(PcdHeader, PointCloud), S
                 ));
             }
         }
-        "binary" => {
-            let body = &bytes[pos..];
+        "binary" | "binary_compressed" => {
+            let packed = data == "binary";
+            let soa;
+            let body: &[u8] = if packed {
+                &bytes[pos..]
+            } else {
+                soa = decompress_body(&bytes[pos..], pos, n, stride, path)?;
+                &soa
+            };
             let need = n.saturating_mul(stride);
             if body.len() < need {
                 let at = (pos + body.len() / stride.max(1) * stride) as u64;
@@ -350,48 +357,110 @@ pub fn parse_pcd(bytes: &[u8], path: &Path) -> Result<(PcdHeader, PointCloud), S
                     &format!("{} bytes", body.len()),
                 ));
             }
-            let read = |rec: &[u8], f: &Field, at: usize| -> f64 {
-                let b = &rec[at..at + f.size];
-                match (f.ty, f.size) {
-                    (Ty::F, 4) => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-                    (Ty::F, _) => {
-                        f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])
-                    }
-                    (Ty::U, 1) => f64::from(b[0]),
-                    (Ty::I, 1) => f64::from(b[0] as i8),
-                    (Ty::U, 2) => f64::from(u16::from_le_bytes([b[0], b[1]])),
-                    (Ty::I, 2) => f64::from(i16::from_le_bytes([b[0], b[1]])),
-                    (Ty::U, 4) => f64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-                    (Ty::I, 4) => f64::from(i32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-                    (Ty::U, _) => {
-                        u64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f64
-                    }
-                    (Ty::I, _) => {
-                        i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f64
-                    }
+            // `binary` packs each point's fields together (record i at i·stride);
+            // `binary_compressed` stores field by field (field f of point i at
+            // n·offset_f + i·size_f·count_f)
+            let at = |f: usize, i: usize| {
+                if packed {
+                    i * stride + col[f]
+                } else {
+                    n * col[f] + i * fields[f].size * fields[f].count
                 }
             };
-            for rec in body[..need].chunks_exact(stride.max(1)) {
-                let (fx, fy, fz) = (&fields[ix], &fields[iy], &fields[iz]);
-                cloud.xyz.push([
-                    read(rec, fx, col[ix]) as f32,
-                    read(rec, fy, col[iy]) as f32,
-                    read(rec, fz, col[iz]) as f32,
-                ]);
+            let read = |f: usize, i: usize| read_value(&body[at(f, i)..], &fields[f]);
+            for i in 0..n {
                 cloud
-                    .intensity
-                    .push(ii.map_or(0.0, |i| read(rec, &fields[i], col[i]) as f32));
+                    .xyz
+                    .push([read(ix, i) as f32, read(iy, i) as f32, read(iz, i) as f32]);
+                cloud.intensity.push(ii.map_or(0.0, |f| read(f, i) as f32));
             }
         }
         other => {
             return Err(err(
                 Place::Line(header_line),
-                "`DATA ascii` or `DATA binary` (binary_compressed is not supported)",
+                "`DATA ascii`, `DATA binary` or `DATA binary_compressed`",
                 other,
             ))
         }
     }
     Ok((header, cloud))
+}
+
+/// The first value of field `f` at the start of `b` (which holds at least `f.size` bytes).
+fn read_value(b: &[u8], f: &Field) -> f64 {
+    match (f.ty, f.size) {
+        (Ty::F, 4) => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+        (Ty::F, _) => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
+        (Ty::U, 1) => f64::from(b[0]),
+        (Ty::I, 1) => f64::from(b[0] as i8),
+        (Ty::U, 2) => f64::from(u16::from_le_bytes([b[0], b[1]])),
+        (Ty::I, 2) => f64::from(i16::from_le_bytes([b[0], b[1]])),
+        (Ty::U, 4) => f64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+        (Ty::I, 4) => f64::from(i32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+        (Ty::U, _) => u64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f64,
+        (Ty::I, _) => i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f64,
+    }
+}
+
+/// The body of a `binary_compressed` PCD (`pos` is its offset in the file): little-endian
+/// u32 compressed size, u32 uncompressed size, then that many LZF bytes, decoding to the
+/// `n` points' fields stored field by field (`n · stride` bytes).
+fn decompress_body(
+    body: &[u8],
+    pos: usize,
+    n: usize,
+    stride: usize,
+    path: &Path,
+) -> Result<Vec<u8>, SensorError> {
+    const F: &str = "pcd binary_compressed";
+    let u32_at = |k: usize| {
+        body.get(k..k + 4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+            .ok_or_else(|| {
+                SensorError::malformed(
+                    F,
+                    path,
+                    Place::Offset((pos + k) as u64),
+                    "the compressed and uncompressed sizes (2 × u32)",
+                    format!("{} bytes", body.len()),
+                )
+            })
+    };
+    let (packed, unpacked) = (u32_at(0)?, u32_at(4)?);
+    let need = n.saturating_mul(stride);
+    if unpacked != need {
+        return Err(SensorError::malformed(
+            F,
+            path,
+            Place::Offset((pos + 4) as u64),
+            format!("an uncompressed size of {need} bytes ({n} points × {stride})"),
+            unpacked.to_string(),
+        ));
+    }
+    let data = body.get(8..8 + packed).ok_or_else(|| {
+        SensorError::malformed(
+            F,
+            path,
+            Place::Offset((pos + 8) as u64),
+            format!("{packed} bytes of compressed data"),
+            format!("{} bytes", body.len().saturating_sub(8)),
+        )
+    })?;
+    super::lzf::decompress(data, need).map_err(|e| {
+        let at = match e {
+            super::lzf::LzfError::Truncated { at }
+            | super::lzf::LzfError::BadReference { at, .. }
+            | super::lzf::LzfError::Overflow { at, .. } => pos + 8 + at,
+            _ => pos + 8 + packed,
+        };
+        SensorError::malformed(
+            F,
+            path,
+            Place::Offset(at as u64),
+            "valid LZF data",
+            e.to_string(),
+        )
+    })
 }
 
 #[cfg(test)]
@@ -431,7 +500,7 @@ mod tests {
         assert!(parse_pcd(comp.as_bytes(), Path::new("a.pcd"))
             .unwrap_err()
             .to_string()
-            .contains("not supported"));
+            .contains("compressed and uncompressed sizes"));
         let bin = hdr.replace("DATA ascii", "DATA binary");
         let mut b = bin.into_bytes();
         b.extend_from_slice(&[0u8; 20]);

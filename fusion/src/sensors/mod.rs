@@ -7,6 +7,7 @@
 pub mod camera;
 pub mod kitti;
 pub mod lidar;
+pub mod lzf;
 pub mod nmea;
 pub mod radar;
 pub mod thermal;
