@@ -33,6 +33,13 @@ venv_py="$root/.venv/bin/python"
 "$venv_py" -c "import pyarrow, duckdb" 2>/dev/null ||
   "$venv_py" -m pip install --quiet --disable-pip-version-check "pyarrow==18.1.0" "duckdb==1.1.3"
 export ROADCTX_PYTHON="$venv_py"
+# The independent references of the fusion fixtures, pinned, in the same venv: ensemble-boxes
+# (box fusion) and numpy/filterpy (estimation). Each fixture script's `--check` fails unless
+# its committed file is what the pinned reference computes on this machine.
+"$venv_py" -c "import ensemble_boxes, filterpy, numpy" 2>/dev/null ||
+  "$venv_py" -m pip install --quiet --disable-pip-version-check "numpy==2.2.6" \
+    "ensemble-boxes==1.0.9" "numba==0.68.1" "filterpy==2.0.0" "scipy==1.17.1"
+"$venv_py" fusion/tests/fixtures/boxes/make_boxes_cli.py --check
 # The street photo of the detection test (AGPL, fetched, never committed).
 scripts/fetch_test_image.sh >/dev/null || echo "warning: could not fetch bus.jpg; that test will fail" >&2
 

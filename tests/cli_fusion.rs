@@ -166,3 +166,112 @@ fn inspect_reads_a_binary_compressed_pcd_written_by_pcl() {
     );
     assert!(!err.contains("panicked"), "{err}");
 }
+
+/// `|a - b| <= tol · max(1, |a|, |b|)`: relative, with an absolute floor for values near 0.
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * 1f64.max(a.abs()).max(b.abs())
+}
+
+fn numbers(v: &Value) -> Vec<f64> {
+    match v {
+        Value::Array(xs) => xs.iter().flat_map(numbers).collect(),
+        Value::Number(n) => vec![n.as_f64().unwrap()],
+        other => panic!("not a number: {other}"),
+    }
+}
+
+/// Every number of `want` equals the one at the same place in `got` within `tol`; arrays have
+/// the same shape; labels (integers) are equal.
+fn assert_close_json(what: &str, got: &Value, want: &Value, tol: f64) {
+    match (got, want) {
+        (Value::Array(g), Value::Array(w)) => {
+            assert_eq!(g.len(), w.len(), "{what}: length\ngot  {got}\nwant {want}");
+            for (k, (x, y)) in g.iter().zip(w).enumerate() {
+                assert_close_json(&format!("{what}[{k}]"), x, y, tol);
+            }
+        }
+        (Value::Number(_), Value::Number(_)) => {
+            let (x, y) = (numbers(got)[0], numbers(want)[0]);
+            assert!(close(x, y, tol), "{what}: {x} vs {y}");
+        }
+        _ => assert_eq!(got, want, "{what}"),
+    }
+}
+
+#[test]
+fn fuse_boxes_equals_ensemble_boxes_on_random_cases() {
+    let f: Value = serde_json::from_str(
+        &std::fs::read_to_string(fixture("fusion/tests/fixtures/boxes/boxes_cli.json")).unwrap(),
+    )
+    .unwrap();
+    let d = scratch("boxes");
+    let mut runs = 0;
+    let mut fused_boxes = 0;
+    for (ci, case) in f["cases"].as_array().unwrap().iter().enumerate() {
+        let p = d.join(format!("case{ci}.json"));
+        std::fs::write(&p, case["input"].to_string()).unwrap();
+        for r in case["runs"].as_array().unwrap() {
+            let mut args = vec!["fuse", "boxes", p.to_str().unwrap()];
+            let extra: Vec<&str> = r["args"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|a| a.as_str().unwrap())
+                .collect();
+            args.extend(&extra);
+            let got = stdout_json(&run(&args));
+            let what = format!("case {ci} {}", extra.join(" "));
+            let want = &r["output"];
+            if let Some(m) = want.get("iou") {
+                assert_close_json(&what, &got["iou"], m, 1e-12);
+                continue;
+            }
+            for key in ["boxes", "scores", "labels"] {
+                assert_close_json(&format!("{what} {key}"), &got[key], &want[key], 1e-9);
+            }
+            runs += 1;
+            fused_boxes += want["scores"].as_array().unwrap().len();
+        }
+    }
+    assert!(
+        runs >= 100 && fused_boxes >= 500,
+        "{runs} runs, {fused_boxes} boxes"
+    );
+}
+
+#[test]
+fn fuse_boxes_refuses_malformed_input_with_the_file_and_what_was_expected() {
+    let d = scratch("boxes-bad");
+    for (name, text, expect) in [
+        (
+            "counts",
+            r#"{"boxes":[[[0.1,0.1,0.2,0.2]]],"scores":[[0.9,0.8]],"labels":[[1]]}"#,
+            "model 0 has 1 boxes, 2 scores and 1 labels",
+        ),
+        (
+            "label",
+            r#"{"boxes":[[[0.1,0.1,0.2,0.2]]],"scores":[[0.9]],"labels":[[1.5]]}"#,
+            "expected an integer",
+        ),
+        (
+            "weights",
+            r#"{"boxes":[[[0.1,0.1,0.2,0.2]]],"scores":[[0.9]],"labels":[[1]],"weights":[1,2]}"#,
+            "2 weights for 1 models",
+        ),
+        (
+            "shape",
+            r#"{"boxes":[[[0.1,0.1,0.2]]],"scores":[[0.9]],"labels":[[1]]}"#,
+            "expected {\"boxes\"",
+        ),
+    ] {
+        let p = d.join(format!("{name}.json"));
+        std::fs::write(&p, text).unwrap();
+        let out = run(&["fuse", "boxes", p.to_str().unwrap(), "--method", "wbf"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name} accepted");
+        assert!(
+            err.contains(&format!("{name}.json")) && err.contains(expect),
+            "{name}: {err}"
+        );
+    }
+}

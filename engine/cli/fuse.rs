@@ -3,7 +3,7 @@
 use clap::Subcommand;
 
 use super::fuse_records;
-use super::{fuse_audio, fuse_image};
+use super::{fuse_audio, fuse_boxes, fuse_image};
 
 /// Fuse sensor data from files.
 #[derive(clap::Args)]
@@ -21,6 +21,8 @@ pub enum FuseCommand {
     Image(fuse_image::Args),
     /// Fuse microphones: reject distorted channels, SNR-weighted mean.
     Audio(fuse_audio::Args),
+    /// Fuse the boxes of several detectors (JSON): IoU, NMS, Soft-NMS, WBF.
+    Boxes(fuse_boxes::Args),
 }
 
 /// Runs the chosen fusion.
@@ -29,5 +31,6 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         FuseCommand::Records(r) => fuse_records::run(r),
         FuseCommand::Image(r) => fuse_image::run(r),
         FuseCommand::Audio(r) => fuse_audio::run(r),
+        FuseCommand::Boxes(r) => fuse_boxes::run(r),
     }
 }

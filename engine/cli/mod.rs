@@ -17,6 +17,7 @@ pub mod export;
 pub mod fmt;
 pub mod fuse;
 pub mod fuse_audio;
+pub mod fuse_boxes;
 pub mod fuse_image;
 pub mod fuse_records;
 pub mod ingest;

@@ -375,14 +375,22 @@ pub fn suppress(input: &FusionInput, method: Suppression) -> Result<Vec<ScoredBo
     Ok(keep.into_iter().map(|i| all[i]).collect())
 }
 
-/// How WBF computes a fused box's confidence.
+/// How WBF computes a fused box's confidence (`ensemble-boxes`' `conf_type`). The cluster's
+/// score is the mean (or, for `Max`, the maximum) of its members' weighted scores, then:
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum WbfConf {
-    /// Mean score of the cluster, rescaled by `min(n_models, n_boxes) / Σw`.
+    /// `avg`: rescaled by `min(n_models, n_boxes) / Σw` (by `n_boxes / Σw` with
+    /// [`WbfParams::allows_overflow`]).
     #[default]
     Avg,
-    /// Maximum score of the cluster, divided by `max(w)`.
+    /// `max`: divided by `max(w)`.
     Max,
+    /// `box_and_model_avg`: times `n_boxes / Σw_cluster`, then times the summed weights of the
+    /// distinct models in the cluster over `Σw`.
+    BoxAndModelAvg,
+    /// `absent_model_aware_avg`: times `n_boxes / (Σw_cluster + Σw of the models absent from
+    /// the cluster)`.
+    AbsentModelAwareAvg,
 }
 
 /// Parameters of weighted boxes fusion.
@@ -412,6 +420,14 @@ impl Default for WbfParams {
 struct Member {
     score: f64,
     weight: f64,
+    model: usize,
+    b: [f64; 4],
+}
+
+/// A cluster's fused box as `ensemble-boxes` holds it: score, summed weight, corners.
+struct FusedBox {
+    score: f64,
+    weight: f64,
     b: [f64; 4],
 }
 
@@ -439,6 +455,7 @@ pub fn weighted_boxes_fusion(
             let mem = Member {
                 score: b.score * w[m],
                 weight: w[m],
+                model: m,
                 b: [bb.x1, bb.y1, bb.x2, bb.y2],
             };
             match by_label.iter_mut().find(|(l, _)| *l == b.label) {
@@ -452,7 +469,7 @@ pub fn weighted_boxes_fusion(
         let scores: Vec<f64> = members.iter().map(|m| m.score).collect();
         let order = order_desc(&scores);
         // fused box per cluster: (score, coords) and the cluster's members
-        let mut fused: Vec<(f64, [f64; 4])> = Vec::new();
+        let mut fused: Vec<FusedBox> = Vec::new();
         let mut clusters: Vec<Vec<usize>> = Vec::new();
         for &j in &order {
             let cand = BoxXyxy {
@@ -463,12 +480,12 @@ pub fn weighted_boxes_fusion(
             };
             let mut best: Option<usize> = None;
             let mut best_iou = f64::NEG_INFINITY;
-            for (k, (_, fb)) in fused.iter().enumerate() {
+            for (k, fb) in fused.iter().enumerate() {
                 let f = BoxXyxy {
-                    x1: fb[0],
-                    y1: fb[1],
-                    x2: fb[2],
-                    y2: fb[3],
+                    x1: fb.b[0],
+                    y1: fb.b[1],
+                    x2: fb.b[2],
+                    y2: fb.b[3],
                 };
                 let v = iou_raw(&f, &cand);
                 if v > best_iou {
@@ -483,16 +500,33 @@ pub fn weighted_boxes_fusion(
                 }
                 _ => {
                     clusters.push(vec![j]);
-                    fused.push((members[j].score, members[j].b));
+                    fused.push(FusedBox {
+                        score: members[j].score,
+                        weight: members[j].weight,
+                        b: members[j].b,
+                    });
                 }
             }
         }
-        for (k, (score, b)) in fused.into_iter().enumerate() {
+        for (k, FusedBox { score, weight, b }) in fused.into_iter().enumerate() {
             let n = clusters[k].len() as f64;
+            // the models present in the cluster, in model order
+            let mut present = vec![false; w.len()];
+            for &j in &clusters[k] {
+                present[members[j].model] = true;
+            }
             let s = match params.conf {
                 WbfConf::Max => score / wmax,
                 WbfConf::Avg if !params.allows_overflow => score * (w.len() as f64).min(n) / wsum,
                 WbfConf::Avg => score * n / wsum,
+                WbfConf::BoxAndModelAvg => {
+                    let w_models: f64 = (0..w.len()).filter(|&m| present[m]).map(|m| w[m]).sum();
+                    score * n / weight * w_models / wsum
+                }
+                WbfConf::AbsentModelAwareAvg => {
+                    let w_absent: f64 = (0..w.len()).filter(|&m| !present[m]).map(|m| w[m]).sum();
+                    score * n / (weight + w_absent)
+                }
             };
             out.push(ScoredBox {
                 bbox: BoxXyxy {
@@ -519,12 +553,13 @@ fn iou_raw(a: &BoxXyxy, b: &BoxXyxy) -> f64 {
     inter / (ua + ub - inter)
 }
 
-/// `get_weighted_box`: coordinates accumulate in float32, as the reference does.
-fn fuse_cluster(members: &[Member], cluster: &[usize], conf: WbfConf) -> (f64, [f64; 4]) {
+/// `get_weighted_box`: coordinates, score and summed weight are held in float32, as the
+/// reference holds them.
+fn fuse_cluster(members: &[Member], cluster: &[usize], conf: WbfConf) -> FusedBox {
     let mut acc = [0f32; 4];
     let mut csum = 0.0f64;
     let mut cmax = f64::MIN;
-    let mut _w = 0.0f64;
+    let mut wsum = 0.0f64;
     for &j in cluster {
         let m = &members[j];
         for (a, &c) in acc.iter_mut().zip(m.b.iter()) {
@@ -532,17 +567,21 @@ fn fuse_cluster(members: &[Member], cluster: &[usize], conf: WbfConf) -> (f64, [
         }
         csum += m.score;
         cmax = cmax.max(m.score);
-        _w += m.weight;
+        wsum += m.weight;
     }
     let score = match conf {
-        WbfConf::Avg => (csum / cluster.len() as f64) as f32,
         WbfConf::Max => cmax as f32,
+        _ => (csum / cluster.len() as f64) as f32,
     };
     let mut b = [0f64; 4];
     for (o, &a) in b.iter_mut().zip(acc.iter()) {
         *o = f64::from((f64::from(a) / csum) as f32);
     }
-    (f64::from(score), b)
+    FusedBox {
+        score: f64::from(score),
+        weight: f64::from(wsum as f32),
+        b,
+    }
 }
 
 #[cfg(test)]
