@@ -40,6 +40,7 @@ export ROADCTX_PYTHON="$venv_py"
   "$venv_py" -m pip install --quiet --disable-pip-version-check "numpy==2.2.6" \
     "ensemble-boxes==1.0.9" "numba==0.68.1" "filterpy==2.0.0" "scipy==1.17.1"
 "$venv_py" fusion/tests/fixtures/boxes/make_boxes_cli.py --check
+"$venv_py" fusion/tests/fixtures/estimate/make_estimate_cli.py --check
 # The street photo of the detection test (AGPL, fetched, never committed).
 scripts/fetch_test_image.sh >/dev/null || echo "warning: could not fetch bus.jpg; that test will fail" >&2
 

@@ -275,3 +275,158 @@ fn fuse_boxes_refuses_malformed_input_with_the_file_and_what_was_expected() {
         );
     }
 }
+
+fn estimate_fixture() -> Value {
+    serde_json::from_str(
+        &std::fs::read_to_string(fixture("fusion/tests/fixtures/estimate/estimate_cli.json"))
+            .unwrap(),
+    )
+    .unwrap()
+}
+
+#[test]
+fn estimate_wls_equals_numpy_on_random_json_and_csv_cases() {
+    let f = estimate_fixture();
+    let d = scratch("wls");
+    let cases = f["wls"].as_array().unwrap();
+    assert!(cases.len() >= 12);
+    for (i, c) in cases.iter().enumerate() {
+        let p = if c["format"] == "csv" {
+            let p = d.join(format!("wls{i}.csv"));
+            std::fs::write(&p, c["input"].as_str().unwrap()).unwrap();
+            p
+        } else {
+            let p = d.join(format!("wls{i}.json"));
+            std::fs::write(&p, c["input"].to_string()).unwrap();
+            p
+        };
+        let got = stdout_json(&run(&["estimate", "wls", p.to_str().unwrap()]));
+        let want = &c["output"];
+        assert_close_json(&format!("wls {i} mean"), &got["mean"], &want["mean"], 1e-9);
+        assert_close_json(&format!("wls {i} cov"), &got["cov"], &want["cov"], 1e-9);
+        if let Some(s) = want.get("state") {
+            assert_eq!(&got["state"], s, "wls {i}");
+        }
+    }
+}
+
+#[test]
+fn estimate_ci_equals_scipy_on_random_cases() {
+    let f = estimate_fixture();
+    let d = scratch("ci");
+    let cases = f["ci"].as_array().unwrap();
+    let interior = cases
+        .iter()
+        .filter(|c| c["criterion"] != "fast")
+        .filter(|c| {
+            let w = c["output"]["omega"].as_f64().unwrap();
+            w > 0.0 && w < 1.0
+        })
+        .count();
+    assert!(interior >= 3, "{interior} cases with an interior optimum");
+    for (i, c) in cases.iter().enumerate() {
+        let p = d.join(format!("ci{i}.json"));
+        std::fs::write(&p, c["input"].to_string()).unwrap();
+        let crit = c["criterion"].as_str().unwrap();
+        let got = stdout_json(&run(&[
+            "estimate",
+            "ci",
+            p.to_str().unwrap(),
+            "--criterion",
+            crit,
+        ]));
+        let want = &c["output"];
+        let what = format!("ci {i} ({crit})");
+        assert_close_json(
+            &format!("{what} omega"),
+            &got["omega"],
+            &want["omega"],
+            1e-9,
+        );
+        assert_close_json(&format!("{what} mean"), &got["mean"], &want["mean"], 1e-9);
+        assert_close_json(&format!("{what} cov"), &got["cov"], &want["cov"], 1e-9);
+    }
+}
+
+#[test]
+fn estimate_kalman_equals_filterpy_on_random_models() {
+    let f = estimate_fixture();
+    let d = scratch("kalman");
+    let cases = f["kalman"].as_array().unwrap();
+    let mut csv = 0;
+    let mut skipped_steps = 0;
+    for (i, c) in cases.iter().enumerate() {
+        let p = d.join(format!("kf{i}.json"));
+        std::fs::write(&p, c["input"].to_string()).unwrap();
+        let mut args = vec!["estimate", "kalman", p.to_str().unwrap()];
+        let zp = d.join(format!("kf{i}.csv"));
+        if let Some(text) = c.get("measurements_csv") {
+            std::fs::write(&zp, text.as_str().unwrap()).unwrap();
+            args.extend(["--measurements", zp.to_str().unwrap()]);
+            csv += 1;
+        }
+        let got = stdout_json(&run(&args));
+        let (gs, ws) = (
+            got["steps"].as_array().unwrap(),
+            c["output"]["steps"].as_array().unwrap(),
+        );
+        assert_eq!(gs.len(), ws.len(), "kalman {i}: steps");
+        for (k, (g, w)) in gs.iter().zip(ws).enumerate() {
+            let what = format!("kalman {i} step {}", k + 1);
+            assert_eq!(g["updated"], w["updated"], "{what}");
+            skipped_steps += usize::from(w["updated"] == false);
+            assert_close_json(&format!("{what} mean"), &g["mean"], &w["mean"], 1e-9);
+            assert_close_json(&format!("{what} cov"), &g["cov"], &w["cov"], 1e-9);
+        }
+    }
+    assert!(
+        csv >= 2 && skipped_steps >= 4,
+        "{csv} CSV cases, {skipped_steps} skipped steps"
+    );
+}
+
+#[test]
+fn estimate_refuses_bad_shapes_and_values_with_the_file_named() {
+    let d = scratch("estimate-bad");
+    let cases: [(&str, &str, &str, &[&str]); 5] = [
+        (
+            "ragged.json",
+            r#"{"sensors":[{"z":[[1,0],[0]],"r":[[1,0],[0,1]],"x":[1,2]}]}"#,
+            "row 1 has 1 numbers",
+            &["wls"],
+        ),
+        (
+            "singular.json",
+            r#"{"sensors":[{"z":[[1,1],[1,1]],"r":[[1,0],[0,1]],"x":[1,2]}]}"#,
+            "singular or ill-conditioned",
+            &["wls"],
+        ),
+        (
+            "noise.csv",
+            "east,var,x\n1,0,2\n",
+            "noise.csv`:2: column `var`: expected a number above 0",
+            &["wls"],
+        ),
+        (
+            "shape.json",
+            r#"{"f":[[1]],"q":[[1]],"h":[[1,0]],"r":[[1]],"x0":[0],"p0":[[1]],"z":[[1]]}"#,
+            "measurement matrix H",
+            &["kalman"],
+        ),
+        (
+            "cov.json",
+            r#"{"a":{"mean":[1,2],"cov":[[1,0],[0,-1]]},"b":{"mean":[1,2],"cov":[[1,0],[0,1]]}}"#,
+            "not symmetric positive definite",
+            &["ci"],
+        ),
+    ];
+    for (name, text, expect, verb) in cases {
+        let p = d.join(name);
+        std::fs::write(&p, text).unwrap();
+        let out = run(&["estimate", verb[0], p.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name} accepted");
+        assert!(err.contains(name) && err.contains(expect), "{name}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}

@@ -10,6 +10,7 @@ pub mod check;
 #[cfg(feature = "serve")]
 pub mod demo;
 pub mod detect;
+pub mod estimate;
 pub mod eval;
 pub mod explain;
 #[cfg(feature = "parquet")]
@@ -77,6 +78,8 @@ enum Command {
     Inspect(inspect::Args),
     /// Fuse sensor data from files (records, …).
     Fuse(fuse::Args),
+    /// Estimate a state from measurements: WLS / BLUE, covariance intersection, Kalman.
+    Estimate(estimate::Args),
     /// Image-fusion quality metrics (SD, AG, SF, PSNR, CC, EN, MI, SSIM); `--compare-all`.
     Metrics(metrics::Args),
     /// Audio features: energy, dominant frequency, MFCC, siren signal, scalogram.
@@ -116,6 +119,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Command::Eval(a) => eval::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Fuse(a) => fuse::run(a),
+        Command::Estimate(a) => estimate::run(a),
         Command::Metrics(a) => metrics::run(a),
         Command::Audio(a) => audio::run(a),
         Command::Check(a) => check::run(a),

@@ -6,7 +6,9 @@
 //! Every inversion is checked: a singular, ill-conditioned or non-positive-definite system is
 //! an [`EstimateError`], never a silent NaN.
 
-use nalgebra::{DMatrix, DVector};
+/// The matrix and vector types of this module's API (nalgebra's, re-exported so that callers
+/// use the same version).
+pub use nalgebra::{DMatrix, DVector};
 
 /// Smallest accepted reciprocal condition number (λmin/λmax) of a matrix we invert.
 pub const MIN_RCOND: f64 = 1e-12;
@@ -245,8 +247,11 @@ pub struct CiResult {
 /// Covariance intersection (Julier & Uhlmann 1997) of two estimates with unknown correlation:
 /// P⁻¹ = ωPa⁻¹ + (1−ω)Pb⁻¹, x = P(ωPa⁻¹a + (1−ω)Pb⁻¹b), ω ∈ [0, 1].
 ///
-/// The optimising criteria use a golden-section search on [0, 1] to an absolute tolerance of
-/// 1e-10 in ω (the objectives are convex in ω).
+/// The optimising criteria are convex in ω; their minimum is where the derivative changes
+/// sign (trace: −tr(P D P), determinant: −tr(P D), D = Pa⁻¹ − Pb⁻¹), found by bisection to
+/// the last bit of ω, or a bound of [0, 1] when the derivative keeps one sign. (A search on
+/// the objective itself cannot resolve ω better than about 1e-8: the objective is flat
+/// there to the last bit.)
 pub fn covariance_intersection(
     a: &Estimate,
     b: &Estimate,
@@ -278,8 +283,18 @@ pub fn covariance_intersection(
             let (ta, tb) = (a.cov.trace(), b.cov.trace());
             tb / (ta + tb)
         }
-        CiCriterion::Trace => golden_min(|w| fuse(w).map(|p| p.trace()))?,
-        CiCriterion::Determinant => golden_min(|w| fuse(w).map(|p| p.determinant()))?,
+        CiCriterion::Trace | CiCriterion::Determinant => {
+            let d = &ia - &ib;
+            let trace = criterion == CiCriterion::Trace;
+            root_of_increasing(|w| {
+                let p = fuse(w)?;
+                Ok(if trace {
+                    -(&p * &d * &p).trace()
+                } else {
+                    -(&p * &d).trace()
+                })
+            })?
+        }
     };
     let cov = fuse(omega)?;
     let mean = &cov * (&ia * &a.mean * omega + &ib * &b.mean * (1.0 - omega));
@@ -289,41 +304,36 @@ pub fn covariance_intersection(
     })
 }
 
-/// Golden-section minimisation of a unimodal function on [0, 1].
-fn golden_min<F>(f: F) -> Result<f64, EstimateError>
+/// Where a non-decreasing function on [0, 1] changes sign (the minimum of a convex function
+/// given its derivative): 0 when it is ≥ 0 there, 1 when it is ≤ 0 at 1, else bisection until
+/// the interval is one ulp wide.
+fn root_of_increasing<F>(g: F) -> Result<f64, EstimateError>
 where
     F: Fn(f64) -> Result<f64, EstimateError>,
 {
-    let g = (5f64.sqrt() - 1.0) / 2.0;
+    if g(0.0)? >= 0.0 {
+        return Ok(0.0);
+    }
+    if g(1.0)? <= 0.0 {
+        return Ok(1.0);
+    }
     let (mut lo, mut hi) = (0.0f64, 1.0f64);
-    let mut c = hi - g * (hi - lo);
-    let mut d = lo + g * (hi - lo);
-    let (mut fc, mut fd) = (f(c)?, f(d)?);
-    while hi - lo > 1e-10 {
-        if fc < fd {
-            hi = d;
-            d = c;
-            fd = fc;
-            c = hi - g * (hi - lo);
-            fc = f(c)?;
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if mid <= lo || mid >= hi {
+            break;
+        }
+        let v = g(mid)?;
+        if v == 0.0 {
+            return Ok(mid);
+        }
+        if v < 0.0 {
+            lo = mid;
         } else {
-            lo = c;
-            c = d;
-            fc = fd;
-            d = lo + g * (hi - lo);
-            fd = f(d)?;
+            hi = mid;
         }
     }
-    let mid = 0.5 * (lo + hi);
-    // the optimum may sit on a bound
-    let mut best = (mid, f(mid)?);
-    for w in [0.0, 1.0] {
-        let v = f(w)?;
-        if v < best.1 {
-            best = (w, v);
-        }
-    }
-    Ok(best.0)
+    Ok(0.5 * (lo + hi))
 }
 
 /// A linear Kalman filter x' = Fx + w, z = Hx + v (FilterPy's conventions).
@@ -344,6 +354,59 @@ pub struct KalmanFilter {
 }
 
 impl KalmanFilter {
+    /// A filter from its matrices, checking their shapes against the state (n = `x0.len()`)
+    /// and measurement (m = `h.nrows()`) sizes: F, Q, P0 n×n, H m×n, R m×m, all finite.
+    pub fn new(
+        x0: DVector<f64>,
+        p0: DMatrix<f64>,
+        f: DMatrix<f64>,
+        q: DMatrix<f64>,
+        h: DMatrix<f64>,
+        r: DMatrix<f64>,
+    ) -> Result<Self, EstimateError> {
+        let n = x0.len();
+        if n == 0 {
+            return Err(dim_err("state x0", "at least 1 value".into(), "0".into()));
+        }
+        let m = h.nrows();
+        let square = |a: &DMatrix<f64>, k: usize, what: &'static str| {
+            if a.nrows() == k && a.ncols() == k {
+                Ok(())
+            } else {
+                Err(dim_err(what, format!("{k}×{k}"), shape(a)))
+            }
+        };
+        square(&p0, n, "state covariance P0")?;
+        square(&f, n, "state transition F")?;
+        square(&q, n, "process noise Q")?;
+        if m == 0 || h.ncols() != n {
+            return Err(dim_err(
+                "measurement matrix H",
+                format!("m×{n} with m ≥ 1"),
+                shape(&h),
+            ));
+        }
+        square(&r, m, "measurement noise R")?;
+        finite_v(&x0, "state x0")?;
+        for (a, what) in [
+            (&p0, "state covariance P0"),
+            (&f, "state transition F"),
+            (&q, "process noise Q"),
+            (&h, "measurement matrix H"),
+            (&r, "measurement noise R"),
+        ] {
+            finite_m(a, what)?;
+        }
+        Ok(Self {
+            x: x0,
+            p: p0,
+            f,
+            q,
+            h,
+            r,
+        })
+    }
+
     /// A constant-velocity filter in `dim` spatial dimensions with time step `dt_s`.
     ///
     /// State order is `[p_1..p_dim, v_1..v_dim]`, starting at zero with P = `p0`·I; only
