@@ -430,3 +430,118 @@ fn estimate_refuses_bad_shapes_and_values_with_the_file_named() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+/// The table of the paper's Figure 16, row for row (its third row prints `Car2` again).
+const FIGURE_16: &str = "Temperature,Location,Classified Object\n\
+24 °C,\"40.748440, -73.984559\",Car1\n\
+24 °C,\"45.748440, -79.984559\",Car2\n\
+24 °C,\"46.748440, -81.984559\",Car2\n";
+
+#[test]
+fn fuse_records_matches_the_cars_of_the_papers_figure_16_table() {
+    let d = scratch("fig16");
+    let (a, b) = (d.join("figure16.csv"), d.join("gps.csv"));
+    std::fs::write(&a, FIGURE_16).unwrap();
+    // the same cars from a GPS export, in another order: only their positions tell them apart
+    std::fs::write(
+        &b,
+        "temp_c,lat,lon,object,speed\n\
+         24,46.748440,-81.984559,Car2,0.0\n\
+         24,40.748440,-73.984559,Car1,12.5\n\
+         24,45.748440,-79.984559,Car2,0.4\n",
+    )
+    .unwrap();
+    let (out, report) = (d.join("fused.csv"), d.join("report.json"));
+    let res = run(&[
+        "fuse",
+        "records",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&res.stdout);
+    assert!(
+        res.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let r: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    // A line → B line: Car1 (A:2) is B:3, Car2 at 45.7 (A:3) is B:4, Car2 at 46.7 (A:4) is B:2
+    let pairs: Vec<(u64, u64)> = r["matches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| (m["a_line"].as_u64().unwrap(), m["b_line"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(pairs, [(2, 3), (3, 4), (4, 2)], "{text}");
+    for m in r["matches"].as_array().unwrap() {
+        assert_eq!(m["similarity"], 1.0, "{m}");
+    }
+    assert!(
+        r["conflicts"].as_array().unwrap().is_empty(),
+        "{}",
+        r["conflicts"]
+    );
+    let fused = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(
+        fused,
+        "temp_c,lat,lon,object,speed_mps,source\n\
+         24,40.74844,-73.984559,Car1,12.5,A+B\n\
+         24,45.74844,-79.984559,Car2,0.4,A+B\n\
+         24,46.74844,-81.984559,Car2,0,A+B\n"
+    );
+    // how each column was read: the one `Location` cell is two columns
+    let cols: Vec<(String, String, String)> = r["columns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            let s = |v: &Value| v.as_str().unwrap_or("-").to_string();
+            (s(&c["name"]), s(&c["a"]), s(&c["b"]))
+        })
+        .collect();
+    let want = [
+        ("temp_c", "Temperature", "temp_c"),
+        ("lat", "Location", "lat"),
+        ("lon", "Location", "lon"),
+        ("object", "Classified Object", "object"),
+        ("speed_mps", "-", "speed"),
+    ];
+    let want: Vec<(String, String, String)> = want
+        .iter()
+        .map(|(a, b, c)| (a.to_string(), b.to_string(), c.to_string()))
+        .collect();
+    assert_eq!(cols, want);
+
+    // the caption calls the third car Car3: a GPS export saying so still matches it by
+    // position, and the disagreement on the object is reported, A's value kept
+    std::fs::write(
+        &b,
+        "temp_c,lat,lon,object,speed\n\
+         24,40.748440,-73.984559,Car1,12.5\n\
+         24,45.748440,-79.984559,Car2,0.4\n\
+         24,46.748440,-81.984559,Car3,0.0\n",
+    )
+    .unwrap();
+    let res = run(&[
+        "fuse",
+        "records",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&res.stdout);
+    assert!(res.status.success(), "{text}");
+    assert!(
+        text.contains("3 matched, 0 only in A, 0 only in B"),
+        "{text}"
+    );
+    assert!(
+        text.contains("column object: kept `Car2`, dropped `Car3`"),
+        "{text}"
+    );
+}

@@ -7,8 +7,9 @@ use roadctx_fusion::records::{fuse_records, read_csv, to_csv, FuseOptions, Fused
 
 /// Fuse two CSV record files (e.g. a GPS export and a thermal export) by Algorithm 1.
 ///
-/// Columns are aligned by meaning (`lat`/`latitude`, `temp_k`/`temperature`, …), values
-/// normalised (degrees, °C, UTC), records matched by similarity and fused by union;
+/// Columns are aligned by meaning (`lat`/`latitude`, `temp_k`/`temperature`,
+/// `object`/`Classified Object`, …; a `Location` cell holding `lat, lon` is split in two),
+/// values normalised (degrees, °C, UTC), records matched by similarity and fused by union;
 /// unmatched records are kept. The output is CSV, or JSONL context records (the
 /// `roadctx ingest` schema: `ts`, `object`, `class`, `lat`, `lon`, …) when `-o` ends in
 /// `.jsonl`.

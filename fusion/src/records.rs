@@ -3,9 +3,13 @@
 //! Two tables (CSV exports, e.g. of a GPS log and a thermal log) are fused in four steps:
 //! 1. **Align columns**: header names are tokenised, lower-cased, stripped of punctuation and
 //!    stop words, stemmed, and mapped to a canonical quantity (`ts`, `lat`, `lon`, `temp_c`,
-//!    `speed_mps`, `altitude_m`) or to their stemmed name. Section 2's cases are told apart
-//!    per column pair: (a) identical name and format, (b) a column only one side has,
-//!    (c) the same quantity in a different name or format.
+//!    `speed_mps`, `altitude_m`, `object` for an object's id such as `Classified Object`,
+//!    `class` for its class) or, for any other column, aligned by its stemmed tokens and
+//!    written under its words (`Sensor Readings` → `sensor_readings`). A location column
+//!    whose cells each hold a coordinate pair (`40.748440, -73.984559`) becomes two columns,
+//!    `lat` and `lon`. Section 2's cases are told apart per column pair: (a) identical name
+//!    and format, (b) a column only one side has, (c) the same quantity in a different name
+//!    or format.
 //! 2. **Normalise values** of each aligned column to one representation: degrees from
 //!    decimal, `40°44'54.4"N`, `40 44 54.4 N` or `40°44.9'N`; °C from `24 °C`, `297.15 K`
 //!    or `75.2 °F`; UTC seconds from RFC 3339 / ISO 8601 with any zone offset or from
@@ -316,6 +320,10 @@ pub enum Quantity {
     Speed,
     /// Altitude in metres.
     Altitude,
+    /// The id of an object (`Car1`, `obj-00007`), compared as text.
+    Object,
+    /// The class of an object (`car`, `truck`), compared as text.
+    Class,
     /// Any other number.
     Number,
     /// Free text.
@@ -331,7 +339,7 @@ impl Quantity {
             Quantity::Temperature => 0.05,                    // °C
             Quantity::Speed => 0.05,                          // m/s
             Quantity::Altitude => 0.5,                        // m
-            Quantity::Number | Quantity::Text => 1e-9,
+            Quantity::Number | Quantity::Text | Quantity::Object | Quantity::Class => 1e-9,
         }
     }
 
@@ -343,6 +351,8 @@ impl Quantity {
             Quantity::Temperature => Some("temp_c"),
             Quantity::Speed => Some("speed_mps"),
             Quantity::Altitude => Some("altitude_m"),
+            Quantity::Object => Some("object"),
+            Quantity::Class => Some("class"),
             _ => None,
         }
     }
@@ -363,20 +373,47 @@ enum Unit {
 pub struct Column {
     /// The header as written.
     pub raw: String,
-    /// Canonical name used in the fused output.
+    /// Name used in the fused output: the canonical name of a known quantity, else the
+    /// header's words in lower case joined by `_`.
     pub name: String,
+    /// What columns are aligned by: the canonical name, else the header's stemmed words.
+    pub key: String,
     /// The quantity.
     pub quantity: Quantity,
     /// A short description of the value format seen (`decimal`, `dms`, `kelvin`, `rfc3339+02:00`, …).
     pub format: String,
     unit: Unit,
+    /// Latitude or longitude read from a cell holding both (`40.7, -73.9`).
+    pair: bool,
 }
 
-fn header_quantity(raw: &str) -> (Quantity, Unit, String) {
-    let toks: Vec<String> = tokenize(raw)
+/// Header words naming an object's identity, and its class (the head noun, the last word,
+/// decides between them: `Classified Object` is an object, `object class` a class).
+const OBJECT_WORDS: [&str; 5] = ["object", "obj", "vehicle", "target", "track"];
+const CLASS_WORDS: [&str; 5] = ["class", "classified", "classification", "category", "label"];
+/// Header words of a column that may hold a coordinate pair.
+const LOCATION_WORDS: [&str; 8] = [
+    "location",
+    "position",
+    "coordinates",
+    "coordinate",
+    "coords",
+    "coord",
+    "latlon",
+    "latlng",
+];
+
+/// The header's words, lower case, stop words dropped.
+fn header_words(raw: &str) -> Vec<String> {
+    tokenize(raw)
         .into_iter()
         .filter(|t| !STOP_WORDS.contains(&t.as_str()))
-        .collect();
+        .collect()
+}
+
+/// The quantity, unit hint, output name and alignment key of a header.
+fn header_quantity(raw: &str) -> (Quantity, Unit, String, String) {
+    let toks = header_words(raw);
     let has = |w: &[&str]| toks.iter().any(|t| w.contains(&t.as_str()));
     let unit = if has(&["k", "kelvin"]) {
         Unit::Kelvin
@@ -389,6 +426,7 @@ fn header_quantity(raw: &str) -> (Quantity, Unit, String) {
     } else {
         Unit::None
     };
+    let last = toks.last().map(String::as_str).unwrap_or("");
     let q = if has(&["lat", "latitude"]) {
         Quantity::Latitude
     } else if has(&["lon", "lng", "long", "longitude"]) {
@@ -409,22 +447,56 @@ fn header_quantity(raw: &str) -> (Quantity, Unit, String) {
         Quantity::Speed
     } else if has(&["alt", "altitude", "elevation", "height"]) {
         Quantity::Altitude
+    } else if OBJECT_WORDS.contains(&last) {
+        Quantity::Object
+    } else if CLASS_WORDS.contains(&last) {
+        Quantity::Class
+    } else if has(&OBJECT_WORDS) {
+        Quantity::Object
+    } else if has(&CLASS_WORDS) {
+        Quantity::Class
     } else {
         Quantity::Text // refined to Number from the values
     };
-    let name = q
-        .canonical()
-        .map(str::to_string)
-        .unwrap_or_else(|| toks.iter().map(|t| stem(t)).collect::<Vec<_>>().join("_"));
-    (
-        q,
-        unit,
-        if name.is_empty() {
+    let fallback = |words: Vec<String>| {
+        let w = words.join("_");
+        if w.is_empty() {
             raw.to_ascii_lowercase()
         } else {
-            name
-        },
-    )
+            w
+        }
+    };
+    match q.canonical() {
+        Some(c) => (q, unit, c.to_string(), c.to_string()),
+        None => (
+            q,
+            unit,
+            fallback(toks.clone()),
+            fallback(toks.iter().map(|t| stem(t)).collect()),
+        ),
+    }
+}
+
+/// An angle in degrees and the format it was written in (`decimal`, `dm`, `dms`).
+pub type Angle = (f64, &'static str);
+
+/// A coordinate pair in one cell, latitude first: `40.748440, -73.984559`,
+/// `40.748440 -73.984559`, `40.748440;-73.984559`, `40°44'54.4"N 73°59'8.5"W`.
+pub fn parse_coordinate_pair(s: &str) -> Option<(Angle, Angle)> {
+    let t = s.trim();
+    let halves = |at: usize, skip: usize| (&t[..at], &t[at + skip..]);
+    let (a, b) = if let Some(i) = t.find([',', ';']) {
+        halves(i, 1)
+    } else if let Some(i) = t.find(['N', 'S', 'n', 's']) {
+        halves(i + 1, 0)
+    } else {
+        let parts: Vec<&str> = t.split_whitespace().collect();
+        match parts.as_slice() {
+            [_, second] => halves(t.rfind(second)?, 0),
+            _ => return None,
+        }
+    };
+    Some((parse_angle(a, true)?, parse_angle(b, false)?))
 }
 
 /// A normalised cell value.
@@ -585,6 +657,12 @@ fn normalise(cell: &str, col: &Column) -> Option<(Value, String)> {
     }
     let num = |o: Option<(f64, &str)>| o.map(|(v, f)| (Value::Num(v), f.to_string()));
     match col.quantity {
+        Quantity::Latitude if col.pair => {
+            num(parse_coordinate_pair(cell).map(|(lat, _)| lat)).map(|(v, f)| (v, f + " pair"))
+        }
+        Quantity::Longitude if col.pair => {
+            num(parse_coordinate_pair(cell).map(|(_, lon)| lon)).map(|(v, f)| (v, f + " pair"))
+        }
         Quantity::Latitude => num(parse_angle(cell, true)),
         Quantity::Longitude => num(parse_angle(cell, false)),
         Quantity::Temperature => num(parse_temperature(cell, col.unit)),
@@ -592,7 +670,7 @@ fn normalise(cell: &str, col: &Column) -> Option<(Value, String)> {
         Quantity::Speed => num(parse_speed(cell, col.unit)),
         Quantity::Altitude => parse_number(cell).map(|v| (Value::Num(v), "metres".into())),
         Quantity::Number => parse_number(cell).map(|v| (Value::Num(v), "number".into())),
-        Quantity::Text => Some((
+        Quantity::Text | Quantity::Object | Quantity::Class => Some((
             Value::Text(text_tokens(cell), cell.to_string()),
             "text".into(),
         )),
@@ -615,33 +693,58 @@ pub struct Normalised {
 /// Aligns a table's columns and normalises its values.
 ///
 /// A column whose header names no known quantity becomes `Number` when every non-empty
-/// cell is a number, else `Text`. A cell that does not fit its column's quantity is an error
-/// naming the file, line and column.
+/// cell is a number, else `Text`. A location column (`Location`, `position`, `coordinates`,
+/// or a header naming both `lat` and `lon`) whose every non-empty cell is a coordinate pair
+/// becomes two columns, `lat` and `lon`. A cell that does not fit its column's quantity is
+/// an error naming the file, line and column.
 pub fn normalise_table(t: &Table) -> Result<Normalised, RecordError> {
     let mut columns = Vec::new();
+    // the table column each aligned column reads
+    let mut source = Vec::new();
     for (j, h) in t.header.iter().enumerate() {
-        let (mut q, unit, name) = header_quantity(h);
-        if q == Quantity::Text
-            && t.rows
-                .iter()
-                .all(|r| r[j].trim().is_empty() || parse_number(&r[j]).is_some())
-            && !t.rows.is_empty()
-        {
+        let cells = || t.rows.iter().map(|r| r[j].trim()).filter(|c| !c.is_empty());
+        let words = header_words(h);
+        let has = |w: &[&str]| words.iter().any(|t| w.contains(&t.as_str()));
+        let pairs = (has(&LOCATION_WORDS)
+            || (has(&["lat", "latitude"]) && has(&["lon", "lng", "longitude"])))
+            && cells().next().is_some()
+            && cells().all(|c| parse_coordinate_pair(c).is_some());
+        if pairs {
+            for (q, name) in [(Quantity::Latitude, "lat"), (Quantity::Longitude, "lon")] {
+                columns.push(Column {
+                    raw: h.clone(),
+                    name: name.into(),
+                    key: name.into(),
+                    quantity: q,
+                    format: String::new(),
+                    unit: Unit::None,
+                    pair: true,
+                });
+                source.push(j);
+            }
+            continue;
+        }
+        let (mut q, unit, name, key) = header_quantity(h);
+        if q == Quantity::Text && cells().all(|c| parse_number(c).is_some()) && !t.rows.is_empty() {
             q = Quantity::Number;
         }
         columns.push(Column {
             raw: h.clone(),
             name,
+            key,
             quantity: q,
             format: String::new(),
             unit,
+            pair: false,
         });
+        source.push(j);
     }
     let mut values = Vec::with_capacity(t.rows.len());
     let mut formats: Vec<BTreeMap<String, usize>> = vec![BTreeMap::new(); columns.len()];
     for (r, row) in t.rows.iter().enumerate() {
-        let mut out = Vec::with_capacity(row.len());
-        for (j, cell) in row.iter().enumerate() {
+        let mut out = Vec::with_capacity(columns.len());
+        for (j, &src) in source.iter().enumerate() {
+            let cell = &row[src];
             let (v, f) = normalise(cell, &columns[j]).ok_or_else(|| RecordError::Csv {
                 path: t.path.clone(),
                 line: t.lines[r],
@@ -678,6 +781,8 @@ fn describe(q: Quantity) -> &'static str {
         Quantity::Temperature => "temperature (°C, K or °F)",
         Quantity::Speed => "speed (m/s, km/h or knots)",
         Quantity::Altitude => "altitude in metres",
+        Quantity::Object => "object id",
+        Quantity::Class => "class",
         Quantity::Number => "number",
         Quantity::Text => "text",
     }
@@ -860,7 +965,7 @@ pub fn fuse_records(a: &Table, b: &Table, opts: FuseOptions) -> Result<Fused, Re
     let mut align: Vec<(String, Option<usize>, Option<usize>)> = Vec::new();
     for (i, c) in na.columns.iter().enumerate() {
         let j = nb.columns.iter().position(|d| {
-            d.name == c.name
+            d.key == c.key
                 && (d.quantity == c.quantity
                     || matches!(
                         (c.quantity, d.quantity),
@@ -1103,6 +1208,47 @@ mod tests {
         let (c, _) = parse_timestamp("2023-05-01 07:00:00-05:00").unwrap();
         assert_eq!((a, a), (b, c));
         assert!(parse_timestamp("yesterday").is_none());
+    }
+
+    #[test]
+    fn coordinate_pairs_in_one_cell() {
+        let pair = |s: &str| parse_coordinate_pair(s).map(|((a, _), (b, _))| (a, b));
+        assert_eq!(pair("40.748440, -73.984559"), Some((40.74844, -73.984559)));
+        assert_eq!(pair("40.748440 -73.984559"), Some((40.74844, -73.984559)));
+        assert_eq!(pair("40.748440;-73.984559"), Some((40.74844, -73.984559)));
+        let (lat, lon) = pair("40°44'54.4\"N 73°59'8.5\"W").unwrap();
+        assert!((lat - 40.748444444).abs() < 1e-9 && (lon + 73.985694444).abs() < 1e-9);
+        assert_eq!(
+            pair("40 44 54.4 N, 73 59 8.5 W").map(|p| p.0 > 40.0),
+            Some(true)
+        );
+        for bad in ["40.7", "Main St", "95.0, 10.0", "40.7, -190", "1, 2, 3", ""] {
+            assert_eq!(pair(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn headers_keep_readable_names_and_recognise_objects() {
+        let name = |h: &str| {
+            let (q, _, name, key) = header_quantity(h);
+            (q, name, key)
+        };
+        assert_eq!(
+            name("Classified Object"),
+            (Quantity::Object, "object".into(), "object".into())
+        );
+        assert_eq!(name("vehicle id").0, Quantity::Object);
+        assert_eq!(name("object class").0, Quantity::Class);
+        assert_eq!(name("Category").0, Quantity::Class);
+        assert_eq!(
+            name("Sensor Readings"),
+            (
+                Quantity::Text,
+                "sensor_readings".into(),
+                "sensor_read".into()
+            )
+        );
+        assert_eq!(name("Location").1, "location");
     }
 
     #[test]
