@@ -142,4 +142,34 @@ mod tests {
             Err(LzfError::Truncated { at: 0 })
         ));
     }
+
+    #[test]
+    fn random_streams_never_panic_nor_overrun() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let mut valid = 0;
+        for _ in 0..20_000 {
+            let len = (next() % 64) as usize;
+            let input: Vec<u8> = (0..len).map(|_| next() as u8).collect();
+            // a stream that decodes whole reports its length as `Short`, and then decodes
+            // to exactly that many bytes; any other stream is an error, never a panic
+            match decompress(&input, 1 << 16) {
+                Err(LzfError::Short { got, .. }) => {
+                    assert_eq!(decompress(&input, got).unwrap().len(), got);
+                    if got > 0 {
+                        assert!(decompress(&input, got - 1).is_err());
+                    }
+                    valid += 1;
+                }
+                Err(_) => {}
+                Ok(out) => panic!("{} bytes from {len}", out.len()),
+            }
+        }
+        assert!(valid > 100, "{valid} valid streams");
+    }
 }
