@@ -42,41 +42,135 @@ impl CaseResult {
     }
 }
 
-/// Per rule: whether a test names it, and its conditions (text, seen true, seen false).
-pub type RuleCoverage = (bool, Vec<(String, bool, bool)>);
+/// One condition of a rule: where it is, and whether the tests saw it true and false.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CondCoverage {
+    /// Source text (whitespace collapsed).
+    pub text: String,
+    /// 1-based line in the rule's file.
+    pub line: usize,
+    /// 1-based column (characters).
+    pub column: usize,
+    /// Seen true in some evaluation.
+    pub seen_true: bool,
+    /// Seen false in some evaluation.
+    pub seen_false: bool,
+}
 
-/// Coverage over all tests run: per rule, whether an `expect` named it, and per top-level
-/// condition whether it was seen true and seen false.
+/// Per rule: whether a test names it, and its conditions.
+pub type RuleCoverage = (bool, Vec<CondCoverage>);
+
+/// Coverage over all tests run: per rule, whether an `expect` named it, and per condition
+/// (every comparison, temporal operator, object set and boolean built-in of `when` and
+/// `until`, nested ones included) whether it was seen true and seen false.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Coverage {
     /// (file, rule) → coverage.
     pub rules: BTreeMap<(String, String), RuleCoverage>,
 }
 
+/// What a test never exercised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GapKind {
+    /// No `expect` names the rule.
+    NotNamed,
+    /// The condition was never evaluated.
+    NeverEvaluated,
+    /// The condition was never true.
+    NeverTrue,
+    /// The condition was never false.
+    NeverFalse,
+}
+
+impl GapKind {
+    /// The words of the gap, as printed.
+    pub fn words(self) -> &'static str {
+        match self {
+            GapKind::NotNamed => "is not named by any test",
+            GapKind::NeverEvaluated => "was never evaluated",
+            GapKind::NeverTrue => "was never true",
+            GapKind::NeverFalse => "was never false",
+        }
+    }
+
+    /// A stable name (`not_named`, `never_evaluated`, `never_true`, `never_false`).
+    pub fn name(self) -> &'static str {
+        match self {
+            GapKind::NotNamed => "not_named",
+            GapKind::NeverEvaluated => "never_evaluated",
+            GapKind::NeverTrue => "never_true",
+            GapKind::NeverFalse => "never_false",
+        }
+    }
+}
+
+/// A rule or condition no test exercised.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gap {
+    /// The rule's file.
+    pub file: String,
+    /// The rule.
+    pub rule: String,
+    /// The condition (`None`: the rule itself).
+    pub cond: Option<CondCoverage>,
+    /// What was missing.
+    pub kind: GapKind,
+}
+
+impl std::fmt::Display for Gap {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.cond {
+            None => write!(
+                f,
+                "{}: rule `{}` {}",
+                self.file,
+                self.rule,
+                self.kind.words()
+            ),
+            Some(c) => write!(
+                f,
+                "{}:{}:{}: rule `{}`: `{}` {}",
+                self.file,
+                c.line,
+                c.column,
+                self.rule,
+                c.text,
+                self.kind.words()
+            ),
+        }
+    }
+}
+
 impl Coverage {
-    /// Lines for what no test exercised.
-    pub fn gaps(&self) -> Vec<String> {
+    /// What no test exercised, in file, rule and source order.
+    pub fn gaps(&self) -> Vec<Gap> {
         let mut out = Vec::new();
         for ((file, rule), (named, conds)) in &self.rules {
+            let gap = |cond: Option<&CondCoverage>, kind| Gap {
+                file: file.clone(),
+                rule: rule.clone(),
+                cond: cond.cloned(),
+                kind,
+            };
             if !*named {
-                out.push(format!("{file}: rule `{rule}` is not named by any test"));
+                out.push(gap(None, GapKind::NotNamed));
             }
-            for (text, t, f) in conds {
-                match (t, f) {
-                    (false, false) => out.push(format!(
-                        "{file}: rule `{rule}`: `{text}` was never evaluated"
-                    )),
-                    (false, true) => {
-                        out.push(format!("{file}: rule `{rule}`: `{text}` was never true"))
-                    }
-                    (true, false) => {
-                        out.push(format!("{file}: rule `{rule}`: `{text}` was never false"))
-                    }
-                    _ => {}
-                }
+            for c in conds {
+                let kind = match (c.seen_true, c.seen_false) {
+                    (false, false) => GapKind::NeverEvaluated,
+                    (false, true) => GapKind::NeverTrue,
+                    (true, false) => GapKind::NeverFalse,
+                    (true, true) => continue,
+                };
+                out.push(gap(Some(c), kind));
             }
         }
         out
+    }
+
+    /// Number of conditions over all rules.
+    pub fn conditions(&self) -> usize {
+        self.rules.values().map(|(_, c)| c.len()).sum()
     }
 }
 
@@ -352,6 +446,7 @@ fn run_test(
         .map_err(|e| setup_err(e.to_string()))?;
     let rule_names: Vec<String> = plan.rules.iter().map(|r| r.name.clone()).collect();
     let rule_files: Vec<String> = plan.rules.iter().map(|r| r.file.clone()).collect();
+    let rule_lines: Vec<usize> = plan.rules.iter().map(|r| r.line).collect();
     let conj_texts: Vec<Vec<String>> = plan
         .rules
         .iter()
@@ -371,16 +466,22 @@ fn run_test(
             if entry.1.is_empty() {
                 entry.1 = conj_texts[r]
                     .iter()
-                    .map(|t| (t.clone(), false, false))
+                    .map(|t| CondCoverage {
+                        text: t.clone(),
+                        line: rule_lines[r],
+                        column: 1,
+                        seen_true: false,
+                        seen_false: false,
+                    })
                     .collect();
             }
             for k in keys {
                 for (i, c) in k.conjuncts.iter().enumerate() {
                     if let Some(slot) = entry.1.get_mut(i) {
                         if c.value {
-                            slot.1 = true;
+                            slot.seen_true = true;
                         } else {
-                            slot.2 = true;
+                            slot.seen_false = true;
                         }
                     }
                 }
