@@ -203,7 +203,9 @@ fn json_lists_every_file_test_and_failure() {
     assert!(
         gaps.iter().any(|g| g["rule"] == "fast"
             && g["gap"] == "never_false"
-            && g["condition"] == "o.speed_mps > 10 m/s"),
+            && g["condition"] == "o.speed_mps > 10 m/s"
+            && g["line"] == 3
+            && g["column"] == 8),
         "{gaps:?}"
     );
 }
@@ -215,4 +217,50 @@ fn the_default_output_is_the_human_text() {
     assert_eq!(code, 0, "{out}");
     assert!(out.starts_with("ok   "), "{out}");
     assert_eq!(out.lines().last(), Some("1 passed, 0 failed"), "{out}");
+}
+
+/// `for 1 s { a and b }` where `b` (the lane test) holds in every frame of the tests while
+/// the speed test is seen both ways; and a quantifier whose inner comparison never fails.
+const NESTED: &str = r#"rule held {
+  match o: object(vehicle)
+  when for 1 s { o.speed_mps < 1 m/s and o.lane == "L1" }
+    and exists(x: object where x != o and x.speed_mps > 5 m/s)
+}
+
+test "slow in L1 with a fast car beside" {
+  every 100 ms from 0 s to 2 s {
+    object "a" { class: "car", lat: 48.1, lon: 11.5, lane: "L1", speed_mps: 0.5 }
+    object "b" { class: "car", lat: 48.1, lon: 11.5, lane: "L1", speed_mps: 9 }
+  }
+  expect fired held
+}
+"#;
+
+#[test]
+fn coverage_sees_the_comparisons_inside_temporal_operators_and_sets() {
+    let d = dir("nested", &[("held.rules", NESTED)]);
+    let (code, out) = roadctx(&["test", "--coverage", d.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}");
+    let file = d.join("held.rules").display().to_string();
+    let gap = |at: &str, text: &str, what: &str| {
+        format!("  not exercised: {file}:{at}: rule `held`: `{text}` was never {what}")
+    };
+    let lines: Vec<&str> = out.lines().collect();
+    // the inner `b` of `for { a and b }`
+    assert!(
+        lines.contains(&gap("3:42", "o.lane == \"L1\"", "false").as_str()),
+        "{out}"
+    );
+    // the comparison inside the quantifier, evaluated per object of the set
+    assert!(
+        lines.contains(&gap("4:43", "x.speed_mps > 5 m/s", "false").as_str()),
+        "{out}"
+    );
+    // `a` of `for { a and b }` was seen both ways (car `b` at 9 m/s): no gap for it
+    assert!(!out.contains("`o.speed_mps < 1 m/s`"), "{out}");
+    assert!(!out.contains("`x != o`"), "{out}");
+    assert!(
+        out.contains("coverage: 1 rules, 6 conditions; 3 gaps"),
+        "{out}"
+    );
 }

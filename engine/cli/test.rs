@@ -81,7 +81,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             rules_root: Some(root),
         };
         let (error, cases) = match check_file_with(&file, &opts) {
-            Ok(checked) => (None, run_file(&checked, &mut cov)),
+            Ok(checked) => (None, run_file(&checked, a.coverage.then_some(&mut cov))),
             Err(d) => {
                 eprint!("{}", d.render_human(false));
                 (Some(d.render_human(false)), Vec::new())

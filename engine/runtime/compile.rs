@@ -41,6 +41,30 @@ pub fn compile(
     site: Option<&Site>,
     syms: &mut Interner,
 ) -> Result<Plan, CompileError> {
+    compile_inner(checked, overrides, site, syms, false)
+}
+
+/// Compiles as [`compile`] does, with a coverage probe ([`Cond::Probe`]) around every
+/// comparison, temporal operator, object set and boolean built-in of each rule's `when` and
+/// `until`, nested ones included; [`Plan::probes`] says where each is. The values are the
+/// same; the evaluation takes the general paths (no flat form, no pair join pruning), so it
+/// is slower: `roadctx test --coverage` uses it.
+pub fn compile_with_probes(
+    checked: &CheckedFile,
+    overrides: &BTreeMap<String, Value>,
+    site: Option<&Site>,
+    syms: &mut Interner,
+) -> Result<Plan, CompileError> {
+    compile_inner(checked, overrides, site, syms, true)
+}
+
+fn compile_inner(
+    checked: &CheckedFile,
+    overrides: &BTreeMap<String, Value>,
+    site: Option<&Site>,
+    syms: &mut Interner,
+    probes: bool,
+) -> Result<Plan, CompileError> {
     // Classes first, so their symbols are small and stable.
     for c in schema::CLASSES {
         syms.intern(c);
@@ -82,8 +106,13 @@ pub fn compile(
             needs_lane_geo: false,
             fields: Vec::new(),
             keep_cmp: false,
+            probes: probes.then(Vec::new),
+            probing: false,
+            rule_index: plan.rules.len(),
+            probe_base: plan.probes.len(),
         };
         let rp = cx.rule(&cr.rule)?;
+        plan.probes.extend(cx.probes.take().unwrap_or_default());
         plan.needs_lane_index |= cx.needs_lane;
         plan.needs_lat_index |= cx.needs_lat;
         plan.needs_lanes |= cx.needs_lanes;
@@ -114,6 +143,14 @@ struct Cx<'a> {
     fields: Vec<String>,
     /// Keep comparisons in their general form (for conjuncts that explain shows sides of).
     keep_cmp: bool,
+    /// The coverage probes of this rule (`None`: compiling without probes).
+    probes: Option<Vec<ProbeSite>>,
+    /// Whether the expression being compiled gets probes (`when` and `until`).
+    probing: bool,
+    /// The rule's index in the plan.
+    rule_index: usize,
+    /// Probes of the plan's earlier rules.
+    probe_base: usize,
 }
 
 /// A compiled expression of any type.
@@ -140,6 +177,50 @@ impl Cx<'_> {
             .get(..span.start.min(self.src.len()))
             .map(|s| s.matches('\n').count() + 1)
             .unwrap_or(1)
+    }
+
+    fn column_of(&self, span: ast::Span) -> usize {
+        let before = self.src.get(..span.start.min(self.src.len())).unwrap_or("");
+        let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
+        before[line_start..].chars().count() + 1
+    }
+
+    /// `c` (compiled from `e`) inside a coverage probe, when probes are wanted here and `e`
+    /// is a condition of its own (not `and`, `or`, `not`, a combinator or a constant).
+    fn probe(&mut self, e: &Expr, c: C) -> C {
+        let C::B(cond) = c else { return c };
+        let own = match &e.kind {
+            ExprKind::Binary { op, .. } => is_cmp(*op) || matches!(op, BinaryOp::In),
+            ExprKind::Call { .. }
+            | ExprKind::Temporal { .. }
+            | ExprKind::Edge { .. }
+            | ExprKind::Quantifier { .. }
+            | ExprKind::Hysteresis { .. } => true,
+            _ => false,
+        };
+        if !self.probing || !own {
+            return C::B(cond);
+        }
+        let (line, column, text) = (
+            self.line_of(e.span),
+            self.column_of(e.span),
+            self.text(e.span),
+        );
+        let rule = self.rule_index;
+        let base = self.probe_base;
+        let Some(probes) = self.probes.as_mut() else {
+            return C::B(cond);
+        };
+        probes.push(ProbeSite {
+            rule,
+            text,
+            line,
+            column,
+        });
+        C::B(Cond::Probe {
+            id: base + probes.len() - 1,
+            body: Box::new(cond),
+        })
     }
 
     fn err(&self, span: ast::Span, message: impl Into<String>) -> CompileError {
@@ -192,6 +273,7 @@ impl Cx<'_> {
         }
         let mut conj_exprs = Vec::new();
         flatten_and(&r.when, &mut conj_exprs);
+        self.probing = true;
         let mut conjuncts = Vec::new();
         for e in &conj_exprs {
             let cond = self.cond(e)?;
@@ -215,6 +297,9 @@ impl Cx<'_> {
         // `expr` above may have allocated slots twice for comparison sides; rebuild cleanly.
         self.slots.clear();
         self.horizon_us = 0;
+        if let Some(p) = self.probes.as_mut() {
+            p.clear();
+        }
         let mut conjuncts2 = Vec::new();
         for (e, c) in conj_exprs.iter().zip(conjuncts) {
             let cond = self.cond(e)?;
@@ -238,6 +323,7 @@ impl Cx<'_> {
             Some(e) => Some(self.cond(e)?),
             None => None,
         };
+        self.probing = false;
         let (emit_name, emit) = match &r.emit {
             Some(em) => {
                 let mut fields = Vec::new();
@@ -397,6 +483,11 @@ impl Cx<'_> {
     }
 
     fn expr(&mut self, e: &Expr) -> Result<C, CompileError> {
+        let c = self.expr_unprobed(e)?;
+        Ok(self.probe(e, c))
+    }
+
+    fn expr_unprobed(&mut self, e: &Expr) -> Result<C, CompileError> {
         Ok(match &e.kind {
             ExprKind::Literal(l) => match l {
                 Literal::Number(v) => C::N(Num::Const(*v), Type::Number),
@@ -1080,7 +1171,7 @@ pub(crate) fn cond_slots(c: &Cond, used: &mut [bool; MAX_SLOTS]) {
             l.iter().for_each(|x| str_slots(x, used));
         }
         Cond::And(v) | Cond::Or(v) => v.iter().for_each(|(x, _)| cond_slots(x, used)),
-        Cond::Not(x) => cond_slots(x, used),
+        Cond::Not(x) | Cond::Probe { body: x, .. } => cond_slots(x, used),
         Cond::KOf(k, v) => {
             num_slots(k, used);
             v.iter().for_each(|x| cond_slots(x, used));

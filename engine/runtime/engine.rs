@@ -8,7 +8,7 @@ use std::collections::HashMap;
 
 use super::budget::{Suspension, DEFAULT_BUDGET_STEPS};
 use super::compile::MAX_SLOTS;
-use super::eval::{Ctx, Env, FrameView, Mon, EARTH_R_M};
+use super::eval::{Ctx, Env, FrameView, Mon, EARTH_R_M, PROBE_FALSE, PROBE_TRUE};
 use super::event::{event_id, link, Denm, Event, FieldValue, Fields, Status};
 use super::flat::Flat;
 use super::lanes::LaneModel;
@@ -187,6 +187,7 @@ impl Engine {
             0
         };
         let retain_us = opts.object_timeout_us.max(horizon).max(lanes_memory);
+        let probes = plan.probes.len();
         Engine {
             next_release_us: i64::MIN,
             retain_us,
@@ -223,7 +224,7 @@ impl Engine {
             syms,
             opts,
             site,
-            view: FrameView::default(),
+            view: FrameView::with_probes(probes),
             pos_stamp: Vec::new(),
             out: Vec::new(),
             frames: 0,
@@ -1113,7 +1114,9 @@ impl Engine {
         object: Option<&str>,
     ) -> (Vec<Event>, Vec<KeyTrace>) {
         self.prepare(frame);
+        let probes = std::mem::take(&mut self.view.probes);
         let traces = self.trace(r, object);
+        self.view.probes = probes;
         self.frames += 1;
         self.eval_rules();
         self.finish_frame(frame);
@@ -1123,13 +1126,28 @@ impl Engine {
     /// Traces every key of every rule at `frame`, then evaluates it normally (tests, coverage).
     pub fn eval_frame_traced_all(&mut self, frame: &mut Frame) -> (Vec<Event>, Vec<Vec<KeyTrace>>) {
         self.prepare(frame);
+        let probes = std::mem::take(&mut self.view.probes);
         let traces = (0..self.plan.rules.len())
             .map(|r| self.trace(r, None))
             .collect();
+        self.view.probes = probes;
         self.frames += 1;
         self.eval_rules();
         self.finish_frame(frame);
         (std::mem::take(&mut self.out), traces)
+    }
+
+    /// Per coverage probe of the plan ([`Plan::probes`]): whether its condition was seen
+    /// true, and seen false, in the frames evaluated so far.
+    pub fn probe_values(&self) -> Vec<(bool, bool)> {
+        self.view
+            .probes
+            .iter()
+            .map(|p| {
+                let v = p.get();
+                (v & PROBE_TRUE != 0, v & PROBE_FALSE != 0)
+            })
+            .collect()
     }
 
     /// The current frame's time (microseconds) after the last evaluation.
@@ -1189,6 +1207,7 @@ impl Engine {
                 _ => st.pairs.get(&(syms[0], syms[1])),
             };
             let fresh = KeyState::new(&rule.slot_kinds);
+            // (probes record what the engine evaluates: not this look-aside)
             let mut mon = state.unwrap_or(&fresh).mon.clone();
             let mut env: Env = [0; MAX_SLOTS];
             for (x, &i) in k.iter().enumerate() {
@@ -1200,10 +1219,10 @@ impl Engine {
                 let mut side_mon = mon.clone();
                 let value = cx.cond(&c.cond, &mut env, &mut mon);
                 holds &= value;
-                let inner = match &c.cond {
+                let inner = match c.cond.unprobed() {
                     Cond::For { body, .. }
                     | Cond::Within { body, .. }
-                    | Cond::ForAtLeast { body, .. } => &**body,
+                    | Cond::ForAtLeast { body, .. } => body.unprobed(),
                     other => other,
                 };
                 let sides = match (inner, &c.sides) {

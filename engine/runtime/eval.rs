@@ -140,9 +140,25 @@ pub struct FrameView {
     trig: Vec<[Cell<f64>; 3]>,
     /// The steps the rule being evaluated may still take in this frame.
     pub(crate) budget: Budget,
+    /// Per coverage probe of the plan ([`Cond::Probe`]): [`PROBE_TRUE`] and [`PROBE_FALSE`]
+    /// bits of the values seen (empty for a plan without probes).
+    pub(crate) probes: Vec<Cell<u8>>,
 }
 
+/// A probe's condition was seen true.
+pub(crate) const PROBE_TRUE: u8 = 1;
+/// A probe's condition was seen false.
+pub(crate) const PROBE_FALSE: u8 = 2;
+
 impl FrameView {
+    /// An empty view recording `n` coverage probes.
+    pub(crate) fn with_probes(n: usize) -> FrameView {
+        FrameView {
+            probes: vec![Cell::new(0); n],
+            ..FrameView::default()
+        }
+    }
+
     /// Builds the indexes the plan needs.
     pub fn index(&mut self, plan: &Plan) {
         self.by_lane.clear();
@@ -618,6 +634,13 @@ impl Ctx<'_> {
                 r
             }
             Cond::Not(c) => !self.cond(c, env, mon),
+            Cond::Probe { id, body } => {
+                let v = self.cond(body, env, mon);
+                if let Some(p) = self.f.probes.get(*id) {
+                    p.set(p.get() | if v { PROBE_TRUE } else { PROBE_FALSE });
+                }
+                v
+            }
             Cond::KOf(k, items) => {
                 let k = self.num(k, env, mon);
                 let mut n = 0u32;

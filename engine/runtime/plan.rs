@@ -294,6 +294,15 @@ pub enum Cond {
         /// Switch-off threshold.
         release: Num,
     },
+    /// A condition whose values are recorded for coverage (`roadctx test --coverage`): its
+    /// value is `body`'s; probe `id` indexes [`Plan::probes`]. Only a plan compiled with
+    /// [`compile_with_probes`](super::compile::compile_with_probes) has probes.
+    Probe {
+        /// Index in [`Plan::probes`].
+        id: usize,
+        /// The condition.
+        body: Box<Cond>,
+    },
     /// `exists(set)`.
     Exists(Box<Set>),
     /// `forall(set)`.
@@ -326,9 +335,19 @@ impl Cond {
             Cond::BoolEq(_, a, b) => a.stateful() || b.stateful(),
             Cond::InNum(a, l) => a.stateful() || l.iter().any(Num::stateful),
             Cond::And(v) | Cond::Or(v) => v.iter().any(|(_, s)| *s),
-            Cond::Not(c) => c.stateful(),
+            Cond::Not(c) | Cond::Probe { body: c, .. } => c.stateful(),
             Cond::KOf(k, v) => k.stateful() || v.iter().any(Cond::stateful),
             _ => false,
+        }
+    }
+}
+
+impl Cond {
+    /// The condition under its coverage probes.
+    pub fn unprobed(&self) -> &Cond {
+        match self {
+            Cond::Probe { body, .. } => body.unprobed(),
+            other => other,
         }
     }
 }
@@ -530,6 +549,21 @@ pub struct Plan {
     pub needs_lane_geo: bool,
     /// Record fields (and `context`) the rules read, sorted.
     pub fields: Vec<String>,
+    /// The coverage probes ([`Cond::Probe`]), by id.
+    pub probes: Vec<ProbeSite>,
+}
+
+/// Where a coverage probe's condition is in the source.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProbeSite {
+    /// Index of the rule in [`Plan::rules`].
+    pub rule: usize,
+    /// Source text, whitespace collapsed.
+    pub text: String,
+    /// 1-based line.
+    pub line: usize,
+    /// 1-based column (characters).
+    pub column: usize,
 }
 
 impl Plan {

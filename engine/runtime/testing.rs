@@ -4,7 +4,9 @@
 //! events' starts. A failure says what was expected, what happened (every start of the rule
 //! with its fields) and, at the expected time, the first condition that did not hold with the
 //! values compared and the margin. Coverage counts, for every rule, whether a test names it
-//! and whether each top-level condition was seen both true and false.
+//! and whether each of its conditions (every comparison, temporal operator, object set and
+//! boolean built-in of `when` and `until`, nested ones included) was seen true and false
+//! where the engine evaluated it.
 
 use std::collections::BTreeMap;
 use std::io::BufReader;
@@ -218,22 +220,71 @@ fn us(s: f64) -> i64 {
     (s * 1e6).round() as i64
 }
 
-/// Runs every test of `checked` (one root rule file with its includes).
+/// Runs every test of `checked` (one root rule file with its includes). With `coverage`,
+/// the rules are compiled with coverage probes ([`compile::compile_with_probes`]) and what
+/// the tests exercised is added to it.
 pub fn run_file(
     checked: &CheckedFile,
-    coverage: &mut Coverage,
+    mut coverage: Option<&mut Coverage>,
 ) -> Vec<Result<CaseResult, SetupError>> {
-    for r in &checked.rules {
-        coverage
-            .rules
-            .entry((r.file.clone(), r.rule.name.name.clone()))
-            .or_insert((false, Vec::new()));
+    if let Some(cov) = coverage.as_deref_mut() {
+        for r in &checked.rules {
+            cov.rules
+                .entry((r.file.clone(), r.rule.name.name.clone()))
+                .or_insert((false, Vec::new()));
+        }
     }
-    checked
-        .tests
-        .iter()
-        .map(|t| run_test(checked, &t.file, &t.test, coverage))
-        .collect()
+    let mut out = Vec::new();
+    for t in &checked.tests {
+        out.push(run_test(checked, &t.file, &t.test, coverage.as_deref_mut()));
+    }
+    out
+}
+
+/// Adds the probe values of one test's engine to `cov`: a condition is matched by its rule,
+/// place and text, so the tests of a file (each compiled with its own parameters) add up.
+fn add_probes(cov: &mut Coverage, plan: &super::plan::Plan, values: &[(bool, bool)]) {
+    for (site, &(t, f)) in plan.probes.iter().zip(values) {
+        let Some(rule) = plan.rules.get(site.rule) else {
+            continue;
+        };
+        let entry = cov
+            .rules
+            .entry((rule.file.clone(), rule.name.clone()))
+            .or_insert((false, Vec::new()));
+        let text = short(&site.text);
+        let key = (site.line, site.column, text.as_str());
+        match entry
+            .1
+            .iter_mut()
+            .find(|c| (c.line, c.column, c.text.as_str()) == key)
+        {
+            Some(c) => {
+                c.seen_true |= t;
+                c.seen_false |= f;
+            }
+            None => {
+                entry.1.push(CondCoverage {
+                    text,
+                    line: site.line,
+                    column: site.column,
+                    seen_true: t,
+                    seen_false: f,
+                });
+                entry.1.sort_by_key(|c| (c.line, c.column));
+            }
+        }
+    }
+}
+
+/// A condition's text for a coverage line: at most 80 characters.
+fn short(text: &str) -> String {
+    if text.chars().count() <= 80 {
+        return text.to_string();
+    }
+    let mut s: String = text.chars().take(79).collect();
+    s.push('…');
+    s
 }
 
 struct Setup {
@@ -428,7 +479,7 @@ fn run_test(
     checked: &CheckedFile,
     file: &str,
     test: &ast::Test,
-    cov: &mut Coverage,
+    mut cov: Option<&mut Coverage>,
 ) -> Result<CaseResult, SetupError> {
     let name = test.name.value.clone();
     let setup_err = |m: String| SetupError {
@@ -442,51 +493,21 @@ fn run_test(
         None => None,
     };
     let setup = build(file, test, &mut syms).map_err(&setup_err)?;
-    let plan = compile::compile(checked, &setup.overrides, site.as_ref(), &mut syms)
+    let compile = if cov.is_some() {
+        compile::compile_with_probes
+    } else {
+        compile::compile
+    };
+    let plan = compile(checked, &setup.overrides, site.as_ref(), &mut syms)
         .map_err(|e| setup_err(e.to_string()))?;
     let rule_names: Vec<String> = plan.rules.iter().map(|r| r.name.clone()).collect();
     let rule_files: Vec<String> = plan.rules.iter().map(|r| r.file.clone()).collect();
-    let rule_lines: Vec<usize> = plan.rules.iter().map(|r| r.line).collect();
-    let conj_texts: Vec<Vec<String>> = plan
-        .rules
-        .iter()
-        .map(|r| r.conjuncts.iter().map(|c| c.text.clone()).collect())
-        .collect();
     let mut engine = Engine::new(plan, syms, site, EngineOptions::default());
     let mut starts: BTreeMap<String, Vec<Start>> = BTreeMap::new();
     let mut traces: Vec<(i64, Vec<Vec<KeyTrace>>)> = Vec::new();
     for (_, mut frame) in setup.frames {
         let (events, tr) = engine.eval_frame_traced_all(&mut frame);
         let now = engine.now_us();
-        for (r, keys) in tr.iter().enumerate() {
-            let entry = cov
-                .rules
-                .entry((rule_files[r].clone(), rule_names[r].clone()))
-                .or_insert((false, Vec::new()));
-            if entry.1.is_empty() {
-                entry.1 = conj_texts[r]
-                    .iter()
-                    .map(|t| CondCoverage {
-                        text: t.clone(),
-                        line: rule_lines[r],
-                        column: 1,
-                        seen_true: false,
-                        seen_false: false,
-                    })
-                    .collect();
-            }
-            for k in keys {
-                for (i, c) in k.conjuncts.iter().enumerate() {
-                    if let Some(slot) = entry.1.get_mut(i) {
-                        if c.value {
-                            slot.seen_true = true;
-                        } else {
-                            slot.seen_false = true;
-                        }
-                    }
-                }
-            }
-        }
         traces.push((now, tr));
         for e in events {
             if e.status == Status::Start {
@@ -498,13 +519,19 @@ fn run_test(
             }
         }
     }
+    if let Some(cov) = cov.as_deref_mut() {
+        add_probes(cov, &engine.plan, &engine.probe_values());
+    }
     let mut failures = Vec::new();
     let mut expects = 0;
     for s in &test.body {
         let TestStmt::Expect(x) = s else { continue };
         expects += 1;
         let rule = &x.rule.name;
-        if let Some(r) = rule_names.iter().position(|n| n == rule) {
+        if let (Some(r), Some(cov)) = (
+            rule_names.iter().position(|n| n == rule),
+            cov.as_deref_mut(),
+        ) {
             if let Some(e) = cov.rules.get_mut(&(rule_files[r].clone(), rule.clone())) {
                 e.0 = true;
             }
