@@ -116,7 +116,7 @@ fn replay_params_are_checked_like_a_test_blocks_params() {
             "`hlod` is not a declared parameter; did you mean `hold`?",
         ),
         ("hold=-5", "override of `hold` is outside its range"),
-        ("hold=500", "the declared range (SI units) is [1, 10]"),
+        ("hold=500", "the declared range is [1 s, 10 s]"),
         (
             "hold=3 m",
             "override of `hold` is a length, but a duration is expected",

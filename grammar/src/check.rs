@@ -44,6 +44,9 @@ pub struct ParamInfo {
     pub default: Value,
     /// Inclusive range (SI), when declared.
     pub range: Option<(f64, f64)>,
+    /// The range in the units its declaration wrote (`[10 km/h, 130 km/h]`), for messages.
+    #[serde(skip)]
+    pub range_shown: Option<String>,
     /// Declaring file.
     pub file: String,
     /// The declaration.
@@ -276,6 +279,20 @@ fn param_names(e: &Expr, out: &mut Vec<String>) {
 }
 
 /// The unit a bare number of type `t` is read in, as written in rules.
+/// A constant bound as its declaration wrote it: a literal with its unit (`10 km/h`), else
+/// its value `si` in the canonical unit of `ty`.
+fn as_written(e: &Expr, si: f64, ty: &Type) -> String {
+    match &e.kind {
+        ExprKind::Literal(Literal::Quantity(q)) => format!("{} {}", q.value, q.unit.symbol()),
+        ExprKind::Literal(Literal::Number(v)) => v.to_string(),
+        _ => match canonical_unit(ty) {
+            Some(u) => format!("{si} {u}"),
+            None if *ty == Type::Percent => format!("{} %", si * 100.0),
+            None => si.to_string(),
+        },
+    }
+}
+
 fn canonical_unit(t: &Type) -> Option<&'static str> {
     match t {
         Type::Length => Some("m"),
@@ -408,6 +425,34 @@ pub fn check_file_with(path: &Path, opts: &CheckOptions) -> Result<CheckedFile, 
                 format!("cannot read `{name}`: {}", e.reason()),
                 "split the rules into several files",
             ))
+        }
+        Err(fsread::ReadError::NotUtf8 {
+            offset,
+            line,
+            column,
+            lossy,
+            ..
+        }) => {
+            // the text shown with U+FFFD for the bad bytes; the offset is the same in it
+            let end = lossy[offset..]
+                .chars()
+                .next()
+                .map_or(offset, |c| offset + c.len_utf8());
+            let mut d = Diagnostics::new();
+            d.add_source(&name, &lossy);
+            d.push(
+                Diagnostic::new(
+                    Code::IncludeNotFound,
+                    &name,
+                    Span::new(offset, end),
+                    format!(
+                        "`{name}` is not UTF-8 text: byte {offset} (line {line}, column {column}) is not part of a UTF-8 character"
+                    ),
+                )
+                .label("not UTF-8")
+                .help("save the file as UTF-8 text"),
+            );
+            return Err(d);
         }
         Err(e) => {
             return Err(fail(
@@ -959,12 +1004,21 @@ impl Checker<'_> {
                 self.emit(d);
             }
         }
+        let range_shown = match (range, &p.range) {
+            (Some((lo, hi)), Some(r)) => Some(format!(
+                "[{}, {}]",
+                as_written(&r.lo, lo, &ty),
+                as_written(&r.hi, hi, &ty)
+            )),
+            _ => None,
+        };
         self.params.insert(
             p.name.name.clone(),
             ParamInfo {
                 name: p.name.name.clone(),
                 ty,
                 default,
+                range_shown,
                 range,
                 file: self.file.clone(),
                 span: p.name.span,
@@ -1156,7 +1210,12 @@ impl Checker<'_> {
                             format!("override of `{}` is outside its range", p.name),
                         )
                         .label("outside the range")
-                        .help(format!("the declared range (SI units) is [{lo}, {hi}]"));
+                        .help(format!(
+                            "the declared range is {}",
+                            p.range_shown
+                                .clone()
+                                .unwrap_or_else(|| format!("[{lo}, {hi}]"))
+                        ));
                     self.emit(d);
                     continue;
                 }
@@ -2151,12 +2210,30 @@ impl Checker<'_> {
             .iter()
             .map(|a| self.expr(a, scope, facts, horizon, in_set))
             .collect();
+        if matches!(func.name.as_str(), "avg" | "sum") {
+            // an aggregate written without its window or set
+            let f = &func.name;
+            let value = "VALUE";
+            let d = self
+                .diag(
+                    Code::UnboundedLookback,
+                    span,
+                    format!("`{f}` needs a window `over DURATION` or an object set"),
+                )
+                .label("no window")
+                .help(format!(
+                    "`{f}({value} over 5 s)` aggregates the key's frames over a window; \
+                     `{f}(VALUE for x: object(...))` the objects of the frame"
+                ));
+            self.emit(d);
+            return T::Err;
+        }
         let Some(b) = schema::builtin(&func.name) else {
             let mut names: Vec<&str> = schema::BUILTINS.iter().map(|b| b.name).collect();
             names.extend([
                 "count", "exists", "forall", "objects", "avg", "sum", "rising", "falling",
             ]);
-            let sugg = did_you_mean(&func.name, names.iter().copied());
+            let sugg = did_you_mean(&func.name, names.iter().copied()).filter(|s| *s != func.name);
             let d = self
                 .diag(
                     Code::UnknownFunction,

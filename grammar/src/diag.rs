@@ -140,6 +140,9 @@ pub struct Diagnostic {
     pub label: Option<String>,
     /// What to do about it.
     pub help: Option<String>,
+    /// Other places shown with their labels (the opening brace of an unclosed block).
+    #[serde(skip)]
+    pub related: Vec<(Span, String)>,
 }
 
 impl Diagnostic {
@@ -153,7 +156,13 @@ impl Diagnostic {
             span,
             label: None,
             help: None,
+            related: Vec::new(),
         }
+    }
+    /// Adds another labelled place to the snippet.
+    pub fn related(mut self, span: Span, label: impl Into<String>) -> Self {
+        self.related.push((span, label.into()));
+        self
     }
     /// Adds the label shown under the span.
     pub fn label(mut self, label: impl Into<String>) -> Self {
@@ -289,10 +298,20 @@ impl Diagnostics {
                 .get(&d.file)
                 .cloned()
                 .unwrap_or_else(|| Arc::from(""));
-            // the `╭─[file:line:col]` header names the place
+            // the `╭─[file:line:col]` header names the place; long lines are cut around it
+            let (line, column) = line_col(&src, d.span.start);
+            let mut spans = vec![d.span];
+            spans.extend(d.related.iter().map(|(s, _)| *s));
+            let (text, spans) = windowed(&src, &spans);
             let r = Rendered {
                 d,
-                src: miette::NamedSource::new(&d.file, src.clone()),
+                src: Snippet {
+                    name: d.file.clone(),
+                    text,
+                    primary: spans[0],
+                    at: (line - 1, column - 1),
+                },
+                spans,
             };
             if handler.render_report(&mut out, &r).is_err() {
                 out.push_str(&format!(
@@ -368,10 +387,125 @@ struct JsonDiag<'a> {
     help: Option<&'a str>,
 }
 
-/// A diagnostic joined with its source, in the shape miette renders.
+/// A diagnostic joined with its snippet, in the shape miette renders.
 struct Rendered<'a> {
     d: &'a Diagnostic,
-    src: miette::NamedSource<Arc<str>>,
+    src: Snippet,
+    /// The primary span, then the related ones, as offsets into the snippet's text.
+    spans: Vec<Span>,
+}
+
+/// Longest source line shown whole; a longer one is cut to [`WINDOW_CHARS`] around the
+/// place a diagnostic points at (or its start), marked with `…`.
+const SNIPPET_MAX_CHARS: usize = 160;
+/// Characters of a cut line shown.
+const WINDOW_CHARS: usize = 100;
+/// Of those, how many before the place pointed at.
+const WINDOW_BEFORE: usize = 30;
+
+/// The source as shown: long lines cut, with the line and column (0-based) of the primary
+/// span in the real source for the `file:line:col` header.
+struct Snippet {
+    name: String,
+    text: String,
+    primary: Span,
+    at: (usize, usize),
+}
+
+impl miette::SourceCode for Snippet {
+    fn read_span<'a>(
+        &'a self,
+        span: &miette::SourceSpan,
+        before: usize,
+        after: usize,
+    ) -> Result<Box<dyn miette::SpanContents<'a> + 'a>, miette::MietteError> {
+        let c = self.text.as_str().read_span(span, before, after)?;
+        let primary = span.offset() == self.primary.start
+            && span.len() == self.primary.end - self.primary.start;
+        let (line, column) = if primary && before == 0 && after == 0 {
+            self.at
+        } else {
+            (c.line(), c.column())
+        };
+        Ok(Box::new(miette::MietteSpanContents::new_named(
+            self.name.clone(),
+            c.data(),
+            *c.span(),
+            line,
+            column,
+            c.line_count(),
+        )))
+    }
+}
+
+/// `src` with every line longer than [`SNIPPET_MAX_CHARS`] cut to a window (around the first
+/// of `spans` that starts on it, else its start), and `spans` moved to the cut text (clipped
+/// to the window). Line numbers do not change.
+fn windowed(src: &str, spans: &[Span]) -> (String, Vec<Span>) {
+    if src.lines().all(|l| l.len() <= SNIPPET_MAX_CHARS) {
+        return (src.to_string(), spans.to_vec());
+    }
+    // per line: (start, end before its line break, new start, kept start, kept end, prefix)
+    let mut map: Vec<(usize, usize, usize, usize, usize, usize)> = Vec::new();
+    let mut out = String::with_capacity(src.len().min(1 << 16));
+    let mut start = 0;
+    for piece in src.split_inclusive('\n') {
+        let body = piece.trim_end_matches(['\n', '\r']);
+        let end = start + body.len();
+        let new_start = out.len();
+        if body.chars().count() <= SNIPPET_MAX_CHARS {
+            out.push_str(piece);
+            map.push((start, end, new_start, start, end, 0));
+        } else {
+            let focus = spans
+                .iter()
+                .map(|s| s.start)
+                .find(|&s| s >= start && s <= end)
+                .unwrap_or(start);
+            let before = body.get(..focus - start).map_or(0, |b| b.chars().count());
+            let from = before.saturating_sub(WINDOW_BEFORE);
+            let byte = |n: usize| {
+                body.char_indices()
+                    .nth(n)
+                    .map(|(i, _)| start + i)
+                    .unwrap_or(end)
+            };
+            let (a, b) = (byte(from), byte(from + WINDOW_CHARS));
+            let prefix = if a > start { "…" } else { "" };
+            out.push_str(prefix);
+            out.push_str(&src[a..b]);
+            if b < end {
+                out.push('…');
+            }
+            out.push_str(&piece[body.len()..]);
+            map.push((start, end, new_start, a, b, prefix.len()));
+        }
+        start += piece.len();
+    }
+    let total = out.len();
+    let at = |off: usize| -> usize {
+        let i = map.partition_point(|m| m.0 <= off).saturating_sub(1);
+        match map.get(i) {
+            Some(&(s, e, ns, a, b, p)) if off <= e || (a, b) == (s, e) => {
+                if (a, b) == (s, e) && p == 0 {
+                    ns + (off - s)
+                } else {
+                    ns + p + (off.clamp(a, b) - a)
+                }
+            }
+            Some(&(_, _, ns, a, b, p)) => ns + p + (b - a),
+            None => off.min(total),
+        }
+        .min(total)
+    };
+    let moved = spans
+        .iter()
+        .map(|s| {
+            let st = at(s.start);
+            Span::new(st, at(s.end).max(st))
+        })
+        .collect();
+    (out, moved)
 }
 
 impl fmt::Debug for Rendered<'_> {
@@ -408,14 +542,21 @@ impl miette::Diagnostic for Rendered<'_> {
         Some(&self.src as &dyn miette::SourceCode)
     }
     fn labels(&self) -> Option<Box<dyn Iterator<Item = miette::LabeledSpan> + '_>> {
-        let len = self.src.inner().len();
-        let start = self.d.span.start.min(len);
-        let end = self.d.span.end.clamp(start, len);
-        Some(Box::new(std::iter::once(miette::LabeledSpan::new(
-            self.d.label.clone(),
-            start,
-            end - start,
-        ))))
+        let len = self.src.text.len();
+        let labels = std::iter::once(self.d.label.clone())
+            .chain(self.d.related.iter().map(|(_, l)| Some(l.clone())))
+            .zip(&self.spans)
+            .enumerate()
+            .map(move |(i, (label, span))| {
+                let start = span.start.min(len);
+                let end = span.end.clamp(start, len);
+                if i == 0 {
+                    miette::LabeledSpan::new_primary_with_span(label, (start, end - start))
+                } else {
+                    miette::LabeledSpan::new(label, start, end - start)
+                }
+            });
+        Some(Box::new(labels))
     }
 }
 

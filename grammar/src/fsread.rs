@@ -35,12 +35,19 @@ pub enum ReadError {
         limit: u64,
     },
     /// The file is not UTF-8 text.
-    #[error("`{}` is not UTF-8 text (byte {offset})", path.display())]
+    #[error("`{}` is not UTF-8 text (line {line}, column {column}, byte {offset})", path.display())]
     NotUtf8 {
         /// The path as given.
         path: PathBuf,
         /// Offset of the first byte that is not UTF-8.
         offset: usize,
+        /// 1-based line of that byte.
+        line: usize,
+        /// 1-based column (characters) of that byte.
+        column: usize,
+        /// The text with each byte sequence that is not UTF-8 replaced by U+FFFD; `offset`
+        /// is the same in it.
+        lossy: String,
     },
 }
 
@@ -53,7 +60,12 @@ impl ReadError {
             ReadError::TooLarge { limit, .. } => {
                 format!("it is larger than the limit of {limit} bytes")
             }
-            ReadError::NotUtf8 { offset, .. } => format!("it is not UTF-8 text (byte {offset})"),
+            ReadError::NotUtf8 {
+                offset,
+                line,
+                column,
+                ..
+            } => format!("it is not UTF-8 text (line {line}, column {column}, byte {offset})"),
         }
     }
 }
@@ -135,9 +147,17 @@ pub fn read_text(path: &Path, limit: u64) -> Result<String, ReadError> {
     if bytes.starts_with(UTF8_BOM) {
         bytes.drain(..UTF8_BOM.len());
     }
-    String::from_utf8(bytes).map_err(|e| ReadError::NotUtf8 {
-        path: path.to_path_buf(),
-        offset: e.utf8_error().valid_up_to(),
+    String::from_utf8(bytes).map_err(|e| {
+        let offset = e.utf8_error().valid_up_to();
+        let lossy = String::from_utf8_lossy(e.as_bytes()).into_owned();
+        let (line, column) = crate::diag::line_col(&lossy, offset);
+        ReadError::NotUtf8 {
+            path: path.to_path_buf(),
+            offset,
+            line,
+            column,
+            lossy,
+        }
     })
 }
 

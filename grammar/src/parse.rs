@@ -180,7 +180,7 @@ fn friendly(r: &Rule) -> String {
     let s = match r {
         Rule::EOI => "end of file",
         Rule::item | Rule::include | Rule::site | Rule::param | Rule::rule | Rule::test => {
-            "`include`, `site`, `param`, `rule` or `test`"
+            ITEMS_WORD
         }
         Rule::param_set => "a parameter assignment `name = value`",
         Rule::type_name => {
@@ -267,11 +267,235 @@ fn friendly(r: &Rule) -> String {
     s.to_string()
 }
 
+/// The friendly name of every top-level item rule (folded into the item keywords).
+const ITEMS_WORD: &str = "an item";
+/// The item keywords, in the order messages list them.
+const ITEM_KEYWORDS: [&str; 5] = ["include", "site", "param", "rule", "test"];
+
+/// What the text up to a syntax error says about its brackets and strings.
+enum Delims {
+    /// A string opened at this offset runs to the end of its line.
+    Unterminated(usize),
+    /// A closing bracket at `.1` that does not match the one opened at `.0`.
+    Mismatched(usize, usize),
+    /// The brackets open at the error, innermost last.
+    Open(Vec<usize>),
+}
+
+/// Scans `src` up to `pos` (strings and comments skipped, as the grammar reads them).
+fn delimiters(src: &str, pos: usize) -> Delims {
+    let b = src.as_bytes();
+    let mut open: Vec<usize> = Vec::new();
+    let mut i = 0;
+    while i < b.len() && i <= pos {
+        match b[i] {
+            b'"' => {
+                let start = i;
+                i += 1;
+                while i < b.len() && b[i] != b'"' {
+                    if b[i] == b'\n' {
+                        return Delims::Unterminated(start);
+                    }
+                    if b[i] == b'\\' {
+                        i += 1;
+                    }
+                    i += 1;
+                }
+                if i >= b.len() {
+                    return Delims::Unterminated(start);
+                }
+            }
+            b'/' if b.get(i + 1) == Some(&b'/') => {
+                while i < b.len() && b[i] != b'\n' {
+                    i += 1;
+                }
+            }
+            b'(' | b'[' | b'{' if i < pos => open.push(i),
+            c @ (b')' | b']' | b'}') => {
+                let want = match c {
+                    b')' => b'(',
+                    b']' => b'[',
+                    _ => b'{',
+                };
+                match open.pop() {
+                    Some(o) if b[o] == want => {}
+                    Some(o) => return Delims::Mismatched(o, i),
+                    None => {}
+                }
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    Delims::Open(open)
+}
+
+/// The offset of the first non-blank, non-comment character at or after `pos`.
+fn skip_blank(src: &str, mut pos: usize) -> usize {
+    loop {
+        let rest = &src[pos..];
+        let t = rest.trim_start();
+        pos += rest.len() - t.len();
+        if t.starts_with("//") {
+            pos += t.find('\n').unwrap_or(t.len());
+        } else {
+            return pos;
+        }
+    }
+}
+
+/// For an item that failed at its keyword (`pos`): a `rule NAME` or `test "NAME"` not
+/// followed by `{`, as (where the `{` was expected, the header's text).
+fn missing_open_brace(src: &str, pos: usize) -> Option<(usize, String)> {
+    let kw = word_at(src, pos);
+    let after_kw = pos + kw.len();
+    let at = skip_blank(src, after_kw);
+    let name_end = match kw {
+        "rule" => {
+            let w = word_at(src, at);
+            if w.is_empty() {
+                return None;
+            }
+            at + w.len()
+        }
+        "test" => {
+            let rest = src[at..].strip_prefix('"')?;
+            at + 1 + rest.find('"')? + 1
+        }
+        _ => return None,
+    };
+    let brace = skip_blank(src, name_end);
+    if src[brace..].starts_with('{') {
+        return None;
+    }
+    Some((brace, format!("{kw} {}", &src[at..name_end])))
+}
+
+/// A diagnostic about brackets or strings when they explain the error at `pos` better than
+/// the grammar's list of what could come next.
+fn delimiter_error(name: &str, src: &str, pos: usize) -> Option<Diagnostic> {
+    let one = |p: usize| {
+        let end = src[p..]
+            .char_indices()
+            .nth(1)
+            .map(|(i, _)| p + i)
+            .unwrap_or(src.len());
+        Span::new(p, end)
+    };
+    let word = word_at(src, pos);
+    let at_item = ITEM_KEYWORDS.contains(&word);
+    match delimiters(src, pos) {
+        Delims::Unterminated(q) if q <= pos => Some(
+            Diagnostic::new(Code::Syntax, name, one(q), "unterminated string")
+                .label("this string is not closed on its line")
+                .help(
+                    "close it with `\"`; a string ends on its line (write `\\n` for a line break)",
+                ),
+        ),
+        Delims::Mismatched(o, c) => Some(
+            Diagnostic::new(
+                Code::Syntax,
+                name,
+                one(c),
+                format!("mismatched closing delimiter `{}`", &src[c..c + 1]),
+            )
+            .label("mismatched closing delimiter")
+            .related(one(o), "unclosed delimiter")
+            .help(format!("close `{}` before this one", &src[o..o + 1])),
+        ),
+        Delims::Open(open) if pos >= src.len() => {
+            let o = *open.last()?;
+            Some(
+                Diagnostic::new(
+                    Code::Syntax,
+                    name,
+                    one(o),
+                    format!(
+                        "this file contains an unclosed delimiter `{}`",
+                        &src[o..o + 1]
+                    ),
+                )
+                .label("unclosed delimiter")
+                .help(format!("add the closing `{}`", closer(src.as_bytes()[o]))),
+            )
+        }
+        Delims::Open(open) if at_item && !open.is_empty() => {
+            let o = *open.last()?;
+            Some(
+                Diagnostic::new(
+                    Code::Syntax,
+                    name,
+                    one(o),
+                    format!(
+                        "unclosed delimiter `{}` before the next item `{word}`",
+                        &src[o..o + 1]
+                    ),
+                )
+                .label("unclosed delimiter")
+                .related(
+                    Span::new(pos, pos + word.len()),
+                    "the next item starts here",
+                )
+                .help(format!(
+                    "add the closing `{}` before `{word}`",
+                    closer(src.as_bytes()[o])
+                )),
+            )
+        }
+        Delims::Open(open) if at_item && open.is_empty() => {
+            let (brace, header) = missing_open_brace(src, pos)?;
+            Some(
+                Diagnostic::new(
+                    Code::Syntax,
+                    name,
+                    one(brace),
+                    format!(
+                        "expected `{{` after `{header}`, found {}",
+                        found_at(src, brace)
+                    ),
+                )
+                .label("expected `{` here")
+                .help(format!(
+                    "the body of `{header}` goes in braces: `{header} {{ ... }}`"
+                )),
+            )
+        }
+        _ => None,
+    }
+}
+
+fn closer(open: u8) -> char {
+    match open {
+        b'(' => ')',
+        b'[' => ']',
+        _ => '}',
+    }
+}
+
+/// A `help:` for an operator from another language written where ours was expected.
+fn operator_help(src: &str, pos: usize) -> Option<&'static str> {
+    let rest = &src[pos..];
+    if rest.starts_with("&&") || rest.starts_with('&') {
+        Some("write `and` for a logical and")
+    } else if rest.starts_with("||") || rest.starts_with('|') {
+        Some("write `or` for a logical or")
+    } else if rest.starts_with('=') && !rest.starts_with("==") {
+        Some("write `==` to compare; `=` only sets a parameter (`params { name = value }`)")
+    } else if rest.starts_with('!') && !rest.starts_with("!=") {
+        Some("write `not` for a logical not")
+    } else {
+        None
+    }
+}
+
 fn syntax_error(name: &str, src: &str, e: pest::error::Error<Rule>) -> Diagnostic {
     let pos = match e.location {
         pest::error::InputLocation::Pos(p) => p,
         pest::error::InputLocation::Span((s, _)) => s,
     };
+    if let Some(d) = delimiter_error(name, src, pos) {
+        return d;
+    }
     let (positives, negatives) = match &e.variant {
         pest::error::ErrorVariant::ParsingError {
             positives,
@@ -279,7 +503,11 @@ fn syntax_error(name: &str, src: &str, e: pest::error::Error<Rule>) -> Diagnosti
         } => (positives.clone(), negatives.clone()),
         pest::error::ErrorVariant::CustomError { .. } => (vec![], vec![]),
     };
-    let expected = summarize(positives.iter().map(friendly).collect());
+    let mut expected = summarize(positives.iter().map(friendly).collect());
+    // pest lists rules, not literal tokens: after `for D` the `{` it also wants is missing
+    if expected == ["`at`"] {
+        expected = vec!["`{`".into(), "`at least`".into()];
+    }
     let found = found_at(src, pos);
     let mut msg = if expected.is_empty() {
         format!("unexpected {found}")
@@ -299,7 +527,11 @@ fn syntax_error(name: &str, src: &str, e: pest::error::Error<Rule>) -> Diagnosti
     let word = word_at(src, pos);
     let next = src[pos..].trim_start();
     let cmp = ["<", ">", "==", "!="].iter().any(|c| next.starts_with(c));
-    if pos >= src.len() {
+    if let Some(h) = operator_help(src, pos) {
+        d = d.help(h);
+    } else if expected.first().is_some_and(|e| e == "`{`") {
+        d = d.help("the condition of a temporal operator goes in braces: `for 3 s { ... }`");
+    } else if pos >= src.len() {
         d = d.help("the file ends inside a block; is a closing `}` missing?");
     } else if cmp {
         d = d.help("comparisons do not chain; write `lo < x and x < hi`");
@@ -345,7 +577,15 @@ fn summarize(mut raw: Vec<String>) -> Vec<String> {
         "`below`",
         "`in`",
     ];
+    // the item rules and their keywords: each keyword once, in a fixed order
+    let items = raw
+        .iter()
+        .any(|r| r == ITEMS_WORD || ITEM_KEYWORDS.iter().any(|k| *r == format!("`{k}`")));
+    raw.retain(|r| r != ITEMS_WORD && !ITEM_KEYWORDS.iter().any(|k| *r == format!("`{k}`")));
     let mut out = Vec::new();
+    if items {
+        out.extend(ITEM_KEYWORDS.iter().map(|k| format!("`{k}`")));
+    }
     let clause = raw.iter().any(|r| CLAUSES.contains(&r.as_str()));
     let stmt = raw.iter().filter(|r| STMTS.contains(&r.as_str())).count() >= 3;
     let ops: Vec<&String> = raw.iter().filter(|r| OPS.contains(&r.as_str())).collect();
@@ -383,11 +623,11 @@ fn syntax_help(expected: &[String], word: &str) -> Option<String> {
                 .into(),
         );
     }
-    if !word.is_empty() && expected.iter().any(|e| e.contains("`include`")) {
-        if let Some(s) =
-            crate::diag::did_you_mean(word, ["include", "site", "param", "rule", "test"])
-        {
-            return Some(format!("did you mean `{s}`?"));
+    if !word.is_empty() && expected.iter().any(|e| e == "`include`") {
+        if let Some(s) = crate::diag::did_you_mean(word, ITEM_KEYWORDS) {
+            if s != word {
+                return Some(format!("did you mean `{s}`?"));
+            }
         }
     }
     if !word.is_empty() && expected.iter().any(|e| e.starts_with("a rule clause")) {
@@ -396,7 +636,9 @@ fn syntax_help(expected: &[String], word: &str) -> Option<String> {
             "suppress", "update",
         ];
         if let Some(s) = crate::diag::did_you_mean(word, clauses) {
-            return Some(format!("did you mean `{s}`?"));
+            if s != word {
+                return Some(format!("did you mean `{s}`?"));
+            }
         }
     }
     None
@@ -669,6 +911,7 @@ impl Lower<'_> {
         let mut meta = RuleMeta::default();
         let mut matches = None;
         let mut when: Option<Expr> = None;
+        let mut when_failed = false;
         let mut emit = None;
         let mut until = None;
         let mut seen_tags = false;
@@ -783,6 +1026,8 @@ impl Lower<'_> {
                 Rule::when => {
                     if let Some(e) = parts.into_iter().next() {
                         when = self.expr_any(e);
+                        // a condition that did not lower has its own error: not "no `when`"
+                        when_failed = when.is_none();
                     }
                 }
                 Rule::emit => {
@@ -806,6 +1051,7 @@ impl Lower<'_> {
         }
         let when = match when {
             Some(w) => w,
+            None if when_failed => return None,
             None => {
                 let d = self.err(
                     Code::MissingWhen,

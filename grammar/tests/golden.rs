@@ -145,7 +145,8 @@ fn err_cases() {
         all.len()
     );
     for path in all {
-        let src = std::fs::read_to_string(&path).unwrap();
+        // (one case is not UTF-8 on purpose)
+        let src = String::from_utf8_lossy(&std::fs::read(&path).unwrap()).into_owned();
         let want = expected_codes(&src);
         let diags = match check(&path, "tests/err") {
             Ok(c) => c.warnings,

@@ -18,7 +18,8 @@ fn corpus() -> Vec<String> {
         paths.sort();
         for p in paths {
             if p.extension().is_some_and(|e| e == "rules") {
-                out.push(std::fs::read_to_string(p).unwrap());
+                // (as text: one error case holds a byte that is not UTF-8)
+                out.push(String::from_utf8_lossy(&std::fs::read(p).unwrap()).into_owned());
             }
         }
     }
