@@ -1,8 +1,9 @@
 //! The formatter: prints a tree in the one canonical layout (two-space indents, one clause per
-//! line, items separated by a blank line, long `when` conditions broken before `and`/`or`).
-//! Comments are kept: each is printed before the first item, clause, statement or record that
-//! follows it (trailing comments stay at the end of the line before). Output depends only on
-//! the tree and the comments, so formatting is idempotent.
+//! line, items separated by a blank line, lines within [`WIDTH`]: long conditions broken
+//! before `and`/`or`, and inside `for {}`, combinators, calls, object sets and aggregates).
+//! Comments are kept: each is printed before the first line whose code follows it in the
+//! source (a trailing comment at the end of the line before). Output depends only on the tree
+//! and the comments, so formatting is idempotent.
 
 use crate::ast::*;
 use std::fmt::Write as _;
@@ -211,28 +212,18 @@ impl Printer<'_> {
         self.line(0, "}");
     }
 
-    /// `kw EXPR`, broken before top-level `and`/`or` when too long.
+    /// `kw EXPR`, laid out to fit the width ([`lay`]).
     fn cond(&mut self, level: usize, kw: &str, e: &Expr) {
-        let one = format!("{kw} {}", expr(e));
-        if indent(level).len() + one.len() <= WIDTH {
-            self.line(level, &one);
-            return;
-        }
-        let (op, parts) = split_chain(e);
-        match op {
-            Some(op) => {
-                self.line(
-                    level,
-                    &format!("{kw} {}", expr_at(parts[0], op_prec(op) + 1)),
-                );
-                for p in &parts[1..] {
-                    self.line(
-                        level + 1,
-                        &format!("{} {}", op.symbol(), expr_at(p, op_prec(op) + 1)),
-                    );
-                }
-            }
-            None => self.line(level, &one),
+        let lines = lay(e, 0, level, &format!("{kw} "));
+        self.lines(lines);
+    }
+
+    /// Prints laid-out lines, each after the comments that come before its first token: a
+    /// comment stays on (or just before) the line of the code it follows in the source.
+    fn lines(&mut self, lines: Vec<Ln>) {
+        for l in lines {
+            self.flush(l.start, l.level);
+            self.line(l.level, &l.text);
         }
     }
 
@@ -252,10 +243,16 @@ impl Printer<'_> {
             return;
         }
         self.line(level, &format!("{head} {{"));
-        let n = inner.len();
-        for (i, s) in inner.into_iter().enumerate() {
-            let comma = if i + 1 < n { "," } else { "" };
-            self.line(level + 1, &format!("{s}{comma}"));
+        let n = fields.len();
+        for (i, f) in fields.iter().enumerate() {
+            let mut lines = lay(&f.value, 0, level + 1, &format!("{}: ", f.name.name));
+            if let Some(first) = lines.first_mut() {
+                first.start = f.name.span.start;
+            }
+            if i + 1 < n {
+                push_last(&mut lines, ",");
+            }
+            self.lines(lines);
         }
         self.line(level, "}");
     }
@@ -453,6 +450,295 @@ fn prec(e: &Expr) -> u8 {
         } => P_NOT,
         ExprKind::Unary { .. } => P_NEG,
         _ => P_POST,
+    }
+}
+
+/// One laid-out line: its indent level, its text and the source offset of its first token
+/// (comments before that offset are printed before it, or at the end of the line above).
+#[derive(Debug, Clone)]
+struct Ln {
+    level: usize,
+    text: String,
+    start: usize,
+}
+
+fn fits(level: usize, text: &str) -> bool {
+    indent(level).len() + text.chars().count() <= WIDTH
+}
+
+fn push_last(lines: &mut [Ln], s: &str) {
+    if let Some(l) = lines.last_mut() {
+        l.text.push_str(s);
+    }
+}
+
+/// `e` (in parentheses when it binds looser than `min`) after `lead` at `level`, on one line
+/// when it fits in [`WIDTH`], else broken: `and`/`or` chains before each operator (the rest
+/// one level deeper), `for D { ... }`, combinators, calls, object sets and aggregates with
+/// their inside on lines of their own one level deeper. A part that cannot be broken stays
+/// whole. The layout depends only on the tree, so formatting stays idempotent.
+fn lay(e: &Expr, min: u8, level: usize, lead: &str) -> Vec<Ln> {
+    let one = format!("{lead}{}", expr_at(e, min));
+    let single = || {
+        vec![Ln {
+            level,
+            text: one.clone(),
+            start: e.span.start,
+        }]
+    };
+    if fits(level, &one) {
+        return single();
+    }
+    let close = |text: String| Ln {
+        level,
+        text,
+        start: e.span.end.saturating_sub(1),
+    };
+    let open = |text: String| Ln {
+        level,
+        text,
+        start: e.span.start,
+    };
+    if prec(e) < min {
+        let mut lines = vec![open(format!("{lead}("))];
+        lines.extend(lay(e, 0, level + 1, ""));
+        lines.push(close(")".into()));
+        return lines;
+    }
+    match &e.kind {
+        ExprKind::Binary { op, lhs, rhs } => {
+            let (chain, parts) = split_chain(e);
+            if let Some(op) = chain {
+                let p = op_prec(op) + 1;
+                let mut lines = lay(parts[0], p, level, lead);
+                for part in &parts[1..] {
+                    lines.extend(lay(part, p, level + 1, &format!("{} ", op.symbol())));
+                }
+                return lines;
+            }
+            let p = op_prec(*op);
+            let (lmin, rmin) = if p == P_CMP {
+                (P_SUM, P_SUM)
+            } else {
+                (p, p + 1)
+            };
+            if breakable(lhs) {
+                let mut lines = lay(lhs, lmin, level, lead);
+                push_last(
+                    &mut lines,
+                    &format!(" {} {}", op.symbol(), expr_at(rhs, rmin)),
+                );
+                lines
+            } else {
+                let lead = format!("{lead}{} {} ", expr_at(lhs, lmin), op.symbol());
+                let mut lines = lay(rhs, rmin, level, &lead);
+                if let Some(first) = lines.first_mut() {
+                    first.start = e.span.start;
+                }
+                lines
+            }
+        }
+        ExprKind::Unary {
+            op: UnaryOp::Not,
+            operand,
+        } => {
+            let mut lines = lay(operand, P_NOT, level, &format!("{lead}not "));
+            if let Some(first) = lines.first_mut() {
+                first.start = e.span.start;
+            }
+            lines
+        }
+        ExprKind::Temporal { op, window, body } => {
+            let mut head = match op {
+                TemporalOp::Within => "within".to_string(),
+                _ => "for".to_string(),
+            };
+            if let Some(w) = window {
+                let _ = write!(head, " {}", expr_at(w, P_SUM));
+            }
+            if let TemporalOp::ForAtLeast { min } = op {
+                let _ = write!(head, " at least {}", expr_at(min, P_SUM));
+            }
+            let mut lines = vec![open(format!("{lead}{head} {{"))];
+            lines.extend(lay(body, 0, level + 1, ""));
+            lines.push(close("}".into()));
+            lines
+        }
+        ExprKind::Combinator { kind, items } if !items.is_empty() => {
+            let head = match kind {
+                CombinatorKind::AllOf => "all_of".to_string(),
+                CombinatorKind::AnyOf => "any_of".to_string(),
+                CombinatorKind::KOf(k) => format!("k_of({})", expr(k)),
+            };
+            let mut lines = vec![open(format!("{lead}{head} {{"))];
+            lines.extend(listed(items, level + 1));
+            lines.push(close("}".into()));
+            lines
+        }
+        ExprKind::Call { func, args } if !args.is_empty() => {
+            let mut lines = vec![open(format!("{lead}{}(", func.name))];
+            lines.extend(listed(args, level + 1));
+            lines.push(close(")".into()));
+            lines
+        }
+        ExprKind::Edge { kind, body } => {
+            let f = match kind {
+                EdgeKind::Rising => "rising",
+                EdgeKind::Falling => "falling",
+            };
+            let mut lines = vec![open(format!("{lead}{f}("))];
+            lines.extend(lay(body, 0, level + 1, ""));
+            lines.push(close(")".into()));
+            lines
+        }
+        ExprKind::Quantifier { kind, set: s } => {
+            let f = match kind {
+                QuantifierKind::Count => "count",
+                QuantifierKind::Exists => "exists",
+                QuantifierKind::Forall => "forall",
+                QuantifierKind::Objects => "objects",
+            };
+            let mut lines = vec![open(format!("{lead}{f}("))];
+            lines.extend(lay_set(s, level + 1, ""));
+            lines.push(close(")".into()));
+            lines
+        }
+        ExprKind::SetAggregate {
+            func,
+            value,
+            set: s,
+        } => {
+            let mut lines = vec![open(format!("{lead}{}(", func.name()))];
+            let lead = format!("{} for ", expr(value));
+            let mut inner = lay_set(s, level + 1, &lead);
+            if let Some(first) = inner.first_mut() {
+                first.start = value.span.start;
+            }
+            lines.extend(inner);
+            lines.push(close(")".into()));
+            lines
+        }
+        ExprKind::WindowAggregate {
+            func,
+            value,
+            window: Some(w),
+        } => {
+            let mut lines = vec![open(format!("{lead}{}(", func.name()))];
+            let mut inner = lay(value, 0, level + 1, "");
+            push_last(&mut inner, &format!(" over {}", expr_at(w, P_SUM)));
+            lines.extend(inner);
+            lines.push(close(")".into()));
+            lines
+        }
+        ExprKind::Hysteresis {
+            value,
+            direction,
+            threshold,
+            release,
+        } if breakable(value) => {
+            let d = match direction {
+                HysteresisDir::Above => "above",
+                HysteresisDir::Below => "below",
+            };
+            let mut lines = lay(value, P_SUM, level, lead);
+            push_last(
+                &mut lines,
+                &format!(
+                    " {d} {} release {}",
+                    expr_at(threshold, P_SUM),
+                    expr_at(release, P_SUM)
+                ),
+            );
+            lines
+        }
+        _ => single(),
+    }
+}
+
+/// Whether [`lay`] can break `e` over lines.
+fn breakable(e: &Expr) -> bool {
+    match &e.kind {
+        ExprKind::Binary { .. }
+        | ExprKind::Temporal { .. }
+        | ExprKind::Edge { .. }
+        | ExprKind::Quantifier { .. }
+        | ExprKind::SetAggregate { .. }
+        | ExprKind::WindowAggregate {
+            window: Some(_), ..
+        } => true,
+        ExprKind::Unary {
+            op: UnaryOp::Not,
+            operand,
+        } => breakable(operand),
+        ExprKind::Combinator { items, .. } => !items.is_empty(),
+        ExprKind::Call { args, .. } => !args.is_empty(),
+        ExprKind::Hysteresis { value, .. } => breakable(value),
+        _ => false,
+    }
+}
+
+/// Items one after another at `level`, separated by commas.
+fn listed(items: &[Expr], level: usize) -> Vec<Ln> {
+    let mut out = Vec::new();
+    for (i, it) in items.iter().enumerate() {
+        let mut lines = lay(it, 0, level, "");
+        if i + 1 < items.len() {
+            push_last(&mut lines, ",");
+        }
+        out.extend(lines);
+    }
+    out
+}
+
+/// An object set after `lead` at `level`: its binding, classes and scope on the first line,
+/// its `where` condition laid out after them.
+fn lay_set(s: &ObjectSet, level: usize, lead: &str) -> Vec<Ln> {
+    let whole = format!("{lead}{}", set(s));
+    let start = s.binding.span.start;
+    if fits(level, &whole) {
+        return vec![Ln {
+            level,
+            text: whole,
+            start,
+        }];
+    }
+    let mut head = format!("{lead}{}: object", s.binding.name);
+    if !s.classes.is_empty() {
+        let v: Vec<&str> = s.classes.iter().map(|c| c.name.as_str()).collect();
+        let _ = write!(head, "({})", v.join(", "));
+    }
+    match &s.scope {
+        Scope::All => {}
+        Scope::Zone(z) => {
+            let _ = write!(head, " in zone {}", expr_at(z, P_SUM));
+        }
+        Scope::Lane(l) => {
+            let _ = write!(head, " in lane {}", expr_at(l, P_SUM));
+        }
+        Scope::Radius { radius, center } => {
+            let _ = write!(
+                head,
+                " within {} of {}",
+                expr_at(radius, P_SUM),
+                expr_at(center, P_SUM)
+            );
+        }
+    }
+    match &s.condition {
+        Some(c) => {
+            let mut lines = vec![Ln {
+                level,
+                text: head,
+                start,
+            }];
+            lines.extend(lay(c, 0, level + 1, "where "));
+            lines
+        }
+        None => vec![Ln {
+            level,
+            text: head,
+            start,
+        }],
     }
 }
 
