@@ -383,7 +383,9 @@ fn delimiter_error(name: &str, src: &str, pos: usize) -> Option<Diagnostic> {
         Span::new(p, end)
     };
     let word = word_at(src, pos);
-    let at_item = ITEM_KEYWORDS.contains(&word);
+    // an item keyword that starts its line (as items do; the words may also be names)
+    let line_start = src[..pos].rfind('\n').map_or(0, |i| i + 1);
+    let at_item = ITEM_KEYWORDS.contains(&word) && src[line_start..pos].trim().is_empty();
     match delimiters(src, pos) {
         Delims::Unterminated(q) if q <= pos => Some(
             Diagnostic::new(Code::Syntax, name, one(q), "unterminated string")
@@ -518,17 +520,25 @@ fn syntax_error(name: &str, src: &str, e: pest::error::Error<Rule>) -> Diagnosti
         let n: Vec<String> = negatives.iter().map(friendly).collect();
         msg = format!("unexpected {found}; {} is not allowed here", join_or(&n));
     }
-    let end = src[pos..]
-        .char_indices()
-        .nth(1)
-        .map(|(i, _)| pos + i)
-        .unwrap_or(pos);
-    let mut d = Diagnostic::new(Code::Syntax, name, Span::new(pos, end), msg).label("here");
     let word = word_at(src, pos);
+    // the word found, else its one character
+    let end = if word.is_empty() {
+        src[pos..]
+            .char_indices()
+            .nth(1)
+            .map(|(i, _)| pos + i)
+            .unwrap_or(pos)
+    } else {
+        pos + word.len()
+    };
+    let mut d = Diagnostic::new(Code::Syntax, name, Span::new(pos, end), msg).label("here");
     let next = src[pos..].trim_start();
     let cmp = ["<", ">", "==", "!="].iter().any(|c| next.starts_with(c));
+    let assignment = !word.is_empty() && src[pos + word.len()..].trim_start().starts_with('=');
     if let Some(h) = operator_help(src, pos) {
         d = d.help(h);
+    } else if assignment && expected.iter().any(|e| e == "`include`") {
+        d = d.help("a site's parameter overrides go in braces: `site \"path\" { name = value }`");
     } else if expected.first().is_some_and(|e| e == "`{`") {
         d = d.help("the condition of a temporal operator goes in braces: `for 3 s { ... }`");
     } else if pos >= src.len() {
