@@ -325,7 +325,8 @@ impl Diagnostics {
         out
     }
     /// Renders one JSON object per line: code, level, message, file, line, column, end_line,
-    /// end_column (1-based), label, help.
+    /// end_column (1-based), label, help, and `related` (line, column, label of the other
+    /// places shown) when there are any.
     pub fn render_json(&self) -> String {
         let mut out = String::new();
         for d in &self.items {
@@ -347,6 +348,18 @@ impl Diagnostics {
                 end_column,
                 label: d.label.as_deref(),
                 help: d.help.as_deref(),
+                related: d
+                    .related
+                    .iter()
+                    .map(|(s, label)| {
+                        let (line, column) = line_col(&src, s.start);
+                        JsonPlace {
+                            line,
+                            column,
+                            label,
+                        }
+                    })
+                    .collect(),
             };
             match serde_json::to_string(&v) {
                 Ok(s) => out.push_str(&s),
@@ -385,6 +398,16 @@ struct JsonDiag<'a> {
     end_column: usize,
     label: Option<&'a str>,
     help: Option<&'a str>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    related: Vec<JsonPlace<'a>>,
+}
+
+/// Another labelled place of a diagnostic, in JSON.
+#[derive(Serialize)]
+struct JsonPlace<'a> {
+    line: usize,
+    column: usize,
+    label: &'a str,
 }
 
 /// A diagnostic joined with its snippet, in the shape miette renders.

@@ -522,7 +522,9 @@ fn syntax_error(name: &str, src: &str, e: pest::error::Error<Rule>) -> Diagnosti
     }
     let word = word_at(src, pos);
     // the word found, else its one character
-    let end = if word.is_empty() {
+    let end = if let Some(op) = foreign_op(src, pos) {
+        pos + op.len()
+    } else if word.is_empty() {
         src[pos..]
             .char_indices()
             .nth(1)
@@ -688,6 +690,13 @@ fn word_at(src: &str, pos: usize) -> &str {
     &rest[..n]
 }
 
+/// `&&` or `||` at `pos` (operators of other languages, shown whole).
+fn foreign_op(src: &str, pos: usize) -> Option<&'static str> {
+    ["&&", "||"]
+        .into_iter()
+        .find(|op| src[pos..].starts_with(op))
+}
+
 fn found_at(src: &str, pos: usize) -> String {
     if pos >= src.len() {
         return "end of file".into();
@@ -695,6 +704,9 @@ fn found_at(src: &str, pos: usize) -> String {
     let w = word_at(src, pos);
     if !w.is_empty() {
         return format!("`{w}`");
+    }
+    if let Some(op) = foreign_op(src, pos) {
+        return format!("`{op}`");
     }
     match src[pos..].chars().next() {
         Some('\n') | Some('\r') => "end of line".into(),
