@@ -991,6 +991,14 @@ impl Checker<'_> {
                 }
             }
         }
+        let range_shown = match (range, &p.range) {
+            (Some((lo, hi)), Some(r)) => Some(format!(
+                "[{}, {}]",
+                as_written(&r.lo, lo, &ty),
+                as_written(&r.hi, hi, &ty)
+            )),
+            _ => None,
+        };
         if let (Some((lo, hi)), Some(v)) = (range, default.as_f64()) {
             if v < lo || v > hi {
                 let d = self
@@ -1000,18 +1008,13 @@ impl Checker<'_> {
                         format!("default of `{}` is outside its range", p.name.name),
                     )
                     .label("outside the range")
-                    .help("change the default or widen the range");
+                    .help(format!(
+                        "the declared range is {}; change the default or widen the range",
+                        range_shown.as_deref().unwrap_or("")
+                    ));
                 self.emit(d);
             }
         }
-        let range_shown = match (range, &p.range) {
-            (Some((lo, hi)), Some(r)) => Some(format!(
-                "[{}, {}]",
-                as_written(&r.lo, lo, &ty),
-                as_written(&r.hi, hi, &ty)
-            )),
-            _ => None,
-        };
         self.params.insert(
             p.name.name.clone(),
             ParamInfo {
