@@ -2270,7 +2270,16 @@ impl Checker<'_> {
                         if fixed == 1 { "" } else { "s" }
                     ),
                 )
-                .help(format!("`{}`: {}", b.name, b.doc));
+                .help(if b.variadic && n == 1 && matches!(b.name, "min" | "max") {
+                    // one value: the aggregate over time or over a set was meant
+                    format!(
+                        "`{0}` of one value over time is `{0}(VALUE over 5 s)`, over the objects \
+                         of the frame `{0}(VALUE for x: object(...))`",
+                        b.name
+                    )
+                } else {
+                    format!("`{}`: {}", b.name, b.doc)
+                });
             self.emit(d);
             return T::Err;
         }
