@@ -212,9 +212,21 @@ impl Printer<'_> {
         self.line(0, "}");
     }
 
-    /// `kw EXPR`, laid out to fit the width ([`lay`]).
+    /// `kw EXPR`, laid out to fit the width ([`lay`]); broken before its top-level `and`/`or`
+    /// also when a comment sits between its parts, so each comment stays on (or before) the
+    /// line of the part it describes.
     fn cond(&mut self, level: usize, kw: &str, e: &Expr) {
-        let lines = lay(e, 0, level, &format!("{kw} "));
+        // (an expression's span may run on over the blanks and comments after it: the last
+        // part's start is where its code certainly still is)
+        let last = split_chain(e)
+            .1
+            .last()
+            .map_or(e.span.start, |p| p.span.start);
+        let inner_comment = self.comments[self.next..]
+            .iter()
+            .take_while(|c| c.span.start < last)
+            .any(|c| c.span.start > e.span.start);
+        let lines = lay_with(e, 0, level, &format!("{kw} "), inner_comment);
         self.lines(lines);
     }
 
@@ -478,6 +490,11 @@ fn push_last(lines: &mut [Ln], s: &str) {
 /// their inside on lines of their own one level deeper. A part that cannot be broken stays
 /// whole. The layout depends only on the tree, so formatting stays idempotent.
 fn lay(e: &Expr, min: u8, level: usize, lead: &str) -> Vec<Ln> {
+    lay_with(e, min, level, lead, false)
+}
+
+/// [`lay`], broken even when it fits if `force`.
+fn lay_with(e: &Expr, min: u8, level: usize, lead: &str, force: bool) -> Vec<Ln> {
     let one = format!("{lead}{}", expr_at(e, min));
     let single = || {
         vec![Ln {
@@ -486,7 +503,7 @@ fn lay(e: &Expr, min: u8, level: usize, lead: &str) -> Vec<Ln> {
             start: e.span.start,
         }]
     };
-    if fits(level, &one) {
+    if fits(level, &one) && !(force && split_chain(e).0.is_some()) {
         return single();
     }
     let close = |text: String| Ln {

@@ -68,3 +68,16 @@ fn the_layout_keeps_the_tree_and_is_a_fixed_point() {
     assert_eq!(a.items, b.items);
     assert_eq!(a.comments.len(), b.comments.len());
 }
+
+#[test]
+fn a_comment_between_the_parts_of_a_condition_stays_before_its_part() {
+    let src = "rule r {\n  match o: object\n  when o.speed_mps < 1 m/s\n    // only in the left lane\n    and o.lane == \"L1\"\n}\n";
+    let out = format_str("t.rules", src).unwrap();
+    assert_eq!(out, src, "{out}");
+    let src = "rule r {\n  match o: object\n  when o.speed_mps < 1 m/s // slow\n    and o.lane == \"L1\" // left lane\n}\n";
+    let out = format_str("t.rules", src).unwrap();
+    assert_eq!(
+        out, src,
+        "each trailing comment stays with its part:\n{out}"
+    );
+}
