@@ -224,7 +224,7 @@ fn the_default_output_is_the_human_text() {
 const NESTED: &str = r#"rule held {
   match o: object(vehicle)
   when for 1 s { o.speed_mps < 1 m/s and o.lane == "L1" }
-    and exists(x: object where x != o and x.speed_mps > 5 m/s)
+    and exists(x: object where x != o and x.speed_mps > 5 m/s) // a fast car beside
 }
 
 test "slow in L1 with a fast car beside" {
@@ -259,6 +259,18 @@ fn coverage_sees_the_comparisons_inside_temporal_operators_and_sets() {
     // `a` of `for { a and b }` was seen both ways (car `b` at 9 m/s): no gap for it
     assert!(!out.contains("`o.speed_mps < 1 m/s`"), "{out}");
     assert!(!out.contains("`x != o`"), "{out}");
+    // a condition's text leaves out the comment after it
+    assert!(
+        lines.contains(
+            &gap(
+                "4:9",
+                "exists(x: object where x != o and x.speed_mps > 5 m/s)",
+                "false"
+            )
+            .as_str()
+        ),
+        "{out}"
+    );
     assert!(
         out.contains("coverage: 1 rules, 6 conditions; 3 gaps"),
         "{out}"

@@ -167,6 +167,38 @@ enum C {
     Objects(Set),
 }
 
+/// `s` with each `//` comment (outside strings) cut to the end of its line.
+fn without_comments(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let mut chars = s.chars().peekable();
+    let mut in_string = false;
+    while let Some(c) = chars.next() {
+        match c {
+            '"' => in_string = !in_string,
+            '\\' if in_string => {
+                out.push(c);
+                if let Some(n) = chars.next() {
+                    out.push(n);
+                }
+                continue;
+            }
+            '/' if !in_string && chars.peek() == Some(&'/') => {
+                for n in chars.by_ref() {
+                    if n == '\n' {
+                        out.push('\n');
+                        break;
+                    }
+                }
+                continue;
+            }
+            '\n' => in_string = false,
+            _ => {}
+        }
+        out.push(c);
+    }
+    out
+}
+
 fn us(seconds: f64) -> i64 {
     (seconds * 1e6).round() as i64
 }
@@ -231,10 +263,17 @@ impl Cx<'_> {
         }
     }
 
+    /// The source text of `span`, whitespace collapsed and `//` comments left out (a span
+    /// may run on over the comments after its code).
     fn text(&self, span: ast::Span) -> String {
         self.src
             .get(span.start..span.end)
-            .map(|s| s.split_whitespace().collect::<Vec<_>>().join(" "))
+            .map(|s| {
+                without_comments(s)
+                    .split_whitespace()
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            })
             .unwrap_or_default()
     }
 
