@@ -26,8 +26,14 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let mut failed = false;
     for (file, _) in collect_rule_files(&paths)? {
         let name = file.display().to_string();
-        let limit = roadctx_grammar::parse::MAX_INPUT_BYTES as u64;
-        let src = roadctx_grammar::fsread::read_text(&file, limit)?;
+        let src = match roadctx_grammar::check::read_rule_text(&file) {
+            Ok(s) => s,
+            Err(d) => {
+                eprint!("{}", d.render_human(std::io::stderr().is_terminal()));
+                failed = true;
+                continue;
+            }
+        };
         let formatted = match format_str(&name, &src) {
             Ok(f) => f,
             Err(d) => {

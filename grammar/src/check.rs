@@ -417,15 +417,27 @@ pub fn check_file_with(path: &Path, opts: &CheckOptions) -> Result<CheckedFile, 
             "link rule files only to rule files",
         ));
     }
-    let src = match fsread::read_text(path, MAX_RULE_FILE_BYTES) {
-        Ok(s) => s,
-        Err(e @ fsread::ReadError::TooLarge { .. }) => {
-            return Err(fail(
-                Code::TooLarge,
-                format!("cannot read `{name}`: {}", e.reason()),
-                "split the rules into several files",
-            ))
-        }
+    let src = read_rule_text(path)?;
+    check_source(&name, &src, Some((path, &root)))
+}
+
+/// The text of the rule file at `path` (at most the parser's size limit), or a diagnostic:
+/// a file that is not UTF-8 is shown at its first bad byte.
+pub fn read_rule_text(path: &Path) -> Result<String, Diagnostics> {
+    let name = path.display().to_string();
+    let fail = |code: Code, msg: String, help: &str| {
+        let mut d = Diagnostics::new();
+        d.add_source(&name, "");
+        d.push(Diagnostic::new(code, &name, Span::new(0, 0), msg).help(help.to_string()));
+        d
+    };
+    match fsread::read_text(path, MAX_RULE_FILE_BYTES) {
+        Ok(s) => Ok(s),
+        Err(e @ fsread::ReadError::TooLarge { .. }) => Err(fail(
+            Code::TooLarge,
+            format!("cannot read `{name}`: {}", e.reason()),
+            "split the rules into several files",
+        )),
         Err(fsread::ReadError::NotUtf8 {
             offset,
             line,
@@ -452,17 +464,14 @@ pub fn check_file_with(path: &Path, opts: &CheckOptions) -> Result<CheckedFile, 
                 .label("not UTF-8")
                 .help("save the file as UTF-8 text"),
             );
-            return Err(d);
+            Err(d)
         }
-        Err(e) => {
-            return Err(fail(
-                Code::IncludeNotFound,
-                format!("cannot read `{name}`: {}", e.reason()),
-                "check the path",
-            ))
-        }
-    };
-    check_source(&name, &src, Some((path, &root)))
+        Err(e) => Err(fail(
+            Code::IncludeNotFound,
+            format!("cannot read `{name}`: {}", e.reason()),
+            "check the path",
+        )),
+    }
 }
 
 /// The largest rule file read (the parser's limit).
