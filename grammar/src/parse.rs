@@ -444,6 +444,20 @@ fn delimiter_error(name: &str, src: &str, pos: usize) -> Option<Diagnostic> {
                 )),
             )
         }
+        Delims::Open(open)
+            if open.is_empty() && matches!(src.as_bytes().get(pos), Some(b'}' | b')' | b']')) =>
+        {
+            Some(
+                Diagnostic::new(
+                    Code::Syntax,
+                    name,
+                    one(pos),
+                    format!("unexpected closing delimiter `{}`", &src[pos..pos + 1]),
+                )
+                .label("no block is open here")
+                .help("remove it, or look for a block closed too early above"),
+            )
+        }
         Delims::Open(open) if at_item && open.is_empty() => {
             let (brace, header) = missing_open_brace(src, pos)?;
             Some(
@@ -481,6 +495,10 @@ fn operator_help(src: &str, pos: usize) -> Option<&'static str> {
         Some("write `and` for a logical and")
     } else if rest.starts_with("||") || rest.starts_with('|') {
         Some("write `or` for a logical or")
+    } else if rest.starts_with("=>") {
+        Some("write `>=` for greater than or equal")
+    } else if rest.starts_with("=<") {
+        Some("write `<=` for less than or equal")
     } else if rest.starts_with('=') && !rest.starts_with("==") {
         Some("write `==` to compare; `=` only sets a parameter (`params { name = value }`)")
     } else if rest.starts_with('!') && !rest.starts_with("!=") {
@@ -637,6 +655,14 @@ fn syntax_help(expected: &[String], word: &str) -> Option<String> {
     }
     if !word.is_empty() && expected.iter().any(|e| e == "`include`") {
         if let Some(s) = crate::diag::did_you_mean(word, ITEM_KEYWORDS) {
+            if s != word {
+                return Some(format!("did you mean `{s}`?"));
+            }
+        }
+    }
+    if !word.is_empty() && expected.iter().any(|e| e.starts_with("a test statement")) {
+        let stmts = ["params", "clock", "frames", "at", "every", "expect"];
+        if let Some(s) = crate::diag::did_you_mean(word, stmts) {
             if s != word {
                 return Some(format!("did you mean `{s}`?"));
             }
