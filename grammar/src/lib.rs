@@ -13,6 +13,7 @@ pub mod fmt;
 pub mod fsread;
 pub mod parse;
 pub mod schema;
+mod syntax;
 
 pub use check::{check_file, check_str, CheckedFile};
 pub use diag::{Code, Diagnostic, Diagnostics, Level};
