@@ -4,7 +4,9 @@
 //! events' starts. A failure says what was expected, what happened (every start of the rule
 //! with its fields) and, at the expected time, the first condition that did not hold with the
 //! values compared and the margin. Coverage counts, for every rule, whether a test names it
-//! and whether each top-level condition was seen both true and false.
+//! and whether each of its conditions (every comparison, temporal operator, object set and
+//! boolean built-in of `when` and `until`, nested ones included) was seen true and false
+//! where the engine evaluated it.
 
 use std::collections::BTreeMap;
 use std::io::BufReader;
@@ -42,41 +44,135 @@ impl CaseResult {
     }
 }
 
-/// Per rule: whether a test names it, and its conditions (text, seen true, seen false).
-pub type RuleCoverage = (bool, Vec<(String, bool, bool)>);
+/// One condition of a rule: where it is, and whether the tests saw it true and false.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CondCoverage {
+    /// Source text (whitespace collapsed).
+    pub text: String,
+    /// 1-based line in the rule's file.
+    pub line: usize,
+    /// 1-based column (characters).
+    pub column: usize,
+    /// Seen true in some evaluation.
+    pub seen_true: bool,
+    /// Seen false in some evaluation.
+    pub seen_false: bool,
+}
 
-/// Coverage over all tests run: per rule, whether an `expect` named it, and per top-level
-/// condition whether it was seen true and seen false.
+/// Per rule: whether a test names it, and its conditions.
+pub type RuleCoverage = (bool, Vec<CondCoverage>);
+
+/// Coverage over all tests run: per rule, whether an `expect` named it, and per condition
+/// (every comparison, temporal operator, object set and boolean built-in of `when` and
+/// `until`, nested ones included) whether it was seen true and seen false.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Coverage {
     /// (file, rule) → coverage.
     pub rules: BTreeMap<(String, String), RuleCoverage>,
 }
 
+/// What a test never exercised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GapKind {
+    /// No `expect` names the rule.
+    NotNamed,
+    /// The condition was never evaluated.
+    NeverEvaluated,
+    /// The condition was never true.
+    NeverTrue,
+    /// The condition was never false.
+    NeverFalse,
+}
+
+impl GapKind {
+    /// The words of the gap, as printed.
+    pub fn words(self) -> &'static str {
+        match self {
+            GapKind::NotNamed => "is not named by any test",
+            GapKind::NeverEvaluated => "was never evaluated",
+            GapKind::NeverTrue => "was never true",
+            GapKind::NeverFalse => "was never false",
+        }
+    }
+
+    /// A stable name (`not_named`, `never_evaluated`, `never_true`, `never_false`).
+    pub fn name(self) -> &'static str {
+        match self {
+            GapKind::NotNamed => "not_named",
+            GapKind::NeverEvaluated => "never_evaluated",
+            GapKind::NeverTrue => "never_true",
+            GapKind::NeverFalse => "never_false",
+        }
+    }
+}
+
+/// A rule or condition no test exercised.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gap {
+    /// The rule's file.
+    pub file: String,
+    /// The rule.
+    pub rule: String,
+    /// The condition (`None`: the rule itself).
+    pub cond: Option<CondCoverage>,
+    /// What was missing.
+    pub kind: GapKind,
+}
+
+impl std::fmt::Display for Gap {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.cond {
+            None => write!(
+                f,
+                "{}: rule `{}` {}",
+                self.file,
+                self.rule,
+                self.kind.words()
+            ),
+            Some(c) => write!(
+                f,
+                "{}:{}:{}: rule `{}`: `{}` {}",
+                self.file,
+                c.line,
+                c.column,
+                self.rule,
+                c.text,
+                self.kind.words()
+            ),
+        }
+    }
+}
+
 impl Coverage {
-    /// Lines for what no test exercised.
-    pub fn gaps(&self) -> Vec<String> {
+    /// What no test exercised, in file, rule and source order.
+    pub fn gaps(&self) -> Vec<Gap> {
         let mut out = Vec::new();
         for ((file, rule), (named, conds)) in &self.rules {
+            let gap = |cond: Option<&CondCoverage>, kind| Gap {
+                file: file.clone(),
+                rule: rule.clone(),
+                cond: cond.cloned(),
+                kind,
+            };
             if !*named {
-                out.push(format!("{file}: rule `{rule}` is not named by any test"));
+                out.push(gap(None, GapKind::NotNamed));
             }
-            for (text, t, f) in conds {
-                match (t, f) {
-                    (false, false) => out.push(format!(
-                        "{file}: rule `{rule}`: `{text}` was never evaluated"
-                    )),
-                    (false, true) => {
-                        out.push(format!("{file}: rule `{rule}`: `{text}` was never true"))
-                    }
-                    (true, false) => {
-                        out.push(format!("{file}: rule `{rule}`: `{text}` was never false"))
-                    }
-                    _ => {}
-                }
+            for c in conds {
+                let kind = match (c.seen_true, c.seen_false) {
+                    (false, false) => GapKind::NeverEvaluated,
+                    (false, true) => GapKind::NeverTrue,
+                    (true, false) => GapKind::NeverFalse,
+                    (true, true) => continue,
+                };
+                out.push(gap(Some(c), kind));
             }
         }
         out
+    }
+
+    /// Number of conditions over all rules.
+    pub fn conditions(&self) -> usize {
+        self.rules.values().map(|(_, c)| c.len()).sum()
     }
 }
 
@@ -124,22 +220,71 @@ fn us(s: f64) -> i64 {
     (s * 1e6).round() as i64
 }
 
-/// Runs every test of `checked` (one root rule file with its includes).
+/// Runs every test of `checked` (one root rule file with its includes). With `coverage`,
+/// the rules are compiled with coverage probes ([`compile::compile_with_probes`]) and what
+/// the tests exercised is added to it.
 pub fn run_file(
     checked: &CheckedFile,
-    coverage: &mut Coverage,
+    mut coverage: Option<&mut Coverage>,
 ) -> Vec<Result<CaseResult, SetupError>> {
-    for r in &checked.rules {
-        coverage
-            .rules
-            .entry((r.file.clone(), r.rule.name.name.clone()))
-            .or_insert((false, Vec::new()));
+    if let Some(cov) = coverage.as_deref_mut() {
+        for r in &checked.rules {
+            cov.rules
+                .entry((r.file.clone(), r.rule.name.name.clone()))
+                .or_insert((false, Vec::new()));
+        }
     }
-    checked
-        .tests
-        .iter()
-        .map(|t| run_test(checked, &t.file, &t.test, coverage))
-        .collect()
+    let mut out = Vec::new();
+    for t in &checked.tests {
+        out.push(run_test(checked, &t.file, &t.test, coverage.as_deref_mut()));
+    }
+    out
+}
+
+/// Adds the probe values of one test's engine to `cov`: a condition is matched by its rule,
+/// place and text, so the tests of a file (each compiled with its own parameters) add up.
+fn add_probes(cov: &mut Coverage, plan: &super::plan::Plan, values: &[(bool, bool)]) {
+    for (site, &(t, f)) in plan.probes.iter().zip(values) {
+        let Some(rule) = plan.rules.get(site.rule) else {
+            continue;
+        };
+        let entry = cov
+            .rules
+            .entry((rule.file.clone(), rule.name.clone()))
+            .or_insert((false, Vec::new()));
+        let text = short(&site.text);
+        let key = (site.line, site.column, text.as_str());
+        match entry
+            .1
+            .iter_mut()
+            .find(|c| (c.line, c.column, c.text.as_str()) == key)
+        {
+            Some(c) => {
+                c.seen_true |= t;
+                c.seen_false |= f;
+            }
+            None => {
+                entry.1.push(CondCoverage {
+                    text,
+                    line: site.line,
+                    column: site.column,
+                    seen_true: t,
+                    seen_false: f,
+                });
+                entry.1.sort_by_key(|c| (c.line, c.column));
+            }
+        }
+    }
+}
+
+/// A condition's text for a coverage line: at most 80 characters.
+fn short(text: &str) -> String {
+    if text.chars().count() <= 80 {
+        return text.to_string();
+    }
+    let mut s: String = text.chars().take(79).collect();
+    s.push('…');
+    s
 }
 
 struct Setup {
@@ -334,7 +479,7 @@ fn run_test(
     checked: &CheckedFile,
     file: &str,
     test: &ast::Test,
-    cov: &mut Coverage,
+    mut cov: Option<&mut Coverage>,
 ) -> Result<CaseResult, SetupError> {
     let name = test.name.value.clone();
     let setup_err = |m: String| SetupError {
@@ -348,44 +493,21 @@ fn run_test(
         None => None,
     };
     let setup = build(file, test, &mut syms).map_err(&setup_err)?;
-    let plan = compile::compile(checked, &setup.overrides, site.as_ref(), &mut syms)
+    let compile = if cov.is_some() {
+        compile::compile_with_probes
+    } else {
+        compile::compile
+    };
+    let plan = compile(checked, &setup.overrides, site.as_ref(), &mut syms)
         .map_err(|e| setup_err(e.to_string()))?;
     let rule_names: Vec<String> = plan.rules.iter().map(|r| r.name.clone()).collect();
     let rule_files: Vec<String> = plan.rules.iter().map(|r| r.file.clone()).collect();
-    let conj_texts: Vec<Vec<String>> = plan
-        .rules
-        .iter()
-        .map(|r| r.conjuncts.iter().map(|c| c.text.clone()).collect())
-        .collect();
     let mut engine = Engine::new(plan, syms, site, EngineOptions::default());
     let mut starts: BTreeMap<String, Vec<Start>> = BTreeMap::new();
     let mut traces: Vec<(i64, Vec<Vec<KeyTrace>>)> = Vec::new();
     for (_, mut frame) in setup.frames {
         let (events, tr) = engine.eval_frame_traced_all(&mut frame);
         let now = engine.now_us();
-        for (r, keys) in tr.iter().enumerate() {
-            let entry = cov
-                .rules
-                .entry((rule_files[r].clone(), rule_names[r].clone()))
-                .or_insert((false, Vec::new()));
-            if entry.1.is_empty() {
-                entry.1 = conj_texts[r]
-                    .iter()
-                    .map(|t| (t.clone(), false, false))
-                    .collect();
-            }
-            for k in keys {
-                for (i, c) in k.conjuncts.iter().enumerate() {
-                    if let Some(slot) = entry.1.get_mut(i) {
-                        if c.value {
-                            slot.1 = true;
-                        } else {
-                            slot.2 = true;
-                        }
-                    }
-                }
-            }
-        }
         traces.push((now, tr));
         for e in events {
             if e.status == Status::Start {
@@ -397,13 +519,19 @@ fn run_test(
             }
         }
     }
+    if let Some(cov) = cov.as_deref_mut() {
+        add_probes(cov, &engine.plan, &engine.probe_values());
+    }
     let mut failures = Vec::new();
     let mut expects = 0;
     for s in &test.body {
         let TestStmt::Expect(x) = s else { continue };
         expects += 1;
         let rule = &x.rule.name;
-        if let Some(r) = rule_names.iter().position(|n| n == rule) {
+        if let (Some(r), Some(cov)) = (
+            rule_names.iter().position(|n| n == rule),
+            cov.as_deref_mut(),
+        ) {
             if let Some(e) = cov.rules.get_mut(&(rule_files[r].clone(), rule.clone())) {
                 e.0 = true;
             }

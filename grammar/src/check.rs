@@ -44,6 +44,9 @@ pub struct ParamInfo {
     pub default: Value,
     /// Inclusive range (SI), when declared.
     pub range: Option<(f64, f64)>,
+    /// The range in the units its declaration wrote (`[10 km/h, 130 km/h]`), for messages.
+    #[serde(skip)]
+    pub range_shown: Option<String>,
     /// Declaring file.
     pub file: String,
     /// The declaration.
@@ -276,6 +279,20 @@ fn param_names(e: &Expr, out: &mut Vec<String>) {
 }
 
 /// The unit a bare number of type `t` is read in, as written in rules.
+/// A constant bound as its declaration wrote it: a literal with its unit (`10 km/h`), else
+/// its value `si` in the canonical unit of `ty`.
+fn as_written(e: &Expr, si: f64, ty: &Type) -> String {
+    match &e.kind {
+        ExprKind::Literal(Literal::Quantity(q)) => format!("{} {}", q.value, q.unit.symbol()),
+        ExprKind::Literal(Literal::Number(v)) => v.to_string(),
+        _ => match canonical_unit(ty) {
+            Some(u) => format!("{si} {u}"),
+            None if *ty == Type::Percent => format!("{} %", si * 100.0),
+            None => si.to_string(),
+        },
+    }
+}
+
 fn canonical_unit(t: &Type) -> Option<&'static str> {
     match t {
         Type::Length => Some("m"),
@@ -400,24 +417,61 @@ pub fn check_file_with(path: &Path, opts: &CheckOptions) -> Result<CheckedFile, 
             "link rule files only to rule files",
         ));
     }
-    let src = match fsread::read_text(path, MAX_RULE_FILE_BYTES) {
-        Ok(s) => s,
-        Err(e @ fsread::ReadError::TooLarge { .. }) => {
-            return Err(fail(
-                Code::TooLarge,
-                format!("cannot read `{name}`: {}", e.reason()),
-                "split the rules into several files",
-            ))
-        }
-        Err(e) => {
-            return Err(fail(
-                Code::IncludeNotFound,
-                format!("cannot read `{name}`: {}", e.reason()),
-                "check the path",
-            ))
-        }
-    };
+    let src = read_rule_text(path)?;
     check_source(&name, &src, Some((path, &root)))
+}
+
+/// The text of the rule file at `path` (at most the parser's size limit), or a diagnostic:
+/// a file that is not UTF-8 is shown at its first bad byte.
+pub fn read_rule_text(path: &Path) -> Result<String, Diagnostics> {
+    let name = path.display().to_string();
+    let fail = |code: Code, msg: String, help: &str| {
+        let mut d = Diagnostics::new();
+        d.add_source(&name, "");
+        d.push(Diagnostic::new(code, &name, Span::new(0, 0), msg).help(help.to_string()));
+        d
+    };
+    match fsread::read_text(path, MAX_RULE_FILE_BYTES) {
+        Ok(s) => Ok(s),
+        Err(e @ fsread::ReadError::TooLarge { .. }) => Err(fail(
+            Code::TooLarge,
+            format!("cannot read `{name}`: {}", e.reason()),
+            "split the rules into several files",
+        )),
+        Err(fsread::ReadError::NotUtf8 {
+            offset,
+            line,
+            column,
+            lossy,
+            ..
+        }) => {
+            // the text shown with U+FFFD for the bad bytes; the offset is the same in it
+            let end = lossy[offset..]
+                .chars()
+                .next()
+                .map_or(offset, |c| offset + c.len_utf8());
+            let mut d = Diagnostics::new();
+            d.add_source(&name, &lossy);
+            d.push(
+                Diagnostic::new(
+                    Code::IncludeNotFound,
+                    &name,
+                    Span::new(offset, end),
+                    format!(
+                        "`{name}` is not UTF-8 text: byte {offset} (line {line}, column {column}) is not part of a UTF-8 character"
+                    ),
+                )
+                .label("not UTF-8")
+                .help("save the file as UTF-8 text"),
+            );
+            Err(d)
+        }
+        Err(e) => Err(fail(
+            Code::IncludeNotFound,
+            format!("cannot read `{name}`: {}", e.reason()),
+            "check the path",
+        )),
+    }
 }
 
 /// The largest rule file read (the parser's limit).
@@ -946,6 +1000,14 @@ impl Checker<'_> {
                 }
             }
         }
+        let range_shown = match (range, &p.range) {
+            (Some((lo, hi)), Some(r)) => Some(format!(
+                "[{}, {}]",
+                as_written(&r.lo, lo, &ty),
+                as_written(&r.hi, hi, &ty)
+            )),
+            _ => None,
+        };
         if let (Some((lo, hi)), Some(v)) = (range, default.as_f64()) {
             if v < lo || v > hi {
                 let d = self
@@ -955,7 +1017,10 @@ impl Checker<'_> {
                         format!("default of `{}` is outside its range", p.name.name),
                     )
                     .label("outside the range")
-                    .help("change the default or widen the range");
+                    .help(format!(
+                        "the declared range is {}; change the default or widen the range",
+                        range_shown.as_deref().unwrap_or("")
+                    ));
                 self.emit(d);
             }
         }
@@ -965,6 +1030,7 @@ impl Checker<'_> {
                 name: p.name.name.clone(),
                 ty,
                 default,
+                range_shown,
                 range,
                 file: self.file.clone(),
                 span: p.name.span,
@@ -1156,7 +1222,12 @@ impl Checker<'_> {
                             format!("override of `{}` is outside its range", p.name),
                         )
                         .label("outside the range")
-                        .help(format!("the declared range (SI units) is [{lo}, {hi}]"));
+                        .help(format!(
+                            "the declared range is {}",
+                            p.range_shown
+                                .clone()
+                                .unwrap_or_else(|| format!("[{lo}, {hi}]"))
+                        ));
                     self.emit(d);
                     continue;
                 }
@@ -2151,12 +2222,30 @@ impl Checker<'_> {
             .iter()
             .map(|a| self.expr(a, scope, facts, horizon, in_set))
             .collect();
+        if matches!(func.name.as_str(), "avg" | "sum") {
+            // an aggregate written without its window or set
+            let f = &func.name;
+            let value = "VALUE";
+            let d = self
+                .diag(
+                    Code::UnboundedLookback,
+                    span,
+                    format!("`{f}` needs a window `over DURATION` or an object set"),
+                )
+                .label("no window")
+                .help(format!(
+                    "`{f}({value} over 5 s)` aggregates the key's frames over a window; \
+                     `{f}(VALUE for x: object(...))` the objects of the frame"
+                ));
+            self.emit(d);
+            return T::Err;
+        }
         let Some(b) = schema::builtin(&func.name) else {
             let mut names: Vec<&str> = schema::BUILTINS.iter().map(|b| b.name).collect();
             names.extend([
                 "count", "exists", "forall", "objects", "avg", "sum", "rising", "falling",
             ]);
-            let sugg = did_you_mean(&func.name, names.iter().copied());
+            let sugg = did_you_mean(&func.name, names.iter().copied()).filter(|s| *s != func.name);
             let d = self
                 .diag(
                     Code::UnknownFunction,
@@ -2190,7 +2279,16 @@ impl Checker<'_> {
                         if fixed == 1 { "" } else { "s" }
                     ),
                 )
-                .help(format!("`{}`: {}", b.name, b.doc));
+                .help(if b.variadic && n == 1 && matches!(b.name, "min" | "max") {
+                    // one value: the aggregate over time or over a set was meant
+                    format!(
+                        "`{0}` of one value over time is `{0}(VALUE over 5 s)`, over the objects \
+                         of the frame `{0}(VALUE for x: object(...))`",
+                        b.name
+                    )
+                } else {
+                    format!("`{}`: {}", b.name, b.doc)
+                });
             self.emit(d);
             return T::Err;
         }

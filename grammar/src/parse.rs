@@ -5,6 +5,7 @@
 use crate::ast::*;
 use crate::diag::{Code, Diagnostic, Diagnostics};
 use crate::schema;
+use crate::syntax;
 use pest::iterators::Pair;
 use pest::Parser as _;
 
@@ -180,7 +181,7 @@ fn friendly(r: &Rule) -> String {
     let s = match r {
         Rule::EOI => "end of file",
         Rule::item | Rule::include | Rule::site | Rule::param | Rule::rule | Rule::test => {
-            "`include`, `site`, `param`, `rule` or `test`"
+            syntax::ITEMS_WORD
         }
         Rule::param_set => "a parameter assignment `name = value`",
         Rule::type_name => {
@@ -279,184 +280,13 @@ fn syntax_error(name: &str, src: &str, e: pest::error::Error<Rule>) -> Diagnosti
         } => (positives.clone(), negatives.clone()),
         pest::error::ErrorVariant::CustomError { .. } => (vec![], vec![]),
     };
-    let expected = summarize(positives.iter().map(friendly).collect());
-    let found = found_at(src, pos);
-    let mut msg = if expected.is_empty() {
-        format!("unexpected {found}")
-    } else {
-        format!("expected {}, found {found}", join_or(&expected))
-    };
-    if !negatives.is_empty() && expected.is_empty() {
-        let n: Vec<String> = negatives.iter().map(friendly).collect();
-        msg = format!("unexpected {found}; {} is not allowed here", join_or(&n));
-    }
-    let end = src[pos..]
-        .char_indices()
-        .nth(1)
-        .map(|(i, _)| pos + i)
-        .unwrap_or(pos);
-    let mut d = Diagnostic::new(Code::Syntax, name, Span::new(pos, end), msg).label("here");
-    let word = word_at(src, pos);
-    let next = src[pos..].trim_start();
-    let cmp = ["<", ">", "==", "!="].iter().any(|c| next.starts_with(c));
-    if pos >= src.len() {
-        d = d.help("the file ends inside a block; is a closing `}` missing?");
-    } else if cmp {
-        d = d.help("comparisons do not chain; write `lo < x and x < hi`");
-    } else if !word.is_empty() && is_reserved(word) {
-        d = d.help(format!("`{word}` is a reserved word; choose another name"));
-    } else if let Some(h) = syntax_help(&expected, word) {
-        d = d.help(h);
-    }
-    d
-}
-
-/// Folds the raw "expected" list: rule clauses and test statements into one entry each (with
-/// the closing brace pest does not report), operator continuations dropped when anything else
-/// could follow.
-fn summarize(mut raw: Vec<String>) -> Vec<String> {
-    raw.sort();
-    raw.dedup();
-    const CLAUSES: &[&str] = &[
-        "`denm`",
-        "`emit`",
-        "`match`",
-        "`priority`",
-        "`severity`",
-        "`suppress`",
-        "`tags`",
-        "`title`",
-        "`until`",
-        "`update`",
-        "`when`",
-    ];
-    const STMTS: &[&str] = &[
-        "`params`", "`clock`", "`frames`", "`at`", "`every`", "`expect`",
-    ];
-    const OPS: &[&str] = &[
-        "`*` or `/`",
-        "`+` or `-`",
-        "`.field`",
-        "`[index]`",
-        "`and`",
-        "`or`",
-        "a comparison (`<`, `<=`, `==`, `!=`, `>=`, `>`)",
-        "`above`",
-        "`below`",
-        "`in`",
-    ];
-    let mut out = Vec::new();
-    let clause = raw.iter().any(|r| CLAUSES.contains(&r.as_str()));
-    let stmt = raw.iter().filter(|r| STMTS.contains(&r.as_str())).count() >= 3;
-    let ops: Vec<&String> = raw.iter().filter(|r| OPS.contains(&r.as_str())).collect();
-    let others: Vec<&String> = raw
-        .iter()
-        .filter(|r| {
-            let r = r.as_str();
-            let folded = OPS.contains(&r)
-                || (clause && CLAUSES.contains(&r))
-                || (stmt && STMTS.contains(&r));
-            !folded
-        })
-        .collect();
-    if clause {
-        out.push("a rule clause (`when`, `emit`, `until`, `match`, `title`, ...)".to_string());
-        out.push("`}`".to_string());
-    }
-    if stmt {
-        out.push("a test statement (`at`, `every`, `expect`, ...)".to_string());
-        if !clause {
-            out.push("`}`".to_string());
-        }
-    }
-    out.extend(others.into_iter().cloned());
-    if out.is_empty() && !ops.is_empty() {
-        out.push("an operator".to_string());
-    }
-    out
-}
-
-fn syntax_help(expected: &[String], word: &str) -> Option<String> {
-    if expected.iter().any(|e| e.starts_with("a unit")) {
-        return Some(
-            "units are `m`, `km`, `m/s`, `km/h`, `s`, `ms`, `min`, `°C` (or `degC`), `deg`, `%`"
-                .into(),
-        );
-    }
-    if !word.is_empty() && expected.iter().any(|e| e.contains("`include`")) {
-        if let Some(s) =
-            crate::diag::did_you_mean(word, ["include", "site", "param", "rule", "test"])
-        {
-            return Some(format!("did you mean `{s}`?"));
-        }
-    }
-    if !word.is_empty() && expected.iter().any(|e| e.starts_with("a rule clause")) {
-        let clauses = [
-            "match", "when", "emit", "until", "title", "severity", "tags", "denm", "priority",
-            "suppress", "update",
-        ];
-        if let Some(s) = crate::diag::did_you_mean(word, clauses) {
-            return Some(format!("did you mean `{s}`?"));
-        }
-    }
-    None
-}
-
-fn is_reserved(w: &str) -> bool {
-    matches!(
-        w,
-        "and"
-            | "or"
-            | "not"
-            | "in"
-            | "true"
-            | "false"
-            | "for"
-            | "within"
-            | "where"
-            | "object"
-            | "above"
-            | "below"
-            | "release"
-            | "over"
-            | "of"
-            | "all_of"
-            | "any_of"
-            | "k_of"
+    syntax::diagnostic(
+        name,
+        src,
+        pos,
+        positives.iter().map(friendly).collect(),
+        negatives.iter().map(friendly).collect(),
     )
-}
-
-fn word_at(src: &str, pos: usize) -> &str {
-    let rest = &src[pos..];
-    let n = rest
-        .char_indices()
-        .find(|(_, c)| !(c.is_ascii_alphanumeric() || *c == '_'))
-        .map(|(i, _)| i)
-        .unwrap_or(rest.len());
-    &rest[..n]
-}
-
-fn found_at(src: &str, pos: usize) -> String {
-    if pos >= src.len() {
-        return "end of file".into();
-    }
-    let w = word_at(src, pos);
-    if !w.is_empty() {
-        return format!("`{w}`");
-    }
-    match src[pos..].chars().next() {
-        Some('\n') | Some('\r') => "end of line".into(),
-        Some(c) => format!("`{c}`"),
-        None => "end of file".into(),
-    }
-}
-
-fn join_or(items: &[String]) -> String {
-    match items.len() {
-        0 => String::new(),
-        1 => items[0].clone(),
-        n => format!("{} or {}", items[..n - 1].join(", "), items[n - 1]),
-    }
 }
 
 fn span_of(p: &Pair<'_, Rule>) -> Span {
@@ -669,6 +499,7 @@ impl Lower<'_> {
         let mut meta = RuleMeta::default();
         let mut matches = None;
         let mut when: Option<Expr> = None;
+        let mut when_failed = false;
         let mut emit = None;
         let mut until = None;
         let mut seen_tags = false;
@@ -783,6 +614,8 @@ impl Lower<'_> {
                 Rule::when => {
                     if let Some(e) = parts.into_iter().next() {
                         when = self.expr_any(e);
+                        // a condition that did not lower has its own error: not "no `when`"
+                        when_failed = when.is_none();
                     }
                 }
                 Rule::emit => {
@@ -806,6 +639,7 @@ impl Lower<'_> {
         }
         let when = match when {
             Some(w) => w,
+            None if when_failed => return None,
             None => {
                 let d = self.err(
                     Code::MissingWhen,
