@@ -9,6 +9,7 @@
 pub mod export;
 pub mod flow;
 pub mod ingest;
+pub mod lsp;
 pub mod pipeline;
 pub mod record;
 pub mod runtime;

@@ -23,6 +23,7 @@ pub mod fuse_image;
 pub mod fuse_records;
 pub mod ingest;
 pub mod inspect;
+pub mod lsp;
 pub mod metrics;
 pub mod query;
 pub mod query_similar;
@@ -88,6 +89,9 @@ enum Command {
     Check(check::Args),
     /// Format rule files in the canonical layout (`--check` to only report).
     Fmt(fmt::Args),
+    /// The language server for rule files (stdio): diagnostics, hover, completion, go to
+    /// definition, references, formatting, quick fixes.
+    Lsp(lsp::Args),
     /// The roadside-unit daemon: live feeds, rules, events over MQTT, HTTP metrics.
     #[cfg(feature = "serve")]
     Serve(serve::Args),
@@ -124,6 +128,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Command::Audio(a) => audio::run(a),
         Command::Check(a) => check::run(a),
         Command::Fmt(a) => fmt::run(a),
+        Command::Lsp(a) => lsp::run(a),
         #[cfg(feature = "serve")]
         Command::Serve(a) => serve::run(a),
         Command::Site(a) => site::run(a),
