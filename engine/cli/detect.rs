@@ -2,7 +2,6 @@
 
 use anyhow::Context;
 use roadctx_fusion::detect::edge::{EdgeDetector, EdgeParams};
-use roadctx_fusion::detect::onnx::OnnxDetector;
 use roadctx_fusion::detect::{annotate, load_rgb, Detection, Detector};
 use std::path::{Path, PathBuf};
 
@@ -48,6 +47,18 @@ fn to_json(image: &Path, w: u32, h: u32, dets: &[Detection]) -> serde_json::Valu
     })
 }
 
+#[cfg(feature = "onnx")]
+fn onnx(model: &Path) -> anyhow::Result<Box<dyn Detector>> {
+    Ok(Box::new(
+        roadctx_fusion::detect::onnx::OnnxDetector::from_config_file(model)?,
+    ))
+}
+
+#[cfg(not(feature = "onnx"))]
+fn onnx(_model: &Path) -> anyhow::Result<Box<dyn Detector>> {
+    anyhow::bail!("this build of roadctx has no ONNX detector (feature `onnx`, on by default); `--detector edge` needs none")
+}
+
 /// Runs the verb.
 pub fn run(a: Args) -> anyhow::Result<i32> {
     let mut detector: Box<dyn Detector> = if a.detector == "edge" {
@@ -59,7 +70,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
                 a.model.display()
             );
         }
-        Box::new(OnnxDetector::from_config_file(&a.model)?)
+        onnx(&a.model)?
     };
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)

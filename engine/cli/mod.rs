@@ -7,7 +7,6 @@ pub mod audio;
 pub mod bench;
 pub mod bench_configs;
 pub mod check;
-#[cfg(feature = "serve")]
 pub mod demo;
 pub mod detect;
 pub mod estimate;
@@ -29,7 +28,6 @@ pub mod query;
 pub mod query_similar;
 pub mod replay;
 pub mod retain;
-#[cfg(feature = "serve")]
 pub mod run;
 #[cfg(feature = "serve")]
 pub mod serve;
@@ -52,10 +50,8 @@ enum Command {
     /// Render a labelled synthetic multi-sensor scene (the scene bench).
     Synth(synth::Args),
     /// Build and run the bundled demo scene end to end (rain then clear, lane changes, a queue).
-    #[cfg(feature = "serve")]
     Demo(demo::Args),
     /// Run a scene folder through the whole pipeline: fusion, store, rules, events.
-    #[cfg(feature = "serve")]
     Run(run::Args),
     /// Benchmarks and studies (`configs`: the configuration study).
     Bench(bench::Args),
@@ -108,9 +104,7 @@ enum Command {
 pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     match cli.command {
         Command::Synth(a) => synth::run(a),
-        #[cfg(feature = "serve")]
         Command::Demo(a) => demo::run(a),
-        #[cfg(feature = "serve")]
         Command::Run(a) => run::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Ingest(a) => ingest::run(a),
