@@ -7,6 +7,7 @@
 
 #[cfg(feature = "parquet")]
 pub mod export;
+pub mod history;
 pub mod ingest;
 pub mod pipeline;
 pub mod record;

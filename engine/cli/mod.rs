@@ -24,6 +24,7 @@ pub mod inspect;
 pub mod metrics;
 pub mod query;
 pub mod query_similar;
+pub mod remote;
 pub mod replay;
 pub mod retain;
 #[cfg(feature = "serve")]

@@ -2,16 +2,21 @@
 
 use std::io::Write;
 
-use anyhow::Context;
-use roadctx::record::{parse_time, Record};
-use roadctx::store::{Near, Query, Store, StoreConfig};
+use roadctx::history::{self, QueryText, Rows};
+use roadctx::store::{Store, StoreConfig};
+
+use super::remote;
 
 /// Query the stored context history; `--format json` prints the records exactly as ingested.
 #[derive(clap::Args)]
 pub struct Args {
     /// Store directory.
-    #[arg(long, default_value = "roadctx-data")]
+    #[arg(long, default_value = "roadctx-data", conflicts_with = "url")]
     db: String,
+    /// Ask a running daemon instead of a store: its HTTP address (`http://127.0.0.1:9108`),
+    /// which answers from the store it holds; the output is the same.
+    #[arg(long, value_name = "URL")]
+    url: Option<String>,
     /// From this time (inclusive, RFC 3339).
     #[arg(long)]
     from: Option<String>,
@@ -49,27 +54,14 @@ enum Format {
     Csv,
 }
 
-fn parse_near(s: &str) -> anyhow::Result<Near> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let bad =
-        || anyhow::anyhow!("`--near {s}`: expected LAT,LON,RADIUS_M such as `40.7484,-73.9846,50`");
-    if parts.len() != 3 {
-        return Err(bad());
+impl Format {
+    fn rows(self) -> Rows {
+        match self {
+            Format::Table => Rows::Table,
+            Format::Json => Rows::Json,
+            Format::Csv => Rows::Csv,
+        }
     }
-    let n: Vec<f64> = parts
-        .iter()
-        .map(|p| p.parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| bad())?;
-    Ok(Near {
-        lat: n[0],
-        lon: n[1],
-        radius_m: n[2],
-    })
-}
-
-fn opt(v: Option<f64>) -> String {
-    v.map(|x| format!("{x}")).unwrap_or_default()
 }
 
 /// Runs the verb.
@@ -77,99 +69,60 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     if let Some(spec) = &a.similar_to {
         return super::query_similar::run(spec, matches!(a.format, Format::Json));
     }
-    if !std::path::Path::new(&a.db).exists() {
-        anyhow::bail!(
-            "no store at `{}` (create one with `roadctx ingest --db {} FILE`)",
-            a.db,
-            a.db
-        );
-    }
-    let store = Store::open(&a.db, &StoreConfig::default())?;
-    warn_torn("query", &store);
-    let t = |s: &Option<String>, flag: &str| -> anyhow::Result<Option<i64>> {
-        s.as_deref()
-            .map(|s| {
-                parse_time(s)
-                    .map(|t| t.timestamp_micros())
-                    .with_context(|| format!("`--{flag}`"))
-            })
-            .transpose()
+    let text = QueryText {
+        from: a.from.as_deref(),
+        to: a.to.as_deref(),
+        object: a.object.as_deref(),
+        class: a.class.as_deref(),
+        near: a.near.as_deref(),
     };
-    let query = Query {
-        from_us: t(&a.from, "from")?,
-        to_us: t(&a.to, "to")?,
-        object: a.object.clone(),
-        class: a.class.clone(),
-        near: a.near.as_deref().map(parse_near).transpose()?,
-        limit: a.limit,
-    };
+    let mut query = text
+        .parse()
+        .map_err(|e| anyhow::anyhow!("`--{}`: {}", e.param, e.message))?;
+    query.limit = a.limit;
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
+    let rows = a.format.rows();
+    if !a.count {
+        if let Some(h) = history::header(rows) {
+            out.write_all(h.as_bytes())?;
+        }
+    }
     let mut n = 0u64;
-    if matches!(a.format, Format::Table) && !a.count {
-        writeln!(
-            out,
-            "{:<24} {:<12} {:<10} {:>12} {:>13} {:>9} {:>6}",
-            "ts", "object", "class", "lat", "lon", "speed_mps", "lane"
-        )?;
-    }
-    if matches!(a.format, Format::Csv) && !a.count {
-        writeln!(
-            out,
-            "ts,object,class,lat,lon,frame,speed_mps,heading_deg,lane,lateral_offset_m,temp_c"
-        )?;
-    }
-    let mut results = store.query(&query)?;
-    for r in results.by_ref() {
-        let r = r?;
+    let mut row = |line: &str| -> anyhow::Result<()> {
         n += 1;
-        if a.count {
-            continue;
+        if !a.count {
+            history::write_row(&mut out, rows, line)?;
         }
-        match a.format {
-            Format::Json => writeln!(out, "{}", r.line())?,
-            Format::Table | Format::Csv => {
-                let rec = Record::from_line(r.line())?;
-                let ts = rec
-                    .ts_utc()
-                    .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
-                if matches!(a.format, Format::Table) {
-                    writeln!(
-                        out,
-                        "{:<24} {:<12} {:<10} {:>12.7} {:>13.7} {:>9} {:>6}",
-                        ts,
-                        rec.object,
-                        rec.class,
-                        rec.lat,
-                        rec.lon,
-                        opt(rec.speed_mps),
-                        rec.lane.unwrap_or_default()
-                    )?;
-                } else {
-                    writeln!(
-                        out,
-                        "{},{},{},{},{},{},{},{},{},{},{}",
-                        ts,
-                        csv(&rec.object),
-                        csv(&rec.class),
-                        rec.lat,
-                        rec.lon,
-                        rec.frame.map(|f| f.to_string()).unwrap_or_default(),
-                        opt(rec.speed_mps),
-                        opt(rec.heading_deg),
-                        csv(rec.lane.as_deref().unwrap_or("")),
-                        opt(rec.lateral_offset_m),
-                        opt(rec.temp_c)
-                    )?;
-                }
+        Ok(())
+    };
+    let code = match &a.url {
+        Some(url) => {
+            let damaged = remote::records(url, &text, a.limit, &mut row)?;
+            remote::warn_damaged("query", url, damaged)
+        }
+        None => {
+            if !std::path::Path::new(&a.db).exists() {
+                anyhow::bail!(
+                    "no store at `{}` (create one with `roadctx ingest --db {} FILE`)",
+                    a.db,
+                    a.db
+                );
             }
+            let store = Store::open(&a.db, &StoreConfig::default())?;
+            warn_torn("query", &store);
+            let mut results = store.query(&query)?;
+            for r in results.by_ref() {
+                row(r?.line())?;
+            }
+            warn_damaged("query", &a.db, results.damaged())
         }
-    }
+    };
     if a.count {
         writeln!(out, "{n}")?;
     }
     out.flush()?;
-    Ok(warn_damaged("query", &a.db, results.damaged()))
+    Ok(code)
 }
 
 /// Warns on stderr of the torn segment tail opening the store cut, if any.
@@ -198,12 +151,4 @@ pub fn warn_damaged(verb: &str, db: &str, damaged: &[roadctx::store::Damaged]) -
         damaged.len()
     );
     EXIT_DAMAGED
-}
-
-fn csv(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
 }

@@ -1,8 +1,12 @@
-//! A tiny std-only HTTP/1.1 server for `/health`, `/metrics` and `/events`.
+//! A tiny std-only HTTP/1.1 server for `/health`, `/metrics`, `/events`, the JSON API under
+//! `/api/v1/` and the dashboard.
 //!
 //! One thread drives every connection without ever blocking on one: sockets are
 //! non-blocking and polled in turn, so a slow or silent client holds only its own
-//! connection. One request per connection (`Connection: close`), GET and HEAD only (HEAD
+//! connection. A request the handler calls slow ([`Handler::slow`]: a store scan) is answered
+//! on one of [`WORKERS`] threads while the loop goes on; at most [`WORK_QUEUE`] wait for
+//! one, one more gets 503 at once, and an answer not ready within [`WORK_DEADLINE`] closes
+//! the connection. One request per connection (`Connection: close`), GET and HEAD only (HEAD
 //! gets the headers without the body), the request head capped at 8 KiB and due within
 //! [`HEAD_DEADLINE`] of the connection's accept, however slowly it trickles in; a response
 //! not taken by the client within [`WRITE_DEADLINE`] is dropped. At most
@@ -11,7 +15,8 @@
 use std::io::{Read, Write};
 use std::net::{Shutdown, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const MAX_HEAD: usize = 8 * 1024;
@@ -34,6 +39,8 @@ pub struct Response {
     pub content_type: &'static str,
     /// Body bytes.
     pub body: String,
+    /// More headers (name, value), written after `Content-Type`.
+    pub headers: Vec<(&'static str, String)>,
 }
 
 impl Response {
@@ -43,7 +50,14 @@ impl Response {
             status,
             content_type,
             body,
+            headers: Vec::new(),
         }
+    }
+
+    /// The response with one more header.
+    pub fn with_header(mut self, name: &'static str, value: String) -> Response {
+        self.headers.push((name, value));
+        self
     }
 }
 
@@ -51,7 +65,23 @@ impl Response {
 pub trait Handler: Send + Sync {
     /// The response to `GET target`.
     fn get(&self, target: &str) -> Response;
+
+    /// Whether answering `target` may take long (a store scan): such a request is answered
+    /// on one of the [`WORKERS`] threads, so the loop goes on serving every other connection
+    /// (`/health` above all) meanwhile.
+    fn slow(&self, _target: &str) -> bool {
+        false
+    }
 }
+
+/// Threads answering slow requests ([`Handler::slow`]).
+pub const WORKERS: usize = 2;
+
+/// Slow requests waiting for a worker at most; one more is answered 503 at once.
+pub const WORK_QUEUE: usize = 8;
+
+/// Longest a slow request may wait for its answer (queue and work together).
+pub const WORK_DEADLINE: Duration = Duration::from_secs(30);
 
 /// One open connection: reading its head, then writing its response.
 struct Conn {
@@ -59,6 +89,8 @@ struct Conn {
     head: Vec<u8>,
     /// The response once the head is read, and how much of it went out.
     out: Option<(Vec<u8>, usize)>,
+    /// The answer of a worker, while a slow request is being answered.
+    waiting: Option<Receiver<Vec<u8>>>,
     deadline: Instant,
     opened: Instant,
 }
@@ -86,14 +118,36 @@ enum Head {
 }
 
 impl Conn {
-    fn step(&mut self, handler: &dyn Handler) -> Step {
+    fn step(&mut self, handler: &dyn Handler, work: &SyncSender<Job>) -> Step {
         if Instant::now() >= self.deadline {
             return Step::Close;
+        }
+        if let Some(rx) = &self.waiting {
+            match rx.try_recv() {
+                Ok(bytes) => {
+                    self.waiting = None;
+                    self.out = Some((bytes, 0));
+                    self.deadline = Instant::now() + WRITE_DEADLINE;
+                }
+                Err(TryRecvError::Empty) => return Step::Idle,
+                Err(TryRecvError::Disconnected) => return Step::Close,
+            }
         }
         if self.out.is_none() {
             let bytes = match self.read_head() {
                 Head::Pending => return Step::Idle,
                 Head::Gone => return Step::Close,
+                Head::Request(h) if is_slow(&h, handler) => {
+                    let (tx, rx) = mpsc::sync_channel(1);
+                    match work.try_send(Job { head: h, reply: tx }) {
+                        Ok(()) => {
+                            self.waiting = Some(rx);
+                            self.deadline = Instant::now() + WORK_DEADLINE;
+                            return Step::Busy;
+                        }
+                        Err(_) => render(&busy(), false),
+                    }
+                }
                 Head::Request(h) => answer(&h, handler),
                 Head::Refused(r) => render(&r, false),
             };
@@ -151,6 +205,46 @@ impl Conn {
     }
 }
 
+/// A slow request handed to a worker, and where its answer goes.
+struct Job {
+    head: String,
+    reply: SyncSender<Vec<u8>>,
+}
+
+/// Whether a complete request head asks for a slow answer (a GET or HEAD the handler
+/// says is slow).
+fn is_slow(head: &str, handler: &dyn Handler) -> bool {
+    let mut parts = head.lines().next().unwrap_or("").split_whitespace();
+    match (parts.next(), parts.next()) {
+        (Some("GET" | "HEAD"), Some(target)) => handler.slow(target),
+        _ => false,
+    }
+}
+
+/// The answer when every worker is busy and the queue is full.
+fn busy() -> Response {
+    Response::new(
+        503,
+        "application/json",
+        "{\"error\":{\"code\":\"busy\",\"message\":\"too many slow requests at once; try again\"}}\n"
+            .into(),
+    )
+    .with_header("Retry-After", "1".into())
+}
+
+/// A worker: answers the slow requests it is handed until the loop goes.
+fn work(handler: Arc<dyn Handler>, jobs: Arc<Mutex<Receiver<Job>>>) {
+    loop {
+        let job = match jobs.lock() {
+            Ok(rx) => rx.recv(),
+            Err(_) => return,
+        };
+        let Ok(job) = job else { return };
+        // the connection may have given up meanwhile: then nobody takes the answer
+        let _ = job.reply.send(answer(&job.head, handler.as_ref()));
+    }
+}
+
 fn would_block(e: &std::io::Error) -> bool {
     matches!(
         e.kind(),
@@ -170,14 +264,20 @@ fn answer(head: &str, handler: &dyn Handler) -> Vec<u8> {
 
 /// Status line, headers and (unless `head_only`) the body.
 fn render(resp: &Response, head_only: bool) -> Vec<u8> {
-    let mut out = format!(
-        "HTTP/1.1 {} {}\r\nContent-Type: {}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+    let mut head = format!(
+        "HTTP/1.1 {} {}\r\nContent-Type: {}\r\n",
         resp.status,
         reason(resp.status),
-        resp.content_type,
+        resp.content_type
+    );
+    for (name, value) in &resp.headers {
+        head.push_str(&format!("{name}: {value}\r\n"));
+    }
+    head.push_str(&format!(
+        "Content-Length: {}\r\nConnection: close\r\n\r\n",
         resp.body.len()
-    )
-    .into_bytes();
+    ));
+    let mut out = head.into_bytes();
     if !head_only {
         out.extend_from_slice(resp.body.as_bytes());
     }
@@ -190,6 +290,17 @@ pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicB
         eprintln!("roadctx serve: http: cannot make the listener non-blocking; http disabled");
         return;
     }
+    let (work_tx, work_rx) = mpsc::sync_channel::<Job>(WORK_QUEUE);
+    let jobs = Arc::new(Mutex::new(work_rx));
+    let workers: Vec<_> = (0..WORKERS)
+        .filter_map(|i| {
+            let (h, j) = (handler.clone(), jobs.clone());
+            std::thread::Builder::new()
+                .name(format!("http-work-{i}"))
+                .spawn(move || work(h, j))
+                .ok()
+        })
+        .collect();
     let mut conns: Vec<Conn> = Vec::new();
     while !stop.load(Ordering::Relaxed) {
         let mut busy = false;
@@ -212,6 +323,7 @@ pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicB
                         stream,
                         head: Vec::with_capacity(512),
                         out: None,
+                        waiting: None,
                         deadline: now + HEAD_DEADLINE,
                         opened: now,
                     });
@@ -223,7 +335,7 @@ pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicB
                 }
             }
         }
-        conns.retain_mut(|c| match c.step(handler.as_ref()) {
+        conns.retain_mut(|c| match c.step(handler.as_ref(), &work_tx) {
             Step::Busy => {
                 busy = true;
                 true
@@ -235,6 +347,11 @@ pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicB
             let pause = if conns.is_empty() { 50 } else { 5 };
             std::thread::sleep(Duration::from_millis(pause));
         }
+    }
+    // the workers end with the queue: each finishes the request it holds first
+    drop(work_tx);
+    for w in workers {
+        let _ = w.join();
     }
 }
 
@@ -267,6 +384,37 @@ pub fn route(head: &str, handler: &dyn Handler) -> Response {
     handler.get(target)
 }
 
+/// Splits `/path?k=v&...` into the path and its parameters, percent-decoded (`+` stays a
+/// plus: times carry offsets such as `+01:00`). `None` when a value is not UTF-8 once decoded
+/// or holds a bad `%` escape.
+pub fn params(target: &str) -> Option<(&str, Vec<(String, String)>)> {
+    let (path, q) = target.split_once('?').unwrap_or((target, ""));
+    let mut out = Vec::new();
+    for kv in q.split('&').filter(|kv| !kv.is_empty()) {
+        let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
+        out.push((percent_decode(k)?, percent_decode(v)?));
+    }
+    Some((path, out))
+}
+
+/// `%XX` escapes decoded; `None` on a bad escape or bytes that are not UTF-8.
+pub fn percent_decode(s: &str) -> Option<String> {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while let Some(&c) = b.get(i) {
+        if c == b'%' {
+            let hex = std::str::from_utf8(b.get(i + 1..i + 3)?).ok()?;
+            out.push(u8::from_str_radix(hex, 16).ok()?);
+            i += 3;
+        } else {
+            out.push(c);
+            i += 1;
+        }
+    }
+    String::from_utf8(out).ok()
+}
+
 /// Splits `/path?k=v&...` into the path and the value of `key`.
 pub fn query_param<'a>(target: &'a str, key: &str) -> (&'a str, Option<&'a str>) {
     let (path, q) = target.split_once('?').unwrap_or((target, ""));
@@ -297,6 +445,19 @@ mod tests {
         );
         assert_eq!(route("POST /x HTTP/1.1\r\n\r\n", &Echo).status, 405);
         assert_eq!(route("\r\n", &Echo).status, 400);
+    }
+
+    #[test]
+    fn params_are_percent_decoded() {
+        let (path, p) =
+            params("/api/v1/records?from=2026-01-15T08%3A00%3A00%2B01:00&object=a%20b&x").unwrap();
+        assert_eq!(path, "/api/v1/records");
+        assert_eq!(p[0], ("from".into(), "2026-01-15T08:00:00+01:00".into()));
+        assert_eq!(p[1], ("object".into(), "a b".into()));
+        assert_eq!(p[2], ("x".into(), String::new()));
+        assert!(params("/x?a=%zz").is_none());
+        assert!(params("/x?a=%ff").is_none());
+        assert!(params("/x?a=%2").is_none());
     }
 
     #[test]

@@ -11,7 +11,8 @@
 //!   last rule horizon through the rules ([`replay`]), so a kill loses no event;
 //! - `reload` polls the rules folder, checks a changed set and hands a good one to the
 //!   worker, which swaps it between batches ([`rules`]);
-//! - `http` answers `/health`, `/metrics`, `/events` ([`http`]).
+//! - `http` answers `/health`, `/metrics`, `/events`, the JSON API under `/api/v1/` reading
+//!   the live store and the dashboard at `/` ([`http`], [`api`]).
 //!
 //! Shutdown (SIGTERM or SIGINT in the CLI, or the `stop` flag of [`run`]): the feeds stop
 //! taking records, the worker drains and flushes what it has, the store is flushed, the
@@ -20,9 +21,12 @@
 
 pub mod acks;
 pub mod admit;
+pub mod api;
 pub mod config;
+pub mod dashboard;
 pub mod feed;
 pub mod http;
+pub mod live;
 pub mod metrics;
 pub mod mqtt;
 pub mod replay;
@@ -148,10 +152,19 @@ struct Shared {
     /// it even when later (smaller) writes went through.
     store_error_seen: Mutex<Option<String>>,
     store_path: String,
+    /// The JSON API and the dashboard, over the daemon's store handle.
+    api: api::Api,
 }
 
 impl http::Handler for Shared {
+    fn slow(&self, target: &str) -> bool {
+        api::is_slow(target)
+    }
+
     fn get(&self, target: &str) -> http::Response {
+        if let Some(r) = self.api.get(target) {
+            return r;
+        }
         let (path, limit) = http::query_param(target, "limit");
         match path {
             "/health" => {
@@ -353,6 +366,7 @@ pub fn run(
         suspended: Mutex::new(Vec::new()),
         store_error_seen: Mutex::new(None),
         store_path: cfg.store.path.display().to_string(),
+        api: api::Api::new(store.clone()),
     });
     let (tx, rx) = mpsc::sync_channel::<Msg>(1024);
     let mut bound = Bound::default();
@@ -593,6 +607,7 @@ fn load_set(
     }
     let Some(factory) = factory else {
         m.reloads_ok.fetch_add(1, Ordering::Relaxed);
+        shared.api.rules_loaded(&set);
         eprintln!(
             "roadctx serve: rule set in `{}` checked: {} rule(s) in {} file(s); this build has no rule runtime, so no rule is evaluated",
             dir.display(),
@@ -609,6 +624,7 @@ fn load_set(
             }
             m.reloads_ok.fetch_add(1, Ordering::Relaxed);
             shared.rules_loaded.store(n, Ordering::Relaxed);
+            shared.api.rules_loaded(&set);
             eprintln!(
                 "roadctx serve: rule set in `{}` loaded: {n} rule(s)",
                 dir.display()
@@ -916,6 +932,7 @@ fn flush(
         }
         match store.put_batch(&records) {
             Ok(stats) => {
+                shared.api.live.note(&records);
                 m.accepted
                     .fetch_add(records.len() as u64, Ordering::Relaxed);
                 m.duplicates.fetch_add(stats.duplicates, Ordering::Relaxed);

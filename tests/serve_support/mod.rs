@@ -281,3 +281,71 @@ pub fn stop(child: &mut Child) {
         "the daemon did not exit cleanly on SIGTERM"
     );
 }
+
+/// A site file (two lanes running north, one zone over them) around 48.1375 N, 11.5755 E.
+pub const SITE: &str = r#"{"type":"FeatureCollection","features":[
+{"type":"Feature","properties":{"id":"L0","width_m":3.5},"geometry":{"type":"LineString","coordinates":[[11.5755,48.1370],[11.5755,48.1390]]}},
+{"type":"Feature","properties":{"id":"L1","width_m":3.5},"geometry":{"type":"LineString","coordinates":[[11.57555,48.1370],[11.57555,48.1390]]}},
+{"type":"Feature","properties":{"name":"crossing"},"geometry":{"type":"Polygon","coordinates":[[[11.5754,48.1378],[11.5757,48.1378],[11.5757,48.1380],[11.5754,48.1380],[11.5754,48.1378]]]}}]}"#;
+
+/// A daemon started from the binary without MQTT: a rules folder holding `rules` (one file,
+/// `api.rules`, next to the site file [`SITE`] as `site.geojson`), store `DIR/db`, the TCP
+/// feed and HTTP on free ports; returns it once `/health` says a rule set is loaded, with the
+/// TCP and HTTP ports.
+pub fn api_daemon(dir: &Path, rules: &str) -> (Child, u16, u16) {
+    let rules_dir = dir.join("rules");
+    std::fs::create_dir_all(&rules_dir).unwrap();
+    std::fs::write(rules_dir.join("site.geojson"), SITE).unwrap();
+    std::fs::write(rules_dir.join("api.rules"), rules).unwrap();
+    let (tcp, http) = (free_port(), free_port());
+    let cfg = format!(
+        "[store]\npath = \"{}\"\nbatch_wait_ms = 20\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[rules]\ndir = \"{}\"\n",
+        dir.join("db").display(),
+        rules_dir.display()
+    );
+    let cfg_path = dir.join("roadctx.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    let log = std::fs::File::create(dir.join("serve.log")).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["serve", "--config"])
+        .arg(&cfg_path)
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    assert!(
+        wait_until(30, || get(http, "/health")
+            .is_some_and(|(s, b)| s == 200 && b.contains("\"rules_loaded\":1"))),
+        "the daemon did not start: {}",
+        std::fs::read_to_string(dir.join("serve.log")).unwrap_or_default()
+    );
+    (child, tcp, http)
+}
+
+/// Sends `body` (record lines) over TCP with acks on and waits for the ack of its last line.
+pub fn send_with_acks(port: u16, body: &str) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    let all = format!("{{\"acks\":true}}\n{body}");
+    s.write_all(all.as_bytes()).unwrap();
+    s.shutdown(std::net::Shutdown::Write).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    let mut back = String::new();
+    s.read_to_string(&mut back).unwrap();
+    let last: serde_json::Value = serde_json::from_str(back.lines().last().unwrap()).unwrap();
+    assert_eq!(
+        last["ack"].as_u64(),
+        Some(all.lines().count() as u64),
+        "{back}"
+    );
+}
+
+/// `GET path` on 127.0.0.1:port; (status, headers, body).
+pub fn get_full(port: u16, path: &str) -> (u16, String, String) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).unwrap();
+    let status = out[9..12].parse().unwrap();
+    let (head, body) = out.split_once("\r\n\r\n").unwrap();
+    (status, head.to_string(), body.to_string())
+}

@@ -1,0 +1,205 @@
+//! Asking a running daemon (`--url`) instead of a stopped store: a small HTTP/1.1 GET client
+//! for the daemon's `/api/v1/` routes, and `/api/v1/records` read page by page, so `roadctx
+//! query --url` gives what `roadctx query --db` gives.
+
+use std::io::{Read, Write};
+use std::net::{TcpStream, ToSocketAddrs};
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use roadctx::history::QueryText;
+use roadctx::record::KeyFields;
+
+/// Records the daemon returns per answer at most (`MAX_RECORDS` of its API).
+const PAGE: usize = 10_000;
+
+/// An answer: status, headers (names lowercase) and body.
+pub struct Answer {
+    /// HTTP status.
+    pub status: u16,
+    headers: Vec<(String, String)>,
+    /// The body.
+    pub body: String,
+}
+
+impl Answer {
+    /// A header's value.
+    pub fn header(&self, name: &str) -> Option<&str> {
+        let name = name.to_ascii_lowercase();
+        self.headers
+            .iter()
+            .find(|(k, _)| *k == name)
+            .map(|(_, v)| v.as_str())
+    }
+
+    /// The `message` of the daemon's JSON error, or the body.
+    fn error(&self) -> String {
+        serde_json::from_str::<serde_json::Value>(&self.body)
+            .ok()
+            .and_then(|v| v["error"]["message"].as_str().map(str::to_string))
+            .unwrap_or_else(|| self.body.trim().to_string())
+    }
+}
+
+/// `GET path_and_query` of the daemon at `url` (`http://HOST:PORT`).
+pub fn get(url: &str, path_and_query: &str) -> anyhow::Result<Answer> {
+    let Some(rest) = url.strip_prefix("http://") else {
+        bail!("`--url {url}`: expected `http://HOST:PORT` (the daemon's `[http] bind`)");
+    };
+    let host = rest.trim_end_matches('/');
+    if host.is_empty() || host.contains('/') {
+        bail!("`--url {url}`: expected `http://HOST:PORT` without a path");
+    }
+    let addr = host
+        .to_socket_addrs()
+        .ok()
+        .and_then(|mut a| a.next())
+        .with_context(|| format!("`--url {url}`: `{host}` is no HOST:PORT that resolves"))?;
+    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(5))
+        .with_context(|| format!("cannot connect to the daemon at `{url}`"))?;
+    s.set_read_timeout(Some(Duration::from_secs(60)))?;
+    write!(
+        s,
+        "GET {path_and_query} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
+    )?;
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw)
+        .with_context(|| format!("reading the answer of `{url}`"))?;
+    let text = String::from_utf8(raw).with_context(|| format!("`{url}` answered non-UTF-8"))?;
+    let Some((head, body)) = text.split_once("\r\n\r\n") else {
+        bail!("`{url}` answered no HTTP response");
+    };
+    let mut lines = head.lines();
+    let status = lines
+        .next()
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|c| c.parse::<u16>().ok())
+        .with_context(|| format!("`{url}` answered no HTTP status line"))?;
+    let headers: Vec<(String, String)> = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    let answer = Answer {
+        status,
+        headers,
+        body: body.to_string(),
+    };
+    if let Some(n) = answer.header("content-length") {
+        if n.parse::<usize>().ok() != Some(answer.body.len()) {
+            bail!("the answer of `{url}` was cut short ({n} bytes announced)");
+        }
+    }
+    Ok(answer)
+}
+
+/// `s` percent-encoded for a URL parameter.
+pub fn encode(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for b in s.bytes() {
+        if b.is_ascii_alphanumeric() || b"-._~".contains(&b) {
+            out.push(b as char);
+        } else {
+            out.push_str(&format!("%{b:02X}"));
+        }
+    }
+    out
+}
+
+/// Damaged blocks the daemon read past, with the records they held.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Damaged {
+    blocks: u64,
+    records: u64,
+}
+
+/// Hands every record line of the query to `row`, in the store's order, asking
+/// `/api/v1/records` page by page: the next page starts at the last record's time, past the
+/// records of that instant already handed.
+pub fn records(
+    url: &str,
+    text: &QueryText<'_>,
+    limit: Option<usize>,
+    row: &mut dyn FnMut(&str) -> anyhow::Result<()>,
+) -> anyhow::Result<Damaged> {
+    let mut from = text.from.map(str::to_string);
+    let mut skip = 0usize;
+    let mut left = limit;
+    let mut damaged = Damaged::default();
+    loop {
+        let page = left
+            .map_or(PAGE, |l| l.min(PAGE))
+            .min(PAGE.saturating_sub(skip));
+        if left == Some(0) {
+            break;
+        }
+        if page == 0 {
+            bail!("more than {PAGE} records share one instant at `{}`; ask with `--object` or `--class`", from.unwrap_or_default());
+        }
+        let mut q = format!("/api/v1/records?format=json&limit={}", page + skip);
+        for (k, v) in [
+            ("from", from.as_deref()),
+            ("to", text.to),
+            ("object", text.object),
+            ("class", text.class),
+            ("near", text.near),
+        ] {
+            if let Some(v) = v {
+                q.push_str(&format!("&{k}={}", encode(v)));
+            }
+        }
+        let a = get(url, &q)?;
+        if a.status != 200 {
+            bail!("the daemon at `{url}` answered {}: {}", a.status, a.error());
+        }
+        let header_n = |name: &str| {
+            a.header(name)
+                .and_then(|v| v.parse::<u64>().ok())
+                .unwrap_or(0)
+        };
+        damaged.blocks += header_n("x-roadctx-damaged-blocks");
+        damaged.records += header_n("x-roadctx-damaged-records");
+        let mut last: Option<(i64, usize)> = None;
+        let mut handed = 0usize;
+        for (i, line) in a.body.lines().enumerate() {
+            let ts = KeyFields::parse(line)
+                .with_context(|| {
+                    format!("the daemon at `{url}` answered a record that does not read")
+                })?
+                .ts_us;
+            last = match last {
+                Some((t, k)) if t == ts => Some((t, k + 1)),
+                _ => Some((ts, 1)),
+            };
+            if i < skip {
+                continue;
+            }
+            row(line)?;
+            handed += 1;
+        }
+        left = left.map(|l| l.saturating_sub(handed));
+        let more = a.header("x-roadctx-more") == Some("true");
+        let Some((ts, k)) = last.filter(|_| more) else {
+            break;
+        };
+        let at = chrono::DateTime::from_timestamp_micros(ts)
+            .map(|t| t.to_rfc3339_opts(chrono::SecondsFormat::Micros, true))
+            .with_context(|| format!("the daemon at `{url}` answered a record out of range"))?;
+        // the records of instant `ts` handed so far come first again in the next page
+        skip = k;
+        from = Some(at);
+    }
+    Ok(damaged)
+}
+
+/// Warns of the damaged blocks the daemon read past and returns the exit status, as
+/// [`super::query::warn_damaged`] does for a store.
+pub fn warn_damaged(verb: &str, url: &str, d: Damaged) -> i32 {
+    if d.blocks == 0 {
+        return 0;
+    }
+    eprintln!(
+        "roadctx {verb}: warning: the daemon at `{url}` skipped {} damaged block(s) ({} records missing from the result); `roadctx store verify --db DIR` on the stopped unit lists the damage",
+        d.blocks, d.records
+    );
+    super::query::EXIT_DAMAGED
+}
