@@ -256,6 +256,31 @@ fn query_url_prints_what_query_db_prints() {
             roadctx(&args)
         })
         .collect();
+    // explain: why the event fired, why a rule did not for another object
+    let (_, _, body) = get_full(http, "/api/v1/events?rule=slow&status=start");
+    let id = json(&body)["events"][0]["id"].as_str().unwrap().to_string();
+    let rules = dir.join("rules").display().to_string();
+    let explains: Vec<Vec<&str>> = vec![
+        vec!["--event", &id],
+        vec![
+            "--why-not",
+            "slow",
+            "--at",
+            "2026-01-15T08:00:05Z",
+            "--object",
+            "o03",
+            "--rules",
+            &rules,
+        ],
+    ];
+    let explained: Vec<(i32, Vec<u8>, String)> = explains
+        .iter()
+        .map(|a| {
+            let mut args = vec!["explain", "--url", url.as_str()];
+            args.extend(a);
+            roadctx(&args)
+        })
+        .collect();
     let (code, _, err) = roadctx(&["query", "--url", &url, "--near", "91,0,5"]);
     assert_eq!(code, 1);
     assert!(err.contains("`--near`"), "{err}");
@@ -274,6 +299,18 @@ fn query_url_prints_what_query_db_prints() {
             "query {a:?}: --url gave {} bytes, --db {} bytes",
             out.len(),
             out2.len()
+        );
+    }
+    for (a, (code, out, err)) in explains.iter().zip(explained) {
+        let mut args = vec!["explain", "--db", db];
+        args.extend(a);
+        let (code2, out2, err2) = roadctx(&args);
+        assert_eq!(code, code2, "explain {a:?}: {err} / {err2}");
+        assert!(out.len() > 100, "explain {a:?}: {err}");
+        assert_eq!(
+            String::from_utf8(out).unwrap(),
+            String::from_utf8(out2).unwrap(),
+            "explain {a:?}"
         );
     }
     // everything sent, in order, through pages of 10,000
