@@ -62,11 +62,12 @@ pub struct Api {
 }
 
 impl Api {
-    /// The API over the daemon's store.
-    pub fn new(store: Store) -> Api {
+    /// The API over the daemon's store, showing the newest frames of at most `max_sources`
+    /// sources.
+    pub fn new(store: Store, max_sources: usize) -> Api {
         Api {
             store,
-            live: Live::default(),
+            live: Live::new(max_sources),
             rules: Mutex::new(RuleSet {
                 rules: serde_json::json!({ "loaded_at": null, "files": [], "rules": [], "params": {}, "site": null }),
                 site: None,

@@ -15,6 +15,8 @@ use crate::store::NewRecord;
 #[derive(Debug, Default)]
 pub struct Live {
     frames: Mutex<BTreeMap<Option<String>, Frame>>,
+    /// Sources kept at most: one more pushes out the one whose frame is oldest (0: no bound).
+    max_sources: usize,
 }
 
 /// One source's newest instant and its record lines.
@@ -25,6 +27,15 @@ struct Frame {
 }
 
 impl Live {
+    /// Keeps the frames of at most `max_sources` sources (the daemon's `max_sources`; the
+    /// units it takes records from now are never more).
+    pub fn new(max_sources: usize) -> Live {
+        Live {
+            frames: Mutex::default(),
+            max_sources,
+        }
+    }
+
     /// Notes stored records: a record newer than its source's frame starts a new one, one of
     /// the same instant joins it (once), an older one is ignored.
     pub fn note(&self, records: &[NewRecord]) {
@@ -32,7 +43,21 @@ impl Live {
             return;
         };
         for r in records {
-            let f = frames.entry(source_of(&r.line)).or_insert_with(|| Frame {
+            let source = source_of(&r.line);
+            if self.max_sources > 0
+                && frames.len() >= self.max_sources
+                && !frames.contains_key(&source)
+            {
+                // units come and go: the one silent longest makes room
+                let oldest = frames
+                    .iter()
+                    .min_by_key(|(_, f)| f.ts_us)
+                    .map(|(s, _)| s.clone());
+                if let Some(s) = oldest {
+                    frames.remove(&s);
+                }
+            }
+            let f = frames.entry(source).or_insert_with(|| Frame {
                 ts_us: i64::MIN,
                 lines: Vec::new(),
             });
@@ -133,5 +158,20 @@ mod tests {
         assert_eq!(s[1]["objects"].as_array().unwrap().len(), 1);
         assert_eq!(s[1]["objects"][0]["lane"], "L1");
         assert_eq!(s[1]["objects"][0]["speed_mps"], 3.5);
+    }
+
+    #[test]
+    fn a_new_source_beyond_the_bound_pushes_out_the_oldest() {
+        let live = Live::new(2);
+        live.note(&[rec(1, "a", "u1"), rec(3, "b", "u2")]);
+        live.note(&[rec(2, "c", "u3")]);
+        let v = live.to_json();
+        let names: Vec<&str> = v["sources"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["source"].as_str().unwrap())
+            .collect();
+        assert_eq!(names, ["u2", "u3"]);
     }
 }

@@ -238,7 +238,9 @@ impl http::Handler for Shared {
             _ => http::Response::new(
                 404,
                 "text/plain",
-                format!("no page `{path}`; try /health, /metrics or /events\n"),
+                format!(
+                    "no page `{path}`; try /, /health, /metrics, /events or /api/v1/openapi.json\n"
+                ),
             ),
         }
     }
@@ -366,7 +368,7 @@ pub fn run(
         suspended: Mutex::new(Vec::new()),
         store_error_seen: Mutex::new(None),
         store_path: cfg.store.path.display().to_string(),
-        api: api::Api::new(store.clone()),
+        api: api::Api::new(store.clone(), cfg.ingest.max_sources),
     });
     let (tx, rx) = mpsc::sync_channel::<Msg>(1024);
     let mut bound = Bound::default();
