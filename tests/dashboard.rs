@@ -78,7 +78,7 @@ fn the_dashboard_draws_the_site_the_objects_and_the_events() {
         "chromium is not installed (apt-get install chromium; scripts/test.sh installs it)"
     );
     let dir = tempdir("dashboard");
-    let (mut child, tcp, http) = api_daemon(&dir, RULES);
+    let (mut daemon, tcp, http) = api_daemon(&dir, RULES);
     send_with_acks(tcp, &frames());
     assert!(wait_until(10, || get(http, "/events")
         .is_some_and(|(_, b)| b.contains("\"rule\":\"slow\""))));
@@ -91,7 +91,7 @@ fn the_dashboard_draws_the_site_the_objects_and_the_events() {
         &url,
         &[&format!("--screenshot={}", shot.display())],
     );
-    stop(&mut child);
+    stop(&mut daemon.0);
     let count = |needle: &str| dom.matches(needle).count();
     assert_eq!(count("class=\"lane\""), 2, "{dom}");
     assert_eq!(count("class=\"zone\""), 1, "{dom}");

@@ -25,7 +25,8 @@ rule slow {
 "#;
 
 /// Frames of the test: 280 frames at 10 Hz of 37 objects of unit `rsu-1` (10,360 records, so
-/// a page of 10,000 ends inside a frame); `o00` stops from frame 100 on.
+/// a page of 10,000 ends inside a frame); `o00` stops from frame 100 on, `o01` for frames
+/// 50..60 and 200..210.
 const FRAMES: u32 = 280;
 const OBJECTS: u32 = 37;
 
@@ -35,7 +36,9 @@ fn lines() -> Vec<String> {
     for f in 0..FRAMES {
         let ts = format!("2026-01-15T08:00:{:02}.{}Z", f / 10, f % 10);
         for o in 0..OBJECTS {
-            let speed = if o == 0 && f >= 100 { 0.5 } else { 10.0 };
+            let slow = (o == 0 && f >= 100)
+                || (o == 1 && ((50..60).contains(&f) || (200..210).contains(&f)));
+            let speed = if slow { 0.5 } else { 10.0 };
             let lat = 48.1371 + f64::from(o) * 0.00004 + f64::from(f) * 0.000001;
             out.push(format!(
                 r#"{{"ts":"{ts}","object":"o{o:02}","class":"{}","lat":{lat:.7},"lon":11.5755,"lane":"L{}","speed_mps":{speed},"source":"rsu-1","frame":{f}}}"#,
@@ -67,7 +70,7 @@ fn refused(http: u16, path: &str, param: &str) {
 #[test]
 fn the_api_answers_from_the_live_store() {
     let dir = tempdir("serve-api");
-    let (mut child, tcp, http) = api_daemon(&dir, RULES);
+    let (mut daemon, tcp, http) = api_daemon(&dir, RULES);
     let sent = lines();
     send_with_acks(tcp, &(sent.join("\n") + "\n"));
 
@@ -123,7 +126,7 @@ fn the_api_answers_from_the_live_store() {
     refused(http, "/api/v1/site?x=1", "x");
 
     // events: the stop of `o00` at frame 100, with severity and DENM cause
-    let (status, _, body) = get_full(http, "/api/v1/events?rule=slow&status=start");
+    let (status, _, body) = get_full(http, "/api/v1/events?rule=slow&status=start&object=o00");
     assert_eq!(status, 200, "{body}");
     let events = json(&body)["events"].as_array().unwrap().clone();
     assert_eq!(events.len(), 1, "{body}");
@@ -132,10 +135,32 @@ fn the_api_answers_from_the_live_store() {
     assert_eq!(ev["severity"], "warning", "{body}");
     assert_eq!(ev["denm"]["cause"], 94, "{body}");
     let id = ev["id"].as_str().unwrap();
-    let (_, _, body) = get_full(http, "/api/v1/events?object=o01");
+    let (_, _, body) = get_full(http, "/api/v1/events?object=o02");
     assert_eq!(json(&body)["events"].as_array().unwrap().len(), 0, "{body}");
-    let (_, _, body) = get_full(http, "/api/v1/events?object=o00&order=desc&limit=1");
-    assert_eq!(json(&body)["events"][0]["id"], id, "{body}");
+    let (_, _, body) = get_full(http, "/api/v1/events?object=o01");
+    let o1: Vec<(String, String)> = json(&body)["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            (
+                e["status"].as_str().unwrap().into(),
+                e["ts"].as_str().unwrap().into(),
+            )
+        })
+        .collect();
+    // each event once, as its latest transition, in the time order of those
+    let at = |s: &str, t: &str| (s.to_string(), format!("2026-01-15T08:00:{t}.000000Z"));
+    assert_eq!(o1, [at("end", "06"), at("end", "21")]);
+    let (_, head, body) = get_full(http, "/api/v1/events?object=o01&order=desc&limit=1");
+    assert!(head.contains("X-Roadctx-More: true"), "{head}");
+    assert_eq!(json(&body)["events"][0]["ts"], at("end", "21").1, "{body}");
+    let (_, _, body) = get_full(
+        http,
+        "/api/v1/events?object=o01&status=end&from=2026-01-15T08:00:06Z&to=2026-01-15T08:00:21Z",
+    );
+    assert_eq!(json(&body)["events"][0]["ts"], at("end", "06").1, "{body}");
+    assert_eq!(json(&body)["events"].as_array().unwrap().len(), 1, "{body}");
     let (status, _, body) = get_full(http, &format!("/api/v1/events/{id}"));
     assert_eq!(
         (status, json(&body)["id"].as_str()),
@@ -208,7 +233,7 @@ fn the_api_answers_from_the_live_store() {
             s => panic!("status {s}: {body}"),
         }
     }
-    stop(&mut child);
+    stop(&mut daemon.0);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -227,7 +252,7 @@ fn roadctx(args: &[&str]) -> (i32, Vec<u8>, String) {
 #[test]
 fn query_url_prints_what_query_db_prints() {
     let dir = tempdir("serve-api-url");
-    let (mut child, tcp, http) = api_daemon(&dir, RULES);
+    let (mut daemon, tcp, http) = api_daemon(&dir, RULES);
     let sent = lines();
     send_with_acks(tcp, &(sent.join("\n") + "\n"));
     let asks: Vec<Vec<&str>> = vec![
@@ -257,7 +282,7 @@ fn query_url_prints_what_query_db_prints() {
         })
         .collect();
     // explain: why the event fired, why a rule did not for another object
-    let (_, _, body) = get_full(http, "/api/v1/events?rule=slow&status=start");
+    let (_, _, body) = get_full(http, "/api/v1/events?status=start&object=o00");
     let id = json(&body)["events"][0]["id"].as_str().unwrap().to_string();
     let rules = dir.join("rules").display().to_string();
     let explains: Vec<Vec<&str>> = vec![
@@ -284,7 +309,7 @@ fn query_url_prints_what_query_db_prints() {
     let (code, _, err) = roadctx(&["query", "--url", &url, "--near", "91,0,5"]);
     assert_eq!(code, 1);
     assert!(err.contains("`--near`"), "{err}");
-    stop(&mut child);
+    stop(&mut daemon.0);
     let db = dir.join("db");
     let db = db.to_str().unwrap();
     for (a, (code, out, err)) in asks.iter().zip(live) {

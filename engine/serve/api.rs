@@ -283,7 +283,7 @@ impl Api {
         Ok(resp)
     }
 
-    /// `/api/v1/events`: stored event transitions, filtered.
+    /// `/api/v1/events`: the stored events (each as its latest transition), filtered.
     fn events(&self, params: &[(String, String)]) -> Result<Response, Response> {
         known(
             params,
@@ -315,13 +315,10 @@ impl Api {
         };
         let limit = limit(params, MAX_EVENTS)?;
         let (rule, object) = (param(params, "rule"), param(params, "object"));
-        let rows = self
-            .store
-            .events_between(
-                range.from_us.unwrap_or(i64::MIN),
-                range.to_us.unwrap_or(i64::MAX),
-            )
-            .map_err(|e| error(500, "store", e.to_string()))?;
+        let rows = self.store.events_range(
+            range.from_us.unwrap_or(i64::MIN),
+            range.to_us.unwrap_or(i64::MAX),
+        );
         let keep = |v: &serde_json::Value| {
             rule.is_none_or(|r| v["rule"] == r)
                 && status.is_none_or(|s| v["status"] == s)
@@ -332,17 +329,25 @@ impl Api {
                             .is_some_and(|a| a.iter().any(|x| x == o))
                 })
         };
-        let matching = |it: &mut dyn Iterator<Item = &(String, i64, Vec<u8>)>| {
-            it.filter_map(|(_, _, body)| serde_json::from_slice::<serde_json::Value>(body).ok())
-                .filter(keep)
-                .take(limit + 1)
-                .collect::<Vec<_>>()
-        };
-        let mut list = if newest_first {
-            matching(&mut rows.iter().rev())
+        type Row = Result<(String, i64, Vec<u8>), crate::store::QueryError>;
+        let rows: Box<dyn Iterator<Item = Row>> = if newest_first {
+            Box::new(rows.rev())
         } else {
-            matching(&mut rows.iter())
+            Box::new(rows)
         };
+        let mut list = Vec::new();
+        for row in rows {
+            let (_, _, body) = row.map_err(|e| error(500, "store", e.to_string()))?;
+            let Ok(v) = serde_json::from_slice::<serde_json::Value>(&body) else {
+                continue;
+            };
+            if keep(&v) {
+                list.push(v);
+                if list.len() > limit {
+                    break;
+                }
+            }
+        }
         let more = list.len() > limit;
         list.truncate(limit);
         let mut resp = json(&serde_json::json!({ "events": list }));

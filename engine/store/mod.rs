@@ -2041,6 +2041,29 @@ impl Store {
         Ok(out)
     }
 
+    /// Events with `from_us <= ts < to_us` as (id, ts, body), read lazily in time order;
+    /// `.rev()` reads them newest first, so the last few cost a few reads however many are
+    /// stored.
+    pub fn events_range(
+        &self,
+        from_us: i64,
+        to_us: i64,
+    ) -> impl DoubleEndedIterator<Item = Result<(String, i64, Vec<u8>), QueryError>> {
+        let mut lo = b"e".to_vec();
+        lo.extend_from_slice(&enc_i64(from_us));
+        let mut hi = b"e".to_vec();
+        hi.extend_from_slice(&enc_i64(to_us));
+        self.events.range(lo..hi).map(|item| {
+            let (k, v) = item.map_err(q)?;
+            let ts = k
+                .get(1..9)
+                .and_then(dec_i64)
+                .ok_or_else(|| corrupt("event key"))?;
+            let id = String::from_utf8_lossy(k.get(9..).unwrap_or_default()).into_owned();
+            Ok((id, ts, v.to_vec()))
+        })
+    }
+
     /// Makes everything written so far durable: the segment files first, then sled, so a
     /// durable locator never names bytes that are not.
     pub fn flush(&self) -> Result<(), WriteError> {

@@ -291,8 +291,8 @@ pub const SITE: &str = r#"{"type":"FeatureCollection","features":[
 /// A daemon started from the binary without MQTT: a rules folder holding `rules` (one file,
 /// `api.rules`, next to the site file [`SITE`] as `site.geojson`), store `DIR/db`, the TCP
 /// feed and HTTP on free ports; returns it once `/health` says a rule set is loaded, with the
-/// TCP and HTTP ports.
-pub fn api_daemon(dir: &Path, rules: &str) -> (Child, u16, u16) {
+/// TCP and HTTP ports. The daemon is killed when the guard drops (a failing test leaves none).
+pub fn api_daemon(dir: &Path, rules: &str) -> (Daemon, u16, u16) {
     let rules_dir = dir.join("rules");
     std::fs::create_dir_all(&rules_dir).unwrap();
     std::fs::write(rules_dir.join("site.geojson"), SITE).unwrap();
@@ -309,16 +309,30 @@ pub fn api_daemon(dir: &Path, rules: &str) -> (Child, u16, u16) {
     let child = Command::new(env!("CARGO_BIN_EXE_roadctx"))
         .args(["serve", "--config"])
         .arg(&cfg_path)
+        .stdout(Stdio::null())
         .stderr(log)
         .spawn()
         .unwrap();
+    let daemon = Daemon(child);
     assert!(
         wait_until(30, || get(http, "/health")
             .is_some_and(|(s, b)| s == 200 && b.contains("\"rules_loaded\":1"))),
         "the daemon did not start: {}",
         std::fs::read_to_string(dir.join("serve.log")).unwrap_or_default()
     );
-    (child, tcp, http)
+    (daemon, tcp, http)
+}
+
+/// A daemon process, killed on drop unless it has exited.
+pub struct Daemon(pub Child);
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
 }
 
 /// Sends `body` (record lines) over TCP with acks on and waits for the ack of its last line.
