@@ -150,22 +150,22 @@ impl Api {
                 "a parameter holds a bad `%` escape or is not UTF-8".into(),
             ));
         };
-        Some(match self.route(path, &params) {
+        let resp = match self.route(path, &params) {
             Ok(r) => r,
             Err(r) => r,
-        })
+        };
+        // live answers: a cache in between would show an old unit
+        Some(resp.with_header("Cache-Control", "no-store".into()))
     }
 
     fn route(&self, path: &str, params: &[(String, String)]) -> Result<Response, Response> {
         match path {
-            "/" => {
-                known(params, &[])?;
-                Ok(Response::new(
-                    200,
-                    "text/html; charset=utf-8",
-                    super::dashboard::PAGE.to_string(),
-                ))
-            }
+            // the page takes no parameter and minds none (a bookmark may carry some)
+            "/" => Ok(Response::new(
+                200,
+                "text/html; charset=utf-8",
+                super::dashboard::PAGE.to_string(),
+            )),
             "/api/v1/records" => self.records(params),
             "/api/v1/events" => self.events(params),
             "/api/v1/site" => {
