@@ -218,6 +218,19 @@ fn the_api_answers_from_the_live_store() {
         );
     }
 
+    // a reload shows: the new parameters, a later load time
+    let loaded_at = rules["loaded_at"].as_str().unwrap().to_string();
+    std::fs::write(
+        dir.join("rules/api.rules"),
+        RULES.replace("speed = 1 m/s in", "speed = 2 m/s in"),
+    )
+    .unwrap();
+    assert!(wait_until(20, || {
+        let (_, _, body) = get_full(http, "/api/v1/rules");
+        let v = json(&body);
+        v["params"]["slow_below"]["default"] == 2.0 && v["loaded_at"] != loaded_at.as_str()
+    }));
+
     // /health answers while slow requests are in flight; those beyond the workers and
     // their queue are told to come back
     let clients: Vec<_> = (0..16)

@@ -139,13 +139,14 @@ impl Conn {
                 Head::Gone => return Step::Close,
                 Head::Request(h) if is_slow(&h, handler) => {
                     let (tx, rx) = mpsc::sync_channel(1);
+                    let head_only = h.starts_with("HEAD");
                     match work.try_send(Job { head: h, reply: tx }) {
                         Ok(()) => {
                             self.waiting = Some(rx);
                             self.deadline = Instant::now() + WORK_DEADLINE;
                             return Step::Busy;
                         }
-                        Err(_) => render(&busy(), false),
+                        Err(_) => render(&busy(), head_only),
                     }
                 }
                 Head::Request(h) => answer(&h, handler),
