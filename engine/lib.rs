@@ -8,6 +8,7 @@
 #[cfg(feature = "parquet")]
 pub mod export;
 pub mod flow;
+pub mod history;
 pub mod ingest;
 pub mod lsp;
 pub mod pipeline;

@@ -173,6 +173,24 @@ fn the_daemon_perceives_a_sensor_folder_as_roadctx_run_does() {
         "{}",
         log_text()
     );
+    // the operator sees the last frame: its boxes over the API, and drawn on the dashboard's
+    // camera panel in a real browser
+    let (status, body) = serve_support::get(http, "/api/v1/frame").unwrap();
+    assert_eq!(status, 200, "{body}");
+    let meta: serde_json::Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(meta["frame"], frames - 1, "{meta}");
+    let boxes = meta["objects"].as_array().unwrap().len();
+    assert!(boxes > 0, "{meta}");
+    let dom = chromium_dom(&dir.join("profile"), &format!("http://127.0.0.1:{http}/"));
+    assert_eq!(
+        dom.matches("class=\"camera-box\"").count(),
+        boxes,
+        "the camera panel draws another number of boxes than the frame has: {dom}"
+    );
+    assert!(
+        dom.contains(&format!("frame {}, {boxes} objects", frames - 1)),
+        "{dom}"
+    );
     // the last frame's records stored, then a clean stop evaluates the held frame
     let want_records = store_lines(&run_db);
     let n_records: usize = want_records.values().sum();
@@ -225,6 +243,31 @@ fn the_daemon_perceives_a_sensor_folder_as_roadctx_run_does() {
     assert_eq!(last["frame"], frames - 1);
     assert!(image_ok(&last_png), "`{}` is not a PNG", last_png.display());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The dashboard's DOM after its scripts ran, from Debian's headless chromium (the test
+/// fails without it: scripts/test.sh installs it).
+fn chromium_dom(profile: &Path, url: &str) -> String {
+    let out = Command::new("/usr/bin/chromium")
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-dev-shm-usage",
+            "--no-first-run",
+            "--virtual-time-budget=5000",
+            "--dump-dom",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(url)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run chromium ({e}); apt-get install chromium"));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
 }
 
 fn image_ok(p: &Path) -> bool {

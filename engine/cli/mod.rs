@@ -26,6 +26,7 @@ pub mod lsp;
 pub mod metrics;
 pub mod query;
 pub mod query_similar;
+pub mod remote;
 pub mod replay;
 pub mod retain;
 pub mod run;
