@@ -451,6 +451,9 @@ fn format(doc: &Doc) -> Option<Vec<lt::TextEdit>> {
 }
 
 /// Quick fixes: a diagnostic saying "did you mean `X`?" replaces its range with `X`.
+// `WorkspaceEdit::changes` is keyed by `Uri`, whose parsed form caches in a `Cell`; the key
+// is never changed while in the map.
+#[allow(clippy::mutable_key_type)]
 fn code_actions(doc: &Doc, p: &lt::CodeActionParams) -> Vec<lt::CodeActionOrCommand> {
     let mut out = Vec::new();
     for d in &p.context.diagnostics {
@@ -790,9 +793,10 @@ fn uri_path(uri: &lt::Uri) -> PathBuf {
     let mut out = Vec::with_capacity(b.len());
     let mut i = 0;
     while i < b.len() {
-        if b[i] == b'%' && i + 2 < b.len() + 0 && i + 2 <= b.len() - 1 {
-            if let Ok(v) = u8::from_str_radix(&rest[i + 1..i + 3], 16) {
-                out.push(v);
+        if b[i] == b'%' && i + 2 < b.len() {
+            let hex = |c: u8| (c as char).to_digit(16);
+            if let (Some(h), Some(l)) = (hex(b[i + 1]), hex(b[i + 2])) {
+                out.push((h * 16 + l) as u8);
                 i += 3;
                 continue;
             }
@@ -818,6 +822,15 @@ fn encode_path(p: &Path) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn file_uris_decode_and_odd_escapes_stay() {
+        let u: lt::Uri = "file:///tmp/a%20b/%C3%A9.rules".parse().unwrap();
+        assert_eq!(uri_path(&u), PathBuf::from("/tmp/a b/é.rules"));
+        // a URI that is not a file's is taken as a name
+        let u: lt::Uri = "untitled:Untitled-1".parse().unwrap();
+        assert_eq!(uri_path(&u), PathBuf::from("untitled:Untitled-1"));
+    }
 
     #[test]
     fn positions_count_utf16_units() {
