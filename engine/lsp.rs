@@ -824,7 +824,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn file_uris_decode_and_odd_escapes_stay() {
+    fn file_uris_decode_their_escapes() {
         let u: lt::Uri = "file:///tmp/a%20b/%C3%A9.rules".parse().unwrap();
         assert_eq!(uri_path(&u), PathBuf::from("/tmp/a b/é.rules"));
         // a URI that is not a file's is taken as a name
