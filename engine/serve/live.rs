@@ -38,12 +38,15 @@ impl Live {
 
     /// Notes stored records: a record newer than its source's frame starts a new one, one of
     /// the same instant joins it (once), an older one is ignored.
-    pub fn note(&self, records: &[NewRecord]) {
+    /// Returns the batch's records per source (the unnamed source as `None`).
+    pub fn note(&self, records: &[NewRecord]) -> std::collections::BTreeMap<Option<String>, u64> {
+        let mut counts = std::collections::BTreeMap::new();
         let Ok(mut frames) = self.frames.lock() else {
-            return;
+            return counts;
         };
         for r in records {
             let source = source_of(&r.line);
+            *counts.entry(source.clone()).or_insert(0) += 1;
             if self.max_sources > 0
                 && frames.len() >= self.max_sources
                 && !frames.contains_key(&source)
@@ -69,6 +72,7 @@ impl Live {
                 f.lines.push(r.line.clone());
             }
         }
+        counts
     }
 
     /// Every source's newest frame as JSON: `{"sources":[{"source","ts","objects":[…]}]}`,

@@ -1,8 +1,13 @@
 //! The daemon's counters and gauges, and their Prometheus text exposition.
 //!
 //! Wall-clock time is used here (and only in `serve`): lag is the wall clock minus the
-//! event time of the newest record flushed, the ingest rate is measured over the
-//! wall-clock window since the previous scrape.
+//! event time of the newest record flushed. Rates are Prometheus's to compute from the
+//! counters (`rate(roadctx_records_accepted_total[1m])`): nothing here changes on a scrape,
+//! so any number of scrapers see the same numbers.
+//!
+//! Labels are bounded: events per rule and status (the rules loaded bound them; at most
+//! [`MAX_LABELS`] rules), records per source (at most [`MAX_LABELS`] sources by name, the
+//! rest counted under `source="_other"`).
 
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
@@ -13,6 +18,61 @@ use std::time::{Duration, Instant};
 const BUCKETS_S: [f64; 12] = [
     0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0,
 ];
+
+/// Most label values a labelled family keeps by name.
+pub const MAX_LABELS: usize = 64;
+
+/// A counter family keyed by label values, with at most [`MAX_LABELS`] keys (the rest are
+/// counted under `overflow`).
+#[derive(Debug, Default)]
+pub struct Labelled {
+    map: Mutex<std::collections::BTreeMap<Vec<String>, u64>>,
+}
+
+impl Labelled {
+    fn add(&self, key: Vec<String>, n: u64, overflow: impl FnOnce() -> Vec<String>) {
+        let Ok(mut m) = self.map.lock() else { return };
+        let key = if m.contains_key(&key) || m.len() < MAX_LABELS {
+            key
+        } else {
+            overflow()
+        };
+        *m.entry(key).or_insert(0) += n;
+    }
+
+    fn render(&self, out: &mut String, name: &str, help: &str, labels: &[&str]) {
+        let _ = writeln!(out, "# HELP {name} {help}");
+        let _ = writeln!(out, "# TYPE {name} counter");
+        let Ok(m) = self.map.lock() else { return };
+        for (key, v) in m.iter() {
+            let pairs: Vec<String> = labels
+                .iter()
+                .zip(key)
+                .map(|(l, k)| format!("{l}=\"{}\"", escape_label(k)))
+                .collect();
+            let _ = writeln!(out, "{name}{{{}}} {v}", pairs.join(","));
+        }
+    }
+}
+
+/// A label value as the text exposition format writes it.
+fn escape_label(v: &str) -> String {
+    v.replace('\\', "\\\\")
+        .replace('"', "\\\"")
+        .replace('\n', "\\n")
+}
+
+/// Resident memory (bytes) and open file descriptors of this process, from `/proc`.
+fn process_figures() -> (Option<u64>, Option<u64>) {
+    let rss = std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|s| s.split_whitespace().nth(1)?.parse::<u64>().ok())
+        .map(|pages| pages * 4096);
+    let fds = std::fs::read_dir("/proc/self/fd")
+        .ok()
+        .map(|d| d.count() as u64);
+    (rss, fds)
+}
 
 /// A cumulative latency histogram (Prometheus `histogram`).
 #[derive(Debug, Default)]
@@ -114,7 +174,10 @@ pub struct Metrics {
     pub sensor_missing: [AtomicU64; 4],
     /// Time from a sensor frame being complete to its records handed to the worker.
     pub perception_latency: Histogram,
-    rate: Mutex<(Instant, u64, f64)>,
+    /// Event transitions per rule and status.
+    pub rule_events: Labelled,
+    /// Accepted records per source.
+    pub source_records: Labelled,
 }
 
 impl Default for Metrics {
@@ -149,7 +212,8 @@ impl Default for Metrics {
             sensor_skipped: AtomicU64::new(0),
             sensor_missing: Default::default(),
             perception_latency: Histogram::default(),
-            rate: Mutex::new((now, 0, 0.0)),
+            rule_events: Labelled::default(),
+            source_records: Labelled::default(),
         }
     }
 }
@@ -160,20 +224,21 @@ impl Metrics {
         self.started.elapsed().as_secs_f64()
     }
 
-    /// Accepted records per second since the previous call (at least 1 s apart; a call
-    /// sooner returns the previous rate).
-    pub fn ingest_rate(&self) -> f64 {
-        let now = Instant::now();
-        let acc = self.accepted.load(Ordering::Relaxed);
-        let Ok(mut r) = self.rate.lock() else {
-            return 0.0;
-        };
-        let dt = now.duration_since(r.0).as_secs_f64();
-        if dt >= 1.0 {
-            r.2 = acc.saturating_sub(r.1) as f64 / dt;
-            *r = (now, acc, r.2);
+    /// Counts one event transition of `rule`.
+    pub fn count_event(&self, rule: &str, status: &str) {
+        self.rule_events
+            .add(vec![rule.to_string(), status.to_string()], 1, || {
+                vec!["_other".into(), status.to_string()]
+            });
+    }
+
+    /// Counts accepted records per source (`None`: records without one).
+    pub fn count_sources(&self, counts: std::collections::BTreeMap<Option<String>, u64>) {
+        for (s, n) in counts {
+            let name = s.unwrap_or_default();
+            self.source_records
+                .add(vec![name], n, || vec!["_other".into()]);
         }
-        r.2
     }
 
     /// The Prometheus text exposition (format 0.0.4).
@@ -225,13 +290,6 @@ impl Metrics {
             "# HELP roadctx_records_received_total Records received, by feed.\n# TYPE roadctx_records_received_total counter\nroadctx_records_received_total{{feed=\"tcp\"}} {}\nroadctx_records_received_total{{feed=\"mqtt\"}} {}",
             ld(&self.received_tcp),
             ld(&self.received_mqtt)
-        );
-        g(
-            &mut out,
-            "roadctx_ingest_rate_records_per_second",
-            "gauge",
-            "Accepted records per second since the previous scrape.",
-            format!("{}", self.ingest_rate()),
         );
         g(
             &mut out,
@@ -379,6 +437,42 @@ impl Metrics {
             "roadctx_perception_latency_seconds",
             "Time from a sensor frame being complete to its records handed to the worker.",
         );
+        self.rule_events.render(
+            &mut out,
+            "roadctx_rule_events_total",
+            "Event transitions published, by rule and status (start, update, end).",
+            &["rule", "status"],
+        );
+        self.source_records.render(
+            &mut out,
+            "roadctx_source_records_total",
+            "Records accepted, by source (unit); past 64 sources the rest count as _other.",
+            &["source"],
+        );
+        let _ = writeln!(
+            out,
+            "# HELP roadctx_build_info The running build (always 1).\n# TYPE roadctx_build_info gauge\nroadctx_build_info{{version=\"{}\"}} 1",
+            env!("CARGO_PKG_VERSION")
+        );
+        let (rss, fds) = process_figures();
+        if let Some(v) = rss {
+            g(
+                &mut out,
+                "process_resident_memory_bytes",
+                "gauge",
+                "Resident memory size in bytes.",
+                v.to_string(),
+            );
+        }
+        if let Some(v) = fds {
+            g(
+                &mut out,
+                "process_open_fds",
+                "gauge",
+                "Open file descriptors.",
+                v.to_string(),
+            );
+        }
         out
     }
 }
@@ -403,15 +497,58 @@ mod tests {
     }
 
     #[test]
+    fn labels_are_bounded() {
+        let m = Metrics::default();
+        for i in 0..200 {
+            let mut per = std::collections::BTreeMap::new();
+            per.insert(Some(format!("rsu-{i}")), 1);
+            m.count_sources(per);
+        }
+        let s = m.render();
+        let lines = s
+            .lines()
+            .filter(|l| l.starts_with("roadctx_source_records_total{"))
+            .count();
+        assert_eq!(lines, MAX_LABELS + 1, "{s}");
+        assert!(
+            s.contains("roadctx_source_records_total{source=\"_other\"} 136"),
+            "{s}"
+        );
+    }
+
+    #[test]
     fn render_has_every_family() {
         let m = Metrics::default();
         m.accepted.store(7, Ordering::Relaxed);
+        m.count_event("slow", "start");
+        m.count_event("slow", "start");
+        m.count_event("a \"quoted\" rule", "end");
+        let mut per = std::collections::BTreeMap::new();
+        per.insert(Some("rsu-1".to_string()), 5);
+        per.insert(None, 2);
+        m.count_sources(per);
         let s = m.render();
+        // two scrapes say the same
+        assert_eq!(
+            s.lines()
+                .filter(|l| !l.starts_with("process_"))
+                .collect::<Vec<_>>(),
+            m.render()
+                .lines()
+                .filter(|l| !l.starts_with("process_"))
+                .collect::<Vec<_>>()
+        );
         for name in [
             "roadctx_records_accepted_total 7",
             "roadctx_records_rejected_total 0",
             "roadctx_ingest_lag_seconds",
-            "roadctx_ingest_rate_records_per_second",
+            "roadctx_rule_events_total{rule=\"slow\",status=\"start\"} 2",
+            "roadctx_rule_events_total{rule=\"a \\\"quoted\\\" rule\",status=\"end\"} 1",
+            "roadctx_source_records_total{source=\"rsu-1\"} 5",
+            "roadctx_source_records_total{source=\"\"} 2",
+            "roadctx_build_info{version=",
+            "process_resident_memory_bytes",
+            "process_open_fds",
             "roadctx_rule_latency_seconds_count 0",
             "roadctx_store_disk_bytes",
             "roadctx_store_retained_records_total 0",

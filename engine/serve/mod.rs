@@ -954,7 +954,7 @@ fn flush(
         }
         match store.put_batch(&records) {
             Ok(stats) => {
-                shared.api.live.note(&records);
+                m.count_sources(shared.api.live.note(&records));
                 m.accepted
                     .fetch_add(records.len() as u64, Ordering::Relaxed);
                 m.duplicates.fetch_add(stats.duplicates, Ordering::Relaxed);
@@ -1117,6 +1117,7 @@ fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) 
             }
         }
         m.events.fetch_add(1, Ordering::Relaxed);
+        m.count_event(&rule, v["status"].as_str().unwrap_or(""));
         if let Ok(mut g) = shared.recent.lock() {
             if g.len() >= shared.recent_cap {
                 g.pop_front();
