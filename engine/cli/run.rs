@@ -152,8 +152,13 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         );
         records += p.records.len() as u64;
         let t = std::time::Instant::now();
-        let typed = p.typed()?;
-        let fired = rules.eval(&typed);
+        // the validated lines go to the rules as they are (each parsed once, there)
+        let lines: Vec<(&str, i64)> = p
+            .records
+            .iter()
+            .map(|r| (r.line.as_str(), r.key.ts_us))
+            .collect();
+        let fired = rules.eval_lines(&lines);
         rules_ms += t.elapsed().as_secs_f64() * 1e3;
         annotate(&perceiver.pipeline.scene, i, r, &fired, &frames_dir)?;
         add(&mut sum, &r.times);

@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 
 use roadctx_fusion::pipeline::{FrameResult, Pipeline, PipelineConfig, Scene};
 
-use crate::record::Record;
 use crate::store::NewRecord;
 
 /// Why a frame could not be perceived.
@@ -21,14 +20,6 @@ pub enum PerceiveError {
     /// The fused frame did not make valid records.
     #[error(transparent)]
     Records(#[from] crate::pipeline::PipelineError),
-    /// A record made from the frame did not read back as a record.
-    #[error("frame {frame}: a record made from it does not read back: {reason}")]
-    Typed {
-        /// Frame index.
-        frame: usize,
-        /// Why.
-        reason: String,
-    },
 }
 
 /// A perceived frame: what the pipeline found and the records it makes.
@@ -37,21 +28,6 @@ pub struct Perceived {
     pub result: FrameResult,
     /// The frame's context records, validated, as the store takes them.
     pub records: Vec<NewRecord>,
-}
-
-impl Perceived {
-    /// The records as the rules read them (each line parsed once).
-    pub fn typed(&self) -> Result<Vec<Record>, PerceiveError> {
-        self.records
-            .iter()
-            .map(|r| {
-                Record::from_line(&r.line).map_err(|e| PerceiveError::Typed {
-                    frame: self.result.index,
-                    reason: e.to_string(),
-                })
-            })
-            .collect()
-    }
 }
 
 /// The pipeline over one scene folder, keeping its tracks between frames, and the unit id

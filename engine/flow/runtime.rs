@@ -135,7 +135,7 @@ fn transitions(
     out: &mut Vec<Transition>,
 ) {
     for ev in events {
-        let mut body = match serde_json::from_str::<serde_json::Value>(&ev.to_json()) {
+        let mut body = match serde_json::to_value(&ev) {
             Ok(serde_json::Value::Object(m)) => m,
             _ => serde_json::Map::new(),
         };
