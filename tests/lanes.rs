@@ -622,3 +622,49 @@ fn a_lane_that_allows_buses_only_names_the_car_in_it() {
     assert_eq!(starts[0]["objects"][0], "c");
     assert_eq!(starts[0]["fields"]["lane"], "bus");
 }
+
+#[test]
+fn a_wrong_way_driver_is_found_in_lanes_only_the_records_name() {
+    // No site: every record names its lane (`L1`, eastbound traffic, 6 cars 30 m apart at
+    // 15 m/s); from 10 s `ww` drives west in `L1`. The lane's direction is its traffic's.
+    let mut text = String::new();
+    for k in 0..300 {
+        let t = k as f64 / 10.0;
+        let ts = format!("2026-01-15T08:00:{:02}.{}Z", k / 10, k % 10);
+        for c in 0..6 {
+            let x = 15.0 * t - 30.0 * c as f64;
+            let (lat, lon) = wgs(x, 0.0);
+            text.push_str(&format!(
+                "{{\"ts\":\"{ts}\",\"object\":\"c{c}\",\"class\":\"car\",\"lat\":{lat:.9},\"lon\":{lon:.9},\"speed_mps\":15.0,\"heading_deg\":90.0,\"lane\":\"L1\",\"lane_index\":0,\"lateral_offset_m\":0.0}}\n"
+            ));
+        }
+        if t >= 10.0 {
+            let (lat, lon) = wgs(600.0 - 15.0 * (t - 10.0), 0.3);
+            text.push_str(&format!(
+                "{{\"ts\":\"{ts}\",\"object\":\"ww\",\"class\":\"car\",\"lat\":{lat:.9},\"lon\":{lon:.9},\"speed_mps\":15.0,\"heading_deg\":270.0,\"lane\":\"L1\",\"lane_index\":0,\"lateral_offset_m\":0.3}}\n"
+            ));
+        }
+    }
+    let dir = tmp("ww-record-lanes");
+    let records = dir.join("records.jsonl");
+    std::fs::write(&records, text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["replay", "--no-store", "--rules"])
+        .arg(format!("{ROOT}/rules/wrong_way.rules"))
+        .arg("--events")
+        .arg(dir.join("events.jsonl"))
+        .arg(&records)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = all_starts(&dir);
+    assert_eq!(s.len(), 1, "{s:?}");
+    assert_eq!(s[0]["objects"][0], "ww");
+    assert_eq!(s[0]["fields"]["lane"], "L1");
+    let lh = s[0]["fields"]["lane_heading"].as_f64().unwrap();
+    assert!((lh - 90.0).abs() < 1.0, "{lh}");
+}

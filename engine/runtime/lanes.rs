@@ -305,7 +305,17 @@ pub struct LaneModel {
     /// `left` and `right`, interned at the first frame.
     dirs: Option<(Sym, Sym)>,
     seen_moving: usize,
+    /// The direction of travel of lanes only the records name (no site, no learned map):
+    /// per lane, the sum of the unit heading vectors of the moving objects seen in it, and
+    /// how many.
+    record_dirs: fxhash::FxHashMap<Sym, (f64, f64, u32)>,
 }
+
+/// Lanes named by records whose direction of travel is followed, at most (a feed of ever new
+/// lane names adds no memory past it).
+const MAX_RECORD_LANES: usize = 4096;
+/// Moving observations a record lane needs before it has a direction of travel.
+const MIN_DIR_SAMPLES: u32 = 20;
 
 impl LaneModel {
     /// A model; `site` says whether a site file gives the lanes.
@@ -379,6 +389,17 @@ impl LaneModel {
             match &learned {
                 Some(l) if o.lane.is_none() => self.enrich_on_site(o, l, syms, dirs),
                 _ if !o.lane.is_none() => {
+                    if o.speed_mps > 1.0 && o.heading_deg.is_finite() {
+                        let n = self.record_dirs.len();
+                        let h = o.heading_deg.to_radians();
+                        match self.record_dirs.get_mut(&o.lane) {
+                            Some(d) => *d = (d.0 + h.sin(), d.1 + h.cos(), d.2.saturating_add(1)),
+                            None if n < MAX_RECORD_LANES => {
+                                self.record_dirs.insert(o.lane, (h.sin(), h.cos(), 1));
+                            }
+                            None => {}
+                        }
+                    }
                     let ev = Evidence {
                         lane: o.lane,
                         idx: NO_LANE,
@@ -534,6 +555,9 @@ impl LaneModel {
                     out[i].allowed = allows.iter().any(|c| c == class);
                 }
             }
+            if out[i].heading_deg.is_nan() {
+                out[i].heading_deg = self.record_lane_heading(o.lane);
+            }
         }
         // Per lane: objects in order along it; each one's leader is the next.
         let mut by_lane: Vec<(Sym, usize)> = objs
@@ -586,6 +610,19 @@ impl LaneModel {
         out
     }
 
+    /// The direction of travel of a lane only the records name: the mean heading of the
+    /// moving objects seen in it, once there were [`MIN_DIR_SAMPLES`] and they agree (mean
+    /// resultant length at least 0.5: a wrong-way driver among the lane's traffic does not
+    /// turn it); `NaN` before.
+    fn record_lane_heading(&self, lane: Sym) -> f64 {
+        match self.record_dirs.get(&lane) {
+            Some(&(s, c, n)) if n >= MIN_DIR_SAMPLES && s.hypot(c) >= 0.5 * f64::from(n) => {
+                s.atan2(c).to_degrees().rem_euclid(360.0)
+            }
+            _ => f64::NAN,
+        }
+    }
+
     /// Forgets the lane memory of an object whose id was released.
     pub fn forget(&mut self, obj: Sym) {
         if let Some(t) = self.tracks.get_mut(obj.0 as usize) {
@@ -597,6 +634,7 @@ impl LaneModel {
     pub fn heap_bytes(&self) -> usize {
         self.tracks.capacity() * std::mem::size_of::<Track>()
             + self.samples.capacity() * std::mem::size_of::<lane_learn::Sample>()
+            + self.record_dirs.capacity() * 40
             + self.learned.as_ref().map_or(0, |s| {
                 s.lanes
                     .iter()

@@ -14,7 +14,11 @@ every record also carries SUMO's own lane fields, as a tracker with an HD map gi
 `lane` (SUMO's lane id, `e0_1`), `lane_index` (its index, 0 the rightmost) and
 `lateral_offset_m` (SUMO's `posLat` with its sign turned: roadctx counts + to the right; the
 FCD must be written with `--fcd-output.attributes ...,posLat`). The offset is measured from
-the lane the vehicle is assigned to now, so it jumps at a lane change.
+the lane the vehicle is assigned to now, so it jumps at a lane change. A vehicle on a
+`ghost*` edge (a wrong-way driver's path drawn over a carriageway against its direction) gets
+the lane it drives in, as a tracker with the map would assign it: the lane `GHOST_LANES`
+below names for it, its offset's sign turned again (measured
+against that lane's direction).
 
 `--drop FRACTION` leaves out that fraction of the records at random (seeded), as a tracker
 loses detections.
@@ -39,6 +43,10 @@ def class_of(vtype):
         if vtype.startswith(c):
             return c
     return "car"
+
+
+# The lane of the road each ghost lane lies on (the scenario's edge file says where).
+GHOST_LANES = {"ghost_0": "east_1"}
 
 
 def main():
@@ -82,9 +90,12 @@ def main():
                 }
                 if a.lanes:
                     lane = v.get("lane")
+                    off = -float(v.get("posLat", "0"))
+                    if lane in GHOST_LANES:
+                        lane, off = GHOST_LANES[lane], -off
                     rec["lane"] = lane
                     rec["lane_index"] = int(lane.rsplit("_", 1)[1])
-                    rec["lateral_offset_m"] = round(-float(v.get("posLat", "0")), 3)
+                    rec["lateral_offset_m"] = round(off, 3)
                 out.write(json.dumps(rec, separators=(",", ":")) + "\n")
                 n += 1
             step += 1

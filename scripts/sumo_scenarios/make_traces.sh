@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Acceptance on SUMO traffic: builds six geo-referenced SUMO scenarios (lane changes, a
+# Acceptance on SUMO traffic: builds seven geo-referenced SUMO scenarios (lane changes, a
 # stop with traffic held up on two lanes, free flow, a stop on one lane with a standing
-# queue, a lane drop over three edges, lane changes on a curved avenue), runs them, turns the
+# queue, a lane drop over three edges, lane changes on a curved avenue, a two-way road with
+# a wrong-way driver), runs them, turns the
 # floating-car data into roadctx records and the network's lanes into a site file, replays
 # the standard rules over them and scores the events against SUMO's own lane-change and stop
 # outputs.
@@ -50,7 +51,7 @@ if [ -e "$out" ] && [ -n "$(ls -A "$out" 2>/dev/null)" ] && [ ! -e "$out/.roadct
   exit 2
 fi
 rm -rf "$out" && mkdir -p "$out/rules" && touch "$out/.roadctx-sumo"
-for f in lane_crossing congestion hypothesis; do cp "$root/rules/$f.rules" "$out/rules/"; done
+for f in lane_crossing congestion hypothesis wrong_way; do cp "$root/rules/$f.rules" "$out/rules/"; done
 ln -s "$root/rules/fixtures" "$out/rules/fixtures"
 
 mode="${MODE:-site}"
@@ -59,7 +60,7 @@ case "$mode" in
   site | positions) fcd_flags=() ;;
   *) echo "error: MODE is \`$mode\`, expected lanes, site or positions" >&2; exit 2 ;;
 esac
-only=" ${SCENARIOS:-a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve} "
+only=" ${SCENARIOS:-a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way} "
 
 run_scenario() {  # name nodes-file edges-file routes-file end-time [connections-file]
   local name=$1 nodes=$2 edges=$3 routes=$4 end=$5 cons=${6:-} d="$out/$1"
@@ -91,4 +92,5 @@ run_scenario c_free_flow road.nod.xml road3.edg.xml c_free_flow.rou.xml 200
 run_scenario d_stop_one_lane road.nod.xml road1.edg.xml d_stop_one_lane.rou.xml 180
 run_scenario e_lane_drop drop.nod.xml drop.edg.xml e_lane_drop.rou.xml 200 drop.con.xml
 run_scenario f_curve curve.nod.xml curve.edg.xml f_curve.rou.xml 200
+run_scenario g_wrong_way twoway.nod.xml twoway.edg.xml g_wrong_way.rou.xml 150
 "$py" "$here/score.py" "$out" --json "$out/score.json"

@@ -8,7 +8,9 @@ Each lane becomes a `LineString` feature with `properties.id` (the SUMO lane id,
 into WGS84 by SUMO itself (libsumo's `simulation.convertGeo`, the same PROJ definition that
 made the network and that `--fcd-output.geo` uses), and `properties.next`: the lanes it
 connects to across the next junction (SUMO's connections), so a vehicle moving on to the
-next edge is a continuation. Internal (junction) lanes are left out.
+next edge is a continuation. Internal (junction) lanes are left out, and so are the lanes
+of edges named `ghost*`: a scenario's wrong-way driver's path, drawn over a carriageway of
+the road against its direction (no lane of the road).
 Needs the Debian `sumo` package (libsumo for /usr/bin/python3).
 """
 
@@ -23,7 +25,7 @@ def main(net, out):
     try:
         feats = []
         for lane in sorted(libsumo.lane.getIDList()):
-            if lane.startswith(":"):
+            if lane.startswith(":") or lane.startswith("ghost"):
                 continue
             coords = []
             for x, y in libsumo.lane.getShape(lane):

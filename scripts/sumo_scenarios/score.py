@@ -23,6 +23,10 @@ Ground truth is SUMO's own output, never the rules' inputs:
   A `queue` event is true when its head stands in the stop's lane upstream of the stop
   during it or its discharge.
 * free flow: every event of every standard rule is a false event.
+* wrong-way drivers: the vehicles SUMO drives on an edge named `ghost*` (drawn over a
+  carriageway against its direction). A `wrong_way_driver` event is true when it names one of
+  them; every other `wrong_way_driver` event, in every scenario, is
+  false. `found` counts the drivers with a true event.
 """
 
 import argparse
@@ -169,6 +173,21 @@ def score_stops(events, stops, tracks):
     return out
 
 
+def score_wrong_way(events, tracks):
+    drivers = sorted(v for v in tracks if v.startswith("ghost"))
+    ww = [e for e in events if e["rule"] == "wrong_way_driver"]
+    true, false, found = 0, [], set()
+    for e in ww:
+        veh = (e.get("objects") or [None])[0]
+        if veh in drivers:
+            true += 1
+            found.add(veh)
+        else:
+            false.append({"vehicle": veh, "t": round(e["t"], 1)})
+    return {"drivers": len(drivers), "found": len(found), "events": len(ww),
+            "true_events": true, "false_events": len(false), "false": false}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
@@ -201,6 +220,7 @@ def main():
                                  default=None),
             "lane_crossing": score_lane_changes(events, changes, a.tolerance),
             "congestion": score_stops(events, stops, tracks),
+            "wrong_way": score_wrong_way(events, tracks),
         }
     print_table(result)
     if a.json:
@@ -212,8 +232,9 @@ def main():
 def print_table(r):
     print(f"| scenario | vehicles | SUMO lane changes | lane_crossing events | precision | "
           f"recall (+-{r['tolerance_s']} s) | SUMO stops | blocker found | blocker events "
-          f"(true / queued / false) | queue events (true) | events, all rules |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---|---|---:|")
+          f"(true / queued / false) | queue events (true) | wrong-way drivers found "
+          f"(false events) | events, all rules |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|---:|")
     for name in SCENARIOS:
         s = r[name]
         lc, cg = s["lane_crossing"], s["congestion"]
@@ -221,7 +242,8 @@ def print_table(r):
               f"{lc['precision']:.3f} | {lc['recall']:.3f} | {s['sumo_stops']} | "
               f"{cg['found']}/{cg['stops']} | {cg['blocker_events']} / {cg['queued_events']} / "
               f"{cg['false_blocker_events']} | {cg['queue_events']} ({cg['queue_true']}) | "
-              f"{s['events']} |")
+              f"{s['wrong_way']['found']}/{s['wrong_way']['drivers']} "
+              f"({s['wrong_way']['false_events']}) | {s['events']} |")
     for name in SCENARIOS:
         for f in r[name]["congestion"]["found_list"]:
             print(f"{name}: `{f['blocker']}` stopped {f['stop_started']}-{f['stop_ended']} s, "
@@ -241,6 +263,9 @@ def print_table(r):
         for m in lc["false"]:
             print(f"{name}: lane_crossing of `{m['vehicle']}` at {m['t']} s matches no change "
                   f"(offset {m['offset']})")
+        for m in r[name]["wrong_way"]["false"]:
+            print(f"{name}: wrong_way_driver of `{m['vehicle']}` at {m['t']} s is no wrong-way "
+                  f"driver")
         other = {k: v for k, v in r[name]["events_by_rule"].items()}
         print(f"{name}: event starts by rule: {json.dumps(other, sort_keys=True)}")
 
