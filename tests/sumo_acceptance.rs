@@ -1,7 +1,8 @@
-//! Acceptance on traffic from a real traffic simulator: SUMO runs six geo-referenced
+//! Acceptance on traffic from a real traffic simulator: SUMO runs seven geo-referenced
 //! scenarios (lane changes in moderate traffic, a vehicle stopped in its lane with traffic
 //! held up behind it on two lanes, free flow, the same stop on one lane where a standing queue
-//! builds, a lane drop over three edges, lane changes on a curved avenue),
+//! builds, a lane drop over three edges, lane changes on a curved avenue, a two-way road with a
+//! wrong-way driver),
 //! `scripts/sumo_scenarios/make_traces.sh` turns the floating-car data into records, replays
 //! the standard rules and scores the events against SUMO's lane-change and stop outputs
 //! (`score.py`). Two input modes: lat/lon only against the site lanes made from the SUMO
@@ -80,6 +81,26 @@ fn check(v: &Value, min_pr: f64) {
 
     check_lane_changes(v, min_pr);
     check_congestion(v);
+}
+
+/// The wrong-way driver of (g) found, and no `wrong_way_driver` event on anyone else in any
+/// scenario.
+fn check_wrong_way(v: &Value) {
+    let g = &v["g_wrong_way"]["wrong_way"];
+    assert_eq!(num(g, &["drivers"]), 1.0, "{g}");
+    assert_eq!(num(g, &["found"]), 1.0, "{g}");
+    // the two-way road fires nothing else: no lane change, no congestion
+    assert_eq!(
+        num(v, &["g_wrong_way", "events"]),
+        1.0,
+        "{}",
+        v["g_wrong_way"]["events_by_rule"]
+    );
+    for (name, s) in v.as_object().unwrap() {
+        if let Some(w) = s.get("wrong_way") {
+            assert_eq!(num(w, &["false_events"]), 0.0, "{name}: {w}");
+        }
+    }
 }
 
 /// Lane changes found in every scenario that has them, nothing on free flow or on the one
@@ -193,10 +214,12 @@ fn standard_rules_on_sumo_traces() {
     // (0.96 recall on the lane drop, whose one miss is a change SUMO logs inside the taper).
     let (out, v) = score("clean", &[]);
     check(&v, 0.95);
+    check_wrong_way(&v);
     let _ = std::fs::remove_dir_all(Path::new(&out));
     // With 0.3 m of Gaussian position noise (a tracker's scatter) they measure the same.
     let (out, v) = score("noisy", &[("NOISE_M", "0.3")]);
     check(&v, 0.95);
+    check_wrong_way(&v);
     let _ = std::fs::remove_dir_all(Path::new(&out));
 }
 
@@ -215,11 +238,12 @@ fn lane_changes_hold_with_noise_and_dropped_records_in_both_lane_modes() {
                 ("DROP", "0.05"),
                 (
                     "SCENARIOS",
-                    "a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve",
+                    "a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way",
                 ),
             ],
         );
         check_lane_changes(&v, 0.95);
+        check_wrong_way(&v);
         let _ = std::fs::remove_dir_all(Path::new(&out));
     }
 }
@@ -246,5 +270,6 @@ fn lane_changes_hold_on_positions_alone_with_noise_and_dropped_records() {
     }
     assert_eq!(rule_events(&v, "c_free_flow", "lane_crossing"), 0.0);
     assert_eq!(rule_events(&v, "d_stop_one_lane", "lane_crossing"), 0.0);
+    check_wrong_way(&v);
     let _ = std::fs::remove_dir_all(Path::new(&out));
 }
