@@ -120,32 +120,47 @@ impl Site {
         let mut first: Option<(f64, f64)> = None;
         let mut raw_lanes: Vec<RawLane> = Vec::new();
         let mut raw_zones = Vec::new();
-        for (i, f) in feats.iter().enumerate() {
-            let geom = f
-                .get("geometry")
-                .ok_or_else(|| bad(i, "missing `geometry`".into()))?;
-            let kind = geom.get("type").and_then(|t| t.as_str()).unwrap_or("");
-            let props = f.get("properties");
+        for (i, fv) in feats.iter().enumerate() {
+            // each feature read by the `geojson` crate on its own, so an error names it (a
+            // feature without `"type"` is taken as the Feature it is)
+            let mut fv = fv.clone();
+            if let Some(m) = fv.as_object_mut() {
+                m.entry("type").or_insert_with(|| "Feature".into());
+                if m.get("geometry").is_none_or(|g| g.is_null()) {
+                    return Err(bad(i, "missing `geometry`".into()));
+                }
+                if let Some(g) = m.get("geometry").and_then(|g| g.as_object()) {
+                    if !g.contains_key("coordinates") && !g.contains_key("geometries") {
+                        return Err(bad(i, "missing `coordinates`".into()));
+                    }
+                }
+            }
+            let f = serde_json::from_value::<geojson::Feature>(fv)
+                .map_err(|e| bad(i, format!("not a GeoJSON feature: {e}")))?;
+            let Some(geom) = f.geometry.as_ref() else {
+                return Err(bad(i, "missing `geometry`".into()));
+            };
+            let kind = geom.value.type_name();
+            let props = f.properties.as_ref();
+            let feature_id = f.id.as_ref().map(|id| match id {
+                geojson::feature::Id::String(s) => serde_json::Value::String(s.clone()),
+                geojson::feature::Id::Number(n) => serde_json::Value::Number(n.clone()),
+            });
             let prop = |k: &str| props.and_then(|p| p.get(k));
-            let coords = geom
-                .get("coordinates")
-                .ok_or_else(|| bad(i, "missing `coordinates`".into()))?;
-            let points = |c: &serde_json::Value| -> Result<Vec<(f64, f64)>, SiteError> {
-                let arr = c
-                    .as_array()
-                    .ok_or_else(|| bad(i, "coordinates must be a list".into()))?;
-                let mut out = Vec::new();
-                for p in arr {
-                    let lon = p.get(0).and_then(|x| x.as_f64());
-                    let lat = p.get(1).and_then(|x| x.as_f64());
-                    match (lon, lat) {
-                        (Some(lon), Some(lat))
-                            if (-180.0..=180.0).contains(&lon) && (-90.0..=90.0).contains(&lat) =>
+            let points = |c: &[geojson::Position]| -> Result<Vec<(f64, f64)>, SiteError> {
+                let mut out = Vec::with_capacity(c.len());
+                for p in c {
+                    match p.as_slice() {
+                        [lon, lat, ..]
+                            if (-180.0..=180.0).contains(lon) && (-90.0..=90.0).contains(lat) =>
                         {
-                            out.push((lon, lat))
+                            out.push((*lon, *lat))
                         }
-                        _ => {
-                            return Err(bad(i, format!("`{p}` is not a WGS84 [lon, lat] position")))
+                        other => {
+                            return Err(bad(
+                                i,
+                                format!("`{other:?}` is not a WGS84 [lon, lat] position"),
+                            ))
                         }
                     }
                 }
@@ -153,12 +168,16 @@ impl Site {
             };
             match kind {
                 "LineString" => {
-                    let pts = points(coords)?;
+                    let geojson::GeometryValue::LineString { coordinates } = &geom.value else {
+                        continue;
+                    };
+                    let pts = points(&coordinates[..])?;
                     if pts.len() < 2 {
                         return Err(bad(i, "a lane needs at least two points".into()));
                     }
                     let id = prop("id")
                         .or_else(|| prop("lane"))
+                        .or(feature_id.as_ref())
                         .and_then(|x| {
                             x.as_str()
                                 .map(str::to_string)
@@ -247,21 +266,18 @@ impl Site {
                         .and_then(|x| x.as_str())
                         .ok_or_else(|| bad(i, "a zone needs `properties.name`".into()))?
                         .to_string();
-                    let polys: Vec<&serde_json::Value> = if kind == "Polygon" {
-                        vec![coords]
-                    } else {
-                        coords
-                            .as_array()
-                            .ok_or_else(|| bad(i, "coordinates must be a list".into()))?
-                            .iter()
-                            .collect()
+                    let polys: Vec<&[Vec<geojson::Position>]> = match &geom.value {
+                        geojson::GeometryValue::Polygon { coordinates } => vec![&coordinates[..]],
+                        geojson::GeometryValue::MultiPolygon { coordinates } => {
+                            coordinates.iter().map(|p| &p[..]).collect()
+                        }
+                        _ => continue,
                     };
                     let mut rings_of = Vec::new();
-                    for poly in polys {
-                        let rings = poly
-                            .as_array()
-                            .filter(|r| !r.is_empty())
-                            .ok_or_else(|| bad(i, "a polygon needs a ring".into()))?;
+                    for rings in polys {
+                        if rings.is_empty() {
+                            return Err(bad(i, "a polygon needs a ring".into()));
+                        }
                         let mut out = Vec::new();
                         for ring in rings {
                             let pts = points(ring)?;
