@@ -27,7 +27,8 @@
 //! reads the `r` keys group by group and sorts each group's buckets. Counters (records, bytes, live bytes per segment) and the log position live under
 //! `\0`-prefixed keys in the same batch as the locators. `events` holds fired events by time
 //! and by id; `meta` the schema version, checked at open (schema 1, keyed by time alone, and
-//! schema 2, blocks stored inside sled, are migrated when opened).
+//! schema 2, blocks stored inside sled, are migrated when opened); `cursors` the saved positions
+//! of readers such as the Parquet export ([`Store::cursor`]).
 //!
 //! Durability: [`Store::put_batch`] returns once the batch's blocks are synced to the log
 //! (one fsync); a record counts as accepted from then on. sled writes the index in the
@@ -2062,6 +2063,22 @@ impl Store {
             let id = String::from_utf8_lossy(k.get(9..).unwrap_or_default()).into_owned();
             Ok((id, ts, v.to_vec()))
         })
+    }
+
+    /// A reader's saved position (an exporter's high-water mark): the bytes last set under
+    /// `name` with [`Store::set_cursor`], kept in the store's own `cursors` tree, so the
+    /// position lives and is backed up with the data it points into.
+    pub fn cursor(&self, name: &str) -> Result<Option<Vec<u8>>, QueryError> {
+        let t = self.db.open_tree("cursors").map_err(q)?;
+        Ok(t.get(name.as_bytes()).map_err(q)?.map(|v| v.to_vec()))
+    }
+
+    /// Saves a reader's position under `name` (see [`Store::cursor`]), durable when it returns.
+    pub fn set_cursor(&self, name: &str, value: &[u8]) -> Result<(), WriteError> {
+        let t = self.db.open_tree("cursors").map_err(|e| self.failed(e))?;
+        t.insert(name.as_bytes(), value).map_err(|e| self.failed(e))?;
+        t.flush().map_err(|e| self.failed(e))?;
+        Ok(())
     }
 
     /// Makes everything written so far durable: the segment files first, then sled, so a
