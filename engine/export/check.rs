@@ -9,8 +9,7 @@ use parquet::schema::parser::parse_message_type;
 use parquet::schema::types::SchemaDescriptor;
 
 use super::{
-    io_err, parse_part_name, unescape_partition, ExportError, Table, EVENTS_SCHEMA, NO_UNIT,
-    SCHEMA,
+    io_err, parse_part_name, unescape_partition, ExportError, Table, EVENTS_SCHEMA, NO_UNIT, SCHEMA,
 };
 
 /// One problem found in a tree.
@@ -179,7 +178,9 @@ pub fn check_tree(dir: &Path, read_parts: bool) -> Result<TreeCheck, ExportError
                                 Some(g) => format!("column `{g}` where `{w}` was expected"),
                                 None => format!("no column `{w}`"),
                             })
-                            .unwrap_or_else(|| format!("{} columns, {} expected", got.len(), want.len()));
+                            .unwrap_or_else(|| {
+                                format!("{} columns, {} expected", got.len(), want.len())
+                            });
                         problems.push(problem(
                             &f,
                             format!("not a part of the `{}` table: {first}", table.dir()),

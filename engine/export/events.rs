@@ -64,7 +64,8 @@ fn text(v: &Value, k: &str) -> Option<ByteArray> {
 }
 
 fn code(v: Option<&Value>) -> Option<i32> {
-    v.and_then(Value::as_i64).and_then(|c| i32::try_from(c).ok())
+    v.and_then(Value::as_i64)
+        .and_then(|c| i32::try_from(c).ok())
 }
 
 impl EventColumns {
@@ -78,20 +79,24 @@ impl EventColumns {
             .push(text(msg, "status").unwrap_or_else(|| ByteArray::from("")));
         self.ts.push(ts_us);
         self.start.push(msg.get("start_us").and_then(Value::as_i64));
-        self.objects.push(msg.get("objects").and_then(Value::as_array).map(|a| {
-            a.iter()
-                .map(|o| ByteArray::from(o.as_str().unwrap_or_default()))
-                .collect()
-        }));
-        self.fields
-            .push(msg.get("fields").map(|f| ByteArray::from(f.to_string().as_str())));
+        self.objects
+            .push(msg.get("objects").and_then(Value::as_array).map(|a| {
+                a.iter()
+                    .map(|o| ByteArray::from(o.as_str().unwrap_or_default()))
+                    .collect()
+            }));
+        self.fields.push(
+            msg.get("fields")
+                .map(|f| ByteArray::from(f.to_string().as_str())),
+        );
         self.lat.push(msg.get("lat").and_then(Value::as_f64));
         self.lon.push(msg.get("lon").and_then(Value::as_f64));
         self.severity.push(text(msg, "severity"));
         self.reason.push(text(msg, "reason"));
         let denm = msg.get("denm");
         self.cause.push(code(denm.and_then(|d| d.get("cause"))));
-        self.sub_cause.push(code(denm.and_then(|d| d.get("sub_cause"))));
+        self.sub_cause
+            .push(code(denm.and_then(|d| d.get("sub_cause"))));
         self.source.push(text(msg, "source"));
         self.message.push(ByteArray::from(body.to_vec()));
     }
@@ -102,7 +107,11 @@ impl Columns for EventColumns {
         self.ts.len()
     }
 
-    fn write(self, rg: &mut SerializedRowGroupWriter<'_, File>, p: &Path) -> Result<(), ExportError> {
+    fn write(
+        self,
+        rg: &mut SerializedRowGroupWriter<'_, File>,
+        p: &Path,
+    ) -> Result<(), ExportError> {
         req::<ByteArrayType>(rg, p, &self.id)?;
         req::<ByteArrayType>(rg, p, &self.rule)?;
         opt::<ByteArrayType>(rg, p, &self.event)?;

@@ -357,7 +357,12 @@ impl<C: Columns> Writer<C> {
                 unit: key.clone(),
                 rows: 0,
             };
-            let p = Part::create(file, self.schema.clone(), self.props.clone(), self.rows_per_group)?;
+            let p = Part::create(
+                file,
+                self.schema.clone(),
+                self.props.clone(),
+                self.rows_per_group,
+            )?;
             self.open.insert(key.clone(), p);
         }
         self.open.get_mut(&key).ok_or_else(|| ExportError::Io {
@@ -391,7 +396,10 @@ pub fn export_tree(
     }
     // the window of records and of events
     let (rec, ev) = if opts.is_window() {
-        let w = (opts.from_us.unwrap_or(i64::MIN), opts.to_us.unwrap_or(i64::MAX));
+        let w = (
+            opts.from_us.unwrap_or(i64::MIN),
+            opts.to_us.unwrap_or(i64::MAX),
+        );
         (w, w)
     } else {
         let newest_ev = match store.events_range(i64::MIN, i64::MAX).next_back() {
@@ -546,7 +554,10 @@ mod tests {
         let n = part_name(1_768_521_599_999_999, 7);
         assert_eq!(n, "part-1768521599999999-000007.parquet");
         assert_eq!(parse_part_name(&n), Some((1_768_521_599_999_999, 7)));
-        assert_eq!(parse_part_name("part--5-1234567.parquet"), Some((-5, 1_234_567)));
+        assert_eq!(
+            parse_part_name("part--5-1234567.parquet"),
+            Some((-5, 1_234_567))
+        );
         assert_eq!(parse_part_name("part-00000.parquet"), None);
         assert_eq!(parse_part_name("part-1-7.parquet"), None);
     }

@@ -8,7 +8,9 @@ use std::sync::Arc;
 
 use parquet::data_type::DataType;
 use parquet::file::properties::WriterProperties;
-use parquet::file::writer::{SerializedColumnWriter, SerializedFileWriter, SerializedRowGroupWriter};
+use parquet::file::writer::{
+    SerializedColumnWriter, SerializedFileWriter, SerializedRowGroupWriter,
+};
 use parquet::schema::types::Type;
 
 use super::{io_err, ExportError, ExportedFile};
@@ -67,7 +69,11 @@ pub(crate) trait Columns: Default {
     /// Rows buffered.
     fn len(&self) -> usize;
     /// Writes the buffered rows as the columns of one row group, in schema order.
-    fn write(self, rg: &mut SerializedRowGroupWriter<'_, File>, path: &Path) -> Result<(), ExportError>;
+    fn write(
+        self,
+        rg: &mut SerializedRowGroupWriter<'_, File>,
+        path: &Path,
+    ) -> Result<(), ExportError>;
 }
 
 pub(crate) fn pq_err(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> ExportError + '_ {

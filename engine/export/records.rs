@@ -93,7 +93,11 @@ impl Columns for RecordColumns {
         self.ts.len()
     }
 
-    fn write(self, rg: &mut SerializedRowGroupWriter<'_, File>, p: &Path) -> Result<(), ExportError> {
+    fn write(
+        self,
+        rg: &mut SerializedRowGroupWriter<'_, File>,
+        p: &Path,
+    ) -> Result<(), ExportError> {
         req::<Int64Type>(rg, p, &self.ts)?;
         req::<ByteArrayType>(rg, p, &self.object)?;
         req::<ByteArrayType>(rg, p, &self.class)?;

@@ -2076,7 +2076,8 @@ impl Store {
     /// Saves a reader's position under `name` (see [`Store::cursor`]), durable when it returns.
     pub fn set_cursor(&self, name: &str, value: &[u8]) -> Result<(), WriteError> {
         let t = self.db.open_tree("cursors").map_err(|e| self.failed(e))?;
-        t.insert(name.as_bytes(), value).map_err(|e| self.failed(e))?;
+        t.insert(name.as_bytes(), value)
+            .map_err(|e| self.failed(e))?;
         t.flush().map_err(|e| self.failed(e))?;
         Ok(())
     }
