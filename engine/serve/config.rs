@@ -64,6 +64,8 @@ pub struct Config {
     /// Live perception: a sensor folder the unit's drivers write frames to (absent: the
     /// daemon takes fused JSON records only).
     pub sensors: Option<SensorsSection>,
+    /// Parquet export while the daemon runs (absent: none).
+    pub export: Option<ExportSection>,
     /// The file this configuration was read from (for messages).
     #[serde(skip)]
     pub source: PathBuf,
@@ -128,6 +130,30 @@ impl Default for StoreSection {
             retain_every_s: 60,
         }
     }
+}
+
+/// `[export]`: the daemon appends its records and events to a Parquet tree, as
+/// `roadctx export --out DIR` would.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExportSection {
+    /// The export tree (created when missing).
+    pub dir: PathBuf,
+    /// Seconds between exports.
+    #[serde(default = "default_export_every_s")]
+    pub every_s: u64,
+    /// How many seconds of event time the events' export trails the records' (a rule
+    /// reports a frame once the next frame of its unit has come); at shutdown everything goes.
+    #[serde(default = "default_events_lag_s")]
+    pub events_lag_s: u64,
+}
+
+fn default_export_every_s() -> u64 {
+    300
+}
+
+fn default_events_lag_s() -> u64 {
+    10
 }
 
 /// `[ingest]`.
@@ -345,6 +371,9 @@ impl Config {
                 *s = rebase(base, s);
             }
         }
+        if let Some(e) = cfg.export.as_mut() {
+            e.dir = rebase(base, &e.dir);
+        }
         if let Some(s) = cfg.sensors.as_mut() {
             s.dir = rebase(base, &s.dir);
             if let Some(m) = s.onnx_model.as_mut() {
@@ -401,6 +430,18 @@ impl Config {
                     h.clone(),
                     "a port other than the one of `ingest.tcp_bind`",
                 ));
+            }
+        }
+        if let Some(e) = &self.export {
+            if cfg!(not(feature = "parquet")) {
+                return Err(invalid(
+                    "export.dir",
+                    e.dir.display().to_string(),
+                    "no `[export]` (this build has no Parquet support)",
+                ));
+            }
+            if e.every_s == 0 {
+                return Err(invalid("export.every_s", "0".into(), "at least 1"));
             }
         }
         if self.ingest.max_connections == 0 {

@@ -24,6 +24,8 @@ pub mod admit;
 pub mod api;
 pub mod config;
 pub mod dashboard;
+#[cfg(feature = "parquet")]
+pub mod export;
 pub mod feed;
 pub mod http;
 pub mod live;
@@ -461,6 +463,12 @@ pub fn run(
         }
         None => None,
     };
+    // Export: every `every_s` what the store gained goes to the Parquet tree.
+    #[cfg(feature = "parquet")]
+    let export_thread = match &cfg.export {
+        Some(e) => Some(export::start(e, &store, &stop)?),
+        None => None,
+    };
     let feed_stop = Arc::new(AtomicBool::new(false));
     let tcp_thread = match tcp_listener {
         Some(l) => {
@@ -576,6 +584,10 @@ pub fn run(
     }
     if let Some(t) = retain_thread {
         let _ = t.join();
+    }
+    #[cfg(feature = "parquet")]
+    if let Some(e) = export_thread {
+        e.finish(&store);
     }
     store.flush()?;
     if let Some(e) = shared.store_error_seen.lock().ok().and_then(|g| g.clone()) {
