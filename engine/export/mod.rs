@@ -58,11 +58,11 @@ pub enum Cut {
     #[default]
     All,
     /// A running daemon: records before the newest stored time (more of that microsecond
-    /// may still come), events `events_lag_us` before that (a rule reports a frame's events
-    /// once the next frame of its unit has arrived).
+    /// may still come), events before that and before `events_before_us`, the time before
+    /// which the daemon's rules have reported everything (its replay watermark).
     Running {
-        /// How far the events' end trails the records' end, µs.
-        events_lag_us: i64,
+        /// Every event transition before this time is stored, µs (`None`: no rules).
+        events_before_us: Option<i64>,
     },
 }
 
@@ -416,7 +416,9 @@ pub fn export_tree(
                 newest.saturating_add(1),
                 newest_ev.unwrap_or(newest).max(newest).saturating_add(1),
             ),
-            Cut::Running { events_lag_us } => (newest, newest.saturating_sub(events_lag_us)),
+            Cut::Running { events_before_us } => {
+                (newest, events_before_us.map_or(newest, |w| w.min(newest)))
+            }
         };
         let rec_from = pos.records_us.unwrap_or(i64::MIN);
         let ev_from = pos.events_us.unwrap_or(i64::MIN);

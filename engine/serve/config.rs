@@ -142,18 +142,10 @@ pub struct ExportSection {
     /// Seconds between exports.
     #[serde(default = "default_export_every_s")]
     pub every_s: u64,
-    /// How many seconds of event time the events' export trails the records' (a rule
-    /// reports a frame once the next frame of its unit has come); at shutdown everything goes.
-    #[serde(default = "default_events_lag_s")]
-    pub events_lag_s: u64,
 }
 
 fn default_export_every_s() -> u64 {
     300
-}
-
-fn default_events_lag_s() -> u64 {
-    10
 }
 
 /// `[ingest]`.

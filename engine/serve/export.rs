@@ -1,6 +1,7 @@
 //! The daemon's Parquet export (`[export]`): every `every_s` the records and events stored
 //! since the last export are appended to the tree as `roadctx export` appends them (see
-//! [`crate::export`]), read from the daemon's own store; at shutdown, once the worker has
+//! [`crate::export`]), read from the daemon's own store (events up to the time its rules
+//! have evaluated, the replay watermark); at shutdown, once the worker has
 //! stored its last batch, one last pass exports everything, so a stop loses nothing.
 
 use std::path::PathBuf;
@@ -49,11 +50,14 @@ pub fn start(
 ) -> Result<Exporter, ServeError> {
     let (store, stop, dir) = (store.clone(), stop.clone(), cfg.dir.clone());
     let every = Duration::from_secs(cfg.every_s);
-    let events_lag_us = i64::try_from(cfg.events_lag_s.saturating_mul(1_000_000)).unwrap_or(i64::MAX);
+    // the worker's replay watermark: every record before it has been evaluated, so every
+    // event transition before it is stored
+    let mark = super::replay::watermark_path(store.path());
     let d = dir.clone();
     let handle = spawn("export", move || {
         while wait_unless_stopped(every, &stop) {
-            pass(&store, &d, Cut::Running { events_lag_us });
+            let events_before_us = super::replay::read_watermark(&mark);
+            pass(&store, &d, Cut::Running { events_before_us });
         }
     })?;
     Ok(Exporter { handle, dir })
