@@ -354,6 +354,11 @@ fn exports_append_to_the_tree_from_the_stored_position() {
     let third = export(&db, &out, &[]);
     let log = String::from_utf8_lossy(&third.stderr);
     assert!(log.contains("exported 30 records"), "{log}");
+    // a tree removed to start over gets everything again
+    std::fs::remove_dir_all(&out).unwrap();
+    let again = export(&db, &out, &[]);
+    let log = String::from_utf8_lossy(&again.stderr);
+    assert!(log.contains("exported 241 records"), "{log}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -407,7 +412,7 @@ fn the_check_names_foreign_truncated_and_misnamed_parts() {
     // a part of the other table's schema under records/
     let foreign_src = dir.join("foreign");
     {
-        let store = Store::open(&dir.join("db2"), &StoreConfig::default()).unwrap();
+        let store = Store::open(dir.join("db2"), &StoreConfig::default()).unwrap();
         store
             .put_events(&[(
                 "r-1".to_string(),

@@ -15,7 +15,8 @@
 //! ([`crate::store::Store::cursor`]), one per tree, and moves only after every part of a run
 //! is in place. A run marks itself pending in the store before its first part; a pending
 //! run found at the next export (a crash in between) has its parts removed and is done
-//! again, so a restart neither skips nor repeats rows. An explicit window (`from_us`,
+//! again, so a restart neither skips nor repeats rows. A tree folder that is not there (a
+//! tree removed to start over) starts again from the store's beginning. An explicit window (`from_us`,
 //! `to_us`) exports that window and leaves the position where it is. Records stored later
 //! with a time before the position (arriving later than the export that passed their time)
 //! are not appended; an explicit window exports them.
@@ -387,9 +388,17 @@ pub fn export_tree(
     dir: &Path,
     opts: &ExportOptions,
 ) -> Result<ExportSummary, ExportError> {
+    let fresh = !dir.exists();
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let tree = dir.canonicalize().map_err(io_err(dir))?;
     let mut pos = position(store, &tree)?;
+    if fresh {
+        // a tree removed (to start over) starts from the beginning again; run numbers go on
+        pos = Position {
+            run: pos.run,
+            ..Position::default()
+        };
+    }
     let mut summary = ExportSummary::default();
     if pos.pending {
         remove_run(&tree, pos.run, &mut summary.removed)?;

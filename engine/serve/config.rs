@@ -790,6 +790,26 @@ mod tests {
     }
 
     #[test]
+    fn export_needs_a_folder_and_a_positive_period() {
+        let c = Config::parse("[export]\ndir = \"tree\"\n", Path::new("c.toml")).unwrap();
+        let e = c.export.unwrap();
+        assert_eq!((e.dir, e.every_s), (PathBuf::from("tree"), 300));
+        assert!(Config::parse("", Path::new("c.toml"))
+            .unwrap()
+            .export
+            .is_none());
+        for (text, want) in [
+            ("[export]\ndir = \"t\"\nevery_s = 0\n", "export.every_s"),
+            ("[export]\nevery_s = 5\n", "dir"),
+        ] {
+            let e = Config::parse(text, Path::new("c.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(want), "{e}");
+        }
+    }
+
+    #[test]
     fn retention_needs_a_positive_period_and_age() {
         let c = Config::parse(
             "[store]\nretain_max_age_s = 3600\nretain_max_mib = 2048\n",
