@@ -16,10 +16,12 @@
 //! is in place. A run marks itself pending in the store before its first part; a pending
 //! run found at the next export (a crash in between) has its parts removed and is done
 //! again, so a restart neither skips nor repeats rows. A tree folder that is not there (a
-//! tree removed to start over) starts again from the store's beginning. An explicit window (`from_us`,
-//! `to_us`) exports that window and leaves the position where it is. Records stored later
-//! with a time before the position (arriving later than the export that passed their time)
-//! are not appended; an explicit window exports them.
+//! tree removed to start over) starts again from the store's beginning. An explicit window
+//! (`from_us`, `to_us`) exports that window and leaves the position where it is. Records
+//! stored later with a time before the position (arriving later than the export that passed
+//! their time) are not appended; an explicit window exports them. The store keeps one row
+//! per event (its latest transition), so the events table holds each transition the store
+//! held at an export: an event that started and ended between two exports is there once.
 //!
 //! Written with the `parquet` crate's low-level column writers (no Arrow), Snappy-compressed.
 

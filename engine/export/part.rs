@@ -200,8 +200,17 @@ impl<C: Columns> Part<C> {
         drop(f);
         let path = &self.file.path;
         // a hard link fails where the name is taken: an existing part is never replaced
-        std::fs::hard_link(&self.tmp, path).map_err(io_err(path))?;
-        std::fs::remove_file(&self.tmp).map_err(io_err(&self.tmp))?;
+        match std::fs::hard_link(&self.tmp, path) {
+            Ok(()) => std::fs::remove_file(&self.tmp).map_err(io_err(&self.tmp))?,
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                return Err(io_err(path)(e));
+            }
+            // a file system without hard links: the run's own names are new to the tree
+            Err(_) if !path.exists() => {
+                std::fs::rename(&self.tmp, path).map_err(io_err(path))?;
+            }
+            Err(e) => return Err(io_err(path)(e)),
+        }
         Ok(self.file)
     }
 }
