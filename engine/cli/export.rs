@@ -60,6 +60,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         .or(a.out)
         .context("no export tree given (`--out TREE`)")?;
     if a.check {
+        if !out.is_dir() {
+            anyhow::bail!("no export tree at `{}`", out.display());
+        }
         let t = check_tree(&out, true)?;
         report(&t);
         eprintln!(
