@@ -64,6 +64,8 @@ pub struct Config {
     /// Live perception: a sensor folder the unit's drivers write frames to (absent: the
     /// daemon takes fused JSON records only).
     pub sensors: Option<SensorsSection>,
+    /// Parquet export while the daemon runs (absent: none).
+    pub export: Option<ExportSection>,
     /// The file this configuration was read from (for messages).
     #[serde(skip)]
     pub source: PathBuf,
@@ -128,6 +130,22 @@ impl Default for StoreSection {
             retain_every_s: 60,
         }
     }
+}
+
+/// `[export]`: the daemon appends its records and events to a Parquet tree, as
+/// `roadctx export --out DIR` would.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExportSection {
+    /// The export tree (created when missing).
+    pub dir: PathBuf,
+    /// Seconds between exports.
+    #[serde(default = "default_export_every_s")]
+    pub every_s: u64,
+}
+
+fn default_export_every_s() -> u64 {
+    300
 }
 
 /// `[ingest]`.
@@ -345,6 +363,9 @@ impl Config {
                 *s = rebase(base, s);
             }
         }
+        if let Some(e) = cfg.export.as_mut() {
+            e.dir = rebase(base, &e.dir);
+        }
         if let Some(s) = cfg.sensors.as_mut() {
             s.dir = rebase(base, &s.dir);
             if let Some(m) = s.onnx_model.as_mut() {
@@ -401,6 +422,18 @@ impl Config {
                     h.clone(),
                     "a port other than the one of `ingest.tcp_bind`",
                 ));
+            }
+        }
+        if let Some(e) = &self.export {
+            if cfg!(not(feature = "parquet")) {
+                return Err(invalid(
+                    "export.dir",
+                    e.dir.display().to_string(),
+                    "no `[export]` (this build has no Parquet support)",
+                ));
+            }
+            if e.every_s == 0 {
+                return Err(invalid("export.every_s", "0".into(), "at least 1"));
             }
         }
         if self.ingest.max_connections == 0 {
@@ -754,6 +787,26 @@ mod tests {
         let r = c.store.retention().unwrap();
         assert_eq!(r.max_age_us, Some(7 * 86_400_000_000));
         assert_eq!(r.events_max_age_us, Some(90 * 86_400_000_000));
+    }
+
+    #[test]
+    fn export_needs_a_folder_and_a_positive_period() {
+        let c = Config::parse("[export]\ndir = \"tree\"\n", Path::new("c.toml")).unwrap();
+        let e = c.export.unwrap();
+        assert_eq!((e.dir, e.every_s), (PathBuf::from("tree"), 300));
+        assert!(Config::parse("", Path::new("c.toml"))
+            .unwrap()
+            .export
+            .is_none());
+        for (text, want) in [
+            ("[export]\ndir = \"t\"\nevery_s = 0\n", "export.every_s"),
+            ("[export]\nevery_s = 5\n", "dir"),
+        ] {
+            let e = Config::parse(text, Path::new("c.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(want), "{e}");
+        }
     }
 
     #[test]
