@@ -29,6 +29,7 @@ fn main() {
         default_hook(info);
     }));
     let args = cli::Cli::parse();
+    cli::logging::init();
     let code = match cli::dispatch(args) {
         Ok(code) => code,
         Err(err) if is_broken_pipe(&err) => 141,

@@ -22,6 +22,7 @@ pub mod fuse_image;
 pub mod fuse_records;
 pub mod ingest;
 pub mod inspect;
+pub mod logging;
 pub mod lsp;
 pub mod metrics;
 pub mod query;
