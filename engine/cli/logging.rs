@@ -57,12 +57,7 @@ where
         let meta = normalized.as_ref().unwrap_or_else(|| event.metadata());
         let mut body = String::new();
         ctx.format_fields(Writer::new(&mut body), event)?;
-        writer.write_str(&render(
-            *meta.level(),
-            meta.target(),
-            &body,
-            self.journal,
-        ))
+        writer.write_str(&render(*meta.level(), meta.target(), &body, self.journal))
     }
 }
 
@@ -104,7 +99,12 @@ mod tests {
     #[test]
     fn a_line_is_level_then_message_and_names_other_crates() {
         assert_eq!(
-            render(Level::WARN, "roadctx::serve::mqtt", "roadctx serve: x", false),
+            render(
+                Level::WARN,
+                "roadctx::serve::mqtt",
+                "roadctx serve: x",
+                false
+            ),
             "WARN roadctx serve: x\n"
         );
         assert_eq!(

@@ -119,7 +119,7 @@ impl SourceState {
         for line in self.held.drain(..) {
             match obj::parse_obj(&line, &mut self.engine.syms, &mut ctx) {
                 Ok(o) => frame.objs.push(o),
-                Err(e) => eprintln!("roadctx: the rules skipped a record: {e}"),
+                Err(e) => tracing::warn!("roadctx: the rules skipped a record: {e}"),
             }
         }
         frame.ctx = ctx;
@@ -264,7 +264,7 @@ impl Evaluator for RuntimeEvaluator {
                     let ts = r.ts_utc().timestamp_micros();
                     self.feed(r.source.as_deref(), frame_key(r), ts, line, now, &mut out);
                 }
-                Err(e) => eprintln!("roadctx: the rules skipped a record: {e}"),
+                Err(e) => tracing::warn!("roadctx: the rules skipped a record: {e}"),
             }
         }
         self.tick_silent(now, &mut out);
@@ -294,7 +294,7 @@ impl Evaluator for RuntimeEvaluator {
                     let key = p.frame.unwrap_or(ts);
                     self.feed(source.as_deref(), key, ts, line.to_string(), now, &mut out);
                 }
-                Err(e) => eprintln!("roadctx: the rules skipped a record: {e}"),
+                Err(e) => tracing::warn!("roadctx: the rules skipped a record: {e}"),
             }
         }
         self.tick_silent(now, &mut out);

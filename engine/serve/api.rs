@@ -133,7 +133,7 @@ impl Api {
             .and_then(|p| match crate::runtime::Site::load(p) {
                 Ok(s) => Some(s.to_geojson()),
                 Err(e) => {
-                    eprintln!("roadctx serve: api: the site is not shown: {e}");
+                    tracing::warn!("roadctx serve: api: the site is not shown: {e}");
                     None
                 }
             });

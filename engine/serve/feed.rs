@@ -260,7 +260,7 @@ pub fn accept_loop(
 ) {
     let max_connections = policy.max_connections;
     if let Err(e) = listener.set_nonblocking(true) {
-        eprintln!("roadctx serve: tcp: cannot make the listener non-blocking: {e}");
+        tracing::error!("roadctx serve: tcp: cannot make the listener non-blocking: {e}");
         return;
     }
     let open = Arc::new(AtomicUsize::new(0));
@@ -271,7 +271,7 @@ pub fn accept_loop(
             Ok((stream, peer)) => {
                 if open.load(Ordering::Relaxed) >= max_connections {
                     if metrics.tcp_refused.fetch_add(1, Ordering::Relaxed) < LOG_REJECTS {
-                        eprintln!(
+                        tracing::warn!(
                             "roadctx serve: tcp: refusing {peer}: {max_connections} connections already open"
                         );
                     }
@@ -306,7 +306,7 @@ pub fn accept_loop(
                     });
                 match t {
                     Ok(t) => threads.push(t),
-                    Err(e) => eprintln!("roadctx serve: tcp: cannot start a thread: {e}"),
+                    Err(e) => tracing::warn!("roadctx serve: tcp: cannot start a thread: {e}"),
                 }
                 threads.retain(|t| !t.is_finished());
             }
@@ -314,7 +314,7 @@ pub fn accept_loop(
                 std::thread::sleep(Duration::from_millis(50));
             }
             Err(e) => {
-                eprintln!("roadctx serve: tcp: accept failed: {e}");
+                tracing::warn!("roadctx serve: tcp: accept failed: {e}");
                 std::thread::sleep(Duration::from_millis(50));
             }
         }
@@ -392,10 +392,10 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
                             Some(Ok(w)) => {
                                 st.acking = acks.send(AckMsg::Open { id, stream: w }).is_ok();
                             }
-                            Some(Err(e)) => eprintln!(
+                            Some(Err(e)) => tracing::warn!(
                                 "roadctx serve: tcp {peer}: cannot acknowledge this connection: {e}"
                             ),
-                            None => eprintln!(
+                            None => tracing::warn!(
                                 "roadctx serve: tcp {peer}: cannot acknowledge this connection"
                             ),
                         }
@@ -422,9 +422,9 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
                     });
                 }
                 if rejected <= LOG_REJECTS {
-                    eprintln!("roadctx serve: tcp {peer}:{line_no}: {e}");
+                    tracing::warn!("roadctx serve: tcp {peer}:{line_no}: {e}");
                 } else if rejected == LOG_REJECTS + 1 {
-                    eprintln!(
+                    tracing::warn!(
                         "roadctx serve: tcp {peer}: more rejections not logged (see /metrics)"
                     );
                 }
@@ -450,7 +450,7 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
                 ended = stop.load(Ordering::Relaxed);
             }
             Err(e) => {
-                eprintln!("roadctx serve: tcp {peer}: read failed: {e}");
+                tracing::warn!("roadctx serve: tcp {peer}: read failed: {e}");
                 ended = true;
             }
         }
@@ -458,7 +458,7 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
             // a silent (or dripping) sender holds a connection slot: free it; a partial
             // line is dropped, everything before it is handled as at any other end
             if metrics.tcp_idle_closed.fetch_add(1, Ordering::Relaxed) < LOG_REJECTS {
-                eprintln!(
+                tracing::info!(
                     "roadctx serve: tcp {peer}: closed, no complete line for {} s",
                     idle_timeout.as_secs()
                 );

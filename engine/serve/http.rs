@@ -302,7 +302,9 @@ fn render(resp: &Response, head_only: bool) -> Vec<u8> {
 /// Serves `listener` until `stop` is set.
 pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicBool>) {
     if listener.set_nonblocking(true).is_err() {
-        eprintln!("roadctx serve: http: cannot make the listener non-blocking; http disabled");
+        tracing::error!(
+            "roadctx serve: http: cannot make the listener non-blocking; http disabled"
+        );
         return;
     }
     let (work_tx, work_rx) = mpsc::sync_channel::<Job>(WORK_QUEUE);
@@ -345,7 +347,7 @@ pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicB
                 }
                 Err(e) if would_block(&e) => break,
                 Err(e) => {
-                    eprintln!("roadctx serve: http: accept failed: {e}");
+                    tracing::error!("roadctx serve: http: accept failed: {e}");
                     break;
                 }
             }

@@ -18,6 +18,8 @@
 //! taking records, the worker drains and flushes what it has, the store is flushed, the
 //! retained status becomes `offline` and the broker connection is closed.
 //! Wall-clock time is used here and in [`metrics`] only; rules see event time.
+//! The daemon logs through `tracing` (the `roadctx` binary installs the subscriber; a
+//! program embedding [`run`] installs its own to see the log).
 
 pub mod acks;
 pub mod admit;
@@ -269,7 +271,7 @@ fn retain_loop(
             Ok(Some(t)) => t,
             Ok(None) => continue,
             Err(e) => {
-                eprintln!("roadctx serve: retention: cannot read the newest record: {e}");
+                tracing::warn!("roadctx serve: retention: cannot read the newest record: {e}");
                 continue;
             }
         };
@@ -278,7 +280,9 @@ fn retain_loop(
                 m.retained_records.fetch_add(r.records, Ordering::Relaxed);
                 m.retained_events.fetch_add(r.events, Ordering::Relaxed);
             }
-            Err(e) => eprintln!("roadctx serve: retention pass failed (tried again later): {e}"),
+            Err(e) => {
+                tracing::warn!("roadctx serve: retention pass failed (tried again later): {e}")
+            }
         }
     }
 }
@@ -327,17 +331,17 @@ pub fn run(
         },
     )?;
     if store.recovered_blocks() > 0 {
-        eprintln!(
+        tracing::warn!(
             "roadctx serve: store `{}`: {} block(s) of acknowledged records indexed again from the log after an unclean stop",
             cfg.store.path.display(),
             store.recovered_blocks()
         );
     }
     if let Some(t) = store.torn_tail() {
-        eprintln!("roadctx serve: store `{}`: {t}", cfg.store.path.display());
+        tracing::warn!("roadctx serve: store `{}`: {t}", cfg.store.path.display());
     }
     if cfg.store.retain_max_age_s.is_none() && cfg.store.retain_max_mib.is_none() {
-        eprintln!(
+        tracing::warn!(
             "roadctx serve: store `{}` has no retention policy ([store] retain_max_age_s / retain_max_mib): it grows until the disk is full, and the daemon's memory with it",
             cfg.store.path.display()
         );
@@ -404,7 +408,7 @@ pub fn run(
                     reason,
                 });
             }
-            eprintln!(
+            tracing::warn!(
                 "roadctx serve: starting without rules (`allow_no_rules`): /health says `degraded` until a rule set loads"
             );
         }
@@ -416,7 +420,7 @@ pub fn run(
             let s = store.clone();
             let published: mqtt::OnPublished = Arc::new(move |key: &[u8]| {
                 if let Err(e) = s.mark_published(key) {
-                    eprintln!("roadctx serve: cannot mark an event published: {e}");
+                    tracing::error!("roadctx serve: cannot mark an event published: {e}");
                 }
             });
             Some(mqtt::start(
@@ -510,7 +514,7 @@ pub fn run(
                     let now = rules::fingerprint(&dir);
                     if now != fp {
                         fp = now;
-                        eprintln!(
+                        tracing::info!(
                             "roadctx serve: rules changed in `{}`; reloading",
                             dir.display()
                         );
@@ -521,7 +525,7 @@ pub fn run(
         }
         None => None,
     };
-    eprintln!(
+    tracing::info!(
         "roadctx serve: store `{}`; tcp {}; http {}; mqtt {}; sensors {}",
         cfg.store.path.display(),
         bound.tcp.map_or("off".to_string(), |a| a.to_string()),
@@ -537,11 +541,11 @@ pub fn run(
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(50));
         if worker.is_finished() {
-            eprintln!("roadctx serve: the worker stopped; shutting down");
+            tracing::error!("roadctx serve: the worker stopped; shutting down");
             break;
         }
     }
-    eprintln!("roadctx serve: shutting down: draining feeds and flushing the store");
+    tracing::info!("roadctx serve: shutting down: draining feeds and flushing the store");
     stop.store(true, Ordering::Relaxed);
     feed_stop.store(true, Ordering::Relaxed);
     if let Some(t) = tcp_thread {
@@ -586,9 +590,11 @@ pub fn run(
         rejected: metrics.rejected.load(Ordering::Relaxed),
         events: metrics.events.load(Ordering::Relaxed),
     };
-    eprintln!(
+    tracing::info!(
         "roadctx serve: stopped: {} records accepted, {} rejected, {} event transitions",
-        summary.accepted, summary.rejected, summary.events
+        summary.accepted,
+        summary.rejected,
+        summary.events
     );
     Ok(summary)
 }
@@ -610,7 +616,7 @@ fn load_set(
     };
     let refuse = |e: String| {
         m.reloads_refused.fetch_add(1, Ordering::Relaxed);
-        eprintln!("roadctx serve: {e}{keep}");
+        tracing::error!("roadctx serve: {e}{keep}");
         Err(e)
     };
     let set = match rules::check_dir(dir) {
@@ -618,7 +624,7 @@ fn load_set(
         Err(e) => return refuse(e.to_string()),
     };
     if !set.warnings.is_empty() {
-        eprint!("{}", set.warnings);
+        tracing::warn!("{}", set.warnings.trim_end());
     }
     if set.rule_count() == 0 && !shared.allow_no_rules {
         return refuse(format!(
@@ -630,7 +636,7 @@ fn load_set(
     let Some(factory) = factory else {
         m.reloads_ok.fetch_add(1, Ordering::Relaxed);
         shared.api.rules_loaded(&set);
-        eprintln!(
+        tracing::info!(
             "roadctx serve: rule set in `{}` checked: {} rule(s) in {} file(s); this build has no rule runtime, so no rule is evaluated",
             dir.display(),
             set.rule_count(),
@@ -647,7 +653,7 @@ fn load_set(
             m.reloads_ok.fetch_add(1, Ordering::Relaxed);
             shared.rules_loaded.store(n, Ordering::Relaxed);
             shared.api.rules_loaded(&set);
-            eprintln!(
+            tracing::info!(
                 "roadctx serve: rule set in `{}` loaded: {n} rule(s)",
                 dir.display()
             );
@@ -802,7 +808,7 @@ fn republish(out: &Out) {
     let list = match out.store.unpublished() {
         Ok(l) => l,
         Err(e) => {
-            eprintln!("roadctx serve: cannot read the events not yet published: {e}");
+            tracing::error!("roadctx serve: cannot read the events not yet published: {e}");
             return;
         }
     };
@@ -827,7 +833,7 @@ fn republish(out: &Out) {
         }
         queued += 1;
     }
-    eprintln!(
+    tracing::info!(
         "roadctx serve: {queued} of {n} stored event transition(s) not confirmed published by the broker before the last stop published again{}",
         if queued < n {
             "; the rest once the connection takes them (mqtt queue full)"
@@ -857,7 +863,7 @@ fn retry_outbox(out: &Out) {
     {
         Ok(l) => l,
         Err(e) => {
-            eprintln!("roadctx serve: cannot read the events not yet published: {e}");
+            tracing::error!("roadctx serve: cannot read the events not yet published: {e}");
             return;
         }
     };
@@ -874,7 +880,7 @@ fn retry_outbox(out: &Out) {
     }
     if at_end {
         out.stranded.store(false, Ordering::Relaxed);
-        eprintln!(
+        tracing::info!(
             "roadctx serve: {handed} event transition(s) kept in the outbox while the mqtt queue was full handed to the client"
         );
         *cursor = None;
@@ -903,7 +909,7 @@ fn start_replay(ev: &mut dyn rules::Evaluator, out: &Out) -> replay::Seen {
                     .and_then(chrono::DateTime::from_timestamp_micros)
                     .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Millis, true))
                     .unwrap_or_default();
-                eprintln!(
+                tracing::info!(
                     "roadctx serve: replayed {} stored record(s) from {from}{} through the rules in {:.2} s: {} transition(s), {} not stored before (published now)",
                     r.records,
                     if mark.is_none() { " (no watermark)" } else { "" },
@@ -917,7 +923,9 @@ fn start_replay(ev: &mut dyn rules::Evaluator, out: &Out) -> replay::Seen {
             seen
         }
         Err(e) => {
-            eprintln!("roadctx serve: cannot replay the store's history through the rules: {e}");
+            tracing::error!(
+                "roadctx serve: cannot replay the store's history through the rules: {e}"
+            );
             replay::Seen::default()
         }
     }
@@ -945,7 +953,7 @@ fn flush(
             };
             if let Some(w) = mark {
                 if let Err(e) = replay::write_watermark(&out.watermark, w) {
-                    eprintln!(
+                    tracing::error!(
                         "roadctx serve: cannot write `{}`: {e}",
                         out.watermark.display()
                     );
@@ -960,6 +968,12 @@ fn flush(
                 m.duplicates.fetch_add(stats.duplicates, Ordering::Relaxed);
                 m.store_records.fetch_add(stats.inserted, Ordering::Relaxed);
                 m.batches.fetch_add(1, Ordering::Relaxed);
+                tracing::debug!(
+                    "roadctx serve: batch of {} record(s) stored: {} new, {} duplicate(s)",
+                    records.len(),
+                    stats.inserted,
+                    stats.duplicates
+                );
                 if let Some(t) = first_at {
                     m.flush_latency.observe(t.elapsed());
                 }
@@ -984,7 +998,7 @@ fn flush(
                     store.path().display(),
                     records.len()
                 );
-                eprintln!("roadctx serve: {msg}");
+                tracing::error!("roadctx serve: {msg}");
                 for k in &marks {
                     let _ = out.acks.send(acks::AckMsg::Failed {
                         id: k.conn,
@@ -1055,7 +1069,7 @@ fn note_suspended(now: Vec<String>, shared: &Shared) {
     if let Ok(mut held) = shared.suspended.lock() {
         if *held != now {
             for s in now.iter().filter(|s| !held.contains(s)) {
-                eprintln!("roadctx serve: error: {s}");
+                tracing::warn!("roadctx serve: {s}");
             }
             shared
                 .metrics
@@ -1099,7 +1113,7 @@ fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) 
     let mut marks = match stored {
         Ok(keys) => keys.unwrap_or_default(),
         Err(e) => {
-            eprintln!(
+            tracing::error!(
                 "roadctx serve: cannot store {} event(s): {e}",
                 to_store.len()
             );
@@ -1111,7 +1125,7 @@ fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) 
         let mark = marks.next();
         if let Some(pubr) = &out.publisher {
             if !pubr.event(&rule, bytes, mark) && !out.stranded.swap(true, Ordering::Relaxed) {
-                eprintln!(
+                tracing::warn!(
                     "roadctx serve: mqtt queue full (the broker away?); events from `{rule}` on are kept in the store's outbox and published once the connection takes them"
                 );
             }

@@ -131,7 +131,7 @@ impl Publisher {
     /// Acknowledges a stored message to the broker.
     pub fn ack(&self, ack: &Ack) {
         if let Err(e) = self.client.ack(&ack.0) {
-            eprintln!("roadctx serve: mqtt: cannot acknowledge a message: {e}");
+            tracing::warn!("roadctx serve: mqtt: cannot acknowledge a message: {e}");
         }
     }
 }
@@ -262,10 +262,10 @@ pub fn start(
                         was_up = true;
                         last_err = None;
                         metrics.mqtt_connected.store(1, Ordering::Relaxed);
-                        eprintln!("roadctx serve: mqtt: connected to {broker}");
+                        tracing::info!("roadctx serve: mqtt: connected to {broker}");
                         if let Some(t) = &records_topic {
                             if let Err(e) = c2.try_subscribe(t.clone(), QoS::AtLeastOnce) {
-                                eprintln!("roadctx serve: mqtt: cannot subscribe to `{t}`: {e}");
+                                tracing::error!("roadctx serve: mqtt: cannot subscribe to `{t}`: {e}");
                             }
                         }
                         let _ = publish_marked(
@@ -306,7 +306,7 @@ pub fn start(
                             let n = metrics.mqtt_oversized.fetch_add(1, Ordering::Relaxed);
                             metrics.rejected.fetch_add(1, Ordering::Relaxed);
                             if n < LOG_OVERSIZED {
-                                eprintln!(
+                                tracing::warn!(
                                     "roadctx serve: mqtt `{}`: message of {} bytes dropped, more than the limit of {max_message} bytes",
                                     p.topic,
                                     p.payload.len()
@@ -330,7 +330,7 @@ pub fn start(
                             if matches!(e, FeedError::TooManySources { .. }) {
                                 metrics.rejected_sources.fetch_add(1, Ordering::Relaxed);
                             }
-                            eprintln!("roadctx serve: mqtt `{}`:{line}: {e}", p.topic);
+                            tracing::warn!("roadctx serve: mqtt `{}`:{line}: {e}", p.topic);
                         }
                         let msg = Msg::Records {
                             records,
@@ -354,10 +354,10 @@ pub fn start(
                         }
                         let msg = e.to_string();
                         if was_up {
-                            eprintln!("roadctx serve: mqtt: connection to {broker} lost: {msg}; reconnecting");
+                            tracing::warn!("roadctx serve: mqtt: connection to {broker} lost: {msg}; reconnecting");
                             was_up = false;
                         } else if last_err.as_deref() != Some(msg.as_str()) {
-                            eprintln!("roadctx serve: mqtt: cannot connect to {broker}: {msg}; retrying");
+                            tracing::warn!("roadctx serve: mqtt: cannot connect to {broker}: {msg}; retrying");
                         }
                         last_err = Some(msg);
                         std::thread::sleep(Duration::from_millis(500));

@@ -188,7 +188,7 @@ pub fn replay(
         }
         match r.record() {
             Ok(rec) => chunk.push(rec),
-            Err(e) => eprintln!("roadctx serve: replay skipped a stored record: {e}"),
+            Err(e) => tracing::warn!("roadctx serve: replay skipped a stored record: {e}"),
         }
         out.records += 1;
         if chunk.len() >= CHUNK {

@@ -117,7 +117,7 @@ pub fn run(
                 Err(e) => {
                     let msg = e.to_string();
                     if logged.as_deref() != Some(msg.as_str()) {
-                        eprintln!(
+                        tracing::warn!(
                             "roadctx serve: sensors `{}`: {msg}; trying again",
                             cfg.dir.display()
                         );
@@ -128,7 +128,7 @@ pub fn run(
         }
         std::thread::sleep(poll.max(Duration::from_millis(100)));
     };
-    eprintln!(
+    tracing::info!(
         "roadctx serve: sensors `{}`: perceiving frames as unit `{}`",
         cfg.dir.display(),
         cfg.unit
@@ -161,7 +161,7 @@ pub fn run(
                             metrics.sensor_missing[k].fetch_add(1, Ordering::Relaxed);
                         }
                     }
-                    eprintln!(
+                    tracing::warn!(
                         "roadctx serve: sensors: frame {i:06} skipped after {} ms: no {}",
                         cfg.wait_ms,
                         missing.join(", ")
@@ -215,7 +215,7 @@ pub fn run(
             }
             Err(e) => {
                 metrics.sensor_skipped.fetch_add(1, Ordering::Relaxed);
-                eprintln!("roadctx serve: sensors: frame {i:06} skipped: {e}");
+                tracing::warn!("roadctx serve: sensors: frame {i:06} skipped: {e}");
                 remove_frame(&cfg, i, None);
             }
         }
