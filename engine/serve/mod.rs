@@ -31,12 +31,13 @@ pub mod http;
 pub mod live;
 pub mod metrics;
 pub mod mqtt;
+pub mod notify;
 pub mod replay;
 pub mod sensors;
 
 use std::collections::VecDeque;
 use std::net::TcpListener;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -438,6 +439,7 @@ pub fn run(
     let publisher = mqtt.as_ref().map(|m| m.publisher.clone());
     let (acks_tx, acks_rx) = mpsc::channel::<acks::AckMsg>();
     let acks_thread = spawn("acks", move || acks::run(acks_rx))?;
+    let beat = Arc::new(AtomicU64::new(0));
     let worker = {
         let out = Out {
             store: store.clone(),
@@ -448,6 +450,7 @@ pub fn run(
             admit: admit.clone(),
             stranded: AtomicBool::new(false),
             retry: std::cell::RefCell::new((None, 0)),
+            beat: beat.clone(),
         };
         let batch_max = cfg.store.batch_max;
         let wait = cfg.batch_wait();
@@ -538,14 +541,29 @@ pub fn run(
             .map_or("off".to_string(), |s| format!("`{}`", s.dir.display())),
     );
     on_bound(&bound);
+    // Listening, the first rule set loaded: ready for the service manager, whose watchdog
+    // is fed while the worker goes round its loop (a batch waits `batch_wait` at most).
+    let notifier = notify::Notifier::from_env();
+    notifier.send("READY=1");
+    let stall_after = cfg.batch_wait() + Duration::from_secs(1);
+    let mut watchdog = notifier.watchdog(stall_after, Instant::now());
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(50));
         if worker.is_finished() {
             tracing::error!("roadctx serve: the worker stopped; shutting down");
             break;
         }
+        match watchdog.as_mut().map(|w| w.tick(beat.load(Ordering::Relaxed), Instant::now())) {
+            Some(notify::Tick::Ping) => notifier.send("WATCHDOG=1"),
+            Some(notify::Tick::Stalled(d)) => tracing::error!(
+                "roadctx serve: the worker made no progress for {:.1} s; the watchdog is no longer fed",
+                d.as_secs_f64()
+            ),
+            _ => {}
+        }
     }
     tracing::info!("roadctx serve: shutting down: draining feeds and flushing the store");
+    notifier.send("STOPPING=1");
     stop.store(true, Ordering::Relaxed);
     feed_stop.store(true, Ordering::Relaxed);
     if let Some(t) = tcp_thread {
@@ -692,6 +710,8 @@ struct Out {
     /// Where the retry of a stranded outbox goes on (the last entry it passed) and what it
     /// handed over so far in this episode.
     retry: std::cell::RefCell<(Option<Vec<u8>>, usize)>,
+    /// Counted up at every turn of the worker's loop: the watchdog's sign of progress.
+    beat: Arc<AtomicU64>,
 }
 
 /// How often the worker looks at a stranded outbox while the broker is connected.
@@ -736,6 +756,7 @@ fn worker(
     let mut last_stats = Instant::now();
     let mut last_retry = Instant::now();
     loop {
+        out.beat.fetch_add(1, Ordering::Relaxed);
         if last_retry.elapsed() >= OUTBOX_RETRY {
             last_retry = Instant::now();
             retry_outbox(&out);
