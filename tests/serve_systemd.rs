@@ -199,3 +199,17 @@ fn an_abstract_notify_socket_is_reached_and_a_foreign_watchdog_ignored() {
     assert_eq!(next_state(&sock).as_deref(), Some("STOPPING=1"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_libraries_log_records_come_through() {
+    // sled logs through the `log` crate: its records reach the same stderr, named
+    let stderr = stderr_of_a_refused_start(&[("RUST_LOG", "info,sled=debug")]);
+    assert!(
+        stderr.lines().any(|l| l.starts_with("DEBUG sled::")),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.lines().any(|l| l.starts_with("DEBUG roadctx")),
+        "{stderr}"
+    );
+}
