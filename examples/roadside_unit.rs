@@ -8,6 +8,10 @@ use roadctx::flow::runtime::RuntimeFactory;
 use roadctx::store::{NewRecord, Store, StoreConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // the library logs through `tracing` (a record the rules skip, for one): show it on stderr
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .init();
     let tmp = std::env::temp_dir().join("roadctx-example-rsu");
     let rules = match std::env::args().nth(1) {
         Some(d) => std::path::PathBuf::from(d),
