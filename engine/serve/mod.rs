@@ -18,6 +18,8 @@
 //! taking records, the worker drains and flushes what it has, the store is flushed, the
 //! retained status becomes `offline` and the broker connection is closed.
 //! Wall-clock time is used here and in [`metrics`] only; rules see event time.
+//! The daemon logs through `tracing` (the `roadctx` binary installs the subscriber; a
+//! program embedding [`run`] installs its own to see the log).
 
 pub mod acks;
 pub mod admit;
@@ -31,12 +33,13 @@ pub mod http;
 pub mod live;
 pub mod metrics;
 pub mod mqtt;
+pub mod notify;
 pub mod replay;
 pub mod sensors;
 
 use std::collections::VecDeque;
 use std::net::TcpListener;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -271,7 +274,7 @@ fn retain_loop(
             Ok(Some(t)) => t,
             Ok(None) => continue,
             Err(e) => {
-                eprintln!("roadctx serve: retention: cannot read the newest record: {e}");
+                tracing::warn!("roadctx serve: retention: cannot read the newest record: {e}");
                 continue;
             }
         };
@@ -280,7 +283,9 @@ fn retain_loop(
                 m.retained_records.fetch_add(r.records, Ordering::Relaxed);
                 m.retained_events.fetch_add(r.events, Ordering::Relaxed);
             }
-            Err(e) => eprintln!("roadctx serve: retention pass failed (tried again later): {e}"),
+            Err(e) => {
+                tracing::warn!("roadctx serve: retention pass failed (tried again later): {e}")
+            }
         }
     }
 }
@@ -329,17 +334,17 @@ pub fn run(
         },
     )?;
     if store.recovered_blocks() > 0 {
-        eprintln!(
+        tracing::warn!(
             "roadctx serve: store `{}`: {} block(s) of acknowledged records indexed again from the log after an unclean stop",
             cfg.store.path.display(),
             store.recovered_blocks()
         );
     }
     if let Some(t) = store.torn_tail() {
-        eprintln!("roadctx serve: store `{}`: {t}", cfg.store.path.display());
+        tracing::warn!("roadctx serve: store `{}`: {t}", cfg.store.path.display());
     }
     if cfg.store.retain_max_age_s.is_none() && cfg.store.retain_max_mib.is_none() {
-        eprintln!(
+        tracing::warn!(
             "roadctx serve: store `{}` has no retention policy ([store] retain_max_age_s / retain_max_mib): it grows until the disk is full, and the daemon's memory with it",
             cfg.store.path.display()
         );
@@ -406,7 +411,7 @@ pub fn run(
                     reason,
                 });
             }
-            eprintln!(
+            tracing::warn!(
                 "roadctx serve: starting without rules (`allow_no_rules`): /health says `degraded` until a rule set loads"
             );
         }
@@ -418,7 +423,7 @@ pub fn run(
             let s = store.clone();
             let published: mqtt::OnPublished = Arc::new(move |key: &[u8]| {
                 if let Err(e) = s.mark_published(key) {
-                    eprintln!("roadctx serve: cannot mark an event published: {e}");
+                    tracing::error!("roadctx serve: cannot mark an event published: {e}");
                 }
             });
             Some(mqtt::start(
@@ -436,6 +441,7 @@ pub fn run(
     let publisher = mqtt.as_ref().map(|m| m.publisher.clone());
     let (acks_tx, acks_rx) = mpsc::channel::<acks::AckMsg>();
     let acks_thread = spawn("acks", move || acks::run(acks_rx))?;
+    let beat = Arc::new(AtomicU64::new(0));
     let worker = {
         let out = Out {
             store: store.clone(),
@@ -446,6 +452,7 @@ pub fn run(
             admit: admit.clone(),
             stranded: AtomicBool::new(false),
             retry: std::cell::RefCell::new((None, 0)),
+            beat: beat.clone(),
         };
         let batch_max = cfg.store.batch_max;
         let wait = cfg.batch_wait();
@@ -518,7 +525,7 @@ pub fn run(
                     let now = rules::fingerprint(&dir);
                     if now != fp {
                         fp = now;
-                        eprintln!(
+                        tracing::info!(
                             "roadctx serve: rules changed in `{}`; reloading",
                             dir.display()
                         );
@@ -529,7 +536,7 @@ pub fn run(
         }
         None => None,
     };
-    eprintln!(
+    tracing::info!(
         "roadctx serve: store `{}`; tcp {}; http {}; mqtt {}; sensors {}",
         cfg.store.path.display(),
         bound.tcp.map_or("off".to_string(), |a| a.to_string()),
@@ -542,14 +549,29 @@ pub fn run(
             .map_or("off".to_string(), |s| format!("`{}`", s.dir.display())),
     );
     on_bound(&bound);
+    // Listening, the first rule set loaded: ready for the service manager, whose watchdog
+    // is fed while the worker goes round its loop (a batch waits `batch_wait` at most).
+    let notifier = notify::Notifier::from_env();
+    notifier.send("READY=1");
+    let stall_after = cfg.batch_wait() + Duration::from_secs(1);
+    let mut watchdog = notifier.watchdog(stall_after, Instant::now());
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(50));
         if worker.is_finished() {
-            eprintln!("roadctx serve: the worker stopped; shutting down");
+            tracing::error!("roadctx serve: the worker stopped; shutting down");
             break;
         }
+        match watchdog.as_mut().map(|w| w.tick(beat.load(Ordering::Relaxed), Instant::now())) {
+            Some(notify::Tick::Ping) => notifier.send("WATCHDOG=1"),
+            Some(notify::Tick::Stalled(d)) => tracing::error!(
+                "roadctx serve: the worker made no progress for {:.1} s; the watchdog is no longer fed",
+                d.as_secs_f64()
+            ),
+            _ => {}
+        }
     }
-    eprintln!("roadctx serve: shutting down: draining feeds and flushing the store");
+    tracing::info!("roadctx serve: shutting down: draining feeds and flushing the store");
+    notifier.send("STOPPING=1");
     stop.store(true, Ordering::Relaxed);
     feed_stop.store(true, Ordering::Relaxed);
     if let Some(t) = tcp_thread {
@@ -598,9 +620,11 @@ pub fn run(
         rejected: metrics.rejected.load(Ordering::Relaxed),
         events: metrics.events.load(Ordering::Relaxed),
     };
-    eprintln!(
+    tracing::info!(
         "roadctx serve: stopped: {} records accepted, {} rejected, {} event transitions",
-        summary.accepted, summary.rejected, summary.events
+        summary.accepted,
+        summary.rejected,
+        summary.events
     );
     Ok(summary)
 }
@@ -622,7 +646,7 @@ fn load_set(
     };
     let refuse = |e: String| {
         m.reloads_refused.fetch_add(1, Ordering::Relaxed);
-        eprintln!("roadctx serve: {e}{keep}");
+        tracing::error!("roadctx serve: {e}{keep}");
         Err(e)
     };
     let set = match rules::check_dir(dir) {
@@ -630,7 +654,7 @@ fn load_set(
         Err(e) => return refuse(e.to_string()),
     };
     if !set.warnings.is_empty() {
-        eprint!("{}", set.warnings);
+        tracing::warn!("{}", set.warnings.trim_end());
     }
     if set.rule_count() == 0 && !shared.allow_no_rules {
         return refuse(format!(
@@ -642,7 +666,7 @@ fn load_set(
     let Some(factory) = factory else {
         m.reloads_ok.fetch_add(1, Ordering::Relaxed);
         shared.api.rules_loaded(&set);
-        eprintln!(
+        tracing::info!(
             "roadctx serve: rule set in `{}` checked: {} rule(s) in {} file(s); this build has no rule runtime, so no rule is evaluated",
             dir.display(),
             set.rule_count(),
@@ -659,7 +683,7 @@ fn load_set(
             m.reloads_ok.fetch_add(1, Ordering::Relaxed);
             shared.rules_loaded.store(n, Ordering::Relaxed);
             shared.api.rules_loaded(&set);
-            eprintln!(
+            tracing::info!(
                 "roadctx serve: rule set in `{}` loaded: {n} rule(s)",
                 dir.display()
             );
@@ -698,6 +722,8 @@ struct Out {
     /// Where the retry of a stranded outbox goes on (the last entry it passed) and what it
     /// handed over so far in this episode.
     retry: std::cell::RefCell<(Option<Vec<u8>>, usize)>,
+    /// Counted up at every turn of the worker's loop: the watchdog's sign of progress.
+    beat: Arc<AtomicU64>,
 }
 
 /// How often the worker looks at a stranded outbox while the broker is connected.
@@ -742,6 +768,7 @@ fn worker(
     let mut last_stats = Instant::now();
     let mut last_retry = Instant::now();
     loop {
+        out.beat.fetch_add(1, Ordering::Relaxed);
         if last_retry.elapsed() >= OUTBOX_RETRY {
             last_retry = Instant::now();
             retry_outbox(&out);
@@ -814,7 +841,7 @@ fn republish(out: &Out) {
     let list = match out.store.unpublished() {
         Ok(l) => l,
         Err(e) => {
-            eprintln!("roadctx serve: cannot read the events not yet published: {e}");
+            tracing::error!("roadctx serve: cannot read the events not yet published: {e}");
             return;
         }
     };
@@ -839,7 +866,7 @@ fn republish(out: &Out) {
         }
         queued += 1;
     }
-    eprintln!(
+    tracing::info!(
         "roadctx serve: {queued} of {n} stored event transition(s) not confirmed published by the broker before the last stop published again{}",
         if queued < n {
             "; the rest once the connection takes them (mqtt queue full)"
@@ -869,7 +896,7 @@ fn retry_outbox(out: &Out) {
     {
         Ok(l) => l,
         Err(e) => {
-            eprintln!("roadctx serve: cannot read the events not yet published: {e}");
+            tracing::error!("roadctx serve: cannot read the events not yet published: {e}");
             return;
         }
     };
@@ -886,7 +913,7 @@ fn retry_outbox(out: &Out) {
     }
     if at_end {
         out.stranded.store(false, Ordering::Relaxed);
-        eprintln!(
+        tracing::info!(
             "roadctx serve: {handed} event transition(s) kept in the outbox while the mqtt queue was full handed to the client"
         );
         *cursor = None;
@@ -915,7 +942,7 @@ fn start_replay(ev: &mut dyn rules::Evaluator, out: &Out) -> replay::Seen {
                     .and_then(chrono::DateTime::from_timestamp_micros)
                     .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Millis, true))
                     .unwrap_or_default();
-                eprintln!(
+                tracing::info!(
                     "roadctx serve: replayed {} stored record(s) from {from}{} through the rules in {:.2} s: {} transition(s), {} not stored before (published now)",
                     r.records,
                     if mark.is_none() { " (no watermark)" } else { "" },
@@ -929,7 +956,9 @@ fn start_replay(ev: &mut dyn rules::Evaluator, out: &Out) -> replay::Seen {
             seen
         }
         Err(e) => {
-            eprintln!("roadctx serve: cannot replay the store's history through the rules: {e}");
+            tracing::error!(
+                "roadctx serve: cannot replay the store's history through the rules: {e}"
+            );
             replay::Seen::default()
         }
     }
@@ -957,7 +986,7 @@ fn flush(
             };
             if let Some(w) = mark {
                 if let Err(e) = replay::write_watermark(&out.watermark, w) {
-                    eprintln!(
+                    tracing::error!(
                         "roadctx serve: cannot write `{}`: {e}",
                         out.watermark.display()
                     );
@@ -972,6 +1001,12 @@ fn flush(
                 m.duplicates.fetch_add(stats.duplicates, Ordering::Relaxed);
                 m.store_records.fetch_add(stats.inserted, Ordering::Relaxed);
                 m.batches.fetch_add(1, Ordering::Relaxed);
+                tracing::debug!(
+                    "roadctx serve: batch of {} record(s) stored: {} new, {} duplicate(s)",
+                    records.len(),
+                    stats.inserted,
+                    stats.duplicates
+                );
                 if let Some(t) = first_at {
                     m.flush_latency.observe(t.elapsed());
                 }
@@ -996,7 +1031,7 @@ fn flush(
                     store.path().display(),
                     records.len()
                 );
-                eprintln!("roadctx serve: {msg}");
+                tracing::error!("roadctx serve: {msg}");
                 for k in &marks {
                     let _ = out.acks.send(acks::AckMsg::Failed {
                         id: k.conn,
@@ -1067,7 +1102,7 @@ fn note_suspended(now: Vec<String>, shared: &Shared) {
     if let Ok(mut held) = shared.suspended.lock() {
         if *held != now {
             for s in now.iter().filter(|s| !held.contains(s)) {
-                eprintln!("roadctx serve: error: {s}");
+                tracing::warn!("roadctx serve: {s}");
             }
             shared
                 .metrics
@@ -1111,7 +1146,7 @@ fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) 
     let mut marks = match stored {
         Ok(keys) => keys.unwrap_or_default(),
         Err(e) => {
-            eprintln!(
+            tracing::error!(
                 "roadctx serve: cannot store {} event(s): {e}",
                 to_store.len()
             );
@@ -1123,7 +1158,7 @@ fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) 
         let mark = marks.next();
         if let Some(pubr) = &out.publisher {
             if !pubr.event(&rule, bytes, mark) && !out.stranded.swap(true, Ordering::Relaxed) {
-                eprintln!(
+                tracing::warn!(
                     "roadctx serve: mqtt queue full (the broker away?); events from `{rule}` on are kept in the store's outbox and published once the connection takes them"
                 );
             }
