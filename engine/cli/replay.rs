@@ -47,7 +47,8 @@ pub struct Args {
     #[arg(long = "param", value_name = "NAME=VALUE")]
     params: Vec<String>,
     /// Without a site and without lane fields in the records, the lane built-ins follow a
-    /// lane map learned from the input files themselves (read once before the replay); with
+    /// lane map learned from the input itself, files or stored history (read once before the
+    /// replay); with
     /// this flag, the map is learned online while the records are evaluated, as the daemon
     /// does.
     #[arg(long)]
@@ -195,8 +196,13 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         None => None,
     };
     let files = !a.inputs.is_empty() && a.inputs.iter().all(|i| i != "-");
-    if loaded.site.is_none() && loaded.plan.needs_lanes && files && !a.online_lanes {
-        match learn_lanes(&a.inputs)? {
+    let history = a.inputs.is_empty() && store.is_some();
+    if loaded.site.is_none() && loaded.plan.needs_lanes && (files || history) && !a.online_lanes {
+        let learned = match &store {
+            Some(store) if history => learn_lanes_stored(store, &history_query(&a)?)?,
+            _ => learn_lanes(&a.inputs)?,
+        };
+        match learned {
             Learned::RecordLanes => {}
             Learned::Map(site) => {
                 eprintln!(
@@ -288,13 +294,54 @@ fn learn_lanes(inputs: &[String]) -> anyhow::Result<Learned> {
             }
         }
     }
+    Ok(learned_from(points))
+}
+
+/// [`learn_lanes`] over the store's history that the replay evaluates.
+fn learn_lanes_stored(store: &Store, q: &Query) -> anyhow::Result<Learned> {
+    let mut syms = roadctx::runtime::obj::Interner::default();
+    let mut points = Vec::new();
+    for rec in store.query(q)? {
+        let rec = rec?;
+        let mut ctx = FrameContext::default();
+        if let Ok(o) = parse_obj(rec.line(), &mut syms, &mut ctx) {
+            if !o.lane.is_none() {
+                return Ok(Learned::RecordLanes);
+            }
+            points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
+        }
+    }
+    Ok(learned_from(points))
+}
+
+/// The lane map of the positions `(lat, lon, speed, heading, object)`.
+fn learned_from(points: Vec<(f64, f64, f64, f64, u32)>) -> Learned {
     let moving = points
         .iter()
         .filter(|p| p.2 > 1.0 && p.3.is_finite())
         .count();
-    Ok(match roadctx::runtime::lane_learn::learn_site(points) {
+    match roadctx::runtime::lane_learn::learn_site(points) {
         Some(site) => Learned::Map((site, moving)),
         None => Learned::Nothing(moving),
+    }
+}
+
+/// The store's history `--from` / `--to` asks for.
+fn history_query(a: &Args) -> anyhow::Result<Query> {
+    Ok(Query {
+        from_us: a
+            .from
+            .as_deref()
+            .map(parse_time)
+            .transpose()?
+            .map(|t| t.timestamp_micros()),
+        to_us: a
+            .to
+            .as_deref()
+            .map(parse_time)
+            .transpose()?
+            .map(|t| t.timestamp_micros()),
+        ..Query::default()
     })
 }
 
@@ -356,21 +403,7 @@ fn replay_history(
     sink: &mut Sink,
 ) -> anyhow::Result<Counts> {
     let db = a.db.as_deref().unwrap_or_default();
-    let q = Query {
-        from_us: a
-            .from
-            .as_deref()
-            .map(parse_time)
-            .transpose()?
-            .map(|t| t.timestamp_micros()),
-        to_us: a
-            .to
-            .as_deref()
-            .map(parse_time)
-            .transpose()?
-            .map(|t| t.timestamp_micros()),
-        ..Query::default()
-    };
+    let q = history_query(a)?;
     let mut n = Counts::default();
     let mut frame = Frame::default();
     let mut key: Option<i64> = None;
