@@ -61,7 +61,14 @@ fn explain_an_event_and_why_not() {
     )
     .unwrap();
     let id = first["id"].as_str().unwrap();
-    let (code, text) = run(&["explain", "--db", db.to_str().unwrap(), "--event", id]);
+    let (code, text) = run(&[
+        "explain",
+        "--db",
+        db.to_str().unwrap(),
+        "--event",
+        id,
+        "--records",
+    ]);
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("key [lc-1]: holds"), "{text}");
     assert!(
@@ -89,7 +96,7 @@ fn explain_an_event_and_why_not() {
     assert!(text.contains("key [lc-1]: does not hold"), "{text}");
     assert!(text.contains("why not: condition 1"), "{text}");
     assert!(text.contains("is not above"), "{text}");
-    assert!(text.contains("(margin "), "{text}");
+    assert!(text.contains(" by "), "{text}");
     let (code, text) = run(&["explain", "--db", db.to_str().unwrap(), "--event", "nope"]);
     assert_eq!(code, 1);
     assert!(text.contains("no event `nope`"), "{text}");

@@ -1,18 +1,21 @@
 //! `roadctx explain`: why an event fired (`--event ID`: each condition's value at its start,
 //! the window, the records behind it), or why a rule did not fire (`--why-not RULE --at T
-//! [--object ID]`: the first failing condition and its margin). Both re-evaluate the store's
-//! history over the rule's horizon with the rules as they are now, read from a stopped store
-//! (`--db`) or a running daemon (`--url`, its `/api/v1/` routes).
+//! [--object ID]`: the first failing condition, its time held against the time needed and
+//! its margin). Both re-evaluate the store's history over the rule's horizon with the rules
+//! as they are now, read from a stopped store (`--db`) or a running daemon (`--url`, its
+//! `/api/v1/` routes), and show only the key in question (the event's own binding) unless
+//! asked for more (`--all-keys`, `--records`); `--format json` gives the same content.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use roadctx::history::QueryText;
 use roadctx::record::{parse_time, KeyFields};
+use roadctx::runtime::explain::{self, Presence};
 use roadctx::runtime::obj::{format_ts, parse_obj};
-use roadctx::runtime::testing::{explain_conj, explain_key};
 use roadctx::runtime::{load_rules, EngineOptions, Frame, FrameContext, KeyTrace, LoadError};
 use roadctx::store::{Query, Store, StoreConfig};
+use serde_json::{json, Value};
 
 use super::remote;
 
@@ -40,15 +43,31 @@ pub struct Args {
     /// The time to look at (RFC 3339).
     #[arg(long)]
     at: Option<String>,
-    /// Only this object.
+    /// Only keys with this object (twice for a pair: `--object a --object b`).
     #[arg(long)]
-    object: Option<String>,
+    object: Vec<String>,
+    /// Every key with the object(s), not only the one in question.
+    #[arg(long)]
+    all_keys: bool,
+    /// The records of the key's objects in the window, too.
+    #[arg(long)]
+    records: bool,
+    /// `human` (default) or `json` (one document, the same content).
+    #[arg(long, value_name = "FORMAT", default_value = "human")]
+    format: Format,
     /// Rule file or directory; default: the file recorded in the event.
     #[arg(long)]
     rules: Option<PathBuf>,
     /// Site file.
     #[arg(long)]
     site: Option<PathBuf>,
+}
+
+/// Output format.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Format {
+    Human,
+    Json,
 }
 
 /// Where the history is read: a stopped store, or a running daemon's API.
@@ -146,20 +165,24 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             return Ok(2);
         }
     };
-    let (rule, at_us, object, rules_path, event) = if let Some(id) = &a.event {
+    let (rule, at_us, objects, rules_path, event) = if let Some(id) = &a.event {
         let Some(body) = history.event(id)? else {
             eprintln!("error: no event `{id}` in `{}`", history.name());
             return Ok(1);
         };
-        let ev: serde_json::Value = serde_json::from_slice(&body)?;
+        let ev: Value = serde_json::from_slice(&body)?;
         let rule = ev["rule"].as_str().unwrap_or_default().to_string();
         let start = ev["start_us"].as_i64().unwrap_or_default();
-        let obj = ev["objects"]
-            .get(0)
-            .and_then(|o| o.as_str())
-            .map(str::to_string);
+        let objs: Vec<String> = ev["objects"]
+            .as_array()
+            .map(|v| {
+                v.iter()
+                    .filter_map(|o| o.as_str().map(str::to_string))
+                    .collect()
+            })
+            .unwrap_or_default();
         let file = ev["rules_file"].as_str().map(PathBuf::from);
-        (rule, start, obj, a.rules.clone().or(file), Some(ev))
+        (rule, start, objs, a.rules.clone().or(file), Some(ev))
     } else {
         let Some(rule) = a.why_not.clone() else {
             eprintln!("error: give `--event ID` or `--why-not RULE --at T`");
@@ -172,7 +195,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         eprintln!("error: give `--rules PATH`");
         return Ok(2);
     };
-    let loaded = match load_rules(&rules_path, a.site.as_deref(), &BTreeMap::new()) {
+    let loaded = match load_rules(&rules_path, a.site.as_deref(), &BTreeMap::new())
+        .and_then(|l| l.with_probes())
+    {
         Ok(l) => l,
         Err(LoadError::Check { rendered, .. }) => {
             eprint!("{rendered}");
@@ -191,6 +216,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     // 30 s before the horizon: lanes estimated from trajectories need a warm-up.
     let from = at_us - horizon - 30_000_000;
     let mut engine = loaded.engine(EngineOptions::default());
+    let mut presence = Presence::new(engine.opts.object_timeout_us);
     // Replay the window before `at` (every object: rules may look at neighbours), then trace
     // the frame at `at`.
     let mut frames: BTreeMap<i64, Frame> = BTreeMap::new();
@@ -217,14 +243,79 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     };
     let mut traces: Vec<KeyTrace> = Vec::new();
     for (t, mut f) in std::mem::take(&mut frames) {
+        presence.observe(
+            t,
+            lines.get(&t).into_iter().flatten().map(|(o, _)| o.as_str()),
+        );
         if t == last {
-            let (_, tr) = engine.eval_frame_traced(&mut f, r, object.as_deref());
+            let (_, tr) = engine.eval_frame_traced(&mut f, r, objects.first().map(String::as_str));
             traces = tr;
         } else {
             engine.eval_frame(&mut f);
         }
     }
+    // The key in question first: the event's own binding (or the objects given, in any
+    // order); then the other keys with them, those closest to holding first.
+    let exact = |k: &KeyTrace| {
+        objects.len() == k.objects.len() && objects.iter().all(|o| k.objects.contains(o))
+    };
+    traces.retain(|k| objects.iter().all(|o| k.objects.contains(o)) || a.all_keys);
+    traces.sort_by_key(|k| {
+        (
+            !exact(k),
+            std::cmp::Reverse(k.conjuncts.iter().filter(|c| c.value).count()),
+        )
+    });
+    for k in &mut traces {
+        presence.fill(k);
+    }
+    let total = traces.len();
+    let shown = if a.all_keys {
+        total
+    } else if traces.first().is_some_and(exact) || event.is_some() {
+        1
+    } else {
+        3
+    }
+    .min(total);
     let rp = &engine.plan.rules[r];
+    let records: Vec<(i64, &String, &String)> = if a.records {
+        let keys: Vec<&String> = traces[..shown]
+            .iter()
+            .flat_map(|k| k.objects.iter())
+            .collect();
+        lines
+            .range(last - horizon..=last)
+            .flat_map(|(t, ls)| ls.iter().map(move |(o, l)| (*t, o, l)))
+            .filter(|(_, o, _)| keys.contains(o))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    if a.format == Format::Json {
+        let doc = json!({
+            "rule": rp.name,
+            "file": rp.file,
+            "line": rp.line,
+            "horizon_s": horizon as f64 / 1e6,
+            "event": event.as_ref().map(|ev| json!({
+                "id": ev["id"],
+                "start": format_ts(at_us),
+                "fields": ev["fields"],
+            })),
+            "frame": format_ts(last),
+            "window_from": format_ts(last - horizon),
+            "keys": traces[..shown].iter().map(explain::key_json).collect::<Vec<_>>(),
+            "more_keys": total - shown,
+            "records": a.records.then(|| records.iter().map(|(t, o, l)| json!({
+                "ts": format_ts(*t),
+                "object": o,
+                "record": serde_json::from_str::<Value>(l).unwrap_or(Value::Null),
+            })).collect::<Vec<_>>()),
+        });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(if total == 0 && event.is_none() { 1 } else { 0 });
+    }
     println!(
         "rule `{}` ({}:{}), horizon {} s",
         rp.name,
@@ -251,39 +342,65 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     if traces.is_empty() {
         println!(
             "no key of this rule at that frame{}",
-            object
-                .as_ref()
-                .map(|o| format!(" with object `{o}`"))
-                .unwrap_or_default()
+            match objects.as_slice() {
+                [] => String::new(),
+                [o] => format!(" with object `{o}`"),
+                os => format!(" with objects `{}`", os.join("`, `")),
+            }
         );
         return Ok(if event.is_some() { 0 } else { 1 });
     }
-    for k in &traces {
-        println!(
-            "key [{}]: {}",
-            k.objects.join(", "),
-            if k.holds { "holds" } else { "does not hold" }
-        );
-        for (i, c) in k.conjuncts.iter().enumerate() {
-            println!(
-                "  {}. {} {}",
-                i + 1,
-                if c.value { "true " } else { "false" },
-                explain_conj(c)
-            );
-        }
-        if !k.holds {
-            println!("  why not: {}", explain_key(k));
-        }
+    for k in &traces[..shown] {
+        print_key(k);
     }
-    println!("records behind it:");
-    let keys: Vec<&String> = traces.iter().flat_map(|k| k.objects.iter()).collect();
-    for (t, ls) in lines.range(last - horizon..=last) {
-        for (obj, line) in ls {
-            if keys.contains(&obj) {
-                println!("  {} {obj}: {line}", format_ts(*t));
-            }
+    if shown < total {
+        println!(
+            "… {} more key{} with {} (`--all-keys` lists them)",
+            total - shown,
+            if total - shown == 1 { "" } else { "s" },
+            objects.join(", ")
+        );
+    }
+    if a.records {
+        println!("records behind it:");
+        for (t, obj, line) in &records {
+            println!("  {} {obj}: {line}", format_ts(*t));
         }
     }
     Ok(0)
+}
+
+/// A key's conditions: one line each, and under a false one its inner conditions (the
+/// comparisons and temporal operators inside it, at most four) with their values.
+fn print_key(k: &KeyTrace) {
+    println!(
+        "key [{}]: {}",
+        k.objects.join(", "),
+        if k.holds { "holds" } else { "does not hold" }
+    );
+    for (i, c) in k.conjuncts.iter().enumerate() {
+        let words = match c.parts.first() {
+            Some(p) => format!("`{}`: {}", c.text, explain::part_words(p, k)),
+            None => format!("`{}`", c.text),
+        };
+        println!(
+            "  {}. {} {words}",
+            i + 1,
+            if c.value { "true " } else { "false" },
+        );
+        if !c.value {
+            for p in c.parts.iter().filter(|p| p.depth > 0).take(4) {
+                println!(
+                    "     {}{} `{}`: {}",
+                    "  ".repeat(p.depth - 1),
+                    if p.value { "true " } else { "false" },
+                    p.text,
+                    explain::part_words(p, k)
+                );
+            }
+        }
+    }
+    if !k.holds {
+        println!("  why not: {}", explain::why_not(k));
+    }
 }

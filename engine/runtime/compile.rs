@@ -58,12 +58,40 @@ pub fn compile_with_probes(
     compile_inner(checked, overrides, site, syms, true)
 }
 
+/// [`compile_with_probes`] for a file whose plan joins `before` (the plans of the files
+/// compiled so far): its rules and probes are numbered after `before`'s, so the joined
+/// plan's probe ids index its [`Plan::probes`].
+pub fn compile_with_probes_after(
+    checked: &CheckedFile,
+    overrides: &BTreeMap<String, Value>,
+    site: Option<&Site>,
+    syms: &mut Interner,
+    before: &Plan,
+) -> Result<Plan, CompileError> {
+    let mut plan = compile_inner_from(checked, overrides, site, syms, true, before.probes.len())?;
+    for p in &mut plan.probes {
+        p.rule += before.rules.len();
+    }
+    Ok(plan)
+}
+
 fn compile_inner(
     checked: &CheckedFile,
     overrides: &BTreeMap<String, Value>,
     site: Option<&Site>,
     syms: &mut Interner,
     probes: bool,
+) -> Result<Plan, CompileError> {
+    compile_inner_from(checked, overrides, site, syms, probes, 0)
+}
+
+fn compile_inner_from(
+    checked: &CheckedFile,
+    overrides: &BTreeMap<String, Value>,
+    site: Option<&Site>,
+    syms: &mut Interner,
+    probes: bool,
+    first_probe: usize,
 ) -> Result<Plan, CompileError> {
     // Classes first, so their symbols are small and stable.
     for c in schema::CLASSES {
@@ -106,10 +134,11 @@ fn compile_inner(
             needs_lane_geo: false,
             fields: Vec::new(),
             keep_cmp: false,
+            cmp_type: None,
             probes: probes.then(Vec::new),
             probing: false,
             rule_index: plan.rules.len(),
-            probe_base: plan.probes.len(),
+            probe_base: first_probe + plan.probes.len(),
         };
         let rp = cx.rule(&cr.rule)?;
         plan.probes.extend(cx.probes.take().unwrap_or_default());
@@ -143,6 +172,8 @@ struct Cx<'a> {
     fields: Vec<String>,
     /// Keep comparisons in their general form (for conjuncts that explain shows sides of).
     keep_cmp: bool,
+    /// The sides' type of the comparison compiled last (`None` when it was not numeric).
+    cmp_type: Option<Type>,
     /// The coverage probes of this rule (`None`: compiling without probes).
     probes: Option<Vec<ProbeSite>>,
     /// Whether the expression being compiled gets probes (`when` and `until`).
@@ -238,6 +269,13 @@ impl Cx<'_> {
             self.column_of(e.span),
             self.text(e.span),
         );
+        let sides = match &e.kind {
+            ExprKind::Binary { op, lhs, rhs } if is_cmp(*op) => self
+                .cmp_type
+                .take()
+                .map(|t| (t, self.text(lhs.span), self.text(rhs.span))),
+            _ => None,
+        };
         let rule = self.rule_index;
         let base = self.probe_base;
         let Some(probes) = self.probes.as_mut() else {
@@ -248,6 +286,7 @@ impl Cx<'_> {
             text,
             line,
             column,
+            sides,
         });
         C::B(Cond::Probe {
             id: base + probes.len() - 1,
@@ -899,6 +938,10 @@ impl Cx<'_> {
                 };
                 let a = self.expr(lhs)?;
                 let b = self.expr(rhs)?;
+                self.cmp_type = match &a {
+                    C::N(_, t) => Some(t.clone()),
+                    _ => None,
+                };
                 match (a, b) {
                     (C::N(x, _), C::N(Num::Const(k), _)) if !self.keep_cmp => {
                         C::B(Cond::CmpK(c, x, k))

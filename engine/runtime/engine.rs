@@ -114,6 +114,14 @@ pub struct KeyTrace {
     pub conjuncts: Vec<ConjTrace>,
     /// Whether the whole condition held.
     pub holds: bool,
+    /// The frame's time, microseconds.
+    pub now_us: i64,
+    /// The key's previous frame (`None`: first seen at this one), microseconds.
+    pub previous_us: Option<i64>,
+    /// Per object of the key: since when it has been seen without a gap longer than the
+    /// object timeout, microseconds (`None` where the caller did not follow it:
+    /// [`explain::Presence`](super::explain::Presence) does).
+    pub seen_since_us: Vec<Option<i64>>,
 }
 
 /// One conjunct's value.
@@ -125,6 +133,9 @@ pub struct ConjTrace {
     pub value: bool,
     /// For a comparison: (lhs text, lhs value, operator, rhs text, rhs value, unit type).
     pub sides: Option<(String, f64, CmpOp, String, f64, roadctx_grammar::ast::Type)>,
+    /// The conjunct and its sub-conditions (comparisons, temporal operators) with their
+    /// values at the frame, outermost first ([`explain::Part`](super::explain::Part)).
+    pub parts: Vec<super::explain::Part>,
 }
 
 /// The rule runtime over a stream of frames.
@@ -1217,6 +1228,7 @@ impl Engine {
             let mut holds = true;
             for c in &rule.conjuncts {
                 let mut side_mon = mon.clone();
+                let before = mon.clone();
                 let value = cx.cond(&c.cond, &mut env, &mut mon);
                 holds &= value;
                 let inner = match c.cond.unprobed() {
@@ -1237,10 +1249,12 @@ impl Engine {
                     }
                     _ => None,
                 };
+                let parts = super::explain::parts(&cx, c, &env, &before, &self.plan.probes);
                 conj.push(ConjTrace {
                     text: c.text.clone(),
                     value,
                     sides,
+                    parts,
                 });
             }
             out.push(KeyTrace {
@@ -1250,6 +1264,9 @@ impl Engine {
                     .collect(),
                 conjuncts: conj,
                 holds,
+                now_us: self.view.now,
+                previous_us: state.map(|s| s.last_seen).filter(|&t| t != i64::MIN),
+                seen_since_us: vec![None; syms.len()],
             });
         }
         out

@@ -13,6 +13,7 @@ pub mod compile;
 pub mod engine;
 pub mod eval;
 pub mod event;
+pub mod explain;
 pub(crate) mod flat;
 pub mod lane_learn;
 pub mod lanes;
@@ -88,6 +89,38 @@ impl Loaded {
     /// An engine over these rules.
     pub fn engine(self, opts: EngineOptions) -> Engine {
         Engine::new(self.plan, self.syms, self.site, opts)
+    }
+
+    /// The same rules compiled again with coverage probes (parameters at their defaults and
+    /// the sites' overrides), so a trace names every comparison and temporal operator inside
+    /// a condition with its values ([`explain`]): slower, for `roadctx explain`.
+    pub fn with_probes(self) -> Result<Loaded, LoadError> {
+        let mut syms = Interner::default();
+        let mut plan = Plan::default();
+        for c in &self.checked {
+            let p = compile::compile_with_probes_after(
+                c,
+                &BTreeMap::new(),
+                self.site.as_ref(),
+                &mut syms,
+                &plan,
+            )?;
+            plan.needs_lane_index |= p.needs_lane_index;
+            plan.needs_lat_index |= p.needs_lat_index;
+            plan.needs_lanes |= p.needs_lanes;
+            plan.needs_lane_geo |= p.needs_lane_geo;
+            plan.fields.extend(p.fields);
+            plan.rules.extend(p.rules);
+            plan.probes.extend(p.probes);
+        }
+        plan.fields.sort();
+        plan.fields.dedup();
+        Ok(Loaded {
+            checked: self.checked,
+            plan,
+            syms,
+            site: self.site,
+        })
     }
 }
 

@@ -564,6 +564,8 @@ pub struct ProbeSite {
     pub line: usize,
     /// 1-based column (characters).
     pub column: usize,
+    /// For a numeric comparison: the sides' type and texts (explain prints their values).
+    pub sides: Option<(Type, String, String)>,
 }
 
 impl Plan {

@@ -764,12 +764,10 @@ fn check_expect(
     Err(msg)
 }
 
-/// One line on a key's conditions: the first failing one with its margin, or "all hold".
+/// One line on a key's conditions: the first failing one with its time, its decisive
+/// comparison and margin ([`explain::why_not`](super::explain::why_not)), or "all hold".
 pub fn explain_key(k: &KeyTrace) -> String {
-    match k.conjuncts.iter().position(|c| !c.value) {
-        None => format!("all {} conditions hold", k.conjuncts.len()),
-        Some(i) => format!("condition {} {}", i + 1, explain_conj(&k.conjuncts[i])),
-    }
+    super::explain::why_not(k)
 }
 
 /// A conjunct's value in words, with the values compared and the margin.
