@@ -519,7 +519,7 @@ pub fn timed_words(t: &Timed, value: bool, k: &KeyTrace) -> String {
                     .map(|(o, _)| format!("`{o}`"))
                     .unwrap_or("the key".into());
                 w.push_str(&format!(
-                    "; {who} seen for {} only of the {d} needed",
+                    "; {who} seen for {} of the {d} needed",
                     duration(now - first)
                 ));
             }
