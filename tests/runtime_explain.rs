@@ -223,12 +223,11 @@ fn explaining_a_pair_event_shows_its_own_pair_only() {
     let dir = std::env::temp_dir().join(format!("roadctx-explain-pair-{}", std::process::id()));
     let (_, db, ev) = timed_store(&dir);
     let events = std::fs::read_to_string(&ev).unwrap();
-    // The last `close` event to start: the pair (…, late), one of several with `late`'s partner.
+    // The last `close` event to start: a pair with `late`, whose partner is in other pairs too.
     let close: serde_json::Value = events
         .lines()
         .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-        .filter(|e| e["rule"] == "close" && e["status"] == "start")
-        .last()
+        .rfind(|e| e["rule"] == "close" && e["status"] == "start")
         .unwrap();
     let pair: Vec<String> = close["objects"]
         .as_array()
