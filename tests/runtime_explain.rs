@@ -189,6 +189,7 @@ fn why_not_says_how_long_a_timed_condition_held_and_by_how_much_it_failed() {
         "{text}"
     );
     assert!(text.lines().count() <= 25, "{text}");
+    assert!(!text.contains("before that"), "{text}");
     assert!(!text.contains("{\"ts\""), "records only on request: {text}");
     // Seen all along, but the inner condition broke at 08:00:02.4: held 1.5 s of 2 s.
     let text = why_not(&rules, &db, "fast", "dip", &[]);
@@ -197,6 +198,11 @@ fn why_not_says_how_long_a_timed_condition_held_and_by_how_much_it_failed() {
         "{text}"
     );
     assert!(!text.contains("seen for"), "{text}");
+    // … and the frame where it last failed, with its margin.
+    assert!(
+        text.contains("before that, at 08:00:02.400 `o.speed_mps > 50 km/h`: `o.speed_mps` 40 km/h is not above 50 km/h by 10 km/h"),
+        "{text}"
+    );
     // The margin, in the unit the rule wrote.
     let text = why_not(&rules, &db, "fast", "slow", &[]);
     assert!(
@@ -309,5 +315,29 @@ fn explain_as_json_has_the_timing_and_the_margin() {
     let records = doc["records"].as_array().unwrap();
     assert!(!records.is_empty(), "{doc}");
     assert!(records.iter().all(|r| r["object"] == "slow"), "{doc}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_failed_rule_test_says_how_long_the_object_was_seen() {
+    let dir = std::env::temp_dir().join(format!("roadctx-explain-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let rules = dir.join("held.rules");
+    std::fs::write(
+        &rules,
+        "rule fast {\n  match o: object(car)\n  when for 2 s { o.speed_mps > 50 km/h }\n  \
+         emit fast { object: o.object }\n}\n\n\
+         test \"a car seen from 500 ms\" {\n  clock start \"2026-01-15T08:00:00Z\" period 100 ms\n  \
+         every 100 ms from 500 ms to 2 s {\n    object \"a\" { class: \"car\", speed_mps: 60 km/h }\n  }\n  \
+         expect fired fast at 2 s\n}\n",
+    )
+    .unwrap();
+    let (code, text) = run(&["test", rules.to_str().unwrap()]);
+    assert_eq!(code, 1, "{text}");
+    assert!(
+        text.contains("at 2 s [a]: condition 1 `for 2 s { o.speed_mps > 50 km/h }`: held 1.5 s of the 2 s needed (since 08:00:00.500); `a` seen for 1.5 s only"),
+        "{text}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

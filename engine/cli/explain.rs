@@ -242,14 +242,22 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         return Ok(1);
     };
     let mut traces: Vec<KeyTrace> = Vec::new();
+    // The keys of the objects asked about are traced over the horizon too (plus the object
+    // timeout), to find the frame where a `for` that holds now last failed.
+    let mut earlier: Vec<KeyTrace> = Vec::new();
+    let trace_from = last - horizon - engine.opts.object_timeout_us;
+    let first = objects.first().map(String::as_str);
     for (t, mut f) in std::mem::take(&mut frames) {
         presence.observe(
             t,
             lines.get(&t).into_iter().flatten().map(|(o, _)| o.as_str()),
         );
         if t == last {
-            let (_, tr) = engine.eval_frame_traced(&mut f, r, objects.first().map(String::as_str));
+            let (_, tr) = engine.eval_frame_traced(&mut f, r, first);
             traces = tr;
+        } else if first.is_some() && t >= trace_from {
+            let (_, tr) = engine.eval_frame_traced(&mut f, r, first);
+            earlier.extend(tr);
         } else {
             engine.eval_frame(&mut f);
         }
@@ -305,7 +313,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             })),
             "frame": format_ts(last),
             "window_from": format_ts(last - horizon),
-            "keys": traces[..shown].iter().map(explain::key_json).collect::<Vec<_>>(),
+            "keys": traces[..shown].iter().map(|k| key_json(k, &earlier)).collect::<Vec<_>>(),
             "more_keys": total - shown,
             "records": a.records.then(|| records.iter().map(|(t, o, l)| json!({
                 "ts": format_ts(*t),
@@ -351,7 +359,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         return Ok(if event.is_some() { 0 } else { 1 });
     }
     for k in &traces[..shown] {
-        print_key(k);
+        print_key(k, &earlier);
     }
     if shown < total {
         println!(
@@ -372,7 +380,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
 
 /// A key's conditions: one line each, and under a false one its inner conditions (the
 /// comparisons and temporal operators inside it, at most four) with their values.
-fn print_key(k: &KeyTrace) {
+fn print_key(k: &KeyTrace, earlier: &[KeyTrace]) {
     println!(
         "key [{}]: {}",
         k.objects.join(", "),
@@ -398,9 +406,28 @@ fn print_key(k: &KeyTrace) {
                     explain::part_words(p, k)
                 );
             }
+            if let Some(b) = explain::broken_at(i, k, earlier) {
+                println!("     before the run: {b}");
+            }
         }
     }
     if !k.holds {
-        println!("  why not: {}", explain::why_not(k));
+        let i = k.conjuncts.iter().position(|c| !c.value).unwrap_or(0);
+        match explain::broken_at(i, k, earlier) {
+            Some(b) => println!("  why not: {}; before that, {b}", explain::why_not(k)),
+            None => println!("  why not: {}", explain::why_not(k)),
+        }
     }
+}
+
+/// [`explain::key_json`] with, per condition, `broken_at`: where a `for` that holds now but
+/// not for long enough last failed.
+fn key_json(k: &KeyTrace, earlier: &[KeyTrace]) -> Value {
+    let mut v = explain::key_json(k);
+    if let Some(conds) = v["conditions"].as_array_mut() {
+        for (i, c) in conds.iter_mut().enumerate() {
+            c["broken_at"] = explain::broken_at(i, k, earlier).map_or(Value::Null, Value::from);
+        }
+    }
+    v
 }

@@ -621,6 +621,38 @@ pub fn conj_words(c: &ConjTrace, k: &KeyTrace) -> String {
     w
 }
 
+/// Where the run of a `for` (conjunct `i` of `k`) whose inner condition holds now but not
+/// for long enough yet began: the inner condition at the key's last frame before it, from
+/// `earlier` (the key's traces at earlier frames), in words: ``at 08:00:02.400 `o.speed_mps`
+/// 40 km/h is not above 50 km/h by 10 km/h``. `None` when the run began with the key's stay.
+pub fn broken_at(i: usize, k: &KeyTrace, earlier: &[KeyTrace]) -> Option<String> {
+    let c = k.conjuncts.get(i)?;
+    let t = c.parts.first()?.timed.as_ref()?;
+    if c.value || t.kind != TimedKind::For || !t.body {
+        return None;
+    }
+    let start = t.since_us?;
+    let stay = k
+        .seen_since_us
+        .iter()
+        .flatten()
+        .max()
+        .copied()
+        .unwrap_or(i64::MIN);
+    let e = earlier
+        .iter()
+        .filter(|e| e.objects == k.objects && e.now_us < start && e.now_us >= stay)
+        .max_by_key(|e| e.now_us)?;
+    let ec = e.conjuncts.get(i)?;
+    let p = decisive(ec).filter(|p| p.depth > 0)?;
+    Some(format!(
+        "at {} `{}`: {}",
+        time_of_day(e.now_us),
+        p.text,
+        part_words(p, e)
+    ))
+}
+
 /// A key's first failing conjunct in words (`condition 1 …`), or `all N conditions hold`.
 pub fn why_not(k: &KeyTrace) -> String {
     match k.conjuncts.iter().position(|c| !c.value) {

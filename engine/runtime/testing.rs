@@ -505,9 +505,14 @@ fn run_test(
     let mut engine = Engine::new(plan, syms, site, EngineOptions::default());
     let mut starts: BTreeMap<String, Vec<Start>> = BTreeMap::new();
     let mut traces: Vec<(i64, Vec<Vec<KeyTrace>>)> = Vec::new();
+    let mut presence = super::explain::Presence::new(engine.opts.object_timeout_us);
     for (_, mut frame) in setup.frames {
-        let (events, tr) = engine.eval_frame_traced_all(&mut frame);
+        let (events, mut tr) = engine.eval_frame_traced_all(&mut frame);
         let now = engine.now_us();
+        presence.observe(now, frame.objs.iter().map(|o| engine.syms.name(o.object)));
+        for k in tr.iter_mut().flatten() {
+            presence.fill(k);
+        }
         traces.push((now, tr));
         for e in events {
             if e.status == Status::Start {
