@@ -117,6 +117,9 @@ fn timed_store(dir: &std::path::Path) -> (String, String, String) {
          rule mostly_fast {\n  match o: object(car)\n  \
          when for 2 s at least 90 % { o.speed_mps > 50 km/h }\n  \
          emit mostly_fast { object: o.object }\n}\n\n\
+         rule braked {\n  match o: object(car)\n  \
+         when within 1 s { rising(o.speed_mps < 45 km/h) }\n  \
+         emit braked { object: o.object }\n}\n\n\
          rule close {\n  match {a, b}: object(car)\n  when distance(a, b) < 30 m\n  \
          emit close { a: a.object, b: b.object }\n}\n",
     )
@@ -216,6 +219,18 @@ fn why_not_says_how_long_a_timed_condition_held_and_by_how_much_it_failed() {
         text.contains("`late` seen for 1.5 s of the 2 s needed"),
         "{text}"
     );
+    // `within` and an edge: when the inner condition last held, and why no edge now.
+    let text = why_not(&rules, &db, "braked", "dip", &[]);
+    assert!(
+        text.contains("last held at 08:00:02.400, 1.6 s ago: not within the last 1 s"),
+        "{text}"
+    );
+    assert!(
+        text.contains("`o.speed_mps` 60 km/h is not below 45 km/h by 15 km/h"),
+        "{text}"
+    );
+    let text = why_not(&rules, &db, "braked", "slow", &[]);
+    assert!(text.contains("did not hold in the last 1 s"), "{text}");
     // Records on request.
     let text = why_not(&rules, &db, "fast", "late", &["--records"]);
     assert!(text.contains("records behind it:"), "{text}");

@@ -412,18 +412,28 @@ fn trim(v: f64) -> String {
     }
 }
 
+/// Whether `text` is a literal number, with or without a unit (`50 km/h`, `0.5`, `-3 m`).
+fn is_quantity(text: &str) -> bool {
+    let t = text.trim();
+    let rest = t.trim_start_matches('-').trim_start();
+    let digits = rest.trim_start_matches(|c: char| c.is_ascii_digit() || c == '.');
+    if digits.len() == rest.len() {
+        return false;
+    }
+    let unit = digits.trim_start();
+    unit.is_empty()
+        || [
+            "km/h", "m/s", "km", "m", "s", "ms", "min", "°C", "degC", "deg", "%",
+        ]
+        .contains(&unit)
+}
+
 /// A comparison in words with its margin: ``speed `o.speed_mps` 47.1 km/h is not above
 /// 50 km/h by 2.9 km/h``.
 pub fn cmp_words(c: &CmpPart, value: bool) -> String {
     let l = value_in(c.lhs_value, c.unit);
     let r = value_in(c.rhs_value, c.unit);
-    let literal = c
-        .rhs
-        .chars()
-        .next()
-        .is_some_and(|ch| ch.is_ascii_digit() || ch == '-')
-        && !c.rhs.contains(['(', '.', '_'])
-        || c.rhs.parse::<f64>().is_ok();
+    let literal = is_quantity(&c.rhs);
     let rhs = if literal {
         r
     } else {
@@ -771,6 +781,14 @@ mod tests {
         // a digit inside a name is not a quantity
         assert_eq!(written_unit(&Type::Length, "lane2 m").symbol, "m");
         assert_eq!(written_unit(&Type::Percent, "o.score 60 %").symbol, "%");
+    }
+
+    #[test]
+    fn a_literal_right_side_is_not_named_twice() {
+        assert!(is_quantity("50 km/h") && is_quantity("0.5 m/s") && is_quantity("-3 m"));
+        assert!(is_quantity("2") && is_quantity("60 %"));
+        assert!(!is_quantity("standstill") && !is_quantity("lane_half_width(o) + 1 m"));
+        assert!(!is_quantity("2 * hold"));
     }
 
     #[test]
