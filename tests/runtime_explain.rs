@@ -231,6 +231,29 @@ fn why_not_says_how_long_a_timed_condition_held_and_by_how_much_it_failed() {
     );
     let text = why_not(&rules, &db, "braked", "slow", &[]);
     assert!(text.contains("did not hold in the last 1 s"), "{text}");
+    // Before `late` came, there is no key: it says so.
+    let (code, text) = run(&[
+        "explain",
+        "--db",
+        &db,
+        "--rules",
+        &rules,
+        "--why-not",
+        "fast",
+        "--at",
+        "2026-01-15T08:00:02Z",
+        "--object",
+        "late",
+    ]);
+    assert_eq!(code, 1, "{text}");
+    assert!(
+        text.contains("no key of this rule at that frame with object `late`"),
+        "{text}"
+    );
+    assert!(
+        text.contains("`late` was not seen since 2026-01-15T07:59:30Z"),
+        "{text}"
+    );
     // Records on request.
     let text = why_not(&rules, &db, "fast", "late", &["--records"]);
     assert!(text.contains("records behind it:"), "{text}");

@@ -347,6 +347,13 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         format_ts(last),
         format_ts(last - horizon)
     );
+    if event.is_none() && at_us - last > engine.opts.object_timeout_us {
+        println!(
+            "no records in the {} before {}: the last frame before it is shown",
+            explain::duration(at_us - last),
+            format_ts(at_us)
+        );
+    }
     if traces.is_empty() {
         println!(
             "no key of this rule at that frame{}",
@@ -356,6 +363,17 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
                 os => format!(" with objects `{}`", os.join("`, `")),
             }
         );
+        for o in &objects {
+            match presence.last(o) {
+                Some(t) if t < last => println!(
+                    "`{o}` was last seen at {}, {} before",
+                    format_ts(t),
+                    explain::duration(last - t)
+                ),
+                Some(_) => println!("`{o}` is in the frame: the rule's `match` does not admit it"),
+                None => println!("`{o}` was not seen since {}", format_ts(from)),
+            }
+        }
         return Ok(if event.is_some() { 0 } else { 1 });
     }
     for k in &traces[..shown] {

@@ -369,6 +369,11 @@ impl Presence {
         self.seen.get(id).map(|s| s.0)
     }
 
+    /// The object's last frame.
+    pub fn last(&self, id: &str) -> Option<i64> {
+        self.seen.get(id).map(|s| s.1)
+    }
+
     /// Fills `k.seen_since_us` from what was observed.
     pub fn fill(&self, k: &mut KeyTrace) {
         k.seen_since_us = k.objects.iter().map(|o| self.since(o)).collect();
