@@ -12,10 +12,10 @@ use std::collections::BTreeMap;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
-use roadctx_grammar::ast::{self, Expr, ExprKind, Literal, TestStmt, Timing, Type, UnaryOp};
+use roadctx_grammar::ast::{self, Expr, ExprKind, Literal, TestStmt, Timing, UnaryOp};
 use roadctx_grammar::check::{CheckedFile, Value};
 
-use super::engine::{ConjTrace, EngineOptions, Frame, KeyTrace};
+use super::engine::{EngineOptions, Frame, KeyTrace};
 use super::event::{FieldValue, Status};
 use super::obj::{parse_ts_us, FrameContext, Interner, Obj, MAX_U};
 use super::site::Site;
@@ -773,63 +773,6 @@ fn check_expect(
 /// comparison and margin ([`explain::why_not`](super::explain::why_not)), or "all hold".
 pub fn explain_key(k: &KeyTrace) -> String {
     super::explain::why_not(k)
-}
-
-/// A conjunct's value in words, with the values compared and the margin.
-pub fn explain_conj(c: &ConjTrace) -> String {
-    let Some((lt, lv, op, rt, rv, ty)) = &c.sides else {
-        return format!("`{}` is {}", c.text, c.value);
-    };
-    let (l, r) = (with_unit(*lv, ty), with_unit(*rv, ty));
-    let margin = (lv - rv).abs();
-    let temporal = !c.text.starts_with(lt.as_str());
-    let prefix = if temporal {
-        format!("`{}`: ", c.text)
-    } else {
-        String::new()
-    };
-    let verdict = if c.value { "is" } else { "is not" };
-    let rt_txt = if rt.parse::<f64>().is_ok()
-        || rt.contains(' ') && rt.chars().next().is_some_and(|ch| ch.is_ascii_digit())
-    {
-        String::new()
-    } else {
-        format!(" (`{rt}`)")
-    };
-    let inner_holds = op.apply(*lv, *rv);
-    if temporal && inner_holds && !c.value {
-        return format!(
-            "{prefix}`{lt}` {l} is {} {r}{rt_txt} now, but not for long enough yet",
-            op.words()
-        );
-    }
-    if lv.is_nan() || rv.is_nan() {
-        return format!(
-            "{prefix}`{lt}` {l} {verdict} {} {r}{rt_txt} (a value is missing)",
-            op.words()
-        );
-    }
-    format!(
-        "{prefix}`{lt}` {l} {verdict} {} {r}{rt_txt} (margin {})",
-        op.words(),
-        with_unit(margin, ty)
-    )
-}
-
-/// A value with its unit (speeds also in km/h).
-pub fn with_unit(v: f64, ty: &Type) -> String {
-    if v.is_nan() {
-        return "(missing)".into();
-    }
-    match ty {
-        Type::Length => format!("{} m", trim(v)),
-        Type::Speed => format!("{} m/s ({} km/h)", trim(v), trim(v * 3.6)),
-        Type::Duration => format!("{} s", trim(v)),
-        Type::Temperature => format!("{} °C", trim(v)),
-        Type::Angle => format!("{} deg", trim(v)),
-        Type::Percent => format!("{} %", trim(v * 100.0)),
-        _ => trim(v),
-    }
 }
 
 /// The `*.rules` files under `paths` with the rules directory of each.
