@@ -29,13 +29,13 @@ fn pass(store: &Store, dir: &std::path::Path, cut: Cut) {
     match export_tree(store, dir, &opts) {
         Ok(s) => {
             for p in &s.removed {
-                eprintln!(
+                tracing::info!(
                     "roadctx serve: export: removed `{}`, left by an export cut short",
                     p.display()
                 );
             }
         }
-        Err(e) => eprintln!(
+        Err(e) => tracing::error!(
             "roadctx serve: export into `{}` failed (tried again later): {e}",
             dir.display()
         ),
