@@ -1,8 +1,9 @@
-//! `roadctx bench …`: measurement verbs. `configs` is the configuration study.
+//! `roadctx bench …`: measurement verbs. `configs` is the configuration study, `authoring`
+//! times `check` and the language server.
 
 use clap::Subcommand;
 
-use super::bench_configs;
+use super::{bench_authoring, bench_configs};
 
 /// Benchmarks and studies.
 #[derive(clap::Args)]
@@ -16,11 +17,14 @@ pub struct Args {
 pub enum BenchCommand {
     /// The configuration study (paper Tables 3–4): mAP per context, latency, memory, energy.
     Configs(bench_configs::Args),
+    /// How fast `check` and the language server answer on large rule files.
+    Authoring(bench_authoring::Args),
 }
 
 /// Runs the chosen study.
 pub fn run(a: Args) -> anyhow::Result<i32> {
     match a.command {
         BenchCommand::Configs(c) => bench_configs::run(c),
+        BenchCommand::Authoring(c) => bench_authoring::run(c),
     }
 }

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 pub mod audio;
 pub mod bench;
+pub mod bench_authoring;
 pub mod bench_configs;
 pub mod check;
 pub mod demo;
