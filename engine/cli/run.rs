@@ -38,7 +38,7 @@ pub struct Args {
     #[arg(long)]
     pub frames_out: Option<PathBuf>,
     /// The scene's track file (`roadctx synth --tracks`): score the object ids against it
-    /// (CLEAR-MOT: id switches, fragmentations, MOTA, tracks covered by one id).
+    /// (CLEAR-MOT: id switches, fragmentations, MOTA, tracks covered by one id; IDF1).
     #[arg(long, value_name = "TRACKS.jsonl")]
     pub truth_tracks: Option<PathBuf>,
     /// Perceive as a live unit does (`roadctx serve` with `[sensors]`): no frame is read
@@ -254,10 +254,11 @@ pub fn score_ids(
 /// One line of CLEAR-MOT numbers.
 pub fn describe_mot(m: &MotSummary) -> String {
     format!(
-        "object ids vs the track file: {} id switches, {} fragmentations, MOTA {:.3}, {}/{} tracks covered by one id for >= 90 % of their frames, {} ids matched ({} matches, {} misses, {} false positives of {} ground-truth objects)",
+        "object ids vs the track file: {} id switches, {} fragmentations, MOTA {:.3}, IDF1 {:.3}, {}/{} tracks covered by one id for >= 90 % of their frames, {} ids matched ({} matches, {} misses, {} false positives of {} ground-truth objects)",
         m.id_switches,
         m.fragmentations,
         m.mota,
+        m.idf1,
         m.covered_90,
         m.gt_tracks,
         m.hypothesis_ids,

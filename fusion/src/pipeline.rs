@@ -745,13 +745,7 @@ impl Pipeline {
             });
         }
         // one candidate per road user on one spot: the best-supported by LiDAR, then score;
-        let all: Vec<Measurement> = candidates
-            .iter()
-            .map(|c| Measurement {
-                xy_m: c.position,
-                class: coarse_class(Some(c.class)),
-            })
-            .collect();
+        let all: Vec<Measurement> = candidates.iter().map(measurement).collect();
         let scores: Vec<f64> = candidates
             .iter()
             .map(|c| c.u[1].unwrap_or(0.0) + c.score)
@@ -771,13 +765,7 @@ impl Pipeline {
             })
             .collect();
         // tracks: ids that survive missed frames; objects of tracks not yet born are held back
-        let measurements: Vec<Measurement> = candidates
-            .iter()
-            .map(|c| Measurement {
-                xy_m: c.position,
-                class: coarse_class(Some(c.class)),
-            })
-            .collect();
+        let measurements: Vec<Measurement> = candidates.iter().map(measurement).collect();
         if self.tracker.last_frame().is_some_and(|l| i <= l) {
             self.lanes.reset();
         }
@@ -809,7 +797,10 @@ impl Pipeline {
             );
             objects.push(FusedObject {
                 id: format!("obj-{id:05}"),
-                class: c.class,
+                class: usize::try_from(t.label)
+                    .ok()
+                    .and_then(|k| ObjectClass::ALL.get(k).copied())
+                    .unwrap_or(c.class),
                 bbox: c.bbox,
                 score: c.score,
                 u: c.u,
@@ -844,6 +835,19 @@ impl Pipeline {
             similar,
         };
         (fc, unborn)
+    }
+}
+
+/// The tracker's view of a candidate: its position, its coarse class (the gate) and its class
+/// (the vote), as the index in [`ObjectClass::ALL`].
+fn measurement(c: &Candidate) -> Measurement {
+    Measurement {
+        xy_m: c.position,
+        class: coarse_class(Some(c.class)),
+        label: ObjectClass::ALL
+            .iter()
+            .position(|k| *k == c.class)
+            .map_or(0, |k| k as i64),
     }
 }
 

@@ -2,7 +2,8 @@
 //! clear) through the default pipeline, its object ids scored with CLEAR-MOT against the
 //! scene's KITTI labels, whose ids come from the track file. The tracker (constant-velocity
 //! gating, coasting) must switch ids at most a few times, and far less than a tracker that
-//! only joins a detection to a track seen in the previous frame within 0.5 m.
+//! only joins a detection to a track seen in the previous frame within about 0.5 m and reports
+//! every detection.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -113,11 +114,12 @@ fn ids_follow_the_scripted_road_users() {
         &scene,
         &tracks,
         TrackerConfig {
-            gate_m: 0.5,
-            gate_growth_m: 0.0,
+            position_sigma_m: 0.1,
+            accel_sigma_mps2: 0.1,
+            initial_speed_sigma_mps: 0.1,
             max_coast_frames: 0,
-            alpha: 1.0,
-            beta: 0.0,
+            confirm_hits: 1,
+            confirm_window: 1,
             ..TrackerConfig::default()
         },
     );
@@ -125,9 +127,25 @@ fn ids_follow_the_scripted_road_users() {
     // the labels are matched at all (the scene and the labels agree)
     assert!(good.gt > 60, "{good:?}");
     assert!(good.matches as f64 >= 0.6 * good.gt as f64, "{good:?}");
-    // measured: see docs/notes/perception.md
-    assert!(good.id_switches <= 4, "{good:?}");
-    assert!(good.covered_90 >= 2, "{good:?}");
+    // measured (docs/notes/perception.md): 0 id switches, IDF1 0.72, MOTA 0.46 against the
+    // naive tracker's 52, 0.10 and -0.22. A track is reported once confirmed (5 hits in 7
+    // frames), so the first 4 of a road user's 30 frames carry no id and no track can be
+    // covered by one id for >= 90 % of its frames: IDF1 scores the same thing, one id per
+    // road user, without that cliff
+    assert!(good.id_switches <= 2, "{good:?}");
+    assert!(good.idf1 >= 0.7, "{good:?}");
+    assert!(
+        good.idf1 > naive.idf1 + 0.5,
+        "tracker {good:?} vs naive {naive:?}"
+    );
+    assert!(
+        good.mota > naive.mota + 0.5,
+        "tracker {good:?} vs naive {naive:?}"
+    );
+    assert!(
+        good.false_positives < naive.false_positives,
+        "tracker {good:?} vs naive {naive:?}"
+    );
     assert!(
         good.id_switches + good.fragmentations < naive.id_switches + naive.fragmentations,
         "tracker {good:?} vs naive {naive:?}"
