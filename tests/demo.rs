@@ -121,6 +121,17 @@ fn the_demo_finds_the_blocking_truck_and_the_lane_changes() {
         hyp_started > 0 && hyp_line.contains(&format!(": {hyp_started} started")),
         "the hypothesis count agrees with the per-rule counts: {per_rule} / {hyp_line}"
     );
+    // hypotheses are on confirmed tracks, so on road users that exist: at least 80 % of the
+    // starts are on an object id matched to a scripted road user (measured 44 of 49; the rest
+    // are on a track whose box never overlaps its label by half, or clutter by the kerb)
+    let on_truth: usize = hyp_line
+        .split_once(" started (")
+        .and_then(|(_, r)| r.split(' ').next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no count of starts on road users: {hyp_line}"));
+    assert!(
+        on_truth as f64 >= 0.8 * hyp_started as f64,
+        "hypotheses on objects that do not exist: {hyp_line}"
+    );
     assert!(
         !String::from_utf8_lossy(&out.stderr).contains(" hypothesis"),
         "without --verbose no transition is listed as it happens"

@@ -3,8 +3,8 @@
 //! to the unit that it sees all three — and runs it end to end
 //! (`roadctx run`) on an embedded store in a folder it creates, then tells the story: a
 //! summary (contexts, the gate's choices, tracks, events per rule), the traffic events with
-//! the scripted road user behind each object id, the `hypothesis_*` events counted
-//! (`--verbose` lists every transition), and where the rules, the annotated frames, the
+//! the scripted road user behind each object id, the `hypothesis_*` events counted (and how
+//! many of them are on a scripted road user; `--verbose` lists every transition), and where the rules, the annotated frames, the
 //! scene and the store are.
 
 use std::collections::BTreeMap;
@@ -179,8 +179,18 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     }
     let hyp: Vec<&Transition> = s.transitions.iter().filter(|t| is_hypothesis(t)).collect();
     let phases = |p: Phase| hyp.iter().filter(|t| t.phase == p).count();
+    // a start whose object is a scripted road user (matched to one in the track file)
+    let on_truth = hyp
+        .iter()
+        .filter(|t| t.phase == Phase::Start)
+        .filter(|t| {
+            s.mot
+                .as_ref()
+                .is_some_and(|m| objects_of(t).iter().all(|o| m.identity.contains_key(*o)))
+        })
+        .count();
     println!(
-        "hypothesis events (decision fusion): {} started, {} updated, {} ended{}",
+        "hypothesis events (decision fusion): {} started ({on_truth} on a scripted road user), {} updated, {} ended{}",
         phases(Phase::Start),
         phases(Phase::Update),
         phases(Phase::End),
@@ -206,26 +216,28 @@ fn is_hypothesis(t: &Transition) -> bool {
     t.rule.starts_with("hypothesis")
 }
 
+/// The object ids an event names.
+fn objects_of(t: &Transition) -> Vec<&str> {
+    t.body
+        .get("objects")
+        .and_then(|o| o.as_array())
+        .map(|a| a.iter().filter_map(|o| o.as_str()).collect())
+        .unwrap_or_default()
+}
+
 /// Which scripted road user each object id of the event was, from the scene's track file.
 fn truth(s: &RunSummary, t: &Transition) -> String {
     let Some(m) = &s.mot else {
         return String::new();
     };
-    let names: Vec<String> = t
-        .body
-        .get("objects")
-        .and_then(|o| o.as_array())
-        .map(|a| {
-            a.iter()
-                .filter_map(|o| o.as_str())
-                .map(|o| {
-                    m.identity
-                        .get(o)
-                        .map_or_else(|| format!("{o}=?"), |(g, _)| format!("{o}={g}"))
-                })
-                .collect()
+    let names: Vec<String> = objects_of(t)
+        .into_iter()
+        .map(|o| {
+            m.identity
+                .get(o)
+                .map_or_else(|| format!("{o}=?"), |(g, _)| format!("{o}={g}"))
         })
-        .unwrap_or_default();
+        .collect();
     format!(" (truth: {})", names.join(", "))
 }
 
