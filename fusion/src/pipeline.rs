@@ -757,6 +757,8 @@ impl Pipeline {
             .enumerate()
             .filter(|(k, _)| keep.binary_search(k).is_ok())
             .map(|(_, c)| c)
+            // off the road corridor: no road user, neither accepted nor rejected
+            .filter(|c| self.tracker.covers(&measurement(c)))
             .filter(|c| {
                 if !c.accepted {
                     rejected += 1;

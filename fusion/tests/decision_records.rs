@@ -7,6 +7,21 @@
 use roadctx_fusion::decision::{DecisionConfig, Logic};
 use roadctx_fusion::pipeline::{run_scene, PipelineConfig};
 use roadctx_fusion::synth::{write_scene, Context, SceneSpec, HIGHWAY_SITE};
+use roadctx_fusion::track::TrackerConfig;
+
+/// The default pipeline with a tracker that reports a track from its first hit: three frames
+/// are fewer than the default confirmation (5 hits in 7 frames) needs, and here every
+/// accepted object must become a record.
+fn at_once() -> PipelineConfig {
+    PipelineConfig {
+        tracker: TrackerConfig {
+            confirm_hits: 1,
+            confirm_window: 1,
+            ..TrackerConfig::default()
+        },
+        ..PipelineConfig::default()
+    }
+}
 
 #[test]
 fn records_follow_the_store_schema_and_tracks_persist() {
@@ -23,7 +38,7 @@ fn records_follow_the_store_schema_and_tracks_persist() {
         &d,
     )
     .unwrap();
-    let frames = run_scene(&d, PipelineConfig::default(), |_| {}).unwrap();
+    let frames = run_scene(&d, at_once(), |_| {}).unwrap();
     assert_eq!(frames.len(), 3);
     let mut ids = Vec::new();
     for f in &frames {
@@ -70,7 +85,7 @@ fn records_follow_the_store_schema_and_tracks_persist() {
             logic: Logic::And,
             thresholds: [0.9, 0.9, 0.9, 0.9],
         },
-        ..PipelineConfig::default()
+        ..at_once()
     };
     let s = run_scene(&d, strict, |_| {}).unwrap();
     let acc = |v: &[roadctx_fusion::pipeline::FrameResult]| {

@@ -212,7 +212,10 @@ impl Tracker {
         self.tracks.iter().filter(|t| t.id.is_some()).count()
     }
 
-    fn in_region(&self, m: &Measurement) -> bool {
+    /// Whether `m` lies in the tracked region (the road corridor of
+    /// [`TrackerConfig::max_lateral_m`], [`TrackerConfig::min_range_m`] and
+    /// [`TrackerConfig::max_range_m`]); a measurement outside it never makes a track.
+    pub fn covers(&self, m: &Measurement) -> bool {
         let c = &self.config;
         m.xy_m[0].is_finite()
             && m.xy_m[1].is_finite()
@@ -289,7 +292,7 @@ impl Tracker {
         self.last_frame = Some(frame);
         self.predict(frame, dt_s);
         let c = self.config;
-        let tracked: Vec<usize> = (0..ms.len()).filter(|&i| self.in_region(&ms[i])).collect();
+        let tracked: Vec<usize> = (0..ms.len()).filter(|&i| self.covers(&ms[i])).collect();
         // confirmed tracks first at equal likelihood: keeping an id beats starting one
         let cost: Vec<Vec<f64>> = self
             .tracks
