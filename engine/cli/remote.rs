@@ -41,6 +41,19 @@ impl Answer {
     }
 }
 
+/// The `Authorization` line for a unit that wants a bearer token: the first line of the file
+/// `ROADCTX_TOKEN_FILE` names (a token is never given on the command line, where `ps` shows
+/// it); empty without it.
+fn auth_header() -> anyhow::Result<String> {
+    let Some(f) = std::env::var_os("ROADCTX_TOKEN_FILE") else {
+        return Ok(String::new());
+    };
+    let text = roadctx_grammar::fsread::read_text(std::path::Path::new(&f), 64 << 10)
+        .map_err(|e| anyhow::anyhow!("`ROADCTX_TOKEN_FILE`: {e}"))?;
+    let t = text.lines().next().unwrap_or("").trim();
+    Ok(format!("Authorization: Bearer {t}\r\n"))
+}
+
 /// `GET path_and_query` of the daemon at `url` (`http://HOST:PORT`).
 pub fn get(url: &str, path_and_query: &str) -> anyhow::Result<Answer> {
     let Some(rest) = url.strip_prefix("http://") else {
@@ -60,7 +73,8 @@ pub fn get(url: &str, path_and_query: &str) -> anyhow::Result<Answer> {
     s.set_read_timeout(Some(Duration::from_secs(60)))?;
     write!(
         s,
-        "GET {path_and_query} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
+        "GET {path_and_query} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n{}\r\n",
+        auth_header()?
     )?;
     let mut raw = Vec::new();
     s.read_to_end(&mut raw)

@@ -260,10 +260,14 @@ pub struct TlsSection {
 pub struct HttpSection {
     /// Address of `/health`, `/metrics`, `/events` (absent: no HTTP).
     pub bind: Option<String>,
-    /// Allow an address that is not loopback.
+    /// Allow an address that is not loopback (then `token_file` is required).
     pub allow_remote: bool,
     /// How many recent events `/events` keeps.
     pub recent_events: usize,
+    /// A bearer token (the file's first line; mode 0600 or 0400, owned by the daemon's
+    /// user) every request but `/health` and the dashboard's page must carry as
+    /// `Authorization: Bearer TOKEN`.
+    pub token_file: Option<PathBuf>,
 }
 
 impl Default for HttpSection {
@@ -272,6 +276,7 @@ impl Default for HttpSection {
             bind: Some("127.0.0.1:9108".to_string()),
             allow_remote: false,
             recent_events: 100,
+            token_file: None,
         }
     }
 }
@@ -357,6 +362,9 @@ impl Config {
         let mut cfg = Config::parse(&text, path)?;
         let base = path.parent().unwrap_or(Path::new("."));
         cfg.store.path = rebase(base, &cfg.store.path);
+        if let Some(t) = cfg.http.token_file.as_mut() {
+            *t = rebase(base, t);
+        }
         if let Some(r) = cfg.rules.as_mut() {
             r.dir = rebase(base, &r.dir);
             if let Some(s) = r.site.as_mut() {
@@ -414,6 +422,16 @@ impl Config {
         if let Some(b) = &self.http.bind {
             check_bind(b, self.http.allow_remote)
                 .map_err(|exp| invalid("http.bind", b.clone(), exp))?;
+            let remote = b
+                .parse::<SocketAddr>()
+                .is_ok_and(|sa| !sa.ip().is_loopback());
+            if remote && self.http.token_file.is_none() {
+                return Err(invalid(
+                    "http.bind",
+                    b.clone(),
+                    "a loopback address, or `token_file` in `[http]`: off loopback every request but `/health` needs a bearer token",
+                ));
+            }
         }
         if let (Some(t), Some(h)) = (&self.ingest.tcp_bind, &self.http.bind) {
             if same_listener(t, h) {
@@ -630,6 +648,9 @@ impl Config {
                     "a folder (the unit's drivers write frames into it)",
                 ));
             }
+        }
+        if let Some(f) = &self.http.token_file {
+            check_secret(f).map_err(|exp| invalid("http.token_file", f, exp))?;
         }
         let Some(m) = &self.mqtt else { return Ok(()) };
         if let Some(f) = &m.password_file {

@@ -83,6 +83,40 @@ pub trait Handler: Send + Sync {
     fn slow(&self, _target: &str) -> bool {
         false
     }
+
+    /// The bearer token every request but [`open_without_token`]'s must carry, if any.
+    fn token(&self) -> Option<&str> {
+        None
+    }
+}
+
+/// What answers without a token: `/health` (for probes and load balancers) and the
+/// dashboard's page, which holds no data (its script sends the token with every request).
+pub fn open_without_token(target: &str) -> bool {
+    let path = target.split_once('?').map_or(target, |(p, _)| p);
+    path == "/health" || path == "/"
+}
+
+/// Whether the request head carries `Authorization: Bearer TOKEN` (compared in constant time).
+fn authorized(head: &str, token: &str) -> bool {
+    head.lines().skip(1).any(|l| {
+        let Some((name, value)) = l.split_once(':') else {
+            return false;
+        };
+        if !name.trim().eq_ignore_ascii_case("authorization") {
+            return false;
+        }
+        let v = value.trim();
+        let Some(given) = v
+            .get(..7)
+            .filter(|p| p.eq_ignore_ascii_case("bearer "))
+            .map(|_| v[7..].trim())
+        else {
+            return false;
+        };
+        let (a, b) = (given.as_bytes(), token.as_bytes());
+        a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    })
 }
 
 /// Threads answering slow requests ([`Handler::slow`]).
@@ -377,6 +411,7 @@ fn reason(status: u16) -> &'static str {
         200 => "OK",
         400 => "Bad Request",
         404 => "Not Found",
+        401 => "Unauthorized",
         405 => "Method Not Allowed",
         431 => "Request Header Fields Too Large",
         503 => "Service Unavailable",
@@ -397,6 +432,16 @@ pub fn route(head: &str, handler: &dyn Handler) -> Response {
             "text/plain",
             format!("method `{method}` not allowed; use GET or HEAD\n"),
         );
+    }
+    if let Some(token) = handler.token() {
+        if !open_without_token(target) && !authorized(head, token) {
+            return Response::new(
+                401,
+                "application/json",
+                "{\"error\":{\"code\":\"unauthorized\",\"message\":\"this unit needs `Authorization: Bearer TOKEN` (the token of `[http] token_file`)\"}}\n".into(),
+            )
+            .with_header("WWW-Authenticate", "Bearer".into());
+        }
     }
     handler.get(target)
 }

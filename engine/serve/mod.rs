@@ -158,11 +158,17 @@ struct Shared {
     store_path: String,
     /// The JSON API and the dashboard, over the daemon's store handle.
     api: api::Api,
+    /// `[http] token_file`'s token.
+    http_token: Option<String>,
 }
 
 impl http::Handler for Shared {
     fn slow(&self, target: &str) -> bool {
         api::is_slow(target)
+    }
+
+    fn token(&self) -> Option<&str> {
+        self.http_token.as_deref()
     }
 
     fn get(&self, target: &str) -> http::Response {
@@ -374,6 +380,10 @@ pub fn run(
         suspended: Mutex::new(Vec::new()),
         store_error_seen: Mutex::new(None),
         store_path: cfg.store.path.display().to_string(),
+        http_token: match &cfg.http.token_file {
+            Some(f) => Some(read_token(f)?),
+            None => None,
+        },
         api: api::Api::new(
             store.clone(),
             cfg.ingest.max_sources,
@@ -627,6 +637,28 @@ pub fn run(
         summary.events
     );
     Ok(summary)
+}
+
+/// The first line of `[http] token_file` (a regular file of at most 64 KiB).
+fn read_token(f: &std::path::Path) -> Result<String, ServeError> {
+    let text = roadctx_grammar::fsread::read_text(f, 64 << 10).map_err(|_| {
+        ServeError::Config(config::ConfigError::Invalid {
+            path: f.to_path_buf(),
+            field: "http.token_file",
+            value: f.display().to_string(),
+            expected: "a regular file of at most 64 KiB that can be read",
+        })
+    })?;
+    let t = text.lines().next().unwrap_or("").trim().to_string();
+    if t.len() < 16 {
+        return Err(ServeError::Config(config::ConfigError::Invalid {
+            path: f.to_path_buf(),
+            field: "http.token_file",
+            value: f.display().to_string(),
+            expected: "a token of at least 16 characters on its first line",
+        }));
+    }
+    Ok(t)
 }
 
 /// Checks and builds the set in `dir` and hands it to the worker. `Err`: why nothing was

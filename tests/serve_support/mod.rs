@@ -293,13 +293,19 @@ pub const SITE: &str = r#"{"type":"FeatureCollection","features":[
 /// feed and HTTP on free ports; returns it once `/health` says a rule set is loaded, with the
 /// TCP and HTTP ports. The daemon is killed when the guard drops (a failing test leaves none).
 pub fn api_daemon(dir: &Path, rules: &str) -> (Daemon, u16, u16) {
+    api_daemon_with(dir, rules, "")
+}
+
+/// [`api_daemon`] with more lines in its `[http]` section; `/health` is asked without a
+/// token.
+pub fn api_daemon_with(dir: &Path, rules: &str, http_lines: &str) -> (Daemon, u16, u16) {
     let rules_dir = dir.join("rules");
     std::fs::create_dir_all(&rules_dir).unwrap();
     std::fs::write(rules_dir.join("site.geojson"), SITE).unwrap();
     std::fs::write(rules_dir.join("api.rules"), rules).unwrap();
     let (tcp, http) = (free_port(), free_port());
     let cfg = format!(
-        "[store]\npath = \"{}\"\nbatch_wait_ms = 20\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[rules]\ndir = \"{}\"\n",
+        "[store]\npath = \"{}\"\nbatch_wait_ms = 20\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n{http_lines}[rules]\ndir = \"{}\"\n",
         dir.join("db").display(),
         rules_dir.display()
     );
