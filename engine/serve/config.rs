@@ -778,8 +778,16 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("`http.bind` is `0.0.0.0:9108`"), "{e}");
-        let ok = Config::parse(
+        // off loopback the HTTP side also needs its bearer token
+        let e = Config::parse(
             "[http]\nbind = \"0.0.0.0:9108\"\nallow_remote = true\n",
+            Path::new("x.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("token_file"), "{e}");
+        let ok = Config::parse(
+            "[http]\nbind = \"0.0.0.0:9108\"\nallow_remote = true\ntoken_file = \"t\"\n",
             Path::new("x.toml"),
         );
         assert!(ok.is_ok());
