@@ -210,6 +210,10 @@ fn the_api_answers_from_the_live_store() {
     let paths = doc["paths"].as_object().unwrap();
     assert!(paths.len() >= 7, "{body}");
     for path in paths.keys() {
+        if path == "/api/v1/stream" {
+            // never ends: tests/serve_stream.rs reads it
+            continue;
+        }
         let (status, head, body) = get_full(http, &path.replace("{id}", id));
         if path.starts_with("/api/v1/frame") {
             // this daemon perceives no sensors (tests/serve_sensors.rs has the frame)

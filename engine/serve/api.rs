@@ -40,6 +40,7 @@ pub const ROUTES: &[&str] = &[
     "/api/v1/objects",
     "/api/v1/frame",
     "/api/v1/frame.png",
+    "/api/v1/stream",
     "/api/v1/openapi.json",
 ];
 
@@ -60,6 +61,8 @@ pub struct Api {
     store: Store,
     /// The newest frame of each source; the worker notes every stored batch.
     pub live: Live,
+    /// `/api/v1/stream`'s subscribers.
+    pub streams: super::stream::Streams,
     rules: Mutex<RuleSet>,
     /// The site the daemon gives the rules (`[rules] site`), shown when no rule file names
     /// its own.
@@ -82,6 +85,7 @@ impl Api {
             default_site,
             last_frame: super::sensors::last_frame_paths(store_path),
             live: Live::new(max_sources),
+            streams: super::stream::Streams::default(),
             rules: Mutex::new(RuleSet {
                 rules: serde_json::json!({ "loaded_at": null, "files": [], "rules": [], "params": {}, "site": null }),
                 site: None,
@@ -195,6 +199,9 @@ impl Api {
                     )),
                 }
             }
+            // a GET is a stream the HTTP loop keeps open (`Handler::subscribe`); this answers
+            // HEAD
+            "/api/v1/stream" => Ok(Response::new(200, "text/event-stream", String::new())),
             "/api/v1/frame" | "/api/v1/frame.png" => {
                 // `t`: what a page adds to the image's address to load each new frame
                 known(params, if path.ends_with(".png") { &["t"] } else { &[] })?;

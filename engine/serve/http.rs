@@ -11,6 +11,11 @@
 //! [`HEAD_DEADLINE`] of the connection's accept, however slowly it trickles in; a response
 //! not taken by the client within [`WRITE_DEADLINE`] is dropped. At most
 //! [`MAX_CONNECTIONS`] are open: a new one closes the oldest. Anything else gets a plain 4xx.
+//!
+//! A stream ([`Handler::subscribe`], server-sent events) keeps its connection: the loop moves
+//! the messages of its queue to the socket as they come, sends a comment after
+//! [`KEEPALIVE`] of silence, and closes it when the client leaves, when it holds more than
+//! [`MAX_STREAM_BUFFER`] unsent bytes, or when it takes nothing for [`WRITE_DEADLINE`].
 
 use std::io::{Read, Write};
 use std::net::{Shutdown, TcpListener, TcpStream};
@@ -29,6 +34,15 @@ pub const WRITE_DEADLINE: Duration = Duration::from_secs(5);
 
 /// Connections open at once; the oldest goes when one more comes.
 pub const MAX_CONNECTIONS: usize = 64;
+
+/// A stream's queue of messages: what its subscriber is sent.
+pub type Subscription = Receiver<Vec<u8>>;
+
+/// A silent stream gets a comment this often (proxies keep it open).
+pub const KEEPALIVE: Duration = Duration::from_secs(15);
+
+/// Unsent bytes a stream connection may hold before it is closed as too slow.
+pub const MAX_STREAM_BUFFER: usize = 1 << 20;
 
 /// A response: status, content type, body.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -88,6 +102,12 @@ pub trait Handler: Send + Sync {
     fn token(&self) -> Option<&str> {
         None
     }
+
+    /// For a stream route, its subscription (or the refusal, e.g. too many streams);
+    /// `None` for every other target.
+    fn subscribe(&self, _target: &str) -> Option<Result<Subscription, Response>> {
+        None
+    }
 }
 
 /// What answers without a token: `/health` (for probes and load balancers) and the
@@ -136,6 +156,10 @@ struct Conn {
     out: Option<(Vec<u8>, usize)>,
     /// The answer of a worker, while a slow request is being answered.
     waiting: Option<Receiver<Vec<u8>>>,
+    /// A stream's messages, once its response head went out.
+    sub: Option<Subscription>,
+    /// When a stream last sent anything.
+    last_sent: Instant,
     deadline: Instant,
     opened: Instant,
 }
@@ -182,23 +206,34 @@ impl Conn {
             let bytes = match self.read_head() {
                 Head::Pending => return Step::Idle,
                 Head::Gone => return Step::Close,
-                Head::Request(h) if is_slow(&h, handler) => {
-                    let (tx, rx) = mpsc::sync_channel(1);
-                    let head_only = h.starts_with("HEAD");
-                    match work.try_send(Job { head: h, reply: tx }) {
-                        Ok(()) => {
-                            self.waiting = Some(rx);
-                            self.deadline = Instant::now() + WORK_DEADLINE;
-                            return Step::Busy;
-                        }
-                        Err(_) => render(&busy(), head_only),
+                Head::Request(h) => match stream_target(&h, handler) {
+                    Some(Ok(rx)) => {
+                        self.sub = Some(rx);
+                        self.last_sent = Instant::now();
+                        b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n: roadctx stream\n\n".to_vec()
                     }
-                }
-                Head::Request(h) => answer(&h, handler),
+                    Some(Err(r)) => render(&r, false),
+                    None if is_slow(&h, handler) => {
+                        let (tx, rx) = mpsc::sync_channel(1);
+                        let head_only = h.starts_with("HEAD");
+                        match work.try_send(Job { head: h, reply: tx }) {
+                            Ok(()) => {
+                                self.waiting = Some(rx);
+                                self.deadline = Instant::now() + WORK_DEADLINE;
+                                return Step::Busy;
+                            }
+                            Err(_) => render(&busy(), head_only),
+                        }
+                    }
+                    None => answer(&h, handler),
+                },
                 Head::Refused(r) => render(&r, false),
             };
             self.out = Some((bytes, 0));
             self.deadline = Instant::now() + WRITE_DEADLINE;
+        }
+        if self.sub.is_some() {
+            return self.step_stream();
         }
         let Some((bytes, sent)) = self.out.as_mut() else {
             return Step::Close;
@@ -214,6 +249,53 @@ impl Conn {
         let _ = self.stream.flush();
         let _ = self.stream.shutdown(Shutdown::Write);
         Step::Close
+    }
+
+    /// A stream: the queue's new messages after what is unsent, written as far as the
+    /// socket takes them.
+    fn step_stream(&mut self) -> Step {
+        let (Some(rx), Some((bytes, sent))) = (&self.sub, self.out.as_mut()) else {
+            return Step::Close;
+        };
+        if *sent > 0 && *sent == bytes.len() {
+            bytes.clear();
+            *sent = 0;
+        }
+        loop {
+            match rx.try_recv() {
+                Ok(m) => bytes.extend_from_slice(&m),
+                Err(TryRecvError::Empty) => break,
+                // dropped as too slow, or the daemon is stopping
+                Err(TryRecvError::Disconnected) => return Step::Close,
+            }
+        }
+        if bytes.len() - *sent > MAX_STREAM_BUFFER {
+            return Step::Close;
+        }
+        if *sent == bytes.len() && self.last_sent.elapsed() >= KEEPALIVE {
+            bytes.extend_from_slice(b": keep-alive\n\n");
+        }
+        if *sent == bytes.len() {
+            // nothing to send: the client may stay as long as it likes
+            self.deadline = Instant::now() + KEEPALIVE * 4;
+            return Step::Idle;
+        }
+        let before = *sent;
+        while *sent < bytes.len() {
+            match self.stream.write(bytes.get(*sent..).unwrap_or_default()) {
+                Ok(0) => return Step::Close,
+                Ok(n) => *sent += n,
+                Err(e) if would_block(&e) => break,
+                Err(_) => return Step::Close,
+            }
+        }
+        if *sent > before {
+            self.last_sent = Instant::now();
+            self.deadline = self.last_sent + WRITE_DEADLINE;
+            Step::Busy
+        } else {
+            Step::Idle
+        }
     }
 
     /// Reads what the socket has now.
@@ -302,6 +384,24 @@ fn head_complete(buf: &[u8]) -> bool {
     buf.windows(4).any(|w| w == b"\r\n\r\n") || buf.windows(2).any(|w| w == b"\n\n")
 }
 
+/// For a GET of a stream route that passes the method and token checks, its subscription
+/// or refusal; a stream route refused by those checks gives `Some(Err)` with their answer.
+fn stream_target(head: &str, handler: &dyn Handler) -> Option<Result<Subscription, Response>> {
+    let line = head.lines().next().unwrap_or("");
+    let mut parts = line.split_whitespace();
+    let (Some("GET"), Some(target)) = (parts.next(), parts.next()) else {
+        return None;
+    };
+    if let Some(token) = handler.token() {
+        if !authorized(head, token) {
+            // not subscribed: the ordinary route answers 401
+            let r = route(head, handler);
+            return (r.status == 401).then_some(Err(r));
+        }
+    }
+    handler.subscribe(target)
+}
+
 /// The response bytes to a complete request head.
 fn answer(head: &str, handler: &dyn Handler) -> Vec<u8> {
     let is_head = head.split_whitespace().next() == Some("HEAD");
@@ -375,6 +475,8 @@ pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicB
                         head: Vec::with_capacity(512),
                         out: None,
                         waiting: None,
+                        sub: None,
+                        last_sent: now,
                         deadline: now + HEAD_DEADLINE,
                         opened: now,
                     });

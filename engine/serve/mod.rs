@@ -36,6 +36,7 @@ pub mod mqtt;
 pub mod notify;
 pub mod replay;
 pub mod sensors;
+pub mod stream;
 
 use std::collections::VecDeque;
 use std::net::TcpListener;
@@ -169,6 +170,24 @@ impl http::Handler for Shared {
 
     fn token(&self) -> Option<&str> {
         self.http_token.as_deref()
+    }
+
+    fn subscribe(&self, target: &str) -> Option<Result<http::Subscription, http::Response>> {
+        let path = target.split_once('?').map_or(target, |(p, _)| p);
+        if path != "/api/v1/stream" {
+            return None;
+        }
+        Some(self.api.streams.subscribe().ok_or_else(|| {
+            http::Response::new(
+                503,
+                "application/json",
+                format!(
+                    "{{\"error\":{{\"code\":\"busy\",\"message\":\"{} stream clients are open already\"}}}}\n",
+                    stream::MAX_STREAMS
+                ),
+            )
+            .with_header("Retry-After", "5".into())
+        }))
     }
 
     fn get(&self, target: &str) -> http::Response {
@@ -1028,6 +1047,12 @@ fn flush(
         match store.put_batch(&records) {
             Ok(stats) => {
                 m.count_sources(shared.api.live.note(&records));
+                if shared.api.streams.active() {
+                    shared
+                        .api
+                        .streams
+                        .publish("objects", &shared.api.live.to_json().to_string());
+                }
                 m.accepted
                     .fetch_add(records.len() as u64, Ordering::Relaxed);
                 m.duplicates.fetch_add(stats.duplicates, Ordering::Relaxed);
@@ -1197,6 +1222,7 @@ fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) 
         }
         m.events.fetch_add(1, Ordering::Relaxed);
         m.count_event(&rule, v["status"].as_str().unwrap_or(""));
+        shared.api.streams.publish("transition", &v.to_string());
         if let Ok(mut g) = shared.recent.lock() {
             if g.len() >= shared.recent_cap {
                 g.pop_front();
