@@ -4,7 +4,7 @@
 //!
 //! Two ways to fill the disk: a file-size limit (`ulimit -f` with SIGXFSZ ignored, so the
 //! write fails with EFBIG instead of killing the process; needs no privileges), and a 2 MiB
-//! tmpfs (needs root and `mount`; skipped loudly otherwise, a failure in CI).
+//! tmpfs (needs root and `mount`; it fails without one).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::collections::BTreeSet;
@@ -205,15 +205,8 @@ fn full_tmpfs_gives_a_clean_error_and_keeps_acknowledged_records() {
         .stderr(Stdio::null())
         .status()
         .is_ok_and(|s| s.success());
-    if !ok {
-        // In CI (`CI` set) the test must run: it fails rather than skip.
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "cannot mount a tmpfs in CI (needs root and mount)"
-        );
-        eprintln!("\n\n*** skipped: cannot mount a tmpfs (needs root and mount) ***\n\n");
-        return;
-    }
+    // the test must run to mean anything: without a tmpfs it fails, never skips
+    assert!(ok, "cannot mount a tmpfs (the test needs root and `mount`)");
     let guard = Mount(mnt.clone());
     let db = mnt.join("db");
     fails_cleanly_and_keeps_what_was_acknowledged(&dir, &db, "", "no space left on device", || {

@@ -2,8 +2,8 @@
 //! and Faster R-CNN decoders against detections decoded independently in numpy; the shipped
 //! CenterNet model must find the bus and the pedestrians on `bus.jpg`; a corrupt model, a
 //! wrong input shape and classes that do not fit give clear errors. Without ONNX Runtime (or
-//! without `bus.jpg`) each test prints a loud `skipped:` line naming the command that fixes it; in
-//! CI (`CI` set) it fails instead.
+//! without `bus.jpg`) each test fails, naming the command that installs it (`scripts/test.sh`
+//! runs both): a green run means the detector ran.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 #![cfg(feature = "onnx")]
@@ -18,30 +18,12 @@ fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx")
 }
 
-/// Writes straight to the process's stderr, past the test harness's capture, so a skip is seen.
-fn loud(msg: &str) {
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr(), "\n{msg}\n");
-}
-
-/// In CI (`CI` or `ROADCTX_REQUIRE_ONNX` set) a missing runtime or image fails the test: a
-/// green run must mean the detector ran.
-fn in_ci() -> bool {
-    std::env::var_os("CI").is_some() || std::env::var_os("ROADCTX_REQUIRE_ONNX").is_some()
-}
-
-fn runtime_or_skip(test: &str) -> bool {
-    match find_runtime() {
-        Ok(_) => true,
-        Err(e) if in_ci() => {
-            panic!("{test}: in CI (CI or ROADCTX_REQUIRE_ONNX set) but {e}; scripts/test.sh installs it")
-        }
-        Err(e) => {
-            loud(&format!(
-                "*** skipped: {test}: {e}\n*** fix: export ORT_DYLIB_PATH=\"$(scripts/install_onnxruntime.sh)\""
-            ));
-            false
-        }
+/// Fails `test` unless ONNX Runtime can be loaded.
+fn require_runtime(test: &str) {
+    if let Err(e) = find_runtime() {
+        panic!(
+            "{test}: {e}; export ORT_DYLIB_PATH=\"$(scripts/install_onnxruntime.sh)\" (scripts/test.sh does)"
+        );
     }
 }
 
@@ -86,25 +68,19 @@ fn check_against_expected(model: &str, key: &str) {
 
 #[test]
 fn yolov5_head_decodes_like_numpy() {
-    if !runtime_or_skip("yolov5_head_decodes_like_numpy") {
-        return;
-    }
+    require_runtime("yolov5_head_decodes_like_numpy");
     check_against_expected("yolov5_tiny.json", "yolov5");
 }
 
 #[test]
 fn yolov8_head_decodes_like_numpy() {
-    if !runtime_or_skip("yolov8_head_decodes_like_numpy") {
-        return;
-    }
+    require_runtime("yolov8_head_decodes_like_numpy");
     check_against_expected("yolov8_tiny.json", "yolov8");
 }
 
 #[test]
 fn faster_rcnn_outputs_decode_like_numpy_and_map_classes() {
-    if !runtime_or_skip("faster_rcnn_outputs_decode_like_numpy_and_map_classes") {
-        return;
-    }
+    require_runtime("faster_rcnn_outputs_decode_like_numpy_and_map_classes");
     check_against_expected("frcnn_tiny.json", "frcnn");
     let mut det = OnnxDetector::from_config_file(&fixtures().join("frcnn_tiny.json")).unwrap();
     let got = det.detect(&RgbImage::new(80, 60)).unwrap();
@@ -114,9 +90,7 @@ fn faster_rcnn_outputs_decode_like_numpy_and_map_classes() {
 
 #[test]
 fn bad_models_and_configs_give_clear_errors() {
-    if !runtime_or_skip("bad_models_and_configs_give_clear_errors") {
-        return;
-    }
+    require_runtime("bad_models_and_configs_give_clear_errors");
     let e = OnnxDetector::from_config_file(&fixtures().join("corrupt.json"))
         .unwrap_err()
         .to_string();
@@ -142,23 +116,14 @@ fn bad_models_and_configs_give_clear_errors() {
 
 #[test]
 fn centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg() {
-    if !runtime_or_skip("centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg") {
-        return;
-    }
+    require_runtime("centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg");
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let img_path = root.join("fusion/tests/downloads/bus.jpg");
-    if !img_path.is_file() {
-        assert!(
-            !in_ci(),
-            "`{}` is missing in CI; scripts/fetch_test_image.sh fetches it",
-            img_path.display()
-        );
-        loud(&format!(
-            "*** skipped: centernet_finds_the_bus_and_the_pedestrians_on_bus_jpg: `{}` is missing\n*** fix: scripts/fetch_test_image.sh",
-            img_path.display()
-        ));
-        return;
-    }
+    assert!(
+        img_path.is_file(),
+        "`{}` is missing; scripts/fetch_test_image.sh fetches it (scripts/test.sh does)",
+        img_path.display()
+    );
     let img = roadctx_fusion::detect::load_rgb(&img_path).unwrap();
     let mut det =
         OnnxDetector::from_config_file(&root.join("models/centernet-mobilenetv3-coco.json"))
@@ -192,9 +157,7 @@ fn pipeline_camera_branches_run_the_onnx_model() {
     use roadctx_fusion::gate::{Branch, Gate};
     use roadctx_fusion::pipeline::{CameraDetector, Pipeline, PipelineConfig, Scene};
     use roadctx_fusion::synth::{write_scene, Context, SceneSpec};
-    if !runtime_or_skip("pipeline_camera_branches_run_the_onnx_model") {
-        return;
-    }
+    require_runtime("pipeline_camera_branches_run_the_onnx_model");
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let dir = std::env::temp_dir().join(format!("roadctx-onnx-pipe-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
