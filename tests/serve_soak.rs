@@ -21,6 +21,15 @@
 //! fills to its bound during the first minutes, so the warm-up the RSS verdict counts from is
 //! then at least twice the window plus one pass period (at most half the run; otherwise a
 //! tenth of the run, at least 10 s); `ROADCTX_SOAK_WARMUP_S` overrides it.
+//! `ROADCTX_SOAK_DB` names an existing store to ingest into (kept afterwards), for the
+//! daemon's memory on a long history, e.g. one `roadctx bench store` wrote; the check is
+//! then that the store holds what it held plus the records sent; `ROADCTX_SOAK_T0_MS` moves
+//! the first frame's time past that history.
+//! `ROADCTX_SOAK_API_HZ` (0: off) adds the operator's clients while the units send: one
+//! that asks `/api/v1/records` for one object's last 5 minutes of data time that often
+//! (its answer times are reported as p50/p99), and one that holds `/api/v1/stream` open
+//! and reads it, as a dashboard does; compare the throughput and latency with a run
+//! without them.
 //! `ROADCTX_SOAK_WRAP` runs the daemon under a command, e.g. `"heaptrack -o /tmp/soakheap"`
 //! (the RSS samples are then the wrapper's, not the daemon's).
 #![cfg(feature = "serve")]
@@ -92,8 +101,15 @@ fn rss_kib(pid: u32) -> Option<u64> {
 
 /// Record of object `j` of unit `u` in frame `f`: units 200 m apart, objects on four
 /// lanes, one in twenty slow (so the standard rules have something to do).
+/// The first frame's time in ms: 2026-01-15T08:00:00Z, or `ROADCTX_SOAK_T0_MS` (to append
+/// after the history of a `ROADCTX_SOAK_DB` store).
+fn t0_ms() -> u64 {
+    static T0: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    *T0.get_or_init(|| env("ROADCTX_SOAK_T0_MS", 1_768_464_000_000))
+}
+
 fn record(u: usize, j: usize, f: u64, hz: u64) -> String {
-    let t_ms = 1_768_464_000_000u64 + f * 1000 / hz;
+    let t_ms = t0_ms() + f * 1000 / hz;
     let ts = chrono::DateTime::from_timestamp_millis(t_ms as i64)
         .unwrap()
         .to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
@@ -185,6 +201,57 @@ fn unit(
     f * objects as u64
 }
 
+/// Asks for one object's last 5 minutes (of data time: the units' frames run from
+/// [`t0_ms`] in real time) `api_hz` times a second; pushes each answer's time in µs.
+fn api_client(http: u16, api_hz: u64, until: Instant, out: Arc<Mutex<Vec<u64>>>) {
+    let t0 = Instant::now();
+    let period = Duration::from_micros(1_000_000 / api_hz);
+    let mut n = 0u32;
+    while Instant::now() < until {
+        let data_ms = t0_ms() + t0.elapsed().as_millis() as u64;
+        let iso = |ms: u64| {
+            chrono::DateTime::from_timestamp_millis(ms as i64)
+                .unwrap()
+                .to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+        };
+        let path = format!(
+            "/api/v1/records?object=u0-o005&from={}&to={}",
+            iso(data_ms.saturating_sub(300_000)),
+            iso(data_ms + 1)
+        );
+        let t = Instant::now();
+        let (status, body) = get(http, &path).unwrap();
+        out.lock().unwrap().push(t.elapsed().as_micros() as u64);
+        assert_eq!(status, 200, "{path}: {body}");
+        n += 1;
+        if let Some(d) = (t0 + period * n).checked_duration_since(Instant::now()) {
+            std::thread::sleep(d);
+        }
+    }
+}
+
+/// Holds `/api/v1/stream` open and reads it until `until`; returns the bytes read.
+fn stream_client(http: u16, until: Instant) -> u64 {
+    let mut s = TcpStream::connect(("127.0.0.1", http)).unwrap();
+    s.set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    write!(s, "GET /api/v1/stream HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    let (mut buf, mut n) = (vec![0u8; 64 * 1024], 0u64);
+    while Instant::now() < until {
+        match s.read(&mut buf) {
+            Ok(0) => break,
+            Ok(k) => n += k as u64,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) => {}
+            Err(_) => break,
+        }
+    }
+    n
+}
+
 fn pct(sorted: &[u64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -207,14 +274,35 @@ fn soak_units_over_tcp() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("rules");
     // ROADCTX_SOAK_RULES=none: store only (to tell the store's memory from the rules')
     let with_rules = std::env::var("ROADCTX_SOAK_RULES").map_or(true, |v| v != "none");
-    for e in std::fs::read_dir(&root).unwrap() {
-        let p = e.unwrap().path();
-        if with_rules && p.extension().is_some_and(|x| x == "rules") {
-            std::fs::copy(&p, rules.join(p.file_name().unwrap())).unwrap();
+    // the rule files with the fixtures and sites their tests name
+    for sub in ["", "fixtures", "sites"] {
+        let (from, to) = (root.join(sub), rules.join(sub));
+        std::fs::create_dir_all(&to).unwrap();
+        for e in std::fs::read_dir(&from).unwrap() {
+            let p = e.unwrap().path();
+            let keep = if sub.is_empty() {
+                p.extension().is_some_and(|x| x == "rules")
+            } else {
+                p.is_file()
+            };
+            if with_rules && keep {
+                std::fs::copy(&p, to.join(p.file_name().unwrap())).unwrap();
+            }
         }
     }
     let (tcp, http) = (free_port(), free_port());
-    let db = dir.join("db");
+    let given_db = std::env::var_os("ROADCTX_SOAK_DB").map(std::path::PathBuf::from);
+    let db = given_db.clone().unwrap_or_else(|| dir.join("db"));
+    let held = match &given_db {
+        Some(d) => {
+            Store::open(d, &StoreConfig::default())
+                .unwrap()
+                .stats()
+                .unwrap()
+                .records
+        }
+        None => 0,
+    };
     let cfg = dir.join("roadctx.toml");
     let store_extra: String = std::env::var("ROADCTX_SOAK_STORE")
         .unwrap_or_default()
@@ -261,6 +349,14 @@ fn soak_units_over_tcp() {
             std::thread::spawn(move || unit(tcp, u, objects, hz, until, l))
         })
         .collect();
+    let api_hz = env("ROADCTX_SOAK_API_HZ", 0);
+    let api_ms: Arc<Mutex<Vec<u64>>> = Arc::default();
+    let clients = (api_hz > 0).then(|| {
+        let api_ms = api_ms.clone();
+        let history = std::thread::spawn(move || api_client(http, api_hz, until, api_ms));
+        let stream = std::thread::spawn(move || stream_client(http, until));
+        (history, stream)
+    });
     // samples: (seconds since start, VmRSS KiB, records accepted)
     let warmup = env("ROADCTX_SOAK_WARMUP_S", default_warmup(secs, &store_extra)).min(secs);
     let mut samples: Vec<(u64, u64, f64)> = Vec::new();
@@ -278,6 +374,10 @@ fn soak_units_over_tcp() {
         }
     }
     let sent: u64 = feeders.into_iter().map(|f| f.join().unwrap()).sum();
+    let streamed = clients.map(|(h, s)| {
+        h.join().unwrap();
+        s.join().unwrap()
+    });
     let end_rss = rss_kib(pid).unwrap_or(0);
     let (_, metrics) = get(http, "/metrics").unwrap();
     let pick = |name: &str| {
@@ -299,7 +399,8 @@ fn soak_units_over_tcp() {
         .unwrap()
         .stats()
         .unwrap()
-        .records;
+        .records
+        - held;
 
     let warm_rss = samples.iter().find(|s| s.0 >= warmup).map_or(0, |s| s.1);
     let max_rss = samples.iter().map(|s| s.1).max().unwrap_or(0);
@@ -307,6 +408,9 @@ fn soak_units_over_tcp() {
     l.sort_unstable();
     let growth = (end_rss as f64 - warm_rss as f64) / warm_rss.max(1) as f64 * 100.0;
     let disk: u64 = walk_bytes(&db);
+    if held > 0 {
+        eprintln!("soak: into a store that held {held} records before");
+    }
     eprintln!(
         "soak: {secs} s, {units} units x {objects} objects x {hz} Hz: {sent} records sent ({:.0}/s), {accepted:?} accepted, {stored} stored at the end ({retained} removed by retention), rejected {rejected:?}, event transitions {events:?}",
         sent as f64 / secs as f64
@@ -326,6 +430,18 @@ fn soak_units_over_tcp() {
         pct(&l, 0.99),
         pct(&l, 1.0)
     );
+    if let Some(bytes) = streamed {
+        let mut a = api_ms.lock().unwrap().clone();
+        a.sort_unstable();
+        eprintln!(
+            "soak: API, one object's 5-minute history at {api_hz} Hz, {} answers: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; the stream client read {bytes} bytes",
+            a.len(),
+            pct(&a, 0.5),
+            pct(&a, 0.99),
+            pct(&a, 1.0)
+        );
+        assert!(!a.is_empty() && bytes > 0, "the API clients got no answers");
+    }
     let csv: String = samples
         .iter()
         .map(|(t, r, a)| format!("{t},{r},{a}\n"))

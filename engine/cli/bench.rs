@@ -1,9 +1,9 @@
 //! `roadctx bench …`: measurement verbs. `configs` is the configuration study, `authoring`
-//! times `check` and the language server.
+//! times `check` and the language server, `store` the store as its history grows.
 
 use clap::Subcommand;
 
-use super::{bench_authoring, bench_configs};
+use super::{bench_authoring, bench_configs, bench_store};
 
 /// Benchmarks and studies.
 #[derive(clap::Args)]
@@ -19,6 +19,8 @@ pub enum BenchCommand {
     Configs(bench_configs::Args),
     /// How fast `check` and the language server answer on large rule files.
     Authoring(bench_authoring::Args),
+    /// The store at a unit's scale: open time, memory and history queries as history grows.
+    Store(bench_store::Args),
 }
 
 /// Runs the chosen study.
@@ -26,5 +28,6 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     match a.command {
         BenchCommand::Configs(c) => bench_configs::run(c),
         BenchCommand::Authoring(c) => bench_authoring::run(c),
+        BenchCommand::Store(c) => bench_store::run(c),
     }
 }

@@ -7,6 +7,7 @@ pub mod audio;
 pub mod bench;
 pub mod bench_authoring;
 pub mod bench_configs;
+pub mod bench_store;
 pub mod check;
 pub mod demo;
 pub mod detect;
