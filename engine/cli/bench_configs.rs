@@ -6,11 +6,11 @@
 //! process CPU time × [`WATTS_PER_CORE`], labelled an estimate.
 
 use anyhow::{bail, Context as _};
+use roadctx_fusion::context::Context;
 use roadctx_fusion::gate::{Branch, Gate, GateTable};
 use roadctx_fusion::pipeline::{
     bar_chart, mean_ap, CameraDetector, Pipeline, PipelineConfig, Scene,
 };
-use roadctx_fusion::synth::Context;
 use roadctx_fusion::training::{self, Training};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

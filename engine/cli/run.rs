@@ -11,10 +11,10 @@ use roadctx::flow::rules::{check_dir, CheckedSet, EvaluatorFactory, Phase, Trans
 use roadctx::flow::runtime::RuntimeFactory;
 use roadctx::store::{Store, StoreConfig};
 use roadctx::writer::{FrameWriter, WriterConfig};
+use roadctx_fusion::context::Context;
 use roadctx_fusion::detect::draw;
 use roadctx_fusion::gate::Branch;
 use roadctx_fusion::pipeline::{PipelineConfig, Scene, StageTimes};
-use roadctx_fusion::synth::Context;
 use roadctx_fusion::track::{
     clear_mot, mot_ignored, scene_ground_truth, Labelled, MatchBy, MotReport, MotSummary,
 };
@@ -93,10 +93,11 @@ pub fn load_rules(dir: &Path) -> anyhow::Result<CheckedSet> {
 pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let rules_dir = super::std_rules::RulesDir::resolve(a.rules.clone())?;
     let set = load_rules(&rules_dir.path)?;
-    // the scene's lanes (written by `roadctx synth`), so rules know lane widths from frame 0
+    // the scene's lanes (written by `roadctx synth`): the tracker assigns them, and the rules
+    // know lane widths from frame 0
     let site = Some(a.scene.join("site.geojson")).filter(|p| p.exists());
     let mut rules = RuntimeFactory {
-        site,
+        site: site.clone(),
         ..Default::default()
     }
     .build(&set)
@@ -108,7 +109,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         live: a.live,
         ..PipelineConfig::default()
     };
-    let mut perceiver = Perceiver::open(&a.scene, config, Some(&a.unit))?;
+    let mut perceiver = Perceiver::open(&a.scene, config, Some(&a.unit), site.as_deref())?;
     let mut events_out = match &a.events {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("`{}`", p.display()))?,

@@ -525,8 +525,9 @@ pub fn run(
         Some(sc) => {
             let (sc, tx, m, s) = (sc.clone(), tx.clone(), metrics.clone(), feed_stop.clone());
             let store_path = cfg.store.path.clone();
+            let site = cfg.rules.as_ref().and_then(|r| r.site.clone());
             Some(spawn("sensors", move || {
-                sensors::run(sc, store_path, tx, m, s)
+                sensors::run(sc, site, store_path, tx, m, s)
             })?)
         }
         None => None,

@@ -89,8 +89,11 @@ pub fn last_frame_paths(store: &Path) -> (PathBuf, PathBuf) {
 }
 
 /// Runs until `stop`: opens the folder once it is there, then perceives frame after frame.
+/// The tracker assigns the lanes of `site` (the rules' site file), else of the folder's
+/// `site.geojson` when there, else none.
 pub fn run(
     cfg: SensorsSection,
+    site: Option<PathBuf>,
     store_path: PathBuf,
     tx: SyncSender<Msg>,
     metrics: Arc<Metrics>,
@@ -112,7 +115,10 @@ pub fn run(
             return;
         }
         if cfg.dir.join("scene.json").is_file() && cfg.dir.join("calib/000000.txt").is_file() {
-            match Perceiver::open(&cfg.dir, pc.clone(), Some(&cfg.unit)) {
+            let site = site
+                .clone()
+                .or_else(|| Some(cfg.dir.join("site.geojson")).filter(|p| p.is_file()));
+            match Perceiver::open(&cfg.dir, pc.clone(), Some(&cfg.unit), site.as_deref()) {
                 Ok(p) => break p,
                 Err(e) => {
                     let msg = e.to_string();

@@ -9,10 +9,88 @@
 use crate::sensors::lidar::PointCloud;
 use crate::sensors::radar::PolarScan;
 use crate::sensors::thermal::ThermalFrame;
-use crate::synth::Context;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
+use std::fmt;
+use std::str::FromStr;
+
+/// A driving context (the paper's Table 1 rows plus clear weather): what γ tells apart and
+/// what the gate is keyed by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Context {
+    /// Daylight, dry, highway.
+    Clear,
+    /// Rain: streaks and droplets on the cameras, light LiDAR dropout.
+    Rain,
+    /// Fog: camera contrast falls with depth; LiDAR and radar robust.
+    Fog,
+    /// Snow: flakes on the cameras, LiDAR flake returns and dropout, cold thermal ambient.
+    Snow,
+    /// Night: dark, noisy cameras; LiDAR dropout on dark surfaces.
+    Night,
+    /// Dense urban: many objects, buildings, radar multipath clutter, LiDAR noise.
+    Urban,
+}
+
+impl Context {
+    /// All contexts in a fixed order.
+    pub const ALL: [Context; 6] = [
+        Context::Clear,
+        Context::Rain,
+        Context::Fog,
+        Context::Snow,
+        Context::Night,
+        Context::Urban,
+    ];
+
+    /// The lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Context::Clear => "clear",
+            Context::Rain => "rain",
+            Context::Fog => "fog",
+            Context::Snow => "snow",
+            Context::Night => "night",
+            Context::Urban => "urban",
+        }
+    }
+
+    /// Ambient air temperature of the context, °C.
+    pub fn ambient_c(self) -> f64 {
+        match self {
+            Context::Clear => 22.0,
+            Context::Rain => 9.0,
+            Context::Fog => 6.0,
+            Context::Snow => -4.0,
+            Context::Night => 11.0,
+            Context::Urban => 24.0,
+        }
+    }
+}
+
+impl fmt::Display for Context {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Context {
+    type Err = UnknownContext;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Context::ALL
+            .iter()
+            .copied()
+            .find(|c| c.name() == s.trim())
+            .ok_or_else(|| UnknownContext(s.to_string()))
+    }
+}
+
+/// A context name that is none of [`Context::ALL`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("scene parameter `context`: unknown context `{0}`; expected one of clear, rain, fog, snow, night, urban")]
+pub struct UnknownContext(pub String);
 
 /// Weather classes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -153,6 +231,11 @@ impl Default for Thresholds {
     }
 }
 
+/// Centre (lat, lon) of the built-in road map's highway area.
+pub const BUILTIN_HIGHWAY: [f64; 2] = [48.7420, 9.1010];
+/// Centre (lat, lon) of the built-in road map's urban area.
+pub const BUILTIN_URBAN: [f64; 2] = [48.7758, 9.1829];
+
 /// A road map: areas (latitude and longitude ranges) with their road type.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RoadMap {
@@ -161,14 +244,14 @@ pub struct RoadMap {
 }
 
 impl RoadMap {
-    /// The bench's two sites ([`crate::synth::HIGHWAY_SITE`], [`crate::synth::URBAN_SITE`]),
-    /// each ±0.005° around.
+    /// Two areas, ±0.005° around [`BUILTIN_HIGHWAY`] (a highway) and [`BUILTIN_URBAN`]
+    /// (urban): where the scene bench places its scenes.
     pub fn builtin() -> Self {
-        let a = |s: [f64; 3], r| (s[0] - 0.005, s[0] + 0.005, s[1] - 0.005, s[1] + 0.005, r);
+        let a = |s: [f64; 2], r| (s[0] - 0.005, s[0] + 0.005, s[1] - 0.005, s[1] + 0.005, r);
         RoadMap {
             areas: vec![
-                a(crate::synth::HIGHWAY_SITE, Road::Highway),
-                a(crate::synth::URBAN_SITE, Road::Urban),
+                a(BUILTIN_HIGHWAY, Road::Highway),
+                a(BUILTIN_URBAN, Road::Urban),
             ],
         }
     }

@@ -194,18 +194,6 @@ fn round(v: f64, d: i32) -> f64 {
     (v * k).round() / k
 }
 
-/// Lane of a lateral position (y left, metres) on the bench road: `L1` rightmost; offset +
-/// right of the lane centre. `None` off the road.
-pub fn lane_of(y_m: f64) -> Option<(String, f64)> {
-    use crate::synth::{FIRST_LANE_Y_M, LANES, LANE_WIDTH_M};
-    let k = ((y_m - FIRST_LANE_Y_M) / LANE_WIDTH_M + 0.5).floor();
-    if k < 0.0 || k >= LANES as f64 {
-        return None;
-    }
-    let centre = FIRST_LANE_Y_M + k * LANE_WIDTH_M;
-    Some((format!("L{}", k as usize + 1), centre - y_m))
-}
-
 /// Latitude and longitude of a sensor-frame position given the sensor's GPS and heading.
 pub fn to_lat_lon(g: &Gps, x: f64, y: f64) -> [f64; 2] {
     let h = g.heading_deg.to_radians();
@@ -216,6 +204,19 @@ pub fn to_lat_lon(g: &Gps, x: f64, y: f64) -> [f64; 2] {
     [
         g.lat + north / m,
         g.lon + east / (m * g.lat.to_radians().cos()),
+    ]
+}
+
+/// The sensor-frame position `[x, y]` (metres, x forward, y left) of a latitude and longitude
+/// given the sensor's GPS and heading: the inverse of [`to_lat_lon`].
+pub fn to_sensor_frame(g: &Gps, lat: f64, lon: f64) -> [f64; 2] {
+    let h = g.heading_deg.to_radians();
+    let m = 111_320.0;
+    let north = (lat - g.lat) * m;
+    let east = (lon - g.lon) * (m * g.lat.to_radians().cos());
+    [
+        north * h.cos() + east * h.sin(),
+        north * h.sin() - east * h.cos(),
     ]
 }
 
@@ -243,15 +244,6 @@ mod tests {
     }
 
     #[test]
-    fn lanes() {
-        assert_eq!(lane_of(-5.25).map(|l| l.0), Some("L1".into()));
-        let (l, off) = lane_of(1.0).unwrap_or_default();
-        assert_eq!(l, "L3");
-        assert!((off - 0.75).abs() < 1e-9);
-        assert_eq!(lane_of(9.0), None);
-    }
-
-    #[test]
     fn lat_lon_heading() {
         let g = Gps {
             lat: 48.0,
@@ -262,5 +254,22 @@ mod tests {
         let [la, lo] = to_lat_lon(&g, 100.0, 10.0);
         assert!(((la - 48.0) * 111_320.0 - 10.0).abs() < 1e-6);
         assert!(((lo - 9.0) * 111_320.0 * 48f64.to_radians().cos() - 100.0).abs() < 1e-6);
+        let [x, y] = to_sensor_frame(
+            &Gps {
+                heading_deg: 30.0,
+                ..g
+            },
+            la,
+            lo,
+        );
+        let [la2, lo2] = to_lat_lon(
+            &Gps {
+                heading_deg: 30.0,
+                ..g
+            },
+            x,
+            y,
+        );
+        assert!((la2 - la).abs() < 1e-12 && (lo2 - lo).abs() < 1e-12);
     }
 }

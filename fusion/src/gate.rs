@@ -9,11 +9,12 @@
 //! meet in late fusion (WBF weighted by the gate, or NMS) in [`crate::pipeline`].
 
 use crate::boxes::BoxXyxy;
+use crate::context::Context;
 use crate::detect::edge::{EdgeDetector, EdgeParams};
 use crate::detect::{DetectError, Detection, Detector, ObjectClass};
+use crate::geometry::Projector;
 use crate::sensors::lidar::PointCloud;
 use crate::sensors::radar::PolarScan;
-use crate::synth::Context;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap, VecDeque};
@@ -116,73 +117,9 @@ pub enum GateError {
     Detect(#[from] DetectError),
 }
 
-/// The pinhole model of the left camera in the velodyne frame (KITTI: `Tr_velo_to_cam` then
-/// `P2`), kept as a 3×4 matrix from velodyne to pixels.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Camera {
-    /// Velodyne → pixel (homogeneous) projection, row-major.
-    pub p: [[f64; 4]; 3],
-    /// Image width.
-    pub width: u32,
-    /// Image height.
-    pub height: u32,
-}
-
-impl Camera {
-    /// From a KITTI calibration: `P2 · R0_rect · Tr_velo_to_cam`.
-    pub fn from_kitti(c: &crate::sensors::kitti::KittiCalib, width: u32, height: u32) -> Self {
-        let mut tr = nalgebra::Matrix4::<f64>::identity();
-        for r in 0..3 {
-            for k in 0..4 {
-                tr[(r, k)] = c.tr_velo_to_cam[(r, k)];
-            }
-        }
-        let mut r0 = nalgebra::Matrix4::<f64>::identity();
-        for r in 0..3 {
-            for k in 0..3 {
-                r0[(r, k)] = c.r0_rect[(r, k)];
-            }
-        }
-        let m = c.p2() * r0 * tr;
-        let mut p = [[0.0; 4]; 3];
-        for (r, row) in p.iter_mut().enumerate() {
-            for (k, v) in row.iter_mut().enumerate() {
-                *v = m[(r, k)];
-            }
-        }
-        Camera { p, width, height }
-    }
-
-    /// Pixel and depth of a velodyne point, `None` when less than 0.5 m in front.
-    pub fn project(&self, x: [f64; 3]) -> Option<(f64, f64, f64)> {
-        let h = |r: usize| {
-            self.p[r][0] * x[0] + self.p[r][1] * x[1] + self.p[r][2] * x[2] + self.p[r][3]
-        };
-        let z = h(2);
-        (z > 0.5).then(|| (h(0) / z, h(1) / z, z))
-    }
-
-    /// The clipped 2D box of a 3D axis-aligned box `[xmin, ymin, zmin, xmax, ymax, zmax]`.
-    pub fn project_box(&self, b: [f64; 6]) -> Option<BoxXyxy> {
-        let mut out = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
-        for &x in &[b[0], b[3]] {
-            for &y in &[b[1], b[4]] {
-                for &z in &[b[2], b[5]] {
-                    let (u, v, _) = self.project([x, y, z])?;
-                    out = [out[0].min(u), out[1].min(v), out[2].max(u), out[3].max(v)];
-                }
-            }
-        }
-        let (w, h) = (f64::from(self.width) - 1.0, f64::from(self.height) - 1.0);
-        let c = [
-            out[0].max(0.0),
-            out[1].max(0.0),
-            out[2].min(w),
-            out[3].min(h),
-        ];
-        (c[2] - c[0] >= 2.0 && c[3] - c[1] >= 2.0).then(|| BoxXyxy::new(c[0], c[1], c[2], c[3]))
-    }
-}
+/// Points nearer than this in front of the camera (metres) project to no pixel in the
+/// branches and the decision (a box with a corner that near is no box).
+pub const CAMERA_NEAR_M: f64 = 0.5;
 
 /// One frame's inputs to the branches.
 #[derive(Debug, Clone, Copy)]
@@ -196,7 +133,7 @@ pub struct BranchInputs<'a> {
     /// Radar scan, forward = azimuth row 0, clockwise.
     pub radar: Option<&'a PolarScan>,
     /// Left camera model.
-    pub camera: &'a Camera,
+    pub camera: &'a Projector,
     /// Road height in the velodyne frame, metres (KITTI: −1.73).
     pub ground_z: f64,
     /// Stereo baseline × focal length, pixel·metres (disparity = this / depth).
@@ -331,7 +268,7 @@ fn det(bbox: BoxXyxy, score: f64, class: ObjectClass, branch: Branch) -> Detecti
     }
 }
 
-fn min_points(camera: &Camera) -> usize {
+fn min_points(camera: &Projector) -> usize {
     // scaled scenes have fewer azimuth steps: fewer returns per object
     ((f64::from(camera.width) / 1242.0) * 12.0).round().max(3.0) as usize
 }
@@ -345,7 +282,7 @@ fn lidar_branch(inp: &BranchInputs, branch: Branch) -> Result<Vec<Detection>, Ga
     let mut out = Vec::new();
     for c in lidar_clusters(cloud, inp.ground_z, mp) {
         let (class, b) = cluster_class(&c);
-        if let Some(bb) = inp.camera.project_box(b) {
+        if let Some(bb) = inp.camera.project_box(b, CAMERA_NEAR_M) {
             let score = 0.05 + 0.9 * (1.0 - (-(c.points as f64) / (4.0 * mp as f64)).exp());
             out.push(det(bb, score, class, branch));
         }
@@ -418,7 +355,7 @@ fn radar_branch(inp: &BranchInputs) -> Result<Vec<Detection>, GateError> {
         } else {
             (ObjectClass::Car, [x, y - 0.9, g, x + 4.2, y + 0.9, g + 1.5])
         };
-        if let Some(bb) = inp.camera.project_box(b) {
+        if let Some(bb) = inp.camera.project_box(b, CAMERA_NEAR_M) {
             out.push(det(bb, 0.2 + 0.7 * p, class, Branch::Radar));
         }
     }
@@ -480,7 +417,7 @@ fn radar_lidar_branch(inp: &BranchInputs) -> Result<Vec<Detection>, GateError> {
             continue;
         };
         let (class, bb3) = cluster_class(&c);
-        if let Some(bb) = inp.camera.project_box(bb3) {
+        if let Some(bb) = inp.camera.project_box(bb3, CAMERA_NEAR_M) {
             out.push(det(bb, score, class, b));
         }
     }
@@ -551,7 +488,7 @@ pub fn fuse_stereo(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImag
 pub fn fuse_camera_lidar(
     left: &RgbImage,
     cloud: &PointCloud,
-    camera: &Camera,
+    camera: &Projector,
     ground_z: f64,
 ) -> RgbImage {
     let mut out = left.clone();
@@ -567,7 +504,7 @@ pub fn fuse_camera_lidar(
         if x[2] < ground_z + 0.3 || x[0] < 1.0 {
             continue;
         }
-        let Some((u, v, z)) = camera.project(x) else {
+        let Some((u, v, z)) = camera.project_unclipped(x, CAMERA_NEAR_M) else {
             continue;
         };
         let r = ((60.0 * scale / z).round() as i64).clamp(1, 6);

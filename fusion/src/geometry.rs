@@ -4,10 +4,12 @@
 //! Frames: KITTI velodyne (x forward, y left, z up) → camera 0 by `Tr_velo_to_cam` → the
 //! rectified frame by `R0_rect` → pixels by `P2`. A point is kept when its rectified depth is
 //! at least [`MIN_DEPTH_M`] and its pixel lies in the image; pixel (u, v) falls in column
-//! ⌊u⌋, row ⌊v⌋. BEV grids put x forward up the image and y to the left (row 0 = far edge).
+//! ⌊u⌋, row ⌊v⌋. [`Projector`] is the one LiDAR → camera projection of the frame path (the
+//! gate's branches, the decision's LiDAR evidence). BEV grids put x forward up the image and y to the left (row 0 = far edge).
 
 use nalgebra::{Matrix3x4, Matrix4};
 
+use crate::boxes::BoxXyxy;
 use crate::sensors::kitti::KittiCalib;
 use crate::sensors::lidar::PointCloud;
 use crate::sensors::radar::PolarScan;
@@ -115,6 +117,47 @@ impl Projector {
         } else {
             None
         }
+    }
+
+    /// Pixel (u, v) and rectified depth of a point in f64, not clipped to the image (a box's
+    /// corner may lie outside it); `None` nearer than `near_m`. The same projection as
+    /// [`Projector::project_point`].
+    #[inline]
+    pub fn project_unclipped(&self, p: [f64; 3], near_m: f64) -> Option<(f64, f64, f64)> {
+        let [x, y, z] = p;
+        let d = &self.depth_row;
+        let depth = d[0] * x + d[1] * y + d[2] * z + d[3];
+        let [r0, r1, r2] = &self.rows;
+        let w = r2[0] * x + r2[1] * y + r2[2] * z + r2[3];
+        if !(depth >= near_m && w > 0.0) {
+            return None;
+        }
+        let u = (r0[0] * x + r0[1] * y + r0[2] * z + r0[3]) / w;
+        let v = (r1[0] * x + r1[1] * y + r1[2] * z + r1[3]) / w;
+        Some((u, v, depth))
+    }
+
+    /// The 2D box, clipped to the image, of a 3D axis-aligned box
+    /// `[xmin, ymin, zmin, xmax, ymax, zmax]` (metres); `None` when a corner is nearer than
+    /// `near_m` or less than 2 px of the box is in the image.
+    pub fn project_box(&self, b: [f64; 6], near_m: f64) -> Option<BoxXyxy> {
+        let mut out = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        for &x in &[b[0], b[3]] {
+            for &y in &[b[1], b[4]] {
+                for &z in &[b[2], b[5]] {
+                    let (u, v, _) = self.project_unclipped([x, y, z], near_m)?;
+                    out = [out[0].min(u), out[1].min(v), out[2].max(u), out[3].max(v)];
+                }
+            }
+        }
+        let (w, h) = (self.width_f - 1.0, self.height_f - 1.0);
+        let c = [
+            out[0].max(0.0),
+            out[1].max(0.0),
+            out[2].min(w),
+            out[3].min(h),
+        ];
+        (c[2] - c[0] >= 2.0 && c[3] - c[1] >= 2.0).then(|| BoxXyxy::new(c[0], c[1], c[2], c[3]))
     }
 
     /// Projects a cloud, appending the points that land in the image to `out` (cleared first).

@@ -19,6 +19,7 @@ pub mod image_fusion;
 pub mod metrics;
 pub mod pipeline;
 pub mod records;
+pub mod scene;
 pub mod sensors;
 pub mod synth;
 pub mod track;

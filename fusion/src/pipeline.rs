@@ -5,17 +5,20 @@
 //! KITTI labels and VOC all-point mAP at IoU 0.5 over two classes (vehicle, person).
 
 use crate::boxes::{self, BoxXyxy, FusionInput, IouConvention, ScoredBox, Suppression, WbfParams};
+use crate::context::Context;
 use crate::context::{self, ContextEstimate, Features, KnowledgeBase, RoadMap, Thresholds};
 use crate::decision::{self, DecisionConfig, FusedContext, FusedObject, Gps, Thermal};
 use crate::detect::background::{BackgroundModel, BackgroundParams};
 use crate::detect::edge::ShapeClassifier;
 use crate::detect::{Detection, ObjectClass};
-use crate::eval::{self, DetBox, GroundTruth, GtBox};
-use crate::gate::{self, Branch, BranchInputs, Camera, Gate, GateError};
+use crate::eval::{self, DetBox, GroundTruth};
+use crate::gate::{self, Branch, BranchInputs, Gate, GateError, CAMERA_NEAR_M};
+use crate::geometry::Projector;
+pub use crate::scene::Scene;
+use crate::scene::{FrameEntry, SceneError};
 use crate::sensors::{
     self, lidar::PointCloud, radar::PolarScan, thermal::ThermalFrame, SensorError,
 };
-use crate::synth::{self, Context, Manifest, SynthError};
 use crate::track::{merge_nearby, LaneKeeper, Measurement, Tracker, TrackerConfig};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -27,7 +30,7 @@ use std::time::Instant;
 pub enum PipelineError {
     /// The manifest is missing or malformed.
     #[error(transparent)]
-    Scene(#[from] SynthError),
+    Scene(#[from] SceneError),
     /// A sensor file is missing or malformed.
     #[error(transparent)]
     Sensor(#[from] SensorError),
@@ -148,154 +151,6 @@ pub struct StageTimes {
     pub decision_ms: f64,
     /// The whole frame.
     pub total_ms: f64,
-}
-
-/// An opened scene.
-#[derive(Debug, Clone)]
-pub struct Scene {
-    /// The folder.
-    pub dir: PathBuf,
-    /// Its manifest.
-    pub manifest: Manifest,
-    /// Left camera model (from `calib/000000.txt`).
-    pub camera: Camera,
-    /// P2 focal length, principal point (pixels).
-    pub intrinsics: [f64; 3],
-    /// Stereo baseline × focal length (pixel·m).
-    pub stereo_bf: f64,
-    /// GPS fixes: (t_s since start, lat, lon).
-    pub fixes: Vec<(f64, f64, f64)>,
-    /// `gps.nmea` read so far: bytes parsed (to the last complete line), and where the next
-    /// read starts (a few lines back, so an epoch split across two reads merges whole).
-    gps_read: (u64, u64),
-}
-
-impl Scene {
-    /// Opens a scene folder: manifest, calibration, GPS log.
-    pub fn open(dir: &Path) -> Result<Scene, PipelineError> {
-        let manifest = Manifest::read(dir)?;
-        let calib = sensors::kitti::read_calib(&dir.join("calib").join("000000.txt"))?;
-        let [w, h] = manifest.image_size;
-        let camera = Camera::from_kitti(&calib, w, h);
-        let p2 = calib.p2();
-        let f = p2[(0, 0)];
-        let bf = calib.p[3].map_or(0.54 * f, |p3| (p2[(0, 3)] - p3[(0, 3)]).abs());
-        let mut scene = Scene {
-            dir: dir.to_path_buf(),
-            manifest,
-            camera,
-            intrinsics: [f, p2[(0, 2)], p2[(1, 2)]],
-            stereo_bf: bf,
-            fixes: Vec::new(),
-            gps_read: (0, 0),
-        };
-        scene.read_gps(true)?;
-        Ok(scene)
-    }
-
-    /// Reads what `gps.nmea` gained since the last read (a live unit appends to it) into
-    /// [`Scene::fixes`], up to its last complete line; true when there was something new.
-    pub fn refresh_gps(&mut self) -> Result<bool, PipelineError> {
-        self.read_gps(false)
-    }
-
-    /// [`Scene::refresh_gps`]; `whole`: the file is complete, its last line too even without
-    /// a line end.
-    fn read_gps(&mut self, whole: bool) -> Result<bool, PipelineError> {
-        use std::io::{Read, Seek, SeekFrom};
-        let gps = self.dir.join("gps.nmea");
-        let io = |source| SensorError::Io {
-            path: gps.clone(),
-            source,
-        };
-        let len = match std::fs::metadata(&gps) {
-            Ok(m) => m.len(),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
-            Err(e) => return Err(io(e).into()),
-        };
-        let (done, from) = self.gps_read;
-        if len <= done {
-            return Ok(false);
-        }
-        let mut file = std::fs::File::open(&gps).map_err(io)?;
-        file.seek(SeekFrom::Start(from)).map_err(io)?;
-        let mut buf = Vec::new();
-        file.take(len - from).read_to_end(&mut buf).map_err(io)?;
-        let end = match buf.iter().rposition(|&b| b == b'\n') {
-            _ if whole => buf.len(),
-            Some(p) => p + 1,
-            None => return Ok(false),
-        };
-        let chunk = &buf[..end];
-        let start = chrono::DateTime::parse_from_rfc3339(&self.manifest.start)
-            .map(|d| d.naive_utc())
-            .ok();
-        let mut new = Vec::new();
-        for fx in sensors::nmea::parse_nmea(chunk).fixes() {
-            if let (Some(dt), Some(s), Some(la), Some(lo)) =
-                (fx.datetime, start, fx.lat_deg, fx.lon_deg)
-            {
-                let t = (dt - s).num_milliseconds() as f64 / 1000.0;
-                new.push((t, la, lo));
-            }
-        }
-        // the re-read lines replace the fixes they made last time
-        if let Some(first) = new.first() {
-            let t0 = first.0;
-            self.fixes.retain(|f| f.0 < t0);
-        }
-        self.fixes.extend(new);
-        // the next read starts four lines back (two epochs of GGA + RMC)
-        let starts: Vec<usize> = std::iter::once(0)
-            .chain(
-                chunk
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &b)| b == b'\n')
-                    .map(|(i, _)| i + 1),
-            )
-            .filter(|&i| i < end)
-            .collect();
-        let back = starts[starts.len().saturating_sub(4)];
-        self.gps_read = (from + end as u64, from + back as u64);
-        Ok(true)
-    }
-
-    fn path(&self, sub: &str, i: usize, ext: &str) -> PathBuf {
-        self.dir.join(sub).join(format!("{i:06}.{ext}"))
-    }
-
-    /// Ground truth of every frame (VOC convention): classes vehicle (1) and person (2);
-    /// boxes lower than 25 px at full scale, occluded ≥ 2 or truncated > 0.5 are difficult.
-    pub fn ground_truth(&self, frames: &[usize]) -> Result<GroundTruth, PipelineError> {
-        let min_h = 25.0 * f64::from(self.manifest.image_size[0]) / 1242.0;
-        let mut gt = GroundTruth {
-            images: frames.iter().map(|&i| i as i64).collect(),
-            categories: vec![(1, "vehicle".into()), (2, "person".into())],
-            boxes: Vec::new(),
-        };
-        for &i in frames {
-            for o in sensors::kitti::read_labels(&self.path("label_2", i, "txt"))? {
-                let cat = match o.kind.as_str() {
-                    "Car" | "Van" | "Truck" | "Tram" => 1,
-                    "Pedestrian" | "Person_sitting" | "Cyclist" => 2,
-                    _ => continue,
-                };
-                let b = BoxXyxy::new(o.bbox_px[0], o.bbox_px[1], o.bbox_px[2], o.bbox_px[3]);
-                let difficult = b.y2 - b.y1 < min_h || o.occluded >= 2 || o.truncated > 0.5;
-                gt.boxes.push(GtBox {
-                    id: gt.boxes.len() as i64 + 1,
-                    image_id: i as i64,
-                    category_id: cat,
-                    bbox: b,
-                    area: (b.x2 - b.x1) * (b.y2 - b.y1),
-                    iscrowd: false,
-                    difficult,
-                });
-            }
-        }
-        Ok(gt)
-    }
 }
 
 /// Coarse class id used by the bench's evaluation: 1 vehicle, 2 person.
@@ -435,11 +290,12 @@ impl Pipeline {
         let listed = sc.manifest.frames.get(i).cloned();
         let entry = match listed.clone() {
             Some(e) => e,
-            None if self.config.live => synth::FrameEntry {
+            None if self.config.live => FrameEntry {
                 index: i,
                 t_s: i as f64 * sc.manifest.frame_dt_s,
                 context: Context::Clear,
                 objects: 0,
+                site: None,
             },
             None => {
                 return Err(PipelineError::NoFrame {
@@ -449,7 +305,7 @@ impl Pipeline {
                 })
             }
         };
-        if self.config.live && !sc.fixes.last().is_some_and(|f| f.0 >= entry.t_s - 0.05) {
+        if self.config.live && !sc.fixes.last().is_some_and(|f| f.t_s >= entry.t_s - 0.05) {
             self.scene.refresh_gps()?;
         }
         let sc = &self.scene;
@@ -473,20 +329,17 @@ impl Pipeline {
         } else {
             None
         };
-        let gps = sc
-            .fixes
-            .iter()
-            .min_by(|a, b| (a.0 - entry.t_s).abs().total_cmp(&(b.0 - entry.t_s).abs()))
-            .filter(|f| (f.0 - entry.t_s).abs() <= 0.5)
-            .map(|f| Gps {
-                lat: f.1,
-                lon: f.2,
-                heading_deg: site_heading(f.1, f.2, &sc.manifest),
-            });
+        // G on the frame's tick; the sensor faces the way of the site it was recorded at
+        let heading_deg = entry.site.unwrap_or(sc.manifest.site)[2];
+        let gps = sc.gps_at(entry.t_s).map(|f| Gps {
+            lat: f.lat_deg,
+            lon: f.lon_deg,
+            heading_deg,
+        });
         times.read_ms = ms(t);
         // γ
         let t = Instant::now();
-        let ground_z = -synth::SENSOR_HEIGHT_M;
+        let ground_z = -sc.manifest.sensor_height_m;
         let mut feat = Features::default();
         context::camera_features(&left, &mut feat);
         feat.ground_c = context::thermal_ground_c(&thermal);
@@ -612,7 +465,7 @@ impl Pipeline {
     fn decide(
         &mut self,
         i: usize,
-        entry: &synth::FrameEntry,
+        entry: &FrameEntry,
         fused: &[Detection],
         outs: &[Vec<Detection>],
         selected: &[(Branch, f64)],
@@ -624,7 +477,7 @@ impl Pipeline {
     ) -> (FusedContext, usize) {
         let sc = &self.scene;
         let cam = &sc.camera;
-        let ground_z = -synth::SENSOR_HEIGHT_M;
+        let ground_z = -sc.manifest.sensor_height_m;
         // above-ground LiDAR returns in the image, once per frame: (u, v, x, y, z)
         let pts: Vec<LidarReturn> = cloud
             .xyz
@@ -632,7 +485,8 @@ impl Pipeline {
             .filter(|p| f64::from(p[2]) > ground_z + 0.3 && p[0] > 1.0)
             .filter_map(|p| {
                 let x = [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])];
-                cam.project(x).map(|(u, v, _)| LidarReturn { u, v, xyz: x })
+                cam.project_unclipped(x, CAMERA_NEAR_M)
+                    .map(|(u, v, _)| LidarReturn { u, v, xyz: x })
             })
             .collect();
         let ground_c = context::thermal_ground_c(thermal);
@@ -666,7 +520,7 @@ impl Pipeline {
                 .collect();
             if vehicles.len() >= 2 {
                 for &(blob, class) in &vehicles {
-                    let Some(b) = cam.project_box(blob.box_3d(ground_z)) else {
+                    let Some(b) = cam.project_box(blob.box_3d(ground_z), CAMERA_NEAR_M) else {
                         continue;
                     };
                     let u_lidar = 1.0 - (-(blob.returns as f64) / mp).exp();
@@ -708,8 +562,10 @@ impl Pipeline {
                 [xs[xs.len() / 2], ys[ys.len() / 2]]
             } else {
                 let dv = (b.y2 - cy).max(1.0);
-                let z = f * (synth::SENSOR_HEIGHT_M - 0.08) / dv;
-                [z + 0.27, -((b.x1 + b.x2) / 2.0 - cx) * z / f]
+                // the box's foot on the road, seen from the camera's centre
+                let o = sc.camera_origin_m;
+                let z = f * (sc.manifest.sensor_height_m + o[2]) / dv;
+                [z + o[0], -((b.x1 + b.x2) / 2.0 - cx) * z / f + o[1]]
             };
             let u_radar = gate::radar_power_at(radar, position[0], position[1]);
             let (u_thermal, temp_c) = thermal_evidence(thermal, &b, kx, ky, ground_c);
@@ -792,8 +648,9 @@ impl Pipeline {
                 })
             });
             let lane = self.lanes.assign(
+                &self.scene.lanes,
                 id,
-                position[1],
+                position,
                 entry.t_s,
                 self.config.tracker.lane_settle_s,
             );
@@ -1085,7 +942,7 @@ fn seed_stereo_background(
 
 /// Above-ground LiDAR returns inside the road corridor (|y| < 12 m, up to 4.5 m high) as
 /// image squares `(u, v, radius)`, the radius shrinking with depth.
-fn lidar_marks(cloud: &PointCloud, camera: &Camera, ground_z: f64) -> Vec<(i64, i64, i64)> {
+fn lidar_marks(cloud: &PointCloud, camera: &Projector, ground_z: f64) -> Vec<(i64, i64, i64)> {
     let scale = f64::from(camera.width) / 1242.0;
     cloud
         .xyz
@@ -1095,20 +952,11 @@ fn lidar_marks(cloud: &PointCloud, camera: &Camera, ground_z: f64) -> Vec<(i64, 
             if x[2] < ground_z + 0.3 || x[2] > ground_z + 4.5 || x[0] < 1.0 || x[1].abs() > 12.0 {
                 return None;
             }
-            let (u, v, z) = camera.project(x)?;
+            let (u, v, z) = camera.project_unclipped(x, CAMERA_NEAR_M)?;
             let r = ((60.0 * scale / z).round() as i64).clamp(1, 6);
             Some((u as i64, v as i64, r))
         })
         .collect()
-}
-
-fn site_heading(lat: f64, lon: f64, m: &Manifest) -> f64 {
-    for s in [synth::HIGHWAY_SITE, synth::URBAN_SITE, m.site] {
-        if (lat - s[0]).abs() < 0.01 && (lon - s[1]).abs() < 0.01 {
-            return s[2];
-        }
-    }
-    m.site[2]
 }
 
 fn thermal_evidence(
@@ -1274,7 +1122,7 @@ pub fn bar_chart(rows: &[(String, f64)], title: &str, highlight: &str) -> image:
 mod tests {
     use super::*;
 
-    const GROUND_Z: f64 = -synth::SENSOR_HEIGHT_M;
+    const GROUND_Z: f64 = -crate::scene::KITTI_SENSOR_HEIGHT_M;
 
     /// LiDAR returns on the visible faces of a box standing on the road (centre x, y, length,
     /// width, height), every `step` metres, as a unit 5.25 m to its left sees it: the rear

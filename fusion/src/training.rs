@@ -15,9 +15,9 @@
 //! camera + LiDAR but without the camera is charged the camera's time as well, so the
 //! estimate errs on the dear side.
 
+use crate::context::Context;
 use crate::gate::{Branch, Gate, GateTable};
 use crate::pipeline::{late_fuse, mean_ap, Pipeline, PipelineConfig, PipelineError, Scene};
-use crate::synth::Context;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 

@@ -11,9 +11,10 @@ mod signals;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 use thiserror::Error;
 
+pub use crate::context::Context;
+use crate::scene::{FrameEntry, Manifest};
 pub use camera::{render_camera, render_thermal, CameraSide};
 pub use ranging::{cast_lidar, render_radar};
 pub use signals::{nmea_for_frame, render_audio};
@@ -54,82 +55,6 @@ pub(crate) fn io_err(path: &Path, e: impl fmt::Display) -> SynthError {
     SynthError::Io {
         path: path.to_path_buf(),
         msg: e.to_string(),
-    }
-}
-
-/// A driving context of the bench (the paper's Table 1 rows plus clear weather).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Context {
-    /// Daylight, dry, highway.
-    Clear,
-    /// Rain: streaks and droplets on the cameras, light LiDAR dropout.
-    Rain,
-    /// Fog: camera contrast falls with depth; LiDAR and radar robust.
-    Fog,
-    /// Snow: flakes on the cameras, LiDAR flake returns and dropout, cold thermal ambient.
-    Snow,
-    /// Night: dark, noisy cameras; LiDAR dropout on dark surfaces.
-    Night,
-    /// Dense urban: many objects, buildings, radar multipath clutter, LiDAR noise.
-    Urban,
-}
-
-impl Context {
-    /// All contexts in a fixed order.
-    pub const ALL: [Context; 6] = [
-        Context::Clear,
-        Context::Rain,
-        Context::Fog,
-        Context::Snow,
-        Context::Night,
-        Context::Urban,
-    ];
-
-    /// The lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Context::Clear => "clear",
-            Context::Rain => "rain",
-            Context::Fog => "fog",
-            Context::Snow => "snow",
-            Context::Night => "night",
-            Context::Urban => "urban",
-        }
-    }
-
-    /// Ambient air temperature of the context, °C.
-    pub fn ambient_c(self) -> f64 {
-        match self {
-            Context::Clear => 22.0,
-            Context::Rain => 9.0,
-            Context::Fog => 6.0,
-            Context::Snow => -4.0,
-            Context::Night => 11.0,
-            Context::Urban => 24.0,
-        }
-    }
-}
-
-impl fmt::Display for Context {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Context {
-    type Err = SynthError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Context::ALL
-            .iter()
-            .copied()
-            .find(|c| c.name() == s.trim())
-            .ok_or_else(|| SynthError::Param {
-                name: "context",
-                msg: format!(
-                    "unknown context `{s}`; expected one of clear, rain, fog, snow, night, urban"
-                ),
-            })
     }
 }
 
@@ -273,67 +198,19 @@ impl Default for SceneSpec {
     }
 }
 
-/// One frame's entry in `scene.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FrameEntry {
-    /// Frame index (file stem `NNNNNN`).
-    pub index: usize,
-    /// Time since the scene start, seconds.
-    pub t_s: f64,
-    /// Context the frame was rendered under (ground truth for γ).
-    pub context: Context,
-    /// Number of labelled objects.
-    pub objects: usize,
-}
-
-/// The `scene.json` manifest.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Manifest {
-    /// Layout version (`docs/scene-layout.md`).
-    pub version: u32,
-    /// Seed the scene was made from.
-    pub seed: u64,
-    /// Scene start, RFC 3339 UTC.
-    pub start: String,
-    /// Image width and height, pixels.
-    pub image_size: [u32; 2],
-    /// Thermal frame width and height, pixels.
-    pub thermal_size: [u32; 2],
-    /// LiDAR beams and azimuth steps.
-    pub lidar_rays: [usize; 2],
-    /// Radar azimuth rows and range cells.
-    pub radar_size: [usize; 2],
-    /// Radar range resolution, metres per cell.
-    pub radar_res_m: f64,
-    /// Audio sample rate, Hz; each frame's WAV holds one frame period.
-    pub audio_rate_hz: u32,
-    /// Sensor position: latitude, longitude (degrees) and heading of the sensor's +x axis
-    /// (degrees clockwise from north).
-    pub site: [f64; 3],
-    /// Frame period, seconds.
-    pub frame_dt_s: f64,
-    /// The frames.
-    pub frames: Vec<FrameEntry>,
-}
-
-impl Manifest {
-    /// Reads `DIR/scene.json`.
-    pub fn read(dir: &Path) -> Result<Manifest, SynthError> {
-        let p = dir.join("scene.json");
-        let text = std::fs::read_to_string(&p).map_err(|e| io_err(&p, e))?;
-        serde_json::from_str(&text).map_err(|e| SynthError::Track {
-            path: p.clone(),
-            line: e.line(),
-            msg: format!("not a scene manifest: {e}"),
-        })
-    }
-}
-
-/// Sites (lat, lon, heading): the highway site and the urban site, matched by
+/// Sites (lat, lon, heading): the highway site and the urban site, inside the areas of
 /// [`crate::context::RoadMap::builtin`].
-pub const HIGHWAY_SITE: [f64; 3] = [48.7420, 9.1010, 30.0];
+pub const HIGHWAY_SITE: [f64; 3] = [
+    crate::context::BUILTIN_HIGHWAY[0],
+    crate::context::BUILTIN_HIGHWAY[1],
+    30.0,
+];
 /// The urban site.
-pub const URBAN_SITE: [f64; 3] = [48.7758, 9.1829, 75.0];
+pub const URBAN_SITE: [f64; 3] = [
+    crate::context::BUILTIN_URBAN[0],
+    crate::context::BUILTIN_URBAN[1],
+    75.0,
+];
 
 /// Deterministic random numbers (SplitMix64), so scenes do not depend on a crate's stream.
 #[derive(Debug, Clone)]
@@ -936,6 +813,7 @@ pub fn write_scene(spec: &SceneSpec, dir: &Path) -> Result<Manifest, SynthError>
             t_s: t,
             context: ctx,
             objects: lines.len(),
+            site: (site != start_site).then_some(site),
         });
     }
     let p = dir.join("gps.nmea");
@@ -952,6 +830,7 @@ pub fn write_scene(spec: &SceneSpec, dir: &Path) -> Result<Manifest, SynthError>
         audio_rate_hz: AUDIO_RATE_HZ,
         site: start_site,
         frame_dt_s: FRAME_DT_S,
+        sensor_height_m: SENSOR_HEIGHT_M,
         frames,
     };
     let p = dir.join("site.geojson");
@@ -962,10 +841,10 @@ pub fn write_scene(spec: &SceneSpec, dir: &Path) -> Result<Manifest, SynthError>
     Ok(m)
 }
 
-/// The scene's lanes as a roadctx site file (GeoJSON): lanes `L1`..`L4` (the ids the
-/// pipeline's records carry), centre lines from 50 m behind to 200 m ahead of the sensor at
-/// `site` (lat, lon, heading), each [`LANE_WIDTH_M`] wide. Rules read lane widths and
-/// boundaries from it.
+/// The scene's lanes as a roadctx site file (GeoJSON): lanes `L1`..`L4`, centre lines from
+/// 50 m behind to 200 m ahead of the sensor at `site` (lat, lon, heading), each
+/// [`LANE_WIDTH_M`] wide. The tracker assigns these lanes (the ids records carry) and the
+/// rules read lane widths and boundaries from it.
 pub fn site_geojson(site: [f64; 3]) -> String {
     let g = crate::decision::Gps {
         lat: site[0],

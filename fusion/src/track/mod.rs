@@ -17,6 +17,7 @@ pub use mot::{
 };
 
 use crate::estimate::{DMatrix, DVector, KalmanFilter};
+use crate::scene::Lanes;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 
@@ -391,10 +392,10 @@ impl Tracker {
 const LANE_HYSTERESIS_M: f64 = 0.5;
 
 /// Sticky lanes per track: a track keeps its lane until it is [`LANE_HYSTERESIS_M`] past the
-/// line into another lane, or its nearest lane has been another one for `settle_s`, so during a lane change the offset from the old lane's centre grows past
-/// half the lane width (what a lane-crossing rule looks for) instead of jumping to the new
-/// lane's centre at the line. Lanes are `FIRST_LANE_Y_M + k · LANE_WIDTH_M`, k < `LANES`
-/// ([`crate::synth`]'s road), named `L1`…
+/// line into another lane, or its nearest lane has been another one for `settle_s`, so during
+/// a lane change the offset from the old lane's centre grows past half the lane width (what a
+/// lane-crossing rule looks for) instead of jumping to the new lane's centre at the line. The
+/// lanes are the scene's ([`Lanes`]); with none, no track has a lane.
 #[derive(Debug, Clone, Default)]
 pub struct LaneKeeper {
     lanes: HashMap<u64, (usize, Option<(usize, f64)>)>,
@@ -411,21 +412,26 @@ impl LaneKeeper {
         self.lanes.clear();
     }
 
-    /// The lane name and the offset `centre − y` (metres) of track `id` at lateral position
-    /// `y_m` and time `t_s`; `None` off the road.
-    pub fn assign(&mut self, id: u64, y_m: f64, t_s: f64, settle_s: f64) -> Option<(String, f64)> {
-        use crate::synth::{FIRST_LANE_Y_M, LANES, LANE_WIDTH_M};
-        let k = ((y_m - FIRST_LANE_Y_M) / LANE_WIDTH_M + 0.5).floor();
-        if k < 0.0 || k >= LANES as f64 {
+    /// The lane id and the offset from its centre line (metres, + right of travel) of track
+    /// `id` at ground-plane position `xy_m` and time `t_s`, on `road`; `None` off its lanes.
+    pub fn assign(
+        &mut self,
+        road: &Lanes,
+        id: u64,
+        xy_m: [f64; 2],
+        t_s: f64,
+        settle_s: f64,
+    ) -> Option<(String, f64)> {
+        let Some((nearest, _)) = road.nearest(xy_m) else {
             self.lanes.remove(&id);
             return None;
-        }
-        let nearest = k as usize;
+        };
         let e = self.lanes.entry(id).or_insert((nearest, None));
-        let kept_centre = FIRST_LANE_Y_M + e.0 as f64 * LANE_WIDTH_M;
+        let kept = road.lanes.get(e.0).map_or(0.0, |l| l.width_m);
+        let kept_off = road.offset_from(e.0, xy_m).unwrap_or(f64::INFINITY);
         if nearest == e.0 {
             e.1 = None;
-        } else if (y_m - kept_centre).abs() > LANE_WIDTH_M / 2.0 + LANE_HYSTERESIS_M {
+        } else if kept_off.abs() > kept / 2.0 + LANE_HYSTERESIS_M {
             // well past the line: a lane change, not noise at the line
             *e = (nearest, None);
         } else {
@@ -438,8 +444,8 @@ impl LaneKeeper {
                 _ => e.1 = Some((nearest, t_s)),
             }
         }
-        let centre = FIRST_LANE_Y_M + e.0 as f64 * LANE_WIDTH_M;
-        Some((format!("L{}", e.0 + 1), centre - y_m))
+        let lane = road.lanes.get(e.0)?;
+        Some((lane.id.clone(), road.offset_from(e.0, xy_m)?))
     }
 }
 
@@ -664,16 +670,28 @@ mod tests {
 
     #[test]
     fn a_lane_change_keeps_the_old_lane_until_past_the_line() {
-        use crate::synth::{FIRST_LANE_Y_M, LANE_WIDTH_M};
+        const LANE_WIDTH_M: f64 = 3.5;
+        let road = Lanes {
+            lanes: (0..4)
+                .map(|k| crate::scene::Lane {
+                    id: format!("L{}", k + 1),
+                    width_m: LANE_WIDTH_M,
+                    centre_m: vec![
+                        [-50.0, -5.25 + k as f64 * LANE_WIDTH_M],
+                        [200.0, -5.25 + k as f64 * LANE_WIDTH_M],
+                    ],
+                })
+                .collect(),
+        };
         let mut k = LaneKeeper::new();
-        let y0 = FIRST_LANE_Y_M;
+        let y0 = -5.25;
         let mut offs = Vec::new();
         let mut lanes = Vec::new();
         for f in 0..40 {
             let t = f as f64 * 0.1;
             // a smooth move of one lane width between 1 s and 2 s
             let y = y0 + LANE_WIDTH_M * ((t - 1.0).clamp(0.0, 1.0));
-            let (l, off) = k.assign(7, y, t, 1.0).unwrap_or_default();
+            let (l, off) = k.assign(&road, 7, [20.0, y], t, 1.0).unwrap_or_default();
             offs.push(off);
             lanes.push(l);
         }
@@ -691,9 +709,16 @@ mod tests {
         let line = y0 + LANE_WIDTH_M / 2.0;
         for f in 0..9 {
             let y = if f % 2 == 0 { line - 0.2 } else { line + 0.2 };
-            let (l, _) = k.assign(8, y, f as f64 * 0.1, 1.0).unwrap_or_default();
+            let (l, _) = k
+                .assign(&road, 8, [20.0, y], f as f64 * 0.1, 1.0)
+                .unwrap_or_default();
             assert_eq!(l, "L1", "frame {f}");
         }
-        assert_eq!(k.assign(7, 40.0, 5.0, 1.0), None);
+        assert_eq!(k.assign(&road, 7, [20.0, 40.0], 5.0, 1.0), None);
+        // a road without lanes gives no lane
+        assert_eq!(
+            k.assign(&Lanes::default(), 9, [20.0, -5.25], 0.0, 1.0),
+            None
+        );
     }
 }
