@@ -330,7 +330,7 @@ impl Pipeline {
             None
         };
         // G on the frame's tick; the sensor faces the way of the site it was recorded at
-        let heading_deg = entry.site.unwrap_or(sc.manifest.site)[2];
+        let heading_deg = sc.manifest.site_of(i)[2];
         let gps = sc.gps_at(entry.t_s).map(|f| Gps {
             lat: f.lat_deg,
             lon: f.lon_deg,

@@ -318,3 +318,52 @@ impl Scene {
         Ok(gt)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn manifest(extra: &str) -> String {
+        format!(
+            r#"{{"version":1,"seed":1,"start":"2026-01-15T08:00:00Z","image_size":[64,32],
+            "thermal_size":[16,8],"lidar_rays":[64,64],"radar_size":[400,576],"radar_res_m":0.175,
+            "audio_rate_hz":16000,"site":[48.742,9.101,30.0],"frame_dt_s":0.1{extra},
+            "frames":[{{"index":0,"t_s":0.0,"context":"clear","objects":0}},
+                      {{"index":1,"t_s":0.1,"context":"urban","objects":0,"site":[48.7758,9.1829,75.0]}}]}}"#
+        )
+    }
+
+    fn read(text: &str) -> Result<Manifest, SceneError> {
+        let dir = std::env::temp_dir().join(format!(
+            "roadctx-scene-manifest-{}-{}",
+            std::process::id(),
+            text.len()
+        ));
+        std::fs::create_dir_all(&dir).map_err(|e| SceneError::Io {
+            path: dir.clone(),
+            msg: e.to_string(),
+        })?;
+        let _ = std::fs::write(dir.join("scene.json"), text);
+        let m = Manifest::read(&dir);
+        let _ = std::fs::remove_dir_all(&dir);
+        m
+    }
+
+    #[test]
+    fn the_sensor_height_defaults_to_kittis_and_a_frame_may_name_its_site() {
+        let m = read(&manifest("")).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(m.sensor_height_m, KITTI_SENSOR_HEIGHT_M);
+        assert_eq!(m.site_of(0), m.site);
+        assert_eq!(m.site_of(1), [48.7758, 9.1829, 75.0]);
+        let m = read(&manifest(r#","sensor_height_m":5.5"#)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(m.sensor_height_m, 5.5);
+        let e = read(&manifest(r#","sensor_height_m":-1"#))
+            .map(|_| ())
+            .unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("`sensor_height_m` is `-1`; expected a height above the road"),
+            "{e}"
+        );
+    }
+}
