@@ -60,7 +60,7 @@ case "$mode" in
   site | positions) fcd_flags=() ;;
   *) echo "error: MODE is \`$mode\`, expected lanes, site or positions" >&2; exit 2 ;;
 esac
-only=" ${SCENARIOS:-a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way} "
+only=" ${SCENARIOS:-a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way h_junction} "
 
 run_scenario() {  # name nodes-file edges-file routes-file end-time [connections-file]
   local name=$1 nodes=$2 edges=$3 routes=$4 end=$5 cons=${6:-} d="$out/$1"
@@ -73,7 +73,7 @@ run_scenario() {  # name nodes-file edges-file routes-file end-time [connections
   sumo --net-file "$d/net.net.xml" --route-files "$here/$routes" --begin 0 --end "$end" \
     --step-length "$step" --lanechange.duration "$lc_duration" --seed "$seed" \
     --fcd-output "$d/fcd.xml" --fcd-output.geo --precision.geo 8 \
-    --fcd-output.attributes x,y,angle,type,speed,pos,lane,posLat \
+    --fcd-output.attributes x,y,angle,type,speed,pos,lane,posLat,waitingTime \
     --lanechange-output "$d/lanechanges.xml" --stop-output "$d/stops.xml" \
     --no-step-log --no-warnings --duration-log.disable >/dev/null
   "$py" "$here/net2site.py" "$d/net.net.xml" "$d/site.geojson"
@@ -93,4 +93,5 @@ run_scenario d_stop_one_lane road.nod.xml road1.edg.xml d_stop_one_lane.rou.xml 
 run_scenario e_lane_drop drop.nod.xml drop.edg.xml e_lane_drop.rou.xml 200 drop.con.xml
 run_scenario f_curve curve.nod.xml curve.edg.xml f_curve.rou.xml 200
 run_scenario g_wrong_way twoway.nod.xml twoway.edg.xml g_wrong_way.rou.xml 150
+run_scenario h_junction junction.nod.xml junction.edg.xml h_junction.rou.xml 320 junction.con.xml
 "$py" "$here/score.py" "$out" --json "$out/score.json"

@@ -22,6 +22,24 @@ Ground truth is SUMO's own output, never the rules' inputs:
   SUMO's list of them, nearest first (`blocked_truth_within_gap`).
   A `queue` event is true when its head stands in the stop's lane upstream of the stop
   during it or its discharge.
+* queues at a signalised junction's approach (a network with a `traffic_light` junction):
+  the approaches are the lanes coming into such a junction, each ending at its stop line. By
+  SUMO's lane, position and speed at each time step, a vehicle joins the queue of its
+  approach lane when it is held up (slower than HELD_MPS = 5 m/s) and either stands (below
+  STANDSTILL_MPS = 0.5 m/s) within STOP_LINE_M = 10 m of the stop line with nobody between,
+  or is within CHAIN_GAP_M = 20 m (front to front) behind a vehicle of the queue with nobody
+  between; it stays in the queue while the queue discharges, until it is no longer held up
+  (5 m/s) or leaves the lane. A `stationary_blocker` or `queue` event is
+  true when the vehicle it names (`blocker`, `head`) is in a queue at the event's start, and
+  false otherwise (traffic moving between the queues, upstream, or through the junction);
+  the vehicles a true `stationary_blocker` lists in `blocked` are counted as in the
+  blocker's queue, as coming up to its back (behind the blocker in its lane within
+  `queue_gap` = 15 m, not yet held up: the rule lists them moving or not) or elsewhere. A queue episode is a lane's unbroken run of time steps with a
+  queue; it is to be reported when its head has stood (SUMO speed below STANDSTILL_MPS,
+  SUMO's waiting time by the same threshold) for REPORT_AFTER_S = 12 s (the rules' `hold`,
+  10 s, and 2 s to spare) with at least one vehicle behind it; it is found when a true event
+  starts during it naming a vehicle of its queue. Lane changes whose SUMO position lies
+  within NEAR_JUNCTION_M = 100 m of an approach's stop line are also scored on their own.
 * free flow: every event of every standard rule is a false event.
 * wrong-way drivers: the vehicles SUMO drives on an edge named `ghost*` (drawn over a
   carriageway against its direction). A `wrong_way_driver` event is true when it names one of
@@ -47,6 +65,11 @@ HELD_MPS = 5.0
 CHAIN_GAP_M = 20.0
 # how long after a stop its queue may still stand
 DISCHARGE_S = 60.0
+# a queue at a signalised approach: its head stands within STOP_LINE_M of the stop line; an
+# episode is to be reported once its head has stood REPORT_AFTER_S
+STOP_LINE_M = 10.0
+REPORT_AFTER_S = 12.0
+NEAR_JUNCTION_M = 100.0
 
 
 def load_events(path):
@@ -173,6 +196,148 @@ def score_stops(events, stops, tracks):
     return out
 
 
+def signal_approaches(net_path):
+    """lane id -> length, for the lanes that end at a traffic light's stop line"""
+    root = ET.parse(net_path).getroot()
+    lengths = {lane.get("id"): float(lane.get("length"))
+               for e in root.iter("edge") if e.get("function") != "internal"
+               for lane in e.iter("lane")}
+    return {lane: lengths[lane] for j in root.iter("junction")
+            if j.get("type") == "traffic_light" for lane in j.get("incLanes", "").split()
+            if lane in lengths}
+
+
+def stop_line_queues(tracks, approaches):
+    """time -> {lane: [vehicles of its queue, nearest the stop line first]}, by SUMO's lane,
+    position and speed. A vehicle joins the queue of its lane when it is held up (slower than
+    HELD_MPS) and either stands (below STANDSTILL_MPS) within STOP_LINE_M of the stop line
+    with nobody between, or is within CHAIN_GAP_M (front to front) behind a vehicle of the
+    queue with nobody between; it stays in the queue while the queue discharges, until it is
+    no longer held up or leaves the lane."""
+    by_t = {}
+    for veh, tr in tracks.items():
+        for t, (lane, pos, speed) in tr.items():
+            if lane in approaches:
+                by_t.setdefault(t, {}).setdefault(lane, []).append((pos, speed, veh))
+    queues, before = {}, set()
+    for t in sorted(by_t):
+        now = set()
+        for lane, here in by_t[t].items():
+            here.sort(reverse=True)
+            chain, ahead = [], None  # ahead: (pos, in the queue) of the vehicle in front
+            for pos, speed, veh in here:
+                held = speed < HELD_MPS
+                joins = held and (
+                    veh in before
+                    or (ahead is None and approaches[lane] - pos <= STOP_LINE_M
+                        and speed < STANDSTILL_MPS)
+                    or (ahead is not None and ahead[1] and ahead[0] - pos <= CHAIN_GAP_M))
+                if joins:
+                    chain.append(veh)
+                    now.add(veh)
+                ahead = (pos, joins)
+            if chain:
+                queues.setdefault(t, {})[lane] = chain
+        before = now
+    return queues
+
+
+def standing_since(tracks):
+    """vehicle -> {time: when its current standstill began}: SUMO's waiting time, by
+    STANDSTILL_MPS"""
+    out = {}
+    for veh, tr in tracks.items():
+        since, w = None, {}
+        for t in sorted(tr):
+            if tr[t][2] < STANDSTILL_MPS:
+                since = t if since is None else since
+                w[t] = since
+            else:
+                since = None
+        out[veh] = w
+    return out
+
+
+def score_junction(events, tracks, changes, approaches):
+    """Congestion events against the queues at the stop lines, and the lane changes near them."""
+    queues = stop_line_queues(tracks, approaches)
+    stood = standing_since(tracks)
+
+    def queue_of(veh, t):
+        for lane, chain in queues.get(round(t, 3), {}).items():
+            if veh in chain:
+                return lane, chain
+        return None
+
+    # the episodes: a lane's unbroken runs of time steps with a queue
+    episodes = []
+    for lane in sorted(approaches):
+        run = None
+        for t in sorted(queues):
+            chain = queues[t].get(lane)
+            if chain:
+                if run is None or t - run["end"] > 0.15:
+                    run = {"lane": lane, "start": t, "end": t, "vehicles": set(),
+                           "report": False, "max_len": 0}
+                    episodes.append(run)
+                run["end"] = t
+                run["vehicles"].update(chain)
+                run["max_len"] = max(run["max_len"], len(chain))
+                since = stood.get(chain[0], {}).get(t)
+                if len(chain) >= 2 and since is not None and t - since >= REPORT_AFTER_S:
+                    # the queue's first vehicle has stood REPORT_AFTER_S with one behind it
+                    run["report"] = True
+    out = {"approaches": sorted(approaches), "events": 0, "true": 0, "false": [],
+           "blocked_in_queue": 0, "blocked_arriving": 0, "blocked_outside_queue": [], "by_rule": {}}
+    for e in sorted((e for e in events if e["rule"] in ("stationary_blocker", "queue")),
+                    key=lambda e: e["t"]):
+        name = e["fields"].get("blocker") or e["fields"].get("head")
+        q = queue_of(name, e["t"])
+        r = out["by_rule"].setdefault(e["rule"], {"events": 0, "true": 0})
+        out["events"] += 1
+        r["events"] += 1
+        if q is None:
+            s = at(tracks, name, e["t"])
+            out["false"].append({"rule": e["rule"], "vehicle": name, "t": round(e["t"], 2),
+                                 "lane": e["fields"].get("lane"),
+                                 "sumo": list(s) if s else None})
+            continue
+        out["true"] += 1
+        r["true"] += 1
+        lane, chain = q
+        for ep in episodes:
+            if ep["lane"] == lane and ep["start"] <= e["t"] <= ep["end"]:
+                ep["found"] = True
+        me = at(tracks, name, e["t"])
+        for b in e["fields"].get("blocked") or []:
+            s = at(tracks, b, e["t"])
+            if b in chain:
+                out["blocked_in_queue"] += 1
+            elif s and me and s[0] == me[0] and 0 < me[1] - s[1] < QUEUE_GAP_M:
+                # coming up to the back of the queue, not yet held up
+                out["blocked_arriving"] += 1
+            else:
+                out["blocked_outside_queue"].append({"blocker": name, "vehicle": b,
+                                                     "t": round(e["t"], 2),
+                                                     "sumo": list(s) if s else None})
+    report = [ep for ep in episodes if ep["report"]]
+    out["episodes"] = len(episodes)
+    out["to_report"] = len(report)
+    out["found"] = sum(1 for ep in report if ep.get("found"))
+    out["missed"] = [{"lane": ep["lane"], "start": ep["start"], "end": ep["end"],
+                      "max_len": ep["max_len"]} for ep in report if not ep.get("found")]
+    out["queue_recall"] = out["found"] / len(report) if report else 1.0
+    out["precision"] = out["true"] / out["events"] if out["events"] else 1.0
+    out["false_events"] = len(out["false"])
+    # the lane changes within NEAR_JUNCTION_M of a stop line, scored on their own
+    near = [c for c in changes if c[2] in approaches
+            and approaches[c[2]] - c[4] <= NEAR_JUNCTION_M]
+    lc = score_lane_changes(events, [c[:4] for c in near], 2.0)
+    out["near_lane_changes"] = {"truth": lc["truth"], "matched": lc["matched"],
+                                "recall": lc["recall"], "misses": lc["misses"]}
+    return out
+
+
 def score_wrong_way(events, tracks):
     drivers = sorted(v for v in tracks if v.startswith("ghost"))
     ww = [e for e in events if e["rule"] == "wrong_way_driver"]
@@ -200,7 +365,8 @@ def main():
     for name in SCENARIOS:
         d = os.path.join(a.out, name)
         events = load_events(os.path.join(d, "events.jsonl"))
-        changes = [(c.get("id"), float(c.get("time")), c.get("from"), c.get("to"))
+        changes = [(c.get("id"), float(c.get("time")), c.get("from"), c.get("to"),
+                    float(c.get("pos")))
                    for c in ET.parse(os.path.join(d, "lanechanges.xml")).getroot().iter("change")]
         stops = [{"id": s.get("id"), "lane": s.get("lane"), "pos": float(s.get("pos")),
                   "started": float(s.get("started")), "ended": float(s.get("ended"))}
@@ -218,10 +384,13 @@ def main():
             "sumo_stops": len(stops),
             "min_speed_mps": min((s[2] for t in tracks.values() for s in t.values()),
                                  default=None),
-            "lane_crossing": score_lane_changes(events, changes, a.tolerance),
+            "lane_crossing": score_lane_changes(events, [c[:4] for c in changes], a.tolerance),
             "congestion": score_stops(events, stops, tracks),
             "wrong_way": score_wrong_way(events, tracks),
         }
+        approaches = signal_approaches(os.path.join(d, "net.net.xml"))
+        if approaches:
+            result[name]["junction"] = score_junction(events, tracks, changes, approaches)
     print_table(result)
     if a.json:
         with open(a.json, "w") as f:
@@ -266,6 +435,26 @@ def print_table(r):
         for m in r[name]["wrong_way"]["false"]:
             print(f"{name}: wrong_way_driver of `{m['vehicle']}` at {m['t']} s is no wrong-way "
                   f"driver")
+        j = r[name].get("junction")
+        if j:
+            n = j["near_lane_changes"]
+            print(f"{name}: queues at the stop lines: {j['found']}/{j['to_report']} found "
+                  f"({j['episodes']} episodes); congestion events {j['true']}/{j['events']} "
+                  f"name a vehicle in a queue ({json.dumps(j['by_rule'], sort_keys=True)}); "
+                  f"`blocked` in the blocker's queue {j['blocked_in_queue']}, coming up behind "
+                  f"it {j['blocked_arriving']}, elsewhere {len(j['blocked_outside_queue'])}; "
+                  f"lane changes within "
+                  f"{NEAR_JUNCTION_M:.0f} m of a stop line {n['matched']}/{n['truth']}")
+            for m in j["missed"]:
+                print(f"{name}: queue in {m['lane']} {m['start']}-{m['end']} s "
+                      f"(up to {m['max_len']} vehicles) has no event")
+            for f in j["false"]:
+                print(f"{name}: {f['rule']} of `{f['vehicle']}` at {f['t']} s in lane "
+                      f"{f['lane']} names no vehicle of a queue (SUMO lane, pos, speed: "
+                      f"{f['sumo']})")
+            for b in j["blocked_outside_queue"]:
+                print(f"{name}: `{b['blocker']}` at {b['t']} s lists `{b['vehicle']}` "
+                      f"blocked, not in its queue (SUMO lane, pos, speed: {b['sumo']})")
         other = {k: v for k, v in r[name]["events_by_rule"].items()}
         print(f"{name}: event starts by rule: {json.dumps(other, sort_keys=True)}")
 

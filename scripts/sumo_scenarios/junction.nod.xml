@@ -1,0 +1,12 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!-- (h) A signalised crossroads in WGS84 (x = longitude, y = latitude): the main road comes in
+     from the south-west at a bearing of 60 degrees (400 m approach), the cross street runs at
+     150 degrees, 200 m each side. `traffic_light` makes netconvert build a fixed-time signal
+     program for the junction (`jn`). -->
+<nodes>
+  <node id="jn" x="11.620000" y="48.210000" type="traffic_light"/>
+  <node id="w" x="11.615325" y="48.208201"/>
+  <node id="e" x="11.623506" y="48.211349"/>
+  <node id="n" x="11.618650" y="48.211558"/>
+  <node id="s" x="11.621350" y="48.208442"/>
+</nodes>
