@@ -15,7 +15,9 @@
 //! settled change is a *lane change* when it is lateral: for the record's lanes, the offset
 //! jumps by more than [`JUMP_M`] with its sign flipped (the assignment switched at the
 //! boundary) or `lane_index` changed; for the site's lanes, the new lane does not continue
-//! the old one (`next` or geometry); estimated lanes are always side by side. A lane change is
+//! the old one (`next` or geometry) and runs beside it (directions within [`TURN_DEG`]: a
+//! move onto a lane at an angle is a turn at a junction); estimated lanes are used the same
+//! way. A lane change is
 //! reported from its confirmation for [`CHANGE_HOLD_US`], with the lane it left, the lane it
 //! entered and its direction. An object unseen for [`HOME_MEMORY_US`] starts afresh. Only
 //! positions on a lane (between its ends, within its width) move an object's lane.
@@ -54,6 +56,10 @@ pub const CHANGE_HOLD_US: i64 = 1_000_000;
 /// record's own lane, says the assignment moved across a boundary (a lateral move); a
 /// smaller jump is a continuation onto the next segment of the same lane.
 pub const JUMP_M: f64 = 1.0;
+
+/// The most two lanes' directions may differ (degrees) for a move between them to be a lane
+/// change; more is a turn onto another road.
+pub const TURN_DEG: f64 = 30.0;
 
 /// How long an object's lane is remembered after its last observation; after that it starts
 /// afresh in the lane it is observed in, as a new object does.
@@ -104,6 +110,9 @@ struct Evidence {
     off: f64,
     /// The record's `lane_index`, `NaN` when absent.
     lane_index: f64,
+    /// Direction of travel of the site's lane where the object is, degrees clockwise from
+    /// north; `NaN` for a record's own lane.
+    heading_deg: f64,
 }
 
 /// How a settled change is judged.
@@ -139,6 +148,7 @@ impl Default for Track {
             idx: NO_LANE,
             off: f64::NAN,
             lane_index: f64::NAN,
+            heading_deg: f64::NAN,
         };
         Track {
             settled: none,
@@ -262,6 +272,13 @@ fn judge(
         Source::Site(site) => {
             let (from, to) = (settled.idx as usize, now.idx as usize);
             if settled.idx == NO_LANE || now.idx == NO_LANE || site.continues(from, to) {
+                return None;
+            }
+            // A lateral move is between lanes side by side: onto a lane whose direction
+            // differs from the old one's where the object left it by more than TURN_DEG, the
+            // object turned (at a junction, onto another road).
+            let turn = (now.heading_deg - before.heading_deg).rem_euclid(360.0);
+            if turn.min(360.0 - turn) > TURN_DEG {
                 return None;
             }
             // A lateral move is to a lane whose centre line lies about a lane width from the old
@@ -405,6 +422,7 @@ impl LaneModel {
                         idx: NO_LANE,
                         off: o.lateral_offset_m,
                         lane_index: o.lane_index,
+                        heading_deg: f64::NAN,
                     };
                     self.track(o.object).observe(
                         o.ts_us,
@@ -437,13 +455,14 @@ impl LaneModel {
                 continue;
             }
             let (lat, lon, heading) = t.pos;
-            match site.nearest_lane_heading(lat, lon, heading) {
-                Some((k, off)) if site.on_lane(k, lat, lon) => {
+            match site.nearest_placement(lat, lon, heading) {
+                Some((k, q)) if site.on_lane(k, lat, lon) => {
                     t.settled = Evidence {
                         lane: self.lane_syms[k],
                         idx: k as u32,
-                        off,
+                        off: q.offset_m,
                         lane_index: f64::NAN,
+                        heading_deg: q.heading_deg,
                     };
                     t.last = t.settled;
                     t.cand = None;
@@ -468,14 +487,16 @@ impl LaneModel {
                 idx: idx.map_or(NO_LANE, |i| i as u32),
                 off: o.lateral_offset_m,
                 lane_index: o.lane_index,
+                heading_deg: f64::NAN,
             };
             self.track(o.object)
                 .observe(o.ts_us, ev, false, f64::NAN, Source::Record, dirs);
             return;
         }
-        let Some((near, off)) = site.nearest_lane_heading(o.lat, o.lon, o.heading_deg) else {
+        let Some((near, q)) = site.nearest_placement(o.lat, o.lon, o.heading_deg) else {
             return;
         };
+        let off = q.offset_m;
         let (lat, lon, ts) = (o.lat, o.lon, o.ts_us);
         let sym = self.lane_syms.get(near).copied().unwrap_or(Sym::NONE);
         let t = self.track(o.object);
@@ -495,6 +516,7 @@ impl LaneModel {
             idx: near as u32,
             off,
             lane_index: f64::NAN,
+            heading_deg: q.heading_deg,
         };
         let old = (t.fresh(ts) && t.settled.idx != NO_LANE)
             .then(|| site.place_on(t.settled.idx as usize, lat, lon))
@@ -664,6 +686,7 @@ mod tests {
             idx: NO_LANE,
             off,
             lane_index: idx,
+            heading_deg: f64::NAN,
         }
     }
 

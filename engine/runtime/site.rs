@@ -500,6 +500,18 @@ impl Site {
         lon: f64,
         heading_deg: f64,
     ) -> Option<(usize, f64)> {
+        self.nearest_placement(lat, lon, heading_deg)
+            .map(|(i, q)| (i, q.offset_m))
+    }
+
+    /// [`Site::nearest_lane_heading`] with the whole [`Placement`] on that lane (its
+    /// direction there included).
+    pub fn nearest_placement(
+        &self,
+        lat: f64,
+        lon: f64,
+        heading_deg: f64,
+    ) -> Option<(usize, Placement)> {
         let p = self.project(lat, lon);
         let mut best: Option<(usize, Placement)> = None;
         let agrees = |q: &Placement| {
@@ -540,7 +552,7 @@ impl Site {
                 best = Some((i, q));
             }
         }
-        best.map(|(i, q)| (i, q.offset_m))
+        best
     }
 
     /// Whether lane `b` continues lane `a` or the reverse (successors by `next` or by geometry).

@@ -13,33 +13,33 @@ Ground truth is SUMO's own output, never the rules' inputs:
   `stationary_blocker` event is a true blocker when it names the stopped vehicle and starts
   during the stop. Events naming another vehicle are split into `queued` (that vehicle was
   itself standing in the stopped vehicle's lane, upstream of it, during the stop or while
-  its queue discharges, up to 60 s after: the rule's documented "b blocks c" case) and
-  false. The queue behind the blocker (vehicles held up,
-  slower than 5 m/s, in its lane within 20 m of the one ahead, chained back from the
-  blocker, by SUMO's lane and position) is listed from the FCD at the event's start; the event's `queued` count is
-  compared with SUMO's count of vehicles behind the blocker in its lane within
-  `queue_gap` = 15 m (moving or not, as the rule counts them), and its `blocked` list with
-  SUMO's list of them, nearest first (`blocked_truth_within_gap`).
-  A `queue` event is true when its head stands in the stop's lane upstream of the stop
-  during it or its discharge.
+  its queue discharges, up to 60 s after: the rule's documented "b blocks c" case; or it
+  was in a queue at a signal's stop line, below) and false. The queue behind the blocker
+  (vehicles held up, slower than 5 m/s, in its lane within 20 m of the one ahead, chained
+  back from the blocker, by SUMO's lane and position) is listed from the FCD at the event's
+  start; the event's `queued` count is compared with SUMO's count of vehicles behind the
+  blocker in its lane within `queue_gap` = 15 m (moving or not, as the rule counts them),
+  and its `blocked` list with SUMO's list of them, nearest first
+  (`blocked_truth_within_gap`). A `queue` event is true when its head stands in the stop's
+  lane upstream of the stop during it or its discharge, or is in a queue at a stop line.
 * queues at a signalised junction's approach (a network with a `traffic_light` junction):
-  the approaches are the lanes coming into such a junction, each ending at its stop line. By
-  SUMO's lane, position and speed at each time step, a vehicle joins the queue of its
-  approach lane when it is held up (slower than HELD_MPS = 5 m/s) and either stands (below
-  STANDSTILL_MPS = 0.5 m/s) within STOP_LINE_M = 10 m of the stop line with nobody between,
-  or is within CHAIN_GAP_M = 20 m (front to front) behind a vehicle of the queue with nobody
-  between; it stays in the queue while the queue discharges, until it is no longer held up
-  (5 m/s) or leaves the lane. A `stationary_blocker` or `queue` event is
-  true when the vehicle it names (`blocker`, `head`) is in a queue at the event's start, and
-  false otherwise (traffic moving between the queues, upstream, or through the junction);
-  the vehicles a true `stationary_blocker` lists in `blocked` are counted as in the
-  blocker's queue, as coming up to its back (behind the blocker in its lane within
-  `queue_gap` = 15 m, not yet held up: the rule lists them moving or not) or elsewhere. A queue episode is a lane's unbroken run of time steps with a
-  queue; it is to be reported when its head has stood (SUMO speed below STANDSTILL_MPS,
-  SUMO's waiting time by the same threshold) for REPORT_AFTER_S = 12 s (the rules' `hold`,
-  10 s, and 2 s to spare) with at least one vehicle behind it; it is found when a true event
-  starts during it naming a vehicle of its queue. Lane changes whose SUMO position lies
-  within NEAR_JUNCTION_M = 100 m of an approach's stop line are also scored on their own.
+  the approaches are the lanes coming into such a junction, each ending at its stop line.
+  A queue, by SUMO's lane, position and speed at each time step: a vehicle joins the queue
+  of its approach lane when it is held up (slower than HELD_MPS = 5 m/s) and either stands
+  (below STANDSTILL_MPS = 0.5 m/s) within STOP_LINE_M = 10 m of the stop line with nobody
+  between, or is within CHAIN_GAP_M = 20 m (front to front) behind a vehicle of the queue
+  with nobody between; it stays in the queue while the queue discharges, until it is no
+  longer held up or leaves the lane. A `stationary_blocker` or `queue` event is true when
+  the vehicle it names (`blocker`, `head`) is in a queue at the event's start, false
+  otherwise (traffic moving between the queues, upstream, or through the junction). The
+  vehicles a true `stationary_blocker` lists in `blocked` are counted as in the blocker's
+  queue, as coming up to its back (behind the blocker in its lane within `queue_gap` =
+  15 m, not yet held up: the rule lists them moving or not), or elsewhere. A queue episode
+  is a lane's unbroken run of time steps with a queue; it is to be reported once its first
+  vehicle has stood (SUMO's waiting time, by STANDSTILL_MPS) for REPORT_AFTER_S = 12 s (the
+  rules' `hold`, 10 s, and 2 s to spare) with a vehicle of the queue behind it; it is found
+  when a true event starts during it naming a vehicle of its queue. The lane changes that
+  SUMO logs within NEAR_JUNCTION_M = 100 m of a stop line are also scored on their own.
 * free flow: every event of every standard rule is a false event.
 * wrong-way drivers: the vehicles SUMO drives on an edge named `ghost*` (drawn over a
   carriageway against its direction). A `wrong_way_driver` event is true when it names one of
@@ -161,7 +161,7 @@ def in_queue(tracks, stop, veh, t):
                 and stop["started"] <= t <= stop["ended"] + DISCHARGE_S)
 
 
-def score_stops(events, stops, tracks):
+def score_stops(events, stops, tracks, at_signal=lambda veh, t: False):
     out = {"stops": len(stops), "found": 0, "blocker_events": 0, "queued_events": 0,
            "false_blocker_events": 0, "queue_events": 0, "queue_true": 0, "found_list": []}
     found = set()
@@ -179,13 +179,14 @@ def score_stops(events, stops, tracks):
                 "queued_field": e["fields"].get("queued"), "queued_truth_within_gap": len(near),
                 "blocked_field": e["fields"].get("blocked"), "blocked_truth_within_gap": near,
                 "queue_truth": chain})
-        elif any(in_queue(tracks, s, b, e["t"]) for s in stops):
+        elif any(in_queue(tracks, s, b, e["t"]) for s in stops) or at_signal(b, e["t"]):
             out["queued_events"] += 1
         else:
             out["false_blocker_events"] += 1
     for e in (e for e in events if e["rule"] == "queue"):
         out["queue_events"] += 1
-        if any(in_queue(tracks, s, e["fields"].get("head"), e["t"]) for s in stops):
+        head = e["fields"].get("head")
+        if any(in_queue(tracks, s, head, e["t"]) for s in stops) or at_signal(head, e["t"]):
             out["queue_true"] += 1
     out["found"] = len(found)
     n = out["blocker_events"] + out["queued_events"] + out["false_blocker_events"]
@@ -258,9 +259,9 @@ def standing_since(tracks):
     return out
 
 
-def score_junction(events, tracks, changes, approaches):
-    """Congestion events against the queues at the stop lines, and the lane changes near them."""
-    queues = stop_line_queues(tracks, approaches)
+def score_junction(events, tracks, changes, approaches, queues):
+    """Congestion events against the queues at the stop lines (`stop_line_queues`), and the
+    lane changes near them."""
     stood = standing_since(tracks)
 
     def queue_of(veh, t):
@@ -385,12 +386,17 @@ def main():
             "min_speed_mps": min((s[2] for t in tracks.values() for s in t.values()),
                                  default=None),
             "lane_crossing": score_lane_changes(events, [c[:4] for c in changes], a.tolerance),
-            "congestion": score_stops(events, stops, tracks),
-            "wrong_way": score_wrong_way(events, tracks),
         }
         approaches = signal_approaches(os.path.join(d, "net.net.xml"))
+        at_signal = lambda veh, t: False  # noqa: E731
         if approaches:
-            result[name]["junction"] = score_junction(events, tracks, changes, approaches)
+            queues = stop_line_queues(tracks, approaches)
+            result[name]["junction"] = score_junction(events, tracks, changes, approaches,
+                                                      queues)
+            at_signal = lambda veh, t: any(  # noqa: E731
+                veh in chain for chain in queues.get(round(t, 3), {}).values())
+        result[name]["congestion"] = score_stops(events, stops, tracks, at_signal)
+        result[name]["wrong_way"] = score_wrong_way(events, tracks)
     print_table(result)
     if a.json:
         with open(a.json, "w") as f:
