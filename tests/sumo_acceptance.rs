@@ -2,7 +2,8 @@
 //! scenarios (lane changes in moderate traffic, a vehicle stopped in its lane with traffic
 //! held up behind it on two lanes, free flow, the same stop on one lane where a standing queue
 //! builds, a lane drop over three edges, lane changes on a curved avenue, a two-way road with a
-//! wrong-way driver),
+//! wrong-way driver) and an eighth, a signalised junction whose red phases queue the traffic
+//! on a three-lane approach with turn lanes (`h_junction`, in its own test),
 //! `scripts/sumo_scenarios/make_traces.sh` turns the floating-car data into records, replays
 //! the standard rules and scores the events against SUMO's lane-change and stop outputs
 //! (`score.py`). Two input modes: lat/lon only against the site lanes made from the SUMO
@@ -21,6 +22,10 @@ use std::process::Command;
 use serde_json::Value;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+/// The scenarios of the lane-change, stop and wrong-way tests (the junction has its own).
+const SEVEN: &str =
+    "a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way";
 
 fn sumo_available() -> bool {
     let ok = |cmd: &mut Command| cmd.output().map(|o| o.status.success()).unwrap_or(false);
@@ -212,12 +217,12 @@ fn standard_rules_on_sumo_traces() {
     );
     // SUMO's positions are exact: precision and recall of the lane changes measure 1.0
     // (0.96 recall on the lane drop, whose one miss is a change SUMO logs inside the taper).
-    let (out, v) = score("clean", &[]);
+    let (out, v) = score("clean", &[("SCENARIOS", SEVEN)]);
     check(&v, 0.95);
     check_wrong_way(&v);
     let _ = std::fs::remove_dir_all(Path::new(&out));
     // With 0.3 m of Gaussian position noise (a tracker's scatter) they measure the same.
-    let (out, v) = score("noisy", &[("NOISE_M", "0.3")]);
+    let (out, v) = score("noisy", &[("NOISE_M", "0.3"), ("SCENARIOS", SEVEN)]);
     check(&v, 0.95);
     check_wrong_way(&v);
     let _ = std::fs::remove_dir_all(Path::new(&out));
@@ -236,10 +241,7 @@ fn lane_changes_hold_with_noise_and_dropped_records_in_both_lane_modes() {
                 ("MODE", mode),
                 ("NOISE_M", "0.3"),
                 ("DROP", "0.05"),
-                (
-                    "SCENARIOS",
-                    "a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way",
-                ),
+                ("SCENARIOS", SEVEN),
             ],
         );
         check_lane_changes(&v, 0.95);
@@ -257,7 +259,12 @@ fn lane_changes_hold_on_positions_alone_with_noise_and_dropped_records() {
     // lat/lon only, no site: the lanes are learned from the input's own trajectories
     let (out, v) = score(
         "positions-drop",
-        &[("MODE", "positions"), ("NOISE_M", "0.3"), ("DROP", "0.05")],
+        &[
+            ("MODE", "positions"),
+            ("NOISE_M", "0.3"),
+            ("DROP", "0.05"),
+            ("SCENARIOS", SEVEN),
+        ],
     );
     for s in ["a_lane_changes", "b_stop", "e_lane_drop", "f_curve"] {
         let p = num(&v, &[s, "lane_crossing", "precision"]);
@@ -272,4 +279,82 @@ fn lane_changes_hold_on_positions_alone_with_noise_and_dropped_records() {
     assert_eq!(rule_events(&v, "d_stop_one_lane", "lane_crossing"), 0.0);
     check_wrong_way(&v);
     let _ = std::fs::remove_dir_all(Path::new(&out));
+}
+
+/// The queues at the junction's stop lines (score.py's truth from SUMO's lanes, positions and
+/// speeds): every queue whose first vehicle stood for the rules' `hold` with another behind it
+/// is reported, every `stationary_blocker` and `queue` event names a vehicle standing in a
+/// queue (none on the traffic moving between the queues), the vehicles a blocker lists are
+/// those behind it, and the lane changes into the turn lanes are found.
+fn check_junction(v: &Value, mode: &str) {
+    let s = &v["h_junction"];
+    let j = &s["junction"];
+    // the scenario is what it claims: queues at the stop lines, lane changes near them
+    assert!(num(j, &["to_report"]) >= 10.0, "{mode}: {j}");
+    assert!(num(s, &["sumo_lane_changes"]) >= 50.0, "{mode}");
+    assert!(
+        num(j, &["near_lane_changes", "truth"]) >= 5.0,
+        "{mode}: {j}"
+    );
+    assert_eq!(num(s, &["sumo_stops"]), 0.0, "{mode}");
+
+    assert_eq!(
+        num(j, &["found"]),
+        num(j, &["to_report"]),
+        "{mode}: {}",
+        j["missed"]
+    );
+    assert!(num(j, &["events"]) >= num(j, &["to_report"]), "{mode}: {j}");
+    assert_eq!(num(j, &["false_events"]), 0.0, "{mode}: {}", j["false"]);
+    assert_eq!(
+        num(s, &["congestion", "false_blocker_events"]),
+        0.0,
+        "{mode}"
+    );
+    assert_eq!(
+        num(s, &["congestion", "queue_true"]),
+        num(s, &["congestion", "queue_events"]),
+        "{mode}"
+    );
+    // `blocked`: in the blocker's queue or coming up to its back, as SUMO places them; a few
+    // just beyond `queue_gap` by SUMO's positions
+    let near = num(j, &["blocked_in_queue"]) + num(j, &["blocked_arriving"]);
+    let other = j["blocked_outside_queue"].as_array().unwrap().len() as f64;
+    assert!(
+        near >= 20.0 && other <= 0.15 * (near + other),
+        "{mode}: {j}"
+    );
+
+    let p = num(s, &["lane_crossing", "precision"]);
+    let r = num(s, &["lane_crossing", "recall"]);
+    assert!(p >= 0.95 && r >= 0.95, "{mode}: lane_crossing {p} / {r}");
+    let near_r = num(j, &["near_lane_changes", "recall"]);
+    assert!(
+        near_r >= 0.9,
+        "{mode}: lane changes near the stop line {near_r}"
+    );
+    assert_eq!(num(s, &["wrong_way", "events"]), 0.0, "{mode}");
+}
+
+#[test]
+fn queues_at_a_signalised_junction_in_every_mode_with_noise_and_drops() {
+    assert!(
+        sumo_available(),
+        "sumo is needed (apt-get install sumo sumo-tools)"
+    );
+    // lanes from the records, from the site, and learned from the trajectories (where a turn
+    // onto the cross street is no lane change)
+    for mode in ["lanes", "site", "positions"] {
+        let (out, v) = score(
+            &format!("junction-{mode}"),
+            &[
+                ("MODE", mode),
+                ("NOISE_M", "0.3"),
+                ("DROP", "0.05"),
+                ("SCENARIOS", "h_junction"),
+            ],
+        );
+        check_junction(&v, mode);
+        let _ = std::fs::remove_dir_all(Path::new(&out));
+    }
 }
