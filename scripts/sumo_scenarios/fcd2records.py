@@ -2,15 +2,18 @@
 """Converts SUMO floating-car data (written with `--fcd-output.geo`) into roadctx records.
 
 Usage: fcd2records.py FCD.xml OUT.jsonl [--start 2026-01-15T08:00:00Z] [--noise-m SIGMA]
-                      [--lanes] [--drop FRACTION]
+                      [--lanes] [--drop FRACTION] [--utm-zone 32]
 
 One JSON line per vehicle and time step, in the schema of engine/record.rs: `ts` (RFC 3339,
 the simulation time added to a fixed start so the output is reproducible), `frame` (the step
 number), `object` (the SUMO vehicle id), `class` (from the vehicle type's name: car, truck,
-bus, motorbike), `lat`, `lon` (WGS84 degrees), `speed_mps`, `heading_deg` (SUMO's angle,
-degrees clockwise from north). By default no `lane` and no `lateral_offset_m`: the rules
-must find them from lat/lon (against the site file's lanes, or estimated). With `--lanes`
-every record also carries SUMO's own lane fields, as a tracker with an HD map gives them:
+bus, motorbike), `lat`, `lon` (WGS84 degrees), `speed_mps`, `heading_deg` (degrees clockwise
+from true north: SUMO's angle is measured from the network's grid north, which in the UTM
+zone `--utm-zone` (default 32, as make_traces.sh projects) lies the meridian convergence
+gamma = atan(tan(lon - lon0) * sin(lat)) east of true north, lon0 the zone's central meridian;
+the heading is SUMO's angle plus gamma, about 1.9 degrees at Munich). By default no `lane` and
+no `lateral_offset_m`: the rules must find them from lat/lon (against the site file's lanes,
+or estimated). With `--lanes` every record also carries SUMO's own lane fields, as a tracker with an HD map gives them:
 `lane` (SUMO's lane id, `e0_1`), `lane_index` (its index, 0 the rightmost) and
 `lateral_offset_m` (SUMO's `posLat` with its sign turned: roadctx counts + to the right; the
 FCD must be written with `--fcd-output.attributes ...,posLat`). The offset is measured from
@@ -58,7 +61,9 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--lanes", action="store_true")
     ap.add_argument("--drop", type=float, default=0.0)
+    ap.add_argument("--utm-zone", type=int, default=32)
     a = ap.parse_args()
+    lon0 = 6.0 * a.utm_zone - 183.0
     rng = random.Random(a.seed)
     m_per_deg = 6_371_000.0 * math.pi / 180.0
     start = datetime.fromisoformat(a.start.replace("Z", "+00:00")).astimezone(timezone.utc)
@@ -75,6 +80,8 @@ def main():
                 if a.drop > 0 and rng.random() < a.drop:
                     continue
                 lat, lon = float(v.get("y")), float(v.get("x"))
+                gamma = math.degrees(math.atan(math.tan(math.radians(lon - lon0))
+                                               * math.sin(math.radians(lat))))
                 if a.noise_m > 0:
                     lat += rng.gauss(0.0, a.noise_m) / m_per_deg
                     lon += rng.gauss(0.0, a.noise_m) / (m_per_deg * math.cos(math.radians(lat)))
@@ -86,7 +93,7 @@ def main():
                     "lat": round(lat, 8),
                     "lon": round(lon, 8),
                     "speed_mps": float(v.get("speed")),
-                    "heading_deg": float(v.get("angle")),
+                    "heading_deg": round((float(v.get("angle")) + gamma) % 360.0, 3),
                 }
                 if a.lanes:
                     lane = v.get("lane")
