@@ -678,6 +678,7 @@ impl LaneModel {
 
 #[cfg(test)]
 mod tests {
+    use super::super::site::Lane;
     use super::*;
 
     fn ev(lane: u32, off: f64, idx: f64) -> Evidence {
@@ -762,5 +763,75 @@ mod tests {
         let mut obs: Vec<_> = (0..10).map(|k| (k * 100, 1, 0.0, 1.0)).collect();
         obs.extend((0..10).map(|k| (7000 + k * 100, 2, 0.0, 2.0)));
         assert!(changes(&obs).is_empty());
+    }
+
+    /// Drives `path` (local metres east, north and heading, one point per 100 ms) over
+    /// `site` and returns the lane changes confirmed: lane left, lane entered, direction.
+    fn site_changes(site: &Site, path: &[(f64, f64, f64)]) -> Vec<[String; 3]> {
+        let mut syms = Interner::default();
+        let (car, class) = (syms.intern("v"), syms.intern("car"));
+        let mut model = LaneModel::new(true);
+        let mut out: Vec<LaneChange> = Vec::new();
+        for (k, &(x, y, heading)) in path.iter().enumerate() {
+            let ts = k as i64 * 100_000;
+            let (lat, lon) = site.unproject(x, y);
+            let mut o = Obj::new(ts, car, class, lat, lon);
+            o.speed_mps = 10.0;
+            o.heading_deg = heading;
+            model.enrich(std::slice::from_mut(&mut o), Some(site), &mut syms);
+            if let Some(c) = model.change_of(car, ts) {
+                if out.last() != Some(&c) {
+                    out.push(c);
+                }
+            }
+        }
+        out.iter()
+            .map(|c| [c.from, c.to, c.direction].map(|s| syms.name(s).to_string()))
+            .collect()
+    }
+
+    #[test]
+    fn a_turn_onto_a_crossing_lane_is_no_lane_change() {
+        // An eastbound approach `a` with a lane `a2` on its left, and a northbound lane `n`
+        // beyond the junction at x = 110: no `next` joins them, as on a learned map.
+        let lane = |id: &str, line: Vec<(f64, f64)>| Lane {
+            id: id.into(),
+            width_m: 3.5,
+            line,
+            next: Vec::new(),
+            allows: None,
+        };
+        let site = Site::from_local(
+            48.2,
+            11.6,
+            vec![
+                lane("a", vec![(0.0, 0.0), (100.0, 0.0)]),
+                lane("a2", vec![(0.0, 3.5), (100.0, 3.5)]),
+                lane("n", vec![(110.0, 8.0), (110.0, 200.0)]),
+            ],
+        );
+        // Along `a`, a left turn on a 10 m radius, then north along `n`.
+        let mut turn: Vec<(f64, f64, f64)> = (0..100).map(|k| (k as f64, 0.0, 90.0)).collect();
+        turn.extend((0..16).map(|k| {
+            let th = (k as f64 * 90.0 / 15.0).to_radians();
+            (
+                100.0 + 10.0 * th.sin(),
+                10.0 - 10.0 * th.cos(),
+                90.0 - th.to_degrees(),
+            )
+        }));
+        turn.extend((0..50).map(|k| (110.0, 10.0 + k as f64, 0.0)));
+        assert!(site_changes(&site, &turn).is_empty());
+        // The same approach with a move into `a2` beside it is a lane change, to the left.
+        let change: Vec<(f64, f64, f64)> = (0..100)
+            .map(|k| {
+                (
+                    k as f64,
+                    (k as f64 - 40.0).clamp(0.0, 20.0) * 3.5 / 20.0,
+                    90.0,
+                )
+            })
+            .collect();
+        assert_eq!(site_changes(&site, &change), [["a", "a2", "left"]]);
     }
 }
