@@ -78,6 +78,13 @@ pub const MIN_GROUP: usize = 20;
 /// Samples further than this (metres) from their lane centre do not move it.
 pub const TRIM_M: f64 = 1.25;
 
+/// Samples whose heading lies further than this (degrees) from their heading group's mean
+/// are objects moving across the lanes (a lane change: SUMO's vehicles turn up to 7° over
+/// one) and make no lane centre, as long as at least half of the group is steadier: where a
+/// lane is driven mostly by vehicles leaving it (a lane that ends), its centre is then where
+/// the vehicles that keep it drive, not pulled towards the next lane.
+pub const STEADY_DEG: f64 = 3.0;
+
 /// Fewest samples that make a lane centre in one tile.
 pub const MIN_PEAK: usize = 8;
 
@@ -153,7 +160,20 @@ pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
                 .iter()
                 .map(|&i| (samples[i].0 - cx) * n.0 + (samples[i].1 - cy) * n.1)
                 .collect();
-            let mut centres = lateral_peaks(&lat);
+            let steady: Vec<f64> = group
+                .iter()
+                .zip(&lat)
+                .filter(|(&i, _)| {
+                    let dh = samples[i].2.to_radians() - h;
+                    dh.sin().atan2(dh.cos()).abs().to_degrees() <= STEADY_DEG
+                })
+                .map(|(_, &l)| l)
+                .collect();
+            let mut centres = lateral_peaks(if 2 * steady.len() >= lat.len() {
+                &steady
+            } else {
+                &lat
+            });
             // A centre held by fewer than MIN_OBJECTS objects is one odd trajectory (a
             // wrong-way driver among the traffic of the other direction), not a lane.
             let mut seen: Vec<Vec<u32>> = vec![Vec::new(); centres.len()];
