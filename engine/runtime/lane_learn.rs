@@ -564,4 +564,34 @@ mod tests {
             assert!((y.abs() - 1.75).abs() < 0.3, "{lane:?}");
         }
     }
+
+    #[test]
+    fn a_lane_driven_mostly_by_vehicles_leaving_it_keeps_its_centre() {
+        // Eastbound: lane 0 at y = 0 (30 objects), lane 1 at y = 3.5 kept by 8 objects, and
+        // 10 objects leaving lane 1 for lane 0 along the stretch (heading 5° right).
+        let mut s = Vec::new();
+        for o in 0..38u32 {
+            let y = if o < 30 { 0.0 } else { 3.5 };
+            s.extend((0..600).map(|i| (i as f64 * 0.1, y, 90.0, o)));
+        }
+        let slope = 5f64.to_radians().tan();
+        for o in 0..10u32 {
+            let x0 = o as f64 * 2.0;
+            s.extend((0..400).map(|i| {
+                let x = x0 + i as f64 * 0.1;
+                (x, (3.5 - (x - x0) * slope).max(0.0), 95.0, 100 + o)
+            }));
+        }
+        let l = learn(&s).unwrap();
+        let left: Vec<f64> = l
+            .lanes
+            .iter()
+            .flat_map(|lane| lane.line[1..lane.line.len() - 1].iter().map(|p| p.1))
+            .filter(|&y| y > 1.75)
+            .collect();
+        assert!(!left.is_empty(), "{l:?}");
+        for y in left {
+            assert!((y - 3.5).abs() < 0.2, "lane 1 learned at y = {y}: {l:?}");
+        }
+    }
 }
