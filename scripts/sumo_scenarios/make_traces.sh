@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# Acceptance on SUMO traffic: builds seven geo-referenced SUMO scenarios (lane changes, a
+# Acceptance on SUMO traffic: builds eight geo-referenced SUMO scenarios (lane changes, a
 # stop with traffic held up on two lanes, free flow, a stop on one lane with a standing
 # queue, a lane drop over three edges, lane changes on a curved avenue, a two-way road with
-# a wrong-way driver), runs them, turns the
+# a wrong-way driver, queues at a signalised junction), runs them, turns the
 # floating-car data into roadctx records and the network's lanes into a site file, replays
 # the standard rules over them and scores the events against SUMO's own lane-change and stop
-# outputs.
+# outputs (and the junction's queues against SUMO's positions and speeds).
 #
 #   scripts/sumo_scenarios/make_traces.sh [OUT_DIR]
 #
