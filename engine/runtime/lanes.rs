@@ -17,9 +17,8 @@
 //! boundary) or `lane_index` changed; for the site's lanes, the new lane does not continue
 //! the old one (`next` or geometry) and runs beside it (directions within [`TURN_DEG`]: a
 //! move onto a lane at an angle is a turn at a junction); estimated lanes are used the same
-//! way. A lane change is
-//! reported from its confirmation for [`CHANGE_HOLD_US`], with the lane it left, the lane it
-//! entered and its direction. An object unseen for [`HOME_MEMORY_US`] starts afresh. Only
+//! way. A lane change is reported from its confirmation for [`CHANGE_HOLD_US`], with the
+//! lane it left, the lane it entered and its direction. An object unseen for [`HOME_MEMORY_US`] starts afresh. Only
 //! positions on a lane (between its ends, within its width) move an object's lane.
 //!
 //! The estimate is a lane map learned from the positions of moving objects (speed above
