@@ -78,6 +78,13 @@ pub const MIN_GROUP: usize = 20;
 /// Samples further than this (metres) from their lane centre do not move it.
 pub const TRIM_M: f64 = 1.25;
 
+/// Samples whose heading lies further than this (degrees) from their heading group's mean
+/// are objects moving across the lanes (a lane change: SUMO's vehicles turn up to 7° over
+/// one) and make no lane centre, as long as at least half of the group is steadier: where a
+/// lane is driven mostly by vehicles leaving it (a lane that ends), its centre is then where
+/// the vehicles that keep it drive, not pulled towards the next lane.
+pub const STEADY_DEG: f64 = 3.0;
+
 /// Fewest samples that make a lane centre in one tile.
 pub const MIN_PEAK: usize = 8;
 
@@ -153,7 +160,20 @@ pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
                 .iter()
                 .map(|&i| (samples[i].0 - cx) * n.0 + (samples[i].1 - cy) * n.1)
                 .collect();
-            let mut centres = lateral_peaks(&lat);
+            let steady: Vec<f64> = group
+                .iter()
+                .zip(&lat)
+                .filter(|(&i, _)| {
+                    let dh = samples[i].2.to_radians() - h;
+                    dh.sin().atan2(dh.cos()).abs().to_degrees() <= STEADY_DEG
+                })
+                .map(|(_, &l)| l)
+                .collect();
+            let mut centres = lateral_peaks(if 2 * steady.len() >= lat.len() {
+                &steady
+            } else {
+                &lat
+            });
             // A centre held by fewer than MIN_OBJECTS objects is one odd trajectory (a
             // wrong-way driver among the traffic of the other direction), not a lane.
             let mut seen: Vec<Vec<u32>> = vec![Vec::new(); centres.len()];
@@ -542,6 +562,36 @@ mod tests {
         for lane in &l.lanes {
             let y = lane.line[1].1;
             assert!((y.abs() - 1.75).abs() < 0.3, "{lane:?}");
+        }
+    }
+
+    #[test]
+    fn a_lane_driven_mostly_by_vehicles_leaving_it_keeps_its_centre() {
+        // Eastbound: lane 0 at y = 0 (30 objects), lane 1 at y = 3.5 kept by 8 objects, and
+        // 10 objects leaving lane 1 for lane 0 along the stretch (heading 5° right).
+        let mut s = Vec::new();
+        for o in 0..38u32 {
+            let y = if o < 30 { 0.0 } else { 3.5 };
+            s.extend((0..600).map(|i| (i as f64 * 0.1, y, 90.0, o)));
+        }
+        let slope = 5f64.to_radians().tan();
+        for o in 0..10u32 {
+            let x0 = o as f64 * 2.0;
+            s.extend((0..400).map(|i| {
+                let x = x0 + i as f64 * 0.1;
+                (x, (3.5 - (x - x0) * slope).max(0.0), 95.0, 100 + o)
+            }));
+        }
+        let l = learn(&s).unwrap();
+        let left: Vec<f64> = l
+            .lanes
+            .iter()
+            .flat_map(|lane| lane.line[1..lane.line.len() - 1].iter().map(|p| p.1))
+            .filter(|&y| y > 1.75)
+            .collect();
+        assert!(!left.is_empty(), "{l:?}");
+        for y in left {
+            assert!((y - 3.5).abs() < 0.2, "lane 1 learned at y = {y}: {l:?}");
         }
     }
 }

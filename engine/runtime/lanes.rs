@@ -15,9 +15,10 @@
 //! settled change is a *lane change* when it is lateral: for the record's lanes, the offset
 //! jumps by more than [`JUMP_M`] with its sign flipped (the assignment switched at the
 //! boundary) or `lane_index` changed; for the site's lanes, the new lane does not continue
-//! the old one (`next` or geometry); estimated lanes are always side by side. A lane change is
-//! reported from its confirmation for [`CHANGE_HOLD_US`], with the lane it left, the lane it
-//! entered and its direction. An object unseen for [`HOME_MEMORY_US`] starts afresh. Only
+//! the old one (`next` or geometry) and runs beside it (directions within [`TURN_DEG`]: a
+//! move onto a lane at an angle is a turn at a junction); estimated lanes are used the same
+//! way. A lane change is reported from its confirmation for [`CHANGE_HOLD_US`], with the
+//! lane it left, the lane it entered and its direction. An object unseen for [`HOME_MEMORY_US`] starts afresh. Only
 //! positions on a lane (between its ends, within its width) move an object's lane.
 //!
 //! The estimate is a lane map learned from the positions of moving objects (speed above
@@ -54,6 +55,10 @@ pub const CHANGE_HOLD_US: i64 = 1_000_000;
 /// record's own lane, says the assignment moved across a boundary (a lateral move); a
 /// smaller jump is a continuation onto the next segment of the same lane.
 pub const JUMP_M: f64 = 1.0;
+
+/// The most two lanes' directions may differ (degrees) for a move between them to be a lane
+/// change; more is a turn onto another road.
+pub const TURN_DEG: f64 = 30.0;
 
 /// How long an object's lane is remembered after its last observation; after that it starts
 /// afresh in the lane it is observed in, as a new object does.
@@ -104,6 +109,9 @@ struct Evidence {
     off: f64,
     /// The record's `lane_index`, `NaN` when absent.
     lane_index: f64,
+    /// Direction of travel of the site's lane where the object is, degrees clockwise from
+    /// north; `NaN` for a record's own lane.
+    heading_deg: f64,
 }
 
 /// How a settled change is judged.
@@ -139,6 +147,7 @@ impl Default for Track {
             idx: NO_LANE,
             off: f64::NAN,
             lane_index: f64::NAN,
+            heading_deg: f64::NAN,
         };
         Track {
             settled: none,
@@ -262,6 +271,13 @@ fn judge(
         Source::Site(site) => {
             let (from, to) = (settled.idx as usize, now.idx as usize);
             if settled.idx == NO_LANE || now.idx == NO_LANE || site.continues(from, to) {
+                return None;
+            }
+            // A lateral move is between lanes side by side: onto a lane whose direction
+            // differs from the old one's where the object left it by more than TURN_DEG, the
+            // object turned (at a junction, onto another road).
+            let turn = (now.heading_deg - before.heading_deg).rem_euclid(360.0);
+            if turn.min(360.0 - turn) > TURN_DEG {
                 return None;
             }
             // A lateral move is to a lane whose centre line lies about a lane width from the old
@@ -405,6 +421,7 @@ impl LaneModel {
                         idx: NO_LANE,
                         off: o.lateral_offset_m,
                         lane_index: o.lane_index,
+                        heading_deg: f64::NAN,
                     };
                     self.track(o.object).observe(
                         o.ts_us,
@@ -437,13 +454,14 @@ impl LaneModel {
                 continue;
             }
             let (lat, lon, heading) = t.pos;
-            match site.nearest_lane_heading(lat, lon, heading) {
-                Some((k, off)) if site.on_lane(k, lat, lon) => {
+            match site.nearest_placement(lat, lon, heading) {
+                Some((k, q)) if site.on_lane(k, lat, lon) => {
                     t.settled = Evidence {
                         lane: self.lane_syms[k],
                         idx: k as u32,
-                        off,
+                        off: q.offset_m,
                         lane_index: f64::NAN,
+                        heading_deg: q.heading_deg,
                     };
                     t.last = t.settled;
                     t.cand = None;
@@ -468,14 +486,16 @@ impl LaneModel {
                 idx: idx.map_or(NO_LANE, |i| i as u32),
                 off: o.lateral_offset_m,
                 lane_index: o.lane_index,
+                heading_deg: f64::NAN,
             };
             self.track(o.object)
                 .observe(o.ts_us, ev, false, f64::NAN, Source::Record, dirs);
             return;
         }
-        let Some((near, off)) = site.nearest_lane_heading(o.lat, o.lon, o.heading_deg) else {
+        let Some((near, q)) = site.nearest_placement(o.lat, o.lon, o.heading_deg) else {
             return;
         };
+        let off = q.offset_m;
         let (lat, lon, ts) = (o.lat, o.lon, o.ts_us);
         let sym = self.lane_syms.get(near).copied().unwrap_or(Sym::NONE);
         let t = self.track(o.object);
@@ -495,6 +515,7 @@ impl LaneModel {
             idx: near as u32,
             off,
             lane_index: f64::NAN,
+            heading_deg: q.heading_deg,
         };
         let old = (t.fresh(ts) && t.settled.idx != NO_LANE)
             .then(|| site.place_on(t.settled.idx as usize, lat, lon))
@@ -656,6 +677,7 @@ impl LaneModel {
 
 #[cfg(test)]
 mod tests {
+    use super::super::site::Lane;
     use super::*;
 
     fn ev(lane: u32, off: f64, idx: f64) -> Evidence {
@@ -664,6 +686,7 @@ mod tests {
             idx: NO_LANE,
             off,
             lane_index: idx,
+            heading_deg: f64::NAN,
         }
     }
 
@@ -739,5 +762,75 @@ mod tests {
         let mut obs: Vec<_> = (0..10).map(|k| (k * 100, 1, 0.0, 1.0)).collect();
         obs.extend((0..10).map(|k| (7000 + k * 100, 2, 0.0, 2.0)));
         assert!(changes(&obs).is_empty());
+    }
+
+    /// Drives `path` (local metres east, north and heading, one point per 100 ms) over
+    /// `site` and returns the lane changes confirmed: lane left, lane entered, direction.
+    fn site_changes(site: &Site, path: &[(f64, f64, f64)]) -> Vec<[String; 3]> {
+        let mut syms = Interner::default();
+        let (car, class) = (syms.intern("v"), syms.intern("car"));
+        let mut model = LaneModel::new(true);
+        let mut out: Vec<LaneChange> = Vec::new();
+        for (k, &(x, y, heading)) in path.iter().enumerate() {
+            let ts = k as i64 * 100_000;
+            let (lat, lon) = site.unproject(x, y);
+            let mut o = Obj::new(ts, car, class, lat, lon);
+            o.speed_mps = 10.0;
+            o.heading_deg = heading;
+            model.enrich(std::slice::from_mut(&mut o), Some(site), &mut syms);
+            if let Some(c) = model.change_of(car, ts) {
+                if out.last() != Some(&c) {
+                    out.push(c);
+                }
+            }
+        }
+        out.iter()
+            .map(|c| [c.from, c.to, c.direction].map(|s| syms.name(s).to_string()))
+            .collect()
+    }
+
+    #[test]
+    fn a_turn_onto_a_crossing_lane_is_no_lane_change() {
+        // An eastbound approach `a` with a lane `a2` on its left, and a northbound lane `n`
+        // beyond the junction at x = 110: no `next` joins them, as on a learned map.
+        let lane = |id: &str, line: Vec<(f64, f64)>| Lane {
+            id: id.into(),
+            width_m: 3.5,
+            line,
+            next: Vec::new(),
+            allows: None,
+        };
+        let site = Site::from_local(
+            48.2,
+            11.6,
+            vec![
+                lane("a", vec![(0.0, 0.0), (100.0, 0.0)]),
+                lane("a2", vec![(0.0, 3.5), (100.0, 3.5)]),
+                lane("n", vec![(110.0, 8.0), (110.0, 200.0)]),
+            ],
+        );
+        // Along `a`, a left turn on a 10 m radius, then north along `n`.
+        let mut turn: Vec<(f64, f64, f64)> = (0..100).map(|k| (k as f64, 0.0, 90.0)).collect();
+        turn.extend((0..16).map(|k| {
+            let th = (k as f64 * 90.0 / 15.0).to_radians();
+            (
+                100.0 + 10.0 * th.sin(),
+                10.0 - 10.0 * th.cos(),
+                90.0 - th.to_degrees(),
+            )
+        }));
+        turn.extend((0..50).map(|k| (110.0, 10.0 + k as f64, 0.0)));
+        assert!(site_changes(&site, &turn).is_empty());
+        // The same approach with a move into `a2` beside it is a lane change, to the left.
+        let change: Vec<(f64, f64, f64)> = (0..100)
+            .map(|k| {
+                (
+                    k as f64,
+                    (k as f64 - 40.0).clamp(0.0, 20.0) * 3.5 / 20.0,
+                    90.0,
+                )
+            })
+            .collect();
+        assert_eq!(site_changes(&site, &change), [["a", "a2", "left"]]);
     }
 }
