@@ -52,5 +52,6 @@ cargo run --quiet --locked --bin roadctx -- test rules/
 cargo run --quiet --locked --bin roadctx -- test bench/contract.rules
 
 # MQTT over TLS (feature `tls`, off by default: rustls with the ring provider) against a real
-# mosquitto with certificates made at test time (last: the feature rebuilds the crate).
-cargo test --locked --features tls --test serve_tls
+# mosquitto, and the HTTP API over HTTPS (curl and the CLI), with certificates made at test
+# time (last: the feature rebuilds the crate).
+cargo test --locked --features tls --test serve_tls --test serve_https

@@ -34,6 +34,10 @@ pub struct Args {
     /// the output is the same.
     #[arg(long, value_name = "URL")]
     url: Option<String>,
+    /// For `--url https://…`: the PEM certificate of the CA that signed the unit's
+    /// certificate (a build with the `tls` feature).
+    #[arg(long, value_name = "FILE", requires = "url")]
+    ca: Option<PathBuf>,
     /// The event id (as printed by `replay --events`).
     #[arg(long, conflicts_with = "why_not")]
     event: Option<String>,
@@ -73,7 +77,7 @@ enum Format {
 /// Where the history is read: a stopped store, or a running daemon's API.
 enum History {
     Store(Box<Store>, String),
-    Daemon(String),
+    Daemon(remote::Unit),
 }
 
 impl History {
@@ -81,7 +85,7 @@ impl History {
     fn name(&self) -> &str {
         match self {
             History::Store(_, db) => db,
-            History::Daemon(url) => url,
+            History::Daemon(unit) => &unit.url,
         }
     }
 
@@ -147,7 +151,10 @@ impl History {
 /// Runs the verb.
 pub fn run(a: Args) -> anyhow::Result<i32> {
     let history = match (&a.url, &a.db) {
-        (Some(url), _) => History::Daemon(url.clone()),
+        (Some(url), _) => History::Daemon(remote::Unit {
+            url: url.clone(),
+            ca: a.ca.clone(),
+        }),
         (None, Some(db)) => {
             if !std::path::Path::new(db).is_dir() {
                 eprintln!(

@@ -17,6 +17,10 @@ pub struct Args {
     /// which answers from the store it holds; the output is the same.
     #[arg(long, value_name = "URL")]
     url: Option<String>,
+    /// For `--url https://…`: the PEM certificate of the CA that signed the unit's
+    /// certificate (a build with the `tls` feature).
+    #[arg(long, value_name = "FILE", requires = "url")]
+    ca: Option<std::path::PathBuf>,
     /// From this time (inclusive, RFC 3339).
     #[arg(long)]
     from: Option<String>,
@@ -98,8 +102,12 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     };
     let code = match &a.url {
         Some(url) => {
-            let damaged = remote::records(url, &text, a.limit, &mut row)?;
-            remote::warn_damaged("query", url, damaged)
+            let unit = remote::Unit {
+                url: url.clone(),
+                ca: a.ca.clone(),
+            };
+            let damaged = remote::records(&unit, &text, a.limit, &mut row)?;
+            remote::warn_damaged("query", &unit, damaged)
         }
         None => {
             if !std::path::Path::new(&a.db).exists() {

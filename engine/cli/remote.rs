@@ -1,9 +1,11 @@
 //! Asking a running daemon (`--url`) instead of a stopped store: a small HTTP/1.1 GET client
 //! for the daemon's `/api/v1/` routes, and `/api/v1/records` read page by page, so `roadctx
-//! query --url` gives what `roadctx query --db` gives.
+//! query --url` gives what `roadctx query --db` gives. `https://` (a build with the `tls`
+//! feature) verifies the unit's certificate against the CA file given with `--ca`.
 
 use std::io::{Read, Write};
 use std::net::{TcpStream, ToSocketAddrs};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
@@ -54,11 +56,39 @@ fn auth_header() -> anyhow::Result<String> {
     Ok(format!("Authorization: Bearer {t}\r\n"))
 }
 
-/// `GET path_and_query` of the daemon at `url` (`http://HOST:PORT`).
-pub fn get(url: &str, path_and_query: &str) -> anyhow::Result<Answer> {
-    let Some(rest) = url.strip_prefix("http://") else {
-        bail!("`--url {url}`: expected `http://HOST:PORT` (the daemon's `[http] bind`)");
+/// A running unit: its address (`http://HOST:PORT` or `https://HOST:PORT`) and, for
+/// `https`, the CA file its certificate is checked against.
+#[derive(Debug, Clone)]
+pub struct Unit {
+    /// The address as given.
+    pub url: String,
+    /// `--ca FILE`: PEM certificate(s) of the CA that signed the unit's certificate.
+    pub ca: Option<PathBuf>,
+}
+
+impl std::fmt::Display for Unit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.url)
+    }
+}
+
+/// Something a request can be written to and its answer read from.
+trait Duplex: Read + Write {}
+impl<T: Read + Write> Duplex for T {}
+
+/// `GET path_and_query` of the daemon `unit`.
+pub fn get(unit: &Unit, path_and_query: &str) -> anyhow::Result<Answer> {
+    let url = unit.url.as_str();
+    let (rest, tls) = match (url.strip_prefix("http://"), url.strip_prefix("https://")) {
+        (Some(r), _) => (r, false),
+        (_, Some(r)) => (r, true),
+        _ => bail!(
+            "`--url {url}`: expected `http://HOST:PORT` or `https://HOST:PORT` (the daemon's `[http] bind`)"
+        ),
     };
+    if !tls && unit.ca.is_some() {
+        bail!("`--ca` is for `https://`; `--url {url}` is plain HTTP");
+    }
     let host = rest.trim_end_matches('/');
     if host.is_empty() || host.contains('/') {
         bail!("`--url {url}`: expected `http://HOST:PORT` without a path");
@@ -68,17 +98,29 @@ pub fn get(url: &str, path_and_query: &str) -> anyhow::Result<Answer> {
         .ok()
         .and_then(|mut a| a.next())
         .with_context(|| format!("`--url {url}`: `{host}` is no HOST:PORT that resolves"))?;
-    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(5))
+    let tcp = TcpStream::connect_timeout(&addr, Duration::from_secs(5))
         .with_context(|| format!("cannot connect to the daemon at `{url}`"))?;
-    s.set_read_timeout(Some(Duration::from_secs(60)))?;
+    tcp.set_read_timeout(Some(Duration::from_secs(60)))?;
+    let mut s: Box<dyn Duplex> = if tls {
+        tls_stream(tcp, host, unit)?
+    } else {
+        Box::new(tcp)
+    };
     write!(
         s,
         "GET {path_and_query} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n{}\r\n",
         auth_header()?
     )?;
     let mut raw = Vec::new();
-    s.read_to_end(&mut raw)
-        .with_context(|| format!("reading the answer of `{url}`"))?;
+    match s.read_to_end(&mut raw) {
+        Ok(_) => {}
+        // a peer that closes without TLS's `close_notify`: the length check below tells
+        // whether the answer is whole
+        Err(e) if tls && e.kind() == std::io::ErrorKind::UnexpectedEof && !raw.is_empty() => {}
+        Err(e) => {
+            return Err(e).with_context(|| format!("reading the answer of `{url}`"));
+        }
+    }
     let text = String::from_utf8(raw).with_context(|| format!("`{url}` answered non-UTF-8"))?;
     let Some((head, body)) = text.split_once("\r\n\r\n") else {
         bail!("`{url}` answered no HTTP response");
@@ -106,6 +148,56 @@ pub fn get(url: &str, path_and_query: &str) -> anyhow::Result<Answer> {
     Ok(answer)
 }
 
+/// A TLS client over `tcp` that trusts the CA of `--ca` only, for the name or address of
+/// `host` (`HOST:PORT`).
+#[cfg(feature = "tls")]
+fn tls_stream(tcp: TcpStream, host: &str, unit: &Unit) -> anyhow::Result<Box<dyn Duplex>> {
+    use rustls::pki_types::pem::PemObject;
+    use rustls::pki_types::{CertificateDer, ServerName};
+    let url = &unit.url;
+    let Some(ca) = &unit.ca else {
+        bail!("`--url {url}`: `https` needs `--ca FILE`, the PEM certificate of the CA that signed the unit's certificate");
+    };
+    let pem = roadctx_grammar::fsread::read_limited(ca, 1 << 20)
+        .map_err(|e| anyhow::anyhow!("`--ca {}`: {e}", ca.display()))?;
+    let mut roots = rustls::RootCertStore::empty();
+    for cert in CertificateDer::pem_slice_iter(&pem) {
+        let cert = cert
+            .map_err(|e| anyhow::anyhow!("`--ca {}`: not a PEM certificate: {e}", ca.display()))?;
+        roots
+            .add(cert)
+            .map_err(|e| anyhow::anyhow!("`--ca {}`: {e}", ca.display()))?;
+    }
+    if roots.is_empty() {
+        bail!(
+            "`--ca {}`: no `BEGIN CERTIFICATE` block in it",
+            ca.display()
+        );
+    }
+    let config = rustls::ClientConfig::builder_with_provider(roadctx::serve::tls::provider())
+        .with_safe_default_protocol_versions()?
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    let name = host
+        .rsplit_once(':')
+        .map_or(host, |(h, _)| h)
+        .trim_start_matches('[')
+        .trim_end_matches(']');
+    let name = ServerName::try_from(name.to_string())
+        .with_context(|| format!("`--url {url}`: `{name}` is no host name for TLS"))?;
+    let conn = rustls::ClientConnection::new(std::sync::Arc::new(config), name)?;
+    Ok(Box::new(rustls::StreamOwned::new(conn, tcp)))
+}
+
+/// Without the `tls` feature there is no `https`.
+#[cfg(not(feature = "tls"))]
+fn tls_stream(_tcp: TcpStream, _host: &str, unit: &Unit) -> anyhow::Result<Box<dyn Duplex>> {
+    bail!(
+        "`--url {}`: this build has no TLS; rebuild with `--features tls`, or use `http://`",
+        unit.url
+    )
+}
+
 /// `s` percent-encoded for a URL parameter.
 pub fn encode(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
@@ -130,7 +222,7 @@ pub struct Damaged {
 /// `/api/v1/records` page by page: the next page starts at the last record's time, past the
 /// records of that instant already handed.
 pub fn records(
-    url: &str,
+    url: &Unit,
     text: &QueryText<'_>,
     limit: Option<usize>,
     row: &mut dyn FnMut(&str) -> anyhow::Result<()>,
@@ -207,7 +299,7 @@ pub fn records(
 
 /// Warns of the damaged blocks the daemon read past and returns the exit status, as
 /// [`super::query::warn_damaged`] does for a store.
-pub fn warn_damaged(verb: &str, url: &str, d: Damaged) -> i32 {
+pub fn warn_damaged(verb: &str, url: &Unit, d: Damaged) -> i32 {
     if d.blocks == 0 {
         return 0;
     }

@@ -13,6 +13,8 @@ use std::time::Duration;
 
 use serde::Deserialize;
 
+use super::tls::Acceptor;
+
 /// Why a configuration file was refused.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -44,6 +46,18 @@ pub enum ConfigError {
         value: String,
         /// What was expected.
         expected: &'static str,
+    },
+    /// The HTTPS certificate or key of `[http]` is not usable.
+    #[error("{path}: `{field}` is `{value}`, expected {expected}")]
+    Tls {
+        /// The file.
+        path: PathBuf,
+        /// The dotted field name.
+        field: &'static str,
+        /// The file named.
+        value: String,
+        /// What was expected (with what reading it said).
+        expected: String,
     },
 }
 
@@ -268,6 +282,11 @@ pub struct HttpSection {
     /// user) every request but `/health` and the dashboard's page must carry as
     /// `Authorization: Bearer TOKEN`.
     pub token_file: Option<PathBuf>,
+    /// The server's PEM certificate chain: with `tls_key`, the port speaks HTTPS only
+    /// (needs a build with the `tls` feature).
+    pub tls_cert: Option<PathBuf>,
+    /// The PEM private key of `tls_cert` (mode 0600 or 0400, owned by the daemon's user).
+    pub tls_key: Option<PathBuf>,
 }
 
 impl Default for HttpSection {
@@ -277,6 +296,8 @@ impl Default for HttpSection {
             allow_remote: false,
             recent_events: 100,
             token_file: None,
+            tls_cert: None,
+            tls_key: None,
         }
     }
 }
@@ -362,8 +383,15 @@ impl Config {
         let mut cfg = Config::parse(&text, path)?;
         let base = path.parent().unwrap_or(Path::new("."));
         cfg.store.path = rebase(base, &cfg.store.path);
-        if let Some(t) = cfg.http.token_file.as_mut() {
-            *t = rebase(base, t);
+        for p in [
+            &mut cfg.http.token_file,
+            &mut cfg.http.tls_cert,
+            &mut cfg.http.tls_key,
+        ]
+        .into_iter()
+        .flatten()
+        {
+            *p = rebase(base, p);
         }
         if let Some(r) = cfg.rules.as_mut() {
             r.dir = rebase(base, &r.dir);
@@ -432,6 +460,23 @@ impl Config {
                     "a loopback address, or `token_file` in `[http]`: off loopback every request but `/health` needs a bearer token",
                 ));
             }
+        }
+        match (&self.http.tls_cert, &self.http.tls_key) {
+            (Some(_), None) | (None, Some(_)) => {
+                return Err(invalid(
+                    "http.tls_key",
+                    format!("{:?}", self.http.tls_key),
+                    "both `tls_cert` and `tls_key` in `[http]`, or neither",
+                ))
+            }
+            (Some(c), Some(_)) if cfg!(not(feature = "tls")) => {
+                return Err(invalid(
+                    "http.tls_cert",
+                    c.display().to_string(),
+                    "no `tls_cert` (this build has no TLS; rebuild with `--features tls`)",
+                ))
+            }
+            _ => {}
         }
         if let (Some(t), Some(h)) = (&self.ingest.tcp_bind, &self.http.bind) {
             if same_listener(t, h) {
@@ -652,6 +697,7 @@ impl Config {
         if let Some(f) = &self.http.token_file {
             check_secret(f).map_err(|exp| invalid("http.token_file", f, exp))?;
         }
+        self.http_tls()?;
         let Some(m) = &self.mqtt else { return Ok(()) };
         if let Some(f) = &m.password_file {
             check_secret(f).map_err(|exp| invalid("mqtt.password_file", f, exp))?;
@@ -668,6 +714,35 @@ impl Config {
             }
         }
         Ok(())
+    }
+
+    /// The HTTPS certificate and key of `[http]`, read and matched (`None` without them):
+    /// the certificate an existing file, the key a secret file as the password file is.
+    pub fn http_tls(&self) -> Result<Option<Acceptor>, ConfigError> {
+        let (Some(cert), Some(key)) = (&self.http.tls_cert, &self.http.tls_key) else {
+            return Ok(None);
+        };
+        let invalid = |field, path: &Path, expected: String| ConfigError::Tls {
+            path: self.source.clone(),
+            field,
+            value: path.display().to_string(),
+            expected,
+        };
+        if !cert.is_file() {
+            return Err(invalid(
+                "http.tls_cert",
+                cert,
+                "an existing PEM file".into(),
+            ));
+        }
+        check_secret(key).map_err(|exp| invalid("http.tls_key", key, exp.into()))?;
+        Acceptor::load(cert, key).map(Some).map_err(|e| {
+            invalid(
+                "http.tls_cert",
+                cert,
+                format!("a certificate and key that load ({e})"),
+            )
+        })
     }
 
     /// Wall-clock wait for a batch.
@@ -875,6 +950,30 @@ mod tests {
                 .unwrap_err()
                 .to_string();
             assert!(e.contains(field), "{e}");
+        }
+    }
+
+    #[test]
+    fn https_needs_its_certificate_and_key_together_and_a_tls_build() {
+        for (text, field) in [
+            ("[http]\ntls_cert = \"c.pem\"\n", "http.tls_key"),
+            ("[http]\ntls_key = \"k.pem\"\n", "http.tls_key"),
+        ] {
+            let e = Config::parse(text, Path::new("c.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{e}");
+        }
+        let both = Config::parse(
+            "[http]\ntls_cert = \"c.pem\"\ntls_key = \"k.pem\"\n",
+            Path::new("c.toml"),
+        );
+        match both {
+            Ok(_) => assert!(cfg!(feature = "tls")),
+            Err(e) => {
+                assert!(cfg!(not(feature = "tls")));
+                assert!(e.to_string().contains("--features tls"), "{e}");
+            }
         }
     }
 

@@ -16,13 +16,19 @@
 //! the messages of its queue to the socket as they come, sends a comment after
 //! [`KEEPALIVE`] of silence, and closes it when the client leaves, when it holds more than
 //! [`MAX_STREAM_BUFFER`] unsent bytes, or when it takes nothing for [`WRITE_DEADLINE`].
+//!
+//! With an [`Acceptor`] (`[http] tls_cert`, `tls_key`) the same port speaks HTTPS only: the
+//! TLS handshake is part of reading the head, so it too is due within [`HEAD_DEADLINE`], and
+//! a request in plain HTTP gets a plain 400 that says to use `https://`.
 
 use std::io::{Read, Write};
-use std::net::{Shutdown, TcpListener, TcpStream};
+use std::net::TcpListener;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+use super::tls::{self, Acceptor, Socket};
 
 const MAX_HEAD: usize = 8 * 1024;
 
@@ -150,7 +156,9 @@ pub const WORK_DEADLINE: Duration = Duration::from_secs(30);
 
 /// One open connection: reading its head, then writing its response.
 struct Conn {
-    stream: TcpStream,
+    stream: Socket,
+    /// Whether the end of the response was queued ([`Socket::finish`]).
+    finished: bool,
     head: Vec<u8>,
     /// The response once the head is read, and how much of it went out.
     out: Option<(Vec<u8>, usize)>,
@@ -246,8 +254,15 @@ impl Conn {
                 Err(_) => return Step::Close,
             }
         }
-        let _ = self.stream.flush();
-        let _ = self.stream.shutdown(Shutdown::Write);
+        if !self.finished {
+            self.stream.finish();
+            self.finished = true;
+        }
+        match self.stream.flush() {
+            Err(e) if would_block(&e) => return Step::Busy,
+            _ => {}
+        }
+        self.stream.shutdown_write();
         Step::Close
     }
 
@@ -257,6 +272,11 @@ impl Conn {
         let (Some(rx), Some((bytes, sent))) = (&self.sub, self.out.as_mut()) else {
             return Step::Close;
         };
+        match self.stream.flush() {
+            Ok(()) => {}
+            Err(e) if would_block(&e) => {}
+            Err(_) => return Step::Close,
+        }
         if *sent > 0 && *sent == bytes.len() {
             bytes.clear();
             *sent = 0;
@@ -319,6 +339,13 @@ impl Conn {
                     .head
                     .extend_from_slice(chunk.get(..n).unwrap_or_default()),
                 Err(e) if would_block(&e) => return Head::Pending,
+                Err(e) if tls::is_plain_http(&e) => {
+                    return Head::Refused(Response::new(
+                        400,
+                        "text/plain",
+                        "this port speaks HTTPS; use `https://`\n".into(),
+                    ))
+                }
                 Err(_) => return Head::Gone,
             }
         }
@@ -433,8 +460,13 @@ fn render(resp: &Response, head_only: bool) -> Vec<u8> {
     out
 }
 
-/// Serves `listener` until `stop` is set.
-pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicBool>) {
+/// Serves `listener` until `stop` is set: over TLS with `tls`, in plain HTTP without.
+pub fn serve(
+    listener: TcpListener,
+    handler: Arc<dyn Handler>,
+    stop: Arc<AtomicBool>,
+    tls: Option<Acceptor>,
+) {
     if listener.set_nonblocking(true).is_err() {
         tracing::error!(
             "roadctx serve: http: cannot make the listener non-blocking; http disabled"
@@ -462,6 +494,16 @@ pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicB
                     if stream.set_nonblocking(true).is_err() {
                         continue;
                     }
+                    let stream = match &tls {
+                        Some(a) => match a.accept(stream) {
+                            Ok(s) => s,
+                            Err(e) => {
+                                tracing::error!("roadctx serve: http: tls: {e}");
+                                continue;
+                            }
+                        },
+                        None => Socket::Plain(stream),
+                    };
                     if conns.len() >= MAX_CONNECTIONS {
                         // the oldest has had the longest to send its request
                         let oldest = conns.iter().enumerate().min_by_key(|(_, c)| c.opened);
@@ -472,6 +514,7 @@ pub fn serve(listener: TcpListener, handler: Arc<dyn Handler>, stop: Arc<AtomicB
                     let now = Instant::now();
                     conns.push(Conn {
                         stream,
+                        finished: false,
                         head: Vec::with_capacity(512),
                         out: None,
                         waiting: None,
@@ -593,6 +636,7 @@ pub fn query_param<'a>(target: &'a str, key: &str) -> (&'a str, Option<&'a str>)
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::net::TcpStream;
 
     struct Echo;
     impl Handler for Echo {
@@ -639,7 +683,7 @@ mod tests {
         let addr = l.local_addr().unwrap();
         let stop = Arc::new(AtomicBool::new(false));
         let s2 = stop.clone();
-        let t = std::thread::spawn(move || serve(l, Arc::new(Echo), s2));
+        let t = std::thread::spawn(move || serve(l, Arc::new(Echo), s2, None));
         let mut c = TcpStream::connect(addr).unwrap();
         c.write_all(b"GET /metrics HTTP/1.1\r\n\r\n").unwrap();
         let mut out = String::new();

@@ -37,6 +37,7 @@ pub mod notify;
 pub mod replay;
 pub mod sensors;
 pub mod stream;
+pub mod tls;
 
 use std::collections::VecDeque;
 use std::net::TcpListener;
@@ -428,6 +429,7 @@ pub fn run(
         }
         None => None,
     };
+    let http_tls = cfg.http_tls()?;
     // The first rule set is loaded before any record is taken.
     let (swap_tx, swap_rx) = mpsc::channel::<Box<dyn rules::Evaluator>>();
     let mut fingerprint = rules::Fingerprint::default();
@@ -536,7 +538,7 @@ pub fn run(
         Some(l) => {
             let (h, s) = (shared.clone(), http_stop.clone());
             Some(spawn("http", move || {
-                http::serve(l, h as Arc<dyn http::Handler>, s)
+                http::serve(l, h as Arc<dyn http::Handler>, s, http_tls)
             })?)
         }
         None => None,
