@@ -297,6 +297,86 @@ pub fn records(
     Ok(damaged)
 }
 
+/// Takes one stored event row: its id, stored time (µs) and message as stored.
+pub type TransitionSink<'a> = dyn FnMut(&str, i64, &[u8]) -> anyhow::Result<()> + 'a;
+
+/// One line of `/api/v1/transitions`.
+#[derive(serde::Deserialize)]
+struct Transition<'a> {
+    #[serde(borrow)]
+    id: std::borrow::Cow<'a, str>,
+    ts_us: i64,
+    #[serde(borrow)]
+    message: Option<&'a serde_json::value::RawValue>,
+    message_bytes: Option<Vec<u8>>,
+}
+
+/// Hands `(id, stored time µs, message as stored)` of every stored event row with `from <=
+/// ts < to` to `row`, in stored-time order, asking `/api/v1/transitions` page by page as
+/// [`records`] does.
+pub fn transitions(
+    unit: &Unit,
+    from: Option<&str>,
+    to: Option<&str>,
+    row: &mut TransitionSink<'_>,
+) -> anyhow::Result<()> {
+    let mut from = from.map(str::to_string);
+    let mut skip = 0usize;
+    loop {
+        if skip >= PAGE {
+            bail!(
+                "more than {PAGE} events share one instant at `{}`",
+                from.unwrap_or_default()
+            );
+        }
+        let mut q = format!("/api/v1/transitions?limit={PAGE}");
+        for (k, v) in [("from", from.as_deref()), ("to", to)] {
+            if let Some(v) = v {
+                q.push_str(&format!("&{k}={}", encode(v)));
+            }
+        }
+        let a = get(unit, &q)?;
+        if a.status != 200 {
+            bail!(
+                "the daemon at `{unit}` answered {}: {}",
+                a.status,
+                a.error()
+            );
+        }
+        let mut last: Option<(i64, usize)> = None;
+        for (i, line) in a.body.lines().enumerate() {
+            let t: Transition<'_> = serde_json::from_str(line).with_context(|| {
+                format!("the daemon at `{unit}` answered an event row that does not read")
+            })?;
+            last = match last {
+                Some((ts, k)) if ts == t.ts_us => Some((ts, k + 1)),
+                _ => Some((t.ts_us, 1)),
+            };
+            if i < skip {
+                continue;
+            }
+            let body = match (&t.message, &t.message_bytes) {
+                (Some(m), _) => m.get().as_bytes(),
+                (None, Some(b)) => b.as_slice(),
+                (None, None) => {
+                    bail!("the daemon at `{unit}` answered an event row without its message")
+                }
+            };
+            row(&t.id, t.ts_us, body)?;
+        }
+        let more = a.header("x-roadctx-more") == Some("true");
+        let Some((ts, k)) = last.filter(|_| more) else {
+            return Ok(());
+        };
+        let at = chrono::DateTime::from_timestamp_micros(ts)
+            .map(|t| t.to_rfc3339_opts(chrono::SecondsFormat::Micros, true))
+            .with_context(|| format!("the daemon at `{unit}` answered a time out of range"))?;
+        // the rows of instant `ts` handed so far come first again in the next page
+        skip = k;
+        from = Some(at);
+    }
+}
+
 /// Warns of the damaged blocks the daemon read past and returns the exit status, as
 /// [`super::query::warn_damaged`] does for a store.
 pub fn warn_damaged(verb: &str, url: &Unit, d: Damaged) -> i32 {

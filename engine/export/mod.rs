@@ -205,6 +205,9 @@ pub enum ExportError {
         /// What the writer said.
         reason: String,
     },
+    /// Reading the rows from elsewhere (a running unit) failed.
+    #[error("{0}")]
+    Source(String),
 }
 
 pub(crate) fn io_err(p: &Path) -> impl Fn(std::io::Error) -> ExportError {
@@ -447,75 +450,38 @@ pub fn export_tree(
     pos.pending = true;
     save(store, &tree, &pos)?;
 
-    let props = Arc::new(
-        WriterProperties::builder()
-            .set_compression(Compression::SNAPPY)
-            .set_created_by(format!("roadctx {}", env!("CARGO_PKG_VERSION")))
-            .build(),
-    );
-    let writer = |table: Table, schema: &str| -> Result<_, ExportError> {
-        Ok((
-            table,
-            Arc::new(parse_message_type(schema).map_err(pq_err(&tree))?),
-        ))
-    };
-    let (t, schema) = writer(Table::Records, SCHEMA)?;
-    let mut w: Writer<records::RecordColumns> = Writer {
-        table: t,
-        root: tree.clone(),
-        run: pos.run,
-        schema,
-        props: props.clone(),
-        rows_per_group: opts.row_group_rows,
-        open: BTreeMap::new(),
-        day: String::new(),
-    };
-    if rec.0 < rec.1 {
-        let q = Query {
-            from_us: Some(rec.0),
-            to_us: Some(rec.1),
-            ..Query::default()
+    let mut records =
+        |row: &mut dyn FnMut(i64, &str) -> Result<(), ExportError>| -> Result<(), ExportError> {
+            if rec.0 < rec.1 {
+                let q = Query {
+                    from_us: Some(rec.0),
+                    to_us: Some(rec.1),
+                    ..Query::default()
+                };
+                for item in store.query(&q)? {
+                    let sr = item?;
+                    row(sr.ts_us, sr.line())?;
+                }
+            }
+            Ok(())
         };
-        for item in store.query(&q)? {
-            let sr = item?;
-            let r = sr.record().map_err(|e| ExportError::Record {
-                object: sr.object().to_string(),
-                ts_us: sr.ts_us,
-                reason: e.to_string(),
-            })?;
-            let p = w.part(sr.ts_us, r.source.as_deref(), &mut summary.files)?;
-            p.cols.push(sr.ts_us, &r, sr.line());
-            p.pushed()?;
-            summary.records += 1;
+    let mut events = |row: &mut EventSink<'_>| -> Result<(), ExportError> {
+        if ev.0 < ev.1 {
+            for item in store.events_range(ev.0, ev.1) {
+                let (id, ts_us, body) = item?;
+                row(&id, ts_us, &body)?;
+            }
         }
-    }
-    w.finish(&mut summary.files)?;
-
-    let (t, schema) = writer(Table::Events, EVENTS_SCHEMA)?;
-    let mut w: Writer<events::EventColumns> = Writer {
-        table: t,
-        root: tree.clone(),
-        run: pos.run,
-        schema,
-        props,
-        rows_per_group: opts.row_group_rows,
-        open: BTreeMap::new(),
-        day: String::new(),
+        Ok(())
     };
-    if ev.0 < ev.1 {
-        for item in store.events_range(ev.0, ev.1) {
-            let (id, ts_us, body) = item?;
-            let msg: serde_json::Value =
-                serde_json::from_slice(&body).unwrap_or(serde_json::Value::Null);
-            let unit = msg.get("source").and_then(serde_json::Value::as_str);
-            let p = w.part(ts_us, unit, &mut summary.files)?;
-            p.cols.push(&id, ts_us, &msg, &body);
-            p.pushed()?;
-            summary.events += 1;
-        }
-    }
-    w.finish(&mut summary.files)?;
-    sync_dirs(&summary.files)?;
+    write_run(
+        &tree,
+        pos.run,
+        opts.row_group_rows,
+        &mut records,
+        &mut events,
+        &mut summary,
+    )?;
 
     if !opts.is_window() {
         pos.records_us = Some(rec.1);
@@ -525,6 +491,112 @@ pub fn export_tree(
     save(store, &tree, &pos)?;
     summary.position = pos;
     Ok(summary)
+}
+
+/// Takes one record: its time (µs) and its line as ingested.
+pub type RecordSink<'a> = dyn FnMut(i64, &str) -> Result<(), ExportError> + 'a;
+/// Takes one event transition: its id, its stored time (µs) and its message as stored.
+pub type EventSink<'a> = dyn FnMut(&str, i64, &[u8]) -> Result<(), ExportError> + 'a;
+/// Hands every record, in time order, to the sink it is given.
+pub type RecordRows<'a> = dyn for<'s> FnMut(&'s mut RecordSink<'s>) -> Result<(), ExportError> + 'a;
+/// Hands every event transition, in time order, to the sink it is given.
+pub type EventRows<'a> = dyn for<'s> FnMut(&'s mut EventSink<'s>) -> Result<(), ExportError> + 'a;
+
+/// Writes the parts of run `run` into the tree `tree`: every record `records` hands, then
+/// every event transition `events` hands, each in time order, split by day and unit; the
+/// folders are synced once every part is renamed in place. The counts and files go to
+/// `summary`. [`export_tree`] feeds it from a store; `roadctx export --url` from a running
+/// unit's API.
+pub fn write_run(
+    tree: &Path,
+    run: u64,
+    row_group_rows: usize,
+    records: &mut RecordRows<'_>,
+    events: &mut EventRows<'_>,
+    summary: &mut ExportSummary,
+) -> Result<(), ExportError> {
+    let props = Arc::new(
+        WriterProperties::builder()
+            .set_compression(Compression::SNAPPY)
+            .set_created_by(format!("roadctx {}", env!("CARGO_PKG_VERSION")))
+            .build(),
+    );
+    let writer = |table: Table, schema: &str| -> Result<_, ExportError> {
+        Ok((
+            table,
+            Arc::new(parse_message_type(schema).map_err(pq_err(tree))?),
+        ))
+    };
+    let (t, schema) = writer(Table::Records, SCHEMA)?;
+    let mut w: Writer<records::RecordColumns> = Writer {
+        table: t,
+        root: tree.to_path_buf(),
+        run,
+        schema,
+        props: props.clone(),
+        rows_per_group: row_group_rows,
+        open: BTreeMap::new(),
+        day: String::new(),
+    };
+    records(&mut |ts_us, line| {
+        let r = crate::record::Record::from_line(line).map_err(|e| ExportError::Record {
+            object: crate::record::KeyFields::parse(line)
+                .map(|k| k.object)
+                .unwrap_or_default(),
+            ts_us,
+            reason: e.to_string(),
+        })?;
+        let p = w.part(ts_us, r.source.as_deref(), &mut summary.files)?;
+        p.cols.push(ts_us, &r, line);
+        p.pushed()?;
+        summary.records += 1;
+        Ok(())
+    })?;
+    w.finish(&mut summary.files)?;
+
+    let (t, schema) = writer(Table::Events, EVENTS_SCHEMA)?;
+    let mut w: Writer<events::EventColumns> = Writer {
+        table: t,
+        root: tree.to_path_buf(),
+        run,
+        schema,
+        props,
+        rows_per_group: row_group_rows,
+        open: BTreeMap::new(),
+        day: String::new(),
+    };
+    events(&mut |id, ts_us, body| {
+        let msg: serde_json::Value =
+            serde_json::from_slice(body).unwrap_or(serde_json::Value::Null);
+        let unit = msg.get("source").and_then(serde_json::Value::as_str);
+        let p = w.part(ts_us, unit, &mut summary.files)?;
+        p.cols.push(id, ts_us, &msg, body);
+        p.pushed()?;
+        summary.events += 1;
+        Ok(())
+    })?;
+    w.finish(&mut summary.files)?;
+    sync_dirs(&summary.files)?;
+    Ok(())
+}
+
+/// The run number after every run whose parts are in the tree at `tree` (1 for a new or
+/// empty tree): what an export that keeps no position in a store (`roadctx export --url`)
+/// names its parts with, so that it never writes a name already there.
+pub fn next_run(tree: &Path) -> Result<u64, ExportError> {
+    let mut last = 0;
+    for table in [RECORDS_DIR, EVENTS_DIR] {
+        let dir = tree.join(table);
+        if !dir.is_dir() {
+            continue;
+        }
+        for (_, name) in check::part_files(&dir)? {
+            if let Some((_, run)) = parse_part_name(&name) {
+                last = last.max(run);
+            }
+        }
+    }
+    Ok(last + 1)
 }
 
 /// Syncs the folders the parts were renamed in, so the names survive a power cut before

@@ -35,6 +35,7 @@ pub const ROUTES: &[&str] = &[
     "/api/v1/records",
     "/api/v1/events",
     "/api/v1/events/{id}",
+    "/api/v1/transitions",
     "/api/v1/site",
     "/api/v1/rules",
     "/api/v1/objects",
@@ -187,6 +188,7 @@ impl Api {
             )),
             "/api/v1/records" => self.records(params),
             "/api/v1/events" => self.events(params),
+            "/api/v1/transitions" => self.transitions(params),
             "/api/v1/site" => {
                 known(params, &[])?;
                 let site = self.rules.lock().ok().and_then(|g| g.site.clone());
@@ -401,10 +403,62 @@ impl Api {
     }
 }
 
+impl Api {
+    /// `/api/v1/transitions`: the stored event rows as `roadctx export` reads them, one
+    /// NDJSON line each, `{"id","ts_us","message"}` with the message as stored, in stored
+    /// time order; at most [`MAX_RECORDS`] an answer (`X-Roadctx-More` when more match).
+    fn transitions(&self, params: &[(String, String)]) -> Result<Response, Response> {
+        known(params, &["from", "to", "limit"])?;
+        let range = QueryText {
+            from: param(params, "from"),
+            to: param(params, "to"),
+            ..QueryText::default()
+        }
+        .parse()
+        .map_err(|e| bad(e.param, e.message))?;
+        let limit = limit(params, MAX_RECORDS)?;
+        let rows = self.store.events_range(
+            range.from_us.unwrap_or(i64::MIN),
+            range.to_us.unwrap_or(i64::MAX),
+        );
+        let mut body = String::new();
+        let mut more = false;
+        for (n, row) in rows.enumerate() {
+            let (id, ts_us, message) = row.map_err(|e| error(500, "store", e.to_string()))?;
+            if n == limit {
+                more = true;
+                break;
+            }
+            let id = serde_json::Value::String(id);
+            match std::str::from_utf8(&message).ok().filter(|m| {
+                m.trim() == *m && serde_json::from_str::<serde::de::IgnoredAny>(m).is_ok()
+            }) {
+                Some(m) => body.push_str(&format!(
+                    "{{\"id\":{id},\"ts_us\":{ts_us},\"message\":{m}}}\n"
+                )),
+                // never in a store the daemon wrote; kept whole all the same
+                None => body.push_str(&format!(
+                    "{}\n",
+                    serde_json::json!({
+                        "id": id,
+                        "ts_us": ts_us,
+                        "message_bytes": message,
+                    })
+                )),
+            }
+        }
+        let mut resp = Response::new(200, "application/x-ndjson", body);
+        if more {
+            resp = resp.with_header(MORE_HEADER, "true".into());
+        }
+        Ok(resp)
+    }
+}
+
 /// Whether answering `target` reads the store at length (answered off the HTTP loop).
 pub fn is_slow(target: &str) -> bool {
     let path = target.split_once('?').map_or(target, |(p, _)| p);
-    path == "/api/v1/records" || path.starts_with("/api/v1/events")
+    path == "/api/v1/records" || path == "/api/v1/transitions" || path.starts_with("/api/v1/events")
 }
 
 fn param<'a>(params: &'a [(String, String)], key: &str) -> Option<&'a str> {

@@ -968,12 +968,9 @@ mod tests {
             "[http]\ntls_cert = \"c.pem\"\ntls_key = \"k.pem\"\n",
             Path::new("c.toml"),
         );
-        match both {
-            Ok(_) => assert!(cfg!(feature = "tls")),
-            Err(e) => {
-                assert!(cfg!(not(feature = "tls")));
-                assert!(e.to_string().contains("--features tls"), "{e}");
-            }
+        assert_eq!(both.is_ok(), cfg!(feature = "tls"));
+        if let Err(e) = both {
+            assert!(e.to_string().contains("--features tls"), "{e}");
         }
     }
 
