@@ -113,3 +113,296 @@ fn the_dashboard_draws_the_site_the_objects_and_the_events() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Chromium driven over the DevTools protocol on a pipe (`--remote-debugging-pipe`: commands
+/// in on fd 3, answers out on fd 4, each JSON message ended by a NUL byte), attached to one
+/// page.
+struct Browser {
+    child: std::process::Child,
+    input: std::process::ChildStdin,
+    answers: std::sync::mpsc::Receiver<serde_json::Value>,
+    next_id: u64,
+    session: Option<String>,
+}
+
+impl Browser {
+    fn launch(profile: &Path) -> Browser {
+        use std::io::Read;
+        use std::process::Stdio;
+        // the shell gives chromium its pipe ends as fds 3 and 4
+        let mut child = Command::new("sh")
+            .arg("-c")
+            .arg(r#"exec "$0" "$@" 3<&0 4>&1 1>/dev/null 0</dev/null"#)
+            .arg(CHROMIUM)
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-dev-shm-usage",
+                "--no-first-run",
+                "--window-size=1280,900",
+                "--remote-debugging-pipe",
+            ])
+            .arg(format!("--user-data-dir={}", profile.display()))
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot run `{CHROMIUM}` ({e})"));
+        let mut out = child.stdout.take().unwrap();
+        let (tx, answers) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let (mut buf, mut chunk) = (Vec::new(), [0u8; 65536]);
+            while let Ok(n) = out.read(&mut chunk) {
+                if n == 0 {
+                    return;
+                }
+                buf.extend_from_slice(&chunk[..n]);
+                while let Some(i) = buf.iter().position(|&b| b == 0) {
+                    let msg: Vec<u8> = buf.drain(..=i).collect();
+                    if let Ok(v) = serde_json::from_slice(&msg[..i]) {
+                        if tx.send(v).is_err() {
+                            return;
+                        }
+                    }
+                }
+            }
+        });
+        let input = child.stdin.take().unwrap();
+        let mut b = Browser {
+            child,
+            input,
+            answers,
+            next_id: 0,
+            session: None,
+        };
+        let target = b.call(
+            "Target.createTarget",
+            serde_json::json!({"url": "about:blank"}),
+        );
+        let attached = b.call(
+            "Target.attachToTarget",
+            serde_json::json!({"targetId": target["targetId"], "flatten": true}),
+        );
+        b.session = Some(attached["sessionId"].as_str().unwrap().to_string());
+        b.call("Page.enable", serde_json::json!({}));
+        b
+    }
+
+    /// Sends a command (to the page once attached) and waits for its answer's `result`.
+    fn call(&mut self, method: &str, params: serde_json::Value) -> serde_json::Value {
+        use std::io::Write;
+        self.next_id += 1;
+        let mut msg = serde_json::json!({"id": self.next_id, "method": method, "params": params});
+        if let Some(s) = &self.session {
+            msg["sessionId"] = serde_json::Value::from(s.as_str());
+        }
+        let mut bytes = msg.to_string().into_bytes();
+        bytes.push(0);
+        self.input.write_all(&bytes).unwrap();
+        let t0 = std::time::Instant::now();
+        loop {
+            let left = std::time::Duration::from_secs(30).saturating_sub(t0.elapsed());
+            let v = self
+                .answers
+                .recv_timeout(left)
+                .unwrap_or_else(|_| panic!("no answer to `{method}`"));
+            if v["id"].as_u64() == Some(self.next_id) {
+                assert!(v.get("error").is_none(), "`{method}`: {v}");
+                return v["result"].clone();
+            }
+        }
+    }
+
+    /// The value of a JavaScript expression in the page.
+    fn eval(&mut self, expr: &str) -> serde_json::Value {
+        let r = self.call(
+            "Runtime.evaluate",
+            serde_json::json!({"expression": expr, "returnByValue": true, "awaitPromise": true}),
+        );
+        assert!(r.get("exceptionDetails").is_none(), "`{expr}`: {r}");
+        r["result"]["value"].clone()
+    }
+
+    /// Waits (up to `secs`) until `expr` is true in the page.
+    fn wait_for(&mut self, secs: u64, expr: &str) -> bool {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < std::time::Duration::from_secs(secs) {
+            if self.eval(expr) == serde_json::Value::Bool(true) {
+                return true;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        false
+    }
+
+    /// A PNG of the page as it is drawn now.
+    fn screenshot(&mut self, to: &Path) {
+        let r = self.call(
+            "Page.captureScreenshot",
+            serde_json::json!({"format": "png"}),
+        );
+        std::fs::write(to, base64_decode(r["data"].as_str().unwrap())).unwrap();
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn base64_decode(s: &str) -> Vec<u8> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("not base64: {c}"),
+    };
+    let digits: Vec<u8> = s.bytes().filter(|&c| c != b'=').map(val).collect();
+    let mut out = Vec::with_capacity(digits.len() * 3 / 4);
+    for ch in digits.chunks(4) {
+        let n = ch
+            .iter()
+            .enumerate()
+            .fold(0u32, |n, (i, &d)| n | (u32::from(d) << (18 - 6 * i)));
+        for i in 0..ch.len() - 1 {
+            out.push((n >> (16 - 8 * i)) as u8);
+        }
+    }
+    out
+}
+
+/// Frames `from..to` (tenths of a second after 08:00:00) of the seven objects, `v0` slow
+/// from `slow_from` on.
+fn live_frames(from: u32, to: u32, slow_from: u32) -> String {
+    let mut out = String::new();
+    for f in from..to {
+        for o in 0..OBJECTS {
+            let speed = if o == 0 && f >= slow_from { 0.2 } else { 8.5 };
+            out.push_str(&format!(
+                "{{\"ts\":\"2026-01-15T08:00:{:02}.{}Z\",\"object\":\"v{o}\",\"class\":\"car\",\"lat\":{:.6},\"lon\":{},\"lane\":\"L{}\",\"speed_mps\":{speed},\"source\":\"rsu-1\"}}\n",
+                f / 10,
+                f % 10,
+                48.1372 + f64::from(o) * 0.00025,
+                if o % 2 == 0 { 11.5755 } else { 11.57555 },
+                o % 2
+            ));
+        }
+    }
+    out
+}
+
+#[test]
+fn a_new_event_is_listed_within_a_second_explained_on_click_and_the_series_are_drawn() {
+    assert!(
+        Path::new(CHROMIUM).exists(),
+        "chromium is not installed (apt-get install chromium; scripts/test.sh installs it)"
+    );
+    let dir = tempdir("dashboard-live");
+    let (mut daemon, tcp, http) = api_daemon(&dir, RULES);
+    // nothing slow yet: no event
+    send_with_acks(tcp, &live_frames(0, 20, u32::MAX));
+    let mut b = Browser::launch(&dir.join("profile"));
+    b.call(
+        "Page.navigate",
+        serde_json::json!({"url": format!("http://127.0.0.1:{http}/")}),
+    );
+    assert!(
+        b.wait_for(
+            20,
+            &format!("document.querySelectorAll('#objects .object').length === {OBJECTS}")
+        ),
+        "the objects were not drawn"
+    );
+    // the stream is open before the event is raised
+    assert!(
+        b.wait_for(10, "document.body.dataset.stream === 'open'"),
+        "the page did not open the stream"
+    );
+    assert_eq!(b.eval("document.querySelectorAll('#events li').length"), 0);
+
+    // `v0` stops: from the acknowledgement of the records that raise the event to the
+    // event in the page's list
+    send_with_acks(tcp, &live_frames(20, 24, 21));
+    let acked = std::time::Instant::now();
+    assert!(
+        b.wait_for(
+            10,
+            "document.querySelector('#events li[data-rule=\"slow\"]') !== null"
+        ),
+        "the event never reached the page"
+    );
+    let latency = acked.elapsed();
+    eprintln!(
+        "event listed {} ms after its records were acknowledged",
+        latency.as_millis()
+    );
+    assert!(
+        latency <= std::time::Duration::from_secs(1),
+        "the event took {latency:?} to be listed"
+    );
+
+    // clicking it opens its explain: the rule's condition, true for `v0`
+    b.eval("document.querySelector('#events li[data-rule=\"slow\"]').click()");
+    assert!(
+        b.wait_for(
+            20,
+            "document.querySelector('#explain li.condition') !== null"
+        ),
+        "the explain did not open: {}",
+        b.eval("document.getElementById('explain').innerText")
+    );
+    let text = b.eval("document.getElementById('explain').innerText");
+    let text = text.as_str().unwrap();
+    assert!(text.contains("rule slow"), "{text}");
+    assert!(text.contains("key [v0]: holds"), "{text}");
+    assert!(text.contains("o.speed_mps < 1 m/s"), "{text}");
+    assert_eq!(
+        b.eval("document.querySelectorAll('#explain li.condition.true').length"),
+        1,
+        "{text}"
+    );
+
+    // the series: both lanes, the mean speed and the rule's events, with points
+    assert!(
+        b.wait_for(
+            20,
+            "document.querySelector('#series-events polyline[data-series=\"slow\"]') !== null"
+        ),
+        "the events series was not drawn"
+    );
+    for (panel, lines) in [
+        ("series-lanes", 2),
+        ("series-speed", 1),
+        ("series-events", 1),
+    ] {
+        assert_eq!(
+            b.eval(&format!(
+                "document.querySelectorAll('#{panel} polyline').length"
+            )),
+            lines,
+            "{panel}"
+        );
+        let points = b.eval(&format!(
+            "document.querySelectorAll('#{panel} circle.point').length"
+        ));
+        assert!(points.as_u64().unwrap() > 0, "{panel}: no point drawn");
+    }
+    let lanes = b.eval("[...document.querySelectorAll('#series-lanes polyline')].map(p => p.dataset.series).join(',')");
+    assert_eq!(lanes, "L0,L1");
+    let shot = Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard-explain.png");
+    let _ = std::fs::remove_file(&shot);
+    b.screenshot(&shot);
+    assert!(
+        std::fs::metadata(&shot).is_ok_and(|m| m.len() > 1000),
+        "no screenshot at `{}`",
+        shot.display()
+    );
+    drop(b);
+    stop(&mut daemon.0);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -11,9 +11,10 @@ use std::path::PathBuf;
 
 use roadctx::history::QueryText;
 use roadctx::record::{parse_time, KeyFields};
-use roadctx::runtime::explain::{self, Presence};
-use roadctx::runtime::obj::{format_ts, parse_obj};
-use roadctx::runtime::{load_rules, EngineOptions, Frame, FrameContext, KeyTrace, LoadError};
+use roadctx::runtime::explain;
+use roadctx::runtime::obj::format_ts;
+use roadctx::runtime::trace::{self, Traced};
+use roadctx::runtime::{load_rules, KeyTrace, LoadError};
 use roadctx::store::{Query, Store, StoreConfig};
 use serde_json::{json, Value};
 
@@ -215,75 +216,34 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             return Ok(1);
         }
     };
-    let Some(r) = loaded.plan.rules.iter().position(|x| x.name == rule) else {
+    let Some((from, to)) = trace::window(&loaded, &rule, at_us) else {
         eprintln!("error: no rule `{rule}` in `{}`", rules_path.display());
         return Ok(1);
     };
-    let horizon = loaded.plan.rules[r].horizon_us;
-    // 30 s before the horizon: lanes estimated from trajectories need a warm-up.
-    let from = at_us - horizon - 30_000_000;
-    let mut engine = loaded.engine(EngineOptions::default());
-    let mut presence = Presence::new(engine.opts.object_timeout_us);
-    // Replay the window before `at` (every object: rules may look at neighbours), then trace
-    // the frame at `at`.
-    let mut frames: BTreeMap<i64, Frame> = BTreeMap::new();
-    let mut lines: BTreeMap<i64, Vec<(String, String)>> = BTreeMap::new();
-    history.records(from, at_us + 1, &mut |object, line| {
-        let mut ctx = FrameContext::default();
-        if let Ok(o) = parse_obj(line, &mut engine.syms, &mut ctx) {
-            let f = frames.entry(o.ts_us).or_default();
-            f.objs.push(o);
-            lines
-                .entry(o.ts_us)
-                .or_default()
-                .push((object.to_string(), line.to_string()));
-        }
+    // every object in the window: rules may look at neighbours
+    let mut window: Vec<(String, String)> = Vec::new();
+    history.records(from, to, &mut |object, line| {
+        window.push((object.to_string(), line.to_string()));
     })?;
-    let Some((&last, _)) = frames.iter().next_back() else {
-        eprintln!(
-            "error: no records in `{}` between {} and {}",
-            history.name(),
-            format_ts(from),
-            format_ts(at_us)
-        );
-        return Ok(1);
-    };
-    let mut traces: Vec<KeyTrace> = Vec::new();
-    // The keys of the objects asked about are traced over the horizon too (plus the object
-    // timeout), to find the frame where a `for` that holds now last failed.
-    let mut earlier: Vec<KeyTrace> = Vec::new();
-    let trace_from = last - horizon - engine.opts.object_timeout_us;
-    let first = objects.first().map(String::as_str);
-    for (t, mut f) in std::mem::take(&mut frames) {
-        presence.observe(
-            t,
-            lines.get(&t).into_iter().flatten().map(|(o, _)| o.as_str()),
-        );
-        if t == last {
-            let (_, tr) = engine.eval_frame_traced(&mut f, r, first);
-            traces = tr;
-        } else if first.is_some() && t >= trace_from {
-            let (_, tr) = engine.eval_frame_traced(&mut f, r, first);
-            earlier.extend(tr);
-        } else {
-            engine.eval_frame(&mut f);
+    let t = match trace::trace(loaded, &rule, at_us, &objects, window) {
+        Ok(t) => t,
+        Err(trace::TraceError::NoRecords { .. }) => {
+            eprintln!(
+                "error: no records in `{}` between {} and {}",
+                history.name(),
+                format_ts(from),
+                format_ts(at_us)
+            );
+            return Ok(1);
         }
-    }
-    // The key in question first: the event's own binding (or the objects given, in any
-    // order); then the other keys with them, those closest to holding first.
-    let exact = |k: &KeyTrace| {
-        objects.len() == k.objects.len() && objects.iter().all(|o| k.objects.contains(o))
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(1);
+        }
     };
-    traces.retain(|k| objects.iter().all(|o| k.objects.contains(o)) || a.all_keys);
-    traces.sort_by_key(|k| {
-        (
-            !exact(k),
-            std::cmp::Reverse(k.conjuncts.iter().filter(|c| c.value).count()),
-        )
-    });
-    for k in &mut traces {
-        presence.fill(k);
-    }
+    let (horizon, last) = (t.horizon_us, t.last_us);
+    let traces = t.keys_with(&objects, a.all_keys);
+    let exact = |k: &&KeyTrace| Traced::is_exact(k, &objects);
     let total = traces.len();
     let shown = if a.all_keys {
         total
@@ -293,13 +253,12 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         3
     }
     .min(total);
-    let rp = &engine.plan.rules[r];
     let records: Vec<(i64, &String, &String)> = if a.records {
         let keys: Vec<&String> = traces[..shown]
             .iter()
             .flat_map(|k| k.objects.iter())
             .collect();
-        lines
+        t.lines
             .range(last - horizon..=last)
             .flat_map(|(t, ls)| ls.iter().map(move |(o, l)| (*t, o, l)))
             .filter(|(_, o, _)| keys.contains(o))
@@ -308,34 +267,35 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         Vec::new()
     };
     if a.format == Format::Json {
-        let doc = json!({
-            "rule": rp.name,
-            "file": rp.file,
-            "line": rp.line,
-            "horizon_s": horizon as f64 / 1e6,
-            "event": event.as_ref().map(|ev| json!({
-                "id": ev["id"],
-                "start": format_ts(at_us),
-                "fields": ev["fields"],
-            })),
-            "frame": format_ts(last),
-            "window_from": format_ts(last - horizon),
-            "keys": traces[..shown].iter().map(|k| key_json(k, &earlier)).collect::<Vec<_>>(),
-            "more_keys": total - shown,
-            "records": a.records.then(|| records.iter().map(|(t, o, l)| json!({
-                "ts": format_ts(*t),
-                "object": o,
-                "record": serde_json::from_str::<Value>(l).unwrap_or(Value::Null),
-            })).collect::<Vec<_>>()),
+        let records = a.records.then(|| {
+            Value::from(
+                records
+                    .iter()
+                    .map(|(t, o, l)| {
+                        json!({
+                            "ts": format_ts(*t),
+                            "object": o,
+                            "record": serde_json::from_str::<Value>(l).unwrap_or(Value::Null),
+                        })
+                    })
+                    .collect::<Vec<_>>(),
+            )
         });
+        let doc = t.to_json(
+            &traces[..shown],
+            total - shown,
+            event.as_ref(),
+            at_us,
+            records,
+        );
         println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(if total == 0 && event.is_none() { 1 } else { 0 });
     }
     println!(
         "rule `{}` ({}:{}), horizon {} s",
-        rp.name,
-        rp.file,
-        rp.line,
+        t.rule,
+        t.file,
+        t.line,
         horizon as f64 / 1e6
     );
     if let Some(ev) = &event {
@@ -354,7 +314,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         format_ts(last),
         format_ts(last - horizon)
     );
-    if event.is_none() && at_us - last > engine.opts.object_timeout_us {
+    if event.is_none() && at_us - last > t.object_timeout_us {
         println!(
             "no records in the {} before {}: the last frame before it is shown",
             explain::duration(at_us - last),
@@ -371,7 +331,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             }
         );
         for o in &objects {
-            match presence.last(o) {
+            match t.presence.last(o) {
                 Some(t) if t < last => println!(
                     "`{o}` was last seen at {}, {} before",
                     format_ts(t),
@@ -384,7 +344,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         return Ok(if event.is_some() { 0 } else { 1 });
     }
     for k in &traces[..shown] {
-        print_key(k, &earlier);
+        print_key(k, &t.earlier);
     }
     if shown < total {
         println!(
@@ -443,16 +403,4 @@ fn print_key(k: &KeyTrace, earlier: &[KeyTrace]) {
             None => println!("  why not: {}", explain::why_not(k)),
         }
     }
-}
-
-/// [`explain::key_json`] with, per condition, `broken_at`: where a `for` that holds now but
-/// not for long enough last failed.
-fn key_json(k: &KeyTrace, earlier: &[KeyTrace]) -> Value {
-    let mut v = explain::key_json(k);
-    if let Some(conds) = v["conditions"].as_array_mut() {
-        for (i, c) in conds.iter_mut().enumerate() {
-            c["broken_at"] = explain::broken_at(i, k, earlier).map_or(Value::Null, Value::from);
-        }
-    }
-    v
 }

@@ -22,6 +22,7 @@ pub mod plan;
 pub(crate) mod scan;
 pub mod site;
 pub mod testing;
+pub mod trace;
 
 use std::collections::BTreeMap;
 use std::io::BufRead;

@@ -35,7 +35,9 @@ pub const ROUTES: &[&str] = &[
     "/api/v1/records",
     "/api/v1/events",
     "/api/v1/events/{id}",
+    "/api/v1/events/{id}/explain",
     "/api/v1/transitions",
+    "/api/v1/series",
     "/api/v1/site",
     "/api/v1/rules",
     "/api/v1/objects",
@@ -189,6 +191,20 @@ impl Api {
             "/api/v1/records" => self.records(params),
             "/api/v1/events" => self.events(params),
             "/api/v1/transitions" => self.transitions(params),
+            "/api/v1/series" => {
+                known(params, &["to", "window_s", "step_s"])?;
+                super::series::series(
+                    &self.store,
+                    param(params, "to"),
+                    param(params, "window_s"),
+                    param(params, "step_s"),
+                )
+                .map(|v| json(&v))
+                .map_err(|e| match e {
+                    super::series::SeriesError::Param(p, m) => bad(p, m),
+                    super::series::SeriesError::Store(m) => error(500, "store", m),
+                })
+            }
             "/api/v1/site" => {
                 known(params, &[])?;
                 let site = self.rules.lock().ok().and_then(|g| g.site.clone());
@@ -243,6 +259,16 @@ impl Api {
                 Ok(Response::new(200, "application/json", OPENAPI.to_string()))
             }
             p => match p.strip_prefix("/api/v1/events/") {
+                Some(id)
+                    if id
+                        .strip_suffix("/explain")
+                        .is_some_and(|i| !i.is_empty() && !i.contains('/')) =>
+                {
+                    known(params, &[])?;
+                    let id = id.strip_suffix("/explain").unwrap_or_default();
+                    let id = super::http::percent_decode(id).unwrap_or_default();
+                    self.explain(&id)
+                }
                 Some(id) if !id.is_empty() && !id.contains('/') => {
                     known(params, &[])?;
                     let id = super::http::percent_decode(id).unwrap_or_default();
@@ -404,6 +430,54 @@ impl Api {
 }
 
 impl Api {
+    /// `/api/v1/events/{id}/explain`: what `roadctx explain --event ID --format json` says
+    /// of a stored event, its rules read again from the file the event names.
+    fn explain(&self, id: &str) -> Result<Response, Response> {
+        let body = match self.store.event(id) {
+            Ok(Some(b)) => b,
+            Ok(None) => return Err(error(404, "not_found", format!("no event `{id}`"))),
+            Err(e) => return Err(error(500, "store", e.to_string())),
+        };
+        let ev: serde_json::Value = serde_json::from_slice(&body)
+            .map_err(|e| error(500, "store", format!("event `{id}` does not read: {e}")))?;
+        let Some(file) = ev["rules_file"].as_str() else {
+            return Err(error(
+                404,
+                "no_rules",
+                format!("event `{id}` names no rule file"),
+            ));
+        };
+        let cannot = |m: String| error(500, "explain", m);
+        let loaded = crate::runtime::load_rules(
+            std::path::Path::new(file),
+            self.default_site.as_deref(),
+            &std::collections::BTreeMap::new(),
+        )
+        .and_then(|l| l.with_probes())
+        .map_err(|e| cannot(format!("the rules of `{file}` do not load: {e}")))?;
+        let (rule, at_us, objects) = crate::runtime::trace::event_key(&ev);
+        let Some((from, to)) = crate::runtime::trace::window(&loaded, &rule, at_us) else {
+            return Err(cannot(format!("no rule `{rule}` in `{file}` now")));
+        };
+        let q = crate::store::Query {
+            from_us: Some(from),
+            to_us: Some(to),
+            ..crate::store::Query::default()
+        };
+        let mut window = Vec::new();
+        for r in self
+            .store
+            .query(&q)
+            .map_err(|e| error(500, "store", e.to_string()))?
+        {
+            let r = r.map_err(|e| error(500, "store", e.to_string()))?;
+            window.push((r.object().to_string(), r.line().to_string()));
+        }
+        let t = crate::runtime::trace::trace(loaded, &rule, at_us, &objects, window)
+            .map_err(|e| cannot(e.to_string()))?;
+        Ok(json(&t.event_json(&ev)))
+    }
+
     /// `/api/v1/transitions`: the stored event rows as `roadctx export` reads them, one
     /// NDJSON line each, `{"id","ts_us","message"}` with the message as stored, in stored
     /// time order; at most [`MAX_RECORDS`] an answer (`X-Roadctx-More` when more match).
@@ -458,7 +532,10 @@ impl Api {
 /// Whether answering `target` reads the store at length (answered off the HTTP loop).
 pub fn is_slow(target: &str) -> bool {
     let path = target.split_once('?').map_or(target, |(p, _)| p);
-    path == "/api/v1/records" || path == "/api/v1/transitions" || path.starts_with("/api/v1/events")
+    matches!(
+        path,
+        "/api/v1/records" | "/api/v1/transitions" | "/api/v1/series"
+    ) || path.starts_with("/api/v1/events")
 }
 
 fn param<'a>(params: &'a [(String, String)], key: &str) -> Option<&'a str> {

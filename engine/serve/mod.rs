@@ -36,6 +36,7 @@ pub mod mqtt;
 pub mod notify;
 pub mod replay;
 pub mod sensors;
+pub mod series;
 pub mod stream;
 pub mod tls;
 
