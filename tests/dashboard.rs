@@ -1,8 +1,12 @@
 //! The operator's dashboard at `/`, in a real browser (Debian's `chromium`, headless): the
 //! site's lanes and zone are drawn, every object of the newest frame is drawn once with its
 //! id, lane and speed, and the event the rules raised is listed with its severity and DENM
-//! cause. A screenshot is left in `target/tmp/dashboard.png`. Without chromium the test
-//! fails (scripts/test.sh installs it).
+//! cause. Driven over the DevTools protocol (a pipe, no other tool): an event is in the list
+//! within 1 s of the acknowledgement of the records that raise it (the page follows the
+//! event stream), clicking it opens its explain with the rule's condition, and the last
+//! hour's series panels draw their points. Screenshots are left in `target/tmp/`
+//! (`dashboard.png`, `dashboard-explain.png`). Without chromium the test fails
+//! (scripts/test.sh installs it).
 #![cfg(feature = "serve")]
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
