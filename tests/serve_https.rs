@@ -1,7 +1,8 @@
 //! The daemon's HTTP side over TLS (feature `tls`): a CA and a certificate for 127.0.0.1 made
 //! at test time with `openssl`; `--check-config` refuses a key others can read and a
 //! certificate file that holds none; the unit bound off loopback answers curl and `roadctx
-//! query --url https://… --ca` only with its bearer token, refuses a client that trusts
+//! query --url https://… --ca` (and its event stream) only with its bearer token, refuses a
+//! client that trusts
 //! another CA, tells a plain-HTTP client to use `https://`, and closes a client that stops
 //! in the middle of its handshake.
 #![cfg(feature = "tls")]
@@ -182,6 +183,26 @@ fn https_with_its_token_and_nothing_else() {
     let out = query(http, None, &token);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("--ca"), "{err}");
+
+    // the event stream over TLS: the objects of a batch stored while it is open
+    let stream = Command::new("curl")
+        .args(["-sS", "-N", "--max-time", "6", "--cacert"])
+        .arg(dir.join("ca.pem"))
+        .args(["-H", &bearer])
+        .arg(format!("https://127.0.0.1:{http}/api/v1/stream"))
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    send_with_acks(tcp, &format!("{}\n", rec(9, "v2", 4.0, "rsu-1")));
+    let out = stream.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.starts_with(": roadctx stream")
+            && text.contains("event: objects")
+            && text.contains("\"v2\""),
+        "{text}"
+    );
 
     // plain HTTP on the HTTPS port: a plain 400 that says so, never the data
     let mut s = TcpStream::connect(("127.0.0.1", http)).unwrap();
