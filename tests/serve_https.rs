@@ -2,9 +2,8 @@
 //! at test time with `openssl`; `--check-config` refuses a key others can read and a
 //! certificate file that holds none; the unit bound off loopback answers curl and `roadctx
 //! query --url https://… --ca` (and its event stream) only with its bearer token, refuses a
-//! client that trusts
-//! another CA, tells a plain-HTTP client to use `https://`, and closes a client that stops
-//! in the middle of its handshake.
+//! client that trusts another CA, tells a plain-HTTP client to use `https://`, and closes a
+//! client that stops in the middle of its handshake.
 #![cfg(feature = "tls")]
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
