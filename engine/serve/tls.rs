@@ -196,6 +196,15 @@ impl TlsSocket {
                 _ if first[0] != 0x16 => {
                     self.plain = true;
                     self.sniffed = true;
+                    // what the client sent is read (and dropped): a socket closed with
+                    // unread bytes resets, and the client might lose the refusal
+                    let mut sink = [0u8; 1024];
+                    for _ in 0..8 {
+                        match self.tcp.read(&mut sink) {
+                            Ok(n) if n > 0 => {}
+                            _ => break,
+                        }
+                    }
                     return Err(io::Error::new(io::ErrorKind::InvalidData, PLAIN_HTTP));
                 }
                 _ => self.sniffed = true,
