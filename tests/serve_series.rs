@@ -155,3 +155,52 @@ fn series_count_what_was_stored_and_explain_answers_as_the_cli() {
     assert_eq!(status, 404, "{b}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The lanes' counts of a series answer, step by step.
+fn lane_counts(b: &str, lane: &str) -> Vec<u64> {
+    let v: Value = serde_json::from_str(b).unwrap();
+    v["objects_per_lane"][lane]
+        .as_array()
+        .unwrap_or(&Vec::new())
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_final_step_is_summed_once_and_the_newest_steps_every_time() {
+    let dir = tempdir("series-kept");
+    let (_d, tcp, http) = api_daemon(&dir, RULES);
+    let recs = input();
+    let body: String = recs
+        .iter()
+        .map(|r| line(r.0, r.1, r.2, r.3) + "\n")
+        .collect();
+    send_with_acks(tcp, &body);
+    let ask = || {
+        let (status, _, b) = get_full(
+            http,
+            "/api/v1/series?to=2026-01-15T08:03:00Z&window_s=180&step_s=60",
+        );
+        assert_eq!(status, 200, "{b}");
+        b
+    };
+    // newest record 08:02:59: the first minute ended more than a minute before it
+    let first = ask();
+    assert_eq!(lane_counts(&first, "L0"), vec![2, 2, 1], "{first}");
+    assert_eq!(lane_counts(&first, "L1"), vec![1, 1, 1], "{first}");
+    // a late record for the first minute, one for the second, and a newer frame
+    let more = [
+        line(30, "z", "L0", 9.0),
+        line(90, "y", "L1", 9.0),
+        line(300, "a", "L0", 12.0),
+    ]
+    .join("\n")
+        + "\n";
+    send_with_acks(tcp, &more);
+    let second = ask();
+    // the first minute was final and kept: `z` came after it was summed
+    assert_eq!(lane_counts(&second, "L0"), vec![2, 2, 1], "{second}");
+    // the second minute was not final at the first answer: summed again, with `y`
+    assert_eq!(lane_counts(&second, "L1"), vec![1, 2, 1], "{second}");
+}

@@ -72,6 +72,8 @@ pub struct Api {
     default_site: Option<std::path::PathBuf>,
     /// The last perceived sensor frame (`[sensors]`): its left image and its boxes.
     last_frame: (std::path::PathBuf, std::path::PathBuf),
+    /// The dashboard's series steps that are final, summed once.
+    series: super::series::SeriesCache,
 }
 
 impl Api {
@@ -89,6 +91,7 @@ impl Api {
             last_frame: super::sensors::last_frame_paths(store_path),
             live: Live::new(max_sources),
             streams: super::stream::Streams::default(),
+            series: super::series::SeriesCache::default(),
             rules: Mutex::new(RuleSet {
                 rules: serde_json::json!({ "loaded_at": null, "files": [], "rules": [], "params": {}, "site": null }),
                 site: None,
@@ -195,6 +198,7 @@ impl Api {
                 known(params, &["to", "window_s", "step_s"])?;
                 super::series::series(
                     &self.store,
+                    &self.series,
                     param(params, "to"),
                     param(params, "window_s"),
                     param(params, "step_s"),
