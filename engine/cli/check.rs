@@ -4,8 +4,6 @@
 //! zones) and every zone a rule names found in it. Directories are searched for `*.rules`.
 //! Exit 0 when no file has an error, 1 otherwise.
 
-use roadctx_grammar::check::{check_file_with, collect_rule_files, CheckOptions};
-use roadctx_grammar::diag::{Diagnostics, Format};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -42,83 +40,28 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     } else {
         a.paths
     };
-    let files = collect_rule_files(&paths)?;
-    let (mut errors, mut warnings) = (0, 0);
-    let mut all = Diagnostics::new();
-    let mut ok = Vec::new();
-    let mut roots = Vec::new();
-    for (file, root) in &files {
-        let opts = CheckOptions {
-            rules_root: Some(root.clone()),
-        };
-        let d = match check_file_with(file, &opts) {
-            Ok(mut c) => {
-                let w = std::mem::take(&mut c.warnings);
-                ok.push(c);
-                roots.push(root.clone());
-                w
-            }
-            Err(d) => d,
-        };
-        errors += d.error_count();
-        warnings += d.warning_count();
-        all.extend(d);
-    }
-    // Names are unique within what one path loads (a folder, or a file), as `replay --rules`
-    // and the daemon load it.
-    let mut distinct = roots.clone();
-    distinct.dedup();
-    for root in distinct {
-        let set: Vec<_> = ok
-            .iter()
-            .zip(&roots)
-            .filter(|(_, r)| **r == root)
-            .map(|(c, _)| c.clone())
-            .collect();
-        let d = roadctx_grammar::check::check_unique(&set);
-        errors += d.error_count();
-        all.extend(d);
-    }
-    // What the checker cannot see: the site file itself, and the zones rules name in it.
-    let mut load_errors = Vec::new();
-    for c in &ok {
-        let file = c.files.first().map(|f| f.name.clone()).unwrap_or_default();
-        if let Err(e) = roadctx::runtime::compile_checked(
-            vec![c.clone()],
-            None,
-            &std::collections::BTreeMap::new(),
-        ) {
-            let what = match &e {
-                roadctx::runtime::LoadError::Site(_) => "its site file is bad",
-                _ => "it cannot be loaded",
-            };
-            load_errors.push((file, what, e.to_string()));
-        }
-    }
-    errors += load_errors.len();
+    let report = roadctx::flow::check::check_paths(&paths)?;
+    let (errors, warnings) = (report.errors, report.warnings);
     match a.error_format {
         ErrorFormat::Human => {
-            eprint!("{}", all.render_human(std::io::stderr().is_terminal()));
-            for (file, what, e) in &load_errors {
-                eprintln!("error: `{file}`: {what}: {e}");
+            eprint!(
+                "{}",
+                report
+                    .diagnostics
+                    .render_human(std::io::stderr().is_terminal())
+            );
+            for p in &report.load_problems {
+                eprintln!("error: `{}`: {}: {}", p.file, p.what, p.message);
             }
             eprintln!(
                 "checked {} file{}: {errors} error{}, {warnings} warning{}",
-                files.len(),
-                plural(files.len()),
+                report.files,
+                plural(report.files),
                 plural(errors),
                 plural(warnings)
             );
         }
-        ErrorFormat::Json => {
-            print!("{}", all.render(Format::Json));
-            for (file, what, e) in &load_errors {
-                println!(
-                    "{}",
-                    serde_json::json!({ "level": "error", "code": "load", "file": file, "message": format!("{what}: {e}") })
-                );
-            }
-        }
+        ErrorFormat::Json => print!("{}", report.json_lines()),
     }
     Ok(i32::from(errors > 0 || (a.deny_warnings && warnings > 0)))
 }

@@ -8,6 +8,7 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
 
+use roadctx::flow::backtest::{self, Learned};
 use roadctx::ingest::open_source;
 use roadctx::record::parse_time;
 use roadctx::runtime::obj::{parse_obj, Projection};
@@ -202,19 +203,11 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             Some(store) if history => learn_lanes_stored(store, &history_query(&a)?)?,
             _ => learn_lanes(&a.inputs)?,
         };
-        match learned {
-            Learned::RecordLanes => {}
-            Learned::Map(site) => {
-                eprintln!(
-                    "replay: no site and no lane fields: {} lanes learned from the input's {} moving positions (`roadctx site learn` writes the map; `--site` gives one)",
-                    site.0.lanes.len(),
-                    site.1
-                );
-                loaded.site = Some(site.0);
-            }
-            Learned::Nothing(n) => eprintln!(
-                "replay: no site, no lane fields, and no lanes found in the input's {n} moving positions: the lane built-ins learn online"
-            ),
+        if let Some(note) = learned.note() {
+            eprintln!("replay: {note}");
+        }
+        if let Learned::Map(site, _) = learned {
+            loaded.site = Some(*site);
         }
     }
     let proj = loaded.plan.projection(true);
@@ -268,33 +261,13 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     }
 }
 
-/// What the input files say about lanes.
-enum Learned {
-    /// Some record names its lane: the records' own lanes are followed.
-    RecordLanes,
-    /// A lane map learned from the moving positions, and how many there were.
-    Map((roadctx::runtime::site::Site, usize)),
-    /// No lane could be learned from this many moving positions.
-    Nothing(usize),
-}
-
 /// Reads the input files once for the lane map they imply (`roadctx site learn`'s map).
 fn learn_lanes(inputs: &[String]) -> anyhow::Result<Learned> {
-    let mut syms = roadctx::runtime::obj::Interner::default();
-    let mut points = Vec::new();
-    for input in inputs {
-        let mut reader = FrameReader::new(open_source(input)?);
-        let mut frame = Frame::default();
-        while reader.next_frame(&mut syms, &mut frame)? {
-            for o in &frame.objs {
-                if !o.lane.is_none() {
-                    return Ok(Learned::RecordLanes);
-                }
-                points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
-            }
-        }
-    }
-    Ok(learned_from(points))
+    let readers = inputs
+        .iter()
+        .map(|i| open_source(i))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(backtest::learn_lanes(readers)?)
 }
 
 /// [`learn_lanes`] over the store's history that the replay evaluates.
@@ -311,19 +284,7 @@ fn learn_lanes_stored(store: &Store, q: &Query) -> anyhow::Result<Learned> {
             points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
         }
     }
-    Ok(learned_from(points))
-}
-
-/// The lane map of the positions `(lat, lon, speed, heading, object)`.
-fn learned_from(points: Vec<(f64, f64, f64, f64, u32)>) -> Learned {
-    let moving = points
-        .iter()
-        .filter(|p| p.2 > 1.0 && p.3.is_finite())
-        .count();
-    match roadctx::runtime::lane_learn::learn_site(points) {
-        Some(site) => Learned::Map((site, moving)),
-        None => Learned::Nothing(moving),
-    }
+    Ok(backtest::learned_from(points))
 }
 
 /// The store's history `--from` / `--to` asks for.

@@ -12,6 +12,8 @@
 //! or at [`rules::Evaluator::finish`]. Only a live daemon ages out a source that went silent
 //! on its own clock, and only because it asks to ([`runtime::RuntimeFactory::silent_after`]).
 
+pub mod backtest;
+pub mod check;
 pub mod perceive;
 pub mod rules;
 pub mod runtime;

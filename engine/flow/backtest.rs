@@ -1,0 +1,142 @@
+//! Rules over records held whole (files, a buffer), without a store: the evaluation of
+//! `roadctx replay --no-store`, shared with the Python bindings so that a backtest over a
+//! fleet's export gives the events the CLI gives, byte for byte.
+//!
+//! A backtest reads its input twice when the rules need lanes and neither a site nor the
+//! records name them: once for the lane map the input implies ([`learn_lanes`], the map
+//! `roadctx site learn` writes), then frame by frame through one [`Engine`].
+
+use std::io::BufRead;
+
+use crate::runtime::obj::Interner;
+use crate::runtime::{BadLine, EngineOptions, Event, Frame, FrameReader, Loaded, Site};
+
+/// What an input says about lanes.
+#[derive(Debug)]
+pub enum Learned {
+    /// Some record names its lane: the records' own lanes are followed.
+    RecordLanes,
+    /// A lane map learned from the moving positions, and how many there were.
+    Map(Box<Site>, usize),
+    /// No lane could be learned from this many moving positions.
+    Nothing(usize),
+}
+
+impl Learned {
+    /// The line `roadctx replay` prints about a learned map (after `replay: `), if any.
+    pub fn note(&self) -> Option<String> {
+        match self {
+            Learned::RecordLanes => None,
+            Learned::Map(site, moving) => Some(format!(
+                "no site and no lane fields: {} lanes learned from the input's {moving} moving positions (`roadctx site learn` writes the map; `--site` gives one)",
+                site.lanes.len()
+            )),
+            Learned::Nothing(n) => Some(format!(
+                "no site, no lane fields, and no lanes found in the input's {n} moving positions: the lane built-ins learn online"
+            )),
+        }
+    }
+}
+
+/// Reads the inputs once for the lane map they imply (`roadctx site learn`'s map).
+pub fn learn_lanes<R: BufRead>(inputs: impl IntoIterator<Item = R>) -> std::io::Result<Learned> {
+    let mut syms = Interner::default();
+    let mut points = Vec::new();
+    for input in inputs {
+        let mut reader = FrameReader::new(input);
+        let mut frame = Frame::default();
+        while reader.next_frame(&mut syms, &mut frame)? {
+            for o in &frame.objs {
+                if !o.lane.is_none() {
+                    return Ok(Learned::RecordLanes);
+                }
+                points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
+            }
+        }
+    }
+    Ok(learned_from(points))
+}
+
+/// The lane map of the positions `(lat, lon, speed, heading, object)`.
+pub fn learned_from(points: Vec<(f64, f64, f64, f64, u32)>) -> Learned {
+    let moving = points
+        .iter()
+        .filter(|p| p.2 > 1.0 && p.3.is_finite())
+        .count();
+    match crate::runtime::lane_learn::learn_site(points) {
+        Some(site) => Learned::Map(Box::new(site), moving),
+        None => Learned::Nothing(moving),
+    }
+}
+
+/// How a backtest runs.
+#[derive(Debug, Clone, Copy)]
+pub struct BacktestOptions {
+    /// The engine's options (the evaluation budget among them).
+    pub engine: EngineOptions,
+    /// Learn the lane map online while evaluating, as the daemon does, instead of from the
+    /// whole input first (`roadctx replay --online-lanes`).
+    pub online_lanes: bool,
+}
+
+impl Default for BacktestOptions {
+    fn default() -> Self {
+        BacktestOptions {
+            engine: EngineOptions::default(),
+            online_lanes: false,
+        }
+    }
+}
+
+/// What a backtest gave.
+#[derive(Debug, Default)]
+pub struct Backtest {
+    /// Every event message, in order.
+    pub events: Vec<Event>,
+    /// Records read.
+    pub records: u64,
+    /// Frames evaluated.
+    pub frames: u64,
+    /// Lines that were not records (line number and why), skipped.
+    pub bad: Vec<BadLine>,
+    /// Rules suspended for exceeding the evaluation budget, one line each.
+    pub suspended: Vec<String>,
+    /// Events still open at the end of the input.
+    pub open: usize,
+    /// What was learned about lanes before evaluating ([`Learned::note`]), if anything.
+    pub lanes: Option<String>,
+}
+
+/// Evaluates `loaded` over the record lines of `text` (JSONL, sorted by time), as
+/// `roadctx replay --no-store` evaluates one input file.
+pub fn backtest(
+    mut loaded: Loaded,
+    text: &str,
+    opts: BacktestOptions,
+) -> std::io::Result<Backtest> {
+    let mut out = Backtest::default();
+    if loaded.site.is_none() && loaded.plan.needs_lanes && !opts.online_lanes {
+        let learned = learn_lanes([text.as_bytes()])?;
+        out.lanes = learned.note();
+        if let Learned::Map(site, _) = learned {
+            loaded.site = Some(*site);
+        }
+    }
+    let proj = loaded.plan.projection(true);
+    let mut engine = loaded.engine(opts.engine);
+    let mut reader = FrameReader::new(text.as_bytes()).projection(proj);
+    let mut frame = Frame::default();
+    while reader.next_frame(&mut engine.syms, &mut frame)? {
+        out.records += frame.objs.len() as u64;
+        out.events.extend(engine.eval_frame(&mut frame));
+        out.frames += 1;
+    }
+    out.bad = reader.bad;
+    out.open = engine.open_events().len();
+    out.suspended = engine
+        .suspended_rules()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    Ok(out)
+}
