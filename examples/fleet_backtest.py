@@ -1,0 +1,300 @@
+#!/usr/bin/env python3
+"""Backtest a rule file over a fleet's export tree with PySpark, and ask the same tree a
+fleet question with DuckDB and DataFusion.
+
+The tree is what `roadctx export` writes:
+`TREE/records/day=YYYY-MM-DD/unit=<escaped source>/part-<first ts µs>-<run>.parquet`.
+Spark reads the parts, groups the rows by unit and hands each unit's records, in time order,
+to the `roadctx` bindings (`groupBy("unit").applyInPandas`): each unit's events are those of
+`roadctx replay --no-store` over that unit's records, byte for byte.
+
+Parts that do not belong are named in a warning and left out, and the rest of the tree is
+read: a folder whose name is not a valid partition (`unit=` value that is not the escape
+`roadctx export` writes, a `day=` that is no date), a part that is not readable Parquet
+(truncated), a part with a foreign schema.
+
+    python examples/fleet_backtest.py TREE --rules rules/ [--param hold=3s] [--events DIR]
+
+prints the events per unit and status, and the records per unit and class from DuckDB and
+from DataFusion (equal, and equal to the store's counts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import re
+import sys
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+NO_UNIT = "__HIVE_DEFAULT_PARTITION__"
+
+# The records table's columns and Arrow types, as `roadctx export` writes them.
+RECORD_COLUMNS = {
+    "ts": pa.timestamp("us", tz="UTC"),
+    "object": pa.string(),
+    "class": pa.string(),
+    "lat": pa.float64(),
+    "lon": pa.float64(),
+    "frame": pa.int64(),
+    "score": pa.float64(),
+    "speed_mps": pa.float64(),
+    "heading_deg": pa.float64(),
+    "lane": pa.string(),
+    "lane_index": pa.int64(),
+    "lateral_offset_m": pa.float64(),
+    "temp_c": pa.float64(),
+    "u": pa.list_(pa.float64()),
+    "bbox_u1": pa.float64(),
+    "bbox_v1": pa.float64(),
+    "bbox_u2": pa.float64(),
+    "bbox_v2": pa.float64(),
+    "source": pa.string(),
+    "record": None,  # JSON text: a string or binary column, as the reader maps it
+}
+
+
+class TreeWarning(UserWarning):
+    """A part or folder of the tree that was left out."""
+
+
+@dataclass(frozen=True)
+class Part:
+    """A readable part of the records table."""
+
+    path: str
+    day: str
+    unit: Optional[str]  # the unescaped source, None for records without one
+    rows: int
+
+
+def unescape_partition(s: str) -> Optional[str]:
+    """The value `roadctx export` escaped to `s`, or None where `s` is no such escape (a
+    stray `%`, a bad or lowercase hex pair, a byte escaped that needs no escape, not UTF-8)."""
+    out = bytearray()
+    i = 0
+    while i < len(s):
+        c = s[i]
+        if c == "%":
+            pair = s[i + 1 : i + 3]
+            if len(pair) != 2 or not re.fullmatch(r"[0-9A-F]{2}", pair):
+                return None
+            b = int(pair, 16)
+            plain = chr(b).isascii() and (chr(b).isalnum() or chr(b) in "._-")
+            if plain and not (i == 0 and chr(b) == "."):
+                return None
+            out.append(b)
+            i += 3
+        elif c.isascii() and (c.isalnum() or c in "._-"):
+            if i == 0 and c == ".":
+                return None
+            out.append(ord(c))
+            i += 1
+        else:
+            return None
+    try:
+        return out.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+
+
+def _warn(path: str, what: str) -> None:
+    warnings.warn(f"`{path}`: {what}; left out", TreeWarning, stacklevel=3)
+
+
+def _same_type(t: pa.DataType, want: pa.DataType) -> bool:
+    if pa.types.is_list(want):  # the element's name and nullability are the writer's
+        return pa.types.is_list(t) and t.value_type.equals(want.value_type)
+    return t.equals(want)
+
+
+def _schema_problem(schema: pa.Schema) -> Optional[str]:
+    names = schema.names
+    if names != list(RECORD_COLUMNS):
+        return f"foreign schema (columns {', '.join(names)})"
+    for f in schema:
+        want = RECORD_COLUMNS[f.name]
+        if want is None:
+            if not (pa.types.is_string(f.type) or pa.types.is_binary(f.type)):
+                return f"foreign schema (column `record` is {f.type})"
+        elif not _same_type(f.type, want):
+            return f"foreign schema (column `{f.name}` is {f.type}, not {want})"
+    return None
+
+
+def record_parts(tree: "str | os.PathLike[str]") -> list[Part]:
+    """The readable parts of the tree's records table; anything else is named in a
+    `TreeWarning` and left out."""
+    root = Path(tree) / "records"
+    if not root.is_dir():
+        raise FileNotFoundError(f"no records table at `{root}`")
+    parts = []
+    for day_dir in sorted(root.iterdir()):
+        if day_dir.name.startswith("."):
+            continue
+        day = day_dir.name.removeprefix("day=")
+        try:
+            ok_day = day_dir.name.startswith("day=") and dt.date.fromisoformat(day).isoformat() == day
+        except ValueError:
+            ok_day = False
+        if not day_dir.is_dir() or not ok_day:
+            _warn(str(day_dir), "not a `day=YYYY-MM-DD` folder")
+            continue
+        for unit_dir in sorted(day_dir.iterdir()):
+            if unit_dir.name.startswith("."):
+                continue
+            value = unit_dir.name.removeprefix("unit=")
+            unit = None if value == NO_UNIT else unescape_partition(value)
+            if not unit_dir.is_dir() or not unit_dir.name.startswith("unit=") or (
+                unit is None and value != NO_UNIT
+            ):
+                _warn(str(unit_dir), f"`{unit_dir.name}` is not a valid `unit=` escape")
+                continue
+            for f in sorted(unit_dir.iterdir()):
+                if f.name.startswith("."):
+                    continue  # a part being written (`.part-….parquet.tmp`)
+                if not (f.is_file() and f.name.startswith("part-") and f.name.endswith(".parquet")):
+                    _warn(str(f), "not a `part-….parquet` file")
+                    continue
+                try:
+                    meta = pq.ParquetFile(f).metadata
+                    schema = meta.schema.to_arrow_schema()
+                except Exception as e:  # pyarrow raises ArrowInvalid, OSError, ...
+                    _warn(str(f), f"not a readable Parquet part ({e})")
+                    continue
+                problem = _schema_problem(schema)
+                if problem:
+                    _warn(str(f), problem)
+                    continue
+                parts.append(Part(str(f), day, unit, meta.num_rows))
+    return parts
+
+
+def counts_duckdb(parts: list[Part]) -> dict[tuple, int]:
+    """Records per (unit, class) of the parts, counted by DuckDB."""
+    import duckdb
+
+    if not parts:
+        return {}
+    con = duckdb.connect()
+    rows = con.execute(
+        "SELECT source, class, count(*) FROM read_parquet(?) GROUP BY source, class",
+        [[p.path for p in parts]],
+    ).fetchall()
+    return {(s, c): n for s, c, n in rows}
+
+
+def counts_datafusion(parts: list[Part]) -> dict[tuple, int]:
+    """Records per (unit, class) of the parts, counted by DataFusion."""
+    from datafusion import SessionContext
+
+    if not parts:
+        return {}
+    ctx = SessionContext()
+    for i, p in enumerate(parts):
+        ctx.register_parquet(f"p{i}", p.path)
+    union = " UNION ALL ".join(f"SELECT source, class FROM p{i}" for i in range(len(parts)))
+    t = ctx.sql(f"SELECT source, class, count(*) AS n FROM ({union}) GROUP BY source, class").to_arrow_table()
+    return {(s, c): n for s, c, n in zip(*(t.column(k).to_pylist() for k in ("source", "class", "n")))}
+
+
+def spark_session(cores: int = 2):
+    """A local Spark session whose Python workers are this interpreter, with this file's
+    folder on their path (the per-unit function is shipped by reference to this module)."""
+    os.environ.setdefault("PYSPARK_PYTHON", sys.executable)
+    os.environ.setdefault("PYSPARK_DRIVER_PYTHON", sys.executable)
+    here = str(Path(__file__).resolve().parent)
+    path = os.environ.get("PYTHONPATH", "")
+    if here not in path.split(os.pathsep):
+        os.environ["PYTHONPATH"] = here + (os.pathsep + path if path else "")
+    from pyspark.sql import SparkSession
+
+    return (
+        SparkSession.builder.master(f"local[{cores}]")
+        .appName("roadctx-fleet-backtest")
+        .config("spark.ui.enabled", "false")
+        .config("spark.sql.shuffle.partitions", str(cores * 2))
+        .config("spark.sql.session.timeZone", "UTC")
+        .config("spark.sql.execution.arrow.pyspark.enabled", "true")
+        .getOrCreate()
+    )
+
+
+def backtest_spark(spark, parts: list[Part], rules: str, params: Optional[dict] = None) -> dict:
+    """Each unit's event lines (`roadctx replay --no-store --events`), the unit's records
+    evaluated in time order (by `ts`, then `object`, as the store keeps them)."""
+    from pyspark.sql import functions as F
+
+    if not parts:
+        return {}
+    params = dict(params or {})
+
+    def per_unit(pdf):
+        import pandas as pd
+
+        import roadctx
+
+        pdf = pdf.sort_values(["ts", "object"], kind="stable")
+        lines = [r.decode() if isinstance(r, (bytes, bytearray)) else r for r in pdf["record"]]
+        events = roadctx.Rules(rules, params=params).replay_lines(lines)
+        unit = pdf["unit"].iloc[0] if len(pdf) else None
+        return pd.DataFrame({"unit": [unit] * len(events), "seq": range(len(events)), "event": events})
+
+    df = spark.read.parquet(*[p.path for p in parts]).select(
+        F.col("source").alias("unit"), "ts", "object", "record"
+    )
+    out = df.groupBy("unit").applyInPandas(per_unit, schema="unit string, seq long, event string")
+    by_unit: dict = {}
+    for row in out.orderBy("unit", "seq").collect():
+        by_unit.setdefault(row["unit"], []).append(row["event"])
+    return by_unit
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("tree", help="the export tree (`roadctx export --out TREE`)")
+    ap.add_argument("--rules", required=True, help="rule file or folder")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--events", help="write each unit's events as JSONL into this folder")
+    ap.add_argument("--cores", type=int, default=2, help="Spark local cores")
+    a = ap.parse_args(argv)
+    params = dict(p.split("=", 1) for p in a.param)
+    warnings.simplefilter("always", TreeWarning)
+    warnings.showwarning = lambda m, *_: print(f"warning: {m}", file=sys.stderr)
+    parts = record_parts(a.tree)
+    print(f"{len(parts)} parts, {sum(p.rows for p in parts)} records, "
+          f"{len({p.unit for p in parts})} units")
+    spark = spark_session(a.cores)
+    try:
+        events = backtest_spark(spark, parts, a.rules, params)
+    finally:
+        spark.stop()
+    import json
+
+    for unit, lines in sorted(events.items(), key=lambda kv: str(kv[0])):
+        status: dict = {}
+        for l in lines:
+            s = json.loads(l)["status"]
+            status[s] = status.get(s, 0) + 1
+        print(f"unit {unit}: {len(lines)} events ({', '.join(f'{k} {v}' for k, v in sorted(status.items()))})")
+        if a.events:
+            Path(a.events).mkdir(parents=True, exist_ok=True)
+            from urllib.parse import quote
+
+            (Path(a.events) / f"{quote(str(unit), safe='')}.jsonl").write_text("".join(l + "\n" for l in lines))
+    duck, fusion = counts_duckdb(parts), counts_datafusion(parts)
+    print("unit\tclass\tduckdb\tdatafusion")
+    for k in sorted(set(duck) | set(fusion), key=lambda k: (str(k[0]), k[1])):
+        print(f"{k[0]}\t{k[1]}\t{duck.get(k, 0)}\t{fusion.get(k, 0)}")
+    return 0 if duck == fusion else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""examples/fleet_backtest.py over an export tree: Spark's events per unit equal
+`roadctx replay --no-store` over that unit's records; DuckDB's and DataFusion's records per
+unit and class equal the store's; a bad part or folder is named and the rest read."""
+
+import json
+import shutil
+import sys
+import warnings
+from collections import Counter
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from conftest import REPO, UNITS, run
+
+sys.path.insert(0, str(REPO / "examples"))
+import fleet_backtest as fb  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def spark():
+    s = fb.spark_session(2)
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def store_counts(fleet, roadctx_bin):
+    """Records per (unit, class) as the store answers: every record of `roadctx query`,
+    with the per-class totals checked against `roadctx query --class C --count`."""
+    p = run(roadctx_bin, "query", "--db", fleet["db"], "--format", "json")
+    rows = [json.loads(l) for l in p.stdout.splitlines() if l.strip()]
+    counts = Counter((r.get("source"), r["class"]) for r in rows)
+    total = run(roadctx_bin, "query", "--db", fleet["db"], "--count").stdout.split()[0]
+    assert int(total) == len(rows) == sum(counts.values())
+    for c in {k[1] for k in counts}:
+        n = run(roadctx_bin, "query", "--db", fleet["db"], "--class", c, "--count").stdout.split()[0]
+        assert int(n) == sum(v for k, v in counts.items() if k[1] == c)
+    return dict(counts)
+
+
+def cli_events(roadctx_bin, fleet, tmp_path):
+    out = {}
+    for unit, path in fleet["units"].items():
+        ev = tmp_path / f"{len(out)}.jsonl"
+        run(roadctx_bin, "replay", "--no-store", "--rules", "rules/", "--events", ev, path)
+        out[unit] = ev.read_text().splitlines()
+    return out
+
+
+def test_the_tree_has_every_unit_with_its_escaped_folder(fleet):
+    parts = fb.record_parts(fleet["tree"])
+    assert {p.unit for p in parts} == set(UNITS)
+    assert any("unit=rsu%20b%2F2" in p.path for p in parts)
+    assert sum(p.rows for p in parts) == len(UNITS) * 1200 * 10
+
+
+def test_spark_events_per_unit_equal_the_cli_replay(fleet, roadctx_bin, spark, tmp_path):
+    want = cli_events(roadctx_bin, fleet, tmp_path)
+    assert all(len(v) > 100 for v in want.values())
+    got = fb.backtest_spark(spark, fb.record_parts(fleet["tree"]), "rules/")
+    assert set(got) == set(UNITS)
+    for unit in UNITS:
+        assert got[unit] == want[unit], unit
+
+
+def test_duckdb_and_datafusion_count_what_the_store_holds(fleet, store_counts):
+    parts = fb.record_parts(fleet["tree"])
+    assert fb.counts_duckdb(parts) == store_counts
+    assert fb.counts_datafusion(parts) == store_counts
+    assert {k[0] for k in store_counts} == set(UNITS)
+
+
+@pytest.fixture(scope="module")
+def bad_tree(fleet, tmp_path_factory):
+    """The tree with a foreign-schema part, a truncated part and a folder whose name is not
+    a valid escape (holding a good part), each beside the good parts."""
+    tree = tmp_path_factory.mktemp("bad") / "tree"
+    shutil.copytree(fleet["tree"], tree)
+    good = sorted((tree / "records").glob("day=*/unit=rsu-a/part-*.parquet"))[0]
+    day = good.parent.parent
+    foreign = day / "unit=rsu-a" / "part-1-999991.parquet"
+    pq.write_table(pa.table({"x": [1, 2, 3]}), foreign)
+    truncated = day / "unit=rsu-c" / "part-1-999992.parquet"
+    data = good.read_bytes()
+    truncated.write_bytes(data[: len(data) // 2])
+    misnamed = day / "unit=rsu%zz"
+    misnamed.mkdir()
+    shutil.copy(good, misnamed / good.name)
+    return tree, {"foreign": foreign, "truncated": truncated, "misnamed": misnamed}
+
+
+def test_bad_parts_and_folders_are_named_and_the_rest_is_read(
+    bad_tree, fleet, store_counts, roadctx_bin, spark, tmp_path
+):
+    tree, bad = bad_tree
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        parts = fb.record_parts(tree)
+    said = [str(x.message) for x in w if x.category is fb.TreeWarning]
+    assert len(said) == 3, said
+    assert any(f"`{bad['foreign']}`: foreign schema (columns x)" in s for s in said), said
+    assert any(f"`{bad['truncated']}`: not a readable Parquet part" in s for s in said), said
+    assert any(f"`{bad['misnamed']}`: `unit=rsu%zz` is not a valid `unit=` escape" in s for s in said), said
+    assert fb.counts_duckdb(parts) == store_counts
+    assert fb.counts_datafusion(parts) == store_counts
+    want = cli_events(roadctx_bin, fleet, tmp_path)
+    assert fb.backtest_spark(spark, parts, "rules/") == want
+
+
+@pytest.mark.parametrize(
+    "name, value",
+    [("rsu-a", "rsu-a"), ("rsu%20b%2F2", "rsu b/2"), ("%2Ehidden", ".hidden"), ("caf%C3%A9", "café"),
+     ("rsu%zz", None), ("rsu%2d", None), ("rsu%41", None), ("a b", None), ("%", None), ("%C3", None)],
+)
+def test_unit_folder_names_unescape_as_the_export_escapes(name, value):
+    assert fb.unescape_partition(name) == value
