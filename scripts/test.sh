@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs every roadctx test on a fresh machine: installs what the tests need (Debian packages,
-# the ONNX Runtime library from PyPI, the street photo of the detection test), then the
-# whole workspace's tests and the rule files' own tests.
+# the ONNX Runtime library and the Python packages from PyPI, the street photo of the
+# detection test), then the whole workspace's tests, the rule files' own tests and the Python
+# bindings' tests.
 set -euo pipefail
 # A missing tool fails the tests that need it (they skip, loudly, only outside CI).
 export CI="${CI:-true}"
@@ -41,6 +42,16 @@ export ROADCTX_PYTHON="$venv_py"
     "ensemble-boxes==1.0.9" "numba==0.68.1" "filterpy==2.0.0" "scipy==1.17.1"
 "$venv_py" fusion/tests/fixtures/boxes/make_boxes_cli.py --check
 "$venv_py" fusion/tests/fixtures/estimate/make_estimate_cli.py --check
+# The Python bindings' tests (python/tests): pytest, maturin to build the wheel, and what
+# examples/fleet_backtest.py drives for real: PySpark (its JRE, openjdk-17-jre-headless, is in
+# scripts/apt-packages.txt), DataFusion and pandas; pinned, in the same venv (checked by
+# version: another pandas would not do for PySpark).
+py_pins=("pyspark==4.0.1" "datafusion==50.1.0" "maturin==1.9.6" "pytest==9.0.2" "pandas==2.3.3")
+"$venv_py" - "${py_pins[@]}" 2>/dev/null <<'PY' ||
+import importlib.metadata as m, sys
+sys.exit(any(m.version(n) != v for n, v in (p.split("==") for p in sys.argv[1:])))
+PY
+  "$venv_py" -m pip install --quiet --disable-pip-version-check "${py_pins[@]}"
 # The street photo of the detection test (AGPL, fetched, never committed).
 scripts/fetch_test_image.sh >/dev/null || echo "warning: could not fetch bus.jpg; that test will fail" >&2
 
@@ -50,6 +61,15 @@ cargo test --workspace --locked
 cargo run --quiet --locked --bin roadctx -- check rules/
 cargo run --quiet --locked --bin roadctx -- test rules/
 cargo run --quiet --locked --bin roadctx -- test bench/contract.rules
+
+# The Python package: one abi3 wheel (debug build) installed into the venv, then its tests,
+# which compare it with the CLI built above and run the fleet backtest on Spark.
+wheels="$(mktemp -d)"
+"$(dirname "$venv_py")/maturin" build --quiet --locked -m python/Cargo.toml -i "$venv_py" -o "$wheels"
+"$venv_py" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps "$wheels"/roadctx-*-abi3-*.whl
+rm -rf "$wheels"
+cargo build --quiet --locked --bin roadctx
+ROADCTX_BIN="$root/target/debug/roadctx" "$venv_py" -m pytest -q -p no:cacheprovider python/tests
 
 # MQTT over TLS (feature `tls`, off by default: rustls with the ring provider) against a real
 # mosquitto with certificates made at test time (last: the feature rebuilds the crate).
