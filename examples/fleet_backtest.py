@@ -13,7 +13,7 @@ read: a folder whose name is not a valid partition (`unit=` value that is not th
 `roadctx export` writes, a `day=` that is no date), a part that is not readable Parquet
 (truncated), a part with a foreign schema.
 
-    python examples/fleet_backtest.py TREE --rules rules/ [--param hold=3s] [--events DIR]
+    python examples/fleet_backtest.py TREE --rules rules/ [--param "hold=3 s"] [--events DIR]
 
 prints the events per unit and status, and the records per unit and class from DuckDB and
 from DataFusion (equal, and equal to the store's counts).
