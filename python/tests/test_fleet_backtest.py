@@ -20,6 +20,8 @@ import fleet_backtest as fb  # noqa: E402
 
 @pytest.fixture(scope="module")
 def spark():
+    if shutil.which("java") is None:
+        pytest.fail("Spark needs a Java runtime: apt-get install openjdk-17-jre-headless")
     s = fb.spark_session(2)
     yield s
     s.stop()
