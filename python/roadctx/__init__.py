@@ -293,7 +293,7 @@ def events_table(lines: Iterable[str]):
     rows = []
     for line in lines:
         e = json.loads(line)
-        e["fields"] = json.dumps(e.get("fields", {}), separators=(",", ":"))
+        e["fields"] = json.dumps(e.get("fields", {}), separators=(",", ":"), ensure_ascii=False)
         rows.append(e)
     return pa.Table.from_pylist(rows, schema=_event_schema())
 

@@ -127,9 +127,7 @@ def test_arrow_and_pandas_rows_replay_as_their_lines(fleet, roadctx_bin, tmp_pat
     rules = roadctx.Rules("rules/")
     table = pa.Table.from_pylist(rows)
     assert rules.replay_lines(table) == want
-    assert rules.replay_lines(table.to_batches()[0].slice(0)) == rules.replay_lines(
-        pa.Table.from_batches(table.to_batches()[:1])
-    )
+    assert rules.replay_lines(pa.RecordBatch.from_pylist(rows)) == want
     assert rules.replay_lines(pd.DataFrame(rows)) == want
     # typed timestamps instead of RFC 3339 text give the same records
     typed = pd.DataFrame(rows).assign(ts=lambda f: pd.to_datetime(f["ts"], utc=True))
