@@ -216,15 +216,18 @@ def spark_session(cores: int = 2):
         os.environ["PYTHONPATH"] = here + (os.pathsep + path if path else "")
     from pyspark.sql import SparkSession
 
-    return (
+    spark = (
         SparkSession.builder.master(f"local[{cores}]")
         .appName("roadctx-fleet-backtest")
         .config("spark.ui.enabled", "false")
+        .config("spark.ui.showConsoleProgress", "false")
         .config("spark.sql.shuffle.partitions", str(cores * 2))
         .config("spark.sql.session.timeZone", "UTC")
         .config("spark.sql.execution.arrow.pyspark.enabled", "true")
         .getOrCreate()
     )
+    spark.sparkContext.setLogLevel("ERROR")
+    return spark
 
 
 def backtest_spark(spark, parts: list[Part], rules: str, params: Optional[dict] = None) -> dict:
