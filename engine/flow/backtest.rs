@@ -70,22 +70,13 @@ pub fn learned_from(points: Vec<(f64, f64, f64, f64, u32)>) -> Learned {
 }
 
 /// How a backtest runs.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 pub struct BacktestOptions {
     /// The engine's options (the evaluation budget among them).
     pub engine: EngineOptions,
     /// Learn the lane map online while evaluating, as the daemon does, instead of from the
     /// whole input first (`roadctx replay --online-lanes`).
     pub online_lanes: bool,
-}
-
-impl Default for BacktestOptions {
-    fn default() -> Self {
-        BacktestOptions {
-            engine: EngineOptions::default(),
-            online_lanes: false,
-        }
-    }
 }
 
 /// What a backtest gave.
@@ -139,4 +130,58 @@ pub fn backtest(
         .map(|s| s.to_string())
         .collect();
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::Status;
+
+    fn fast_rules() -> Loaded {
+        let d = std::env::temp_dir().join(format!("roadctx-backtest-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let f = d.join("fast.rules");
+        std::fs::write(
+            &f,
+            "rule fast {\n  match o: object\n  when o.speed_mps > 5 m/s\n  emit fast { object: o.object }\n}\n",
+        )
+        .unwrap();
+        let l = crate::runtime::load_rules(&f, None, &Default::default()).unwrap();
+        std::fs::remove_dir_all(&d).ok();
+        l
+    }
+
+    fn line(t: &str, speed: f64) -> String {
+        format!(
+            r#"{{"ts":"2026-01-15T08:00:0{t}Z","object":"a","class":"car","lat":40.7,"lon":-73.9,"speed_mps":{speed}}}"#
+        )
+    }
+
+    #[test]
+    fn events_start_and_end_with_the_frames_and_bad_lines_are_counted() {
+        let text = [
+            line("0", 9.0),
+            "not a record".into(),
+            line("1", 9.0),
+            line("2", 1.0),
+        ]
+        .join("\n");
+        let out = backtest(fast_rules(), &text, BacktestOptions::default()).unwrap();
+        let status: Vec<_> = out.events.iter().map(|e| e.status).collect();
+        assert_eq!(status, [Status::Start, Status::End]);
+        assert_eq!((out.records, out.frames, out.open), (3, 3, 0));
+        assert_eq!(out.bad.len(), 1);
+        assert_eq!(out.bad[0].line, 2);
+        assert!(out.suspended.is_empty() && out.lanes.is_none());
+    }
+
+    #[test]
+    fn the_same_text_gives_the_same_event_lines() {
+        let text = [line("0", 9.0), line("1", 9.0)].join("\n");
+        let a = backtest(fast_rules(), &text, BacktestOptions::default()).unwrap();
+        let b = backtest(fast_rules(), &text, BacktestOptions::default()).unwrap();
+        let json = |o: &Backtest| o.events.iter().map(|e| e.to_json()).collect::<Vec<_>>();
+        assert_eq!(json(&a), json(&b));
+        assert_eq!(a.open, 1);
+    }
 }

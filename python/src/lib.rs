@@ -33,7 +33,7 @@ fn native(kind: &str, message: String, diagnostics: String) -> PyErr {
 #[pyfunction]
 fn check(py: Python<'_>, path: PathBuf) -> PyResult<(String, usize, usize)> {
     let report = py
-        .allow_threads(|| roadctx::flow::check::check_paths(&[path.clone()]))
+        .allow_threads(|| roadctx::flow::check::check_paths(std::slice::from_ref(&path)))
         .map_err(|e| {
             native(
                 "io",
