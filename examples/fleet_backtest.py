@@ -210,6 +210,7 @@ def spark_session(cores: int = 2):
     folder on their path (the per-unit function is shipped by reference to this module)."""
     os.environ.setdefault("PYSPARK_PYTHON", sys.executable)
     os.environ.setdefault("PYSPARK_DRIVER_PYTHON", sys.executable)
+    os.environ.setdefault("SPARK_LOCAL_IP", "127.0.0.1")
     here = str(Path(__file__).resolve().parent)
     path = os.environ.get("PYTHONPATH", "")
     if here not in path.split(os.pathsep):
@@ -221,6 +222,9 @@ def spark_session(cores: int = 2):
         .appName("roadctx-fleet-backtest")
         .config("spark.ui.enabled", "false")
         .config("spark.ui.showConsoleProgress", "false")
+        # local mode talks to itself only: on loopback, whatever the host name resolves to
+        .config("spark.driver.host", "127.0.0.1")
+        .config("spark.driver.bindAddress", "127.0.0.1")
         .config("spark.sql.shuffle.partitions", str(cores * 2))
         .config("spark.sql.session.timeZone", "UTC")
         .config("spark.sql.execution.arrow.pyspark.enabled", "true")
