@@ -169,3 +169,16 @@ def test_a_bad_line_is_a_warning_with_the_cli_line_and_reason(tmp_path, roadctx_
 def test_a_table_that_is_no_records_is_a_type_error():
     with pytest.raises(TypeError, match="cannot read records from `int`"):
         roadctx.Rules("rules/").replay(3)
+
+
+def test_a_rule_over_its_budget_is_a_suspended_error_as_in_the_cli(fleet, roadctx_bin, tmp_path):
+    data = fleet["units"]["rsu-a"]
+    p = run(roadctx_bin, "replay", "--no-store", "--rules", "rules/", "--eval-budget", "1",
+            "--events", tmp_path / "e.jsonl", data, check=False)
+    assert p.returncode == 1
+    cli = [l.removeprefix("error: ") for l in p.stderr.splitlines() if l.startswith("error: ")]
+    with pytest.raises(roadctx.SuspendedError) as e:
+        roadctx.Rules("rules/").replay(data, eval_budget=1)
+    assert e.value.message.splitlines() == cli
+    want = [json.loads(l) for l in (tmp_path / "e.jsonl").read_text().splitlines()]
+    assert [r["id"] for r in e.value.events.to_pylist()] == [w["id"] for w in want]
