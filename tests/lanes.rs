@@ -668,3 +668,83 @@ fn a_wrong_way_driver_is_found_in_lanes_only_the_records_name() {
     let lh = s[0]["fields"]["lane_heading"].as_f64().unwrap();
     assert!((lh - 90.0).abs() < 1.0, "{lh}");
 }
+
+/// One car's records at 10 Hz for 6 s: `lane`/`lane_index` from `at(t)`, and the lateral
+/// offset when `offsets` (its lane moves 3.5 m left at 3 s when `moves`).
+fn record_lanes(at: impl Fn(f64) -> (&'static str, u32, Option<f64>), moves: bool) -> String {
+    (0..60)
+        .map(|i| {
+            let t = f64::from(i) * 0.1;
+            let (lane, idx, off) = at(t);
+            let mut r = serde_json::json!({
+                "ts": format!("2026-01-15T08:00:{t:06.3}Z"),
+                "object": "v1", "class": "car",
+                "lat": 48.1 + t * 15.0 / 111_320.0,
+                "lon": 11.5 + if moves && t >= 3.0 { 3.5 / 74_000.0 } else { 0.0 },
+                "speed_mps": 15.0, "heading_deg": 0.0,
+                "lane": lane, "lane_index": idx,
+            });
+            if let Some(o) = off {
+                r["lateral_offset_m"] = serde_json::json!(o);
+            }
+            r.to_string() + "\n"
+        })
+        .collect()
+}
+
+#[test]
+fn a_record_lane_index_change_is_a_lane_change_and_a_new_road_ahead_is_not() {
+    let run = |tag: &str, records: String| {
+        let dir = tmp(tag);
+        let path = dir.join("records.jsonl");
+        std::fs::write(&path, records).unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+            .args(["replay", "--no-store", "--rules"])
+            .arg(format!("{ROOT}/rules/lane_crossing.rules"))
+            .arg("--events")
+            .arg(dir.join("events.jsonl"))
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        starts(&dir)
+    };
+    // lanes numbered from the rightmost, no offsets: index 0 -> 1 is one change to the left
+    let got = run(
+        "index",
+        record_lanes(
+            |t| {
+                if t < 3.0 {
+                    ("A", 0, None)
+                } else {
+                    ("B", 1, None)
+                }
+            },
+            true,
+        ),
+    );
+    assert_eq!(got.len(), 1, "{got:?}");
+    assert_eq!(got[0]["fields"]["from_lane"], "A");
+    assert_eq!(got[0]["fields"]["to_lane"], "B");
+    assert_eq!(got[0]["fields"]["direction"], "left");
+    // past a junction the next road numbers its lanes afresh: the offsets say it went on in
+    // line, so no change
+    let got = run(
+        "ahead",
+        record_lanes(
+            |t| {
+                if t < 3.0 {
+                    ("e1_1", 1, Some(0.1))
+                } else {
+                    ("e2_0", 0, Some(0.1))
+                }
+            },
+            false,
+        ),
+    );
+    assert!(got.is_empty(), "{got:?}");
+}

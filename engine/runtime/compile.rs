@@ -1030,12 +1030,15 @@ impl Cx<'_> {
                     self.fields.push("class".into());
                 }
                 self.needs_lanes = true;
+                // `lane_index` too: without offsets, its change is what makes a record's
+                // lane change lateral
                 for f in [
                     "lat",
                     "lon",
                     "speed_mps",
                     "heading_deg",
                     "lane",
+                    "lane_index",
                     "lateral_offset_m",
                 ] {
                     self.fields.push(f.into());

@@ -257,9 +257,14 @@ fn judge(
     match src {
         Source::Record => {
             let (b, a) = (before.off, first.off);
-            if b.is_finite() && a.is_finite() && (b - a).abs() > JUMP_M && b * a < 0.0 {
-                // Right of the old centre, left of the new one: the object moved right.
-                return Some(Some(b > 0.0));
+            if b.is_finite() && a.is_finite() {
+                if (b - a).abs() > JUMP_M && b * a < 0.0 {
+                    // Right of the old centre, left of the new one: the object moved right.
+                    return Some(Some(b > 0.0));
+                }
+                // The offsets say it went on in line: the next lane ahead (a new road past a
+                // junction numbers its lanes afresh), not one beside
+                return None;
             }
             let (bi, ai) = (before.lane_index, now.lane_index);
             if bi.is_finite() && ai.is_finite() && bi != ai {
