@@ -4,7 +4,7 @@
 //! checked against the scene's script through the demo's own `truth:` names (which road user
 //! of the track file each object id was, by IoU with the KITTI labels): the congestion event
 //! names the truck as the blocker, the lane changes are found, and nothing that moves is
-//! called a blocker or a queue.
+//! called a blocker or a queue; the object ids score MOTA and IDF1 ≥ 0.70 against the track file.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -175,5 +175,23 @@ fn the_demo_finds_the_blocking_truck_and_the_lane_changes() {
         crossings.iter().all(|n| !stopped.contains(n)),
         "{crossings:?}\n{stdout}"
     );
+    // the ids are worth their events: MOTA and IDF1 against the track file at the targets
+    // (a box cut by occlusion takes its vehicle's whole LiDAR extent, flat marks are no
+    // road users)
+    let tracks = stdout
+        .lines()
+        .find(|l| l.starts_with("tracks:") && l.contains("MOTA"))
+        .unwrap_or_else(|| panic!("no tracks line\n{stdout}"));
+    let figure = |name: &str| -> f64 {
+        let rest = &tracks[tracks.find(name).unwrap() + name.len()..];
+        rest.trim_start()
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(figure("MOTA") >= 0.70, "{tracks}");
+    assert!(figure("IDF1") >= 0.70, "{tracks}");
     let _ = std::fs::remove_dir_all(&dir);
 }

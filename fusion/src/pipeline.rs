@@ -489,6 +489,15 @@ impl Pipeline {
                     .map(|(u, v, _)| LidarReturn { u, v, xyz: x })
             })
             .collect();
+        // every road user's returns in the frame, whatever image box holds them: a box cut
+        // by occlusion holds only part of its road user's returns
+        let frame_blobs: Vec<LidarBlob> = {
+            let all: Vec<&LidarReturn> = pts.iter().collect();
+            lidar_blobs(&all, BLOB_LINK_M, BLOB_MIN_RETURNS)
+                .into_iter()
+                .filter(|b| b.on_road(ground_z))
+                .collect()
+        };
         let ground_c = context::thermal_ground_c(thermal);
         let kx = thermal.width as f64 / f64::from(cam.width.max(1));
         let ky = thermal.height as f64 / f64::from(cam.height.max(1));
@@ -548,10 +557,12 @@ impl Pipeline {
                 }
                 continue;
             }
-            let b = d.bbox;
+            // a vehicle's box cut by occlusion (the truck behind a queued car): the box of all
+            // of its returns standing on the road, projected, joined to the camera's
             let u_lidar = 1.0 - (-(inside.len() as f64) / mp).exp();
             // the road user's own returns when they stand out (the same position a split
             // would give it, so two branches' boxes of it merge), else all of them
+            let b = d.bbox;
             let position = if let Some(blob) = blobs.first() {
                 blob.xy_m
             } else if inside.len() >= 3 {
@@ -567,6 +578,19 @@ impl Pipeline {
                 let z = f * (sc.manifest.sensor_height_m + o[2]) / dv;
                 [z + o[0], -((b.x1 + b.x2) / 2.0 - cx) * z / f + o[1]]
             };
+            // a vehicle's box cut by occlusion (the truck behind a queued car) holds part of
+            // its returns: the box of all of them standing on the road, projected, joins it
+            let b = match whole_blob(&frame_blobs, position)
+                .filter(|w| size_class(w, ground_z).is_some())
+                .and_then(|w| cam.project_box(w.box_3d(ground_z), CAMERA_NEAR_M))
+            {
+                Some(p) => union(&b, &p),
+                None => b,
+            };
+            // not the height of anything standing on the road: no road user, as off the corridor
+            if !upright_road_user(&b, position, sc.camera_origin_m, f) {
+                continue;
+            }
             let u_radar = gate::radar_power_at(radar, position[0], position[1]);
             let (u_thermal, temp_c) = thermal_evidence(thermal, &b, kx, ky, ground_c);
             let u_cam = cam_ran.then(|| {
@@ -860,6 +884,45 @@ fn size_class(blob: &LidarBlob, ground_z: f64) -> Option<ObjectClass> {
     } else {
         ObjectClass::Car
     })
+}
+
+/// Lowest and highest road user, metres: a child or a kerb-side bollard-high cyclist's
+/// image is at least this tall, a truck with its load at most [`LidarBlob::on_road`]'s 4.5 m.
+const ROAD_USER_HEIGHT_M: (f64, f64) = (0.8, 4.5);
+
+/// Whether an image box `b` at ground-plane `position` (x forward, y left) is as tall as a
+/// road user: its pixel height times the depth from the camera (at `camera_m`, focal length
+/// `f_px`) over the focal length is within [`ROAD_USER_HEIGHT_M`]. A flat mark on the road
+/// (a lane dash, the kerb's line, a puddle's glint) images lower than any road user standing
+/// at its distance, and a box far taller than one at the position given to it is not one.
+fn upright_road_user(b: &BoxXyxy, position: [f64; 2], camera_m: [f64; 3], f_px: f64) -> bool {
+    let depth_m = position[0] - camera_m[0];
+    if !(depth_m > 0.0 && f_px > 0.0) {
+        return false;
+    }
+    let h_m = (b.y2 - b.y1) * depth_m / f_px;
+    (ROAD_USER_HEIGHT_M.0..=ROAD_USER_HEIGHT_M.1).contains(&h_m)
+}
+
+/// The largest of the frame's blobs (largest first) whose ground extent, widened by
+/// [`BLOB_LINK_M`] / 2, holds `xy_m`.
+fn whole_blob(frame: &[LidarBlob], xy_m: [f64; 2]) -> Option<&LidarBlob> {
+    let [x, y] = xy_m;
+    let m = BLOB_LINK_M / 2.0;
+    frame.iter().find(|w| {
+        let e = w.extent;
+        x >= e[0] - m && x <= e[3] + m && y >= e[1] - m && y <= e[4] + m
+    })
+}
+
+/// The smallest box holding `a` and `b`.
+fn union(a: &BoxXyxy, b: &BoxXyxy) -> BoxXyxy {
+    BoxXyxy {
+        x1: a.x1.min(b.x1),
+        y1: a.y1.min(b.y1),
+        x2: a.x2.max(b.x2),
+        y2: a.y2.max(b.y2),
+    }
 }
 
 /// The fraction of `a`'s area inside `b`.
