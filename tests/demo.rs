@@ -4,7 +4,8 @@
 //! checked against the scene's script through the demo's own `truth:` names (which road user
 //! of the track file each object id was, by IoU with the KITTI labels): the congestion event
 //! names the truck as the blocker, the lane changes are found, and nothing that moves is
-//! called a blocker or a queue; the object ids score MOTA and IDF1 ≥ 0.70 against the track file.
+//! called a blocker or a queue; the object ids score MOTA and IDF1 ≥ 0.70 and at most 10 % false positives
+//! against the track file.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -193,5 +194,17 @@ fn the_demo_finds_the_blocking_truck_and_the_lane_changes() {
     };
     assert!(figure("MOTA") >= 0.70, "{tracks}");
     assert!(figure("IDF1") >= 0.70, "{tracks}");
+    // and at most 10 % of the ground truth false positives (a road user that stood in the
+    // seed frames and left is no ghost box)
+    let count = |after: &str| -> f64 {
+        let head = &tracks[..tracks.find(after).unwrap()];
+        head.rsplit(|c: char| !c.is_ascii_digit())
+            .find(|w| !w.is_empty())
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let (fp, gt) = (count(" false positives"), count(" ground-truth objects"));
+    assert!(fp <= 0.10 * gt, "{tracks}");
     let _ = std::fs::remove_dir_all(&dir);
 }

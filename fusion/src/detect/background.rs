@@ -17,6 +17,7 @@
 
 use super::edge::{edge_map, edge_regions, CropClassifier, EdgeMap, ShapeClassifier};
 use super::{DetectError, Detection, ObjectClass};
+use crate::boxes::BoxXyxy;
 use image::RgbImage;
 use std::collections::VecDeque;
 
@@ -347,6 +348,15 @@ impl BackgroundModel {
         fg
     }
 
+    /// The edge map of the background image.
+    fn background_edges(&self) -> Vec<bool> {
+        let grey = RgbImage::from_fn(self.width as u32, self.height as u32, |x, y| {
+            let v = self.background[y as usize * self.width + x as usize];
+            image::Rgb([v, v, v])
+        });
+        edge_map(&grey, None).edges
+    }
+
     /// Adds a frame to the window as it is (no foreground test): for seeding frame by frame.
     pub fn add(&mut self, img: &RgbImage) -> Result<(), DetectError> {
         if self.luma.is_empty() {
@@ -403,12 +413,19 @@ impl BackgroundModel {
         };
         let total = (w * h) as f64;
         let mut out = Vec::new();
+        let mut background_edges: Option<Vec<bool>> = None;
+        let mut ghosts: Vec<BoxXyxy> = Vec::new();
         for (b, n) in edge_regions(&map, p.join_radius) {
             let (bw, bh) = (b.x2 - b.x1 + 1.0, b.y2 - b.y1 + 1.0);
             if n < p.min_pixels || bw < p.min_side || bh < p.min_side {
                 continue;
             }
             if bw * bh > p.max_area_fraction * total {
+                continue;
+            }
+            let bg_edges = background_edges.get_or_insert_with(|| self.background_edges());
+            if is_ghost(&b, &edges, bg_edges, w) {
+                ghosts.push(b);
                 continue;
             }
             let (class, conf) = classifier.classify(img, &b);
@@ -425,16 +442,40 @@ impl BackgroundModel {
         if !update {
             return Ok(out);
         }
-        // selective update: the background's value where the frame is foreground
+        // selective update: the background's value where the frame is foreground, but the
+        // frame's own inside a ghost (what left is learnt at once)
+        let in_ghost = |i: usize| {
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            ghosts
+                .iter()
+                .any(|g| x >= g.x1 && x <= g.x2 && y >= g.y1 && y <= g.y2)
+        };
         let upd: Vec<u8> = luma
             .iter()
             .zip(&map.edges)
             .zip(&self.background)
-            .map(|((l, f), b)| if *f { *b } else { *l })
+            .enumerate()
+            .map(|(i, ((l, f), b))| if *f && !in_ghost(i) { *b } else { *l })
             .collect();
         self.push(upd, edges);
         Ok(out)
     }
+}
+
+/// Whether the foreground region boxed by `b` is a ghost: a road user the background holds
+/// and the frame no longer shows (it stood there while the model was seeded, then left).
+/// What arrives brings its outline into the frame; what left takes it away, so a ghost's box
+/// holds fewer than half as many of the frame's edge pixels as of the background's.
+fn is_ghost(b: &BoxXyxy, frame_edges: &[bool], background_edges: &[bool], width: usize) -> bool {
+    let (mut in_frame, mut in_background) = (0usize, 0usize);
+    for y in b.y1 as usize..=b.y2 as usize {
+        for x in b.x1 as usize..=b.x2 as usize {
+            let i = y * width + x;
+            in_frame += usize::from(frame_edges.get(i).copied().unwrap_or(false));
+            in_background += usize::from(background_edges.get(i).copied().unwrap_or(false));
+        }
+    }
+    2 * in_frame < in_background
 }
 
 #[cfg(test)]
@@ -500,6 +541,23 @@ mod tests {
                 assert_eq!(g, v[(n - 1) / 2], "n {n}, pixel {i}");
             }
         }
+    }
+
+    #[test]
+    fn a_car_in_the_seed_that_drives_off_leaves_no_ghost() {
+        // seeded while a car stood on the plain road: the background holds it
+        let car = (20, 62, 60, 90, [30, 30, 35]);
+        let seeds: Vec<RgbImage> = (0..6).map(|k| frame(k, &[car])).collect();
+        let mut m = BackgroundModel::new(BackgroundParams::default());
+        m.seed(&seeds).unwrap();
+        // it drove off: the empty road is no road user, now or later
+        for k in 0..12 {
+            let d = m.detect(&frame(20 + k, &[])).unwrap();
+            assert!(d.is_empty(), "frame {k}: {d:?}");
+        }
+        // and a car that arrives where it stood is one
+        let d = m.detect(&frame(40, &[car])).unwrap();
+        assert_eq!(d.len(), 1, "{d:?}");
     }
 
     #[test]
