@@ -9,7 +9,9 @@
 //! road user whose interior matches the background). Foreground pixels are grouped as in
 //! Algorithm 2 (small dilation, 8-connected regions, min/max boxes) and the boxes classified by
 //! the same crop classifier. The update is selective: a foreground pixel adds the background's
-//! value to the history, not its own, so a vehicle that stops is not learnt at once.
+//! value to the history, not its own, so a vehicle that stops is not learnt at once. A region
+//! where the background holds more than twice the frame's edge pixels is a ghost (a road user
+//! the model was seeded with that has since left): it is no box, and the frame is learnt there.
 //!
 //! The model must be seeded ([`BackgroundModel::seed`]) with frames of the same view; a frame
 //! whose difference covers more than `cut_fraction` of the image is a scene cut
