@@ -579,13 +579,14 @@ impl Pipeline {
                 [z + o[0], -((b.x1 + b.x2) / 2.0 - cx) * z / f + o[1]]
             };
             // a vehicle's box cut by occlusion (the truck behind a queued car) holds part of
-            // its returns: the box of all of them standing on the road, projected, joins it
-            let b = match whole_blob(&frame_blobs, position)
+            // its returns: the box of all of them standing on the road, projected, joins it,
+            // and their position is the vehicle's (two boxes on parts of one truck are one)
+            let whole = whole_blob(&frame_blobs, position)
                 .filter(|w| size_class(w, ground_z).is_some())
-                .and_then(|w| cam.project_box(w.box_3d(ground_z), CAMERA_NEAR_M))
-            {
-                Some(p) => union(&b, &p),
-                None => b,
+                .and_then(|w| Some((w, cam.project_box(w.box_3d(ground_z), CAMERA_NEAR_M)?)));
+            let (b, position) = match whole {
+                Some((w, p)) => (union(&b, &p), w.xy_m),
+                None => (b, position),
             };
             // not the height of anything standing on the road: no road user, as off the corridor
             if !upright_road_user(&b, position, sc.camera_origin_m, f) {
