@@ -4,7 +4,8 @@
 //! checked against the scene's script through the demo's own `truth:` names (which road user
 //! of the track file each object id was, by IoU with the KITTI labels): the congestion event
 //! names the truck as the blocker, the lane changes are found, and nothing that moves is
-//! called a blocker or a queue.
+//! called a blocker or a queue; the object ids score MOTA and IDF1 ≥ 0.70 and at most 10 % false positives
+//! against the track file.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -175,5 +176,35 @@ fn the_demo_finds_the_blocking_truck_and_the_lane_changes() {
         crossings.iter().all(|n| !stopped.contains(n)),
         "{crossings:?}\n{stdout}"
     );
+    // the ids are worth their events: MOTA and IDF1 against the track file at the targets
+    // (a box cut by occlusion takes its vehicle's whole LiDAR extent, flat marks are no
+    // road users)
+    let tracks = stdout
+        .lines()
+        .find(|l| l.starts_with("tracks:") && l.contains("MOTA"))
+        .unwrap_or_else(|| panic!("no tracks line\n{stdout}"));
+    let figure = |name: &str| -> f64 {
+        let rest = &tracks[tracks.find(name).unwrap() + name.len()..];
+        rest.trim_start()
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(figure("MOTA") >= 0.70, "{tracks}");
+    assert!(figure("IDF1") >= 0.70, "{tracks}");
+    // and at most 10 % of the ground truth false positives (a road user that stood in the
+    // seed frames and left is no ghost box)
+    let count = |after: &str| -> f64 {
+        let head = &tracks[..tracks.find(after).unwrap()];
+        head.rsplit(|c: char| !c.is_ascii_digit())
+            .find(|w| !w.is_empty())
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let (fp, gt) = (count(" false positives"), count(" ground-truth objects"));
+    assert!(fp <= 0.10 * gt, "{tracks}");
     let _ = std::fs::remove_dir_all(&dir);
 }
