@@ -150,7 +150,7 @@ impl Admission {
 }
 
 /// The record's `source` (records without one are one source of their own).
-fn source_of(line: &str) -> Option<String> {
+pub(super) fn source_of(line: &str) -> Option<String> {
     if !line.contains("\"source\"") {
         return None;
     }

@@ -45,7 +45,7 @@ impl Live {
             return counts;
         };
         for r in records {
-            let source = source_of(&r.line);
+            let source = super::admit::source_of(&r.line);
             *counts.entry(source.clone()).or_insert(0) += 1;
             if self.max_sources > 0
                 && frames.len() >= self.max_sources
@@ -116,20 +116,6 @@ impl Live {
             .collect();
         serde_json::json!({ "sources": sources })
     }
-}
-
-/// The `source` of a record line, if it has one.
-fn source_of(line: &str) -> Option<String> {
-    if !line.contains("\"source\"") {
-        return None;
-    }
-    #[derive(serde::Deserialize)]
-    struct Source<'a> {
-        #[serde(default, borrow)]
-        source: Option<std::borrow::Cow<'a, str>>,
-    }
-    let v: Source<'_> = serde_json::from_str(line).ok()?;
-    v.source.map(|s| s.into_owned())
 }
 
 #[cfg(test)]
