@@ -4,7 +4,7 @@
 # detection test), then the whole workspace's tests, the rule files' own tests and the Python
 # bindings' tests.
 set -euo pipefail
-# A missing tool fails the tests that need it (they skip, loudly, only outside CI).
+# A missing tool fails the tests that need it, here and everywhere else; none skips.
 export CI="${CI:-true}"
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"

@@ -45,6 +45,26 @@ fn replay_rules(dir: &Path, rules: &Path, site: &Path, records: &Path) -> Output
         .unwrap()
 }
 
+/// `roadctx replay --no-store` of the standard rule file `rules` over `records` (written to
+/// `dir/records.jsonl`); events in `dir/events.jsonl`.
+fn replay_no_store(dir: &Path, rules: &str, records: &str) {
+    let path = dir.join("records.jsonl");
+    std::fs::write(&path, records).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["replay", "--no-store", "--rules"])
+        .arg(format!("{ROOT}/rules/{rules}"))
+        .arg("--events")
+        .arg(dir.join("events.jsonl"))
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// The starts of `lane_crossing` events.
 fn starts(dir: &Path) -> Vec<Value> {
     all_starts(dir)
@@ -646,21 +666,7 @@ fn a_wrong_way_driver_is_found_in_lanes_only_the_records_name() {
         }
     }
     let dir = tmp("ww-record-lanes");
-    let records = dir.join("records.jsonl");
-    std::fs::write(&records, text).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
-        .args(["replay", "--no-store", "--rules"])
-        .arg(format!("{ROOT}/rules/wrong_way.rules"))
-        .arg("--events")
-        .arg(dir.join("events.jsonl"))
-        .arg(&records)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    replay_no_store(&dir, "wrong_way.rules", &text);
     let s = all_starts(&dir);
     assert_eq!(s.len(), 1, "{s:?}");
     assert_eq!(s[0]["objects"][0], "ww");
@@ -696,21 +702,7 @@ fn record_lanes(at: impl Fn(f64) -> (&'static str, u32, Option<f64>), moves: boo
 fn a_record_lane_index_change_is_a_lane_change_and_a_new_road_ahead_is_not() {
     let run = |tag: &str, records: String| {
         let dir = tmp(tag);
-        let path = dir.join("records.jsonl");
-        std::fs::write(&path, records).unwrap();
-        let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
-            .args(["replay", "--no-store", "--rules"])
-            .arg(format!("{ROOT}/rules/lane_crossing.rules"))
-            .arg("--events")
-            .arg(dir.join("events.jsonl"))
-            .arg(&path)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        replay_no_store(&dir, "lane_crossing.rules", &records);
         starts(&dir)
     };
     // lanes numbered from the rightmost, no offsets: index 0 -> 1 is one change to the left

@@ -51,16 +51,19 @@ fn line(s: u32, o: &str, lane: &str, speed: f64) -> String {
     )
 }
 
+/// The records as JSON lines.
+fn lines(recs: &[(u32, &str, &str, f64)]) -> String {
+    recs.iter()
+        .map(|r| line(r.0, r.1, r.2, r.3) + "\n")
+        .collect()
+}
+
 #[test]
 fn series_count_what_was_stored_and_explain_answers_as_the_cli() {
     let dir = tempdir("series");
     let (_d, tcp, http) = api_daemon(&dir, RULES);
     let recs = input();
-    let body: String = recs
-        .iter()
-        .map(|r| line(r.0, r.1, r.2, r.3) + "\n")
-        .collect();
-    send_with_acks(tcp, &body);
+    send_with_acks(tcp, &lines(&recs));
     let events = || {
         let (_, _, b) = get_full(http, "/api/v1/events?status=end");
         serde_json::from_str::<Value>(&b).unwrap()["events"]
@@ -172,11 +175,7 @@ fn a_final_step_is_summed_once_and_the_newest_steps_every_time() {
     let dir = tempdir("series-kept");
     let (_d, tcp, http) = api_daemon(&dir, RULES);
     let recs = input();
-    let body: String = recs
-        .iter()
-        .map(|r| line(r.0, r.1, r.2, r.3) + "\n")
-        .collect();
-    send_with_acks(tcp, &body);
+    send_with_acks(tcp, &lines(&recs));
     let ask = || {
         let (status, _, b) = get_full(
             http,
