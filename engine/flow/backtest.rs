@@ -137,8 +137,11 @@ mod tests {
     use super::*;
     use crate::runtime::Status;
 
-    fn fast_rules() -> Loaded {
-        let d = std::env::temp_dir().join(format!("roadctx-backtest-{}", std::process::id()));
+    /// Each test names its own directory: tests run on parallel threads of
+    /// one process, and a shared file would be rewritten under another's load.
+    fn fast_rules(test: &str) -> Loaded {
+        let d =
+            std::env::temp_dir().join(format!("roadctx-backtest-{test}-{}", std::process::id()));
         std::fs::create_dir_all(&d).unwrap();
         let f = d.join("fast.rules");
         std::fs::write(
@@ -166,7 +169,7 @@ mod tests {
             line("2", 1.0),
         ]
         .join("\n");
-        let out = backtest(fast_rules(), &text, BacktestOptions::default()).unwrap();
+        let out = backtest(fast_rules("bad-lines"), &text, BacktestOptions::default()).unwrap();
         let status: Vec<_> = out.events.iter().map(|e| e.status).collect();
         assert_eq!(status, [Status::Start, Status::End]);
         assert_eq!((out.records, out.frames, out.open), (3, 3, 0));
@@ -178,8 +181,8 @@ mod tests {
     #[test]
     fn the_same_text_gives_the_same_event_lines() {
         let text = [line("0", 9.0), line("1", 9.0)].join("\n");
-        let a = backtest(fast_rules(), &text, BacktestOptions::default()).unwrap();
-        let b = backtest(fast_rules(), &text, BacktestOptions::default()).unwrap();
+        let a = backtest(fast_rules("same"), &text, BacktestOptions::default()).unwrap();
+        let b = backtest(fast_rules("same"), &text, BacktestOptions::default()).unwrap();
         let json = |o: &Backtest| o.events.iter().map(|e| e.to_json()).collect::<Vec<_>>();
         assert_eq!(json(&a), json(&b));
         assert_eq!(a.open, 1);
