@@ -3,7 +3,7 @@
 //!
 //! Run: `cargo run --example roadside_unit [RULES_DIR]` (default: a one-rule folder it writes).
 
-use roadctx::flow::rules::{check_dir, EvaluatorFactory, Phase};
+use roadctx::flow::rules::{check_dir, EvaluatorFactory, Status};
 use roadctx::flow::runtime::RuntimeFactory;
 use roadctx::store::{NewRecord, Store, StoreConfig};
 
@@ -58,24 +58,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .map(|r| roadctx::record::Record::from_line(&r.line))
             .collect::<Result<_, _>>()?;
         for t in rules_engine.eval(&records) {
-            let what = match t.phase {
-                Phase::Start => "starts",
-                Phase::Update => "changes",
-                Phase::End => "ends",
+            let what = match t.status {
+                Status::Start => "starts",
+                Status::Update => "changes",
+                Status::End => "ends",
             };
             println!(
-                "event {} of `{}` {what} at {} µs: {:?}",
+                "event {} of `{}` {what} at {} µs: {}",
                 t.id,
                 t.rule,
                 t.ts_us,
-                t.body.get("fields")
+                serde_json::to_string(&t.fields)?
             );
-            let body = serde_json::Value::Object(t.body).to_string().into_bytes();
-            store.put_events(&[(t.id, t.ts_us, body)])?;
+            store.put_events(&[t.store_row()])?;
         }
     }
     for t in rules_engine.finish() {
-        println!("event {} of `{}`: {:?} (last frame)", t.id, t.rule, t.phase);
+        println!(
+            "event {} of `{}`: {:?} (last frame)",
+            t.id, t.rule, t.status
+        );
     }
     let stats = store.stats()?;
     println!(

@@ -131,7 +131,7 @@ fn the_api_answers_from_the_live_store() {
     let events = json(&body)["events"].as_array().unwrap().clone();
     assert_eq!(events.len(), 1, "{body}");
     let ev = &events[0];
-    assert_eq!(ev["ts"], "2026-01-15T08:00:10.000000Z", "{body}");
+    assert_eq!(ev["ts"], "2026-01-15T08:00:10Z", "{body}");
     assert_eq!(ev["severity"], "warning", "{body}");
     assert_eq!(ev["denm"]["cause"], 94, "{body}");
     let id = ev["id"].as_str().unwrap();
@@ -150,7 +150,7 @@ fn the_api_answers_from_the_live_store() {
         })
         .collect();
     // each event once, as its latest transition, in the time order of those
-    let at = |s: &str, t: &str| (s.to_string(), format!("2026-01-15T08:00:{t}.000000Z"));
+    let at = |s: &str, t: &str| (s.to_string(), format!("2026-01-15T08:00:{t}Z"));
     assert_eq!(o1, [at("end", "06"), at("end", "21")]);
     let (_, head, body) = get_full(http, "/api/v1/events?object=o01&order=desc&limit=1");
     assert!(head.contains("X-Roadctx-More: true"), "{head}");

@@ -14,8 +14,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use roadctx::flow::rules::{CheckedSet, Evaluator, EvaluatorFactory, Phase, Transition};
+use roadctx::flow::rules::{CheckedSet, Evaluator, EvaluatorFactory, Event, Status};
 use roadctx::record::Record;
+use roadctx::runtime::event::{FieldValue, Fields};
 use roadctx::serve::config::Config;
 use roadctx::store::{Store, StoreConfig};
 use serve_support::*;
@@ -30,35 +31,34 @@ struct Slow {
 }
 
 impl Evaluator for Slow {
-    fn eval(&mut self, records: &[Record]) -> Vec<Transition> {
+    fn eval(&mut self, records: &[Record]) -> Vec<Event> {
         let mut out = Vec::new();
         for r in records {
             let v = r.speed_mps.unwrap_or(0.0);
             let ts_us = r.ts_utc().timestamp_micros();
-            let mk = |id: u32, phase| {
-                let mut body = serde_json::Map::new();
-                body.insert("object".into(), r.object.clone().into());
-                body.insert("speed_mps".into(), v.into());
-                Transition {
-                    id: format!("slow-{}-{id}", self.generation),
-                    rule: "slow".into(),
-                    phase,
+            let mk = |id: u32, status| {
+                let mut e = Event::new(
+                    format!("slow-{}-{id}", self.generation),
+                    "slow",
+                    status,
                     ts_us,
-                    body,
-                }
+                );
+                e.objects = vec![r.object.clone()];
+                e.fields = Fields(vec![("speed_mps".into(), FieldValue::Num(v))]);
+                e
             };
             match self.active.get(&r.object).copied() {
                 None if v < 1.0 => {
                     self.next += 1;
-                    out.push(mk(self.next, Phase::Start));
+                    out.push(mk(self.next, Status::Start));
                     self.active.insert(r.object.clone(), (self.next, v));
                 }
                 Some((id, old)) if v < 1.0 && v != old => {
-                    out.push(mk(id, Phase::Update));
+                    out.push(mk(id, Status::Update));
                     self.active.insert(r.object.clone(), (id, v));
                 }
                 Some((id, _)) if v >= 1.0 => {
-                    out.push(mk(id, Phase::End));
+                    out.push(mk(id, Status::End));
                     self.active.remove(&r.object);
                 }
                 _ => {}
@@ -167,7 +167,7 @@ reload_poll_ms = 100
             (
                 v["id"].as_str().unwrap().to_string(),
                 v["status"].as_str().unwrap().to_string(),
-                v["speed_mps"].as_f64().unwrap(),
+                v["fields"]["speed_mps"].as_f64().unwrap(),
             )
         })
         .collect();
@@ -184,7 +184,7 @@ reload_poll_ms = 100
         .map(|(a, b, c)| (a.to_string(), b.to_string(), *c))
         .collect();
     assert_eq!(seq, want, "each transition exactly once, in order");
-    assert_eq!(parsed[0]["ts"], "2026-01-15T08:00:01.000000Z");
+    assert_eq!(parsed[0]["ts"], "2026-01-15T08:00:01Z");
     let (_, body) = get(http, "/events?limit=2").unwrap();
     let recent: Vec<serde_json::Value> = serde_json::from_str(&body).unwrap();
     assert_eq!(recent.len(), 2);

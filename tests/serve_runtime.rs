@@ -73,7 +73,7 @@ fn rules_run_online_in_the_daemon() {
     let ends: Vec<_> = got.iter().filter(|g| g.0 == "end").collect();
     assert_eq!(starts.len(), 1, "{got:?}");
     assert_eq!(ends.len(), 1, "{got:?}");
-    assert_eq!(starts[0].1, "2026-01-15T08:00:01.000000Z", "{got:?}");
+    assert_eq!(starts[0].1, "2026-01-15T08:00:01Z", "{got:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

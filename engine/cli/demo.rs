@@ -12,7 +12,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use roadctx::flow::rules::{Phase, Transition};
+use roadctx::flow::rules::{Event, Status};
 use roadctx_fusion::synth::{write_scene, Context, SceneSpec};
 
 use super::run::RunSummary;
@@ -168,7 +168,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             "start and end"
         }
     );
-    let listed = |t: &&Transition| a.verbose || t.phase != Phase::Update;
+    let listed = |t: &&Event| a.verbose || t.status != Status::Update;
     for t in s
         .transitions
         .iter()
@@ -177,12 +177,12 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     {
         println!("  {}{}", super::run::describe(t), truth(&s, t));
     }
-    let hyp: Vec<&Transition> = s.transitions.iter().filter(|t| is_hypothesis(t)).collect();
-    let phases = |p: Phase| hyp.iter().filter(|t| t.phase == p).count();
+    let hyp: Vec<&Event> = s.transitions.iter().filter(|t| is_hypothesis(t)).collect();
+    let phases = |p: Status| hyp.iter().filter(|t| t.status == p).count();
     // a start whose object is a scripted road user (matched to one in the track file)
     let on_truth = hyp
         .iter()
-        .filter(|t| t.phase == Phase::Start)
+        .filter(|t| t.status == Status::Start)
         .filter(|t| {
             s.mot
                 .as_ref()
@@ -191,9 +191,9 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         .count();
     println!(
         "hypothesis events (decision fusion): {} started ({on_truth} on a scripted road user), {} updated, {} ended{}",
-        phases(Phase::Start),
-        phases(Phase::Update),
-        phases(Phase::End),
+        phases(Status::Start),
+        phases(Status::Update),
+        phases(Status::End),
         if a.verbose {
             " (every transition is listed on stderr above)"
         } else {
@@ -212,21 +212,17 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     Ok(0)
 }
 
-fn is_hypothesis(t: &Transition) -> bool {
+fn is_hypothesis(t: &Event) -> bool {
     t.rule.starts_with("hypothesis")
 }
 
 /// The object ids an event names.
-fn objects_of(t: &Transition) -> Vec<&str> {
-    t.body
-        .get("objects")
-        .and_then(|o| o.as_array())
-        .map(|a| a.iter().filter_map(|o| o.as_str()).collect())
-        .unwrap_or_default()
+fn objects_of(t: &Event) -> Vec<&str> {
+    t.objects.iter().map(String::as_str).collect()
 }
 
 /// Which scripted road user each object id of the event was, from the scene's track file.
-fn truth(s: &RunSummary, t: &Transition) -> String {
+fn truth(s: &RunSummary, t: &Event) -> String {
     let Some(m) = &s.mot else {
         return String::new();
     };
@@ -284,7 +280,7 @@ fn print_summary(s: &RunSummary) {
         println!("tracks: {}", super::run::describe_mot(&m.summary));
     }
     let mut per_rule: BTreeMap<&str, usize> = BTreeMap::new();
-    for t in s.transitions.iter().filter(|t| t.phase == Phase::Start) {
+    for t in s.transitions.iter().filter(|t| t.status == Status::Start) {
         *per_rule.entry(t.rule.as_str()).or_default() += 1;
     }
     let rules: Vec<String> = per_rule.iter().map(|(r, k)| format!("{r} {k}")).collect();

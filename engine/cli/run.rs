@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use roadctx::flow::perceive::Perceiver;
-use roadctx::flow::rules::{check_dir, CheckedSet, EvaluatorFactory, Phase, Transition};
+use roadctx::flow::rules::{check_dir, CheckedSet, EvaluatorFactory, Event, Status};
 use roadctx::flow::runtime::RuntimeFactory;
 use roadctx::store::{Store, StoreConfig};
 use roadctx::writer::{FrameWriter, WriterConfig};
@@ -71,7 +71,7 @@ pub struct RunSummary {
     /// Records stored.
     pub records: u64,
     /// Every transition, in order.
-    pub transitions: Vec<Transition>,
+    pub transitions: Vec<Event>,
     /// Where the annotated frames are.
     pub frames_dir: PathBuf,
     /// Object ids scored against `--truth-tracks` (IoU ≥ 0.5 in the left image).
@@ -164,7 +164,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         annotate(&perceiver.pipeline.scene, i, r, &fired, &frames_dir)?;
         add(&mut sum, &r.times);
         let t = std::time::Instant::now();
-        let events: Vec<_> = fired.iter().map(Transition::store_row).collect();
+        let events: Vec<_> = fired.iter().map(Event::store_row).collect();
         writer.submit(p.records, events)?;
         store_ms += t.elapsed().as_secs_f64() * 1e3;
         for t in fired.iter().filter(|_| !a.quiet) {
@@ -184,7 +184,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     for t in last.iter().filter(|_| !a.quiet) {
         eprintln!("{}", describe(t));
     }
-    writer.submit(Vec::new(), last.iter().map(Transition::store_row).collect())?;
+    writer.submit(Vec::new(), last.iter().map(Event::store_row).collect())?;
     write_events(&mut events_out, &last)?;
     if let Some(mut o) = events_out {
         std::io::Write::flush(&mut o)?;
@@ -278,11 +278,13 @@ pub fn describe_mot(m: &MotSummary) -> String {
 /// One JSON line per transition (`--events`).
 fn write_events(
     out: &mut Option<std::io::BufWriter<std::fs::File>>,
-    fired: &[Transition],
+    fired: &[Event],
 ) -> anyhow::Result<()> {
     if let Some(o) = out {
         for t in fired {
-            std::io::Write::write_all(o, format!("{}\n", t.message()).as_bytes())?;
+            let mut line = t.to_json();
+            line.push('\n');
+            std::io::Write::write_all(o, line.as_bytes())?;
         }
     }
     Ok(())
@@ -299,21 +301,13 @@ fn add(sum: &mut StageTimes, t: &StageTimes) {
 }
 
 /// One line per event transition.
-pub fn describe(t: &Transition) -> String {
-    let phase = t.phase.as_str();
+pub fn describe(t: &Event) -> String {
+    let phase = t.status.as_str();
     let when = chrono::DateTime::from_timestamp_micros(t.ts_us)
         .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Millis, true))
         .unwrap_or_default();
-    let objects = t
-        .body
-        .get("objects")
-        .map(|o| o.to_string())
-        .unwrap_or_default();
-    let fields = t
-        .body
-        .get("fields")
-        .map(|o| o.to_string())
-        .unwrap_or_default();
+    let objects = serde_json::to_string(&t.objects).unwrap_or_default();
+    let fields = serde_json::to_string(&t.fields).unwrap_or_default();
     format!(
         "{when} {phase:<6} {} [{}] objects {objects} {fields}",
         t.rule, t.id
@@ -325,7 +319,7 @@ fn annotate(
     scene: &Scene,
     i: usize,
     r: &roadctx_fusion::pipeline::FrameResult,
-    fired: &[Transition],
+    fired: &[Event],
     dir: &Path,
 ) -> anyhow::Result<()> {
     let src = scene.dir.join("image_2").join(format!("{i:06}.png"));
@@ -356,7 +350,7 @@ fn annotate(
         image::Rgb([255, 255, 0]),
     );
     for (k, t) in fired.iter().enumerate() {
-        let msg = format!("{:?} {}", t.phase, t.rule);
+        let msg = format!("{:?} {}", t.status, t.rule);
         draw::draw_text(
             &mut img,
             4,
@@ -378,7 +372,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     let starts = s
         .transitions
         .iter()
-        .filter(|t| t.phase == Phase::Start)
+        .filter(|t| t.status == Status::Start)
         .count();
     println!(
         "{} frames, {} records into `{}`, {} events started; annotated frames in `{}`",

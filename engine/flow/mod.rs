@@ -1,6 +1,6 @@
 //! The frame path every verb shares: a checked rule set, built into an [`rules::Evaluator`]
 //! that groups records into frames per source and runs one rule engine per source, turning
-//! what the rules report into [`rules::Transition`]s (start / update / end) for the sinks
+//! what the rules report into [`rules::Event`] messages (start / update / end) for the sinks
 //! (store, stdout, JSONL, MQTT).
 //!
 //! `roadctx run`, `roadctx demo`, `roadctx serve` (its worker and its restart replay) and the

@@ -14,82 +14,20 @@ use roadctx_grammar::check::{check_file_with, collect_rule_files, CheckOptions};
 use roadctx_grammar::{CheckedFile, Diagnostics};
 
 use crate::record::Record;
-
-/// Which transition of an event a message reports.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Phase {
-    /// The condition became true.
-    Start,
-    /// The event is still active and its fields changed.
-    Update,
-    /// The condition ended.
-    End,
-}
-
-impl Phase {
-    /// The lowercase name used in topics and JSON.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Phase::Start => "start",
-            Phase::Update => "update",
-            Phase::End => "end",
-        }
-    }
-}
-
-/// One event transition produced by an evaluator.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Transition {
-    /// Stable id of the event instance (the same for its start, updates and end).
-    pub id: String,
-    /// The rule that fired.
-    pub rule: String,
-    /// Which transition this is.
-    pub phase: Phase,
-    /// Event time of the transition, µs since the epoch.
-    pub ts_us: i64,
-    /// The rest of the event (objects, position, emitted fields, DENM cause) as JSON.
-    pub body: serde_json::Map<String, serde_json::Value>,
-}
-
-impl Transition {
-    /// The event message as stored and published: the body plus `id`, `rule`, `status`
-    /// and `ts` (RFC 3339, µs).
-    pub fn message(&self) -> serde_json::Value {
-        let mut obj = self.body.clone();
-        obj.insert("id".into(), self.id.clone().into());
-        obj.insert("rule".into(), self.rule.clone().into());
-        obj.insert("status".into(), self.phase.as_str().into());
-        let ts = chrono::DateTime::from_timestamp_micros(self.ts_us)
-            .map(|d| d.to_rfc3339_opts(chrono::SecondsFormat::Micros, true))
-            .unwrap_or_default();
-        obj.insert("ts".into(), ts.into());
-        serde_json::Value::Object(obj)
-    }
-
-    /// The `(id, time, JSON bytes)` row the store's events tree takes.
-    pub fn store_row(&self) -> (String, i64, Vec<u8>) {
-        (
-            self.id.clone(),
-            self.ts_us,
-            self.message().to_string().into_bytes(),
-        )
-    }
-}
+pub use crate::runtime::{Event, Status};
 
 /// Online rule evaluation: what the rule runtime implements for the daemon.
 ///
 /// The daemon calls [`Evaluator::eval`] once per flushed batch with the batch's records in
 /// event-time order (records already in the store), and publishes and stores every returned
-/// transition exactly once.
+/// event message (start, update, end) exactly once.
 pub trait Evaluator: Send {
-    /// Feeds records; returns the transitions they caused, in order.
-    fn eval(&mut self, records: &[Record]) -> Vec<Transition>;
+    /// Feeds records; returns the event messages they caused, in order.
+    fn eval(&mut self, records: &[Record]) -> Vec<Event>;
     /// Feeds stored record lines (each already validated as a record) with their event
     /// times in µs, in event-time order; the default reads each into a [`Record`] and calls
     /// [`Evaluator::eval`].
-    fn eval_lines(&mut self, lines: &[(&str, i64)]) -> Vec<Transition> {
+    fn eval_lines(&mut self, lines: &[(&str, i64)]) -> Vec<Event> {
         let typed: Vec<Record> = lines
             .iter()
             .filter_map(|(l, _)| Record::from_line(l).ok())
@@ -99,7 +37,7 @@ pub trait Evaluator: Send {
     /// Rules this evaluator runs (for `/health` and the log).
     fn rule_count(&self) -> usize;
     /// Called once at shutdown, after the last batch: evaluates whatever is held back.
-    fn finish(&mut self) -> Vec<Transition> {
+    fn finish(&mut self) -> Vec<Event> {
         Vec::new()
     }
     /// The longest look-back of the rules, µs: how much history rebuilds their state.

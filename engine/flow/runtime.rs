@@ -26,12 +26,12 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use super::rules::{CheckedSet, Evaluator, EvaluatorFactory, Phase, Transition};
+use super::rules::{CheckedSet, Evaluator, EvaluatorFactory};
 use crate::record::Record;
 use crate::runtime::obj::Interner;
 use crate::runtime::plan::Plan;
 use crate::runtime::site::Site;
-use crate::runtime::{compile_checked, obj, Engine, EngineOptions, Frame, FrameContext, Status};
+use crate::runtime::{compile_checked, obj, Engine, EngineOptions, Event, Frame, FrameContext};
 
 /// How long a live source may send nothing (the daemon's clock) before its objects count
 /// as absent: what `roadctx serve` sets as [`RuntimeFactory::silent_after`].
@@ -108,7 +108,7 @@ fn frame_key(r: &Record) -> i64 {
 }
 
 impl SourceState {
-    fn run_held(&mut self, source: Option<&str>, out: &mut Vec<Transition>) {
+    fn run_held(&mut self, source: Option<&str>, out: &mut Vec<Event>) {
         self.held_from_us = None;
         self.held_key = None;
         if self.held.is_empty() {
@@ -128,39 +128,11 @@ impl SourceState {
     }
 }
 
-/// The engine's events as the daemon's transitions; `source` is added to each body.
-fn transitions(
-    events: Vec<crate::runtime::Event>,
-    source: Option<&str>,
-    out: &mut Vec<Transition>,
-) {
-    for ev in events {
-        let mut body = match serde_json::to_value(&ev) {
-            Ok(serde_json::Value::Object(m)) => m,
-            _ => serde_json::Map::new(),
-        };
-        for k in ["id", "rule", "status", "ts"] {
-            body.remove(k);
-        }
-        // object ids are unique within a unit only: the id names the unit too
-        let id = match source {
-            Some(s) => {
-                body.insert("source".into(), s.into());
-                crate::runtime::event::event_id(&ev.rule, &[s, &ev.id], ev.start_us)
-            }
-            None => ev.id.clone(),
-        };
-        out.push(Transition {
-            id,
-            rule: ev.rule.clone(),
-            phase: match ev.status {
-                Status::Start => Phase::Start,
-                Status::Update => Phase::Update,
-                Status::End => Phase::End,
-            },
-            ts_us: ev.ts_us,
-            body,
-        });
+/// The engine's events of one source's frame; with a `source`, each names it.
+fn transitions(events: Vec<Event>, source: Option<&str>, out: &mut Vec<Event>) {
+    match source {
+        Some(s) => out.extend(events.into_iter().map(|e| e.from_source(s))),
+        None => out.extend(events),
     }
 }
 
@@ -181,7 +153,7 @@ impl RuntimeEvaluator {
     /// complete, their objects are absent from then on (a frame without objects at their
     /// last time plus the silence); dropped once silent for longer than any state they
     /// could hold.
-    fn tick_silent(&mut self, now: Instant, out: &mut Vec<Transition>) {
+    fn tick_silent(&mut self, now: Instant, out: &mut Vec<Event>) {
         let Some(silent_after) = self.silent_after else {
             return;
         };
@@ -233,7 +205,7 @@ impl RuntimeEvaluator {
         ts_us: i64,
         line: String,
         now: Instant,
-        out: &mut Vec<Transition>,
+        out: &mut Vec<Event>,
     ) {
         let src = source.map(str::to_string);
         if !self.sources.contains_key(&src) {
@@ -255,7 +227,7 @@ impl RuntimeEvaluator {
 }
 
 impl Evaluator for RuntimeEvaluator {
-    fn eval(&mut self, records: &[Record]) -> Vec<Transition> {
+    fn eval(&mut self, records: &[Record]) -> Vec<Event> {
         let mut out = Vec::new();
         let now = Instant::now();
         for r in records {
@@ -284,7 +256,7 @@ impl Evaluator for RuntimeEvaluator {
         out
     }
 
-    fn eval_lines(&mut self, lines: &[(&str, i64)]) -> Vec<Transition> {
+    fn eval_lines(&mut self, lines: &[(&str, i64)]) -> Vec<Event> {
         let mut out = Vec::new();
         let now = Instant::now();
         for &(line, ts) in lines {
@@ -305,7 +277,7 @@ impl Evaluator for RuntimeEvaluator {
         self.rules
     }
 
-    fn finish(&mut self) -> Vec<Transition> {
+    fn finish(&mut self) -> Vec<Event> {
         let mut out = Vec::new();
         // the held frames in time order
         let mut order: Vec<(i64, Option<String>)> = self
@@ -334,6 +306,7 @@ impl Evaluator for RuntimeEvaluator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::runtime::Status;
 
     /// Offline input (the default) is judged by data time alone: however long the caller
     /// takes between two frames, nothing ends in between; a live evaluator
@@ -370,19 +343,19 @@ mod tests {
             all.extend(ev.eval(&[rec(200, "b")]));
             all.extend(ev.finish());
             all.iter()
-                .map(|t| (t.body["source"].as_str().unwrap().to_string(), t.phase))
+                .map(|t| (t.source.clone().unwrap(), t.status))
                 .collect::<Vec<_>>()
         };
         let offline = run(None);
         // an event per unit, both still going at the end of the input
         assert_eq!(
             offline,
-            vec![("a".into(), Phase::Start), ("b".into(), Phase::Start)],
+            vec![("a".into(), Status::Start), ("b".into(), Status::Start)],
             "{offline:?}"
         );
         let live = run(Some(Duration::from_millis(10)));
         assert!(
-            live.contains(&("a".into(), Phase::End)),
+            live.contains(&("a".into(), Status::End)),
             "the live evaluator never aged unit `a` out: {live:?}"
         );
         let _ = std::fs::remove_dir_all(&dir);
@@ -413,14 +386,14 @@ mod tests {
         all.extend(ev.eval(&[rec(2, 0.4), rec(3, 5.0)]));
         all.extend(ev.eval(&[rec(4, 6.0)]));
         all.extend(ev.finish());
-        let phases: Vec<(Phase, i64)> = all.iter().map(|t| (t.phase, t.ts_us)).collect();
+        let phases: Vec<(Status, i64)> = all.iter().map(|t| (t.status, t.ts_us)).collect();
         let t0 = 1_768_464_000_000_000i64; // 2026-01-15T08:00:00Z
         assert_eq!(
             phases.first(),
-            Some(&(Phase::Start, t0 + 1_000_000)),
+            Some(&(Status::Start, t0 + 1_000_000)),
             "{all:?}"
         );
-        assert_eq!(phases.last().map(|p| p.0), Some(Phase::End), "{all:?}");
+        assert_eq!(phases.last().map(|p| p.0), Some(Status::End), "{all:?}");
         assert!(all.iter().all(|t| t.rule == "slow" && t.id == all[0].id));
         // the stored lines with their times give the same transitions
         let mut ev2 = RuntimeFactory::default().build(&set).unwrap();
@@ -450,7 +423,7 @@ mod tests {
         let both: Vec<_> = both.into_iter().chain(ev3.finish()).collect();
         assert_eq!(both.len(), 2, "{both:?}");
         assert_ne!(both[0].id, both[1].id);
-        assert_eq!(both[0].body["source"], "rsu-1");
+        assert_eq!(both[0].source.as_deref(), Some("rsu-1"));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

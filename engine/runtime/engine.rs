@@ -1362,6 +1362,7 @@ fn make_event(
         ts: format_ts(now),
         ts_us: now,
         start_us,
+        source: None,
         records: objects.iter().map(|o| link(seen, o)).collect(),
         objects,
         fields,

@@ -21,6 +21,17 @@ pub enum Status {
     End,
 }
 
+impl Status {
+    /// The lowercase name used in topics and JSON.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Start => "start",
+            Status::Update => "update",
+            Status::End => "end",
+        }
+    }
+}
+
 /// A field value of an event.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(untagged)]
@@ -126,6 +137,10 @@ pub struct Event {
     pub ts_us: i64,
     /// Start of the event, microseconds.
     pub start_us: i64,
+    /// The unit whose records raised it, where records name one (`source`); its id then
+    /// names the unit too, as object ids are unique within a unit only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
     /// Object ids of the key (one, or two for a pair).
     pub objects: Vec<String>,
     /// Emitted fields.
@@ -152,9 +167,47 @@ pub struct Event {
 }
 
 impl Event {
-    /// The event as one JSON line (no newline).
+    /// A message of rule `rule` with no objects, fields or position: for an evaluator of
+    /// one's own behind [`crate::flow::rules::Evaluator`], which then fills in what it knows.
+    pub fn new(id: impl Into<String>, rule: impl Into<String>, status: Status, ts_us: i64) -> Self {
+        let rule = rule.into();
+        Event {
+            id: id.into(),
+            event: rule.clone(),
+            rule,
+            status,
+            ts: format_ts(ts_us),
+            ts_us,
+            start_us: ts_us,
+            source: None,
+            objects: Vec::new(),
+            fields: Fields::default(),
+            lat: 0.0,
+            lon: 0.0,
+            severity: None,
+            reason: None,
+            denm: None,
+            records: Vec::new(),
+            rules_file: String::new(),
+            horizon_s: 0.0,
+        }
+    }
+
+    /// The event as one JSON line (no newline): what is printed, stored and published.
     pub fn to_json(&self) -> String {
         serde_json::to_string(self).unwrap_or_default()
+    }
+
+    /// The `(id, time, JSON bytes)` row the store's events tree takes.
+    pub fn store_row(&self) -> (String, i64, Vec<u8>) {
+        (self.id.clone(), self.ts_us, self.to_json().into_bytes())
+    }
+
+    /// The same message as raised by unit `source`: its id names the unit too.
+    pub fn from_source(mut self, source: &str) -> Self {
+        self.id = event_id(&self.rule, &[source, &self.id], self.start_us);
+        self.source = Some(source.to_string());
+        self
     }
 }
 

@@ -143,7 +143,7 @@ pub struct Bound {
 /// State the worker, the reloader and the HTTP thread share.
 struct Shared {
     metrics: Arc<Metrics>,
-    recent: Mutex<VecDeque<serde_json::Value>>,
+    recent: Mutex<VecDeque<String>>,
     recent_cap: usize,
     rules_loaded: AtomicUsize,
     rules_dir: Option<String>,
@@ -253,18 +253,14 @@ impl http::Handler for Shared {
                         )
                     }
                 };
-                let list: Vec<serde_json::Value> = match self.recent.lock() {
+                let list: Vec<String> = match self.recent.lock() {
                     Ok(g) => {
                         let skip = g.len().saturating_sub(n);
                         g.iter().skip(skip).cloned().collect()
                     }
                     Err(_) => Vec::new(),
                 };
-                http::Response::new(
-                    200,
-                    "application/json",
-                    format!("{}\n", serde_json::Value::Array(list)),
-                )
+                http::Response::new(200, "application/json", format!("[{}]\n", list.join(",")))
             }
             _ => http::Response::new(
                 404,
@@ -1174,29 +1170,28 @@ fn note_suspended(now: Vec<String>, shared: &Shared) {
     }
 }
 
-/// Stores, publishes and lists transitions, each once: a transition an earlier run of the
+/// Stores, publishes and lists event messages, each once: a message an earlier run of the
 /// daemon already stored (re-derived from the store's history after a restart) is dropped.
-fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) {
+fn publish(events: Vec<rules::Event>, out: &Out, seen: &replay::Seen) {
     let (store, shared) = (&out.store, &out.shared);
     let m = &shared.metrics;
-    if transitions.is_empty() {
+    if events.is_empty() {
         return;
     }
-    let mut to_store = Vec::with_capacity(transitions.len());
-    let mut bodies = Vec::with_capacity(transitions.len());
-    for t in transitions {
-        if seen.already_stored(store, &t) {
+    let mut to_store = Vec::with_capacity(events.len());
+    let mut bodies = Vec::with_capacity(events.len());
+    for e in events {
+        if seen.already_stored(store, &e) {
             continue;
         }
-        let v = t.message();
-        let bytes = v.to_string().into_bytes();
-        to_store.push((t.id, t.ts_us, bytes.clone()));
-        bodies.push((t.rule, bytes, v));
+        let line = e.to_json();
+        to_store.push((e.id, e.ts_us, line.clone().into_bytes()));
+        bodies.push((e.rule, e.status, line));
     }
     if to_store.is_empty() {
         return;
     }
-    // with MQTT, each transition is stored with an outbox entry that its PUBACK removes
+    // with MQTT, each message is stored with an outbox entry that its PUBACK removes
     let stored = match &out.publisher {
         Some(_) => {
             let rules: Vec<&str> = bodies.iter().map(|b| b.0.as_str()).collect();
@@ -1215,23 +1210,25 @@ fn publish(transitions: Vec<rules::Transition>, out: &Out, seen: &replay::Seen) 
         }
     }
     .into_iter();
-    for (rule, bytes, v) in bodies {
+    for (rule, status, line) in bodies {
         let mark = marks.next();
         if let Some(pubr) = &out.publisher {
-            if !pubr.event(&rule, bytes, mark) && !out.stranded.swap(true, Ordering::Relaxed) {
+            if !pubr.event(&rule, line.clone().into_bytes(), mark)
+                && !out.stranded.swap(true, Ordering::Relaxed)
+            {
                 tracing::warn!(
                     "roadctx serve: mqtt queue full (the broker away?); events from `{rule}` on are kept in the store's outbox and published once the connection takes them"
                 );
             }
         }
         m.events.fetch_add(1, Ordering::Relaxed);
-        m.count_event(&rule, v["status"].as_str().unwrap_or(""));
-        shared.api.streams.publish("transition", &v.to_string());
+        m.count_event(&rule, status.as_str());
+        shared.api.streams.publish("transition", &line);
         if let Ok(mut g) = shared.recent.lock() {
             if g.len() >= shared.recent_cap {
                 g.pop_front();
             }
-            g.push_back(v);
+            g.push_back(line);
         }
     }
 }

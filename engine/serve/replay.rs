@@ -19,7 +19,7 @@ use std::collections::HashSet;
 use std::hash::{DefaultHasher, Hash, Hasher};
 use std::path::{Path, PathBuf};
 
-use crate::flow::rules::{Evaluator, Transition};
+use crate::flow::rules::{Evaluator, Event};
 use crate::record::Record;
 use crate::store::{Query, QueryError, Store};
 
@@ -87,8 +87,8 @@ impl Seen {
         !self.lines.is_empty()
     }
 
-    /// Whether `t` (or a later transition of its event) is in the store already.
-    pub fn already_stored(&self, store: &Store, t: &Transition) -> bool {
+    /// Whether `t` (or a later message of its event) is in the store already.
+    pub fn already_stored(&self, store: &Store, t: &Event) -> bool {
         if self.newest_us.is_none_or(|n| t.ts_us > n) {
             return false;
         }
@@ -108,7 +108,7 @@ impl Seen {
             _ => 2,
         };
         match (ts, v["status"].as_str()) {
-            (Some(ts), Some(status)) => (t.ts_us, rank(t.phase.as_str())) <= (ts, rank(status)),
+            (Some(ts), Some(status)) => (t.ts_us, rank(t.status.as_str())) <= (ts, rank(status)),
             _ => false,
         }
     }
@@ -124,7 +124,7 @@ pub struct Replay {
     /// Transitions re-derived.
     pub transitions: u64,
     /// Those the store did not have (lost by the previous run): to store and publish.
-    pub missing: Vec<Transition>,
+    pub missing: Vec<Event>,
     /// For the live phase.
     pub seen: Seen,
 }
@@ -176,7 +176,7 @@ pub fn replay(
     out.from_us = Some(from);
     out.seen.newest_us = Some(newest);
     let mut chunk: Vec<Record> = Vec::with_capacity(CHUNK);
-    let mut derived: Vec<Transition> = Vec::new();
+    let mut derived: Vec<Event> = Vec::new();
     let q = Query {
         from_us: Some(from),
         ..Query::default()
