@@ -1,4 +1,4 @@
-//! An installed `roadctx` away from the repository: the binary copied into a temporary folder
+//! An installed `roadctx` away from the repository: the binary linked or copied into a temporary folder
 //! and run with an empty folder as its working directory checks and tests the standard rules
 //! built into it, runs the demo end to end on them, and writes nothing it was not asked to.
 
@@ -9,7 +9,7 @@ use std::process::{Command, Output};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
-/// The built binary copied into `dir/bin`, and an empty working folder `dir/work`.
+/// The built binary linked or copied into `dir/bin`, and an empty working folder `dir/work`.
 fn installed(name: &str) -> (PathBuf, PathBuf) {
     let dir = std::env::temp_dir().join(format!("roadctx-installed-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -18,17 +18,31 @@ fn installed(name: &str) -> (PathBuf, PathBuf) {
     std::fs::create_dir_all(&bin).unwrap();
     std::fs::create_dir_all(&work).unwrap();
     let exe = bin.join("roadctx");
-    std::fs::copy(env!("CARGO_BIN_EXE_roadctx"), &exe).unwrap();
+    // a hard link opens no file for writing; a copy (another file system) does, and a
+    // child forked meanwhile by a test on another thread keeps it open: the exec then
+    // fails with "text file busy" until that child has exec'd, so `run_in` tries again
+    if std::fs::hard_link(env!("CARGO_BIN_EXE_roadctx"), &exe).is_err() {
+        std::fs::copy(env!("CARGO_BIN_EXE_roadctx"), &exe).unwrap();
+    }
     (exe, work)
 }
 
 fn run_in(exe: &Path, cwd: &Path, args: &[&str]) -> Output {
-    Command::new(exe)
-        .args(args)
-        .current_dir(cwd)
-        .env_remove("CARGO_MANIFEST_DIR")
-        .output()
-        .unwrap()
+    let mut tries = 0;
+    loop {
+        match Command::new(exe)
+            .args(args)
+            .current_dir(cwd)
+            .env_remove("CARGO_MANIFEST_DIR")
+            .output()
+        {
+            Err(e) if e.kind() == std::io::ErrorKind::ExecutableFileBusy && tries < 100 => {
+                tries += 1;
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            r => return r.unwrap(),
+        }
+    }
 }
 
 fn text(o: &Output) -> (String, String) {
