@@ -96,20 +96,6 @@ pub fn interpolate_gps(fixes: &[Timed<GpsPoint>], t_s: f64, max_gap_s: f64) -> O
     })
 }
 
-/// For each tick, the index of each stream's sample under the nearest-within-tolerance policy.
-///
-/// Returns one row per tick with one `Option<usize>` per stream.
-pub fn align_nearest<T>(
-    ticks_s: &[f64],
-    streams: &[&[Timed<T>]],
-    tolerance_s: f64,
-) -> Vec<Vec<Option<usize>>> {
-    ticks_s
-        .iter()
-        .map(|&t| streams.iter().map(|s| nearest(s, t, tolerance_s)).collect())
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -128,8 +114,6 @@ mod tests {
         assert_eq!(nearest(&st, -0.04, 0.05), Some(0));
         assert_eq!(nearest(&st, f64::NAN, 1.0), None);
         assert_eq!(nearest::<()>(&[], 0.0, 1.0), None);
-        let rows = align_nearest(&[0.0, 0.3], &[&st, &s(&[0.31])], 0.02);
-        assert_eq!(rows, vec![vec![Some(0), None], vec![None, Some(0)]]);
     }
 
     #[test]

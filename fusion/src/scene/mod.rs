@@ -255,6 +255,11 @@ impl Scene {
             self.fixes.retain(|f| f.t_s < t0);
         }
         self.fixes.extend(new);
+        // a receiver's clock can step back (a log spliced, a date fixed): the lookups
+        // bisect, so the fixes are kept in time order
+        if !align::is_sorted(&self.fixes) {
+            self.fixes.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        }
         // the next read starts four lines back (two epochs of GGA + RMC)
         let starts: Vec<usize> = std::iter::once(0)
             .chain(
@@ -365,5 +370,32 @@ mod tests {
                 .contains("`sensor_height_m` is `-1`; expected a height above the road"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_log_whose_clock_steps_back_gives_the_same_fixes() {
+        let dir = std::env::temp_dir().join(format!("roadctx-scene-gps-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let spec = crate::synth::SceneSpec {
+            frames: 6,
+            scale: 0.1,
+            ..Default::default()
+        };
+        crate::synth::write_scene(&spec, &dir).unwrap_or_else(|e| panic!("{e}"));
+        let ticks = [0.0, 0.05, 0.15, 0.25, 0.45];
+        let at = |d: &Path| {
+            let sc = Scene::open(d).unwrap_or_else(|e| panic!("{e}"));
+            ticks.map(|t| sc.gps_at(t))
+        };
+        let want = at(&dir);
+        assert!(want.iter().all(Option::is_some), "{want:?}");
+        // the later half of the epochs first, as a log spliced back to front
+        let log = std::fs::read_to_string(dir.join("gps.nmea")).unwrap_or_default();
+        let lines: Vec<&str> = log.lines().collect();
+        let half = lines.len() / 4 * 2;
+        let spliced = [&lines[half..], &lines[..half]].concat().join("\n") + "\n";
+        std::fs::write(dir.join("gps.nmea"), spliced).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(at(&dir), want);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
