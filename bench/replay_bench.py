@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Times `roadctx replay` against its two baselines on the peer kit's workloads, interleaved,
 in one run: `replay --no-store` against the kit's hand-written Rust baseline (the same three
-contract rules, `rules/bench/contract.rules`), and `replay --db` against `roadctx ingest` of
+contract rules, `bench/contract.rules`), and `replay --db` against `roadctx ingest` of
 the same file into a fresh store. Prints wall-clock medians (whole processes) and the ratios.
 
 Usage: bench/replay_bench.py [--repeat N] [--roadctx BIN] [--before BIN] [--scratch DIR] [--rules PATH]
@@ -38,7 +38,7 @@ def main():
     ap.add_argument("--roadctx", default=os.path.join(REPO, "target", "bench-rules", "roadctx"))
     ap.add_argument("--scratch", default=os.path.join(os.environ.get("TMPDIR", "/tmp"), "roadctx-peers"))
     ap.add_argument("--before", default=None)
-    ap.add_argument("--rules", default=os.path.join(REPO, "rules", "bench", "contract.rules"))
+    ap.add_argument("--rules", default=os.path.join(REPO, "bench", "contract.rules"))
     a = ap.parse_args()
     base = os.path.join(a.scratch, "target", "release", "peer-baseline")
     dbs = os.path.join(a.scratch, "replay-bench")
