@@ -105,3 +105,45 @@ fn the_stream_sends_objects_and_transitions_and_a_stalled_client_slows_nothing()
     drop(stalled);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// More connections than the server keeps (`MAX_CONNECTIONS`, 64): the ones that are still
+/// to send their request go first, so a flood of idle sockets never closes the dashboard's
+/// open stream.
+#[test]
+fn idle_connections_over_the_limit_do_not_close_an_open_stream() {
+    let dir = tempdir("stream-flood");
+    let (_d, tcp, http) = api_daemon(&dir, RULES);
+    let reader = open_stream(http);
+    reader
+        .set_read_timeout(Some(Duration::from_secs(20)))
+        .unwrap();
+    let mut r = BufReader::new(reader);
+    let mut l = String::new();
+    r.read_line(&mut l).unwrap();
+    assert!(l.starts_with("HTTP/1.1 200"), "{l}");
+    while l != "\r\n" {
+        l.clear();
+        r.read_line(&mut l).unwrap();
+    }
+    // 80 sockets that never send a request, each accepted before the records come
+    let idle: Vec<TcpStream> = (0..80)
+        .map(|_| TcpStream::connect(("127.0.0.1", http)).unwrap())
+        .collect();
+    std::thread::sleep(Duration::from_millis(500));
+    let mut feed = TcpStream::connect(("127.0.0.1", tcp)).unwrap();
+    for s in 0..3 {
+        writeln!(feed, "{}", rec(s, "v0", 0.5, "rsu-1")).unwrap();
+    }
+    feed.flush().unwrap();
+    let t0 = Instant::now();
+    let mut started = false;
+    while !started && t0.elapsed() < Duration::from_secs(20) {
+        let mut l = String::new();
+        let n = r.read_line(&mut l).unwrap_or(0);
+        assert!(n > 0, "the stream was closed while idle sockets came");
+        started = l.starts_with("data: ") && l.contains("\"status\":\"start\"");
+    }
+    assert!(started, "no transition on the stream");
+    drop(idle);
+    let _ = std::fs::remove_dir_all(&dir);
+}

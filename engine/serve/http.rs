@@ -10,7 +10,8 @@
 //! gets the headers without the body), the request head capped at 8 KiB and due within
 //! [`HEAD_DEADLINE`] of the connection's accept, however slowly it trickles in; a response
 //! not taken by the client within [`WRITE_DEADLINE`] is dropped. At most
-//! [`MAX_CONNECTIONS`] are open: a new one closes the oldest. Anything else gets a plain 4xx.
+//! [`MAX_CONNECTIONS`] are open: a new one closes the oldest that is still to send its
+//! request (then the oldest being answered; an open stream last). Anything else gets a plain 4xx.
 //!
 //! A stream ([`Handler::subscribe`], server-sent events) keeps its connection: the loop moves
 //! the messages of its queue to the socket as they come, sends a comment after
@@ -38,7 +39,7 @@ pub const HEAD_DEADLINE: Duration = Duration::from_secs(5);
 /// Longest a client may take to read its response.
 pub const WRITE_DEADLINE: Duration = Duration::from_secs(5);
 
-/// Connections open at once; the oldest goes when one more comes.
+/// Connections open at once; when one more comes, one goes (see [`serve`]'s order).
 pub const MAX_CONNECTIONS: usize = 64;
 
 /// A stream's queue of messages: what its subscriber is sent.
@@ -170,6 +171,18 @@ struct Conn {
     last_sent: Instant,
     deadline: Instant,
     opened: Instant,
+}
+
+impl Conn {
+    /// Which connections go first when too many are open: 0 reading its request head,
+    /// 1 being answered, 2 an open stream.
+    fn rank(&self) -> u8 {
+        match (&self.sub, &self.out, &self.waiting) {
+            (Some(_), _, _) => 2,
+            (None, None, None) => 0,
+            _ => 1,
+        }
+    }
 }
 
 /// What one look at a connection did.
@@ -505,9 +518,13 @@ pub fn serve(
                         None => Socket::Plain(stream),
                     };
                     if conns.len() >= MAX_CONNECTIONS {
-                        // the oldest has had the longest to send its request
-                        let oldest = conns.iter().enumerate().min_by_key(|(_, c)| c.opened);
-                        if let Some(i) = oldest.map(|(i, _)| i) {
+                        // first the oldest still to send its request (it has had the
+                        // longest to), then the oldest being answered, an open stream last
+                        let victim = conns
+                            .iter()
+                            .enumerate()
+                            .min_by_key(|(_, c)| (c.rank(), c.opened));
+                        if let Some(i) = victim.map(|(i, _)| i) {
                             conns.swap_remove(i);
                         }
                     }
