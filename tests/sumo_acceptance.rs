@@ -270,11 +270,10 @@ fn lane_changes_hold_on_positions_alone_with_noise_and_dropped_records() {
         let p = num(&v, &[s, "lane_crossing", "precision"]);
         let r = num(&v, &[s, "lane_crossing", "recall"]);
         assert!(p >= 0.95, "{s}: lane_crossing precision {p} < 0.95");
-        // the lane drop's left lane is driven past 150 m by two vehicles only, so the map has
-        // no lane there and the changes out of it are missed (measured 0.769, below the
-        // 0.90 target); everywhere else 1.0
-        let min_r = if s == "e_lane_drop" { 0.75 } else { 0.95 };
-        assert!(r >= min_r, "{s}: lane_crossing recall {r} < {min_r}");
+        // the lane drop's left lane is driven past 150 m by a few vehicles only, all leaving
+        // it: the learned lane is continued there, and only the change SUMO logs in the
+        // road's last metres is missed (0.962, as with a site); everywhere else 1.0
+        assert!(r >= 0.95, "{s}: lane_crossing recall {r} < 0.95");
     }
     assert_eq!(rule_events(&v, "c_free_flow", "lane_crossing"), 0.0);
     assert_eq!(rule_events(&v, "d_stop_one_lane", "lane_crossing"), 0.0);

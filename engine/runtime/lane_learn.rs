@@ -7,7 +7,11 @@
 //! each group's positions are projected on the right normal of its mean heading; a histogram
 //! of these lateral coordinates (0.25 m bins, smoothed over 1 m) has one peak per lane, refined
 //! by a few 1-D k-means steps. Each peak is a *piece*: a lane's centre point in that tile with
-//! the group's heading. Pieces are chained into lanes: a piece's successor is the piece of a
+//! the group's heading; a peak most of whose samples move across the lanes (objects leaving
+//! a lane that ends) is none. Where a lane's traffic thins out below what makes a piece (a
+//! lane that ends, its vehicles leaving it well before its end), the lane is continued from
+//! its last piece, parallel to the lane beside it, as long as two objects still drive in it
+//! (`continue_lanes`). Pieces are chained into lanes: a piece's successor is the piece of a
 //! neighbouring tile with a heading within 20° that lies ahead of it (along its heading, less
 //! than three tiles) and nearest its line laterally (within a third of a lane width). A chain's
 //! centre line runs through its pieces' points, extended a tile at both ends (consecutive
@@ -125,8 +129,7 @@ pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
     let mut tiles: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
     for (i, &(x, y, h, _)) in samples.iter().enumerate() {
         if x.is_finite() && y.is_finite() && h.is_finite() {
-            let key = ((x / TILE_M).floor() as i64, (y / TILE_M).floor() as i64);
-            tiles.entry(key).or_default().push(i);
+            tiles.entry(tile_of((x, y))).or_default().push(i);
         }
     }
     let mut keys: Vec<(i64, i64)> = tiles.keys().copied().collect();
@@ -160,35 +163,45 @@ pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
                 .iter()
                 .map(|&i| (samples[i].0 - cx) * n.0 + (samples[i].1 - cy) * n.1)
                 .collect();
-            let steady: Vec<f64> = group
+            let is_steady: Vec<bool> = group
                 .iter()
-                .zip(&lat)
-                .filter(|(&i, _)| {
+                .map(|&i| {
                     let dh = samples[i].2.to_radians() - h;
                     dh.sin().atan2(dh.cos()).abs().to_degrees() <= STEADY_DEG
                 })
-                .map(|(_, &l)| l)
                 .collect();
-            let mut centres = lateral_peaks(if 2 * steady.len() >= lat.len() {
-                &steady
-            } else {
-                &lat
-            });
+            let steady: Vec<f64> = lat
+                .iter()
+                .zip(&is_steady)
+                .filter(|(_, &st)| st)
+                .map(|(&l, _)| l)
+                .collect();
+            let use_steady = 2 * steady.len() >= lat.len();
+            let mut centres = lateral_peaks(if use_steady { &steady } else { &lat });
             // A centre held by fewer than MIN_OBJECTS objects is one odd trajectory (a
-            // wrong-way driver among the traffic of the other direction), not a lane.
+            // wrong-way driver among the traffic of the other direction), not a lane. Where
+            // the headings tell, a centre most of whose samples move across the lanes is
+            // where objects leave a lane (or enter one), not where they keep it.
             let mut seen: Vec<Vec<u32>> = vec![Vec::new(); centres.len()];
-            for (&i, &l) in group.iter().zip(&lat) {
+            let mut near = vec![(0usize, 0usize); centres.len()];
+            for (k, (&i, &l)) in group.iter().zip(&lat).enumerate() {
                 if !centres.is_empty() {
-                    seen[nearest(&centres, l)].push(samples[i].3);
+                    let c = nearest(&centres, l);
+                    seen[c].push(samples[i].3);
+                    if (l - centres[c]).abs() <= TRIM_M {
+                        near[c].0 += 1;
+                        near[c].1 += usize::from(is_steady[k]);
+                    }
                 }
             }
             let mut k = 0;
             centres.retain(|_| {
                 let objs = &mut seen[k];
+                let (all, still) = near[k];
                 k += 1;
                 objs.sort_unstable();
                 objs.dedup();
-                objs.len() >= MIN_OBJECTS
+                objs.len() >= MIN_OBJECTS && (!use_steady || 2 * still >= all)
             });
             gaps.extend(centres.windows(2).map(|w| w[1] - w[0]));
             if !centres.is_empty() {
@@ -218,7 +231,195 @@ pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
         gaps[gaps.len() / 2].clamp(2.0, 6.0)
     };
     let votes = transitions(samples, &piece_of, &pieces);
-    Some(chain(&pieces, &votes, width_m))
+    let (_, next) = links(&pieces, &votes, &[], width_m);
+    let continued = continue_lanes(samples, &tiles, &mut pieces, &next, width_m);
+    Some(chain(&pieces, &votes, &continued, width_m))
+}
+
+/// Pieces whose directions are at least this close (cosine: about 20°) may be one lane.
+const ALIGNED_COS: f64 = 0.94;
+
+/// Continues each lane that ends (a piece nothing follows) where too few objects drive it
+/// for a lane centre of its own: a lane that ends, whose vehicles leave it well before its
+/// end, or one few keep beside busier ones. The lane goes on, a piece at a time, for as long
+/// as at least [`MIN_OBJECTS`] objects heading its way drive within half a lane of its line
+/// and no piece is known there yet: parallel to its neighbour lane (the next piece of the
+/// piece beside it, at the same gap), else a tile along the direction of the traffic around
+/// it (the median heading, so that the objects leaving do not tilt it). The new pieces keep
+/// the lane's line: where the objects in a lane are leaving it, their positions tell where
+/// they go, not where the lane is. Returns the links from each piece to the one that
+/// continues it. `next` is each piece's follower in its lane before.
+fn continue_lanes(
+    samples: &[Sample],
+    tiles: &HashMap<(i64, i64), Vec<usize>>,
+    pieces: &mut Vec<Piece>,
+    next: &[Option<usize>],
+    width_m: f64,
+) -> Vec<(usize, usize)> {
+    let mut links = Vec::new();
+    let mut by_tile: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+    for (i, p) in pieces.iter().enumerate() {
+        by_tile.entry(p.tile).or_default().push(i);
+    }
+    let ends: Vec<usize> = (0..next.len()).filter(|&i| next[i].is_none()).collect();
+    // Every step adds a piece where none was within half a lane; this bounds a walk that
+    // circles.
+    let mut budget = 4 * tiles.len();
+    for end in ends {
+        let (mut at_i, mut at) = (end, pieces[end]);
+        at.d = traffic_heading(samples, tiles, at.p, at.d, width_m).unwrap_or(at.d);
+        while budget > 0 {
+            budget -= 1;
+            let beside = neighbour(pieces, &by_tile, &at, width_m).and_then(|(n, gap)| {
+                let m = &pieces[next.get(n).copied().flatten()?];
+                let p = (m.p.0 + gap * m.d.1, m.p.1 - gap * m.d.0);
+                Some((
+                    p,
+                    traffic_heading(samples, tiles, p, m.d, width_m).unwrap_or(m.d),
+                ))
+            });
+            let (p, d) = beside.unwrap_or_else(|| {
+                let ahead = (at.p.0 + at.d.0 * TILE_M, at.p.1 + at.d.1 * TILE_M);
+                let d = traffic_heading(samples, tiles, ahead, at.d, width_m).unwrap_or(at.d);
+                // Along the mean of the two directions, as an arc's chord runs.
+                let (mx, my) = (at.d.0 + d.0, at.d.1 + d.1);
+                let norm = mx.hypot(my).max(1e-9);
+                (
+                    (at.p.0 + mx / norm * TILE_M, at.p.1 + my / norm * TILE_M),
+                    d,
+                )
+            });
+            if piece_near(pieces, &by_tile, p, d, width_m)
+                || objects_near(samples, tiles, p, d, width_m / 2.0) < MIN_OBJECTS
+            {
+                break;
+            }
+            let piece = Piece {
+                p,
+                d,
+                tile: tile_of(p),
+            };
+            by_tile.entry(piece.tile).or_default().push(pieces.len());
+            links.push((at_i, pieces.len()));
+            at_i = pieces.len();
+            pieces.push(piece);
+            at = piece;
+        }
+    }
+    links
+}
+
+/// The piece of the lane beside `a` (about a lane away across, within half a tile along, the
+/// same direction), with `a`'s offset from it, metres (+ right).
+fn neighbour(
+    pieces: &[Piece],
+    by_tile: &HashMap<(i64, i64), Vec<usize>>,
+    a: &Piece,
+    width_m: f64,
+) -> Option<(usize, f64)> {
+    let t = a.tile;
+    let near = (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (t.0 + dx, t.1 + dy)));
+    near.filter_map(|k| by_tile.get(&k))
+        .flatten()
+        .filter_map(|&j| {
+            let b = &pieces[j];
+            let (vx, vy) = (a.p.0 - b.p.0, a.p.1 - b.p.1);
+            let along = vx * b.d.0 + vy * b.d.1;
+            let gap = vx * b.d.1 - vy * b.d.0;
+            let ok = a.d.0 * b.d.0 + a.d.1 * b.d.1 >= ALIGNED_COS
+                && along.abs() <= TILE_M / 2.0
+                && (0.5 * width_m..=1.5 * width_m).contains(&gap.abs());
+            ok.then_some((j, gap, along.abs() + (gap.abs() - width_m).abs()))
+        })
+        .min_by(|x, y| x.2.total_cmp(&y.2))
+        .map(|(j, gap, _)| (j, gap))
+}
+
+fn tile_of((x, y): (f64, f64)) -> (i64, i64) {
+    ((x / TILE_M).floor() as i64, (y / TILE_M).floor() as i64)
+}
+
+/// Whether a piece heading about `d` lies within half a tile along and half a lane across
+/// of `c`.
+fn piece_near(
+    pieces: &[Piece],
+    by_tile: &HashMap<(i64, i64), Vec<usize>>,
+    c: (f64, f64),
+    d: (f64, f64),
+    width_m: f64,
+) -> bool {
+    let t = tile_of(c);
+    let near = (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (t.0 + dx, t.1 + dy)));
+    near.filter_map(|k| by_tile.get(&k)).flatten().any(|&j| {
+        let b = &pieces[j];
+        let (vx, vy) = (b.p.0 - c.0, b.p.1 - c.1);
+        d.0 * b.d.0 + d.1 * b.d.1 >= ALIGNED_COS
+            && (vx * d.0 + vy * d.1).abs() <= TILE_M / 2.0
+            && (vx * d.1 - vy * d.0).abs() <= width_m / 2.0
+    })
+}
+
+/// The samples heading about `d` within half a tile along and `side_m` across of `c`.
+fn samples_near<'a>(
+    samples: &'a [Sample],
+    tiles: &'a HashMap<(i64, i64), Vec<usize>>,
+    c: (f64, f64),
+    d: (f64, f64),
+    side_m: f64,
+) -> impl Iterator<Item = &'a Sample> + 'a {
+    let t = tile_of(c);
+    let near = (-1..=1).flat_map(move |dx| (-1..=1).map(move |dy| (t.0 + dx, t.1 + dy)));
+    near.filter_map(|k| tiles.get(&k))
+        .flatten()
+        .map(|&i| &samples[i])
+        .filter(move |&&(x, y, h, _)| {
+            let h = h.to_radians();
+            let (vx, vy) = (x - c.0, y - c.1);
+            h.sin() * d.0 + h.cos() * d.1 >= ALIGNED_COS
+                && (vx * d.0 + vy * d.1).abs() <= TILE_M / 2.0
+                && (vx * d.1 - vy * d.0).abs() <= side_m
+        })
+}
+
+/// How many distinct objects [`samples_near`] holds.
+fn objects_near(
+    samples: &[Sample],
+    tiles: &HashMap<(i64, i64), Vec<usize>>,
+    c: (f64, f64),
+    d: (f64, f64),
+    side_m: f64,
+) -> usize {
+    let mut objects: Vec<u32> = samples_near(samples, tiles, c, d, side_m)
+        .map(|s| s.3)
+        .collect();
+    objects.sort_unstable();
+    objects.dedup();
+    objects.len()
+}
+
+/// Direction of the traffic about `c` heading about `d` (the lane and two lanes either side):
+/// the median of its headings, `None` with fewer than [`MIN_GROUP`] samples.
+fn traffic_heading(
+    samples: &[Sample],
+    tiles: &HashMap<(i64, i64), Vec<usize>>,
+    c: (f64, f64),
+    d: (f64, f64),
+    width_m: f64,
+) -> Option<(f64, f64)> {
+    let base = d.0.atan2(d.1);
+    let mut dev: Vec<f64> = samples_near(samples, tiles, c, d, 2.5 * width_m)
+        .map(|s| {
+            let x = s.2.to_radians() - base;
+            x.sin().atan2(x.cos())
+        })
+        .collect();
+    if dev.len() < MIN_GROUP {
+        return None;
+    }
+    let mid = dev.len() / 2;
+    let (_, m, _) = dev.select_nth_unstable_by(mid, f64::total_cmp);
+    let h = base + *m;
+    Some((h.sin(), h.cos()))
 }
 
 /// How many objects went from one piece straight on to another (of another tile), per pair:
@@ -370,8 +571,20 @@ pub fn nearest(centres: &[f64], l: f64) -> usize {
         .unwrap_or(0)
 }
 
-/// Chains pieces into lanes.
-fn chain(pieces: &[Piece], votes: &HashMap<(usize, usize), u32>, width_m: f64) -> LearnedLanes {
+/// Per piece: its best successor with the link's cost, and the piece that follows it in its
+/// lane ([`links`]).
+type Links = (Vec<Option<(usize, f64)>>, Vec<Option<usize>>);
+
+/// Each piece's best successor, with the link's cost (lower is better): the piece most objects
+/// went on to from it, else the nearest ahead along its direction and near its line; and the
+/// piece that follows it in its lane (its successor, where it won the successor's other
+/// candidate predecessors). `continued` are the links of [`continue_lanes`], which win.
+fn links(
+    pieces: &[Piece],
+    votes: &HashMap<(usize, usize), u32>,
+    continued: &[(usize, usize)],
+    width_m: f64,
+) -> Links {
     let mut by_tile: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
     for (i, p) in pieces.iter().enumerate() {
         by_tile.entry(p.tile).or_default().push(i);
@@ -386,7 +599,7 @@ fn chain(pieces: &[Piece], votes: &HashMap<(usize, usize), u32>, width_m: f64) -
                 };
                 for &j in cands {
                     let b = &pieces[j];
-                    if j == i || b.tile == a.tile || a.d.0 * b.d.0 + a.d.1 * b.d.1 < 0.94 {
+                    if j == i || b.tile == a.tile || a.d.0 * b.d.0 + a.d.1 * b.d.1 < ALIGNED_COS {
                         continue;
                     }
                     let (vx, vy) = (b.p.0 - a.p.0, b.p.1 - a.p.1);
@@ -410,7 +623,7 @@ fn chain(pieces: &[Piece], votes: &HashMap<(usize, usize), u32>, width_m: f64) -
     let mut best_vote: Vec<Option<(usize, u32)>> = vec![None; pieces.len()];
     for (&(a, b), &n) in votes {
         let (pa, pb) = (&pieces[a], &pieces[b]);
-        let aligned = (pa.d.0 * pb.d.0 + pa.d.1 * pb.d.1) >= 0.94;
+        let aligned = (pa.d.0 * pb.d.0 + pa.d.1 * pb.d.1) >= ALIGNED_COS;
         // Across the mean direction of both pieces, the step stays within half a lane: a lane
         // changer's crossing from one lane's piece to the next lane's is never a link.
         let (mx, my) = (pa.d.0 + pb.d.0, pa.d.1 + pb.d.1);
@@ -441,6 +654,9 @@ fn chain(pieces: &[Piece], votes: &HashMap<(usize, usize), u32>, width_m: f64) -
             }
         }
     }
+    for &(a, b) in continued {
+        succ[a] = Some((b, f64::NEG_INFINITY));
+    }
     // Keep one predecessor per piece: the cheapest link wins.
     let mut pred: Vec<Option<(usize, f64)>> = vec![None; pieces.len()];
     for (i, s) in succ.iter().enumerate() {
@@ -453,6 +669,17 @@ fn chain(pieces: &[Piece], votes: &HashMap<(usize, usize), u32>, width_m: f64) -
     let next: Vec<Option<usize>> = (0..pieces.len())
         .map(|i| succ[i].and_then(|(j, _)| (pred[j].map(|p| p.0) == Some(i)).then_some(j)))
         .collect();
+    (succ, next)
+}
+
+/// Chains pieces into lanes.
+fn chain(
+    pieces: &[Piece],
+    votes: &HashMap<(usize, usize), u32>,
+    continued: &[(usize, usize)],
+    width_m: f64,
+) -> LearnedLanes {
+    let (succ, next) = links(pieces, votes, continued, width_m);
     let has_pred: Vec<bool> = (0..pieces.len()).map(|j| next.contains(&Some(j))).collect();
     let mut lane_of = vec![usize::MAX; pieces.len()];
     let mut chains: Vec<Vec<usize>> = Vec::new();
@@ -563,6 +790,110 @@ mod tests {
             let y = lane.line[1].1;
             assert!((y.abs() - 1.75).abs() < 0.3, "{lane:?}");
         }
+    }
+
+    /// A road of three lanes along a circle of radius `r` about (0, r) (turning left from
+    /// east; `r` = infinity is straight east): lanes 0 and 1 (radii r and r - 3.5) driven
+    /// through by 30 objects each; lane 2 (r - 7, the left) entered by 12 objects that leave
+    /// it for lane 1, object k after 20 + 15 k metres, over 100 m with a cosine profile.
+    /// 25 m/s, 10 Hz. Returns the samples and, per object of lane 2, where it starts to
+    /// leave.
+    fn lane_drop(r: f64) -> (Vec<Sample>, Vec<f64>) {
+        let place = |s: f64, off: f64, dh: f64| {
+            // Arc length `s`, `off` metres left of lane 0, heading turned `dh` degrees right.
+            if r.is_infinite() {
+                (s, off, 90.0 + dh)
+            } else {
+                let th = s / r;
+                let rr = r - off;
+                (
+                    rr * th.sin(),
+                    r - rr * th.cos(),
+                    90.0 - th.to_degrees() + dh,
+                )
+            }
+        };
+        let mut out = Vec::new();
+        for o in 0..60u32 {
+            let off = if o < 30 { 0.0 } else { 3.5 };
+            for i in 0..240 {
+                let (x, y, h) = place(i as f64 * 2.5, off, 0.0);
+                out.push((x, y, h, o));
+            }
+        }
+        let mut leave = Vec::new();
+        for k in 0..12u32 {
+            let x0 = 20.0 + 15.0 * f64::from(k);
+            leave.push(x0);
+            for i in 0..240 {
+                let s = i as f64 * 2.5;
+                let u = ((s - x0) / 100.0).clamp(0.0, 1.0);
+                let off = 7.0 - 3.5 * (1.0 - (std::f64::consts::PI * u).cos()) / 2.0;
+                let slope = if u > 0.0 && u < 1.0 {
+                    3.5 * std::f64::consts::PI / 200.0 * (std::f64::consts::PI * u).sin()
+                } else {
+                    0.0
+                };
+                let (x, y, h) = place(s, off, slope.atan().to_degrees());
+                out.push((x, y, h, 100 + k));
+            }
+        }
+        (out, leave)
+    }
+
+    #[test]
+    fn a_lane_that_ends_reaches_as_far_as_two_vehicles_drive_it() {
+        let (s, leave) = lane_drop(f64::INFINITY);
+        let l = learn(&s).unwrap();
+        let left: Vec<&LearnedLane> = l
+            .lanes
+            .iter()
+            .filter(|x| x.line.iter().any(|p| p.1 > 5.25))
+            .collect();
+        assert_eq!(left.len(), 1, "{l:?}");
+        let line = &left[0].line;
+        // The lane keeps its line where everyone in it is leaving (no pull towards lane 1)
+        for p in line {
+            assert!((p.1 - 7.0).abs() < 0.3, "left lane at {p:?}: {line:?}");
+        }
+        // and reaches where the last two vehicles in it are still in it (a third of the way
+        // across), but not far past the last of them
+        let half_in = leave[10] + 100.0 / 3.0;
+        let end = line.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            end >= half_in,
+            "left lane ends at {end} m, before {half_in} m"
+        );
+        assert!(
+            end <= leave[11] + 100.0 + 2.0 * TILE_M,
+            "left lane runs on to {end} m"
+        );
+    }
+
+    #[test]
+    fn a_lane_that_ends_on_a_curve_follows_the_curve() {
+        let r = 400.0;
+        let (s, leave) = lane_drop(r);
+        let l = learn(&s).unwrap();
+        let rr = |p: &(f64, f64)| (p.0 * p.0 + (p.1 - r).powi(2)).sqrt();
+        let left: Vec<&LearnedLane> = l
+            .lanes
+            .iter()
+            .filter(|x| x.line.iter().any(|p| rr(p) < r - 5.25))
+            .collect();
+        assert_eq!(left.len(), 1, "{l:?}");
+        let line = &left[0].line;
+        // every point but the extensions at both ends (straight, a tile long)
+        for p in &line[1..line.len() - 1] {
+            let err = (rr(p) - (r - 7.0)).abs();
+            assert!(err < 0.4, "left lane point {p:?} is {err} m off: {line:?}");
+        }
+        let last = line[line.len() - 2];
+        let reach = r * last.0.atan2(r - last.1);
+        assert!(
+            reach >= leave[9],
+            "left lane's last piece at {reach} m: {line:?}"
+        );
     }
 
     #[test]
