@@ -242,8 +242,8 @@ const ALIGNED_COS: f64 = 0.94;
 /// Continues each lane that ends (a piece nothing follows) where too few objects drive it
 /// for a lane centre of its own: a lane that ends, whose vehicles leave it well before its
 /// end, or one few keep beside busier ones. The lane goes on, a piece at a time, for as long
-/// as at least [`MIN_OBJECTS`] objects heading its way drive within half a lane of its line
-/// and no piece is known there yet: parallel to its neighbour lane (the next piece of the
+/// as at least [`MIN_OBJECTS`] objects heading its way drive on past the new piece within half
+/// a lane of its line and no piece is known there yet: parallel to its neighbour lane (the next piece of the
 /// piece beside it, at the same gap), else a tile along the direction of the traffic around
 /// it (the median heading, so that the objects leaving do not tilt it). The new pieces keep
 /// the lane's line: where the objects in a lane are leaving it, their positions tell where
@@ -290,7 +290,7 @@ fn continue_lanes(
                 )
             });
             if piece_near(pieces, &by_tile, p, d, width_m)
-                || objects_near(samples, tiles, p, d, width_m / 2.0) < MIN_OBJECTS
+                || objects_past(samples, tiles, p, d, width_m / 2.0) < MIN_OBJECTS
             {
                 break;
             }
@@ -381,8 +381,10 @@ fn samples_near<'a>(
         })
 }
 
-/// How many distinct objects [`samples_near`] holds.
-fn objects_near(
+/// How many distinct objects drive on past `c` (heading about `d`, within half a tile ahead
+/// and `side_m` across): a lane's piece goes only where objects still drive it, so that its
+/// line reaches no further past them than a learned lane's does.
+fn objects_past(
     samples: &[Sample],
     tiles: &HashMap<(i64, i64), Vec<usize>>,
     c: (f64, f64),
@@ -390,6 +392,7 @@ fn objects_near(
     side_m: f64,
 ) -> usize {
     let mut objects: Vec<u32> = samples_near(samples, tiles, c, d, side_m)
+        .filter(|&&(x, y, _, _)| (x - c.0) * d.0 + (y - c.1) * d.1 >= 0.0)
         .map(|s| s.3)
         .collect();
     objects.sort_unstable();
