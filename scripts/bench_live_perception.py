@@ -2,7 +2,7 @@
 """Live perception of `roadctx serve` ([sensors]) at 10 Hz: frame latency, drops and memory.
 
     scripts/bench_live_perception.py [--roadctx target/release/roadctx] [--minutes 10]
-        [--scale 1.0] [--scene-frames 100] [--out /tmp/roadctx-live-bench]
+        [--scale 1.0] [--scene-frames 100] [--cache-mib N] [--out /tmp/roadctx-live-bench]
 
 Makes a scene with `roadctx synth` (every context in turn), starts the daemon with the
 standard rules and a `[sensors]` folder, and writes frames into it as a unit's drivers
@@ -13,7 +13,9 @@ times the frame period. Every 10 s it reads /metrics. At the end it prints (and 
 OUT/result.json): frames written, perceived, skipped, still waiting; the perception latency
 p50/p99 (from the `roadctx_perception_latency_seconds` histogram: the upper bound of the
 bucket holding the quantile); the time behind the writer at the end; resident memory at the
-first and last sample and its slope per minute over the second half.
+first and last sample and its slope per minute over the second half. `--cache-mib` sets the
+store's page cache (`[store] cache_mib`; the daemon's default otherwise), to tell the cache
+filling from a leak.
 Nothing is fetched; the daemon runs on loopback.
 """
 
@@ -91,6 +93,7 @@ def main():
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--scene-frames", type=int, default=100)
+    ap.add_argument("--cache-mib", type=int, default=None)
     ap.add_argument("--out", default="/tmp/roadctx-live-bench")
     a = ap.parse_args()
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -110,9 +113,10 @@ def main():
     http = free_port()
     cfg = os.path.join(out, "roadctx.toml")
     open(cfg, "w").write(
-        "[store]\npath = \"%s\"\nretain_max_age_s = 300\n[http]\nbind = \"127.0.0.1:%d\"\n"
+        "[store]\npath = \"%s\"\nretain_max_age_s = 300\n%s[http]\nbind = \"127.0.0.1:%d\"\n"
         "[rules]\ndir = \"%s\"\nsite = \"%s\"\n[sensors]\ndir = \"%s\"\nunit = \"rsu-bench\"\n"
-        % (os.path.join(out, "db"), http, os.path.join(root, "rules"),
+        % (os.path.join(out, "db"),
+           "cache_mib = %d\n" % a.cache_mib if a.cache_mib is not None else "", http, os.path.join(root, "rules"),
            os.path.join(scene, "site.geojson"), watched))
     log = open(os.path.join(out, "serve.log"), "w")
     daemon = subprocess.Popen([a.roadctx, "serve", "--config", cfg], stdout=subprocess.DEVNULL,
@@ -157,6 +161,7 @@ def main():
             slope = (half[-1][1] - half[0][1]) / ((half[-1][0] - half[0][0]) / 60)
         res = {
             "scale": a.scale,
+            "cache_mib": a.cache_mib,
             "frames_written": total,
             "frames_perceived": done,
             "frames_skipped": skipped,
@@ -168,6 +173,7 @@ def main():
             "rss_first_mib": samples[0][1] / 2**20 if samples and samples[0][1] else None,
             "rss_last_mib": samples[-1][1] / 2**20 if samples and samples[-1][1] else None,
             "rss_slope_mib_per_min_second_half": slope / 2**20 if slope is not None else None,
+            "rss_mib_every_10_s": [round(s[1] / 2**20, 1) for s in samples if s[1]],
         }
     finally:
         daemon.terminate()
