@@ -100,14 +100,25 @@ pub struct Backtest {
 
 /// Evaluates `loaded` over the record lines of `text` (JSONL, sorted by time), as
 /// `roadctx replay --no-store` evaluates one input file.
-pub fn backtest(
+pub fn backtest(loaded: Loaded, text: &str, opts: BacktestOptions) -> std::io::Result<Backtest> {
+    let mut events = Vec::new();
+    let mut out = backtest_each(loaded, text.as_bytes(), opts, |e| events.push(e))?;
+    out.events = events;
+    Ok(out)
+}
+
+/// [`backtest`] handing each event to `on_event` as it is made, in order, rather than
+/// keeping them (`events` of the result is empty): a caller that writes or encodes the
+/// events holds one at a time, as the CLI does.
+pub fn backtest_each(
     mut loaded: Loaded,
-    text: &str,
+    text: &[u8],
     opts: BacktestOptions,
+    mut on_event: impl FnMut(Event),
 ) -> std::io::Result<Backtest> {
     let mut out = Backtest::default();
     if loaded.site.is_none() && loaded.plan.needs_lanes && !opts.online_lanes {
-        let learned = learn_lanes([text.as_bytes()])?;
+        let learned = learn_lanes([text])?;
         out.lanes = learned.note();
         if let Learned::Map(site, _) = learned {
             loaded.site = Some(*site);
@@ -115,11 +126,13 @@ pub fn backtest(
     }
     let proj = loaded.plan.projection(true);
     let mut engine = loaded.engine(opts.engine);
-    let mut reader = FrameReader::new(text.as_bytes()).projection(proj);
+    let mut reader = FrameReader::new(text).projection(proj);
     let mut frame = Frame::default();
     while reader.next_frame(&mut engine.syms, &mut frame)? {
         out.records += frame.objs.len() as u64;
-        out.events.extend(engine.eval_frame(&mut frame));
+        for e in engine.eval_frame(&mut frame) {
+            on_event(e);
+        }
         out.frames += 1;
     }
     out.bad = reader.bad;

@@ -4,7 +4,8 @@
 rule file or folder as ``roadctx replay --rules`` does, and ``Rules.replay(data)`` evaluates
 it over records (a pyarrow Table or RecordBatch, a pandas DataFrame, JSONL text, a list of
 lines, or a path) with the engine of ``roadctx replay --no-store``: the same records give the
-same events, field for field. Errors are exceptions carrying the CLI's codes and spans.
+same events, field for field. ``Rules.replay_array`` gives the event lines as one Arrow
+array. Errors are exceptions carrying the CLI's codes and spans.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any, Iterable, Optional, Sequence
 
 from . import _native
-from ._records import record_lines
+from ._records import joined_lines, record_column, record_lines
 
 __all__ = [
     "DEFAULT_BUDGET_STEPS",
@@ -185,6 +186,15 @@ class Rules:
         --events`` writes (byte for byte)."""
         return self._run(data, eval_budget, online_lanes)
 
+    def replay_array(
+        self, data: Any, *, eval_budget: int = DEFAULT_BUDGET_STEPS, online_lanes: bool = False
+    ):
+        """The event lines of ``replay_lines`` as one ``pyarrow.LargeStringArray``, made in
+        the engine's buffers without a Python object per event (the cheap way to hand a
+        fleet's events on to Parquet or Spark). ``data`` as for ``replay``, and also a
+        pyarrow array of record lines."""
+        return self._run(data, eval_budget, online_lanes, arrow=True)
+
     def replay(
         self, data: Any, *, eval_budget: int = DEFAULT_BUDGET_STEPS, online_lanes: bool = False
     ):
@@ -199,12 +209,14 @@ class Rules:
         ``roadctx replay``."""
         return events_table(self._run(data, eval_budget, online_lanes))
 
-    def _run(self, data: Any, eval_budget: int, online_lanes: bool) -> list[str]:
+    def _run(self, data: Any, eval_budget: int, online_lanes: bool, arrow: bool = False):
         text = _text(data)
         try:
-            out = self._rules.replay(text, eval_budget, online_lanes)
+            out = self._rules.replay(text, eval_budget, online_lanes, arrow)
         except _native.NativeError as e:
             _raise(e)
+        if arrow:
+            out["events"] = _large_strings(*out["events"])
         for line, reason in out["bad"]:
             warnings.warn(f"line {line}: {reason}", RecordWarning, stacklevel=3)
         if out["suspended"]:
@@ -212,12 +224,22 @@ class Rules:
             msg = "\n".join(out["suspended"]) + (
                 f"\n{n} rule{'' if n == 1 else 's'} suspended; the events of the other rules are recorded"
             )
-            raise SuspendedError(msg, events_table(out["events"]))
+            lines = out["events"].to_pylist() if arrow else out["events"]
+            raise SuspendedError(msg, events_table(lines))
         return out["events"]
 
 
-def _text(data: Any) -> str:
-    """The JSONL text of ``data`` (see ``Rules.replay``)."""
+def _large_strings(data: bytes, offsets: bytes):
+    """The ``pyarrow.LargeStringArray`` over the engine's buffers (no copy)."""
+    import pyarrow as pa
+
+    n = len(offsets) // 8 - 1
+    return pa.Array.from_buffers(pa.large_string(), n, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
+
+
+def _text(data: Any) -> "str | bytes":
+    """The JSONL text of ``data`` (see ``Rules.replay``): lines already in Arrow are joined
+    there, into bytes."""
     if isinstance(data, os.PathLike):
         return _read(os.fspath(data))
     if isinstance(data, bytes):
@@ -229,6 +251,9 @@ def _text(data: Any) -> str:
         return _read(data)
     if isinstance(data, (list, tuple)):
         return "".join(l if l.endswith("\n") else l + "\n" for l in data)
+    lines = record_column(data)
+    if lines is not None:
+        return joined_lines(lines)
     return "".join(l + "\n" for l in record_lines(data))
 
 

@@ -1,17 +1,19 @@
 //! `roadctx._native`: the compiled half of the `roadctx` Python package. It checks rule files
 //! ([`roadctx::flow::check`], as `roadctx check`) and replays loaded rules over JSONL record
-//! text ([`roadctx::flow::backtest`], as `roadctx replay --no-store`), taking and returning
-//! strings; the pure-Python half (`roadctx/__init__.py`) turns Arrow and pandas rows into
-//! record lines, the event lines into a `pyarrow.Table`, and errors into its exceptions.
+//! text ([`roadctx::flow::backtest`], as `roadctx replay --no-store`), taking text or bytes
+//! and returning the event lines as strings or as the buffers of an Arrow string array; the
+//! pure-Python half (`roadctx/__init__.py`) turns Arrow and pandas rows into record lines,
+//! the event lines into a `pyarrow.Table`, and errors into its exceptions.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyString};
+use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyString};
 
-use roadctx::flow::backtest::{backtest, BacktestOptions};
+use roadctx::flow::backtest::{backtest_each, BacktestOptions};
+use roadctx::runtime::Event;
 use roadctx::runtime::{load_rules, EngineOptions, LoadError, Loaded, DEFAULT_BUDGET_STEPS};
 use roadctx_grammar::check::Value;
 use roadctx_grammar::diag::Format;
@@ -140,17 +142,20 @@ impl Rules {
             .collect()
     }
 
-    /// Replays the rules over `text` (JSONL records sorted by time) as
+    /// Replays the rules over `text` (JSONL records sorted by time, `str` or `bytes`) as
     /// `roadctx replay --no-store` does; returns a dict: `events` (the JSON lines of
-    /// `--events`), `bad` (`(line, reason)` of each line that is no record), `suspended`,
-    /// `lanes` (what was learned about lanes, or None), `records`, `frames`, `open`.
-    #[pyo3(signature = (text, eval_budget = DEFAULT_BUDGET_STEPS, online_lanes = false))]
+    /// `--events`: a list of `str`, or with `arrow` the pair `(data, offsets)` of an Arrow
+    /// large-string array, the lines end to end and their `int64` offsets, as `bytes`),
+    /// `bad` (`(line, reason)` of each line that is no record), `suspended`, `lanes` (what
+    /// was learned about lanes, or None), `records`, `frames`, `open`.
+    #[pyo3(signature = (text, eval_budget = DEFAULT_BUDGET_STEPS, online_lanes = false, arrow = false))]
     fn replay<'py>(
         &self,
         py: Python<'py>,
-        text: &str,
+        text: &Bound<'py, PyAny>,
         eval_budget: u64,
         online_lanes: bool,
+        arrow: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let opts = BacktestOptions {
             engine: EngineOptions {
@@ -160,13 +165,29 @@ impl Rules {
             online_lanes,
         };
         let loaded = copy(&self.loaded);
-        let text = text.to_string();
+        let owned: String;
+        let bytes: &[u8] = match text.downcast::<PyBytes>() {
+            Ok(b) => b.as_bytes(),
+            Err(_) => {
+                owned = text.extract()?;
+                owned.as_bytes()
+            }
+        };
+        let mut events = Encoded::new(arrow);
         let out = py
-            .allow_threads(move || backtest(loaded, &text, opts))
+            .allow_threads(|| backtest_each(loaded, bytes, opts, |e| events.push(&e)))
             .map_err(|e| native("io", e.to_string(), String::new()))?;
         let d = PyDict::new(py);
-        let events: Vec<String> = out.events.iter().map(|e| e.to_json()).collect();
-        d.set_item("events", events)?;
+        match events {
+            Encoded::Lines(lines) => d.set_item("events", lines)?,
+            Encoded::Arrow { data, offsets } => {
+                let offsets: Vec<u8> = offsets.iter().flat_map(|o| o.to_le_bytes()).collect();
+                d.set_item(
+                    "events",
+                    (PyBytes::new(py, &data), PyBytes::new(py, &offsets)),
+                )?
+            }
+        }
         let bad: Vec<(u64, String)> = out.bad.into_iter().map(|b| (b.line, b.reason)).collect();
         d.set_item("bad", bad)?;
         d.set_item("suspended", out.suspended)?;
@@ -175,6 +196,40 @@ impl Rules {
         d.set_item("frames", out.frames)?;
         d.set_item("open", out.open)?;
         Ok(d)
+    }
+}
+
+/// Event lines encoded as they are made (one event held at a time): each its own string, or
+/// end to end in one buffer with Arrow's offsets.
+enum Encoded {
+    Lines(Vec<String>),
+    Arrow { data: Vec<u8>, offsets: Vec<i64> },
+}
+
+impl Encoded {
+    fn new(arrow: bool) -> Encoded {
+        if arrow {
+            Encoded::Arrow {
+                data: Vec::new(),
+                offsets: vec![0],
+            }
+        } else {
+            Encoded::Lines(Vec::new())
+        }
+    }
+
+    /// Adds the event's line, the text [`Event::to_json`] gives.
+    fn push(&mut self, e: &Event) {
+        match self {
+            Encoded::Lines(lines) => lines.push(e.to_json()),
+            Encoded::Arrow { data, offsets } => {
+                let start = data.len();
+                if serde_json::to_writer(&mut *data, e).is_err() {
+                    data.truncate(start); // as `to_json`: an empty line
+                }
+                offsets.push(data.len() as i64);
+            }
+        }
     }
 }
 

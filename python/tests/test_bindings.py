@@ -107,6 +107,23 @@ def test_replay_gives_the_cli_events_byte_for_byte(repo, fleet, roadctx_bin, tmp
     assert rules.replay_lines(data.read_text().splitlines()) == want
 
 
+def test_replay_array_gives_the_cli_lines_in_one_arrow_array(fleet, roadctx_bin, tmp_path):
+    data = fleet["units"]["rsu-a"]
+    want = cli_events(roadctx_bin, "rules/", data, tmp_path / "ev.jsonl")
+    rules = roadctx.Rules("rules/")
+    got = rules.replay_array(data)
+    assert isinstance(got, pa.LargeStringArray) and got.null_count == 0
+    assert got.to_pylist() == want
+    # record lines already in Arrow (as an export's `record` column) and as bytes
+    lines = pa.array(data.read_text().splitlines())
+    assert rules.replay_array(lines).to_pylist() == want
+    assert rules.replay_array(pa.chunked_array([lines[:500], lines[500:]])).to_pylist() == want
+    assert rules.replay_array(lines.cast(pa.binary())).to_pylist() == want
+    assert rules.replay_lines(pa.table({"record": lines})) == want
+    assert rules.replay_lines(pd.DataFrame({"record": lines.to_pylist()})) == want
+    assert rules.replay_lines(data.read_bytes()) == want
+
+
 def test_replay_returns_an_arrow_table_of_the_cli_events(fleet, roadctx_bin, tmp_path):
     data = fleet["units"]["rsu b/2"]
     want = [json.loads(l) for l in cli_events(roadctx_bin, "rules/", data, tmp_path / "ev.jsonl")]
@@ -169,6 +186,8 @@ def test_a_bad_line_is_a_warning_with_the_cli_line_and_reason(tmp_path, roadctx_
 def test_a_table_that_is_no_records_is_a_type_error():
     with pytest.raises(TypeError, match="cannot read records from `int`"):
         roadctx.Rules("rules/").replay(3)
+    with pytest.raises(TypeError, match="cannot read record lines from an array of `int64`"):
+        roadctx.Rules("rules/").replay_array(pa.array([1, 2]))
 
 
 def test_a_rule_over_its_budget_is_a_suspended_error_as_in_the_cli(fleet, roadctx_bin, tmp_path):
