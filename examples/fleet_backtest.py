@@ -4,25 +4,28 @@ fleet question with DuckDB and DataFusion.
 
 The tree is what `roadctx export` writes:
 `TREE/records/day=YYYY-MM-DD/unit=<escaped source>/part-<first ts µs>-<run>.parquet`.
-Spark reads the parts, groups the rows by unit and hands each unit's records, in time order,
-to the `roadctx` bindings (`groupBy("unit").applyInPandas`): each unit's events are those of
-`roadctx replay --no-store` over that unit's records, byte for byte.
+Spark groups the parts by unit (`groupBy("unit").applyInPandas`); each unit's task reads its
+records, in time order, into the `roadctx` bindings and writes the unit's events to
+`OUT/unit=<escaped source>/events.parquet` (columns `unit`, `seq`, `event`: the JSON line):
+each unit's events are those of `roadctx replay --no-store` over that unit's records, byte for
+byte.
 
 Parts that do not belong are named in a warning and left out, and the rest of the tree is
 read: a folder whose name is not a valid partition (`unit=` value that is not the escape
 `roadctx export` writes, a `day=` that is no date), a part that is not readable Parquet
 (truncated), a part with a foreign schema.
 
-    python examples/fleet_backtest.py TREE --rules rules/ [--param "hold=3 s"] [--events DIR]
+    python examples/fleet_backtest.py TREE --rules rules/ --out OUT [--param "hold=3 s"]
 
-prints the events per unit and status, and the records per unit and class from DuckDB and
-from DataFusion (equal, and equal to the store's counts).
+writes the events, prints the events per unit and status (DuckDB over OUT), and the records
+per unit and class from DuckDB and from DataFusion (equal, and equal to the store's counts).
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
+import functools
 import os
 import re
 import sys
@@ -234,34 +237,119 @@ def spark_session(cores: int = 2):
     return spark
 
 
-def backtest_spark(spark, parts: list[Part], rules: str, params: Optional[dict] = None) -> dict:
-    """Each unit's event lines (`roadctx replay --no-store --events`), the unit's records
-    evaluated in time order (by `ts`, then `object`, as the store keeps them)."""
-    from pyspark.sql import functions as F
+def escape_partition(v: str) -> str:
+    """A unit's folder name as `roadctx export` escapes it: `%XX` for every byte outside
+    `[A-Za-z0-9._-]`, and a leading `.`."""
+    out = "".join(
+        chr(b) if chr(b).isascii() and (chr(b).isalnum() or chr(b) in "._-") else f"%{b:02X}"
+        for b in v.encode("utf-8")
+    )
+    return "%2E" + out[1:] if out.startswith(".") else out
 
-    if not parts:
-        return {}
-    params = dict(params or {})
+
+def _in_time_order(t: pa.Table) -> pa.Table:
+    """`t` with its rows in the store's order (`ts`, then `object`), sorted only where the
+    parts, read in name order, are not in that order already."""
+    import pyarrow.compute as pc
+
+    ts, obj = t.column("ts"), t.column("object")
+    if len(t) > 1 and not (ts.null_count or obj.null_count):
+        a, b = ts.slice(0, len(t) - 1), ts.slice(1)
+        later = pc.or_(pc.less(a, b), pc.and_(pc.equal(a, b), pc.less_equal(obj.slice(0, len(t) - 1), obj.slice(1))))
+        if pc.all(later).as_py():
+            return t
+    return t.take(pc.sort_indices(t, [("ts", "ascending"), ("object", "ascending")]))
+
+
+def backtest_unit(unit: Optional[str], paths: list[str], rules: str, params: dict, out: str) -> int:
+    """Replays `rules` over one unit's parts, read in time order, and writes its events to
+    `out/unit=<escaped unit>/events.parquet`; returns the number of events."""
+    import numpy as np
+
+    import roadctx
+
+    t = pa.concat_tables([pq.read_table(p, columns=["ts", "object", "record"], use_threads=False) for p in sorted(paths)])
+    events = roadctx.Rules(rules, params=params).replay_array(_in_time_order(t).column("record"))
+    n = len(events)
+    table = pa.table({
+        "unit": pa.DictionaryArray.from_arrays(np.zeros(n, np.int32), pa.array([unit], pa.string())),
+        "seq": np.arange(n, dtype=np.int64),
+        "event": events,
+    })
+    folder = Path(out) / f"unit={NO_UNIT if unit is None else escape_partition(unit)}"
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / ".events.parquet.tmp"
+    # the event lines do not repeat: no dictionary, no min/max statistics for them
+    pq.write_table(table, tmp, use_dictionary=["unit"], write_statistics=["unit", "seq"])
+    os.replace(tmp, folder / "events.parquet")
+    return n
+
+
+def per_unit_job(spark, parts: list[Part], work) -> dict:
+    """Runs `work(unit, paths)` once per unit on Spark, in the task that holds the unit's
+    group (`groupBy("unit").applyInPandas` over the parts); returns what each call returned
+    (an int) per unit. The units are hashed into as many partitions as Spark has cores (no
+    more than the units): each task costs a Python worker's round trip, so one task a core
+    is the cheapest way to keep every core busy."""
+    import pandas as pd
 
     def per_unit(pdf):
         import pandas as pd
 
-        import roadctx
+        unit = pdf["unit"].iloc[0]
+        unit = None if pd.isna(unit) else unit
+        return pd.DataFrame({"unit": [unit], "n": [work(unit, list(pdf["path"]))]})
 
-        pdf = pdf.sort_values(["ts", "object"], kind="stable")
-        lines = [r.decode() if isinstance(r, (bytes, bytearray)) else r for r in pdf["record"]]
-        events = roadctx.Rules(rules, params=params).replay_lines(lines)
-        unit = pdf["unit"].iloc[0] if len(pdf) else None
-        return pd.DataFrame({"unit": [unit] * len(events), "seq": range(len(events)), "event": events})
+    if not parts:
+        return {}
+    table = pd.DataFrame({"unit": [p.unit for p in parts], "path": [p.path for p in parts]})
+    df = spark.createDataFrame(table, schema="unit string, path string")
+    slots = min(len({p.unit for p in parts}), spark.sparkContext.defaultParallelism)
+    done = df.repartition(slots, "unit").groupBy("unit").applyInPandas(per_unit, schema="unit string, n long")
+    return {r["unit"]: r["n"] for r in done.collect()}
 
-    df = spark.read.parquet(*[p.path for p in parts]).select(
-        F.col("source").alias("unit"), "ts", "object", "record"
-    )
-    out = df.groupBy("unit").applyInPandas(per_unit, schema="unit string, seq long, event string")
-    by_unit: dict = {}
-    for row in out.orderBy("unit", "seq").collect():
-        by_unit.setdefault(row["unit"], []).append(row["event"])
+
+def backtest_spark(spark, parts: list[Part], rules: str, out: "str | os.PathLike[str]",
+                   params: Optional[dict] = None) -> dict:
+    """Backtests `rules` over each unit's records on Spark and writes each unit's events
+    (the lines of `roadctx replay --no-store --events`) from the executor that made them into
+    `out/unit=<escaped unit>/events.parquet` (`unit`, `seq`, `event`); returns the number of
+    events per unit. `out` must be new or empty.
+
+    Spark groups the parts by unit (`per_unit_job`) and each group's task reads that unit's
+    records from its parts, in time order (`ts`, then `object`, as the store keeps them),
+    straight into the bindings: the tree is partitioned by unit already, so no record goes
+    through a shuffle or the driver."""
+    out = os.path.abspath(os.fspath(out))
+    if os.path.isdir(out) and os.listdir(out):
+        raise FileExistsError(f"`{out}` is not empty; give a new folder for the events")
+    os.makedirs(out, exist_ok=True)
+    work = functools.partial(backtest_unit, rules=rules, params=dict(params or {}), out=out)
+    return per_unit_job(spark, parts, work)
+
+
+def read_events(out: "str | os.PathLike[str]") -> dict:
+    """Each unit's event lines, in order, from the folder `backtest_spark` wrote."""
+    by_unit = {}
+    for f in sorted(Path(out).glob("unit=*/events.parquet")):
+        value = f.parent.name.removeprefix("unit=")
+        t = pq.read_table(f, columns=["seq", "event"]).sort_by("seq")
+        by_unit[None if value == NO_UNIT else unescape_partition(value)] = t.column("event").to_pylist()
     return by_unit
+
+
+def event_status_counts(out: "str | os.PathLike[str]") -> dict[tuple, int]:
+    """Events per (unit, status) of the folder `backtest_spark` wrote, counted by DuckDB."""
+    import duckdb
+
+    files = sorted(str(f) for f in Path(out).glob("unit=*/events.parquet"))
+    if not files:
+        return {}
+    rows = duckdb.connect().execute(
+        "SELECT unit, json_extract_string(event, '$.status') AS s, count(*) FROM read_parquet(?) GROUP BY unit, s",
+        [files],
+    ).fetchall()
+    return {(u, s): n for u, s, n in rows}
 
 
 def main(argv=None) -> int:
@@ -269,7 +357,7 @@ def main(argv=None) -> int:
     ap.add_argument("tree", help="the export tree (`roadctx export --out TREE`)")
     ap.add_argument("--rules", required=True, help="rule file or folder")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
-    ap.add_argument("--events", help="write each unit's events as JSONL into this folder")
+    ap.add_argument("--out", required=True, help="a new folder for each unit's events (Parquet)")
     ap.add_argument("--cores", type=int, default=2, help="Spark local cores")
     a = ap.parse_args(argv)
     params = dict(p.split("=", 1) for p in a.param)
@@ -280,22 +368,14 @@ def main(argv=None) -> int:
           f"{len({p.unit for p in parts})} units")
     spark = spark_session(a.cores)
     try:
-        events = backtest_spark(spark, parts, a.rules, params)
+        events = backtest_spark(spark, parts, a.rules, a.out, params)
     finally:
         spark.stop()
-    import json
-
-    for unit, lines in sorted(events.items(), key=lambda kv: str(kv[0])):
-        status: dict = {}
-        for l in lines:
-            s = json.loads(l)["status"]
-            status[s] = status.get(s, 0) + 1
-        print(f"unit {unit}: {len(lines)} events ({', '.join(f'{k} {v}' for k, v in sorted(status.items()))})")
-        if a.events:
-            Path(a.events).mkdir(parents=True, exist_ok=True)
-            from urllib.parse import quote
-
-            (Path(a.events) / f"{quote(str(unit), safe='')}.jsonl").write_text("".join(l + "\n" for l in lines))
+    status = event_status_counts(a.out)
+    for unit, n in sorted(events.items(), key=lambda kv: str(kv[0])):
+        by = sorted((s, c) for (u, s), c in status.items() if u == unit)
+        print(f"unit {unit}: {n} events ({', '.join(f'{s} {c}' for s, c in by)})")
+    print(f"events in `{a.out}`")
     duck, fusion = counts_duckdb(parts), counts_datafusion(parts)
     print("unit\tclass\tduckdb\tdatafusion")
     for k in sorted(set(duck) | set(fusion), key=lambda k: (str(k[0]), k[1])):

@@ -1,6 +1,7 @@
-"""examples/fleet_backtest.py over an export tree: Spark's events per unit equal
-`roadctx replay --no-store` over that unit's records; DuckDB's and DataFusion's records per
-unit and class equal the store's; a bad part or folder is named and the rest read."""
+"""examples/fleet_backtest.py over an export tree: Spark's events per unit, written by the
+executors into a Parquet folder, equal `roadctx replay --no-store` over that unit's records;
+DuckDB's and DataFusion's records per unit and class equal the store's; a bad part or folder
+is named and the rest read."""
 
 import json
 import shutil
@@ -61,10 +62,36 @@ def test_the_tree_has_every_unit_with_its_escaped_folder(fleet):
 def test_spark_events_per_unit_equal_the_cli_replay(fleet, roadctx_bin, spark, tmp_path):
     want = cli_events(roadctx_bin, fleet, tmp_path)
     assert all(len(v) > 100 for v in want.values())
-    got = fb.backtest_spark(spark, fb.record_parts(fleet["tree"]), "rules/")
+    out = tmp_path / "events"
+    counts = fb.backtest_spark(spark, fb.record_parts(fleet["tree"]), "rules/", out)
+    assert counts == {u: len(v) for u, v in want.items()}
+    assert (out / "unit=rsu%20b%2F2" / "events.parquet").is_file()
+    got = fb.read_events(out)
     assert set(got) == set(UNITS)
     for unit in UNITS:
         assert got[unit] == want[unit], unit
+    status = fb.event_status_counts(out)
+    for unit in UNITS:
+        assert {s: n for (u, s), n in status.items() if u == unit} == dict(
+            Counter(json.loads(l)["status"] for l in want[unit])
+        ), unit
+
+
+def test_a_folder_with_events_in_it_is_not_written_over(fleet, spark, tmp_path):
+    out = tmp_path / "events"
+    (out / "unit=rsu-a").mkdir(parents=True)
+    with pytest.raises(FileExistsError, match="is not empty; give a new folder for the events"):
+        fb.backtest_spark(spark, fb.record_parts(fleet["tree"]), "rules/", out)
+
+
+def test_parts_out_of_time_order_are_sorted_into_it(fleet):
+    """Parts read in name order whose rows interleave in time (a late export of earlier
+    records) come out in `ts`, `object` order; parts in order are left as read."""
+    part = min((p for p in fb.record_parts(fleet["tree"]) if p.unit == "rsu-a"), key=lambda p: p.path)
+    t = pq.read_table(part.path, columns=["ts", "object", "record"])
+    assert fb._in_time_order(t) is t
+    shuffled = pa.concat_tables([t.slice(len(t) // 2), t.slice(0, len(t) // 2)])
+    assert fb._in_time_order(shuffled).column("record").to_pylist() == t.column("record").to_pylist()
 
 
 def test_duckdb_and_datafusion_count_what_the_store_holds(fleet, store_counts):
@@ -108,7 +135,8 @@ def test_bad_parts_and_folders_are_named_and_the_rest_is_read(
     assert fb.counts_duckdb(parts) == store_counts
     assert fb.counts_datafusion(parts) == store_counts
     want = cli_events(roadctx_bin, fleet, tmp_path)
-    assert fb.backtest_spark(spark, parts, "rules/") == want
+    fb.backtest_spark(spark, parts, "rules/", tmp_path / "events")
+    assert fb.read_events(tmp_path / "events") == want
 
 
 @pytest.mark.parametrize(
@@ -118,3 +146,5 @@ def test_bad_parts_and_folders_are_named_and_the_rest_is_read(
 )
 def test_unit_folder_names_unescape_as_the_export_escapes(name, value):
     assert fb.unescape_partition(name) == value
+    if value is not None:
+        assert fb.escape_partition(value) == name
