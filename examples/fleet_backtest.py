@@ -289,8 +289,8 @@ def per_unit_job(spark, parts: list[Part], work) -> dict:
     """Runs `work(unit, paths)` once per unit on Spark, in the task that holds the unit's
     group (`groupBy("unit").applyInPandas` over the parts); returns what each call returned
     (an int) per unit. The units are hashed into as many partitions as Spark has cores (no
-    more than the units): each task costs a Python worker's round trip, so one task a core
-    is the cheapest way to keep every core busy."""
+    more than the units; one partition without a shuffle): each task costs a Python worker's
+    round trip, so one task a core is the cheapest way to keep every core busy."""
     import pandas as pd
 
     def per_unit(pdf):
@@ -305,7 +305,9 @@ def per_unit_job(spark, parts: list[Part], work) -> dict:
     table = pd.DataFrame({"unit": [p.unit for p in parts], "path": [p.path for p in parts]})
     df = spark.createDataFrame(table, schema="unit string, path string")
     slots = min(len({p.unit for p in parts}), spark.sparkContext.defaultParallelism)
-    done = df.repartition(slots, "unit").groupBy("unit").applyInPandas(per_unit, schema="unit string, n long")
+    # one slot: one partition already groups every unit, and needs no shuffle
+    df = df.coalesce(1) if slots == 1 else df.repartition(slots, "unit")
+    done = df.groupBy("unit").applyInPandas(per_unit, schema="unit string, n long")
     return {r["unit"]: r["n"] for r in done.collect()}
 
 

@@ -84,7 +84,7 @@ def joined_lines(lines) -> bytes:
     import pyarrow.compute as pc
 
     if isinstance(lines, pa.ChunkedArray):
-        lines = lines.combine_chunks()
+        lines = lines.chunk(0) if lines.num_chunks == 1 else lines.combine_chunks()
     lines = lines.drop_null()
     if len(lines) == 0:
         return b""
