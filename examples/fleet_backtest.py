@@ -268,11 +268,13 @@ def backtest_unit(unit: Optional[str], paths: list[str], rules: str, params: dic
 
     import roadctx
 
-    t = pa.concat_tables([pq.read_table(p, columns=["ts", "object", "record"], use_threads=False) for p in sorted(paths)])
+    columns = ["ts", "object", "record"]
+    t = pa.concat_tables([pq.ParquetFile(p).read(columns=columns, use_threads=False) for p in sorted(paths)])
     events = roadctx.Rules(rules, params=params).replay_array(_in_time_order(t).column("record"))
     n = len(events)
     table = pa.table({
-        "unit": pa.DictionaryArray.from_arrays(np.zeros(n, np.int32), pa.array([unit], pa.string())),
+        "unit": pa.nulls(n, pa.string()) if unit is None
+        else pa.DictionaryArray.from_arrays(np.zeros(n, np.int32), pa.array([unit], pa.string())),
         "seq": np.arange(n, dtype=np.int64),
         "event": events,
     })
@@ -335,7 +337,7 @@ def read_events(out: "str | os.PathLike[str]") -> dict:
     by_unit = {}
     for f in sorted(Path(out).glob("unit=*/events.parquet")):
         value = f.parent.name.removeprefix("unit=")
-        t = pq.read_table(f, columns=["seq", "event"]).sort_by("seq")
+        t = pq.ParquetFile(f).read(columns=["seq", "event"]).sort_by("seq")
         by_unit[None if value == NO_UNIT else unescape_partition(value)] = t.column("event").to_pylist()
     return by_unit
 

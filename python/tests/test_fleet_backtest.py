@@ -77,6 +77,20 @@ def test_spark_events_per_unit_equal_the_cli_replay(fleet, roadctx_bin, spark, t
         ), unit
 
 
+def test_records_without_a_source_are_one_unit_of_their_own(fleet, roadctx_bin, spark, tmp_path):
+    lines = [json.loads(l) for l in fleet["units"]["rsu-a"].read_text().splitlines()[:2000]]
+    data = tmp_path / "none.jsonl"
+    data.write_text("".join(json.dumps({k: v for k, v in r.items() if k != "source"}) + "\n" for r in lines))
+    run(roadctx_bin, "ingest", "--db", tmp_path / "db", data)
+    run(roadctx_bin, "export", "--db", tmp_path / "db", "--out", tmp_path / "tree")
+    run(roadctx_bin, "replay", "--no-store", "--rules", "rules/", "--events", tmp_path / "want.jsonl", data)
+    parts = fb.record_parts(tmp_path / "tree")
+    assert {p.unit for p in parts} == {None}
+    fb.backtest_spark(spark, parts, "rules/", tmp_path / "events")
+    assert (tmp_path / "events" / f"unit={fb.NO_UNIT}" / "events.parquet").is_file()
+    assert fb.read_events(tmp_path / "events") == {None: (tmp_path / "want.jsonl").read_text().splitlines()}
+
+
 def test_a_folder_with_events_in_it_is_not_written_over(fleet, spark, tmp_path):
     out = tmp_path / "events"
     (out / "unit=rsu-a").mkdir(parents=True)
