@@ -110,13 +110,14 @@ def main():
     json.dump(manifest, open(os.path.join(watched, "scene.json"), "w"))
     shutil.copy(os.path.join(scene, "calib", "000000.txt"), os.path.join(watched, "calib"))
     gps = open(os.path.join(scene, "gps.nmea")).read().splitlines()
-    http = free_port()
+    http, tcp = free_port(), free_port()
     cfg = os.path.join(out, "roadctx.toml")
     open(cfg, "w").write(
-        "[store]\npath = \"%s\"\nretain_max_age_s = 300\n%s[http]\nbind = \"127.0.0.1:%d\"\n"
+        "[store]\npath = \"%s\"\nretain_max_age_s = 300\n%s[ingest]\ntcp_bind = \"127.0.0.1:%d\"\n"
+        "[http]\nbind = \"127.0.0.1:%d\"\n"
         "[rules]\ndir = \"%s\"\nsite = \"%s\"\n[sensors]\ndir = \"%s\"\nunit = \"rsu-bench\"\n"
         % (os.path.join(out, "db"),
-           "cache_mib = %d\n" % a.cache_mib if a.cache_mib is not None else "", http, os.path.join(root, "rules"),
+           "cache_mib = %d\n" % a.cache_mib if a.cache_mib is not None else "", tcp, http, os.path.join(root, "rules"),
            os.path.join(scene, "site.geojson"), watched))
     log = open(os.path.join(out, "serve.log"), "w")
     daemon = subprocess.Popen([a.roadctx, "serve", "--config", cfg], stdout=subprocess.DEVNULL,

@@ -94,12 +94,13 @@ fn the_daemon_perceives_a_sensor_folder_as_roadctx_run_does() {
     let _broker = broker(&dir).unwrap();
     let mqtt_port = _broker.port;
     let (_sub, events_rx) = subscribe(mqtt_port, "t-sensors-sub", "rsu/live/events/#");
-    let (http, db) = (free_port(), dir.join("db"));
+    // the TCP feed on a port of its own too (its default, 7800, may be taken on the host)
+    let (http, tcp, db) = (free_port(), free_port(), dir.join("db"));
     let cfg = dir.join("roadctx.toml");
     std::fs::write(
         &cfg,
         format!(
-            "[store]\npath = \"{}\"\nbatch_wait_ms = 20\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {mqtt_port}\nclient_id = \"rsu-live\"\nevents_topic = \"rsu/live/events\"\nstatus_topic = \"rsu/live/status\"\n[rules]\ndir = \"{}\"\nsite = \"{}\"\n[sensors]\ndir = \"{}\"\nunit = \"rsu-live\"\nwait_ms = 5000\n",
+            "[store]\npath = \"{}\"\nbatch_wait_ms = 20\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n[mqtt]\nport = {mqtt_port}\nclient_id = \"rsu-live\"\nevents_topic = \"rsu/live/events\"\nstatus_topic = \"rsu/live/status\"\n[rules]\ndir = \"{}\"\nsite = \"{}\"\n[sensors]\ndir = \"{}\"\nunit = \"rsu-live\"\nwait_ms = 5000\n",
             db.display(),
             rules.display(),
             scene.join("site.geojson").display(),
