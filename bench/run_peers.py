@@ -10,7 +10,8 @@ Needs: cargo, python3; the workloads are made with the kit's gen_workload.py:
   --frames 3000 --objects 50 --seed 1   and   --frames 600 --objects 200 --seed 2
 The Python peers run under --python (default: a virtual environment made under the scratch
 folder, where the kit's versions clipspy 1.0.6 and durable-rules 2.0.28 are installed from
-PyPI on first use; a peer that does not install is skipped with a message).
+PyPI on first use; a peer that does not install is left out with a message, and fails the
+run where CI=true).
 Each run's counts are checked against reference.py's (R1..R3 listed in the kit's README).
 """
 import argparse
@@ -100,7 +101,12 @@ def main():
         if subprocess.run([py, "-c", f"import {module}"], capture_output=True).returncode != 0:
             r = subprocess.run([py, "-m", "pip", "install", "-q", package], capture_output=True, text=True)
             if r.returncode != 0:
-                print(f"skipped: {peer}: `pip install {package}` failed: {r.stderr.strip()[-300:]}", file=sys.stderr)
+                msg = f"{peer}: `pip install {package}` failed: {r.stderr.strip()[-300:]}"
+                # in CI a peer that cannot be installed fails the run: a table without it
+                # would claim a comparison that was never made
+                if os.environ.get("CI") == "true":
+                    sys.exit(f"error: {msg}")
+                print(f"left out (name it with --skip to silence this): {msg}", file=sys.stderr)
                 continue
         bins[peer] = [py, os.path.join(peers, script)]
     results = {}
