@@ -19,10 +19,8 @@ fn open_stream(http: u16) -> TcpStream {
     s
 }
 
-#[test]
-fn the_stream_sends_objects_and_transitions_and_a_stalled_client_slows_nothing() {
-    let dir = tempdir("stream");
-    let (_d, tcp, http) = api_daemon(&dir, RULES);
+/// A stream read up to the end of its response head: the reader and the head.
+fn read_stream(http: u16) -> (BufReader<TcpStream>, String) {
     let reader = open_stream(http);
     reader
         .set_read_timeout(Some(Duration::from_secs(20)))
@@ -32,11 +30,19 @@ fn the_stream_sends_objects_and_transitions_and_a_stalled_client_slows_nothing()
     loop {
         let mut l = String::new();
         r.read_line(&mut l).unwrap();
-        if l == "\r\n" {
+        if l == "\r\n" || l.is_empty() {
             break;
         }
         head.push_str(&l);
     }
+    (r, head)
+}
+
+#[test]
+fn the_stream_sends_objects_and_transitions_and_a_stalled_client_slows_nothing() {
+    let dir = tempdir("stream");
+    let (_d, tcp, http) = api_daemon(&dir, RULES);
+    let (mut r, head) = read_stream(http);
     assert!(head.starts_with("HTTP/1.1 200"), "{head}");
     assert!(head.contains("Content-Type: text/event-stream"), "{head}");
     // a client that never reads: its queue fills, it is dropped
@@ -113,18 +119,8 @@ fn the_stream_sends_objects_and_transitions_and_a_stalled_client_slows_nothing()
 fn idle_connections_over_the_limit_do_not_close_an_open_stream() {
     let dir = tempdir("stream-flood");
     let (_d, tcp, http) = api_daemon(&dir, RULES);
-    let reader = open_stream(http);
-    reader
-        .set_read_timeout(Some(Duration::from_secs(20)))
-        .unwrap();
-    let mut r = BufReader::new(reader);
-    let mut l = String::new();
-    r.read_line(&mut l).unwrap();
-    assert!(l.starts_with("HTTP/1.1 200"), "{l}");
-    while l != "\r\n" {
-        l.clear();
-        r.read_line(&mut l).unwrap();
-    }
+    let (mut r, head) = read_stream(http);
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
     // 80 sockets that never send a request, each accepted before the records come
     let idle: Vec<TcpStream> = (0..80)
         .map(|_| TcpStream::connect(("127.0.0.1", http)).unwrap())

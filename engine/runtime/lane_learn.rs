@@ -317,9 +317,8 @@ fn neighbour(
     a: &Piece,
     width_m: f64,
 ) -> Option<(usize, f64)> {
-    let t = a.tile;
-    let near = (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (t.0 + dx, t.1 + dy)));
-    near.filter_map(|k| by_tile.get(&k))
+    tiles_around(a.tile)
+        .filter_map(|k| by_tile.get(&k))
         .flatten()
         .filter_map(|&j| {
             let b = &pieces[j];
@@ -339,6 +338,11 @@ fn tile_of((x, y): (f64, f64)) -> (i64, i64) {
     ((x / TILE_M).floor() as i64, (y / TILE_M).floor() as i64)
 }
 
+/// Tile `t` and the eight around it.
+fn tiles_around(t: (i64, i64)) -> impl Iterator<Item = (i64, i64)> {
+    (-1..=1).flat_map(move |dx| (-1..=1).map(move |dy| (t.0 + dx, t.1 + dy)))
+}
+
 /// Whether a piece heading about `d` lies within half a tile along and half a lane across
 /// of `c`.
 fn piece_near(
@@ -348,15 +352,16 @@ fn piece_near(
     d: (f64, f64),
     width_m: f64,
 ) -> bool {
-    let t = tile_of(c);
-    let near = (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (t.0 + dx, t.1 + dy)));
-    near.filter_map(|k| by_tile.get(&k)).flatten().any(|&j| {
-        let b = &pieces[j];
-        let (vx, vy) = (b.p.0 - c.0, b.p.1 - c.1);
-        d.0 * b.d.0 + d.1 * b.d.1 >= ALIGNED_COS
-            && (vx * d.0 + vy * d.1).abs() <= TILE_M / 2.0
-            && (vx * d.1 - vy * d.0).abs() <= width_m / 2.0
-    })
+    tiles_around(tile_of(c))
+        .filter_map(|k| by_tile.get(&k))
+        .flatten()
+        .any(|&j| {
+            let b = &pieces[j];
+            let (vx, vy) = (b.p.0 - c.0, b.p.1 - c.1);
+            d.0 * b.d.0 + d.1 * b.d.1 >= ALIGNED_COS
+                && (vx * d.0 + vy * d.1).abs() <= TILE_M / 2.0
+                && (vx * d.1 - vy * d.0).abs() <= width_m / 2.0
+        })
 }
 
 /// The samples heading about `d` within half a tile along and `side_m` across of `c`.
@@ -367,9 +372,8 @@ fn samples_near<'a>(
     d: (f64, f64),
     side_m: f64,
 ) -> impl Iterator<Item = &'a Sample> + 'a {
-    let t = tile_of(c);
-    let near = (-1..=1).flat_map(move |dx| (-1..=1).map(move |dy| (t.0 + dx, t.1 + dy)));
-    near.filter_map(|k| tiles.get(&k))
+    tiles_around(tile_of(c))
+        .filter_map(|k| tiles.get(&k))
         .flatten()
         .map(|&i| &samples[i])
         .filter(move |&&(x, y, h, _)| {
