@@ -78,6 +78,12 @@ fn replay_finds_the_lane_change_deterministically_and_stores_it() {
     let body: serde_json::Value =
         serde_json::from_slice(&store.event(&id).unwrap().unwrap()).unwrap();
     assert_eq!(body["status"], "end");
+    // Ordered by its latest message's time, as the daemon and `roadctx run` store it, so the
+    // same history gives the same `/api/v1/events` and export whichever verb wrote it.
+    let rows = store.events_between(i64::MIN, i64::MAX).unwrap();
+    let row = rows.iter().find(|r| r.0 == id).expect("one row per event");
+    assert_eq!(row.1, end["ts_us"].as_i64().unwrap(), "{row:?}");
+    assert_ne!(row.1, end["start_us"].as_i64().unwrap());
     let link = &body["records"][0];
     let q = roadctx::store::Query {
         from_us: link["ts_us"].as_i64(),

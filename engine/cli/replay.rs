@@ -103,7 +103,8 @@ impl Sink {
                 writeln!(o, "{line}")?;
             }
             if self.store.is_some() {
-                self.pending.push((e.id, e.start_us, line.into_bytes()));
+                // at its latest message's time, as every verb stores an event
+                self.pending.push((e.id, e.ts_us, line.into_bytes()));
             }
         }
         Ok(())
