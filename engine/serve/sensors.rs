@@ -204,10 +204,20 @@ pub fn run(
                     ack: None,
                     tcp: None,
                 };
+                let perceived = t0.elapsed();
                 if tx.send(msg).is_err() {
                     return;
                 }
-                metrics.perception_latency.observe(t0.elapsed());
+                let latency = t0.elapsed();
+                metrics.perception_latency.observe(latency);
+                tracing::debug!(
+                    frame = i,
+                    context = %p.result.estimate.label(),
+                    objects = n,
+                    perceive_ms = perceived.as_secs_f64() * 1e3,
+                    handoff_ms = (latency - perceived).as_secs_f64() * 1e3,
+                    "frame perceived"
+                );
                 metrics.sensor_frames.fetch_add(1, Ordering::Relaxed);
                 metrics
                     .sensor_records

@@ -429,16 +429,21 @@ fn radar_lidar_branch(inp: &BranchInputs) -> Result<Vec<Detection>, GateError> {
 /// winner-take-all match in steps of 2 px). Bright specks seen by one camera only are halved.
 ///
 /// The grey level `3R + 4G + B` of both images is formed once per row; the search then runs
-/// disparity by disparity over the whole row (best difference and match per pixel, updated
-/// only on a strictly smaller difference, so the smallest disparity wins ties as in a search
-/// pixel by pixel), which the compiler vectorises.
+/// disparity by disparity over the whole row ([`stereo_sweep`]), keeping per pixel the
+/// smallest key `difference << s | disparity / 2`: the smallest difference, and of equal ones
+/// the smallest disparity, the pixel-by-pixel search's choice. On a CPU with AVX2 the same
+/// sweep runs in its AVX2 build (eight pixels an instruction), chosen at run time.
 pub fn fuse_stereo(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImage {
     let (w, h) = left.dimensions();
     if right.dimensions() != (w, h) {
         return left.clone();
     }
     let (w, h) = (w as usize, h as usize);
-    let dmax = (stereo_bf / 4.0).round().max(2.0) as usize;
+    // a disparity's half takes the key's low bits, a difference (≤ 8 × 255) the 12 above
+    let dmax = ((stereo_bf / 4.0).round().max(2.0) as usize).min(MAX_DISPARITY);
+    let dtop = dmax.min(w.saturating_sub(1));
+    let shift = usize::BITS - (dtop / 2).leading_zeros();
+    let mask = (1u32 << shift) - 1;
     let (l, r) = (left.as_raw(), right.as_raw());
     let grey = |row: &[u8], out: &mut [i32]| {
         for (g, p) in out.iter_mut().zip(row.chunks_exact(3)) {
@@ -446,7 +451,7 @@ pub fn fuse_stereo(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImag
         }
     };
     let (mut gl, mut gr) = (vec![0i32; w], vec![0i32; w]);
-    let (mut best, mut disp) = (vec![0i32; w], vec![0u32; w]);
+    let mut best = vec![0u32; w];
     let mut out = RgbImage::new(w as u32, h as u32);
     let o = &mut *out;
     for y in 0..h {
@@ -456,31 +461,73 @@ pub fn fuse_stereo(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImag
         );
         grey(lr, &mut gl);
         grey(rr, &mut gr);
-        best.fill(i32::MAX);
-        disp.fill(0);
-        // pixel x at disparity d (d ≤ x) matches right pixel x − d
-        for d in (0..=dmax.min(w.saturating_sub(1))).step_by(2) {
-            let it = best[d..]
-                .iter_mut()
-                .zip(&mut disp[d..])
-                .zip(&gl[d..])
-                .zip(&gr[..w - d]);
-            for (((b, k), &g), &q) in it {
-                let diff = (q - g).abs();
-                let better = diff < *b;
-                *b = if better { diff } else { *b };
-                *k = if better { d as u32 } else { *k };
-            }
+        best.fill(u32::MAX);
+        #[cfg(target_arch = "x86_64")]
+        let swept = wide::stereo_sweep(&mut best, &gl, &gr, dtop, shift);
+        #[cfg(not(target_arch = "x86_64"))]
+        let swept = false;
+        if !swept {
+            stereo_sweep(&mut best, &gl, &gr, dtop, shift);
         }
         let orow = &mut o[3 * w * y..3 * w * (y + 1)];
-        for (x, &d) in disp.iter().enumerate() {
-            let (i, j) = (3 * x, 3 * (x - d as usize));
+        for (x, &key) in best.iter().enumerate() {
+            let d = 2 * (key & mask) as usize;
+            let (i, j) = (3 * x, 3 * (x - d));
             for k in 0..3 {
                 orow[i + k] = ((u16::from(lr[i + k]) + u16::from(rr[j + k])) / 2) as u8;
             }
         }
     }
     out
+}
+
+/// Largest disparity [`fuse_stereo`] searches, whatever the baseline: its half and a
+/// difference share one 32-bit key.
+const MAX_DISPARITY: usize = 1 << 20;
+
+/// One row of [`fuse_stereo`]'s search: pixel x at disparity d (d ≤ x, even) matches right
+/// pixel x − d; `best[x]` keeps the smallest `|difference| << shift | d / 2`.
+#[inline(always)]
+fn stereo_sweep(best: &mut [u32], gl: &[i32], gr: &[i32], dtop: usize, shift: u32) {
+    let w = best.len();
+    for d in (0..=dtop).step_by(2) {
+        let tag = (d / 2) as u32;
+        for ((b, &g), &q) in best[d..].iter_mut().zip(&gl[d..]).zip(&gr[..w - d]) {
+            *b = (*b).min(((q - g).unsigned_abs() << shift) | tag);
+        }
+    }
+}
+
+/// The AVX2 build of [`stereo_sweep`]: the same safe function inlined into a
+/// `#[target_feature(enable = "avx2")]` wrapper (integer arithmetic, so the result is the
+/// portable build's exactly; tested). As in `metrics`' AVX2 sums, calling it is unsafe only
+/// because AVX2 instructions on a CPU without them are undefined behaviour, and it is called
+/// only after `is_x86_feature_detected!("avx2")` said the CPU has them.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod wide {
+    #[target_feature(enable = "avx2")]
+    fn stereo_sweep_avx2(best: &mut [u32], gl: &[i32], gr: &[i32], dtop: usize, shift: u32) {
+        super::stereo_sweep(best, gl, gr, dtop, shift);
+    }
+
+    /// [`super::stereo_sweep`] in its AVX2 build and true, or false (nothing done) on a CPU
+    /// without AVX2.
+    pub(super) fn stereo_sweep(
+        best: &mut [u32],
+        gl: &[i32],
+        gr: &[i32],
+        dtop: usize,
+        shift: u32,
+    ) -> bool {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return false;
+        }
+        // SAFETY: the CPU has AVX2 (checked just above), the only requirement of a
+        // `target_feature(enable = "avx2")` function; the function itself is safe Rust.
+        unsafe { stereo_sweep_avx2(best, gl, gr, dtop, shift) };
+        true
+    }
 }
 
 /// Early camera–LiDAR fusion: the camera image at half brightness with every above-ground
@@ -773,6 +820,34 @@ mod tests {
                 reference(&left, &right, bf),
                 "{w}x{h} bf {bf}"
             );
+            // the portable sweep, whatever build `fuse_stereo` chose on this CPU
+            let g = |img: &RgbImage, y: u32| -> Vec<i32> {
+                (0..w)
+                    .map(|x| {
+                        let p = img.get_pixel(x, y).0;
+                        i32::from(p[0]) * 3 + i32::from(p[1]) * 4 + i32::from(p[2])
+                    })
+                    .collect()
+            };
+            let dtop = ((bf / 4.0).round().max(2.0) as usize).min(w as usize - 1);
+            let shift = usize::BITS - (dtop / 2).leading_zeros();
+            for y in 0..h {
+                let (gl, gr) = (g(&left, y), g(&right, y));
+                let mut portable = vec![u32::MAX; w as usize];
+                stereo_sweep(&mut portable, &gl, &gr, dtop, shift);
+                #[cfg(target_arch = "x86_64")]
+                {
+                    let mut wide = vec![u32::MAX; w as usize];
+                    if wide::stereo_sweep(&mut wide, &gl, &gr, dtop, shift) {
+                        assert_eq!(wide, portable, "{w}x{h} bf {bf} row {y}");
+                    }
+                }
+                let mask = (1u32 << shift) - 1;
+                for (x, &key) in portable.iter().enumerate() {
+                    let d = 2 * (key & mask) as usize;
+                    assert!(d <= x && d <= dtop, "{w}x{h} bf {bf} row {y} x {x}");
+                }
+            }
         }
     }
 

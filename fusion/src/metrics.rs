@@ -1535,7 +1535,8 @@ impl ReportSums {
 /// into a `#[target_feature(enable = "avx2")]` wrapper; no FMA is enabled, so every
 /// multiply and add rounds as in the portable build and the values are bit-identical (tested).
 ///
-/// This is the one place in roadctx that needs `unsafe`: calling a `target_feature`
+/// This and the stereo sweep's AVX2 build (`gate`) are the places in roadctx that need
+/// `unsafe`: calling a `target_feature`
 /// function is unsafe because running AVX2 instructions on a CPU without them is undefined
 /// behaviour. Each call below is made only after `is_x86_feature_detected!("avx2")` said the
 /// CPU has them, which is that function's whole safety contract.
