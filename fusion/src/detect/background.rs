@@ -17,7 +17,7 @@
 //! whose difference covers more than `cut_fraction` of the image is a scene cut
 //! ([`BackgroundModel::is_cut`]): the caller seeds again.
 
-use super::edge::{edge_map, edge_regions, CropClassifier, EdgeMap, ShapeClassifier};
+use super::edge::{dilate, edge_map, edge_regions, CropClassifier, EdgeMap, ShapeClassifier};
 use super::{DetectError, Detection, ObjectClass};
 use crate::boxes::BoxXyxy;
 use image::RgbImage;
@@ -95,44 +95,19 @@ fn luma_of(img: &RgbImage) -> Vec<u8> {
         .collect()
 }
 
-/// 3×3 opening (erosion then dilation with a square) of a mask.
+/// 3×3 opening (erosion then dilation with a square) of a mask; a pixel whose square leaves
+/// the image is eroded. Both steps are the edge detector's O(pixels) dilation: the erosion
+/// is the complement of the complement's dilation, inside the border.
 fn open3(m: &[bool], w: usize, h: usize) -> Vec<bool> {
-    let at = |v: &[bool], x: isize, y: isize| -> bool {
-        x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h && v[y as usize * w + x as usize]
-    };
+    let holes = dilate(&m.iter().map(|b| !b).collect::<Vec<_>>(), w, h, 1);
     let mut er = vec![false; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            if !m[y * w + x] {
-                continue;
-            }
-            let (xi, yi) = (x as isize, y as isize);
-            let mut all = true;
-            'n: for dy in -1..=1 {
-                for dx in -1..=1 {
-                    if !at(m, xi + dx, yi + dy) {
-                        all = false;
-                        break 'n;
-                    }
-                }
-            }
-            er[y * w + x] = all;
+    for y in 1..h.saturating_sub(1) {
+        let row = y * w..(y + 1) * w;
+        for (x, (e, &hole)) in er[row.clone()].iter_mut().zip(&holes[row]).enumerate() {
+            *e = !hole && x > 0 && x + 1 < w;
         }
     }
-    let mut out = vec![false; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            if !er[y * w + x] {
-                continue;
-            }
-            for yy in y.saturating_sub(1)..(y + 2).min(h) {
-                for xx in x.saturating_sub(1)..(x + 2).min(w) {
-                    out[yy * w + xx] = true;
-                }
-            }
-        }
-    }
-    out
+    dilate(&er, w, h, 1)
 }
 
 /// Windows up to this many frames take the sorting network of [`median_lower`].
@@ -332,20 +307,10 @@ impl BackgroundModel {
         let need = (self.params.static_edge_fraction * self.luma.len() as f64).ceil() as u16;
         // static edges, widened by one pixel (edges jitter by a pixel with noise)
         let stat: Vec<bool> = self.edge_votes.iter().map(|v| *v >= need.max(1)).collect();
-        for y in 0..h {
-            for x in 0..w {
-                let i = y * w + x;
-                if !edges[i] || fg[i] {
-                    continue;
-                }
-                let mut near_static = false;
-                for yy in y.saturating_sub(1)..(y + 2).min(h) {
-                    for xx in x.saturating_sub(1)..(x + 2).min(w) {
-                        near_static |= stat[yy * w + xx];
-                    }
-                }
-                fg[i] = !near_static;
-            }
+        let near_static = dilate(&stat, w, h, 1);
+        // an edge pixel not near a static edge is a road user's
+        for ((f, &e), &near) in fg.iter_mut().zip(edges).zip(&near_static) {
+            *f |= e && !near;
         }
         fg
     }
@@ -484,6 +449,59 @@ fn is_ghost(b: &BoxXyxy, frame_edges: &[bool], background_edges: &[bool], width:
 mod tests {
     use super::*;
     use image::Rgb;
+
+    /// The opening by dilations against the square's pixel-by-pixel test.
+    #[test]
+    fn open3_equals_the_pixel_by_pixel_opening() {
+        fn reference(m: &[bool], w: usize, h: usize) -> Vec<bool> {
+            let at = |x: isize, y: isize| {
+                x >= 0
+                    && y >= 0
+                    && (x as usize) < w
+                    && (y as usize) < h
+                    && m[y as usize * w + x as usize]
+            };
+            let mut er = vec![false; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    let (xi, yi) = (x as isize, y as isize);
+                    er[y * w + x] = (-1..=1).all(|dy| (-1..=1).all(|dx| at(xi + dx, yi + dy)));
+                }
+            }
+            let mut out = vec![false; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                        for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                            out[y * w + x] |= er[yy * w + xx];
+                        }
+                    }
+                }
+            }
+            out
+        }
+        let mut s = 0x9e37_79b9_7f4a_7c15u64;
+        for (w, h, density) in [
+            (1, 1, 1),
+            (2, 5, 1),
+            (3, 3, 1),
+            (17, 9, 2),
+            (40, 23, 3),
+            (5, 40, 2),
+        ] {
+            for _ in 0..20 {
+                let m: Vec<bool> = (0..w * h)
+                    .map(|_| {
+                        s ^= s << 13;
+                        s ^= s >> 7;
+                        s ^= s << 17;
+                        !s.is_multiple_of(density + 1)
+                    })
+                    .collect();
+                assert_eq!(open3(&m, w, h), reference(&m, w, h), "{w}x{h}");
+            }
+        }
+    }
 
     /// A road scene: sky over grass over a grey road with a white lane line, plus noise.
     fn frame(seed: u64, boxes: &[(u32, u32, u32, u32, [u8; 3])]) -> RgbImage {

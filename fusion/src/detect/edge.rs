@@ -161,7 +161,7 @@ pub fn edge_map(image: &RgbImage, threshold: Option<f64>) -> EdgeMap {
 
 /// Separable square dilation with radius `r`: rows by prefix counts, columns by running
 /// counts kept per column while the rows stream by; O(pixels) for any `r`.
-fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
+pub(super) fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
     if r == 0 || w == 0 || h == 0 {
         return m.to_vec();
     }
