@@ -2,7 +2,8 @@
 """Live perception of `roadctx serve` ([sensors]) at 10 Hz: frame latency, drops and memory.
 
     scripts/bench_live_perception.py [--roadctx target/release/roadctx] [--minutes 10]
-        [--scale 1.0] [--scene-frames 100] [--cache-mib N] [--out /tmp/roadctx-live-bench]
+        [--scale 1.0] [--scene-frames 100] [--cache-mib N] [--retain-s 300] [--wrap CMD]
+        [--out /tmp/roadctx-live-bench]
 
 Makes a scene with `roadctx synth` (every context in turn), starts the daemon with the
 standard rules and a `[sensors]` folder, and writes frames into it as a unit's drivers
@@ -15,7 +16,8 @@ p50/p99 (from the `roadctx_perception_latency_seconds` histogram: the upper boun
 bucket holding the quantile); the time behind the writer at the end; resident memory at the
 first and last sample and its slope per minute over the second half. `--cache-mib` sets the
 store's page cache (`[store] cache_mib`; the daemon's default otherwise), to tell the cache
-filling from a leak.
+filling from a leak; `--retain-s` the history the store keeps (it grows until then); `--wrap`
+runs the daemon under a profiler (heaptrack, valgrind).
 Nothing is fetched; the daemon runs on loopback.
 """
 
@@ -94,6 +96,11 @@ def main():
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--scene-frames", type=int, default=100)
     ap.add_argument("--cache-mib", type=int, default=None)
+    ap.add_argument("--retain-s", type=int, default=300,
+                    help="the store's retain_max_age_s (the history it keeps)")
+    ap.add_argument("--wrap", default="",
+                    help="run the daemon under this command, e.g. 'heaptrack -o /tmp/live-heap' "
+                         "(the RSS samples are then the daemon's own, from /metrics)")
     ap.add_argument("--out", default="/tmp/roadctx-live-bench")
     a = ap.parse_args()
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -113,14 +120,15 @@ def main():
     http, tcp = free_port(), free_port()
     cfg = os.path.join(out, "roadctx.toml")
     open(cfg, "w").write(
-        "[store]\npath = \"%s\"\nretain_max_age_s = 300\n%s[ingest]\ntcp_bind = \"127.0.0.1:%d\"\n"
+        "[store]\npath = \"%s\"\nretain_max_age_s = %d\n%s[ingest]\ntcp_bind = \"127.0.0.1:%d\"\n"
         "[http]\nbind = \"127.0.0.1:%d\"\n"
         "[rules]\ndir = \"%s\"\nsite = \"%s\"\n[sensors]\ndir = \"%s\"\nunit = \"rsu-bench\"\n"
-        % (os.path.join(out, "db"),
+        % (os.path.join(out, "db"), a.retain_s,
            "cache_mib = %d\n" % a.cache_mib if a.cache_mib is not None else "", tcp, http, os.path.join(root, "rules"),
            os.path.join(scene, "site.geojson"), watched))
     log = open(os.path.join(out, "serve.log"), "w")
-    daemon = subprocess.Popen([a.roadctx, "serve", "--config", cfg], stdout=subprocess.DEVNULL,
+    daemon = subprocess.Popen(a.wrap.split() + [a.roadctx, "serve", "--config", cfg],
+                              stdout=subprocess.DEVNULL,
                               stderr=log)
     try:
         for _ in range(100):

@@ -202,8 +202,9 @@ fn unit(
 }
 
 /// Asks for one object's last 5 minutes (of data time: the units' frames run from
-/// [`t0_ms`] in real time) `api_hz` times a second; pushes each answer's time in µs.
-fn api_client(http: u16, api_hz: u64, until: Instant, out: Arc<Mutex<Vec<u64>>>) {
+/// [`t0_ms`] in real time) `api_hz` times a second; pushes when each was asked (s since the
+/// first) and its answer's time in µs.
+fn api_client(http: u16, api_hz: u64, until: Instant, out: Arc<Mutex<Vec<(u64, u64)>>>) {
     let t0 = Instant::now();
     let period = Duration::from_micros(1_000_000 / api_hz);
     let mut n = 0u32;
@@ -221,7 +222,8 @@ fn api_client(http: u16, api_hz: u64, until: Instant, out: Arc<Mutex<Vec<u64>>>)
         );
         let t = Instant::now();
         let (status, body) = get(http, &path).unwrap();
-        out.lock().unwrap().push(t.elapsed().as_micros() as u64);
+        let asked = (t - t0).as_secs();
+        out.lock().unwrap().push((asked, t.elapsed().as_micros() as u64));
         assert_eq!(status, 200, "{path}: {body}");
         n += 1;
         if let Some(d) = (t0 + period * n).checked_duration_since(Instant::now()) {
@@ -350,7 +352,7 @@ fn soak_units_over_tcp() {
         })
         .collect();
     let api_hz = env("ROADCTX_SOAK_API_HZ", 0);
-    let api_ms: Arc<Mutex<Vec<u64>>> = Arc::default();
+    let api_ms: Arc<Mutex<Vec<(u64, u64)>>> = Arc::default();
     let clients = (api_hz > 0).then(|| {
         let api_ms = api_ms.clone();
         let history = std::thread::spawn(move || api_client(http, api_hz, until, api_ms));
@@ -431,7 +433,8 @@ fn soak_units_over_tcp() {
         pct(&l, 1.0)
     );
     if let Some(bytes) = streamed {
-        let mut a = api_ms.lock().unwrap().clone();
+        let answers = api_ms.lock().unwrap().clone();
+        let mut a: Vec<u64> = answers.iter().map(|x| x.1).collect();
         a.sort_unstable();
         eprintln!(
             "soak: API, one object's 5-minute history at {api_hz} Hz, {} answers: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; the stream client read {bytes} bytes",
@@ -440,6 +443,23 @@ fn soak_units_over_tcp() {
             pct(&a, 0.99),
             pct(&a, 1.0)
         );
+        // the answers asked once the store held the whole 5 minutes (a run longer than that,
+        // or one into a store with history)
+        let mut full: Vec<u64> = answers
+            .iter()
+            .filter(|x| held > 0 || x.0 >= 300)
+            .map(|x| x.1)
+            .collect();
+        full.sort_unstable();
+        if !full.is_empty() {
+            eprintln!(
+                "soak: API, the {} answers over a whole 5 minutes of history: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+                full.len(),
+                pct(&full, 0.5),
+                pct(&full, 0.99),
+                pct(&full, 1.0)
+            );
+        }
         assert!(!a.is_empty() && bytes > 0, "the API clients got no answers");
     }
     let csv: String = samples
