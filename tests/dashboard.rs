@@ -1,9 +1,11 @@
 //! The operator's dashboard at `/`, in a real browser (Debian's `chromium`, headless): the
 //! site's lanes and zone are drawn, every object of the newest frame is drawn once with its
 //! id, lane and speed, and the event the rules raised is listed with its severity and DENM
-//! cause. Driven over the DevTools protocol (a pipe, no other tool): an event is in the list
-//! within 1 s of the acknowledgement of the records that raise it (the page follows the
-//! event stream), clicking it opens its explain with the rule's condition, and the last
+//! cause. Driven over the DevTools protocol (a pipe, no other tool): each object is a circle
+//! at its own place inside the map, the page draws the frames the event stream brings (it
+//! asks `/api/v1/objects` no more while the stream is open), an event is in the list within
+//! 1 s of the acknowledgement of the records that raise it (the page follows the event
+//! stream), clicking it opens its explain with the rule's condition, and the last
 //! hour's series panels draw their points. Screenshots are left in `target/tmp/`
 //! (`dashboard.png`, `dashboard-explain.png`). Without chromium the test fails
 //! (scripts/test.sh installs it).
@@ -328,6 +330,18 @@ fn a_new_event_is_listed_within_a_second_explained_on_click_and_the_series_are_d
         "the page did not open the stream"
     );
     assert_eq!(b.eval("document.querySelectorAll('#events li').length"), 0);
+    // every object is a visible circle inside the map, each at its own place
+    let placed = b.eval(
+        "(() => { const m = document.getElementById('map').getBoundingClientRect();
+          const r = [...document.querySelectorAll('#objects .object circle')].map(c => c.getBoundingClientRect());
+          return r.filter(b => b.width > 0 && b.left >= m.left && b.right <= m.right
+            && b.top >= m.top && b.bottom <= m.bottom).length + ' inside, '
+            + new Set(r.map(b => Math.round(b.top) + ',' + Math.round(b.left))).size + ' places'; })()",
+    );
+    assert_eq!(placed, format!("{OBJECTS} inside, {OBJECTS} places"));
+    let objects_asked = "performance.getEntriesByType('resource')
+        .filter(e => e.name.includes('/api/v1/objects')).length";
+    let asked_before = b.eval(objects_asked);
 
     // `v0` stops: from the acknowledgement of the records that raise the event to the
     // event in the page's list
@@ -348,6 +362,25 @@ fn a_new_event_is_listed_within_a_second_explained_on_click_and_the_series_are_d
     assert!(
         latency <= std::time::Duration::from_secs(1),
         "the event took {latency:?} to be listed"
+    );
+
+    // the objects follow the stream, not a poll: the newest frame's label for `v0` is drawn
+    // and `/api/v1/objects` was not asked again while the stream was open (a second more
+    // than the poll's period)
+    assert!(
+        b.wait_for(
+            10,
+            "document.querySelector('#objects .object[data-id=\"v0\"] text').textContent === 'v0 L0 0.2 m/s'"
+        ),
+        "the stream's frame was not drawn: {}",
+        b.eval("document.querySelector('#objects .object[data-id=\"v0\"] text').textContent")
+    );
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    assert_eq!(b.eval("document.body.dataset.stream"), "open");
+    assert_eq!(
+        b.eval(objects_asked),
+        asked_before,
+        "the page polled the objects"
     );
 
     // clicking it opens its explain: the rule's condition, true for `v0`
