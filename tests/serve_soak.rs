@@ -223,7 +223,9 @@ fn api_client(http: u16, api_hz: u64, until: Instant, out: Arc<Mutex<Vec<(u64, u
         let t = Instant::now();
         let (status, body) = get(http, &path).unwrap();
         let asked = (t - t0).as_secs();
-        out.lock().unwrap().push((asked, t.elapsed().as_micros() as u64));
+        out.lock()
+            .unwrap()
+            .push((asked, t.elapsed().as_micros() as u64));
         assert_eq!(status, 200, "{path}: {body}");
         n += 1;
         if let Some(d) = (t0 + period * n).checked_duration_since(Instant::now()) {

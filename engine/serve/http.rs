@@ -2,8 +2,9 @@
 //! `/api/v1/` and the dashboard.
 //!
 //! One thread drives every connection without ever blocking on one: sockets are
-//! non-blocking and polled in turn, so a slow or silent client holds only its own
-//! connection. A request the handler calls slow ([`Handler::slow`]: a store scan) is answered
+//! non-blocking and looked at in turn whenever one is ready (epoll through `mio`, which
+//! also wakes the loop when a worker has an answer), so a slow or silent client holds only
+//! its own connection. A request the handler calls slow ([`Handler::slow`]: a store scan) is answered
 //! on one of [`WORKERS`] threads while the loop goes on; at most [`WORK_QUEUE`] wait for
 //! one, one more gets 503 at once, and an answer not ready within [`WORK_DEADLINE`] closes
 //! the connection. One request per connection (`Connection: close`), GET and HEAD only (HEAD
@@ -24,10 +25,14 @@
 
 use std::io::{Read, Write};
 use std::net::TcpListener;
+use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+use mio::unix::SourceFd;
+use mio::{Events, Interest, Poll, Token, Waker};
 
 use super::tls::{self, Acceptor, Socket};
 
@@ -259,11 +264,12 @@ impl Conn {
         let Some((bytes, sent)) = self.out.as_mut() else {
             return Step::Close;
         };
+        // a full socket buffer: its writable event wakes the loop
         while *sent < bytes.len() {
             match self.stream.write(bytes.get(*sent..).unwrap_or_default()) {
                 Ok(0) => return Step::Close,
                 Ok(n) => *sent += n,
-                Err(e) if would_block(&e) => return Step::Busy,
+                Err(e) if would_block(&e) => return Step::Idle,
                 Err(_) => return Step::Close,
             }
         }
@@ -272,7 +278,7 @@ impl Conn {
             self.finished = true;
         }
         match self.stream.flush() {
-            Err(e) if would_block(&e) => return Step::Busy,
+            Err(e) if would_block(&e) => return Step::Idle,
             _ => {}
         }
         self.stream.shutdown_write();
@@ -400,8 +406,9 @@ fn busy() -> Response {
     .with_header("Retry-After", "1".into())
 }
 
-/// A worker: answers the slow requests it is handed until the loop goes.
-fn work(handler: Arc<dyn Handler>, jobs: Arc<Mutex<Receiver<Job>>>) {
+/// A worker: answers the slow requests it is handed until the loop goes, waking the loop
+/// with each answer.
+fn work(handler: Arc<dyn Handler>, jobs: Arc<Mutex<Receiver<Job>>>, waker: Arc<Waker>) {
     loop {
         let job = match jobs.lock() {
             Ok(rx) => rx.recv(),
@@ -410,6 +417,7 @@ fn work(handler: Arc<dyn Handler>, jobs: Arc<Mutex<Receiver<Job>>>) {
         let Ok(job) = job else { return };
         // the connection may have given up meanwhile: then nobody takes the answer
         let _ = job.reply.send(answer(&job.head, handler.as_ref()));
+        let _ = waker.wake();
     }
 }
 
@@ -486,14 +494,33 @@ pub fn serve(
         );
         return;
     }
+    // the loop sleeps in `poll` until a socket is ready, a worker has an answer, or the
+    // next look is due (see `idle_wait`)
+    let (mut poll, waker) = match Poll::new().and_then(|p| {
+        let w = Waker::new(p.registry(), WAKE)?;
+        p.registry().register(
+            &mut SourceFd(&listener.as_raw_fd()),
+            LISTENER,
+            Interest::READABLE,
+        )?;
+        Ok((p, w))
+    }) {
+        Ok((p, w)) => (p, Arc::new(w)),
+        Err(e) => {
+            tracing::error!("roadctx serve: http: cannot poll sockets: {e}; http disabled");
+            return;
+        }
+    };
+    let mut events = Events::with_capacity(256);
+    let mut next_token = FIRST_CONN;
     let (work_tx, work_rx) = mpsc::sync_channel::<Job>(WORK_QUEUE);
     let jobs = Arc::new(Mutex::new(work_rx));
     let workers: Vec<_> = (0..WORKERS)
         .filter_map(|i| {
-            let (h, j) = (handler.clone(), jobs.clone());
+            let (h, j, w) = (handler.clone(), jobs.clone(), waker.clone());
             std::thread::Builder::new()
                 .name(format!("http-work-{i}"))
-                .spawn(move || work(h, j))
+                .spawn(move || work(h, j, w))
                 .ok()
         })
         .collect();
@@ -507,6 +534,17 @@ pub fn serve(
                     if stream.set_nonblocking(true).is_err() {
                         continue;
                     }
+                    // a response goes out whole, with no segment held back
+                    let _ = stream.set_nodelay(true);
+                    // readable and writable events of the socket wake the loop; closing
+                    // the socket takes it off the poll set
+                    let token = Token(next_token);
+                    next_token = next_token.checked_add(1).unwrap_or(FIRST_CONN);
+                    let _ = poll.registry().register(
+                        &mut SourceFd(&stream.as_raw_fd()),
+                        token,
+                        Interest::READABLE | Interest::WRITABLE,
+                    );
                     let stream = match &tls {
                         Some(a) => match a.accept(stream) {
                             Ok(s) => s,
@@ -556,15 +594,42 @@ pub fn serve(
             Step::Idle => true,
             Step::Close => false,
         });
-        if !busy {
-            let pause = if conns.is_empty() { 50 } else { 5 };
-            std::thread::sleep(Duration::from_millis(pause));
+        let wait = if busy {
+            Duration::ZERO
+        } else {
+            idle_wait(&conns)
+        };
+        if let Err(e) = poll.poll(&mut events, Some(wait)) {
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                tracing::error!("roadctx serve: http: poll failed: {e}");
+                std::thread::sleep(wait);
+            }
         }
     }
     // the workers end with the queue: each finishes the request it holds first
     drop(work_tx);
     for w in workers {
         let _ = w.join();
+    }
+}
+
+/// The listener's token in the poll set.
+const LISTENER: Token = Token(0);
+/// The workers' wake-up token.
+const WAKE: Token = Token(1);
+/// The first connection's token.
+const FIRST_CONN: usize = 2;
+
+/// How long the loop may sleep when no connection moved: a socket's event or a worker's
+/// answer wakes it at once, so this only bounds how late a stream's queued messages go out
+/// (their queue has no event) and how late a deadline is noticed.
+fn idle_wait(conns: &[Conn]) -> Duration {
+    if conns.iter().any(|c| c.sub.is_some()) {
+        Duration::from_millis(5)
+    } else if conns.is_empty() {
+        Duration::from_millis(250)
+    } else {
+        Duration::from_millis(50)
     }
 }
 
