@@ -344,7 +344,10 @@ impl Api {
             Rows::Csv => "text/csv; charset=utf-8",
             _ => "application/x-ndjson",
         };
-        let mut resp = Response::new(200, ct, String::from_utf8_lossy(&body).into_owned());
+        // stored lines are UTF-8 (checked at ingest): no copy, no scan for bad bytes
+        let body = String::from_utf8(body)
+            .unwrap_or_else(|e| String::from_utf8_lossy(e.as_bytes()).into_owned());
+        let mut resp = Response::new(200, ct, body);
         if more {
             resp = resp.with_header(MORE_HEADER, "true".into());
         }
