@@ -49,7 +49,7 @@ fn wls_matches_numpy_and_the_exact_fractions() {
     let e = wls(&mat(&w["Z"]), &mat(&w["R"]), &vec(&w["x"])).unwrap();
     close_v(&e.mean, &vec(&w["y_hat"]), 1e-12, "ŷ");
     close_m(&e.cov, &mat(&w["cov"]), 1e-12, "cov");
-    // exact values from the issue: 79/70, 137/70, [[3/7,-1/7],[-1/7,5/7]]
+    // exact values of the worked example: 79/70, 137/70, [[3/7,-1/7],[-1/7,5/7]]
     assert!((e.mean[0] - 79.0 / 70.0).abs() < 1e-12);
     assert!((e.mean[1] - 137.0 / 70.0).abs() < 1e-12);
     assert!((e.cov[(0, 0)] - 3.0 / 7.0).abs() < 1e-12);
