@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -127,8 +128,9 @@ def main():
            "cache_mib = %d\n" % a.cache_mib if a.cache_mib is not None else "", tcp, http, os.path.join(root, "rules"),
            os.path.join(scene, "site.geojson"), watched))
     log = open(os.path.join(out, "serve.log"), "w")
+    # its own process group, so that the end reaches the daemon under a wrapper too
     daemon = subprocess.Popen(a.wrap.split() + [a.roadctx, "serve", "--config", cfg],
-                              stdout=subprocess.DEVNULL,
+                              start_new_session=True, stdout=subprocess.DEVNULL,
                               stderr=log)
     try:
         for _ in range(100):
@@ -185,7 +187,7 @@ def main():
             "rss_mib_every_10_s": [round(s[1] / 2**20, 1) for s in samples if s[1]],
         }
     finally:
-        daemon.terminate()
+        os.killpg(daemon.pid, signal.SIGTERM)
         daemon.wait(timeout=60)
     json.dump(res, open(os.path.join(out, "result.json"), "w"), indent=1)
     print(json.dumps(res, indent=1))

@@ -436,33 +436,30 @@ fn soak_units_over_tcp() {
     );
     if let Some(bytes) = streamed {
         let answers = api_ms.lock().unwrap().clone();
-        let mut a: Vec<u64> = answers.iter().map(|x| x.1).collect();
-        a.sort_unstable();
+        // answer times (µs, sorted) of the asks `keep` takes, as "p50 …, p99 …, max …"
+        let spread = |keep: &dyn Fn(u64) -> bool| {
+            let mut a: Vec<u64> = answers.iter().filter(|x| keep(x.0)).map(|x| x.1).collect();
+            a.sort_unstable();
+            let text = format!(
+                "{} answers: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+                a.len(),
+                pct(&a, 0.5),
+                pct(&a, 0.99),
+                pct(&a, 1.0)
+            );
+            (a.len(), text)
+        };
+        let (n, all) = spread(&|_| true);
         eprintln!(
-            "soak: API, one object's 5-minute history at {api_hz} Hz, {} answers: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; the stream client read {bytes} bytes",
-            a.len(),
-            pct(&a, 0.5),
-            pct(&a, 0.99),
-            pct(&a, 1.0)
+            "soak: API, one object's 5-minute history at {api_hz} Hz, {all}; the stream client read {bytes} bytes"
         );
         // the answers asked once the store held the whole 5 minutes (a run longer than that,
         // or one into a store with history)
-        let mut full: Vec<u64> = answers
-            .iter()
-            .filter(|x| held > 0 || x.0 >= 300)
-            .map(|x| x.1)
-            .collect();
-        full.sort_unstable();
-        if !full.is_empty() {
-            eprintln!(
-                "soak: API, the {} answers over a whole 5 minutes of history: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
-                full.len(),
-                pct(&full, 0.5),
-                pct(&full, 0.99),
-                pct(&full, 1.0)
-            );
+        let (full, text) = spread(&|asked| held > 0 || asked >= 300);
+        if full > 0 {
+            eprintln!("soak: API, over a whole 5 minutes of history, {text}");
         }
-        assert!(!a.is_empty() && bytes > 0, "the API clients got no answers");
+        assert!(n > 0 && bytes > 0, "the API clients got no answers");
     }
     let csv: String = samples
         .iter()
