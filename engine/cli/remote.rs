@@ -298,9 +298,11 @@ pub fn records(
 }
 
 /// Takes one stored event row: its id, stored time (µs) and message as stored.
+#[cfg(feature = "parquet")]
 pub type TransitionSink<'a> = dyn FnMut(&str, i64, &[u8]) -> anyhow::Result<()> + 'a;
 
 /// One line of `/api/v1/transitions`.
+#[cfg(feature = "parquet")]
 #[derive(serde::Deserialize)]
 struct Transition<'a> {
     #[serde(borrow)]
@@ -314,6 +316,7 @@ struct Transition<'a> {
 /// Hands `(id, stored time µs, message as stored)` of every stored event row with `from <=
 /// ts < to` to `row`, in stored-time order, asking `/api/v1/transitions` page by page as
 /// [`records`] does.
+#[cfg(feature = "parquet")]
 pub fn transitions(
     unit: &Unit,
     from: Option<&str>,
