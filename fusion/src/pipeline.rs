@@ -655,6 +655,7 @@ impl Pipeline {
         let tracked = self
             .tracker
             .update(i, self.scene.manifest.frame_dt_s, &measurements);
+        self.lanes.keep_only(self.tracker.ids());
         for (c, t) in candidates.into_iter().zip(tracked) {
             let Some(id) = t.id else {
                 unborn += 1;

@@ -213,6 +213,11 @@ impl Tracker {
         self.tracks.iter().filter(|t| t.id.is_some()).count()
     }
 
+    /// The ids of the confirmed tracks alive now.
+    pub fn ids(&self) -> impl Iterator<Item = u64> + '_ {
+        self.tracks.iter().filter_map(|t| t.id)
+    }
+
     /// Whether `m` lies in the tracked region (the road corridor of
     /// [`TrackerConfig::max_lateral_m`], [`TrackerConfig::min_range_m`] and
     /// [`TrackerConfig::max_range_m`]); a measurement outside it never makes a track.
@@ -410,6 +415,23 @@ impl LaneKeeper {
     /// Forgets every track.
     pub fn reset(&mut self) {
         self.lanes.clear();
+    }
+
+    /// Forgets the tracks not in `alive` (those the tracker dropped), so a long-running
+    /// unit keeps state for the tracks in view only.
+    pub fn keep_only(&mut self, alive: impl IntoIterator<Item = u64>) {
+        let alive: std::collections::HashSet<u64> = alive.into_iter().collect();
+        self.lanes.retain(|id, _| alive.contains(id));
+    }
+
+    /// Tracks with a lane kept.
+    pub fn len(&self) -> usize {
+        self.lanes.len()
+    }
+
+    /// Whether no track has a lane kept.
+    pub fn is_empty(&self) -> bool {
+        self.lanes.is_empty()
     }
 
     /// The lane id and the offset from its centre line (metres, + right of travel) of track
@@ -715,6 +737,13 @@ mod tests {
             assert_eq!(l, "L1", "frame {f}");
         }
         assert_eq!(k.assign(&road, 7, [20.0, 40.0], 5.0, 1.0), None);
+        // a dropped track's lane is forgotten: the same id starts over in its nearest lane
+        assert!(k.assign(&road, 8, [20.0, line + 0.2], 1.0, 1.0).is_some());
+        assert_eq!(k.len(), 1);
+        k.keep_only([3]);
+        assert!(k.is_empty());
+        let (l, _) = k.assign(&road, 8, [20.0, line + 0.2], 1.1, 1.0).unwrap();
+        assert_eq!(l, "L2", "a fresh track takes its nearest lane at once");
         // a road without lanes gives no lane
         assert_eq!(
             k.assign(&Lanes::default(), 9, [20.0, -5.25], 0.0, 1.0),
