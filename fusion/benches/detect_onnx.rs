@@ -1,8 +1,9 @@
 //! CenterNet (models/centernet-mobilenetv3-coco) on a 512×512 frame; target ≤ 60 ms per frame.
 //!
 //! Baseline in the same run: preprocessing only (resize + normalise into the input tensor).
-//! Needs ONNX Runtime (`export ORT_DYLIB_PATH="$(scripts/install_onnxruntime.sh)"`); without it
-//! the bench prints `skipped:` and measures nothing. Run from the repository root:
+//! Needs ONNX Runtime (`export ORT_DYLIB_PATH="$(scripts/install_onnxruntime.sh)"`) and the
+//! model; without either the bench fails with what is missing (it never reports a run that
+//! measured nothing). Run from the repository root:
 //! `cargo bench -p roadctx-fusion --bench detect_onnx`
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -16,8 +17,7 @@ use std::path::PathBuf;
 
 fn bench(c: &mut Criterion) {
     if let Err(e) = find_runtime() {
-        eprintln!("skipped: detect_onnx bench: {e}");
-        return;
+        panic!("detect_onnx bench: {e}; install it with scripts/install_onnxruntime.sh");
     }
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let bus = root.join("fusion/tests/downloads/bus.jpg");
@@ -33,10 +33,7 @@ fn bench(c: &mut Criterion) {
         &root.join("models/centernet-mobilenetv3-coco.json"),
     ) {
         Ok(d) => d,
-        Err(e) => {
-            eprintln!("skipped: detect_onnx bench: {e}");
-            return;
-        }
+        Err(e) => panic!("detect_onnx bench: {e}"),
     };
     let spec = det.config().input.clone();
     let mut g = c.benchmark_group("centernet_512");
