@@ -439,17 +439,9 @@ pub fn fuse_stereo(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImag
         return left.clone();
     }
     let (w, h) = (w as usize, h as usize);
-    // a disparity's half takes the key's low bits, a difference (≤ 8 × 255) the 12 above
-    let dmax = ((stereo_bf / 4.0).round().max(2.0) as usize).min(MAX_DISPARITY);
-    let dtop = dmax.min(w.saturating_sub(1));
-    let shift = usize::BITS - (dtop / 2).leading_zeros();
+    let (dtop, shift) = stereo_search(stereo_bf, w);
     let mask = (1u32 << shift) - 1;
     let (l, r) = (left.as_raw(), right.as_raw());
-    let grey = |row: &[u8], out: &mut [i32]| {
-        for (g, p) in out.iter_mut().zip(row.chunks_exact(3)) {
-            *g = i32::from(p[0]) * 3 + i32::from(p[1]) * 4 + i32::from(p[2]);
-        }
-    };
     let (mut gl, mut gr) = (vec![0i32; w], vec![0i32; w]);
     let mut best = vec![0u32; w];
     let mut out = RgbImage::new(w as u32, h as u32);
@@ -459,8 +451,8 @@ pub fn fuse_stereo(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImag
             &l[3 * w * y..3 * w * (y + 1)],
             &r[3 * w * y..3 * w * (y + 1)],
         );
-        grey(lr, &mut gl);
-        grey(rr, &mut gr);
+        stereo_grey(lr, &mut gl);
+        stereo_grey(rr, &mut gr);
         best.fill(u32::MAX);
         #[cfg(target_arch = "x86_64")]
         let swept = wide::stereo_sweep(&mut best, &gl, &gr, dtop, shift);
@@ -484,6 +476,22 @@ pub fn fuse_stereo(left: &RgbImage, right: &RgbImage, stereo_bf: f64) -> RgbImag
 /// Largest disparity [`fuse_stereo`] searches, whatever the baseline: its half and a
 /// difference share one 32-bit key.
 const MAX_DISPARITY: usize = 1 << 20;
+
+/// [`fuse_stereo`]'s search for a baseline × focal length and an image width: the largest
+/// disparity tried, and the key's shift (a disparity's half takes the low bits, a
+/// difference, at most 8 × 255, the 11 above).
+fn stereo_search(stereo_bf: f64, w: usize) -> (usize, u32) {
+    let dmax = ((stereo_bf / 4.0).round().max(2.0) as usize).min(MAX_DISPARITY);
+    let dtop = dmax.min(w.saturating_sub(1));
+    (dtop, usize::BITS - (dtop / 2).leading_zeros())
+}
+
+/// The grey level `3R + 4G + B` of an RGB row.
+fn stereo_grey(row: &[u8], out: &mut [i32]) {
+    for (g, p) in out.iter_mut().zip(row.chunks_exact(3)) {
+        *g = i32::from(p[0]) * 3 + i32::from(p[1]) * 4 + i32::from(p[2]);
+    }
+}
 
 /// One row of [`fuse_stereo`]'s search: pixel x at disparity d (d ≤ x, even) matches right
 /// pixel x − d; `best[x]` keeps the smallest `|difference| << shift | d / 2`.
@@ -822,15 +830,12 @@ mod tests {
             );
             // the portable sweep, whatever build `fuse_stereo` chose on this CPU
             let g = |img: &RgbImage, y: u32| -> Vec<i32> {
-                (0..w)
-                    .map(|x| {
-                        let p = img.get_pixel(x, y).0;
-                        i32::from(p[0]) * 3 + i32::from(p[1]) * 4 + i32::from(p[2])
-                    })
-                    .collect()
+                let row = 3 * (w * y) as usize..3 * (w * (y + 1)) as usize;
+                let mut out = vec![0; w as usize];
+                stereo_grey(&img.as_raw()[row], &mut out);
+                out
             };
-            let dtop = ((bf / 4.0).round().max(2.0) as usize).min(w as usize - 1);
-            let shift = usize::BITS - (dtop / 2).leading_zeros();
+            let (dtop, shift) = stereo_search(bf, w as usize);
             for y in 0..h {
                 let (gl, gr) = (g(&left, y), g(&right, y));
                 let mut portable = vec![u32::MAX; w as usize];
