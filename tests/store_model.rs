@@ -178,6 +178,12 @@ fn run_seed(seed: u64) {
         .map(|r| r.unwrap().line().to_string())
         .collect();
     assert_eq!(all, model_answer(&model, &Query::default()));
+    if seed % 2 == 1 {
+        // small segment files: closed segments had their index entries sealed, and the
+        // model held through it
+        let sealed = std::fs::read_dir(dir.join("sealed")).map_or(0, |d| d.count());
+        assert!(sealed > 0, "seed {seed}: no segment was sealed");
+    }
     drop(store);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -50,9 +50,10 @@ pub mod block;
 #[doc(hidden)]
 pub mod naive;
 pub mod repair;
+pub mod sealed;
 pub mod segment;
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 use std::hash::BuildHasherDefault;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -74,8 +75,11 @@ use crate::record::KeyFields;
 /// Version 5: the segment log marks the last frame of each write (a batch), so a batch a
 /// kill cut short is not half indexed again at the next open; version 4 logs open as they
 /// are (each frame its own unit), and a build of version 4 refuses a version 5 store rather
-/// than cut its log at the first frame it does not know.
-pub const SCHEMA_VERSION: u32 = 5;
+/// than cut its log at the first frame it does not know. Version 6: the index entries of
+/// closed segments live in sealed index files ([`sealed`]); version 5 stores open as they
+/// are and are sealed as they are written to, and a build of version 5 refuses a version 6
+/// store rather than miss the entries sled no longer holds.
+pub const SCHEMA_VERSION: u32 = 6;
 /// Buckets per key group: block keys sort by group, then cell, then bucket.
 pub const GROUP_BUCKETS: i64 = 16;
 /// Default time bucket of a block, in microseconds.
@@ -113,6 +117,11 @@ const K_POSITION: &[u8] = b"\0segpos";
 const K_OUTBOX: &[u8] = b"u";
 /// `\0live · segment id`: bytes of live blocks in that segment file.
 const K_LIVE: &[u8] = b"\0live";
+/// Prefix of the record of a sealed segment: `\0sealed · segment` (see [`sealed`]).
+pub(crate) const K_SEALED: &[u8] = b"\0sealed";
+/// Segments sealed by one pass at most (a store of an older build seals its backlog over
+/// several writes).
+const SEAL_AT_ONCE: usize = 16;
 
 /// How a store is opened.
 #[derive(Debug, Clone)]
@@ -545,6 +554,10 @@ pub struct Store {
     events: sled::Tree,
     /// The record blocks; `data` holds their locators.
     segments: Arc<Segments>,
+    /// Closed segments whose index entries left sled for a sealed index file.
+    sealed: Arc<sealed::Sealed>,
+    /// The current segment when the writer last looked for segments to seal.
+    sealed_through: Arc<std::sync::atomic::AtomicU32>,
     path: PathBuf,
     bucket_us: i64,
     /// `GROUP_BUCKETS` buckets: the time span of one key group.
@@ -749,11 +762,14 @@ impl Store {
         let (segments, recovery) =
             Segments::open(&path.join("segments"), recorded, config.segment_bytes)
                 .map_err(io_err)?;
+        let sealed = Self::open_sealed(path, &data)?;
         let store = Store {
             db,
             data,
             events,
             segments: Arc::new(segments),
+            sealed: Arc::new(sealed),
+            sealed_through: Arc::new(std::sync::atomic::AtomicU32::new(u32::MAX)),
             path: path.to_path_buf(),
             bucket_us,
             group_us: bucket_us.saturating_mul(GROUP_BUCKETS),
@@ -823,6 +839,91 @@ impl Store {
             store.db.flush().map_err(|e| db_err(path, e))?;
         }
         Ok(store)
+    }
+
+    /// The sealed segments sled records, their files checked: a file without its record (a
+    /// seal or retention rewrite that never committed) is deleted, a record without its
+    /// file refuses the open.
+    fn open_sealed(path: &Path, data: &sled::Tree) -> Result<sealed::Sealed, OpenError> {
+        let dir = path.join(sealed::DIR);
+        let mut segs = BTreeMap::new();
+        for item in data.scan_prefix(K_SEALED) {
+            let (k, v) = item.map_err(|e| db_err(path, e))?;
+            let id = k.get(K_SEALED.len()..).and_then(read_u32);
+            match (id, sealed::Seg::decode(&v)) {
+                (Some(id), Some(seg)) => {
+                    segs.insert(id, seg);
+                }
+                _ => {
+                    return Err(OpenError::Db {
+                        path: path.to_path_buf(),
+                        reason: "a malformed sealed-segment record in the index".into(),
+                    })
+                }
+            }
+        }
+        let mut found = std::collections::HashSet::new();
+        if let Ok(list) = std::fs::read_dir(&dir) {
+            for entry in list.flatten() {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                let ours = sealed::parse_name(&name)
+                    .is_some_and(|(id, gen)| segs.get(&id).is_some_and(|s| s.gen == gen));
+                if ours {
+                    found.insert(name);
+                } else if sealed::parse_name(&name).is_some() || name.ends_with(".idx.tmp") {
+                    std::fs::remove_file(entry.path()).map_err(|e| OpenError::Db {
+                        path: path.to_path_buf(),
+                        reason: format!("removing `{}`: {}", entry.path().display(), io_reason(&e)),
+                    })?;
+                }
+            }
+        }
+        if let Some((id, seg)) = segs
+            .iter()
+            .find(|(id, s)| !found.contains(&sealed::file_name(**id, s.gen)))
+        {
+            return Err(OpenError::Db {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "the sealed index file `{}/{}` of segment {} is missing; `roadctx store repair --db {}` rebuilds the index from the segment files",
+                    sealed::DIR,
+                    sealed::file_name(*id, seg.gen),
+                    segment::seg_name(*id),
+                    path.display()
+                ),
+            });
+        }
+        Ok(sealed::Sealed::new(dir, segs))
+    }
+
+    /// sled's index entries in `lo..=hi` merged with the sealed segments' whose buckets
+    /// overlap `buckets`, in key order.
+    fn merged(&self, lo: Vec<u8>, hi: Vec<u8>, buckets: (i64, i64)) -> sealed::Merged {
+        sealed::Merged::new(self.sealed.clone(), &self.data, lo, hi, buckets)
+    }
+
+    /// The index entry under `key` (of a block of `bucket`), in sled or a sealed file.
+    fn index_get(&self, key: &[u8], bucket: i64) -> Result<Option<sled::IVec>, sled::Error> {
+        if let Some(v) = self.data.get(key)? {
+            return Ok(Some(v));
+        }
+        // sled first, the sealed segments after: an entry sealed meanwhile is in one of them
+        let (_, segs) = self.sealed.snapshot();
+        for (id, seg) in segs.iter().filter(|(_, s)| s.overlaps(bucket, bucket)) {
+            let Some(file) = self.sealed.file_now(*id, seg).map_err(sealed_err)? else {
+                continue;
+            };
+            if let Some(v) = file.get(key).map_err(sealed_err)? {
+                return Ok(Some(v.into()));
+            }
+        }
+        Ok(None)
+    }
+
+    fn sealed_key(segment: u32) -> Vec<u8> {
+        let mut k = K_SEALED.to_vec();
+        k.extend_from_slice(&segment.to_be_bytes());
+        k
     }
 
     /// Removes the locators of blocks that a power cut took from the end of segment
@@ -1310,8 +1411,10 @@ impl Store {
                     Some(o) => Some(o),
                     None => recent.open.get(&slot).cloned(),
                 };
+                // an entry names blocks of one segment file: sealing a segment then moves
+                // whole entries (a bucket that a segment change cuts gets a new key)
                 let entry = match open {
-                    Some(mut o) if o.parts < MAX_PARTS => {
+                    Some(mut o) if o.parts < MAX_PARTS && o.single.0.segment == loc.segment => {
                         block::push_part(&mut o.value, id, loc, &p);
                         o.parts += 1;
                         o
@@ -1350,7 +1453,132 @@ impl Store {
         for (bucket, fp, id, pos) in fresh_prints {
             recent.add(bucket, fp, id, pos);
         }
+        self.seal_closed()?;
         Ok(stats)
+    }
+
+    /// Seals the segments the writer has moved past (at most [`SEAL_AT_ONCE`] a call):
+    /// their index entries go from sled into one sealed index file each ([`sealed`]), in
+    /// one atomic batch per call that also records them as sealed. Runs under the writer
+    /// lock, so no entry of those segments changes meanwhile; looks only when the current
+    /// segment changed since the last look.
+    fn seal_closed(&self) -> Result<(), WriteError> {
+        use std::sync::atomic::Ordering::SeqCst;
+        let current = self.segments.position().map_err(seg_w)?.segment;
+        if self.sealed_through.load(SeqCst) == current {
+            return Ok(());
+        }
+        let done = self.sealed.ids();
+        let todo: BTreeSet<u32> = self
+            .segments
+            .ids()
+            .map_err(seg_w)?
+            .into_iter()
+            .filter(|id| *id < current && !done.contains(id))
+            .take(SEAL_AT_ONCE)
+            .collect();
+        if todo.is_empty() {
+            self.sealed_through.store(current, SeqCst);
+            return Ok(());
+        }
+        let mut files: BTreeMap<u32, Vec<sealed::Entry>> =
+            todo.iter().map(|id| (*id, Vec::new())).collect();
+        let mut batch = sled::Batch::default();
+        for item in self.data.iter() {
+            let (k, v) = item.map_err(|e| self.failed(e))?;
+            match k.first() {
+                Some(b'r') => {
+                    if let Some(l) = Locator::decode(&v) {
+                        if let Some(f) = files.get_mut(&l.segment) {
+                            f.push((k.to_vec(), v.to_vec()));
+                            batch.remove(k);
+                        }
+                    }
+                }
+                Some(b'o' | b'c' | b'g') => {
+                    let Ok(value) = block::decode_index_value(&v) else {
+                        continue; // left in sled, where a query reports it
+                    };
+                    match value {
+                        IndexValue::One(Some(l), _) => {
+                            if let Some(f) = files.get_mut(&l.segment) {
+                                f.push((k.to_vec(), v.to_vec()));
+                                batch.remove(k);
+                            }
+                        }
+                        IndexValue::One(None, _) => {} // a block sled still holds inline
+                        IndexValue::Parts(parts) => {
+                            let one = parts.first().map(|p| p.loc.segment);
+                            if parts.iter().all(|p| Some(p.loc.segment) == one) {
+                                if let Some(f) = one.and_then(|s| files.get_mut(&s)) {
+                                    f.push((k.to_vec(), v.to_vec()));
+                                    batch.remove(k);
+                                }
+                                continue;
+                            }
+                            // written by an older build, across segment files: split by
+                            // segment, each piece under its first block's key
+                            if !parts.iter().any(|p| files.contains_key(&p.loc.segment)) {
+                                continue;
+                            }
+                            let Some(head) = k.len().checked_sub(block::ID_BYTES).map(|n| &k[..n])
+                            else {
+                                continue;
+                            };
+                            let Some(bucket) = sealed::key_bucket(&k) else {
+                                continue;
+                            };
+                            let mut pieces: BTreeMap<u32, Vec<&block::Part>> = BTreeMap::new();
+                            for p in &parts {
+                                pieces.entry(p.loc.segment).or_default().push(p);
+                            }
+                            batch.remove(k.clone());
+                            for (seg, ps) in pieces {
+                                let id = BlockId {
+                                    bucket,
+                                    seq: ps[0].seq,
+                                    cell: ps[0].cell,
+                                };
+                                let key = with_id(head.to_vec(), id);
+                                let value = if ps.len() == 1 {
+                                    block::encode_index(Some(&ps[0].loc), &ps[0].positions)
+                                } else {
+                                    let mut raw = Vec::new();
+                                    for p in &ps {
+                                        let pid = BlockId {
+                                            bucket,
+                                            seq: p.seq,
+                                            cell: p.cell,
+                                        };
+                                        block::push_part(&mut raw, pid, &p.loc, &p.positions);
+                                    }
+                                    block::encode_parts(&raw)
+                                };
+                                match files.get_mut(&seg) {
+                                    Some(f) => f.push((key, value)),
+                                    None => batch.insert(key, value),
+                                }
+                            }
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+        let mut segs = Vec::new();
+        for (id, mut entries) in files {
+            entries.sort_by(|a, b| a.0.cmp(&b.0));
+            let (first, last) = sealed::write(self.sealed.dir(), id, 0, &entries).map_err(|e| {
+                WriteError::Db(format!("writing a sealed index: {}", io_reason(&e)))
+            })?;
+            let seg = sealed::Seg::new(0, first, last);
+            batch.insert(Self::sealed_key(id), &seg.encode()[..]);
+            segs.push((id, seg));
+        }
+        // readers see the files before sled drops the entries (an entry in both is read once)
+        self.sealed.update(segs, &[]);
+        self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        Ok(())
     }
 
     /// The next store-wide sequence number (blocks, outbox entries).
@@ -1374,6 +1602,7 @@ impl Store {
             record_bytes: self.counter(K_BYTES).map_err(q)?,
             events: self.events.scan_prefix(b"i").count() as u64,
             disk_bytes: self.db.size_on_disk().map_err(q)?
+                + sealed::disk_bytes(self.sealed.dir())
                 + self
                     .segments
                     .disk_bytes()
@@ -1438,7 +1667,7 @@ impl Store {
                 let mut hi = group_prefix(self.group_of(to_b)).to_vec();
                 hi.extend_from_slice(&[0xFF; BLOCK_KEY_BYTES]);
                 Source::Scan {
-                    iter: Box::new(self.data.range(lo..=hi)),
+                    iter: Box::new(self.merged(lo, hi, (from_b, to_b))),
                     from_b,
                     to_b,
                 }
@@ -1481,7 +1710,7 @@ impl Store {
         // keys `prefix · bucket · seq · cell` come in time order, one per block or (an
         // entry the writer extended) one per several blocks of the key's bucket
         let mut out = Vec::new();
-        for item in self.data.range(lo..=hi) {
+        for item in self.merged(lo, hi, (from_b, to_b)) {
             let (k, v) = item.map_err(q)?;
             let id = k
                 .get(prefix.len()..)
@@ -1502,6 +1731,15 @@ impl Store {
         Ok(out)
     }
 
+    /// The block keys and locators of key group `group`, sled's and the sealed segments'.
+    fn group_blocks(&self, group: i64) -> sealed::Merged {
+        let lo = group_prefix(group).to_vec();
+        let mut hi = lo.clone();
+        hi.extend_from_slice(&[0xFF; BLOCK_KEY_BYTES]);
+        let last = group.saturating_add(self.group_us.saturating_sub(1));
+        self.merged(lo, hi, (group, last))
+    }
+
     /// Ids, locators (`None` for a block still inline in sled) and bytes of the blocks of
     /// one key group.
     #[allow(clippy::type_complexity)]
@@ -1510,7 +1748,7 @@ impl Store {
         group: i64,
     ) -> Result<Vec<(BlockId, Option<Locator>, Arc<Vec<u8>>)>, WriteError> {
         let mut out = Vec::new();
-        for item in self.data.scan_prefix(group_prefix(group)) {
+        for item in self.group_blocks(group) {
             let (k, v) = item.map_err(|e| self.failed(e))?;
             let (_, id) =
                 parse_block_key(&k).ok_or_else(|| WriteError::Corrupt("block key".into()))?;
@@ -1545,6 +1783,12 @@ impl Store {
         let mut stats = RetentionStats::default();
         if let Some(age) = policy.max_age_us {
             let cutoff = self.bucket_of(now_us.saturating_sub(age));
+            for (id, seg) in self.sealed.snapshot().1 {
+                if seg.first_bucket < cutoff {
+                    self.cut_sealed(id, &seg, cutoff, &mut stats)?;
+                    between(&stats);
+                }
+            }
             loop {
                 let removed =
                     self.remove_oldest(|id, _| id.bucket < cutoff, &mut stats, &mut between)?;
@@ -1554,6 +1798,16 @@ impl Store {
             }
         }
         if let Some(cap) = policy.max_bytes {
+            // the sealed segments hold the oldest history: whole buckets of theirs first
+            for (id, seg) in self.sealed.snapshot().1 {
+                let held = self.counter(K_BYTES).map_err(|e| self.failed(e))?;
+                if held <= cap {
+                    break;
+                }
+                let cutoff = self.sealed_cutoff(id, &seg, held - cap)?;
+                self.cut_sealed(id, &seg, cutoff, &mut stats)?;
+                between(&stats);
+            }
             loop {
                 let held = self.counter(K_BYTES).map_err(|e| self.failed(e))?;
                 if held <= cap {
@@ -1579,6 +1833,106 @@ impl Store {
             self.flush()?;
         }
         Ok(stats)
+    }
+
+    /// The bucket before which sealed segment `id` must lose its blocks to free `excess`
+    /// bytes (past its last bucket when the whole segment must go).
+    fn sealed_cutoff(&self, id: u32, seg: &sealed::Seg, excess: u64) -> Result<i64, WriteError> {
+        let file = self.sealed.file(id, seg).map_err(WriteError::Corrupt)?;
+        let mut per_bucket: BTreeMap<i64, u64> = BTreeMap::new();
+        for item in file.range(b"r".to_vec(), b"r\xff".to_vec()) {
+            let (k, v) = item.map_err(WriteError::Corrupt)?;
+            if let (Some((_, bid)), Some(l)) = (parse_block_key(&k), Locator::decode(&v)) {
+                *per_bucket.entry(bid.bucket).or_default() += u64::from(l.len);
+            }
+        }
+        let mut freed = 0u64;
+        for (bucket, bytes) in per_bucket {
+            if freed >= excess {
+                return Ok(bucket);
+            }
+            freed += bytes;
+        }
+        Ok(seg.last_bucket.saturating_add(1))
+    }
+
+    /// Removes from sealed segment `id` every block of a bucket before `cutoff`: the whole
+    /// segment (its segment file, sealed file and record) when none is left, else a new
+    /// generation of its sealed file without them. One atomic batch, flushed before an old
+    /// file is deleted; under the writer lock.
+    fn cut_sealed(
+        &self,
+        id: u32,
+        seg: &sealed::Seg,
+        cutoff: i64,
+        stats: &mut RetentionStats,
+    ) -> Result<(), WriteError> {
+        if seg.first_bucket >= cutoff {
+            return Ok(());
+        }
+        let mut recent = self
+            .recent
+            .lock()
+            .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
+        let file = self.sealed.file(id, seg).map_err(WriteError::Corrupt)?;
+        let (mut keep, mut kept_blocks) = (Vec::new(), 0u64);
+        let (mut blocks, mut records, mut bytes) = (0u64, 0u64, 0u64);
+        for (k, v) in file.all().map_err(WriteError::Corrupt)? {
+            let gone = sealed::key_bucket(&k).is_some_and(|b| b < cutoff);
+            let block = if k.first() == Some(&b'r') {
+                Locator::decode(&v)
+            } else {
+                None
+            };
+            match (gone, block) {
+                (true, Some(l)) => {
+                    blocks += 1;
+                    records += u64::from(l.records);
+                    bytes += u64::from(l.len);
+                }
+                (true, None) => {}
+                (false, b) => {
+                    kept_blocks += u64::from(b.is_some());
+                    keep.push((k, v));
+                }
+            }
+        }
+        let mut batch = sled::Batch::default();
+        let recs = self.counter(K_RECORDS).map_err(|e| self.failed(e))?;
+        let held = self.counter(K_BYTES).map_err(|e| self.failed(e))?;
+        batch.insert(K_RECORDS, &recs.saturating_sub(records).to_be_bytes());
+        batch.insert(K_BYTES, &held.saturating_sub(bytes).to_be_bytes());
+        let old = self.sealed.dir().join(sealed::file_name(id, seg.gen));
+        let whole = kept_blocks == 0;
+        if whole {
+            batch.remove(Self::sealed_key(id));
+            batch.remove(&Self::live_key(id)[..]);
+        } else {
+            let gen = seg.gen.wrapping_add(1);
+            let (first, last) = sealed::write(self.sealed.dir(), id, gen, &keep).map_err(|e| {
+                WriteError::Db(format!("writing a sealed index: {}", io_reason(&e)))
+            })?;
+            let new = sealed::Seg::new(gen, first, last);
+            batch.insert(Self::sealed_key(id), &new.encode()[..]);
+            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+            self.sealed.update([(id, new)], &[]);
+            batch = sled::Batch::default();
+        }
+        if whole {
+            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+            self.sealed.update([], &[id]);
+        }
+        recent.forget_before(cutoff);
+        drop(recent);
+        // durable before the old files go: no durable record may name a deleted file
+        self.flush()?;
+        let _ = std::fs::remove_file(&old);
+        if whole {
+            self.segments.remove(id).map_err(seg_w)?;
+        }
+        stats.blocks += blocks;
+        stats.records += records;
+        Ok(())
     }
 
     /// Removes the events whose latest transition is before `cutoff_us`, in steps of at most
@@ -1838,15 +2192,32 @@ impl Store {
 
     /// Time of the newest stored record (µs since the epoch), if any.
     pub fn newest_us(&self) -> Result<Option<i64>, QueryError> {
-        let Some(last) = self.data.scan_prefix(b"r").keys().next_back() else {
+        let in_sled = match self.data.scan_prefix(b"r").keys().next_back() {
+            Some(last) => {
+                let last = last.map_err(q)?;
+                Some(
+                    parse_block_key(&last)
+                        .ok_or_else(|| corrupt("block key"))?
+                        .0,
+                )
+            }
+            None => None,
+        };
+        let in_sealed = self
+            .sealed
+            .snapshot()
+            .1
+            .values()
+            .filter(|s| s.first_bucket <= s.last_bucket)
+            .map(|s| self.group_of(s.last_bucket))
+            .max();
+        let Some(group) = in_sled.max(in_sealed) else {
             return Ok(None);
         };
-        let last = last.map_err(q)?;
-        let (group, _) = parse_block_key(&last).ok_or_else(|| corrupt("block key"))?;
         // the newest group's blocks are ordered by cell: find its newest bucket's blocks
         let mut newest_bucket = i64::MIN;
         let mut blocks: Vec<sled::IVec> = Vec::new();
-        for item in self.data.scan_prefix(group_prefix(group)) {
+        for item in self.group_blocks(group) {
             let (k, v) = item.map_err(q)?;
             let (_, id) = parse_block_key(&k).ok_or_else(|| corrupt("block key"))?;
             if id.bucket > newest_bucket {
@@ -2090,6 +2461,10 @@ impl Store {
     }
 }
 
+fn sealed_err(e: String) -> sled::Error {
+    sled::Error::Io(std::io::Error::new(std::io::ErrorKind::InvalidData, e))
+}
+
 fn corrupt(what: &str) -> QueryError {
     QueryError::Corrupt(format!("malformed {what}"))
 }
@@ -2267,8 +2642,7 @@ impl Recent {
         };
         for (id, pos) in prints.get(fp) {
             let Some(v) = store
-                .data
-                .get(store.block_key(id))
+                .index_get(&store.block_key(id), id.bucket)
                 .map_err(|e| store.failed(e))?
             else {
                 continue;
@@ -2286,6 +2660,12 @@ impl Recent {
         if let Some(b) = self.buckets.get_mut(&bucket) {
             b.add(fp, id, pos);
         }
+    }
+
+    fn forget_before(&mut self, cutoff: i64) {
+        self.buckets.retain(|b, _| *b >= cutoff);
+        self.order.retain(|b| *b >= cutoff);
+        self.open.retain(|(_, b), _| *b >= cutoff);
     }
 
     fn forget(&mut self, bucket: i64) {
@@ -2373,7 +2753,7 @@ enum Source {
     Keys(VecDeque<(BlockId, Option<Locator>, Option<Vec<u32>>)>),
     /// Every block of the key groups covering `from_b..=to_b`, group by group.
     Scan {
-        iter: Box<sled::Iter>,
+        iter: Box<sealed::Merged>,
         from_b: i64,
         to_b: i64,
     },
@@ -2511,13 +2891,16 @@ impl QueryIter {
                             // removed by retention meanwhile, or lost in a power cut (its
                             // key was dropped at open): not an error
                             let key = self.store.block_key(id);
-                            if self.store.data.get(key).map_err(q)?.is_none() {
+                            if self.store.index_get(&key, id.bucket).map_err(q)?.is_none() {
                                 continue;
                             }
                             skip_damaged(&self.store, &mut self.damaged, &loc, e)?;
                             continue;
                         }
-                        let Some(v) = self.store.data.get(self.store.block_key(id)).map_err(q)?
+                        let Some(v) = self
+                            .store
+                            .index_get(&self.store.block_key(id), id.bucket)
+                            .map_err(q)?
                         else {
                             continue; // a block lost in a power cut, or removed meanwhile
                         };
@@ -3017,17 +3400,23 @@ mod tests {
             ..StoreConfig::default()
         };
         let store = Store::open(&dir, &cfg).unwrap();
+        // sled's files as they were before the writes: sled may write its log at any time
+        // (it did while segments were sealed), it need not
+        copy_dir(&dir, &copy);
         let recs: Vec<NewRecord> = (0..40)
             .flat_map(|t| [rec(t, "a", 47.0), rec(t, "b", 47.01)])
             .collect();
         for chunk in recs.chunks(16) {
             store.put_batch(chunk).unwrap();
         }
-        // what a SIGKILL leaves: the files as they are now
-        copy_dir(&dir, &copy);
+        // what a SIGKILL leaves: the synced segment log (and sealed files) as they are now
+        copy_dir(&dir.join("segments"), &copy.join("segments"));
+        copy_dir(&dir.join("sealed"), &copy.join("sealed"));
         drop(store);
         let store = Store::open(&copy, &cfg).unwrap();
         assert!(store.recovered_blocks() > 0);
+        // the sealed files no committed record names were deleted at open
+        assert_eq!(std::fs::read_dir(copy.join("sealed")).unwrap().count(), 0);
         let mut want: Vec<(i64, String, String)> = recs
             .iter()
             .map(|r| (r.key.ts_us, r.key.object.clone(), r.line.clone()))

@@ -18,9 +18,9 @@ use std::sync::Arc;
 use super::block::parse_block_key;
 use super::segment::{self, FileScan, Frame, Locator, Position, Segments};
 use super::{
-    is_lock_error, read_i64, read_u32, read_u64, sled_reason, Store, StoreConfig,
+    is_lock_error, read_i64, read_u32, read_u64, sealed, sled_reason, Store, StoreConfig,
     DEFAULT_BUCKET_US, GROUP_BUCKETS, K_BUCKET, K_OUTBOX, K_POSITION, K_RECORDS, K_SCHEMA,
-    K_SEQ_BASE, SCHEMA_VERSION,
+    K_SEALED, K_SEQ_BASE, SCHEMA_VERSION,
 };
 
 /// One thing [`verify`] found wrong.
@@ -136,6 +136,11 @@ struct OldIndex {
     next_seq: u64,
     /// Damaged spans an earlier repair took out: (segment, start).
     quarantined: HashSet<(u32, u64)>,
+    /// Sealed segments whose sealed index file could not be read: their locators are
+    /// unknown, so every whole block of theirs is kept.
+    unknown: HashSet<u32>,
+    /// What was wrong with those files.
+    unreadable: Vec<String>,
 }
 
 /// `meta` key prefix of a span a repair took out of the index: `q · segment · start`.
@@ -169,6 +174,7 @@ fn read_index(path: &Path) -> Result<Result<OldIndex, String>, RepairError> {
         }
     };
     let read = || -> Result<OldIndex, sled::Error> {
+        let mut unreadable = Vec::new();
         let meta = db.open_tree("meta")?;
         let data = db.open_tree("data")?;
         let events = db.open_tree("events")?;
@@ -178,6 +184,33 @@ fn read_index(path: &Path) -> Result<Result<OldIndex, String>, RepairError> {
             let (k, v) = item?;
             if let Some(l) = Locator::decode(&v) {
                 locators.insert(k.to_vec(), l);
+            }
+        }
+        // the sealed segments' locators are in their files; a segment whose file cannot be
+        // read keeps every block a rebuild finds in it
+        let mut unknown = HashSet::new();
+        for item in data.scan_prefix(K_SEALED) {
+            let (k, v) = item?;
+            let (Some(id), Some(seg)) = (
+                k.get(K_SEALED.len()..).and_then(read_u32),
+                sealed::Seg::decode(&v),
+            ) else {
+                continue;
+            };
+            let file = path.join(sealed::DIR).join(sealed::file_name(id, seg.gen));
+            let read = sealed::SealedFile::open(&file).and_then(|f| f.all());
+            match read {
+                Ok(entries) => {
+                    for (k, v) in entries {
+                        if let (Some(b'r'), Some(l)) = (k.first(), Locator::decode(&v)) {
+                            locators.insert(k, l);
+                        }
+                    }
+                }
+                Err(e) => {
+                    unknown.insert(id);
+                    unreadable.push(e);
+                }
             }
         }
         let base = meta.get(K_SEQ_BASE)?.as_deref().and_then(read_u64);
@@ -203,6 +236,8 @@ fn read_index(path: &Path) -> Result<Result<OldIndex, String>, RepairError> {
             events: events.iter().collect::<Result<_, _>>()?,
             next_seq: base.unwrap_or(0).saturating_add(db.generate_id()?),
             quarantined,
+            unknown,
+            unreadable,
         })
     };
     Ok(read().map_err(|e| format!("the index cannot be read: {}", sled_reason(&e))))
@@ -327,7 +362,13 @@ pub fn verify(path: &Path) -> Result<VerifyReport, RepairError> {
             place: "index".into(),
             what: why.clone(),
         }),
-        (Ok(_), Some(locators)) => {
+        (Ok(o), Some(locators)) => {
+            for why in &o.unreadable {
+                report.problems.push(Problem {
+                    place: "index".into(),
+                    what: why.clone(),
+                });
+            }
             let mut sorted: Vec<(&Vec<u8>, &Locator)> = locators.iter().collect();
             sorted.sort_by_key(|(_, l)| (l.segment, l.offset));
             for (key, l) in sorted {
@@ -465,7 +506,10 @@ pub fn repair(path: &Path) -> Result<RepairReport, RepairError> {
             }
             // a block the old index had dropped (retention) before its position stays out
             if let Some(o) = &old {
-                if !past(pos, *id, loc.offset) && !o.locators.contains_key(key) {
+                if !past(pos, *id, loc.offset)
+                    && !o.unknown.contains(id)
+                    && !o.locators.contains_key(key)
+                {
                     continue;
                 }
             }
@@ -547,6 +591,11 @@ pub fn repair(path: &Path) -> Result<RepairReport, RepairError> {
         data,
         events: events_tree,
         segments: Arc::new(segments),
+        sealed: Arc::new(super::sealed::Sealed::new(
+            path.join(super::sealed::DIR),
+            BTreeMap::new(),
+        )),
+        sealed_through: Arc::default(),
         path: path.to_path_buf(),
         bucket_us,
         group_us: bucket_us.saturating_mul(GROUP_BUCKETS),
