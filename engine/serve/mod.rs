@@ -368,7 +368,7 @@ pub fn run(
     }
     if cfg.store.retain_max_age_s.is_none() && cfg.store.retain_max_mib.is_none() {
         tracing::warn!(
-            "roadctx serve: store `{}` has no retention policy ([store] retain_max_age_s / retain_max_mib): it grows until the disk is full, and the daemon's memory with it",
+            "roadctx serve: store `{}` has no retention policy ([store] retain_max_age_s / retain_max_mib): it grows until the disk is full",
             cfg.store.path.display()
         );
     }

@@ -5,8 +5,9 @@
 //! one time bucket (default 1 s) are clustered by spatial cell and packed, neighbouring cells
 //! together, into *blocks* of about 8 KiB ([`block`]: records in cell, object, time order,
 //! the original JSON line of each, a CRC per record). Blocks live in append-only segment
-//! files ([`segment`]), which are also the store's log; sled holds the index. One tree
-//! `data` holds, under one-byte prefixes,
+//! files ([`segment`]), which are also the store's log; sled holds the index of the open
+//! segments, and each closed segment's entries move to a sealed index file ([`sealed`]),
+//! read merged with sled's in key order. One tree `data` holds, under one-byte prefixes,
 //!
 //! | prefix | key | value |
 //! |---|---|---|
