@@ -360,8 +360,13 @@ fn a_rule_over_its_budget_is_suspended_and_health_says_so() {
     assert!(body.contains("rule suspended"), "{body}");
     assert!(body.contains("crowd"), "{body}");
     assert!(d.log_text().contains("crowd"), "{}", d.log_text());
-    // The cheap rule of the same set still ran on the frame.
-    let events = serve_support::get(d.http, "/events").unwrap().1;
-    assert!(events.contains("\"fast\""), "{events}");
+    // The cheap rule of the same set still ran on the frame (its events are listed once the
+    // worker has handed them on, which may come just after the suspension is counted).
+    let listed = || serve_support::get(d.http, "/events").map_or(String::new(), |r| r.1);
+    assert!(
+        wait_until(30, || listed().contains("\"fast\"")),
+        "{}",
+        listed()
+    );
     d.term();
 }

@@ -296,3 +296,46 @@ fn a_page_damaged_in_a_sealed_file_is_named_by_the_query_and_by_verify() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+#[test]
+fn a_query_running_while_segments_are_sealed_misses_nothing_and_repeats_nothing() {
+    let dir = tempdir("concurrent");
+    let store = Store::open(&dir, &small_segments()).unwrap();
+    for i in 0..300 {
+        store.put_batch(&frame(i, 12)).unwrap();
+    }
+    let before: Vec<String> = lines(&store, &Query::default());
+    let object = Query {
+        object: Some("v5".into()),
+        ..Query::default()
+    };
+    let before_object = lines(&store, &object);
+    // a full scan and an object's history, started now and read while the writer seals the
+    // segments that were still open (their entries then leave sled for sealed files)
+    let mut scan = store.query(&Query::default()).unwrap();
+    let first = scan.next().unwrap().unwrap().line().to_string();
+    let sealed_at_start = sealed_files(&dir);
+    for i in 300..600 {
+        store.put_batch(&frame(i, 12)).unwrap();
+    }
+    assert!(sealed_files(&dir) > sealed_at_start + 10);
+    let mut got = vec![first];
+    got.extend(scan.map(|r| r.unwrap().line().to_string()));
+    // everything stored before the query began, once and in order; newer records may follow
+    assert_eq!(&got[..before.len()], &before[..]);
+    let mut keys: Vec<(i64, String, String)> = got
+        .iter()
+        .map(|l| {
+            let r = NewRecord::from_line(l).unwrap();
+            (r.key.ts_us, r.key.object.clone(), l.clone())
+        })
+        .collect();
+    let n = keys.len();
+    keys.dedup();
+    assert_eq!(keys.len(), n, "a record returned twice");
+    assert!(keys.windows(2).all(|w| w[0] <= w[1]), "out of order");
+    let all = lines(&store, &object);
+    assert_eq!(&all[..before_object.len()], &before_object[..]);
+    drop(store);
+    let _ = std::fs::remove_dir_all(&dir);
+}
