@@ -23,6 +23,7 @@ pub const TARGETS: &[(&str, Body)] = &[
     ("kitti_calib", kitti_calib),
     ("kitti_label", kitti_label),
     ("pcd", pcd),
+    ("sealed_index", sealed_index),
 ];
 
 fn no_empty_message(what: &str, e: &dyn std::fmt::Display) {
@@ -215,4 +216,44 @@ pub fn kitti_label(data: &[u8]) {
 /// PCD point clouds (ascii and binary).
 pub fn pcd(data: &[u8]) {
     let _ = roadctx_fusion::sensors::lidar::parse_pcd(data, Path::new("fuzz"));
+}
+
+/// A store's sealed index file (`DIR/sealed/*.idx`) as queries read it: the footer, every
+/// page, a range and a point lookup. Damage must be an error naming the file, never a panic
+/// or an allocation the file's size does not bound. Seeds: `write_sealed_fuzz_seeds` in
+/// `tests/store_sealed.rs`; `crafted-*`: a seed cut, flipped or pointing outside itself.
+pub fn sealed_index(data: &[u8]) {
+    use roadctx::store::sealed::SealedFile;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    let dir = std::env::temp_dir().join(format!("roadctx-fuzz-sealed-{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&dir);
+    let path = dir.join(format!(
+        "{:08}-00000000.idx",
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
+    if std::fs::write(&path, data).is_err() {
+        return;
+    }
+    match SealedFile::open(&path) {
+        Ok(f) => {
+            let f = std::sync::Arc::new(f);
+            match f.all() {
+                Ok(all) => {
+                    if let Some((k, _)) = all.first() {
+                        let _ = f.get(k);
+                    }
+                }
+                Err(e) => no_empty_message("sealed index pages", &e),
+            }
+            for item in f.range(b"o".to_vec(), b"p".to_vec()) {
+                if let Err(e) = item {
+                    no_empty_message("sealed index range", &e);
+                }
+            }
+            let _ = f.get(b"r");
+        }
+        Err(e) => no_empty_message("sealed index footer", &e),
+    }
+    let _ = std::fs::remove_file(&path);
 }

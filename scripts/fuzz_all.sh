@@ -16,7 +16,7 @@ ROOT=$PWD
 SECS=${1:-600}
 shift || true
 TARGETS=("$@")
-[ ${#TARGETS[@]} -eq 0 ] && TARGETS=(record_line model_config site_geojson rule_parser nmea kitti_calib kitti_label pcd)
+[ ${#TARGETS[@]} -eq 0 ] && TARGETS=(record_line model_config site_geojson rule_parser nmea kitti_calib kitti_label pcd sealed_index)
 LOGS=${FUZZ_LOGS:-/tmp/roadctx-fuzz}
 TDIR=${FUZZ_TARGET_DIR:-$ROOT/target-rel-fuzz}
 KEEP=${FUZZ_KEEP:-40}
@@ -38,6 +38,7 @@ seeds() {
     nmea) ls fusion/tests/fixtures/gpsd/*.log tests/bad_inputs/files/nmea_* ;;
     kitti_calib) ls fusion/tests/fixtures/kitti/calib.txt tests/bad_inputs/files/calib_* ;;
     kitti_label) ls tests/bad_inputs/files/label_* ;;
+    sealed_index) ls tests/fixtures/fuzz/sealed_index/seed-* ;;
     pcd) ls fusion/tests/fixtures/pcd/*.pcd tests/bad_inputs/files/pcd_* ;;
   esac
 }

@@ -285,7 +285,10 @@ fn a_page_damaged_in_a_sealed_file_is_named_by_the_query_and_by_verify() {
         .expect("the damaged page is reported")
         .to_string();
     let name = victim.file_name().unwrap().to_string_lossy().into_owned();
-    assert!(err.contains(&name) && err.contains("checksum"), "{err}");
+    assert!(
+        err.contains(&name) && err.contains("checksum") && err.contains("store repair"),
+        "{err}"
+    );
     drop(store);
     let report = repair::verify(&a).unwrap();
     assert!(
@@ -337,5 +340,35 @@ fn a_query_running_while_segments_are_sealed_misses_nothing_and_repeats_nothing(
     let all = lines(&store, &object);
     assert_eq!(&all[..before_object.len()], &before_object[..]);
     drop(store);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Writes the seeds of the `sealed_index` fuzz target (`tests/fixtures/fuzz/sealed_index/`):
+/// the smallest sealed files of a store of three vehicles with 2 KiB segments.
+/// `cargo test --test store_sealed -- --ignored write_sealed_fuzz_seeds`
+#[test]
+#[ignore = "writes fixtures"]
+fn write_sealed_fuzz_seeds() {
+    let dir = tempdir("seeds");
+    let cfg = StoreConfig {
+        segment_bytes: 2048,
+        ..StoreConfig::default()
+    };
+    let store = Store::open(&dir, &cfg).unwrap();
+    for i in 0..40 {
+        store.put_batch(&frame(i * 7, 3)).unwrap();
+    }
+    drop(store);
+    let mut files: Vec<(u64, PathBuf)> = std::fs::read_dir(dir.join("sealed"))
+        .unwrap()
+        .flatten()
+        .map(|e| (e.metadata().unwrap().len(), e.path()))
+        .collect();
+    files.sort();
+    let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz/sealed_index");
+    std::fs::create_dir_all(&out).unwrap();
+    for (n, (_, f)) in files.iter().take(3).enumerate() {
+        std::fs::copy(f, out.join(format!("seed-{n}.idx"))).unwrap();
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -2463,7 +2463,10 @@ impl Store {
 }
 
 fn sealed_err(e: String) -> sled::Error {
-    sled::Error::Io(std::io::Error::new(std::io::ErrorKind::InvalidData, e))
+    sled::Error::Io(std::io::Error::new(
+        std::io::ErrorKind::InvalidData,
+        format!("{e}; `roadctx store repair` rebuilds the index from the segment files"),
+    ))
 }
 
 fn corrupt(what: &str) -> QueryError {

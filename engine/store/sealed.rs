@@ -559,7 +559,10 @@ pub struct Merged {
 }
 
 fn io_error(e: String) -> sled::Error {
-    sled::Error::Io(io::Error::new(io::ErrorKind::InvalidData, e))
+    sled::Error::Io(io::Error::new(
+        io::ErrorKind::InvalidData,
+        format!("{e}; `roadctx store repair` rebuilds the index from the segment files"),
+    ))
 }
 
 impl Merged {
