@@ -120,6 +120,10 @@ pub trait Handler: Send + Sync {
     fn subscribe(&self, _target: &str) -> Option<Result<Subscription, Response>> {
         None
     }
+
+    /// Takes the loop's waker: whoever feeds a [`Subscription`] wakes it after queueing a
+    /// message, so the message goes out at once instead of at the loop's next look.
+    fn set_waker(&self, _waker: Arc<Waker>) {}
 }
 
 /// What answers without a token: `/health` (for probes and load balancers) and the
@@ -505,7 +509,11 @@ pub fn serve(
         )?;
         Ok((p, w))
     }) {
-        Ok((p, w)) => (p, Arc::new(w)),
+        Ok((p, w)) => {
+            let w = Arc::new(w);
+            handler.set_waker(w.clone());
+            (p, w)
+        }
         Err(e) => {
             tracing::error!("roadctx serve: http: cannot poll sockets: {e}; http disabled");
             return;
@@ -620,13 +628,12 @@ const WAKE: Token = Token(1);
 /// The first connection's token.
 const FIRST_CONN: usize = 2;
 
-/// How long the loop may sleep when no connection moved: a socket's event or a worker's
-/// answer wakes it at once, so this only bounds how late a stream's queued messages go out
-/// (their queue has no event) and how late a deadline is noticed.
+/// How long the loop may sleep when no connection moved: a socket's event, a worker's
+/// answer or a message queued for a stream ([`Handler::set_waker`]) wakes it at once, so
+/// this only bounds how late a deadline is noticed (and a stream whose feeder never took
+/// the waker is served).
 fn idle_wait(conns: &[Conn]) -> Duration {
-    if conns.iter().any(|c| c.sub.is_some()) {
-        Duration::from_millis(5)
-    } else if conns.is_empty() {
+    if conns.is_empty() {
         Duration::from_millis(250)
     } else {
         Duration::from_millis(50)

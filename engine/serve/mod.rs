@@ -174,6 +174,10 @@ impl http::Handler for Shared {
         self.http_token.as_deref()
     }
 
+    fn set_waker(&self, waker: std::sync::Arc<mio::Waker>) {
+        self.api.streams.set_waker(waker);
+    }
+
     fn subscribe(&self, target: &str) -> Option<Result<http::Subscription, http::Response>> {
         let path = target.split_once('?').map_or(target, |(p, _)| p);
         if path != "/api/v1/stream" {

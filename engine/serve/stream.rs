@@ -10,7 +10,7 @@
 //! listens.
 
 use std::sync::mpsc::{self, Receiver, SyncSender};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Stream clients at once.
 pub const MAX_STREAMS: usize = 16;
@@ -22,6 +22,8 @@ pub const QUEUE: usize = 256;
 #[derive(Debug, Default)]
 pub struct Streams {
     subs: Mutex<Vec<SyncSender<Vec<u8>>>>,
+    /// Wakes the HTTP loop when a message is queued, so it goes out at once.
+    waker: OnceLock<Arc<mio::Waker>>,
 }
 
 impl Streams {
@@ -34,6 +36,11 @@ impl Streams {
         let (tx, rx) = mpsc::sync_channel(QUEUE);
         g.push(tx);
         Some(rx)
+    }
+
+    /// The HTTP loop's waker, woken after each message queued.
+    pub fn set_waker(&self, waker: Arc<mio::Waker>) {
+        let _ = self.waker.set(waker);
     }
 
     /// Whether anyone listens (so the caller can skip building a message).
@@ -50,6 +57,10 @@ impl Streams {
         }
         let msg = format!("event: {event}\ndata: {data}\n\n").into_bytes();
         g.retain(|s| s.try_send(msg.clone()).is_ok());
+        drop(g);
+        if let Some(w) = self.waker.get() {
+            let _ = w.wake();
+        }
     }
 }
 
