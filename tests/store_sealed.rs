@@ -372,3 +372,99 @@ fn write_sealed_fuzz_seeds() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The child of the kill test: writes frames from `ROADCTX_SEALED_FROM` on into the store
+/// at `ROADCTX_SEALED_DIR` (16 KiB segments, so it seals every few writes) and prints
+/// `ack N` once frame N's batch is durable. Run by the test below; does nothing alone.
+#[test]
+#[ignore = "the child process of a_kill_at_any_moment_of_sealing_loses_and_repeats_nothing"]
+fn sealed_writer_child() {
+    let Some(dir) = std::env::var_os("ROADCTX_SEALED_DIR") else {
+        return;
+    };
+    let from: i64 = std::env::var("ROADCTX_SEALED_FROM")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    let store = Store::open(Path::new(&dir), &small_segments()).unwrap();
+    let mut out = std::io::stdout();
+    for i in from.. {
+        store.put_batch(&frame(i, 12)).unwrap();
+        use std::io::Write as _;
+        writeln!(out, "ack {i}").unwrap();
+        out.flush().unwrap();
+    }
+}
+
+#[test]
+fn a_kill_at_any_moment_of_sealing_loses_and_repeats_nothing() {
+    use std::io::BufRead as _;
+    let dir = tempdir("kills");
+    let kills: u64 = std::env::var("ROADCTX_CRASH_KILLS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(12);
+    let mut acked: i64 = -1;
+    let mut rng = 0x9E37_79B9_7F4A_7C15u64;
+    for k in 0..kills {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        let wanted = 5 + (rng % 60) as i64;
+        let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+            .args(["--ignored", "--exact", "sealed_writer_child", "--nocapture"])
+            .env("ROADCTX_SEALED_DIR", &dir)
+            .env("ROADCTX_SEALED_FROM", (acked + 1).to_string())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let reader = std::io::BufReader::new(child.stdout.take().unwrap());
+        let mut seen = 0;
+        for line in reader.lines() {
+            let line = line.unwrap();
+            if let Some(n) = line
+                .strip_prefix("ack ")
+                .and_then(|n| n.parse::<i64>().ok())
+            {
+                acked = acked.max(n);
+                seen += 1;
+                if seen >= wanted {
+                    break;
+                }
+            }
+        }
+        child.kill().unwrap(); // SIGKILL, mid-write or mid-seal
+        child.wait().unwrap();
+        assert!(seen > 0, "kill {k}: the child acknowledged nothing");
+    }
+    let store = Store::open(&dir, &small_segments()).unwrap();
+    let got = lines(&store, &Query::default());
+    // every acknowledged frame, each record once; a batch past the last ack is whole or absent
+    assert_eq!(got.len() % 12, 0, "a batch stored in part");
+    let frames = (got.len() / 12) as i64;
+    assert!(
+        frames > acked,
+        "acknowledged {} frames, {frames} stored",
+        acked + 1
+    );
+    assert!(
+        frames <= acked + 2,
+        "{frames} stored, {} acknowledged",
+        acked + 1
+    );
+    let mut want: Vec<String> = (0..frames)
+        .flat_map(|i| frame(i, 12))
+        .map(|r| r.line)
+        .collect();
+    want.sort_by_key(|l| {
+        let r = NewRecord::from_line(l).unwrap();
+        (r.key.ts_us, r.key.object.clone(), l.clone())
+    });
+    assert_eq!(got, want);
+    assert!(sealed_files(&dir) > 10);
+    drop(store);
+    let report = repair::verify(&dir).unwrap();
+    assert!(report.is_clean(), "{:?}", report.problems);
+    let _ = std::fs::remove_dir_all(&dir);
+}
