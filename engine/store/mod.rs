@@ -120,6 +120,15 @@ const K_OUTBOX: &[u8] = b"u";
 const K_LIVE: &[u8] = b"\0live";
 /// Prefix of the record of a sealed segment: `\0sealed · segment` (see [`sealed`]).
 pub(crate) const K_SEALED: &[u8] = b"\0sealed";
+/// Marks a sealed segment whose entries may still be in sled: `\0sealing · segment`.
+const K_SEALING: &[u8] = b"\0sealing";
+/// Keys one sled batch takes out of sled while a seal drops its entries. sled's memory
+/// grows with the size of a batch and is not given back: the 30,000 removals of a 64 MiB
+/// segment in one batch took the writer from 39 to 87 MB, in batches of 4,096 about as
+/// much, in batches of 256 by 1 MB (`roadctx bench store`, 1 M records).
+const SEAL_STEP: usize = 256;
+/// A sled edit of a seal: the key, and its new value (`None`: removed).
+type Edit = (sled::IVec, Option<Vec<u8>>);
 /// Segments sealed by one pass at most (a store of an older build seals its backlog over
 /// several writes).
 const SEAL_AT_ONCE: usize = 16;
@@ -822,6 +831,9 @@ impl Store {
             .index_frames(recovery.frames)
             .map_err(|e| failed_open("indexing blocks from the segment log", e))?;
         store
+            .finish_seals()
+            .map_err(|e| failed_open("finishing a seal a kill cut short", e))?;
+        store
             .remove_dead_segments()
             .map_err(|e| failed_open("removing emptied segment files", e))?;
         if found_schema < SCHEMA_VERSION {
@@ -1482,9 +1494,81 @@ impl Store {
             self.sealed_through.store(current, SeqCst);
             return Ok(());
         }
-        let mut files: BTreeMap<u32, Vec<sealed::Entry>> =
-            todo.iter().map(|id| (*id, Vec::new())).collect();
+        let (files, edits) = self.seal_scan(&todo)?;
+        let mut segs = Vec::new();
         let mut batch = sled::Batch::default();
+        for (id, mut entries) in files {
+            entries.sort_by(|a, b| a.0.cmp(&b.0));
+            let (first, last) = sealed::write(self.sealed.dir(), id, 0, &entries).map_err(|e| {
+                WriteError::Db(format!("writing a sealed index: {}", io_reason(&e)))
+            })?;
+            let seg = sealed::Seg::new(0, first, last);
+            batch.insert(Self::sealed_key(id), &seg.encode()[..]);
+            batch.insert(Self::sealing_key(id), &[][..]);
+            segs.push((id, seg));
+        }
+        // the records commit the seal; readers see the files before sled drops the entries
+        // (an entry in both is read once)
+        self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        self.sealed.update(segs, &[]);
+        self.drop_sealed_entries(&todo, edits)
+    }
+
+    /// Takes the entries of sealed segments `segs` out of sled (`edits`, from
+    /// [`Store::seal_scan`]) in batches of [`SEAL_STEP`] keys, then their `\0sealing` marks.
+    /// A kill midway leaves entries in both places, which queries read once; the next open
+    /// finishes the job ([`Store::finish_seals`]).
+    fn drop_sealed_entries(
+        &self,
+        segs: &BTreeSet<u32>,
+        edits: Vec<Edit>,
+    ) -> Result<(), WriteError> {
+        for chunk in edits.chunks(SEAL_STEP) {
+            let mut batch = sled::Batch::default();
+            for (k, v) in chunk {
+                match v {
+                    Some(v) => batch.insert(k.clone(), v.as_slice()),
+                    None => batch.remove(k.clone()),
+                }
+            }
+            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        }
+        let mut batch = sled::Batch::default();
+        for id in segs {
+            batch.remove(Self::sealing_key(*id));
+        }
+        self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+        Ok(())
+    }
+
+    /// Finishes the seals a kill cut short (their `\0sealing` marks are still there): the
+    /// entries of those segments left in sled go.
+    fn finish_seals(&self) -> Result<(), WriteError> {
+        let mut segs = BTreeSet::new();
+        for k in self.data.scan_prefix(K_SEALING).keys() {
+            let k = k.map_err(|e| self.failed(e))?;
+            if let Some(id) = k.get(K_SEALING.len()..).and_then(read_u32) {
+                segs.insert(id);
+            }
+        }
+        if segs.is_empty() {
+            return Ok(());
+        }
+        let (_, edits) = self.seal_scan(&segs)?;
+        self.drop_sealed_entries(&segs, edits)
+    }
+
+    /// What sealing `segs` moves: each one's entries (unsorted), and the sled edits that
+    /// take them out (removals, and the pieces of an older build's entry spanning segments
+    /// that stay in sled), in the order to apply them.
+    #[allow(clippy::type_complexity)]
+    fn seal_scan(
+        &self,
+        segs: &BTreeSet<u32>,
+    ) -> Result<(BTreeMap<u32, Vec<sealed::Entry>>, Vec<Edit>), WriteError> {
+        let mut files: BTreeMap<u32, Vec<sealed::Entry>> =
+            segs.iter().map(|id| (*id, Vec::new())).collect();
+        let mut edits: Vec<Edit> = Vec::new();
         for item in self.data.iter() {
             let (k, v) = item.map_err(|e| self.failed(e))?;
             match k.first() {
@@ -1492,7 +1576,7 @@ impl Store {
                     if let Some(l) = Locator::decode(&v) {
                         if let Some(f) = files.get_mut(&l.segment) {
                             f.push((k.to_vec(), v.to_vec()));
-                            batch.remove(k);
+                            edits.push((k, None));
                         }
                     }
                 }
@@ -1504,7 +1588,7 @@ impl Store {
                         IndexValue::One(Some(l), _) => {
                             if let Some(f) = files.get_mut(&l.segment) {
                                 f.push((k.to_vec(), v.to_vec()));
-                                batch.remove(k);
+                                edits.push((k, None));
                             }
                         }
                         IndexValue::One(None, _) => {} // a block sled still holds inline
@@ -1513,7 +1597,7 @@ impl Store {
                             if parts.iter().all(|p| Some(p.loc.segment) == one) {
                                 if let Some(f) = one.and_then(|s| files.get_mut(&s)) {
                                     f.push((k.to_vec(), v.to_vec()));
-                                    batch.remove(k);
+                                    edits.push((k, None));
                                 }
                                 continue;
                             }
@@ -1533,7 +1617,7 @@ impl Store {
                             for p in &parts {
                                 pieces.entry(p.loc.segment).or_default().push(p);
                             }
-                            batch.remove(k.clone());
+                            edits.push((k.clone(), None));
                             for (seg, ps) in pieces {
                                 let id = BlockId {
                                     bucket,
@@ -1557,7 +1641,7 @@ impl Store {
                                 };
                                 match files.get_mut(&seg) {
                                     Some(f) => f.push((key, value)),
-                                    None => batch.insert(key, value),
+                                    None => edits.push((key.into(), Some(value))),
                                 }
                             }
                         }
@@ -1566,20 +1650,13 @@ impl Store {
                 _ => {}
             }
         }
-        let mut segs = Vec::new();
-        for (id, mut entries) in files {
-            entries.sort_by(|a, b| a.0.cmp(&b.0));
-            let (first, last) = sealed::write(self.sealed.dir(), id, 0, &entries).map_err(|e| {
-                WriteError::Db(format!("writing a sealed index: {}", io_reason(&e)))
-            })?;
-            let seg = sealed::Seg::new(0, first, last);
-            batch.insert(Self::sealed_key(id), &seg.encode()[..]);
-            segs.push((id, seg));
-        }
-        // readers see the files before sled drops the entries (an entry in both is read once)
-        self.sealed.update(segs, &[]);
-        self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
-        Ok(())
+        Ok((files, edits))
+    }
+
+    fn sealing_key(segment: u32) -> Vec<u8> {
+        let mut k = K_SEALING.to_vec();
+        k.extend_from_slice(&segment.to_be_bytes());
+        k
     }
 
     /// The next store-wide sequence number (blocks, outbox entries).
@@ -3333,6 +3410,45 @@ mod tests {
             recs.len() as u64
         );
         drop((meta, store));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_seal_cut_short_before_sled_dropped_its_entries_is_finished_at_open() {
+        let dir = std::env::temp_dir().join(format!("roadctx-sealcut-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let cfg = StoreConfig {
+            segment_bytes: 4096,
+            ..StoreConfig::default()
+        };
+        let store = Store::open(&dir, &cfg).unwrap();
+        for t in 0..60 {
+            store
+                .put_batch(&[rec(t, "a", 47.0), rec(t, "b", 47.01)])
+                .unwrap();
+        }
+        let want = all_lines(&store);
+        let stats = store.stats().unwrap();
+        let in_sled = store.data.len();
+        // what a kill between the seal's record and the last of its removals leaves: a
+        // sealed segment's entries back in sled, its mark still there
+        let (_, segs) = store.sealed.snapshot();
+        let (id, seg) = segs.iter().next().unwrap();
+        let entries = store.sealed.file(*id, seg).unwrap().all().unwrap();
+        assert!(!entries.is_empty());
+        for (k, v) in &entries {
+            store.data.insert(k, v.as_slice()).unwrap();
+        }
+        store.data.insert(Store::sealing_key(*id), &[][..]).unwrap();
+        // read meanwhile, each entry in both places is read once
+        assert_eq!(all_lines(&store), want);
+        drop(store);
+        let store = Store::open(&dir, &cfg).unwrap();
+        assert_eq!(store.data.len(), in_sled, "the left entries went at open");
+        assert!(store.data.scan_prefix(K_SEALING).next().is_none());
+        assert_eq!(all_lines(&store), want);
+        assert_eq!(store.stats().unwrap().records, stats.records);
+        drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

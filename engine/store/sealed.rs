@@ -118,24 +118,12 @@ pub fn write(dir: &Path, segment: u32, gen: u32, entries: &[Entry]) -> io::Resul
         out.extend_from_slice(k);
         out.extend_from_slice(v);
         if out.len() - page_start >= PAGE_BYTES {
-            let bytes = &out[page_start..];
-            pages.push((
-                page_start as u64,
-                bytes.len() as u32,
-                crc32fast::hash(bytes),
-                first.take().unwrap_or_default(),
-            ));
+            pages.push(page_of(&out, page_start, first.take()));
             page_start = out.len();
         }
     }
     if out.len() > page_start {
-        let bytes = &out[page_start..];
-        pages.push((
-            page_start as u64,
-            bytes.len() as u32,
-            crc32fast::hash(bytes),
-            first.take().unwrap_or_default(),
-        ));
+        pages.push(page_of(&out, page_start, first.take()));
     }
     if lo > hi {
         (lo, hi) = (i64::MAX, i64::MIN);
@@ -172,6 +160,17 @@ pub fn write(dir: &Path, segment: u32, gen: u32, entries: &[Entry]) -> io::Resul
     std::fs::rename(&tmp, dir.join(&name))?;
     File::open(dir)?.sync_all()?;
     Ok((lo, hi))
+}
+
+/// A written page's footer entry: offset, length, CRC of `out[start..]`, first key.
+fn page_of<'a>(out: &[u8], start: usize, first: Option<&'a [u8]>) -> (u64, u32, u32, &'a [u8]) {
+    let bytes = &out[start..];
+    (
+        start as u64,
+        bytes.len() as u32,
+        crc32fast::hash(bytes),
+        first.unwrap_or_default(),
+    )
 }
 
 struct Page {
