@@ -629,9 +629,9 @@ impl Iterator for Merged {
         }
         for f in &mut self.files {
             if let Some(Err(_)) = f.peek() {
-                return f
-                    .next()
-                    .map(|r| r.map(|_| unreachable!()).map_err(io_error));
+                if let Some(Err(e)) = f.next() {
+                    return Some(Err(io_error(e)));
+                }
             }
         }
         // the smallest key: 0 = sled, i + 1 = file i
