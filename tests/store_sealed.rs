@@ -176,13 +176,17 @@ fn retention_cuts_sealed_segments_exactly_as_it_removes_blocks_from_sled() {
         sealed_files(&a) < before,
         "whole sealed segments were deleted"
     );
-    // and across a restart: the cut files' new generations are the ones read
+    // and across a restart: a cut segment's entries before its first bucket stay removed
     drop(sealed);
     let sealed = Store::open(&a, &small_segments()).unwrap();
     same_answers(&sealed, &plain);
     drop(sealed);
     assert!(repair::verify(&a).unwrap().is_clean());
-    drop(plain);
+    // a rebuild of the index leaves out what retention removed from sealed segments too
+    repair::repair(&a).unwrap();
+    let sealed = Store::open(&a, &small_segments()).unwrap();
+    same_answers(&sealed, &plain);
+    drop((sealed, plain));
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }

@@ -1471,8 +1471,9 @@ impl Store {
     }
 
     /// Seals the segments the writer has moved past (at most [`SEAL_AT_ONCE`] a call):
-    /// their index entries go from sled into one sealed index file each ([`sealed`]), in
-    /// one atomic batch per call that also records them as sealed. Runs under the writer
+    /// their index entries are written into one sealed index file each ([`sealed`]), one
+    /// sled batch records them as sealed, then the entries leave sled in small batches
+    /// ([`Store::drop_sealed_entries`]). Runs under the writer
     /// lock, so no entry of those segments changes meanwhile; looks only when the current
     /// segment changed since the last look.
     fn seal_closed(&self) -> Result<(), WriteError> {
@@ -1916,13 +1917,9 @@ impl Store {
     /// The bucket before which sealed segment `id` must lose its blocks to free `excess`
     /// bytes (past its last bucket when the whole segment must go).
     fn sealed_cutoff(&self, id: u32, seg: &sealed::Seg, excess: u64) -> Result<i64, WriteError> {
-        let file = self.sealed.file(id, seg).map_err(WriteError::Corrupt)?;
         let mut per_bucket: BTreeMap<i64, u64> = BTreeMap::new();
-        for item in file.range(b"r".to_vec(), b"r\xff".to_vec()) {
-            let (k, v) = item.map_err(WriteError::Corrupt)?;
-            if let (Some((_, bid)), Some(l)) = (parse_block_key(&k), Locator::decode(&v)) {
-                *per_bucket.entry(bid.bucket).or_default() += u64::from(l.len);
-            }
+        for (bucket, l) in self.sealed_blocks(id, seg, i64::MIN, i64::MAX)? {
+            *per_bucket.entry(bucket).or_default() += u64::from(l.len);
         }
         let mut freed = 0u64;
         for (bucket, bytes) in per_bucket {
@@ -1934,10 +1931,40 @@ impl Store {
         Ok(seg.last_bucket.saturating_add(1))
     }
 
+    /// The block locators of sealed segment `id` in buckets `from..to` (those before its
+    /// first bucket are gone already).
+    fn sealed_blocks(
+        &self,
+        id: u32,
+        seg: &sealed::Seg,
+        from: i64,
+        to: i64,
+    ) -> Result<Vec<(i64, Locator)>, WriteError> {
+        let from = from.max(seg.first_bucket);
+        if from >= to {
+            return Ok(Vec::new());
+        }
+        let file = self.sealed.file(id, seg).map_err(WriteError::Corrupt)?;
+        let lo = group_prefix(self.group_of(from)).to_vec();
+        let mut hi = group_prefix(self.group_of(to.saturating_sub(1))).to_vec();
+        hi.extend_from_slice(&[0xFF; BLOCK_KEY_BYTES]);
+        let mut out = Vec::new();
+        for item in file.range(lo, hi) {
+            let (k, v) = item.map_err(WriteError::Corrupt)?;
+            if let (Some((_, bid)), Some(l)) = (parse_block_key(&k), Locator::decode(&v)) {
+                if (from..to).contains(&bid.bucket) {
+                    out.push((bid.bucket, l));
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// Removes from sealed segment `id` every block of a bucket before `cutoff`: the whole
-    /// segment (its segment file, sealed file and record) when none is left, else a new
-    /// generation of its sealed file without them. One atomic batch, flushed before an old
-    /// file is deleted; under the writer lock.
+    /// segment (its segment file, sealed file and record) once its last bucket is before the
+    /// cutoff, else by raising its first bucket in its record, below which its file's
+    /// entries count as removed (the file is not written again). One atomic batch with the
+    /// counters, under the writer lock; a whole segment's files go after it is flushed.
     fn cut_sealed(
         &self,
         id: u32,
@@ -1948,64 +1975,37 @@ impl Store {
         if seg.first_bucket >= cutoff {
             return Ok(());
         }
+        let whole = seg.last_bucket < cutoff;
+        let gone = self.sealed_blocks(id, seg, seg.first_bucket, cutoff)?;
+        let blocks = gone.len() as u64;
+        let records: u64 = gone.iter().map(|(_, l)| u64::from(l.records)).sum();
+        let bytes: u64 = gone.iter().map(|(_, l)| u64::from(l.len)).sum();
         let mut recent = self
             .recent
             .lock()
             .map_err(|_| WriteError::Db("writer lock poisoned".into()))?;
-        let file = self.sealed.file(id, seg).map_err(WriteError::Corrupt)?;
-        let (mut keep, mut kept_blocks) = (Vec::new(), 0u64);
-        let (mut blocks, mut records, mut bytes) = (0u64, 0u64, 0u64);
-        for (k, v) in file.all().map_err(WriteError::Corrupt)? {
-            let gone = sealed::key_bucket(&k).is_some_and(|b| b < cutoff);
-            let block = if k.first() == Some(&b'r') {
-                Locator::decode(&v)
-            } else {
-                None
-            };
-            match (gone, block) {
-                (true, Some(l)) => {
-                    blocks += 1;
-                    records += u64::from(l.records);
-                    bytes += u64::from(l.len);
-                }
-                (true, None) => {}
-                (false, b) => {
-                    kept_blocks += u64::from(b.is_some());
-                    keep.push((k, v));
-                }
-            }
-        }
         let mut batch = sled::Batch::default();
         let recs = self.counter(K_RECORDS).map_err(|e| self.failed(e))?;
         let held = self.counter(K_BYTES).map_err(|e| self.failed(e))?;
         batch.insert(K_RECORDS, &recs.saturating_sub(records).to_be_bytes());
         batch.insert(K_BYTES, &held.saturating_sub(bytes).to_be_bytes());
-        let old = self.sealed.dir().join(sealed::file_name(id, seg.gen));
-        let whole = kept_blocks == 0;
         if whole {
             batch.remove(Self::sealed_key(id));
             batch.remove(&Self::live_key(id)[..]);
-        } else {
-            let gen = seg.gen.wrapping_add(1);
-            let (first, last) = sealed::write(self.sealed.dir(), id, gen, &keep).map_err(|e| {
-                WriteError::Db(format!("writing a sealed index: {}", io_reason(&e)))
-            })?;
-            let new = sealed::Seg::new(gen, first, last);
-            batch.insert(Self::sealed_key(id), &new.encode()[..]);
-            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
-            self.sealed.update([(id, new)], &[]);
-            batch = sled::Batch::default();
-        }
-        if whole {
             self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
             self.sealed.update([], &[id]);
+        } else {
+            let cut = sealed::Seg::new(seg.gen, cutoff, seg.last_bucket);
+            batch.insert(Self::sealed_key(id), &cut.encode()[..]);
+            self.data.apply_batch(batch).map_err(|e| self.failed(e))?;
+            self.sealed.update([(id, cut)], &[]);
         }
         recent.forget_before(cutoff);
         drop(recent);
-        // durable before the old files go: no durable record may name a deleted file
-        self.flush()?;
-        let _ = std::fs::remove_file(&old);
         if whole {
+            // durable before the files go: no durable record may name a deleted file
+            self.flush()?;
+            let _ = std::fs::remove_file(self.sealed.dir().join(sealed::file_name(id, seg.gen)));
             self.segments.remove(id).map_err(seg_w)?;
         }
         stats.blocks += blocks;

@@ -201,9 +201,14 @@ fn read_index(path: &Path) -> Result<Result<OldIndex, String>, RepairError> {
             let read = sealed::SealedFile::open(&file).and_then(|f| f.all());
             match read {
                 Ok(entries) => {
+                    // entries before the segment's first bucket were removed by retention
+                    let live =
+                        |k: &[u8]| sealed::key_bucket(k).is_none_or(|b| b >= seg.first_bucket);
                     for (k, v) in entries {
                         if let (Some(b'r'), Some(l)) = (k.first(), Locator::decode(&v)) {
-                            locators.insert(k, l);
+                            if live(&k) {
+                                locators.insert(k, l);
+                            }
                         }
                     }
                 }

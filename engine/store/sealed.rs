@@ -5,8 +5,8 @@
 //! opening grow with the number of index keys sled holds. Once the writer has moved past a
 //! segment file, the entries naming its blocks (`r`, `o`, `c`, `g`; every entry names blocks
 //! of one segment, see `Store::write_batch`) never change again, except by retention. They
-//! are then written, sorted, into `sealed/SSSSSSSS-GGGGGGGG.idx` (segment, generation) and
-//! removed from sled in the same atomic batch that records the segment as sealed, so sled
+//! are then written, sorted, into `sealed/SSSSSSSS-GGGGGGGG.idx` (segment, generation) and,
+//! once a sled batch has recorded the segment as sealed, removed from sled, so sled
 //! holds the entries of the open segments only and its page table stays the size of one or
 //! two segments whatever the history.
 //!
@@ -21,9 +21,10 @@
 //! A reader keeps the footer (one first key per page, a few tens of KiB per segment) and
 //! reads one page per lookup. A file is written under a temporary name, synced and renamed;
 //! the sled record `\0sealed · segment` (generation, first and last bucket) is the commit
-//! point: at open, a file without its record (a seal or a retention rewrite that did not
-//! commit) is deleted, a record without its file is damage that `roadctx store repair`
-//! mends (it rebuilds the whole index from the segment files).
+//! point: at open, a file without its record (a seal that did not commit) is deleted, a
+//! record without its file is damage that `roadctx store repair` mends (it rebuilds the
+//! whole index from the segment files). Retention never writes a file again: it raises the
+//! record's first bucket, and the file's entries of earlier buckets count as removed.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::fs::File;
@@ -337,6 +338,7 @@ impl SealedFile {
             buf: VecDeque::new(),
             lo,
             hi,
+            from_bucket: i64::MIN,
             done: false,
         }
     }
@@ -371,7 +373,18 @@ pub struct SealedIter {
     buf: VecDeque<Entry>,
     lo: Vec<u8>,
     hi: Vec<u8>,
+    /// Entries of buckets before this are skipped (removed by retention).
+    from_bucket: i64,
     done: bool,
+}
+
+impl SealedIter {
+    /// Skips the entries of buckets before `bucket` (a segment's first bucket: retention
+    /// removed those before).
+    pub fn from_bucket(mut self, bucket: i64) -> SealedIter {
+        self.from_bucket = bucket;
+        self
+    }
 }
 
 impl Iterator for SealedIter {
@@ -383,7 +396,7 @@ impl Iterator for SealedIter {
                 return None;
             }
             if let Some((k, v)) = self.buf.pop_front() {
-                if k < self.lo {
+                if k < self.lo || key_bucket(&k).is_some_and(|b| b < self.from_bucket) {
                     continue;
                 }
                 if k > self.hi {
@@ -415,9 +428,11 @@ impl Iterator for SealedIter {
 /// A sealed segment as sled records it.
 #[derive(Clone)]
 pub struct Seg {
-    /// Generation of its file (a retention pass that cuts the segment writes the next).
+    /// Generation of its file (0: the file is written once; the name leaves room for a
+    /// rewrite).
     pub gen: u32,
-    /// First and last bucket its entries name (`i64::MAX`, `i64::MIN` when none).
+    /// First and last bucket its entries name (`i64::MAX`, `i64::MIN` when none). Retention
+    /// raises the first: the file's entries of earlier buckets count as removed.
     pub first_bucket: i64,
     /// See `first_bucket`.
     pub last_bucket: i64,
@@ -606,7 +621,10 @@ impl Merged {
             };
             self.seen.insert(id);
             if lo <= self.hi {
-                self.files.push(file.range(lo, self.hi.clone()).peekable());
+                let entries = file
+                    .range(lo, self.hi.clone())
+                    .from_bucket(seg.first_bucket);
+                self.files.push(entries.peekable());
             }
         }
         self.gen = Some(gen);
