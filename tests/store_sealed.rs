@@ -62,6 +62,12 @@ fn pair(name: &str) -> (PathBuf, Store, PathBuf, Store) {
     (a, sealed, b, plain)
 }
 
+fn remove(dirs: &[&Path]) {
+    for d in dirs {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
 fn sealed_files(dir: &Path) -> usize {
     std::fs::read_dir(dir.join("sealed"))
         .map(|d| {
@@ -153,8 +159,7 @@ fn a_sealed_store_answers_as_one_that_sealed_nothing_across_restarts() {
     assert!(report.is_clean(), "{:?}", report.problems);
     assert_eq!(report.records, 900 * 12);
     drop(plain);
-    let _ = std::fs::remove_dir_all(&a);
-    let _ = std::fs::remove_dir_all(&b);
+    remove(&[&a, &b]);
 }
 
 #[test]
@@ -187,8 +192,7 @@ fn retention_cuts_sealed_segments_exactly_as_it_removes_blocks_from_sled() {
     let sealed = Store::open(&a, &small_segments()).unwrap();
     same_answers(&sealed, &plain);
     drop((sealed, plain));
-    let _ = std::fs::remove_dir_all(&a);
-    let _ = std::fs::remove_dir_all(&b);
+    remove(&[&a, &b]);
 }
 
 #[test]
@@ -264,8 +268,7 @@ fn a_lost_sealed_file_refuses_the_open_and_repair_rebuilds_it() {
     assert!(sealed_files(&a) >= 20);
     same_answers(&sealed, &plain);
     drop((sealed, plain));
-    let _ = std::fs::remove_dir_all(&a);
-    let _ = std::fs::remove_dir_all(&b);
+    remove(&[&a, &b]);
 }
 
 #[test]
@@ -300,8 +303,7 @@ fn a_page_damaged_in_a_sealed_file_is_named_by_the_query_and_by_verify() {
         "{:?}",
         report.problems
     );
-    let _ = std::fs::remove_dir_all(&a);
-    let _ = std::fs::remove_dir_all(&b);
+    remove(&[&a, &b]);
 }
 
 #[test]

@@ -4,7 +4,8 @@
 //! same files (the side-by-side baseline) and stores its 12 stats; this bench checks its own
 //! stats against them before timing. Run:
 //! `python3 scripts/bench_coco_eval.py /tmp/cocobench && ROADCTX_COCO_BENCH=/tmp/cocobench cargo bench -p roadctx-fusion --bench eval_coco`
-//! Without `ROADCTX_COCO_BENCH` it prints `skipped:` and measures nothing.
+//! Without `ROADCTX_COCO_BENCH`, or with files it cannot read, it fails saying what is
+//! missing: a bench that measured nothing must not look like one that ran.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -15,18 +16,14 @@ use std::path::PathBuf;
 
 fn bench(c: &mut Criterion) {
     let Some(dir) = std::env::var_os("ROADCTX_COCO_BENCH").map(PathBuf::from) else {
-        eprintln!("skipped: eval_coco bench: set ROADCTX_COCO_BENCH to the folder made by `python3 scripts/bench_coco_eval.py DIR`");
-        return;
+        panic!("eval_coco bench: set ROADCTX_COCO_BENCH to the folder made by `python3 scripts/bench_coco_eval.py DIR`");
     };
     let t0 = std::time::Instant::now();
     let (gt, dets) = match load_coco_gt(&dir.join("gt.json"))
         .and_then(|g| load_coco_dets(&dir.join("dets.json"), &g).map(|d| (g, d)))
     {
         Ok(v) => v,
-        Err(e) => {
-            eprintln!("skipped: eval_coco bench: {e}");
-            return;
-        }
+        Err(e) => panic!("eval_coco bench: {e}"),
     };
     eprintln!(
         "loaded {} images, {} detections in {:.2?}",
