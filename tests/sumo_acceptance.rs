@@ -281,6 +281,34 @@ fn lane_changes_hold_on_positions_alone_with_noise_and_dropped_records() {
     let _ = std::fs::remove_dir_all(Path::new(&out));
 }
 
+#[test]
+fn a_lane_drop_learned_from_positions_holds_under_another_seed() {
+    assert!(
+        sumo_available(),
+        "sumo is needed (apt-get install sumo sumo-tools)"
+    );
+    // Another draw of the same demand: the through lanes' jog at each end of the drop (the
+    // lanes shift a lane across over 9 m) falls where no lane centre is learned inside it; the
+    // learned lanes follow the traffic through the jog instead of reporting every vehicle in
+    // them as changing lanes there (precision 0.62 before).
+    let (out, v) = score(
+        "positions-seed2",
+        &[
+            ("MODE", "positions"),
+            ("SEED", "2"),
+            ("SCENARIOS", "e_lane_drop"),
+        ],
+    );
+    assert!(num(&v, &["e_lane_drop", "sumo_lane_changes"]) >= 15.0);
+    let p = num(&v, &["e_lane_drop", "lane_crossing", "precision"]);
+    let r = num(&v, &["e_lane_drop", "lane_crossing", "recall"]);
+    assert!(p >= 0.95, "lane_crossing precision {p} < 0.95");
+    // the two changes missed go into the lane gained past the drop, too little driven in
+    // this draw for a lane of its own
+    assert!(r >= 0.90, "lane_crossing recall {r} < 0.90");
+    let _ = std::fs::remove_dir_all(Path::new(&out));
+}
+
 /// The queues at the junction's stop lines (score.py's truth from SUMO's lanes, positions and
 /// speeds): every queue whose first vehicle stood for the rules' `hold` with another behind it
 /// is reported, every `stationary_blocker` and `queue` event names a vehicle standing in a

@@ -16,8 +16,13 @@
 //! than three tiles) and nearest its line laterally (within a third of a lane width). A chain's
 //! centre line runs through its pieces' points, extended a tile at both ends (consecutive
 //! chains overlap, so no gap between them hands an object to the next lane), in the direction
-//! of travel. Chains that meet end to end are joined by `next`. The lane width is
-//! the median gap between neighbouring peaks (3.5 m when no tile has two lanes).
+//! of travel. Where the traffic tells otherwise it decides: a piece's successor is the piece
+//! most of its objects went on to; where a lane's line shifts sideways (a lane drop's through
+//! lanes jog a lane across over a few metres), the piece most objects went on to, up to one
+//! and a half lanes across, continues it when nothing the traffic followed leads there
+//! (`shifts`); a lone piece within three quarters of a lane of another is the smear of the
+//! vehicles shifting, not a lane. Chains that meet end to end are joined by `next`. The lane
+//! width is the median gap between neighbouring peaks (3.5 m when no tile has two lanes).
 
 use std::collections::HashMap;
 
@@ -231,13 +236,87 @@ pub fn learn(samples: &[Sample]) -> Option<LearnedLanes> {
         gaps[gaps.len() / 2].clamp(2.0, 6.0)
     };
     let votes = transitions(samples, &piece_of, &pieces);
-    let (_, next) = links(&pieces, &votes, &[], width_m);
-    let continued = continue_lanes(samples, &tiles, &mut pieces, &next, width_m);
+    let (_, mut next) = links(&pieces, &votes, &[], width_m);
+    let shifts = shifts(&pieces, &votes, &next, width_m);
+    for &(a, b) in &shifts {
+        // The piece that led to `b` by geometry alone gives it up.
+        if let Some(x) = next.iter().position(|&n| n == Some(b)) {
+            next[x] = None;
+        }
+        next[a] = Some(b);
+    }
+    let mut continued = continue_lanes(samples, &tiles, &mut pieces, &next, width_m);
+    continued.extend(shifts);
     Some(chain(&pieces, &votes, &continued, width_m))
 }
 
 /// Pieces whose directions are at least this close (cosine: about 20°) may be one lane.
 const ALIGNED_COS: f64 = 0.94;
+
+/// Links where a lane's line shifts sideways with all its traffic (a lane drop or gain whose
+/// through lanes jog by up to a lane width over a few metres, a lane shifted round a work
+/// zone): from a piece to one ahead of it and up to one and a half lanes across, when most
+/// objects leaving the first piece went on to the second (at least [`MIN_OBJECTS`]), more
+/// than to the piece that follows it by geometry, and the second has no predecessor the
+/// traffic went on from (its predecessor by geometry, a piece whose objects mostly went
+/// elsewhere, loses it). A lane changer's crossing is never one: the lane it leaves goes on,
+/// and the lane it enters went on into that piece before. Each piece takes at most one such
+/// link, the one most objects took.
+fn shifts(
+    pieces: &[Piece],
+    votes: &HashMap<(usize, usize), u32>,
+    next: &[Option<usize>],
+    width_m: f64,
+) -> Vec<(usize, usize)> {
+    let mut pred = vec![None; pieces.len()];
+    for (a, b) in next.iter().enumerate() {
+        if let Some(b) = *b {
+            pred[b] = Some(a);
+        }
+    }
+    let mut out = vec![0u32; pieces.len()];
+    for (&(a, _), &n) in votes {
+        out[a] += n;
+    }
+    let took = |a: usize, b: usize| votes.get(&(a, b)).copied().unwrap_or(0);
+    // The traffic went on from `x` into its link (or nothing says where it went).
+    let followed = |x: usize, b: usize| out[x] == 0 || 2 * took(x, b) >= out[x];
+    let mut cands: Vec<(u32, usize, usize)> = votes
+        .iter()
+        .filter(|&(&(a, b), &n)| {
+            let (pa, pb) = (&pieces[a], &pieces[b]);
+            if (n as usize) < MIN_OBJECTS
+                || 2 * n < out[a]
+                || next[a].is_some_and(|c| took(a, c) >= n)
+                || pred[b].is_some_and(|x| x == a || followed(x, b))
+            {
+                return false;
+            }
+            let (mx, my) = (pa.d.0 + pb.d.0, pa.d.1 + pb.d.1);
+            let norm = mx.hypot(my).max(1e-9);
+            let (vx, vy) = (pb.p.0 - pa.p.0, pb.p.1 - pa.p.1);
+            let along = (vx * mx + vy * my) / norm;
+            let across = (vx * my - vy * mx).abs() / norm;
+            pa.d.0 * pb.d.0 + pa.d.1 * pb.d.1 >= ALIGNED_COS
+                && along > 0.0
+                && along <= 3.0 * TILE_M
+                && across <= 1.5 * width_m
+        })
+        .map(|(&(a, b), &n)| (n, a, b))
+        .collect();
+    // Most objects first; ties by piece order, so that the same samples give the same map.
+    cands.sort_unstable_by(|x, y| y.0.cmp(&x.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+    let (mut from, mut to) = (vec![false; pieces.len()], vec![false; pieces.len()]);
+    let mut links = Vec::new();
+    for (_, a, b) in cands {
+        if !from[a] && !to[b] {
+            from[a] = true;
+            to[b] = true;
+            links.push((a, b));
+        }
+    }
+    links
+}
 
 /// Continues each lane that ends (a piece nothing follows) where too few objects drive it
 /// for a lane centre of its own: a lane that ends, whose vehicles leave it well before its
@@ -708,10 +787,46 @@ fn chain(
         }
         chains.push(c);
     }
+    // A lone piece (a chain of one that nothing leads to or follows) within three quarters
+    // of a lane across and half a tile along of another piece is no lane of its own: where the
+    // lanes shift sideways, the vehicles shifting spread across both lines and make a peak
+    // between them, whose line cuts across the lanes.
+    let linked: Vec<bool> = (0..pieces.len())
+        .map(|i| {
+            next[i].is_some()
+                || has_pred[i]
+                || succ[i].is_some_and(|(j, _)| chains[lane_of[j]].first() == Some(&j))
+        })
+        .collect();
+    let keep: Vec<bool> = chains
+        .iter()
+        .map(|c| {
+            let [i] = c[..] else { return true };
+            let a = &pieces[i];
+            linked[i]
+                || !pieces.iter().enumerate().any(|(j, b)| {
+                    let (vx, vy) = (a.p.0 - b.p.0, a.p.1 - b.p.1);
+                    j != i
+                        && a.d.0 * b.d.0 + a.d.1 * b.d.1 >= ALIGNED_COS
+                        && (vx * b.d.0 + vy * b.d.1).abs() <= TILE_M / 2.0
+                        && (vx * b.d.1 - vy * b.d.0).abs() < 0.75 * width_m
+                })
+        })
+        .collect();
+    let mut new_index = vec![usize::MAX; chains.len()];
+    let mut kept = 0;
+    for (k, &ok) in keep.iter().enumerate() {
+        if ok {
+            new_index[k] = kept;
+            kept += 1;
+        }
+    }
     let half = TILE_M;
     let mut lanes: Vec<LearnedLane> = chains
         .iter()
-        .map(|c| {
+        .zip(&keep)
+        .filter(|(_, &ok)| ok)
+        .map(|(c, _)| {
             let f = &pieces[c[0]];
             let l = &pieces[c[c.len() - 1]];
             let mut line = vec![(f.p.0 - f.d.0 * half, f.p.1 - f.d.1 * half)];
@@ -729,8 +844,8 @@ fn chain(
         let last = c[c.len() - 1];
         if let Some((j, _)) = succ[last] {
             let to = lane_of[j];
-            if to != k && chains[to].first() == Some(&j) {
-                lanes[k].next.push(to);
+            if to != k && chains[to].first() == Some(&j) && keep[k] && keep[to] {
+                lanes[new_index[k]].next.push(new_index[to]);
             }
         }
     }
@@ -931,5 +1046,112 @@ mod tests {
         for y in left {
             assert!((y - 3.5).abs() < 0.2, "lane 1 learned at y = {y}: {l:?}");
         }
+    }
+
+    /// Pieces heading east along `y`, one a tile from `x0` to `x1` (exclusive), tiles of
+    /// their own.
+    fn east(pieces: &mut Vec<Piece>, y: f64, x0: i64, x1: i64) -> Vec<usize> {
+        (x0..x1)
+            .map(|t| {
+                let p = ((t as f64 + 0.5) * TILE_M, y);
+                pieces.push(Piece {
+                    p,
+                    d: (1.0, 0.0),
+                    tile: tile_of(p),
+                });
+                pieces.len() - 1
+            })
+            .collect()
+    }
+
+    /// Which learned lane holds the point nearest (x, y), by its vertices.
+    fn lane_at(l: &LearnedLanes, x: f64, y: f64) -> usize {
+        let d = |k: usize| {
+            l.lanes[k]
+                .line
+                .iter()
+                .map(|p| (p.0 - x).hypot(p.1 - y))
+                .fold(f64::INFINITY, f64::min)
+        };
+        (0..l.lanes.len())
+            .min_by(|&a, &b| d(a).total_cmp(&d(b)))
+            .unwrap()
+    }
+
+    #[test]
+    fn a_lane_that_shifts_sideways_with_its_traffic_is_one_lane() {
+        // Two lanes whose lines jog a lane to the left between tiles 4 and 5 (a lane drop's
+        // through lanes): no piece lies in the jog, and every object went on from the last
+        // piece before it to the piece a lane across after it.
+        let mut pieces = Vec::new();
+        let a0 = east(&mut pieces, 0.0, 0, 5);
+        let b0 = east(&mut pieces, 3.5, 0, 5);
+        let a1 = east(&mut pieces, 3.5, 5, 10);
+        let b1 = east(&mut pieces, 7.0, 5, 10);
+        let mut votes = HashMap::new();
+        for w in [&a0, &b0, &a1, &b1] {
+            for p in w.windows(2) {
+                votes.insert((p[0], p[1]), 12);
+            }
+        }
+        votes.insert((a0[4], a1[0]), 11);
+        votes.insert((b0[4], b1[0]), 9);
+        // one lane changer from the first lane to the second, across the jog
+        votes.insert((a0[4], b1[0]), 1);
+        let (_, next) = links(&pieces, &votes, &[], 3.5);
+        let mut found = shifts(&pieces, &votes, &next, 3.5);
+        found.sort_unstable();
+        assert_eq!(found, vec![(a0[4], a1[0]), (b0[4], b1[0])]);
+        let l = chain(&pieces, &votes, &found, 3.5);
+        assert_eq!(l.lanes.len(), 2, "{l:?}");
+        assert_eq!(lane_at(&l, 15.0, 0.0), lane_at(&l, 285.0, 3.5), "{l:?}");
+        assert_eq!(lane_at(&l, 15.0, 3.5), lane_at(&l, 285.0, 7.0), "{l:?}");
+    }
+
+    #[test]
+    fn a_lane_changers_crossing_is_no_shift() {
+        // Lane 0 ends (everyone leaves it for lane 1, which goes on): the crossing into lane 1
+        // is a lane change, not lane 0 shifting, since lane 1 began before.
+        let mut pieces = Vec::new();
+        let a = east(&mut pieces, 0.0, 0, 5);
+        let b = east(&mut pieces, 3.5, 0, 10);
+        let mut votes = HashMap::new();
+        for w in [&a, &b] {
+            for p in w.windows(2) {
+                votes.insert((p[0], p[1]), 12);
+            }
+        }
+        votes.insert((a[4], b[5]), 12);
+        let (_, next) = links(&pieces, &votes, &[], 3.5);
+        assert_eq!(shifts(&pieces, &votes, &next, 3.5), vec![]);
+        let l = chain(&pieces, &votes, &[], 3.5);
+        assert_eq!(l.lanes.len(), 2, "{l:?}");
+        assert_ne!(lane_at(&l, 15.0, 0.0), lane_at(&l, 285.0, 3.5), "{l:?}");
+    }
+
+    #[test]
+    fn a_lone_piece_between_two_lanes_is_no_lane() {
+        // The vehicles shifting in a jog's tile make a peak between the lines: one piece,
+        // linked to nothing, 1.75 m from the lanes either side.
+        let mut pieces = Vec::new();
+        east(&mut pieces, 0.0, 0, 10);
+        east(&mut pieces, 3.5, 0, 10);
+        let lone = Piece {
+            p: (5.0 * TILE_M, 1.75),
+            d: (0.996, 0.087),
+            tile: tile_of((5.0 * TILE_M, 1.75)),
+        };
+        pieces.push(lone);
+        let votes = HashMap::new();
+        let l = chain(&pieces, &votes, &[], 3.5);
+        assert_eq!(l.lanes.len(), 2, "{l:?}");
+        // A lone piece a lane away from the others is a lane (a short one).
+        pieces.pop();
+        pieces.push(Piece {
+            p: (5.0 * TILE_M, 7.0),
+            ..lone
+        });
+        let l = chain(&pieces, &votes, &[], 3.5);
+        assert_eq!(l.lanes.len(), 3, "{l:?}");
     }
 }

@@ -26,7 +26,8 @@
 //! curves and serves several roads. It is learned once [`WARMUP`] moving observations have
 //! been seen and again each time their number doubles (every [`RELEARN_MAX`] at most, from
 //! the latest [`MAX_SAMPLES`]); it is then used exactly as a site file's lanes are. At each
-//! new map every object's lane becomes the new map's lane at its latest position on a lane.
+//! new map every object's lane becomes the new map's lane at its latest position in the lane
+//! it was settled in (a change under way goes on in the new map).
 
 use super::lane_learn;
 use super::obj::{Interner, Obj, Sym};
@@ -136,7 +137,8 @@ pub struct Track {
     run_since_us: i64,
     cand_last_us: i64,
     change: Option<LaneChange>,
-    /// The latest position on a lane (lat, lon) and heading.
+    /// The latest position in the settled lane (lat, lon) and heading: where a new lane map
+    /// places the object, so that a change under way when the map changes is still seen.
     pos: (f64, f64, f64),
 }
 
@@ -444,7 +446,7 @@ impl LaneModel {
     }
 
     /// Learns the lane map again from the samples; every object's lane becomes the new map's
-    /// lane at its latest position on a lane.
+    /// lane at its latest position in the lane it was settled in.
     fn relearn(&mut self, syms: &mut Interner) {
         self.next_learn = self
             .seen_moving
@@ -453,6 +455,12 @@ impl LaneModel {
             return;
         };
         let site = lane_learn::to_site(origin, map);
+        tracing::debug!(
+            lanes = site.lanes.len(),
+            positions = self.samples.len(),
+            seen = self.seen_moving,
+            "lane map learned"
+        );
         self.lane_syms = site.lanes.iter().map(|l| syms.intern(&l.id)).collect();
         for t in self.tracks.iter_mut() {
             if t.settled.lane.is_none() || t.settled.idx == NO_LANE {
@@ -534,7 +542,9 @@ impl LaneModel {
             t.last.off = old_off;
         }
         t.observe(ts, ev, force, old_off, Source::Site(site), dirs);
-        t.pos = (lat, lon, o.heading_deg);
+        if t.settled.lane == ev.lane {
+            t.pos = (lat, lon, o.heading_deg);
+        }
         let k = t.settled.idx as usize;
         o.lane = self.lane_syms.get(k).copied().unwrap_or(ev.lane);
         o.lateral_offset_m = if k == near {
