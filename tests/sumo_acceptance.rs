@@ -1,8 +1,8 @@
-//! Acceptance on traffic from a real traffic simulator: SUMO runs seven geo-referenced
+//! Acceptance on traffic from a real traffic simulator: SUMO runs eight geo-referenced
 //! scenarios (lane changes in moderate traffic, a vehicle stopped in its lane with traffic
 //! held up behind it on two lanes, free flow, the same stop on one lane where a standing queue
 //! builds, a lane drop over three edges, lane changes on a curved avenue, a two-way road with a
-//! wrong-way driver) and an eighth, a signalised junction whose red phases queue the traffic
+//! wrong-way driver, an on-ramp whose vehicles merge from an acceleration lane) and a ninth, a signalised junction whose red phases queue the traffic
 //! on a three-lane approach with turn lanes (`h_junction`, in its own test),
 //! `scripts/sumo_scenarios/make_traces.sh` turns the floating-car data into records, replays
 //! the standard rules and scores the events against SUMO's lane-change and stop outputs
@@ -24,8 +24,17 @@ use serde_json::Value;
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
 /// The scenarios of the lane-change, stop and wrong-way tests (the junction has its own).
-const SEVEN: &str =
-    "a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way";
+const SCENARIOS: &str =
+    "a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way i_on_ramp";
+
+/// The scenarios with lane changes in them.
+const CHANGES: [&str; 5] = [
+    "a_lane_changes",
+    "b_stop",
+    "e_lane_drop",
+    "f_curve",
+    "i_on_ramp",
+];
 
 fn sumo_available() -> bool {
     let ok = |cmd: &mut Command| cmd.output().map(|o| o.status.success()).unwrap_or(false);
@@ -113,7 +122,8 @@ fn check_wrong_way(v: &Value) {
 fn check_lane_changes(v: &Value, min_pr: f64) {
     assert!(num(v, &["e_lane_drop", "sumo_lane_changes"]) >= 15.0);
     assert!(num(v, &["f_curve", "sumo_lane_changes"]) >= 20.0);
-    for s in ["a_lane_changes", "b_stop", "e_lane_drop", "f_curve"] {
+    assert!(num(v, &["i_on_ramp", "sumo_lane_changes"]) >= 30.0);
+    for s in CHANGES {
         let p = num(v, &[s, "lane_crossing", "precision"]);
         let r = num(v, &[s, "lane_crossing", "recall"]);
         assert!(p >= min_pr, "{s}: lane_crossing precision {p} < {min_pr}");
@@ -195,8 +205,9 @@ fn check_congestion(v: &Value) {
     assert_eq!(num(v, &["d_stop_one_lane", "sumo_lane_changes"]), 0.0);
     assert_eq!(rule_events(v, "d_stop_one_lane", "lane_crossing"), 0.0);
 
-    // Nothing congests in (a) and (c), and free flow fires nothing at all.
-    for s in ["a_lane_changes", "c_free_flow"] {
+    // Nothing congests in (a), (c) and at the on-ramp (its merging traffic slows, nobody
+    // stands), and free flow fires nothing at all.
+    for s in ["a_lane_changes", "c_free_flow", "i_on_ramp"] {
         for r in ["stationary_blocker", "queue"] {
             assert_eq!(rule_events(v, s, r), 0.0, "{s}: {r} fired");
         }
@@ -217,12 +228,12 @@ fn standard_rules_on_sumo_traces() {
     );
     // SUMO's positions are exact: precision and recall of the lane changes measure 1.0
     // (0.96 recall on the lane drop, whose one miss is a change SUMO logs inside the taper).
-    let (out, v) = score("clean", &[("SCENARIOS", SEVEN)]);
+    let (out, v) = score("clean", &[("SCENARIOS", SCENARIOS)]);
     check(&v, 0.95);
     check_wrong_way(&v);
     let _ = std::fs::remove_dir_all(Path::new(&out));
     // With 0.3 m of Gaussian position noise (a tracker's scatter) they measure the same.
-    let (out, v) = score("noisy", &[("NOISE_M", "0.3"), ("SCENARIOS", SEVEN)]);
+    let (out, v) = score("noisy", &[("NOISE_M", "0.3"), ("SCENARIOS", SCENARIOS)]);
     check(&v, 0.95);
     check_wrong_way(&v);
     let _ = std::fs::remove_dir_all(Path::new(&out));
@@ -241,7 +252,7 @@ fn lane_changes_hold_with_noise_and_dropped_records_in_both_lane_modes() {
                 ("MODE", mode),
                 ("NOISE_M", "0.3"),
                 ("DROP", "0.05"),
-                ("SCENARIOS", SEVEN),
+                ("SCENARIOS", SCENARIOS),
             ],
         );
         check_lane_changes(&v, 0.95);
@@ -263,10 +274,10 @@ fn lane_changes_hold_on_positions_alone_with_noise_and_dropped_records() {
             ("MODE", "positions"),
             ("NOISE_M", "0.3"),
             ("DROP", "0.05"),
-            ("SCENARIOS", SEVEN),
+            ("SCENARIOS", SCENARIOS),
         ],
     );
-    for s in ["a_lane_changes", "b_stop", "e_lane_drop", "f_curve"] {
+    for s in CHANGES {
         let p = num(&v, &[s, "lane_crossing", "precision"]);
         let r = num(&v, &[s, "lane_crossing", "recall"]);
         assert!(p >= 0.95, "{s}: lane_crossing precision {p} < 0.95");

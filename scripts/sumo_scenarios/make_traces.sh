@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Acceptance on SUMO traffic: builds eight geo-referenced SUMO scenarios (lane changes, a
+# Acceptance on SUMO traffic: builds nine geo-referenced SUMO scenarios (lane changes, a
 # stop with traffic held up on two lanes, free flow, a stop on one lane with a standing
 # queue, a lane drop over three edges, lane changes on a curved avenue, a two-way road with
-# a wrong-way driver, queues at a signalised junction), runs them, turns the
+# a wrong-way driver, queues at a signalised junction, an on-ramp whose vehicles merge from
+# an acceleration lane), runs them, turns the
 # floating-car data into roadctx records and the network's lanes into a site file, replays
 # the standard rules over them and scores the events against SUMO's own lane-change and stop
 # outputs (and the junction's queues against SUMO's positions and speeds).
@@ -60,7 +61,7 @@ case "$mode" in
   site | positions) fcd_flags=() ;;
   *) echo "error: MODE is \`$mode\`, expected lanes, site or positions" >&2; exit 2 ;;
 esac
-only=" ${SCENARIOS:-a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way h_junction} "
+only=" ${SCENARIOS:-a_lane_changes b_stop c_free_flow d_stop_one_lane e_lane_drop f_curve g_wrong_way h_junction i_on_ramp} "
 
 run_scenario() {  # name nodes-file edges-file routes-file end-time [connections-file]
   local name=$1 nodes=$2 edges=$3 routes=$4 end=$5 cons=${6:-} d="$out/$1"
@@ -94,4 +95,5 @@ run_scenario e_lane_drop drop.nod.xml drop.edg.xml e_lane_drop.rou.xml 200 drop.
 run_scenario f_curve curve.nod.xml curve.edg.xml f_curve.rou.xml 200
 run_scenario g_wrong_way twoway.nod.xml twoway.edg.xml g_wrong_way.rou.xml 150
 run_scenario h_junction junction.nod.xml junction.edg.xml h_junction.rou.xml 320 junction.con.xml
+run_scenario i_on_ramp ramp.nod.xml ramp.edg.xml i_on_ramp.rou.xml 200 ramp.con.xml
 "$py" "$here/score.py" "$out" --json "$out/score.json"
