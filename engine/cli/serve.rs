@@ -45,6 +45,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             silent_after: Some(roadctx::flow::runtime::SILENT_AFTER),
             budget_steps: cfg.rules.as_ref().map(|r| r.eval_budget_steps),
             site: cfg.rules.as_ref().and_then(|r| r.site.clone()),
+            ..Default::default()
         });
     serve::run(cfg, Some(runtime), stop, |_| {})?;
     Ok(0)

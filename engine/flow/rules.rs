@@ -77,6 +77,16 @@ impl CheckedSet {
 pub trait EvaluatorFactory: Send + Sync {
     /// Compiles the set; an error is logged and the running set kept.
     fn build(&self, set: &CheckedSet) -> Result<Box<dyn Evaluator>, String>;
+
+    /// Takes up what the evaluators need from the store's history before the first build
+    /// (the rule runtime: the moving positions its learned lane maps are learned from).
+    /// Returns how much it took (positions, for the runtime); nothing by default.
+    fn remember_history(
+        &self,
+        _store: &crate::store::Store,
+    ) -> Result<usize, crate::store::QueryError> {
+        Ok(0)
+    }
 }
 
 /// Why a rule set was refused.

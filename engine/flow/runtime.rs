@@ -24,14 +24,17 @@
 //! leaves it off, so no event time depends on how long a frame took to compute.
 
 use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use super::rules::{CheckedSet, Evaluator, EvaluatorFactory};
 use crate::record::Record;
+use crate::runtime::lanes::{LaneMemory, Position};
 use crate::runtime::obj::Interner;
 use crate::runtime::plan::Plan;
 use crate::runtime::site::Site;
 use crate::runtime::{compile_checked, obj, Engine, EngineOptions, Event, Frame, FrameContext};
+use crate::store::{Query, QueryError, Store};
 
 /// How long a live source may send nothing (the daemon's clock) before its objects count
 /// as absent: what `roadctx serve` sets as [`RuntimeFactory::silent_after`].
@@ -48,9 +51,84 @@ pub struct RuntimeFactory {
     /// Evaluation steps a rule may take per frame (`None`: the engine's default; `Some(0)`:
     /// no limit).
     pub budget_steps: Option<u64>,
+    /// What each source's learned lane map is learned from, shared by every runtime this
+    /// factory (or a clone of it) builds: a runtime built at a rule reload, and a source
+    /// that sends again after it was dropped for silence, start with the map learned so far
+    /// ([`RuntimeFactory::remember_history`] fills it from a store at start).
+    pub lanes: LaneMemories,
+}
+
+/// Lane memories per source (`None`: records without a `source`).
+pub type LaneMemories = Arc<Mutex<BTreeMap<Option<String>, LaneMemory>>>;
+
+fn locked(m: &LaneMemories) -> MutexGuard<'_, BTreeMap<Option<String>, LaneMemory>> {
+    match m.lock() {
+        Ok(g) => g,
+        Err(poisoned) => poisoned.into_inner(),
+    }
+}
+
+/// How far back from the newest stored record [`RuntimeFactory::remember_history`] reads.
+pub const LANE_HISTORY_US: i64 = 15 * 60 * 1_000_000;
+
+impl RuntimeFactory {
+    /// Fills the lane memories from the store's newest history (from [`LANE_HISTORY_US`]
+    /// before its newest record, at most [`crate::runtime::lanes::MAX_SAMPLES`] records; per
+    /// source, the moving positions of records without a lane of their own), so that a
+    /// daemon started again on its store has the lane map it had. Returns the positions
+    /// remembered. Sources already remembered are kept.
+    pub fn remember_history(&self, store: &Store) -> Result<usize, QueryError> {
+        let Some(newest) = store.newest_us()? else {
+            return Ok(0);
+        };
+        // at most as many records as a model keeps positions: a unit writing thousands of
+        // records a second starts in well under a second, from the older part of the window
+        let q = Query {
+            from_us: Some(newest.saturating_sub(LANE_HISTORY_US)),
+            limit: Some(crate::runtime::lanes::MAX_SAMPLES),
+            ..Query::default()
+        };
+        let mut syms = Interner::default();
+        let mut ctx = FrameContext::default();
+        let mut points: BTreeMap<Option<String>, Vec<Position>> = BTreeMap::new();
+        for rec in store.query(&q)? {
+            let rec = rec?;
+            let line = rec.line();
+            let Ok(o) = obj::parse_obj(line, &mut syms, &mut ctx) else {
+                continue;
+            };
+            if !o.lane.is_none() {
+                continue;
+            }
+            let source = serde_json::from_str::<Placement>(line)
+                .ok()
+                .and_then(|p| p.source.map(|s| s.into_owned()));
+            points.entry(source).or_default().push((
+                o.lat,
+                o.lon,
+                o.speed_mps,
+                o.heading_deg,
+                o.object.0,
+            ));
+        }
+        let mut lanes = locked(&self.lanes);
+        let mut n = 0;
+        for (source, p) in points {
+            let m = LaneMemory::from_positions(p);
+            if !m.is_empty() && !lanes.contains_key(&source) {
+                n += m.len();
+                lanes.insert(source, m);
+            }
+        }
+        Ok(n)
+    }
 }
 
 impl EvaluatorFactory for RuntimeFactory {
+    fn remember_history(&self, store: &Store) -> Result<usize, QueryError> {
+        RuntimeFactory::remember_history(self, store)
+    }
+
     fn build(&self, set: &CheckedSet) -> Result<Box<dyn Evaluator>, String> {
         // the files of the set as checked (a caller may have left some out, as `run`
         // leaves out `bench/`), not the folder read again
@@ -77,6 +155,7 @@ impl EvaluatorFactory for RuntimeFactory {
             rules,
             sources: BTreeMap::new(),
             silent_after: self.silent_after,
+            lanes: self.lanes.clone(),
         }))
     }
 }
@@ -101,6 +180,28 @@ pub struct RuntimeEvaluator {
     sources: BTreeMap<Option<String>, SourceState>,
     horizon_us: i64,
     silent_after: Option<Duration>,
+    lanes: LaneMemories,
+}
+
+impl Drop for RuntimeEvaluator {
+    /// Leaves every source's lane memory to the next runtime of the factory.
+    fn drop(&mut self) {
+        let mut lanes = locked(&self.lanes);
+        for (src, st) in &self.sources {
+            keep_lanes(&mut lanes, src, &st.engine);
+        }
+    }
+}
+
+fn keep_lanes(
+    lanes: &mut BTreeMap<Option<String>, LaneMemory>,
+    src: &Option<String>,
+    engine: &Engine,
+) {
+    let m = engine.lane_memory();
+    if !m.is_empty() {
+        lanes.insert(src.clone(), m);
+    }
 }
 
 fn frame_key(r: &Record) -> i64 {
@@ -137,10 +238,14 @@ fn transitions(events: Vec<Event>, source: Option<&str>, out: &mut Vec<Event>) {
 }
 
 impl RuntimeEvaluator {
-    fn new_source(&self, now: Instant) -> SourceState {
+    fn new_source(&self, src: &Option<String>, now: Instant) -> SourceState {
         let (plan, syms, site) = &self.template;
+        let mut engine = Engine::new(plan.clone(), syms.clone(), site.clone(), self.opts);
+        if let Some(m) = locked(&self.lanes).remove(src) {
+            engine.remember_lanes(m);
+        }
         SourceState {
-            engine: Engine::new(plan.clone(), syms.clone(), site.clone(), self.opts),
+            engine,
             held: Vec::new(),
             held_key: None,
             held_from_us: None,
@@ -180,8 +285,11 @@ impl RuntimeEvaluator {
                 gone.push(src.clone());
             }
         }
+        let mut lanes = locked(&self.lanes);
         for g in gone {
-            self.sources.remove(&g);
+            if let Some(st) = self.sources.remove(&g) {
+                keep_lanes(&mut lanes, &g, &st.engine);
+            }
         }
     }
 }
@@ -209,7 +317,7 @@ impl RuntimeEvaluator {
     ) {
         let src = source.map(str::to_string);
         if !self.sources.contains_key(&src) {
-            let st = self.new_source(now);
+            let st = self.new_source(&src, now);
             self.sources.insert(src.clone(), st);
         }
         let Some(st) = self.sources.get_mut(&src) else {
@@ -307,6 +415,74 @@ impl Evaluator for RuntimeEvaluator {
 mod tests {
     use super::*;
     use crate::runtime::Status;
+
+    /// The lane-change fixture (six vehicles on lanes learned from their trajectories, `lc-1`
+    /// changing lanes at about 22 s), its records from `from_s` to `to_s`.
+    fn lane_fixture(from_s: f64, to_s: f64) -> Vec<Record> {
+        let text = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("rules/fixtures/lane_change.jsonl"),
+        )
+        .unwrap();
+        text.lines()
+            .map(|l| Record::from_line(l).unwrap())
+            .filter(|r| {
+                let t = (r.ts_utc().timestamp_micros() % 60_000_000) as f64 / 1e6;
+                (from_s..to_s).contains(&t)
+            })
+            .collect()
+    }
+
+    fn lane_changes(events: &[Event]) -> Vec<String> {
+        events
+            .iter()
+            .filter(|e| e.rule == "lane_crossing" && e.status == Status::Start)
+            .flat_map(|e| e.objects.clone())
+            .collect()
+    }
+
+    /// A runtime built at a rule reload takes up the lane memory of the one before: the
+    /// learned map serves from its first frame, where a runtime of its own would need 600
+    /// moving positions (10 s of this traffic) first and miss the change 1 s after the
+    /// reload.
+    #[test]
+    fn a_rule_reload_keeps_the_learned_lane_map() {
+        let dir = std::env::temp_dir().join(format!("roadctx-srt-lanes-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // the standard rule without its tests (their fixtures are not in `dir`)
+        let std_rules = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("rules/lane_crossing.rules"),
+        )
+        .unwrap();
+        let rule = &std_rules[..std_rules.find("\ntest ").unwrap()];
+        std::fs::write(dir.join("lanes.rules"), rule).unwrap();
+        let set = super::super::rules::check_dir(&dir).unwrap();
+        let (before, after) = (lane_fixture(0.0, 21.0), lane_fixture(21.0, 40.0));
+        {
+            let mut whole = RuntimeFactory::default().build(&set).unwrap();
+            let mut events = whole.eval(&lane_fixture(0.0, 40.0));
+            events.extend(whole.finish());
+            assert_eq!(lane_changes(&events), vec!["lc-1".to_string()], "one run");
+        }
+        let factory = RuntimeFactory::default();
+        let mut first = factory.build(&set).unwrap();
+        assert!(lane_changes(&first.eval(&before)).is_empty());
+        drop(first);
+        assert!(locked(&factory.lanes)
+            .get(&None)
+            .is_some_and(|m| m.len() > 600));
+        let mut second = factory.build(&set).unwrap();
+        let mut events = second.eval(&after);
+        events.extend(second.finish());
+        assert_eq!(lane_changes(&events), vec!["lc-1".to_string()]);
+        // without the memory, the same records find nothing
+        let mut fresh = RuntimeFactory::default().build(&set).unwrap();
+        let mut events = fresh.eval(&after);
+        events.extend(fresh.finish());
+        assert_eq!(lane_changes(&events), Vec::<String>::new());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     /// Offline input (the default) is judged by data time alone: however long the caller
     /// takes between two frames, nothing ends in between; a live evaluator

@@ -11,7 +11,7 @@ use super::compile::MAX_SLOTS;
 use super::eval::{Ctx, Env, FrameView, Mon, EARTH_R_M, PROBE_FALSE, PROBE_TRUE};
 use super::event::{event_id, link, Denm, Event, FieldValue, Fields, Status};
 use super::flat::Flat;
-use super::lanes::LaneModel;
+use super::lanes::{LaneMemory, LaneModel};
 use super::obj::{format_ts, FrameContext, Interner, Obj, Sym};
 use super::plan::*;
 use super::site::Site;
@@ -264,6 +264,20 @@ impl Engine {
     /// The lane model (site lanes, or lanes estimated from trajectories).
     pub fn lanes(&self) -> &LaneModel {
         &self.lanes
+    }
+
+    /// What the lane map is learned from, to carry into another engine
+    /// ([`Engine::remember_lanes`]).
+    pub fn lane_memory(&self) -> LaneMemory {
+        self.lanes.memory()
+    }
+
+    /// Takes up another engine's (or the stored history's) lane memory before the first
+    /// frame: a lane map learned from it serves at once ([`LaneModel::remember`]).
+    pub fn remember_lanes(&mut self, m: LaneMemory) {
+        if self.plan.needs_lanes {
+            self.lanes.remember(m, &mut self.syms);
+        }
     }
 
     /// Approximate bytes of state held for keys and objects: monitors and open events of every

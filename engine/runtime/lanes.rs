@@ -313,6 +313,55 @@ fn judge(
     }
 }
 
+/// What a learned lane map is learned from: the local plane's origin and the moving
+/// positions kept for learning. Carried into a new [`LaneModel`] ([`LaneModel::remember`])
+/// when the rules are loaded again, when a source that fell silent sends again, or when the
+/// daemon starts on a store with history, so that the map is there at once instead of after
+/// [`WARMUP`] new observations.
+#[derive(Debug, Clone, Default)]
+pub struct LaneMemory {
+    origin: Option<(f64, f64)>,
+    samples: Vec<lane_learn::Sample>,
+}
+
+/// A moving position as stored records give it: latitude, longitude, speed (m/s), heading
+/// (degrees clockwise from north), object number.
+pub type Position = (f64, f64, f64, f64, u32);
+
+/// Object numbers of remembered samples are moved to the upper half of the `u32` range, so
+/// that they never join the trajectory of a new object that got the same number.
+const REMEMBERED: u32 = 1 << 31;
+
+impl LaneMemory {
+    /// A memory of moving positions `(lat, lon, speed m/s, heading °, object)`, as stored
+    /// records give them (positions slower than 1 m/s or without a heading are left out; the
+    /// newest [`MAX_SAMPLES`] are kept).
+    pub fn from_positions(points: impl IntoIterator<Item = Position>) -> Self {
+        let mut m = LaneMemory::default();
+        for (lat, lon, speed, heading, obj) in points {
+            if speed > 1.0 && heading.is_finite() && lat.is_finite() && lon.is_finite() {
+                let o = *m.origin.get_or_insert((lat, lon));
+                let (x, y) = lane_learn::to_local(o, lat, lon);
+                m.samples.push((x, y, heading, obj | REMEMBERED));
+            }
+        }
+        if m.samples.len() > MAX_SAMPLES {
+            m.samples.drain(..m.samples.len() - MAX_SAMPLES);
+        }
+        m
+    }
+
+    /// Moving positions remembered.
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// Whether nothing is remembered.
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+}
+
 /// Lane state: the site's lanes, or the learned lane map, and each object's [`Track`].
 #[derive(Debug, Clone, Default)]
 pub struct LaneModel {
@@ -347,6 +396,38 @@ impl LaneModel {
             site,
             next_learn: WARMUP,
             ..LaneModel::default()
+        }
+    }
+
+    /// What this model learns its lane map from (nothing with a site).
+    pub fn memory(&self) -> LaneMemory {
+        if self.site {
+            return LaneMemory::default();
+        }
+        LaneMemory {
+            origin: self.origin,
+            samples: self
+                .samples
+                .iter()
+                .map(|&(x, y, h, o)| (x, y, h, o | REMEMBERED))
+                .collect(),
+        }
+    }
+
+    /// Takes up what another model learned from (see [`LaneMemory`]), before this one has
+    /// seen any moving position of its own, and learns the lane map from it at once when it
+    /// holds [`WARMUP`] positions. Ignored with a site or once this model has positions.
+    pub fn remember(&mut self, m: LaneMemory, syms: &mut Interner) {
+        if self.site || !self.samples.is_empty() || m.samples.is_empty() {
+            return;
+        }
+        self.origin = m.origin;
+        self.samples = m.samples;
+        self.seen_moving = self.samples.len();
+        if self.seen_moving >= WARMUP {
+            self.relearn(syms);
+        } else {
+            self.next_learn = WARMUP;
         }
     }
 
