@@ -78,15 +78,10 @@ pub trait EvaluatorFactory: Send + Sync {
     /// Compiles the set; an error is logged and the running set kept.
     fn build(&self, set: &CheckedSet) -> Result<Box<dyn Evaluator>, String>;
 
-    /// Takes up what the evaluators need from the store's history before the first build
-    /// (the rule runtime: the moving positions its learned lane maps are learned from).
-    /// Returns how much it took (positions, for the runtime); nothing by default.
-    fn remember_history(
-        &self,
-        _store: &crate::store::Store,
-    ) -> Result<usize, crate::store::QueryError> {
-        Ok(0)
-    }
+    /// The store whose history the evaluators may learn from, given before the first build
+    /// (the rule runtime reads the moving positions its learned lane maps come from, once, at
+    /// the first build whose rules need them). Ignored by default.
+    fn history(&self, _store: &crate::store::Store) {}
 }
 
 /// Why a rule set was refused.

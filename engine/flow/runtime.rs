@@ -54,17 +54,36 @@ pub struct RuntimeFactory {
     /// What each source's learned lane map is learned from, shared by every runtime this
     /// factory (or a clone of it) builds: a runtime built at a rule reload, and a source
     /// that sends again after it was dropped for silence, start with the map learned so far
-    /// ([`RuntimeFactory::remember_history`] fills it from a store at start).
+    /// ([`EvaluatorFactory::history`]: from the store's history, at the first build whose
+    /// rules learn lanes).
     pub lanes: LaneMemories,
 }
 
-/// Lane memories per source (`None`: records without a `source`).
-pub type LaneMemories = Arc<Mutex<BTreeMap<Option<String>, LaneMemory>>>;
+/// Lane memories per source (`None`: records without a `source`), and the store whose history
+/// fills them at the first build whose rules need lanes. Clones share them.
+#[derive(Debug, Clone, Default)]
+pub struct LaneMemories(Arc<Mutex<Memories>>);
 
-fn locked(m: &LaneMemories) -> MutexGuard<'_, BTreeMap<Option<String>, LaneMemory>> {
-    match m.lock() {
-        Ok(g) => g,
-        Err(poisoned) => poisoned.into_inner(),
+#[derive(Debug, Default)]
+struct Memories {
+    by_source: BTreeMap<Option<String>, LaneMemory>,
+    history: Option<Store>,
+}
+
+impl LaneMemories {
+    fn locked(&self) -> MutexGuard<'_, Memories> {
+        match self.0.lock() {
+            Ok(g) => g,
+            Err(poisoned) => poisoned.into_inner(),
+        }
+    }
+
+    /// Positions remembered for `source`.
+    pub fn len_of(&self, source: Option<&str>) -> usize {
+        self.locked()
+            .by_source
+            .get(&source.map(str::to_string))
+            .map_or(0, LaneMemory::len)
     }
 }
 
@@ -111,13 +130,13 @@ impl RuntimeFactory {
                 o.object.0,
             ));
         }
-        let mut lanes = locked(&self.lanes);
+        let mut lanes = self.lanes.locked();
         let mut n = 0;
         for (source, p) in points {
             let m = LaneMemory::from_positions(p);
-            if !m.is_empty() && !lanes.contains_key(&source) {
+            if !m.is_empty() && !lanes.by_source.contains_key(&source) {
                 n += m.len();
-                lanes.insert(source, m);
+                lanes.by_source.insert(source, m);
             }
         }
         Ok(n)
@@ -125,8 +144,8 @@ impl RuntimeFactory {
 }
 
 impl EvaluatorFactory for RuntimeFactory {
-    fn remember_history(&self, store: &Store) -> Result<usize, QueryError> {
-        RuntimeFactory::remember_history(self, store)
+    fn history(&self, store: &Store) {
+        self.lanes.locked().history = Some(store.clone());
     }
 
     fn build(&self, set: &CheckedSet) -> Result<Box<dyn Evaluator>, String> {
@@ -135,6 +154,16 @@ impl EvaluatorFactory for RuntimeFactory {
         let checked = set.files.iter().map(|(_, c)| c.clone()).collect();
         let loaded = compile_checked(checked, self.site.as_deref(), &BTreeMap::new())
             .map_err(|e| e.to_string())?;
+        if loaded.plan.needs_lanes && loaded.site.is_none() {
+            let store = self.lanes.locked().history.take();
+            match store.map(|st| self.remember_history(&st)) {
+                Some(Ok(0)) | None => {}
+                Some(Ok(n)) => tracing::info!("lane maps learned from {n} stored positions"),
+                Some(Err(e)) => {
+                    tracing::warn!("cannot read the stored history for lane maps: {e}")
+                }
+            }
+        }
         let rules = loaded.plan.rules.len();
         let mut opts = EngineOptions::default();
         if let Some(b) = self.budget_steps {
@@ -186,9 +215,9 @@ pub struct RuntimeEvaluator {
 impl Drop for RuntimeEvaluator {
     /// Leaves every source's lane memory to the next runtime of the factory.
     fn drop(&mut self) {
-        let mut lanes = locked(&self.lanes);
+        let mut lanes = self.lanes.locked();
         for (src, st) in &self.sources {
-            keep_lanes(&mut lanes, src, &st.engine);
+            keep_lanes(&mut lanes.by_source, src, &st.engine);
         }
     }
 }
@@ -241,7 +270,7 @@ impl RuntimeEvaluator {
     fn new_source(&self, src: &Option<String>, now: Instant) -> SourceState {
         let (plan, syms, site) = &self.template;
         let mut engine = Engine::new(plan.clone(), syms.clone(), site.clone(), self.opts);
-        if let Some(m) = locked(&self.lanes).remove(src) {
+        if let Some(m) = self.lanes.locked().by_source.remove(src) {
             engine.remember_lanes(m);
         }
         SourceState {
@@ -285,10 +314,10 @@ impl RuntimeEvaluator {
                 gone.push(src.clone());
             }
         }
-        let mut lanes = locked(&self.lanes);
+        let mut lanes = self.lanes.locked();
         for g in gone {
             if let Some(st) = self.sources.remove(&g) {
-                keep_lanes(&mut lanes, &g, &st.engine);
+                keep_lanes(&mut lanes.by_source, &g, &st.engine);
             }
         }
     }
@@ -469,9 +498,7 @@ mod tests {
         let mut first = factory.build(&set).unwrap();
         assert!(lane_changes(&first.eval(&before)).is_empty());
         drop(first);
-        assert!(locked(&factory.lanes)
-            .get(&None)
-            .is_some_and(|m| m.len() > 600));
+        assert!(factory.lanes.len_of(None) > 600);
         let mut second = factory.build(&set).unwrap();
         let mut events = second.eval(&after);
         events.extend(second.finish());

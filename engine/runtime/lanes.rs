@@ -24,10 +24,12 @@
 //! The estimate is a lane map learned from the positions of moving objects (speed above
 //! 1 m/s, records without a lane of their own; [`super::lane_learn`]): local, so it follows
 //! curves and serves several roads. It is learned once [`WARMUP`] moving observations have
-//! been seen and again each time their number doubles (every [`RELEARN_MAX`] at most, from
-//! the latest [`MAX_SAMPLES`]); it is then used exactly as a site file's lanes are. At each
-//! new map every object's lane becomes the new map's lane at its latest position in the lane
-//! it was settled in (a change under way goes on in the new map).
+//! been seen and again each time their number has grown by a quarter (at least [`WARMUP`],
+//! at most [`RELEARN_MAX`] more, from the latest [`MAX_SAMPLES`]); it is then used exactly as
+//! a site file's lanes are. At each new map every object's lane becomes the new map's lane at
+//! its latest position in the lane it was settled in (a change under way goes on in the new
+//! map). What a map is learned from ([`LaneMemory`]) can be carried into a new model, which
+//! then has the map from its first frame.
 
 use super::lane_learn;
 use super::obj::{Interner, Obj, Sym};

@@ -431,15 +431,9 @@ pub fn run(
         None => None,
     };
     let http_tls = cfg.http_tls()?;
-    // The lane maps learned from the store's newest history, before the first rule set.
+    // The rule runtime may learn what it needs from the store's history (its lane maps).
     if let Some(f) = factory.as_deref() {
-        match f.remember_history(&store) {
-            Ok(0) => {}
-            Ok(n) => tracing::info!("roadctx serve: lane maps learned from {n} stored positions"),
-            Err(e) => {
-                tracing::warn!("roadctx serve: cannot read the stored history for lane maps: {e}")
-            }
-        }
+        f.history(&store);
     }
     // The first rule set is loaded before any record is taken.
     let (swap_tx, swap_rx) = mpsc::channel::<Box<dyn rules::Evaluator>>();
