@@ -130,6 +130,10 @@ impl RuntimeFactory {
                 o.object.0,
             ));
         }
+        // the sources with the most positions, up to MAX_LANE_MEMORIES
+        let mut points: Vec<(Option<String>, Vec<Position>)> = points.into_iter().collect();
+        points.sort_by_key(|(_, p)| std::cmp::Reverse(p.len()));
+        points.truncate(MAX_LANE_MEMORIES);
         let mut lanes = self.lanes.locked();
         let mut n = 0;
         for (source, p) in points {
@@ -217,20 +221,40 @@ impl Drop for RuntimeEvaluator {
     fn drop(&mut self) {
         let mut lanes = self.lanes.locked();
         for (src, st) in &self.sources {
-            keep_lanes(&mut lanes.by_source, src, &st.engine);
+            keep_lanes(&mut lanes.by_source, src, st.engine.lane_memory());
         }
     }
 }
 
+/// The most sources whose lane memories are kept while they send nothing: a unit's own
+/// cameras and feeds are a handful; records naming ever new sources (a misconfigured or
+/// hostile client) cannot make the daemon keep positions for each.
+pub const MAX_LANE_MEMORIES: usize = 64;
+
+/// Keeps what an engine learned its lanes from (`m`) for the next runtime or the source's return:
+/// only a memory that makes a map ([`crate::runtime::lanes::WARMUP`] positions); with
+/// [`MAX_LANE_MEMORIES`] kept, the smallest goes.
 fn keep_lanes(
     lanes: &mut BTreeMap<Option<String>, LaneMemory>,
     src: &Option<String>,
-    engine: &Engine,
+    m: LaneMemory,
 ) {
-    let m = engine.lane_memory();
-    if !m.is_empty() {
-        lanes.insert(src.clone(), m);
+    if m.len() < crate::runtime::lanes::WARMUP {
+        return;
     }
+    if !lanes.contains_key(src) && lanes.len() >= MAX_LANE_MEMORIES {
+        let smallest = lanes
+            .iter()
+            .min_by_key(|(_, v)| v.len())
+            .map(|(k, v)| (k.clone(), v.len()));
+        match smallest {
+            Some((k, n)) if n < m.len() => {
+                lanes.remove(&k);
+            }
+            _ => return,
+        }
+    }
+    lanes.insert(src.clone(), m);
 }
 
 fn frame_key(r: &Record) -> i64 {
@@ -317,7 +341,7 @@ impl RuntimeEvaluator {
         let mut lanes = self.lanes.locked();
         for g in gone {
             if let Some(st) = self.sources.remove(&g) {
-                keep_lanes(&mut lanes.by_source, &g, &st.engine);
+                keep_lanes(&mut lanes.by_source, &g, st.engine.lane_memory());
             }
         }
     }
@@ -468,6 +492,26 @@ mod tests {
             .filter(|e| e.rule == "lane_crossing" && e.status == Status::Start)
             .flat_map(|e| e.objects.clone())
             .collect()
+    }
+
+    #[test]
+    fn lane_memories_are_bounded_in_number_and_need_a_map_s_worth() {
+        let mem = |n: usize| {
+            LaneMemory::from_positions((0..n).map(|i| (48.1 + i as f64 * 1e-6, 11.5, 10.0, 0.0, 1)))
+        };
+        let mut lanes = BTreeMap::new();
+        keep_lanes(&mut lanes, &Some("small".into()), mem(10));
+        assert!(lanes.is_empty(), "a memory too small for a map is not kept");
+        for k in 0..MAX_LANE_MEMORIES + 10 {
+            keep_lanes(&mut lanes, &Some(format!("s{k}")), mem(700 + k));
+        }
+        assert_eq!(lanes.len(), MAX_LANE_MEMORIES);
+        // the smallest went first: the largest are kept
+        assert!(lanes.contains_key(&Some(format!("s{}", MAX_LANE_MEMORIES + 9))));
+        assert!(!lanes.contains_key(&Some("s0".to_string())));
+        // one smaller than all kept is not taken in
+        keep_lanes(&mut lanes, &Some("late".into()), mem(650));
+        assert!(!lanes.contains_key(&Some("late".to_string())));
     }
 
     /// A runtime built at a rule reload takes up the lane memory of the one before: the
