@@ -320,6 +320,34 @@ fn a_lane_drop_learned_from_positions_holds_under_another_seed() {
     let _ = std::fs::remove_dir_all(Path::new(&out));
 }
 
+#[test]
+fn lane_changes_hold_at_one_record_a_second_with_lane_fields_or_a_site() {
+    assert!(
+        sumo_available(),
+        "sumo is needed (apt-get install sumo sumo-tools)"
+    );
+    // SUMO's default step is 1 s: at one record a second a vehicle off the ramp is seen once
+    // in the acceleration lane before the lane beside it (lane fields), and a change spans
+    // two or three records
+    for mode in ["lanes", "site"] {
+        let (out, v) = score(
+            &format!("hz1-{mode}"),
+            &[
+                ("MODE", mode),
+                ("HZ", "1"),
+                ("SCENARIOS", "a_lane_changes e_lane_drop i_on_ramp"),
+            ],
+        );
+        for s in ["a_lane_changes", "e_lane_drop", "i_on_ramp"] {
+            let p = num(&v, &[s, "lane_crossing", "precision"]);
+            let r = num(&v, &[s, "lane_crossing", "recall"]);
+            assert!(p >= 0.95, "{mode} {s}: lane_crossing precision {p} < 0.95");
+            assert!(r >= 0.95, "{mode} {s}: lane_crossing recall {r} < 0.95");
+        }
+        let _ = std::fs::remove_dir_all(Path::new(&out));
+    }
+}
+
 /// The queues at the junction's stop lines (score.py's truth from SUMO's lanes, positions and
 /// speeds): every queue whose first vehicle stood for the rules' `hold` with another behind it
 /// is reported, every `stationary_blocker` and `queue` event names a vehicle standing in a

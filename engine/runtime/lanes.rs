@@ -115,6 +115,10 @@ struct Evidence {
     /// Direction of travel of the site's lane where the object is, degrees clockwise from
     /// north; `NaN` for a record's own lane.
     heading_deg: f64,
+    /// Distance along the site's lane from its first point, and what is left of it ahead,
+    /// metres; `NaN` for a record's own lane.
+    along_m: f64,
+    left_m: f64,
 }
 
 /// How a settled change is judged.
@@ -139,6 +143,10 @@ pub struct Track {
     run_since_us: i64,
     cand_last_us: i64,
     change: Option<LaneChange>,
+    /// The evidence of the latest observation, whatever its lane, and of the one just before
+    /// the candidate lane's first.
+    prev: Evidence,
+    cand_prev: Evidence,
     /// The latest position in the settled lane (lat, lon) and heading: where a new lane map
     /// places the object, so that a change under way when the map changes is still seen.
     pos: (f64, f64, f64),
@@ -152,6 +160,8 @@ impl Default for Track {
             off: f64::NAN,
             lane_index: f64::NAN,
             heading_deg: f64::NAN,
+            along_m: f64::NAN,
+            left_m: f64::NAN,
         };
         Track {
             settled: none,
@@ -162,6 +172,8 @@ impl Default for Track {
             run_since_us: i64::MIN,
             cand_last_us: i64::MIN,
             change: None,
+            prev: none,
+            cand_prev: none,
             pos: (f64::NAN, f64::NAN, f64::NAN),
         }
     }
@@ -191,11 +203,13 @@ impl Track {
                 settled: ev,
                 seen_us: ts,
                 last: ev,
+                prev: ev,
                 ..Track::default()
             };
             return;
         }
         self.seen_us = ts;
+        let prev = std::mem::replace(&mut self.prev, ev);
         if ev.lane == self.settled.lane {
             self.last = ev;
             self.run_since_us = i64::MIN;
@@ -212,6 +226,7 @@ impl Track {
             }
             _ => {
                 self.cand = Some((self.last, ev));
+                self.cand_prev = prev;
                 self.cand_first_us = ts;
                 self.run_since_us = ts;
             }
@@ -221,9 +236,27 @@ impl Track {
             return;
         }
         let (before, first) = self.cand.unwrap_or((self.last, ev));
-        if let Some(right) = judge(src, self.settled, before, first, ev, old_off) {
+        let mut from = self.settled.lane;
+        let mut judged = judge(src, self.settled, before, first, ev, old_off);
+        // The record's lanes, sparse records (1 Hz): the object went through a lane it was
+        // seen in once (a new road's lane, then the one beside it) before the candidate. The
+        // move from that lane into the candidate tells, as a move from the settled lane
+        // would.
+        let between = self.cand_prev;
+        if judged.is_none()
+            && matches!(src, Source::Record)
+            && !between.lane.is_none()
+            && between.lane != before.lane
+            && between.lane != first.lane
+        {
+            judged = judge(src, between, between, first, ev, old_off);
+            if judged.is_some() {
+                from = between.lane;
+            }
+        }
+        if let Some(right) = judged {
             self.change = Some(LaneChange {
-                from: self.settled.lane,
+                from,
                 to: ev.lane,
                 direction: match right {
                     Some(true) => dirs.1,
@@ -287,6 +320,21 @@ fn judge(
             // object turned (at a junction, onto another road).
             let turn = (now.heading_deg - before.heading_deg).rem_euclid(360.0);
             if turn.min(360.0 - turn) > TURN_DEG {
+                return None;
+            }
+            // A learned map breaks a lane where its line shifts sideways or its traffic
+            // thins out (few records a tile at 1 Hz): one lane ends where the next begins.
+            // Where the object left the first, it had at most two tiles of it left ahead (its
+            // last piece and the extension past it); where it entered the second, it was at
+            // most two tiles into it; and the first began at least a tile before the second.
+            // That is the same traffic going on, not a lane change (a lane that ends beside
+            // one that began with it or long before is left by a change).
+            let tile = lane_learn::TILE_M;
+            if site.is_learned()
+                && before.left_m <= 2.0 * tile
+                && first.along_m <= 2.0 * tile
+                && before.along_m >= first.along_m + tile
+            {
                 return None;
             }
             // A lateral move is to a lane whose centre line lies about a lane width from the old
@@ -512,6 +560,8 @@ impl LaneModel {
                         off: o.lateral_offset_m,
                         lane_index: o.lane_index,
                         heading_deg: f64::NAN,
+                        along_m: f64::NAN,
+                        left_m: f64::NAN,
                     };
                     self.track(o.object).observe(
                         o.ts_us,
@@ -558,6 +608,8 @@ impl LaneModel {
                         off: q.offset_m,
                         lane_index: f64::NAN,
                         heading_deg: q.heading_deg,
+                        along_m: q.along_m,
+                        left_m: site.lane_length(k) - q.along_m,
                     };
                     t.last = t.settled;
                     t.cand = None;
@@ -583,6 +635,8 @@ impl LaneModel {
                 off: o.lateral_offset_m,
                 lane_index: o.lane_index,
                 heading_deg: f64::NAN,
+                along_m: f64::NAN,
+                left_m: f64::NAN,
             };
             self.track(o.object)
                 .observe(o.ts_us, ev, false, f64::NAN, Source::Record, dirs);
@@ -612,6 +666,8 @@ impl LaneModel {
             off,
             lane_index: f64::NAN,
             heading_deg: q.heading_deg,
+            along_m: q.along_m,
+            left_m: site.lane_length(near) - q.along_m,
         };
         let old = (t.fresh(ts) && t.settled.idx != NO_LANE)
             .then(|| site.place_on(t.settled.idx as usize, lat, lon))
@@ -785,6 +841,8 @@ mod tests {
             off,
             lane_index: idx,
             heading_deg: f64::NAN,
+            along_m: f64::NAN,
+            left_m: f64::NAN,
         }
     }
 
@@ -853,6 +911,26 @@ mod tests {
         let c = changes(&obs);
         assert_eq!(c.len(), 1);
         assert_eq!(c[0].direction, DIRS.0);
+    }
+
+    #[test]
+    fn a_change_right_after_a_new_road_at_one_record_a_second_is_found() {
+        // 1 Hz: the ramp's lane 7, then one record in the new road's lane 1 (offset
+        // continuous: the same lane going on), then lane 2 beside it (the offset jumps and
+        // flips): one change, from lane 1.
+        let mut obs: Vec<_> = (0..10).map(|k| (k * 1000, 7, 0.0, 0.0)).collect();
+        obs.push((10_000, 1, -0.88, 0.0));
+        obs.extend([(11_000, 2, 1.75, 1.0), (12_000, 2, 0.88, 1.0)]);
+        obs.extend((13..20).map(|k| (k * 1000, 2, 0.0, 1.0)));
+        let c = changes(&obs);
+        assert_eq!(c.len(), 1, "{c:?}");
+        assert_eq!((c[0].from, c[0].to), (Sym(1), Sym(2)));
+        assert_eq!(c[0].crossed_us, 11_000_000);
+        // and a new road's lane alone, seen once before the next, is none
+        let mut obs: Vec<_> = (0..10).map(|k| (k * 1000, 7, 0.0, 0.0)).collect();
+        obs.push((10_000, 1, 0.1, 0.0));
+        obs.extend((11..20).map(|k| (k * 1000, 3, 0.12, 0.0)));
+        assert!(changes(&obs).is_empty());
     }
 
     #[test]
@@ -930,5 +1008,45 @@ mod tests {
             })
             .collect();
         assert_eq!(site_changes(&site, &change), [["a", "a2", "left"]]);
+    }
+
+    #[test]
+    fn a_learned_lane_broken_where_it_shifts_is_no_lane_change() {
+        let lane = |id: &str, line: Vec<(f64, f64)>| Lane {
+            id: id.into(),
+            width_m: 3.5,
+            line,
+            next: Vec::new(),
+            allows: None,
+        };
+        // A learned map whose lane `p` ends at x = 130 and `q`, a lane to the left, begins
+        // at x = 100 (the line shifted there and the map broke it), beside a lane `r` to the
+        // right that runs on throughout.
+        let site = Site::from_local(
+            48.2,
+            11.6,
+            vec![
+                lane("p", vec![(0.0, 0.0), (130.0, 0.0)]),
+                lane("q", vec![(100.0, 3.5), (300.0, 3.5)]),
+                lane("r", vec![(0.0, -3.5), (300.0, -3.5)]),
+            ],
+        );
+        assert!(site.is_learned());
+        // Shifting with the lane over x = 110..120: the same traffic going on.
+        let shift: Vec<(f64, f64, f64)> = (0..250)
+            .map(|k| (k as f64, (k as f64 - 110.0).clamp(0.0, 10.0) * 0.35, 90.0))
+            .collect();
+        assert!(site_changes(&site, &shift).is_empty());
+        // A move from `p` into `r`, which began long before: a lane change.
+        let change: Vec<(f64, f64, f64)> = (0..250)
+            .map(|k| {
+                (
+                    k as f64,
+                    -(k as f64 - 60.0).clamp(0.0, 20.0) * 3.5 / 20.0,
+                    90.0,
+                )
+            })
+            .collect();
+        assert_eq!(site_changes(&site, &change), [["p", "r", "right"]]);
     }
 }

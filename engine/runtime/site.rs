@@ -75,6 +75,7 @@ pub struct Site {
     pub zones: Vec<Zone>,
     origin: (f64, f64),
     m_per_deg_lon: f64,
+    learned: bool,
 }
 
 /// A lane as read, before projection and topology.
@@ -397,7 +398,15 @@ impl Site {
             zones: Vec::new(),
             origin: (origin_lon, origin_lat),
             m_per_deg_lon: M_PER_DEG_LAT * origin_lat.to_radians().cos(),
+            learned: true,
         }
+    }
+
+    /// Whether the lanes were learned from the traffic ([`Site::from_local`]), not read from
+    /// a site file: where a learned lane ends beside one that begins, the map may have broken
+    /// one lane in two.
+    pub fn is_learned(&self) -> bool {
+        self.learned
     }
 
     /// The WGS84 position (lat, lon) of local metres (east, north).
@@ -464,6 +473,16 @@ impl Site {
     pub fn offset_from(&self, lane: usize, lat: f64, lon: f64) -> Option<f64> {
         let l = self.lanes.get(lane)?;
         Some(project_on(&l.line, self.project(lat, lon)).offset_m)
+    }
+
+    /// Length of lane `lane`'s centre line, metres (`NaN` for no such lane).
+    pub fn lane_length(&self, lane: usize) -> f64 {
+        self.lanes.get(lane).map_or(f64::NAN, |l| {
+            l.line
+                .windows(2)
+                .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+                .sum()
+        })
     }
 
     /// Where a position lies against lane `lane`: offset, distance along, and how far past an
