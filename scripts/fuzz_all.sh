@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs every cargo-fuzz target in fuzz/ for TARGET_SECONDS each (default 600), one after
 # another under `nice -n 19`, then minimizes each corpus into tests/fixtures/fuzz/<target>/
-# (replayed on stable by `cargo test --test fuzz_regressions`). A crash is copied there as
+# (replayed on stable by `cargo test --test fuzz_regressions`; hand-made `crafted-*` and
+# `seed-*` files there are kept). A crash is copied there as
 # `crash-<target>-<hash>` so it becomes a regression case; the script exits 1 if any target
 # crashed.
 #
@@ -74,7 +75,9 @@ for t in "${TARGETS[@]}"; do
   rm -rf "$min" && mkdir -p "$min"
   nice -n 19 "${CARGO[@]}" fuzz run -O --target-dir "$TDIR" "$t" "$min" "$work" -- -merge=1 >>"$LOGS/$t.log" 2>&1
   echo "   merged corpus: $(ls "$min" | wc -l) files" | tee -a "$LOGS/summary.txt"
-  find "$kept" -maxdepth 1 -type f ! -name 'crash-*' ! -name 'oom-*' ! -name 'timeout-*' -delete
+  # hand-made cases (`crafted-*`, `seed-*`) stay whether or not they add coverage
+  find "$kept" -maxdepth 1 -type f ! -name 'crash-*' ! -name 'oom-*' ! -name 'timeout-*' \
+    ! -name 'crafted-*' ! -name 'seed-*' -delete
   find "$min" -maxdepth 1 -type f -size -16k -printf '%s %p\n' | sort -rn | head -n "$KEEP" |
     while read -r _ f; do cp "$f" "$kept/"; done
   echo "   kept corpus: $(ls "$kept" | wc -l) files, $(du -sk "$kept" | cut -f1) KiB" | tee -a "$LOGS/summary.txt"

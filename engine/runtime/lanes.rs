@@ -965,17 +965,21 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn a_turn_onto_a_crossing_lane_is_no_lane_change() {
-        // An eastbound approach `a` with a lane `a2` on its left, and a northbound lane `n`
-        // beyond the junction at x = 110: no `next` joins them, as on a learned map.
-        let lane = |id: &str, line: Vec<(f64, f64)>| Lane {
+    /// A 3.5 m lane `id` along `line` (local metres), with no successor.
+    fn lane(id: &str, line: Vec<(f64, f64)>) -> Lane {
+        Lane {
             id: id.into(),
             width_m: 3.5,
             line,
             next: Vec::new(),
             allows: None,
-        };
+        }
+    }
+
+    #[test]
+    fn a_turn_onto_a_crossing_lane_is_no_lane_change() {
+        // An eastbound approach `a` with a lane `a2` on its left, and a northbound lane `n`
+        // beyond the junction at x = 110: no `next` joins them, as on a learned map.
         let site = Site::from_local(
             48.2,
             11.6,
@@ -1012,13 +1016,6 @@ mod tests {
 
     #[test]
     fn a_learned_lane_broken_where_it_shifts_is_no_lane_change() {
-        let lane = |id: &str, line: Vec<(f64, f64)>| Lane {
-            id: id.into(),
-            width_m: 3.5,
-            line,
-            next: Vec::new(),
-            allows: None,
-        };
         // A learned map whose lane `p` ends at x = 130 and `q`, a lane to the left, begins
         // at x = 100 (the line shifted there and the map broke it), beside a lane `r` to the
         // right that runs on throughout.
