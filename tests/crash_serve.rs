@@ -30,7 +30,7 @@ const PER_FRAME: usize = 4;
 
 /// mosquitto with an unlimited queue for offline persistent sessions (the default of 1000
 /// queued messages would drop records while the daemon is down: the broker's limit, not ours).
-fn broker(dir: &Path) -> Option<Broker> {
+fn broker(dir: &Path) -> Broker {
     broker_with(dir, "max_queued_messages 0\nmax_queued_bytes 0\n")
 }
 
@@ -148,7 +148,7 @@ fn kills() -> u64 {
 #[test]
 fn mqtt_records_survive_sigkill_of_the_daemon() {
     let dir = tempdir("crash-serve");
-    let Some(broker) = broker(&dir) else { return };
+    let broker = broker(&dir);
     let rules = dir.join("rules");
     std::fs::create_dir_all(&rules).unwrap();
     std::fs::write(
@@ -497,9 +497,7 @@ fn events_stored_while_the_broker_was_away_reach_it_after_a_sigkill() {
     let stored = outbox;
 
     // the broker is back: the restarted daemon publishes what it had stored
-    let Some(_broker) = broker_on(&d.dir, mqtt_port, "") else {
-        return;
-    };
+    let _broker = broker_on(&d.dir, mqtt_port, "");
     let (_sub, events_rx) = subscribe(mqtt_port, "t-outbox-sub", &d.topic);
     let mut child = d.start();
     let mut got: BTreeSet<(String, String, String)> = BTreeSet::new();
@@ -548,9 +546,7 @@ fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
     // once the broker is back, however soon, is queued for it.
     let persist = serve_support::persistent_conf(&d.dir);
     {
-        let Some(b) = broker_on(&d.dir, mqtt_port, &persist) else {
-            return;
-        };
+        let b = broker_on(&d.dir, mqtt_port, &persist);
         let (sub, _) = serve_support::subscribe_session(mqtt_port, "t-retry-sub", &d.topic, false);
         let _ = sub.disconnect();
         std::thread::sleep(Duration::from_millis(200));
@@ -569,9 +565,7 @@ fn events_the_mqtt_queue_could_not_take_reach_the_broker_once_it_is_back() {
     let made = metric(http, "roadctx_events_published_total").unwrap() as usize;
 
     // the broker comes up; the daemon, still running, connects by itself
-    let Some(_broker) = broker_on(&d.dir, mqtt_port, &persist) else {
-        return;
-    };
+    let _broker = broker_on(&d.dir, mqtt_port, &persist);
     let (_sub, events_rx) =
         serve_support::subscribe_session(mqtt_port, "t-retry-sub", &d.topic, false);
     let mut got: BTreeSet<(String, String, String)> = BTreeSet::new();

@@ -235,7 +235,7 @@ fn serve_on_a_full_disk_keeps_unstored_messages_at_the_broker() {
     use serve_support::{broker, free_port, get, metric, publisher, wait_until};
 
     let dir = scratch("serve");
-    let Some(broker) = broker(&dir) else { return };
+    let broker = broker(&dir);
     let http = free_port();
     let db = dir.join("db");
     let cfg = format!(

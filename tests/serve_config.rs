@@ -225,7 +225,7 @@ fn the_daemon_needs_rules_and_health_says_what_is_missing() {
         health(http)
     );
     // the broker comes: healthy
-    let _broker = broker_on(&dir, mqtt_port, "").expect("mosquitto is needed");
+    let _broker = broker_on(&dir, mqtt_port, "");
     assert!(
         wait_until(30, || health(http)
             .is_some_and(|(s, b)| s == 200 && b["status"] == "ok")),

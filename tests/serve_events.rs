@@ -91,7 +91,7 @@ fn send(port: u16, lines: &[String]) {
 #[test]
 fn each_transition_is_published_once_stored_and_listed() {
     let dir = tempdir("serve-events");
-    let Some(broker) = broker(&dir) else { return };
+    let broker = broker(&dir);
     let rules = dir.join("rules");
     std::fs::create_dir_all(&rules).unwrap();
     let good = std::fs::read_to_string(

@@ -18,7 +18,7 @@ use serve_support::*;
 #[test]
 fn tcp_and_mqtt_records_land_in_the_store_and_sigterm_flushes() {
     let dir = tempdir("serve-feeds");
-    let Some(broker) = broker(&dir) else { return };
+    let broker = broker(&dir);
     let (tcp, http) = (free_port(), free_port());
     let db = dir.join("db");
     // A batch waits up to 10 minutes: only the SIGTERM drain can flush these records.

@@ -207,9 +207,7 @@ fn slow_and_idle_http_clients_do_not_hold_health() {
 #[test]
 fn an_oversized_mqtt_message_is_dropped_and_the_feed_goes_on() {
     let dir = tempdir("hostile-mqtt");
-    let Some(broker) = serve_support::broker(&dir) else {
-        panic!("mosquitto is needed")
-    };
+    let broker = serve_support::broker(&dir);
     // 1,000-byte records, 5 per frame: messages over 64 KiB are refused
     let d = daemon(
         &dir,

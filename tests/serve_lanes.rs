@@ -8,7 +8,6 @@ mod serve_support;
 
 use std::path::Path;
 use std::process::Command;
-use std::time::Duration;
 
 use serve_support::*;
 
@@ -103,7 +102,6 @@ fn without_history_the_first_seconds_have_no_lane_map() {
     // (10 s of this traffic), so the change 1.4 s in is not seen
     let dir = tempdir("serve-lanes-fresh");
     let (found, log) = changes_after_start(&dir);
-    std::thread::sleep(Duration::from_millis(100));
     assert!(found.is_empty(), "{found:?}: {log}");
     assert!(!log.contains("lane maps learned from"), "{log}");
 }

@@ -24,7 +24,7 @@ fn start(cfg: &std::path::Path) -> Child {
 #[test]
 fn unflushed_mqtt_records_come_again_after_a_kill() {
     let dir = tempdir("serve-redeliver");
-    let Some(broker) = broker(&dir) else { return };
+    let broker = broker(&dir);
     let http = free_port();
     let db = dir.join("db");
     let cfg = |wait_ms: u64| {

@@ -37,7 +37,7 @@ fn slow_rule_daemon(dir: &Path, broker_port: u16, when: &str, n: u32) -> (u16, u
 #[test]
 fn rules_run_online_in_the_daemon() {
     let dir = tempdir("serve-runtime");
-    let Some(broker) = broker(&dir) else { return };
+    let broker = broker(&dir);
     let (tcp, http, cfg_path) = slow_rule_daemon(&dir, broker.port, "o.speed_mps < 1 m/s", 3);
     let (_c, events) = subscribe(broker.port, "t-rt", "rsu/3/events/#");
     let mut child = Command::new(env!("CARGO_BIN_EXE_roadctx"))
@@ -108,7 +108,7 @@ fn send_acked(port: u16, body: &str) {
 #[test]
 fn an_open_event_keeps_its_id_across_a_kill() {
     let dir = tempdir("serve-open-kill");
-    let Some(broker) = broker(&dir) else { return };
+    let broker = broker(&dir);
     let db = dir.join("db");
     let (tcp, http, cfg_path) =
         slow_rule_daemon(&dir, broker.port, "for 1 s { o.speed_mps < 1 m/s }", 4);
@@ -224,7 +224,7 @@ fn unit_frame(u: &str, offset_s: u32, i: u32, gone_from: u32) -> String {
 #[test]
 fn drifting_units_do_not_end_each_others_events() {
     let dir = tempdir("serve-drift");
-    let Some(broker) = broker(&dir) else { return };
+    let broker = broker(&dir);
     let (tcp, http, cfg_path) = slow_rule_daemon(&dir, broker.port, "o.speed_mps < 1 m/s", 5);
     let (_c, events) = subscribe(broker.port, "t-drift", "rsu/5/events/#");
     let log = dir.join("serve.log");

@@ -91,7 +91,7 @@ fn the_daemon_perceives_a_sensor_folder_as_roadctx_run_does() {
     // the daemon: an empty sensor folder, the standard rules and the scene's site
     let watched = dir.join("watched");
     std::fs::create_dir_all(&watched).unwrap();
-    let _broker = broker(&dir).unwrap();
+    let _broker = broker(&dir);
     let mqtt_port = _broker.port;
     let (_sub, events_rx) = subscribe(mqtt_port, "t-sensors-sub", "rsu/live/events/#");
     // the TCP feed on a port of its own too (its default, 7800, may be taken on the host)

@@ -272,7 +272,7 @@ fn soak_units_over_tcp() {
     let objects = env("ROADCTX_SOAK_OBJECTS", 200) as usize;
     let hz = env("ROADCTX_SOAK_HZ", 10);
     let dir = tempdir("soak");
-    let Some(broker) = broker(&dir) else { return };
+    let broker = broker(&dir);
     let rules = dir.join("rules");
     std::fs::create_dir_all(&rules).unwrap();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("rules");

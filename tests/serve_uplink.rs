@@ -84,13 +84,13 @@ fn events_reach_the_centre_over_the_bridge_and_survive_a_central_outage() {
     std::fs::create_dir_all(&central_dir).unwrap();
     let central_port = free_port();
     let central_conf = persistent_conf(&central_dir);
-    let central = broker_on(&central_dir, central_port, &central_conf).unwrap();
+    let central = broker_on(&central_dir, central_port, &central_conf);
     let topic = "roadctx/rsu-up/events/#";
     let (sub, central_rx) = subscribe_session(central_port, "t-centre", topic, false);
     let local_dir = dir.join("local");
     std::fs::create_dir_all(&local_dir).unwrap();
     let local_port = free_port();
-    let _local = broker_on(&local_dir, local_port, &bridge_conf(central_port)).unwrap();
+    let _local = broker_on(&local_dir, local_port, &bridge_conf(central_port));
     // what the daemon published, seen on the unit's own broker
     let (_lsub, local_rx) = subscribe(local_port, "t-local", topic);
 
@@ -167,7 +167,7 @@ fn events_reach_the_centre_over_the_bridge_and_survive_a_central_outage() {
     std::thread::sleep(Duration::from_secs(30).saturating_sub(outage.elapsed()));
 
     // the centre is back: the bridge reconnects and hands over what it held
-    let _central = broker_on(&central_dir, central_port, &central_conf).unwrap();
+    let _central = broker_on(&central_dir, central_port, &central_conf);
     let (_sub, central_rx) = subscribe_session(central_port, "t-centre", topic, false);
     wait_for(during, &central_rx, &mut centre, 60);
     drain(&local_rx, &mut local);

@@ -115,10 +115,9 @@ struct Evidence {
     /// Direction of travel of the site's lane where the object is, degrees clockwise from
     /// north; `NaN` for a record's own lane.
     heading_deg: f64,
-    /// Distance along the site's lane from its first point, and what is left of it ahead,
-    /// metres; `NaN` for a record's own lane.
+    /// Distance along the site's lane from its first point, metres; `NaN` for a record's
+    /// own lane.
     along_m: f64,
-    left_m: f64,
 }
 
 /// How a settled change is judged.
@@ -161,7 +160,6 @@ impl Default for Track {
             lane_index: f64::NAN,
             heading_deg: f64::NAN,
             along_m: f64::NAN,
-            left_m: f64::NAN,
         };
         Track {
             settled: none,
@@ -330,8 +328,9 @@ fn judge(
             // That is the same traffic going on, not a lane change (a lane that ends beside
             // one that began with it or long before is left by a change).
             let tile = lane_learn::TILE_M;
+            // (the lane's length only here, at a confirmed move, not for every record)
             if site.is_learned()
-                && before.left_m <= 2.0 * tile
+                && site.lane_length(before.idx as usize) - before.along_m <= 2.0 * tile
                 && first.along_m <= 2.0 * tile
                 && before.along_m >= first.along_m + tile
             {
@@ -561,7 +560,6 @@ impl LaneModel {
                         lane_index: o.lane_index,
                         heading_deg: f64::NAN,
                         along_m: f64::NAN,
-                        left_m: f64::NAN,
                     };
                     self.track(o.object).observe(
                         o.ts_us,
@@ -609,7 +607,6 @@ impl LaneModel {
                         lane_index: f64::NAN,
                         heading_deg: q.heading_deg,
                         along_m: q.along_m,
-                        left_m: site.lane_length(k) - q.along_m,
                     };
                     t.last = t.settled;
                     t.cand = None;
@@ -636,7 +633,6 @@ impl LaneModel {
                 lane_index: o.lane_index,
                 heading_deg: f64::NAN,
                 along_m: f64::NAN,
-                left_m: f64::NAN,
             };
             self.track(o.object)
                 .observe(o.ts_us, ev, false, f64::NAN, Source::Record, dirs);
@@ -667,7 +663,6 @@ impl LaneModel {
             lane_index: f64::NAN,
             heading_deg: q.heading_deg,
             along_m: q.along_m,
-            left_m: site.lane_length(near) - q.along_m,
         };
         let old = (t.fresh(ts) && t.settled.idx != NO_LANE)
             .then(|| site.place_on(t.settled.idx as usize, lat, lon))
@@ -842,7 +837,6 @@ mod tests {
             lane_index: idx,
             heading_deg: f64::NAN,
             along_m: f64::NAN,
-            left_m: f64::NAN,
         }
     }
 

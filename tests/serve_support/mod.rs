@@ -75,17 +75,17 @@ impl Drop for Broker {
 }
 
 /// Starts mosquitto (always `Some`; a missing mosquitto fails the test).
-pub fn broker(dir: &Path) -> Option<Broker> {
+pub fn broker(dir: &Path) -> Broker {
     broker_with(dir, "")
 }
 
 /// [`broker`] with extra lines for its configuration file.
-pub fn broker_with(dir: &Path, extra_conf: &str) -> Option<Broker> {
+pub fn broker_with(dir: &Path, extra_conf: &str) -> Broker {
     broker_on(dir, free_port(), extra_conf)
 }
 
 /// [`broker_with`] on a given port (e.g. one a daemon was already told to use).
-pub fn broker_on(dir: &Path, port: u16, extra_conf: &str) -> Option<Broker> {
+pub fn broker_on(dir: &Path, port: u16, extra_conf: &str) -> Broker {
     // A test that needs the broker fails without it (scripts/test.sh installs it).
     assert!(
         Path::new(MOSQUITTO).exists(),
@@ -112,7 +112,7 @@ pub fn broker_on(dir: &Path, port: u16, extra_conf: &str) -> Option<Broker> {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    Some(Broker { child, port })
+    Broker { child, port }
 }
 
 /// Subscribes to `filter` and returns (topic, payload, retain) of every message received.
