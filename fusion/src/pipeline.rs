@@ -305,8 +305,14 @@ impl Pipeline {
                 })
             }
         };
-        if self.config.live && !sc.fixes.last().is_some_and(|f| f.t_s >= entry.t_s - 0.05) {
-            self.scene.refresh_gps()?;
+        if self.config.live {
+            if !sc.fixes.last().is_some_and(|f| f.t_s >= entry.t_s - 0.05) {
+                self.scene.refresh_gps()?;
+            }
+            // frames come in order: what is older than GPS_MAX_GAP_S before this one is
+            // no frame's any more
+            self.scene
+                .forget_fixes_before(entry.t_s - crate::scene::GPS_MAX_GAP_S);
         }
         let sc = &self.scene;
         let t_all = Instant::now();

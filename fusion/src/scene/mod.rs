@@ -49,6 +49,10 @@ pub const GPS_MAX_GAP_S: f64 = 2.0;
 /// Without bracketing fixes, the nearest fix at most this far from the tick, seconds.
 pub const GPS_TOLERANCE_S: f64 = 0.5;
 
+/// [`Scene::forget_fixes_before`] drops stale fixes this many at a time (about 100 s of a
+/// 10 Hz receiver).
+const FORGET_BATCH: usize = 1024;
+
 /// One frame's entry in `scene.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameEntry {
@@ -194,6 +198,20 @@ impl Scene {
         };
         scene.read_gps(true)?;
         Ok(scene)
+    }
+
+    /// Drops the fixes no frame at or after `t_s` can use (those before the last fix
+    /// before it, which still brackets `t_s`), so a live unit's log, read for days, does
+    /// not grow in memory. Cheap to call every frame: it moves fixes only once a batch of
+    /// them is stale.
+    pub fn forget_fixes_before(&mut self, t_s: f64) {
+        let cut = self
+            .fixes
+            .partition_point(|f| f.t_s < t_s)
+            .saturating_sub(1);
+        if cut >= FORGET_BATCH {
+            self.fixes.drain(..cut);
+        }
     }
 
     /// Reads what `gps.nmea` gained since the last read (a live unit appends to it) into
@@ -397,5 +415,45 @@ mod tests {
         std::fs::write(dir.join("gps.nmea"), spliced).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(at(&dir), want);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn stale_fixes_are_forgotten_and_later_ticks_keep_their_gps() {
+        let dir = std::env::temp_dir().join(format!("roadctx-scene-forget-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let spec = crate::synth::SceneSpec {
+            frames: 2,
+            scale: 0.1,
+            ..Default::default()
+        };
+        crate::synth::write_scene(&spec, &dir).unwrap_or_else(|e| panic!("{e}"));
+        let mut sc = Scene::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        // an hour of a 10 Hz receiver
+        sc.fixes = (0..36_000)
+            .map(|k| Timed {
+                t_s: f64::from(k) * 0.1,
+                value: GpsPoint {
+                    lat_deg: 48.0 + f64::from(k) * 1e-6,
+                    lon_deg: 9.0,
+                    altitude_m: 300.0,
+                    speed_mps: 10.0,
+                },
+            })
+            .collect();
+        let ticks = [3000.0, 3000.05, 3100.0, 3599.9];
+        let want = ticks.map(|t| sc.gps_at(t));
+        assert!(want.iter().all(Option::is_some), "{want:?}");
+        sc.forget_fixes_before(3000.0);
+        assert!(sc.fixes.len() <= 6001, "{} fixes kept", sc.fixes.len());
+        assert!(
+            sc.fixes[0].t_s < 3000.0,
+            "the fix before the tick brackets it"
+        );
+        assert_eq!(ticks.map(|t| sc.gps_at(t)), want);
+        // a few stale fixes are left until there is a batch of them
+        let n = sc.fixes.len();
+        sc.forget_fixes_before(3010.0);
+        assert_eq!(sc.fixes.len(), n);
     }
 }
