@@ -236,27 +236,29 @@ impl Conn {
             let bytes = match self.read_head() {
                 Head::Pending => return Step::Idle,
                 Head::Gone => return Step::Close,
-                Head::Request(h) => match stream_target(&h, handler) {
-                    Some(Ok(rx)) => {
-                        self.sub = Some(rx);
-                        self.last_sent = Instant::now();
-                        b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n: roadctx stream\n\n".to_vec()
-                    }
-                    Some(Err(r)) => render(&r, false),
-                    None if is_slow(&h, handler) => {
-                        let (tx, rx) = mpsc::sync_channel(1);
-                        let head_only = h.starts_with("HEAD");
-                        match work.try_send(Job { head: h, reply: tx }) {
-                            Ok(()) => {
-                                self.waiting = Some(rx);
-                                self.deadline = Instant::now() + WORK_DEADLINE;
-                                return Step::Busy;
-                            }
-                            Err(_) => render(&busy(), head_only),
+                Head::Request(h) => {
+                    match guarded(&h, Some(Err(internal())), || stream_target(&h, handler)) {
+                        Some(Ok(rx)) => {
+                            self.sub = Some(rx);
+                            self.last_sent = Instant::now();
+                            b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n: roadctx stream\n\n".to_vec()
                         }
+                        Some(Err(r)) => render(&r, false),
+                        None if guarded(&h, false, || is_slow(&h, handler)) => {
+                            let (tx, rx) = mpsc::sync_channel(1);
+                            let head_only = h.starts_with("HEAD");
+                            match work.try_send(Job { head: h, reply: tx }) {
+                                Ok(()) => {
+                                    self.waiting = Some(rx);
+                                    self.deadline = Instant::now() + WORK_DEADLINE;
+                                    return Step::Busy;
+                                }
+                                Err(_) => render(&busy(), head_only),
+                            }
+                        }
+                        None => answer(&h, handler),
                     }
-                    None => answer(&h, handler),
-                },
+                }
                 Head::Refused(r) => render(&r, false),
             };
             self.out = Some((bytes, 0));
@@ -457,7 +459,45 @@ fn stream_target(head: &str, handler: &dyn Handler) -> Option<Result<Subscriptio
 /// The response bytes to a complete request head.
 fn answer(head: &str, handler: &dyn Handler) -> Vec<u8> {
     let is_head = head.split_whitespace().next() == Some("HEAD");
-    render(&route(head, handler), is_head)
+    render(&guarded(head, internal(), || route(head, handler)), is_head)
+}
+
+/// `f()`, or `fallback` when it panics: a handler's bug on one request answers that request
+/// 500 and is logged with the request line; the loop and its workers go on serving every
+/// other connection (`/health` above all).
+fn guarded<T>(head: &str, fallback: T, f: impl FnOnce() -> T) -> T {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+        Ok(v) => v,
+        Err(e) => {
+            let msg = e
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| e.downcast_ref::<&str>().copied())
+                .unwrap_or("");
+            // the request line only: the head may carry a token
+            let line: String = head
+                .lines()
+                .next()
+                .unwrap_or("")
+                .chars()
+                .take(300)
+                .collect();
+            tracing::error!(
+                "roadctx serve: HTTP: answering `{line}` panicked: {msg}; answered 500"
+            );
+            fallback
+        }
+    }
+}
+
+/// The answer to a request whose handler panicked.
+fn internal() -> Response {
+    Response::new(
+        500,
+        "application/json",
+        "{\"error\":{\"code\":\"internal\",\"message\":\"this request hit a fault in the unit (logged); the unit goes on serving\"}}\n"
+            .into(),
+    )
 }
 
 /// Status line, headers and (unless `head_only`) the body.
@@ -648,6 +688,7 @@ fn reason(status: u16) -> &'static str {
         401 => "Unauthorized",
         405 => "Method Not Allowed",
         431 => "Request Header Fields Too Large",
+        500 => "Internal Server Error",
         503 => "Service Unavailable",
         _ => "Error",
     }
@@ -794,6 +835,54 @@ mod tests {
         assert!(out.starts_with("HTTP/1.1 200 OK\r\n"), "{out}");
         assert!(out.contains("Content-Length: 8\r\n"), "{out}");
         assert!(out.ends_with("\r\n\r\n"), "{out}");
+        stop.store(true, Ordering::Relaxed);
+        t.join().unwrap();
+    }
+
+    /// Panics on `/boom` (answered on the loop) and `/slow-boom` (answered on a worker).
+    struct Faulty;
+    impl Handler for Faulty {
+        #[allow(clippy::panic)]
+        fn get(&self, target: &str) -> Response {
+            if target.contains("boom") {
+                panic!("a handler bug on {target}");
+            }
+            Response::new(200, "text/plain", target.to_string())
+        }
+        fn slow(&self, target: &str) -> bool {
+            target.starts_with("/slow")
+        }
+    }
+
+    fn get(addr: std::net::SocketAddr, target: &str) -> String {
+        let mut c = TcpStream::connect(addr).unwrap();
+        c.write_all(format!("GET {target} HTTP/1.1\r\n\r\n").as_bytes())
+            .unwrap();
+        let mut out = String::new();
+        c.read_to_string(&mut out).unwrap();
+        out
+    }
+
+    #[test]
+    fn a_panicking_handler_answers_500_and_the_unit_goes_on_serving() {
+        let l = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = l.local_addr().unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let s2 = stop.clone();
+        let t = std::thread::spawn(move || serve(l, Arc::new(Faulty), s2, None));
+        // more faults than there are workers: none of them may be lost
+        for _ in 0..WORKERS + 2 {
+            for target in ["/boom", "/slow-boom"] {
+                let out = get(addr, target);
+                assert!(
+                    out.starts_with("HTTP/1.1 500 Internal Server Error\r\n"),
+                    "{target}: {out}"
+                );
+                assert!(out.contains("\"code\":\"internal\""), "{out}");
+            }
+        }
+        assert!(get(addr, "/health").ends_with("/health"));
+        assert!(get(addr, "/slow-ok").ends_with("/slow-ok"));
         stop.store(true, Ordering::Relaxed);
         t.join().unwrap();
     }
