@@ -741,8 +741,12 @@ pub fn percent_decode(s: &str) -> Option<String> {
     let mut i = 0;
     while let Some(&c) = b.get(i) {
         if c == b'%' {
-            let hex = std::str::from_utf8(b.get(i + 1..i + 3)?).ok()?;
-            out.push(u8::from_str_radix(hex, 16).ok()?);
+            let hex = b.get(i + 1..i + 3)?;
+            // two hex digits (`from_str_radix` alone would take a sign: `%+f`)
+            if !hex.iter().all(u8::is_ascii_hexdigit) {
+                return None;
+            }
+            out.push(u8::from_str_radix(std::str::from_utf8(hex).ok()?, 16).ok()?);
             i += 3;
         } else {
             out.push(c);
@@ -796,6 +800,9 @@ mod tests {
         assert!(params("/x?a=%zz").is_none());
         assert!(params("/x?a=%ff").is_none());
         assert!(params("/x?a=%2").is_none());
+        assert!(params("/x?a=%+f").is_none());
+        assert!(params("/x?a=%-1").is_none());
+        assert_eq!(percent_decode("%4A%4a").as_deref(), Some("JJ"));
     }
 
     #[test]
