@@ -24,6 +24,7 @@ pub const TARGETS: &[(&str, Body)] = &[
     ("kitti_label", kitti_label),
     ("pcd", pcd),
     ("sealed_index", sealed_index),
+    ("http_api", http_api),
 ];
 
 fn no_empty_message(what: &str, e: &dyn std::fmt::Display) {
@@ -256,4 +257,78 @@ pub fn sealed_index(data: &[u8]) {
         Err(e) => no_empty_message("sealed index footer", &e),
     }
     let _ = std::fs::remove_file(&path);
+}
+
+/// A hostile client's request target (`GET TARGET`) against the daemon's HTTP API over a real
+/// store (records of two objects and their events, a rule file the events name): whatever
+/// the path, the parameters and their escapes, the answer comes back (no panic), is never a
+/// 5xx (the store is healthy and the rules load), and an error is JSON with a code and a
+/// message.
+pub fn http_api(data: &[u8]) {
+    let _ = http_api_status(data);
+}
+
+/// [`http_api`]'s check; the status answered (`None`: not an API target).
+pub fn http_api_status(data: &[u8]) -> Option<u16> {
+    use roadctx::serve::api::Api;
+    use std::sync::OnceLock;
+    static API: OnceLock<Api> = OnceLock::new();
+    let api = API.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("roadctx-fuzz-http-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::create_dir_all(&dir);
+        let rules = dir.join("fast.rules");
+        let text = "rule fast {\n  match o: object\n  when o.speed_mps > 20 m/s\n  emit fast { object: o.object }\n}\n";
+        std::fs::write(&rules, text).unwrap_or_else(|e| panic!("{e}"));
+        let store = roadctx::store::Store::open(dir.join("db"), &Default::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut records = Vec::new();
+        for k in 0..50u32 {
+            for (obj, speed) in [("car-1", 25.0), ("bus-2", 8.0)] {
+                let line = format!(
+                    r#"{{"ts":"2026-01-15T08:00:{:02}.{}00Z","object":"{obj}","class":"car","lat":{},"lon":11.5,"speed_mps":{speed},"lane":"l1","frame":{k}}}"#,
+                    k / 10,
+                    k % 10,
+                    48.1 + f64::from(k) * 1e-5,
+                );
+                records.push(roadctx::store::NewRecord::from_line(&line).unwrap_or_else(|e| panic!("{e}")));
+            }
+        }
+        store.write_batch(&records).unwrap_or_else(|e| panic!("{e}"));
+        let start = 1_768_464_000_000_000i64;
+        let event = |status: &str, ts: i64| {
+            format!(
+                r#"{{"id":"fast-00000000000000aa","rule":"fast","event":"fast","status":"{status}","ts_us":{ts},"start_us":{start},"objects":["car-1"],"fields":{{"object":"car-1"}},"lat":48.1,"lon":11.5,"records":[{{"ts":"2026-01-15T08:00:00Z","ts_us":{start},"object":"car-1"}}],"rules_file":{},"horizon_s":0.0}}"#,
+                serde_json::to_string(&rules.display().to_string()).unwrap_or_default()
+            )
+        };
+        store
+            .put_events(&[
+                ("fast-00000000000000aa".into(), start + 4_900_000, event("end", start + 4_900_000).into_bytes()),
+            ])
+            .unwrap_or_else(|e| panic!("{e}"));
+        Api::new(store, 16, None, &dir.join("db"))
+    });
+    let target = String::from_utf8_lossy(data);
+    // as the HTTP loop hands it over: the request line's second word
+    let target = target.split_whitespace().next()?;
+    let resp = api.get(target)?;
+    assert!(
+        (200..500).contains(&resp.status),
+        "`{target}` answered {}: {}",
+        resp.status,
+        resp.body
+    );
+    if resp.status >= 400 {
+        let v: serde_json::Value = serde_json::from_str(&resp.body)
+            .unwrap_or_else(|e| panic!("`{target}`: error body is not JSON ({e}): {}", resp.body));
+        let (code, msg) = (&v["error"]["code"], &v["error"]["message"]);
+        assert!(
+            code.as_str().is_some_and(|c| !c.is_empty())
+                && msg.as_str().is_some_and(|m| !m.trim().is_empty()),
+            "`{target}`: error without a code and a message: {}",
+            resp.body
+        );
+    }
+    Some(resp.status)
 }

@@ -62,3 +62,29 @@ not json
 "#;
     checks::record_line(good);
 }
+
+/// The HTTP target's API runs over a store that answers: ordinary queries succeed (the stored
+/// event explains), so the corpus's 4xx answers are the parameters' doing, not an empty unit.
+#[test]
+fn the_http_target_answers_ordinary_queries() {
+    let status = |t: &str| checks::http_api_status(t.as_bytes());
+    assert_eq!(
+        status("/api/v1/records?object=car-1&from=2026-01-15T08:00:00Z&limit=10"),
+        Some(200)
+    );
+    assert_eq!(status("/api/v1/events/fast-00000000000000aa"), Some(200));
+    assert_eq!(
+        status("/api/v1/events/fast-00000000000000aa/explain"),
+        Some(200)
+    );
+    assert_eq!(status("/api/v1/events?rule=fast"), Some(200));
+    assert_eq!(status("/api/v1/records?near=91,200,-1"), Some(400));
+    // a count beyond the cap is capped (the answer says there is more), not refused
+    assert_eq!(
+        status("/api/v1/records?limit=99999999999999999999"),
+        Some(200)
+    );
+    assert_eq!(status("/api/v1/records?limit=-1"), Some(400));
+    assert_eq!(status("/api/v1/events/nope"), Some(404));
+    assert_eq!(status("/metrics"), None);
+}
