@@ -53,6 +53,11 @@ pub trait Evaluator: Send {
     fn suspended(&self) -> Vec<String> {
         Vec::new()
     }
+    /// Approximate bytes of state held for keys and objects, every source (a gauge that
+    /// shows the rules' memory bounded while objects come and go).
+    fn state_bytes(&self) -> usize {
+        0
+    }
 }
 
 /// A rule set that passed the checker: every root file with its checked form.

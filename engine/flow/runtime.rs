@@ -78,6 +78,15 @@ impl LaneMemories {
         }
     }
 
+    /// Approximate bytes of the memories kept for sources not running now.
+    pub fn heap_bytes(&self) -> usize {
+        self.locked()
+            .by_source
+            .values()
+            .map(LaneMemory::heap_bytes)
+            .sum()
+    }
+
     /// Positions remembered for `source`.
     pub fn len_of(&self, source: Option<&str>) -> usize {
         self.locked()
@@ -438,6 +447,15 @@ impl Evaluator for RuntimeEvaluator {
         self.rules
     }
 
+    fn state_bytes(&self) -> usize {
+        let held: usize = self
+            .sources
+            .values()
+            .map(|st| st.engine.state_bytes() + st.held.iter().map(|l| l.capacity()).sum::<usize>())
+            .sum();
+        held + self.lanes.heap_bytes()
+    }
+
     fn finish(&mut self) -> Vec<Event> {
         let mut out = Vec::new();
         // the held frames in time order
@@ -604,6 +622,57 @@ mod tests {
         assert!(
             live.contains(&("a".into(), Status::End)),
             "the live evaluator never aged unit `a` out: {live:?}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A tracker's ids never come back: objects come, stay a second and leave, each with a
+    /// new id, for ten minutes of data. The rules' state (monitors, pairs, open events,
+    /// interned ids, lanes) stays at what the objects present need.
+    #[test]
+    fn the_rules_state_is_bounded_while_ever_new_objects_come_and_go() {
+        let dir = std::env::temp_dir().join(format!("roadctx-srt-churn-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("churn.rules"),
+            "rule slow_for {\n  match o: object\n  when for 500 ms { o.speed_mps < 1 m/s }\n  emit slow_for { object: o.object }\n}\n\
+             rule close {\n  match {a, b}: object\n  when distance(a, b) < 30 m\n  emit close { a: a.object, b: b.object }\n}\n\
+             rule changes {\n  match o: object\n  when lane_change(o)\n  emit changes { object: o.object }\n}\n",
+        )
+        .unwrap();
+        let set = super::super::rules::check_dir(&dir).unwrap();
+        let mut ev = RuntimeFactory::default().build(&set).unwrap();
+        let t0 = 1_768_464_000_000_000i64;
+        let mut at = Vec::new();
+        for round in 0..600u32 {
+            let mut batch = Vec::new();
+            for f in 0..10u32 {
+                let us = t0 + i64::from(round * 10 + f) * 100_000;
+                for k in 0..20u32 {
+                    let line = format!(
+                        r#"{{"ts":"{}","object":"trk-{round}-{k}","class":"car","lat":{},"lon":{},"speed_mps":{},"heading_deg":90,"lane":"l{}","frame":{}}}"#,
+                        crate::runtime::obj::format_ts(us),
+                        48.1 + f64::from(k % 4) * 3e-5,
+                        11.5 + f64::from(k) * 1e-4 + f64::from(f) * 1e-5,
+                        if k % 3 == 0 { 0.2 } else { 8.0 },
+                        (k + f / 5) % 4,
+                        round * 10 + f,
+                    );
+                    batch.push(Record::from_line(&line).unwrap());
+                }
+            }
+            let _ = ev.eval(&batch);
+            if round == 60 || round == 599 {
+                at.push(ev.state_bytes());
+            }
+        }
+        assert!(at[0] > 0);
+        assert!(
+            at[1] <= at[0] + at[0] / 5,
+            "state after 1 min {} bytes, after 10 min {} bytes",
+            at[0],
+            at[1]
         );
         let _ = std::fs::remove_dir_all(&dir);
     }

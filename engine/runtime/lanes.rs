@@ -409,6 +409,11 @@ impl LaneMemory {
     pub fn is_empty(&self) -> bool {
         self.samples.is_empty()
     }
+
+    /// Bytes held.
+    pub fn heap_bytes(&self) -> usize {
+        self.samples.capacity() * std::mem::size_of::<lane_learn::Sample>()
+    }
 }
 
 /// Lane state: the site's lanes, or the learned lane map, and each object's [`Track`].

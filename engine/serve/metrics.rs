@@ -148,6 +148,8 @@ pub struct Metrics {
     pub store_records: AtomicU64,
     /// Store size on disk in bytes (sampled).
     pub store_disk_bytes: AtomicU64,
+    /// Approximate bytes of the rules' state, every source (sampled).
+    pub rules_state_bytes: AtomicU64,
     /// Records removed by the retention policy.
     pub retained_records: AtomicU64,
     /// Events removed by the retention policy.
@@ -199,6 +201,7 @@ impl Default for Metrics {
             lag_us: AtomicI64::new(0),
             store_records: AtomicU64::new(0),
             store_disk_bytes: AtomicU64::new(0),
+            rules_state_bytes: AtomicU64::new(0),
             retained_records: AtomicU64::new(0),
             retained_events: AtomicU64::new(0),
             mqtt_connected: AtomicU64::new(0),
@@ -339,6 +342,13 @@ impl Metrics {
             "gauge",
             "Store size on disk.",
             ld(&self.store_disk_bytes),
+        );
+        g(
+            &mut out,
+            "roadctx_rules_state_bytes",
+            "gauge",
+            "Approximate memory the rules hold for their keys and objects (monitors, open events, per-object tables, lane memory), every source.",
+            ld(&self.rules_state_bytes),
         );
         g(
             &mut out,
@@ -551,6 +561,7 @@ mod tests {
             "process_open_fds",
             "roadctx_rule_latency_seconds_count 0",
             "roadctx_store_disk_bytes",
+            "roadctx_rules_state_bytes 0",
             "roadctx_store_retained_records_total 0",
             "roadctx_store_retained_events_total 0",
         ] {

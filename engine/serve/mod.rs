@@ -883,6 +883,12 @@ fn worker(
                 .metrics
                 .store_disk_bytes
                 .store(bytes, Ordering::Relaxed);
+            if let Some(ev) = eval.as_ref() {
+                out.shared
+                    .metrics
+                    .rules_state_bytes
+                    .store(ev.state_bytes() as u64, Ordering::Relaxed);
+            }
         }
         if closed {
             break;
