@@ -17,4 +17,5 @@ pub mod runtime;
 #[cfg(feature = "serve")]
 pub mod serve;
 pub mod store;
+pub mod sumo;
 pub mod writer;

@@ -38,6 +38,7 @@ pub mod serve;
 pub mod site;
 pub mod std_rules;
 pub mod store;
+pub mod sumo;
 pub mod synth;
 pub mod test;
 
@@ -97,6 +98,9 @@ enum Command {
     Serve(serve::Args),
     /// Site files: `learn` the lane map from stored history or records.
     Site(site::Args),
+    /// Traffic from the SUMO simulator: a network's lanes as a site file (`site`), its
+    /// floating-car data as records (`fcd`).
+    Sumo(sumo::Args),
     /// Check a store on disk (`verify`) or rebuild its index from its segments (`repair`).
     Store(store::Args),
     /// Export records as Parquet partitioned by day and unit (DuckDB, Spark, DataFusion).
@@ -130,6 +134,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         #[cfg(feature = "serve")]
         Command::Serve(a) => serve::run(a),
         Command::Site(a) => site::run(a),
+        Command::Sumo(a) => sumo::run(a),
         Command::Store(a) => store::run(a),
         #[cfg(feature = "parquet")]
         Command::Export(a) => export::run(a),
