@@ -377,26 +377,7 @@ pub fn net_site<R: BufRead>(input: R) -> Result<serde_json::Value, SumoError> {
             Tag::Comment(_) => return Ok(()),
         };
         match name {
-            "location" => {
-                let off = a.get("netOffset").map(String::as_str).unwrap_or("0,0");
-                let offset = parse_xy(off).ok_or_else(|| {
-                    content(
-                        line,
-                        name,
-                        format!("`netOffset` is `{off}`; expected `X,Y`"),
-                    )
-                })?;
-                let proj = a.get("projParameter").map(String::as_str).unwrap_or("!");
-                let utm = Utm::from_proj(proj);
-                if utm.is_none() && proj != "!" {
-                    return Err(SumoError::Location(format!(
-                            "line {line}: the network's projection `{proj}` is not UTM on WGS84; \
-                             roadctx reads `+proj=utm +zone=N` (netconvert --proj-utm, or \
-                             --proj \"+proj=utm +zone=N +ellps=WGS84 +datum=WGS84 +units=m +no_defs\")"
-                        )));
-                }
-                location = Some(Location { offset, utm });
-            }
+            "location" => location = Some(read_location(&a, line)?),
             "edge" => {
                 let id = a.get("id").map(String::as_str).unwrap_or("");
                 internal_edge =
@@ -507,19 +488,7 @@ pub fn net_location<R: BufRead>(input: R) -> Result<Location, SumoError> {
             return Ok(());
         };
         if name == "location" {
-            let off = a.get("netOffset").map(String::as_str).unwrap_or("0,0");
-            let offset = parse_xy(off).ok_or_else(|| {
-                content(
-                    line,
-                    name,
-                    format!("`netOffset` is `{off}`; expected `X,Y`"),
-                )
-            })?;
-            let proj = a.get("projParameter").map(String::as_str).unwrap_or("!");
-            found = Some(Location {
-                offset,
-                utm: Utm::from_proj(proj),
-            });
+            found = Some(read_location(&a, line)?);
             // stop reading: the location comes first
             return Err(SumoError::Location(String::new()));
         }
@@ -532,6 +501,29 @@ pub fn net_location<R: BufRead>(input: R) -> Result<Location, SumoError> {
             "the network has no <location>: it is not a SUMO .net.xml".into(),
         )),
     }
+}
+
+/// A `<location>` element's offset and projection; a projection roadctx cannot invert is
+/// refused (`!`, no projection, is read as not geo-referenced).
+fn read_location(a: &BTreeMap<String, String>, line: u64) -> Result<Location, SumoError> {
+    let off = a.get("netOffset").map(String::as_str).unwrap_or("0,0");
+    let offset = parse_xy(off).ok_or_else(|| {
+        content(
+            line,
+            "location",
+            format!("`netOffset` is `{off}`; expected `X,Y`"),
+        )
+    })?;
+    let proj = a.get("projParameter").map(String::as_str).unwrap_or("!");
+    let utm = Utm::from_proj(proj);
+    if utm.is_none() && proj != "!" {
+        return Err(SumoError::Location(format!(
+            "line {line}: the network's projection `{proj}` is not UTM on WGS84; roadctx reads \
+             `+proj=utm +zone=N` (netconvert --proj-utm, or --proj \"+proj=utm +zone=N \
+             +ellps=WGS84 +datum=WGS84 +units=m +no_defs\")"
+        )));
+    }
+    Ok(Location { offset, utm })
 }
 
 fn parse_xy(s: &str) -> Option<(f64, f64)> {
@@ -859,6 +851,16 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("line"), "{e}");
+        let tmerc = NET.replace(
+            "+proj=utm +zone=32 +ellps=WGS84 +datum=WGS84 +units=m +no_defs",
+            "+proj=tmerc +lat_0=48 +lon_0=11",
+        );
+        let e = net_site(tmerc.as_bytes())
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("line 3: the network's projection"), "{e}");
+        assert!(net_location(tmerc.as_bytes()).is_err());
         let e = net_site("<routes/>".as_bytes())
             .map(|_| ())
             .unwrap_err()
