@@ -3,7 +3,7 @@
 
     scripts/bench_live_perception.py [--roadctx target/release/roadctx] [--minutes 10]
         [--scale 1.0] [--scene-frames 100] [--cache-mib N] [--retain-s 300] [--wrap CMD]
-        [--out /tmp/roadctx-live-bench]
+        [--retain-events-s N] [--rules DIR] [--out /tmp/roadctx-live-bench]
 
 Makes a scene with `roadctx synth` (every context in turn), starts the daemon with the
 standard rules and a `[sensors]` folder, and writes frames into it as a unit's drivers
@@ -14,7 +14,8 @@ times the frame period. Every 10 s it reads /metrics. At the end it prints (and 
 OUT/result.json): frames written, perceived, skipped, still waiting; the perception latency
 p50/p99 (from the `roadctx_perception_latency_seconds` histogram: the upper bound of the
 bucket holding the quantile); the time behind the writer at the end; resident memory at the
-first and last sample and its slope per minute over the second half. `--cache-mib` sets the
+first and last sample and its slope per minute over the second half, and the rules' state
+(`roadctx_rules_state_bytes`) at every sample. `--cache-mib` sets the
 store's page cache (`[store] cache_mib`; the daemon's default otherwise), to tell the cache
 filling from a leak; `--retain-s` the history the store keeps (it grows until then); `--wrap`
 runs the daemon under a profiler (heaptrack, valgrind).
@@ -102,6 +103,10 @@ def main():
     ap.add_argument("--wrap", default="",
                     help="run the daemon under this command, e.g. 'heaptrack -o /tmp/live-heap' "
                          "(the RSS samples are then the daemon's own, from /metrics)")
+    ap.add_argument("--retain-events-s", type=int, default=None,
+                    help="the store's retain_events_max_age_s (default: events are kept)")
+    ap.add_argument("--rules", default=None,
+                    help="the rules folder (default: the repository's rules/)")
     ap.add_argument("--out", default="/tmp/roadctx-live-bench")
     a = ap.parse_args()
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -125,7 +130,8 @@ def main():
         "[http]\nbind = \"127.0.0.1:%d\"\n"
         "[rules]\ndir = \"%s\"\nsite = \"%s\"\n[sensors]\ndir = \"%s\"\nunit = \"rsu-bench\"\n"
         % (os.path.join(out, "db"), a.retain_s,
-           "cache_mib = %d\n" % a.cache_mib if a.cache_mib is not None else "", tcp, http, os.path.join(root, "rules"),
+           ("cache_mib = %d\n" % a.cache_mib if a.cache_mib is not None else "")
+           + ("retain_events_max_age_s = %d\n" % a.retain_events_s if a.retain_events_s else ""), tcp, http, os.path.abspath(a.rules) if a.rules else os.path.join(root, "rules"),
            os.path.join(scene, "site.geojson"), watched))
     log = open(os.path.join(out, "serve.log"), "w")
     # its own process group, so that the end reaches the daemon under a wrapper too
@@ -158,7 +164,8 @@ def main():
             if i % 100 == 99:
                 m = metrics(http)
                 samples.append((time.monotonic() - t0, value(m, "process_resident_memory_bytes"),
-                                value(m, "roadctx_sensor_frames_total")))
+                                value(m, "roadctx_sensor_frames_total"),
+                                value(m, "roadctx_rules_state_bytes")))
             wait = t0 + (i + 1) * 0.1 - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
@@ -185,6 +192,7 @@ def main():
             "rss_last_mib": samples[-1][1] / 2**20 if samples and samples[-1][1] else None,
             "rss_slope_mib_per_min_second_half": slope / 2**20 if slope is not None else None,
             "rss_mib_every_10_s": [round(s[1] / 2**20, 1) for s in samples if s[1]],
+            "rules_state_mib_every_10_s": [round((s[3] or 0) / 2**20, 2) for s in samples],
         }
     finally:
         os.killpg(daemon.pid, signal.SIGTERM)
