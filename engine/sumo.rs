@@ -623,15 +623,34 @@ pub fn fcd_records<R: BufRead, W: Write>(
             "timestep" => {
                 let t = num(&a, "time", line, name)?
                     .ok_or_else(|| content(line, name, "no `time`".into()))?;
-                t_us = Some(opts.start_us + (t * 1e6).round() as i64);
+                // a simulation of at most a century either side of `start`
+                let at = Some((t * 1e6).round())
+                    .filter(|us| us.abs() <= 3.2e15)
+                    .and_then(|us| opts.start_us.checked_add(us as i64))
+                    .ok_or_else(|| {
+                        content(
+                            line,
+                            name,
+                            format!("`time` is `{t}`; expected the step's simulation seconds"),
+                        )
+                    })?;
+                t_us = Some(at);
                 in_step = true;
             }
             "vehicle" | "person" if in_step => {
                 let Some(ts) = t_us else { return Ok(()) };
                 let id = a
                     .get("id")
-                    .filter(|s| !s.is_empty())
-                    .ok_or_else(|| content(line, name, "no `id`".into()))?;
+                    .filter(|s| crate::record::id_ok(s))
+                    .ok_or_else(|| {
+                        content(
+                            line,
+                            name,
+                            "no `id`, or one a record cannot carry (empty, longer than 256 \
+                             bytes, or with control characters)"
+                                .into(),
+                        )
+                    })?;
                 let (Some(x), Some(y)) = (num(&a, "x", line, name)?, num(&a, "y", line, name)?)
                 else {
                     return Err(content(line, name, format!("`{id}` has no `x` or `y`")));
@@ -678,6 +697,13 @@ pub fn fcd_records<R: BufRead, W: Write>(
                     round(lon, 8),
                 );
                 if let Some(v) = num(&a, "speed", line, name)? {
+                    if !(0.0..=1000.0).contains(&v) {
+                        return Err(content(
+                            line,
+                            name,
+                            format!("`{id}`: `speed` is `{v}`; expected m/s in 0..1000"),
+                        ));
+                    }
                     let _ = write!(line_buf, ",\"speed_mps\":{}", v + 0.0);
                 }
                 if let Some(angle) = num(&a, "angle", line, name)? {
@@ -689,7 +715,7 @@ pub fn fcd_records<R: BufRead, W: Write>(
                     let _ = write!(line_buf, ",\"heading_deg\":{h}");
                 }
                 if opts.lanes && name == "vehicle" {
-                    let lane = a.get("lane").filter(|l| !l.is_empty()).ok_or_else(|| {
+                    let lane = a.get("lane").filter(|l| crate::record::id_ok(l)).ok_or_else(|| {
                         content(
                             line,
                             name,
@@ -712,6 +738,13 @@ pub fn fcd_records<R: BufRead, W: Write>(
                         .and_then(|(_, i)| i.parse::<u32>().ok())
                     {
                         let _ = write!(line_buf, ",\"lane_index\":{ix}");
+                    }
+                    if !(-1000.0..=1000.0).contains(&pos_lat) {
+                        return Err(content(
+                            line,
+                            name,
+                            format!("`{id}`: `posLat` is `{pos_lat}`; expected metres in -1000..1000"),
+                        ));
                     }
                     // roadctx counts + to the right; SUMO's posLat + to the left
                     let off = round(-pos_lat, 3) + 0.0;

@@ -25,6 +25,7 @@ pub const TARGETS: &[(&str, Body)] = &[
     ("pcd", pcd),
     ("sealed_index", sealed_index),
     ("http_api", http_api),
+    ("sumo_xml", sumo_xml),
 ];
 
 fn no_empty_message(what: &str, e: &dyn std::fmt::Display) {
@@ -331,4 +332,43 @@ pub fn http_api_status(data: &[u8]) -> Option<u16> {
         );
     }
     Some(resp.status)
+}
+
+/// A SUMO network or floating-car data file as `roadctx sumo site` and `sumo fcd` read it:
+/// no panic, an error always says what is wrong, and every record written reads as a record.
+pub fn sumo_xml(data: &[u8]) {
+    use roadctx::sumo::{fcd_records, net_location, net_site, FcdOptions, Location, Utm};
+    if let Err(e) = net_site(data) {
+        no_empty_message("sumo site", &e);
+    }
+    if let Err(e) = net_location(data) {
+        no_empty_message("sumo location", &e);
+    }
+    let zone32 = Location {
+        offset: (-690_000.0, -5_334_000.0),
+        utm: Utm::from_proj("+proj=utm +zone=32"),
+    };
+    for (geo, location, lanes) in [
+        (Some(true), None, false),
+        (None, Some(zone32), true),
+        (Some(false), Some(zone32), false),
+    ] {
+        let mut out = Vec::new();
+        let opts = FcdOptions {
+            start_us: 1_768_464_000_000_000,
+            lanes,
+            location,
+            geo,
+        };
+        match fcd_records(data, &mut out, &opts) {
+            Ok(_) => {
+                for line in String::from_utf8_lossy(&out).lines() {
+                    if let Err(e) = roadctx::record::Record::from_line(line) {
+                        panic!("sumo fcd wrote a line that is no record ({e}): {line}");
+                    }
+                }
+            }
+            Err(e) => no_empty_message("sumo fcd", &e),
+        }
+    }
 }

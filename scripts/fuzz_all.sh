@@ -17,7 +17,7 @@ ROOT=$PWD
 SECS=${1:-600}
 shift || true
 TARGETS=("$@")
-[ ${#TARGETS[@]} -eq 0 ] && TARGETS=(record_line model_config site_geojson rule_parser nmea kitti_calib kitti_label pcd sealed_index http_api)
+[ ${#TARGETS[@]} -eq 0 ] && TARGETS=(record_line model_config site_geojson rule_parser nmea kitti_calib kitti_label pcd sealed_index http_api sumo_xml)
 LOGS=${FUZZ_LOGS:-/tmp/roadctx-fuzz}
 TDIR=${FUZZ_TARGET_DIR:-$ROOT/target-rel-fuzz}
 KEEP=${FUZZ_KEEP:-40}

@@ -242,10 +242,36 @@ fn fcd_in_network_coordinates_is_placed_by_the_network() {
             "x,y,angle,type,speed,pos,lane,posLat",
         ])
         .args(["--no-step-log", "--no-warnings", "--duration-log.disable"]));
-    // without the network the positions cannot be placed: a clear error, exit 1
-    let bare = Command::new(BIN)
+    let placed = d.join("xy.jsonl");
+    ok(Command::new(BIN)
+        .args(["sumo", "fcd", "--net"])
+        .arg(d.join("net.net.xml"))
+        .arg(&xy)
+        .arg("-o")
+        .arg(&placed));
+    // without `--net`, the network SUMO's options at the top of the file name
+    let found = d.join("xy-found.jsonl");
+    let run = ok(Command::new(BIN)
         .args(["sumo", "fcd"])
         .arg(&xy)
+        .arg("-o")
+        .arg(&found));
+    assert!(
+        String::from_utf8_lossy(&run.stderr).contains("named in its header"),
+        "{run:?}"
+    );
+    assert_eq!(
+        std::fs::read(&found).unwrap(),
+        std::fs::read(&placed).unwrap()
+    );
+    // without them (a file whose header was cut) the positions cannot be placed: a clear
+    // error, exit 1
+    let text = std::fs::read_to_string(&xy).unwrap();
+    let cut = d.join("fcd_xy_bare.xml");
+    std::fs::write(&cut, &text[text.find("<fcd-export").unwrap()..]).unwrap();
+    let bare = Command::new(BIN)
+        .args(["sumo", "fcd"])
+        .arg(&cut)
         .arg("-o")
         .arg(d.join("none.jsonl"))
         .output()
@@ -256,13 +282,6 @@ fn fcd_in_network_coordinates_is_placed_by_the_network() {
         msg.contains("network coordinates") && msg.contains("--net"),
         "{msg}"
     );
-    let placed = d.join("xy.jsonl");
-    ok(Command::new(BIN)
-        .args(["sumo", "fcd", "--net"])
-        .arg(d.join("net.net.xml"))
-        .arg(&xy)
-        .arg("-o")
-        .arg(&placed));
     // the geo run's records of the same first minute (the same seed and steps)
     let geo: Vec<Value> = lines(&d.join("records.jsonl"))
         .into_iter()

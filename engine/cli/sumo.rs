@@ -43,7 +43,8 @@ pub struct FcdArgs {
     #[arg(short, long)]
     output: String,
     /// The network the simulation ran on: turns positions in network coordinates into WGS84,
-    /// and headings from the network's grid north to true north.
+    /// and headings from the network's grid north to true north. Default: the `net-file`
+    /// SUMO's options at the top of the FCD name, when that file is there.
     #[arg(long)]
     net: Option<PathBuf>,
     /// The positions are WGS84 (`--fcd-output.geo`); by default, what SUMO's options at the
@@ -73,6 +74,26 @@ fn open(path: &Path) -> anyhow::Result<BufReader<std::fs::File>> {
     Ok(BufReader::with_capacity(1 << 16, f))
 }
 
+/// The `net-file` of the options SUMO writes at the top of its outputs, when that file is
+/// there (relative to the FCD's folder, else to the current one).
+fn named_net(fcd: &Path) -> Option<PathBuf> {
+    use std::io::Read;
+    let mut head = Vec::new();
+    std::fs::File::open(fcd)
+        .ok()?
+        .take(64 << 10)
+        .read_to_end(&mut head)
+        .ok()?;
+    let head = String::from_utf8_lossy(&head);
+    // the options come in a comment before the first element
+    let options = &head[..head.find("<fcd-export").unwrap_or(head.len())];
+    let at = options.find("<net-file value=\"")? + "<net-file value=\"".len();
+    let name = options[at..].split('"').next()?.trim();
+    let name = Path::new(name);
+    let beside = fcd.parent().map(|d| d.join(name)).filter(|p| p.is_file());
+    beside.or_else(|| Some(name.to_path_buf()).filter(|p| p.is_file()))
+}
+
 fn output(path: &str) -> anyhow::Result<Box<dyn Write>> {
     Ok(match path {
         "-" => Box::new(BufWriter::new(std::io::stdout().lock())),
@@ -97,12 +118,22 @@ fn fcd(a: FcdArgs) -> anyhow::Result<i32> {
     let start_us = parse_time(&a.start)
         .map_err(|e| anyhow::anyhow!("`--start {}`: {e}", a.start))?
         .timestamp_micros();
-    let location = match &a.net {
+    // the network given, else the one SUMO's options at the top of the FCD name, when it is
+    // there (relative to the FCD's folder, as `sumo` is usually run there)
+    let net = a.net.clone().or_else(|| named_net(&a.fcd));
+    let location = match &net {
         Some(net) => {
             Some(net_location(open(net)?).map_err(|e| anyhow::anyhow!("{}: {e}", net.display()))?)
         }
         None => None,
     };
+    if let (None, Some(net)) = (&a.net, &net) {
+        eprintln!(
+            "{}: the network `{}` named in its header",
+            a.fcd.display(),
+            net.display()
+        );
+    }
     let opts = FcdOptions {
         start_us,
         lanes: a.lanes,
