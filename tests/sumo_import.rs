@@ -60,6 +60,15 @@ fn traces() -> PathBuf {
     out
 }
 
+/// Called by each test at its end: the last one to pass removes the traces (a failed test
+/// leaves them for a look).
+fn done(out: &Path) {
+    static PASSED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    if PASSED.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1 == 2 {
+        let _ = std::fs::remove_dir_all(out);
+    }
+}
+
 fn read_json(p: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
@@ -218,6 +227,7 @@ fn a_network_s_site_and_its_traffic_are_libsumo_s_and_give_the_same_events() {
             py.len()
         );
     }
+    done(&out);
 }
 
 #[test]
@@ -302,4 +312,5 @@ fn fcd_in_network_coordinates_is_placed_by_the_network() {
     }
     // SUMO writes network coordinates to the centimetre
     assert!(worst_m < 0.02, "positions {worst_m} m from the geo output");
+    done(&out);
 }
