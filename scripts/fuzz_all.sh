@@ -53,6 +53,8 @@ echo "# $(date -u +%FT%TZ) ${SECS}s each: ${TARGETS[*]}" >>"$LOGS/summary.txt"
 for t in "${TARGETS[@]}"; do
   work=corpus-work/$t
   kept=$ROOT/tests/fixtures/fuzz/$t
+  # a crash of an earlier run is in $kept already: only this run's are reported
+  rm -rf "artifacts/$t"
   mkdir -p "$work" "$kept" "artifacts/$t"
   cp "$kept"/* "$work"/ 2>/dev/null
   (cd "$ROOT" && seeds "$t") | while read -r f; do cp "$ROOT/$f" "$work/seed-$(basename "$f")"; done
