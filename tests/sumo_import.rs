@@ -287,6 +287,10 @@ fn fcd_in_network_coordinates_is_placed_by_the_network() {
         .output()
         .unwrap();
     assert_eq!(bare.status.code(), Some(1));
+    assert!(
+        !d.join("none.jsonl").exists() && !d.join("none.jsonl.part").exists(),
+        "a failed conversion leaves no record file"
+    );
     let msg = String::from_utf8_lossy(&bare.stderr);
     assert!(
         msg.contains("network coordinates") && msg.contains("--net"),

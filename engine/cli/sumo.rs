@@ -140,10 +140,28 @@ fn fcd(a: FcdArgs) -> anyhow::Result<i32> {
         location,
         geo: a.geo.then_some(true),
     };
-    let mut out = output(&a.output)?;
-    let st = fcd_records(open(&a.fcd)?, &mut out, &opts)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", a.fcd.display()))?;
-    out.flush()?;
+    // a file is written beside its name and renamed when whole: a malformed FCD leaves no
+    // half a record file that looks like a whole one
+    let part = (a.output != "-").then(|| format!("{}.part", a.output));
+    let mut out = output(part.as_deref().unwrap_or("-"))?;
+    let written = fcd_records(open(&a.fcd)?, &mut out, &opts)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", a.fcd.display()))
+        .and_then(|st| out.flush().map(|()| st).map_err(anyhow::Error::from));
+    drop(out);
+    let st = match (written, &part) {
+        (Ok(st), Some(p)) => {
+            std::fs::rename(p, &a.output)
+                .map_err(|e| anyhow::anyhow!("cannot write `{}`: {e}", a.output))?;
+            st
+        }
+        (Ok(st), None) => st,
+        (Err(e), p) => {
+            if let Some(p) = p {
+                let _ = std::fs::remove_file(p);
+            }
+            return Err(e);
+        }
+    };
     let north = match location.and_then(|l| l.utm) {
         Some(_) => "true north",
         None => "the network's grid north (give --net to turn them to true north)",
