@@ -237,14 +237,14 @@ impl Conn {
                 Head::Pending => return Step::Idle,
                 Head::Gone => return Step::Close,
                 Head::Request(h) => {
-                    match guarded(&h, Some(Err(internal())), || stream_target(&h, handler)) {
+                    match guarded(&h, || Some(Err(internal())), || stream_target(&h, handler)) {
                         Some(Ok(rx)) => {
                             self.sub = Some(rx);
                             self.last_sent = Instant::now();
                             b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n: roadctx stream\n\n".to_vec()
                         }
                         Some(Err(r)) => render(&r, false),
-                        None if guarded(&h, false, || is_slow(&h, handler)) => {
+                        None if guarded(&h, || false, || is_slow(&h, handler)) => {
                             let (tx, rx) = mpsc::sync_channel(1);
                             let head_only = h.starts_with("HEAD");
                             match work.try_send(Job { head: h, reply: tx }) {
@@ -459,13 +459,13 @@ fn stream_target(head: &str, handler: &dyn Handler) -> Option<Result<Subscriptio
 /// The response bytes to a complete request head.
 fn answer(head: &str, handler: &dyn Handler) -> Vec<u8> {
     let is_head = head.split_whitespace().next() == Some("HEAD");
-    render(&guarded(head, internal(), || route(head, handler)), is_head)
+    render(&guarded(head, internal, || route(head, handler)), is_head)
 }
 
 /// `f()`, or `fallback` when it panics: a handler's bug on one request answers that request
 /// 500 and is logged with the request line; the loop and its workers go on serving every
 /// other connection (`/health` above all).
-fn guarded<T>(head: &str, fallback: T, f: impl FnOnce() -> T) -> T {
+fn guarded<T>(head: &str, fallback: impl FnOnce() -> T, f: impl FnOnce() -> T) -> T {
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
         Ok(v) => v,
         Err(e) => {
@@ -485,7 +485,7 @@ fn guarded<T>(head: &str, fallback: T, f: impl FnOnce() -> T) -> T {
             tracing::error!(
                 "roadctx serve: HTTP: answering `{line}` panicked: {msg}; answered 500"
             );
-            fallback
+            fallback()
         }
     }
 }
