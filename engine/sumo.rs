@@ -298,7 +298,7 @@ fn each_element<R: BufRead>(
 }
 
 /// roadctx classes for SUMO vehicle classes (`passenger`, `bus`, ...); `None` for a class
-/// roadctx has no name for.
+/// roadctx has no name for (trams and trains: a lane only they may use allows no road user).
 fn class_of_vclass(v: &str) -> Option<&'static str> {
     Some(match v {
         "passenger" | "private" | "taxi" | "evehicle" | "emergency" | "authority" | "army"
@@ -309,21 +309,12 @@ fn class_of_vclass(v: &str) -> Option<&'static str> {
         "motorcycle" | "moped" => "motorbike",
         "bicycle" => "bicycle",
         "pedestrian" => "pedestrian",
-        "tram" | "rail_urban" | "rail" | "rail_electric" | "rail_fast" => "tram",
         _ => return None,
     })
 }
 
-const ROADCTX_CLASSES: [&str; 8] = [
-    "car",
-    "van",
-    "truck",
-    "bus",
-    "motorbike",
-    "bicycle",
-    "pedestrian",
-    "tram",
-];
+/// The classes a record's `class` takes (the rule checker's list).
+const ROADCTX_CLASSES: &[&str] = roadctx_grammar::schema::CLASSES;
 
 /// The roadctx classes a lane is for, from its `allow` / `disallow` lists; `None` when it
 /// allows every road user.
