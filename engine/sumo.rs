@@ -262,10 +262,16 @@ enum Tag<'a> {
     Comment(&'a str),
 }
 
-/// Reads XML events, calling `f` with each start or empty element and each end tag.
+/// What [`each_element`]'s callback says: read on, or stop here.
+type Flow = std::ops::ControlFlow<()>;
+/// Read on.
+const GO: Flow = Flow::Continue(());
+
+/// Reads XML events, calling `f` with each start or empty element, end tag and comment,
+/// until the end of the input or until `f` says to stop.
 fn each_element<R: BufRead>(
     input: R,
-    mut f: impl FnMut(Tag<'_>) -> Result<(), SumoError>,
+    mut f: impl FnMut(Tag<'_>) -> Result<Flow, SumoError>,
 ) -> Result<(), SumoError> {
     // text between elements is read as events too (not trimmed away), so the line before
     // an element's event is the line of its `<`
@@ -276,7 +282,7 @@ fn each_element<R: BufRead>(
     let mut buf = Vec::new();
     loop {
         let line = reader.get_ref().line;
-        match reader.read_event_into(&mut buf) {
+        let flow = match reader.read_event_into(&mut buf) {
             Err(e) => {
                 return Err(SumoError::Xml {
                     line: reader.get_ref().line,
@@ -287,11 +293,14 @@ fn each_element<R: BufRead>(
             Ok(Event::Start(e)) | Ok(Event::Empty(e)) => {
                 let name = String::from_utf8_lossy(e.name().as_ref()).into_owned();
                 let a = attrs(&e, line)?;
-                f(Tag::Open(&name, a, line))?;
+                f(Tag::Open(&name, a, line))?
             }
             Ok(Event::End(e)) => f(Tag::Close(&String::from_utf8_lossy(e.name().as_ref())))?,
             Ok(Event::Comment(c)) => f(Tag::Comment(&String::from_utf8_lossy(&c)))?,
-            Ok(_) => {}
+            Ok(_) => GO,
+        };
+        if flow.is_break() {
+            return Ok(());
         }
         buf.clear();
     }
@@ -363,9 +372,9 @@ pub fn net_site<R: BufRead>(input: R) -> Result<serde_json::Value, SumoError> {
                 if n == "edge" {
                     internal_edge = false;
                 }
-                return Ok(());
+                return Ok(GO);
             }
-            Tag::Comment(_) => return Ok(()),
+            Tag::Comment(_) => return Ok(GO),
         };
         match name {
             "location" => location = Some(read_location(&a, line)?),
@@ -412,7 +421,7 @@ pub fn net_site<R: BufRead>(input: R) -> Result<serde_json::Value, SumoError> {
                     return Err(content(line, name, "no `from` or `to`".into()));
                 };
                 if from.starts_with(':') || to.starts_with(':') {
-                    return Ok(());
+                    return Ok(GO);
                 }
                 let (Some(fl), Some(tl)) = (a.get("fromLane"), a.get("toLane")) else {
                     return Err(content(line, name, "no `fromLane` or `toLane`".into()));
@@ -423,7 +432,7 @@ pub fn net_site<R: BufRead>(input: R) -> Result<serde_json::Value, SumoError> {
             }
             _ => {}
         }
-        Ok(())
+        Ok(GO)
     })?;
     let loc = location.ok_or_else(|| {
         SumoError::Location("the network has no <location>: it is not a SUMO .net.xml".into())
@@ -474,24 +483,20 @@ pub fn net_site<R: BufRead>(input: R) -> Result<serde_json::Value, SumoError> {
 /// The `<location>` of a network (read up to it).
 pub fn net_location<R: BufRead>(input: R) -> Result<Location, SumoError> {
     let mut found: Option<Location> = None;
-    let r = each_element(input, |tag| {
+    each_element(input, |tag| {
         let Tag::Open(name, a, line) = tag else {
-            return Ok(());
+            return Ok(GO);
         };
         if name == "location" {
             found = Some(read_location(&a, line)?);
-            // stop reading: the location comes first
-            return Err(SumoError::Location(String::new()));
+            // the location comes first: no need to read on
+            return Ok(Flow::Break(()));
         }
-        Ok(())
-    });
-    match (found, r) {
-        (Some(l), _) => Ok(l),
-        (None, Err(e)) => Err(e),
-        (None, Ok(())) => Err(SumoError::Location(
-            "the network has no <location>: it is not a SUMO .net.xml".into(),
-        )),
-    }
+        Ok(GO)
+    })?;
+    found.ok_or_else(|| {
+        SumoError::Location("the network has no <location>: it is not a SUMO .net.xml".into())
+    })
 }
 
 /// A `<location>` element's offset and projection; a projection roadctx cannot invert is
@@ -589,7 +594,6 @@ pub fn fcd_records<R: BufRead, W: Write>(
     let mut t_us: Option<i64> = None;
     let mut frame: u64 = 0;
     let mut in_step = false;
-    let mut io_err: Option<std::io::Error> = None;
     let mut line_buf = String::new();
     let mut header_geo: Option<bool> = None;
     each_element(input, |tag| {
@@ -601,13 +605,13 @@ pub fn fcd_records<R: BufRead, W: Write>(
                     frame += 1;
                     stats.steps += 1;
                 }
-                return Ok(());
+                return Ok(GO);
             }
             Tag::Comment(c) => {
                 if c.contains("<fcd-output.geo value=\"true\"/>") {
                     header_geo = Some(true);
                 }
-                return Ok(());
+                return Ok(GO);
             }
         };
         match name {
@@ -629,7 +633,7 @@ pub fn fcd_records<R: BufRead, W: Write>(
                 in_step = true;
             }
             "vehicle" | "person" if in_step => {
-                let Some(ts) = t_us else { return Ok(()) };
+                let Some(ts) = t_us else { return Ok(GO) };
                 let id = a
                     .get("id")
                     .filter(|s| crate::record::id_ok(s))
@@ -706,13 +710,16 @@ pub fn fcd_records<R: BufRead, W: Write>(
                     let _ = write!(line_buf, ",\"heading_deg\":{h}");
                 }
                 if opts.lanes && name == "vehicle" {
-                    let lane = a.get("lane").filter(|l| crate::record::id_ok(l)).ok_or_else(|| {
-                        content(
-                            line,
-                            name,
-                            format!("`{id}` has no `lane` (needed by --lanes)"),
-                        )
-                    })?;
+                    let lane = a
+                        .get("lane")
+                        .filter(|l| crate::record::id_ok(l))
+                        .ok_or_else(|| {
+                            content(
+                                line,
+                                name,
+                                format!("`{id}` has no `lane` (needed by --lanes)"),
+                            )
+                        })?;
                     let pos_lat = num(&a, "posLat", line, name)?.ok_or_else(|| {
                         content(
                             line,
@@ -734,7 +741,9 @@ pub fn fcd_records<R: BufRead, W: Write>(
                         return Err(content(
                             line,
                             name,
-                            format!("`{id}`: `posLat` is `{pos_lat}`; expected metres in -1000..1000"),
+                            format!(
+                                "`{id}`: `posLat` is `{pos_lat}`; expected metres in -1000..1000"
+                            ),
                         ));
                     }
                     // roadctx counts + to the right; SUMO's posLat + to the left
@@ -743,20 +752,12 @@ pub fn fcd_records<R: BufRead, W: Write>(
                 }
                 line_buf.push('}');
                 line_buf.push('\n');
-                if let Err(e) = out.write_all(line_buf.as_bytes()) {
-                    // stops the reading; the write's error is what is returned below
-                    io_err = Some(e);
-                    return Err(SumoError::Location(String::new()));
-                }
+                out.write_all(line_buf.as_bytes())?;
                 stats.records += 1;
             }
             _ => {}
         }
-        Ok(())
-    })
-    .map_err(|e| match io_err.take() {
-        Some(io) => SumoError::Io(io),
-        None => e,
+        Ok(GO)
     })?;
     Ok(stats)
 }
