@@ -354,7 +354,7 @@ fn estimate_kalman_equals_filterpy_on_random_models() {
     let d = scratch("kalman");
     let cases = f["kalman"].as_array().unwrap();
     let mut csv = 0;
-    let mut skipped_steps = 0;
+    let mut predict_only = 0;
     for (i, c) in cases.iter().enumerate() {
         let p = d.join(format!("kf{i}.json"));
         std::fs::write(&p, c["input"].to_string()).unwrap();
@@ -374,14 +374,15 @@ fn estimate_kalman_equals_filterpy_on_random_models() {
         for (k, (g, w)) in gs.iter().zip(ws).enumerate() {
             let what = format!("kalman {i} step {}", k + 1);
             assert_eq!(g["updated"], w["updated"], "{what}");
-            skipped_steps += usize::from(w["updated"] == false);
+            // a step without a measurement: the filter predicts and does not update
+            predict_only += usize::from(w["updated"] == false);
             assert_close_json(&format!("{what} mean"), &g["mean"], &w["mean"], 1e-9);
             assert_close_json(&format!("{what} cov"), &g["cov"], &w["cov"], 1e-9);
         }
     }
     assert!(
-        csv >= 2 && skipped_steps >= 4,
-        "{csv} CSV cases, {skipped_steps} skipped steps"
+        csv >= 2 && predict_only >= 4,
+        "{csv} CSV cases, {predict_only} steps without a measurement"
     );
 }
 

@@ -40,6 +40,16 @@ fn sumo_present() {
             "`{tool}` is missing: scripts/test.sh installs Debian's sumo and sumo-tools"
         );
     }
+    // the reference scripts place the network with libsumo (Debian's sumo, for its python3)
+    let libsumo = Command::new("/usr/bin/python3")
+        .args(["-c", "import libsumo"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    assert!(
+        libsumo,
+        "libsumo is missing for /usr/bin/python3: scripts/test.sh installs Debian's sumo"
+    );
 }
 
 /// The scenarios made by `make_traces.sh` (SUMO's lane fields in the records), once for
