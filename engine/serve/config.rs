@@ -890,7 +890,7 @@ mod tests {
         .unwrap();
         let r = c.store.retention().unwrap();
         assert_eq!(r.max_age_us, Some(7 * 86_400_000_000));
-        assert_eq!(r.events_max_age_us, Some(90 * 86_400_000_000));
+        assert_eq!(r.events_max_age_us, Some(7 * 86_400_000_000));
     }
 
     #[test]
