@@ -220,6 +220,31 @@ pub fn pcd(data: &[u8]) {
     let _ = roadctx_fusion::sensors::lidar::parse_pcd(data, Path::new("fuzz"));
 }
 
+/// This process's scratch folder `TMP/PREFIX-PID`. A check's store lives as long as the
+/// process (a fuzz run, the regression test), so nothing removes its folder at the end;
+/// instead the folders of earlier processes of the same prefix that are gone (no
+/// `/proc/PID`) are removed here, and the scratch space stays one folder per live run.
+fn scratch_dir(prefix: &str) -> std::path::PathBuf {
+    let tmp = std::env::temp_dir();
+    if let Ok(entries) = std::fs::read_dir(&tmp) {
+        for e in entries.flatten() {
+            let name = e.file_name();
+            let pid = name.to_str().and_then(|n| {
+                n.strip_prefix(prefix)?
+                    .strip_prefix('-')?
+                    .parse::<u32>()
+                    .ok()
+            });
+            if let Some(pid) = pid {
+                if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+                    let _ = std::fs::remove_dir_all(e.path());
+                }
+            }
+        }
+    }
+    tmp.join(format!("{prefix}-{}", std::process::id()))
+}
+
 /// A store's sealed index file (`DIR/sealed/*.idx`) as queries read it: the footer, every
 /// page, a range and a point lookup. Damage must be an error naming the file, never a panic
 /// or an allocation the file's size does not bound. Seeds: `write_sealed_fuzz_seeds` in
@@ -228,7 +253,7 @@ pub fn sealed_index(data: &[u8]) {
     use roadctx::store::sealed::SealedFile;
     use std::sync::atomic::{AtomicU64, Ordering};
     static N: AtomicU64 = AtomicU64::new(0);
-    let dir = std::env::temp_dir().join(format!("roadctx-fuzz-sealed-{}", std::process::id()));
+    let dir = scratch_dir("roadctx-fuzz-sealed");
     let _ = std::fs::create_dir_all(&dir);
     let path = dir.join(format!(
         "{:08}-00000000.idx",
@@ -275,7 +300,7 @@ pub fn http_api_status(data: &[u8]) -> Option<u16> {
     use std::sync::OnceLock;
     static API: OnceLock<Api> = OnceLock::new();
     let api = API.get_or_init(|| {
-        let dir = std::env::temp_dir().join(format!("roadctx-fuzz-http-{}", std::process::id()));
+        let dir = scratch_dir("roadctx-fuzz-http");
         let _ = std::fs::remove_dir_all(&dir);
         let _ = std::fs::create_dir_all(&dir);
         let rules = dir.join("fast.rules");
