@@ -141,3 +141,116 @@ fn every_bad_input_gets_a_clear_error_and_no_panic() {
         failures.join("\n")
     );
 }
+
+/// `roadctx run` over a scene with a truncated camera image: that frame is skipped with a
+/// message naming the frame and the file, the others are perceived and stored (live, the
+/// frames before it give exactly the records a clean run gives; on a recorded run the
+/// background model's look-ahead stops at the bad frame instead of failing its
+/// neighbours), and the exit status is 1.
+#[test]
+fn a_malformed_sensor_file_skips_its_frame_and_keeps_the_rest() {
+    let dir = std::env::temp_dir().join(format!("roadctx-bad-frame-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let scene = dir.join("scene");
+    let synth = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["synth", "--frames", "10", "--scale", "0.25", "--out"])
+        .arg(&scene)
+        .output()
+        .unwrap();
+    assert!(
+        synth.status.success(),
+        "{}",
+        String::from_utf8_lossy(&synth.stderr)
+    );
+    let rules = Path::new(env!("CARGO_MANIFEST_DIR")).join("rules");
+    let run = |db: &Path, live: bool| {
+        Command::new(env!("CARGO_BIN_EXE_roadctx"))
+            .arg("run")
+            .args(live.then_some("--live"))
+            .arg(&scene)
+            .arg("--rules")
+            .arg(&rules)
+            .arg("--db")
+            .arg(db)
+            .arg("--frames-out")
+            .arg(dir.join("annotated"))
+            .output()
+            .unwrap()
+    };
+    let records = |db: &Path| -> Vec<String> {
+        let q = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+            .args(["query", "--format", "json", "--db"])
+            .arg(db)
+            .output()
+            .unwrap();
+        assert!(q.status.success(), "{}", String::from_utf8_lossy(&q.stderr));
+        String::from_utf8_lossy(&q.stdout)
+            .lines()
+            .map(str::to_string)
+            .collect()
+    };
+    let clean = run(&dir.join("clean.db"), true);
+    assert!(
+        clean.status.success(),
+        "{}",
+        String::from_utf8_lossy(&clean.stderr)
+    );
+    let before = |lines: &[String]| -> Vec<String> {
+        // frames 0 to 5 (08:00:00.000 to 08:00:00.500), before the bad frame 6; tracks are
+        // confirmed from frame 4 on, so the first frames have no records
+        let mut v: Vec<String> = lines
+            .iter()
+            .filter(|l| {
+                l.split_once("T08:00:00.")
+                    .and_then(|(_, rest)| rest.chars().next())
+                    .is_some_and(|d| d < '6')
+            })
+            .cloned()
+            .collect();
+        v.sort();
+        v
+    };
+    let clean_records = records(&dir.join("clean.db"));
+    assert!(
+        !before(&clean_records).is_empty(),
+        "the clean run stored no early records"
+    );
+
+    let image = scene.join("image_2/000006.png");
+    let bytes = std::fs::read(&image).unwrap();
+    std::fs::write(&image, &bytes[..bytes.len() / 3]).unwrap();
+    let bad = run(&dir.join("bad.db"), true);
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    let stdout = String::from_utf8_lossy(&bad.stdout);
+    assert_eq!(
+        bad.status.code(),
+        Some(1),
+        "stderr: {stderr}\nstdout: {stdout}"
+    );
+    assert!(
+        stderr.contains("frame 000006 skipped") && stderr.contains("000006.png"),
+        "no message naming the frame and the file: {stderr}"
+    );
+    assert!(
+        stdout.contains("1 skipped"),
+        "the summary does not count it: {stdout}"
+    );
+    let bad_records = records(&dir.join("bad.db"));
+    assert_eq!(
+        before(&bad_records),
+        before(&clean_records),
+        "the frames before the bad one were not kept as a clean run keeps them"
+    );
+    assert!(
+        bad_records.iter().any(|l| l.contains("T08:00:00.9")),
+        "the frames after the bad one were not perceived"
+    );
+    let recorded = run(&dir.join("recorded.db"), false);
+    let stdout = String::from_utf8_lossy(&recorded.stdout);
+    assert_eq!(recorded.status.code(), Some(1), "{stdout}");
+    assert!(
+        stdout.contains("1 skipped"),
+        "a recorded run skips more than the bad frame: {stdout}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

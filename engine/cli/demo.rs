@@ -209,7 +209,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         s.records,
         db.display()
     );
-    Ok(0)
+    Ok(i32::from(!s.skipped.is_empty()))
 }
 
 fn is_hypothesis(t: &Event) -> bool {
@@ -245,27 +245,37 @@ fn print_summary(s: &RunSummary) {
         s.frames
     );
     // the rendered contexts in order, each with how often γ estimated it
-    let mut runs: Vec<(Context, usize, usize, usize)> = Vec::new();
-    for (i, n) in s.notes.iter().enumerate() {
+    // (context, first frame, last frame, frames perceived, of them estimated right)
+    let mut runs: Vec<(Context, usize, usize, usize, usize)> = Vec::new();
+    for n in &s.notes {
+        let i = n.frame;
         match runs.last_mut() {
-            Some((c, _, last, _)) if *c == n.truth => *last = i,
-            _ => runs.push((n.truth, i, i, 0)),
+            Some((c, _, last, _, _)) if *c == n.truth => *last = i,
+            _ => runs.push((n.truth, i, i, 0, 0)),
         }
         if let Some(r) = runs.last_mut() {
-            r.3 += usize::from(n.estimated == n.truth);
+            r.3 += 1;
+            r.4 += usize::from(n.estimated == n.truth);
         }
     }
     let ctx: Vec<String> = runs
         .iter()
-        .map(|(c, first, last, right)| {
+        .map(|(c, first, last, seen, right)| {
             format!(
-                "{} in frames {first}-{last} (estimated so in {right} of {})",
-                c.name(),
-                last - first + 1
+                "{} in frames {first}-{last} (estimated so in {right} of {seen})",
+                c.name()
             )
         })
         .collect();
     println!("contexts: {}", ctx.join(", "));
+    if !s.skipped.is_empty() {
+        let frames: Vec<String> = s.skipped.iter().map(|(i, _)| i.to_string()).collect();
+        println!(
+            "skipped: {} frame(s) that could not be perceived: {}",
+            s.skipped.len(),
+            frames.join(", ")
+        );
+    }
     let mut gate: BTreeMap<(Context, String), usize> = BTreeMap::new();
     for n in &s.notes {
         let b: Vec<&str> = n.branches.iter().map(|b| b.name()).collect();

@@ -56,6 +56,8 @@ pub struct Args {
 
 /// What one frame was, for a run's summary.
 pub struct FrameNote {
+    /// The frame's index in the scene.
+    pub frame: usize,
     /// The context the scene rendered the frame under.
     pub truth: Context,
     /// γ's estimate, as the bench context the gates are keyed by.
@@ -76,8 +78,11 @@ pub struct RunSummary {
     pub frames_dir: PathBuf,
     /// Object ids scored against `--truth-tracks` (IoU ≥ 0.5 in the left image).
     pub mot: Option<MotReport>,
-    /// Each frame's context and the gate's choice.
+    /// Each perceived frame's context and the gate's choice.
     pub notes: Vec<FrameNote>,
+    /// Frames that could not be perceived (a sensor file missing or malformed), each with
+    /// why; they gave no records and count as frames without detections in the scores.
+    pub skipped: Vec<(usize, String)>,
 }
 
 /// Loads the rules folder.
@@ -132,10 +137,29 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     let mut transitions = Vec::new();
     let mut hyp: Vec<Vec<Labelled>> = Vec::with_capacity(n);
     let mut notes = Vec::with_capacity(n);
+    let mut skipped = Vec::new();
     for i in 0..n {
-        let p = perceiver.frame(i)?;
+        // a frame that cannot be perceived is skipped, as the daemon skips it: the frames
+        // before and after it keep their records, events and annotated images
+        let p = match perceiver.frame(i) {
+            Ok(p) => p,
+            Err(e) => {
+                let line = format!("roadctx run: frame {i:06} skipped: {e}");
+                match &bar {
+                    Some(b) => b.suspend(|| eprintln!("{line}")),
+                    None => eprintln!("{line}"),
+                }
+                skipped.push((i, e.to_string()));
+                hyp.push(Vec::new());
+                if let Some(b) = &bar {
+                    b.inc(1);
+                }
+                continue;
+            }
+        };
         let r = &p.result;
         notes.push(FrameNote {
+            frame: i,
             truth: r.truth,
             estimated: r.estimate.label(),
             branches: r.selected.iter().map(|(b, _)| *b).collect(),
@@ -225,6 +249,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         frames_dir,
         mot,
         notes,
+        skipped,
     })
 }
 
@@ -374,13 +399,17 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         .iter()
         .filter(|t| t.status == Status::Start)
         .count();
+    let skipped = match s.skipped.len() {
+        0 => String::new(),
+        k => format!(" ({k} skipped: a sensor file missing or malformed)"),
+    };
     println!(
-        "{} frames, {} records into `{}`, {} events started; annotated frames in `{}`",
+        "{} frames{skipped}, {} records into `{}`, {} events started; annotated frames in `{}`",
         s.frames,
         s.records,
         a.db.display(),
         starts,
         s.frames_dir.display()
     );
-    Ok(0)
+    Ok(i32::from(!s.skipped.is_empty()))
 }

@@ -966,8 +966,12 @@ fn seed_background(
     } else {
         (i + model.params.window).min(sc.manifest.frames.len())
     };
+    // a frame ahead that cannot be read ends the window (its own turn reports it)
     for j in i + 1..end {
-        let img = sensors::camera::read_image(&sc.path("image_2", j, "png"))?.to_rgb8();
+        let Ok(img) = sensors::camera::read_image(&sc.path("image_2", j, "png")) else {
+            break;
+        };
+        let img = img.to_rgb8();
         if model.is_cut(&img) {
             break;
         }
@@ -998,10 +1002,13 @@ fn seed_stereo_background(
     } else {
         (i + model.params.window).min(sc.manifest.frames.len())
     };
+    // a frame ahead that cannot be read ends the window (its own turn reports it)
     for j in i + 1..end {
-        let l = sensors::camera::read_image(&sc.path("image_2", j, "png"))?.to_rgb8();
-        let r = sensors::camera::read_image(&sc.path("image_3", j, "png"))?.to_rgb8();
-        let f = gate::fuse_stereo(&l, &r, sc.stereo_bf);
+        let read = |cam| sensors::camera::read_image(&sc.path(cam, j, "png"));
+        let (Ok(l), Ok(r)) = (read("image_2"), read("image_3")) else {
+            break;
+        };
+        let f = gate::fuse_stereo(&l.to_rgb8(), &r.to_rgb8(), sc.stereo_bf);
         if model.is_cut(&f) {
             break;
         }
