@@ -1,7 +1,7 @@
 #!/usr/bin/python3
 """Scores roadctx events against SUMO's ground truth for the scenarios of make_traces.sh.
 
-Usage: score.py OUT_DIR [--json SCORE.json] [--tolerance 2.0]
+Usage: score.py OUT_DIR [--json SCORE.json] [--tolerance 2.0] [--warmup-s 60]
 
 Ground truth is SUMO's own output, never the rules' inputs:
 * lane changes: `--lanechange-output` (`<change id time from to>`; with `--lanechange.duration`
@@ -9,6 +9,9 @@ Ground truth is SUMO's own output, never the rules' inputs:
   A `lane_crossing` event (its start) matches a change of the same vehicle within
   +-tolerance seconds; each change and each event is matched at most once (greedy, in time
   order). Precision = matched events / events, recall = matched changes / changes.
+  `lane_crossing_after_warmup` scores the same from `--warmup-s` on (the changes and the
+  events of that time or later; a change just after it whose event started just before
+  counts as missed), for a unit that learns its lanes while it runs.
 * the blocking stop: `--stop-output` (`<stopinfo id lane pos started ended>`). A
   `stationary_blocker` event is a true blocker when it names the stopped vehicle and starts
   during the stop. Events naming another vehicle are split into `queued` (that vehicle was
@@ -359,8 +362,9 @@ def main():
     ap.add_argument("out")
     ap.add_argument("--json")
     ap.add_argument("--tolerance", type=float, default=2.0)
+    ap.add_argument("--warmup-s", type=float, default=60.0)
     a = ap.parse_args()
-    result = {"tolerance_s": a.tolerance}
+    result = {"tolerance_s": a.tolerance, "warmup_s": a.warmup_s}
     SCENARIOS[:] = sorted(n for n in os.listdir(a.out)
                           if os.path.exists(os.path.join(a.out, n, "events.jsonl")))
     for name in SCENARIOS:
@@ -386,6 +390,11 @@ def main():
             "min_speed_mps": min((s[2] for t in tracks.values() for s in t.values()),
                                  default=None),
             "lane_crossing": score_lane_changes(events, [c[:4] for c in changes], a.tolerance),
+            # the same from the warm-up's end on: what a unit that learns its lanes while it
+            # runs gives once it has seen traffic
+            "lane_crossing_after_warmup": score_lane_changes(
+                [e for e in events if e["t"] >= a.warmup_s],
+                [c[:4] for c in changes if c[1] >= a.warmup_s], a.tolerance),
         }
         approaches = signal_approaches(os.path.join(d, "net.net.xml"))
         at_signal = lambda veh, t: False  # noqa: E731

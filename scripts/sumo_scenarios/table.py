@@ -6,7 +6,8 @@ Usage: table.py OUT_DIR
 OUT_DIR holds `RUN-exact/score.json` and `RUN-noisy/score.json` for RUN in lanes, site,
 positions, online (score.py's output). Every figure is marked against its target (a miss in
 bold with a cross): lane changes recall >= 0.95 and precision >= 0.90 with lane fields or a
-site, recall >= 0.90 and precision >= 0.85 from trajectories only; every stopped blocker found within 30 s of its stop; every congestion
+site, recall >= 0.90 and precision >= 0.85 from trajectories only (for the online runs also
+from the warm-up's end on, score.py's `lane_crossing_after_warmup`); every stopped blocker found within 30 s of its stop; every congestion
 event naming a vehicle of a real queue; free flow silent; the wrong-way driver found, no
 other vehicle named.
 """
@@ -82,6 +83,21 @@ def main(out):
         truth = scores[cols[0]][name]["sumo_lane_changes"]
         print(f"| {name} ({truth}) | " + " | ".join(
             lane_cell(scores[c][name], c[0] in ("positions", "online")) for c in cols) + " |")
+    online = [c for c in cols if c[0] == "online"
+              and "lane_crossing_after_warmup" in scores[c][names[0]]]
+    if online:
+        warm = scores[online[0]].get("warmup_s", 60.0)
+        print(f"\nLane changes from {warm:.0f} s of data on (the online map has seen traffic), "
+              "precision / recall (events):\n")
+        print("| scenario (SUMO changes then) | " + " | ".join(
+            f"{dict(RUNS)[r]}, {dict(NOISE)[n]}" for r, n in online) + " |")
+        print("|---|" + "---|" * len(online))
+        for name in names:
+            after = [dict(scores[c][name], lane_crossing=scores[c][name]
+                          ["lane_crossing_after_warmup"]) for c in online]
+            truth = after[0]["lane_crossing"]["truth"]
+            print(f"| {name} ({truth}) | "
+                  + " | ".join(lane_cell(s, True) for s in after) + " |")
     print("\nCongestion and wrong way:\n")
     print("| scenario: measure | " + " | ".join(heads) + " |")
     print("|---|" + "---|" * len(cols))
