@@ -219,9 +219,11 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    let per = |x: f64| x / n.max(1) as f64;
+    // the means are over the frames perceived (a skipped frame has no stage times)
+    let perceived = n - skipped.len();
+    let per = |x: f64| x / perceived.max(1) as f64;
     eprintln!(
-        "{n} frames; mean per frame: read {:.1} ms, context {:.1} ms, gate {:.2} ms, detect {:.1} ms, box fusion {:.2} ms, decision {:.2} ms, store queue {:.2} ms, rules {:.3} ms (pipeline total {:.1} ms); store: {} group commit(s), frame wait for durability p99 {:.1} ms",
+        "{perceived} frames perceived; mean per frame: read {:.1} ms, context {:.1} ms, gate {:.2} ms, detect {:.1} ms, box fusion {:.2} ms, decision {:.2} ms, store queue {:.2} ms, rules {:.3} ms (pipeline total {:.1} ms); store: {} group commit(s), frame wait for durability p99 {:.1} ms",
         per(sum.read_ms),
         per(sum.context_ms),
         per(sum.gate_ms),
