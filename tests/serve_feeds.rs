@@ -117,6 +117,8 @@ status_topic = "rsu/1/status"
     assert!(log.contains("60 records accepted, 4 rejected"), "{log}");
     // a unit without a retention policy is told at start that its store is unbounded
     assert!(log.contains("has no retention policy"), "{log}");
+    // and that it keeps every event, which costs memory
+    assert!(log.contains("keeps every event"), "{log}");
 
     let store = Store::open(&db, &StoreConfig::default()).unwrap();
     let all: Vec<_> = store

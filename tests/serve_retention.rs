@@ -19,7 +19,7 @@ fn the_daemon_keeps_only_the_history_its_policy_allows() {
     let (tcp, http) = (free_port(), free_port());
     let db = dir.join("db");
     let cfg = format!(
-        "[store]\npath = \"{}\"\nbatch_max = 20\nbatch_wait_ms = 20\nretain_max_age_s = 30\nretain_every_s = 1\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n",
+        "[store]\npath = \"{}\"\nbatch_max = 20\nbatch_wait_ms = 20\nretain_max_age_s = 30\nretain_events_max_age_s = 3600\nretain_every_s = 1\n[ingest]\ntcp_bind = \"127.0.0.1:{tcp}\"\n[http]\nbind = \"127.0.0.1:{http}\"\n",
         db.display()
     );
     let cfg_path = dir.join("roadctx.toml");
@@ -58,7 +58,7 @@ fn the_daemon_keeps_only_the_history_its_policy_allows() {
     stop(&mut child);
     let log = std::fs::read_to_string(dir.join("serve.log")).unwrap();
     assert!(
-        !log.contains("no retention policy"),
+        !log.contains("no retention policy") && !log.contains("keeps every event"),
         "warned of a missing policy it has: {log}"
     );
     let kept = store_lines(&db);

@@ -376,6 +376,14 @@ pub fn run(
             cfg.store.path.display()
         );
     }
+    // each stored event is a key of sled's tree, which keeps an entry in memory for every
+    // page of it (docs/deployment.md, "Retention")
+    if cfg.store.retain_events_max_age_s.is_none() {
+        tracing::warn!(
+            "roadctx serve: store `{}` keeps every event ([store] retain_events_max_age_s unset): each kept event holds about 100 bytes of the daemon's memory",
+            cfg.store.path.display()
+        );
+    }
     let metrics = Arc::new(Metrics::default());
     let limits = Limits {
         max_record_bytes: cfg.ingest.max_record_bytes,
