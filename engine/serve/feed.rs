@@ -270,7 +270,7 @@ pub fn accept_loop(
         match listener.accept() {
             Ok((stream, peer)) => {
                 if open.load(Ordering::Relaxed) >= max_connections {
-                    if metrics.tcp_refused.fetch_add(1, Ordering::Relaxed) < LOG_REJECTS {
+                    if metrics.tcp_refused.inc_by(1) < LOG_REJECTS {
                         tracing::warn!(
                             "roadctx serve: tcp: refusing {peer}: {max_connections} connections already open"
                         );
@@ -405,13 +405,13 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
                 parse_line(l, limits).and_then(|r| admit.admit(&r).map(|()| r))
             }
         };
-        metrics.received_tcp.fetch_add(1, Ordering::Relaxed);
+        metrics.received_tcp.inc_by(1);
         match res {
             Ok(r) => st.out.push(r),
             Err(e) => {
-                metrics.rejected.fetch_add(1, Ordering::Relaxed);
+                metrics.rejected.inc_by(1);
                 if matches!(e, FeedError::TooManySources { .. }) {
-                    metrics.rejected_sources.fetch_add(1, Ordering::Relaxed);
+                    metrics.rejected_sources.inc_by(1);
                 }
                 rejected += 1;
                 if st.acking {
@@ -457,7 +457,7 @@ fn connection(mut stream: TcpStream, peer: SocketAddr, id: u64, feed: &Feed<'_>)
         if !ended && st.last_line.elapsed() >= idle_timeout {
             // a silent (or dripping) sender holds a connection slot: free it; a partial
             // line is dropped, everything before it is handled as at any other end
-            if metrics.tcp_idle_closed.fetch_add(1, Ordering::Relaxed) < LOG_REJECTS {
+            if metrics.tcp_idle_closed.inc_by(1) < LOG_REJECTS {
                 tracing::info!(
                     "roadctx serve: tcp {peer}: closed, no complete line for {} s",
                     idle_timeout.as_secs()

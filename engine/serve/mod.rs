@@ -204,7 +204,7 @@ impl http::Handler for Shared {
         match path {
             "/health" => {
                 let err = self.last_store_error.lock().ok().and_then(|g| g.clone());
-                let connected = self.metrics.mqtt_connected.load(Ordering::Relaxed) == 1;
+                let connected = self.metrics.mqtt_connected.get() == 1;
                 let mqtt = match (self.mqtt_on, connected) {
                     (false, _) => "off",
                     (true, true) => "connected",
@@ -236,15 +236,13 @@ impl http::Handler for Shared {
                     "rules_dir": self.rules_dir,
                     "rules_loaded": rules_loaded,
                     "rules_suspended": suspended,
-                    "records_accepted": self.metrics.accepted.load(Ordering::Relaxed),
-                    "records_rejected": self.metrics.rejected.load(Ordering::Relaxed),
+                    "records_accepted": self.metrics.accepted.get(),
+                    "records_rejected": self.metrics.rejected.get(),
                 });
                 let status = if reasons.is_empty() { 200 } else { 503 };
                 http::Response::new(status, "application/json", format!("{body}\n"))
             }
-            "/metrics" => {
-                http::Response::new(200, "text/plain; version=0.0.4", self.metrics.render())
-            }
+            "/metrics" => http::Response::new(200, metrics::CONTENT_TYPE, self.metrics.render()),
             "/events" => {
                 let n = match limit.map(str::parse::<usize>) {
                     None => usize::MAX,
@@ -307,8 +305,8 @@ fn retain_loop(
         };
         match store.retain(policy, newest) {
             Ok(r) => {
-                m.retained_records.fetch_add(r.records, Ordering::Relaxed);
-                m.retained_events.fetch_add(r.events, Ordering::Relaxed);
+                m.retained_records.inc_by(r.records);
+                m.retained_events.inc_by(r.events);
             }
             Err(e) => {
                 tracing::warn!("roadctx serve: retention pass failed (tried again later): {e}")
@@ -661,9 +659,9 @@ pub fn run(
         return Err(ServeError::Degraded(e));
     }
     let summary = ServeSummary {
-        accepted: metrics.accepted.load(Ordering::Relaxed),
-        rejected: metrics.rejected.load(Ordering::Relaxed),
-        events: metrics.events.load(Ordering::Relaxed),
+        accepted: metrics.accepted.get(),
+        rejected: metrics.rejected.get(),
+        events: metrics.events.get(),
     };
     tracing::info!(
         "roadctx serve: stopped: {} records accepted, {} rejected, {} event transitions",
@@ -712,7 +710,7 @@ fn load_set(
         ""
     };
     let refuse = |e: String| {
-        m.reloads_refused.fetch_add(1, Ordering::Relaxed);
+        m.reloads_refused.inc_by(1);
         tracing::error!("roadctx serve: {e}{keep}");
         Err(e)
     };
@@ -731,7 +729,7 @@ fn load_set(
         ));
     }
     let Some(factory) = factory else {
-        m.reloads_ok.fetch_add(1, Ordering::Relaxed);
+        m.reloads_ok.inc_by(1);
         shared.api.rules_loaded(&set);
         tracing::info!(
             "roadctx serve: rule set in `{}` checked: {} rule(s) in {} file(s); this build has no rule runtime, so no rule is evaluated",
@@ -747,7 +745,7 @@ fn load_set(
             if swap.send(ev).is_err() {
                 return Err("the worker is gone".into());
             }
-            m.reloads_ok.fetch_add(1, Ordering::Relaxed);
+            m.reloads_ok.inc_by(1);
             shared.rules_loaded.store(n, Ordering::Relaxed);
             shared.api.rules_loaded(&set);
             tracing::info!(
@@ -829,8 +827,8 @@ fn worker(
     // then the worker counts what it inserts and walks the store's folder for its size.
     if let Ok(s) = out.store.stats() {
         let m = &out.shared.metrics;
-        m.store_records.store(s.records, Ordering::Relaxed);
-        m.store_disk_bytes.store(s.disk_bytes, Ordering::Relaxed);
+        metrics::set_level(&m.store_records, s.records);
+        metrics::set_level(&m.store_disk_bytes, s.disk_bytes);
     }
     let mut last_stats = Instant::now();
     let mut last_retry = Instant::now();
@@ -887,15 +885,12 @@ fn worker(
         if last_stats.elapsed() > Duration::from_secs(2) {
             last_stats = Instant::now();
             let bytes = folder_bytes(out.store.path());
-            out.shared
-                .metrics
-                .store_disk_bytes
-                .store(bytes, Ordering::Relaxed);
+            metrics::set_level(&out.shared.metrics.store_disk_bytes, bytes);
             if let Some(ev) = eval.as_ref() {
-                out.shared
-                    .metrics
-                    .rules_state_bytes
-                    .store(ev.state_bytes() as u64, Ordering::Relaxed);
+                metrics::set_level(
+                    &out.shared.metrics.rules_state_bytes,
+                    ev.state_bytes() as u64,
+                );
             }
         }
         if closed {
@@ -956,9 +951,7 @@ fn republish(out: &Out) {
 /// something is stranded, so a unit whose broker keeps up never scans it.
 fn retry_outbox(out: &Out) {
     let Some(p) = &out.publisher else { return };
-    if !out.stranded.load(Ordering::Relaxed)
-        || out.shared.metrics.mqtt_connected.load(Ordering::Relaxed) != 1
-    {
+    if !out.stranded.load(Ordering::Relaxed) || out.shared.metrics.mqtt_connected.get() != 1 {
         return;
     }
     let mut retry = out.retry.borrow_mut();
@@ -1075,11 +1068,11 @@ fn flush(
                         .streams
                         .publish("objects", &shared.api.live.to_json().to_string());
                 }
-                m.accepted
-                    .fetch_add(records.len() as u64, Ordering::Relaxed);
-                m.duplicates.fetch_add(stats.duplicates, Ordering::Relaxed);
-                m.store_records.fetch_add(stats.inserted, Ordering::Relaxed);
-                m.batches.fetch_add(1, Ordering::Relaxed);
+                m.accepted.inc_by(records.len() as u64);
+                m.duplicates.inc_by(stats.duplicates);
+                m.store_records
+                    .inc_by(i64::try_from(stats.inserted).unwrap_or(i64::MAX));
+                m.batches.inc_by(1);
                 tracing::debug!(
                     "roadctx serve: batch of {} record(s) stored: {} new, {} duplicate(s)",
                     records.len(),
@@ -1091,7 +1084,7 @@ fn flush(
                 }
                 let newest = records.iter().map(|r| r.key.ts_us).max().unwrap_or(0);
                 let now_us = chrono::Utc::now().timestamp_micros();
-                m.lag_us.store(now_us - newest, Ordering::Relaxed);
+                m.lag_s.set((now_us - newest) as f64 / 1e6);
                 // healthy again only when a write reached the disk: a batch of duplicates
                 // (MQTT redelivering what was stored) writes nothing and proves nothing
                 if stats.inserted > 0 {
@@ -1103,8 +1096,7 @@ fn flush(
             Err(e) => {
                 // Not accepted: MQTT messages stay unacknowledged and come again; TCP
                 // senders are told and disconnected, to send again from their last ack.
-                m.rejected
-                    .fetch_add(records.len() as u64, Ordering::Relaxed);
+                m.rejected.inc_by(records.len() as u64);
                 let msg = format!(
                     "cannot write to store `{}`, {} record(s) not accepted: {e}",
                     store.path().display(),
@@ -1183,10 +1175,7 @@ fn note_suspended(now: Vec<String>, shared: &Shared) {
             for s in now.iter().filter(|s| !held.contains(s)) {
                 tracing::warn!("roadctx serve: {s}");
             }
-            shared
-                .metrics
-                .rules_suspended
-                .store(now.len() as u64, Ordering::Relaxed);
+            metrics::set_level(&shared.metrics.rules_suspended, now.len() as u64);
             *held = now;
         }
     }
@@ -1243,7 +1232,7 @@ fn publish(events: Vec<rules::Event>, out: &Out, seen: &replay::Seen) {
                 );
             }
         }
-        m.events.fetch_add(1, Ordering::Relaxed);
+        m.events.inc_by(1);
         m.count_event(&rule, status.as_str());
         shared.api.streams.publish("transition", &line);
         if let Ok(mut g) = shared.recent.lock() {

@@ -261,7 +261,7 @@ pub fn start(
                     Ok(Ok(Event::Incoming(Packet::ConnAck(_)))) => {
                         was_up = true;
                         last_err = None;
-                        metrics.mqtt_connected.store(1, Ordering::Relaxed);
+                        metrics.mqtt_connected.set(1);
                         tracing::info!("roadctx serve: mqtt: connected to {broker}");
                         if let Some(t) = &records_topic {
                             if let Err(e) = c2.try_subscribe(t.clone(), QoS::AtLeastOnce) {
@@ -303,8 +303,8 @@ pub fn start(
                         }
                         if p.payload.len() > max_message {
                             // dropped, and acknowledged in turn so the broker lets it go
-                            let n = metrics.mqtt_oversized.fetch_add(1, Ordering::Relaxed);
-                            metrics.rejected.fetch_add(1, Ordering::Relaxed);
+                            let n = metrics.mqtt_oversized.inc_by(1);
+                            metrics.rejected.inc_by(1);
                             if n < LOG_OVERSIZED {
                                 tracing::warn!(
                                     "roadctx serve: mqtt `{}`: message of {} bytes dropped, more than the limit of {max_message} bytes",
@@ -324,11 +324,11 @@ pub fn start(
                         }
                         let (records, bad) = parse_message(&p.payload, &limits, &admit);
                         let n = (records.len() + bad.len()) as u64;
-                        metrics.received_mqtt.fetch_add(n, Ordering::Relaxed);
+                        metrics.received_mqtt.inc_by(n);
                         for (line, e) in &bad {
-                            metrics.rejected.fetch_add(1, Ordering::Relaxed);
+                            metrics.rejected.inc_by(1);
                             if matches!(e, FeedError::TooManySources { .. }) {
-                                metrics.rejected_sources.fetch_add(1, Ordering::Relaxed);
+                                metrics.rejected_sources.inc_by(1);
                             }
                             tracing::warn!("roadctx serve: mqtt `{}`:{line}: {e}", p.topic);
                         }
@@ -348,7 +348,7 @@ pub fn start(
                     }
                     Ok(Ok(_)) => {}
                     Ok(Err(e)) => {
-                        metrics.mqtt_connected.store(0, Ordering::Relaxed);
+                        metrics.mqtt_connected.set(0);
                         if closing_since.is_some() {
                             break;
                         }
@@ -366,7 +366,7 @@ pub fn start(
                     Err(RecvTimeoutError::Disconnected) => break,
                 }
             }
-            metrics.mqtt_connected.store(0, Ordering::Relaxed);
+            metrics.mqtt_connected.set(0);
         })
         .map_err(|e| ServeError::Mqtt {
             reason: format!("cannot start the mqtt thread: {e}"),

@@ -161,10 +161,10 @@ pub fn run(
             if any_of_it || later() {
                 let since = *waiting_since.get_or_insert_with(Instant::now);
                 if since.elapsed() >= wait {
-                    metrics.sensor_skipped.fetch_add(1, Ordering::Relaxed);
+                    metrics.sensor_skipped.inc_by(1);
                     for (k, (sub, _)) in REQUIRED.iter().enumerate() {
                         if missing.contains(sub) {
-                            metrics.sensor_missing[k].fetch_add(1, Ordering::Relaxed);
+                            metrics.sensor_missing[k].inc_by(1);
                         }
                     }
                     tracing::warn!(
@@ -218,10 +218,8 @@ pub fn run(
                     handoff_ms = (latency - perceived).as_secs_f64() * 1e3,
                     "frame perceived"
                 );
-                metrics.sensor_frames.fetch_add(1, Ordering::Relaxed);
-                metrics
-                    .sensor_records
-                    .fetch_add(n as u64, Ordering::Relaxed);
+                metrics.sensor_frames.inc_by(1);
+                metrics.sensor_records.inc_by(n as u64);
                 let meta = serde_json::json!({
                     "frame": i,
                     "context": p.result.estimate.label(),
@@ -230,7 +228,7 @@ pub fn run(
                 remove_frame(&cfg, i, Some((&png_out, &json_out, &meta)));
             }
             Err(e) => {
-                metrics.sensor_skipped.fetch_add(1, Ordering::Relaxed);
+                metrics.sensor_skipped.inc_by(1);
                 tracing::warn!("roadctx serve: sensors: frame {i:06} skipped: {e}");
                 remove_frame(&cfg, i, None);
             }
