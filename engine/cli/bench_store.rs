@@ -46,6 +46,10 @@ pub struct Args {
         default_value = "1000000,5000000,10000000,25000000,50000000"
     )]
     at: Vec<u64>,
+    /// Frames written per batch (default: one second of frames). `1` writes as the daemon
+    /// does, a batch per frame, so every second of an object lies in `--hz` blocks.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    frames_per_batch: Option<u32>,
     /// History queries timed at each checkpoint.
     #[arg(long, default_value_t = 21, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     queries: u32,
@@ -299,7 +303,8 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         let first = held;
         let mut batch: Vec<NewRecord> = Vec::with_capacity(per_frame as usize * a.hz as usize);
         let mut frame = held / per_frame;
-        let mut since_flush = 0u32;
+        let per_batch = u64::from(a.frames_per_batch.unwrap_or(a.hz));
+        let flush_every = 10 * u64::from(a.hz);
         while held < target {
             let ts = rfc3339(scene.frame_us(frame));
             for slot in 0..a.objects {
@@ -308,15 +313,14 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             }
             held += per_frame;
             frame += 1;
-            // one batch per second of data, synced every 10 s of it: a daemon's group commit
-            if frame % u64::from(a.hz) == 0 || held >= target {
+            // a batch per `per_batch` frames, synced every 10 s of data: a daemon's group
+            // commit
+            if frame % per_batch == 0 || held >= target {
                 store.write_batch(&batch)?;
                 batch.clear();
-                since_flush += 1;
-                if since_flush == 10 || held >= target {
-                    store.flush()?;
-                    since_flush = 0;
-                }
+            }
+            if frame % flush_every == 0 || held >= target {
+                store.flush()?;
             }
         }
         let rate = (held - first) as f64 / t.elapsed().as_secs_f64().max(1e-9);
