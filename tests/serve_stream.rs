@@ -45,6 +45,10 @@ fn the_stream_sends_objects_and_transitions_and_a_stalled_client_slows_nothing()
     let (mut r, head) = read_stream(http);
     assert!(head.starts_with("HTTP/1.1 200"), "{head}");
     assert!(head.contains("Content-Type: text/event-stream"), "{head}");
+    // the stream takes no parameters: one given is refused, not ignored
+    let (status, body) = get(http, "/api/v1/stream?from=2026-01-15T08:00:00Z").unwrap();
+    assert_eq!(status, 400, "{body}");
+    assert!(body.contains("takes no parameters"), "{body}");
     // a client that never reads: its queue fills, it is dropped
     let stalled = open_stream(http);
     std::thread::sleep(Duration::from_millis(300));

@@ -394,9 +394,8 @@ struct Job {
 /// Whether a complete request head asks for a slow answer (a GET or HEAD the handler
 /// says is slow).
 fn is_slow(head: &str, handler: &dyn Handler) -> bool {
-    let mut parts = head.lines().next().unwrap_or("").split_whitespace();
-    match (parts.next(), parts.next()) {
-        (Some("GET" | "HEAD"), Some(target)) => handler.slow(target),
+    match request_line(head) {
+        Ok(("GET" | "HEAD", target)) => handler.slow(target),
         _ => false,
     }
 }
@@ -441,9 +440,7 @@ fn head_complete(buf: &[u8]) -> bool {
 /// For a GET of a stream route that passes the method and token checks, its subscription
 /// or refusal; a stream route refused by those checks gives `Some(Err)` with their answer.
 fn stream_target(head: &str, handler: &dyn Handler) -> Option<Result<Subscription, Response>> {
-    let line = head.lines().next().unwrap_or("");
-    let mut parts = line.split_whitespace();
-    let (Some("GET"), Some(target)) = (parts.next(), parts.next()) else {
+    let Ok(("GET", target)) = request_line(head) else {
         return None;
     };
     if let Some(token) = handler.token() {
@@ -688,18 +685,47 @@ fn reason(status: u16) -> &'static str {
         401 => "Unauthorized",
         405 => "Method Not Allowed",
         431 => "Request Header Fields Too Large",
+        505 => "HTTP Version Not Supported",
         500 => "Internal Server Error",
         503 => "Service Unavailable",
         _ => "Error",
     }
 }
 
-/// Picks the handler for a request head (its first line).
-pub fn route(head: &str, handler: &dyn Handler) -> Response {
+/// The method and target of a request head's first line, `METHOD TARGET HTTP/1.x`: 400 for
+/// a line of another shape, 505 for another HTTP version.
+pub fn request_line(head: &str) -> Result<(&str, &str), Response> {
     let line = head.lines().next().unwrap_or("");
     let mut parts = line.split_whitespace();
-    let (Some(method), Some(target)) = (parts.next(), parts.next()) else {
-        return Response::new(400, "text/plain", "malformed request line\n".into());
+    let (Some(method), Some(target), Some(version), None) =
+        (parts.next(), parts.next(), parts.next(), parts.next())
+    else {
+        return Err(Response::new(
+            400,
+            "text/plain",
+            "malformed request line; expected `METHOD TARGET HTTP/1.1`\n".into(),
+        ));
+    };
+    match version {
+        "HTTP/1.1" | "HTTP/1.0" => Ok((method, target)),
+        v if v.starts_with("HTTP/") => Err(Response::new(
+            505,
+            "text/plain",
+            format!("`{v}` is not served; use HTTP/1.1\n"),
+        )),
+        _ => Err(Response::new(
+            400,
+            "text/plain",
+            "malformed request line; expected `METHOD TARGET HTTP/1.1`\n".into(),
+        )),
+    }
+}
+
+/// Picks the handler for a request head (its first line).
+pub fn route(head: &str, handler: &dyn Handler) -> Response {
+    let (method, target) = match request_line(head) {
+        Ok(mt) => mt,
+        Err(r) => return r,
     };
     if method != "GET" && method != "HEAD" {
         return Response::new(
@@ -787,6 +813,13 @@ mod tests {
         );
         assert_eq!(route("POST /x HTTP/1.1\r\n\r\n", &Echo).status, 405);
         assert_eq!(route("\r\n", &Echo).status, 400);
+        assert_eq!(route("GET /health HTTP/1.0\r\n\r\n", &Echo).status, 200);
+        // another version, none, or a line of another shape
+        assert_eq!(route("GET /health HTTP/9.9\r\n\r\n", &Echo).status, 505);
+        assert_eq!(route("GET /health HTTP/2\r\n\r\n", &Echo).status, 505);
+        assert_eq!(route("GET /health\r\n\r\n", &Echo).status, 400);
+        assert_eq!(route("GET /health SPDY/3\r\n\r\n", &Echo).status, 400);
+        assert_eq!(route("GET /a b HTTP/1.1\r\n\r\n", &Echo).status, 400);
     }
 
     #[test]

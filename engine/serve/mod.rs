@@ -179,9 +179,16 @@ impl http::Handler for Shared {
     }
 
     fn subscribe(&self, target: &str) -> Option<Result<http::Subscription, http::Response>> {
-        let path = target.split_once('?').map_or(target, |(p, _)| p);
+        let (path, query) = target.split_once('?').unwrap_or((target, ""));
         if path != "/api/v1/stream" {
             return None;
+        }
+        if !query.is_empty() {
+            return Some(Err(http::Response::new(
+                400,
+                "application/json",
+                "{\"error\":{\"code\":\"bad_parameter\",\"message\":\"`/api/v1/stream` takes no parameters\"}}\n".into(),
+            )));
         }
         Some(self.api.streams.subscribe().ok_or_else(|| {
             http::Response::new(
