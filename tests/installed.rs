@@ -162,6 +162,36 @@ fn replay_and_explain_need_a_store_they_are_given() {
         .collect();
     assert_eq!(starts.len(), 1, "{ev}");
     assert_eq!(starts[0]["objects"][0], "lc-1");
+
+    // `--events -` is stdout (no file named `-`); without `--events` the run says the
+    // events were only counted
+    std::fs::remove_file(work.join("ev.jsonl")).unwrap();
+    let out = run_in(
+        &exe,
+        &work,
+        &[
+            "replay",
+            "--no-store",
+            "--rules",
+            &rules,
+            "--events",
+            "-",
+            &fixture,
+        ],
+    );
+    let (stdout, err) = text(&out);
+    assert!(out.status.success(), "{err}");
+    assert_eq!(stdout, ev, "{err}");
+    assert!(entries(&work).is_empty(), "{:?}", entries(&work));
+    let out = run_in(
+        &exe,
+        &work,
+        &["replay", "--no-store", "--rules", &rules, &fixture],
+    );
+    let (stdout, err) = text(&out);
+    assert!(out.status.success(), "{err}");
+    assert!(stdout.is_empty(), "{stdout}");
+    assert!(err.contains("counted, not kept"), "{err}");
     let _ = std::fs::remove_dir_all(work.parent().unwrap());
 }
 

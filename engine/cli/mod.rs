@@ -140,3 +140,13 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Command::Export(a) => export::run(a),
     }
 }
+
+/// Where `--events FILE` writes: the file (created, or emptied), or stdout for `-`.
+pub(crate) fn event_output(path: &std::path::Path) -> anyhow::Result<Box<dyn std::io::Write>> {
+    if path.as_os_str() == "-" {
+        return Ok(Box::new(std::io::BufWriter::new(std::io::stdout())));
+    }
+    let f = std::fs::File::create(path)
+        .map_err(|e| anyhow::anyhow!("cannot write `{}`: {e}", path.display()))?;
+    Ok(Box::new(std::io::BufWriter::new(f)))
+}

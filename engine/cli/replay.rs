@@ -34,8 +34,8 @@ pub struct Args {
     /// Site file (GeoJSON lanes and zones); default: the rule files' `site`.
     #[arg(long)]
     site: Option<PathBuf>,
-    /// Also write every event message as one JSON line to this file.
-    #[arg(long)]
+    /// Also write every event message as one JSON line to this file (`-`: stdout).
+    #[arg(long, value_name = "FILE")]
     events: Option<PathBuf>,
     /// Without input: first time of the history to evaluate (RFC 3339).
     #[arg(long)]
@@ -65,7 +65,7 @@ pub struct Args {
 /// store handed to its writer threads (the latest message of each event: the store holds
 /// its current state).
 struct Sink {
-    out: Option<std::io::BufWriter<std::fs::File>>,
+    out: Option<Box<dyn std::io::Write>>,
     store: Option<Writers>,
     pending: Vec<(String, i64, Vec<u8>)>,
     counts: [u64; 3],
@@ -216,13 +216,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         budget_steps: (a.eval_budget > 0).then_some(a.eval_budget),
         ..EngineOptions::default()
     });
-    let out = match &a.events {
-        Some(p) => Some(std::io::BufWriter::new(
-            std::fs::File::create(p)
-                .map_err(|e| anyhow::anyhow!("cannot write `{}`: {e}", p.display()))?,
-        )),
-        None => None,
-    };
+    let out = a.events.as_deref().map(super::event_output).transpose()?;
     let mut sink = Sink {
         out,
         store: store.as_ref().map(Writers::new),
@@ -239,6 +233,11 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         "replayed {} records in {} frames ({} rejected); events: {} started, {} updated, {} ended, {open} still open",
         n.records, n.frames, n.rejected, counts[0], counts[1], counts[2]
     );
+    if store.is_none() && a.events.is_none() && counts.iter().any(|&c| c > 0) {
+        eprintln!(
+            "replay: the events were counted, not kept: `--events FILE` (`-`: stdout) writes them"
+        );
+    }
     let suspended = engine.suspended_rules();
     for s in suspended {
         eprintln!("error: {s}");

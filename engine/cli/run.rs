@@ -45,8 +45,8 @@ pub struct Args {
     /// ahead, so the camera's background model learns the view from the frames already seen.
     #[arg(long)]
     pub live: bool,
-    /// Also write every event transition as one JSON line: the message `roadctx serve`
-    /// stores and publishes.
+    /// Also write every event transition as one JSON line (`-`: stdout): the message
+    /// `roadctx serve` stores and publishes.
     #[arg(long, value_name = "FILE")]
     pub events: Option<PathBuf>,
     /// Leave out the line per event transition on stderr (the demo prints its own summary).
@@ -115,12 +115,7 @@ pub fn run_scene(a: &Args) -> anyhow::Result<RunSummary> {
         ..PipelineConfig::default()
     };
     let mut perceiver = Perceiver::open(&a.scene, config, Some(&a.unit), site.as_deref())?;
-    let mut events_out = match &a.events {
-        Some(p) => Some(std::io::BufWriter::new(
-            std::fs::File::create(p).with_context(|| format!("`{}`", p.display()))?,
-        )),
-        None => None,
-    };
+    let mut events_out = a.events.as_deref().map(super::event_output).transpose()?;
     let n = perceiver.pipeline.scene.manifest.frames.len();
     let frames_dir = a
         .frames_out
@@ -303,10 +298,7 @@ pub fn describe_mot(m: &MotSummary) -> String {
 }
 
 /// One JSON line per transition (`--events`).
-fn write_events(
-    out: &mut Option<std::io::BufWriter<std::fs::File>>,
-    fired: &[Event],
-) -> anyhow::Result<()> {
+fn write_events(out: &mut Option<Box<dyn std::io::Write>>, fired: &[Event]) -> anyhow::Result<()> {
     if let Some(o) = out {
         for t in fired {
             let mut line = t.to_json();
