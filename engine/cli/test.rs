@@ -124,8 +124,11 @@ fn human(suites: &[Suite], cov: Option<&Coverage>, passed: usize, failed: usize)
                 Ok(c) if c.passed() => {
                     let _ = writeln!(
                         out,
-                        "ok   {} :: {} ({} expectations)",
-                        c.file, c.name, c.expects
+                        "ok   {} :: {} ({} expectation{})",
+                        c.file,
+                        c.name,
+                        c.expects,
+                        if c.expects == 1 { "" } else { "s" }
                     );
                 }
                 Ok(c) => {

@@ -289,9 +289,41 @@ fn syntax_error(name: &str, src: &str, e: pest::error::Error<Rule>) -> Diagnosti
     )
 }
 
+/// The node's bytes, without the whitespace and comments pest's implicit skip took after its
+/// last token (a rule ending in an optional or repeated part that matched nothing keeps what
+/// was skipped before it), so a diagnostic marks the node itself, not the lines after it.
 fn span_of(p: &Pair<'_, Rule>) -> Span {
     let s = p.as_span();
-    Span::new(s.start(), s.end())
+    Span::new(s.start(), s.start() + tight_len(s.as_str()))
+}
+
+/// The length of `text` without trailing whitespace and `//` comments.
+fn tight_len(text: &str) -> usize {
+    let mut t = text.trim_end_matches([' ', '\t', '\r', '\n']);
+    loop {
+        let line_start = t.rfind('\n').map_or(0, |i| i + 1);
+        let Some(c) = comment_start(&t[line_start..]) else {
+            return t.len();
+        };
+        t = t[..line_start + c].trim_end_matches([' ', '\t', '\r', '\n']);
+    }
+}
+
+/// Where a `//` comment starts in one line, outside string literals.
+fn comment_start(line: &str) -> Option<usize> {
+    let b = line.as_bytes();
+    let mut in_string = false;
+    let mut i = 0;
+    while i < b.len() {
+        match b[i] {
+            b'\\' if in_string => i += 1,
+            b'"' => in_string = !in_string,
+            b'/' if !in_string && b.get(i + 1) == Some(&b'/') => return Some(i),
+            _ => {}
+        }
+        i += 1;
+    }
+    None
 }
 
 fn is_kw(r: Rule) -> bool {
@@ -1721,6 +1753,21 @@ mod tests {
             Ok(f) => f,
             Err(d) => panic!("{}", d.render_human(false)),
         }
+    }
+
+    #[test]
+    fn spans_end_at_the_last_token() {
+        assert_eq!(tight_len("a > 5 m\n  "), 7);
+        assert_eq!(tight_len("a > 5 m // why\n  // more\n "), 7);
+        assert_eq!(tight_len("x == \"a//b\" \n"), 11);
+        assert_eq!(tight_len("x == \"a\\\"//\" // c"), 12);
+        let src = "rule r {\n  match o: object(car)\n  when o.speed_mps > 5 m/s   // fast\n  emit e { v: o.speed_mps }\n}\n";
+        let f = ok(src);
+        let Item::Rule(r) = &f.items[0] else {
+            panic!("not a rule")
+        };
+        let w = r.when.span;
+        assert_eq!(&src[w.start..w.end], "o.speed_mps > 5 m/s");
     }
 
     #[test]
