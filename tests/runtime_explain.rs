@@ -379,3 +379,50 @@ fn a_failed_rule_test_says_how_long_the_object_was_seen() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The standard lane-crossing rule on positions only (no site, no lane fields): `replay`
+/// learns the lane map from its input, and `explain` of one of its events learns it from the
+/// stored history around the event, so the condition that fired holds again when explained.
+#[test]
+fn explaining_a_lane_change_on_learned_lanes_finds_it_holding() {
+    let dir = std::env::temp_dir().join(format!("roadctx-explain-lanes-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let db = dir.join("db");
+    let ev = dir.join("ev.jsonl");
+    let rules = format!("{ROOT}/rules/lane_crossing.rules");
+    let (code, text) = run(&[
+        "replay",
+        "--rules",
+        &rules,
+        "--db",
+        db.to_str().unwrap(),
+        "--events",
+        ev.to_str().unwrap(),
+        &format!("{ROOT}/rules/fixtures/lane_change.jsonl"),
+    ]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("lanes learned"), "{text}");
+    let start: serde_json::Value = std::fs::read_to_string(&ev)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|e| e["rule"] == "lane_crossing" && e["status"] == "start")
+        .expect("a lane change");
+    let id = start["id"].as_str().unwrap();
+    let (code, text) = run(&[
+        "explain",
+        "--db",
+        db.to_str().unwrap(),
+        "--rules",
+        &rules,
+        "--event",
+        id,
+    ]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("lanes learned from"), "{text}");
+    let object = start["objects"][0].as_str().unwrap();
+    assert!(text.contains(&format!("key [{object}]: holds")), "{text}");
+    assert!(text.contains("true  `lane_change(o)`"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

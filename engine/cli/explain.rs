@@ -9,12 +9,13 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+use roadctx::flow::backtest::{self, Learned};
 use roadctx::history::QueryText;
 use roadctx::record::{parse_time, KeyFields};
 use roadctx::runtime::explain;
-use roadctx::runtime::obj::format_ts;
+use roadctx::runtime::obj::{format_ts, parse_obj, Interner};
 use roadctx::runtime::trace::{self, Traced};
-use roadctx::runtime::{load_rules, KeyTrace, LoadError};
+use roadctx::runtime::{load_rules, FrameContext, KeyTrace, LoadError};
 use roadctx::store::{Query, Store, StoreConfig};
 use serde_json::{json, Value};
 
@@ -203,7 +204,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         eprintln!("error: give `--rules PATH`");
         return Ok(2);
     };
-    let loaded = match load_rules(&rules_path, a.site.as_deref(), &BTreeMap::new())
+    let mut loaded = match load_rules(&rules_path, a.site.as_deref(), &BTreeMap::new())
         .and_then(|l| l.with_probes())
     {
         Ok(l) => l,
@@ -216,6 +217,20 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             return Ok(1);
         }
     };
+    if loaded.site.is_none() && loaded.plan.needs_lanes {
+        // the lanes the event was raised on: without a site and lane fields, a map learned
+        // from the positions, as `replay` learns it from its input and the daemon from its
+        // store (else `lane_of` and `lane_change` would have no lanes to follow here)
+        if let Some(Learned::Map(site, moving)) = learn_lanes(&history, at_us)? {
+            eprintln!(
+                "explain: no site and no lane fields: {} lanes learned from {moving} moving positions within {} min of {}",
+                site.lanes.len(),
+                LEARN_AROUND_US / 60_000_000,
+                format_ts(at_us)
+            );
+            loaded.site = Some(*site);
+        }
+    }
     let Some((from, to)) = trace::window(&loaded, &rule, at_us) else {
         eprintln!("error: no rule `{rule}` in `{}`", rules_path.display());
         return Ok(1);
@@ -403,4 +418,35 @@ fn print_key(k: &KeyTrace, earlier: &[KeyTrace]) {
             None => println!("  why not: {}", explain::why_not(k)),
         }
     }
+}
+
+/// How far either side of the time explained the lane map is learned from.
+const LEARN_AROUND_US: i64 = 5 * 60_000_000;
+/// Most records the lane map is learned from (the daemon learns from as many at start).
+const LEARN_MAX: usize = 200_000;
+
+/// The lane map of the history within [`LEARN_AROUND_US`] of `at_us` (at most
+/// [`LEARN_MAX`] records); `None` when the records name their own lanes.
+fn learn_lanes(history: &History, at_us: i64) -> anyhow::Result<Option<Learned>> {
+    let mut syms = Interner::default();
+    let mut points = Vec::new();
+    let mut record_lanes = false;
+    history.records(
+        at_us.saturating_sub(LEARN_AROUND_US),
+        at_us.saturating_add(LEARN_AROUND_US),
+        &mut |_, line| {
+            if record_lanes || points.len() >= LEARN_MAX {
+                return;
+            }
+            let mut ctx = FrameContext::default();
+            if let Ok(o) = parse_obj(line, &mut syms, &mut ctx) {
+                if o.lane.is_none() {
+                    points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
+                } else {
+                    record_lanes = true;
+                }
+            }
+        },
+    )?;
+    Ok((!record_lanes).then(|| backtest::learned_from(points)))
 }
