@@ -102,46 +102,56 @@ impl Utm {
         f64::from(self.zone) * 6.0 - 183.0
     }
 
-    /// (lat, lon) in degrees of a UTM easting and northing in metres.
+    /// (lat, lon) in degrees of a UTM easting and northing in metres: Krüger's series in
+    /// the third flattening `n` to `n⁶` (Karney 2011, the series PROJ's `utm` evaluates),
+    /// accurate to micrometres within thousands of kilometres of the central meridian, so a
+    /// network whose projected coordinates lie outside its zone still lands where SUMO
+    /// (PROJ) puts it.
     pub fn to_wgs84(&self, easting: f64, northing: f64) -> (f64, f64) {
-        let e2 = WGS84_F * (2.0 - WGS84_F);
-        let ep2 = e2 / (1.0 - e2);
-        let x = easting - 500_000.0;
-        let y = if self.south {
+        let n = WGS84_F / (2.0 - WGS84_F);
+        let (n2, n3, n4, n5, n6) = (n * n, n.powi(3), n.powi(4), n.powi(5), n.powi(6));
+        let a = WGS84_A / (1.0 + n) * (1.0 + n2 / 4.0 + n4 / 64.0 + n6 / 256.0);
+        let beta = [
+            n / 2.0 - 2.0 * n2 / 3.0 + 37.0 * n3 / 96.0 - n4 / 360.0 - 81.0 * n5 / 512.0
+                + 96_199.0 * n6 / 604_800.0,
+            n2 / 48.0 + n3 / 15.0 - 437.0 * n4 / 1440.0 + 46.0 * n5 / 105.0
+                - 1_118_711.0 * n6 / 3_870_720.0,
+            17.0 * n3 / 480.0 - 37.0 * n4 / 840.0 - 209.0 * n5 / 4480.0 + 5569.0 * n6 / 90_720.0,
+            4397.0 * n4 / 161_280.0 - 11.0 * n5 / 504.0 - 830_251.0 * n6 / 7_257_600.0,
+            4583.0 * n5 / 161_280.0 - 108_847.0 * n6 / 3_991_680.0,
+            20_648_693.0 * n6 / 638_668_800.0,
+        ];
+        let delta = [
+            2.0 * n - 2.0 * n2 / 3.0 - 2.0 * n3 + 116.0 * n4 / 45.0 + 26.0 * n5 / 45.0
+                - 2854.0 * n6 / 675.0,
+            7.0 * n2 / 3.0 - 8.0 * n3 / 5.0 - 227.0 * n4 / 45.0
+                + 2704.0 * n5 / 315.0
+                + 2323.0 * n6 / 945.0,
+            56.0 * n3 / 15.0 - 136.0 * n4 / 35.0 - 1262.0 * n5 / 105.0 + 73_814.0 * n6 / 2835.0,
+            4279.0 * n4 / 630.0 - 332.0 * n5 / 35.0 - 399_572.0 * n6 / 14_175.0,
+            4174.0 * n5 / 315.0 - 144_838.0 * n6 / 6237.0,
+            601_676.0 * n6 / 22_275.0,
+        ];
+        let north = if self.south {
             northing - 10_000_000.0
         } else {
             northing
         };
-        let m = y / UTM_K0;
-        let mu = m / (WGS84_A * (1.0 - e2 / 4.0 - 3.0 * e2 * e2 / 64.0 - 5.0 * e2.powi(3) / 256.0));
-        let r = (1.0 - e2).sqrt();
-        let e1 = (1.0 - r) / (1.0 + r);
-        let phi1 = mu
-            + (3.0 * e1 / 2.0 - 27.0 * e1.powi(3) / 32.0) * (2.0 * mu).sin()
-            + (21.0 * e1 * e1 / 16.0 - 55.0 * e1.powi(4) / 32.0) * (4.0 * mu).sin()
-            + (151.0 * e1.powi(3) / 96.0) * (6.0 * mu).sin()
-            + (1097.0 * e1.powi(4) / 512.0) * (8.0 * mu).sin();
-        let (s, c) = phi1.sin_cos();
-        let t1 = (s / c).powi(2);
-        let c1 = ep2 * c * c;
-        let w = 1.0 - e2 * s * s;
-        let n1 = WGS84_A / w.sqrt();
-        let r1 = WGS84_A * (1.0 - e2) / w.powf(1.5);
-        let d = x / (n1 * UTM_K0);
-        let lat = phi1
-            - (n1 * s / c / r1)
-                * (d * d / 2.0
-                    - (5.0 + 3.0 * t1 + 10.0 * c1 - 4.0 * c1 * c1 - 9.0 * ep2) * d.powi(4) / 24.0
-                    + (61.0 + 90.0 * t1 + 298.0 * c1 + 45.0 * t1 * t1
-                        - 252.0 * ep2
-                        - 3.0 * c1 * c1)
-                        * d.powi(6)
-                        / 720.0);
-        let lon = (d - (1.0 + 2.0 * t1 + c1) * d.powi(3) / 6.0
-            + (5.0 - 2.0 * c1 + 28.0 * t1 - 3.0 * c1 * c1 + 8.0 * ep2 + 24.0 * t1 * t1)
-                * d.powi(5)
-                / 120.0)
-            / c;
+        let xi = north / (UTM_K0 * a);
+        let eta = (easting - 500_000.0) / (UTM_K0 * a);
+        let (mut xi1, mut eta1) = (xi, eta);
+        for (j, b) in beta.iter().enumerate() {
+            let k = 2.0 * (j as f64 + 1.0);
+            xi1 -= b * (k * xi).sin() * (k * eta).cosh();
+            eta1 -= b * (k * xi).cos() * (k * eta).sinh();
+        }
+        // the conformal latitude, then the geodetic one
+        let chi = (xi1.sin() / eta1.cosh()).asin();
+        let mut lat = chi;
+        for (j, d) in delta.iter().enumerate() {
+            lat += d * (2.0 * (j as f64 + 1.0) * chi).sin();
+        }
+        let lon = eta1.sinh().atan2(xi1.cos());
         (
             lat.to_degrees(),
             self.central_meridian_deg() + lon.to_degrees(),

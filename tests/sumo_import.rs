@@ -221,8 +221,8 @@ fn a_network_s_site_and_its_traffic_are_libsumo_s_and_give_the_same_events() {
             py.iter().any(|e| e.0 == "lane_crossing") || sc == "h_junction",
             "{sc}: no lane change found at all"
         );
-        // the two sites differ by at most 0.2 mm (the coordinates' 9th decimal): an object
-        // right at a threshold may cross it one frame earlier or later on one of them
+        // the two sites agree to their coordinates' 9th decimal (0.1 mm): an object right at
+        // a threshold may still cross it one frame earlier or later on one of them
         assert_eq!(rs.len(), py.len(), "{sc}: events");
         let mut shifted = 0;
         for (r, p) in rs.iter().zip(&py) {
@@ -327,4 +327,88 @@ fn fcd_in_network_coordinates_is_placed_by_the_network() {
     // SUMO writes network coordinates to the centimetre
     assert!(worst_m < 0.02, "positions {worst_m} m from the geo output");
     done(&out);
+}
+
+/// A network whose projected coordinates lie far from its UTM zone's central meridian (its
+/// offset puts it about 1,200 km west of it, as a hand-made `netconvert --offset` easily
+/// does): the site's centre lines are still libsumo's (PROJ's) within 1e-8°. A series
+/// accurate only near the meridian put them 40 m off, so SUMO's own traffic ran on the
+/// wrong lanes, some against their direction.
+#[test]
+fn a_network_far_from_its_zone_s_meridian_is_placed_as_sumo_places_it() {
+    sumo_present();
+    let d = std::env::temp_dir().join(format!("roadctx-sumo-far-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    ok(Command::new("netgenerate")
+        .args([
+            "--grid",
+            "--grid.number",
+            "3",
+            "--grid.length",
+            "150",
+            "-L",
+            "2",
+        ])
+        .arg("-o")
+        .arg(d.join("plain.net.xml")));
+    ok(Command::new("netconvert")
+        .arg("-s")
+        .arg(d.join("plain.net.xml"))
+        .args([
+            "--proj",
+            "+proj=utm +zone=32 +ellps=WGS84 +datum=WGS84 +units=m +no_defs",
+            "--offset.x",
+            "690000",
+            "--offset.y",
+            "5335000",
+        ])
+        .arg("-o")
+        .arg(d.join("far.net.xml")));
+    ok(Command::new("/usr/bin/python3")
+        .arg(format!("{ROOT}/scripts/sumo_scenarios/net2site.py"))
+        .arg(d.join("far.net.xml"))
+        .arg(d.join("want.geojson")));
+    ok(Command::new(BIN)
+        .args(["sumo", "site"])
+        .arg(d.join("far.net.xml"))
+        .arg("-o")
+        .arg(d.join("got.geojson")));
+    let want = read_json(&d.join("want.geojson"));
+    let got = read_json(&d.join("got.geojson"));
+    let by_id = |v: &Value| -> std::collections::BTreeMap<String, Vec<Value>> {
+        v["features"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|f| {
+                (
+                    f["properties"]["id"].as_str().unwrap().to_string(),
+                    f["geometry"]["coordinates"].as_array().unwrap().clone(),
+                )
+            })
+            .collect()
+    };
+    let (want, got) = (by_id(&want), by_id(&got));
+    assert!(want.len() >= 12, "{} lanes", want.len());
+    assert_eq!(
+        want.keys().collect::<Vec<_>>(),
+        got.keys().collect::<Vec<_>>()
+    );
+    let mut worst: f64 = 0.0;
+    for (id, w) in &want {
+        let g = &got[id];
+        assert_eq!(g.len(), w.len(), "{id}: points");
+        for (p, q) in g.iter().zip(w) {
+            for k in 0..2 {
+                worst = worst.max((p[k].as_f64().unwrap() - q[k].as_f64().unwrap()).abs());
+            }
+        }
+    }
+    // it is far off: the central meridian is 9° E, the network near -7°
+    let lon = want.values().next().unwrap()[0][0].as_f64().unwrap();
+    assert!(lon < 0.0, "{lon}");
+    // the sites' coordinates have 9 decimals: equal to them
+    assert!(worst < 1e-9, "centre lines {worst}° from libsumo's");
+    let _ = std::fs::remove_dir_all(&d);
 }
