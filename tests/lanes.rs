@@ -400,7 +400,7 @@ fn site_learn_writes_the_lane_map_of_a_curve_and_replay_takes_it_back() {
     }
     let dir = tmp("learn");
     let records = dir.join("records.jsonl");
-    std::fs::write(&records, text).unwrap();
+    std::fs::write(&records, &text).unwrap();
     let learned = dir.join("learned.geojson");
     let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
         .args(["site", "learn", "-o"])
@@ -439,6 +439,29 @@ fn site_learn_writes_the_lane_map_of_a_curve_and_replay_takes_it_back() {
         }
     }
     assert!(errs.len() > 20, "{errs:?}");
+    // records that name their lanes (a tracker's) are positions too: the same map
+    let named = dir.join("named.jsonl");
+    let with_lanes: String = text
+        .lines()
+        .map(|l| format!("{},\"lane\":\"L\"}}\n", l.trim_end_matches('}')))
+        .collect();
+    std::fs::write(&named, with_lanes).unwrap();
+    let again = dir.join("again.geojson");
+    let out = Command::new(env!("CARGO_BIN_EXE_roadctx"))
+        .args(["site", "learn", "-o"])
+        .arg(&again)
+        .arg(&named)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(&again).unwrap(),
+        std::fs::read_to_string(&learned).unwrap()
+    );
     errs.sort_by(f64::total_cmp);
     assert!(
         errs[errs.len() / 2] < 0.2,

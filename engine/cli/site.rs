@@ -76,10 +76,9 @@ fn learn(a: LearnArgs) -> anyhow::Result<i32> {
             for rec in store.query(&q)? {
                 let rec = rec?;
                 let mut ctx = FrameContext::default();
+                // records that name their lane are positions too: the map is their road's
                 if let Ok(o) = parse_obj(rec.line(), &mut syms, &mut ctx) {
-                    if o.lane.is_none() {
-                        points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
-                    }
+                    points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
                 }
             }
             // Damaged blocks were skipped: named, and the map is learned from the rest.
@@ -98,7 +97,6 @@ fn learn(a: LearnArgs) -> anyhow::Result<i32> {
                         frame
                             .objs
                             .iter()
-                            .filter(|o| o.lane.is_none())
                             .map(|o| (o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0)),
                     );
                 }
