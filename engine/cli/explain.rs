@@ -106,12 +106,13 @@ impl History {
         }
     }
 
-    /// Hands `(object, line)` of every record with `from_us <= ts < to_us` to `f`, in the
-    /// store's order.
+    /// Hands `(object, line)` of every record with `from_us <= ts < to_us` (the first
+    /// `limit`, if given) to `f`, in the store's order.
     fn records(
         &self,
         from_us: i64,
         to_us: i64,
+        limit: Option<usize>,
         f: &mut dyn FnMut(&str, &str),
     ) -> anyhow::Result<()> {
         match self {
@@ -119,6 +120,7 @@ impl History {
                 let q = Query {
                     from_us: Some(from_us),
                     to_us: Some(to_us),
+                    limit,
                     ..Query::default()
                 };
                 for rec in store.query(&q)? {
@@ -139,7 +141,7 @@ impl History {
                     to: Some(&to),
                     ..QueryText::default()
                 };
-                remote::records(url, &text, None, &mut |line| {
+                remote::records(url, &text, limit, &mut |line| {
                     let key = KeyFields::parse(line)?;
                     f(&key.object, line);
                     Ok(())
@@ -237,7 +239,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     };
     // every object in the window: rules may look at neighbours
     let mut window: Vec<(String, String)> = Vec::new();
-    history.records(from, to, &mut |object, line| {
+    history.records(from, to, None, &mut |object, line| {
         window.push((object.to_string(), line.to_string()));
     })?;
     let t = match trace::trace(loaded, &rule, at_us, &objects, window) {
@@ -431,11 +433,13 @@ fn learn_lanes(history: &History, at_us: i64) -> anyhow::Result<Option<Learned>>
     let mut syms = Interner::default();
     let mut points = Vec::new();
     let mut record_lanes = false;
+    // the first records of the span are enough on a busy unit: the road stays where it is
     history.records(
         at_us.saturating_sub(LEARN_AROUND_US),
         at_us.saturating_add(LEARN_AROUND_US),
+        Some(LEARN_MAX),
         &mut |_, line| {
-            if record_lanes || points.len() >= LEARN_MAX {
+            if record_lanes {
                 return;
             }
             let mut ctx = FrameContext::default();
