@@ -478,6 +478,28 @@ fn site_learn_writes_the_lane_map_of_a_curve_and_replay_takes_it_back() {
     );
     let s = starts(&ev_dir);
     assert_eq!(s.len(), 1, "{s:?}");
+    assert!(
+        !String::from_utf8_lossy(&out.stderr).contains("warning"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // the same site written [lat, lon] lies far from every record: replay says so
+    let mut swapped = map.clone();
+    for f in swapped["features"].as_array_mut().unwrap() {
+        for p in f["geometry"]["coordinates"].as_array_mut().unwrap() {
+            let p = p.as_array_mut().unwrap();
+            p.swap(0, 1);
+        }
+    }
+    let swapped_path = dir.join("swapped.geojson");
+    std::fs::write(&swapped_path, swapped.to_string()).unwrap();
+    let out = replay(&tmp("learn-swapped"), &swapped_path, &records);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("warning: no record of the first 1000 lies within 1000 m"),
+        "{err}"
+    );
     assert_eq!(s[0]["objects"][0], "x");
     assert_eq!(s[0]["fields"]["direction"], "left");
     // Without a site, replay learns the same map from the files before it evaluates them:

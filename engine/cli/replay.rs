@@ -13,8 +13,8 @@ use roadctx::ingest::open_source;
 use roadctx::record::parse_time;
 use roadctx::runtime::obj::{parse_obj, Projection};
 use roadctx::runtime::{
-    load_rules, Engine, EngineOptions, Event, Frame, FrameContext, FrameReader, LoadError, Status,
-    DEFAULT_BUDGET_STEPS,
+    load_rules, Engine, EngineOptions, Event, Frame, FrameContext, FrameReader, LoadError, Site,
+    Status, DEFAULT_BUDGET_STEPS,
 };
 use roadctx::store::{NewRecord, Query, Store, StoreConfig};
 use roadctx::writer::{FrameWriter, WriterConfig};
@@ -212,6 +212,12 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         }
     }
     let proj = loaded.plan.projection(true);
+    // a site given by the user, to say so when the records lie nowhere near it
+    let given_site = loaded
+        .site
+        .as_ref()
+        .filter(|s| !s.is_learned() && !s.lanes.is_empty())
+        .cloned();
     let mut engine = loaded.engine(EngineOptions {
         budget_steps: (a.eval_budget > 0).then_some(a.eval_budget),
         ..EngineOptions::default()
@@ -225,7 +231,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     };
     let n = match &store {
         Some(store) if a.inputs.is_empty() => replay_history(&a, store, &mut engine, &mut sink)?,
-        _ => replay_files(&a.inputs, proj, &mut engine, &mut sink)?,
+        _ => replay_files(&a.inputs, proj, &mut engine, &mut sink, given_site.as_ref())?,
     };
     let counts = sink.finish()?;
     let open = engine.open_events().len();
@@ -323,9 +329,11 @@ fn replay_files(
     proj: Projection,
     engine: &mut Engine,
     sink: &mut Sink,
+    site: Option<&Site>,
 ) -> anyhow::Result<Counts> {
     let mut n = Counts::default();
     let mut frame = Frame::default();
+    let mut near = FarFromSite::default();
     let mut batch: Vec<NewRecord> = Vec::new();
     for input in inputs {
         let reader = FrameReader::new(open_source(input)?).projection(proj);
@@ -340,6 +348,9 @@ fn replay_files(
             }
             reported = reader.bad.len();
             batch.append(&mut reader.records_of_frame);
+            if let Some(site) = site {
+                near.look(site, &frame);
+            }
             n.records += frame.objs.len() as u64;
             sink.push(engine.eval_frame(&mut frame))?;
             n.frames += 1;
@@ -353,7 +364,69 @@ fn replay_files(
         n.rejected += reader.bad.len() as u64;
     }
     sink.flush(&mut batch)?;
+    if let Some(m) = near.far() {
+        eprintln!(
+            "replay: warning: no record of the first {} lies within {:.0} m of the site's lanes (the nearest is {:.0} km off): are its coordinates [lon, lat], GeoJSON's order, and WGS84?",
+            near.seen,
+            FAR_FROM_SITE_M,
+            m / 1000.0
+        );
+    }
     Ok(n)
+}
+
+/// Distance (metres) from `p` to the segment `a`–`b`, in local metres.
+fn segment_distance(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 {
+        (((p.0 - a.0) * dx + (p.1 - a.1) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    ((p.0 - a.0 - t * dx).powi(2) + (p.1 - a.1 - t * dy).powi(2)).sqrt()
+}
+
+/// Beyond this distance from every lane of a site, no record is taken to be on its road.
+const FAR_FROM_SITE_M: f64 = 1000.0;
+/// Records [`FarFromSite`] looks at.
+const FAR_FROM_SITE_LOOKS: u64 = 1000;
+
+/// The nearest the first records come to a site's lanes: a site far from all of them is a
+/// site for another place, or one written [lat, lon].
+#[derive(Default)]
+struct FarFromSite {
+    seen: u64,
+    nearest_m: Option<f64>,
+}
+
+impl FarFromSite {
+    fn look(&mut self, site: &Site, frame: &Frame) {
+        for o in &frame.objs {
+            if self.seen >= FAR_FROM_SITE_LOOKS {
+                return;
+            }
+            if !(o.lat.is_finite() && o.lon.is_finite()) {
+                continue;
+            }
+            self.seen += 1;
+            let p = site.project(o.lat, o.lon);
+            let d = site
+                .lanes
+                .iter()
+                .flat_map(|l| l.line.windows(2))
+                .map(|w| segment_distance(p, w[0], w[1]))
+                .fold(f64::INFINITY, f64::min);
+            if d.is_finite() {
+                self.nearest_m = Some(self.nearest_m.map_or(d, |m: f64| m.min(d)));
+            }
+        }
+    }
+
+    /// The nearest distance, when it is beyond [`FAR_FROM_SITE_M`].
+    fn far(&self) -> Option<f64> {
+        self.nearest_m.filter(|&m| m > FAR_FROM_SITE_M)
+    }
 }
 
 /// The store's history between `--from` and `--to`, grouped into frames as it was stored.
