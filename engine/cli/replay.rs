@@ -375,18 +375,6 @@ fn replay_files(
     Ok(n)
 }
 
-/// Distance (metres) from `p` to the segment `a`–`b`, in local metres.
-fn segment_distance(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
-    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-    let len2 = dx * dx + dy * dy;
-    let t = if len2 > 0.0 {
-        (((p.0 - a.0) * dx + (p.1 - a.1) * dy) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    ((p.0 - a.0 - t * dx).powi(2) + (p.1 - a.1 - t * dy).powi(2)).sqrt()
-}
-
 /// Beyond this distance from every lane of a site, no record is taken to be on its road.
 const FAR_FROM_SITE_M: f64 = 1000.0;
 /// Records [`FarFromSite`] looks at.
@@ -410,14 +398,7 @@ impl FarFromSite {
                 continue;
             }
             self.seen += 1;
-            let p = site.project(o.lat, o.lon);
-            let d = site
-                .lanes
-                .iter()
-                .flat_map(|l| l.line.windows(2))
-                .map(|w| segment_distance(p, w[0], w[1]))
-                .fold(f64::INFINITY, f64::min);
-            if d.is_finite() {
+            if let Some(d) = site.lanes_distance_m(o.lat, o.lon) {
                 self.nearest_m = Some(self.nearest_m.map_or(d, |m: f64| m.min(d)));
             }
         }

@@ -523,6 +523,17 @@ impl Site {
             .map(|(i, q)| (i, q.offset_m))
     }
 
+    /// Distance (metres) from (lat, lon) to the nearest point of any lane's centre line,
+    /// past the lanes' ends included; `None` for a site without lanes.
+    pub fn lanes_distance_m(&self, lat: f64, lon: f64) -> Option<f64> {
+        let p = self.project(lat, lon);
+        self.lanes
+            .iter()
+            .map(|l| project_on(&l.line, p).distance_m())
+            .filter(|d| d.is_finite())
+            .reduce(f64::min)
+    }
+
     /// [`Site::nearest_lane_heading`] with the whole [`Placement`] on that lane (its
     /// direction there included).
     pub fn nearest_placement(
@@ -707,6 +718,12 @@ mod tests {
         assert!(s.inside(0, 0.0005, 0.0005));
         assert!(!s.inside(0, 0.0015, 0.0005));
         assert_eq!(s.zone_index("box"), Some(0));
+        // distance to the lanes: beside the line, and beyond its far end (0.01 deg north)
+        let d = s.lanes_distance_m(0.005, 0.00002).unwrap();
+        assert!((d - want).abs() < 1e-6, "{d} vs {want}");
+        let d = s.lanes_distance_m(0.02, 0.0).unwrap();
+        assert!((d - 0.01 * M_PER_DEG_LAT).abs() < 1e-3, "{d}");
+        assert_eq!(Site::default().lanes_distance_m(0.0, 0.0), None);
     }
 
     #[test]
