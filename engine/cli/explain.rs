@@ -9,7 +9,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use roadctx::flow::backtest::{self, Learned};
+use roadctx::flow::backtest::{LanePoints, Learned};
 use roadctx::history::QueryText;
 use roadctx::record::{parse_time, KeyFields};
 use roadctx::runtime::explain;
@@ -223,7 +223,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         // the lanes the event was raised on: without a site and lane fields, a map learned
         // from the positions, as `replay` learns it from its input and the daemon from its
         // store (else `lane_of` and `lane_change` would have no lanes to follow here)
-        if let Some(Learned::Map(site, moving)) = learn_lanes(&history, at_us)? {
+        if let Learned::Map(site, moving) = learn_lanes(&history, at_us)? {
             eprintln!(
                 "explain: no site and no lane fields: {} lanes learned from {moving} moving positions within {} min of {}",
                 site.lanes.len(),
@@ -428,29 +428,24 @@ const LEARN_AROUND_US: i64 = 5 * 60_000_000;
 const LEARN_MAX: usize = 200_000;
 
 /// The lane map of the history within [`LEARN_AROUND_US`] of `at_us` (at most
-/// [`LEARN_MAX`] records); `None` when the records name their own lanes.
-fn learn_lanes(history: &History, at_us: i64) -> anyhow::Result<Option<Learned>> {
+/// [`LEARN_MAX`] records).
+fn learn_lanes(history: &History, at_us: i64) -> anyhow::Result<Learned> {
     let mut syms = Interner::default();
-    let mut points = Vec::new();
-    let mut record_lanes = false;
+    let mut points = LanePoints::default();
+    let mut more = true;
     // the first records of the span are enough on a busy unit: the road stays where it is
     history.records(
         at_us.saturating_sub(LEARN_AROUND_US),
         at_us.saturating_add(LEARN_AROUND_US),
         Some(LEARN_MAX),
         &mut |_, line| {
-            if record_lanes {
-                return;
-            }
             let mut ctx = FrameContext::default();
-            if let Ok(o) = parse_obj(line, &mut syms, &mut ctx) {
-                if o.lane.is_none() {
-                    points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
-                } else {
-                    record_lanes = true;
+            if more {
+                if let Ok(o) = parse_obj(line, &mut syms, &mut ctx) {
+                    more = points.add(&o);
                 }
             }
         },
     )?;
-    Ok((!record_lanes).then(|| backtest::learned_from(points)))
+    Ok(points.learned())
 }

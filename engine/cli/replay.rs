@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
 
-use roadctx::flow::backtest::{self, Learned};
+use roadctx::flow::backtest::{self, LanePoints, Learned};
 use roadctx::ingest::open_source;
 use roadctx::record::parse_time;
 use roadctx::runtime::obj::{parse_obj, Projection};
@@ -279,18 +279,17 @@ fn learn_lanes(inputs: &[String]) -> anyhow::Result<Learned> {
 /// [`learn_lanes`] over the store's history that the replay evaluates.
 fn learn_lanes_stored(store: &Store, q: &Query) -> anyhow::Result<Learned> {
     let mut syms = roadctx::runtime::obj::Interner::default();
-    let mut points = Vec::new();
+    let mut points = LanePoints::default();
     for rec in store.query(q)? {
         let rec = rec?;
         let mut ctx = FrameContext::default();
         if let Ok(o) = parse_obj(rec.line(), &mut syms, &mut ctx) {
-            if !o.lane.is_none() {
-                return Ok(Learned::RecordLanes);
+            if !points.add(&o) {
+                break;
             }
-            points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
         }
     }
-    Ok(backtest::learned_from(points))
+    Ok(points.learned())
 }
 
 /// The store's history `--from` / `--to` asks for.

@@ -9,7 +9,7 @@
 use std::io::BufRead;
 
 use crate::runtime::obj::Interner;
-use crate::runtime::{BadLine, EngineOptions, Event, Frame, FrameReader, Loaded, Site};
+use crate::runtime::{BadLine, EngineOptions, Event, Frame, FrameReader, Loaded, Obj, Site};
 
 /// What an input says about lanes.
 #[derive(Debug)]
@@ -38,23 +38,54 @@ impl Learned {
     }
 }
 
+/// The positions a lane map is learned from, gathered record by record, until a record names
+/// its own lane (the records' lanes are then followed and no map is needed).
+#[derive(Debug, Default)]
+pub struct LanePoints {
+    points: Vec<(f64, f64, f64, f64, u32)>,
+    record_lanes: bool,
+}
+
+impl LanePoints {
+    /// Takes one record's position; false once a record has named its lane (the rest need
+    /// not be read).
+    pub fn add(&mut self, o: &Obj) -> bool {
+        if self.record_lanes || !o.lane.is_none() {
+            self.record_lanes = true;
+            self.points = Vec::new();
+            return false;
+        }
+        self.points
+            .push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
+        true
+    }
+
+    /// What the positions say: [`Learned::RecordLanes`], or the map learned from them.
+    pub fn learned(self) -> Learned {
+        if self.record_lanes {
+            Learned::RecordLanes
+        } else {
+            learned_from(self.points)
+        }
+    }
+}
+
 /// Reads the inputs once for the lane map they imply (`roadctx site learn`'s map).
 pub fn learn_lanes<R: BufRead>(inputs: impl IntoIterator<Item = R>) -> std::io::Result<Learned> {
     let mut syms = Interner::default();
-    let mut points = Vec::new();
-    for input in inputs {
+    let mut points = LanePoints::default();
+    'inputs: for input in inputs {
         let mut reader = FrameReader::new(input);
         let mut frame = Frame::default();
         while reader.next_frame(&mut syms, &mut frame)? {
             for o in &frame.objs {
-                if !o.lane.is_none() {
-                    return Ok(Learned::RecordLanes);
+                if !points.add(o) {
+                    break 'inputs;
                 }
-                points.push((o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0));
             }
         }
     }
-    Ok(learned_from(points))
+    Ok(points.learned())
 }
 
 /// The lane map of the positions `(lat, lon, speed, heading, object)`.
