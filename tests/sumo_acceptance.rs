@@ -348,6 +348,34 @@ fn lane_changes_hold_at_one_record_a_second_with_lane_fields_or_a_site() {
     }
 }
 
+#[test]
+fn lane_changes_hold_at_one_record_a_second_from_positions_alone() {
+    assert!(
+        sumo_available(),
+        "sumo is needed (apt-get install sumo sumo-tools)"
+    );
+    // A record a second from lat/lon only: a vehicle lands in every other 30 m tile, so the
+    // learned lanes must run through pieces the traffic skipped, and an on-ramp's merging
+    // traffic must not join the acceleration lane to the main lane. The targets of learned
+    // lanes: precision >= 0.90, recall >= 0.85.
+    let scenarios = ["b_stop", "e_lane_drop", "f_curve", "i_on_ramp"];
+    let (out, v) = score(
+        "hz1-positions",
+        &[
+            ("MODE", "positions"),
+            ("HZ", "1"),
+            ("SCENARIOS", &scenarios.join(" ")),
+        ],
+    );
+    for s in scenarios {
+        let p = num(&v, &[s, "lane_crossing", "precision"]);
+        let r = num(&v, &[s, "lane_crossing", "recall"]);
+        assert!(p >= 0.90, "{s}: lane_crossing precision {p} < 0.90");
+        assert!(r >= 0.85, "{s}: lane_crossing recall {r} < 0.85");
+    }
+    let _ = std::fs::remove_dir_all(Path::new(&out));
+}
+
 /// The queues at the junction's stop lines (score.py's truth from SUMO's lanes, positions and
 /// speeds): every queue whose first vehicle stood for the rules' `hold` with another behind it
 /// is reported, every `stationary_blocker` and `queue` event names a vehicle standing in a

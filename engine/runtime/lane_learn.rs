@@ -661,8 +661,9 @@ pub fn nearest(centres: &[f64], l: f64) -> usize {
 /// lane ([`links`]).
 type Links = (Vec<Option<(usize, f64)>>, Vec<Option<usize>>);
 
-/// Each piece's best successor, with the link's cost (lower is better): the piece most objects
-/// went on to from it, else the nearest ahead along its direction and near its line; and the
+/// Each piece's best successor, with the link's cost (lower is better): where most of its
+/// objects went on in its own lane, the nearest piece of that lane that at least a quarter of
+/// them went on to, else the nearest ahead along its direction and near its line; and the
 /// piece that follows it in its lane (its successor, where it won the successor's other
 /// candidate predecessors). `continued` are the links of [`continue_lanes`], which win.
 fn links(
@@ -703,41 +704,49 @@ fn links(
             }
         }
     }
-    // Where the traffic tells, it decides: the piece most objects went on to from this one
-    // (lane changers that cross a tile's edge mid-change are outvoted). Its cost is below
-    // any geometric link's, so it also wins the predecessor contest below.
-    let mut best_vote: Vec<Option<(usize, u32)>> = vec![None; pieces.len()];
+    // Where the traffic tells, it decides: when most objects went on from this piece in its
+    // own lane (lane changers that cross a tile's edge mid-change are outvoted), the link's
+    // cost is minus that traffic, below any geometric link's, so it also wins the
+    // predecessor contest below. Per piece: the pieces of its own lane that objects went on
+    // to (votes, distance along).
+    let mut ahead_in_lane: Vec<Vec<(usize, u32, f64)>> = vec![Vec::new(); pieces.len()];
+    let mut out = vec![0u32; pieces.len()];
     for (&(a, b), &n) in votes {
+        out[a] += n;
         let (pa, pb) = (&pieces[a], &pieces[b]);
         let aligned = (pa.d.0 * pb.d.0 + pa.d.1 * pb.d.1) >= ALIGNED_COS;
-        // Across the mean direction of both pieces, the step stays within half a lane: a lane
-        // changer's crossing from one lane's piece to the next lane's is never a link.
+        // Across the mean direction of both pieces, the step stays within a third of a lane
+        // (as a link by geometry): a lane changer's crossing from one lane's piece to the next
+        // lane's is never a link, even where the traffic joining a lane tilts both pieces'
+        // directions towards each other (an on-ramp's).
         let (mx, my) = (pa.d.0 + pb.d.0, pa.d.1 + pb.d.1);
         let norm = mx.hypot(my).max(1e-9);
         let (vx, vy) = (pb.p.0 - pa.p.0, pb.p.1 - pa.p.1);
-        let beside = (vx * my - vy * mx).abs() / norm <= 0.5 * width_m;
+        let beside = (vx * my - vy * mx).abs() / norm <= width_m / 3.0;
         // Ahead, and near: a number reused for a new object (ids come and go) joins its
         // last piece to the first of another trip, far behind.
         let along = (vx * mx + vy * my) / norm;
         let ahead = along > 0.0 && along <= 3.0 * TILE_M;
-        if aligned
-            && beside
-            && ahead
-            && best_vote[a].is_none_or(|(bb, m)| n > m || (n == m && b < bb))
-        {
-            best_vote[a] = Some((b, n));
+        if aligned && beside && ahead {
+            ahead_in_lane[a].push((b, n, along));
         }
     }
-    for (a, v) in best_vote.iter().enumerate() {
-        if let Some((b, n)) = *v {
-            let out: u32 = votes
-                .iter()
-                .filter(|((x, _), _)| *x == a)
-                .map(|(_, &m)| m)
-                .sum();
-            if 2 * n >= out {
-                succ[a] = Some((b, -f64::from(n)));
-            }
+    for (a, cands) in ahead_in_lane.iter_mut().enumerate() {
+        let kept: u32 = cands.iter().map(|c| c.1).sum();
+        if cands.is_empty() || 2 * kept < out[a] {
+            continue;
+        }
+        // The nearest piece ahead that a fair share of the lane's traffic went on to: where
+        // records are sparse (a record a second, a tile or two apart) objects skip pieces,
+        // and the lane runs through the near one to the far one, not past it.
+        cands.sort_unstable_by(|x, y| x.2.total_cmp(&y.2).then(y.1.cmp(&x.1)).then(x.0.cmp(&y.0)));
+        let fair = |n: u32| n as usize >= MIN_OBJECTS && 4 * n >= kept;
+        let most = cands
+            .iter()
+            .max_by(|x, y| x.1.cmp(&y.1).then(y.0.cmp(&x.0)))
+            .map(|c| c.0);
+        if let Some(b) = cands.iter().find(|c| fair(c.1)).map(|c| c.0).or(most) {
+            succ[a] = Some((b, -f64::from(kept)));
         }
     }
     for &(a, b) in continued {
@@ -1153,5 +1162,60 @@ mod tests {
         });
         let l = chain(&pieces, &votes, &[], 3.5);
         assert_eq!(l.lanes.len(), 3, "{l:?}");
+    }
+    #[test]
+    fn a_lane_whose_objects_skip_pieces_runs_through_every_piece() {
+        // A record a second: each object lands in every other tile or so, so from each piece
+        // about as many went on to the next piece as to the one after it.
+        let mut pieces = Vec::new();
+        let a = east(&mut pieces, 0.0, 0, 10);
+        let mut votes = HashMap::new();
+        for w in a.windows(2) {
+            votes.insert((w[0], w[1]), 9);
+        }
+        for w in a.windows(3) {
+            votes.insert((w[0], w[2]), 10);
+        }
+        let l = chain(&pieces, &votes, &[], 3.5);
+        assert_eq!(l.lanes.len(), 1, "{l:?}");
+        assert_eq!(l.lanes[0].line.len(), 12, "{l:?}");
+    }
+
+    #[test]
+    fn traffic_joining_from_an_acceleration_lane_does_not_join_the_lanes() {
+        // A main lane, and an acceleration lane a lane to its right whose first piece's
+        // vehicles still head in from the ramp: the tile's direction tilts 2.5 degrees towards
+        // the main lane there, 1.3 in the next. A little more of the acceleration lane's
+        // vehicles went on into the main lane's next piece (a record a second: the change is
+        // one step) than along their own lane, and more than the main lane's own traffic did
+        // (some of it made room, changing left).
+        let deg = |a: f64| (a.to_radians().cos(), a.to_radians().sin());
+        let mut pieces = Vec::new();
+        let main = east(&mut pieces, 0.0, 0, 10);
+        pieces[main[3]].d = deg(2.5);
+        pieces[main[4]].d = deg(1.3);
+        let acc: Vec<usize> = [(92.0, -3.1, 2.5), (135.0, -2.8, 1.3), (165.0, -3.5, 0.0)]
+            .into_iter()
+            .map(|(x, y, a)| {
+                pieces.push(Piece {
+                    p: (x, y),
+                    d: deg(a),
+                    tile: tile_of((x, y)),
+                });
+                pieces.len() - 1
+            })
+            .collect();
+        let mut votes = HashMap::new();
+        for w in main.windows(2) {
+            votes.insert((w[0], w[1]), 12);
+        }
+        votes.insert((main[3], main[4]), 7);
+        votes.insert((acc[0], main[4]), 9);
+        votes.insert((acc[0], acc[1]), 8);
+        votes.insert((acc[1], acc[2]), 8);
+        let l = chain(&pieces, &votes, &[], 3.5);
+        let main_lane = lane_at(&l, 105.0, 0.0);
+        assert_eq!(main_lane, lane_at(&l, 195.0, 0.0), "{l:?}");
+        assert_ne!(lane_at(&l, 92.0, -3.1), main_lane, "{l:?}");
     }
 }
