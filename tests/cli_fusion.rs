@@ -4,6 +4,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod scratch;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -13,10 +15,8 @@ fn roadctx() -> Command {
     Command::new(env!("CARGO_BIN_EXE_roadctx"))
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("roadctx-fusion-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+fn scratch(name: &str) -> scratch::Scratch {
+    let d = scratch::Scratch::new(&format!("fusion-cli-{name}"));
     d
 }
 

@@ -334,7 +334,7 @@ fn mqtt_records_survive_sigkill_of_the_daemon() {
 /// A daemon with one rule (`slow`: an event per slow object), fed over TCP, publishing its
 /// events to an MQTT port on which no broker listens yet.
 struct OutboxDaemon {
-    dir: PathBuf,
+    dir: serve_support::Scratch,
     db: PathBuf,
     cfg_path: PathBuf,
     log: PathBuf,

@@ -4,13 +4,12 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::path::PathBuf;
+mod scratch;
+
 use std::process::Command;
 
-fn dir(tag: &str, files: &[(&str, &str)]) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("roadctx-authoring-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+fn dir(tag: &str, files: &[(&str, &str)]) -> scratch::Scratch {
+    let d = scratch::Scratch::new(&format!("authoring-{tag}"));
     for (name, text) in files {
         std::fs::write(d.join(name), text).unwrap();
     }

@@ -4,14 +4,14 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod scratch;
+
 use std::io::Write;
-use std::path::PathBuf;
+
 use std::process::{Command, Stdio};
 
-fn dir(tag: &str, files: &[(&str, &str)]) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("roadctx-test-report-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+fn dir(tag: &str, files: &[(&str, &str)]) -> scratch::Scratch {
+    let d = scratch::Scratch::new(&format!("test-report-{tag}"));
     for (name, text) in files {
         std::fs::write(d.join(name), text).unwrap();
     }

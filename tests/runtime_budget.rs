@@ -6,8 +6,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod scratch;
+
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
@@ -15,10 +17,8 @@ use roadctx::runtime::{load_rules, EngineOptions, Frame, FrameReader, DEFAULT_BU
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("roadctx-budget-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+fn tmp(name: &str) -> scratch::Scratch {
+    let d = scratch::Scratch::new(&format!("budget-{name}"));
     d
 }
 

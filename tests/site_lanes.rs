@@ -4,6 +4,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod scratch;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -107,10 +109,8 @@ fn run_records(dir: &Path, scene: &Path) -> Vec<Value> {
         .collect()
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("roadctx-site-lanes-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+fn scratch(name: &str) -> scratch::Scratch {
+    let d = scratch::Scratch::new(&format!("site-lanes-{name}"));
     d
 }
 

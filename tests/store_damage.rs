@@ -5,6 +5,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod scratch;
+
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -13,10 +15,8 @@ fn roadctx() -> Command {
     Command::new(env!("CARGO_BIN_EXE_roadctx"))
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("roadctx-damage-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+fn scratch(name: &str) -> scratch::Scratch {
+    let d = scratch::Scratch::new(&format!("damage-{name}"));
     d
 }
 
@@ -113,7 +113,7 @@ fn blocks(db: &Path) -> Vec<Block> {
     out
 }
 
-fn ingest(name: &str, frames: usize, objects: usize) -> (PathBuf, String, PathBuf) {
+fn ingest(name: &str, frames: usize, objects: usize) -> (PathBuf, String, scratch::Scratch) {
     let d = scratch(name);
     let input = workload(frames, objects);
     let file = d.join("in.jsonl");
