@@ -132,6 +132,42 @@ fn a_malformed_line_is_reported_and_the_others_are_undisturbed() {
 }
 
 #[test]
+fn a_file_of_many_bad_lines_shows_the_first_hundred_and_counts_the_rest() {
+    let dir = tmp("many-bad");
+    let good = std::fs::read_to_string(format!("{ROOT}/rules/fixtures/lane_change.jsonl")).unwrap();
+    // 5,000 lines with a numeric `ts` before the good ones (a feed of epoch seconds)
+    let mut text = String::new();
+    for i in 0..5000 {
+        text.push_str(&format!(
+            "{{\"ts\": {}, \"object\": \"x\", \"lat\": 48.1, \"lon\": 11.5}}\n",
+            1_768_464_000 + i
+        ));
+    }
+    text.push_str(&good);
+    let input = dir.join("many-bad.jsonl");
+    std::fs::write(&input, text).unwrap();
+    let (events, summary) = replay(&dir, input.to_str().unwrap(), "many");
+    let shown = summary
+        .lines()
+        .filter(|l| l.contains("many-bad.jsonl:"))
+        .count();
+    assert_eq!(shown, 100, "{summary}");
+    assert!(summary.contains("many-bad.jsonl:1: "), "{summary}");
+    assert!(
+        summary.contains("4900 more rejected line(s) not shown"),
+        "{summary}"
+    );
+    assert!(summary.contains("(5000 rejected)"), "{summary}");
+    let (good_ev, _) = replay(
+        &dir,
+        &format!("{ROOT}/rules/fixtures/lane_change.jsonl"),
+        "good",
+    );
+    assert_eq!(events, good_ev, "the good lines give their events");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn bad_rules_are_refused_before_evaluating() {
     let dir = tmp("rules");
     let rules = dir.join("bad.rules");

@@ -2,6 +2,8 @@
 
 use std::io::IsTerminal;
 
+use super::MAX_SHOWN;
+
 use roadctx::ingest::{
     ingest_path, IngestError, IngestOptions, IngestSummary, Progress, MAX_BATCH,
 };
@@ -123,6 +125,3 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         0
     })
 }
-
-/// Rejected lines printed per run; the rest are counted.
-const MAX_SHOWN: u64 = 100;

@@ -141,6 +141,43 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     }
 }
 
+/// Rejected input lines printed per run; the rest are counted.
+pub(crate) const MAX_SHOWN: u64 = 100;
+
+/// Prints the lines a run's inputs rejected, `FILE:LINE: why`: the first [`MAX_SHOWN`], then
+/// how many more (a file of nothing but bad lines does not flood the terminal).
+#[derive(Default)]
+pub(crate) struct Rejections {
+    shown: u64,
+    more: u64,
+}
+
+impl Rejections {
+    /// Prints (or counts) the rejected lines `bad` of `input`.
+    pub(crate) fn print(&mut self, input: &str, bad: &[roadctx::runtime::BadLine]) {
+        for b in bad {
+            if self.shown < MAX_SHOWN {
+                eprintln!("{input}:{}: {}", b.line, b.reason);
+                self.shown += 1;
+            } else {
+                self.more += 1;
+            }
+        }
+    }
+
+    /// Counts `n` rejected lines whose reasons were not kept.
+    pub(crate) fn count(&mut self, n: u64) {
+        self.more += n;
+    }
+
+    /// Says how many rejected lines were not shown, if any.
+    pub(crate) fn finish(&self) {
+        if self.more > 0 {
+            eprintln!("{} more rejected line(s) not shown", self.more);
+        }
+    }
+}
+
 /// Where `--events FILE` writes: the file (created, or emptied), or stdout for `-`.
 pub(crate) fn event_output(path: &std::path::Path) -> anyhow::Result<Box<dyn std::io::Write>> {
     if path.as_os_str() == "-" {

@@ -334,6 +334,7 @@ fn replay_files(
     let mut frame = Frame::default();
     let mut near = FarFromSite::default();
     let mut batch: Vec<NewRecord> = Vec::new();
+    let mut rejections = super::Rejections::default();
     for input in inputs {
         let reader = FrameReader::new(open_source(input)?).projection(proj);
         let mut reader = match sink.store.is_some() {
@@ -342,9 +343,7 @@ fn replay_files(
         };
         let mut reported = 0;
         while reader.next_frame(&mut engine.syms, &mut frame)? {
-            for b in &reader.bad[reported..] {
-                eprintln!("{input}:{}: {}", b.line, b.reason);
-            }
+            rejections.print(input, &reader.bad[reported..]);
             reported = reader.bad.len();
             batch.append(&mut reader.records_of_frame);
             if let Some(site) = site {
@@ -357,11 +356,11 @@ fn replay_files(
                 sink.flush(&mut batch)?;
             }
         }
-        for b in &reader.bad[reported..] {
-            eprintln!("{input}:{}: {}", b.line, b.reason);
-        }
-        n.rejected += reader.bad.len() as u64;
+        rejections.print(input, &reader.bad[reported..]);
+        rejections.count(reader.rejected - reader.bad.len() as u64);
+        n.rejected += reader.rejected;
     }
+    rejections.finish();
     sink.flush(&mut batch)?;
     if let Some(m) = near.far() {
         eprintln!(

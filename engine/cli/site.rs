@@ -89,6 +89,7 @@ fn learn(a: LearnArgs) -> anyhow::Result<i32> {
             );
         }
         (None, false) => {
+            let mut rejections = super::Rejections::default();
             for input in &a.inputs {
                 let mut reader = FrameReader::new(open_source(input)?);
                 let mut frame = Frame::default();
@@ -100,10 +101,10 @@ fn learn(a: LearnArgs) -> anyhow::Result<i32> {
                             .map(|o| (o.lat, o.lon, o.speed_mps, o.heading_deg, o.object.0)),
                     );
                 }
-                for b in &reader.bad {
-                    eprintln!("{input}:{}: {}", b.line, b.reason);
-                }
+                rejections.print(input, &reader.bad);
+                rejections.count(reader.rejected - reader.bad.len() as u64);
             }
+            rejections.finish();
         }
     }
     let n = points.len();

@@ -119,8 +119,11 @@ pub struct Backtest {
     pub records: u64,
     /// Frames evaluated.
     pub frames: u64,
-    /// Lines that were not records (line number and why), skipped.
+    /// Lines that were not records (line number and why), skipped: the first
+    /// [`crate::runtime::MAX_BAD_KEPT`]; `rejected` counts them all.
     pub bad: Vec<BadLine>,
+    /// Lines that were not records.
+    pub rejected: u64,
     /// Rules suspended for exceeding the evaluation budget, one line each.
     pub suspended: Vec<String>,
     /// Events still open at the end of the input.
@@ -167,6 +170,7 @@ pub fn backtest_each(
         out.frames += 1;
     }
     out.bad = reader.bad;
+    out.rejected = reader.rejected;
     out.open = engine.open_events().len();
     out.suspended = engine
         .suspended_rules()

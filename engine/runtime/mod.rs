@@ -232,8 +232,11 @@ pub struct FrameReader<R> {
     lines: FastLines<R>,
     pending: Option<(i64, Obj)>,
     pending_ctx: FrameContext,
-    /// Lines rejected so far.
+    /// The first [`MAX_BAD_KEPT`] lines rejected, in order; [`FrameReader::rejected`]
+    /// counts them all (a file of nothing but bad lines is read in bounded memory).
     pub bad: Vec<BadLine>,
+    /// Lines rejected so far.
+    pub rejected: u64,
     /// Records read so far.
     pub records: u64,
     /// The store records of the frame last returned (when `keep_records` is set), each
@@ -255,7 +258,20 @@ fn frame_key(o: &Obj) -> i64 {
     }
 }
 
+/// Rejected lines a [`FrameReader`] keeps (the rest are counted).
+pub const MAX_BAD_KEPT: usize = 1000;
+
 impl<R: BufRead> FrameReader<R> {
+    fn reject(&mut self, line: u64, why: &dyn std::fmt::Display) {
+        self.rejected += 1;
+        if self.bad.len() < MAX_BAD_KEPT {
+            self.bad.push(BadLine {
+                line,
+                reason: why.to_string(),
+            });
+        }
+    }
+
     /// Reads frames from `r`.
     pub fn new(r: R) -> Self {
         FrameReader {
@@ -268,6 +284,7 @@ impl<R: BufRead> FrameReader<R> {
             pending: None,
             pending_ctx: FrameContext::default(),
             bad: Vec::new(),
+            rejected: 0,
             records: 0,
             records_of_frame: Vec::new(),
             keep_records: false,
@@ -315,10 +332,7 @@ impl<R: BufRead> FrameReader<R> {
                 Ok(l) if l.trim().is_empty() => continue,
                 Ok(l) => l,
                 Err(e) => {
-                    self.bad.push(BadLine {
-                        line: line_no,
-                        reason: e.to_string(),
-                    });
+                    self.reject(line_no, &e);
                     continue;
                 }
             };
@@ -340,10 +354,7 @@ impl<R: BufRead> FrameReader<R> {
                         match NewRecord::from_line(line) {
                             Ok(r) => Some(r),
                             Err(e) => {
-                                self.bad.push(BadLine {
-                                    line: line_no,
-                                    reason: e.to_string(),
-                                });
+                                self.reject(line_no, &e);
                                 continue;
                             }
                         }
@@ -353,10 +364,7 @@ impl<R: BufRead> FrameReader<R> {
                     match obj::parse_obj_with(line, syms, &mut ctx, &self.proj) {
                         Ok(o) => (o, stored),
                         Err(e) => {
-                            self.bad.push(BadLine {
-                                line: line_no,
-                                reason: e.to_string(),
-                            });
+                            self.reject(line_no, &e);
                             continue;
                         }
                     }

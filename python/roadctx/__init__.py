@@ -219,6 +219,9 @@ class Rules:
             out["events"] = _large_strings(*out["events"])
         for line, reason in out["bad"]:
             warnings.warn(f"line {line}: {reason}", RecordWarning, stacklevel=3)
+        unlisted = out["rejected"] - len(out["bad"])
+        if unlisted > 0:
+            warnings.warn(f"{unlisted} more line(s) that are no record", RecordWarning, stacklevel=3)
         if out["suspended"]:
             n = len(out["suspended"])
             msg = "\n".join(out["suspended"]) + (

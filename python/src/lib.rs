@@ -190,6 +190,7 @@ impl Rules {
         }
         let bad: Vec<(u64, String)> = out.bad.into_iter().map(|b| (b.line, b.reason)).collect();
         d.set_item("bad", bad)?;
+        d.set_item("rejected", out.rejected)?;
         d.set_item("suspended", out.suspended)?;
         d.set_item("lanes", out.lanes)?;
         d.set_item("records", out.records)?;
