@@ -77,7 +77,7 @@ impl Record {
     pub fn from_line(line: &str) -> Result<Record, RecordError> {
         // `KeyFields` checks every constraint the typed view cannot express (ranges, ids).
         KeyFields::parse(line)?;
-        serde_json::from_str(line).map_err(RecordError::from_json)
+        serde_json::from_str(line).map_err(|e| RecordError::from_json(e, line))
     }
 }
 
@@ -131,14 +131,39 @@ pub enum RecordError {
     },
 }
 
+/// serde_json's message for a line it refused, without its " at line 1 column N" (the caller
+/// reports the file's line) but with the column, and, where a value has the wrong type or
+/// value, the field it is the value of (serde names only the type it expected).
+pub(crate) fn json_message(e: &serde_json::Error, line: &str) -> String {
+    let msg = e.to_string();
+    let msg = match msg.rfind(" at line ") {
+        Some(i) => format!("{} (column {})", &msg[..i], e.column()),
+        None => msg,
+    };
+    // "invalid type: …", "invalid value: …", "invalid length …" (not a missing field)
+    if e.classify() != serde_json::error::Category::Data || !msg.starts_with("invalid ") {
+        return msg;
+    }
+    match field_before(line, e.column()) {
+        Some(field) => format!("field `{field}`: {msg}"),
+        None => msg,
+    }
+}
+
+/// The key of the member whose value ends at byte `column` of `line` (serde_json's column of
+/// a type error), when the text before it reads `"key":` and the key is a plain name.
+fn field_before(line: &str, column: usize) -> Option<&str> {
+    let head = line.get(..column.min(line.len()))?;
+    let colon = head.rfind(':')?;
+    let before = head[..colon].trim_end().strip_suffix('"')?;
+    let key = &before[before.rfind('"')? + 1..];
+    let plain = !key.is_empty() && key.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_');
+    plain.then_some(key)
+}
+
 impl RecordError {
-    fn from_json(e: serde_json::Error) -> RecordError {
-        let msg = e.to_string();
-        // serde_json appends " at line 1 column N"; the caller reports the file line.
-        let msg = match msg.rfind(" at line ") {
-            Some(i) => format!("{} (column {})", &msg[..i], e.column()),
-            None => msg,
-        };
+    fn from_json(e: serde_json::Error, line: &str) -> RecordError {
+        let msg = json_message(&e, line);
         if let Some(field) = msg.strip_prefix("missing field `") {
             let name = field.split('`').next().unwrap_or("");
             for known in REQUIRED {
@@ -407,7 +432,8 @@ impl KeyFields {
 
     /// The checks of [`KeyFields::parse`] after the length and the nesting, through serde.
     fn parse_serde(line: &str) -> Result<KeyFields, RecordError> {
-        let c: Check<'_> = serde_json::from_str(line).map_err(RecordError::from_json)?;
+        let c: Check<'_> =
+            serde_json::from_str(line).map_err(|e| RecordError::from_json(e, line))?;
         let ts =
             DateTime::parse_from_rfc3339(&c.ts).map_err(|_| RecordError::Time(c.ts.to_string()))?;
         check_id("object", &c.object)?;
@@ -700,6 +726,46 @@ pub fn parse_time(s: &str) -> Result<DateTime<Utc>, RecordError> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_value_of_the_wrong_type_is_named_by_its_field() {
+        let cases = [
+            (
+                r#"{"ts":1768464000,"object":"a","class":"car","lat":1,"lon":2}"#,
+                Some("ts"),
+            ),
+            (
+                r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2,"speed_mps":"fast"}"#,
+                Some("speed_mps"),
+            ),
+            (
+                r#"{"ts":"2026-01-15T08:00:00Z", "object" : 7,"class":"car","lat":1,"lon":2}"#,
+                Some("object"),
+            ),
+            (
+                r#"{"ts":"2026-01-15T08:00:00Z","object":"a","class":"car","lat":1,"lon":2,"u":[1,"x"]}"#,
+                Some("u"),
+            ),
+            // no member before it: the message stays serde's
+            ("[1,2,3]", None),
+        ];
+        for (line, field) in cases {
+            let e = serde_json::from_str::<Record>(line).unwrap_err();
+            let msg = json_message(&e, line);
+            assert!(msg.contains("invalid type"), "{msg}");
+            match field {
+                Some(f) => assert!(
+                    msg.starts_with(&format!("field `{f}`: invalid type")),
+                    "{msg}"
+                ),
+                None => assert!(msg.starts_with("invalid type"), "{msg}"),
+            }
+        }
+        // a syntax error names no field
+        let line = r#"{"ts":"2026-01-15T08:00:00Z","object":"a","#;
+        let e = serde_json::from_str::<Record>(line).unwrap_err();
+        assert!(!json_message(&e, line).starts_with("field"));
+    }
+
     use super::*;
 
     const LINE: &str = r#"{"ts":"2026-01-15T08:00:00.100Z","frame":1,"object":"obj-00007","class":"car","score":0.91,"lat":40.7501234,"lon":-73.9833456,"speed_mps":12.3,"heading_deg":29.4,"lane":"L1","lane_index":1,"lateral_offset_m":-0.31,"temp_c":21.4,"u":[0.71,0.66,0.93,0.58],"vendor":{"x":1}}"#;

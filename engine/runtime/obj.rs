@@ -393,13 +393,8 @@ impl<'de> Deserialize<'de> for USlots {
     }
 }
 
-fn json_err(e: serde_json::Error) -> ObjError {
-    let msg = e.to_string();
-    let msg = match msg.rfind(" at line ") {
-        Some(i) => format!("{} (column {})", &msg[..i], e.column()),
-        None => msg,
-    };
-    ObjError::Json(msg)
+fn json_err(e: serde_json::Error, line: &str) -> ObjError {
+    ObjError::Json(crate::record::json_message(&e, line))
 }
 
 /// Parses one JSON line into an observation, interning its strings; the frame context fields
@@ -709,8 +704,8 @@ pub(crate) fn parse_serde(
     let mut de = serde_json::Deserializer::from_str(line);
     let o = Seed { proj, syms, ctx }
         .deserialize(&mut de)
-        .map_err(json_err)?;
-    de.end().map_err(json_err)?;
+        .map_err(|e| json_err(e, line))?;
+    de.end().map_err(|e| json_err(e, line))?;
     Ok(o)
 }
 
