@@ -612,7 +612,13 @@ impl Pipeline {
                     .fold(0.0, f64::max)
             });
             let u = [u_cam, Some(u_lidar), Some(u_radar), u_thermal];
-            let accepted = decision::accept(&u, &self.config.decision);
+            // nothing of it in the point cloud, near enough for any road user to return
+            // dozens of points: a mark the camera took for one (a ghost of the background
+            // model, a shadow), whatever the camera's score
+            let empty = inside.len() < EMPTY_BOX_RETURNS
+                && !cloud.xyz.is_empty()
+                && position[0] - sc.camera_origin_m[0] <= EMPTY_BOX_RANGE_M;
+            let accepted = !empty && decision::accept(&u, &self.config.decision);
             // the LiDAR's metric size over the image shape's guess (a van seen from behind is
             // as square as a bicycle in the image, but 2 m wide)
             let class = blobs
@@ -773,6 +779,10 @@ struct LidarBlob {
     xy_m: [f64; 2],
     /// Extent `[xmin, ymin, zmin, xmax, ymax, zmax]`, metres.
     extent: [f64; 6],
+    /// Ground extent `[xmin, ymin, xmax, ymax]` of the returns in the blob's upper half (at
+    /// or above the middle of its height), metres: the body of what stands there, without
+    /// the low returns around its foot that the link joined to it.
+    body: [f64; 4],
 }
 
 impl LidarBlob {
@@ -855,10 +865,21 @@ fn lidar_blobs(pts: &[&LidarReturn], link_m: f64, min_returns: usize) -> Vec<Lid
                     e[k + 3] = e[k + 3].max(p[k]);
                 }
             }
+            let mid = (e[2] + e[5]) / 2.0;
+            let mut body = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+            for p in g.iter().filter(|p| p[2] >= mid) {
+                body = [
+                    body[0].min(p[0]),
+                    body[1].min(p[1]),
+                    body[2].max(p[0]),
+                    body[3].max(p[1]),
+                ];
+            }
             LidarBlob {
                 returns: g.len(),
                 xy_m: [median(0), median(1)],
                 extent: e,
+                body,
             }
         })
         .collect();
@@ -878,9 +899,8 @@ fn lidar_blobs(pts: &[&LidarReturn], link_m: f64, min_returns: usize) -> Vec<Lid
 /// of visible length make a truck, ≥ 1.85 m a van, else a car (the bench's sizes: car
 /// 1.5 m, van 2.1 m, truck 3.2 m high).
 fn size_class(blob: &LidarBlob, ground_z: f64) -> Option<ObjectClass> {
-    let e = blob.extent;
-    let (dx, dy) = (e[3] - e[0], e[4] - e[1]);
-    let major = dx.max(dy);
+    let (e, b) = (blob.extent, blob.body);
+    let major = (b[2] - b[0]).max(b[3] - b[1]);
     let top = e[5] - ground_z;
     if top < 1.1 || !(major >= 2.2 || (major >= 1.4 && top >= 1.9)) {
         return None;
@@ -893,6 +913,15 @@ fn size_class(blob: &LidarBlob, ground_z: f64) -> Option<ObjectClass> {
         ObjectClass::Car
     })
 }
+
+/// Within this range ahead of the camera, metres, a road user in an image box returns LiDAR
+/// points inside the box: a box with none there is no road user (the bench's LiDAR gives a
+/// pedestrian at 25 m some 20 returns, a car hundreds).
+const EMPTY_BOX_RANGE_M: f64 = 25.0;
+
+/// Fewer LiDAR returns than this inside an image box within [`EMPTY_BOX_RANGE_M`]: nothing
+/// stands there (a stray return or two of the road beyond is no road user).
+const EMPTY_BOX_RETURNS: usize = 3;
 
 /// Lowest and highest road user, metres: a child or a kerb-side bollard-high cyclist's
 /// image is at least this tall, a truck with its load at most [`LidarBlob::on_road`]'s 4.5 m.
@@ -1267,6 +1296,7 @@ mod tests {
             returns: 50,
             xy_m: [extent[0], extent[1]],
             extent,
+            body: [extent[0], extent[1], extent[3], extent[4]],
         };
         let z = |h: f64| GROUND_Z + h;
         // a van seen square from behind: 2 m across, 2.1 m high (the image calls it a bicycle)
@@ -1289,6 +1319,35 @@ mod tests {
         // a low return (a kerb, a bag) is nothing
         let low = blob([14.0, 8.0, z(0.35), 17.0, 8.6, z(0.8)]);
         assert_eq!(size_class(&low, GROUND_Z), None);
+    }
+
+    #[test]
+    fn low_returns_about_a_pedestrian_s_feet_do_not_make_a_vehicle() {
+        // a person 2 m tall, and returns 0.4 m above the road linked to them over
+        // 1.7 m x 1.6 m about their feet (the road's own texture, a low kerb)
+        let mut pts = faces(14.0, 2.0, 0.6, 0.6, 2.0, 0.1);
+        let mut x = 13.2;
+        while x <= 14.9 {
+            let mut y = 1.2;
+            while y <= 2.8 {
+                pts.push(LidarReturn {
+                    u: 0.0,
+                    v: 0.0,
+                    xyz: [x, y, GROUND_Z + 0.4],
+                });
+                y += 0.2;
+            }
+            x += 0.2;
+        }
+        let blobs = blobs_of(&pts);
+        assert_eq!(blobs.len(), 1);
+        let e = blobs[0].extent;
+        assert!(e[3] - e[0] >= 1.55 && e[5] - GROUND_Z >= 1.9, "{e:?}");
+        // the body (the upper half of the returns) is the person's 0.6 m
+        assert_eq!(size_class(&blobs[0], GROUND_Z), None);
+        // a van's body is as long as its returns
+        let van = blobs_of(&faces(20.0, -2.0, 5.0, 2.0, 2.1, 0.1));
+        assert_eq!(size_class(&van[0], GROUND_Z), Some(ObjectClass::Van));
     }
 
     #[test]

@@ -90,6 +90,10 @@ pub struct Measurement {
     pub label: i64,
 }
 
+/// Measurements of any classes closer than this are one road user: no two fit on one spot
+/// (a pedestrian's centre is more than half a car's width from the car's), metres.
+pub const SAME_SPOT_M: f64 = 0.5;
+
 /// Ground-plane non-maximum suppression: the indices of the measurements to keep, best score
 /// first, dropping any within `radius_m` of a kept one of the same class (two branches' boxes
 /// on one road user give one position, and must give one track).
@@ -101,8 +105,8 @@ pub fn merge_nearby(ms: &[Measurement], scores: &[f64], radius_m: f64) -> Vec<us
     for i in order {
         let m = ms[i];
         let near = kept.iter().any(|&k| {
-            ms[k].class == m.class
-                && (ms[k].xy_m[0] - m.xy_m[0]).hypot(ms[k].xy_m[1] - m.xy_m[1]) < radius_m
+            let d = (ms[k].xy_m[0] - m.xy_m[0]).hypot(ms[k].xy_m[1] - m.xy_m[1]);
+            d < radius_m && (ms[k].class == m.class || d < SAME_SPOT_M)
         });
         if !near {
             kept.push(i);
@@ -688,6 +692,10 @@ mod tests {
             merge_nearby(&ms, &[0.3, 0.9, 0.5, 0.1], 0.5),
             vec![0, 1, 2, 3]
         );
+        // two boxes of one pedestrian, one classed a vehicle (its box joined to a van's), at
+        // one spot: one road user, whatever the classes; half a metre apart they are two
+        let ms = [p(7.5, 2), p(7.6, 1), p(8.1, 1)];
+        assert_eq!(merge_nearby(&ms, &[0.9, 0.5, 0.4], 2.0), vec![0, 2]);
     }
 
     #[test]
