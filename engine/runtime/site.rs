@@ -285,6 +285,20 @@ impl Site {
                             if pts.len() < 3 {
                                 return Err(bad(i, "a zone ring needs at least three points".into()));
                             }
+                            // twice the area, square degrees about the first point (shoelace,
+                            // closed or not); below 1e-14 (about 1 cm² of ground) is none
+                            let o = pts[0];
+                            let area2: f64 = pts
+                                .iter()
+                                .zip(pts.iter().cycle().skip(1))
+                                .map(|(a, b)| (a.0 - o.0) * (b.1 - o.1) - (b.0 - o.0) * (a.1 - o.1))
+                                .sum();
+                            if area2.abs() < 1e-14 {
+                                return Err(bad(
+                                    i,
+                                    format!("zone `{name}` has a ring that encloses no area (its points lie on one line); a ring needs three points not in line"),
+                                ));
+                            }
                             first.get_or_insert(pts[0]);
                             out.push(pts);
                         }
@@ -706,6 +720,36 @@ mod tests {
        "geometry":{"type":"LineString","coordinates":[[0.0,0.0],[0.0,0.01]]}},
       {"type":"Feature","properties":{"name":"box"},
        "geometry":{"type":"Polygon","coordinates":[[[0.0,0.0],[0.001,0.0],[0.001,0.001],[0.0,0.001],[0.0,0.0]]]}}]}"#;
+
+    #[test]
+    fn a_zone_that_encloses_no_area_is_refused() {
+        let zone = |ring: &str| {
+            format!(
+                r#"{{"type":"FeatureCollection","features":[{{"type":"Feature","properties":{{"name":"Z"}},"geometry":{{"type":"Polygon","coordinates":[{ring}]}}}}]}}"#
+            )
+        };
+        // there and back, and three points in line
+        for ring in [
+            "[[11.6,48.2],[11.61,48.2],[11.6,48.2]]",
+            "[[11.6,48.2],[11.605,48.2],[11.61,48.2],[11.6,48.2]]",
+        ] {
+            let e = Site::parse("z.geojson", &zone(ring))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("zone `Z` has a ring that encloses no area"),
+                "{e}"
+            );
+            assert!(e.contains("feature 0"), "{e}");
+        }
+        // a zone a metre square is a zone
+        let s = Site::parse(
+            "z.geojson",
+            &zone("[[11.6,48.2],[11.60001,48.2],[11.60001,48.20001],[11.6,48.20001],[11.6,48.2]]"),
+        )
+        .unwrap();
+        assert!(s.inside(0, 48.200005, 11.600005));
+    }
 
     #[test]
     fn offsets_are_signed_right_of_travel_and_zones_contain() {
