@@ -145,6 +145,10 @@ pub(crate) fn json_message(e: &serde_json::Error, line: &str) -> String {
         return msg;
     }
     match field_before(line, e.column()) {
+        // epoch numbers are ambiguous (seconds? milliseconds?): say what a time is
+        Some("ts") => {
+            format!("field `ts`: {msg}: an RFC 3339 time such as `2026-01-15T08:00:00.100Z`")
+        }
         Some(field) => format!("field `{field}`: {msg}"),
         None => msg,
     }
@@ -752,6 +756,12 @@ mod tests {
             let e = serde_json::from_str::<Record>(line).unwrap_err();
             let msg = json_message(&e, line);
             assert!(msg.contains("invalid type"), "{msg}");
+            if field == Some("ts") {
+                assert!(
+                    msg.ends_with("an RFC 3339 time such as `2026-01-15T08:00:00.100Z`"),
+                    "{msg}"
+                );
+            }
             match field {
                 Some(f) => assert!(
                     msg.starts_with(&format!("field `{f}`: invalid type")),
