@@ -1163,6 +1163,7 @@ mod tests {
         let l = chain(&pieces, &votes, &[], 3.5);
         assert_eq!(l.lanes.len(), 3, "{l:?}");
     }
+
     #[test]
     fn a_lane_whose_objects_skip_pieces_runs_through_every_piece() {
         // A record a second: each object lands in every other tile or so, so from each piece
