@@ -2,7 +2,7 @@
 
 use std::io::IsTerminal;
 
-use super::MAX_SHOWN;
+use super::Rejections;
 
 use roadctx::ingest::{
     ingest_path, IngestError, IngestOptions, IngestSummary, Progress, MAX_BATCH,
@@ -45,7 +45,8 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
     };
     let mut summary = IngestSummary::default();
     let show_bar = std::io::stderr().is_terminal() && !a.acks;
-    let (mut shown, mut unreadable) = (0u64, 0u64);
+    let mut rejections = Rejections::default();
+    let mut unreadable = 0u64;
     for file in &a.files {
         let len = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
         let bar = (show_bar && len > 8 << 20).then(|| {
@@ -61,17 +62,10 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
         });
         let acks = a.acks;
         let result = ingest_path(&store, file, &opts, &mut summary, &mut |p| match p {
-            Progress::Rejected(r) => {
-                shown += 1;
-                if shown > MAX_SHOWN {
-                    return;
-                }
-                if let Some(b) = &bar {
-                    b.suspend(|| eprintln!("{r}"));
-                } else {
-                    eprintln!("{r}");
-                }
-            }
+            Progress::Rejected(r) => rejections.show(|| match &bar {
+                Some(b) => b.suspend(|| eprintln!("{r}")),
+                None => eprintln!("{r}"),
+            }),
             Progress::Flushed {
                 accepted,
                 bytes_read,
@@ -99,9 +93,7 @@ pub fn run(a: Args) -> anyhow::Result<i32> {
             Err(e) => return Err(e.into()),
         }
     }
-    if shown > MAX_SHOWN {
-        eprintln!("{} more rejected line(s) not shown", shown - MAX_SHOWN);
-    }
+    rejections.finish();
     if a.json {
         println!(
             "{}",

@@ -142,7 +142,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<i32> {
 }
 
 /// Rejected input lines printed per run; the rest are counted.
-pub(crate) const MAX_SHOWN: u64 = 100;
+const MAX_SHOWN: u64 = 100;
 
 /// Prints the lines a run's inputs rejected, `FILE:LINE: why`: the first [`MAX_SHOWN`], then
 /// how many more (a file of nothing but bad lines does not flood the terminal).
@@ -156,12 +156,17 @@ impl Rejections {
     /// Prints (or counts) the rejected lines `bad` of `input`.
     pub(crate) fn print(&mut self, input: &str, bad: &[roadctx::runtime::BadLine]) {
         for b in bad {
-            if self.shown < MAX_SHOWN {
-                eprintln!("{input}:{}: {}", b.line, b.reason);
-                self.shown += 1;
-            } else {
-                self.more += 1;
-            }
+            self.show(|| eprintln!("{input}:{}: {}", b.line, b.reason));
+        }
+    }
+
+    /// Prints one rejected line with `print_it`, or counts it once [`MAX_SHOWN`] were shown.
+    pub(crate) fn show(&mut self, print_it: impl FnOnce()) {
+        if self.shown < MAX_SHOWN {
+            print_it();
+            self.shown += 1;
+        } else {
+            self.more += 1;
         }
     }
 
